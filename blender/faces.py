@@ -1,0 +1,210 @@
+"""Face objects in the scene: build the mesh from a model, write instances in bulk.
+
+Conventions: the mesh holds model coordinates (mm) and the object is scaled by
+0.001, so one model unit shows as 1 mm at real size in Blender's metres. Albedo
+is a FLOAT_COLOR point attribute ``albedo`` (linear RGB, alpha 1). Landmarks are
+vertex groups named ``lm:<landmark name>`` holding their single vertex.
+"""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+
+from ..core.errors import MomoError
+from ..core.model_io import read_model
+
+ALBEDO_ATTRIBUTE = "albedo"
+LANDMARK_PREFIX = "lm:"
+MM_TO_BLENDER_UNITS = 0.001
+MATERIAL_NAME = "MoMo albedo"
+
+_models: dict = {}          # abs path -> (mtime, MorphableModel)
+_updates_suspended = [0]
+
+
+class suspended_updates:
+    """Context manager: coefficient property updates do not touch meshes inside it."""
+
+    def __enter__(self):
+        _updates_suspended[0] += 1
+
+    def __exit__(self, *exc):
+        _updates_suspended[0] -= 1
+
+
+def updates_suspended() -> bool:
+    return _updates_suspended[0] > 0
+
+
+def load_model(path: str):
+    """The model at ``path`` from the core-side cache (re-read when the file changed)."""
+    path = bpy.path.abspath(path) if path.startswith("//") else path
+    path = os.path.abspath(path)
+    if not os.path.isfile(path):
+        raise MomoError(f"model file not found: {path} (moved? set the face's model path in the MoMo-PRT panel)")
+    mtime = os.path.getmtime(path)
+    hit = _models.get(path)
+    if hit is not None and hit[0] == mtime:
+        return hit[1]
+    model = read_model(path)
+    _models[path] = (mtime, model)
+    return model
+
+
+def forget_models():
+    _models.clear()
+
+
+def is_face(obj) -> bool:
+    return obj is not None and obj.type == "MESH" and obj.momo_prt.is_face
+
+
+def _albedo_material():
+    mat = bpy.data.materials.get(MATERIAL_NAME)
+    if mat is not None:
+        return mat
+    mat = bpy.data.materials.new(MATERIAL_NAME)
+    if mat.node_tree is None:  # Blender < 5.0 creates node trees on request
+        mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
+    if bsdf is None:
+        bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+        out = next(n for n in nodes if n.type == "OUTPUT_MATERIAL")
+        links.new(bsdf.outputs[0], out.inputs["Surface"])
+    attr = nodes.new("ShaderNodeVertexColor")
+    attr.layer_name = ALBEDO_ATTRIBUTE
+    attr.location = (bsdf.location[0] - 300, bsdf.location[1])
+    links.new(attr.outputs["Color"], bsdf.inputs["Base Color"])
+    bsdf.inputs["Roughness"].default_value = 0.6
+    return mat
+
+
+def build_mesh(name: str, points: np.ndarray, triangles: np.ndarray, colors: np.ndarray):
+    """A new mesh datablock from arrays, with bulk ``foreach_set`` only."""
+    n, m = len(points), len(triangles)
+    me = bpy.data.meshes.new(name)
+    me.vertices.add(n)
+    me.vertices.foreach_set("co", np.asarray(points, np.float32).ravel())
+    me.loops.add(3 * m)
+    me.loops.foreach_set("vertex_index", np.asarray(triangles, np.int32).ravel())
+    me.polygons.add(m)
+    me.polygons.foreach_set("loop_start", np.arange(0, 3 * m, 3, dtype=np.int32))
+    if not bpy.types.MeshPolygon.bl_rna.properties["loop_total"].is_readonly:  # Blender < 4.0
+        me.polygons.foreach_set("loop_total", np.full(m, 3, np.int32))
+    me.update(calc_edges=True)
+    me.polygons.foreach_set("use_smooth", np.ones(m, bool))
+    attr = me.color_attributes.new(ALBEDO_ATTRIBUTE, "FLOAT_COLOR", "POINT")
+    try:
+        me.color_attributes.active_color = attr
+        me.color_attributes.render_color_index = me.color_attributes.active_color_index
+    except (AttributeError, TypeError):
+        pass
+    write_colors(me, colors)
+    return me
+
+
+def write_points(me, points: np.ndarray):
+    me.vertices.foreach_set("co", np.asarray(points, np.float32).ravel())
+
+
+def write_colors(me, colors: np.ndarray):
+    c = np.asarray(colors, np.float32).reshape(-1, 3)
+    rgba = np.empty((len(c), 4), np.float32)
+    rgba[:, :3] = c
+    rgba[:, 3] = 1.0
+    me.color_attributes[ALBEDO_ATTRIBUTE].data.foreach_set("color", rgba.ravel())
+
+
+def read_points(me) -> np.ndarray:
+    buf = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", buf)
+    return buf.reshape(-1, 3)
+
+
+def read_colors(me) -> np.ndarray:
+    data = me.color_attributes[ALBEDO_ATTRIBUTE].data
+    buf = np.empty(len(data) * 4, np.float32)
+    data.foreach_get("color", buf)
+    return buf.reshape(-1, 4)[:, :3]
+
+
+def _set_collection(coll, values):
+    coll.clear()
+    for v in values:
+        coll.add().value = float(v)
+
+
+def create_face_object(context, model, model_path: str, name: str | None = None):
+    """Create, link, select and activate a face object of the model's mean."""
+    name = name or os.path.splitext(os.path.basename(model_path))[0] or "face"
+    inst = model.mean()
+    me = build_mesh(name, inst.points, inst.triangles, inst.colors)
+    me.materials.append(_albedo_material())
+    obj = bpy.data.objects.new(name, me)
+    obj.scale = (MM_TO_BLENDER_UNITS,) * 3
+    for lm in model.landmarks.values():
+        vg = obj.vertex_groups.new(name=LANDMARK_PREFIX + lm.name)
+        vg.add([lm.vertex], 1.0, "REPLACE")
+    props = obj.momo_prt
+    props.is_face = True
+    props.model_path = os.path.abspath(model_path)
+    props.n_vertices = model.n_vertices
+    with suspended_updates():
+        _set_collection(props.shape, np.zeros(model.shape.rank))
+        _set_collection(props.color, np.zeros(model.color.rank))
+        _set_collection(props.expression, np.zeros(model.expression.rank if model.expression else 0))
+    context.collection.objects.link(obj)
+    for o in context.view_layer.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    context.view_layer.objects.active = obj
+    return obj
+
+
+def coefficients_of(obj):
+    p = obj.momo_prt
+    get = lambda coll: np.array([c.value for c in coll], np.float64)  # noqa: E731  (≤ a few hundred)
+    return get(p.shape), get(p.color), get(p.expression)
+
+
+def set_coefficients(obj, shape=None, color=None, expression=None):
+    """Set stored coefficients (without per-item mesh updates), then update the mesh once."""
+    p = obj.momo_prt
+    with suspended_updates():
+        for coll, values in ((p.shape, shape), (p.color, color), (p.expression, expression)):
+            if values is None:
+                continue
+            values = np.asarray(values, np.float64)
+            for i, item in enumerate(coll):
+                item.value = float(values[i]) if i < len(values) else 0.0
+    update_face(obj)
+
+
+def update_face(obj):
+    """Write the instance for the object's stored coefficients into its mesh."""
+    p = obj.momo_prt
+    model = load_model(p.model_path)
+    if model.n_vertices != len(obj.data.vertices):
+        raise MomoError(f"{p.model_path}: the model has {model.n_vertices} vertices, "
+                        f"the mesh of '{obj.name}' has {len(obj.data.vertices)}")
+    shape, color, expr = coefficients_of(obj)
+    points = model.shape_points(shape if shape.size else None, expr if expr.size else None)
+    write_points(obj.data, points)
+    write_colors(obj.data, model.colors(color if color.size else None))
+    obj.data.update()
+    p.status = ""
+
+
+def on_coefficient_changed(item, context):
+    if updates_suspended():
+        return
+    obj = item.id_data
+    if not is_face(obj):
+        return
+    try:
+        update_face(obj)
+    except MomoError as e:
+        obj.momo_prt.status = str(e)

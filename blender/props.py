@@ -1,0 +1,59 @@
+"""Property groups: scene settings (saved), per-face data (saved), transient run state."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+from . import faces
+
+
+class MOMO_PRT_PG_coefficient(bpy.types.PropertyGroup):
+    value: FloatProperty(
+        name="Coefficient", description="Standardised model coefficient (standard deviations; prior N(0, 1))",
+        default=0.0, soft_min=-3.0, soft_max=3.0, min=-10.0, max=10.0, step=10, precision=2,
+        update=faces.on_coefficient_changed)
+
+
+class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
+    is_face: BoolProperty(name="Is MoMo face", default=False,
+                          description="This mesh is an instance of a Morphable Model")
+    model_path: StringProperty(name="Model", subtype="FILE_PATH",
+                               description="Morphable Model file (HDF5) this face is an instance of")
+    n_vertices: IntProperty(name="Vertices", description="Vertex count of the model when imported")
+    shape: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Shape coefficients")
+    color: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Colour coefficients")
+    expression: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Expression coefficients")
+    status: StringProperty(name="Status", description="Last problem updating this face, if any")
+
+
+class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
+    n_sliders: IntProperty(name="Sliders", default=8, min=1, max=50,
+                           description="How many of the first shape and colour coefficients get sliders")
+    seed: IntProperty(name="Seed", default=0, min=0,
+                      description="Seed of the next random face; it advances after each use")
+    model_path: StringProperty(name="Default model", subtype="FILE_PATH",
+                               description="Morphable Model file that imports default to")
+
+
+class MOMO_PRT_PG_window(bpy.types.PropertyGroup):
+    """Transient state (never saved): progress of long jobs."""
+    is_running: BoolProperty(default=False)
+    progress: FloatProperty(default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    status_text: StringProperty(default="")
+    cancel_requested: BoolProperty(default=False)
+
+
+classes = (MOMO_PRT_PG_coefficient, MOMO_PRT_PG_object, MOMO_PRT_PG_scene, MOMO_PRT_PG_window)
+
+
+def attach():
+    bpy.types.Object.momo_prt = PointerProperty(type=MOMO_PRT_PG_object)
+    bpy.types.Scene.momo_prt = PointerProperty(type=MOMO_PRT_PG_scene)
+    bpy.types.WindowManager.momo_prt = PointerProperty(type=MOMO_PRT_PG_window)
+
+
+def detach():
+    del bpy.types.WindowManager.momo_prt
+    del bpy.types.Scene.momo_prt
+    del bpy.types.Object.momo_prt

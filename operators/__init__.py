@@ -1,0 +1,5 @@
+"""Thin operators: read properties, call core / blender helpers, report."""
+from . import model_ops
+
+classes = model_ops.classes
+menu_import = model_ops.menu_import

@@ -1,0 +1,119 @@
+"""Import a Morphable Model and explore its coefficients."""
+from __future__ import annotations
+
+import os
+import time
+
+import bpy
+import numpy as np
+from bpy.props import IntProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from ..blender import faces
+from ..core.errors import MomoError
+
+
+class MOMO_PRT_OT_import_model(bpy.types.Operator, ImportHelper):
+    """Import a Morphable Model (scalismo-faces / BFM HDF5) as a face mesh of its mean"""
+
+    bl_idname = "momo_prt.import_model"
+    bl_label = "Import Morphable Model"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".h5"
+    filter_glob: StringProperty(default="*.h5;*.hdf5", options={"HIDDEN"})
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH",
+                             description="Morphable Model HDF5 file (shape, color[, expression] groups)")
+
+    def invoke(self, context, event):
+        if not self.filepath and context.scene.momo_prt.model_path:
+            self.filepath = bpy.path.abspath(context.scene.momo_prt.model_path)
+        return ImportHelper.invoke(self, context, event)
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath) or context.scene.momo_prt.model_path
+        if not path:
+            self.report({"ERROR"}, "no model file given")
+            return {"CANCELLED"}
+        t0 = time.perf_counter()
+        try:
+            model = faces.load_model(path)
+            obj = faces.create_face_object(context, model, path)
+        except MomoError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for w in model.warnings:
+            self.report({"WARNING"}, w)
+        self.report({"INFO"}, f"imported {os.path.basename(path)}: {model.n_vertices} vertices, "
+                              f"{model.shape.rank} shape / {model.color.rank} colour components, "
+                              f"{len(model.landmarks)} landmarks in {time.perf_counter() - t0:.2f} s "
+                              f"as '{obj.name}'")
+        return {"FINISHED"}
+
+
+def _active_face(context):
+    obj = context.active_object
+    return obj if faces.is_face(obj) else None
+
+
+class _FaceOperator:
+    @classmethod
+    def poll(cls, context):
+        if _active_face(context) is None:
+            cls.poll_message_set("select a MoMo face (File > Import > Morphable Model)") \
+                if hasattr(cls, "poll_message_set") else None
+            return False
+        return True
+
+
+class MOMO_PRT_OT_random_face(_FaceOperator, bpy.types.Operator):
+    """Draw random coefficients from the model prior N(0, 1) (seeded; the scene seed advances)"""
+
+    bl_idname = "momo_prt.random_face"
+    bl_label = "Random Face"
+    bl_options = {"REGISTER", "UNDO"}
+
+    seed: IntProperty(name="Seed", default=-1, min=-1,
+                      description="Random seed; -1 uses the scene's seed and advances it")
+
+    def execute(self, context):
+        obj = _active_face(context)
+        settings = context.scene.momo_prt
+        seed = settings.seed if self.seed < 0 else self.seed
+        if self.seed < 0:
+            settings.seed += 1
+        try:
+            model = faces.load_model(obj.momo_prt.model_path)
+            coeffs = model.sample(np.random.default_rng(seed))
+            faces.set_coefficients(obj, coeffs.shape, coeffs.color, coeffs.expression)
+        except MomoError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"random face, seed {seed}")
+        return {"FINISHED"}
+
+
+class MOMO_PRT_OT_reset_face(_FaceOperator, bpy.types.Operator):
+    """Set all coefficients to 0 (the model mean)"""
+
+    bl_idname = "momo_prt.reset_face"
+    bl_label = "Reset Face"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        obj = _active_face(context)
+        p = obj.momo_prt
+        try:
+            faces.set_coefficients(obj, np.zeros(len(p.shape)), np.zeros(len(p.color)),
+                                   np.zeros(len(p.expression)))
+        except MomoError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+def menu_import(self, context):
+    self.layout.operator(MOMO_PRT_OT_import_model.bl_idname, text="Morphable Model (.h5)")
+
+
+classes = (MOMO_PRT_OT_import_model, MOMO_PRT_OT_random_face, MOMO_PRT_OT_reset_face)

@@ -1,0 +1,4 @@
+"""Sidebar panels (draw only)."""
+from . import model_panel
+
+classes = model_panel.classes

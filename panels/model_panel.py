@@ -1,0 +1,88 @@
+"""The "MoMo-PRT" sidebar tab: model import and coefficient sliders."""
+from __future__ import annotations
+
+import os
+
+import bpy
+
+from ..blender import faces
+
+CATEGORY = "MoMo-PRT"
+
+
+class _SidebarPanel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = CATEGORY
+
+
+class MOMO_PRT_PT_model(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_model"
+    bl_label = "Model"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.momo_prt
+        layout.operator("momo_prt.import_model", icon="IMPORT")
+        obj = context.active_object
+        if not faces.is_face(obj):
+            layout.label(text="No MoMo face selected", icon="INFO")
+            return
+        p = obj.momo_prt
+        box = layout.box()
+        box.label(text=obj.name, icon="MESH_DATA")
+        box.label(text=f"{os.path.basename(p.model_path)} · {len(obj.data.vertices):,} vertices")
+        box.label(text=f"{len(p.shape)} shape · {len(p.color)} colour"
+                       + (f" · {len(p.expression)} expression" if len(p.expression) else "") + " components")
+        if p.status:
+            col = box.column()
+            col.alert = True
+            col.label(text=p.status, icon="ERROR")
+            col.prop(p, "model_path", text="")
+        row = layout.row(align=True)
+        row.operator("momo_prt.random_face", icon="MOD_NOISE")
+        row.prop(settings, "seed", text="Seed")
+        layout.operator("momo_prt.reset_face", icon="LOOP_BACK")
+        layout.prop(settings, "n_sliders")
+
+
+class _CoefficientPanel(_SidebarPanel):
+    bl_parent_id = "MOMO_PRT_PT_model"
+    collection = ""
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return faces.is_face(obj) and len(getattr(obj.momo_prt, cls.collection)) > 0
+
+    def draw(self, context):
+        obj = context.active_object
+        n = context.scene.momo_prt.n_sliders
+        col = self.layout.column(align=True)
+        for i, item in enumerate(getattr(obj.momo_prt, self.collection)[:n]):
+            col.prop(item, "value", text=f"{self.short} {i + 1}", slider=True)
+
+
+class MOMO_PRT_PT_shape(_CoefficientPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_shape"
+    bl_label = "Shape"
+    collection = "shape"
+    short = "Shape"
+
+
+class MOMO_PRT_PT_color(_CoefficientPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_color"
+    bl_label = "Colour"
+    collection = "color"
+    short = "Colour"
+
+
+class MOMO_PRT_PT_expression(_CoefficientPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_expression"
+    bl_label = "Expression"
+    bl_options = {"DEFAULT_CLOSED"}
+    collection = "expression"
+    short = "Expr."
+
+
+classes = (MOMO_PRT_PT_model, MOMO_PRT_PT_shape, MOMO_PRT_PT_color, MOMO_PRT_PT_expression)

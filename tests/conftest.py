@@ -1,0 +1,45 @@
+"""Import the repository root as the package ``momo_prt``, whatever the checkout is called.
+
+Tier 1 (``tests/core``) needs only numpy/scipy/h5py; tier 2 (``tests/blender``) needs
+the ``bpy`` wheel and registers the add-on from the working tree; tier 3
+(``tests/real_blender``) drives the real ``blender`` binary.
+"""
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+import sys
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+SCALISMO_DATA = SHARED / "data" / "scalismo-faces"
+
+
+def _import_repo_as_package(name="momo_prt"):
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(
+        name, REPO / "__init__.py", submodule_search_locations=[str(REPO)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+momo_prt = _import_repo_as_package()
+
+
+@pytest.fixture(scope="session")
+def scalismo_data():
+    if not SCALISMO_DATA.is_dir():
+        pytest.fail(f"reference test data not found at {SCALISMO_DATA} (expected ../shared next to the repo)")
+    return SCALISMO_DATA
+
+
+def fake_ambient_occlusion(points, triangles, normals):
+    """A deterministic stand-in occlusion for core tests (real ray casting needs mathutils):
+    darker where the normal turns away from +z, in [0.5, 1]."""
+    import numpy as np
+    return 0.75 + 0.25 * np.tanh(normals[:, 2])
