@@ -15,6 +15,7 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 SCALISMO_DATA = SHARED / "data" / "scalismo-faces"
+sys.path.insert(0, str(REPO / "tools"))   # helper scripts (fake_bfm, ...) importable by tests
 
 
 def _import_repo_as_package(name="momo_prt"):
