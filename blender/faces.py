@@ -1,7 +1,9 @@
 """Face objects in the scene: build the mesh from a model, write instances in bulk.
 
-Conventions: the mesh holds model coordinates (mm) and the object is scaled by
-0.001, so one model unit shows as 1 mm at real size in Blender's metres. Albedo
+Conventions: the mesh holds model coordinates (mm, +y up, looking along +z) and
+the object is scaled by 0.001 and rotated +90° about x, so one model unit shows as
+1 mm at real size in Blender's metres and the face stands upright, looking at the
+front view (−y). Albedo
 is a FLOAT_COLOR point attribute ``albedo`` (linear RGB, alpha 1). Landmarks are
 vertex groups named ``lm:<landmark name>`` holding their single vertex.
 """
@@ -19,6 +21,9 @@ ALBEDO_ATTRIBUTE = "albedo"
 LANDMARK_PREFIX = "lm:"
 MM_TO_BLENDER_UNITS = 0.001
 MATERIAL_NAME = "MoMo albedo"
+# Model frame (BFM: +y up, face looking along +z) → Blender (+z up, front view looks along +y):
+# a rotation of +90° about x maps model y → Blender z and model z → Blender −y.
+MODEL_TO_BLENDER_ROTATION = (1.5707963267948966, 0.0, 0.0)
 
 _models: dict = {}          # abs path -> (mtime, MorphableModel)
 _updates_suspended = [0]
@@ -145,6 +150,7 @@ def create_face_object(context, model, model_path: str, name: str | None = None)
     me.materials.append(_albedo_material())
     obj = bpy.data.objects.new(name, me)
     obj.scale = (MM_TO_BLENDER_UNITS,) * 3
+    obj.rotation_euler = MODEL_TO_BLENDER_ROTATION
     for lm in model.landmarks.values():
         vg = obj.vertex_groups.new(name=LANDMARK_PREFIX + lm.name)
         vg.add([lm.vertex], 1.0, "REPLACE")

@@ -33,7 +33,7 @@ def _bvh(points, triangles):
 
 
 def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offset: float = 1e-3,
-                      progress=None) -> np.ndarray:
+                      progress=None, vertices=None) -> np.ndarray:
     """Cosine-weighted visibility per vertex, (1/π)∫V(ω)·max(0, n·ω)dω ∈ [0, 1].
 
     Monte-Carlo estimate with the same ``n_directions`` Fibonacci directions for every
@@ -47,6 +47,8 @@ def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offse
     dirs = sphere_directions(n_directions)
     bvh = _bvh(P, triangles)
     eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
+    if vertices is not None:
+        P, N = P[vertices], N[vertices]
     origins = P + eps * N
     cos = N @ dirs.T                       # (N, S)
     ao = np.zeros(len(P))

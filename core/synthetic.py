@@ -57,12 +57,12 @@ COLOR_NOISE_VARIANCE = 1e-6
 # parameter that becomes a shape-mode field.
 PARAMS = {
     "face_w": (1.0, 0.045), "face_h": (1.0, 0.04), "face_d": (1.0, 0.04), "jaw": (0.16, 0.05),
-    "brow_h": (6.5, 2.0), "brow_y": (44.0, 2.5), "brow_x": (28.0, 2.5), "glabella": (3.5, 1.2),
-    "eye_x": (33.0, 2.0), "eye_y": (30.0, 2.0), "socket_depth": (15.0, 2.5), "socket_sx": (15.0, 1.5),
-    "eyeball": (7.0, 1.0),
+    "brow_h": (9.0, 2.0), "brow_y": (44.0, 2.5), "brow_x": (28.0, 2.5), "glabella": (3.5, 1.2),
+    "eye_x": (33.0, 2.0), "eye_y": (30.0, 2.0), "socket_depth": (19.0, 2.5), "socket_sx": (15.0, 1.5),
+    "eyeball": (5.0, 1.0),
     "nose_h": (28.0, 3.5), "nose_w": (10.0, 1.6), "bridge_w": (6.0, 1.0), "bridge_h": (5.0, 1.5),
     "nose_top": (36.0, 3.0), "nose_tip_y": (-2.0, 2.5), "nose_drop": (8.0, 1.5),
-    "nostril_x": (14.0, 1.5), "nostril_y": (-9.0, 1.0), "nostril_h": (9.0, 2.0),
+    "nostril_x": (14.0, 1.5), "nostril_y": (-9.0, 1.0), "nostril_h": (9.0, 2.0), "alar_crease": (3.0, 0.8),
     "philtrum": (1.8, 0.6), "mouth_y": (-33.0, 2.5), "mouth_w": (14.0, 1.8), "lip_h": (5.5, 1.3),
     "mouth_gap": (4.0, 1.0), "chin_y": (-68.0, 3.0), "chin_h": (9.0, 2.5), "chin_s": (14.0, 2.0),
     "cheek_x": (44.0, 3.0), "cheek_y": (-2.0, 3.0), "cheek_h": (6.0, 2.0),
@@ -124,6 +124,7 @@ def _height(X, Y, P):
         h -= P["socket_depth"] * _g(X, Y, sgn * P["eye_x"], P["eye_y"], P["socket_sx"], 10.0)
         h += P["eyeball"] * _g(X, Y, sgn * P["eye_x"], P["eye_y"] - 1.0, 9.0, 6.5)
         h += P["nostril_h"] * _g(X, Y, sgn * P["nostril_x"], P["nostril_y"], 5.5, 5.0)
+        h -= P["alar_crease"] * _g(X, Y, sgn * (P["nostril_x"] + 6.0), P["nostril_y"] + 1.0, 2.5, 5.0)
         h += P["cheek_h"] * _g(X, Y, sgn * P["cheek_x"], P["cheek_y"], 17.0, 15.0)
         h += 3.0 * _g(X, Y, sgn * 50.0, 12.0, 12.0, 8.0)      # cheekbones
         h -= 4.0 * _g(X, Y, sgn * 62.0, 32.0, 10.0, 16.0)     # temples

@@ -31,17 +31,18 @@ class MOMO_PRT_PT_model(_SidebarPanel, bpy.types.Panel):
         p = obj.momo_prt
         box = layout.box()
         box.label(text=obj.name, icon="MESH_DATA")
-        box.label(text=f"{os.path.basename(p.model_path)} · {len(obj.data.vertices):,} vertices")
-        box.label(text=f"{len(p.shape)} shape · {len(p.color)} colour"
-                       + (f" · {len(p.expression)} expression" if len(p.expression) else "") + " components")
+        box.label(text=os.path.basename(p.model_path), icon="FILE")
+        box.label(text=f"{len(obj.data.vertices):,} vertices")
+        box.label(text=f"Shape: {len(p.shape)} · Colour: {len(p.color)}"
+                       + (f" · Expr.: {len(p.expression)}" if len(p.expression) else ""))
         if p.status:
             col = box.column()
             col.alert = True
             col.label(text=p.status, icon="ERROR")
             col.prop(p, "model_path", text="")
-        row = layout.row(align=True)
-        row.operator("momo_prt.random_face", icon="MOD_NOISE")
-        row.prop(settings, "seed", text="Seed")
+        col = layout.column(align=True)
+        col.operator("momo_prt.random_face", icon="MOD_NOISE")
+        col.prop(settings, "seed", text="Seed")
         layout.operator("momo_prt.reset_face", icon="LOOP_BACK")
         layout.prop(settings, "n_sliders")
 

@@ -44,3 +44,41 @@ def fake_ambient_occlusion(points, triangles, normals):
     darker where the normal turns away from +z, in [0.5, 1]."""
     import numpy as np
     return 0.75 + 0.25 * np.tanh(normals[:, 2])
+
+
+@pytest.fixture(scope="session")
+def fake_ao():
+    return fake_ambient_occlusion
+
+
+@pytest.fixture(scope="session")
+def repo():
+    return REPO
+
+
+def run_cli(python, *args, cwd=None, timeout=300):
+    """Run ``python cli.py ARGS`` and return the CompletedProcess (text mode)."""
+    import subprocess
+    return subprocess.run([str(python), str(REPO / "cli.py"), *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def cli():
+    return lambda *args, **kw: run_cli(sys.executable, *args, **kw)
+
+
+def _require(condition: bool, reason: str):
+    """Skip when a prerequisite is missing — but fail under ``./run test`` / CI
+    (MOMO_PRT_STRICT=1), where every tier must really run."""
+    import os
+    if condition:
+        return
+    if os.environ.get("MOMO_PRT_STRICT") == "1":
+        pytest.fail(f"prerequisite missing (MOMO_PRT_STRICT=1): {reason}")
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def require():
+    return _require

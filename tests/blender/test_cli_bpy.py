@@ -1,0 +1,35 @@
+"""The CLI through the bpy-wheel Python: synth with real ray casting; PLY that Blender imports."""
+import json
+
+import bpy
+import numpy as np
+
+from momo_prt.core.model_io import read_model
+
+
+def test_synth_writes_both_models(cli, tmp_path):
+    r = cli("synth", "--out", tmp_path, "--level", "low", "--seed", "2")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    face, delum = read_model(out["face"]), read_model(out["deluminated"])
+    assert face.n_vertices == delum.n_vertices == 1520
+    ratio = face.color.mean / delum.color.mean
+    assert ratio.min() < 0.85 and ratio.max() <= 1.0 + 1e-6
+
+
+def test_instance_ply_imports_into_blender_with_colours(cli, synthetic_low, tmp_path):
+    out = tmp_path / "face.ply"
+    r = cli("instance", synthetic_low["face"], "--shape", "1.5,-1", "--color", "2", "--out", out)
+    assert r.returncode == 0, r.stderr
+    # LINEAR: bytes are taken as they are (byte/255); the model's colours are linear RGB
+    bpy.ops.wm.ply_import(filepath=str(out), import_colors="LINEAR")
+    obj = bpy.context.selected_objects[0]
+    model = read_model(synthetic_low["face"])
+    assert len(obj.data.vertices) == model.n_vertices
+    assert len(obj.data.polygons) == model.n_triangles
+    attr = obj.data.color_attributes[0]
+    assert attr.domain == "POINT"
+    buf = np.empty(len(attr.data) * 4, np.float32)
+    attr.data.foreach_get("color", buf)
+    expected = np.floor(np.clip(model.colors([2.0]), 0, 1) * 255) / 255
+    np.testing.assert_allclose(buf.reshape(-1, 4)[:, :3], expected, atol=1e-6)

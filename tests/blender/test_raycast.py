@@ -1,0 +1,76 @@
+"""BVH ambient occlusion against analytic values, and the real synthetic face occlusion."""
+import numpy as np
+import pytest
+
+from momo_prt.blender.raycast import ambient_occlusion, sphere_directions
+from momo_prt.core.mesh import vertex_normals
+from momo_prt.core.model_io import read_model
+
+
+def _uv_sphere(n_lat=24, n_lon=48):
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat + 1)[1:-1]
+    lon = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
+    LA, LO = np.meshgrid(lat, lon, indexing="ij")
+    pts = np.stack([np.cos(LA) * np.cos(LO), np.cos(LA) * np.sin(LO), np.sin(LA)], -1).reshape(-1, 3)
+    pts = np.vstack([pts, [[0, 0, -1], [0, 0, 1]]])
+    tris = []
+    idx = lambda i, j: i * n_lon + (j % n_lon)  # noqa: E731
+    for i in range(n_lat - 2):
+        for j in range(n_lon):
+            tris += [(idx(i, j), idx(i, j + 1), idx(i + 1, j + 1)), (idx(i, j), idx(i + 1, j + 1), idx(i + 1, j))]
+    s, n = len(pts) - 2, len(pts) - 1
+    for j in range(n_lon):
+        tris += [(s, idx(0, j + 1), idx(0, j)), (n, idx(n_lat - 2, j), idx(n_lat - 2, j + 1))]
+    return pts, np.array(tris)
+
+
+def _cup(radius, depth, segments=96, rings=24):
+    """An open cylinder of ``radius`` and ``depth`` with a floor; normals point inside."""
+    a = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    pts = [[0.0, 0.0, 0.0]]
+    for z in np.linspace(0, depth, rings):
+        pts += [[radius * np.cos(t), radius * np.sin(t), z] for t in a]
+    pts = np.array(pts)
+    ring = lambda r, j: 1 + r * segments + (j % segments)  # noqa: E731
+    tris = [(0, ring(0, j + 1), ring(0, j)) for j in range(segments)]
+    for r in range(rings - 1):
+        for j in range(segments):
+            tris += [(ring(r, j), ring(r, j + 1), ring(r + 1, j + 1)), (ring(r, j), ring(r + 1, j + 1), ring(r + 1, j))]
+    return pts, np.array(tris)
+
+
+def test_directions_are_uniform():
+    d = sphere_directions(900)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    np.testing.assert_allclose(d.mean(0), 0.0, atol=2e-3)
+    np.testing.assert_allclose(d.T @ d / 900, np.eye(3) / 3, atol=2e-3)
+
+
+def test_convex_sphere_is_unoccluded():
+    pts, tris = _uv_sphere()
+    n = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    ao = ambient_occlusion(pts, tris, n, n_directions=400)
+    np.testing.assert_allclose(ao, 1.0, atol=0.02)
+
+
+@pytest.mark.parametrize("depth", [0.5, 1.0, 2.0])
+def test_floor_of_a_cup_matches_the_analytic_aperture(depth):
+    # cosine-weighted visibility through a circular aperture of half-angle β: sin²β = a²/(a²+h²)
+    pts, tris = _cup(1.0, depth)
+    normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))     # only the floor centre (vertex 0) is used
+    ao = ambient_occlusion(pts, tris, normals, n_directions=4000, vertices=[0])
+    assert ao.shape == (1,)
+    assert ao[0] == pytest.approx(1.0 / (1.0 + depth ** 2), abs=0.02)
+
+
+def test_synthetic_face_is_darker_in_its_concavities(synthetic_low):
+    face, delum = read_model(synthetic_low["face"]), read_model(synthetic_low["deluminated"])
+    ao = face.color.mean.reshape(-1, 3)[:, 1] / delum.color.mean.reshape(-1, 3)[:, 1]
+    L = face.landmarks
+    assert ao[L["center.front.trichion"].vertex] > 0.97
+    for name in ("left.eye.corner_inner", "right.eye.bottom", "center.nose.attachement_to_philtrum"):
+        assert ao[L[name].vertex] < 0.9, name
+    assert 0.5 < ao.min() < 0.85 and ao.max() <= 1.0
+    np.testing.assert_allclose(face.color.mean.reshape(-1, 3) / ao[:, None], delum.color.mean.reshape(-1, 3),
+                               rtol=1e-5)
+    assert np.isfinite(vertex_normals(face.points, face.triangles)).all()

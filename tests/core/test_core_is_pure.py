@@ -1,0 +1,26 @@
+"""core/ must never import bpy or mathutils (it runs and is tested without Blender)."""
+import subprocess
+import sys
+import textwrap
+
+
+def test_core_imports_without_bpy(repo):
+    code = textwrap.dedent(f"""
+        import importlib, importlib.abc, importlib.util, pkgutil, sys
+        class Block(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path, target=None):
+                if name.split('.')[0] in ('bpy', 'mathutils', 'bmesh', 'bpy_extras'):
+                    raise ImportError('core imported ' + name)
+        sys.meta_path.insert(0, Block())
+        spec = importlib.util.spec_from_file_location('momo_prt', {str(repo / '__init__.py')!r},
+                                                      submodule_search_locations=[{str(repo)!r}])
+        pkg = importlib.util.module_from_spec(spec); sys.modules['momo_prt'] = pkg; spec.loader.exec_module(pkg)
+        import momo_prt.core as core
+        names = [m.name for m in pkgutil.iter_modules(core.__path__)]
+        for n in names:
+            importlib.import_module('momo_prt.core.' + n)
+        print(len(names))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout) >= 8

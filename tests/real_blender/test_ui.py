@@ -1,0 +1,42 @@
+"""Tier 4: the real Blender UI under Xvfb — import, the MoMo-PRT sidebar tab, sliders, screenshots.
+
+Screenshots are kept in ``screenshots/`` (gitignored) to be looked at.
+"""
+import json
+import shutil
+
+import pytest
+
+pytestmark = pytest.mark.ui
+
+
+def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path,
+                                                    require):
+    import subprocess
+    require(shutil.which("xvfb-run") is not None, "xvfb-run is not installed (.ci/run installs xvfb)")
+    empty = tmp_path / "empty.blend"   # opening a file skips the splash screen
+    r = subprocess.run([blender, "-b", "--factory-startup", "--python-expr",
+                        f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
+                       capture_output=True, text=True, timeout=120)
+    assert empty.exists(), r.stdout + r.stderr
+    shots = repo / "screenshots"
+    shots.mkdir(exist_ok=True)
+    for old in shots.glob("ui_*.png"):
+        old.unlink()
+    cmd = ["xvfb-run", "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup",
+           "--enable-event-simulate", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
+           "--", str(synthetic_model), str(shots)]
+    env = dict(__import__("os").environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    log = r.stdout + r.stderr
+    (shots / "ui_blender.log").write_text(log)
+    assert r.returncode == 0, log
+    for bad in ("Traceback", "Error:", "ERROR"):
+        assert bad not in log, log
+    result = json.loads((shots / "result.json").read_text())
+    assert result["import"] == ["FINISHED"]
+    assert result["panel_draws"] > 0, "the MoMo-PRT sidebar tab was never drawn"
+    assert result["status"] == ""
+    for path in result["screenshots"]:
+        with open(path, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"

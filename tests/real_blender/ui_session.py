@@ -1,0 +1,122 @@
+"""Run inside a real Blender UI (Xvfb): import a model, open the MoMo-PRT tab, screenshot.
+
+    blender --factory-startup --enable-event-simulate -P ui_session.py -- MODEL.h5 OUT_DIR
+
+Driven by ``bpy.app.timers`` (they fire in the UI). Writes screenshots and
+``OUT_DIR/result.json``; any exception prints a traceback and exits with 1.
+"""
+import json
+import os
+import sys
+import traceback
+
+import addon_utils
+import bpy
+
+args = sys.argv[sys.argv.index("--") + 1:]
+MODEL, OUT = args[0], args[1]
+os.makedirs(OUT, exist_ok=True)
+result = {"version": list(bpy.app.version), "panel_draws": 0, "screenshots": []}
+
+
+def view3d():
+    win = bpy.context.window_manager.windows[0]
+    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.width * a.height)
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    return win, area, region
+
+
+def screenshot(name):
+    win, area, region = view3d()
+    path = os.path.join(OUT, name)
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.screen.screenshot(filepath=path)
+    result["screenshots"].append(path)
+
+
+def step_import():
+    addon_utils.enable("momo_prt", default_set=True)
+    from momo_prt.panels import model_panel
+    original = model_panel.MOMO_PRT_PT_model.draw
+
+    def counting_draw(self, context):
+        result["panel_draws"] += 1
+        original(self, context)
+    model_panel.MOMO_PRT_PT_model.draw = counting_draw
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        for ob in list(bpy.data.objects):
+            bpy.data.objects.remove(ob)
+        result["import"] = sorted(bpy.ops.momo_prt.import_model(filepath=MODEL))
+        space = area.spaces.active
+        space.show_region_ui = True
+        space.shading.type = "SOLID"
+        space.shading.color_type = "VERTEX"      # the albedo colour attribute
+        space.shading.light = "STUDIO"
+        bpy.ops.view3d.view_axis(type="FRONT")
+        bpy.ops.view3d.view_selected()
+    area.tag_redraw()
+
+
+def step_select_tab():
+    """Ctrl+wheel over the sidebar cycles its tabs (simulated events) until ours is drawn."""
+    win, area, _ = view3d()
+    ui = next(r for r in area.regions if r.type == "UI")
+    x, y = ui.x + ui.width - 10, ui.y + ui.height // 2   # over the tab strip at the right edge
+    win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+    if result["panel_draws"] == 0:
+        win.event_simulate(type="LEFT_CTRL", value="PRESS", x=x, y=y)
+        win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
+        win.event_simulate(type="LEFT_CTRL", value="RELEASE", x=x, y=y)
+    area.tag_redraw()
+    return result["panel_draws"] == 0
+
+
+def step_slider():
+    obj = bpy.context.view_layer.objects.active
+    obj.momo_prt.shape[0].value = 2.5
+    obj.momo_prt.shape[1].value = -2.0
+    obj.momo_prt.color[0].value = 2.0
+    result["status"] = obj.momo_prt.status
+    for a in bpy.context.window_manager.windows[0].screen.areas:
+        a.tag_redraw()
+
+
+state = {"step": 0, "tries": 0, "wait": 0}
+STEPS = ["import", "tab", "shot_panel", "slider", "shot_slider", "quit"]
+
+
+def tick():
+    try:
+        if state["wait"] > 0:
+            state["wait"] -= 1
+            return 0.1
+        name = STEPS[state["step"]]
+        again = False
+        if name == "import":
+            step_import()
+        elif name == "tab":
+            again = step_select_tab() and state["tries"] < 12
+            state["tries"] += 1
+        elif name == "shot_panel":
+            screenshot("ui_sidebar_model.png")
+        elif name == "slider":
+            step_slider()
+        elif name == "shot_slider":
+            screenshot("ui_after_sliders.png")
+        elif name == "quit":
+            with open(os.path.join(OUT, "result.json"), "w") as f:
+                json.dump(result, f)
+            bpy.ops.wm.quit_blender()
+            return None
+        if not again:
+            state["step"] += 1
+        state["wait"] = 3          # let the UI redraw between steps
+        return 0.1
+    except Exception:
+        traceback.print_exc()
+        sys.stderr.flush()
+        os._exit(1)
+
+
+bpy.app.timers.register(tick, first_interval=1.0)
