@@ -37,6 +37,9 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["import"] == ["FINISHED"]
     assert result["panel_draws"] > 0, "the MoMo-PRT sidebar tab was never drawn"
     assert result["status"] == ""
+    assert result["random_first_coefficient"] != 0.0
+    assert result["undo_coefficients_zero"] and result["undo_face_still_there"]
+    assert result["undo_mesh_error"] < 1e-3, "undo did not restore the mean mesh"
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

@@ -47,7 +47,8 @@ def step_import():
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         for ob in list(bpy.data.objects):
             bpy.data.objects.remove(ob)
-        result["import"] = sorted(bpy.ops.momo_prt.import_model(filepath=MODEL))
+        # 'EXEC_DEFAULT', True: push undo steps as a click in the UI does (scripts don't by default)
+        result["import"] = sorted(bpy.ops.momo_prt.import_model("EXEC_DEFAULT", True, filepath=MODEL))
         space = area.spaces.active
         space.show_region_ui = True
         space.shading.type = "SOLID"
@@ -72,6 +73,36 @@ def step_select_tab():
     return result["panel_draws"] == 0
 
 
+def _mesh_points(obj):
+    import numpy as np
+    buf = np.empty(len(obj.data.vertices) * 3, np.float32)
+    obj.data.vertices.foreach_get("co", buf)
+    return buf.reshape(-1, 3)
+
+
+def step_random():
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.momo_prt.random_face("EXEC_DEFAULT", True, seed=5)
+    obj = bpy.data.objects["face"]
+    result["random_first_coefficient"] = obj.momo_prt.shape[0].value
+    state["mean_points"] = None
+
+
+def step_undo():
+    """Undo the random face: coefficients and mesh are back to the mean in one step."""
+    import numpy as np
+    from momo_prt.core.model_io import read_model
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.ed.undo()
+    obj = bpy.data.objects["face"]
+    mean = read_model(MODEL).mean().points
+    result["undo_coefficients_zero"] = all(c.value == 0.0 for c in obj.momo_prt.shape)
+    result["undo_mesh_error"] = float(np.abs(_mesh_points(obj) - mean).max())
+    result["undo_face_still_there"] = obj.momo_prt.is_face
+
+
 def step_slider():
     obj = bpy.context.view_layer.objects.active
     obj.momo_prt.shape[0].value = 2.5
@@ -83,7 +114,7 @@ def step_slider():
 
 
 state = {"step": 0, "tries": 0, "wait": 0}
-STEPS = ["import", "tab", "shot_panel", "slider", "shot_slider", "quit"]
+STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "quit"]
 
 
 def tick():
@@ -100,6 +131,10 @@ def tick():
             state["tries"] += 1
         elif name == "shot_panel":
             screenshot("ui_sidebar_model.png")
+        elif name == "random":
+            step_random()
+        elif name == "undo":
+            step_undo()
         elif name == "slider":
             step_slider()
         elif name == "shot_slider":
