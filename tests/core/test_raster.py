@@ -1,0 +1,141 @@
+"""The vectorised rasterizer against a brute-force per-pixel implementation of the rules."""
+import math
+
+import numpy as np
+import pytest
+
+from momo_prt.core import projection as pj
+from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
+from momo_prt.core.raster import backface_keep, perspective_inv_depth, rasterize
+
+
+def brute_force(window, triangles, W, H, keep=None, q=None):
+    """Sequential reference: triangles in id order, pixels in their clamped box, strict z-test."""
+    zbuf = np.full((H, W), np.inf)
+    tid = np.full((H, W), -1)
+    bccs = np.zeros((H, W, 3))
+    for i, (ia, ib, ic) in enumerate(triangles):
+        if keep is not None and not keep[i]:
+            continue
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = window[ia], window[ib], window[ic]
+        vals = [ax, ay, az, bx, by, bz, cx, cy, cz]
+        if not all(math.isfinite(v) for v in vals):
+            continue
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0:
+            continue
+        x0 = min(max(math.floor(min(ax, bx, cx)), 0), W - 1)
+        x1 = min(max(math.ceil(max(ax, bx, cx)), 0), W - 1)
+        y0 = min(max(math.floor(min(ay, by, cy)), 0), H - 1)
+        y1 = min(max(math.ceil(max(ay, by, cy)), 0), H - 1)
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                xf, yf = float(x), float(y)
+                e_ab = (bx - ax) * (yf - ay) - (by - ay) * (xf - ax)
+                e_bc = (cx - bx) * (yf - by) - (cy - by) * (xf - bx)
+                e_ca = (ax - cx) * (yf - cy) - (ay - cy) * (xf - cx)
+                inside = (e_ab >= 0 and e_bc >= 0 and e_ca >= 0) if area > 0 else \
+                    (e_ab <= 0 and e_bc <= 0 and e_ca <= 0)
+                if not inside:
+                    continue
+                sb, sc = e_ca / area, e_ab / area
+                if q is not None:
+                    z1, z2, z3 = q[ia], q[ib], q[ic]
+                    d = z2 * z3 + z3 * sb * (z1 - z2) + z2 * sc * (z1 - z3)
+                    if d != 0:
+                        sb, sc = z1 * z3 * sb / d, z1 * z2 * sc / d
+                z = az + (bz - az) * sb + (cz - az) * sc
+                if z < zbuf[y, x]:
+                    zbuf[y, x], tid[y, x] = z, i
+                    bccs[y, x] = (1.0 - sb - sc, sb, sc)
+    return tid, bccs, zbuf
+
+
+def _compare(vis, ref):
+    tid, bccs, zbuf = ref
+    np.testing.assert_array_equal(vis.triangle_image(), tid)
+    img_b = np.zeros((vis.height * vis.width, 3))
+    img_b[vis.pixels] = vis.bcc
+    np.testing.assert_allclose(img_b.reshape(vis.height, vis.width, 3), bccs, atol=1e-12)
+    assert vis.mask().sum() == (tid >= 0).sum()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_meshes_match_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    W, H = 37, 29
+    n = 60
+    window = np.c_[rng.uniform(-8, W + 8, n), rng.uniform(-8, H + 8, n), rng.uniform(0.1, 0.9, n)]
+    tris = rng.integers(0, n, (80, 3))
+    q = rng.uniform(-3, -1, n)
+    for qq in (None, q):
+        _compare(rasterize(window, tris, W, H, depth_for_correction=qq), brute_force(window, tris, W, H, q=qq))
+
+
+def test_ties_on_integer_grid_first_triangle_wins():
+    rng = np.random.default_rng(9)
+    W = H = 16
+    n = 40
+    # integer vertices: many pixels exactly on edges, many equal depths (constant z)
+    window = np.c_[rng.integers(-2, 18, n), rng.integers(-2, 18, n), np.full(n, 0.5)].astype(float)
+    tris = rng.integers(0, n, (60, 3))
+    vis = rasterize(window, tris, W, H)
+    _compare(vis, brute_force(window, tris, W, H))
+    # a quad split in two: the shared diagonal's pixels go to the first triangle
+    w = np.array([[0, 0, 0.5], [8, 0, 0.5], [8, 8, 0.5], [0, 8, 0.5]], float)
+    t = np.array([[0, 1, 2], [0, 2, 3]])
+    img = rasterize(w, t, 10, 10).triangle_image()
+    assert all(img[i, i] == 0 for i in range(9))
+    assert (img[:9, :9] >= 0).all() and img[9].max() == -1 and img[:, 9].max() == -1
+
+
+def test_slivers_degenerates_offscreen_and_nonfinite():
+    W = H = 20
+    window = np.array([[-50, 5, .5], [-40, 6, .5], [-45, 15, .5],       # off-screen left
+                       [3, 3, .5], [15, 3.0000001, .5], [9, 3.00000005, .5],   # sliver
+                       [2, 2, .5], [4, 4, .5], [6, 6, .5],               # degenerate (collinear)
+                       [1, 1, .5], [np.inf, 1, .5], [5, 9, .5],          # non-finite
+                       [0, 0, .3], [19, 0, .3], [0, 19, .3]], float)     # covers the corner
+    tris = np.arange(15).reshape(5, 3)
+    vis = rasterize(window, tris, W, H)
+    _compare(vis, brute_force(window, tris, W, H))
+    assert set(np.unique(vis.triangles)) <= {1, 4}
+
+
+def test_culling_and_behind_camera_geometry_through_the_real_projection():
+    rng = np.random.default_rng(4)
+    rp = RenderParameter.default_square().with_image_size(ImageSize(48, 40)).with_camera(
+        Camera(7.5, (0, 0), (2, 2), 10, 1e6)).with_pose(Pose(translation=(0, 0, -600.0)))
+    pts = rng.uniform(-120, 120, (70, 3))
+    pts[:10, 2] += 900          # behind the camera (no clipping, as the reference)
+    tris = rng.integers(0, 70, (120, 3))
+    eye = pj.eye_points(rp, pts)
+    win = pj.project(rp, pts)
+    keep = backface_keep(eye, tris)
+    q = perspective_inv_depth(win[:, 2], rp.camera.near, rp.camera.far)
+    vis = rasterize(win, tris, 48, 40, keep=keep, depth_for_correction=q)
+    _compare(vis, brute_force(win, tris, 48, 40, keep=keep, q=q))
+    assert 0 < keep.sum() < len(tris)
+
+
+def test_all_geometry_behind_the_camera_is_empty_not_a_crash():
+    rp = RenderParameter.default_square()
+    pts = np.array([[0, 0, 2000.0], [50, 0, 2000], [0, 50, 2000]])
+    win = pj.project(rp, pts)
+    vis = rasterize(win, np.array([[0, 1, 2]]), 512, 512,
+                    keep=backface_keep(pj.eye_points(rp, pts), np.array([[0, 1, 2]])))
+    assert vis.count == 0 and not vis.mask().any()
+
+
+def test_perspective_correct_barycentrics_interpolate_eye_space_linearly():
+    rp = RenderParameter.default_square().with_image_size(ImageSize(64, 64))
+    pts = np.array([[-40, -40, -200.0], [40, -40, 150], [0, 45, 0]])   # strongly slanted
+    tris = np.array([[0, 1, 2]])
+    win = pj.project(rp, pts)
+    vis = rasterize(win, tris, 64, 64, depth_for_correction=perspective_inv_depth(win[:, 2], 10, 1e6))
+    # the interpolated 3D point must project back onto its own pixel
+    p3 = vis.interpolate(pts, tris)
+    back = pj.project(rp, p3)
+    ys, xs = np.divmod(vis.pixels, 64)
+    np.testing.assert_allclose(back[:, 0], xs, atol=2e-2)
+    np.testing.assert_allclose(back[:, 1], ys, atol=2e-2)
