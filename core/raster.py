@@ -22,23 +22,33 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .mesh import _corner_components
+
 MAX_CANDIDATES = 1 << 22   # per chunk, bounds memory for huge triangles
 
 
 @dataclass(frozen=True, eq=False)
 class VisibilityBuffer:
-    """Covered pixels of a rendering. ``pixels`` are flat indices y·W + x (row 0 = top)."""
+    """Covered pixels of a rendering (in no particular order).
+
+    ``pixels`` are flat indices y·W + x (row 0 = top), each at most once.
+    """
 
     width: int
     height: int
     pixels: np.ndarray      # (K,) int64
     triangles: np.ndarray   # (K,) int64 triangle ids
-    bcc: np.ndarray         # (K, 3) world (perspective-correct) barycentrics
+    bcc_rows: np.ndarray    # (3, K) world (perspective-correct) barycentrics, one row per corner
     depth: np.ndarray       # (K,) window depth
 
     @property
     def count(self) -> int:
         return int(self.pixels.size)
+
+    @property
+    def bcc(self) -> np.ndarray:
+        """(K, 3) world barycentrics."""
+        return self.bcc_rows.T
 
     def mask(self) -> np.ndarray:
         m = np.zeros(self.width * self.height, bool)
@@ -51,18 +61,30 @@ class VisibilityBuffer:
         return t.reshape(self.height, self.width)
 
     def interpolate(self, vertex_values: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-        """Per-pixel values (K, C) of per-vertex values (N, C) with the world barycentrics."""
-        corners = triangles[self.triangles]                     # (K, 3)
-        v = vertex_values
-        return (v[corners[:, 0]] * self.bcc[:, 0:1] + v[corners[:, 1]] * self.bcc[:, 1:2]
-                + v[corners[:, 2]] * self.bcc[:, 2:3])
+        """Per-pixel values (K, C) of per-vertex values (N, C) with the world barycentrics.
+
+        Stack several per-vertex arrays along C to interpolate them in one gather.
+        """
+        return self.interpolate_rows(np.ascontiguousarray(np.asarray(vertex_values).T), triangles).T
+
+    def interpolate_rows(self, vertex_rows: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+        """(C, K) from per-vertex rows (C, N): the fast layout (contiguous 1-D operations)."""
+        c = np.take(triangles, self.triangles, axis=0).T      # (3, K) corner vertex ids
+        b = self.bcc_rows
+        return (np.take(vertex_rows, c[0], axis=1) * b[0] + np.take(vertex_rows, c[1], axis=1) * b[1]
+                + np.take(vertex_rows, c[2], axis=1) * b[2])
 
     def compose(self, values: np.ndarray, clear) -> np.ndarray:
         """Image (H, W, C): ``values`` (K, C) on the covered pixels, ``clear`` elsewhere."""
-        clear = np.asarray(clear, np.float64)
+        return self.compose_rows(np.asarray(values).T, clear)
+
+    def compose_rows(self, rows: np.ndarray, clear) -> np.ndarray:
+        """Image (H, W, C) from per-pixel rows (C, K) (a scalar row value broadcasts)."""
+        clear = np.asarray(clear, np.float64).reshape(-1)
         img = np.empty((self.width * self.height, clear.size))
         img[:] = clear
-        img[self.pixels] = values
+        for ch in range(clear.size):
+            img[self.pixels, ch] = rows[ch]
         return img.reshape(self.height, self.width, clear.size)
 
 
@@ -79,12 +101,14 @@ def perspective_inv_depth(window_z: np.ndarray, near: float, far: float) -> np.n
 
 def backface_keep(eye_points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Triangles kept by the reference's culling: normalize((b−a)×(c−a))·a ≤ 0 in eye space."""
-    a = eye_points[triangles[:, 0]]
-    n = np.cross(eye_points[triangles[:, 1]] - a, eye_points[triangles[:, 2]] - a)
-    with np.errstate(invalid="ignore"):
-        # normalisation does not change the sign; degenerate (zero) normals: NaN → culled
-        length = np.linalg.norm(n, axis=1)
-        return (np.einsum("ij,ij->i", n, a) / length) <= 0
+    a, b, c = _corner_components(eye_points, triangles)    # (3, M) rows each
+    u, v = b - a, c - a
+    nx = u[1] * v[2] - u[2] * v[1]
+    ny = u[2] * v[0] - u[0] * v[2]
+    nz = u[0] * v[1] - u[1] * v[0]
+    # normalising does not change the sign; a degenerate (zero) normal gives NaN there → culled
+    nonzero = (nx != 0) | (ny != 0) | (nz != 0)
+    return nonzero & (nx * a[0] + ny * a[1] + nz * a[2] <= 0)
 
 
 def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int, keep=None,
@@ -96,11 +120,8 @@ def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int
     None for orthographic projections (screen barycentrics are used as they are).
     """
     tri_ids = np.arange(len(triangles)) if keep is None else np.flatnonzero(keep)
-    t = triangles[tri_ids]
-    P = np.asarray(window, np.float64)
-    ax, ay, az = P[t[:, 0], 0], P[t[:, 0], 1], P[t[:, 0], 2]
-    bx, by, bz = P[t[:, 1], 0], P[t[:, 1], 1], P[t[:, 1], 2]
-    cx, cy, cz = P[t[:, 2], 0], P[t[:, 2], 1], P[t[:, 2], 2]
+    t = np.take(triangles, tri_ids, axis=0)
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_components(window, t)
     area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
     with np.errstate(invalid="ignore"):
         lo_x, hi_x = np.minimum(np.minimum(ax, bx), cx), np.maximum(np.maximum(ax, bx), cx)
@@ -110,57 +131,67 @@ def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int
     sel = np.flatnonzero(ok)
     if sel.size == 0:
         return _empty(width, height)
-    x0 = np.clip(np.floor(lo_x[sel]), 0, width - 1).astype(np.int64)
-    x1 = np.clip(np.ceil(hi_x[sel]), 0, width - 1).astype(np.int64)
-    y0 = np.clip(np.floor(lo_y[sel]), 0, height - 1).astype(np.int64)
-    y1 = np.clip(np.ceil(hi_y[sel]), 0, height - 1).astype(np.int64)
-    bw = x1 - x0 + 1
-    counts = bw * (y1 - y0 + 1)
-    corr = None
+    # Integer pixels inside a triangle lie in [ceil(min), floor(max)]: the same pixels as the
+    # reference's floor/ceil box, with far fewer candidates for the small triangles of a face.
+    x0 = np.maximum(np.ceil(lo_x[sel]), 0.0)
+    x1 = np.minimum(np.floor(hi_x[sel]), width - 1.0)
+    y0 = np.maximum(np.ceil(lo_y[sel]), 0.0)
+    y1 = np.minimum(np.floor(hi_y[sel]), height - 1.0)
+    bw = np.maximum(x1 - x0 + 1, 0.0)
+    counts = (bw * np.maximum(y1 - y0 + 1, 0.0)).astype(np.int64)
+    nz = np.flatnonzero(counts)
+    if nz.size == 0:
+        return _empty(width, height)
+    sel, counts = sel[nz], counts[nz]
+    # per-triangle attribute rows, gathered for all candidates with one ``take``
+    rows = [x0[nz], y0[nz], bw[nz], ax[sel], ay[sel], az[sel], bx[sel], by[sel], bz[sel], cx[sel], cy[sel],
+            cz[sel], area[sel]]
     if depth_for_correction is not None:
         q = np.asarray(depth_for_correction, np.float64)
-        corr = (q[t[sel, 0]], q[t[sel, 1]], q[t[sel, 2]])
-    cols = (ax[sel], ay[sel], az[sel], bx[sel], by[sel], bz[sel], cx[sel], cy[sel], cz[sel], area[sel])
+        ts = np.take(t, sel, axis=0).T
+        rows += [np.take(q, ts[0]), np.take(q, ts[1]), np.take(q, ts[2])]
+    table = np.stack(rows)
+    ids = np.take(tri_ids, sel)
 
-    out_p, out_t, out_b, out_z = [], [], [], []
+    out = []
     ends = np.cumsum(counts)
     start = 0
     while start < sel.size:
         # a chunk of triangles with at most MAX_CANDIDATES candidate pixels (≥ 1 triangle)
         base = ends[start - 1] if start else 0
         stop = max(start + 1, int(np.searchsorted(ends, base + MAX_CANDIDATES, side="right")))
-        r = slice(start, stop)
-        frag = _fragments(cols, corr, x0[r], y0[r], bw[r], counts[r], r)
+        frag = _fragments(table[:, start:stop], counts[start:stop], width, depth_for_correction is not None)
         if frag is not None:
-            local, px, py, bcc, z = frag
-            out_p.append(py * width + px)
-            out_t.append(tri_ids[sel[r]][local])
-            out_b.append(bcc)
-            out_z.append(z)
+            local, pix, bcc, z = frag
+            out.append((pix, ids[start:stop][local], bcc, z))
         start = stop
-    if not out_p:
+    if not out:
         return _empty(width, height)
-    return _resolve(width, height, np.concatenate(out_p), np.concatenate(out_t), np.concatenate(out_b),
-                    np.concatenate(out_z))
+    if len(out) == 1:
+        return _resolve(width, height, *out[0])
+    pix, tri, bcc, z = zip(*out)
+    return _resolve(width, height, np.concatenate(pix), np.concatenate(tri), np.concatenate(bcc, axis=1),
+                    np.concatenate(z))
 
 
 def _empty(width, height):
-    return VisibilityBuffer(width, height, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)),
+    return VisibilityBuffer(width, height, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((3, 0)),
                             np.zeros(0))
 
 
-def _fragments(cols, corr, x0, y0, bw, counts, r):
+def _fragments(table, counts, width, corrected):
+    """Edge-test every candidate pixel of the triangles in ``table`` (attribute rows)."""
     total = int(counts.sum())
     if total == 0:
         return None
     local = np.repeat(np.arange(counts.size), counts)
-    first = np.cumsum(counts) - counts
-    k = np.arange(total) - first[local]
-    w = bw[local]
-    py = y0[local] + k // w
-    px = x0[local] + k % w
-    ax, ay, az, bx, by, bz, cx, cy, cz, area = (c[r][local] for c in cols)
-    xf, yf = px.astype(np.float64), py.astype(np.float64)
+    g = np.take(table, local, axis=1)          # attribute rows per candidate
+    x0, y0, bw = g[0], g[1], g[2]
+    k = np.arange(total, dtype=np.float64) - np.repeat((np.cumsum(counts) - counts).astype(np.float64), counts)
+    dy = np.floor(k / bw)                      # exact for these small integers
+    xf = x0 + (k - dy * bw)
+    yf = y0 + dy
+    ax, ay, az, bx, by, bz, cx, cy, cz, area = g[3:13]
     e_ab = (bx - ax) * (yf - ay) - (by - ay) * (xf - ax)     # ∝ λ_c
     e_bc = (cx - bx) * (yf - by) - (cy - by) * (xf - bx)     # ∝ λ_a
     e_ca = (ax - cx) * (yf - cy) - (ay - cy) * (xf - cx)     # ∝ λ_b
@@ -171,20 +202,22 @@ def _fragments(cols, corr, x0, y0, bw, counts, r):
         return None
     a_ = area[idx]
     sb, sc = e_ca[idx] / a_, e_ab[idx] / a_                   # screen barycentrics of b, c
-    if corr is not None:
-        z1, z2, z3 = (c[local[idx]] for c in corr)
+    if corrected:
+        z1, z2, z3 = g[13, idx], g[14, idx], g[15, idx]
         d = z2 * z3 + z3 * sb * (z1 - z2) + z2 * sc * (z1 - z3)
         with np.errstate(divide="ignore", invalid="ignore"):
             wb = np.where(d != 0, z1 * z3 * sb / d, sb)
             wc = np.where(d != 0, z1 * z2 * sc / d, sc)
     else:
         wb, wc = sb, sc
-    bcc = np.stack([1.0 - wb - wc, wb, wc], 1)
-    z = az[idx] + (bz[idx] - az[idx]) * wb + (cz[idx] - az[idx]) * wc
+    azi = az[idx]
+    z = azi + (bz[idx] - azi) * wb + (cz[idx] - azi) * wc
+    bcc = np.stack([1.0 - wb - wc, wb, wc])              # (3, k) rows
+    pix = (yf[idx] * width + xf[idx]).astype(np.int64)
     good = np.isfinite(z) & np.isfinite(wb) & np.isfinite(wc)
     if not good.all():
-        idx, bcc, z = idx[good], bcc[good], z[good]
-    return local[idx], px[idx], py[idx], bcc, z
+        idx, pix, bcc, z = idx[good], pix[good], bcc[:, good], z[good]
+    return local[idx], pix, bcc, z
 
 
 def _resolve(width, height, pix, tri, bcc, z):
@@ -195,6 +228,4 @@ def _resolve(width, height, pix, tri, bcc, z):
     idbuf = np.full(width * height, np.iinfo(np.int64).max)
     np.minimum.at(idbuf, pix[win], tri[win])
     win = win[tri[win] == idbuf[pix[win]]]
-    order = np.argsort(pix[win], kind="stable")
-    win = win[order]
-    return VisibilityBuffer(width, height, pix[win], tri[win], bcc[win], z[win])
+    return VisibilityBuffer(width, height, pix[win], tri[win], np.take(bcc, win, axis=1), z[win])

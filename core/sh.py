@@ -87,6 +87,34 @@ def basis(directions, n_coeffs: int = 9) -> np.ndarray:
     return out[..., :n_coeffs]
 
 
+def basis_rows(normal_rows, n_coeffs: int = 9) -> np.ndarray:
+    """Y_i of unit directions given as rows (3, K) → (n_coeffs, K) (no normalisation; the
+    fast layout for per-pixel shading)."""
+    x, y, z = normal_rows[0], normal_rows[1], normal_rows[2]
+    out = np.empty((n_coeffs, x.size))
+    out[0] = Y00
+    if n_coeffs > 1:
+        out[1], out[2], out[3] = N1 * y, N1 * z, N1 * x
+    if n_coeffs > 4:
+        out[4] = _N2_1 * x * y
+        out[5] = _N2_1 * y * z
+        out[6] = _N2_0 * (3 * z * z - 1)
+        out[7] = _N2_1 * z * x
+        out[8] = _N2_2 * (x * x - y * y)
+    if n_coeffs > 9:
+        out[9:] = basis(np.stack([x, y, z], 1), n_coeffs)[:, 9:].T
+    return out
+
+
+def lambert_irradiance_rows(normal_rows, coefficients) -> np.ndarray:
+    """Σ_{i<min(n,9)} k_i Y_i(n) L_{i,c} for unit normals (3, K) → (3, K)."""
+    L = np.asarray(coefficients, np.float64).reshape(-1, 3)
+    n = min(len(L), 9)
+    if n == 0:
+        return np.zeros((3, normal_rows.shape[1]))
+    return (LAMBERT_KERNEL[:n, None] * L[:n]).T @ basis_rows(normal_rows, n)
+
+
 def lambert_shading(normals, albedo, coefficients) -> np.ndarray:
     """scalismo's SH Lambert shader: albedo_c · Σ_{i<min(n,9)} k_i Y_i(n) L_{i,c}, no 1/π.
 

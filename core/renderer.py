@@ -1,0 +1,202 @@
+"""Local-illumination Morphable Model renderer (scalismo-faces' MoMoRenderer), numpy.
+
+render(params) = instance → vertex normals → visibility buffer (culling, z-buffer) →
+per-pixel interpolated albedo and world normal → SH Lambert shading (albedo ·
+Σ kₗ Yᵢ(n) Lᵢ, no 1/π; only the first 9 coefficients) — or the directional light when
+the environment map is empty — → colour transform → RGBA image (H, W, 4) with alpha 1
+exactly on face pixels and the clear colour elsewhere (default transparent black).
+
+Caches (memoised by the parameters that matter, like the reference's ``cached(5)``):
+the instance (shape / colour coefficients), the visibility buffer (shape, pose, view,
+camera, image size) and the per-pixel fragments, so that a light- or colour-only change
+re-shades the cached fragments without re-rasterising.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import projection as pj
+from . import sh
+from .landmarks import TLMSLandmark
+from .mesh import incidence_matrix, vertex_normals
+from .params import ColorTransform, RenderParameter
+from .raster import VisibilityBuffer, backface_keep, perspective_inv_depth, rasterize
+
+
+class _LRU:
+    def __init__(self, size):
+        self.size, self.data = size, OrderedDict()
+
+    def get(self, key, make):
+        hit = self.data.get(key)
+        if hit is not None:
+            self.data.move_to_end(key)
+            return hit
+        value = make()
+        self.data[key] = value
+        if len(self.data) > self.size:
+            self.data.popitem(last=False)
+        return value
+
+
+@dataclass(frozen=True, eq=False)
+class Fragments:
+    """Per covered pixel, as rows (3, K): albedo, unit world normal, world position."""
+
+    visibility: VisibilityBuffer
+    albedo: np.ndarray
+    normals: np.ndarray
+    positions: np.ndarray
+
+
+def apply_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndarray:
+    """gain ⊙ (contrast·c + (1 − contrast)·lum(c)) + offset on rows (3, K);
+    lum = 0.3r + 0.59g + 0.11b."""
+    if ct.is_neutral:
+        return rgb_rows
+    lum = 0.3 * rgb_rows[0] + 0.59 * rgb_rows[1] + 0.11 * rgb_rows[2]
+    k = ct.color_contrast
+    gain, offset = np.asarray(ct.gain)[:, None], np.asarray(ct.offset)[:, None]
+    return gain * (k * rgb_rows + (1 - k) * lum) + offset
+
+
+def shade(params: RenderParameter, frag: Fragments) -> np.ndarray:
+    """Shaded, colour-transformed RGB rows (3, K) of the fragments."""
+    env = params.environment_map
+    if not env.is_empty:
+        rgb = frag.albedo * sh.lambert_irradiance_rows(frag.normals, env.array)
+    else:
+        rgb = _directional(params, frag)
+    return apply_color_transform(params.color_transform, rgb)
+
+
+def _directional(params, frag):
+    light = params.directional_light
+    l_dir = np.asarray(light.direction, np.float64)
+    l_dir = l_dir / np.linalg.norm(l_dir)
+    n = frag.normals
+    ndl = np.clip(l_dir @ n, 0.0, None)
+    rgb = frag.albedo * (np.asarray(light.ambient)[:, None] + np.asarray(light.diffuse)[:, None] * ndl)
+    if any(light.specular):
+        v = np.asarray(params.view.translation)[:, None] - frag.positions
+        v /= np.sqrt((v * v).sum(0))
+        h = v + l_dir[:, None]
+        h /= np.sqrt((h * h).sum(0))
+        spec = np.clip((n * h).sum(0), 0.0, None) ** light.shininess
+        rgb = rgb + np.asarray(light.specular)[:, None] * spec
+    return rgb
+
+
+class MoMoRenderer:
+    """Renders a :class:`~momo_prt.core.model.MorphableModel` from render parameters."""
+
+    def __init__(self, model, clear_color=(0.0, 0.0, 0.0, 0.0), cache_size=5):
+        self.model = model
+        self.clear_color = tuple(float(c) for c in clear_color)
+        self._shapes, self._colors = _LRU(cache_size), _LRU(cache_size)
+        self._vis, self._frags = _LRU(cache_size), _LRU(cache_size)
+        self._incidence = incidence_matrix(model.n_vertices, model.triangles)
+
+    # -- model instance ------------------------------------------------------------------
+    def _shape_key(self, momo):
+        return momo.shape, momo.expression
+
+    def shape(self, momo):
+        """(points (N, 3), model-frame vertex normals (N, 3)) of the instance."""
+        def make():
+            expr = momo.expression if self.model.has_expression else None
+            pts = self.model.shape_points(momo.shape or None, expr or None)
+            return pts, vertex_normals(pts, self.model.triangles, self._incidence)
+        return self._shapes.get(self._shape_key(momo), make)
+
+    def colors(self, momo) -> np.ndarray:
+        return self._colors.get(momo.color, lambda: self.model.colors(momo.color or None))
+
+    # -- geometry ----------------------------------------------------------------------------
+    def _geometry_key(self, p: RenderParameter):
+        return self._shape_key(p.momo), p.pose, p.view, p.camera, p.image_size
+
+    def visibility(self, params: RenderParameter) -> VisibilityBuffer:
+        def make():
+            pts, _ = self.shape(params.momo)
+            tris = self.model.triangles
+            eye = pj.eye_points(params, pts)
+            win = pj.ndc_to_window(params.image_size, pj.eye_to_ndc(params.camera, eye))
+            keep = backface_keep(eye, tris)
+            q = None if params.camera.orthographic else perspective_inv_depth(win[:, 2], params.camera.near,
+                                                                              params.camera.far)
+            return rasterize(win, tris, params.image_size.width, params.image_size.height, keep, q)
+        return self._vis.get(self._geometry_key(params), make)
+
+    def fragments(self, params: RenderParameter) -> Fragments:
+        def make():
+            vis = self.visibility(params)
+            pts, normals = self.shape(params.momo)
+            tris = self.model.triangles
+            R = pj.pose_rotation(params.pose) * np.sign(params.pose.scaling or 1.0)
+            # one interpolation for albedo, normal and position: (9, N) per-vertex rows
+            rows = np.concatenate([self.colors(params.momo).T, normals.T, pts.T])
+            values = vis.interpolate_rows(rows, tris)
+            n = R @ values[3:6]
+            length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+            n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+            M = pj.model_to_world(params.pose)
+            world = M[:3, :3] @ values[6:9] + M[:3, 3:4]
+            return Fragments(vis, values[0:3], n, world)
+        return self._frags.get((self._geometry_key(params), params.momo.color), make)
+
+    # -- images ------------------------------------------------------------------------------
+    def render(self, params: RenderParameter) -> np.ndarray:
+        """RGBA float image (H, W, 4): row 0 is the top; alpha 1 on face pixels."""
+        frag = self.fragments(params)
+        rgb = shade(params, frag)
+        return frag.visibility.compose_rows((rgb[0], rgb[1], rgb[2], 1.0), self.clear_color)
+
+    def render_mask(self, params: RenderParameter) -> np.ndarray:
+        return self.visibility(params).mask()
+
+    # -- landmarks ---------------------------------------------------------------------------
+    def landmark_window(self, params: RenderParameter, names=None):
+        """Window coordinates (k, 3) of model landmarks on the instance."""
+        names = list(self.model.landmarks) if names is None else list(names)
+        pts, _ = self.shape(params.momo)
+        idx = [self.model.landmarks[n].vertex for n in names]
+        return names, pj.project(params, pts[idx])
+
+    def render_landmarks(self, params: RenderParameter, names=None, occlusion=False) -> list:
+        """TLMS 2D landmarks. ``occlusion=False`` marks all visible, as the reference does;
+        True tests each against the depth buffer (hidden by the face or off-image → invisible)."""
+        names, win = self.landmark_window(params, names)
+        visible = np.ones(len(names), bool)
+        if occlusion:
+            visible = self._landmark_visibility(params, names, win)
+        return [TLMSLandmark(n, (float(w[0]), float(w[1])), bool(v)) for n, w, v in zip(names, win, visible)]
+
+    def _landmark_visibility(self, params, names, win):
+        W, H = params.image_size.width, params.image_size.height
+        vis = self.visibility(params)
+        pts, _ = self.shape(params.momo)
+        eye = pj.eye_points(params, pts)
+        tri_img = vis.triangle_image().ravel()
+        pix_bcc = np.zeros((W * H, 3))
+        pix_bcc[vis.pixels] = vis.bcc
+        diag = float(np.linalg.norm(pts.max(0) - pts.min(0)) * abs(params.pose.scaling))
+        tol = 0.01 * diag
+        out = np.zeros(len(names), bool)
+        for i, name in enumerate(names):
+            x, y = int(round(win[i, 0])), int(round(win[i, 1]))
+            if not (0 <= x < W and 0 <= y < H) or not np.isfinite(win[i]).all():
+                continue
+            p = y * W + x
+            t = tri_img[p]
+            v = self.model.landmarks[name].vertex
+            if t < 0:
+                out[i] = True      # on the silhouette between pixels: nothing in front of it
+                continue
+            corners = self.model.triangles[t]
+            z_surface = pix_bcc[p] @ eye[corners, 2]
+            out[i] = eye[v, 2] >= z_surface - tol     # eye z is negative: larger = nearer
+        return out
