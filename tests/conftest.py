@@ -82,3 +82,56 @@ def _require(condition: bool, reason: str):
 @pytest.fixture(scope="session")
 def require():
     return _require
+
+
+def brute_force_raster(window, triangles, W, H, keep=None, q=None):
+    """Sequential reference rasterizer: triangles in id order, every pixel of the reference's
+    floor/ceil box, inclusive edge functions, strict z-test. Returns (triangle id image,
+    barycentrics (H, W, 3), depth)."""
+    import math
+    import numpy as np
+    zbuf = np.full((H, W), np.inf)
+    tid = np.full((H, W), -1)
+    bccs = np.zeros((H, W, 3))
+    for i, (ia, ib, ic) in enumerate(triangles):
+        if keep is not None and not keep[i]:
+            continue
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = window[ia], window[ib], window[ic]
+        vals = [ax, ay, az, bx, by, bz, cx, cy, cz]
+        if not all(math.isfinite(v) for v in vals):
+            continue
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0:
+            continue
+        x0 = min(max(math.floor(min(ax, bx, cx)), 0), W - 1)
+        x1 = min(max(math.ceil(max(ax, bx, cx)), 0), W - 1)
+        y0 = min(max(math.floor(min(ay, by, cy)), 0), H - 1)
+        y1 = min(max(math.ceil(max(ay, by, cy)), 0), H - 1)
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                xf, yf = float(x), float(y)
+                e_ab = (bx - ax) * (yf - ay) - (by - ay) * (xf - ax)
+                e_bc = (cx - bx) * (yf - by) - (cy - by) * (xf - bx)
+                e_ca = (ax - cx) * (yf - cy) - (ay - cy) * (xf - cx)
+                inside = (e_ab >= 0 and e_bc >= 0 and e_ca >= 0) if area > 0 else \
+                    (e_ab <= 0 and e_bc <= 0 and e_ca <= 0)
+                if not inside:
+                    continue
+                sb, sc = e_ca / area, e_ab / area
+                if q is not None:
+                    z1, z2, z3 = q[ia], q[ib], q[ic]
+                    d = z2 * z3 + z3 * sb * (z1 - z2) + z2 * sc * (z1 - z3)
+                    if d != 0:
+                        sb, sc = z1 * z3 * sb / d, z1 * z2 * sc / d
+                z = az + (bz - az) * sb + (cz - az) * sc
+                if z < zbuf[y, x]:
+                    zbuf[y, x], tid[y, x] = z, i
+                    bccs[y, x] = (1.0 - sb - sc, sb, sc)
+    return tid, bccs, zbuf
+
+
+
+
+@pytest.fixture(scope="session")
+def brute_force():
+    return brute_force_raster

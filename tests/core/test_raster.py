@@ -1,54 +1,10 @@
 """The vectorised rasterizer against a brute-force per-pixel implementation of the rules."""
-import math
-
 import numpy as np
 import pytest
 
 from momo_prt.core import projection as pj
 from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
 from momo_prt.core.raster import backface_keep, perspective_inv_depth, rasterize
-
-
-def brute_force(window, triangles, W, H, keep=None, q=None):
-    """Sequential reference: triangles in id order, pixels in their clamped box, strict z-test."""
-    zbuf = np.full((H, W), np.inf)
-    tid = np.full((H, W), -1)
-    bccs = np.zeros((H, W, 3))
-    for i, (ia, ib, ic) in enumerate(triangles):
-        if keep is not None and not keep[i]:
-            continue
-        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = window[ia], window[ib], window[ic]
-        vals = [ax, ay, az, bx, by, bz, cx, cy, cz]
-        if not all(math.isfinite(v) for v in vals):
-            continue
-        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if area == 0:
-            continue
-        x0 = min(max(math.floor(min(ax, bx, cx)), 0), W - 1)
-        x1 = min(max(math.ceil(max(ax, bx, cx)), 0), W - 1)
-        y0 = min(max(math.floor(min(ay, by, cy)), 0), H - 1)
-        y1 = min(max(math.ceil(max(ay, by, cy)), 0), H - 1)
-        for y in range(y0, y1 + 1):
-            for x in range(x0, x1 + 1):
-                xf, yf = float(x), float(y)
-                e_ab = (bx - ax) * (yf - ay) - (by - ay) * (xf - ax)
-                e_bc = (cx - bx) * (yf - by) - (cy - by) * (xf - bx)
-                e_ca = (ax - cx) * (yf - cy) - (ay - cy) * (xf - cx)
-                inside = (e_ab >= 0 and e_bc >= 0 and e_ca >= 0) if area > 0 else \
-                    (e_ab <= 0 and e_bc <= 0 and e_ca <= 0)
-                if not inside:
-                    continue
-                sb, sc = e_ca / area, e_ab / area
-                if q is not None:
-                    z1, z2, z3 = q[ia], q[ib], q[ic]
-                    d = z2 * z3 + z3 * sb * (z1 - z2) + z2 * sc * (z1 - z3)
-                    if d != 0:
-                        sb, sc = z1 * z3 * sb / d, z1 * z2 * sc / d
-                z = az + (bz - az) * sb + (cz - az) * sc
-                if z < zbuf[y, x]:
-                    zbuf[y, x], tid[y, x] = z, i
-                    bccs[y, x] = (1.0 - sb - sc, sb, sc)
-    return tid, bccs, zbuf
 
 
 def _compare(vis, ref):
@@ -61,7 +17,7 @@ def _compare(vis, ref):
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_random_meshes_match_brute_force(seed):
+def test_random_meshes_match_brute_force(seed, brute_force):
     rng = np.random.default_rng(seed)
     W, H = 37, 29
     n = 60
@@ -72,7 +28,7 @@ def test_random_meshes_match_brute_force(seed):
         _compare(rasterize(window, tris, W, H, depth_for_correction=qq), brute_force(window, tris, W, H, q=qq))
 
 
-def test_ties_on_integer_grid_first_triangle_wins():
+def test_ties_on_integer_grid_first_triangle_wins(brute_force):
     rng = np.random.default_rng(9)
     W = H = 16
     n = 40
@@ -89,7 +45,7 @@ def test_ties_on_integer_grid_first_triangle_wins():
     assert (img[:9, :9] >= 0).all() and img[9].max() == -1 and img[:, 9].max() == -1
 
 
-def test_slivers_degenerates_offscreen_and_nonfinite():
+def test_slivers_degenerates_offscreen_and_nonfinite(brute_force):
     W = H = 20
     window = np.array([[-50, 5, .5], [-40, 6, .5], [-45, 15, .5],       # off-screen left
                        [3, 3, .5], [15, 3.0000001, .5], [9, 3.00000005, .5],   # sliver
@@ -102,7 +58,7 @@ def test_slivers_degenerates_offscreen_and_nonfinite():
     assert set(np.unique(vis.triangles)) <= {1, 4}
 
 
-def test_culling_and_behind_camera_geometry_through_the_real_projection():
+def test_culling_and_behind_camera_geometry_through_the_real_projection(brute_force):
     rng = np.random.default_rng(4)
     rp = RenderParameter.default_square().with_image_size(ImageSize(48, 40)).with_camera(
         Camera(7.5, (0, 0), (2, 2), 10, 1e6)).with_pose(Pose(translation=(0, 0, -600.0)))
