@@ -3,7 +3,7 @@
     blender -b -P cli.py -- COMMAND ...         (a real Blender)
     .venv/bin/python cli.py COMMAND ...         (the bpy wheel venv; ./run cli COMMAND ...)
 
-Commands: info, synth, instance. Exit status: 0 success, 2 bad arguments (with
+Commands: info, synth, instance, render, params. Exit status: 0 success, 2 bad arguments (with
 usage), 1 on an error, reported as one line ``error: ...`` on stderr (a traceback
 only with --debug).
 """
@@ -78,6 +78,61 @@ def cmd_instance(args, pkg):
     return 0
 
 
+def _size(text: str):
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 128x128, got '{text}'") from None
+
+
+def _bpy_module(pkg, name, what):
+    try:
+        return importlib.import_module(f"{pkg.__name__}.blender.{name}")
+    except ImportError:
+        _fail(f"{what} needs Blender's image API: run it with blender -b -P cli.py or the bpy venv")
+
+
+def cmd_render(args, pkg):
+    io = importlib.import_module(pkg.__name__ + ".core.model_io")
+    pio = importlib.import_module(pkg.__name__ + ".core.params_io")
+    rend = importlib.import_module(pkg.__name__ + ".core.renderer")
+    lmio = importlib.import_module(pkg.__name__ + ".core.landmarks")
+    images = _bpy_module(pkg, "images", "render")
+    model = io.read_model(args.model)
+    params = pio.read_rps(args.params)
+    momo = params.momo
+    if args.shape is not None:
+        momo = momo.copy_with(shape=tuple(args.shape))
+    if args.color is not None:
+        momo = momo.copy_with(color=tuple(args.color))
+    if args.expression is not None:
+        momo = momo.copy_with(expression=tuple(args.expression))
+    for name, values, rank in (("shape", momo.shape, model.shape.rank), ("color", momo.color, model.color.rank),
+                               ("expression", momo.expression, model.ranks()["expression"])):
+        if len(values) > rank:
+            _fail(f"{len(values)} {name} coefficients for a model with {rank} {name} components")
+    params = params.with_momo(momo)
+    if args.size:
+        params = params.fit_to_image_size(*args.size)
+    renderer = rend.MoMoRenderer(model)
+    image = renderer.render(params)
+    images.write_png(args.out, image)
+    out = {"out": os.path.abspath(args.out), "width": params.image_size.width, "height": params.image_size.height,
+           "face_pixels": int(image[..., 3].sum())}
+    if args.landmarks_out:
+        lmio.write_tlms(args.landmarks_out, renderer.render_landmarks(params, occlusion=args.landmark_visibility))
+        out["landmarks"] = os.path.abspath(args.landmarks_out)
+    print(json.dumps(out))
+    return 0
+
+
+def cmd_params(args, pkg):
+    pio = importlib.import_module(pkg.__name__ + ".core.params_io")
+    sys.stdout.write(pio.dumps(pio.read_rps(args.show), pretty=True))
+    return 0
+
+
 class CliError(Exception):
     """An error reported as one line, exit status 1."""
 
@@ -110,6 +165,23 @@ def build_parser():
     s.add_argument("--expression", type=_floats, default=[], help="expression coefficients a,b,...")
     s.add_argument("--out", required=True, help="output .ply")
     s.set_defaults(func=cmd_instance)
+
+    s = sub.add_parser("render", help="render a model with render parameters (.rps) to a PNG")
+    s.add_argument("model")
+    s.add_argument("--params", required=True, help="render parameters, .rps JSON V1–V4")
+    s.add_argument("--out", required=True, help="output PNG (RGBA; alpha = face mask)")
+    s.add_argument("--landmarks-out", help="write the model landmarks as TLMS 2D (window pixels)")
+    s.add_argument("--landmark-visibility", action="store_true",
+                   help="mark landmarks hidden by the face as invisible (the reference marks all visible)")
+    s.add_argument("--size", type=_size, help="image size WxH (fits the .rps view into it, keeping the aspect)")
+    s.add_argument("--shape", type=_floats, default=None, help="shape coefficients (default: the .rps ones)")
+    s.add_argument("--color", type=_floats, default=None, help="colour coefficients (default: the .rps ones)")
+    s.add_argument("--expression", type=_floats, default=None, help="expression coefficients")
+    s.set_defaults(func=cmd_render)
+
+    s = sub.add_parser("params", help="render parameter files")
+    s.add_argument("--show", required=True, metavar="P.rps", help="print any version as pretty V4 JSON")
+    s.set_defaults(func=cmd_params)
     return p
 
 

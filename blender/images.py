@@ -1,0 +1,89 @@
+"""PNG/JPEG images through Blender's image API, with no colour management.
+
+Convention (as scalismo-faces): an 8-bit value k is read as k/255; writing stores
+byte = ⌊clamp(v, 0, 1)·255⌋. 16-bit PNGs read as k/65535. Arrays are float64 RGBA
+(H, W, 4), row 0 = top of the image (Blender's buffers start at the bottom).
+Greyscale, grey+alpha, RGB, RGBA, palette and 16-bit PNGs are all expanded to RGBA.
+"""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+
+from ..core.atomic import atomic_path
+from ..core.errors import MomoError
+
+NON_COLOR = "Non-Color"
+
+
+class ImageFileError(MomoError):
+    pass
+
+
+def read_image(path) -> np.ndarray:
+    """RGBA float64 (H, W, 4) of an image file; values exactly k/255 (or k/65535)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ImageFileError(f"{path}: image file not found")
+    try:
+        img = bpy.data.images.load(path, check_existing=False)
+    except RuntimeError as e:
+        raise ImageFileError(f"{path}: cannot read image ({str(e).strip().splitlines()[-1]})") from None
+    try:
+        img.colorspace_settings.name = NON_COLOR     # raw values, no view/display transform
+        w, h = img.size
+        if w == 0 or h == 0:
+            raise ImageFileError(f"{path}: cannot read image (unsupported or corrupt file)")
+        channels = img.channels
+        buf = np.empty(w * h * channels, np.float32)
+        img.pixels.foreach_get(buf)
+        is_float, depth = img.is_float, img.depth
+    finally:
+        bpy.data.images.remove(img)
+    px = buf.reshape(h, w, channels)[::-1].astype(np.float64)
+    if channels == 1:
+        px = np.concatenate([np.repeat(px, 3, axis=2), np.ones((h, w, 1))], axis=2)
+    elif channels == 2:
+        px = np.concatenate([np.repeat(px[..., :1], 3, axis=2), px[..., 1:2]], axis=2)
+    elif channels == 3:
+        px = np.concatenate([px, np.ones((h, w, 1))], axis=2)
+    scale = 65535.0 if (is_float and depth > 64) or (is_float and _is_16bit_png(path)) else 255.0
+    # values came through float32: recover the stored integers exactly
+    return np.round(np.clip(px, 0.0, 1.0) * scale) / scale
+
+
+def _is_16bit_png(path) -> bool:
+    with open(path, "rb") as f:
+        head = f.read(26)
+    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[24] == 16
+
+
+def to_bytes(rgba: np.ndarray) -> np.ndarray:
+    """⌊clamp(v, 0, 1)·255⌋ as uint8 (the reference's quantisation)."""
+    return np.minimum(np.floor(np.clip(np.asarray(rgba, np.float64), 0.0, 1.0) * 255.0), 255).astype(np.uint8)
+
+
+def write_png(path, image: np.ndarray) -> None:
+    """Write an RGB or RGBA float image (H, W, 3|4), row 0 = top, as an 8-bit RGBA PNG (atomic)."""
+    a = np.asarray(image, np.float64)
+    if a.ndim != 3 or a.shape[2] not in (3, 4):
+        raise ImageFileError(f"{path}: expected an (H, W, 3) or (H, W, 4) image, got {a.shape}")
+    h, w = a.shape[:2]
+    if a.shape[2] == 3:
+        a = np.concatenate([a, np.ones((h, w, 1))], axis=2)
+    if not np.isfinite(a).all():
+        raise ImageFileError(f"{path}: image contains NaN or Inf")
+    k = to_bytes(a)
+    img = bpy.data.images.new("momo_prt_write", w, h, alpha=True, float_buffer=False)
+    try:
+        img.colorspace_settings.name = NON_COLOR     # set first: changing it later rebuilds the buffer
+        img.alpha_mode = "STRAIGHT"
+        img.pixels.foreach_set((k[::-1].astype(np.float32) / 255.0).ravel())
+        with atomic_path(path) as tmp:
+            img.filepath_raw = tmp
+            img.file_format = "PNG"
+            img.save()
+    finally:
+        bpy.data.images.remove(img)
