@@ -86,4 +86,16 @@ class MOMO_PRT_PT_expression(_CoefficientPanel, bpy.types.Panel):
     short = "Expr."
 
 
-classes = (MOMO_PRT_PT_model, MOMO_PRT_PT_shape, MOMO_PRT_PT_color, MOMO_PRT_PT_expression)
+class MOMO_PRT_PT_view(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_view"
+    bl_label = "View & Light"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.operator("momo_prt.setup_view", icon="CAMERA_DATA", text="Set Up View from .rps")
+        if not faces.is_face(context.active_object):
+            layout.label(text="Select a face to pose it too", icon="INFO")
+
+
+classes = (MOMO_PRT_PT_model, MOMO_PRT_PT_shape, MOMO_PRT_PT_color, MOMO_PRT_PT_expression, MOMO_PRT_PT_view)

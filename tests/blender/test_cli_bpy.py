@@ -33,3 +33,32 @@ def test_instance_ply_imports_into_blender_with_colours(cli, synthetic_low, tmp_
     attr.data.foreach_get("color", buf)
     expected = np.floor(np.clip(model.colors([2.0]), 0, 1) * 255) / 255
     np.testing.assert_allclose(buf.reshape(-1, 4)[:, :3], expected, atol=1e-6)
+
+
+def test_render_writes_png_and_landmarks_matching_the_core(cli, synthetic_low, tmp_path):
+    from momo_prt.blender.images import read_image, to_bytes
+    from momo_prt.core.landmarks import read_tlms
+    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter
+    from momo_prt.core.params_io import write_rps
+    from momo_prt.core.renderer import MoMoRenderer
+    p = RenderParameter.default_square().with_image_size(ImageSize(200, 150)).with_pose(
+        Pose(1.0, (0, 10, -1000), yaw=0.3)).with_momo(MoMoInstance((0.5, 0.2), (1.0,)))
+    write_rps(tmp_path / "p.rps", p)
+    out, lms = tmp_path / "r.png", tmp_path / "r.tlms"
+    r = cli("render", synthetic_low["face"], "--params", tmp_path / "p.rps", "--out", out, "--landmarks-out", lms,
+            "--shape", "1.5")
+    assert r.returncode == 0, r.stderr
+    model = read_model(synthetic_low["face"])
+    expected_params = p.with_momo(p.momo.copy_with(shape=(1.5,)))
+    expected = MoMoRenderer(model).render(expected_params)
+    np.testing.assert_array_equal(read_image(out), to_bytes(expected) / 255.0)
+    got = {l.name: l.point for l in read_tlms(lms, 2)}
+    for lm in MoMoRenderer(model).render_landmarks(expected_params):
+        np.testing.assert_allclose(got[lm.name], lm.point, atol=1e-4)   # TLMS is float32
+
+
+def test_render_bad_rps_names_the_field(cli, synthetic_low, tmp_path):
+    (tmp_path / "bad.rps").write_text('{"version": "V4.0", "pose": {}}')
+    r = cli("render", synthetic_low["face"], "--params", tmp_path / "bad.rps", "--out", tmp_path / "x.png")
+    assert r.returncode == 1 and "missing field" in r.stderr and "bad.rps" in r.stderr
+    assert not (tmp_path / "x.png").exists()

@@ -75,3 +75,13 @@ def test_synth_without_mathutils_is_a_clear_error(repo, tmp_path):
     assert r.returncode == 1, r.stderr
     assert r.stderr.startswith("error: synth needs Blender's mathutils")
     assert not (tmp_path / "face.h5").exists()
+
+
+def test_params_show_any_version_as_v4(cli, scalismo_data):
+    from momo_prt.core.params_io import from_json, read_rps
+    r = cli("params", "--show", scalismo_data / "renderParametersV1.rps")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["version"] == "V4.0"
+    assert from_json(doc) == read_rps(scalismo_data / "renderParametersV1.rps")
+    assert r.stdout.count("\n") > 10        # pretty-printed

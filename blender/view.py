@@ -1,0 +1,169 @@
+"""Camera, face transform and SH world in Blender from render parameters.
+
+Frames: the reference world (mm, +y up, camera looking down −z) maps to Blender
+(metres, +z up) by C = S(0.001)·Rx(+90°) — the same conversion the face objects use.
+So the face object's matrix is C·M_pose, the camera's is Rx·[R_v | t_v] with the
+translation in metres (Blender cameras also look down their local −z, +y up).
+
+Lens: focal length and sensor size (mm) as they are; the principal point (NDC) and
+the reference's pixel-sampling convention (pixel i sampled at window coordinate i,
+i.e. half a pixel off Blender's pixel centres) become the camera shift.
+
+World: an equirectangular float image (Non-Color) of the radiance E(ω) = π·Σ Lᵢ Yᵢ(ω)
+(so that a Cycles/EEVEE diffuse BSDF, which integrates E·max(0, n·ω)/π, gives the
+reference's albedo · Σ kₗ Yᵢ(n) Lᵢ), in Blender's lat-long layout: u = 0.5 −
+atan2(y, x)/2π, v = 0.5 + asin(z)/π, pixel row 0 at the bottom (z = −1).
+"""
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+
+from ..core import projection as pj
+from ..core import sh
+from ..core.params import RenderParameter
+from . import faces
+
+CAMERA_NAME = "MoMo camera"
+WORLD_NAME = "MoMo SH light"
+ENV_IMAGE_NAME = "MoMo SH environment"
+_RX = pj.rot_x(math.pi / 2)
+
+
+def face_matrix(pose) -> np.ndarray:
+    """4×4 Blender world matrix of a face object for a pose (model mm → Blender m)."""
+    C = np.eye(4)
+    C[:3, :3] = faces.MM_TO_BLENDER_UNITS * _RX
+    return C @ pj.model_to_world(pose)
+
+
+def camera_matrix(view) -> np.ndarray:
+    M = np.eye(4)
+    M[:3, :3] = _RX @ pj.view_rotation(view)
+    M[:3, 3] = faces.MM_TO_BLENDER_UNITS * (_RX @ np.asarray(view.translation))
+    return M
+
+
+def camera_shift(params: RenderParameter):
+    """Blender shift_x/shift_y: principal point plus the half-pixel sampling offset."""
+    W, H = params.image_size.width, params.image_size.height
+    M = max(W, H)
+    px, py = params.camera.principal_point
+    return -px * W / (2 * M) - 0.5 / M, -py * H / (2 * M) + 0.5 / M
+
+
+def environment_pixels(coefficients, width=256, height=128) -> np.ndarray:
+    """RGBA float32 (height, width, 4), row 0 = bottom: E = π Σ Lᵢ Yᵢ(direction)."""
+    L = np.asarray(coefficients, np.float64).reshape(-1, 3)
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    phi = (0.5 - u) * 2 * math.pi                    # atan2(y, x)
+    lat = (v - 0.5) * math.pi                        # asin(z)
+    LAT, PHI = np.meshgrid(lat, phi, indexing="ij")
+    d_blender = np.stack([np.cos(LAT) * np.cos(PHI), np.cos(LAT) * np.sin(PHI), np.sin(LAT)], -1)
+    d_ref = d_blender @ _RX                          # Rxᵀ d: Blender → reference world
+    n = min(len(L), sh.n_coefficients(sh.MAX_BANDS))
+    E = math.pi * (sh.basis(d_ref.reshape(-1, 3), n) @ L[:n]) if n else np.zeros((width * height, 3))
+    out = np.ones((height, width, 4), np.float32)
+    out[..., :3] = E.reshape(height, width, 3)
+    return out
+
+
+def _environment_image(coefficients, width=256, height=128):
+    img = bpy.data.images.get(ENV_IMAGE_NAME)
+    if img is not None and (img.size[0] != width or img.size[1] != height or not img.is_float):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(ENV_IMAGE_NAME, width, height, alpha=False, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"      # first: changing it later regenerates the pixels
+    img.pixels.foreach_set(environment_pixels(coefficients, width, height).ravel())
+    img.pack()
+    return img
+
+
+def setup_world(scene, environment_map):
+    """World emitting the SH light (the estimated environment) for Cycles/EEVEE."""
+    world = bpy.data.worlds.get(WORLD_NAME) or bpy.data.worlds.new(WORLD_NAME)
+    if world.node_tree is None:
+        world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputWorld")
+    bg = nodes.new("ShaderNodeBackground")
+    env = nodes.new("ShaderNodeTexEnvironment")
+    env.image = _environment_image(environment_map.array if not environment_map.is_empty else np.zeros((1, 3)))
+    env.interpolation = "Linear"
+    env.location, bg.location, out.location = (-400, 0), (-150, 0), (100, 0)
+    links.new(env.outputs["Color"], bg.inputs["Color"])
+    links.new(bg.outputs["Background"], out.inputs["Surface"])
+    try:   # negative lobes need the world sampled through the BSDF only (Blender 3.4 needs it)
+        world.cycles.sampling_method = "NONE"
+    except AttributeError:
+        pass
+    scene.world = world
+    return world
+
+
+def setup_camera(scene, params: RenderParameter, name=CAMERA_NAME):
+    cam_obj = bpy.data.objects.get(name)
+    if cam_obj is None or cam_obj.type != "CAMERA":
+        cam_obj = bpy.data.objects.new(name, bpy.data.cameras.new(name))
+        scene.collection.objects.link(cam_obj)
+    cam = cam_obj.data
+    c = params.camera
+    W, H = params.image_size.width, params.image_size.height
+    cam.sensor_fit = "HORIZONTAL"
+    cam.sensor_width, cam.sensor_height = c.sensor_size
+    # non-square pixels when the sensor aspect differs from the image aspect
+    pixel_aspect = (c.sensor_size[1] / H) / (c.sensor_size[0] / W)
+    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = 1.0, 1.0
+    if abs(pixel_aspect - 1.0) > 1e-9:
+        if pixel_aspect > 1:
+            scene.render.pixel_aspect_y = pixel_aspect
+        else:
+            scene.render.pixel_aspect_x = 1.0 / pixel_aspect
+    if c.orthographic:
+        cam.type = "ORTHO"
+        cam.ortho_scale = faces.MM_TO_BLENDER_UNITS * c.near * c.sensor_size[0] / c.focal_length
+    else:
+        cam.type = "PERSP"
+        cam.lens_unit = "MILLIMETERS"
+        cam.lens = c.focal_length
+    cam.shift_x, cam.shift_y = camera_shift(params)
+    cam.clip_start = faces.MM_TO_BLENDER_UNITS * c.near
+    cam.clip_end = faces.MM_TO_BLENDER_UNITS * c.far
+    cam_obj.matrix_world = _matrix(camera_matrix(params.view))
+    scene.camera = cam_obj
+    scene.render.resolution_x, scene.render.resolution_y = W, H
+    scene.render.resolution_percentage = 100
+    return cam_obj
+
+
+def place_face(obj, params: RenderParameter):
+    obj.matrix_world = _matrix(face_matrix(params.pose))
+
+
+def setup_view(context, params: RenderParameter, face=None):
+    """Camera, render size, SH world and (if given) the face's pose and coefficients."""
+    scene = context.scene
+    cam = setup_camera(scene, params)
+    setup_world(scene, params.environment_map)
+    if face is not None:
+        place_face(face, params)
+        p = face.momo_prt
+        faces.set_coefficients(face, _fit(params.momo.shape, len(p.shape)), _fit(params.momo.color, len(p.color)),
+                               _fit(params.momo.expression, len(p.expression)))
+    return cam
+
+
+def _fit(values, n):
+    v = list(values)[:n]
+    return np.array(v + [0.0] * (n - len(v)))
+
+
+def _matrix(m):
+    from mathutils import Matrix
+    return Matrix([list(map(float, row)) for row in m])
