@@ -1,19 +1,20 @@
 """Visibility ray casting with mathutils' BVH tree (Blender's C ray caster).
 
-Needs ``mathutils`` (real Blender, or ``import bpy`` from the bpy wheel first).
+Needs ``mathutils`` (real Blender, or ``import bpy`` from the bpy wheel first). Every
+vertex uses the same direction set; only directions in its upper hemisphere (n·ω > 0)
+are cast. Rays start ``offset`` × bounding-box diagonal above the surface along the
+normal, which avoids self-hits on the vertex's own triangles.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from ..core import transfer as tr
+from ..core.errors import MomoError
 
-def sphere_directions(n: int) -> np.ndarray:
-    """``n`` near-uniform unit directions (Fibonacci spiral), (n, 3)."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+class Cancelled(MomoError):
+    """A bake was cancelled; nothing was written."""
 
 
 def _mathutils():
@@ -26,42 +27,74 @@ def _mathutils():
     return mathutils
 
 
+def sphere_directions(n: int) -> np.ndarray:
+    return tr.sphere_directions(n)
+
+
 def _bvh(points, triangles):
     BVHTree = _mathutils().bvhtree.BVHTree
     return BVHTree.FromPolygons([tuple(map(float, p)) for p in points],
                                 [tuple(map(int, t)) for t in triangles], all_triangles=True)
 
 
-def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offset: float = 1e-3,
-                      progress=None, vertices=None) -> np.ndarray:
-    """Cosine-weighted visibility per vertex, (1/π)∫V(ω)·max(0, n·ω)dω ∈ [0, 1].
+def visibility(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, progress=None,
+               cancel=None) -> np.ndarray:
+    """(N, S) bool: True where the ray from the vertex along direction s escapes.
 
-    Monte-Carlo estimate with the same ``n_directions`` Fibonacci directions for every
-    vertex: AO ≈ (4/S) Σ_{n·ω>0} V(ω)(n·ω), which is 1 for an unoccluded vertex up
-    to the quadrature error. Rays start ``offset`` × bounding-box diagonal above the
-    surface, along the normal, to avoid self-hits.
+    Directions below the vertex's tangent plane are reported False (they carry no
+    weight in the transfer). ``vertices`` restricts the result to those vertex ids.
+    ``progress(done, total)`` is called every 256 vertices; ``cancel()`` returning
+    True raises :class:`Cancelled`.
     """
     Vector = _mathutils().Vector
     P = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
-    dirs = sphere_directions(n_directions)
+    dirs = np.asarray(directions, np.float64)
     bvh = _bvh(P, triangles)
     eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
     if vertices is not None:
         P, N = P[vertices], N[vertices]
     origins = P + eps * N
-    cos = N @ dirs.T                       # (N, S)
-    ao = np.zeros(len(P))
+    upper = (N @ dirs.T) > 0.0
+    out = np.zeros(upper.shape, bool)
     dir_vecs = [Vector(d) for d in dirs]
     ray_cast = bvh.ray_cast
     for v in range(len(P)):
+        if v % 256 == 0:
+            if cancel is not None and cancel():
+                raise Cancelled("ray casting cancelled")
+            if progress is not None:
+                progress(v, len(P))
         o = Vector(origins[v])
-        row = cos[v]
-        total = 0.0
-        for s in np.flatnonzero(row > 0.0):
-            if ray_cast(o, dir_vecs[s])[0] is None:
-                total += row[s]
-        ao[v] = total
-        if progress is not None and v % 512 == 0:
-            progress(v, len(P))
-    return np.clip(ao * (4.0 / n_directions), 0.0, 1.0)
+        row = out[v]
+        for s in np.flatnonzero(upper[v]):
+            row[s] = ray_cast(o, dir_vecs[s])[0] is None
+    if progress is not None:
+        progress(len(P), len(P))
+    return out
+
+
+def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offset: float = 1e-3,
+                      progress=None, vertices=None) -> np.ndarray:
+    """Cosine-weighted visibility per vertex, (1/π)∫V(ω)·max(0, n·ω)dω ∈ [0, 1].
+
+    Monte-Carlo estimate with ``n_directions`` shared Fibonacci directions:
+    AO ≈ (4/S) Σ_{n·ω>0} V(ω)(n·ω), 1 for an unoccluded vertex up to quadrature error.
+    """
+    dirs = sphere_directions(n_directions)
+    vis = visibility(points, triangles, normals, dirs, offset, vertices, progress)
+    N = np.asarray(normals, np.float64)
+    if vertices is not None:
+        N = N[vertices]
+    cos = np.clip(N @ dirs.T, 0.0, None)
+    return np.clip((vis * cos).sum(1) * (4.0 / n_directions), 0.0, 1.0)
+
+
+def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,
+                  offset: float = 1e-3, progress=None, cancel=None) -> np.ndarray:
+    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``)."""
+    tr.check_bands(bands)
+    tr.check_samples(samples)
+    dirs = sphere_directions(samples)
+    vis = visibility(points, triangles, normals, dirs, offset, None, progress, cancel)
+    return tr.transfer_from_visibility(normals, dirs, vis, bands)

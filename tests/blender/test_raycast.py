@@ -74,3 +74,28 @@ def test_synthetic_face_is_darker_in_its_concavities(synthetic_low):
     np.testing.assert_allclose(face.color.mean.reshape(-1, 3) / ao[:, None], delum.color.mean.reshape(-1, 3),
                                rtol=1e-5)
     assert np.isfinite(vertex_normals(face.points, face.triangles)).all()
+
+
+def test_bvh_transfer_of_a_convex_sphere_equals_local_shading_transfer():
+    from momo_prt.blender.raycast import bake_transfer
+    from momo_prt.core import transfer as tr
+    pts, tris = _uv_sphere(16, 32)
+    n = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    t = bake_transfer(pts, tris, n, samples=900, bands=3)
+    np.testing.assert_allclose(t, tr.unoccluded_transfer(n, 3), atol=0.03)
+
+
+def test_bvh_transfer_at_the_floor_of_a_cup_matches_the_analytic_cone():
+    import math
+    from momo_prt.blender.raycast import visibility
+    from momo_prt.core import sh
+    from momo_prt.core import transfer as tr
+    pts, tris = _cup(1.0, 1.0)
+    normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    dirs = tr.sphere_directions(6000)
+    vis = visibility(pts, tris, normals, dirs, vertices=[0])
+    t = tr.transfer_from_visibility(normals[:1], dirs, vis, 3)[0]
+    beta = math.atan(1.0)                                   # aperture half-angle: tan β = a/h
+    np.testing.assert_allclose(t[0], sh.Y00 * math.pi * math.sin(beta) ** 2, atol=0.01)
+    np.testing.assert_allclose(t[2], sh.N1 * 2 * math.pi * (1 - math.cos(beta) ** 3) / 3, atol=0.01)
+    np.testing.assert_allclose(t[[1, 3, 4, 5, 7, 8]], 0.0, atol=0.01)   # rotational symmetry
