@@ -200,3 +200,70 @@ class MoMoRenderer:
             z_surface = pix_bcc[p] @ eye[corners, 2]
             out[i] = eye[v, 2] >= z_surface - tol     # eye z is negative: larger = nearer
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class PRTFragments(Fragments):
+    """Fragments plus the per-pixel interpolated transfer rows (n, K) (model frame)."""
+
+    transfer: np.ndarray = None
+
+
+def light_in_model_frame(params: RenderParameter, n_coeffs: int) -> np.ndarray:
+    """SH light (n, 3) rotated from the world frame into the model frame: D(R_poseᵀ)·L.
+
+    A world function f becomes f(R ω_model) in the model frame; with D(R) mapping a
+    function's coefficients to those of f(Rᵀω), that is D(Rᵀ).
+    """
+    L = params.environment_map.array
+    bands = sh.bands_for(n_coeffs)
+    L = np.vstack([L, np.zeros((max(0, n_coeffs - len(L)), 3))])[:n_coeffs]
+    R = pj.pose_rotation(params.pose)
+    return sh.rotation_matrix(R.T, bands) @ L
+
+
+class PRTRenderer(MoMoRenderer):
+    """MoMoRenderer with self-shadowing: vertex radiance = albedo ⊙ (T(α)ᵀ L_model).
+
+    T(α) comes from a :class:`~momo_prt.core.transfer_model.LinearTransferModel` of the
+    model's first K shape components; the environment map (world frame, as in ``.rps``)
+    is rotated into the model frame by the inverse pose rotation. All SH bands of the
+    transfer are used (the local renderer uses 9 coefficients at most). Same interface,
+    visibility buffer and caches as the local renderer; light- and colour-only changes
+    re-shade the cached per-pixel transfer. With an empty environment map the
+    directional light is shaded locally (no PRT), as in the local renderer.
+    """
+
+    def __init__(self, model, transfer_model, clear_color=(0.0, 0.0, 0.0, 0.0), cache_size=5):
+        transfer_model.check_model(model)
+        super().__init__(model, clear_color, cache_size)
+        self.transfer_model = transfer_model
+        self._transfers = _LRU(cache_size)
+
+    def transfer(self, momo) -> np.ndarray:
+        """Per-vertex transfer (N, n) of the instance's shape."""
+        return self._transfers.get(momo.shape[:self.transfer_model.n_components],
+                                   lambda: self.transfer_model.predict(momo.shape))
+
+    def fragments(self, params: RenderParameter) -> PRTFragments:
+        def make():
+            base = MoMoRenderer.fragments(self, params)
+            T = self.transfer(params.momo)
+            rows = base.visibility.interpolate_rows(np.ascontiguousarray(T.T), self.model.triangles)
+            return PRTFragments(base.visibility, base.albedo, base.normals, base.positions, rows)
+        return self._frags.get(("prt", self._geometry_key(params), params.momo.color), make)
+
+    def render(self, params: RenderParameter) -> np.ndarray:
+        frag = self.fragments(params)
+        if params.environment_map.is_empty:
+            rgb = shade(params, frag)
+        else:
+            L = light_in_model_frame(params, frag.transfer.shape[0])
+            rgb = apply_color_transform(params.color_transform, frag.albedo * (L.T @ frag.transfer))
+        return frag.visibility.compose_rows((rgb[0], rgb[1], rgb[2], 1.0), self.clear_color)
+
+    def vertex_radiance(self, params: RenderParameter) -> np.ndarray:
+        """Per-vertex PRT radiance (N, 3) before the colour transform (for inspection)."""
+        T = self.transfer(params.momo)
+        L = light_in_model_frame(params, T.shape[1])
+        return self.colors(params.momo) * (T @ L)

@@ -1,0 +1,266 @@
+"""Linear transfer model: per-vertex affine map from shape coefficients to PRT transfer.
+
+    t(α) = T₀ + Σ_{k<K} α_k T_k          (per vertex, per SH coefficient)
+
+fitted by least squares (optional ridge) over M sampled shapes α ~ N(0, I) of the
+first K shape components, each baked by a ray caster. One shared design matrix
+[1, α] serves every vertex, so the fit is a single (K+1)-column solve.
+
+HDF5 schema (written atomically; see README):
+
+    /transfer/T0                 float32 (N, n)      n = bands²
+    /transfer/T                  float32 (K, N, n)
+    /transfer/version            int32 scalar (1)
+    /metadata  attributes: modelFingerprint, modelFile, components (K), bands, bounces,
+               raySamples, backend, shapeSamples (M), seed, ridge, vertices (N)
+    /metadata/heldOut attributes: samples, transferRelRMS, shadingRelRMS
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from dataclasses import dataclass, field
+
+import h5py
+import numpy as np
+
+from . import transfer as tr
+from .atomic import atomic_path
+from .errors import MomoError
+from .mesh import vertex_normals
+
+SCHEMA_VERSION = 1
+
+
+class TransferModelError(MomoError):
+    pass
+
+
+def model_fingerprint(model, n_components: int) -> str:
+    """SHA-256 over the mesh, the shape mean and the first K shape modes (float32 bytes).
+
+    Truncating a model to more components keeps the fingerprint; another model, mesh or
+    component set changes it.
+    """
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(model.triangles, np.int32).tobytes())
+    h.update(np.ascontiguousarray(model.shape.mean, np.float32).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(model.shape.basis)[:, :n_components], np.float32).tobytes())
+    h.update(np.ascontiguousarray(model.shape.variance[:n_components], np.float32).tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class LinearTransferModel:
+    T0: np.ndarray                     # (N, n)
+    T: np.ndarray                      # (K, N, n)
+    bands: int
+    fingerprint: str = ""
+    bounces: int = 0
+    ray_samples: int = tr.DEFAULT_SAMPLES
+    backend: str = ""
+    shape_samples: int = 0
+    seed: int = 0
+    ridge: float = 0.0
+    model_file: str = ""
+    held_out: dict = field(default_factory=dict)
+    source: str = ""                   # the transfer-model file it was read from
+
+    @property
+    def n_components(self) -> int:
+        return int(self.T.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.T0.shape[0])
+
+    @property
+    def n_coefficients(self) -> int:
+        return int(self.T0.shape[1])
+
+    def predict(self, shape_coefficients) -> np.ndarray:
+        """Transfer (N, n) for standardised shape coefficients (only the first K are used)."""
+        a = np.zeros(self.n_components)
+        c = np.asarray(shape_coefficients, np.float64).reshape(-1)[:self.n_components]
+        a[:c.size] = c
+        nz = np.flatnonzero(a)
+        if nz.size == 0:
+            return np.asarray(self.T0, np.float64)
+        k = int(nz[-1]) + 1
+        flat = self.T[:k].reshape(k, -1)
+        return self.T0 + (a[:k].astype(flat.dtype) @ flat).reshape(self.T0.shape)
+
+    def check_model(self, model) -> None:
+        """Raise if this transfer model was not built for ``model`` (mesh and shape modes)."""
+        if model.n_vertices != self.n_vertices:
+            raise TransferModelError(f"transfer model ({self.source or 'in memory'}) has {self.n_vertices} "
+                                     f"vertices, the model has {model.n_vertices}")
+        if model.shape.rank < self.n_components:
+            raise TransferModelError(f"transfer model uses {self.n_components} shape components, the model has "
+                                     f"{model.shape.rank}")
+        if self.fingerprint and self.fingerprint != model_fingerprint(model, self.n_components):
+            raise TransferModelError(f"transfer model ({self.source or 'in memory'}) was built for another "
+                                     "model: fingerprint mismatch (mesh or shape modes differ)")
+
+
+def fit_linear(alphas: np.ndarray, transfers: np.ndarray, ridge: float = 0.0):
+    """Least squares of transfers (M, N, n) on [1, α] (M, K) → (T₀ (N, n), T (K, N, n)).
+
+    The ridge penalises the slopes only (not the offset)."""
+    A = np.asarray(alphas, np.float64)
+    M, K = A.shape
+    Y = np.asarray(transfers, np.float64).reshape(M, -1)
+    X = np.hstack([np.ones((M, 1)), A])
+    if ridge > 0:
+        reg = np.sqrt(ridge) * np.eye(K + 1)[1:]
+        X = np.vstack([X, reg])
+        Y = np.vstack([Y, np.zeros((K, Y.shape[1]))])
+    W, *_ = np.linalg.lstsq(X, Y, rcond=None)
+    shape = transfers.shape[1:]
+    return W[0].reshape(shape), W[1:].reshape((K,) + shape)
+
+
+def held_out_errors(tm: LinearTransferModel, alphas, transfers, normals_list=None, rng=None, n_lights=8):
+    """Relative RMS of predicted vs baked transfer, and of shading under random SH lights."""
+    rng = rng or np.random.default_rng(0)
+    num_t = den_t = num_s = den_s = 0.0
+    n = tm.n_coefficients
+    for a, t in zip(alphas, transfers):
+        pred = tm.predict(a)
+        num_t += float(((pred - t) ** 2).sum())
+        den_t += float((t ** 2).sum())
+        for _ in range(n_lights):
+            L = rng.standard_normal((n, 1))
+            L[0] = abs(L[0]) + 1.0          # mostly positive light, like real environments
+            num_s += float(((pred @ L - t @ L) ** 2).sum())
+            den_s += float(((t @ L) ** 2).sum())
+    return {"samples": len(alphas), "transferRelRMS": math.sqrt(num_t / den_t) if den_t else 0.0,
+            "shadingRelRMS": math.sqrt(num_s / den_s) if den_s else 0.0}
+
+
+def sample_alphas(n_components: int, count: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).standard_normal((count, n_components))
+
+
+def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT_BANDS,
+          samples: int = tr.DEFAULT_SAMPLES, backend: str = "", seed: int = 0, ridge: float = 0.0,
+          n_held_out: int | None = None, cache_dir=None, progress=None, cancel=None, jobs: int = 1,
+          model_file: str = "") -> LinearTransferModel:
+    """Bake ``n_shapes`` + held-out shapes and fit the linear transfer model.
+
+    ``bake(points, triangles, normals) -> (N, bands²)`` is the ray caster. Per-shape bakes
+    are cached in ``cache_dir`` (one .npy each, written atomically) so an interrupted build
+    resumes. ``jobs`` > 1 bakes in that many forked processes.
+    """
+    tr.check_bands(bands)
+    tr.check_samples(samples)
+    if not 0 < n_components <= model.shape.rank:
+        raise TransferModelError(f"components must be in 1…{model.shape.rank}, got {n_components}")
+    if n_shapes < n_components + 1:
+        raise TransferModelError(f"need at least K+1 = {n_components + 1} shape samples for K = {n_components} "
+                                 f"components, got {n_shapes} (default 2K)")
+    n_held_out = max(2, n_shapes // 10) if n_held_out is None else n_held_out
+    total = n_shapes + n_held_out
+    alphas = sample_alphas(n_components, total, seed)
+    fp = model_fingerprint(model, n_components)
+    key = f"{fp[:16]}-K{n_components}-b{bands}-s{samples}-{backend or 'custom'}-seed{seed}"
+    if cache_dir:
+        os.makedirs(cache_dir, exist_ok=True)
+
+    def one(i):
+        path = os.path.join(cache_dir, f"{key}-{i:05d}.npy") if cache_dir else None
+        if path and os.path.exists(path):
+            return np.load(path)
+        pts = model.shape_points(alphas[i])
+        t = np.asarray(bake(pts, model.triangles, vertex_normals(pts, model.triangles)), np.float32)
+        if path:
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, t)
+        return t
+
+    transfers = [None] * total
+    if jobs > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        global _JOB
+        _JOB = one
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
+            for done, (i, t) in enumerate(zip(range(total), pool.map(_run_job, range(total)))):
+                transfers[i] = t
+                if cancel is not None and cancel():
+                    pool.shutdown(cancel_futures=True)
+                    raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
+                if progress:
+                    progress(done + 1, total)
+    else:
+        for i in range(total):
+            if cancel is not None and cancel():
+                raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
+            transfers[i] = one(i)
+            if progress:
+                progress(i + 1, total)
+    fit_t = np.stack(transfers[:n_shapes])
+    T0, T = fit_linear(alphas[:n_shapes], fit_t, ridge)
+    tm = LinearTransferModel(T0.astype(np.float32), T.astype(np.float32), bands, fp, 0, samples, backend,
+                             n_shapes, seed, ridge, model_file)
+    held = held_out_errors(tm, alphas[n_shapes:], transfers[n_shapes:]) if n_held_out else {}
+    return LinearTransferModel(tm.T0, tm.T, bands, fp, 0, samples, backend, n_shapes, seed, ridge, model_file, held)
+
+
+_JOB = None
+
+
+def _run_job(i):
+    return _JOB(i)
+
+
+def write_transfer_model(tm: LinearTransferModel, path) -> None:
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            g = f.create_group("transfer")
+            g.create_dataset("version", data=np.int32(SCHEMA_VERSION))
+            g.create_dataset("T0", data=np.asarray(tm.T0, np.float32))
+            g.create_dataset("T", data=np.asarray(tm.T, np.float32))
+            m = f.create_group("metadata")
+            attrs = {"modelFingerprint": tm.fingerprint, "modelFile": tm.model_file, "components": tm.n_components,
+                     "bands": tm.bands, "bounces": tm.bounces, "raySamples": tm.ray_samples, "backend": tm.backend,
+                     "shapeSamples": tm.shape_samples, "seed": tm.seed, "ridge": tm.ridge, "vertices": tm.n_vertices}
+            for k, v in attrs.items():
+                m.attrs[k] = v
+            h = m.create_group("heldOut")
+            for k, v in tm.held_out.items():
+                h.attrs[k] = v
+
+
+def read_transfer_model(path) -> LinearTransferModel:
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise TransferModelError(f"{path}: transfer model file not found")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise TransferModelError(f"{path}: not an HDF5 file") from None
+    with f:
+        for key in ("transfer/T0", "transfer/T", "metadata"):
+            if key not in f:
+                raise TransferModelError(f"{path}: {key}: missing (is this a momo_prt transfer model?)")
+        T0, T = f["transfer/T0"][()], f["transfer/T"][()]
+        a = dict(f["metadata"].attrs)
+        held = dict(f["metadata/heldOut"].attrs) if "metadata/heldOut" in f else {}
+    if T0.ndim != 2 or T.ndim != 3 or T.shape[1:] != T0.shape:
+        raise TransferModelError(f"{path}: transfer/T: shape {T.shape} does not match T0 {T0.shape}")
+    if not (np.isfinite(T0).all() and np.isfinite(T).all()):
+        raise TransferModelError(f"{path}: transfer: contains NaN or Inf")
+    bands = int(a.get("bands", round(math.sqrt(T0.shape[1]))))
+    if bands * bands != T0.shape[1]:
+        raise TransferModelError(f"{path}: metadata.bands = {bands} does not match {T0.shape[1]} coefficients")
+
+    def s(v):
+        return v.decode() if isinstance(v, bytes) else str(v)
+    return LinearTransferModel(T0, T, bands, s(a.get("modelFingerprint", "")), int(a.get("bounces", 0)),
+                               int(a.get("raySamples", 0)), s(a.get("backend", "")), int(a.get("shapeSamples", 0)),
+                               int(a.get("seed", 0)), float(a.get("ridge", 0.0)), s(a.get("modelFile", "")),
+                               {k: (float(v) if k != "samples" else int(v)) for k, v in held.items()},
+                               os.path.abspath(path))

@@ -1,0 +1,140 @@
+"""Linear transfer model and PRT renderer."""
+import numpy as np
+import pytest
+
+from momo_prt.core import sh
+from momo_prt.core import transfer as tr
+from momo_prt.core import projection as pj
+from momo_prt.core.mesh import vertex_normals
+from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.synthetic import synthesize
+from momo_prt.core.transfer_model import (LinearTransferModel, TransferModelError, build, fit_linear,
+                                          model_fingerprint, read_transfer_model, write_transfer_model)
+
+
+@pytest.fixture(scope="module")
+def face(fake_ao):
+    return synthesize("low", 0, fake_ao).deluminated
+
+
+def local_bake(points, triangles, normals):
+    """An occlusion-free 'bake': the analytic transfer of the instance's own normals."""
+    return tr.unoccluded_transfer(normals, 3)
+
+
+@pytest.fixture(scope="module")
+def unoccluded_tm(face):
+    return build(face, 4, 12, local_bake, bands=3, samples=900, backend="analytic", seed=1)
+
+
+def test_fit_linear_recovers_an_exactly_linear_model():
+    rng = np.random.default_rng(0)
+    T0, T = rng.standard_normal((30, 9)), rng.standard_normal((5, 30, 9))
+    A = rng.standard_normal((12, 5))
+    Y = T0 + np.einsum("mk,knc->mnc", A, T)
+    f0, f = fit_linear(A, Y)
+    np.testing.assert_allclose(f0, T0, atol=1e-10)
+    np.testing.assert_allclose(f, T, atol=1e-10)
+    _, fr = fit_linear(A, Y, ridge=100.0)
+    assert np.abs(fr).sum() < np.abs(f).sum()          # ridge shrinks the slopes
+
+
+def test_build_reports_small_held_out_error_and_resumes_from_cache(face, tmp_path):
+    calls = []
+
+    def counting(points, triangles, normals):
+        calls.append(1)
+        return local_bake(points, triangles, normals)
+    tm = build(face, 4, 12, counting, cache_dir=tmp_path, backend="analytic", seed=2, n_held_out=3)
+    assert len(calls) == 15 and tm.held_out["samples"] == 3
+    assert tm.held_out["transferRelRMS"] < 0.05 and tm.held_out["shadingRelRMS"] < 0.05
+    build(face, 4, 12, counting, cache_dir=tmp_path, backend="analytic", seed=2, n_held_out=3)
+    assert len(calls) == 15                              # everything came from the cache
+
+
+def test_cancel_keeps_finished_bakes_and_writes_nothing_else(face, tmp_path):
+    state = {"n": 0}
+
+    def cancel():
+        state["n"] += 1
+        return state["n"] > 3
+    with pytest.raises(TransferModelError, match="cancelled"):
+        build(face, 4, 12, local_bake, cache_dir=tmp_path / "cache", backend="analytic", cancel=cancel)
+    files = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert len(files) == 3 and all(f.endswith(".npy") for f in files)
+
+
+def test_bad_build_arguments(face):
+    with pytest.raises(TransferModelError, match="at least K\\+1"):
+        build(face, 10, 5, local_bake)
+    with pytest.raises(Exception, match="bands"):
+        build(face, 2, 5, local_bake, bands=7)
+
+
+def test_hdf5_round_trip_and_fingerprint_checks(face, unoccluded_tm, tmp_path, fake_ao):
+    path = tmp_path / "tm.h5"
+    write_transfer_model(unoccluded_tm, path)
+    back = read_transfer_model(path)
+    np.testing.assert_array_equal(back.T0, unoccluded_tm.T0)
+    np.testing.assert_array_equal(back.T, unoccluded_tm.T)
+    assert (back.bands, back.n_components, back.backend, back.fingerprint) == (3, 4, "analytic",
+                                                                               unoccluded_tm.fingerprint)
+    assert back.held_out == pytest.approx(unoccluded_tm.held_out)
+    back.check_model(face)
+    back.check_model(face.truncate(20, 10))               # more components kept: same first K
+    other = synthesize("low", 5, fake_ao).deluminated      # another seed: other generic modes
+    with pytest.raises(TransferModelError, match="fingerprint"):
+        back.check_model(other)
+    with pytest.raises(TransferModelError, match="vertices"):
+        back.check_model(synthesize("medium", 0, fake_ao).deluminated)
+    assert model_fingerprint(face, 4) != model_fingerprint(face, 3)
+
+
+def test_unoccluded_prt_equals_local_shading_per_vertex(face):
+    n_model = vertex_normals(face.points, face.triangles)
+    exact = LinearTransferModel(tr.unoccluded_transfer(n_model, 3), np.zeros((1, face.n_vertices, 9)), 3,
+                                model_fingerprint(face, 1))
+    p = RenderParameter.default_square().with_pose(Pose(1.0, (0, 0, -1000), 0.1, 0.4, -0.2)).with_environment_map(
+        SphericalHarmonicsLight(np.random.default_rng(4).normal(0, 0.4, (9, 3)) + np.r_[[[1.0] * 3], np.zeros((8, 3))]))
+    prt = PRTRenderer(face, exact)
+    rad = prt.vertex_radiance(p)
+    n_world = n_model @ pj.pose_rotation(p.pose).T
+    local = sh.lambert_shading(n_world, face.colors(), p.environment_map.array)
+    np.testing.assert_allclose(rad, local, atol=1e-12)
+
+
+def test_unoccluded_prt_image_close_to_local_image(face, unoccluded_tm):
+    p = RenderParameter.default_square().with_image_size(ImageSize(96, 96)).with_pose(
+        Pose(1.0, (0, 0, -1000), yaw=0.3))
+    a = PRTRenderer(face, unoccluded_tm).render(p)
+    b = MoMoRenderer(face).render(p)
+    np.testing.assert_array_equal(a[..., 3], b[..., 3])
+    m = a[..., 3] == 1
+    assert np.abs(a[m, :3] - b[m, :3]).mean() < 0.01     # Gouraud vs per-pixel normals only
+
+
+def test_rotating_head_and_light_together_leaves_prt_shading_unchanged(face):
+    rng = np.random.default_rng(5)
+    tm = LinearTransferModel(rng.normal(0, 0.3, (face.n_vertices, 9)), rng.normal(0, 0.05, (3, face.n_vertices, 9)),
+                             3, model_fingerprint(face, 3))
+    L = rng.normal(0, 1, (9, 3))
+    p1 = RenderParameter.default_square().with_pose(Pose(1.0, (0, 0, -1000), 0.1, 0.2, 0.3)).with_environment_map(
+        SphericalHarmonicsLight(L)).with_momo(MoMoInstance((0.5, -1.0, 0.2)))
+    R2 = pj.euler_xyz(0.4, -0.7, 0.25)
+    R = R2 @ pj.pose_rotation(p1.pose)
+    pitch, yaw, roll = pj.decompose_xyz(R)
+    p2 = p1.with_pose(Pose(1.0, (0, 0, -1000), roll, yaw, pitch)).with_environment_map(
+        SphericalHarmonicsLight(sh.rotation_matrix(R2, 2) @ L))
+    r = PRTRenderer(face, tm)
+    np.testing.assert_allclose(r.vertex_radiance(p1), r.vertex_radiance(p2), atol=1e-10)
+
+
+def test_prt_reshade_uses_cached_visibility(face, unoccluded_tm):
+    r = PRTRenderer(face, unoccluded_tm)
+    p = RenderParameter.default_square().with_image_size(ImageSize(64, 64))
+    r.render(p)
+    vis = r.visibility(p)
+    p2 = p.with_environment_map(SphericalHarmonicsLight.ambient_white().with_number_of_bands(2))
+    np.testing.assert_array_equal(r.render(p2), PRTRenderer(face, unoccluded_tm).render(p2))
+    assert r.visibility(p2) is vis
