@@ -3,7 +3,7 @@
     blender -b -P cli.py -- COMMAND ...         (a real Blender)
     .venv/bin/python cli.py COMMAND ...         (the bpy wheel venv; ./run cli COMMAND ...)
 
-Commands: info, synth, instance, render, params. Exit status: 0 success, 2 bad arguments (with
+Commands: info, synth, instance, render, params, bake, transfer-model. Exit status: 0 success, 2 bad arguments (with
 usage), 1 on an error, reported as one line ``error: ...`` on stderr (a traceback
 only with --debug).
 """
@@ -115,7 +115,11 @@ def cmd_render(args, pkg):
     params = params.with_momo(momo)
     if args.size:
         params = params.fit_to_image_size(*args.size)
-    renderer = rend.MoMoRenderer(model)
+    if args.transfer_model:
+        tmod = importlib.import_module(pkg.__name__ + ".core.transfer_model")
+        renderer = rend.PRTRenderer(model, tmod.read_transfer_model(args.transfer_model))
+    else:
+        renderer = rend.MoMoRenderer(model)
     image = renderer.render(params)
     images.write_png(args.out, image)
     out = {"out": os.path.abspath(args.out), "width": params.image_size.width, "height": params.image_size.height,
@@ -124,6 +128,80 @@ def cmd_render(args, pkg):
         lmio.write_tlms(args.landmarks_out, renderer.render_landmarks(params, occlusion=args.landmark_visibility))
         out["landmarks"] = os.path.abspath(args.landmarks_out)
     print(json.dumps(out))
+    return 0
+
+
+def _progress(label):
+    state = {"last": -1}
+
+    def report(done, total):
+        pct = int(100 * done / max(total, 1))
+        if pct != state["last"]:
+            state["last"] = pct
+            print(f"\r{label}: {done}/{total} ({pct}%)", end="" if done < total else "\n", file=sys.stderr,
+                  flush=True)
+    return report
+
+
+def _bvh_bake(pkg, samples, bands, bounces, backend):
+    if backend != "bvh":
+        _fail(f"backend '{backend}' is not available here (use --backend bvh)")
+    if bounces:
+        _fail("light bounces need the Cycles backend; the bvh ray caster is occlusion only (--bounces 0)")
+    try:
+        raycast = importlib.import_module(pkg.__name__ + ".blender.raycast")
+        raycast._mathutils()
+    except ImportError:
+        _fail("ray casting needs Blender's mathutils: run it with blender -b -P cli.py or the bpy venv")
+    return raycast
+
+
+def cmd_bake(args, pkg):
+    io = importlib.import_module(pkg.__name__ + ".core.model_io")
+    tmod = importlib.import_module(pkg.__name__ + ".core.transfer_model")
+    tr = importlib.import_module(pkg.__name__ + ".core.transfer")
+    mesh = importlib.import_module(pkg.__name__ + ".core.mesh")
+    tr.check_bands(args.bands)
+    tr.check_samples(args.samples)
+    raycast = _bvh_bake(pkg, args.samples, args.bands, args.bounces, args.backend)
+    model = io.read_model(args.model)
+    if len(args.shape) > model.shape.rank:
+        _fail(f"{len(args.shape)} shape coefficients for a model with {model.shape.rank} shape components")
+    pts = model.shape_points(args.shape or None)
+    t = raycast.bake_transfer(pts, model.triangles, mesh.vertex_normals(pts, model.triangles), args.samples,
+                              args.bands, progress=_progress("bake"))
+    import numpy as np
+    tm = tmod.LinearTransferModel(t.astype(np.float32), np.zeros((0,) + t.shape, np.float32), args.bands,
+                                  tmod.model_fingerprint(model, 0), 0, args.samples, args.backend, 1, 0, 0.0,
+                                  os.path.abspath(args.model))
+    tmod.write_transfer_model(tm, args.out)
+    ao = tr.ambient_occlusion(t)
+    print(json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices, "coefficients": t.shape[1],
+                      "ambient_occlusion": {"min": float(ao.min()), "mean": float(ao.mean())}}))
+    return 0
+
+
+def cmd_transfer_model(args, pkg):
+    io = importlib.import_module(pkg.__name__ + ".core.model_io")
+    tmod = importlib.import_module(pkg.__name__ + ".core.transfer_model")
+    tr = importlib.import_module(pkg.__name__ + ".core.transfer")
+    tr.check_bands(args.bands)
+    tr.check_samples(args.samples)
+    raycast = _bvh_bake(pkg, args.samples, args.bands, 0, args.backend)
+    model = io.read_model(args.model)
+    K = args.components
+    M = args.shapes if args.shapes is not None else 2 * K
+
+    def bake(points, triangles, normals):
+        return raycast.bake_transfer(points, triangles, normals, args.samples, args.bands)
+    cache = args.cache or os.path.join(os.path.dirname(os.path.abspath(args.out)), ".transfer-cache")
+    t0 = time.perf_counter()
+    tm = tmod.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,
+                    cache_dir=cache, progress=_progress("bakes"), jobs=args.jobs,
+                    model_file=os.path.abspath(args.model))
+    tmod.write_transfer_model(tm, args.out)
+    print(json.dumps({"out": os.path.abspath(args.out), "components": K, "shapes": M, "held_out": tm.held_out,
+                      "seconds": round(time.perf_counter() - t0, 2), "cache": cache}))
     return 0
 
 
@@ -177,7 +255,32 @@ def build_parser():
     s.add_argument("--shape", type=_floats, default=None, help="shape coefficients (default: the .rps ones)")
     s.add_argument("--color", type=_floats, default=None, help="colour coefficients (default: the .rps ones)")
     s.add_argument("--expression", type=_floats, default=None, help="expression coefficients")
+    s.add_argument("--transfer-model", help="render with self-shadowing (PRT) using this transfer model")
     s.set_defaults(func=cmd_render)
+
+    s = sub.add_parser("bake", help="bake the SH occlusion transfer of one shape (PRT)")
+    s.add_argument("model")
+    s.add_argument("--out", required=True, help="output transfer HDF5 (a transfer model with K = 0)")
+    s.add_argument("--shape", type=_floats, default=[], help="shape coefficients of the baked instance")
+    s.add_argument("--samples", type=int, default=900, help="ray directions per vertex (default 900)")
+    s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3 = 9 coefficients)")
+    s.add_argument("--bounces", type=int, default=0, help="light bounces (0 = occlusion only)")
+    s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
+    s.set_defaults(func=cmd_bake)
+
+    s = sub.add_parser("transfer-model", help="learn the linear transfer model (shape coefficients → transfer)")
+    s.add_argument("model")
+    s.add_argument("--out", required=True, help="output transfer model HDF5")
+    s.add_argument("--components", type=int, default=50, help="shape components K (default 50)")
+    s.add_argument("--shapes", type=int, default=None, help="sampled shapes M (default 2K)")
+    s.add_argument("--samples", type=int, default=900, help="ray directions per vertex (default 900)")
+    s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3)")
+    s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
+    s.add_argument("--jobs", type=int, default=1, help="parallel bake processes (default 1)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the sampled shapes")
+    s.add_argument("--ridge", type=float, default=0.0, help="ridge penalty on the slopes")
+    s.add_argument("--cache", help="per-shape bake cache folder (default: .transfer-cache next to --out)")
+    s.set_defaults(func=cmd_transfer_model)
 
     s = sub.add_parser("params", help="render parameter files")
     s.add_argument("--show", required=True, metavar="P.rps", help="print any version as pretty V4 JSON")

@@ -62,3 +62,45 @@ def test_render_bad_rps_names_the_field(cli, synthetic_low, tmp_path):
     r = cli("render", synthetic_low["face"], "--params", tmp_path / "bad.rps", "--out", tmp_path / "x.png")
     assert r.returncode == 1 and "missing field" in r.stderr and "bad.rps" in r.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
+    from momo_prt.blender.images import read_image
+    from momo_prt.core.params import ImageSize, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.params_io import write_rps
+    from momo_prt.core.transfer_model import read_transfer_model
+    delum = synthetic_low["deluminated"]
+    r = cli("bake", delum, "--out", tmp_path / "t.h5", "--samples", "128")
+    assert r.returncode == 0, r.stderr
+    baked = json.loads(r.stdout.strip().splitlines()[-1])
+    assert 0.3 < baked["ambient_occlusion"]["min"] < 0.9 and baked["ambient_occlusion"]["mean"] > 0.9
+    r = cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "6",
+            "--samples", "128", "--cache", tmp_path / "cache")
+    assert r.returncode == 0, r.stderr
+    tm = read_transfer_model(tmp_path / "tm.h5")
+    assert tm.n_components == 3 and tm.shape_samples == 6 and tm.backend == "bvh"
+    assert tm.held_out["samples"] == 2 and tm.held_out["transferRelRMS"] < 0.15
+    assert len(list((tmp_path / "cache").iterdir())) == 8
+    L = np.zeros((9, 3))
+    L[0], L[1] = 1.0, 0.6                                       # light from above
+    p = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_environment_map(
+        SphericalHarmonicsLight(L))
+    write_rps(tmp_path / "p.rps", p)
+    for name, extra in (("prt", ["--transfer-model", tmp_path / "tm.h5"]), ("local", [])):
+        r = cli("render", delum, "--params", tmp_path / "p.rps", "--out", tmp_path / f"{name}.png", *extra)
+        assert r.returncode == 0, r.stderr
+    prt, local = read_image(tmp_path / "prt.png"), read_image(tmp_path / "local.png")
+    m = prt[..., 3] == 1
+    assert (prt[m, :3] <= local[m, :3] + 2 / 255).mean() > 0.97     # occlusion only darkens
+    assert (local[m, :3] - prt[m, :3]).max() > 0.1                 # and visibly so somewhere
+
+
+def test_transfer_model_bad_input(cli, synthetic_low, tmp_path):
+    r = cli("transfer-model", synthetic_low["face"], "--out", tmp_path / "tm.h5", "--components", "5",
+            "--shapes", "3")
+    assert r.returncode == 1 and "at least K+1" in r.stderr
+    r = cli("bake", synthetic_low["face"], "--out", tmp_path / "t.h5", "--bands", "7")
+    assert r.returncode == 1 and "bands" in r.stderr
+    r = cli("bake", synthetic_low["face"], "--out", tmp_path / "t.h5", "--bounces", "1")
+    assert r.returncode == 1 and "Cycles" in r.stderr
+    assert not (tmp_path / "tm.h5").exists() and not (tmp_path / "t.h5").exists()
