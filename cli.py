@@ -3,7 +3,7 @@
     blender -b -P cli.py -- COMMAND ...         (a real Blender)
     .venv/bin/python cli.py COMMAND ...         (the bpy wheel venv; ./run cli COMMAND ...)
 
-Commands: info, synth, instance, render, params, bake, transfer-model. Exit status: 0 success, 2 bad arguments (with
+Commands: info, synth, instance, render, params, bake, transfer-model, deluminate. Exit status: 0 success, 2 bad arguments (with
 usage), 1 on an error, reported as one line ``error: ...`` on stderr (a traceback
 only with --debug).
 """
@@ -205,6 +205,19 @@ def cmd_transfer_model(args, pkg):
     return 0
 
 
+def cmd_deluminate(args, pkg):
+    io = importlib.import_module(pkg.__name__ + ".core.model_io")
+    tmod = importlib.import_module(pkg.__name__ + ".core.transfer_model")
+    dl = importlib.import_module(pkg.__name__ + ".core.delumination")
+    model = io.read_model(args.model)
+    tm = tmod.read_transfer_model(args.transfer_model)
+    out = dl.deluminate(model, tm, args.samples, args.seed, args.floor, progress=_progress("deluminate"))
+    io.write_model(out, args.out)
+    print(json.dumps({"out": os.path.abspath(args.out), "color_components": out.color.rank,
+                      "mean_albedo_change": float((out.color.mean / model.color.mean - 1).mean())}))
+    return 0
+
+
 def cmd_params(args, pkg):
     pio = importlib.import_module(pkg.__name__ + ".core.params_io")
     sys.stdout.write(pio.dumps(pio.read_rps(args.show), pretty=True))
@@ -281,6 +294,15 @@ def build_parser():
     s.add_argument("--ridge", type=float, default=0.0, help="ridge penalty on the slopes")
     s.add_argument("--cache", help="per-shape bake cache folder (default: .transfer-cache next to --out)")
     s.set_defaults(func=cmd_transfer_model)
+
+    s = sub.add_parser("deluminate", help="build the shadow-free colour model from a model and its transfer model")
+    s.add_argument("model", help="standard model (colours with baked-in ambient occlusion)")
+    s.add_argument("--transfer-model", required=True, help="transfer model of this model's shape")
+    s.add_argument("--out", required=True, help="output model HDF5 (shape and landmarks kept)")
+    s.add_argument("--samples", type=int, default=None, help="colour samples (default max(10·K, 200))")
+    s.add_argument("--floor", type=float, default=0.05, help="lowest ambient occlusion divided by (default 0.05)")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=cmd_deluminate)
 
     s = sub.add_parser("params", help="render parameter files")
     s.add_argument("--show", required=True, metavar="P.rps", help="print any version as pretty V4 JSON")

@@ -76,18 +76,14 @@ def visibility(points, triangles, normals, directions, offset: float = 1e-3, ver
 
 def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offset: float = 1e-3,
                       progress=None, vertices=None) -> np.ndarray:
-    """Cosine-weighted visibility per vertex, (1/π)∫V(ω)·max(0, n·ω)dω ∈ [0, 1].
-
-    Monte-Carlo estimate with ``n_directions`` shared Fibonacci directions:
-    AO ≈ (4/S) Σ_{n·ω>0} V(ω)(n·ω), 1 for an unoccluded vertex up to quadrature error.
-    """
+    """Cosine-weighted visibility per vertex, (1/π)∫V(ω)·max(0, n·ω)dω ∈ [0, 1]: the
+    ambient part of the PRT bake (t₀/(π·Y₀) of a 1-band transfer), ≈ (4/S) Σ_{n·ω>0} V·(n·ω)."""
     dirs = sphere_directions(n_directions)
     vis = visibility(points, triangles, normals, dirs, offset, vertices, progress)
     N = np.asarray(normals, np.float64)
     if vertices is not None:
         N = N[vertices]
-    cos = np.clip(N @ dirs.T, 0.0, None)
-    return np.clip((vis * cos).sum(1) * (4.0 / n_directions), 0.0, 1.0)
+    return np.clip(tr.ambient_occlusion(tr.transfer_from_visibility(N, dirs, vis, 1)), 0.0, 1.0)
 
 
 def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,

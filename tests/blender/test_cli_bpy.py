@@ -104,3 +104,22 @@ def test_transfer_model_bad_input(cli, synthetic_low, tmp_path):
     r = cli("bake", synthetic_low["face"], "--out", tmp_path / "t.h5", "--bounces", "1")
     assert r.returncode == 1 and "Cycles" in r.stderr
     assert not (tmp_path / "tm.h5").exists() and not (tmp_path / "t.h5").exists()
+
+
+def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_path):
+    from momo_prt.core.delumination import principal_angles
+    face, delum = synthetic_low["face"], synthetic_low["deluminated"]
+    r = cli("transfer-model", face, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "6",
+            "--samples", "128")
+    assert r.returncode == 0, r.stderr
+    r = cli("deluminate", face, "--transfer-model", tmp_path / "tm.h5", "--out", tmp_path / "d.h5")
+    assert r.returncode == 0, r.stderr
+    got, truth, original = read_model(tmp_path / "d.h5"), read_model(delum), read_model(face)
+    err = np.abs(got.color.mean - truth.color.mean) / truth.color.mean
+    before = np.abs(original.color.mean - truth.color.mean) / truth.color.mean
+    assert err.mean() < 0.02 and err.mean() < 0.5 * before.mean()
+    angles = np.degrees(principal_angles(np.asarray(got.color.basis)[:, :5], np.asarray(truth.color.basis)[:, :5]))
+    assert angles.max() < 10, angles
+    assert got.color.rank == truth.color.rank
+    np.testing.assert_array_equal(got.shape.basis, original.shape.basis)
+    assert got.landmarks.keys() == original.landmarks.keys()

@@ -138,3 +138,24 @@ def test_prt_reshade_uses_cached_visibility(face, unoccluded_tm):
     p2 = p.with_environment_map(SphericalHarmonicsLight.ambient_white().with_number_of_bands(2))
     np.testing.assert_array_equal(r.render(p2), PRTRenderer(face, unoccluded_tm).render(p2))
     assert r.visibility(p2) is vis
+
+
+def test_delumination_inverts_a_known_occlusion(face):
+    """Colours darkened by a shape-independent AO are recovered exactly in expectation."""
+    from dataclasses import replace
+    from momo_prt.core.delumination import deluminate, principal_angles
+    from momo_prt.core.synthetic import occluded_color_model
+    rng = np.random.default_rng(8)
+    ao = rng.uniform(0.5, 1.0, face.n_vertices)
+    t0 = ao * np.pi * sh.Y00                              # constant transfer whose AO is `ao`
+    T0 = np.zeros((face.n_vertices, 1))
+    T0[:, 0] = t0
+    tm = LinearTransferModel(T0, np.zeros((1, face.n_vertices, 1)), 1, model_fingerprint(face, 1))
+    dark = replace(face, color=occluded_color_model(face.color, ao))
+    got = deluminate(dark, tm, n_samples=2000, seed=1)
+    np.testing.assert_allclose(got.color.mean, face.color.mean, rtol=0.02, atol=2e-3)
+    angles = principal_angles(np.asarray(got.color.basis)[:, :3], np.asarray(face.color.basis)[:, :3])
+    assert np.degrees(angles).max() < 5
+    np.testing.assert_allclose(principal_angles(np.eye(5)[:, :2], np.eye(5)[:, :2]), 0.0, atol=1e-7)
+    with pytest.raises(Exception, match="more colour samples"):
+        deluminate(dark, tm, n_samples=5)
