@@ -55,7 +55,8 @@ def basis(directions, n_coeffs: int = 9) -> np.ndarray:
     norm = np.linalg.norm(d, axis=-1, keepdims=True)
     d = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    out = np.empty(d.shape[:-1] + (n_coeffs,))
+    full = n_coefficients(bands_for(n_coeffs))          # whole bands, sliced at the end
+    out = np.empty(d.shape[:-1] + (full,))
     out[..., 0] = Y00
     if n_coeffs > 1:
         out[..., 1], out[..., 2], out[..., 3] = N1 * y, N1 * z, N1 * x
@@ -91,6 +92,7 @@ def basis_rows(normal_rows, n_coeffs: int = 9) -> np.ndarray:
     """Y_i of unit directions given as rows (3, K) → (n_coeffs, K) (no normalisation; the
     fast layout for per-pixel shading)."""
     x, y, z = normal_rows[0], normal_rows[1], normal_rows[2]
+    n_req, n_coeffs = n_coeffs, n_coefficients(bands_for(n_coeffs))
     out = np.empty((n_coeffs, x.size))
     out[0] = Y00
     if n_coeffs > 1:
@@ -103,7 +105,7 @@ def basis_rows(normal_rows, n_coeffs: int = 9) -> np.ndarray:
         out[8] = _N2_2 * (x * x - y * y)
     if n_coeffs > 9:
         out[9:] = basis(np.stack([x, y, z], 1), n_coeffs)[:, 9:].T
-    return out
+    return out[:n_req]
 
 
 def lambert_irradiance_rows(normal_rows, coefficients) -> np.ndarray:

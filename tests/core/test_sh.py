@@ -98,3 +98,12 @@ def test_light_presets():
     assert frontal.with_number_of_bands(0).array.shape == (1, 3)
     with pytest.raises(Exception, match="not a square"):
         SphericalHarmonicsLight([[1, 1, 1], [0, 0, 0]])
+
+
+def test_partial_bands_are_prefixes():
+    d = np.random.default_rng(0).standard_normal((7, 3))
+    full = sh.basis(d, 25)
+    for n in (1, 2, 3, 5, 8, 10, 17, 24):
+        np.testing.assert_array_equal(sh.basis(d, n), full[:, :n])
+        rows = d.T / np.linalg.norm(d, axis=1)
+        np.testing.assert_allclose(sh.basis_rows(rows, n), full[:, :n].T, atol=1e-12)

@@ -56,3 +56,13 @@ def test_legacy_addon_enables_and_imports(blender_run, legacy_scripts, scalismo_
     np.testing.assert_allclose(out["moved_vertex0"], m.shape_points([1.5])[0], atol=1e-3)
     assert "not an HDF5 file" in out["bad"] and out["objects_unchanged"]
     assert "Traceback" not in r.stderr, r.stderr
+
+
+def test_cycles_prt_bake_in_real_blender_agrees_with_bvh(blender_run, legacy_scripts, synthetic_model):
+    delum = synthetic_model.parent / "face_deluminated.h5"
+    r = blender_run(["-b", "--factory-startup", "-P", HERE / "cycles_bake_check.py", "--", delum],
+                    env_extra={"BLENDER_USER_SCRIPTS": str(legacy_scripts)})
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = _json_line(r.stdout, "RESULT ")
+    assert out["rms"] < 0.05, out
+    assert abs(out["t0"][0] - out["t0"][1]) < 0.02, out

@@ -1,0 +1,12 @@
+"""Run inside a real Blender: Cycles PRT bake of a model vs the BVH ray caster (prints RESULT json)."""
+import sys, numpy as np, addon_utils, json
+addon_utils.enable("momo_prt", default_set=True)
+from momo_prt.blender import cycles_bake, raycast
+from momo_prt.core.model_io import read_model
+from momo_prt.core import transfer as tr
+from momo_prt.core.mesh import vertex_normals
+m = read_model(sys.argv[sys.argv.index("--")+1])
+n = vertex_normals(m.points, m.triangles)
+cyc = cycles_bake.bake_transfer(m.points, m.triangles, samples=64, bands=3)
+bvh = raycast.bake_transfer(m.points, m.triangles, n, samples=256, bands=3)
+print("RESULT", json.dumps({"rms": float(np.sqrt(((cyc-bvh)**2).mean())), "t0": [float(cyc[:,0].mean()), float(bvh[:,0].mean())]}))
