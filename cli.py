@@ -143,17 +143,22 @@ def _progress(label):
     return report
 
 
-def _bvh_bake(pkg, samples, bands, bounces, backend):
-    if backend != "bvh":
-        _fail(f"backend '{backend}' is not available here (use --backend bvh)")
-    if bounces:
+def _baker(pkg, backend, samples, bands, bounces, progress=None):
+    """bake(points, triangles, normals) -> transfer for the chosen backend."""
+    if backend == "bvh" and bounces:
         _fail("light bounces need the Cycles backend; the bvh ray caster is occlusion only (--bounces 0)")
     try:
         raycast = importlib.import_module(pkg.__name__ + ".blender.raycast")
         raycast._mathutils()
+        module = raycast if backend == "bvh" else importlib.import_module(pkg.__name__ + ".blender.cycles_bake")
     except ImportError:
-        _fail("ray casting needs Blender's mathutils: run it with blender -b -P cli.py or the bpy venv")
-    return raycast
+        _fail("ray casting needs Blender (mathutils / Cycles): run it with blender -b -P cli.py or the bpy venv")
+
+    def bake(points, triangles, normals):
+        if backend == "bvh":
+            return module.bake_transfer(points, triangles, normals, samples, bands, progress=progress)
+        return module.bake_transfer(points, triangles, normals, samples, bands, bounces, progress=progress)
+    return bake
 
 
 def cmd_bake(args, pkg):
@@ -163,17 +168,16 @@ def cmd_bake(args, pkg):
     mesh = importlib.import_module(pkg.__name__ + ".core.mesh")
     tr.check_bands(args.bands)
     tr.check_samples(args.samples)
-    raycast = _bvh_bake(pkg, args.samples, args.bands, args.bounces, args.backend)
+    bake = _baker(pkg, args.backend, args.samples, args.bands, args.bounces, progress=_progress("bake"))
     model = io.read_model(args.model)
     if len(args.shape) > model.shape.rank:
         _fail(f"{len(args.shape)} shape coefficients for a model with {model.shape.rank} shape components")
     pts = model.shape_points(args.shape or None)
-    t = raycast.bake_transfer(pts, model.triangles, mesh.vertex_normals(pts, model.triangles), args.samples,
-                              args.bands, progress=_progress("bake"))
+    t = bake(pts, model.triangles, mesh.vertex_normals(pts, model.triangles))
     import numpy as np
     tm = tmod.LinearTransferModel(t.astype(np.float32), np.zeros((0,) + t.shape, np.float32), args.bands,
-                                  tmod.model_fingerprint(model, 0), 0, args.samples, args.backend, 1, 0, 0.0,
-                                  os.path.abspath(args.model))
+                                  tmod.model_fingerprint(model, 0), args.bounces, args.samples, args.backend, 1, 0,
+                                  0.0, os.path.abspath(args.model))
     tmod.write_transfer_model(tm, args.out)
     ao = tr.ambient_occlusion(t)
     print(json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices, "coefficients": t.shape[1],
@@ -187,13 +191,13 @@ def cmd_transfer_model(args, pkg):
     tr = importlib.import_module(pkg.__name__ + ".core.transfer")
     tr.check_bands(args.bands)
     tr.check_samples(args.samples)
-    raycast = _bvh_bake(pkg, args.samples, args.bands, 0, args.backend)
+    bake = _baker(pkg, args.backend, args.samples, args.bands, 0)
     model = io.read_model(args.model)
     K = args.components
     M = args.shapes if args.shapes is not None else 2 * K
-
-    def bake(points, triangles, normals):
-        return raycast.bake_transfer(points, triangles, normals, args.samples, args.bands)
+    if args.backend == "cycles" and args.jobs > 1:
+        print("note: --jobs ignored with the Cycles backend (Cycles uses all cores itself)", file=sys.stderr)
+        args.jobs = 1
     cache = args.cache or os.path.join(os.path.dirname(os.path.abspath(args.out)), ".transfer-cache")
     t0 = time.perf_counter()
     tm = tmod.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,

@@ -123,3 +123,12 @@ def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_
     assert got.color.rank == truth.color.rank
     np.testing.assert_array_equal(got.shape.basis, original.shape.basis)
     assert got.landmarks.keys() == original.landmarks.keys()
+
+
+def test_bake_with_cycles_backend(cli, synthetic_low, tmp_path):
+    from momo_prt.core.transfer_model import read_transfer_model
+    r = cli("bake", synthetic_low["deluminated"], "--out", tmp_path / "t.h5", "--samples", "32", "--backend", "cycles")
+    assert r.returncode == 0, r.stderr
+    t = read_transfer_model(tmp_path / "t.h5")
+    assert t.backend == "cycles" and t.n_coefficients == 9 and t.n_components == 0
+    assert 0.8 < json.loads(r.stdout.strip().splitlines()[-1])["ambient_occlusion"]["mean"] < 1.0
