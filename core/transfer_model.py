@@ -153,6 +153,62 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT
     are cached in ``cache_dir`` (one .npy each, written atomically) so an interrupted build
     resumes. ``jobs`` > 1 bakes in that many forked processes.
     """
+    n_held = max(2, n_shapes // 10) if n_held_out is None else n_held_out
+    if jobs > 1:
+        _validate(model, n_components, n_shapes, bands, samples)
+        total = n_shapes + n_held
+        alphas = sample_alphas(n_components, total, seed)
+        fp = model_fingerprint(model, n_components)
+        one = _shape_baker(model, alphas, bake, cache_dir, f"{fp[:16]}-K{n_components}-b{bands}-s{samples}-"
+                                                           f"{backend or 'custom'}-seed{seed}")
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        global _JOB
+        _JOB = one
+        transfers = []
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
+            for done, t in enumerate(pool.map(_run_job, range(total))):
+                transfers.append(t)
+                if cancel is not None and cancel():
+                    pool.shutdown(cancel_futures=True)
+                    raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
+                if progress:
+                    progress(done + 1, total)
+        return _fit_and_report(transfers, alphas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file)
+    steps = build_steps(model, n_components, n_shapes, bake, bands, samples, backend, seed, ridge, n_held_out,
+                        cache_dir, model_file)
+    while True:
+        if cancel is not None and cancel():
+            steps.close()
+            raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
+        try:
+            done, total_ = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        if progress:
+            progress(done, total_)
+
+
+def build_steps(model, n_components, n_shapes, bake, bands=tr.DEFAULT_BANDS, samples=tr.DEFAULT_SAMPLES,
+                backend="", seed=0, ridge=0.0, n_held_out=None, cache_dir=None, model_file=""):
+    """Generator form of :func:`build`: bakes one shape per step, yielding (done, total);
+    its return value (``StopIteration.value``) is the fitted model. Closing it stops
+    cleanly; finished bakes stay cached."""
+    _validate(model, n_components, n_shapes, bands, samples)
+    n_held_out = max(2, n_shapes // 10) if n_held_out is None else n_held_out
+    total = n_shapes + n_held_out
+    alphas = sample_alphas(n_components, total, seed)
+    fp = model_fingerprint(model, n_components)
+    one = _shape_baker(model, alphas, bake, cache_dir, f"{fp[:16]}-K{n_components}-b{bands}-s{samples}-"
+                                                       f"{backend or 'custom'}-seed{seed}")
+    transfers = []
+    for i in range(total):
+        transfers.append(one(i))
+        yield i + 1, total
+    return _fit_and_report(transfers, alphas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file)
+
+
+def _validate(model, n_components, n_shapes, bands, samples):
     tr.check_bands(bands)
     tr.check_samples(samples)
     if not 0 < n_components <= model.shape.rank:
@@ -160,11 +216,9 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT
     if n_shapes < n_components + 1:
         raise TransferModelError(f"need at least K+1 = {n_components + 1} shape samples for K = {n_components} "
                                  f"components, got {n_shapes} (default 2K)")
-    n_held_out = max(2, n_shapes // 10) if n_held_out is None else n_held_out
-    total = n_shapes + n_held_out
-    alphas = sample_alphas(n_components, total, seed)
-    fp = model_fingerprint(model, n_components)
-    key = f"{fp[:16]}-K{n_components}-b{bands}-s{samples}-{backend or 'custom'}-seed{seed}"
+
+
+def _shape_baker(model, alphas, bake, cache_dir, key):
     if cache_dir:
         os.makedirs(cache_dir, exist_ok=True)
 
@@ -179,33 +233,14 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT
                 with open(tmp, "wb") as f:
                     np.save(f, t)
         return t
+    return one
 
-    transfers = [None] * total
-    if jobs > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-        global _JOB
-        _JOB = one
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
-            for done, (i, t) in enumerate(zip(range(total), pool.map(_run_job, range(total)))):
-                transfers[i] = t
-                if cancel is not None and cancel():
-                    pool.shutdown(cancel_futures=True)
-                    raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
-                if progress:
-                    progress(done + 1, total)
-    else:
-        for i in range(total):
-            if cancel is not None and cancel():
-                raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
-            transfers[i] = one(i)
-            if progress:
-                progress(i + 1, total)
-    fit_t = np.stack(transfers[:n_shapes])
-    T0, T = fit_linear(alphas[:n_shapes], fit_t, ridge)
+
+def _fit_and_report(transfers, alphas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file):
+    T0, T = fit_linear(alphas[:n_shapes], np.stack(transfers[:n_shapes]), ridge)
     tm = LinearTransferModel(T0.astype(np.float32), T.astype(np.float32), bands, fp, 0, samples, backend,
                              n_shapes, seed, ridge, model_file)
-    held = held_out_errors(tm, alphas[n_shapes:], transfers[n_shapes:]) if n_held_out else {}
+    held = held_out_errors(tm, alphas[n_shapes:], transfers[n_shapes:]) if len(transfers) > n_shapes else {}
     return LinearTransferModel(tm.T0, tm.T, bands, fp, 0, samples, backend, n_shapes, seed, ridge, model_file, held)
 
 
