@@ -21,7 +21,6 @@ import numpy as np
 
 from ..core import sh
 from ..core import transfer as tr
-from .raycast import Cancelled
 
 ENV_SIZE = (256, 128)
 
@@ -97,7 +96,17 @@ class _TempBakeScene:
 def bake_transfer(points, triangles, normals=None, samples: int = tr.DEFAULT_SAMPLES,
                   bands: int = tr.DEFAULT_BANDS, bounces: int = 0, device: str = "CPU", albedo: float = 0.8,
                   progress=None, cancel=None) -> np.ndarray:
-    """Transfer (N, bands²) by Cycles bakes (three SH functions per bake).
+    """Transfer (N, bands²) by Cycles bakes (three SH functions per bake); see
+    :func:`bake_transfer_steps`."""
+    from .raycast import drain
+    return drain(bake_transfer_steps(points, triangles, normals, samples, bands, bounces, device, albedo),
+                 progress, cancel)
+
+
+def bake_transfer_steps(points, triangles, normals=None, samples: int = tr.DEFAULT_SAMPLES,
+                        bands: int = tr.DEFAULT_BANDS, bounces: int = 0, device: str = "CPU", albedo: float = 0.8):
+    """Generator: one Cycles bake (three SH functions) per step, yielding (done, total);
+    returns the transfer (N, bands²).
 
     ``normals`` is ignored (Cycles uses the mesh's smooth shading normals). ``samples``
     are Cycles samples per bake. With ``bounces`` > 0 the indirect pass adds
@@ -126,10 +135,7 @@ def bake_transfer(points, triangles, normals=None, samples: int = tr.DEFAULT_SAM
         bake.use_pass_color = False
         passes = {"DIRECT", "INDIRECT"} if bounces > 0 else {"DIRECT"}
         for g, idx in enumerate(groups):
-            if cancel is not None and cancel():
-                raise Cancelled("Cycles bake cancelled")
-            if progress is not None:
-                progress(g, len(groups))
+            yield g, len(groups)
             tmp.image.pixels.foreach_set(basis_environment(idx).ravel())
             tmp.image.update()
             with bpy.context.temp_override(scene=sc, view_layer=sc.view_layers[0], active_object=tmp.obj,
@@ -143,6 +149,5 @@ def bake_transfer(points, triangles, normals=None, samples: int = tr.DEFAULT_SAM
             vals = buf.reshape(-1, 4)
             for c, i in enumerate(idx):
                 out[:, i] = math.pi * vals[:, c]
-        if progress is not None:
-            progress(len(groups), len(groups))
+        yield len(groups), len(groups)
     return out

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty,
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
 from . import faces
@@ -34,6 +34,32 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                       description="Seed of the next random face; it advances after each use")
     model_path: StringProperty(name="Default model", subtype="FILE_PATH",
                                description="Morphable Model file that imports default to")
+    # self-shadowing (PRT)
+    prt_backend: EnumProperty(
+        name="Backend", default="BVH",
+        items=[("BVH", "CPU ray caster", "mathutils BVH ray casting from every vertex (occlusion only; fast on CPUs)"),
+               ("CYCLES", "Cycles", "Cycles DIFFUSE bakes of SH environments (uses the Cycles device; "
+                                    "needed for light bounces)")],
+        description="How the SH occlusion transfer is computed")
+    prt_samples: IntProperty(name="Ray samples", default=900, min=1, soft_max=4096,
+                             description="Ray directions per vertex (CPU) or Cycles samples per bake")
+    prt_bands: IntProperty(name="SH bands", default=3, min=1, max=5,
+                           description="Spherical-harmonics bands of the transfer (3 bands = 9 coefficients)")
+    prt_bounces: IntProperty(name="Bounces", default=0, min=0, max=8,
+                             description="Light bounces (interreflections; Cycles only). 0 = occlusion only")
+    prt_device: EnumProperty(name="Device", default="CPU",
+                             items=[("CPU", "CPU", "Cycles on the CPU"),
+                                    ("GPU", "GPU", "Cycles on the GPU set up in Preferences > System")],
+                             description="Cycles device for the bakes")
+    prt_components: IntProperty(name="Shape components", default=50, min=1, max=500,
+                                description="K: shape components the linear transfer model depends on")
+    prt_shapes: IntProperty(name="Shape samples", default=0, min=0, max=5000,
+                            description="M: baked shapes for the fit (0 = 2K)")
+    prt_cache: StringProperty(name="Cache folder", subtype="DIR_PATH", default="",
+                              description="Per-shape bakes are kept here so an interrupted build resumes "
+                                          "(empty: next to the transfer model file)")
+    transfer_model_path: StringProperty(name="Transfer model", subtype="FILE_PATH",
+                                        description="Linear transfer model (HDF5) used for PRT rendering and fitting")
 
 
 class MOMO_PRT_PG_window(bpy.types.PropertyGroup):

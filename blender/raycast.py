@@ -37,15 +37,9 @@ def _bvh(points, triangles):
                                 [tuple(map(int, t)) for t in triangles], all_triangles=True)
 
 
-def visibility(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, progress=None,
-               cancel=None) -> np.ndarray:
-    """(N, S) bool: True where the ray from the vertex along direction s escapes.
-
-    Directions below the vertex's tangent plane are reported False (they carry no
-    weight in the transfer). ``vertices`` restricts the result to those vertex ids.
-    ``progress(done, total)`` is called every 256 vertices; ``cancel()`` returning
-    True raises :class:`Cancelled`.
-    """
+def visibility_steps(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, chunk=256):
+    """Generator form of :func:`visibility`: yields (done, total) every ``chunk`` vertices
+    and returns the (N, S) visibility."""
     Vector = _mathutils().Vector
     P = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -60,18 +54,40 @@ def visibility(points, triangles, normals, directions, offset: float = 1e-3, ver
     dir_vecs = [Vector(d) for d in dirs]
     ray_cast = bvh.ray_cast
     for v in range(len(P)):
-        if v % 256 == 0:
-            if cancel is not None and cancel():
-                raise Cancelled("ray casting cancelled")
-            if progress is not None:
-                progress(v, len(P))
+        if v % chunk == 0:
+            yield v, len(P)
         o = Vector(origins[v])
         row = out[v]
         for s in np.flatnonzero(upper[v]):
             row[s] = ray_cast(o, dir_vecs[s])[0] is None
-    if progress is not None:
-        progress(len(P), len(P))
+    yield len(P), len(P)
     return out
+
+
+def drain(steps, progress=None, cancel=None):
+    """Run a step generator to its return value, reporting progress; ``cancel()`` → Cancelled."""
+    while True:
+        if cancel is not None and cancel():
+            steps.close()
+            raise Cancelled("cancelled")
+        try:
+            done, total = next(steps)[:2]
+        except StopIteration as stop:
+            return stop.value
+        if progress is not None:
+            progress(done, total)
+
+
+def visibility(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, progress=None,
+               cancel=None) -> np.ndarray:
+    """(N, S) bool: True where the ray from the vertex along direction s escapes.
+
+    Directions below the vertex's tangent plane are reported False (they carry no
+    weight in the transfer). ``vertices`` restricts the result to those vertex ids.
+    ``progress(done, total)`` is called every 256 vertices; ``cancel()`` returning
+    True raises :class:`Cancelled`.
+    """
+    return drain(visibility_steps(points, triangles, normals, directions, offset, vertices), progress, cancel)
 
 
 def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offset: float = 1e-3,
@@ -86,11 +102,17 @@ def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offse
     return np.clip(tr.ambient_occlusion(tr.transfer_from_visibility(N, dirs, vis, 1)), 0.0, 1.0)
 
 
-def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,
-                  offset: float = 1e-3, progress=None, cancel=None) -> np.ndarray:
-    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``)."""
+def bake_transfer_steps(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES,
+                        bands: int = tr.DEFAULT_BANDS, offset: float = 1e-3):
+    """Generator: yields (done, total) while ray casting, returns the transfer (N, bands²)."""
     tr.check_bands(bands)
     tr.check_samples(samples)
     dirs = sphere_directions(samples)
-    vis = visibility(points, triangles, normals, dirs, offset, None, progress, cancel)
+    vis = yield from visibility_steps(points, triangles, normals, dirs, offset)
     return tr.transfer_from_visibility(normals, dirs, vis, bands)
+
+
+def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,
+                  offset: float = 1e-3, progress=None, cancel=None) -> np.ndarray:
+    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``)."""
+    return drain(bake_transfer_steps(points, triangles, normals, samples, bands, offset), progress, cancel)

@@ -1,0 +1,149 @@
+"""One long job, two drivers: ``execute()`` drains a step generator (scripts, ``blender -b``,
+tests); ``invoke()`` + ``modal()`` step it on a window timer in ~30 ms slices so the UI
+stays responsive, with progress in the status bar and the panel, and ESC to cancel.
+
+A job is a generator that yields ``(done, total, text)`` and returns its result; the
+operator's ``finish(context, result)`` writes it to the scene. Only one job runs at a
+time (``WindowManager.momo_prt.is_running``).
+"""
+from __future__ import annotations
+
+import time
+import traceback
+
+import bpy
+
+from ..core.errors import MomoError
+
+TICK_SECONDS = 0.03
+
+
+class JobOperator:
+    """Mixin for operators whose work is ``self.job(context)`` (a step generator)."""
+
+    _gen = None
+    _timer = None
+
+    def job(self, context):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def finish(self, context, result):  # pragma: no cover - overridden
+        return {"FINISHED"}
+
+    # -- shared -------------------------------------------------------------------------
+    def _state(self, context):
+        return context.window_manager.momo_prt
+
+    def _begin(self, context):
+        st = self._state(context)
+        if st.is_running:
+            self.report({"ERROR"}, "another MoMo-PRT job is running; wait for it or press ESC")
+            return False
+        st.is_running, st.cancel_requested, st.progress, st.status_text = True, False, 0.0, self.bl_label
+        return True
+
+    def _end(self, context):
+        st = self._state(context)
+        st.is_running, st.cancel_requested = False, False
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        self._gen = None
+
+    def _update(self, context, done, total, text):
+        st = self._state(context)
+        st.progress = done / total if total else 0.0
+        st.status_text = f"{text} {done}/{total}"
+        context.window_manager.progress_update(int(1000 * st.progress))
+        if context.workspace is not None and not bpy.app.background:
+            context.workspace.status_text_set(f"MoMo-PRT: {st.status_text} — ESC to cancel")
+        for area in (context.screen.areas if context.screen else ()):
+            if area.type in ("VIEW_3D", "PROPERTIES"):
+                area.tag_redraw()
+
+    def _fail(self, context, err):
+        if not isinstance(err, MomoError):
+            traceback.print_exc()
+        self.report({"ERROR"}, str(err) or type(err).__name__)
+        self._end(context)
+        return {"CANCELLED"}
+
+    # -- synchronous ------------------------------------------------------------------
+    def execute(self, context):
+        if not self._begin(context):
+            return {"CANCELLED"}
+        context.window_manager.progress_begin(0, 1000)
+        try:
+            gen = self.job(context)
+            while True:
+                try:
+                    done, total, text = next(gen)
+                except StopIteration as stop:
+                    result = stop.value
+                    break
+                self._update(context, done, total, text)
+        except Exception as e:  # noqa: BLE001  (reported, the job ends cleanly)
+            return self._fail(context, e)
+        self._end(context)
+        return self.finish(context, result)
+
+    # -- modal (UI only; in background INVOKE_DEFAULT calls execute) ------------------
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        if not self._begin(context):
+            return {"CANCELLED"}
+        try:
+            self._gen = self.job(context)
+        except Exception as e:  # noqa: BLE001
+            return self._fail(context, e)
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.05, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        st = self._state(context)
+        if event.type == "ESC" or st.cancel_requested:
+            self._gen.close()
+            self.report({"WARNING"}, f"{self.bl_label} cancelled")
+            self._end(context)
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        deadline = time.perf_counter() + TICK_SECONDS
+        try:
+            while True:
+                try:
+                    done, total, text = next(self._gen)
+                except StopIteration as stop:
+                    self._end(context)
+                    return self.finish(context, stop.value)
+                self._update(context, done, total, text)
+                if time.perf_counter() > deadline:
+                    return {"RUNNING_MODAL"}
+        except Exception as e:  # noqa: BLE001
+            return self._fail(context, e)
+
+
+class MOMO_PRT_OT_cancel_job(bpy.types.Operator):
+    """Cancel the running MoMo-PRT job (finished parts are kept)"""
+
+    bl_idname = "momo_prt.cancel_job"
+    bl_label = "Cancel"
+
+    @classmethod
+    def poll(cls, context):
+        return context.window_manager.momo_prt.is_running
+
+    def execute(self, context):
+        context.window_manager.momo_prt.cancel_requested = True
+        return {"FINISHED"}
+
+
+classes = (MOMO_PRT_OT_cancel_job,)
