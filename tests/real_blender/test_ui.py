@@ -40,6 +40,11 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["random_first_coefficient"] != 0.0
     assert result["undo_coefficients_zero"] and result["undo_face_still_there"]
     assert result["undo_mesh_error"] < 1e-3, "undo did not restore the mean mesh"
+    # the modal transfer-model build ran across timer ticks with rising progress, then wrote its file
+    assert result["build_invoke"] == ["RUNNING_MODAL"]
+    seen = result["progress_seen"]
+    assert len(seen) >= 3 and seen == sorted(seen) and seen[-1] > seen[0], seen
+    assert result["build_written"]
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

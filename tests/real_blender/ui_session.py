@@ -113,8 +113,33 @@ def step_slider():
         a.tag_redraw()
 
 
+def step_modal_build():
+    """Start the transfer-model build modally, as the panel button does."""
+    win, area, region = view3d()
+    s = bpy.context.scene.momo_prt
+    s.prt_samples, s.prt_components, s.prt_shapes = 64, 3, 6
+    s.prt_cache = os.path.join(OUT, "prt-cache")
+    result["build_path"] = os.path.join(OUT, "ui_transfer_model.h5")
+    if os.path.exists(result["build_path"]):
+        os.remove(result["build_path"])
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result["build_invoke"] = sorted(bpy.ops.momo_prt.build_transfer_model("INVOKE_DEFAULT",
+                                                                              filepath=result["build_path"]))
+    result["progress_seen"] = []
+
+
+def step_wait_build():
+    """True while the modal job runs; records the progress the panel shows."""
+    st = bpy.context.window_manager.momo_prt
+    if st.is_running:
+        result["progress_seen"].append(round(st.progress, 3))
+        return True
+    result["build_written"] = os.path.exists(result["build_path"])
+    return False
+
+
 state = {"step": 0, "tries": 0, "wait": 0}
-STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "quit"]
+STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build", "quit"]
 
 
 def tick():
@@ -139,6 +164,11 @@ def tick():
             step_slider()
         elif name == "shot_slider":
             screenshot("ui_after_sliders.png")
+        elif name == "build":
+            step_modal_build()
+        elif name == "wait_build":
+            again = step_wait_build() and state["tries"] < 600
+            state["tries"] += 1
         elif name == "quit":
             with open(os.path.join(OUT, "result.json"), "w") as f:
                 json.dump(result, f)
@@ -146,7 +176,8 @@ def tick():
             return None
         if not again:
             state["step"] += 1
-        state["wait"] = 3          # let the UI redraw between steps
+            state["tries"] = 0
+        state["wait"] = 0 if name == "wait_build" else 3   # let the UI redraw between steps
         return 0.1
     except Exception:
         traceback.print_exc()
