@@ -143,7 +143,7 @@ def _progress(label):
     return report
 
 
-def _baker(pkg, backend, samples, bands, bounces, progress=None):
+def _baker(pkg, backend, samples, bands, bounces, progress=None, jobs=1):
     """bake(points, triangles, normals) -> transfer for the chosen backend."""
     if backend == "bvh" and bounces:
         _fail("light bounces need the Cycles backend; the bvh ray caster is occlusion only (--bounces 0)")
@@ -156,7 +156,7 @@ def _baker(pkg, backend, samples, bands, bounces, progress=None):
 
     def bake(points, triangles, normals):
         if backend == "bvh":
-            return module.bake_transfer(points, triangles, normals, samples, bands, progress=progress)
+            return module.bake_transfer(points, triangles, normals, samples, bands, progress=progress, jobs=jobs)
         return module.bake_transfer(points, triangles, normals, samples, bands, bounces, progress=progress)
     return bake
 
@@ -168,7 +168,7 @@ def cmd_bake(args, pkg):
     mesh = importlib.import_module(pkg.__name__ + ".core.mesh")
     tr.check_bands(args.bands)
     tr.check_samples(args.samples)
-    bake = _baker(pkg, args.backend, args.samples, args.bands, args.bounces, progress=_progress("bake"))
+    bake = _baker(pkg, args.backend, args.samples, args.bands, args.bounces, progress=_progress("bake"), jobs=args.jobs)
     model = io.read_model(args.model)
     if len(args.shape) > model.shape.rank:
         _fail(f"{len(args.shape)} shape coefficients for a model with {model.shape.rank} shape components")
@@ -283,6 +283,7 @@ def build_parser():
     s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3 = 9 coefficients)")
     s.add_argument("--bounces", type=int, default=0, help="light bounces (0 = occlusion only)")
     s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
+    s.add_argument("--jobs", type=int, default=1, help="processes for the bvh ray caster (default 1)")
     s.set_defaults(func=cmd_bake)
 
     s = sub.add_parser("transfer-model", help="learn the linear transfer model (shape coefficients → transfer)")

@@ -48,18 +48,19 @@ def visibility_steps(points, triangles, normals, directions, offset: float = 1e-
     eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
     if vertices is not None:
         P, N = P[vertices], N[vertices]
-    origins = P + eps * N
+    origins = (P + eps * N).tolist()
     upper = (N @ dirs.T) > 0.0
     out = np.zeros(upper.shape, bool)
-    dir_vecs = [Vector(d) for d in dirs]
+    dir_vecs = [Vector(d) for d in dirs.tolist()]
     ray_cast = bvh.ray_cast
-    for v in range(len(P)):
-        if v % chunk == 0:
-            yield v, len(P)
-        o = Vector(origins[v])
-        row = out[v]
-        for s in np.flatnonzero(upper[v]):
-            row[s] = ray_cast(o, dir_vecs[s])[0] is None
+    for start in range(0, len(P), chunk):
+        yield start, len(P)
+        stop = min(start + chunk, len(P))
+        for v in range(start, stop):
+            o = Vector(origins[v])
+            cand = np.flatnonzero(upper[v]).tolist()
+            hit = [ray_cast(o, dir_vecs[s])[0] is None for s in cand]   # the only per-ray Python
+            out[v, cand] = hit
     yield len(P), len(P)
     return out
 
@@ -113,6 +114,32 @@ def bake_transfer_steps(points, triangles, normals, samples: int = tr.DEFAULT_SA
 
 
 def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,
-                  offset: float = 1e-3, progress=None, cancel=None) -> np.ndarray:
-    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``)."""
-    return drain(bake_transfer_steps(points, triangles, normals, samples, bands, offset), progress, cancel)
+                  offset: float = 1e-3, progress=None, cancel=None, jobs: int = 1) -> np.ndarray:
+    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``).
+
+    ``jobs`` > 1 splits the vertices over that many forked processes (CLI/benchmarks;
+    not from Blender's UI).
+    """
+    if jobs <= 1:
+        return drain(bake_transfer_steps(points, triangles, normals, samples, bands, offset), progress, cancel)
+    tr.check_bands(bands)
+    tr.check_samples(samples)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    global _PARALLEL
+    dirs = sphere_directions(samples)
+    parts = np.array_split(np.arange(len(points)), jobs)
+    _PARALLEL = (points, triangles, normals, dirs, offset)
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
+        vis = np.concatenate(list(pool.map(_visibility_part, parts)))
+    if progress is not None:
+        progress(len(points), len(points))
+    return tr.transfer_from_visibility(normals, dirs, vis, bands)
+
+
+_PARALLEL = None
+
+
+def _visibility_part(vertices):
+    points, triangles, normals, dirs, offset = _PARALLEL
+    return drain(visibility_steps(points, triangles, normals, dirs, offset, vertices))

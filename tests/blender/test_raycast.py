@@ -99,3 +99,10 @@ def test_bvh_transfer_at_the_floor_of_a_cup_matches_the_analytic_cone():
     np.testing.assert_allclose(t[0], sh.Y00 * math.pi * math.sin(beta) ** 2, atol=0.01)
     np.testing.assert_allclose(t[2], sh.N1 * 2 * math.pi * (1 - math.cos(beta) ** 3) / 3, atol=0.01)
     np.testing.assert_allclose(t[[1, 3, 4, 5, 7, 8]], 0.0, atol=0.01)   # rotational symmetry
+
+
+def test_parallel_bake_equals_serial():
+    from momo_prt.blender.raycast import bake_transfer
+    pts, tris = _cup(1.0, 1.0, segments=24, rings=6)
+    n = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    np.testing.assert_array_equal(bake_transfer(pts, tris, n, 100, 3, jobs=2), bake_transfer(pts, tris, n, 100, 3))

@@ -1,0 +1,116 @@
+"""PRT benchmark (issue 4's figures).
+
+    ./run bench prt [--levels medium,high] [--samples 900] [--cycles-samples 128]
+                    [--tm-components 50 --tm-shapes 100 --jobs 2] [--skip-tm]
+
+Prints rays per second of the BVH ray caster and of Cycles (CPU) for the synthetic
+face, the wall time of a linear transfer model build, and PRT vs local render ms.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from _common import package  # noqa: E402
+
+package()
+import bpy  # noqa: E402,F401
+
+from momo_prt.blender import cycles_bake, raycast  # noqa: E402
+from momo_prt.core import transfer as tr  # noqa: E402
+from momo_prt.core.mesh import vertex_normals  # noqa: E402
+from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
+from momo_prt.core.renderer import MoMoRenderer, PRTRenderer  # noqa: E402
+from momo_prt.core.synthetic import synthesize  # noqa: E402
+from momo_prt.core.transfer_model import build  # noqa: E402
+
+
+def rays_cast(normals, samples):
+    return int(((normals @ tr.sphere_directions(samples).T) > 0).sum())
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--levels", default="medium,high")
+    ap.add_argument("--samples", type=int, default=900)
+    ap.add_argument("--cycles-samples", type=int, default=128)
+    ap.add_argument("--tm-components", type=int, default=50)
+    ap.add_argument("--tm-shapes", type=int, default=100)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--skip-tm", action="store_true")
+    ap.add_argument("--skip-cycles", action="store_true")
+    args = ap.parse_args()
+    ones = lambda p, t, n: np.ones(len(p))  # noqa: E731
+    for level in args.levels.split(","):
+        m = synthesize(level, 0, ones).deluminated
+        n = vertex_normals(m.points, m.triangles)
+        t0 = time.perf_counter()
+        raycast.bake_transfer(m.points, m.triangles, n, args.samples, 3)
+        dt = time.perf_counter() - t0
+        rays = rays_cast(n, args.samples)
+        print(f"BVH    {level:6s} {m.n_vertices:6d} vertices, {args.samples} directions: {dt:6.1f} s, "
+              f"{rays / dt / 1e6:.2f} M rays/s ({rays / 1e6:.1f} M rays), 1 process", flush=True)
+        if args.jobs > 1:
+            t0 = time.perf_counter()
+            raycast.bake_transfer(m.points, m.triangles, n, args.samples, 3, jobs=args.jobs)
+            dt = time.perf_counter() - t0
+            print(f"BVH    {level:6s} {m.n_vertices:6d} vertices, {args.samples} directions: {dt:6.1f} s, "
+                  f"{rays / dt / 1e6:.2f} M rays/s, {args.jobs} processes", flush=True)
+        if not args.skip_cycles:
+            t0 = time.perf_counter()
+            cycles_bake.bake_transfer(m.points, m.triangles, samples=args.cycles_samples, bands=3)
+            dt = time.perf_counter() - t0
+            # Cycles shades every face corner (~6 per vertex), one BSDF-sampled ray per sample, 3 bakes
+            corners = 3 * len(m.triangles)
+            print(f"Cycles {level:6s} {m.n_vertices:6d} vertices, {args.cycles_samples} spp × 3 bakes: {dt:6.1f} s, "
+                  f"{corners * args.cycles_samples * 3 / dt / 1e6:.2f} M corner-samples/s, "
+                  f"{m.n_vertices * args.cycles_samples * 3 / dt / 1e6:.2f} M vertex-samples/s", flush=True)
+    m = synthesize("medium", 0, ones).deluminated
+    if not args.skip_tm:
+        with tempfile.TemporaryDirectory() as cache:
+            def bake(p, t, nn):
+                return raycast.bake_transfer(p, t, nn, args.samples, 3)
+            t0 = time.perf_counter()
+            tm = build(m, args.tm_components, args.tm_shapes, bake, 3, args.samples, "bvh", cache_dir=cache,
+                       jobs=args.jobs)
+            print(f"transfer model 6k, K={args.tm_components}, M={args.tm_shapes} (+{tm.held_out['samples']} held out),"
+                  f" {args.jobs} jobs: {time.perf_counter() - t0:.0f} s; held-out rel. RMS transfer "
+                  f"{tm.held_out['transferRelRMS']:.3f}, shading {tm.held_out['shadingRelRMS']:.3f}", flush=True)
+    else:
+        tm = build(m, 10, 12, lambda p, t, nn: tr.unoccluded_transfer(nn, 3), 3, 900, "analytic")
+    rng = np.random.default_rng(0)
+    seq = []
+    for _ in range(63):
+        L = np.zeros((9, 3))
+        L[0] = 0.9
+        L[1:] = 0.1 * rng.standard_normal((8, 3))
+        seq.append(RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+            Pose(1.0, (0, 0, -1000), yaw=rng.normal(0, 0.3))).with_environment_map(SphericalHarmonicsLight(L))
+            .with_momo(MoMoInstance(tuple(rng.normal(0, 0.5, 60)), tuple(rng.normal(0, 0.5, 40)))))
+    for name, r in (("local", MoMoRenderer(m)), ("PRT", PRTRenderer(m, tm))):
+        times = []
+        for i, p in enumerate(seq):
+            t0 = time.perf_counter()
+            r.render(p)
+            if i >= 3:
+                times.append(time.perf_counter() - t0)
+        r.render(seq[0])
+        re = []
+        for p in seq[3:]:
+            q = seq[0].with_environment_map(p.environment_map)
+            t0 = time.perf_counter()
+            r.render(q)
+            re.append(time.perf_counter() - t0)
+        print(f"render 6k 128² {name:5s}: full {1000 * statistics.median(times):.2f} ms, "
+              f"re-shade {1000 * statistics.median(re):.2f} ms (medians of 60)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
