@@ -83,3 +83,31 @@ def test_bad_arguments():
         cycles_bake.bake_transfer(pts, tris, samples=4, bands=0)
     with pytest.raises(Exception, match="ray samples"):
         cycles_bake.bake_transfer(pts, tris, samples=0)
+
+
+def test_bounces_add_interreflected_light_in_a_cup():
+    # an open cylinder with a floor: with one bounce the floor also receives light off the walls
+    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    pts = [[0.0, 0.0, 0.0]] + [[100 * np.cos(t), 100 * np.sin(t), z] for z in np.linspace(0, 100, 10) for t in a]
+    pts = np.array(pts)
+    ring = lambda r, j: 1 + r * 48 + (j % 48)  # noqa: E731
+    tris = [(0, ring(0, j + 1), ring(0, j)) for j in range(48)]
+    tris += [t for r in range(9) for j in range(48)
+             for t in ((ring(r, j), ring(r, j + 1), ring(r + 1, j + 1)), (ring(r, j), ring(r + 1, j + 1), ring(r + 1, j)))]
+    tris = np.array(tris)[:, ::-1]          # normals pointing into the cup
+    direct = cycles_bake.bake_transfer(pts, tris, samples=256, bands=1)
+    bounced = cycles_bake.bake_transfer(pts, tris, samples=256, bands=1, bounces=2, albedo=0.8)
+    floor = 0
+    assert bounced[floor, 0] > direct[floor, 0] * 1.05
+    assert direct[floor, 0] == pytest.approx(0.5 * np.pi * 0.2820948, abs=0.06)   # sin²45° of the aperture
+
+
+def test_degenerate_triangles_bake_to_finite_values():
+    pts, tris = _sphere(8, 16)
+    pts = np.vstack([pts, pts[:1]])                       # a duplicate vertex …
+    tris = np.vstack([tris, [[0, 0, len(pts) - 1]]])       # … in a zero-area triangle
+    n = vertex_normals(pts, tris)
+    t = raycast.bake_transfer(pts, tris, n, samples=64, bands=3)
+    assert np.isfinite(t).all()
+    c = cycles_bake.bake_transfer(pts, tris, samples=8, bands=3)
+    assert np.isfinite(c).all()
