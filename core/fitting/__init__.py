@@ -1,0 +1,1 @@
+"""Metropolis-Hastings analysis-by-synthesis (scalismo-faces' standard fitting pipeline)."""

@@ -1,0 +1,101 @@
+"""Evaluators (log densities) of the standard fitting pipeline (scalismo-faces §7.3).
+
+* Image likelihood: independent pixels over the rendered face, Σ_face (fg − bg) with an
+  isotropic Gaussian foreground on the RGB difference (σ = pixel sdev) against a 25³ RGB
+  histogram background of the target; −∞ when nothing is rendered.
+* Landmarks: isotropic 2D Gaussians (σ in pixels) on the window positions.
+* Prior: N(0, 1) on the used shape and colour coefficients (no expression, pose or light prior).
+
+``reference_bugs=True`` reproduces the reference's Gaussian normaliser, written
+−3/2·log 2π − 3·log σ but evaluated with Scala's integer division 3/2 = 1, i.e.
+−log 2π − 3·log σ; the default is the correct −3/2·log 2π − 3·log σ. The constant only
+shifts fg − bg per face pixel, which changes how much rendering a pixel is worth.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+LOG_2PI = math.log(2 * math.pi)
+HISTOGRAM_BINS = 25
+
+
+class HistogramBackground:
+    """Background model: the target's colour histogram, 25 bins per channel.
+
+    Built from target pixels with alpha > 1e-4; bin = min(⌊25·c⌋, 24) per channel (the
+    reference's round(25c − 0.5) with half-up rounding); log bg(c) = log(count/total) +
+    3·log 25 (a density on the unit RGB cube). Empty bins (only possible for colours not
+    in the target) get half a count.
+    """
+
+    def __init__(self, target_rgba: np.ndarray, bins: int = HISTOGRAM_BINS):
+        t = np.asarray(target_rgba, np.float64)
+        rgb = np.clip(t[..., :3].reshape(-1, 3), 0.0, 1.0)
+        alpha = t[..., 3].reshape(-1) if t.shape[-1] == 4 else np.ones(len(rgb))
+        self.bins = bins
+        idx = self.index(rgb)
+        counts = np.bincount(idx[alpha > 1e-4], minlength=bins ** 3).astype(np.float64)
+        total = counts.sum()
+        if total == 0:
+            raise ValueError("target image has no opaque pixels")
+        self.log_density = np.log(np.maximum(counts, 0.5) / total) + 3 * math.log(bins)
+
+    def index(self, rgb):
+        b = np.minimum(np.floor(np.clip(rgb, 0.0, 1.0) * self.bins), self.bins - 1).astype(np.int64)
+        return b[..., 0] * self.bins * self.bins + b[..., 1] * self.bins + b[..., 2]
+
+    def log_value(self, rgb) -> np.ndarray:
+        return self.log_density[self.index(rgb)]
+
+
+def gaussian_pixel_norm(sigma: float, reference_bugs: bool = False) -> float:
+    """Log normaliser of the isotropic 3D Gaussian foreground."""
+    return (-LOG_2PI if reference_bugs else -1.5 * LOG_2PI) - 3 * math.log(sigma)
+
+
+class ImageEvaluator:
+    """Independent-pixel image likelihood of renderings against one target image.
+
+    The background of every target pixel is computed once; a rendering is then scored
+    on its face pixels only: Σ α·(fg − bg) with α = 1 on face pixels.
+    """
+
+    def __init__(self, target_rgba: np.ndarray, sigma: float = 0.043, reference_bugs: bool = False):
+        t = np.asarray(target_rgba, np.float64)
+        self.height, self.width = t.shape[:2]
+        self.target = t[..., :3].reshape(-1, 3)
+        self.sigma = float(sigma)
+        self.norm = gaussian_pixel_norm(sigma, reference_bugs)
+        self.background = HistogramBackground(t).log_value(self.target)      # (H·W,)
+
+    def log_value_fragments(self, pixels: np.ndarray, rgb_rows: np.ndarray) -> float:
+        """Likelihood of a rendering given as face pixels (K,) and their colours (3, K)."""
+        if pixels.size == 0:
+            return -math.inf
+        d = rgb_rows - self.target[pixels].T
+        fg = self.norm - 0.5 * (d * d).sum(0) / (self.sigma * self.sigma)
+        return float((fg - self.background[pixels]).sum())
+
+    def log_value(self, rendering_rgba: np.ndarray) -> float:
+        r = np.asarray(rendering_rgba, np.float64).reshape(-1, 4)
+        alpha = r[:, 3]
+        if alpha.sum() == 0:
+            return -math.inf
+        d = r[:, :3] - self.target
+        fg = self.norm - 0.5 * (d * d).sum(1) / (self.sigma * self.sigma)
+        return float((alpha * (fg - self.background)).sum())
+
+
+def landmarks_log_value(predicted: np.ndarray, target: np.ndarray, sigma: float) -> float:
+    """Σ over landmarks of the 2D isotropic Gaussian log density (pixels)."""
+    d = np.asarray(predicted, np.float64) - np.asarray(target, np.float64)
+    n = len(d)
+    return float(n * (-LOG_2PI - 2 * math.log(sigma)) - 0.5 * (d * d).sum() / (sigma * sigma))
+
+
+def prior_log_value(shape, color) -> float:
+    """N(0, 1) prior on the shape and colour coefficients (an empty vector contributes 0)."""
+    a = np.concatenate([np.asarray(shape, np.float64).ravel(), np.asarray(color, np.float64).ravel()])
+    return float(-0.5 * a.size * LOG_2PI - 0.5 * (a * a).sum())

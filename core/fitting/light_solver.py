@@ -1,0 +1,74 @@
+"""Linear least-squares SH light from visible surface samples (scalismo's SH optimiser).
+
+Samples are face pixels of the current rendering (exact visibility from the visibility
+buffer): for each, the target radiance (the colour transform inverted), the albedo, and
+either the world normal (local model: radiance = albedo · Σ kᵢ Yᵢ(n) Lᵢ) or the
+transfer in the model frame (PRT: radiance = albedo · T·D(R_poseᵀ)·L_world). The three
+colour channels are independent LS problems with the same basis; no regularisation
+(``ridge`` optional), as the reference. Returns 9 coefficients (2 bands) for the local
+model, the transfer model's count for PRT.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import projection as pj
+from .. import sh
+from ..params import ColorTransform, SphericalHarmonicsLight
+
+
+def inverse_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndarray:
+    """Undo c' = gain ⊙ (k·c + (1 − k)·lum(c)) + offset on rows (3, K)."""
+    if ct.is_neutral:
+        return rgb_rows
+    x = (rgb_rows - np.asarray(ct.offset)[:, None]) / np.asarray(ct.gain)[:, None]
+    k = ct.color_contrast
+    M = k * np.eye(3) + (1 - k) * np.tile([0.3, 0.59, 0.11], (3, 1))
+    return np.linalg.solve(M, x)
+
+
+def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0.0, robust=None):
+    """Least-squares SH environment map for ``params`` against the target.
+
+    ``n_samples``: use that many random face pixels (all when None). ``robust``: None, or
+    a trimming fraction (e.g. 0.2) — refit after dropping the pixels with the largest
+    residuals, for photos with hair or background inside the face region.
+    """
+    frag = renderer.fragments(params)
+    vis = frag.visibility
+    pix = vis.pixels
+    sel = np.arange(pix.size)
+    if n_samples is not None and n_samples < pix.size:
+        sel = (rng or np.random.default_rng()).choice(pix.size, n_samples, replace=False)
+    target = np.asarray(target_rgba, np.float64)[..., :3].reshape(-1, 3)[pix[sel]].T       # (3, k)
+    radiance = inverse_color_transform(params.color_transform, target)
+    albedo = frag.albedo[:, sel]
+    transfer = getattr(frag, "transfer", None)
+    if transfer is not None:
+        n = transfer.shape[0]
+        R = pj.pose_rotation(params.pose)
+        D = sh.rotation_matrix(R.T, sh.bands_for(n))
+        basis = D.T @ transfer[:, sel]              # (n, k): radiance = albedo · basisᵀ L_world
+    else:
+        n = 9
+        basis = sh.LAMBERT_KERNEL[:, None] * sh.basis_rows(frag.normals[:, sel], 9)
+    L = _solve(basis, albedo, radiance, ridge)
+    if robust:
+        pred = albedo * (L.T @ basis)
+        err = ((pred - radiance) ** 2).sum(0)
+        keep = err <= np.quantile(err, 1.0 - robust)
+        L = _solve(basis[:, keep], albedo[:, keep], radiance[:, keep], ridge)
+    return SphericalHarmonicsLight(L)
+
+
+def _solve(basis, albedo, radiance, ridge):
+    n = basis.shape[0]
+    L = np.zeros((n, 3))
+    for c in range(3):
+        A = (basis * albedo[c]).T                  # (k, n)
+        b = radiance[c]
+        if ridge > 0:
+            A = np.vstack([A, np.sqrt(ridge) * np.eye(n)])
+            b = np.concatenate([b, np.zeros(n)])
+        L[:, c] = np.linalg.lstsq(A, b, rcond=None)[0]
+    return L
