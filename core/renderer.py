@@ -149,11 +149,15 @@ class MoMoRenderer:
         return self._frags.get((self._geometry_key(params), params.momo.color), make)
 
     # -- images ------------------------------------------------------------------------------
+    def face_pixels(self, params: RenderParameter):
+        """(pixels (K,), shaded RGB rows (3, K)) of the face pixels — the fitter's fast path."""
+        frag = self.fragments(params)
+        return frag.visibility.pixels, shade(params, frag)
+
     def render(self, params: RenderParameter) -> np.ndarray:
         """RGBA float image (H, W, 4): row 0 is the top; alpha 1 on face pixels."""
-        frag = self.fragments(params)
-        rgb = shade(params, frag)
-        return frag.visibility.compose_rows((rgb[0], rgb[1], rgb[2], 1.0), self.clear_color)
+        pixels, rgb = self.face_pixels(params)
+        return self.visibility(params).compose_rows((rgb[0], rgb[1], rgb[2], 1.0), self.clear_color)
 
     def render_mask(self, params: RenderParameter) -> np.ndarray:
         return self.visibility(params).mask()
@@ -253,14 +257,14 @@ class PRTRenderer(MoMoRenderer):
             return PRTFragments(base.visibility, base.albedo, base.normals, base.positions, rows)
         return self._frags.get(("prt", self._geometry_key(params), params.momo.color), make)
 
-    def render(self, params: RenderParameter) -> np.ndarray:
+    def face_pixels(self, params: RenderParameter):
         frag = self.fragments(params)
         if params.environment_map.is_empty:
             rgb = shade(params, frag)
         else:
             L = light_in_model_frame(params, frag.transfer.shape[0])
             rgb = apply_color_transform(params.color_transform, frag.albedo * (L.T @ frag.transfer))
-        return frag.visibility.compose_rows((rgb[0], rgb[1], rgb[2], 1.0), self.clear_color)
+        return frag.visibility.pixels, rgb
 
     def vertex_radiance(self, params: RenderParameter) -> np.ndarray:
         """Per-vertex PRT radiance (N, 3) before the colour transform (for inspection)."""

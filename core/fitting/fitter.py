@@ -1,0 +1,291 @@
+"""The fit engine: one generator that every caller (CLI, operator execute/modal) steps.
+
+Pipeline (scalismo-faces' standard fit, the tutorial's ``PRTFitter``):
+
+1. Target landmarks: visible ones whose names the model knows (others are skipped with a
+   warning; fewer than 4 is an error). The init is fitted to the target's image size.
+2. With pose initialisation: a deterministic landmark least-squares estimate of rotation,
+   translation (and focal length) jointly with the shape coefficients under their N(0, 1)
+   prior (the reference starts from the mean face), tried from several yaw starts, then the
+   reference's landmark-only MH chain (pose proposals against the landmark likelihood).
+3. With the SH light optimiser: a one-off least-squares light.
+4. The image chain: proposals filtered by landmarks → prior → image likelihood (each an MH
+   accept/reject; a rejection keeps the current state).
+
+Every step yields a :class:`FitStep`; the generator's return value is a :class:`FitResult`
+with the best sample by image likelihood (the reference's "best") and by posterior.
+Closing the generator early is allowed (the caller keeps the last step's best).
+Same seed and inputs give an identical trace.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import projection as pj
+from ..errors import MomoError
+from ..params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from ..renderer import MoMoRenderer, PRTRenderer
+from . import evaluators as ev
+from . import proposals as pr
+from .light_solver import solve_light
+from .mh import accept
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    iterations: int = 10000
+    with_shl_optimizer: bool = True
+    with_pose_initialization: bool = True
+    adapt_distance: bool = True
+    with_focal_length: bool = True
+    n_shape: int = 50
+    n_color: int = 30
+    pixel_sdev: float = 0.043
+    lm_sdev: float = 2.0
+    seed: int = 0
+    landmark_iterations: int = 1000
+    reference_bugs: bool = False
+    robust_light: float | None = None
+
+
+@dataclass
+class FitStep:
+    phase: str                 # "init", "landmarks" or "image"
+    iteration: int
+    total: int
+    proposal: str
+    accepted: bool
+    log_image: float
+    log_landmarks: float
+    log_prior: float
+    current: RenderParameter
+    best: RenderParameter
+    best_log_image: float
+    acceptance: dict = field(default_factory=dict)    # proposal → [accepted, proposed]
+
+
+@dataclass
+class FitResult:
+    best: RenderParameter               # best by image likelihood
+    best_posterior: RenderParameter     # best by image + landmarks + prior
+    best_log_image: float
+    best_log_posterior: float
+    acceptance: dict
+    init: RenderParameter
+    landmark_names: list
+    warnings: list
+
+
+class LandmarkModel:
+    """Fast landmark positions: only the landmark vertices' rows of the shape model."""
+
+    def __init__(self, model, names):
+        self.names = list(names)
+        idx = np.array([model.landmarks[n].vertex for n in self.names])
+        rows = (3 * idx[:, None] + np.arange(3)).ravel()
+        self.mean = model.shape.mean[rows].reshape(-1, 3)
+        self.basis = np.asarray(model.shape.basis, np.float64)[rows] * model.shape.std      # (3k, K)
+
+    def points(self, shape):
+        a = np.zeros(self.basis.shape[1])
+        c = np.asarray(shape, np.float64)[:a.size]
+        a[:c.size] = c
+        return self.mean + (self.basis @ a).reshape(-1, 3)
+
+    def window(self, params):
+        return pj.project(params, self.points(params.momo.shape))[:, :2]
+
+
+def prepare_landmarks(model, target_landmarks):
+    """Visible target landmarks known to the model; (names, positions (k, 2), warnings)."""
+    names, pts, notes, bad = [], [], [], []
+    for lm in target_landmarks:
+        if not lm.visible:
+            continue
+        if lm.name not in model.landmarks:
+            bad.append(lm.name)
+            continue
+        if not np.all(np.isfinite(lm.point)):
+            raise MomoError(f"target landmark '{lm.name}' has a non-finite position")
+        names.append(lm.name)
+        pts.append(lm.point[:2])
+    if bad:
+        notes.append(f"{len(bad)} target landmarks unknown to the model were skipped: {', '.join(bad[:6])}"
+                     + (" …" if len(bad) > 6 else ""))
+    if len(names) < 4:
+        raise MomoError(f"only {len(names)} usable target landmarks (need at least 4 the model knows)")
+    return names, np.array(pts, np.float64), notes
+
+
+def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
+                        adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
+    """Deterministic landmark fit: rotation, translation (z only with ``adapt_distance``),
+    focal length (optional) and — regularised by the N(0, 1) prior — the shape
+    coefficients, by least squares on the landmark reprojection error (σ = ``lm_sdev`` px),
+    from several yaw starts. Returns the initialised parameters."""
+    from scipy.optimize import least_squares
+    W, H = init.image_size.width, init.image_size.height
+    K = lm_model.basis.shape[1] if with_shape else 0
+    pts0 = lm_model.points(())
+    c = pts0.mean(0)
+    z0 = init.pose.translation[2] or -1000.0
+    nf = 1 if with_focal_length else 0
+
+    def make(x):
+        yaw, pitch, roll, tx, ty, tz = x[:6]
+        p = init.with_pose(Pose(init.pose.scaling, (tx, ty, tz), roll, yaw, pitch))
+        if with_focal_length:
+            p = p.with_camera(init.camera.copy_with(focal_length=init.camera.focal_length * math.exp(x[6])))
+        if K:
+            p = p.with_momo(p.momo.copy_with(shape=tuple(x[6 + nf:]) + tuple(p.momo.shape[K:])))
+        return p
+
+    def residual(x):
+        q = make(x)
+        r = (pj.project(q, lm_model.points(x[6 + nf:]))[:, :2] - target_xy).ravel() / lm_sdev
+        return np.concatenate([r, x[6 + nf:]]) if K else r
+
+    cam = init.camera
+    f_px = cam.focal_length / cam.sensor_size[0] * W
+    tc = target_xy.mean(0)
+    tx = (tc[0] - W / 2 - W / 2 * cam.principal_point[0]) * (-z0) / f_px - c[0]
+    ty = -(tc[1] - H / 2 + H / 2 * cam.principal_point[1]) * (-z0) / f_px - c[1]
+    z_lo, z_hi = (-np.inf, -1.0) if adapt_distance else (z0 - 1e-9, z0 + 1e-9)
+    lower = [-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-3.0] * nf + [-5.0] * K
+    upper = [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [3.0] * nf + [5.0] * K
+    best = None
+    for yaw0 in (0.0, -0.6, 0.6, -1.1, 1.1):
+        x0 = np.array([yaw0, 0.0, 0.0, tx, ty, z0] + [0.0] * nf + [0.0] * K)
+        sol = least_squares(residual, x0, bounds=(lower, upper), x_scale="jac")
+        if best is None or sol.cost < best.cost:
+            best = sol
+    return make(best.x)
+
+
+def _acceptance(stats, name, ok):
+    s = stats.setdefault(name, [0, 0])
+    s[0] += int(ok)
+    s[1] += 1
+
+
+def fit_steps(model, target_rgba, target_landmarks, init: RenderParameter, options: FitOptions = FitOptions(),
+              transfer_model=None):
+    """The fit as a generator of :class:`FitStep`; returns a :class:`FitResult`."""
+    o = options
+    if o.iterations < 0:
+        raise MomoError(f"iterations must be ≥ 0, got {o.iterations}")
+    target = np.asarray(target_rgba, np.float64)
+    if target.ndim != 3 or target.shape[2] not in (3, 4):
+        raise MomoError(f"target image must be (H, W, 3|4), got {target.shape}")
+    if target.shape[2] == 3:
+        target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], 2)
+    H, W = target.shape[:2]
+    work = model.neutral().truncate(min(o.n_shape, model.shape.rank), min(o.n_color, model.color.rank))
+    if transfer_model is not None:
+        renderer = PRTRenderer(work, transfer_model)
+    else:
+        renderer = MoMoRenderer(work)
+    names, target_xy, notes = prepare_landmarks(work, target_landmarks)
+    for n in notes:
+        warnings.warn(n)
+    lm_model = LandmarkModel(work, names)
+    image_eval = ev.ImageEvaluator(target, o.pixel_sdev, o.reference_bugs)
+    rng = np.random.default_rng(o.seed)
+
+    p = init
+    if (p.image_size.width, p.image_size.height) != (W, H):
+        p = p.fit_to_image_size(W, H)
+    p = p.with_momo(MoMoInstance(tuple(np.zeros(work.shape.rank)), tuple(np.zeros(work.color.rank)), (),
+                                 p.momo.model_uri))
+    if p.environment_map.is_empty:
+        p = p.with_environment_map(SphericalHarmonicsLight.frontal().with_number_of_bands(2))
+    n_light = transfer_model.n_coefficients if transfer_model is not None else 9
+    p = p.with_environment_map(p.environment_map.with_number_of_bands(int(math.isqrt(n_light)) - 1))
+
+    def log_lm(q):
+        return ev.landmarks_log_value(lm_model.window(q), target_xy, o.lm_sdev)
+
+    def log_prior(q):
+        return ev.prior_log_value(q.momo.shape, q.momo.color)
+
+    def log_image(q):
+        pixels, rgb = renderer.face_pixels(q)
+        return image_eval.log_value_fragments(pixels, rgb)
+
+    def solver(q, n, r):
+        return solve_light(renderer, q, target, n, r, robust=o.robust_light)
+
+    def window_of(name):
+        i = names.index(name) if name in names else None
+        if i is not None:
+            return lambda q: lm_model.window(q)[i]
+        full = LandmarkModel(work, [name])
+        return lambda q: full.window(q)[0]
+
+    centre = [n for n in ("right.eye.corner_outer", "left.eye.corner_outer", "right.lips.corner", "left.lips.corner")
+              if n in work.landmarks] or names[:4]
+    stats = {}
+    start = p
+
+    # -- initialisation ------------------------------------------------------------------
+    if o.with_pose_initialization:
+        p = pose_initialization(lm_model, target_xy, p, o.with_focal_length, o.adapt_distance, o.lm_sdev)
+        pose_prop = pr.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs, centre)
+        cur_lm = log_lm(p)
+        best_lm, best_lm_p = cur_lm, p
+        for i in range(o.landmark_iterations):
+            q, ratio, name = pose_prop.propose(p, rng)
+            new_lm = log_lm(q)
+            ok = accept(new_lm, cur_lm, ratio, rng)
+            _acceptance(stats, "lm:" + name, ok)
+            if ok:
+                p, cur_lm = q, new_lm
+                if cur_lm > best_lm:
+                    best_lm, best_lm_p = cur_lm, p
+            yield FitStep("landmarks", i + 1, o.landmark_iterations, name, ok, math.nan, cur_lm, log_prior(p), p,
+                          best_lm_p, math.nan, stats)
+        p = best_lm_p
+    if o.with_shl_optimizer:
+        p = p.with_environment_map(solver(p, None, rng))
+
+    # -- image chain -------------------------------------------------------------------------
+    top = pr.standard_proposal(window_of, pr.SHSolver(solver) if o.with_shl_optimizer else None,
+                               o.adapt_distance, o.with_focal_length, False, o.reference_bugs)
+    cur = (log_lm(p), log_prior(p), log_image(p))
+    best, best_img = p, cur[2]
+    best_post, best_post_val = p, sum(cur)
+    yield FitStep("init", 0, o.iterations, "init", True, cur[2], cur[0], cur[1], p, best, best_img, stats)
+    for i in range(o.iterations):
+        q, ratio, name = top.propose(p, rng)
+        ok = False
+        new_lm = log_lm(q)
+        if accept(new_lm, cur[0], ratio, rng):
+            new_prior = log_prior(q)
+            if accept(new_prior, cur[1], 0.0, rng):
+                new_img = log_image(q)
+                if accept(new_img, cur[2], 0.0, rng):
+                    ok = True
+                    p, cur = q, (new_lm, new_prior, new_img)
+                    if new_img > best_img:
+                        best, best_img = p, new_img
+                    if sum(cur) > best_post_val:
+                        best_post, best_post_val = p, sum(cur)
+        _acceptance(stats, name, ok)
+        yield FitStep("image", i + 1, o.iterations, name, ok, cur[2], cur[0], cur[1], p, best, best_img, stats)
+    return FitResult(best, best_post, best_img, best_post_val, stats, start, names, notes)
+
+
+def fit(model, target_rgba, target_landmarks, init, options=FitOptions(), transfer_model=None, callback=None):
+    """Run :func:`fit_steps` to the end (``callback(step)`` on every step)."""
+    gen = fit_steps(model, target_rgba, target_landmarks, init, options, transfer_model)
+    while True:
+        try:
+            step = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        if callback is not None:
+            callback(step)

@@ -1,0 +1,324 @@
+"""Proposals of the standard fitting pipeline (scalismo-faces §7.2), with the reference's
+mixture weights and constants.
+
+Each proposal has ``name`` and ``propose(params, rng) -> (params', log_ratio)`` with
+log_ratio = log q(x → x') − log q(x' → x). ``reference_bugs=True`` reproduces the
+reference where it deviates from correct MH:
+
+* colour-transform proposal: the reference changes only the offset (gain and contrast
+  draws are discarded); correct: gain and contrast move too;
+* multiplicative (log-normal) moves — focal length, caricature, SH band energy and
+  intensity — the reference treats them as symmetric (no Jacobian; the caricature's
+  density is −∞, so the shape mixture is symmetric); correct: the Hastings ratio of a
+  scaling x' = s·x of n values is −n·log s.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import projection as pj
+from ..params import ColorTransform, Pose, RenderParameter, SphericalHarmonicsLight
+from .mh import Mixture
+
+AXES = {"yaw": pj.rot_y, "pitch": pj.rot_x, "roll": pj.rot_z}
+
+
+class Proposal:
+    name = "proposal"
+
+    def propose(self, p: RenderParameter, rng):  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class NamedMixture(Mixture):
+    """A mixture whose components report their own names (for acceptance statistics)."""
+
+    def __init__(self, components, name="mixture"):
+        super().__init__(components)
+        self.name = name
+
+    def propose(self, p, rng):
+        comp = self.select(rng)
+        out = comp.propose(p, rng)
+        return out if len(out) == 3 else (*out, comp.name)
+
+
+# -- pose -------------------------------------------------------------------------------------
+
+class GaussianRotation(Proposal):
+    """Rotate about one axis by N(0, σ²) and add the decomposed Euler angles."""
+
+    def __init__(self, axis, sigma):
+        self.axis, self.sigma = axis, sigma
+        self.name = f"rotation-{axis}"
+
+    def propose(self, p, rng):
+        R = AXES[self.axis](rng.normal(0.0, self.sigma))
+        pitch, yaw, roll = pj.decompose_xyz(R)
+        q = p.pose
+        return p.with_pose(Pose(q.scaling, q.translation, q.roll + roll, q.yaw + yaw, q.pitch + pitch)), 0.0, self.name
+
+
+class GaussianTranslation(Proposal):
+    name = "translation"
+
+    def __init__(self, sigma):
+        self.sigma = sigma
+
+    def propose(self, p, rng):
+        t = np.asarray(p.pose.translation) + [rng.normal(0, self.sigma), rng.normal(0, self.sigma), 0.0]
+        return p.with_pose(p.pose.with_translation(t)), 0.0, self.name
+
+
+class GaussianDistance(Proposal):
+    """Move the face along z; the focal length compensates so its image size stays."""
+
+    name = "distance"
+
+    def __init__(self, sigma):
+        self.sigma = sigma
+
+    def propose(self, p, rng):
+        d = p.view.translation[2] - p.pose.translation[2]
+        shift = min(d - 1.0, rng.normal(0, self.sigma))
+        t = list(p.pose.translation)
+        t[2] += shift
+        cam = p.camera.copy_with(focal_length=p.camera.focal_length * (d - shift) / d)
+        return p.with_pose(p.pose.with_translation(t)).with_camera(cam), 0.0, self.name
+
+
+class FocalLength(Proposal):
+    """The reference's "scaling" proposal: focal length × exp(N·logσ)."""
+
+    name = "focal-length"
+
+    def __init__(self, log_sigma, reference_bugs=False):
+        self.log_sigma, self.reference_bugs = log_sigma, reference_bugs
+
+    def propose(self, p, rng):
+        z = rng.normal(0, self.log_sigma)
+        cam = p.camera.copy_with(focal_length=p.camera.focal_length * math.exp(z))
+        return p.with_camera(cam), (0.0 if self.reference_bugs else -z), self.name
+
+
+class ImageCentered(Proposal):
+    """Apply ``inner`` then shift the principal point so that a landmark keeps its pixel."""
+
+    def __init__(self, inner, landmark_window):
+        self.inner, self.landmark_window = inner, landmark_window
+
+    @property
+    def name(self):
+        return getattr(self.inner, "name", "pose")
+
+    def propose(self, p, rng):
+        before = self.landmark_window(p)
+        q, ratio, name = self.inner.propose(p, rng)
+        after = self.landmark_window(q)
+        dx, dy = before[0] - after[0], before[1] - after[1]
+        W, H = p.image_size.width, p.image_size.height
+        px, py = q.camera.principal_point
+        cam = q.camera.copy_with(principal_point=(px + 2 * dx / W, py - 2 * dy / H))
+        return q.with_camera(cam), ratio, name
+
+
+def rotation_mixture():
+    per_axis = lambda a: NamedMixture([(0.1, GaussianRotation(a, 0.75)), (0.4, GaussianRotation(a, 0.10)),  # noqa
+                                       (0.5, GaussianRotation(a, 0.01))], f"rotation-{a}")
+    return NamedMixture([(0.5, per_axis("yaw")), (0.3, per_axis("pitch")), (0.2, per_axis("roll"))], "rotation")
+
+
+def pose_proposal(landmark_window_for, adapt_distance=True, fit_focal_length=True, reference_bugs=False,
+                  centre_landmarks=("right.eye.corner_outer", "left.eye.corner_outer", "right.lips.corner",
+                                    "left.lips.corner")):
+    """totalPose: 4 image-centred wrappers of (rotation | distance | focal length), + translation.
+
+    ``landmark_window_for(name)`` returns a function params → (x, y) window position.
+    Components that are switched off are left out (the others keep equal weights).
+    """
+    moving = [(1.0, rotation_mixture())]
+    if adapt_distance:
+        moving.append((1.0, NamedMixture([(0.2, GaussianDistance(500)), (0.6, GaussianDistance(50)),
+                                          (0.2, GaussianDistance(5))], "distance")))
+    if fit_focal_length:
+        moving.append((1.0, NamedMixture([(0.2, FocalLength(0.15, reference_bugs)),
+                                          (0.6, FocalLength(0.05, reference_bugs)),
+                                          (0.2, FocalLength(0.01, reference_bugs))], "focal-length")))
+    inner = NamedMixture(moving, "pose")
+    centred = [(1.0, ImageCentered(inner, landmark_window_for(n))) for n in centre_landmarks]
+    translation = NamedMixture([(0.2, GaussianTranslation(300)), (0.2, GaussianTranslation(50)),
+                                (0.6, GaussianTranslation(10))], "translation")
+    return NamedMixture(centred + [(0.2, translation)], "pose")
+
+
+# -- model coefficients ------------------------------------------------------------------------
+
+class GaussianCoefficients(Proposal):
+    def __init__(self, part, sigma):
+        self.part, self.sigma = part, sigma
+        self.name = part
+
+    def propose(self, p, rng):
+        v = np.asarray(getattr(p.momo, self.part), np.float64)
+        v = v + rng.normal(0, self.sigma, v.size)
+        return p.with_momo(p.momo.copy_with(**{self.part: tuple(v)})), 0.0, self.name
+
+
+class CaricatureCoefficients(Proposal):
+    """All coefficients × exp(N·logσ) (moves along the ray from the mean face)."""
+
+    def __init__(self, part, log_sigma, reference_bugs=False):
+        self.part, self.log_sigma, self.reference_bugs = part, log_sigma, reference_bugs
+        self.name = part
+
+    def propose(self, p, rng):
+        v = np.asarray(getattr(p.momo, self.part), np.float64)
+        z = rng.normal(0, self.log_sigma)
+        ratio = 0.0 if self.reference_bugs else -v.size * z
+        return p.with_momo(p.momo.copy_with(**{self.part: tuple(v * math.exp(z))})), ratio, self.name
+
+
+def coefficient_mixture(part, reference_bugs=False):
+    return NamedMixture([(0.1, GaussianCoefficients(part, 0.2)), (0.5, GaussianCoefficients(part, 0.1)),
+                         (0.2, GaussianCoefficients(part, 0.025)),
+                         (0.2, CaricatureCoefficients(part, 0.2, reference_bugs))], part)
+
+
+# -- colour transform ------------------------------------------------------------------------
+
+class GaussianColorTransform(Proposal):
+    name = "color-transform"
+
+    def __init__(self, log_sigma_gain, log_sigma_contrast, sigma_offset, reference_bugs=False):
+        self.sg, self.sc, self.so, self.reference_bugs = log_sigma_gain, log_sigma_contrast, sigma_offset, reference_bugs
+
+    def propose(self, p, rng):
+        ct = p.color_transform
+        zg = rng.normal(0, self.sg, 3)
+        zc = rng.normal(0, self.sc)
+        offset = tuple(np.asarray(ct.offset) + rng.normal(0, self.so, 3))
+        if self.reference_bugs:         # the reference discards the gain and contrast draws
+            return p.with_color_transform(ColorTransform(ct.gain, ct.color_contrast, offset)), 0.0, self.name
+        new = ColorTransform(tuple(np.asarray(ct.gain) * np.exp(zg)), ct.color_contrast * math.exp(zc), offset)
+        return p.with_color_transform(new), -(zg.sum() + zc), self.name
+
+
+def color_transform_mixture(reference_bugs=False):
+    return NamedMixture([(0.2, GaussianColorTransform(0.01, 0.01, 1e-4, reference_bugs)),
+                         (0.6, GaussianColorTransform(0.001, 0.01, 1e-4, reference_bugs)),
+                         (0.2, GaussianColorTransform(0.0005, 0.01, 1e-4, reference_bugs))], "color-transform")
+
+
+# -- SH light ---------------------------------------------------------------------------------
+
+def _energy(L):
+    return float((L * L).sum())
+
+
+def _with_light(p, L):
+    return p.with_environment_map(SphericalHarmonicsLight(L))
+
+
+class SHSpatialPerturbation(Proposal):
+    name = "light"
+
+    def __init__(self, sigma=0.05):
+        self.sigma = sigma
+
+    def propose(self, p, rng):
+        L = p.environment_map.array
+        return _with_light(p, L + rng.normal(0, self.sigma, (len(L), 1))), 0.0, self.name
+
+
+class SHBandEnergyMixer(Proposal):
+    name = "light"
+
+    def __init__(self, sigma=0.1, reference_bugs=False):
+        self.sigma, self.reference_bugs = sigma, reference_bugs
+
+    def propose(self, p, rng):
+        L = p.environment_map.array.copy()
+        ratio = 0.0
+        for l in range(int(math.isqrt(len(L) - 1)) + 1 if len(L) else 0):
+            z = rng.normal(0, self.sigma)
+            L[l * l:(l + 1) ** 2] *= math.exp(z)
+            ratio -= 3 * (2 * l + 1) * z
+        return _with_light(p, L), (0.0 if self.reference_bugs else ratio), self.name
+
+
+class SHIntensity(Proposal):
+    name = "light"
+
+    def __init__(self, sigma=0.1, reference_bugs=False):
+        self.sigma, self.reference_bugs = sigma, reference_bugs
+
+    def propose(self, p, rng):
+        L = p.environment_map.array
+        z = rng.normal(0, self.sigma * 0.5)
+        return _with_light(p, L * math.exp(z)), (0.0 if self.reference_bugs else -L.size * z), self.name
+
+
+class SHPerturbationFixedEnergy(Proposal):
+    name = "light"
+
+    def __init__(self, sigma=0.001):
+        self.sigma = sigma
+
+    def propose(self, p, rng):
+        L = p.environment_map.array
+        e = _energy(L)
+        Q = L + rng.normal(0, self.sigma, L.shape)
+        eq = _energy(Q)
+        return _with_light(p, Q * math.sqrt(e / eq) if eq > 0 else Q), 0.0, self.name
+
+
+class SHColorShift(Proposal):
+    name = "light"
+
+    def __init__(self, sigma=0.01):
+        self.sigma = sigma
+
+    def propose(self, p, rng):
+        L = p.environment_map.array
+        e = _energy(L)
+        Q = L + rng.normal(0, self.sigma, 3)[None, :]
+        eq = _energy(Q)
+        return _with_light(p, Q * math.sqrt(e / eq) if eq > 0 else Q), 0.0, self.name
+
+
+class SHSolver(Proposal):
+    """Set the light to the least-squares solution from 100 random visible surface samples
+    (deterministic given the samples; treated as symmetric, as the reference)."""
+
+    name = "light-solver"
+
+    def __init__(self, solve, n_samples=100):
+        self.solve, self.n_samples = solve, n_samples
+
+    def propose(self, p, rng):
+        return p.with_environment_map(self.solve(p, self.n_samples, rng)), 0.0, self.name
+
+
+def light_mixture(solver=None, reference_bugs=False):
+    perturb = NamedMixture([(1.0, SHSpatialPerturbation(0.05)), (1.0, SHBandEnergyMixer(0.1, reference_bugs)),
+                            (1.0, SHIntensity(0.1, reference_bugs)), (1.0, SHPerturbationFixedEnergy(0.001)),
+                            (1.0, SHColorShift(0.01))], "light")
+    if solver is None:
+        return perturb
+    return NamedMixture([(5 / 6, perturb), (1 / 6, solver)], "light")
+
+
+def standard_proposal(landmark_window_for, solver=None, adapt_distance=True, fit_focal_length=True,
+                      with_expression=False, reference_bugs=False):
+    """Top level: mixture(pose 1, colour transform 1, 3·model, 2·light)."""
+    parts = [(1.0, coefficient_mixture("shape", reference_bugs)), (1.0, coefficient_mixture("color", reference_bugs))]
+    momo = NamedMixture(parts, "momo")
+    if with_expression:
+        momo = NamedMixture([(1.0, momo), (1.0, coefficient_mixture("expression", reference_bugs))], "momo")
+    return NamedMixture([(1.0, pose_proposal(landmark_window_for, adapt_distance, fit_focal_length, reference_bugs)),
+                         (1.0, color_transform_mixture(reference_bugs)), (3.0, momo),
+                         (2.0, light_mixture(solver, reference_bugs))], "top")
+
+

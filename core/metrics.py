@@ -1,0 +1,42 @@
+"""Ground-truth error measures of the tutorial's quantitative experiment.
+
+* avgImageError: mean RGB distance (Euclidean norm) between the rendering and the target
+  over the rendering's face pixels (alpha = 1);
+* avgShapeError: mean vertex distance between the instances (model units, mm);
+* avgTextureError: mean per-vertex RGB distance between the instances' colours;
+* IlluminationError: L2 distance of the SH coefficient vectors (r, g, b per coefficient),
+  zero-padded to equal length;
+* PositionError: distance of the pose translations (mm).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def avg_image_error(rendering: np.ndarray, target: np.ndarray) -> float:
+    m = rendering[..., 3] == 1.0
+    if not m.any():
+        return float("nan")
+    return float(np.linalg.norm(rendering[m, :3] - target[m, :3], axis=1).mean())
+
+
+def illumination_error(a, b) -> float:
+    A, B = np.asarray(a, np.float64).reshape(-1), np.asarray(b, np.float64).reshape(-1)
+    n = max(A.size, B.size)
+    return float(np.linalg.norm(np.pad(A, (0, n - A.size)) - np.pad(B, (0, n - B.size))))
+
+
+def ground_truth_errors(renderer, params, truth_params, target, truth_model=None) -> dict:
+    """The tutorial's metrics of ``params`` against the ground truth (``truth_model``
+    renders the truth instance; by default the renderer's own model)."""
+    model = renderer.model
+    tm = truth_model or model
+    inst = model.instance(params.momo.shape or None, params.momo.color or None)
+    gt = tm.instance(truth_params.momo.shape or None, truth_params.momo.color or None)
+    return {
+        "avgImageError": avg_image_error(renderer.render(params), np.asarray(target, np.float64)),
+        "avgShapeError": float(np.linalg.norm(inst.points - gt.points, axis=1).mean()),
+        "avgTextureError": float(np.linalg.norm(inst.colors - gt.colors, axis=1).mean()),
+        "IlluminationError": illumination_error(truth_params.environment_map.array, params.environment_map.array),
+        "PositionError": float(np.linalg.norm(np.subtract(truth_params.pose.translation, params.pose.translation))),
+    }
