@@ -1,0 +1,146 @@
+"""The fitter: recovery on the synthetic face, determinism, mechanics, bad input."""
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from momo_prt.core.fitting import proposals as pr
+from momo_prt.core.fitting.fitter import FitOptions, LandmarkModel, fit, fit_steps
+from momo_prt.core.landmarks import TLMSLandmark
+from momo_prt.core.metrics import ground_truth_errors
+from momo_prt.core.params import (ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter,
+                                  SphericalHarmonicsLight)
+from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.synthetic import synthesize
+
+N = 10
+
+
+@pytest.fixture(scope="module")
+def face(fake_ao):
+    return synthesize("low", 0, fake_ao).face
+
+
+def make_target(face, seed=0, noise=0.01):
+    rng = np.random.default_rng(seed)
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2], [-0.3, -0.25, -0.2]
+    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (30, -20, -1000), roll=0.05, yaw=0.4, pitch=-0.1)).with_environment_map(
+        SphericalHarmonicsLight(L)).with_momo(MoMoInstance(tuple(1.5 * rng.normal(0, 1, N)),
+                                                           tuple(1.5 * rng.normal(0, 1, N))))
+    r = MoMoRenderer(face.truncate(N, N))
+    clean = r.render(truth)
+    target = clean.copy()
+    target[..., :3] += rng.normal(0, noise, target[..., :3].shape)
+    bg = clean[..., 3] == 0
+    target[bg, :3] = rng.uniform(0, 1, (bg.sum(), 3))       # a cluttered background
+    target[..., 3] = 1.0
+    m = ~bg
+    floor = float(np.linalg.norm(target[m, :3] - clean[m, :3], axis=1).mean())
+    return truth, target, r.render_landmarks(truth), floor
+
+
+def test_recovery_on_the_synthetic_face(face):
+    truth, target, lms, floor = make_target(face)
+    init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    opts = FitOptions(iterations=6000, n_shape=N, n_color=N, seed=1, landmark_iterations=500,
+                      adapt_distance=False, with_focal_length=False)
+    res = fit(face, target, lms, init, opts)
+    r = MoMoRenderer(face.neutral().truncate(N, N))
+    after = ground_truth_errors(r, res.best, truth, target)
+    before = ground_truth_errors(r, res.init, truth, target)
+    fitted = {l.name: l.point for l in r.render_landmarks(res.best)}
+    lm_err = np.mean([np.hypot(*np.subtract(fitted[l.name], l.point)) for l in lms])
+    assert lm_err < 1.5
+    assert after["avgImageError"] < 1.5 * floor
+    assert after["avgShapeError"] < 0.75 * before["avgShapeError"]
+    # albedo and light intensity trade off exactly (s·albedo with L/s renders the same image);
+    # only the colour prior decides the scale, so texture is not reliably "well below" the init
+    assert after["avgTextureError"] < 1.2 * before["avgTextureError"]
+    assert after["IlluminationError"] < 0.5 * before["IlluminationError"]
+    assert after["PositionError"] < 0.3 * before["PositionError"]
+
+
+def test_same_seed_same_trace_and_zero_iterations(face):
+    truth, target, lms, _ = make_target(face, seed=3)
+    init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    opts = FitOptions(iterations=150, n_shape=N, n_color=N, seed=7, landmark_iterations=50)
+    trace = lambda: [(s.phase, s.proposal, s.accepted, s.log_image) for s in _steps(face, target, lms, init, opts)]  # noqa
+    a, b = trace(), trace()
+    assert a == b and len(a) == 50 + 1 + 150
+    res = fit(face, target, lms, init, FitOptions(iterations=0, n_shape=N, n_color=N, landmark_iterations=0,
+                                                  with_pose_initialization=False, with_shl_optimizer=False))
+    assert res.best.pose == init.pose and res.best.environment_map == init.environment_map
+
+
+def _steps(face, target, lms, init, opts):
+    gen = fit_steps(face, target, lms, init, opts)
+    out = []
+    while True:
+        try:
+            out.append(next(gen))
+        except StopIteration:
+            return out
+
+
+def test_closing_the_generator_keeps_the_best_so_far(face):
+    truth, target, lms, _ = make_target(face, seed=4)
+    init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    gen = fit_steps(face, target, lms, init, FitOptions(iterations=1000, n_shape=N, n_color=N, landmark_iterations=20))
+    last = None
+    for _ in range(200):
+        last = next(gen)
+    gen.close()
+    assert last.phase == "image" and math.isfinite(last.best_log_image)
+    assert last.best_log_image >= last.log_image
+
+
+def test_landmark_input_handling(face):
+    truth, target, lms, _ = make_target(face, seed=5)
+    init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    opts = FitOptions(iterations=5, n_shape=N, n_color=N, landmark_iterations=5)
+    extra = lms + [TLMSLandmark("unknown.point", (10.0, 10.0), True), TLMSLandmark("center.nose.tip", (0, 0), False)]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = fit(face, target, extra, init, opts)
+    assert any("unknown to the model" in str(x.message) for x in w)
+    assert "unknown.point" not in res.landmark_names
+    with pytest.raises(Exception, match="at least 4"):
+        fit(face, target, lms[:3], init, opts)
+    with pytest.raises(Exception, match="non-finite"):
+        fit(face, target, lms[:5] + [TLMSLandmark(lms[5].name, (float("nan"), 1.0), True)], init, opts)
+
+
+def test_target_of_another_size_and_greyscale(face):
+    truth, target, lms, _ = make_target(face, seed=6)
+    grey = np.repeat(target[..., :1], 3, axis=2)                  # (H, W, 3), no alpha
+    init = RenderParameter.default_square()                        # 512², fitted to 128²
+    res = fit(face, grey, lms, init, FitOptions(iterations=20, n_shape=N, n_color=N, landmark_iterations=10))
+    assert (res.best.image_size.width, res.best.image_size.height) == (128, 128)
+
+
+def test_image_centred_proposal_keeps_its_landmark(face):
+    lm = LandmarkModel(face.truncate(N, N), ["left.eye.corner_outer"])
+    p = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    prop = pr.ImageCentered(pr.GaussianRotation("yaw", 0.3), lambda q: lm.window(q)[0])
+    q, ratio, name = prop.propose(p, np.random.default_rng(0))
+    np.testing.assert_allclose(lm.window(q)[0], lm.window(p)[0], atol=1e-9)
+    assert q.pose.yaw != p.pose.yaw and ratio == 0.0 and name == "rotation-yaw"
+
+
+def test_reference_bug_flags():
+    p = RenderParameter.default_square().with_color_transform(ColorTransform((1, 1, 1), 1.0, (0, 0, 0)))
+    rng = np.random.default_rng(0)
+    q, _, _ = pr.GaussianColorTransform(0.01, 0.01, 1e-4, reference_bugs=True).propose(p, rng)
+    assert q.color_transform.gain == (1.0, 1.0, 1.0) and q.color_transform.color_contrast == 1.0
+    assert q.color_transform.offset != (0.0, 0.0, 0.0)
+    q, ratio, _ = pr.GaussianColorTransform(0.01, 0.01, 1e-4).propose(p, rng)
+    assert q.color_transform.gain != (1.0, 1.0, 1.0) and ratio != 0.0
+    pm = p.with_momo(MoMoInstance((1.0, -2.0, 0.5)))
+    q, ratio, _ = pr.CaricatureCoefficients("shape", 0.2).propose(pm, np.random.default_rng(1))
+    s = q.momo.shape[0] / pm.momo.shape[0]
+    assert ratio == pytest.approx(-3 * math.log(s))
+    _, ratio_ref, _ = pr.CaricatureCoefficients("shape", 0.2, reference_bugs=True).propose(pm, np.random.default_rng(1))
+    assert ratio_ref == 0.0
