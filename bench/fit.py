@@ -1,0 +1,77 @@
+"""Fit benchmark (issue 5's figures): iterations per second and cost per proposal type.
+
+    ./run bench fit [--iterations 10000] [--level medium]
+
+Fits a synthetic 128×128 target of the medium (6k) face with the local renderer and with
+the PRT renderer (a transfer model of K = 50 components with random slopes — the cost
+does not depend on what the transfer encodes), on one core.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+
+import numpy as np  # noqa: E402
+from _common import package  # noqa: E402
+
+package()
+from momo_prt.core import transfer as tr  # noqa: E402
+from momo_prt.core.fitting.fitter import FitOptions, fit_steps  # noqa: E402
+from momo_prt.core.mesh import vertex_normals  # noqa: E402
+from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
+from momo_prt.core.renderer import MoMoRenderer  # noqa: E402
+from momo_prt.core.synthetic import synthesize  # noqa: E402
+from momo_prt.core.transfer_model import LinearTransferModel, model_fingerprint  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--iterations", type=int, default=10000)
+    ap.add_argument("--level", default="medium")
+    args = ap.parse_args()
+    face = synthesize(args.level, 0, lambda p, t, n: np.ones(len(p))).face
+    rng = np.random.default_rng(0)
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2], [-0.3, -0.25, -0.2]
+    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (30, -20, -1000), yaw=0.4)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(rng.normal(0, 1, 50)), tuple(rng.normal(0, 1, 30))))
+    r = MoMoRenderer(face.truncate(50, 30))
+    target = r.render(truth)
+    target[..., 3] = 1.0
+    lms = r.render_landmarks(truth)
+    n = vertex_normals(face.points, face.triangles)
+    tm = LinearTransferModel(tr.unoccluded_transfer(n, 3).astype(np.float32),
+                             rng.normal(0, 0.01, (50, face.n_vertices, 9)).astype(np.float32), 3,
+                             model_fingerprint(face, 50))
+    init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    for name, transfer in (("local", None), ("PRT", tm)):
+        opts = FitOptions(iterations=args.iterations, seed=1, landmark_iterations=1000)
+        gen = fit_steps(face, target, lms, init, opts, transfer)
+        per = defaultdict(list)
+        t_start = time.perf_counter()
+        t_prev = t_start
+        t_image = None
+        for step in gen:
+            now = time.perf_counter()
+            if step.phase == "image":
+                per[step.proposal].append(now - t_prev)
+            elif step.phase == "init":
+                t_image = now
+            t_prev = now
+        total = time.perf_counter() - t_image
+        print(f"{name:5s}: {args.iterations} image-chain iterations in {total:.1f} s = "
+              f"{args.iterations / total:.0f} it/s (whole fit incl. initialisation {time.perf_counter() - t_start:.1f} s)")
+        for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1])):
+            print(f"        {k:16s} {len(v):6d} proposals, median {1000 * np.median(v):6.2f} ms, "
+                  f"total {sum(v):6.1f} s")
+
+
+if __name__ == "__main__":
+    main()
