@@ -144,3 +144,22 @@ def test_reference_bug_flags():
     assert ratio == pytest.approx(-3 * math.log(s))
     _, ratio_ref, _ = pr.CaricatureCoefficients("shape", 0.2, reference_bugs=True).propose(pm, np.random.default_rng(1))
     assert ratio_ref == 0.0
+
+
+@pytest.mark.parametrize("yaw", [-1.05, -0.5, 0.0, 0.5, 1.05])
+def test_pose_initialisation_finds_faces_at_any_position_scale_and_yaw(face, yaw):
+    from momo_prt.core.fitting.fitter import pose_initialization, prepare_landmarks
+    rng = np.random.default_rng(int(10 * yaw) + 20)
+    work = face.truncate(N, N)
+    truth = RenderParameter.default_square().with_image_size(ImageSize(200, 160)).with_pose(
+        Pose(1.0, (rng.uniform(-120, 120), rng.uniform(-80, 80), rng.uniform(-1600, -700)), roll=rng.normal(0, 0.1),
+             yaw=yaw, pitch=rng.normal(0, 0.15))).with_momo(MoMoInstance(tuple(rng.normal(0, 1, N))))
+    r = MoMoRenderer(work)
+    lms = r.render_landmarks(truth, occlusion=True)            # only the landmarks a detector would see
+    names, xy, _ = prepare_landmarks(work, lms)
+    init = RenderParameter.default_square().fit_to_image_size(200, 160)
+    p = pose_initialization(LandmarkModel(work, names), xy, init, with_focal_length=True, adapt_distance=True)
+    got = {l.name: l.point for l in MoMoRenderer(work).render_landmarks(p)}
+    err = np.mean([np.hypot(*np.subtract(got[n], q)) for n, q in zip(names, xy)])
+    assert err < 2.0, err
+    assert abs(p.pose.yaw - yaw) < 0.2

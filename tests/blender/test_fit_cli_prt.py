@@ -1,0 +1,92 @@
+"""cli.py fit end to end, and PRT vs local fits of a self-shadowed target."""
+import json
+
+import numpy as np
+import pytest
+
+from momo_prt.blender.images import read_image, write_png
+from momo_prt.core.landmarks import read_tlms, write_tlms
+from momo_prt.core.metrics import ground_truth_errors
+from momo_prt.core.model_io import read_model
+from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.params_io import read_rps, write_rps
+from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
+
+
+def _truth(n=8, seed=0, light=None):
+    rng = np.random.default_rng(seed)
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2], [-0.3, -0.25, -0.2]
+    return RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (20, -10, -1000), yaw=0.3, pitch=-0.05)).with_environment_map(
+        SphericalHarmonicsLight(L if light is None else light)).with_momo(
+        MoMoInstance(tuple(rng.normal(0, 1, n)), tuple(rng.normal(0, 1, n))))
+
+
+def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
+    model = read_model(synthetic_low["face"])
+    truth = _truth()
+    r = MoMoRenderer(model.truncate(8, 8))
+    img = r.render(truth)
+    img[..., 3] = 1.0
+    write_png(tmp_path / "t.png", img)
+    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
+    write_rps(tmp_path / "gt.rps", truth)
+    out = tmp_path / "fit"
+    res = cli("fit", synthetic_low["face"], "--image", tmp_path / "t.png", "--landmarks", tmp_path / "t.tlms",
+              "--out", out, "--iterations", "400", "--landmark-iterations", "100", "--shape-components", "8",
+              "--color-components", "8", "--ground-truth", tmp_path / "gt.rps")
+    assert res.returncode == 0, res.stderr
+    for f in ("fit.rps", "fit.png", "albedo.png", "compare.png", "trace.csv", "summary.json"):
+        assert (out / f).exists(), f
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations_done"] == 400 and summary["landmark_error_px"] < 3.0
+    assert summary["ground_truth_errors"]["PositionError"] < 30
+    fit = read_rps(out / "fit.rps")
+    assert len(fit.momo.shape) == 8 and fit.momo.model_uri.endswith("face.h5")
+    assert read_image(out / "compare.png").shape == (128, 384, 4)
+    lines = (out / "trace.csv").read_text().splitlines()
+    assert lines[0].startswith("phase,iteration,proposal,accepted") and "avgShapeError" in lines[0]
+    assert len(lines) == 1 + 100 + 1 + 400
+
+
+def test_cli_fit_bad_input(cli, synthetic_low, tmp_path):
+    img = np.ones((64, 64, 4)) * 0.5
+    write_png(tmp_path / "t.png", img)
+    (tmp_path / "few.tlms").write_text("center.nose.tip 1 30 30\nleft.lips.corner 1 35 40\n")
+    r = cli("fit", synthetic_low["face"], "--image", tmp_path / "t.png", "--landmarks", tmp_path / "few.tlms",
+            "--out", tmp_path / "o", "--iterations", "5")
+    assert r.returncode == 1 and "at least 4" in r.stderr
+
+
+@pytest.mark.slow
+def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_low, tmp_path):
+    from momo_prt.core.fitting.fitter import FitOptions, fit
+    from momo_prt.core.transfer_model import read_transfer_model
+    r = cli("transfer-model", synthetic_low["deluminated"], "--out", tmp_path / "tm.h5", "--components", "4",
+            "--shapes", "8", "--samples", "256")
+    assert r.returncode == 0, r.stderr
+    tm = read_transfer_model(tmp_path / "tm.h5")
+    face, delum = read_model(synthetic_low["face"]), read_model(synthetic_low["deluminated"])
+    L = np.zeros((9, 3))
+    L[0], L[1], L[2], L[4] = [0.9, 0.85, 0.8], [0.9, 0.85, 0.8], [0.3, 0.3, 0.3], [0.2, 0.2, 0.2]   # from above
+    truth = _truth(n=4, seed=2, light=L)
+    prt_truth_renderer = PRTRenderer(delum.truncate(4, 8), tm)
+    target = prt_truth_renderer.render(truth.with_momo(truth.momo.copy_with(color=truth.momo.color + (0.0,) * 4)))
+    target[..., 3] = 1.0
+    lms = prt_truth_renderer.render_landmarks(truth)
+    init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
+    opts = FitOptions(iterations=3000, n_shape=4, n_color=8, seed=3, landmark_iterations=300,
+                      adapt_distance=False, with_focal_length=False, pixel_sdev=0.03, lm_sdev=1.0)
+    prt_fit = fit(delum, target, lms, init, opts, transfer_model=tm).best
+    local_fit = fit(face, target, lms, init, opts).best
+    # ground truth of each model: its own instance of the target mesh and albedo (the tutorial's protocol)
+    gt_points = delum.shape_points(truth.momo.shape)
+    gt_albedo = delum.colors(truth.momo.color)
+    gt_local = face.coefficients(gt_points, gt_albedo)
+    truth_local = truth.with_momo(MoMoInstance(tuple(gt_local.shape[:4]), tuple(gt_local.color[:8])))
+    e_prt = ground_truth_errors(PRTRenderer(delum.truncate(4, 8), tm), prt_fit, truth, target)
+    e_loc = ground_truth_errors(MoMoRenderer(face.truncate(4, 8)), local_fit, truth_local, target)
+    print("PRT", e_prt, "\nlocal", e_loc)
+    assert e_prt["avgTextureError"] < e_loc["avgTextureError"], (e_prt, e_loc)
+    assert e_prt["IlluminationError"] < e_loc["IlluminationError"], (e_prt, e_loc)
