@@ -100,9 +100,10 @@ class LandmarkModel:
         return pj.project(params, self.points(params.momo.shape))[:, :2]
 
 
-def prepare_landmarks(model, target_landmarks):
-    """Visible target landmarks known to the model; (names, positions (k, 2), warnings)."""
-    names, pts, notes, bad = [], [], [], []
+def prepare_landmarks(model, target_landmarks, size=None):
+    """Visible target landmarks known to the model (and inside the image, if ``size`` =
+    (W, H) is given); returns (names, positions (k, 2), warnings)."""
+    names, pts, notes, bad, outside = [], [], [], [], []
     for lm in target_landmarks:
         if not lm.visible:
             continue
@@ -111,11 +112,16 @@ def prepare_landmarks(model, target_landmarks):
             continue
         if not np.all(np.isfinite(lm.point)):
             raise MomoError(f"target landmark '{lm.name}' has a non-finite position")
+        if size is not None and not (-1 <= lm.point[0] <= size[0] and -1 <= lm.point[1] <= size[1]):
+            outside.append(lm.name)
+            continue
         names.append(lm.name)
         pts.append(lm.point[:2])
     if bad:
         notes.append(f"{len(bad)} target landmarks unknown to the model were skipped: {', '.join(bad[:6])}"
                      + (" …" if len(bad) > 6 else ""))
+    if outside:
+        notes.append(f"{len(outside)} target landmarks outside the image were skipped: {', '.join(outside[:6])}")
     if len(names) < 4:
         raise MomoError(f"only {len(names)} usable target landmarks (need at least 4 the model knows)")
     return names, np.array(pts, np.float64), notes
@@ -189,7 +195,7 @@ def fit_steps(model, target_rgba, target_landmarks, init: RenderParameter, optio
         renderer = PRTRenderer(work, transfer_model)
     else:
         renderer = MoMoRenderer(work)
-    names, target_xy, notes = prepare_landmarks(work, target_landmarks)
+    names, target_xy, notes = prepare_landmarks(work, target_landmarks, (W, H))
     for n in notes:
         warnings.warn(n)
     lm_model = LandmarkModel(work, names)

@@ -90,3 +90,29 @@ def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_lo
     print("PRT", e_prt, "\nlocal", e_loc)
     assert e_prt["avgTextureError"] < e_loc["avgTextureError"], (e_prt, e_loc)
     assert e_prt["IlluminationError"] < e_loc["IlluminationError"], (e_prt, e_loc)
+
+
+def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    model = read_model(synthetic_low["face"])
+    truth = _truth()
+    r = MoMoRenderer(model.truncate(8, 8))
+    img = r.render(truth)
+    img[..., 3] = 1.0
+    write_png(tmp_path / "t.png", img)
+    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
+    out = tmp_path / "fit"
+    proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
+                             str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
+                             "--iterations", "1000000", "--shape-components", "8", "--color-components", "8"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)                     # loading, pose initialisation, then image-chain iterations
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and 0 < summary["iterations_done"] < 1000000
+    assert (out / "fit.rps").exists() and (out / "fit.png").exists()

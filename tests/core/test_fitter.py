@@ -56,11 +56,20 @@ def test_recovery_on_the_synthetic_face(face):
     assert lm_err < 1.5
     assert after["avgImageError"] < 1.5 * floor
     assert after["avgShapeError"] < 0.75 * before["avgShapeError"]
-    # albedo and light intensity trade off exactly (s·albedo with L/s renders the same image);
-    # only the colour prior decides the scale, so texture is not reliably "well below" the init
+    # albedo and light trade off exactly per channel (s·albedo with L/s renders the same image);
+    # only the colour prior decides that scale, so the raw texture error need not drop, but the
+    # texture up to the best per-channel scale is recovered
     assert after["avgTextureError"] < 1.2 * before["avgTextureError"]
+    truth_albedo = r.model.colors(truth.momo.color)
+    assert _scaled_texture_error(r.model.colors(res.best.momo.color), truth_albedo) < \
+        0.3 * _scaled_texture_error(r.model.colors(), truth_albedo)
     assert after["IlluminationError"] < 0.5 * before["IlluminationError"]
     assert after["PositionError"] < 0.3 * before["PositionError"]
+
+
+def _scaled_texture_error(albedo, truth):
+    s = (albedo * truth).sum(0) / (albedo * albedo).sum(0)       # least-squares scale per channel
+    return float(np.linalg.norm(albedo * s - truth, axis=1).mean())
 
 
 def test_same_seed_same_trace_and_zero_iterations(face):
@@ -101,11 +110,14 @@ def test_landmark_input_handling(face):
     truth, target, lms, _ = make_target(face, seed=5)
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
     opts = FitOptions(iterations=5, n_shape=N, n_color=N, landmark_iterations=5)
-    extra = lms + [TLMSLandmark("unknown.point", (10.0, 10.0), True), TLMSLandmark("center.nose.tip", (0, 0), False)]
+    far = TLMSLandmark(lms[0].name, (900.0, 10.0), True)
+    extra = [far] + lms[1:] + [TLMSLandmark("unknown.point", (10.0, 10.0), True),
+                               TLMSLandmark("center.nose.tip", (0, 0), False)]
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         res = fit(face, target, extra, init, opts)
     assert any("unknown to the model" in str(x.message) for x in w)
+    assert any("outside the image" in str(x.message) for x in w) and far.name not in res.landmark_names
     assert "unknown.point" not in res.landmark_names
     with pytest.raises(Exception, match="at least 4"):
         fit(face, target, lms[:3], init, opts)
