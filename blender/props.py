@@ -25,6 +25,12 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     color: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Colour coefficients")
     expression: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Expression coefficients")
     status: StringProperty(name="Status", description="Last problem updating this face, if any")
+    fit_rps: StringProperty(name="Fitted parameters", description="Render parameters (.rps JSON) of the last fit")
+    fit_iterations: IntProperty(name="Iterations", description="Image-chain iterations of the last fit")
+    fit_log_likelihood: FloatProperty(name="Log-likelihood", description="Best image log-likelihood of the last fit")
+    fit_image_error: FloatProperty(name="Image error", description="Mean RGB distance over the face pixels")
+    fit_landmark_error: FloatProperty(name="Landmark error", subtype="PIXEL",
+                                      description="Mean distance of fitted to target landmarks (pixels)")
 
 
 class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
@@ -60,6 +66,37 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                                           "(empty: next to the transfer model file)")
     transfer_model_path: StringProperty(name="Transfer model", subtype="FILE_PATH",
                                         description="Linear transfer model (HDF5) used for PRT rendering and fitting")
+    # fitting
+    fit_image: StringProperty(name="Target image", subtype="FILE_PATH", description="Photo to fit (PNG/JPEG)")
+    fit_landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
+                                  description="Target landmarks of the photo (TLMS 2D, pixels)")
+    fit_use_prt: BoolProperty(name="Self-shadowing (PRT)", default=False,
+                              description="Fit the deluminated model with the transfer model instead of the "
+                                          "face's standard model with local illumination")
+    deluminated_model_path: StringProperty(name="Deluminated model", subtype="FILE_PATH",
+                                           description="Shadow-free colour model used by PRT fits")
+    fit_iterations: IntProperty(name="Iterations", default=10000, min=0, soft_max=50000,
+                                description="Metropolis-Hastings iterations of the image chain")
+    fit_shl_optimizer: BoolProperty(name="SH light optimiser", default=True,
+                                    description="Least-squares SH light as a proposal and after initialisation")
+    fit_pose_init: BoolProperty(name="Pose initialisation", default=True,
+                                description="Estimate the pose from the landmarks first")
+    fit_adapt_distance: BoolProperty(name="Fit distance", default=True,
+                                     description="Also fit the face's distance to the camera")
+    fit_focal_length: BoolProperty(name="Fit focal length", default=True, description="Also fit the focal length")
+    fit_shape_components: IntProperty(name="Shape components", default=50, min=1, max=500,
+                                      description="Shape components used by the fit (the rest stay 0)")
+    fit_color_components: IntProperty(name="Colour components", default=30, min=1, max=500,
+                                      description="Colour components used by the fit")
+    fit_pixel_sdev: FloatProperty(name="Pixel σ", default=0.043, min=1e-4, max=1.0, precision=3,
+                                  description="Standard deviation of the pixel colour noise (linear RGB units)")
+    fit_lm_sdev: FloatProperty(name="Landmark σ", default=2.0, min=0.01, max=100.0, subtype="PIXEL",
+                               description="Standard deviation of the landmark positions (pixels)")
+    fit_seed: IntProperty(name="Seed", default=0, min=0, description="Random seed of the fit")
+    fit_display: EnumProperty(name="Show", default="SHADED",
+                              items=[("SHADED", "Shading", "Vertex colours with the fitted light"),
+                                     ("ALBEDO", "Albedo", "The fitted albedo")],
+                              description="What the face's colours show while fitting")
 
 
 class MOMO_PRT_PG_window(bpy.types.PropertyGroup):

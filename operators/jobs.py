@@ -2,9 +2,11 @@
 tests); ``invoke()`` + ``modal()`` step it on a window timer in ~30 ms slices so the UI
 stays responsive, with progress in the status bar and the panel, and ESC to cancel.
 
-A job is a generator that yields ``(done, total, text)`` and returns its result; the
-operator's ``finish(context, result)`` writes it to the scene. Only one job runs at a
-time (``WindowManager.momo_prt.is_running``).
+A job is a generator that yields ``(done, total, text[, payload])`` and returns its result;
+the operator's ``finish(context, result)`` writes it to the scene. ``live(context, payload)``
+(optional) shows intermediate results, at most every ``LIVE_SECONDS``; ``cancelled(context,
+payload)`` (optional) keeps what the last payload holds when the user cancels. Only one
+job runs at a time (``WindowManager.momo_prt.is_running``).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import bpy
 from ..core.errors import MomoError
 
 TICK_SECONDS = 0.03
+LIVE_SECONDS = 0.1
 
 
 class JobOperator:
@@ -23,6 +26,14 @@ class JobOperator:
 
     _gen = None
     _timer = None
+    _payload = None
+    _live_at = 0.0
+
+    def live(self, context, payload):
+        pass
+
+    def cancelled(self, context, payload):
+        pass
 
     def job(self, context):  # pragma: no cover - overridden
         raise NotImplementedError
@@ -54,7 +65,13 @@ class JobOperator:
             context.workspace.status_text_set(None)
         self._gen = None
 
-    def _update(self, context, done, total, text):
+    def _update(self, context, done, total, text, payload=None, force_live=False):
+        if payload is not None:
+            self._payload = payload
+            now = time.perf_counter()
+            if force_live or now - self._live_at > LIVE_SECONDS:
+                self._live_at = now
+                self.live(context, payload)
         st = self._state(context)
         st.progress = done / total if total else 0.0
         st.status_text = f"{text} {done}/{total}"
@@ -81,11 +98,14 @@ class JobOperator:
             gen = self.job(context)
             while True:
                 try:
-                    done, total, text = next(gen)
+                    item = next(gen)
                 except StopIteration as stop:
                     result = stop.value
                     break
-                self._update(context, done, total, text)
+                if not bpy.app.background or item[0] == item[1]:
+                    self._update(context, *item)
+                elif len(item) > 3:
+                    self._payload = item[3]
         except Exception as e:  # noqa: BLE001  (reported, the job ends cleanly)
             return self._fail(context, e)
         self._end(context)
@@ -111,8 +131,11 @@ class JobOperator:
         st = self._state(context)
         if event.type == "ESC" or st.cancel_requested:
             self._gen.close()
+            try:
+                self.cancelled(context, self._payload)
+            finally:
+                self._end(context)
             self.report({"WARNING"}, f"{self.bl_label} cancelled")
-            self._end(context)
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
@@ -120,13 +143,15 @@ class JobOperator:
         try:
             while True:
                 try:
-                    done, total, text = next(self._gen)
+                    item = next(self._gen)
                 except StopIteration as stop:
                     self._end(context)
                     return self.finish(context, stop.value)
-                self._update(context, done, total, text)
                 if time.perf_counter() > deadline:
+                    self._update(context, *item)
                     return {"RUNNING_MODAL"}
+                if len(item) > 3:
+                    self._payload = item[3]
         except Exception as e:  # noqa: BLE001
             return self._fail(context, e)
 

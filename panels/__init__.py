@@ -1,4 +1,4 @@
 """Sidebar panels (draw only)."""
-from . import model_panel, prt_panel
+from . import fit_panel, model_panel, prt_panel
 
-classes = model_panel.classes + prt_panel.classes
+classes = model_panel.classes + prt_panel.classes + fit_panel.classes

@@ -1,0 +1,198 @@
+"""Fit the active face to a photo: modal in the UI (live mesh, colours, camera over the photo
+and SH world), synchronous from scripts and ``blender -b``."""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, IntProperty, StringProperty
+
+from ..blender import faces, view
+from ..blender.images import read_image
+from ..core import sh
+from ..core.errors import MomoError
+from ..core.fitting.fitter import FitOptions, fit_steps
+from ..core.landmarks import read_tlms
+from ..core.metrics import avg_image_error
+from ..core.params import RenderParameter
+from ..core.params_io import dumps
+from ..core.renderer import MoMoRenderer, PRTRenderer
+from ..core.transfer_model import read_transfer_model
+from .jobs import JobOperator
+
+BACKGROUND_IMAGE = "MoMo fit target"
+
+
+class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
+    """Fit pose, shape, albedo and SH light of the active face to a photo and its landmarks
+    (Metropolis-Hastings; ESC or Cancel stops and keeps the best result so far)"""
+
+    bl_idname = "momo_prt.fit"
+    bl_label = "Fit Face"
+    bl_options = {"REGISTER", "UNDO"}
+
+    image: StringProperty(name="Image", subtype="FILE_PATH", description="Target photo (default: the panel's)")
+    landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
+                              description="Target landmarks, TLMS 2D (default: the panel's)")
+    iterations: IntProperty(name="Iterations", default=-1, min=-1,
+                            description="Image-chain iterations; -1 uses the panel's setting")
+    use_prt: BoolProperty(name="PRT", default=False, description="Fit with self-shadowing (PRT)")
+    use_panel_prt: BoolProperty(default=True, options={"HIDDEN", "SKIP_SAVE"})
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        if not faces.is_face(obj):
+            if hasattr(cls, "poll_message_set"):
+                cls.poll_message_set("select a MoMo face first")
+            return False
+        return not context.window_manager.momo_prt.is_running
+
+    def invoke(self, context, event):
+        if self.properties.is_property_set("use_prt"):
+            self.use_panel_prt = False
+        return JobOperator.invoke(self, context, event)
+
+    def execute(self, context):
+        if self.properties.is_property_set("use_prt"):
+            self.use_panel_prt = False
+        return JobOperator.execute(self, context)
+
+    # -- the job --------------------------------------------------------------------------
+    def job(self, context):
+        s = context.scene.momo_prt
+        obj = context.active_object
+        image = bpy.path.abspath(self.image or s.fit_image)
+        lms_path = bpy.path.abspath(self.landmarks or s.fit_landmarks)
+        if not image or not lms_path:
+            raise MomoError("choose a target image and its landmarks (MoMo-PRT > Fit)")
+        use_prt = s.fit_use_prt if self.use_panel_prt else self.use_prt
+        target = read_image(image)
+        landmarks = read_tlms(lms_path, 2)
+        tm = None
+        model = faces.load_model(obj.momo_prt.model_path)
+        if use_prt:
+            if not s.transfer_model_path or not s.deluminated_model_path:
+                raise MomoError("PRT fit: set the deluminated model and the transfer model (Self-shadowing panel)")
+            model = faces.load_model(bpy.path.abspath(s.deluminated_model_path))
+            tm = read_transfer_model(bpy.path.abspath(s.transfer_model_path))
+            tm.check_model(model)
+            if model.n_vertices != len(obj.data.vertices):
+                raise MomoError("the deluminated model has another mesh than the active face")
+        opts = FitOptions(iterations=s.fit_iterations if self.iterations < 0 else self.iterations,
+                          with_shl_optimizer=s.fit_shl_optimizer, with_pose_initialization=s.fit_pose_init,
+                          adapt_distance=s.fit_adapt_distance, with_focal_length=s.fit_focal_length,
+                          n_shape=s.fit_shape_components, n_color=s.fit_color_components,
+                          pixel_sdev=s.fit_pixel_sdev, lm_sdev=s.fit_lm_sdev, seed=s.fit_seed)
+        H, W = target.shape[:2]
+        init = RenderParameter.default_square().fit_to_image_size(W, H)
+        work = model.neutral().truncate(min(opts.n_shape, model.shape.rank), min(opts.n_color, model.color.rank))
+        self._ctx = {"face": obj.name, "model": model, "work": work, "tm": tm, "image": image, "target": target,
+                     "landmarks": landmarks, "renderer": PRTRenderer(work, tm) if tm is not None else MoMoRenderer(work)}
+        _camera_background(context, image)
+        gen = fit_steps(model, target, landmarks, init, opts, tm)
+        while True:
+            try:
+                step = next(gen)
+            except StopIteration as stop:
+                return stop.value.best, step
+            if step.phase == "image":
+                yield step.iteration, max(step.total, 1), "fitting", step
+            else:
+                yield 0, max(opts.iterations, 1), "initialising", step
+
+    # -- writing results ----------------------------------------------------------------
+    def live(self, context, step):
+        self._show(context, step.best, final=False)
+
+    def cancelled(self, context, step):
+        if step is not None:
+            self._show(context, step.best, final=True, step=step)
+
+    def finish(self, context, result):
+        best, last = result
+        self._show(context, best, final=True, step=last)
+        obj = bpy.data.objects[self._ctx["face"]]
+        p = obj.momo_prt
+        self.report({"INFO"}, f"fit finished: {p.fit_iterations} iterations, image error {p.fit_image_error:.4f}, "
+                              f"landmark error {p.fit_landmark_error:.2f} px")
+        return {"FINISHED"}
+
+    def _show(self, context, params, final, step=None):
+        c = self._ctx
+        obj = bpy.data.objects.get(c["face"])
+        if obj is None:
+            raise MomoError("the face object was deleted during the fit")
+        model, work, renderer = c["model"], c["work"], c["renderer"]
+        points = work.shape_points(params.momo.shape)
+        faces.write_points(obj.data, points)
+        albedo = work.colors(params.momo.color)
+        if context.scene.momo_prt.fit_display == "ALBEDO" or params.environment_map.is_empty:
+            colors = albedo
+        elif c["tm"] is not None:
+            colors = renderer.vertex_radiance(params)
+        else:
+            from ..core import projection as pj
+            from ..core.mesh import vertex_normals
+            n = vertex_normals(points, work.triangles) @ pj.pose_rotation(params.pose).T
+            colors = sh.lambert_shading(n, albedo, params.environment_map.array)
+        faces.write_colors(obj.data, np.clip(colors, 0.0, None))
+        obj.data.update()
+        view.place_face(obj, params)
+        view.setup_camera(context.scene, params)
+        if final:
+            view.setup_world(context.scene, params.environment_map)
+            p = obj.momo_prt
+            with faces.suspended_updates():
+                for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color)):
+                    for i, item in enumerate(coll):
+                        item.value = float(values[i]) if i < len(values) else 0.0
+            p.fit_rps = dumps(params.with_momo(params.momo.copy_with(model_uri=model.source)))
+            p.fit_iterations = step.iteration if step is not None and step.phase == "image" else 0
+            p.fit_log_likelihood = float(step.best_log_image) if step is not None else 0.0
+            p.fit_image_error = avg_image_error(renderer.render(params), c["target"])
+            fitted = {lm.name: lm.point for lm in renderer.render_landmarks(params)}
+            used = [lm for lm in c["landmarks"] if lm.visible and lm.name in fitted]
+            p.fit_landmark_error = float(np.mean([np.hypot(*np.subtract(fitted[lm.name], lm.point))
+                                                  for lm in used])) if used else 0.0
+            # the face's colours keep the albedo (the material shows it; the world relights it)
+            faces.write_colors(obj.data, albedo)
+            obj.data.update()
+
+
+def _camera_background(context, image_path):
+    img = bpy.data.images.get(BACKGROUND_IMAGE)
+    if img is None or bpy.path.abspath(img.filepath) != image_path:
+        if img is not None:
+            bpy.data.images.remove(img)
+        img = bpy.data.images.load(image_path, check_existing=False)
+        img.name = BACKGROUND_IMAGE
+    cam = bpy.data.objects.get(view.CAMERA_NAME)
+    if cam is None:
+        cam = bpy.data.objects.new(view.CAMERA_NAME, bpy.data.cameras.new(view.CAMERA_NAME))
+        context.scene.collection.objects.link(cam)
+    cam.data.show_background_images = True
+    bg = cam.data.background_images[0] if len(cam.data.background_images) else cam.data.background_images.new()
+    bg.image = img
+    bg.alpha = 1.0
+    bg.display_depth = "BACK"
+    context.scene.camera = cam
+
+
+class MOMO_PRT_OT_fit_cancel(bpy.types.Operator):
+    """Stop the running fit and keep the best result so far"""
+
+    bl_idname = "momo_prt.fit_cancel"
+    bl_label = "Cancel Fit"
+
+    @classmethod
+    def poll(cls, context):
+        return context.window_manager.momo_prt.is_running
+
+    def execute(self, context):
+        context.window_manager.momo_prt.cancel_requested = True
+        return {"FINISHED"}
+
+
+classes = (MOMO_PRT_OT_fit, MOMO_PRT_OT_fit_cancel)

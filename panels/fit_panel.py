@@ -1,0 +1,74 @@
+"""The Fit sub-tab: target, options, Fit/Cancel, progress and the result."""
+from __future__ import annotations
+
+import bpy
+
+from ..blender import faces
+from .model_panel import _SidebarPanel
+
+
+class MOMO_PRT_PT_fit(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_fit"
+    bl_label = "Fit"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.momo_prt
+        st = context.window_manager.momo_prt
+        obj = context.active_object
+        col = layout.column(align=True)
+        col.prop(s, "fit_image", text="Image")
+        col.prop(s, "fit_landmarks", text="Landmarks")
+        layout.prop(s, "fit_use_prt")
+        if s.fit_use_prt:
+            box = layout.box()
+            box.prop(s, "deluminated_model_path", text="Deluminated")
+            box.prop(s, "transfer_model_path", text="Transfer")
+            if not (s.deluminated_model_path and s.transfer_model_path):
+                box.label(text="Bake or load a transfer model first", icon="INFO")
+        if st.is_running:
+            box = layout.box()
+            box.label(text=st.status_text, icon="TIME")
+            if hasattr(box, "progress"):
+                box.progress(factor=st.progress, text=f"{100 * st.progress:.0f} %")
+            else:
+                box.prop(st, "progress", text="Progress", slider=True)
+            box.operator("momo_prt.fit_cancel", icon="CANCEL")
+            return
+        row = layout.row()
+        ready = faces.is_face(obj) and bool(s.fit_image and s.fit_landmarks) and (
+            not s.fit_use_prt or bool(s.deluminated_model_path and s.transfer_model_path))
+        row.enabled = ready
+        row.scale_y = 1.4
+        row.operator("momo_prt.fit", icon="PLAY")
+        if not faces.is_face(obj):
+            layout.label(text="Select a MoMo face first", icon="INFO")
+        elif not (s.fit_image and s.fit_landmarks):
+            layout.label(text="Choose a target image and landmarks", icon="INFO")
+        if faces.is_face(obj) and obj.momo_prt.fit_rps:
+            p = obj.momo_prt
+            box = layout.box()
+            box.label(text="Last fit", icon="CHECKMARK")
+            box.label(text=f"{p.fit_iterations} iterations · log-likelihood {p.fit_log_likelihood:.0f}")
+            box.label(text=f"image error {p.fit_image_error:.4f} · landmarks {p.fit_landmark_error:.2f} px")
+
+
+class MOMO_PRT_PT_fit_options(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_fit_options"
+    bl_label = "Options"
+    bl_parent_id = "MOMO_PRT_PT_fit"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.momo_prt
+        col = self.layout.column(align=True)
+        for name in ("fit_iterations", "fit_seed", "fit_shape_components", "fit_color_components", "fit_pixel_sdev",
+                     "fit_lm_sdev"):
+            col.prop(s, name)
+        col = self.layout.column(align=True)
+        for name in ("fit_shl_optimizer", "fit_pose_init", "fit_adapt_distance", "fit_focal_length"):
+            col.prop(s, name)
+        self.layout.prop(s, "fit_display")
+
+
+classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_fit_options)

@@ -1,0 +1,64 @@
+"""bpy.ops.momo_prt.fit on the active face (execute path)."""
+import json
+
+import bpy
+import numpy as np
+import pytest
+
+from momo_prt.blender import faces
+from momo_prt.blender.images import write_png
+from momo_prt.core.landmarks import write_tlms
+from momo_prt.core.model_io import read_model
+from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.params_io import from_json
+from momo_prt.core.renderer import MoMoRenderer
+
+
+@pytest.fixture()
+def target(synthetic_low, tmp_path):
+    model = read_model(synthetic_low["face"])
+    L = np.zeros((9, 3))
+    L[0], L[1] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2]
+    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (15, -10, -1000), yaw=0.3)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(np.random.default_rng(0).normal(0, 1, 8))))
+    r = MoMoRenderer(model.truncate(8, 8))
+    img = r.render(truth)
+    img[..., 3] = 1.0
+    write_png(tmp_path / "t.png", img)
+    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
+    return tmp_path / "t.png", tmp_path / "t.tlms", truth
+
+
+def test_fit_operator_updates_face_camera_world_and_stores_the_result(synthetic_low, target):
+    img, lms, truth = target
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    obj = bpy.context.active_object
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 8, 8
+    assert bpy.ops.momo_prt.fit(image=str(img), landmarks=str(lms), iterations=300) == {"FINISHED"}
+    p = obj.momo_prt
+    fitted = from_json(json.loads(p.fit_rps))
+    assert p.fit_iterations == 300 and p.fit_landmark_error < 3.0 and p.fit_image_error < 0.1
+    assert abs(fitted.pose.yaw - truth.pose.yaw) < 0.15
+    assert [c.value for c in p.shape][:8] == pytest.approx(list(fitted.momo.shape), abs=1e-6)
+    model = read_model(synthetic_low["face"])
+    np.testing.assert_allclose(faces.read_points(obj.data), model.shape_points(fitted.momo.shape), atol=1e-3)
+    scene = bpy.context.scene
+    assert scene.camera is not None and scene.camera.data.show_background_images
+    assert scene.camera.data.background_images[0].image.name.startswith("MoMo fit target")
+    assert scene.world.name == "MoMo SH light"
+    assert not bpy.context.window_manager.momo_prt.is_running
+
+
+def test_fit_operator_errors(synthetic_low, target, tmp_path):
+    img, lms, _ = target
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    with pytest.raises(RuntimeError, match="target image"):
+        bpy.ops.momo_prt.fit()
+    with pytest.raises(RuntimeError, match="transfer model"):
+        bpy.ops.momo_prt.fit(image=str(img), landmarks=str(lms), use_prt=True, iterations=5)
+    (tmp_path / "few.tlms").write_text("center.nose.tip 1 3 3\n")
+    with pytest.raises(RuntimeError, match="at least 4"):
+        bpy.ops.momo_prt.fit(image=str(img), landmarks=str(tmp_path / "few.tlms"), iterations=5)
+    assert not bpy.context.window_manager.momo_prt.is_running
