@@ -45,6 +45,15 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     seen = result["progress_seen"]
     assert len(seen) >= 3 and seen == sorted(seen) and seen[-1] > seen[0], seen
     assert result["build_written"]
+    # the modal fit: progress rises and the mesh changes across timer ticks; ESC stops it and
+    # keeps the best so far; a second fit runs to completion
+    assert result["fit_invoke"] == [["RUNNING_MODAL"], ["RUNNING_MODAL"]]
+    prog = result["fit_progress"]
+    assert prog == sorted(prog) and prog[-1] > prog[0], prog
+    assert len({tuple(v) for v in result["fit_vertex0"][:7]}) > 1
+    assert result["running_before_esc"] and not result["running_after_esc"]
+    assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0
+    assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

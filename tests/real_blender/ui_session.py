@@ -119,6 +119,8 @@ def step_modal_build():
     s = bpy.context.scene.momo_prt
     s.prt_samples, s.prt_components, s.prt_shapes = 64, 3, 6
     s.prt_cache = os.path.join(OUT, "prt-cache")
+    import shutil
+    shutil.rmtree(s.prt_cache, ignore_errors=True)     # a fresh build (a cached one finishes at once)
     result["build_path"] = os.path.join(OUT, "ui_transfer_model.h5")
     if os.path.exists(result["build_path"]):
         os.remove(result["build_path"])
@@ -138,8 +140,91 @@ def step_wait_build():
     return False
 
 
+def _make_target():
+    """A synthetic photo of the imported face (known parameters) and its landmarks."""
+    import numpy as np
+    from momo_prt.blender.images import write_png
+    from momo_prt.core.landmarks import write_tlms
+    from momo_prt.core.model_io import read_model
+    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.renderer import MoMoRenderer
+    model = read_model(MODEL)
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.35, 0.3, 0.25], [-0.3, -0.2, -0.1]
+    truth = RenderParameter.default_square().with_image_size(ImageSize(160, 160)).with_pose(
+        Pose(1.0, (20, -10, -950), yaw=0.35, pitch=-0.1)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(np.random.default_rng(0).normal(0, 1, 10)), tuple(np.random.default_rng(1).normal(0, 1, 10))))
+    r = MoMoRenderer(model.truncate(10, 10))
+    img = r.render(truth)
+    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+    img[..., 3] = 1.0
+    write_png(os.path.join(OUT, "ui_target.png"), img)
+    write_tlms(os.path.join(OUT, "ui_target.tlms"), r.render_landmarks(truth))
+
+
+def _vertex0():
+    obj = bpy.data.objects["face"]
+    return tuple(round(c, 4) for c in obj.data.vertices[0].co)
+
+
+def step_fit_start(iterations):
+    win, area, region = view3d()
+    s = bpy.context.scene.momo_prt
+    s.fit_image = os.path.join(OUT, "ui_target.png")
+    s.fit_landmarks = os.path.join(OUT, "ui_target.tlms")
+    s.fit_iterations = iterations
+    s.fit_shape_components, s.fit_color_components = 10, 10
+    obj = bpy.data.objects["face"]
+    bpy.context.view_layer.objects.active = obj
+    result.setdefault("fit_vertex0", []).append(_vertex0())
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result.setdefault("fit_invoke", []).append(sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT")))
+    result["fit_progress"] = result.get("fit_progress") or []
+
+
+def step_fit_watch():
+    """Watch a few ticks: progress rises, the mesh moves, the event loop keeps running."""
+    st = bpy.context.window_manager.momo_prt
+    result["fit_progress"].append(round(st.progress, 4))
+    result["fit_vertex0"].append(_vertex0())
+    return len(result["fit_progress"]) < 6
+
+
+def step_camera_view():
+    win, area, region = view3d()
+    area.spaces.active.region_3d.view_perspective = "CAMERA"
+    area.tag_redraw()
+
+
+def step_esc():
+    win, _, _ = view3d()
+    result["running_before_esc"] = bpy.context.window_manager.momo_prt.is_running
+    win.event_simulate(type="ESC", value="PRESS")
+    win.event_simulate(type="ESC", value="RELEASE")
+
+
+def step_after_esc():
+    st = bpy.context.window_manager.momo_prt
+    obj = bpy.data.objects["face"]
+    result["running_after_esc"] = st.is_running
+    result["best_kept_after_esc"] = bool(obj.momo_prt.fit_rps)
+    result["iterations_at_esc"] = obj.momo_prt.fit_iterations
+
+
+def step_fit_wait():
+    st = bpy.context.window_manager.momo_prt
+    if st.is_running:
+        return True
+    obj = bpy.data.objects["face"]
+    result["second_fit_iterations"] = obj.momo_prt.fit_iterations
+    result["second_fit_landmark_error"] = obj.momo_prt.fit_landmark_error
+    return False
+
+
 state = {"step": 0, "tries": 0, "wait": 0}
-STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build", "quit"]
+STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
+         "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
+         "fit2_start", "fit2_wait", "shot_final", "quit"]
 
 
 def tick():
@@ -169,6 +254,27 @@ def tick():
         elif name == "wait_build":
             again = step_wait_build() and state["tries"] < 600
             state["tries"] += 1
+        elif name == "target":
+            _make_target()
+        elif name == "fit_start":
+            step_fit_start(100000)
+        elif name == "fit_watch":
+            again = step_fit_watch()
+        elif name == "camera_view":
+            step_camera_view()
+        elif name == "shot_fit":
+            screenshot("ui_fit_through_camera.png")
+        elif name == "esc":
+            step_esc()
+        elif name == "after_esc":
+            step_after_esc()
+        elif name == "fit2_start":
+            step_fit_start(300)
+        elif name == "fit2_wait":
+            again = step_fit_wait() and state["tries"] < 900
+            state["tries"] += 1
+        elif name == "shot_final":
+            screenshot("ui_fit_finished.png")
         elif name == "quit":
             with open(os.path.join(OUT, "result.json"), "w") as f:
                 json.dump(result, f)
@@ -177,7 +283,7 @@ def tick():
         if not again:
             state["step"] += 1
             state["tries"] = 0
-        state["wait"] = 0 if name == "wait_build" else 3   # let the UI redraw between steps
+        state["wait"] = 0 if name in ("wait_build", "fit2_wait") else 3   # let the UI redraw between steps
         return 0.1
     except Exception:
         traceback.print_exc()
