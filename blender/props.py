@@ -93,6 +93,11 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
     fit_lm_sdev: FloatProperty(name="Landmark σ", default=2.0, min=0.01, max=100.0, subtype="PIXEL",
                                description="Standard deviation of the landmark positions (pixels)")
     fit_seed: IntProperty(name="Seed", default=0, min=0, description="Random seed of the fit")
+    inspect_mode: EnumProperty(name="Inspect", default="ALBEDO",
+                               items=[("ALBEDO", "Albedo", ""), ("SHADING", "Shading", ""),
+                                      ("SHADOWING", "Shadowing", ""), ("FULL", "Full", ""),
+                                      ("DIFFERENCE", "Difference", "")],
+                               description="What the fitted face's colours show")
     fit_display: EnumProperty(name="Show", default="SHADED",
                               items=[("SHADED", "Shading", "Vertex colours with the fitted light"),
                                      ("ALBEDO", "Albedo", "The fitted albedo")],

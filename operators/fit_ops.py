@@ -88,6 +88,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         H, W = target.shape[:2]
         init = RenderParameter.default_square().fit_to_image_size(W, H)
         work = model.neutral().truncate(min(opts.n_shape, model.shape.rank), min(opts.n_color, model.color.rank))
+        self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
+                          [list(r) for r in obj.matrix_world])
         self._ctx = {"face": obj.name, "model": model, "work": work, "tm": tm, "image": image, "target": target,
                      "landmarks": landmarks, "renderer": PRTRenderer(work, tm) if tm is not None else MoMoRenderer(work)}
         _camera_background(context, image)
@@ -103,6 +105,16 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                 yield 0, max(opts.iterations, 1), "initialising", step
 
     # -- writing results ----------------------------------------------------------------
+    def failed(self, context):
+        snap = getattr(self, "_snapshot", None)
+        obj = bpy.data.objects.get(snap[0]) if snap else None
+        if obj is not None:               # nothing half-updated: the face as before the fit
+            from mathutils import Matrix
+            faces.write_points(obj.data, snap[1])
+            faces.write_colors(obj.data, snap[2])
+            obj.matrix_world = Matrix(snap[3])
+            obj.data.update()
+
     def live(self, context, step):
         self._show(context, step.best, final=False)
 

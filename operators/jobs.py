@@ -35,6 +35,9 @@ class JobOperator:
     def cancelled(self, context, payload):
         pass
 
+    def failed(self, context):
+        """Undo partial live updates after an error (optional)."""
+
     def job(self, context):  # pragma: no cover - overridden
         raise NotImplementedError
 
@@ -85,8 +88,11 @@ class JobOperator:
     def _fail(self, context, err):
         if not isinstance(err, MomoError):
             traceback.print_exc()
+        try:
+            self.failed(context)
+        finally:
+            self._end(context)
         self.report({"ERROR"}, str(err) or type(err).__name__)
-        self._end(context)
         return {"CANCELLED"}
 
     # -- synchronous ------------------------------------------------------------------

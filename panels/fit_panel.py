@@ -71,4 +71,27 @@ class MOMO_PRT_PT_fit_options(_SidebarPanel, bpy.types.Panel):
         self.layout.prop(s, "fit_display")
 
 
-classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_fit_options)
+class MOMO_PRT_PT_inspect(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_inspect"
+    bl_label = "Inspect"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        if not (faces.is_face(obj) and obj.momo_prt.fit_rps):
+            layout.label(text="Fit a face first", icon="INFO")
+            return
+        current = context.scene.momo_prt.inspect_mode
+        grid = layout.grid_flow(columns=2, align=True)
+        for mode, label in (("ALBEDO", "Albedo"), ("SHADING", "Shading"), ("SHADOWING", "Shadowing"),
+                            ("FULL", "Full"), ("DIFFERENCE", "Difference")):
+            grid.operator("momo_prt.inspect", text=label, depress=current == mode).mode = mode
+        layout.operator("momo_prt.show_landmarks", icon="EMPTY_SINGLE_ARROW")
+        col = layout.column(align=True)
+        col.operator("momo_prt.export_rps", icon="EXPORT")
+        col.operator("momo_prt.export_albedo", icon="IMAGE_DATA")
+        layout.label(text="Mesh: File > Export (PLY/OBJ/glTF keep the albedo)", icon="INFO")
+
+
+classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_fit_options, MOMO_PRT_PT_inspect)

@@ -62,3 +62,48 @@ def test_fit_operator_errors(synthetic_low, target, tmp_path):
     with pytest.raises(RuntimeError, match="at least 4"):
         bpy.ops.momo_prt.fit(image=str(img), landmarks=str(tmp_path / "few.tlms"), iterations=5)
     assert not bpy.context.window_manager.momo_prt.is_running
+
+
+def test_inspect_modes_landmarks_exports_and_reopen(synthetic_low, target, tmp_path):
+    from momo_prt.blender.images import read_image
+    from momo_prt.core.params_io import read_rps
+    img, lms, truth = target
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    obj = bpy.context.active_object
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 8, 8
+    s.fit_landmarks = str(lms)
+    bpy.ops.momo_prt.fit(image=str(img), landmarks=str(lms), iterations=200)
+    vals = {}
+    for mode in ("SHADING", "FULL", "DIFFERENCE", "ALBEDO"):
+        assert bpy.ops.momo_prt.inspect(mode=mode) == {"FINISHED"}
+        me = obj.data
+        attr = me.color_attributes.active_color
+        buf = np.empty(len(attr.data) * 4, np.float32)
+        attr.data.foreach_get("color", buf)
+        vals[mode] = buf.reshape(-1, 4)[:, :3].copy()
+    np.testing.assert_allclose(vals["ALBEDO"], faces.read_colors(obj.data))
+    alb = vals["ALBEDO"]
+    np.testing.assert_allclose(vals["FULL"], alb * vals["SHADING"], atol=1e-5)
+    assert obj.active_material.name == faces.MATERIAL_NAME
+    with pytest.raises(RuntimeError, match="transfer model"):
+        bpy.ops.momo_prt.inspect(mode="SHADOWING")
+    assert bpy.ops.momo_prt.show_landmarks() == {"FINISHED"}
+    coll = bpy.data.collections["MoMo landmarks"]
+    n = len(coll.objects) // 2
+    assert n >= 20
+    # each target/fitted pair nearly coincides after a good fit (metres; 1 px ≈ 0.5 mm here)
+    d = [ (coll.objects[f"fitted: {o.name[8:]}"].location - o.location).length for o in coll.objects
+          if o.name.startswith("target: ")]
+    assert np.median(d) < 0.003
+    bpy.ops.momo_prt.export_rps(filepath=str(tmp_path / "fit.rps"))
+    assert read_rps(tmp_path / "fit.rps").momo.shape == from_json(json.loads(obj.momo_prt.fit_rps)).momo.shape
+    bpy.ops.momo_prt.export_albedo(filepath=str(tmp_path / "albedo.png"))
+    assert read_image(tmp_path / "albedo.png")[..., 3].sum() > 1000
+    blend = tmp_path / "fitted.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    obj = bpy.data.objects["face"]
+    bpy.context.view_layer.objects.active = obj
+    assert obj.momo_prt.fit_rps and bpy.context.scene.camera.name == "MoMo camera"
+    assert bpy.ops.momo_prt.inspect(mode="FULL") == {"FINISHED"}
