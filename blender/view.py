@@ -71,7 +71,7 @@ def environment_pixels(coefficients, width=256, height=128) -> np.ndarray:
     return out
 
 
-def _environment_image(coefficients, width=256, height=128):
+def _environment_image(coefficients, width=256, height=128, pack=True):
     img = bpy.data.images.get(ENV_IMAGE_NAME)
     if img is not None and (img.size[0] != width or img.size[1] != height or not img.is_float):
         bpy.data.images.remove(img)
@@ -80,12 +80,16 @@ def _environment_image(coefficients, width=256, height=128):
         img = bpy.data.images.new(ENV_IMAGE_NAME, width, height, alpha=False, float_buffer=True)
     img.colorspace_settings.name = "Non-Color"      # first: changing it later regenerates the pixels
     img.pixels.foreach_set(environment_pixels(coefficients, width, height).ravel())
-    img.pack()
+    if pack:                                        # generated pixels are only saved when packed
+        img.pack()
+    else:
+        img.update()
     return img
 
 
-def setup_world(scene, environment_map):
-    """World emitting the SH light (the estimated environment) for Cycles/EEVEE."""
+def setup_world(scene, environment_map, pack=True):
+    """World emitting the SH light (the estimated environment) for Cycles/EEVEE.
+    ``pack=False`` for live updates (cheaper; pack once at the end)."""
     world = bpy.data.worlds.get(WORLD_NAME) or bpy.data.worlds.new(WORLD_NAME)
     if world.node_tree is None:
         world.use_nodes = True
@@ -94,7 +98,8 @@ def setup_world(scene, environment_map):
     out = nodes.new("ShaderNodeOutputWorld")
     bg = nodes.new("ShaderNodeBackground")
     env = nodes.new("ShaderNodeTexEnvironment")
-    env.image = _environment_image(environment_map.array if not environment_map.is_empty else np.zeros((1, 3)))
+    env.image = _environment_image(environment_map.array if not environment_map.is_empty else np.zeros((1, 3)),
+                                   pack=pack)
     env.interpolation = "Linear"
     env.location, bg.location, out.location = (-400, 0), (-150, 0), (100, 0)
     links.new(env.outputs["Color"], bg.inputs["Color"])

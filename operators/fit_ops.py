@@ -153,8 +153,11 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         obj.data.update()
         view.place_face(obj, params)
         view.setup_camera(context.scene, params)
+        import time
+        if final or time.perf_counter() - getattr(self, "_world_at", 0.0) > 1.0:   # the world image is costly
+            self._world_at = time.perf_counter()
+            view.setup_world(context.scene, params.environment_map, pack=final)
         if final:
-            view.setup_world(context.scene, params.environment_map)
             p = obj.momo_prt
             with faces.suspended_updates():
                 for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color)):

@@ -31,8 +31,9 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     log = r.stdout + r.stderr
     (shots / "ui_blender.log").write_text(log)
     assert r.returncode == 0, log
+    expected = "Error: the face object was deleted during the fit"     # the deletion test's report
     for bad in ("Traceback", "Error:", "ERROR"):
-        assert bad not in log, log
+        assert bad not in log.replace(expected, ""), log
     result = json.loads((shots / "result.json").read_text())
     assert result["import"] == ["FINISHED"]
     assert result["panel_draws"] > 0, "the MoMo-PRT sidebar tab was never drawn"
@@ -47,13 +48,14 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["build_written"]
     # the modal fit: progress rises and the mesh changes across timer ticks; ESC stops it and
     # keeps the best so far; a second fit runs to completion
-    assert result["fit_invoke"] == [["RUNNING_MODAL"], ["RUNNING_MODAL"]]
+    assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 3
     prog = result["fit_progress"]
     assert prog == sorted(prog) and prog[-1] > prog[0], prog
     assert len({tuple(v) for v in result["fit_vertex0"][:7]}) > 1
     assert result["running_before_esc"] and not result["running_after_esc"]
     assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0
     assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0
+    assert result["running_before_delete"] and not result["running_after_delete"]
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

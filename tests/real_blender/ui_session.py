@@ -222,9 +222,18 @@ def step_fit_wait():
 
 
 state = {"step": 0, "tries": 0, "wait": 0}
+def step_delete_face():
+    result["running_before_delete"] = bpy.context.window_manager.momo_prt.is_running
+    bpy.data.objects.remove(bpy.data.objects["face"])
+
+
+def step_after_delete():
+    result["running_after_delete"] = bpy.context.window_manager.momo_prt.is_running
+
+
 STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
          "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
-         "fit2_start", "fit2_wait", "shot_final", "quit"]
+         "fit2_start", "fit2_wait", "shot_final", "fit3_start", "delete_face", "after_delete", "quit"]
 
 
 def tick():
@@ -275,6 +284,12 @@ def tick():
             state["tries"] += 1
         elif name == "shot_final":
             screenshot("ui_fit_finished.png")
+        elif name == "fit3_start":
+            step_fit_start(100000)
+        elif name == "delete_face":
+            step_delete_face()
+        elif name == "after_delete":
+            step_after_delete()
         elif name == "quit":
             with open(os.path.join(OUT, "result.json"), "w") as f:
                 json.dump(result, f)
