@@ -3,7 +3,7 @@
     blender -b -P cli.py -- COMMAND ...         (a real Blender)
     .venv/bin/python cli.py COMMAND ...         (the bpy wheel venv; ./run cli COMMAND ...)
 
-Commands: info, synth, instance, render, params, bake, transfer-model, deluminate, fit. Exit status: 0 success, 2 bad arguments (with
+Commands: info, synth, instance, render, params, bake, transfer-model, deluminate, fit, experiment. Exit status: 0 success, 2 bad arguments (with
 usage), 1 on an error, reported as one line ``error: ...`` on stderr (a traceback
 only with --debug).
 """
@@ -334,6 +334,42 @@ def cmd_fit(args, pkg):
     return 130 if interrupted else 0
 
 
+def cmd_experiment(args, pkg):
+    io = importlib.import_module(pkg.__name__ + ".core.model_io")
+    tmod = importlib.import_module(pkg.__name__ + ".core.transfer_model")
+    model = io.read_model(args.model)
+    delum = io.read_model(args.deluminated)
+    tm = tmod.read_transfer_model(args.transfer_model)
+    tm.check_model(delum)
+    t0 = time.perf_counter()
+    if args.kind == "quantitative":
+        q = importlib.import_module(pkg.__name__ + ".core.experiments.quantitative")
+        rep = importlib.import_module(pkg.__name__ + ".core.experiments.report")
+        from dataclasses import asdict
+        settings = q.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
+                                          iterations=args.iterations, seed=args.seed)
+        results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=_progress("targets"))
+        summary = q.summarize(results)
+        setup = q.Setup(model, delum, tm, settings)
+        path = rep.write_report(setup, results, summary, asdict(settings), time.perf_counter() - t0, args.out)
+        print(q.tutorial_printout(summary), file=sys.stderr)
+        print(json.dumps({"report": os.path.abspath(path), "seconds": round(time.perf_counter() - t0, 1)}))
+        return 0
+    if not args.image or not args.landmarks:
+        _fail("experiment qualitative needs --image and --landmarks")
+    qual = importlib.import_module(pkg.__name__ + ".core.experiments.qualitative")
+    lmio = importlib.import_module(pkg.__name__ + ".core.landmarks")
+    images = _bpy_module(pkg, "images", "experiment qualitative")
+    target = images.read_image(args.image)
+    lms = lmio.read_tlms(args.landmarks, 2)
+    report = _progress("fit")
+    qual.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
+             progress=lambda name, s: report(s.iteration, s.total) if s.phase == "image" else None)
+    print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),
+                      "seconds": round(time.perf_counter() - t0, 1)}))
+    return 0
+
+
 def cmd_params(args, pkg):
     pio = importlib.import_module(pkg.__name__ + ".core.params_io")
     sys.stdout.write(pio.dumps(pio.read_rps(args.show), pretty=True))
@@ -446,6 +482,22 @@ def build_parser():
     s.add_argument("--init", help="initial render parameters (.rps; default: the default square, fitted to the image)")
     s.add_argument("--ground-truth", help="true render parameters (.rps): errors in trace.csv and summary.json")
     s.set_defaults(func=cmd_fit)
+
+    s = sub.add_parser("experiment", help="the tutorial's experiments: quantitative or qualitative")
+    s.add_argument("kind", choices=("quantitative", "qualitative"))
+    s.add_argument("--model", required=True, help="standard model (colours with baked-in occlusion)")
+    s.add_argument("--deluminated", required=True, help="deluminated model (true albedo)")
+    s.add_argument("--transfer-model", required=True, help="transfer model of the deluminated model")
+    s.add_argument("--out", required=True, help="output folder (report.md, report.html, metrics.csv, summary.json)")
+    s.add_argument("--targets", type=int, default=4, help="quantitative: targets (tutorial 4; ≥ 8 recommended)")
+    s.add_argument("--candidates", type=int, default=200, help="quantitative: candidate faces and lights (200)")
+    s.add_argument("--iterations", type=int, default=100, help="fit iterations (tutorial 100; 10000 for results)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--jobs", type=int, default=1, help="quantitative: targets fitted in parallel processes")
+    s.add_argument("--image", help="qualitative: the photo")
+    s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks")
+    s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")
+    s.set_defaults(func=cmd_experiment)
 
     s = sub.add_parser("params", help="render parameter files")
     s.add_argument("--show", required=True, metavar="P.rps", help="print any version as pretty V4 JSON")

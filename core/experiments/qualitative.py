@@ -1,0 +1,83 @@
+"""The tutorial's qualitative experiment: fit one real photo with the PRT model and with the
+local model from the same init and settings, and compare what each explains with shape and
+light versus what it paints into the albedo.
+
+Settings as the tutorial's: pose initialisation, distance and focal length fitted, 50 shape /
+30 colour components, σ_pixel 0.043, σ_landmark 2 px, the SH light optimiser.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+
+from ..atomic import atomic_write_text
+from ..fitting.fitter import FitOptions, fit
+from ..metrics import avg_image_error
+from ..params import ColorTransform, RenderParameter, SphericalHarmonicsLight
+from ..params_io import to_json
+from ..renderer import MoMoRenderer, PRTRenderer
+from .report import _html, save_png
+
+
+def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
+        robust_light=None, progress=None):
+    os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
+    H, W = target.shape[:2]
+    init = RenderParameter.default_square().fit_to_image_size(W, H)
+    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light)
+    t0 = time.perf_counter()
+    fits = {}
+    for name, m, tm in (("prt", deluminated, transfer_model), ("local", model, None)):
+        res = fit(m, target, landmarks, init, opts, transfer_model=tm,
+                  callback=(lambda s, n=name: progress(n, s)) if progress else None)
+        work = m.neutral().truncate(min(50, m.shape.rank), min(30, m.color.rank))
+        r = PRTRenderer(work, tm) if tm is not None else MoMoRenderer(work)
+        fits[name] = (r, res.best)
+    rows, summary = [], {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {}}
+    names = ["target", "PRT fit", "PRT albedo", "PRT shading", "local fit", "local albedo", "local shading"]
+    tgt = np.array(target[..., :3])
+    rows.append(tgt)
+    for name in ("prt", "local"):
+        r, p = fits[name]
+        img = r.render(p)
+        ambient = p.with_environment_map(SphericalHarmonicsLight.ambient_white()).with_color_transform(
+            ColorTransform.neutral())
+        albedo = MoMoRenderer(r.model).render(ambient)
+        shading = shading_only(r, p)
+        for im in (img, albedo, shading):
+            rows.append(np.where(im[..., 3:4] == 1, im[..., :3], tgt * 0.35))
+        summary["fits"][name] = {"params": to_json(p), "avgImageError": avg_image_error(img, target)}
+    strip = np.concatenate(rows, axis=1)
+    save_png(os.path.join(out_dir, "images", "comparison.png"), strip)
+    for i, im in enumerate(rows):
+        save_png(os.path.join(out_dir, "images", f"{i}_{names[i].replace(' ', '_')}.png"), im)
+    summary["wall_seconds"] = time.perf_counter() - t0
+    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    md = ["# Qualitative experiment", "",
+          f"{iterations} iterations per fit, seed {seed}, wall time {summary['wall_seconds']:.0f} s.", "",
+          "Left to right: " + " · ".join(names) + ".", "", "![comparison](images/comparison.png)", "",
+          f"Image error (mean RGB distance on the face): PRT {summary['fits']['prt']['avgImageError']:.4f}, "
+          f"local {summary['fits']['local']['avgImageError']:.4f}.", "",
+          "The albedo columns are the tutorial's \"disable illumination and shape\" view: where the local model "
+          "darkens the albedo (eye sockets, under the nose), it paints self-shadowing into the texture; the PRT "
+          "model explains it with shape and light instead."]
+    text = "\n".join(md)
+    atomic_write_text(os.path.join(out_dir, "report.md"), text)
+    atomic_write_text(os.path.join(out_dir, "report.html"), _html(text, "Qualitative experiment"))
+    return summary
+
+
+def shading_only(r, p):
+    """The rendering divided by the mean albedo: the light each pixel receives (with the PRT
+    renderer, including self-shadowing)."""
+    white = p.with_momo(p.momo.copy_with(color=()))
+    img = r.render(white.with_color_transform(ColorTransform.neutral()))
+    base = MoMoRenderer(r.model).render(white.with_environment_map(SphericalHarmonicsLight.ambient_white())
+                                        .with_color_transform(ColorTransform.neutral()))
+    out = img.copy()
+    m = img[..., 3] == 1
+    out[m, :3] = img[m, :3] / np.maximum(base[m, :3], 1e-6)      # divide the mean albedo out
+    return out

@@ -1,0 +1,238 @@
+"""The tutorial's quantitative experiment: PRT vs local fits of synthetic targets where
+self-shadowing matters, ground-truth errors, Wilcoxon signed-rank tests.
+
+Protocol (the tutorial's ``sampleTarget`` and fitting code):
+
+1. Target selection, per target: sample n faces from the standard model; for each, the
+   mesh's coefficients in the standard and in the deluminated model (PPCA projection);
+   render the PRT image (deluminated instance) and the local image (standard instance)
+   under ambient white light from the init view; keep the face whose images differ most
+   (Σ per-pixel RGB distance / PRT face pixels). Then among n random grey SH lights (9 iid
+   N(0, 1) coefficients, equal in R, G, B) keep the one with the largest difference.
+   The target image is the clamped PRT rendering; its landmarks are the model's.
+2. Fits from the same init with the same settings: PRT (deluminated model + transfer
+   model) and local (standard model); no pose initialisation, fixed distance, σ_pixel
+   0.03, σ_landmark 1.0 px, 50 shape / 30 colour components.
+3. Errors of each fit against its own ground truth (PRT: deluminated instance; local:
+   standard instance), means and variances per method, and a two-sided Wilcoxon
+   signed-rank test per metric.
+
+Each target's result is cached as JSON in the output folder, so an interrupted experiment
+resumes with the finished targets.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..atomic import atomic_write_text
+from ..fitting.fitter import FitOptions, fit
+from ..metrics import ground_truth_errors
+from ..params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
+from ..params_io import from_json, to_json
+from ..renderer import MoMoRenderer, PRTRenderer
+
+METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
+
+
+@dataclass(frozen=True)
+class QuantitativeSettings:
+    targets: int = 4
+    candidates: int = 200
+    iterations: int = 100
+    seed: int = 0
+    size: int = 128
+    n_shape: int = 50
+    n_color: int = 30
+    pixel_sdev: float = 0.03
+    lm_sdev: float = 1.0
+    landmark_iterations: int = 0
+
+
+def default_init(size=128) -> RenderParameter:
+    return RenderParameter.default_square().with_image_size(ImageSize(size, size))
+
+
+def _clamp(img):
+    out = np.array(img, np.float64)
+    out[..., :3] = np.clip(out[..., :3], 0.0, 1.0)
+    return out
+
+
+def image_difference(a, b) -> float:
+    """Σ over pixels of the RGB distance, per face pixel of ``a`` (the tutorial's criterion)."""
+    n = int((a[..., 3] == 1.0).sum())
+    if n == 0:
+        return 0.0
+    return float(np.linalg.norm(a[..., :3] - b[..., :3], axis=-1).sum() / n)
+
+
+class Setup:
+    """The two renderers of the experiment and the truncated models."""
+
+    def __init__(self, model, deluminated, transfer_model, settings: QuantitativeSettings):
+        s = settings
+        self.momo = model.neutral().truncate(min(s.n_shape, model.shape.rank), min(s.n_color, model.color.rank))
+        self.delum = deluminated.neutral().truncate(min(s.n_shape, deluminated.shape.rank),
+                                                    min(s.n_color, deluminated.color.rank))
+        self.local = MoMoRenderer(self.momo)
+        self.prt = PRTRenderer(self.delum, transfer_model)
+        self.transfer_model = transfer_model
+        self.settings = s
+
+    def difference(self, params, inst_momo, inst_delum):
+        g = _clamp(self.prt.render(params.with_momo(inst_delum)))
+        l_ = _clamp(self.local.render(params.with_momo(inst_momo)))
+        return image_difference(g, l_)
+
+
+def _instances(setup, rng):
+    c = setup.momo.sample(rng)
+    mesh = setup.momo.instance(c.shape, c.color)
+    cm = setup.momo.coefficients(mesh.points, mesh.colors)
+    cd = setup.delum.coefficients(mesh.points, mesh.colors)
+    return (MoMoInstance(tuple(cm.shape), tuple(cm.color)), MoMoInstance(tuple(cd.shape), tuple(cd.color)))
+
+
+def select_target(setup: Setup, rng, n: int):
+    """(face difference, light difference, params, standard instance, deluminated instance)."""
+    init = default_init(setup.settings.size)
+    ambient = init.with_environment_map(SphericalHarmonicsLight.ambient_white())
+    faces = []
+    for _ in range(n):
+        im, idl = _instances(setup, rng)
+        faces.append((setup.difference(ambient, im, idl), im, idl))
+    d_face, im, idl = max(faces, key=lambda f: f[0])
+    lights = []
+    for _ in range(n):
+        v = rng.standard_normal(9)
+        p = init.with_environment_map(SphericalHarmonicsLight(np.repeat(v[:, None], 3, axis=1)))
+        lights.append((setup.difference(p, im, idl), p))
+    d_light, p = max(lights, key=lambda x: x[0])
+    return d_face, d_light, p, im, idl
+
+
+def fit_options(settings, seed):
+    return FitOptions(iterations=settings.iterations, with_shl_optimizer=True, with_pose_initialization=False,
+                      adapt_distance=False, with_focal_length=False, n_shape=settings.n_shape,
+                      n_color=settings.n_color, pixel_sdev=settings.pixel_sdev, lm_sdev=settings.lm_sdev, seed=seed,
+                      landmark_iterations=settings.landmark_iterations)
+
+
+def run_target(setup: Setup, index: int):
+    """Select, render and fit one target (both methods); a JSON-able result dict."""
+    s = setup.settings
+    rng = np.random.default_rng([s.seed, index])
+    t0 = time.perf_counter()
+    d_face, d_light, params, inst_momo, inst_delum = select_target(setup, rng, s.candidates)
+    gt_global, gt_local = params.with_momo(inst_delum), params.with_momo(inst_momo)
+    target = _clamp(setup.prt.render(gt_global))
+    landmarks = setup.prt.render_landmarks(gt_global)
+    init = default_init(s.size)
+    opts = fit_options(s, s.seed * 1000 + index)
+    prt_fit = fit(setup.delum, target, landmarks, init, opts, transfer_model=setup.transfer_model).best
+    local_fit = fit(setup.momo, target, landmarks, init, opts).best
+    return {
+        "index": index, "difference_face": d_face, "difference_light": d_light,
+        "truth_global": to_json(gt_global), "truth_local": to_json(gt_local),
+        "fit_prt": to_json(prt_fit), "fit_local": to_json(local_fit),
+        "metrics_prt": ground_truth_errors(setup.prt, prt_fit, gt_global, target),
+        "metrics_local": ground_truth_errors(setup.local, local_fit, gt_local, target),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+_SETUP = None
+
+
+def _run_in_worker(index):
+    return run_target(_SETUP, index)
+
+
+def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_dir, jobs: int = 1, progress=None):
+    """Run (or resume) the experiment; returns the list of per-target results."""
+    global _SETUP
+    os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
+    setup = Setup(model, deluminated, transfer_model, settings)
+    key = json.dumps(asdict(settings), sort_keys=True)
+    results, todo = {}, []
+    for i in range(settings.targets):
+        path = os.path.join(out_dir, "targets", f"target_{i:03d}.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                r = json.load(f)
+            if r.get("settings") == key:
+                results[i] = r
+                continue
+        todo.append(i)
+    done = len(results)
+    if progress:
+        progress(done, settings.targets)
+
+    def store(r):
+        nonlocal done
+        r["settings"] = key
+        atomic_write_text(os.path.join(out_dir, "targets", f"target_{r['index']:03d}.json"), json.dumps(r))
+        results[r["index"]] = r
+        done += 1
+        if progress:
+            progress(done, settings.targets)
+
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        _SETUP = setup
+        with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=mp.get_context("fork")) as pool:
+            for r in pool.map(_run_in_worker, todo):
+                store(r)
+    else:
+        for i in todo:
+            store(run_target(setup, i))
+    return [results[i] for i in range(settings.targets)]
+
+
+def wilcoxon(prt, local):
+    """Two-sided Wilcoxon signed-rank test of paired samples: (p, method)."""
+    from scipy.stats import wilcoxon as scipy_wilcoxon
+    d = np.asarray(prt, float) - np.asarray(local, float)
+    if np.all(d == 0):
+        return 1.0, "no differences"
+    no_ties = np.count_nonzero(d) == len(d) and len(np.unique(np.abs(d))) == len(d)
+    method = "exact" if len(d) <= 25 and no_ties else "approx"     # exact needs no zeros and no ties
+    res = scipy_wilcoxon(prt, local, alternative="two-sided", method=method)
+    return float(res.pvalue), method
+
+
+def summarize(results):
+    """Means, variances and Wilcoxon p-values per metric."""
+    out = {}
+    for m in METRICS:
+        a = np.array([r["metrics_prt"][m] for r in results], float)
+        b = np.array([r["metrics_local"][m] for r in results], float)
+        p, method = wilcoxon(a, b) if len(a) > 1 else (math.nan, "n < 2")
+        out[m] = {"prt_mean": float(a.mean()), "prt_var": float(a.var(ddof=1)) if len(a) > 1 else 0.0,
+                  "local_mean": float(b.mean()), "local_var": float(b.var(ddof=1)) if len(b) > 1 else 0.0,
+                  "p_value": p, "test": method, "n": int(len(a))}
+    return out
+
+
+def tutorial_printout(summary) -> str:
+    """The tutorial's printout format (means and variances, then "metric / P value")."""
+    lines = []
+    for m in METRICS:
+        s = summary[m]
+        lines.append(f"PRT {m} mu: {s['prt_mean']:2.4f} var: {s['prt_var']:2.4f}")
+        lines.append(f"Std {m} mu: {s['local_mean']:2.4f} var: {s['local_var']:2.4f}")
+    lines.append("metric / P value")
+    for m in METRICS:
+        lines.append(f"{m} {summary[m]['p_value']:.3f}")
+    return "\n".join(lines)
+
+
+def params_of(d):
+    return from_json(d)

@@ -1,0 +1,170 @@
+"""Experiment reports: metrics.csv, summary.json, report.md and report.html with the results
+table, p-values, per-target images and box plots (matplotlib)."""
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import os
+
+import numpy as np
+
+from ..atomic import atomic_path, atomic_write_text
+from ..params import ColorTransform, SphericalHarmonicsLight
+from ..params_io import from_json
+from .quantitative import METRICS, tutorial_printout
+
+TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
+    "IlluminationError": (2.6850, 3.8720, 0.014), "avgShapeError": (2.9166, 2.9856, 0.833),
+    "avgTextureError": (0.1088, 0.1797, 0.009), "avgImageError": (0.1505, 0.1777, 0.014),
+}
+
+
+def save_png(path, img):
+    """RGB(A) float image → 8-bit PNG (⌊v·255⌋), atomically; needs matplotlib (Pillow)."""
+    from PIL import Image
+    a = np.asarray(img, np.float64)
+    b = np.minimum(np.floor(np.clip(a, 0, 1) * 255), 255).astype(np.uint8)
+    with atomic_path(path) as tmp:
+        Image.fromarray(b, "RGBA" if b.shape[2] == 4 else "RGB").save(tmp, format="PNG")
+
+
+def _opaque(img, background=(1.0, 1.0, 1.0)):
+    out = np.array(img[..., :3])
+    out[img[..., 3] == 0] = background
+    return out
+
+
+def target_images(setup, result, out_dir):
+    """Target, both fits, both albedos (ambient white) and both differences for one target."""
+    i = result["index"]
+    gt = from_json(result["truth_global"])
+    target = np.clip(setup.prt.render(gt), 0, 1)
+    fits = {"prt": (setup.prt, from_json(result["fit_prt"])), "local": (setup.local, from_json(result["fit_local"]))}
+    row = [_opaque(target)]
+    for name, (r, p) in fits.items():
+        img = r.render(p)
+        albedo = _local_of(r).render(p.with_environment_map(SphericalHarmonicsLight.ambient_white())
+                                   .with_color_transform(ColorTransform.neutral()))
+        diff = np.zeros_like(img[..., :3])
+        m = img[..., 3] == 1
+        diff[m] = np.abs(img[m, :3] - target[m, :3]) * 4
+        row += [_opaque(img), _opaque(albedo), diff]
+    strip = np.concatenate(row, axis=1)
+    rel = os.path.join("images", f"target_{i:03d}.png")
+    os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
+    save_png(os.path.join(out_dir, rel), strip)
+    return rel
+
+
+def _local_of(renderer):
+    """A local renderer of the same model (albedo under ambient white is the plain albedo)."""
+    from ..renderer import MoMoRenderer
+    return MoMoRenderer(renderer.model)
+
+
+def box_plots(results, out_dir):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.4))
+    for ax, m in zip(axes, METRICS):
+        a = [r["metrics_prt"][m] for r in results]
+        b = [r["metrics_local"][m] for r in results]
+        ax.boxplot([a, b])
+        ax.set_xticks([1, 2], ["PRT", "local"])
+        ax.set_title(m, fontsize=9)
+    fig.tight_layout()
+    rel = os.path.join("images", "boxplots.png")
+    os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    with atomic_path(os.path.join(out_dir, rel)) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(buf.getvalue())
+    return rel
+
+
+def write_report(setup, results, summary, settings, wall_seconds, out_dir, title="Quantitative experiment"):
+    rows = []
+    for r in results:
+        for method in ("prt", "local"):
+            rows.append({"target": r["index"], "method": method, **r[f"metrics_{method}"]})
+    with atomic_path(os.path.join(out_dir, "metrics.csv")) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=["target", "method", *METRICS])
+            w.writeheader()
+            w.writerows(rows)
+    doc = {"settings": settings, "wall_seconds": wall_seconds, "summary": summary,
+           "targets": [{"index": r["index"], "difference_face": r["difference_face"],
+                        "difference_light": r["difference_light"], "seconds": r["seconds"]} for r in results]}
+    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
+    images = [target_images(setup, r, out_dir) for r in results]
+    plots = box_plots(results, out_dir)
+    md = [f"# {title}", "", f"{len(results)} targets, {settings['iterations']} iterations, "
+          f"{settings['candidates']} candidate faces and lights, wall time {wall_seconds:.0f} s.", "",
+          "| metric | PRT mean | PRT var | local mean | local var | Wilcoxon p (test) | tutorial PRT / local / p |",
+          "|---|---|---|---|---|---|---|"]
+    for m in METRICS:
+        s = summary[m]
+        t = TUTORIAL.get(m)
+        tut = f"{t[0]} / {t[1]} / {t[2]}" if t else "—"
+        md.append(f"| {m} | {s['prt_mean']:.4f} | {s['prt_var']:.4f} | {s['local_mean']:.4f} | {s['local_var']:.4f} "
+                  f"| {s['p_value']:.3f} ({s['test']}) | {tut} |")
+    md += ["", "```", tutorial_printout(summary), "```", ""]
+    if plots:
+        md += [f"![box plots]({plots})", ""]
+    md += ["Per target: target · PRT fit · PRT albedo · PRT |difference|×4 · local fit · local albedo · "
+           "local |difference|×4", ""]
+    for r, img in zip(results, images):
+        md += [f"**Target {r['index']}** (face difference {r['difference_face']:.3f}, light difference "
+               f"{r['difference_light']:.3f})", "", f"![target {r['index']}]({img})", ""]
+    text = "\n".join(md)
+    atomic_write_text(os.path.join(out_dir, "report.md"), text)
+    atomic_write_text(os.path.join(out_dir, "report.html"), _html(text, title))
+    return os.path.join(out_dir, "report.md")
+
+
+def _html(md, title):
+    """A small, dependency-free rendering of the report's markdown subset."""
+    out, in_table, in_code = [f"<!doctype html><meta charset=utf-8><title>{html.escape(title)}</title>",
+                              "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+                              "td,th{border:1px solid #ccc;padding:3px 8px}table{border-collapse:collapse}"
+                              "img{max-width:100%}</style>"], False, False
+    for line in md.splitlines():
+        if line.startswith("```"):
+            out.append("</pre>" if in_code else "<pre>")
+            in_code = not in_code
+            continue
+        if in_code:
+            out.append(html.escape(line))
+            continue
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if set("".join(cells)) <= set("-"):
+                continue
+            if not in_table:
+                out.append("<table>")
+                in_table = True
+            out.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            out.append("</table>")
+            in_table = False
+        if line.startswith("# "):
+            out.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("!["):
+            alt, src = line[2:].split("](")
+            out.append(f"<p><img alt='{html.escape(alt)}' src='{html.escape(src.rstrip(')'))}'></p>")
+        elif line.startswith("**"):
+            out.append(f"<p><b>{html.escape(line.strip('*').split('**')[0])}</b>{html.escape(line.split('**')[-1])}</p>")
+        elif line:
+            out.append(f"<p>{html.escape(line)}</p>")
+    if in_table:
+        out.append("</table>")
+    return "\n".join(out) + "\n"
