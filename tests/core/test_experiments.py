@@ -1,0 +1,100 @@
+"""The experiments: metrics, Wilcoxon, target selection, a tiny end-to-end run and resume."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from momo_prt.core import transfer as tr
+from momo_prt.core.experiments import quantitative as q
+from momo_prt.core.experiments.report import write_report
+from momo_prt.core.mesh import vertex_normals
+from momo_prt.core.metrics import avg_image_error, ground_truth_errors, illumination_error
+from momo_prt.core.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.synthetic import synthesize
+from momo_prt.core.transfer_model import build
+
+
+@pytest.fixture(scope="module")
+def pair(fake_ao):
+    s = synthesize("low", 0, fake_ao)
+    tm = build(s.deluminated, 3, 6, lambda p, t, n: tr.unoccluded_transfer(n, 3) * 0.9, backend="analytic")
+    return s.face, s.deluminated, tm
+
+
+def test_metric_functions_on_known_perturbations(pair):
+    face = pair[0]
+    a = np.zeros((4, 4, 4))
+    a[1:3, 1:3] = [0.5, 0.5, 0.5, 1.0]
+    b = a.copy()
+    b[..., :3] += [0.3, 0.0, 0.4]                     # a distance of exactly 0.5 on every face pixel
+    assert avg_image_error(a, b) == pytest.approx(0.5)
+    assert illumination_error([[1, 2, 3]], [[1, 2, 3], [0, 0, 2]]) == pytest.approx(2.0)
+    r = MoMoRenderer(face.truncate(5, 5))
+    p = RenderParameter.default_square().with_momo(MoMoInstance((0.0,) * 5, (0.0,) * 5))
+    moved = p.with_pose(Pose(1.0, (3.0, 4.0, -1000.0)))
+    e = ground_truth_errors(r, moved, p, r.render(p))
+    assert e["PositionError"] == pytest.approx(5.0) and e["avgShapeError"] == 0.0 and e["IlluminationError"] == 0.0
+    c = np.zeros(5)
+    c[0] = 1.0
+    e = ground_truth_errors(r, p.with_momo(MoMoInstance(tuple(c))), p, r.render(p))
+    d = np.linalg.norm(face.shape_points(c) - face.shape_points(), axis=1).mean()
+    assert e["avgShapeError"] == pytest.approx(d)
+
+
+def test_wilcoxon_against_known_exact_values():
+    p, method = q.wilcoxon([1.0, 2, 3, 4, 5], [0.0, 0, 0, 0, 0])
+    assert method == "exact" and p == pytest.approx(2 / 32)
+    p, _ = q.wilcoxon(np.arange(8) + 1.5, np.zeros(8))
+    assert p == pytest.approx(2 / 256)
+    p, method = q.wilcoxon([1.0, 2, 2, 4], [0.0, 0, 0, 0])     # ties → normal approximation
+    assert method == "approx" and 0 < p < 1
+    assert q.wilcoxon([1.0, 2], [1.0, 2])[0] == 1.0
+
+
+def test_target_selection_picks_the_maximum(pair):
+    face, delum, tm = pair
+    setup = q.Setup(face, delum, tm, q.QuantitativeSettings(n_shape=5, n_color=5))
+    d_face, d_light, params, im, idl = q.select_target(setup, np.random.default_rng(3), 6)
+    rng = np.random.default_rng(3)
+    init = q.default_init(128)
+    ambient = init.with_environment_map(SphericalHarmonicsLight.ambient_white())
+    diffs = [setup.difference(ambient, *q._instances(setup, rng)) for _ in range(6)]
+    assert d_face == pytest.approx(max(diffs))
+    lights = [setup.difference(init.with_environment_map(SphericalHarmonicsLight(np.repeat(rng.standard_normal(9)[:, None], 3, 1))), im, idl)
+              for _ in range(6)]
+    assert d_light == pytest.approx(max(lights))
+    L = params.environment_map.array
+    np.testing.assert_array_equal(L[:, 0], L[:, 1])      # grey light
+
+
+def test_tiny_quantitative_run_report_and_resume(pair, tmp_path, monkeypatch):
+    face, delum, tm = pair
+    settings = q.QuantitativeSettings(targets=2, candidates=3, iterations=20, n_shape=5, n_color=5)
+    results = q.run(face, delum, tm, settings, tmp_path)
+    summary = q.summarize(results)
+    setup = q.Setup(face, delum, tm, settings)
+    from dataclasses import asdict
+    write_report(setup, results, summary, asdict(settings), 1.0, tmp_path)
+    for f in ("report.md", "report.html", "metrics.csv", "summary.json", "images/boxplots.png",
+              "images/target_000.png", "images/target_001.png"):
+        assert (tmp_path / f).exists(), f
+    lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert lines[0] == "target,method,IlluminationError,avgShapeError,avgTextureError,avgImageError,PositionError"
+    assert len(lines) == 5
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    assert set(doc["summary"]) == set(q.METRICS) and doc["summary"]["avgImageError"]["n"] == 2
+    md = (tmp_path / "report.md").read_text()
+    assert "| avgTextureError |" in md and "metric / P value" in md and "<table>" in (tmp_path / "report.html").read_text()
+    # resume: nothing is fitted again
+    calls = []
+    monkeypatch.setattr(q, "run_target", lambda *a, **k: calls.append(1))
+    again = q.run(face, delum, tm, settings, tmp_path)
+    assert calls == [] and [r["metrics_prt"] for r in again] == [r["metrics_prt"] for r in results]
+    # other settings: the cache is not reused
+    with pytest.raises(TypeError):
+        q.run(face, delum, tm, q.QuantitativeSettings(targets=1, candidates=3, iterations=21, n_shape=5,
+                                                      n_color=5), tmp_path)
+    assert calls == [1]
+    assert math.isfinite(summary["avgShapeError"]["prt_mean"])
