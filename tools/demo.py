@@ -1,11 +1,18 @@
-"""./run demo — the main job (for now): build the synthetic face, import it into Blender, render it.
+"""./run demo — the main job: the built-in face through the whole MoMo-PRT pipeline.
 
     .venv/bin/python tools/demo.py [--out out/demo] [--level medium] [--seed 0] [--samples 32]
+                                   [--tm-components 10] [--tm-shapes 20] [--tm-spp 64]
+                                   [--targets 4] [--candidates 20] [--iterations 1000]
+                                   [--photo-iterations 2000] [--jobs 2]
 
-Writes into --out: face.h5 and face_deluminated.h5 (the built-in model pair),
-demo.blend (the mean face and a random face, camera, light), face_workbench.png
-(Solid shading with the albedo attribute) and face_cycles.png (Cycles, sun light),
-then prints where everything is.
+1. the synthetic model pair (face.h5 with baked-in occlusion, face_deluminated.h5);
+2. the pair imported into Blender (demo.blend) and rendered (Workbench and Cycles);
+3. the linear transfer model baked with Cycles (transfer_model.h5; bakes cached);
+4. the deluminated model learnt from it (face_deluminated_learnt.h5, compared with the truth);
+5. a small quantitative experiment (experiment_quantitative/report.md);
+6. the qualitative experiment on the astronaut photo (experiment_qualitative/report.md).
+
+A second run reuses the bakes, the transfer model and the finished experiment targets.
 """
 from __future__ import annotations
 
@@ -15,6 +22,8 @@ import math
 import os
 import sys
 import time
+
+import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -80,7 +89,16 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join(ROOT, "out", "demo"))
     ap.add_argument("--level", default="medium", choices=("low", "medium", "high"))
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel")
+    ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel of the renders")
+    ap.add_argument("--tm-components", type=int, default=10)
+    ap.add_argument("--tm-shapes", type=int, default=20)
+    ap.add_argument("--tm-spp", type=int, default=64, help="Cycles samples per transfer bake")
+    ap.add_argument("--targets", type=int, default=4)
+    ap.add_argument("--candidates", type=int, default=20)
+    ap.add_argument("--iterations", type=int, default=1000)
+    ap.add_argument("--photo-iterations", type=int, default=2000)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--skip-experiments", action="store_true")
     args = ap.parse_args(argv)
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
@@ -117,6 +135,8 @@ def main(argv=None):
     log(f"rendering with Cycles ({args.samples} samples, CPU) …")
     t_cy = render(bpy, "CYCLES", os.path.join(out, "face_cycles.png"), args.samples)
     addon.unregister()
+    reports = {} if args.skip_experiments else pipeline(args, out, paths)
+    extra = "".join(f"\n  {k + ':':33s}{v}" for k, v in reports.items())
     print(f"""
 momo_prt demo finished in {time.perf_counter() - t0:.1f} s
   model (with baked-in occlusion): {paths['face']}
@@ -124,7 +144,76 @@ momo_prt demo finished in {time.perf_counter() - t0:.1f} s
   Blender scene:                   {blend}
   Workbench render ({t_wb:.1f} s):      {os.path.join(out, 'face_workbench.png')}
   Cycles render ({t_cy:.1f} s):         {os.path.join(out, 'face_cycles.png')}
-Open the scene with:  blender {blend}""")
+Open the scene with:  blender {blend}{extra}""")
+
+
+def pipeline(args, out, paths):
+    """Transfer model (Cycles), delumination, the two experiments; returns report paths."""
+    from dataclasses import asdict
+
+    from momo_prt.blender import cycles_bake
+    from momo_prt.blender.images import read_image
+    from momo_prt.core.delumination import deluminate, principal_angles
+    from momo_prt.core.experiments import qualitative, quantitative
+    from momo_prt.core.experiments.report import write_report
+    from momo_prt.core.landmarks import read_tlms
+    from momo_prt.core.model_io import read_model, write_model
+    from momo_prt.core.transfer_model import build, read_transfer_model, write_transfer_model
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import fetch_astronaut
+    face, truth = read_model(paths["face"]), read_model(paths["deluminated"])
+    tm_path = os.path.join(out, "transfer_model.h5")
+    K, M = args.tm_components, args.tm_shapes
+    tm = read_transfer_model(tm_path) if os.path.exists(tm_path) else None
+    if tm is None or (tm.n_components, tm.shape_samples, tm.ray_samples) != (K, M, args.tm_spp):
+        log(f"baking the transfer model with Cycles: K = {K}, M = {M} shapes, {args.tm_spp} spp …")
+        t = time.perf_counter()
+
+        def bake(p, tri, n):
+            return cycles_bake.bake_transfer(p, tri, n, samples=args.tm_spp, bands=3)
+        tm = build(truth, K, M, bake, 3, args.tm_spp, "cycles", cache_dir=os.path.join(out, "bake-cache"),
+                   progress=_bar("  bakes"), model_file=paths["deluminated"])
+        write_transfer_model(tm, tm_path)
+        log(f"  {time.perf_counter() - t:.0f} s; held-out relative RMS: transfer {tm.held_out['transferRelRMS']:.3f},"
+            f" shading {tm.held_out['shadingRelRMS']:.3f}")
+    learnt_path = os.path.join(out, "face_deluminated_learnt.h5")
+    if not os.path.exists(learnt_path):
+        log("learning the deluminated colour model from face.h5 and the transfer model …")
+        write_model(deluminate(face, tm), learnt_path)
+    learnt = read_model(learnt_path)
+    err = np.abs(learnt.color.mean - truth.color.mean) / truth.color.mean
+    ang = np.degrees(principal_angles(np.asarray(learnt.color.basis)[:, :5], np.asarray(truth.color.basis)[:, :5]))
+    log(f"  learnt vs true albedo: mean relative error {100 * err.mean():.2f} %, top-5 principal angles "
+        f"{', '.join(f'{a:.1f}' for a in ang)}°")
+    log(f"quantitative experiment: {args.targets} targets, {args.candidates} candidates, {args.iterations} iterations …")
+    qdir = os.path.join(out, "experiment_quantitative")
+    settings = quantitative.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
+                                                 iterations=args.iterations, seed=args.seed)
+    t = time.perf_counter()
+    results = quantitative.run(face, truth, tm, settings, qdir, jobs=args.jobs, progress=_bar("  targets"))
+    summary = quantitative.summarize(results)
+    report_q = write_report(quantitative.Setup(face, truth, tm, settings), results, summary, asdict(settings),
+                            time.perf_counter() - t, qdir)
+    print(quantitative.tutorial_printout(summary), file=sys.stderr)
+    log(f"qualitative experiment on the astronaut photo ({args.photo_iterations} iterations per fit) …")
+    photo, lms = fetch_astronaut.fetch(os.path.join(ROOT, ".cache", "data"))
+    qual = os.path.join(out, "experiment_qualitative")
+    qualitative.run(face, truth, tm, read_image(photo), read_tlms(lms, 2), qual, args.photo_iterations, args.seed,
+                    robust_light=0.2)
+    return {"transfer model": tm_path, "learnt deluminated model": learnt_path,
+            "quantitative report": report_q, "qualitative report": os.path.join(qual, "report.md")}
+
+
+def _bar(label):
+    state = {"last": -1}
+
+    def report(done, total):
+        pct = int(100 * done / max(total, 1))
+        if pct != state["last"]:
+            state["last"] = pct
+            print(f"\r[demo] {label}: {done}/{total} ({pct}%)", end="" if done < total else "\n",
+                  file=sys.stderr, flush=True)
+    return report
 
 
 if __name__ == "__main__":

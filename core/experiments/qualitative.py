@@ -47,6 +47,9 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
             ColorTransform.neutral())
         albedo = MoMoRenderer(r.model).render(ambient)
         shading = shading_only(r, p)
+        m = shading[..., 3] == 1
+        if m.any():                        # display scale: the 99th percentile maps to 0.9
+            shading[m, :3] *= 0.9 / max(float(np.percentile(shading[m, :3], 99)), 1e-6)
         for im in (img, albedo, shading):
             rows.append(np.where(im[..., 3:4] == 1, im[..., :3], tgt * 0.35))
         summary["fits"][name] = {"params": to_json(p), "avgImageError": avg_image_error(img, target)}

@@ -1,0 +1,27 @@
+"""./run demo's script end to end on tiny sizes (the real sizes are the README's)."""
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.slow
+def test_demo_runs_the_whole_pipeline(repo, tmp_path):
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, str(repo / "tools" / "demo.py"), "--out", str(out), "--level", "low",
+                        "--tm-components", "2", "--tm-shapes", "3", "--tm-spp", "8", "--targets", "2",
+                        "--candidates", "2", "--iterations", "20", "--photo-iterations", "20", "--jobs", "1",
+                        "--samples", "4"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    for f in ("face.h5", "face_deluminated.h5", "demo.blend", "face_workbench.png", "face_cycles.png",
+              "transfer_model.h5", "face_deluminated_learnt.h5", "experiment_quantitative/report.md",
+              "experiment_quantitative/report.html", "experiment_quantitative/metrics.csv",
+              "experiment_qualitative/report.md", "experiment_qualitative/images/comparison.png"):
+        assert (out / f).exists(), f
+    assert "quantitative report:" in r.stdout and "qualitative report:" in r.stdout
+    # a second run reuses the transfer model and the finished targets
+    r2 = subprocess.run([sys.executable, str(repo / "tools" / "demo.py"), "--out", str(out), "--level", "low",
+                         "--tm-components", "2", "--tm-shapes", "3", "--tm-spp", "8", "--targets", "2",
+                         "--candidates", "2", "--iterations", "20", "--photo-iterations", "20", "--jobs", "1",
+                         "--samples", "4"], capture_output=True, text=True, timeout=900)
+    assert r2.returncode == 0 and "baking the transfer model" not in r2.stderr
