@@ -93,6 +93,15 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
     fit_lm_sdev: FloatProperty(name="Landmark σ", default=2.0, min=0.01, max=100.0, subtype="PIXEL",
                                description="Standard deviation of the landmark positions (pixels)")
     fit_seed: IntProperty(name="Seed", default=0, min=0, description="Random seed of the fit")
+    experiment_targets: IntProperty(name="Targets", default=4, min=1, max=200,
+                                    description="Synthetic targets of the quantitative experiment")
+    experiment_candidates: IntProperty(name="Candidates", default=200, min=1, max=10000,
+                                       description="Candidate faces and lights per target (the most shadowed win)")
+    experiment_iterations: IntProperty(name="Iterations", default=100, min=0, max=100000,
+                                       description="Fit iterations per method and target")
+    experiment_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
+                                      description="Where reports go (empty: 'experiments' next to the model)")
+    experiment_report: StringProperty(name="Report", subtype="FILE_PATH", description="The last report")
     inspect_mode: EnumProperty(name="Inspect", default="ALBEDO",
                                items=[("ALBEDO", "Albedo", ""), ("SHADING", "Shading", ""),
                                       ("SHADOWING", "Shadowing", ""), ("FULL", "Full", ""),

@@ -94,4 +94,32 @@ class MOMO_PRT_PT_inspect(_SidebarPanel, bpy.types.Panel):
         layout.label(text="Mesh: File > Export (PLY/OBJ/glTF keep the albedo)", icon="INFO")
 
 
-classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_fit_options, MOMO_PRT_PT_inspect)
+class MOMO_PRT_PT_experiments(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "MOMO_PRT_PT_experiments"
+    bl_label = "Experiments"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.momo_prt
+        st = context.window_manager.momo_prt
+        col = layout.column(align=True)
+        col.prop(s, "experiment_targets")
+        col.prop(s, "experiment_candidates")
+        col.prop(s, "experiment_iterations")
+        layout.prop(s, "experiment_folder")
+        if st.is_running:
+            layout.label(text=st.status_text, icon="TIME")
+            layout.operator("momo_prt.cancel_job", icon="CANCEL")
+            return
+        if not (s.deluminated_model_path and s.transfer_model_path):
+            layout.label(text="Needs the deluminated and the transfer model", icon="INFO")
+        row = layout.row(align=True)
+        row.operator("momo_prt.run_experiment", text="Quantitative").kind = "QUANTITATIVE"
+        row.operator("momo_prt.run_experiment", text="Qualitative").kind = "QUALITATIVE"
+        if s.experiment_report:
+            layout.prop(s, "experiment_report", text="")
+            layout.operator("momo_prt.open_report", icon="IMAGE_DATA")
+
+
+classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_fit_options, MOMO_PRT_PT_inspect, MOMO_PRT_PT_experiments)

@@ -154,6 +154,31 @@ def _run_in_worker(index):
     return run_target(_SETUP, index)
 
 
+def run_steps(model, deluminated, transfer_model, settings: QuantitativeSettings, out_dir):
+    """Generator form of :func:`run` (one target per step, in this process): yields
+    (done, total); returns the per-target results."""
+    os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
+    setup = Setup(model, deluminated, transfer_model, settings)
+    key = json.dumps(asdict(settings), sort_keys=True)
+    results = []
+    for i in range(settings.targets):
+        yield i, settings.targets
+        path = os.path.join(out_dir, "targets", f"target_{i:03d}.json")
+        r = None
+        if os.path.exists(path):
+            with open(path) as f:
+                r = json.load(f)
+            if r.get("settings") != key:
+                r = None
+        if r is None:
+            r = run_target(setup, i)
+            r["settings"] = key
+            atomic_write_text(path, json.dumps(r))
+        results.append(r)
+    yield settings.targets, settings.targets
+    return results
+
+
 def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_dir, jobs: int = 1, progress=None):
     """Run (or resume) the experiment; returns the list of per-target results."""
     global _SETUP

@@ -62,3 +62,15 @@ def test_errors_are_reported_and_jobs_do_not_overlap(face):
     bpy.context.window_manager.momo_prt.is_running = False
     with pytest.raises(RuntimeError, match="transfer model"):
         bpy.ops.momo_prt.deluminate_model(filepath="/tmp/never.h5")
+
+
+def test_experiment_operators(face, synthetic_low, tmp_path):
+    s = bpy.context.scene.momo_prt
+    assert bpy.ops.momo_prt.build_transfer_model(filepath=str(tmp_path / "tm.h5")) == {"FINISHED"}
+    s.deluminated_model_path = synthetic_low["deluminated"]
+    s.experiment_targets, s.experiment_candidates, s.experiment_iterations = 2, 2, 10
+    s.experiment_folder = str(tmp_path / "exp")
+    s.fit_shape_components = 50
+    assert bpy.ops.momo_prt.run_experiment(kind="QUANTITATIVE") == {"FINISHED"}
+    assert s.experiment_report.endswith("report.md") and (tmp_path / "exp/quantitative/metrics.csv").exists()
+    assert "boxplots.png" in bpy.data.images

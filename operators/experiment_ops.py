@@ -1,0 +1,104 @@
+"""Run the tutorial's experiments from Blender (modal, cancellable) and open their reports."""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict
+
+import bpy
+from bpy.props import EnumProperty
+
+from ..blender import faces
+from ..blender.images import read_image
+from ..core.errors import MomoError
+from ..core.experiments import qualitative, quantitative
+from ..core.experiments.report import write_report
+from ..core.landmarks import read_tlms
+from ..core.transfer_model import read_transfer_model
+from .jobs import JobOperator
+
+
+class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
+    """Run the quantitative (synthetic targets, PRT vs local, Wilcoxon tests) or the qualitative
+    (the panel's photo) experiment of the tutorial; finished targets are cached"""
+
+    bl_idname = "momo_prt.run_experiment"
+    bl_label = "Run Experiment"
+
+    kind: EnumProperty(name="Experiment", default="QUANTITATIVE",
+                       items=[("QUANTITATIVE", "Quantitative", "PRT vs local on synthetic targets"),
+                              ("QUALITATIVE", "Qualitative", "PRT vs local on the Fit panel's photo")])
+
+    @classmethod
+    def poll(cls, context):
+        s = context.scene.momo_prt
+        return (faces.is_face(context.active_object) and bool(s.deluminated_model_path and s.transfer_model_path)
+                and not context.window_manager.momo_prt.is_running)
+
+    def job(self, context):
+        s = context.scene.momo_prt
+        model = faces.load_model(context.active_object.momo_prt.model_path)
+        delum = faces.load_model(bpy.path.abspath(s.deluminated_model_path))
+        tm = read_transfer_model(bpy.path.abspath(s.transfer_model_path))
+        tm.check_model(delum)
+        out = bpy.path.abspath(s.experiment_folder) or os.path.join(os.path.dirname(model.source), "experiments")
+        t0 = time.perf_counter()
+        if self.kind == "QUANTITATIVE":
+            out = os.path.join(out, "quantitative")
+            settings = quantitative.QuantitativeSettings(targets=s.experiment_targets,
+                                                         candidates=s.experiment_candidates,
+                                                         iterations=s.experiment_iterations, seed=s.fit_seed)
+            steps = quantitative.run_steps(model, delum, tm, settings, out)
+            while True:
+                try:
+                    done, total = next(steps)
+                except StopIteration as stop:
+                    results = stop.value
+                    break
+                yield done, total, "experiment targets"
+            summary = quantitative.summarize(results)
+            return write_report(quantitative.Setup(model, delum, tm, settings), results, summary, asdict(settings),
+                                time.perf_counter() - t0, out)
+        if not (s.fit_image and s.fit_landmarks):
+            raise MomoError("the qualitative experiment fits the Fit panel's photo: choose it and its landmarks")
+        out = os.path.join(out, "qualitative")
+        yield 0, 1, "fitting the photo"
+        qualitative.run(model, delum, tm, read_image(bpy.path.abspath(s.fit_image)),
+                        read_tlms(bpy.path.abspath(s.fit_landmarks), 2), out, s.experiment_iterations, s.fit_seed)
+        yield 1, 1, "fitting the photo"
+        return os.path.join(out, "report.md")
+
+    def finish(self, context, report):
+        context.scene.momo_prt.experiment_report = report
+        bpy.ops.momo_prt.open_report()
+        self.report({"INFO"}, f"report: {report}")
+        return {"FINISHED"}
+
+
+class MOMO_PRT_OT_open_report(bpy.types.Operator):
+    """Load the last report's main image into an Image Editor (if one is open) and show the path"""
+
+    bl_idname = "momo_prt.open_report"
+    bl_label = "Open Report"
+
+    @classmethod
+    def poll(cls, context):
+        return bool(context.scene.momo_prt.experiment_report)
+
+    def execute(self, context):
+        report = context.scene.momo_prt.experiment_report
+        folder = os.path.dirname(report)
+        for name in ("images/boxplots.png", "images/comparison.png"):
+            path = os.path.join(folder, name)
+            if os.path.exists(path):
+                img = bpy.data.images.load(path, check_existing=True)
+                img.reload()
+                for area in (context.screen.areas if context.screen else ()):
+                    if area.type == "IMAGE_EDITOR":
+                        area.spaces.active.image = img
+                break
+        self.report({"INFO"}, f"report: {report}")
+        return {"FINISHED"}
+
+
+classes = (MOMO_PRT_OT_run_experiment, MOMO_PRT_OT_open_report)
