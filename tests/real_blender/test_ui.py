@@ -23,18 +23,20 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     shots.mkdir(exist_ok=True)
     for old in shots.glob("ui_*.png"):
         old.unlink()
-    cmd = ["xvfb-run", "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup",
-           "--enable-event-simulate", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
+    require(shutil.which("xdotool") is not None, "xdotool is not installed (.ci/run installs it)")
+    cmd = ["xvfb-run", "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
            "--", str(synthetic_model), str(shots)]
     env = dict(__import__("os").environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     log = r.stdout + r.stderr
     (shots / "ui_blender.log").write_text(log)
-    assert r.returncode == 0, log
+    result = json.loads((shots / "result.json").read_text())
+    # A real ESC key press sets Blender's global "break" flag, which becomes its exit status (1)
+    # at quit; every step ran (completed) and the log has no traceback.
+    assert result.get("completed") and r.returncode in (0, 1), log
     expected = "Error: the face object was deleted during the fit"     # the deletion test's report
     for bad in ("Traceback", "Error:", "ERROR"):
         assert bad not in log.replace(expected, ""), log
-    result = json.loads((shots / "result.json").read_text())
     assert result["import"] == ["FINISHED"]
     assert result["panel_draws"] > 0, "the MoMo-PRT sidebar tab was never drawn"
     assert result["status"] == ""

@@ -1,9 +1,11 @@
 """Run inside a real Blender UI (Xvfb): import a model, open the MoMo-PRT tab, screenshot.
 
-    blender --factory-startup --enable-event-simulate -P ui_session.py -- MODEL.h5 OUT_DIR
+    blender --factory-startup -P ui_session.py -- MODEL.h5 OUT_DIR      (under Xvfb, with xdotool)
 
-Driven by ``bpy.app.timers`` (they fire in the UI). Writes screenshots and
-``OUT_DIR/result.json``; any exception prints a traceback and exits with 1.
+Driven by ``bpy.app.timers`` (they fire in the UI). Keyboard and mouse input are real X
+events sent with xdotool (the sidebar tab: Ctrl+wheel over its tab strip; ESC to cancel a
+running fit). Writes screenshots and ``OUT_DIR/result.json``; any exception prints a
+traceback and exits with 1.
 """
 import json
 import os
@@ -59,16 +61,23 @@ def step_import():
     area.tag_redraw()
 
 
+def xdotool(*args):
+    import subprocess
+    subprocess.run(["xdotool", *map(str, args)], check=True, timeout=20)
+
+
+def _screen_xy(win, x, y):
+    """Window coordinates (origin bottom-left) → X screen coordinates (origin top-left)."""
+    return win.x + x, win.y + win.height - y
+
+
 def step_select_tab():
-    """Ctrl+wheel over the sidebar cycles its tabs (simulated events) until ours is drawn."""
+    """Ctrl+wheel (real X events) over the sidebar's tab strip cycles its tabs until ours is drawn."""
     win, area, _ = view3d()
     ui = next(r for r in area.regions if r.type == "UI")
-    x, y = ui.x + ui.width - 10, ui.y + ui.height // 2   # over the tab strip at the right edge
-    win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+    x, y = _screen_xy(win, ui.x + ui.width - 10, ui.y + ui.height // 2)
     if result["panel_draws"] == 0:
-        win.event_simulate(type="LEFT_CTRL", value="PRESS", x=x, y=y)
-        win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
-        win.event_simulate(type="LEFT_CTRL", value="RELEASE", x=x, y=y)
+        xdotool("mousemove", x, y, "keydown", "ctrl", "click", 5, "keyup", "ctrl")
     area.tag_redraw()
     return result["panel_draws"] == 0
 
@@ -197,10 +206,11 @@ def step_camera_view():
 
 
 def step_esc():
-    win, _, _ = view3d()
+    """A real ESC key press (xdotool) over the 3D view."""
+    win, area, _ = view3d()
     result["running_before_esc"] = bpy.context.window_manager.momo_prt.is_running
-    win.event_simulate(type="ESC", value="PRESS")
-    win.event_simulate(type="ESC", value="RELEASE")
+    x, y = _screen_xy(win, area.x + area.width // 2, area.y + area.height // 2)
+    xdotool("mousemove", x, y, "key", "Escape")
 
 
 def step_after_esc():
@@ -291,6 +301,7 @@ def tick():
         elif name == "after_delete":
             step_after_delete()
         elif name == "quit":
+            result["completed"] = True
             with open(os.path.join(OUT, "result.json"), "w") as f:
                 json.dump(result, f)
             bpy.ops.wm.quit_blender()
