@@ -58,6 +58,7 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0
     assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0
     assert result["running_before_delete"] and not result["running_after_delete"]
+    assert result["inspect"] == [["FINISHED"]] * 3
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

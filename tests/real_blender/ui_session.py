@@ -232,6 +232,13 @@ def step_fit_wait():
 
 
 state = {"step": 0, "tries": 0, "wait": 0}
+def step_inspect(mode):
+    win, area, region = view3d()
+    area.spaces.active.shading.color_type = "VERTEX"
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result.setdefault("inspect", []).append(sorted(bpy.ops.momo_prt.inspect(mode=mode)))
+
+
 def step_delete_face():
     result["running_before_delete"] = bpy.context.window_manager.momo_prt.is_running
     bpy.data.objects.remove(bpy.data.objects["face"])
@@ -243,7 +250,8 @@ def step_after_delete():
 
 STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
          "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
-         "fit2_start", "fit2_wait", "shot_final", "fit3_start", "delete_face", "after_delete", "quit"]
+         "fit2_start", "fit2_wait", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
+         "shot_difference", "inspect_albedo", "fit3_start", "delete_face", "after_delete", "quit"]
 
 
 def tick():
@@ -294,6 +302,10 @@ def tick():
             state["tries"] += 1
         elif name == "shot_final":
             screenshot("ui_fit_finished.png")
+        elif name.startswith("inspect_"):
+            step_inspect(name.split("_", 1)[1].upper())
+        elif name in ("shot_shading", "shot_difference"):
+            screenshot(f"ui_inspect_{name.split('_', 1)[1]}.png")
         elif name == "fit3_start":
             step_fit_start(100000)
         elif name == "delete_face":
