@@ -37,9 +37,11 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
         r = PRTRenderer(work, tm) if tm is not None else MoMoRenderer(work)
         fits[name] = (r, res.best)
     rows, summary = [], {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {}}
-    names = ["target", "PRT fit", "PRT albedo", "PRT shading", "local fit", "local albedo", "local shading"]
+    names = ["target (landmarks red)", "PRT fit (fitted landmarks green)", "PRT albedo", "PRT shading",
+             "local fit", "local albedo", "local shading"]
     tgt = np.array(target[..., :3])
-    rows.append(tgt)
+    marked = _mark(tgt.copy(), [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1))
+    rows.append(marked)
     for name in ("prt", "local"):
         r, p = fits[name]
         img = r.render(p)
@@ -50,13 +52,18 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
         m = shading[..., 3] == 1
         if m.any():                        # display scale: the 99th percentile maps to 0.9
             shading[m, :3] *= 0.9 / max(float(np.percentile(shading[m, :3], 99)), 1e-6)
-        for im in (img, albedo, shading):
-            rows.append(np.where(im[..., 3:4] == 1, im[..., :3], tgt * 0.35))
+        fitted = [lm.point for lm in r.render_landmarks(p) if lm.name in {t.name for t in landmarks if t.visible}]
+        for k, im in enumerate((img, albedo, shading)):
+            panel = np.where(im[..., 3:4] == 1, im[..., :3], tgt * 0.35)
+            if k == 0:     # target (red) and fitted (green) landmarks on the fit
+                panel = _mark(_mark(panel, [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1)),
+                              fitted, (0.1, 1.0, 0.2))
+            rows.append(panel)
         summary["fits"][name] = {"params": to_json(p), "avgImageError": avg_image_error(img, target)}
     strip = np.concatenate(rows, axis=1)
     save_png(os.path.join(out_dir, "images", "comparison.png"), strip)
     for i, im in enumerate(rows):
-        save_png(os.path.join(out_dir, "images", f"{i}_{names[i].replace(' ', '_')}.png"), im)
+        save_png(os.path.join(out_dir, "images", f"{i}_{names[i].split(' (')[0].replace(' ', '_')}.png"), im)
     summary["wall_seconds"] = time.perf_counter() - t0
     atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
     md = ["# Qualitative experiment", "",
@@ -71,6 +78,14 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
     atomic_write_text(os.path.join(out_dir, "report.html"), _html(text, "Qualitative experiment"))
     return summary
+
+
+def _mark(img, points, colour, radius=1):
+    H, W = img.shape[:2]
+    for x, y in points:
+        xi, yi = int(round(x)), int(round(y))
+        img[max(yi - radius, 0):min(yi + radius + 1, H), max(xi - radius, 0):min(xi + radius + 1, W)] = colour
+    return img
 
 
 def shading_only(r, p):

@@ -98,3 +98,18 @@ def test_tiny_quantitative_run_report_and_resume(pair, tmp_path, monkeypatch):
                                                       n_color=5), tmp_path)
     assert calls == [1]
     assert math.isfinite(summary["avgShapeError"]["prt_mean"])
+
+
+def test_qualitative_report(pair, tmp_path):
+    from momo_prt.core.experiments import qualitative
+    face, delum, tm = pair
+    r = MoMoRenderer(face.truncate(5, 5))
+    p = RenderParameter.default_square().with_image_size(__import__("momo_prt.core.params", fromlist=["x"]).ImageSize(96, 96))
+    target = r.render(p)
+    target[..., 3] = 1.0
+    summary = qualitative.run(face, delum, tm, target, r.render_landmarks(p), tmp_path, iterations=10)
+    assert set(summary["fits"]) == {"prt", "local"}
+    for f in ("report.md", "report.html", "summary.json", "images/comparison.png"):
+        assert (tmp_path / f).exists()
+    from PIL import Image
+    assert Image.open(tmp_path / "images/comparison.png").size == (7 * 96, 96)
