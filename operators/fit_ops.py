@@ -2,8 +2,6 @@
 and SH world), synchronous from scripts and ``blender -b``."""
 from __future__ import annotations
 
-import os
-
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty

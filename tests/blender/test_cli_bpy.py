@@ -66,7 +66,7 @@ def test_render_bad_rps_names_the_field(cli, synthetic_low, tmp_path):
 
 def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     from momo_prt.blender.images import read_image
-    from momo_prt.core.params import ImageSize, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.params import ImageSize, RenderParameter, SphericalHarmonicsLight
     from momo_prt.core.params_io import write_rps
     from momo_prt.core.transfer_model import read_transfer_model
     delum = synthetic_low["deluminated"]

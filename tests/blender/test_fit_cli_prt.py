@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from momo_prt.blender.images import read_image, write_png
-from momo_prt.core.landmarks import read_tlms, write_tlms
+from momo_prt.core.landmarks import write_tlms
 from momo_prt.core.metrics import ground_truth_errors
 from momo_prt.core.model_io import read_model
 from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight

@@ -1,6 +1,5 @@
 """cli.py through a subprocess of this Python: output, exit codes, one-line errors."""
 import json
-import struct
 
 import numpy as np
 

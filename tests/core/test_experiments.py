@@ -8,7 +8,6 @@ import pytest
 from momo_prt.core import transfer as tr
 from momo_prt.core.experiments import quantitative as q
 from momo_prt.core.experiments.report import write_report
-from momo_prt.core.mesh import vertex_normals
 from momo_prt.core.metrics import avg_image_error, ground_truth_errors, illumination_error
 from momo_prt.core.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.renderer import MoMoRenderer

@@ -3,7 +3,6 @@ import sys, numpy as np, addon_utils, json
 addon_utils.enable("momo_prt", default_set=True)
 from momo_prt.blender import cycles_bake, raycast
 from momo_prt.core.model_io import read_model
-from momo_prt.core import transfer as tr
 from momo_prt.core.mesh import vertex_normals
 m = read_model(sys.argv[sys.argv.index("--")+1])
 n = vertex_normals(m.points, m.triangles)
