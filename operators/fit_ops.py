@@ -117,8 +117,10 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         self._show(context, step.best, final=False)
 
     def cancelled(self, context, step):
-        if step is not None:
-            self._show(context, step.best, final=True, step=step)
+        if step is None:
+            return False
+        self._show(context, step.best, final=True, step=step)
+        return True
 
     def finish(self, context, result):
         best, last = result

@@ -33,7 +33,9 @@ class JobOperator:
         pass
 
     def cancelled(self, context, payload):
-        pass
+        """Keep what ``payload`` holds; return True if the scene was changed (then the
+        operator ends FINISHED, so the kept result is an undo step)."""
+        return False
 
     def failed(self, context):
         """Undo partial live updates after an error (optional)."""
@@ -138,11 +140,11 @@ class JobOperator:
         if event.type == "ESC" or st.cancel_requested:
             self._gen.close()
             try:
-                self.cancelled(context, self._payload)
+                kept = self.cancelled(context, self._payload)
             finally:
                 self._end(context)
-            self.report({"WARNING"}, f"{self.bl_label} cancelled")
-            return {"CANCELLED"}
+            self.report({"WARNING"}, f"{self.bl_label} cancelled" + (": the best result so far is kept" if kept else ""))
+            return {"FINISHED"} if kept else {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         deadline = time.perf_counter() + TICK_SECONDS

@@ -59,6 +59,10 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0
     assert result["running_before_delete"] and not result["running_after_delete"]
     assert result["inspect"] == [["FINISHED"]] * 3
+    before_fit2 = result["vertex0_at_fit_start"][1]     # recorded when the second fit started
+    assert result["vertex0_after_fit2"] != before_fit2
+    assert result["vertex0_after_undo"] == before_fit2, "undo did not restore the face before the fit"
+    assert result["vertex0_after_redo"] == result["vertex0_after_fit2"]
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

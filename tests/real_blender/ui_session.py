@@ -176,9 +176,10 @@ def _vertex0():
     return tuple(round(c, 4) for c in obj.data.vertices[0].co)
 
 
-def step_fit_start(iterations):
+def step_fit_start(iterations, seed=0):
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
+    s.fit_seed = seed
     s.fit_image = os.path.join(OUT, "ui_target.png")
     s.fit_landmarks = os.path.join(OUT, "ui_target.tlms")
     s.fit_iterations = iterations
@@ -186,6 +187,7 @@ def step_fit_start(iterations):
     obj = bpy.data.objects["face"]
     bpy.context.view_layer.objects.active = obj
     result.setdefault("fit_vertex0", []).append(_vertex0())
+    result.setdefault("vertex0_at_fit_start", []).append(_vertex0())
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         result.setdefault("fit_invoke", []).append(sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT")))
     result["fit_progress"] = result.get("fit_progress") or []
@@ -239,6 +241,18 @@ def step_inspect(mode):
         result.setdefault("inspect", []).append(sorted(bpy.ops.momo_prt.inspect(mode=mode)))
 
 
+def step_undo_fit():
+    """A finished fit is one undo step: undo restores the face as it was before the fit."""
+    win, area, region = view3d()
+    result["vertex0_after_fit2"] = _vertex0()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.ed.undo()
+    result["vertex0_after_undo"] = _vertex0()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.ed.redo()
+    result["vertex0_after_redo"] = _vertex0()
+
+
 def step_delete_face():
     result["running_before_delete"] = bpy.context.window_manager.momo_prt.is_running
     bpy.data.objects.remove(bpy.data.objects["face"])
@@ -250,7 +264,7 @@ def step_after_delete():
 
 STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
          "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
-         "fit2_start", "fit2_wait", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
+         "fit2_start", "fit2_wait", "undo_fit", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
          "shot_difference", "inspect_albedo", "fit3_start", "delete_face", "after_delete", "quit"]
 
 
@@ -296,12 +310,14 @@ def tick():
         elif name == "after_esc":
             step_after_esc()
         elif name == "fit2_start":
-            step_fit_start(300)
+            step_fit_start(300, seed=1)
         elif name == "fit2_wait":
             again = step_fit_wait() and state["tries"] < 900
             state["tries"] += 1
         elif name == "shot_final":
             screenshot("ui_fit_finished.png")
+        elif name == "undo_fit":
+            step_undo_fit()
         elif name.startswith("inspect_"):
             step_inspect(name.split("_", 1)[1].upper())
         elif name in ("shot_shading", "shot_difference"):
