@@ -17,7 +17,7 @@ from ..core.params import RenderParameter
 from ..core.params_io import dumps
 from ..core.renderer import MoMoRenderer, PRTRenderer
 from ..core.transfer_model import read_transfer_model
-from .jobs import JobOperator
+from .jobs import MOMO_PRT_OT_cancel_job, JobOperator
 
 BACKGROUND_IMAGE = "MoMo fit target"
 
@@ -195,19 +195,11 @@ def _camera_background(context, image_path):
     context.scene.camera = cam
 
 
-class MOMO_PRT_OT_fit_cancel(bpy.types.Operator):
+class MOMO_PRT_OT_fit_cancel(MOMO_PRT_OT_cancel_job):
     """Stop the running fit and keep the best result so far"""
 
     bl_idname = "momo_prt.fit_cancel"
     bl_label = "Cancel Fit"
-
-    @classmethod
-    def poll(cls, context):
-        return context.window_manager.momo_prt.is_running
-
-    def execute(self, context):
-        context.window_manager.momo_prt.cancel_requested = True
-        return {"FINISHED"}
 
 
 classes = (MOMO_PRT_OT_fit, MOMO_PRT_OT_fit_cancel)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import bpy
 
 from ..blender import faces
-from .model_panel import _SidebarPanel
+from .model_panel import _SidebarPanel, draw_job
 
 
 class MOMO_PRT_PT_fit(_SidebarPanel, bpy.types.Panel):
@@ -14,7 +14,6 @@ class MOMO_PRT_PT_fit(_SidebarPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         s = context.scene.momo_prt
-        st = context.window_manager.momo_prt
         obj = context.active_object
         col = layout.column(align=True)
         col.prop(s, "fit_image", text="Image")
@@ -26,14 +25,7 @@ class MOMO_PRT_PT_fit(_SidebarPanel, bpy.types.Panel):
             box.prop(s, "transfer_model_path", text="Transfer")
             if not (s.deluminated_model_path and s.transfer_model_path):
                 box.label(text="Bake or load a transfer model first", icon="INFO")
-        if st.is_running:
-            box = layout.box()
-            box.label(text=st.status_text, icon="TIME")
-            if hasattr(box, "progress"):
-                box.progress(factor=st.progress, text=f"{100 * st.progress:.0f} %")
-            else:
-                box.prop(st, "progress", text="Progress", slider=True)
-            box.operator("momo_prt.fit_cancel", icon="CANCEL")
+        if draw_job(layout, context, "momo_prt.fit_cancel"):
             return
         row = layout.row()
         ready = faces.is_face(obj) and bool(s.fit_image and s.fit_landmarks) and (
@@ -102,15 +94,12 @@ class MOMO_PRT_PT_experiments(_SidebarPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         s = context.scene.momo_prt
-        st = context.window_manager.momo_prt
         col = layout.column(align=True)
         col.prop(s, "experiment_targets")
         col.prop(s, "experiment_candidates")
         col.prop(s, "experiment_iterations")
         layout.prop(s, "experiment_folder")
-        if st.is_running:
-            layout.label(text=st.status_text, icon="TIME")
-            layout.operator("momo_prt.cancel_job", icon="CANCEL")
+        if draw_job(layout, context):
             return
         if not (s.deluminated_model_path and s.transfer_model_path):
             layout.label(text="Needs the deluminated and the transfer model", icon="INFO")

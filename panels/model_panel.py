@@ -16,6 +16,21 @@ class _SidebarPanel:
     bl_category = CATEGORY
 
 
+def draw_job(layout, context, cancel_operator="momo_prt.cancel_job") -> bool:
+    """Draw the running job's status, progress and Cancel; True if a job runs."""
+    st = context.window_manager.momo_prt
+    if not st.is_running:
+        return False
+    box = layout.box()
+    box.label(text=st.status_text, icon="TIME")
+    if hasattr(box, "progress"):          # Blender 4.0+
+        box.progress(factor=st.progress, text=f"{100 * st.progress:.0f} %")
+    else:
+        box.prop(st, "progress", text="Progress", slider=True)
+    box.operator(cancel_operator, icon="CANCEL")
+    return True
+
+
 class MOMO_PRT_PT_model(_SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_model"
     bl_label = "Model"

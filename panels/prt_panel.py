@@ -4,7 +4,7 @@ from __future__ import annotations
 import bpy
 
 from ..blender import faces
-from .model_panel import _SidebarPanel
+from .model_panel import _SidebarPanel, draw_job
 
 
 class MOMO_PRT_PT_shadowing(_SidebarPanel, bpy.types.Panel):
@@ -15,7 +15,6 @@ class MOMO_PRT_PT_shadowing(_SidebarPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         s = context.scene.momo_prt
-        st = context.window_manager.momo_prt
         col = layout.column(align=True)
         col.prop(s, "prt_backend")
         col.prop(s, "prt_samples")
@@ -31,14 +30,7 @@ class MOMO_PRT_PT_shadowing(_SidebarPanel, bpy.types.Panel):
         face = faces.is_face(context.active_object)
         if not face:
             layout.label(text="Select a MoMo face first", icon="INFO")
-        if st.is_running:
-            box = layout.box()
-            box.label(text=st.status_text, icon="TIME")
-            if hasattr(box, "progress"):
-                box.progress(factor=st.progress, text=f"{100 * st.progress:.0f} %")
-            else:
-                box.prop(st, "progress", text="Progress", slider=True)
-            box.operator("momo_prt.cancel_job", icon="CANCEL")
+        if draw_job(layout, context):
             return
         col = layout.column(align=True)
         col.enabled = face
