@@ -98,9 +98,13 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             except StopIteration as stop:
                 return stop.value.best, step
             if step.phase == "image":
-                yield step.iteration, max(step.total, 1), "fitting", step
+                acc = sum(a for a, _ in step.acceptance.values())
+                tot = sum(n for _, n in step.acceptance.values()) or 1
+                text = (f"fitting · accepted {100 * acc / tot:.0f} % · log-likelihood {step.log_image:.0f}"
+                        + (f" · image error {self._image_error:.3f}" if self._image_error is not None else "") + " ·")
+                yield step.iteration, max(step.total, 1), text, step
             else:
-                yield 0, max(opts.iterations, 1), "initialising", step
+                yield 0, max(opts.iterations, 1), "initialising (landmarks) ·", step
 
     # -- writing results ----------------------------------------------------------------
     def failed(self, context):
@@ -113,8 +117,11 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             obj.matrix_world = Matrix(snap[3])
             obj.data.update()
 
+    _image_error = None
+
     def live(self, context, step):
         self._show(context, step.best, final=False)
+        self._image_error = avg_image_error(self._ctx["renderer"].render(step.best), self._ctx["target"])
 
     def cancelled(self, context, step):
         if step is None:

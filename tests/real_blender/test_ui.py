@@ -54,6 +54,7 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     prog = result["fit_progress"]
     assert prog == sorted(prog) and prog[-1] > prog[0], prog
     assert len({tuple(v) for v in result["fit_vertex0"][:7]}) > 1
+    assert "accepted" in result["fit_status"] and "log-likelihood" in result["fit_status"], result["fit_status"]
     assert result["running_before_esc"] and not result["running_after_esc"]
     assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0
     assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0

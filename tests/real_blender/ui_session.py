@@ -197,6 +197,7 @@ def step_fit_watch():
     """Watch a few ticks: progress rises, the mesh moves, the event loop keeps running."""
     st = bpy.context.window_manager.momo_prt
     result["fit_progress"].append(round(st.progress, 4))
+    result["fit_status"] = st.status_text
     result["fit_vertex0"].append(_vertex0())
     return len(result["fit_progress"]) < 6
 
