@@ -107,9 +107,10 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
     out = tmp_path / "fit"
     proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
                              str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
-                             "--iterations", "1000000", "--shape-components", "8", "--color-components", "8"],
+                             "--iterations", "1000000", "--landmark-iterations", "50", "--shape-components", "8",
+                             "--color-components", "8"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)                     # loading, pose initialisation, then image-chain iterations
+    time.sleep(8.0)                     # loading, pose initialisation, then image-chain iterations
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
