@@ -57,6 +57,29 @@ class _FaceJob(JobOperator):
         return not context.window_manager.momo_prt.is_running
 
 
+class _FileJob(_FaceJob, ExportHelper):
+    """A face job that writes a file: with a path it starts at once (modal in the UI);
+    without one the file browser asks first, and the job then still runs modally."""
+
+    filename_ext = ".h5"
+
+    def default_path(self, context):  # pragma: no cover - overridden
+        return ""
+
+    def invoke(self, context, event):
+        if self.filepath:
+            return JobOperator.invoke(self, context, event)
+        self.filepath = self.default_path(context)
+        self._browsed = True
+        return ExportHelper.invoke(self, context, event)
+
+    def execute(self, context):
+        if getattr(self, "_browsed", False) and not bpy.app.background and context.window is not None:
+            self._browsed = False
+            return JobOperator.invoke(self, context, None)
+        return JobOperator.execute(self, context)
+
+
 class MOMO_PRT_OT_bake_transfer(_FaceJob, bpy.types.Operator):
     """Bake the SH occlusion transfer of the active face's current shape into mesh attributes,
     and show its ambient occlusion as a colour attribute"""
@@ -116,7 +139,7 @@ def read_transfer_attributes(me) -> np.ndarray:
     return out
 
 
-class MOMO_PRT_OT_build_transfer_model(_FaceJob, bpy.types.Operator, ExportHelper):
+class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
     """Learn the linear transfer model of the active face's model: bake M sampled shapes and fit
     t(α) = T₀ + Σ αₖ Tₖ per vertex (long; resumable from the cache; ESC cancels)"""
 
@@ -124,18 +147,11 @@ class MOMO_PRT_OT_build_transfer_model(_FaceJob, bpy.types.Operator, ExportHelpe
     bl_label = "Build Transfer Model"
     bl_options = {"REGISTER"}
 
-    filename_ext = ".h5"
     filter_glob: StringProperty(default="*.h5", options={"HIDDEN"})
     filepath: StringProperty(name="File Path", subtype="FILE_PATH", description="Output transfer model (HDF5)")
 
-    def invoke(self, context, event):
-        if self.filepath:
-            return JobOperator.invoke(self, context, event)
-        self.filepath = bpy.path.abspath(context.scene.momo_prt.transfer_model_path) or "transfer_model.h5"
-        return ExportHelper.invoke(self, context, event)
-
-    def execute(self, context):
-        return JobOperator.execute(self, context)
+    def default_path(self, context):
+        return bpy.path.abspath(context.scene.momo_prt.transfer_model_path) or "transfer_model.h5"
 
     def job(self, context):
         s = context.scene.momo_prt
@@ -168,7 +184,7 @@ class MOMO_PRT_OT_build_transfer_model(_FaceJob, bpy.types.Operator, ExportHelpe
         return {"FINISHED"}
 
 
-class MOMO_PRT_OT_deluminate_model(_FaceJob, bpy.types.Operator, ExportHelper):
+class MOMO_PRT_OT_deluminate_model(_FileJob, bpy.types.Operator):
     """Build the shadow-free colour model of the active face's model from its transfer model
     (divides sampled colours by their shapes' ambient occlusion and re-learns the PCA)"""
 
@@ -176,19 +192,11 @@ class MOMO_PRT_OT_deluminate_model(_FaceJob, bpy.types.Operator, ExportHelper):
     bl_label = "Deluminate Model"
     bl_options = {"REGISTER"}
 
-    filename_ext = ".h5"
     filter_glob: StringProperty(default="*.h5", options={"HIDDEN"})
     filepath: StringProperty(name="File Path", subtype="FILE_PATH", description="Output deluminated model (HDF5)")
 
-    def invoke(self, context, event):
-        if self.filepath:
-            return JobOperator.invoke(self, context, event)
-        src = _face(context).momo_prt.model_path
-        self.filepath = os.path.splitext(src)[0] + "_deluminated.h5"
-        return ExportHelper.invoke(self, context, event)
-
-    def execute(self, context):
-        return JobOperator.execute(self, context)
+    def default_path(self, context):
+        return os.path.splitext(_face(context).momo_prt.model_path)[0] + "_deluminated.h5"
 
     def job(self, context):
         s = context.scene.momo_prt

@@ -48,6 +48,9 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     seen = result["progress_seen"]
     assert len(seen) >= 3 and seen == sorted(seen) and seen[-1] > seen[0], seen
     assert result["build_written"]
+    # without a path: the file browser asks (Enter confirms), then the build still runs modally
+    assert result["browse_invoke"] == ["RUNNING_MODAL"]
+    assert result.get("browsed_ran_modally") and result["browsed_written"], result
     # the modal fit: progress rises and the mesh changes across timer ticks; ESC stops it and
     # keeps the best so far; a second fit runs to completion
     assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 3

@@ -234,6 +234,34 @@ def step_fit_wait():
     return False
 
 
+def step_browse_build():
+    """Without a file path the build asks with the file browser; Enter confirms (real key)."""
+    import shutil
+    win, area, region = view3d()
+    s = bpy.context.scene.momo_prt
+    s.transfer_model_path = os.path.join(OUT, "ui_transfer_model_browsed.h5")
+    if os.path.exists(s.transfer_model_path):
+        os.remove(s.transfer_model_path)
+    shutil.rmtree(s.prt_cache, ignore_errors=True)
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result["browse_invoke"] = sorted(bpy.ops.momo_prt.build_transfer_model("INVOKE_DEFAULT"))
+
+
+def step_confirm_browser():
+    wm = bpy.context.window_manager
+    result["windows_with_browser"] = len(wm.windows)
+    xdotool("key", "Return")
+
+
+def step_wait_browsed():
+    st = bpy.context.window_manager.momo_prt
+    if st.is_running:
+        result["browsed_ran_modally"] = True
+        return True
+    result["browsed_written"] = os.path.exists(os.path.join(OUT, "ui_transfer_model_browsed.h5"))
+    return False
+
+
 state = {"step": 0, "tries": 0, "wait": 0}
 def step_inspect(mode):
     win, area, region = view3d()
@@ -264,6 +292,7 @@ def step_after_delete():
 
 
 STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
+         "browse_build", "confirm_browser", "wait_browsed",
          "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
          "fit2_start", "fit2_wait", "undo_fit", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
          "shot_difference", "inspect_albedo", "fit3_start", "delete_face", "after_delete", "quit"]
@@ -295,6 +324,13 @@ def tick():
             step_modal_build()
         elif name == "wait_build":
             again = step_wait_build() and state["tries"] < 600
+            state["tries"] += 1
+        elif name == "browse_build":
+            step_browse_build()
+        elif name == "confirm_browser":
+            step_confirm_browser()
+        elif name == "wait_browsed":
+            again = step_wait_browsed() and state["tries"] < 600
             state["tries"] += 1
         elif name == "target":
             _make_target()
@@ -338,7 +374,7 @@ def tick():
         if not again:
             state["step"] += 1
             state["tries"] = 0
-        state["wait"] = 0 if name in ("wait_build", "fit2_wait") else 3   # let the UI redraw between steps
+        state["wait"] = 0 if name in ("wait_build", "fit2_wait", "wait_browsed") else 3   # let the UI redraw
         return 0.1
     except Exception:
         traceback.print_exc()
