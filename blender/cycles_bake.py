@@ -21,6 +21,7 @@ import numpy as np
 
 from ..core import sh
 from ..core import transfer as tr
+from .nodes import node_tree
 
 ENV_SIZE = (256, 128)
 
@@ -54,26 +55,20 @@ class _TempBakeScene:
         self.obj = bpy.data.objects.new("momo_prt bake", self.mesh)
         self.scene.collection.objects.link(self.obj)
         self.mat = bpy.data.materials.new("momo_prt bake")
-        if self.mat.node_tree is None:
-            self.mat.use_nodes = True
-        nodes = self.mat.node_tree.nodes
-        nodes.clear()
+        nodes, mlinks = node_tree(self.mat, clear=True)
         out = nodes.new("ShaderNodeOutputMaterial")
         bsdf = nodes.new("ShaderNodeBsdfDiffuse")
         bsdf.inputs["Color"].default_value = (self.albedo, self.albedo, self.albedo, 1.0)
-        self.mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+        mlinks.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
         self.mesh.materials.append(self.mat)
         self.world = bpy.data.worlds.new("momo_prt bake")
-        if self.world.node_tree is None:
-            self.world.use_nodes = True
-        wn = self.world.node_tree.nodes
-        wn.clear()
+        wn, wlinks = node_tree(self.world, clear=True)
         wout = wn.new("ShaderNodeOutputWorld")
         bg = wn.new("ShaderNodeBackground")
         self.env = wn.new("ShaderNodeTexEnvironment")
         self.env.interpolation = "Linear"
-        self.world.node_tree.links.new(self.env.outputs["Color"], bg.inputs["Color"])
-        self.world.node_tree.links.new(bg.outputs["Background"], wout.inputs["Surface"])
+        wlinks.new(self.env.outputs["Color"], bg.inputs["Color"])
+        wlinks.new(bg.outputs["Background"], wout.inputs["Surface"])
         self.world.cycles.sampling_method = "NONE"
         self.scene.world = self.world
         self.image = bpy.data.images.new("momo_prt bake env", *ENV_SIZE, alpha=False, float_buffer=True)

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..core.errors import MomoError
 from ..core.model_io import read_model
+from .nodes import node_tree
 
 ALBEDO_ATTRIBUTE = "albedo"
 LANDMARK_PREFIX = "lm:"
@@ -71,9 +72,7 @@ def _albedo_material():
     if mat is not None:
         return mat
     mat = bpy.data.materials.new(MATERIAL_NAME)
-    if mat.node_tree is None:  # Blender < 5.0 creates node trees on request
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes, links = node_tree(mat)
     bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
     if bsdf is None:
         bsdf = nodes.new("ShaderNodeBsdfPrincipled")

@@ -25,6 +25,7 @@ from ..core import projection as pj
 from ..core import sh
 from ..core.params import RenderParameter
 from . import faces
+from .nodes import node_tree
 
 CAMERA_NAME = "MoMo camera"
 WORLD_NAME = "MoMo SH light"
@@ -91,10 +92,7 @@ def setup_world(scene, environment_map, pack=True):
     """World emitting the SH light (the estimated environment) for Cycles/EEVEE.
     ``pack=False`` for live updates (cheaper; pack once at the end)."""
     world = bpy.data.worlds.get(WORLD_NAME) or bpy.data.worlds.new(WORLD_NAME)
-    if world.node_tree is None:
-        world.use_nodes = True
-    nodes, links = world.node_tree.nodes, world.node_tree.links
-    nodes.clear()
+    nodes, links = node_tree(world, clear=True)
     out = nodes.new("ShaderNodeOutputWorld")
     bg = nodes.new("ShaderNodeBackground")
     env = nodes.new("ShaderNodeTexEnvironment")

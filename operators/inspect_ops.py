@@ -11,6 +11,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..blender import faces, view
 from ..blender.images import read_image, write_png
+from ..blender.nodes import node_tree
 from ..core import projection as pj
 from ..core import sh
 from ..core.errors import MomoError
@@ -103,10 +104,7 @@ def _inspect_material():
     if mat is not None:
         return mat
     mat = bpy.data.materials.new(INSPECT_MATERIAL)
-    if mat.node_tree is None:
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
+    nodes, links = node_tree(mat, clear=True)
     out = nodes.new("ShaderNodeOutputMaterial")
     emit = nodes.new("ShaderNodeEmission")
     attr = nodes.new("ShaderNodeVertexColor")

@@ -23,15 +23,20 @@ def _truth(n=8, seed=0, light=None):
         MoMoInstance(tuple(rng.normal(0, 1, n)), tuple(rng.normal(0, 1, n))))
 
 
-def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
-    model = read_model(synthetic_low["face"])
+def _write_target(model_path, folder):
+    """t.png (opaque), t.tlms and gt.rps of a known synthetic truth; returns the truth."""
     truth = _truth()
-    r = MoMoRenderer(model.truncate(8, 8))
+    r = MoMoRenderer(read_model(model_path).truncate(8, 8))
     img = r.render(truth)
     img[..., 3] = 1.0
-    write_png(tmp_path / "t.png", img)
-    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
-    write_rps(tmp_path / "gt.rps", truth)
+    write_png(folder / "t.png", img)
+    write_tlms(folder / "t.tlms", r.render_landmarks(truth))
+    write_rps(folder / "gt.rps", truth)
+    return truth
+
+
+def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
+    _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
     res = cli("fit", synthetic_low["face"], "--image", tmp_path / "t.png", "--landmarks", tmp_path / "t.tlms",
               "--out", out, "--iterations", "400", "--landmark-iterations", "100", "--shape-components", "8",
@@ -97,13 +102,7 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
     import subprocess
     import sys
     import time
-    model = read_model(synthetic_low["face"])
-    truth = _truth()
-    r = MoMoRenderer(model.truncate(8, 8))
-    img = r.render(truth)
-    img[..., 3] = 1.0
-    write_png(tmp_path / "t.png", img)
-    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
+    _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
     proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
                              str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
