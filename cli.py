@@ -143,7 +143,7 @@ def _progress(label):
     return report
 
 
-def _baker(pkg, backend, samples, bands, bounces, progress=None, jobs=1):
+def _baker(pkg, backend, samples, bands, bounces, progress=None, jobs=1, method="auto"):
     """bake(points, triangles, normals) -> transfer for the chosen backend."""
     if backend == "bvh" and bounces:
         _fail("light bounces need the Cycles backend; the bvh ray caster is occlusion only (--bounces 0)")
@@ -156,7 +156,8 @@ def _baker(pkg, backend, samples, bands, bounces, progress=None, jobs=1):
 
     def bake(points, triangles, normals):
         if backend == "bvh":
-            return module.bake_transfer(points, triangles, normals, samples, bands, progress=progress, jobs=jobs)
+            return module.bake_transfer(points, triangles, normals, samples, bands, progress=progress, jobs=jobs,
+                                        method=method)
         return module.bake_transfer(points, triangles, normals, samples, bands, bounces, progress=progress)
     return bake
 
@@ -168,7 +169,10 @@ def cmd_bake(args, pkg):
     mesh = importlib.import_module(pkg.__name__ + ".core.mesh")
     tr.check_bands(args.bands)
     tr.check_samples(args.samples)
-    bake = _baker(pkg, args.backend, args.samples, args.bands, args.bounces, progress=_progress("bake"), jobs=args.jobs)
+    if args.backend == "bvh" and args.ray_method != "loop" and args.jobs > 1:
+        print(f"note: --jobs ignored with --ray-method {args.ray_method} (it uses all cores itself)", file=sys.stderr)
+    bake = _baker(pkg, args.backend, args.samples, args.bands, args.bounces, progress=_progress("bake"), jobs=args.jobs,
+                  method=args.ray_method)
     model = io.read_model(args.model)
     if len(args.shape) > model.shape.rank:
         _fail(f"{len(args.shape)} shape coefficients for a model with {model.shape.rank} shape components")
@@ -191,7 +195,7 @@ def cmd_transfer_model(args, pkg):
     tr = importlib.import_module(pkg.__name__ + ".core.transfer")
     tr.check_bands(args.bands)
     tr.check_samples(args.samples)
-    bake = _baker(pkg, args.backend, args.samples, args.bands, 0)
+    bake = _baker(pkg, args.backend, args.samples, args.bands, 0, method=args.ray_method)
     model = io.read_model(args.model)
     K = args.components
     M = args.shapes if args.shapes is not None else 2 * K
@@ -431,7 +435,10 @@ def build_parser():
     s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3 = 9 coefficients)")
     s.add_argument("--bounces", type=int, default=0, help="light bounces (0 = occlusion only)")
     s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
-    s.add_argument("--jobs", type=int, default=1, help="processes for the bvh ray caster (default 1)")
+    s.add_argument("--jobs", type=int, default=1, help="processes for --ray-method loop (default 1)")
+    s.add_argument("--ray-method", choices=("auto", "embree", "batch", "loop"), default="auto",
+                   help="bvh backend kernel: embree (embreex wheel), batch (Blender's BVH via Geometry Nodes), "
+                        "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
     s.set_defaults(func=cmd_bake)
 
     s = sub.add_parser("transfer-model", help="learn the linear transfer model (shape coefficients → transfer)")
@@ -443,6 +450,9 @@ def build_parser():
     s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3)")
     s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
     s.add_argument("--jobs", type=int, default=1, help="parallel bake processes (default 1)")
+    s.add_argument("--ray-method", choices=("auto", "embree", "batch", "loop"), default="auto",
+                   help="bvh backend kernel: embree (embreex wheel), batch (Blender's BVH via Geometry Nodes), "
+                        "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
     s.add_argument("--seed", type=int, default=0, help="seed of the sampled shapes")
     s.add_argument("--ridge", type=float, default=0.0, help="ridge penalty on the slopes")
     s.add_argument("--cache", help="per-shape bake cache folder (default: .transfer-cache next to --out)")

@@ -36,3 +36,15 @@ def cache_dir():
     d = os.path.join(REPO, ".cache", "bench")
     os.makedirs(d, exist_ok=True)
     return d
+
+
+def as_loaded(model):
+    """``model`` written to a scalismo-layout HDF5 file and read back: float32 bases, as
+    every model the product renders comes from a file (in-memory synthetic models are
+    float64 and slower to instantiate)."""
+    import tempfile
+    package()
+    from momo_prt.core.model_io import read_model, write_model
+    with tempfile.TemporaryDirectory() as d:
+        write_model(model, os.path.join(d, "model.h5"))
+        return read_model(os.path.join(d, "model.h5"))

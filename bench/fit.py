@@ -18,7 +18,7 @@ import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import package  # noqa: E402
+from _common import as_loaded, package  # noqa: E402
 
 package()
 from momo_prt.core import transfer as tr  # noqa: E402
@@ -35,7 +35,7 @@ def main():
     ap.add_argument("--iterations", type=int, default=10000)
     ap.add_argument("--level", default="medium")
     args = ap.parse_args()
-    face = synthesize(args.level, 0, lambda p, t, n: np.ones(len(p))).face
+    face = as_loaded(synthesize(args.level, 0, lambda p, t, n: np.ones(len(p))).face)
     rng = np.random.default_rng(0)
     L = np.zeros((9, 3))
     L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2], [-0.3, -0.25, -0.2]

@@ -1,10 +1,11 @@
 """PRT benchmark (issue 4's figures).
 
-    ./run bench prt [--levels medium,high] [--samples 900] [--cycles-samples 128]
-                    [--tm-components 50 --tm-shapes 100 --jobs 2] [--skip-tm]
+    ./run bench prt [--levels medium,high] [--samples 900] [--cycles-samples 128] [--repeat 5]
+                    [--tm-components 50 --tm-shapes 100] [--jobs 2] [--skip-tm] [--skip-cycles]
 
-Prints rays per second of the BVH ray caster and of Cycles (CPU) for the synthetic
-face, the wall time of a linear transfer model build, and PRT vs local render ms.
+Prints rays per second of the CPU ray caster's methods (Embree where the wheel is
+installed; Blender's BVH batched through Geometry Nodes; the per-ray BVHTree loop in 1
+and ``--jobs`` processes) and of Cycles (CPU) for the synthetic face, the wall time of a linear transfer model build, and PRT vs local render ms.
 """
 from __future__ import annotations
 
@@ -18,12 +19,12 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import package  # noqa: E402
+from _common import as_loaded, package  # noqa: E402
 
 package()
 import bpy  # noqa: E402,F401
 
-from momo_prt.blender import cycles_bake, raycast  # noqa: E402
+from momo_prt.blender import cycles_bake, embree_raycast, raycast  # noqa: E402
 from momo_prt.core import transfer as tr  # noqa: E402
 from momo_prt.core.mesh import vertex_normals  # noqa: E402
 from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
@@ -44,25 +45,30 @@ def main():
     ap.add_argument("--tm-components", type=int, default=50)
     ap.add_argument("--tm-shapes", type=int, default=100)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=5, help="bakes per ray-cast figure (median)")
     ap.add_argument("--skip-tm", action="store_true")
     ap.add_argument("--skip-cycles", action="store_true")
     args = ap.parse_args()
     ones = lambda p, t, n: np.ones(len(p))  # noqa: E731
     for level in args.levels.split(","):
-        m = synthesize(level, 0, ones).deluminated
+        m = as_loaded(synthesize(level, 0, ones).deluminated)
         n = vertex_normals(m.points, m.triangles)
-        t0 = time.perf_counter()
-        raycast.bake_transfer(m.points, m.triangles, n, args.samples, 3)
-        dt = time.perf_counter() - t0
         rays = rays_cast(n, args.samples)
-        print(f"BVH    {level:6s} {m.n_vertices:6d} vertices, {args.samples} directions: {dt:6.1f} s, "
-              f"{rays / dt / 1e6:.2f} M rays/s ({rays / 1e6:.1f} M rays), 1 process", flush=True)
+        runs = [("embree (all cores)", dict(method="embree"))] if embree_raycast.available() else []
+        runs += [("batch (Geometry Nodes, all cores)", dict(method="batch")),
+                ("loop (BVHTree.ray_cast), 1 process", dict(method="loop"))]
         if args.jobs > 1:
-            t0 = time.perf_counter()
-            raycast.bake_transfer(m.points, m.triangles, n, args.samples, 3, jobs=args.jobs)
-            dt = time.perf_counter() - t0
-            print(f"BVH    {level:6s} {m.n_vertices:6d} vertices, {args.samples} directions: {dt:6.1f} s, "
-                  f"{rays / dt / 1e6:.2f} M rays/s, {args.jobs} processes", flush=True)
+            runs.append((f"loop (BVHTree.ray_cast), {args.jobs} processes", dict(method="loop", jobs=args.jobs)))
+        for label, kw in runs:
+            times = []
+            for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                raycast.bake_transfer(m.points, m.triangles, n, args.samples, 3, **kw)
+                times.append(time.perf_counter() - t0)
+            dt = statistics.median(times)
+            print(f"CPU    {level:6s} {m.n_vertices:6d} vertices, {args.samples} directions: {dt:6.2f} s, "
+                  f"{rays / dt / 1e6:.2f} M rays/s ({rays / 1e6:.1f} M rays; median of {args.repeat}), {label}",
+                  flush=True)
         if not args.skip_cycles:
             t0 = time.perf_counter()
             cycles_bake.bake_transfer(m.points, m.triangles, samples=args.cycles_samples, bands=3)
@@ -72,16 +78,15 @@ def main():
             print(f"Cycles {level:6s} {m.n_vertices:6d} vertices, {args.cycles_samples} spp × 3 bakes: {dt:6.1f} s, "
                   f"{corners * args.cycles_samples * 3 / dt / 1e6:.2f} M corner-samples/s, "
                   f"{m.n_vertices * args.cycles_samples * 3 / dt / 1e6:.2f} M vertex-samples/s", flush=True)
-    m = synthesize("medium", 0, ones).deluminated
+    m = as_loaded(synthesize("medium", 0, ones).deluminated)
     if not args.skip_tm:
         with tempfile.TemporaryDirectory() as cache:
             def bake(p, t, nn):
                 return raycast.bake_transfer(p, t, nn, args.samples, 3)
             t0 = time.perf_counter()
-            tm = build(m, args.tm_components, args.tm_shapes, bake, 3, args.samples, "bvh", cache_dir=cache,
-                       jobs=args.jobs)
+            tm = build(m, args.tm_components, args.tm_shapes, bake, 3, args.samples, "bvh", cache_dir=cache)
             print(f"transfer model 6k, K={args.tm_components}, M={args.tm_shapes} (+{tm.held_out['samples']} held out),"
-                  f" {args.jobs} jobs: {time.perf_counter() - t0:.0f} s; held-out rel. RMS transfer "
+                  f" batched ray casts: {time.perf_counter() - t0:.0f} s; held-out rel. RMS transfer "
                   f"{tm.held_out['transferRelRMS']:.3f}, shading {tm.held_out['shadingRelRMS']:.3f}", flush=True)
     else:
         tm = build(m, 10, 12, lambda p, t, nn: tr.unoccluded_transfer(nn, 3), 3, 900, "analytic")

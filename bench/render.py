@@ -2,7 +2,8 @@
 
     ./run bench render [--renders 60] [--levels low,medium,high] [--sizes 128,512]
 
-For each level × image size, on one core (OMP/BLAS threads = 1):
+For each level × image size, on one core (OMP/BLAS threads = 1), the synthetic face as
+loaded from its HDF5 file (float32 bases):
   full      — new shape, colour, pose and light every render (nothing cached)
   pose      — new pose and light, same shape/colour (instance cached; re-rasterised)
   reshade   — new light only, on the cached visibility buffer
@@ -22,7 +23,7 @@ import statistics  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import cache_dir, package  # noqa: E402
+from _common import as_loaded, cache_dir, package  # noqa: E402
 
 package()
 from momo_prt.core import projection as pj  # noqa: E402
@@ -121,7 +122,7 @@ def main():
     print(f"{'level':8s}{'verts':>7s}{'size':>6s}{'full':>9s}{'pose':>9s}{'reshade':>9s}{'baseline':>10s}{'ratio':>8s}"
           "   (ms, medians)")
     for level in args.levels.split(","):
-        model = synthesize(level, 0, _ao_free).face
+        model = as_loaded(synthesize(level, 0, _ao_free).face)
         for size in map(int, args.sizes.split(",")):
             seq = params_sequence(args.renders + 3, size, rng, model)
             r = MoMoRenderer(model)

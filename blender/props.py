@@ -43,10 +43,19 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
     # self-shadowing (PRT)
     prt_backend: EnumProperty(
         name="Backend", default="BVH",
-        items=[("BVH", "CPU ray caster", "mathutils BVH ray casting from every vertex (occlusion only; fast on CPUs)"),
+        items=[("BVH", "CPU ray caster", "Occlusion rays from every vertex in shared directions (occlusion only; "
+                                         "fast on CPUs)"),
                ("CYCLES", "Cycles", "Cycles DIFFUSE bakes of SH environments (uses the Cycles device; "
                                     "needed for light bounces)")],
         description="How the SH occlusion transfer is computed")
+    prt_ray_method: EnumProperty(
+        name="Rays", default="AUTO",
+        items=[("AUTO", "Automatic", "Embree where its wheel is installed (Linux x64, Windows x64), else Blender's BVH"),
+               ("EMBREE", "Embree", "Intel Embree occlusion queries on all cores (the embreex wheel)"),
+               ("BATCH", "Blender BVH", "Blender's BVH ray casts, batched through a Geometry Nodes Raycast "
+                                        "(all cores)"),
+               ("LOOP", "BVH per ray", "mathutils BVHTree.ray_cast once per ray (one core; for cross-checks)")],
+        description="Ray-cast kernel of the CPU ray caster (all give the same visibility)")
     prt_samples: IntProperty(name="Ray samples", default=900, min=1, soft_max=4096,
                              description="Ray directions per vertex (CPU) or Cycles samples per bake")
     prt_bands: IntProperty(name="SH bands", default=3, min=1, max=5,

@@ -1,9 +1,21 @@
-"""Visibility ray casting with mathutils' BVH tree (Blender's C ray caster).
+"""CPU visibility ray casting (the ``bvh`` backend): Embree or Blender's BVH ray caster.
 
 Needs ``mathutils`` (real Blender, or ``import bpy`` from the bpy wheel first). Every
 vertex uses the same direction set; only directions in its upper hemisphere (n·ω > 0)
 are cast. Rays start ``offset`` × bounding-box diagonal above the surface along the
 normal, which avoids self-hits on the vertex's own triangles.
+
+Three ray-cast methods give the same answers on generic geometry (single precision
+everywhere; rays lying exactly in a triangle's plane may differ):
+
+* ``"embree"`` — Intel Embree occlusion queries on all cores (:mod:`.embree_raycast`,
+  needs the ``embreex`` wheel: Linux x64, Windows x64), by far the fastest;
+* ``"batch"`` — Blender's BVH, all rays of a chunk in one Geometry Nodes Raycast
+  evaluation (:mod:`.batch_raycast`, multi-threaded C++);
+* ``"loop"`` — ``mathutils.bvhtree.BVHTree.ray_cast`` once per ray from Python (one
+  thread; ``jobs`` > 1 forks processes).
+
+``"auto"`` (the default) is ``"embree"`` where available, else ``"batch"``.
 """
 from __future__ import annotations
 
@@ -37,9 +49,35 @@ def _bvh(points, triangles):
                                 [tuple(map(int, t)) for t in triangles], all_triangles=True)
 
 
-def visibility_steps(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, chunk=256):
-    """Generator form of :func:`visibility`: yields (done, total) every ``chunk`` vertices
-    and returns the (N, S) visibility."""
+METHODS = ("auto", "embree", "batch", "loop")
+BATCH_RAYS = 1 << 20   # rays per batch (progress / cancel granularity)
+
+
+def _check_method(method):
+    if method not in METHODS:
+        raise MomoError(f"ray cast method must be one of {', '.join(METHODS)}, got {method!r}")
+
+
+def resolve_method(method: str = "auto") -> str:
+    """The method ``method`` stands for here: ``"auto"`` → ``"embree"`` if the embreex wheel
+    imports, else ``"batch"``; asking for ``"embree"`` without it is an error."""
+    from . import embree_raycast
+    _check_method(method)
+    if method == "auto":
+        return "embree" if embree_raycast.available() else "batch"
+    if method == "embree" and not embree_raycast.available():
+        raise MomoError("ray cast method 'embree' needs the embreex wheel (pip install embreex; "
+                        "Linux x64 / Windows x64) — use 'batch' or 'loop'")
+    return method
+
+
+def visibility_steps(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, chunk=256,
+                     method: str = "auto"):
+    """Generator form of :func:`visibility`: yields (done, total) vertices while casting
+    (every ``chunk`` vertices, or every batch) and returns the (N, S) visibility."""
+    method = resolve_method(method)
+    if method != "loop":
+        return (yield from _visibility_batched(points, triangles, normals, directions, offset, vertices, method))
     Vector = _mathutils().Vector
     P = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -65,6 +103,42 @@ def visibility_steps(points, triangles, normals, directions, offset: float = 1e-
     return out
 
 
+def _caster(method, points, triangles):
+    if method == "embree":
+        from .embree_raycast import EmbreeRayCaster
+        return EmbreeRayCaster(points, triangles)
+    from .batch_raycast import BatchRayCaster
+    _mathutils()
+    return BatchRayCaster(points, triangles)
+
+
+def _visibility_batched(points, triangles, normals, directions, offset, vertices, method):
+    P = np.asarray(points, np.float64)
+    N = np.asarray(normals, np.float64)
+    dirs = np.asarray(directions, np.float64)
+    eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
+    if vertices is not None:
+        P, N = P[vertices], N[vertices]
+    origins = (P + eps * N).astype(np.float32)
+    dirs32 = dirs.astype(np.float32)
+    upper = (N @ dirs.T) > 0.0
+    out = np.zeros(upper.shape, bool)
+    counts = upper.sum(1)
+    per_vertex = np.cumsum(counts)
+    n_batches = max(1, -(-int(per_vertex[-1] if len(P) else 0) // BATCH_RAYS))
+    bounds = np.unique(np.r_[0, np.searchsorted(per_vertex, np.arange(1, n_batches) * BATCH_RAYS), len(P)])
+    with _caster(method, points, triangles) as caster:
+        for start, stop in zip(bounds[:-1], bounds[1:]):
+            yield int(start), len(P)
+            mask = upper[start:stop]
+            # rays in row-major (vertex, direction) order: one vertex's rays stay together,
+            # which keeps the BVH traversal coherent (direction-major order is 2x slower)
+            ray_dirs = dirs32[np.flatnonzero(mask) % len(dirs32)]
+            out[start:stop][mask] = ~caster.hits(np.repeat(origins[start:stop], counts[start:stop], 0), ray_dirs)
+    yield len(P), len(P)
+    return out
+
+
 def drain(steps, progress=None, cancel=None):
     """Run a step generator to its return value, reporting progress; ``cancel()`` → Cancelled."""
     while True:
@@ -80,23 +154,24 @@ def drain(steps, progress=None, cancel=None):
 
 
 def visibility(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, progress=None,
-               cancel=None) -> np.ndarray:
+               cancel=None, method: str = "auto") -> np.ndarray:
     """(N, S) bool: True where the ray from the vertex along direction s escapes.
 
     Directions below the vertex's tangent plane are reported False (they carry no
     weight in the transfer). ``vertices`` restricts the result to those vertex ids.
-    ``progress(done, total)`` is called every 256 vertices; ``cancel()`` returning
-    True raises :class:`Cancelled`.
+    ``progress(done, total)`` is called every 256 vertices (every batch); ``cancel()``
+    returning True raises :class:`Cancelled`.
     """
-    return drain(visibility_steps(points, triangles, normals, directions, offset, vertices), progress, cancel)
+    return drain(visibility_steps(points, triangles, normals, directions, offset, vertices, method=method),
+                 progress, cancel)
 
 
 def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offset: float = 1e-3,
-                      progress=None, vertices=None) -> np.ndarray:
+                      progress=None, vertices=None, method: str = "auto") -> np.ndarray:
     """Cosine-weighted visibility per vertex, (1/π)∫V(ω)·max(0, n·ω)dω ∈ [0, 1]: the
     ambient part of the PRT bake (t₀/(π·Y₀) of a 1-band transfer), ≈ (4/S) Σ_{n·ω>0} V·(n·ω)."""
     dirs = sphere_directions(n_directions)
-    vis = visibility(points, triangles, normals, dirs, offset, vertices, progress)
+    vis = visibility(points, triangles, normals, dirs, offset, vertices, progress, method=method)
     N = np.asarray(normals, np.float64)
     if vertices is not None:
         N = N[vertices]
@@ -104,24 +179,27 @@ def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offse
 
 
 def bake_transfer_steps(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES,
-                        bands: int = tr.DEFAULT_BANDS, offset: float = 1e-3):
+                        bands: int = tr.DEFAULT_BANDS, offset: float = 1e-3, method: str = "auto"):
     """Generator: yields (done, total) while ray casting, returns the transfer (N, bands²)."""
     tr.check_bands(bands)
     tr.check_samples(samples)
     dirs = sphere_directions(samples)
-    vis = yield from visibility_steps(points, triangles, normals, dirs, offset)
+    vis = yield from visibility_steps(points, triangles, normals, dirs, offset, method=method)
     return tr.transfer_from_visibility(normals, dirs, vis, bands)
 
 
 def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,
-                  offset: float = 1e-3, progress=None, cancel=None, jobs: int = 1) -> np.ndarray:
+                  offset: float = 1e-3, progress=None, cancel=None, jobs: int = 1, method: str = "auto") -> np.ndarray:
     """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``).
 
-    ``jobs`` > 1 splits the vertices over that many forked processes (CLI/benchmarks;
-    not from Blender's UI).
+    The ``"embree"`` and ``"batch"`` methods use every core by themselves. With
+    ``method="loop"``, ``jobs`` > 1 splits the vertices over that many forked processes
+    (CLI/benchmarks; not from Blender's UI).
     """
-    if jobs <= 1:
-        return drain(bake_transfer_steps(points, triangles, normals, samples, bands, offset), progress, cancel)
+    method = resolve_method(method)
+    if jobs <= 1 or method != "loop":
+        return drain(bake_transfer_steps(points, triangles, normals, samples, bands, offset, method), progress,
+                     cancel)
     tr.check_bands(bands)
     tr.check_samples(samples)
     import multiprocessing as mp
@@ -142,4 +220,4 @@ _PARALLEL = None
 
 def _visibility_part(vertices):
     points, triangles, normals, dirs, offset = _PARALLEL
-    return drain(visibility_steps(points, triangles, normals, dirs, offset, vertices))
+    return drain(visibility_steps(points, triangles, normals, dirs, offset, vertices, method="loop"))

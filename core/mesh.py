@@ -32,14 +32,15 @@ def face_normals_rows(points, triangles) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def vertex_normals(points: np.ndarray, triangles: np.ndarray, incidence=None) -> np.ndarray:
+def vertex_normals(points: np.ndarray, triangles: np.ndarray, incidence=None, face_normal_rows=None) -> np.ndarray:
     """Unit vertex normals (N, 3): the normalised *unweighted* sum of the unit normals
     of the adjacent triangles (scalismo's TriangleMesh convention).
 
     ``incidence``: optional (M, N)-transposed sparse vertex-triangle matrix from
     ``incidence_matrix`` (faster for repeated calls on one triangulation).
+    ``face_normal_rows``: the unit face normals (3, M) if already computed.
     """
-    fn = face_normals_rows(points, triangles)           # (3, M)
+    fn = face_normals_rows(points, triangles) if face_normal_rows is None else face_normal_rows
     if incidence is not None:
         acc = (incidence @ fn.T)                         # (N, 3)
         acc = np.ascontiguousarray(acc.T)

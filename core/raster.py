@@ -111,6 +111,24 @@ def backface_keep(eye_points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return nonzero & (nx * a[0] + ny * a[1] + nz * a[2] <= 0)
 
 
+def backface_keep_affine(face_normal_rows: np.ndarray, normal_dot_a: np.ndarray, model_view: np.ndarray) -> np.ndarray:
+    """:func:`backface_keep` for eye points = A·p + t, from model-frame triangle data.
+
+    With u×v the model-frame normal n of a triangle and a its first corner,
+    (Au)×(Av)·(Aa + t) = det(A)·(n·a + n·A⁻¹t): the eye-space test needs only n, the
+    per-shape n·a, and the 3-vector A⁻¹t of the pose — no per-pose cross products.
+    ``face_normal_rows`` (3, M) may be unit or not (zero for degenerate triangles, which
+    are culled, as by the eye-space test). Signs agree with :func:`backface_keep` except
+    for triangles seen exactly edge-on (within rounding), which cover no pixel.
+    """
+    A, t = model_view[:3, :3], model_view[:3, 3]
+    w = np.linalg.solve(A, t)
+    s = face_normal_rows[0] * w[0] + face_normal_rows[1] * w[1] + face_normal_rows[2] * w[2]
+    s += normal_dot_a
+    nonzero = (face_normal_rows[0] != 0) | (face_normal_rows[1] != 0) | (face_normal_rows[2] != 0)
+    return nonzero & ((s <= 0) if np.linalg.det(A) > 0 else (s >= 0))
+
+
 def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int, keep=None,
               depth_for_correction=None) -> VisibilityBuffer:
     """Rasterize triangles (M, 3) of window points (N, 3) into a :class:`VisibilityBuffer`.
@@ -122,102 +140,110 @@ def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int
     tri_ids = np.arange(len(triangles)) if keep is None else np.flatnonzero(keep)
     t = np.take(triangles, tri_ids, axis=0)
     (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_components(window, t)
-    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    abx, aby = bx - ax, by - ay
+    area = abx * (cy - ay) - aby * (cx - ax)
     with np.errstate(invalid="ignore"):
         lo_x, hi_x = np.minimum(np.minimum(ax, bx), cx), np.maximum(np.maximum(ax, bx), cx)
         lo_y, hi_y = np.minimum(np.minimum(ay, by), cy), np.maximum(np.maximum(ay, by), cy)
         ok = (np.isfinite(area) & (area != 0) & (hi_x >= 0) & (lo_x <= width - 1) & (hi_y >= 0)
               & (lo_y <= height - 1) & np.isfinite(az) & np.isfinite(bz) & np.isfinite(cz))
-    sel = np.flatnonzero(ok)
-    if sel.size == 0:
+        # Integer pixels inside a triangle lie in [ceil(min), floor(max)]: the same pixels as the
+        # reference's floor/ceil box, with far fewer candidates for the small triangles of a face.
+        x0 = np.maximum(np.ceil(lo_x), 0.0)
+        y0 = np.maximum(np.ceil(lo_y), 0.0)
+        bw = np.where(ok, np.minimum(np.floor(hi_x), width - 1.0) - x0 + 1, 0.0)
+        bh = np.where(ok, np.minimum(np.floor(hi_y), height - 1.0) - y0 + 1, 0.0)
+    edges = _Edges(ax, ay, bx, by, cx, cy, abx, aby, area)
+    parts = []
+    # Boxes of at most 2×2 pixels (nearly every triangle of a face at fitting resolutions):
+    # one pass per box offset over the whole triangle arrays, no per-candidate gathers.
+    small = (bw <= 2) & (bh <= 2)
+    with np.errstate(invalid="ignore"):
+        for i, j in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            cand = small & (bw > i) & (bh > j)
+            n = int(np.count_nonzero(cand))
+            if 3 * n > cand.size:     # most triangles: whole arrays beat gathering a subset
+                parts.append(edges.inside_all(x0 + i, y0 + j, cand))
+            elif n:
+                sel = np.flatnonzero(cand)
+                parts.append(edges.inside(sel, np.take(x0, sel) + i, np.take(y0, sel) + j))
+    # the rest: every candidate of the larger boxes, in chunks of bounded size
+    big = np.flatnonzero(~small & (bw > 0) & (bh > 0))
+    if big.size:
+        counts = (bw[big] * bh[big]).astype(np.int64)
+        ends = np.cumsum(counts)
+        start = 0
+        while start < big.size:
+            base = ends[start - 1] if start else 0
+            stop = max(start + 1, int(np.searchsorted(ends, base + MAX_CANDIDATES, side="right")))
+            chunk, n = big[start:stop], counts[start:stop]
+            local = np.repeat(chunk, n)
+            k = np.arange(int(n.sum()), dtype=np.float64) - np.repeat((np.cumsum(n) - n).astype(np.float64), n)
+            w = np.take(bw, local)
+            dy = np.floor(k / w)                       # exact for these small integers
+            parts.append(edges.inside(local, np.take(x0, local) + (k - dy * w), np.take(y0, local) + dy))
+            start = stop
+    parts = [p for p in parts if p[0].size]
+    if not parts:
         return _empty(width, height)
-    # Integer pixels inside a triangle lie in [ceil(min), floor(max)]: the same pixels as the
-    # reference's floor/ceil box, with far fewer candidates for the small triangles of a face.
-    x0 = np.maximum(np.ceil(lo_x[sel]), 0.0)
-    x1 = np.minimum(np.floor(hi_x[sel]), width - 1.0)
-    y0 = np.maximum(np.ceil(lo_y[sel]), 0.0)
-    y1 = np.minimum(np.floor(hi_y[sel]), height - 1.0)
-    bw = np.maximum(x1 - x0 + 1, 0.0)
-    counts = (bw * np.maximum(y1 - y0 + 1, 0.0)).astype(np.int64)
-    nz = np.flatnonzero(counts)
-    if nz.size == 0:
-        return _empty(width, height)
-    sel, counts = sel[nz], counts[nz]
-    # per-triangle attribute rows, gathered for all candidates with one ``take``
-    rows = [x0[nz], y0[nz], bw[nz], ax[sel], ay[sel], az[sel], bx[sel], by[sel], bz[sel], cx[sel], cy[sel],
-            cz[sel], area[sel]]
+    local, xf, yf, e_ab, e_ca = (np.concatenate(c) for c in zip(*parts)) if len(parts) > 1 else parts[0]
+    a_ = np.take(area, local)
+    sb, sc = e_ca / a_, e_ab / a_                      # screen barycentrics of b, c
     if depth_for_correction is not None:
         q = np.asarray(depth_for_correction, np.float64)
-        ts = np.take(t, sel, axis=0).T
-        rows += [np.take(q, ts[0]), np.take(q, ts[1]), np.take(q, ts[2])]
-    table = np.stack(rows)
-    ids = np.take(tri_ids, sel)
-
-    out = []
-    ends = np.cumsum(counts)
-    start = 0
-    while start < sel.size:
-        # a chunk of triangles with at most MAX_CANDIDATES candidate pixels (≥ 1 triangle)
-        base = ends[start - 1] if start else 0
-        stop = max(start + 1, int(np.searchsorted(ends, base + MAX_CANDIDATES, side="right")))
-        frag = _fragments(table[:, start:stop], counts[start:stop], width, depth_for_correction is not None)
-        if frag is not None:
-            local, pix, bcc, z = frag
-            out.append((pix, ids[start:stop][local], bcc, z))
-        start = stop
-    if not out:
-        return _empty(width, height)
-    if len(out) == 1:
-        return _resolve(width, height, *out[0])
-    pix, tri, bcc, z = zip(*out)
-    return _resolve(width, height, np.concatenate(pix), np.concatenate(tri), np.concatenate(bcc, axis=1),
-                    np.concatenate(z))
-
-
-def _empty(width, height):
-    return VisibilityBuffer(width, height, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((3, 0)),
-                            np.zeros(0))
-
-
-def _fragments(table, counts, width, corrected):
-    """Edge-test every candidate pixel of the triangles in ``table`` (attribute rows)."""
-    total = int(counts.sum())
-    if total == 0:
-        return None
-    local = np.repeat(np.arange(counts.size), counts)
-    g = np.take(table, local, axis=1)          # attribute rows per candidate
-    x0, y0, bw = g[0], g[1], g[2]
-    k = np.arange(total, dtype=np.float64) - np.repeat((np.cumsum(counts) - counts).astype(np.float64), counts)
-    dy = np.floor(k / bw)                      # exact for these small integers
-    xf = x0 + (k - dy * bw)
-    yf = y0 + dy
-    ax, ay, az, bx, by, bz, cx, cy, cz, area = g[3:13]
-    e_ab = (bx - ax) * (yf - ay) - (by - ay) * (xf - ax)     # ∝ λ_c
-    e_bc = (cx - bx) * (yf - by) - (cy - by) * (xf - bx)     # ∝ λ_a
-    e_ca = (ax - cx) * (yf - cy) - (ay - cy) * (xf - cx)     # ∝ λ_b
-    ccw = area > 0
-    inside = np.where(ccw, (e_ab >= 0) & (e_bc >= 0) & (e_ca >= 0), (e_ab <= 0) & (e_bc <= 0) & (e_ca <= 0))
-    idx = np.flatnonzero(inside)
-    if idx.size == 0:
-        return None
-    a_ = area[idx]
-    sb, sc = e_ca[idx] / a_, e_ab[idx] / a_                   # screen barycentrics of b, c
-    if corrected:
-        z1, z2, z3 = g[13, idx], g[14, idx], g[15, idx]
+        corners = np.take(t, local, axis=0).T
+        z1, z2, z3 = np.take(q, corners[0]), np.take(q, corners[1]), np.take(q, corners[2])
         d = z2 * z3 + z3 * sb * (z1 - z2) + z2 * sc * (z1 - z3)
         with np.errstate(divide="ignore", invalid="ignore"):
             wb = np.where(d != 0, z1 * z3 * sb / d, sb)
             wc = np.where(d != 0, z1 * z2 * sc / d, sc)
     else:
         wb, wc = sb, sc
-    azi = az[idx]
-    z = azi + (bz[idx] - azi) * wb + (cz[idx] - azi) * wc
+    azi = np.take(az, local)
+    z = azi + (np.take(bz, local) - azi) * wb + (np.take(cz, local) - azi) * wc
     bcc = np.stack([1.0 - wb - wc, wb, wc])              # (3, k) rows
-    pix = (yf[idx] * width + xf[idx]).astype(np.int64)
+    pix = (yf * width + xf).astype(np.int64)
     good = np.isfinite(z) & np.isfinite(wb) & np.isfinite(wc)
     if not good.all():
-        idx, pix, bcc, z = idx[good], pix[good], bcc[:, good], z[good]
-    return local[idx], pix, bcc, z
+        local, pix, bcc, z = local[good], pix[good], bcc[:, good], z[good]
+    return _resolve(width, height, pix, np.take(tri_ids, local), bcc, z)
+
+
+class _Edges:
+    """Per-triangle window corners and the inclusive edge test at integer pixel positions."""
+
+    def __init__(self, ax, ay, bx, by, cx, cy, abx, aby, area):
+        self.ax, self.ay, self.bx, self.by, self.cx, self.cy = ax, ay, bx, by, cx, cy
+        self.abx, self.aby = abx, aby
+        self.bcx, self.bcy, self.cax, self.cay = cx - bx, cy - by, ax - cx, ay - cy
+        self.ccw = area > 0
+
+    def inside_all(self, xf, yf, candidate):
+        """As :meth:`inside` for one candidate (xf[t], yf[t]) of every triangle t where ``candidate``."""
+        e_ab = self.abx * (yf - self.ay) - self.aby * (xf - self.ax)
+        e_bc = self.bcx * (yf - self.by) - self.bcy * (xf - self.bx)
+        e_ca = self.cax * (yf - self.cy) - self.cay * (xf - self.cx)
+        pos = (e_ab >= 0) & (e_bc >= 0) & (e_ca >= 0)
+        neg = (e_ab <= 0) & (e_bc <= 0) & (e_ca <= 0)
+        idx = np.flatnonzero(candidate & np.where(self.ccw, pos, neg))
+        return idx, xf[idx], yf[idx], e_ab[idx], e_ca[idx]
+
+    def inside(self, tri, xf, yf):
+        """(tri, x, y, e_ab, e_ca) of the candidates (tri[i], xf[i], yf[i]) inside their triangle."""
+        g = lambda a: np.take(a, tri)   # noqa: E731
+        ax, ay = g(self.ax), g(self.ay)
+        e_ab = g(self.abx) * (yf - ay) - g(self.aby) * (xf - ax)                       # ∝ λ_c
+        e_bc = g(self.bcx) * (yf - g(self.by)) - g(self.bcy) * (xf - g(self.bx))       # ∝ λ_a
+        e_ca = g(self.cax) * (yf - g(self.cy)) - g(self.cay) * (xf - g(self.cx))       # ∝ λ_b
+        ccw = g(self.ccw)
+        inside = np.where(ccw, (e_ab >= 0) & (e_bc >= 0) & (e_ca >= 0), (e_ab <= 0) & (e_bc <= 0) & (e_ca <= 0))
+        idx = np.flatnonzero(inside)
+        return tri[idx], xf[idx], yf[idx], e_ab[idx], e_ca[idx]
+
+
+def _empty(width, height):
+    return VisibilityBuffer(width, height, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((3, 0)),
+                            np.zeros(0))
 
 
 def _resolve(width, height, pix, tri, bcc, z):

@@ -15,15 +15,16 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from . import projection as pj
 from . import sh
 from .landmarks import TLMSLandmark
-from .mesh import incidence_matrix, vertex_normals
+from .mesh import _corner_components, _cross_rows, incidence_matrix, vertex_normals
 from .params import ColorTransform, RenderParameter
-from .raster import VisibilityBuffer, backface_keep, perspective_inv_depth, rasterize
+from .raster import VisibilityBuffer, backface_keep_affine, perspective_inv_depth, rasterize
 
 
 class _LRU:
@@ -43,13 +44,36 @@ class _LRU:
 
 
 @dataclass(frozen=True, eq=False)
+class ShapeInstance:
+    """A shape of the model with what every pose needs from it (model frame)."""
+
+    points: np.ndarray              # (N, 3)
+    normals: np.ndarray             # (N, 3) unit vertex normals
+    face_normal_rows: np.ndarray    # (3, M) unit face normals (zero if degenerate)
+    normal_dot_a: np.ndarray        # (M,) face normal · first corner (for culling)
+
+    def __iter__(self):             # ``pts, normals = renderer.shape(momo)``
+        return iter((self.points, self.normals))
+
+
+@dataclass(frozen=True, eq=False)
 class Fragments:
-    """Per covered pixel, as rows (3, K): albedo, unit world normal, world position."""
+    """Per covered pixel, as rows (3, K): albedo, unit world normal; and (lazily, only the
+    specular light needs them) the world positions."""
 
     visibility: VisibilityBuffer
     albedo: np.ndarray
     normals: np.ndarray
-    positions: np.ndarray
+    model_points: np.ndarray = None     # (N, 3) of the instance, for ``positions``
+    triangles: np.ndarray = None
+    model_to_world: np.ndarray = None   # 4×4
+
+    @cached_property
+    def positions(self) -> np.ndarray:
+        """World positions (3, K) of the pixels' surface points."""
+        local = self.visibility.interpolate_rows(np.ascontiguousarray(self.model_points.T), self.triangles)
+        M = self.model_to_world
+        return M[:3, :3] @ local + M[:3, 3:4]
 
 
 def apply_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndarray:
@@ -104,12 +128,18 @@ class MoMoRenderer:
     def _shape_key(self, momo):
         return momo.shape, momo.expression
 
-    def shape(self, momo):
-        """(points (N, 3), model-frame vertex normals (N, 3)) of the instance."""
+    def shape(self, momo) -> ShapeInstance:
+        """The instance's shape: points, model-frame vertex normals (unpacks as
+        ``points, normals``) and the face data for culling."""
         def make():
             expr = momo.expression if self.model.has_expression else None
             pts = self.model.shape_points(momo.shape or None, expr or None)
-            return pts, vertex_normals(pts, self.model.triangles, self._incidence)
+            a, b, c = _corner_components(pts, self.model.triangles)
+            fn = _cross_rows(b - a, c - a)
+            length = np.sqrt(fn[0] * fn[0] + fn[1] * fn[1] + fn[2] * fn[2])
+            fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
+            normals = vertex_normals(pts, self.model.triangles, self._incidence, fn)
+            return ShapeInstance(pts, normals, fn, fn[0] * a[0] + fn[1] * a[1] + fn[2] * a[2])
         return self._shapes.get(self._shape_key(momo), make)
 
     def colors(self, momo) -> np.ndarray:
@@ -121,11 +151,12 @@ class MoMoRenderer:
 
     def visibility(self, params: RenderParameter) -> VisibilityBuffer:
         def make():
-            pts, _ = self.shape(params.momo)
+            shape = self.shape(params.momo)
             tris = self.model.triangles
-            eye = pj.eye_points(params, pts)
+            mv = pj.model_view(params)
+            eye = pj.transform_points(mv, shape.points)
             win = pj.ndc_to_window(params.image_size, pj.eye_to_ndc(params.camera, eye))
-            keep = backface_keep(eye, tris)
+            keep = backface_keep_affine(shape.face_normal_rows, shape.normal_dot_a, mv)
             q = None if params.camera.orthographic else perspective_inv_depth(win[:, 2], params.camera.near,
                                                                               params.camera.far)
             return rasterize(win, tris, params.image_size.width, params.image_size.height, keep, q)
@@ -137,15 +168,13 @@ class MoMoRenderer:
             pts, normals = self.shape(params.momo)
             tris = self.model.triangles
             R = pj.pose_rotation(params.pose) * np.sign(params.pose.scaling or 1.0)
-            # one interpolation for albedo, normal and position: (9, N) per-vertex rows
-            rows = np.concatenate([self.colors(params.momo).T, normals.T, pts.T])
+            # one interpolation for albedo and normal: (6, N) per-vertex rows
+            rows = np.concatenate([self.colors(params.momo).T, normals.T])
             values = vis.interpolate_rows(rows, tris)
             n = R @ values[3:6]
             length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
             n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-            M = pj.model_to_world(params.pose)
-            world = M[:3, :3] @ values[6:9] + M[:3, 3:4]
-            return Fragments(vis, values[0:3], n, world)
+            return Fragments(vis, values[0:3], n, pts, tris, pj.model_to_world(params.pose))
         return self._frags.get((self._geometry_key(params), params.momo.color), make)
 
     # -- images ------------------------------------------------------------------------------
@@ -254,7 +283,8 @@ class PRTRenderer(MoMoRenderer):
             base = MoMoRenderer.fragments(self, params)
             T = self.transfer(params.momo)
             rows = base.visibility.interpolate_rows(np.ascontiguousarray(T.T), self.model.triangles)
-            return PRTFragments(base.visibility, base.albedo, base.normals, base.positions, rows)
+            return PRTFragments(base.visibility, base.albedo, base.normals, base.model_points, base.triangles,
+                                base.model_to_world, rows)
         return self._frags.get(("prt", self._geometry_key(params), params.momo.color), make)
 
     def face_pixels(self, params: RenderParameter):

@@ -36,7 +36,8 @@ def bake_steps(settings, points, triangles, normals):
     if settings.prt_bounces:
         raise MomoError("light bounces need the Cycles backend (the CPU ray caster is occlusion only)")
     from ..blender import raycast
-    return raycast.bake_transfer_steps(points, triangles, normals, settings.prt_samples, settings.prt_bands)
+    return raycast.bake_transfer_steps(points, triangles, normals, settings.prt_samples, settings.prt_bands,
+                                       method=settings.prt_ray_method.lower())
 
 
 def bake_function(settings):

@@ -17,6 +17,8 @@ class MOMO_PRT_PT_shadowing(_SidebarPanel, bpy.types.Panel):
         s = context.scene.momo_prt
         col = layout.column(align=True)
         col.prop(s, "prt_backend")
+        if s.prt_backend == "BVH":
+            col.prop(s, "prt_ray_method")
         col.prop(s, "prt_samples")
         col.prop(s, "prt_bands")
         sub = col.column(align=True)

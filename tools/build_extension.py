@@ -1,4 +1,5 @@
-"""Build the Blender extension zips, one per platform, with h5py and scipy bundled.
+"""Build the Blender extension zips, one per platform, with h5py and scipy bundled (and
+embreex, the fast ray caster, on the platforms it has wheels for).
 
     .venv/bin/python tools/build_extension.py [--out dist] [--wheel-cache DIR]
 
@@ -21,6 +22,7 @@ import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WHEELS = ["h5py==3.16.0", "scipy==1.17.1"]
+OPTIONAL_WHEELS = ["embreex==4.4.0.post1"]     # no macOS arm64 wheel: Blender's BVH is used there
 # manifest platform -> pip platform tags (first match wins)
 PLATFORMS = {
     "linux-x64": ["manylinux_2_28_x86_64", "manylinux_2_17_x86_64"],
@@ -75,7 +77,7 @@ def download_wheels(cache: str) -> dict:
     out = {}
     for platform, tags in PLATFORMS.items():
         names = []
-        for req in WHEELS:
+        for req in WHEELS + OPTIONAL_WHEELS:
             pkg, version = req.split("==")
             got = None
             for tag in tags:
@@ -91,6 +93,9 @@ def download_wheels(cache: str) -> dict:
                     got = os.path.basename(sorted(cands)[-1])
                     break
             if got is None:
+                if req in OPTIONAL_WHEELS:
+                    print(f"note: no {req} wheel for {platform}; that zip goes without it", file=sys.stderr)
+                    continue
                 raise SystemExit(f"error: no {req} cp311 wheel for {platform} (tags {tags})")
             names.append(got)
         out[platform] = names

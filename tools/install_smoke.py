@@ -2,7 +2,7 @@
 
     BLENDER_USER_RESOURCES=$(mktemp -d) python tools/install_smoke.py ZIP MODEL.h5
 
-Run with a Python that has ``bpy`` but neither h5py nor scipy, so that the bundled
+Run with a Python that has ``bpy`` but not h5py, scipy or embreex, so that the bundled
 wheels are what gets imported. Prints one JSON line with what it found.
 """
 import json
@@ -15,10 +15,17 @@ result = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_
 modules = [a.module for a in bpy.context.preferences.addons]
 out = {"operator_result": sorted(result), "enabled": "bl_ext.user_default.momo_prt" in modules}
 if out["enabled"]:
+    import embreex
     import h5py
     import scipy
     out["h5py"] = h5py.__file__
     out["scipy"] = scipy.__file__
+    out["embreex"] = embreex.__file__
+    import importlib
+    raycast = importlib.import_module("bl_ext.user_default.momo_prt.blender.raycast")
+    out["ray_method"] = raycast.resolve_method("auto")
+    caster = raycast._caster(out["ray_method"], [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    out["ray_hits"] = caster.hits([[0.2, 0.2, 1], [0.2, 0.2, 1]], [[0, 0, -1], [0, 0, 1]]).tolist()
     # (no factory reset here: it would also reset the preferences and disable the add-on)
     out["import_result"] = sorted(bpy.ops.momo_prt.import_model(filepath=model_path))
     obj = bpy.context.active_object

@@ -101,8 +101,112 @@ def test_bvh_transfer_at_the_floor_of_a_cup_matches_the_analytic_cone():
     np.testing.assert_allclose(t[[1, 3, 4, 5, 7, 8]], 0.0, atol=0.01)   # rotational symmetry
 
 
-def test_parallel_bake_equals_serial():
+def test_parallel_loop_bake_equals_serial_and_batched():
     from momo_prt.blender.raycast import bake_transfer
     pts, tris = _cup(1.0, 1.0, segments=24, rings=6)
     n = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
-    np.testing.assert_array_equal(bake_transfer(pts, tris, n, 100, 3, jobs=2), bake_transfer(pts, tris, n, 100, 3))
+    serial = bake_transfer(pts, tris, n, 100, 3, method="loop")
+    np.testing.assert_array_equal(bake_transfer(pts, tris, n, 100, 3, jobs=2, method="loop"), serial)
+    # (the other methods are compared on the face below: this cup's wall rays start in the
+    # wall planes, a degenerate case where the triangle tests of the kernels differ)
+
+
+def _embree_or_fail(require):
+    from momo_prt.blender import embree_raycast
+    require(embree_raycast.available(), "the embreex wheel is not installed")
+
+
+@pytest.mark.parametrize("method", ["batch", "embree"])
+def test_batched_ray_casts_equal_per_ray_bvh_casts_on_the_face(synthetic_low, monkeypatch, method, require):
+    """Embree and the Geometry Nodes batch give the same answer as mathutils'
+    BVHTree.ray_cast for every ray of the face, over several batches, and leave the
+    scene as it was."""
+    import bpy
+    from momo_prt.blender import raycast
+    if method == "embree":
+        _embree_or_fail(require)
+    face = read_model(synthetic_low["deluminated"])
+    n = vertex_normals(face.points, face.triangles)
+    dirs = sphere_directions(200)
+    before = {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "node_groups", "collections", "scenes")}
+    scene_objects = set(bpy.context.scene.objects.keys())
+    monkeypatch.setattr(raycast, "BATCH_RAYS", 20_000)        # ≈ 8 batches
+    seen = []
+    batched = raycast.visibility(face.points, face.triangles, n, dirs, progress=lambda d, t: seen.append(d),
+                                 method=method)
+    loop = raycast.visibility(face.points, face.triangles, n, dirs, method="loop")
+    assert 0.02 < 1 - batched[(n @ dirs.T) > 0].mean() < 0.3        # some rays really are blocked
+    np.testing.assert_array_equal(batched, loop)
+    assert len(seen) >= 6 and seen == sorted(seen) and seen[-1] == face.n_vertices
+    after = {k: len(getattr(bpy.data, k)) for k in before}
+    assert after == before and set(bpy.context.scene.objects.keys()) == scene_objects
+    sub = [5, 17, 400, 1000]
+    np.testing.assert_array_equal(raycast.visibility(face.points, face.triangles, n, dirs, vertices=sub,
+                                                     method=method), loop[sub])
+
+
+def test_auto_method_prefers_embree_and_embree_threads_agree(require):
+    from momo_prt.blender import embree_raycast, raycast
+    _embree_or_fail(require)
+    assert raycast.resolve_method("auto") == "embree"
+    pts, tris = _cup(1.0, 1.0, segments=32, rings=8)
+    rng = np.random.default_rng(0)
+    o = rng.uniform(-1.5, 1.5, (20_000, 3))
+    d = rng.standard_normal((20_000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    one = embree_raycast.EmbreeRayCaster(pts, tris, threads=1).hits(o, d)
+    with embree_raycast.EmbreeRayCaster(pts, tris, threads=3) as caster:
+        np.testing.assert_array_equal(caster.hits(o, d), one)
+    assert 0.2 < one.mean() < 0.9
+    # a ray up the axis of the cup from its floor escapes; one into the wall hits; one from
+    # above pointing down hits the floor
+    h = embree_raycast.EmbreeRayCaster(pts, tris).hits([[0, 0, 0.01], [0, 0, 0.5], [0, 0, 2]],
+                                                       [[0, 0, 1], [1, 0, 0], [0, 0, -1]])
+    np.testing.assert_array_equal(h, [False, True, True])
+
+
+def test_embree_without_the_wheel_is_a_clear_error(monkeypatch):
+    from momo_prt.blender import embree_raycast, raycast
+    from momo_prt.core.errors import MomoError
+    monkeypatch.setattr(embree_raycast, "available", lambda: False)
+    assert raycast.resolve_method("auto") == "batch"
+    with pytest.raises(MomoError, match="embreex"):
+        raycast.resolve_method("embree")
+
+
+def test_cancelled_batched_bake_cleans_up(synthetic_low, monkeypatch):
+    import bpy
+    from momo_prt.blender import raycast
+    face = read_model(synthetic_low["deluminated"])
+    n = vertex_normals(face.points, face.triangles)
+    monkeypatch.setattr(raycast, "BATCH_RAYS", 20_000)
+    before = len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.node_groups)
+    calls = []
+    with pytest.raises(raycast.Cancelled):
+        raycast.visibility(face.points, face.triangles, n, sphere_directions(200),
+                           cancel=lambda: calls.append(1) or len(calls) > 3)
+    assert (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.node_groups)) == before
+
+
+def test_unknown_ray_cast_method_is_an_error():
+    from momo_prt.blender import raycast
+    from momo_prt.core.errors import MomoError
+    pts, tris = _cup(1.0, 1.0, segments=8, rings=3)
+    with pytest.raises(MomoError, match="method"):
+        raycast.visibility(pts, tris, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), sphere_directions(10), method="x")
+
+
+def test_batch_caster_rebuilds_when_its_objects_vanish():
+    """An undo while a modal bake waits removes the temporary objects; the next batch rebuilds them."""
+    import bpy
+    from momo_prt.blender.batch_raycast import BatchRayCaster
+    pts, tris = _cup(1.0, 1.0, segments=16, rings=4)
+    origins = np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.01], [0.0, 0.0, 2.0]])
+    dirs = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.1], [0.0, 0.0, -1.0]])
+    before = len(bpy.data.objects), len(bpy.data.collections)
+    with BatchRayCaster(pts, tris) as caster:
+        np.testing.assert_array_equal(caster.hits(origins, dirs), [False, True, True])
+        for obj in [o for o in bpy.data.objects if o.name.startswith("momo_prt ")]:
+            bpy.data.objects.remove(obj)
+        np.testing.assert_array_equal(caster.hits(origins, dirs), [False, True, True])
+    assert (len(bpy.data.objects), len(bpy.data.collections)) == before

@@ -4,7 +4,7 @@ import pytest
 
 from momo_prt.core import projection as pj
 from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
-from momo_prt.core.raster import backface_keep, perspective_inv_depth, rasterize
+from momo_prt.core.raster import backface_keep, backface_keep_affine, perspective_inv_depth, rasterize
 
 
 def _compare(vis, ref):
@@ -26,6 +26,50 @@ def test_random_meshes_match_brute_force(seed, brute_force):
     q = rng.uniform(-3, -1, n)
     for qq in (None, q):
         _compare(rasterize(window, tris, W, H, depth_for_correction=qq), brute_force(window, tris, W, H, q=qq))
+
+
+@pytest.mark.parametrize("seed,tiny_share", [(0, 1.0), (1, 0.8), (2, 0.2)])
+def test_pixel_sized_triangles_match_brute_force(seed, tiny_share, brute_force):
+    """Boxes of ≤ 2×2 pixels take the per-offset passes (whole arrays when they are most
+    triangles, a gathered subset otherwise); ties on the integer grid included."""
+    rng = np.random.default_rng(seed)
+    W, H = 23, 19
+    m = 400
+    tiny = rng.random(m) < tiny_share
+    centre = rng.uniform(-1, [W + 1, H + 1], (m, 2))
+    spread = np.where(tiny, rng.uniform(0.3, 1.6, m), rng.uniform(2.0, 6.0, m))
+    corners = centre[:, None, :] + spread[:, None, None] * rng.uniform(-1, 1, (m, 3, 2))
+    snap = rng.random((m, 3)) < 0.3                       # some corners exactly on pixel positions
+    corners[snap] = np.round(corners[snap])
+    window = np.c_[corners.reshape(-1, 2), rng.uniform(0.1, 0.9, 3 * m)]
+    window[rng.random(3 * m) < 0.05, 2] = 0.5             # equal depths
+    tris = np.arange(3 * m).reshape(m, 3)
+    q = rng.uniform(-3, -1, 3 * m)
+    for qq in (None, q):
+        _compare(rasterize(window, tris, W, H, depth_for_correction=qq), brute_force(window, tris, W, H, q=qq))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_model_frame_culling_equals_eye_space_culling(seed):
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(0, 50, (300, 3))
+    tris = rng.integers(0, 300, (600, 3))
+    tris[:5, 1] = tris[:5, 0]                               # degenerate: culled by both
+    scaling = (-1.0 if seed % 2 else 1.0) * rng.uniform(0.5, 2)
+    rp = RenderParameter.default_square().with_pose(
+        Pose(scaling, tuple(rng.normal(0, 30, 2)) + (-900.0,), roll=rng.normal(0, 0.4), yaw=rng.normal(0, 0.8),
+             pitch=rng.normal(0, 0.4)))
+    mv = pj.model_view(rp)
+    eye = pj.transform_points(mv, pts)
+    a, b, c = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
+    n = np.cross(b - a, c - a).T
+    expected = backface_keep(eye, tris)
+    got = backface_keep_affine(n, (n.T * a).sum(1), mv)
+    ea, eb, ec = eye[tris[:, 0]], eye[tris[:, 1]], eye[tris[:, 2]]
+    value = (np.cross(eb - ea, ec - ea) * ea).sum(1)
+    decided = np.abs(value) > 1e-9 * np.abs(value).max()   # edge-on triangles may go either way
+    np.testing.assert_array_equal(got[decided], expected[decided])
+    assert not got[:5].any() and 200 < expected.sum() < 400
 
 
 def test_ties_on_integer_grid_first_triangle_wins(brute_force):

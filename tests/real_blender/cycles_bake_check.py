@@ -1,4 +1,5 @@
-"""Run inside a real Blender: Cycles PRT bake of a model vs the BVH ray caster (prints RESULT json)."""
+"""Run inside a real Blender: Cycles PRT bake of a model vs the BVH ray caster, and the batched
+(Geometry Nodes) BVH casts vs per-ray BVHTree casts (prints RESULT json)."""
 import sys, numpy as np, addon_utils, json
 addon_utils.enable("momo_prt", default_set=True)
 from momo_prt.blender import cycles_bake, raycast
@@ -7,5 +8,11 @@ from momo_prt.core.mesh import vertex_normals
 m = read_model(sys.argv[sys.argv.index("--")+1])
 n = vertex_normals(m.points, m.triangles)
 cyc = cycles_bake.bake_transfer(m.points, m.triangles, samples=64, bands=3)
+import bpy
+before = (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.node_groups), len(bpy.data.collections))
 bvh = raycast.bake_transfer(m.points, m.triangles, n, samples=256, bands=3)
-print("RESULT", json.dumps({"rms": float(np.sqrt(((cyc-bvh)**2).mean())), "t0": [float(cyc[:,0].mean()), float(bvh[:,0].mean())]}))
+after = (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.node_groups), len(bpy.data.collections))
+loop = raycast.bake_transfer(m.points, m.triangles, n, samples=256, bands=3, method="loop")
+print("RESULT", json.dumps({"rms": float(np.sqrt(((cyc-bvh)**2).mean())), "t0": [float(cyc[:,0].mean()), float(bvh[:,0].mean())],
+                            "batch_equals_loop": bool(np.array_equal(bvh, loop)), "clean": before == after,
+                            "version": list(bpy.app.version)}))

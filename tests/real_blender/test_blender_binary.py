@@ -66,3 +66,4 @@ def test_cycles_prt_bake_in_real_blender_agrees_with_bvh(blender_run, legacy_scr
     out = _json_line(r.stdout, "RESULT ")
     assert out["rms"] < 0.05, out
     assert abs(out["t0"][0] - out["t0"][1]) < 0.02, out
+    assert out["batch_equals_loop"] and out["clean"], out
