@@ -83,8 +83,10 @@ class VisibilityBuffer:
         clear = np.asarray(clear, np.float64).reshape(-1)
         img = np.empty((self.width * self.height, clear.size))
         img[:] = clear
+        values = np.empty((self.pixels.size, clear.size))
         for ch in range(clear.size):
-            img[self.pixels, ch] = rows[ch]
+            values[:, ch] = rows[ch]
+        img[self.pixels] = values          # one scatter of whole pixels
         return img.reshape(self.height, self.width, clear.size)
 
 
