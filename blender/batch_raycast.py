@@ -6,7 +6,7 @@ kernel BVH as ``mathutils.bvhtree``. Each ray is one point of a temporary mesh w
 position is the ray origin and whose ``momo_prt_dir`` attribute is the direction; the
 modifier stores ``Is Hit`` in the ``momo_prt_hit`` attribute, read back with
 ``foreach_get``. The two objects live in a temporary collection of the current scene
-(only a scene's own depsgraph evaluates modifiers), drawn as bounding boxes, and are
+(only a scene's own depsgraph evaluates modifiers), hidden in the viewport, and are
 removed with their data when the caster is closed.
 """
 from __future__ import annotations
@@ -94,6 +94,10 @@ class BatchRayCaster:
         for obj in (occluder, rays):
             obj.display_type = "BOUNDS"
             collection.objects.link(obj)
+            try:
+                obj.hide_set(True)       # not drawn; a hidden object is still evaluated
+            except RuntimeError:         # not in the active view layer: then only drawn as a box
+                pass
         group = _node_group(bpy, occluder)
         rays.modifiers.new("momo_prt raycast", "NODES").node_group = group
         self._ids = (collection, occluder, rays, group)
