@@ -219,7 +219,8 @@ def cmd_deluminate(args, pkg):
     dl = importlib.import_module(pkg.__name__ + ".core.delumination")
     model = io.read_model(args.model)
     tm = tmod.read_transfer_model(args.transfer_model)
-    out = dl.deluminate(model, tm, args.samples, args.seed, args.floor, progress=_progress("deluminate"))
+    out = dl.deluminate(model, tm, args.samples, args.seed, args.floor, progress=_progress("deluminate"),
+                        method=args.method)
     io.write_model(out, args.out)
     print(json.dumps({"out": os.path.abspath(args.out), "color_components": out.color.rank,
                       "mean_albedo_change": float((out.color.mean / model.color.mean - 1).mean())}))
@@ -462,7 +463,9 @@ def build_parser():
     s.add_argument("model", help="standard model (colours with baked-in ambient occlusion)")
     s.add_argument("--transfer-model", required=True, help="transfer model of this model's shape")
     s.add_argument("--out", required=True, help="output model HDF5 (shape and landmarks kept)")
-    s.add_argument("--samples", type=int, default=None, help="colour samples (default max(10·K, 200))")
+    s.add_argument("--method", choices=("expected", "sampled"), default="expected",
+                   help="divide by the expected shape's occlusion (exact, default) or by sampled shapes' occlusion")
+    s.add_argument("--samples", type=int, default=None, help="colour samples of --method sampled (default max(10·K, 200))")
     s.add_argument("--floor", type=float, default=0.05, help="lowest ambient occlusion divided by (default 0.05)")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_deluminate)

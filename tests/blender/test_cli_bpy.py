@@ -119,7 +119,9 @@ def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_
     before = np.abs(original.color.mean - truth.color.mean) / truth.color.mean
     assert err.mean() < 0.02 and err.mean() < 0.5 * before.mean()
     angles = np.degrees(principal_angles(np.asarray(got.color.basis)[:, :5], np.asarray(truth.color.basis)[:, :5]))
-    assert angles.max() < 10, angles
+    print("principal angles of the first 5 colour components (degrees):", np.round(angles, 2))
+    assert angles.max() < 5, angles
+    np.testing.assert_allclose(got.color.variance[:5], truth.color.variance[:5], rtol=0.1)
     assert got.color.rank == truth.color.rank
     np.testing.assert_array_equal(got.shape.basis, original.shape.basis)
     assert got.landmarks.keys() == original.landmarks.keys()

@@ -152,10 +152,38 @@ def test_delumination_inverts_a_known_occlusion(face):
     T0[:, 0] = t0
     tm = LinearTransferModel(T0, np.zeros((1, face.n_vertices, 1)), 1, model_fingerprint(face, 1))
     dark = replace(face, color=occluded_color_model(face.color, ao))
-    got = deluminate(dark, tm, n_samples=2000, seed=1)
+    got = deluminate(dark, tm, n_samples=2000, seed=1, method="sampled")
     np.testing.assert_allclose(got.color.mean, face.color.mean, rtol=0.02, atol=2e-3)
     angles = principal_angles(np.asarray(got.color.basis)[:, :3], np.asarray(face.color.basis)[:, :3])
     assert np.degrees(angles).max() < 5
+    exact = deluminate(dark, tm)                          # the default: the expected shape's occlusion
+    np.testing.assert_allclose(exact.color.mean, face.color.mean, rtol=1e-6)
+    angles = principal_angles(np.asarray(exact.color.basis)[:, :10], np.asarray(face.color.basis)[:, :10])
+    assert np.degrees(angles).max() < 0.1
+    np.testing.assert_allclose(exact.color.variance[:10], face.color.variance[:10], rtol=0.02)
     np.testing.assert_allclose(principal_angles(np.eye(5)[:, :2], np.eye(5)[:, :2]), 0.0, atol=1e-7)
     with pytest.raises(Exception, match="more colour samples"):
-        deluminate(dark, tm, n_samples=5)
+        deluminate(dark, tm, n_samples=5, method="sampled")
+    with pytest.raises(Exception, match="method"):
+        deluminate(dark, tm, method="guess")
+
+
+def test_expected_delumination_is_the_exact_affine_model_of_a_shape_dependent_occlusion(face):
+    """With occlusion that varies with shape, "expected" divides by the mean shape's AO:
+    mean μ/AO₀ and covariance D·Σ·D (D = diag(1/AO₀)), up to the float32 basis."""
+    from momo_prt.core.delumination import deluminate
+    rng = np.random.default_rng(3)
+    small = face.truncate(4, 6)
+    T0 = np.zeros((small.n_vertices, 1))
+    ao0 = rng.uniform(0.6, 1.0, small.n_vertices)
+    T0[:, 0] = ao0 * np.pi * sh.Y00
+    T = rng.normal(0, 0.05, (4, small.n_vertices, 1))      # AO changes with the shape
+    tm = LinearTransferModel(T0, T, 1, model_fingerprint(small, 4))
+    got = deluminate(small, tm)
+    d = np.repeat(1 / ao0, 3)
+    np.testing.assert_allclose(got.color.mean, small.color.mean * d, rtol=1e-9)
+    B = np.asarray(small.color.basis, np.float64) * small.color.std
+    cov_expected = (B * d[:, None]) @ (B * d[:, None]).T
+    G = np.asarray(got.color.basis, np.float64) * got.color.std
+    np.testing.assert_allclose(G @ G.T, cov_expected, atol=1e-5 * np.abs(cov_expected).max())
+    assert got.color.rank == small.color.rank and got.shape is small.shape
