@@ -121,6 +121,7 @@ def _visibility_batched(points, triangles, normals, directions, offset, vertices
         P, N = P[vertices], N[vertices]
     origins = (P + eps * N).astype(np.float32)
     dirs32 = dirs.astype(np.float32)
+    columns = np.arange(len(dirs), dtype=np.intp)
     upper = (N @ dirs.T) > 0.0
     out = np.zeros(upper.shape, bool)
     counts = upper.sum(1)
@@ -133,7 +134,7 @@ def _visibility_batched(points, triangles, normals, directions, offset, vertices
             mask = upper[start:stop]
             # rays in row-major (vertex, direction) order: one vertex's rays stay together,
             # which keeps the BVH traversal coherent (direction-major order is 2x slower)
-            ray_dirs = dirs32[np.flatnonzero(mask) % len(dirs32)]
+            ray_dirs = np.take(dirs32, np.broadcast_to(columns, mask.shape)[mask], axis=0)
             out[start:stop][mask] = ~caster.hits(np.repeat(origins[start:stop], counts[start:stop], 0), ray_dirs)
     yield len(P), len(P)
     return out

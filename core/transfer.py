@@ -69,8 +69,9 @@ def transfer_from_visibility(normals, directions, visible, bands: int = DEFAULT_
     """
     n = n_coefficients(bands)
     d = np.asarray(directions, np.float64)
-    cos = np.clip(np.asarray(normals, np.float64) @ d.T, 0.0, None)          # (N, S)
-    weights = np.where(visible, cos, 0.0)
+    weights = np.asarray(normals, np.float64) @ d.T                          # (N, S) cosines
+    np.maximum(weights, 0.0, out=weights)
+    weights *= np.asarray(visible, bool)
     return (4.0 * math.pi / len(d)) * (weights @ sh.basis(d, n))
 
 
