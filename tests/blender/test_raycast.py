@@ -106,7 +106,9 @@ def test_parallel_loop_bake_equals_serial_and_batched():
     pts, tris = _cup(1.0, 1.0, segments=24, rings=6)
     n = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     serial = bake_transfer(pts, tris, n, 100, 3, method="loop")
-    np.testing.assert_array_equal(bake_transfer(pts, tris, n, 100, 3, jobs=2, method="loop"), serial)
+    # same visibility; the transfer sum may differ in the last bit between two BLAS calls
+    np.testing.assert_allclose(bake_transfer(pts, tris, n, 100, 3, jobs=2, method="loop"), serial, rtol=0,
+                               atol=1e-12)
     # (the other methods are compared on the face below: this cup's wall rays start in the
     # wall planes, a degenerate case where the triangle tests of the kernels differ)
 
