@@ -79,28 +79,34 @@ def visibility_steps(points, triangles, normals, directions, offset: float = 1e-
     if method != "loop":
         return (yield from _visibility_batched(points, triangles, normals, directions, offset, vertices, method))
     Vector = _mathutils().Vector
-    P = np.asarray(points, np.float64)
-    N = np.asarray(normals, np.float64)
-    dirs = np.asarray(directions, np.float64)
-    bvh = _bvh(P, triangles)
-    eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
-    if vertices is not None:
-        P, N = P[vertices], N[vertices]
-    origins = (P + eps * N).tolist()
-    upper = (N @ dirs.T) > 0.0
+    origins, dirs, upper = _rays(points, normals, directions, offset, vertices)
+    bvh = _bvh(points, triangles)
     out = np.zeros(upper.shape, bool)
+    origin_list = origins.tolist()
     dir_vecs = [Vector(d) for d in dirs.tolist()]
     ray_cast = bvh.ray_cast
-    for start in range(0, len(P), chunk):
-        yield start, len(P)
-        stop = min(start + chunk, len(P))
+    for start in range(0, len(origins), chunk):
+        yield start, len(origins)
+        stop = min(start + chunk, len(origins))
         for v in range(start, stop):
-            o = Vector(origins[v])
+            o = Vector(origin_list[v])
             cand = np.flatnonzero(upper[v]).tolist()
             hit = [ray_cast(o, dir_vecs[s])[0] is None for s in cand]   # the only per-ray Python
             out[v, cand] = hit
-    yield len(P), len(P)
+    yield len(origins), len(origins)
     return out
+
+
+def _rays(points, normals, directions, offset, vertices):
+    """(origins (V, 3), directions (S, 3), upper (V, S)): ray origins ``offset`` × the bounding-
+    box diagonal above the surface along the normal, and which directions are cast (n·ω > 0)."""
+    P = np.asarray(points, np.float64)
+    N = np.asarray(normals, np.float64)
+    dirs = np.asarray(directions, np.float64)
+    eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
+    if vertices is not None:
+        P, N = P[vertices], N[vertices]
+    return P + eps * N, dirs, (N @ dirs.T) > 0.0
 
 
 def _caster(method, points, triangles):
@@ -113,30 +119,23 @@ def _caster(method, points, triangles):
 
 
 def _visibility_batched(points, triangles, normals, directions, offset, vertices, method):
-    P = np.asarray(points, np.float64)
-    N = np.asarray(normals, np.float64)
-    dirs = np.asarray(directions, np.float64)
-    eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
-    if vertices is not None:
-        P, N = P[vertices], N[vertices]
-    origins = (P + eps * N).astype(np.float32)
-    dirs32 = dirs.astype(np.float32)
+    origins, dirs, upper = _rays(points, normals, directions, offset, vertices)
+    origins, dirs32 = origins.astype(np.float32), dirs.astype(np.float32)
     columns = np.arange(len(dirs), dtype=np.intp)
-    upper = (N @ dirs.T) > 0.0
     out = np.zeros(upper.shape, bool)
     counts = upper.sum(1)
     per_vertex = np.cumsum(counts)
-    n_batches = max(1, -(-int(per_vertex[-1] if len(P) else 0) // BATCH_RAYS))
-    bounds = np.unique(np.r_[0, np.searchsorted(per_vertex, np.arange(1, n_batches) * BATCH_RAYS), len(P)])
+    n_batches = max(1, -(-int(per_vertex[-1] if len(origins) else 0) // BATCH_RAYS))
+    bounds = np.unique(np.r_[0, np.searchsorted(per_vertex, np.arange(1, n_batches) * BATCH_RAYS), len(origins)])
     with _caster(method, points, triangles) as caster:
         for start, stop in zip(bounds[:-1], bounds[1:]):
-            yield int(start), len(P)
+            yield int(start), len(origins)
             mask = upper[start:stop]
             # rays in row-major (vertex, direction) order: one vertex's rays stay together,
             # which keeps the BVH traversal coherent (direction-major order is 2x slower)
             ray_dirs = np.take(dirs32, np.broadcast_to(columns, mask.shape)[mask], axis=0)
             out[start:stop][mask] = ~caster.hits(np.repeat(origins[start:stop], counts[start:stop], 0), ray_dirs)
-    yield len(P), len(P)
+    yield len(origins), len(origins)
     return out
 
 

@@ -26,10 +26,15 @@ def face_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def face_normals_rows(points, triangles) -> np.ndarray:
     """As ``face_normals`` but as (3, M) rows."""
+    return face_normals_and_corners(points, triangles)[0]
+
+
+def face_normals_and_corners(points, triangles):
+    """(unit face normals (3, M), first corners a (3, M)) — rows, as ``face_normals_rows``."""
     a, b, c = _corner_components(points, triangles)
     n = _cross_rows(b - a, c - a)
     length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0), a
 
 
 def vertex_normals(points: np.ndarray, triangles: np.ndarray, incidence=None, face_normal_rows=None) -> np.ndarray:

@@ -222,25 +222,28 @@ class _Edges:
 
     def inside_all(self, xf, yf, candidate):
         """As :meth:`inside` for one candidate (xf[t], yf[t]) of every triangle t where ``candidate``."""
-        e_ab = self.abx * (yf - self.ay) - self.aby * (xf - self.ax)
-        e_bc = self.bcx * (yf - self.by) - self.bcy * (xf - self.bx)
-        e_ca = self.cax * (yf - self.cy) - self.cay * (xf - self.cx)
-        pos = (e_ab >= 0) & (e_bc >= 0) & (e_ca >= 0)
-        neg = (e_ab <= 0) & (e_bc <= 0) & (e_ca <= 0)
-        idx = np.flatnonzero(candidate & np.where(self.ccw, pos, neg))
+        inside, e_ab, e_ca = _edge_test(xf, yf, self.ax, self.ay, self.bx, self.by, self.cx, self.cy,
+                                        self.abx, self.aby, self.bcx, self.bcy, self.cax, self.cay, self.ccw)
+        idx = np.flatnonzero(candidate & inside)
         return idx, xf[idx], yf[idx], e_ab[idx], e_ca[idx]
 
     def inside(self, tri, xf, yf):
         """(tri, x, y, e_ab, e_ca) of the candidates (tri[i], xf[i], yf[i]) inside their triangle."""
-        g = lambda a: np.take(a, tri)   # noqa: E731
-        ax, ay = g(self.ax), g(self.ay)
-        e_ab = g(self.abx) * (yf - ay) - g(self.aby) * (xf - ax)                       # ∝ λ_c
-        e_bc = g(self.bcx) * (yf - g(self.by)) - g(self.bcy) * (xf - g(self.bx))       # ∝ λ_a
-        e_ca = g(self.cax) * (yf - g(self.cy)) - g(self.cay) * (xf - g(self.cx))       # ∝ λ_b
-        ccw = g(self.ccw)
-        inside = np.where(ccw, (e_ab >= 0) & (e_bc >= 0) & (e_ca >= 0), (e_ab <= 0) & (e_bc <= 0) & (e_ca <= 0))
+        rows = (self.ax, self.ay, self.bx, self.by, self.cx, self.cy, self.abx, self.aby, self.bcx, self.bcy,
+                self.cax, self.cay, self.ccw)
+        inside, e_ab, e_ca = _edge_test(xf, yf, *(np.take(r, tri) for r in rows))
         idx = np.flatnonzero(inside)
         return tri[idx], xf[idx], yf[idx], e_ab[idx], e_ca[idx]
+
+
+def _edge_test(xf, yf, ax, ay, bx, by, cx, cy, abx, aby, bcx, bcy, cax, cay, ccw):
+    """Inclusive edge functions at (xf, yf): (inside, e_ab ∝ λ_c, e_ca ∝ λ_b); all ≥ 0 for a
+    counter-clockwise (positive-area) triangle, all ≤ 0 otherwise."""
+    e_ab = abx * (yf - ay) - aby * (xf - ax)
+    e_bc = bcx * (yf - by) - bcy * (xf - bx)
+    e_ca = cax * (yf - cy) - cay * (xf - cx)
+    inside = np.where(ccw, (e_ab >= 0) & (e_bc >= 0) & (e_ca >= 0), (e_ab <= 0) & (e_bc <= 0) & (e_ca <= 0))
+    return inside, e_ab, e_ca
 
 
 def _empty(width, height):

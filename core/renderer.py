@@ -22,7 +22,7 @@ import numpy as np
 from . import projection as pj
 from . import sh
 from .landmarks import TLMSLandmark
-from .mesh import _corner_components, _cross_rows, incidence_matrix, vertex_normals
+from .mesh import face_normals_and_corners, incidence_matrix, vertex_normals
 from .params import ColorTransform, RenderParameter
 from .raster import VisibilityBuffer, backface_keep_affine, perspective_inv_depth, rasterize
 
@@ -134,10 +134,7 @@ class MoMoRenderer:
         def make():
             expr = momo.expression if self.model.has_expression else None
             pts = self.model.shape_points(momo.shape or None, expr or None)
-            a, b, c = _corner_components(pts, self.model.triangles)
-            fn = _cross_rows(b - a, c - a)
-            length = np.sqrt(fn[0] * fn[0] + fn[1] * fn[1] + fn[2] * fn[2])
-            fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
+            fn, a = face_normals_and_corners(pts, self.model.triangles)
             normals = vertex_normals(pts, self.model.triangles, self._incidence, fn)
             return ShapeInstance(pts, normals, fn, fn[0] * a[0] + fn[1] * a[1] + fn[2] * a[2])
         return self._shapes.get(self._shape_key(momo), make)
