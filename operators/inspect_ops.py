@@ -214,7 +214,15 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MOMO_PRT_OT_export_rps(bpy.types.Operator, ExportHelper):
+class _FitExport:
+    """Exports of a fitted face (needs a fit result on the active face)."""
+
+    @classmethod
+    def poll(cls, context):
+        return faces.is_face(context.active_object) and bool(context.active_object.momo_prt.fit_rps)
+
+
+class MOMO_PRT_OT_export_rps(_FitExport, bpy.types.Operator, ExportHelper):
     """Write the fitted render parameters as a scalismo-faces .rps file (V4)"""
 
     bl_idname = "momo_prt.export_rps"
@@ -222,27 +230,19 @@ class MOMO_PRT_OT_export_rps(bpy.types.Operator, ExportHelper):
     filename_ext = ".rps"
     filter_glob: StringProperty(default="*.rps", options={"HIDDEN"})
 
-    @classmethod
-    def poll(cls, context):
-        return faces.is_face(context.active_object) and bool(context.active_object.momo_prt.fit_rps)
-
     def execute(self, context):
         write_rps(bpy.path.abspath(self.filepath), _fit_params(context.active_object))
         self.report({"INFO"}, f"parameters written to {self.filepath}")
         return {"FINISHED"}
 
 
-class MOMO_PRT_OT_export_albedo(bpy.types.Operator, ExportHelper):
+class MOMO_PRT_OT_export_albedo(_FitExport, bpy.types.Operator, ExportHelper):
     """Render the fitted albedo (ambient white light, the fit's camera) to a PNG"""
 
     bl_idname = "momo_prt.export_albedo"
     bl_label = "Export Albedo Image"
     filename_ext = ".png"
     filter_glob: StringProperty(default="*.png", options={"HIDDEN"})
-
-    @classmethod
-    def poll(cls, context):
-        return faces.is_face(context.active_object) and bool(context.active_object.momo_prt.fit_rps)
 
     def execute(self, context):
         obj = context.active_object
