@@ -293,7 +293,9 @@ def cmd_fit(args, pkg):
             if step.phase == "image":
                 report(step.iteration, step.total)
     finally:
-        signal.signal(signal.SIGINT, old)
+        # Inside `blender -b` the old handler is Blender's C handler, which Python sees as None
+        # and cannot put back: hand Ctrl-C to Python's default then.
+        signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
     if last is None:
         _fail("the fit produced no state")
     best = result.best if result is not None else last.best

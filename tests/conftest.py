@@ -135,3 +135,35 @@ def brute_force_raster(window, triangles, W, H, keep=None, q=None):
 @pytest.fixture(scope="session")
 def brute_force():
     return brute_force_raster
+
+
+# files a used checkout has besides the add-on (demo output, screenshots, a stray file that git
+# does not track): the zips must not carry them
+ZIP_PROBES = ("out/zip-probe/model.h5", "screenshots/zip-probe.png", "core/zip_probe_untracked.txt")
+
+
+@pytest.fixture(scope="session")
+def built_zips(tmp_path_factory):
+    """The extension zips built by tools/build_extension.py with this venv's Python (its bpy's
+    blender_ext validates them), in a checkout made to look used."""
+    import shutil
+    import subprocess
+    made = []
+    for rel in ZIP_PROBES:
+        path = REPO / rel
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(b"not part of the add-on")
+            made.append(path)
+    out = tmp_path_factory.mktemp("dist")
+    try:
+        r = subprocess.run([sys.executable, str(REPO / "tools" / "build_extension.py"), "--out", str(out)],
+                           capture_output=True, text=True, timeout=900)
+    finally:
+        for path in made:
+            path.unlink()
+        for d in ("out/zip-probe",):
+            if (REPO / d).is_dir() and not any((REPO / d).iterdir()):
+                shutil.rmtree(REPO / d)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return sorted(out.glob("momo_prt-*.zip"))

@@ -3,11 +3,18 @@ embreex, the fast ray caster, on the platforms it has wheels for).
 
     .venv/bin/python tools/build_extension.py [--out dist] [--wheel-cache DIR]
 
-Steps: copy the add-on into a staging folder (honouring the manifest's
-``paths_exclude_pattern``), ``pip download`` the cp311 wheels for each platform,
-write their list and the platforms into the staged manifest (generated, never
-hand-edited), then run Blender's own extension CLI (``blender_ext.py`` from the
-bpy wheel) ``build --split-platforms`` and ``validate`` each zip.
+Steps: copy the add-on into a staging folder — only files git tracks, less the manifest's
+``paths_exclude_pattern`` (so demo output, caches and screenshots of a used checkout never
+reach a zip) — ``pip download`` the wheels for each platform and each Python that the
+supported Blender versions run (3.11: Blender 4.2–5.0; 3.13: 5.1+ and distributions' builds
+such as Debian 13's 4.3), write their list and the platforms into the staged manifest
+(generated, never hand-edited), then run Blender's own extension CLI (``blender_ext.py`` from
+the bpy wheel) ``build --split-platforms`` and ``validate`` each zip.
+
+One zip per platform carries the wheels of both Pythons: Blender's extension installer
+(4.2 and later) installs only the wheels whose Python tag matches the running Python, and
+computes the extension's ``python_versions`` from the wheel names, so the zip is accepted by
+3.11 and 3.13 Blenders alike.
 """
 from __future__ import annotations
 
@@ -21,8 +28,13 @@ import sys
 import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-WHEELS = ["h5py==3.16.0", "scipy==1.17.1"]
+# h5py 3.15.1 vendors HDF5 1.14 (3.16 vendors HDF5 2.0). Distributions' Blender builds link the
+# distribution's HDF5 1.14 (Debian 13's 4.3.2: libhdf5_serial.so.310), whose symbols then take
+# precedence over the wheel's copy: with a 2.0 wheel `import h5py` fails ("Not a datatype"),
+# with a 1.14 wheel it runs against the already loaded 1.14 library.
+WHEELS = ["h5py==3.15.1", "scipy==1.17.1"]
 OPTIONAL_WHEELS = ["embreex==4.4.0.post1"]     # no macOS arm64 wheel: Blender's BVH is used there
+PYTHONS = ["3.11", "3.13"]                     # Blender 4.2–5.0 / Blender 5.1+ (and Debian 13's 4.3)
 # manifest platform -> pip platform tags (first match wins)
 PLATFORMS = {
     "linux-x64": ["manylinux_2_28_x86_64", "manylinux_2_17_x86_64"],
@@ -57,47 +69,73 @@ def _excluded(rel: str, patterns) -> bool:
     return False
 
 
+def tracked_files(root: str = ROOT) -> list:
+    """The files git tracks in ``root`` (relative, '/'-separated), as in the working tree."""
+    try:
+        out = subprocess.run(["git", "-C", root, "ls-files", "-z", "--cached"], capture_output=True,
+                             check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"error: {root}: the zip is staged from the files git tracks, "
+                         f"and 'git ls-files' failed ({e})") from None
+    return [f for f in out.decode("utf-8").split("\0") if f and os.path.isfile(os.path.join(root, f))]
+
+
+def addon_files(patterns, root: str = ROOT) -> list:
+    """What goes into a zip: tracked files less the manifest's exclude patterns."""
+    keep = []
+    for rel in tracked_files(root):
+        parts = rel.split("/")
+        dirs = ["/".join(parts[:i]) for i in range(1, len(parts))]
+        if any(_excluded(d + "/", patterns) or _excluded(d, patterns) for d in dirs) or _excluded(rel, patterns):
+            continue
+        keep.append(rel)
+    return sorted(keep)
+
+
 def stage_sources(stage: str, patterns) -> None:
-    for folder, dirs, files in os.walk(ROOT):
-        rel_dir = os.path.relpath(folder, ROOT)
-        rel_dir = "" if rel_dir == "." else rel_dir
-        dirs[:] = [d for d in dirs if not _excluded(os.path.join(rel_dir, d) + "/", patterns)
-                   and not _excluded(os.path.join(rel_dir, d), patterns)]
-        for f in files:
-            rel = os.path.join(rel_dir, f)
-            if _excluded(rel, patterns):
-                continue
-            os.makedirs(os.path.join(stage, rel_dir), exist_ok=True)
-            shutil.copy2(os.path.join(ROOT, rel), os.path.join(stage, rel))
+    for rel in addon_files(patterns):
+        os.makedirs(os.path.join(stage, os.path.dirname(rel)), exist_ok=True)
+        shutil.copy2(os.path.join(ROOT, rel), os.path.join(stage, rel))
+
+
+def _cached_wheel(cache: str, pkg: str, version: str, cp: str, tag: str):
+    arch = tag.split("_", 3)[-1] if tag.startswith(("manylinux", "macosx")) else tag
+    cands = [w for w in glob.glob(os.path.join(cache, f"{pkg}-{version}-{cp}-*.whl"))
+             if arch in w and ("win" in tag) == ("win" in w)]
+    return os.path.basename(sorted(cands)[-1]) if cands else None
 
 
 def download_wheels(cache: str) -> dict:
-    """{platform: [wheel file names]} downloaded into ``cache`` (reused when present)."""
+    """{platform: [wheel file names]} for every Python in PYTHONS, downloaded into ``cache``
+    (a wheel already there is reused without asking the index)."""
     os.makedirs(cache, exist_ok=True)
     out = {}
     for platform, tags in PLATFORMS.items():
         names = []
-        for req in WHEELS + OPTIONAL_WHEELS:
-            pkg, version = req.split("==")
-            got = None
-            for tag in tags:
-                cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:",
-                       "--python-version", "3.11", "--implementation", "cp", "--platform", tag,
-                       "-d", cache, req]
-                if subprocess.run(cmd, capture_output=True, text=True).returncode != 0:
-                    continue
-                arch = tag.split("_", 3)[-1] if tag.startswith(("manylinux", "macosx")) else tag
-                cands = [w for w in glob.glob(os.path.join(cache, f"{pkg}-{version}-cp311-*.whl"))
-                         if arch in w and ("win" in tag) == ("win" in w)]
-                if cands:
-                    got = os.path.basename(sorted(cands)[-1])
-                    break
-            if got is None:
-                if req in OPTIONAL_WHEELS:
-                    print(f"note: no {req} wheel for {platform}; that zip goes without it", file=sys.stderr)
-                    continue
-                raise SystemExit(f"error: no {req} cp311 wheel for {platform} (tags {tags})")
-            names.append(got)
+        for python in PYTHONS:
+            cp = "cp" + python.replace(".", "")
+            for req in WHEELS + OPTIONAL_WHEELS:
+                pkg, version = req.split("==")
+                got = None
+                for tag in tags:
+                    got = _cached_wheel(cache, pkg, version, cp, tag)
+                    if got:
+                        break
+                    cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:",
+                           "--python-version", python, "--implementation", "cp", "--platform", tag,
+                           "-d", cache, req]
+                    if subprocess.run(cmd, capture_output=True, text=True).returncode != 0:
+                        continue
+                    got = _cached_wheel(cache, pkg, version, cp, tag)
+                    if got:
+                        break
+                if got is None:
+                    if req in OPTIONAL_WHEELS:
+                        print(f"note: no {req} {cp} wheel for {platform}; that zip goes without it on "
+                              f"Python {python}", file=sys.stderr)
+                        continue
+                    raise SystemExit(f"error: no {req} {cp} wheel for {platform} (tags {tags})")
+                names.append(got)
         out[platform] = names
     return out
 

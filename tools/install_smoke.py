@@ -1,28 +1,42 @@
-"""Install an extension zip into a throwaway Blender user folder and import a model with it.
+"""Use an installed extension zip as a user would: install (unless already installed), enable,
+import a model, render a target with the installed package and fit it with the Fit operator.
 
-    BLENDER_USER_RESOURCES=$(mktemp -d) python tools/install_smoke.py ZIP MODEL.h5
+    BLENDER_USER_RESOURCES=$(mktemp -d) python tools/install_smoke.py ZIP MODEL.h5 WORKDIR
+    blender --command extension install-file -r user_default -e ZIP      (a real Blender), then
+    blender -b -P tools/install_smoke.py -- - MODEL.h5 WORKDIR           (ZIP "-": already installed)
 
 Run with a Python that has ``bpy`` but not h5py, scipy or embreex, so that the bundled
-wheels are what gets imported. Prints one JSON line with what it found.
+wheels are what gets imported. Prints one line ``SMOKE {json}`` with what it found.
 """
+import importlib
 import json
+import os
 import sys
 
 import bpy
 
-zip_path, model_path = sys.argv[1], sys.argv[2]
-result = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+zip_path, model_path, work = argv[:3]
+MODULE = "bl_ext.user_default.momo_prt"
+out = {"python": list(sys.version_info[:2]), "blender": list(bpy.app.version)}
+if zip_path != "-":
+    result = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                       enable_on_install=True)
+    out["operator_result"] = sorted(result)
 modules = [a.module for a in bpy.context.preferences.addons]
-out = {"operator_result": sorted(result), "enabled": "bl_ext.user_default.momo_prt" in modules}
+out["enabled"] = MODULE in modules
 if out["enabled"]:
-    import embreex
+    import numpy as np
+    out["numpy"] = np.__version__
     import h5py
     import scipy
-    out["h5py"] = h5py.__file__
-    out["scipy"] = scipy.__file__
-    out["embreex"] = embreex.__file__
-    import importlib
-    raycast = importlib.import_module("bl_ext.user_default.momo_prt.blender.raycast")
+    out["h5py"], out["scipy"] = h5py.__file__, scipy.__file__
+    try:
+        import embreex
+        out["embreex"] = embreex.__file__
+    except ImportError:
+        out["embreex"] = None
+    raycast = importlib.import_module(MODULE + ".blender.raycast")
     out["ray_method"] = raycast.resolve_method("auto")
     caster = raycast._caster(out["ray_method"], [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     out["ray_hits"] = caster.hits([[0.2, 0.2, 1], [0.2, 0.2, 1]], [[0, 0, -1], [0, 0, 1]]).tolist()
@@ -32,4 +46,31 @@ if out["enabled"]:
     out["object"] = obj.name if obj else None
     out["vertices"] = len(obj.data.vertices) if obj else 0
     out["face_module"] = type(obj.momo_prt).__module__ if obj else None
+
+    # a target rendered by the installed package, then a short fit through the operator
+    model_io = importlib.import_module(MODULE + ".core.model_io")
+    params = importlib.import_module(MODULE + ".core.params")
+    renderer = importlib.import_module(MODULE + ".core.renderer")
+    landmarks = importlib.import_module(MODULE + ".core.landmarks")
+    images = importlib.import_module(MODULE + ".blender.images")
+    model = model_io.read_model(model_path).truncate(6, 6)
+    L = np.zeros((9, 3))
+    L[0], L[1] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2]
+    truth = params.RenderParameter.default_square().with_image_size(params.ImageSize(96, 96)).with_pose(
+        params.Pose(1.0, (10, -5, -1000), yaw=0.25)).with_environment_map(
+        params.SphericalHarmonicsLight(L)).with_momo(params.MoMoInstance((1.0, -0.5, 0.5, 0, 0, 0)))
+    r = renderer.MoMoRenderer(model)
+    img = r.render(truth)
+    img[..., 3] = 1.0
+    os.makedirs(work, exist_ok=True)
+    image_path, lms_path = os.path.join(work, "target.png"), os.path.join(work, "target.tlms")
+    images.write_png(image_path, img)
+    landmarks.write_tlms(lms_path, r.render_landmarks(truth))
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 6, 6
+    out["fit_result"] = sorted(bpy.ops.momo_prt.fit(image=image_path, landmarks=lms_path, iterations=150))
+    p = obj.momo_prt
+    out["fit_iterations"] = p.fit_iterations
+    out["fit_landmark_error"] = p.fit_landmark_error
+    out["fit_image_error"] = p.fit_image_error
 print("SMOKE " + json.dumps(out))

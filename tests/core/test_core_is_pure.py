@@ -16,11 +16,14 @@ def test_core_imports_without_bpy(repo):
                                                       submodule_search_locations=[{str(repo)!r}])
         pkg = importlib.util.module_from_spec(spec); sys.modules['momo_prt'] = pkg; spec.loader.exec_module(pkg)
         import momo_prt.core as core
-        names = [m.name for m in pkgutil.iter_modules(core.__path__)]
+        names = [m.name for m in pkgutil.walk_packages(core.__path__, 'momo_prt.core.')]
         for n in names:
-            importlib.import_module('momo_prt.core.' + n)
-        print(len(names))
+            importlib.import_module(n)
+        print(' '.join(names))
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert int(r.stdout) >= 8
+    names = r.stdout.split()
+    assert len(names) >= 20, names
+    # every sub-package is walked, not only core's top level
+    assert "momo_prt.core.fitting.fitter" in names and "momo_prt.core.experiments.quantitative" in names

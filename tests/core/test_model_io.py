@@ -275,3 +275,24 @@ def test_not_hdf5_and_truncated_and_missing(momo, tmp_path):
         read_model(tmp_path / "nope.h5")
     with pytest.raises(ModelFileError, match="is a folder"):
         read_model(tmp_path)
+
+
+def test_written_files_get_the_umask_permissions_not_0600(momo, tmp_path):
+    """The atomic writer's temporary file (mkstemp: 0600) must not leak its mode into the result."""
+    import os
+    import stat
+    from momo_prt.core.atomic import atomic_write_text
+    old = os.umask(0o022)
+    try:
+        write_model(momo, tmp_path / "m.h5")
+        atomic_write_text(tmp_path / "a.txt", "x")
+        for name in ("m.h5", "a.txt"):
+            assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
+        os.umask(0o077)
+        atomic_write_text(tmp_path / "b.txt", "x")
+        assert stat.S_IMODE((tmp_path / "b.txt").stat().st_mode) == 0o600
+        os.chmod(tmp_path / "a.txt", 0o640)          # a replaced file keeps its mode
+        atomic_write_text(tmp_path / "a.txt", "y")
+        assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o640
+    finally:
+        os.umask(old)

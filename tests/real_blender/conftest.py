@@ -16,6 +16,16 @@ def blender(require):
 
 
 @pytest.fixture(scope="session")
+def blender_version(blender):
+    """(major, minor, patch) of the binary under test, from ``blender --version``."""
+    import re
+    r = subprocess.run([blender, "--version"], capture_output=True, text=True, timeout=120)
+    m = re.search(r"Blender (\d+)\.(\d+)\.(\d+)", r.stdout)
+    assert m, r.stdout + r.stderr
+    return tuple(int(v) for v in m.groups())
+
+
+@pytest.fixture(scope="session")
 def legacy_scripts(repo, tmp_path_factory):
     """A BLENDER_USER_SCRIPTS folder whose addons/momo_prt is this working tree."""
     scripts = tmp_path_factory.mktemp("blender_scripts")
