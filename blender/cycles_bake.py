@@ -21,7 +21,7 @@ import numpy as np
 
 from ..core import sh
 from ..core import transfer as tr
-from .nodes import node_tree
+from .compat import node_tree
 
 ENV_SIZE = (256, 128)
 

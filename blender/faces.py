@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core.errors import MomoError
 from ..core.model_io import read_model
-from .nodes import node_tree
+from .compat import node_tree
 
 ALBEDO_ATTRIBUTE = "albedo"
 LANDMARK_PREFIX = "lm:"

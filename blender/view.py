@@ -25,7 +25,7 @@ from ..core import projection as pj
 from ..core import sh
 from ..core.params import RenderParameter
 from . import faces
-from .nodes import node_tree
+from .compat import node_tree
 
 CAMERA_NAME = "MoMo camera"
 WORLD_NAME = "MoMo SH light"

@@ -11,7 +11,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..blender import faces, view
 from ..blender.images import read_image, write_png
-from ..blender.nodes import node_tree
+from ..blender.compat import node_tree
 from ..core import projection as pj
 from ..core import sh
 from ..core.errors import MomoError

@@ -13,7 +13,7 @@
 set -euo pipefail
 ROOT_FS="${MOMO_PRT_DEBIAN13_ROOT:-/var/cache/momo_prt/debian13}"
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-PACKAGES="blender python3-numpy python3-h5py python3-scipy python3-venv xvfb xauth xdotool"
+PACKAGES="blender python3-numpy python3-h5py python3-scipy python3-venv xvfb xauth xdotool x11-apps"
 STAMP="$ROOT_FS/.momo_prt-complete"
 
 mirror() {   # the first Debian archive URI of this machine's apt sources

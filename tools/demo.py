@@ -55,9 +55,9 @@ def setup_scene(bpy, width, height):
     sun = bpy.data.objects.new("Sun", sun_data)
     sun.rotation_euler = (math.radians(60), math.radians(-25), math.radians(-20))
     sc.collection.objects.link(sun)
+    from momo_prt.blender.compat import node_tree
     world = bpy.data.worlds.new("World")
-    world.use_nodes = True
-    bg = world.node_tree.nodes.get("Background")
+    bg = node_tree(world)[0].get("Background")
     bg.inputs["Color"].default_value = (0.25, 0.25, 0.25, 1.0)
     sc.world = world
     sc.render.resolution_x, sc.render.resolution_y = width, height

@@ -30,7 +30,7 @@ def write_bfm_sized(path, seed=0):
             g["version/majorVersion"] = np.int32(0)
             g["version/minorVersion"] = np.int32(9)
             g["model/mean"] = rng.standard_normal(3 * N_VERTICES, dtype=np.float32)
-            g["model/pcaBasis"] = rng.standard_normal((3 * N_VERTICES, k), dtype=np.float32) / np.sqrt(3 * N_VERTICES)
+            g["model/pcaBasis"] = rng.standard_normal((3 * N_VERTICES, k), dtype=np.float32) / np.float32(np.sqrt(3 * N_VERTICES))  # (numpy 2: a float64 scalar would promote)
             g["model/pcaVariance"] = np.linspace(100, 1, k).astype(np.float32)
             g["model/noiseVariance"] = np.array([0.01], np.float32)
             rep = g.create_group("representer")

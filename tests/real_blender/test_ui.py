@@ -3,6 +3,7 @@
 Screenshots are kept in ``screenshots/`` (gitignored) to be looked at.
 """
 import json
+import os
 import shutil
 
 import pytest
@@ -13,7 +14,8 @@ pytestmark = pytest.mark.ui
 def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path,
                                                     require):
     import subprocess
-    require(shutil.which("xvfb-run") is not None, "xvfb-run is not installed (.ci/run installs xvfb)")
+    xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")
+    require(xvfb_run is not None, "xvfb-run is not installed (.ci/run installs xvfb)")
     empty = tmp_path / "empty.blend"   # opening a file skips the splash screen
     r = subprocess.run([blender, "-b", "--factory-startup", "--python-expr",
                         f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
@@ -24,9 +26,9 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     for old in shots.glob("ui_*.png"):
         old.unlink()
     require(shutil.which("xdotool") is not None, "xdotool is not installed (.ci/run installs it)")
-    cmd = ["xvfb-run", "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
+    cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
            "--", str(synthetic_model), str(shots)]
-    env = dict(__import__("os").environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
+    env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     log = r.stdout + r.stderr
     (shots / "ui_blender.log").write_text(log)
@@ -56,7 +58,7 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 3
     prog = result["fit_progress"]
     assert prog == sorted(prog) and prog[-1] > prog[0], prog
-    assert len({tuple(v) for v in result["fit_vertex0"][:7]}) > 1
+    assert len({tuple(v) for v in result["fit_vertex0"]}) > 1
     assert "accepted" in result["fit_status"] and "log-likelihood" in result["fit_status"], result["fit_status"]
     assert result["running_before_esc"] and not result["running_after_esc"]
     assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0

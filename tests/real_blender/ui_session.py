@@ -18,6 +18,9 @@ import bpy
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, OUT = args[0], args[1]
 os.makedirs(OUT, exist_ok=True)
+# Blender 4.2+ shows its first-run "Quick Setup" splash without saved preferences even when a
+# file is opened; it is modal and would swallow the test's input
+bpy.context.preferences.view.show_splash = False
 result = {"version": list(bpy.app.version), "panel_draws": 0, "screenshots": []}
 
 
@@ -28,11 +31,50 @@ def view3d():
     return win, area, region
 
 
+def _is_black(path):
+    img = bpy.data.images.load(path)
+    try:
+        import numpy as np
+        px = np.empty(len(img.pixels), np.float32)
+        img.pixels.foreach_get(px)
+        return float(px.reshape(-1, 4)[:, :3].max()) == 0.0
+    finally:
+        bpy.data.images.remove(img)
+
+
+def _x_capture(path):
+    """The X display's pixels (xwd -root), as a PNG written through Blender's image API."""
+    import shutil
+    import struct
+    import subprocess
+    import numpy as np
+    if shutil.which("xwd") is None:
+        return False
+    data = subprocess.run(["xwd", "-root", "-silent"], capture_output=True, timeout=30).stdout
+    h = struct.unpack(">25I", data[:100])
+    header, w, hh, bytes_per_line, ncolors = h[0], h[4], h[5], h[12], h[19]
+    off = header + ncolors * 12
+    px = np.frombuffer(data[off:off + bytes_per_line * hh], np.uint8).reshape(hh, bytes_per_line)
+    px = px[:, :w * 4].reshape(hh, w, 4)[::-1, :, [2, 1, 0]].astype(np.float32) / 255.0   # BGRX, top row first
+    img = bpy.data.images.new("x_capture", w, hh)
+    rgba = np.concatenate([px, np.ones((hh, w, 1), np.float32)], axis=2)
+    img.pixels.foreach_set(rgba.ravel())
+    img.filepath_raw, img.file_format = path, "PNG"
+    img.save()
+    bpy.data.images.remove(img)
+    return True
+
+
 def screenshot(name):
+    """Blender's own screenshot; where it reads back black (Blender 4.3 on Mesa's llvmpipe reads
+    the window's front buffer as zeros although the window shows the UI), the X display's pixels."""
     win, area, region = view3d()
     path = os.path.join(OUT, name)
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         bpy.ops.screen.screenshot(filepath=path)
+    if _is_black(path):
+        result.setdefault("x_captures", []).append(name)
+        _x_capture(path)
     result["screenshots"].append(path)
 
 
@@ -194,12 +236,15 @@ def step_fit_start(iterations, seed=0):
 
 
 def step_fit_watch():
-    """Watch a few ticks: progress rises, the mesh moves, the event loop keeps running."""
+    """Watch ticks until the image chain's progress has risen (at least 6 ticks, at most 150 —
+    the landmark phase before it takes a machine-dependent while in the UI): progress rises, the
+    mesh moves, the event loop keeps running."""
     st = bpy.context.window_manager.momo_prt
-    result["fit_progress"].append(round(st.progress, 4))
+    prog = result["fit_progress"]
+    prog.append(round(st.progress, 4))
     result["fit_status"] = st.status_text
     result["fit_vertex0"].append(_vertex0())
-    return len(result["fit_progress"]) < 6
+    return (len(prog) < 6 or prog[-1] <= prog[0]) and len(prog) < 150
 
 
 def step_camera_view():

@@ -1,0 +1,49 @@
+"""numpy 1.26 (Blender ≤ 5.0) and numpy 2.x (Blender 5.1+, Debian 13's 4.3) give the same renders
+and the same fit: tests/core/numerics_probe.py runs here and in a peer interpreter with the other
+numpy major version (``MOMO_PRT_PEER_PYTHON``; ./run test sets it to the other tier's venv)."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+@pytest.mark.slow
+def test_renders_and_fit_agree_between_numpy_1_and_2(tmp_path, require):
+    peer = os.environ.get("MOMO_PRT_PEER_PYTHON", "")
+    require(bool(peer) and os.path.exists(peer), "MOMO_PRT_PEER_PYTHON (a venv with the other numpy major) is not set")
+    runs = {}
+    for name, python in (("here", sys.executable), ("peer", peer)):
+        out = tmp_path / f"{name}.npz"
+        r = subprocess.run([python, os.path.join(HERE, "numerics_probe.py"), out], capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+        runs[name] = np.load(out)
+    a, b = runs["here"], runs["peer"]
+    majors = {str(a["numpy"]).split(".")[0], str(b["numpy"]).split(".")[0]}
+    assert majors == {"1", "2"}, (str(a["numpy"]), str(b["numpy"]))
+    for key in ("local", "prt"):          # same pixels covered, same colours to rounding
+        assert a[key].dtype == b[key].dtype and ((a[key][..., 3] > 0) == (b[key][..., 3] > 0)).all()
+        np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-12)
+    ta, tb = json.loads(str(a["trace"])), json.loads(str(b["trace"]))
+    assert len(ta) == len(tb) > 400
+    assert [t[:3] for t in ta] == [t[:3] for t in tb], "the chains took different accept/reject decisions"
+    assert float(a["best_log_image"]) == pytest.approx(float(b["best_log_image"]), rel=1e-8)
+    best_a, best_b = json.loads(str(a["best"])), json.loads(str(b["best"]))
+    flat = lambda d: np.array([v for v in _numbers(d)])   # noqa: E731
+    np.testing.assert_allclose(flat(best_a), flat(best_b), rtol=1e-6, atol=1e-9)
+
+
+def _numbers(d):
+    if isinstance(d, dict):
+        for k in sorted(d):
+            yield from _numbers(d[k])
+    elif isinstance(d, (list, tuple)):
+        for v in d:
+            yield from _numbers(v)
+    elif isinstance(d, (int, float)) and not isinstance(d, bool):
+        yield float(d)
