@@ -228,38 +228,26 @@ def cmd_deluminate(args, pkg):
 
 
 def cmd_fit(args, pkg):
-    import csv
     import signal
-    import numpy as np
     io = importlib.import_module(pkg.__name__ + ".core.model_io")
     pio = importlib.import_module(pkg.__name__ + ".core.params_io")
     lmio = importlib.import_module(pkg.__name__ + ".core.landmarks")
-    params_mod = importlib.import_module(pkg.__name__ + ".core.params")
-    fitter = importlib.import_module(pkg.__name__ + ".core.fitting.fitter")
-    rend = importlib.import_module(pkg.__name__ + ".core.renderer")
+    options = importlib.import_module(pkg.__name__ + ".core.fitting.options")
+    setup_mod = importlib.import_module(pkg.__name__ + ".core.fitting.setup")
+    outputs = importlib.import_module(pkg.__name__ + ".core.fitting.outputs")
     metrics = importlib.import_module(pkg.__name__ + ".core.metrics")
-    atomic = importlib.import_module(pkg.__name__ + ".core.atomic")
     images = _bpy_module(pkg, "images", "fit")
     model = io.read_model(args.model)
     target = images.read_image(args.image)
     landmarks = lmio.read_tlms(args.landmarks, 2)
-    H, W = target.shape[:2]
-    init = pio.read_rps(args.init) if args.init else params_mod.RenderParameter.default_square()
-    init = init.fit_to_image_size(W, H) if (init.image_size.width, init.image_size.height) != (W, H) else init
     truth = pio.read_rps(args.ground_truth) if args.ground_truth else None
     tm = None
     if args.transfer_model:
         tmod = importlib.import_module(pkg.__name__ + ".core.transfer_model")
         tm = tmod.read_transfer_model(args.transfer_model)
-    opts = fitter.FitOptions(iterations=args.iterations, with_shl_optimizer=not args.no_shl_optimizer,
-                             with_pose_initialization=not args.no_pose_init, adapt_distance=args.adapt_distance,
-                             with_focal_length=args.focal_length, n_shape=args.shape_components,
-                             n_color=args.color_components, pixel_sdev=args.pixel_sdev, lm_sdev=args.lm_sdev,
-                             seed=args.seed, landmark_iterations=args.landmark_iterations,
-                             reference_bugs=args.reference_bugs, robust_light=args.robust_light)
+    setup = setup_mod.FitSetup(model, target, landmarks, options.from_arguments(args), tm,
+                               pio.read_rps(args.init) if args.init else None)
     os.makedirs(args.out, exist_ok=True)
-    work = model.neutral().truncate(min(opts.n_shape, model.shape.rank), min(opts.n_color, model.color.rank))
-    renderer = rend.PRTRenderer(work, tm) if tm is not None else rend.MoMoRenderer(work)
     rows, last = [], None
     interrupted = False
 
@@ -268,7 +256,7 @@ def cmd_fit(args, pkg):
         interrupted = True
     old = signal.signal(signal.SIGINT, on_sigint)
     t0 = time.perf_counter()
-    gen = fitter.fit_steps(model, target, landmarks, init, opts, tm)
+    gen = setup.steps()
     report = _progress("fit")
     result = None
     try:
@@ -282,13 +270,10 @@ def cmd_fit(args, pkg):
                 result = stop.value
                 break
             last = step
-            row = {"phase": step.phase, "iteration": step.iteration, "proposal": step.proposal,
-                   "accepted": int(step.accepted), "log_image": step.log_image,
-                   "log_landmarks": step.log_landmarks, "log_prior": step.log_prior,
-                   "best_log_image": step.best_log_image}
+            row = outputs.trace_row(step)
             if truth is not None and step.phase == "image" and (step.iteration % 100 == 0
                                                                   or step.iteration == step.total):
-                row.update(metrics.ground_truth_errors(renderer, step.current, truth, target))
+                row.update(metrics.ground_truth_errors(setup.renderer, step.current, truth, setup.target))
             rows.append(row)
             if step.phase == "image":
                 report(step.iteration, step.total)
@@ -299,44 +284,14 @@ def cmd_fit(args, pkg):
     if last is None:
         _fail("the fit produced no state")
     best = result.best if result is not None else last.best
-    best = best.with_momo(best.momo.copy_with(model_uri=os.path.abspath(args.model)))
-    pio.write_rps(os.path.join(args.out, "fit.rps"), best)
-    fit_img = renderer.render(best)
-    images.write_png(os.path.join(args.out, "fit.png"), fit_img)
-    albedo = renderer.render(best.with_environment_map(params_mod.SphericalHarmonicsLight.ambient_white())
-                             .with_color_transform(params_mod.ColorTransform.neutral()))
-    if tm is not None:   # albedo only: the local renderer under ambient white light shows exactly the albedo
-        albedo = rend.MoMoRenderer(work).render(best.with_environment_map(
-            params_mod.SphericalHarmonicsLight.ambient_white()).with_color_transform(params_mod.ColorTransform.neutral()))
-    images.write_png(os.path.join(args.out, "albedo.png"), albedo)
-    diff = np.zeros_like(target)
-    m = fit_img[..., 3] == 1
-    diff[m, :3] = np.abs(fit_img[m, :3] - target[m, :3]) * 4
-    diff[..., 3] = 1
-    comp = np.concatenate([target, np.where(m[..., None], fit_img, target * [0.3, 0.3, 0.3, 1]), diff], axis=1)
-    images.write_png(os.path.join(args.out, "compare.png"), comp)
-    keys = ["phase", "iteration", "proposal", "accepted", "log_image", "log_landmarks", "log_prior", "best_log_image",
-            "avgImageError", "avgShapeError", "avgTextureError", "IlluminationError", "PositionError"]
-    with atomic.atomic_path(os.path.join(args.out, "trace.csv")) as tmp:
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=keys if truth is not None else keys[:8], extrasaction="ignore")
-            w.writeheader()
-            w.writerows(rows)
-    fit_lms = {l.name: l.point for l in renderer.render_landmarks(best)}
-    used = [l for l in landmarks if l.visible and l.name in fit_lms]
-    lm_err = float(np.mean([np.hypot(*np.subtract(fit_lms[l.name], l.point)) for l in used])) if used else None
-    summary = {"model": os.path.abspath(args.model), "image": os.path.abspath(args.image),
-               "transfer_model": os.path.abspath(args.transfer_model) if tm is not None else None,
-               "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
+    summary = outputs.write_fit_outputs(
+        args.out, setup, best, images.write_png, model_uri=os.path.abspath(args.model), trace=rows, truth=truth,
+        extra={"image": os.path.abspath(args.image),
                "iterations_done": last.iteration if last.phase == "image" else 0, "interrupted": interrupted,
                "seconds": round(time.perf_counter() - t0, 2), "best_log_image": last.best_log_image,
-               "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())},
-               "landmark_error_px": lm_err, "avgImageError": metrics.avg_image_error(fit_img, target)}
-    if truth is not None:
-        summary["ground_truth_errors"] = metrics.ground_truth_errors(renderer, best, truth, target)
-    atomic.atomic_write_text(os.path.join(args.out, "summary.json"), json.dumps(summary, indent=2) + "\n")
+               "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}})
     print(json.dumps({"out": os.path.abspath(args.out), "seconds": summary["seconds"],
-                      "landmark_error_px": lm_err, "avgImageError": summary["avgImageError"],
+                      "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
                       "interrupted": interrupted}))
     return 130 if interrupted else 0
 
@@ -478,22 +433,7 @@ def build_parser():
     s.add_argument("--landmarks", required=True, help="target landmarks, TLMS 2D (pixels)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--transfer-model", help="fit with self-shadowing (PRT); use the deluminated model")
-    s.add_argument("--iterations", type=int, default=10000, help="image-chain iterations (default 10000)")
-    s.add_argument("--landmark-iterations", type=int, default=1000,
-                   help="landmark-only chain after the pose initialisation (default 1000)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--pixel-sdev", type=float, default=0.043, help="pixel colour σ (default 0.043)")
-    s.add_argument("--lm-sdev", type=float, default=2.0, help="landmark σ in pixels (default 2.0)")
-    s.add_argument("--shape-components", type=int, default=50)
-    s.add_argument("--color-components", type=int, default=30)
-    s.add_argument("--no-shl-optimizer", action="store_true", help="no least-squares SH light proposals")
-    s.add_argument("--no-pose-init", action="store_true", help="start from --init (no landmark initialisation)")
-    s.add_argument("--adapt-distance", action="store_true", help="also fit the distance to the camera")
-    s.add_argument("--focal-length", action="store_true", help="also fit the focal length")
-    s.add_argument("--robust-light", type=float, default=None, metavar="FRACTION",
-                   help="trim this fraction of worst pixels in the light solver (hair, background)")
-    s.add_argument("--reference-bugs", action="store_true",
-                   help="reproduce scalismo-faces' known deviations (pixel normaliser, colour proposal, Jacobians)")
+    importlib.import_module(_package().__name__ + ".core.fitting.options").add_arguments(s)
     s.add_argument("--init", help="initial render parameters (.rps; default: the default square, fitted to the image)")
     s.add_argument("--ground-truth", help="true render parameters (.rps): errors in trace.csv and summary.json")
     s.set_defaults(func=cmd_fit)

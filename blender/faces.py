@@ -128,8 +128,9 @@ def read_points(me) -> np.ndarray:
     return buf.reshape(-1, 3)
 
 
-def read_colors(me) -> np.ndarray:
-    data = me.color_attributes[ALBEDO_ATTRIBUTE].data
+def read_colors(me, attribute: str = ALBEDO_ATTRIBUTE) -> np.ndarray:
+    """(N, 3) linear RGB of a float colour attribute on the points (default: the albedo)."""
+    data = me.color_attributes[attribute].data
     buf = np.empty(len(data) * 4, np.float32)
     data.foreach_get("color", buf)
     return buf.reshape(-1, 4)[:, :3]

@@ -5,6 +5,8 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
+from ..core.inspect import INSPECT_MODES
+from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
 from . import faces
 
 
@@ -26,6 +28,8 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     expression: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Expression coefficients")
     status: StringProperty(name="Status", description="Last problem updating this face, if any")
     fit_rps: StringProperty(name="Fitted parameters", description="Render parameters (.rps JSON) of the last fit")
+    fit_inputs: StringProperty(name="Fit inputs", description="Model, image, landmarks, transfer model (paths) and "
+                                                              "options of the last fit (JSON)")
     fit_iterations: IntProperty(name="Iterations", description="Image-chain iterations of the last fit")
     fit_log_likelihood: FloatProperty(name="Log-likelihood", description="Best image log-likelihood of the last fit")
     fit_image_error: FloatProperty(name="Image error", description="Mean RGB distance over the face pixels")
@@ -84,24 +88,6 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                                           "face's standard model with local illumination")
     deluminated_model_path: StringProperty(name="Deluminated model", subtype="FILE_PATH",
                                            description="Shadow-free colour model used by PRT fits")
-    fit_iterations: IntProperty(name="Iterations", default=10000, min=0, soft_max=50000,
-                                description="Metropolis-Hastings iterations of the image chain")
-    fit_shl_optimizer: BoolProperty(name="SH light optimiser", default=True,
-                                    description="Least-squares SH light as a proposal and after initialisation")
-    fit_pose_init: BoolProperty(name="Pose initialisation", default=True,
-                                description="Estimate the pose from the landmarks first")
-    fit_adapt_distance: BoolProperty(name="Fit distance", default=True,
-                                     description="Also fit the face's distance to the camera")
-    fit_focal_length: BoolProperty(name="Fit focal length", default=True, description="Also fit the focal length")
-    fit_shape_components: IntProperty(name="Shape components", default=50, min=1, max=500,
-                                      description="Shape components used by the fit (the rest stay 0)")
-    fit_color_components: IntProperty(name="Colour components", default=30, min=1, max=500,
-                                      description="Colour components used by the fit")
-    fit_pixel_sdev: FloatProperty(name="Pixel σ", default=0.043, min=1e-4, max=1.0, precision=3,
-                                  description="Standard deviation of the pixel colour noise (linear RGB units)")
-    fit_lm_sdev: FloatProperty(name="Landmark σ", default=2.0, min=0.01, max=100.0, subtype="PIXEL",
-                               description="Standard deviation of the landmark positions (pixels)")
-    fit_seed: IntProperty(name="Seed", default=0, min=0, description="Random seed of the fit")
     experiment_targets: IntProperty(name="Targets", default=4, min=1, max=200,
                                     description="Synthetic targets of the quantitative experiment")
     experiment_candidates: IntProperty(name="Candidates", default=200, min=1, max=10000,
@@ -112,14 +98,58 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                                       description="Where reports go (empty: 'experiments' next to the model)")
     experiment_report: StringProperty(name="Report", subtype="FILE_PATH", description="The last report")
     inspect_mode: EnumProperty(name="Inspect", default="ALBEDO",
-                               items=[("ALBEDO", "Albedo", ""), ("SHADING", "Shading", ""),
-                                      ("SHADOWING", "Shadowing", ""), ("FULL", "Full", ""),
-                                      ("DIFFERENCE", "Difference", "")],
+                               items=INSPECT_MODES,
                                description="What the fitted face's colours show")
     fit_display: EnumProperty(name="Show", default="SHADED",
                               items=[("SHADED", "Shading", "Vertex colours with the fitted light"),
                                      ("ALBEDO", "Albedo", "The fitted albedo")],
                               description="What the face's colours show while fitting")
+
+
+def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
+    """Blender properties for the fit options, derived from ``core.fitting.options`` (defaults,
+    ranges, units and tooltips): ``{prefix + CLI name: property}``, e.g. ``fit_pose_init``.
+    An optional option (robust light) is a float whose 0 means none."""
+    props = {}
+    for spec in OPTION_SPECS:
+        kw = {"name": spec.label, "description": spec.help[0].upper() + spec.help[1:]}
+        if skip_save:
+            kw["options"] = {"SKIP_SAVE"}
+        if spec.type is bool:
+            props[prefix + option_key(spec)] = BoolProperty(default=spec.default, **kw)
+            continue
+        for key, value in (("min", spec.minimum), ("max", spec.maximum), ("soft_max", spec.soft_max)):
+            if value is not None:
+                kw[key] = spec.type(value)
+        if spec.unit == "px":
+            kw["subtype"] = "PIXEL"
+        if spec.type is int:
+            props[prefix + option_key(spec)] = IntProperty(default=spec.default, **kw)
+        else:
+            kw["description"] += " (0: none)" if spec.optional else ""
+            props[prefix + option_key(spec)] = FloatProperty(default=spec.default or 0.0, precision=3, **kw)
+    return props
+
+
+def option_key(spec) -> str:
+    """The property / CLI name of a fit option (``n_shape`` → ``shape_components``)."""
+    return CLI_NAMES.get(spec.name, spec.name)
+
+
+def fit_options_of(owner, prefix: str = "", override=None) -> FitOptions:
+    """FitOptions from ``owner``'s fit-option properties (a scene's ``fit_*``); options set on
+    ``override`` (an operator's properties, ``is_property_set``) take precedence."""
+    values = {}
+    for spec in OPTION_SPECS:
+        key = option_key(spec)
+        if override is not None and override.is_property_set(key):
+            values[spec.name] = getattr(override, key)
+        else:
+            values[spec.name] = getattr(owner, prefix + key)
+    return from_values(values)
+
+
+MOMO_PRT_PG_scene.__annotations__.update(fit_option_properties("fit_"))
 
 
 class MOMO_PRT_PG_window(bpy.types.PropertyGroup):

@@ -40,3 +40,13 @@ def ground_truth_errors(renderer, params, truth_params, target, truth_model=None
         "IlluminationError": illumination_error(truth_params.environment_map.array, params.environment_map.array),
         "PositionError": float(np.linalg.norm(np.subtract(truth_params.pose.translation, params.pose.translation))),
     }
+
+
+def landmark_error(renderer, params, target_landmarks):
+    """Mean distance in pixels between the fitted landmarks (``renderer.render_landmarks``)
+    and the visible target landmarks the model knows; None when there are none."""
+    fitted = {lm.name: lm.point for lm in renderer.render_landmarks(params)}
+    used = [lm for lm in target_landmarks if lm.visible and lm.name in fitted]
+    if not used:
+        return None
+    return float(np.mean([np.hypot(*np.subtract(fitted[lm.name], lm.point)[:2]) for lm in used]))

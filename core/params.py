@@ -331,6 +331,14 @@ class RenderParameter(_Updatable):
     def with_momo(self, momo):
         return replace(self, momo=momo)
 
+    def albedo_view(self) -> "RenderParameter":
+        """The tutorial's "no light and colour" view: ambient white SH light (radiance = albedo
+        under the local model) and the neutral colour transform; pose, camera and
+        coefficients unchanged. Render it with a *local* renderer to see the albedo alone
+        (a PRT renderer would still darken occluded vertices)."""
+        return self.with_environment_map(SphericalHarmonicsLight.ambient_white()).with_color_transform(
+            ColorTransform.neutral())
+
     def with_color_transform(self, ct):
         return replace(self, color_transform=ct)
 

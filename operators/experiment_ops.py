@@ -15,6 +15,7 @@ from ..core.experiments import qualitative, quantitative
 from ..core.experiments.report import write_report
 from ..core.landmarks import read_tlms
 from ..core.transfer_model import read_transfer_model
+from .common import poll_active_face
 from .jobs import JobOperator
 
 
@@ -32,8 +33,7 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         s = context.scene.momo_prt
-        return (faces.is_face(context.active_object) and bool(s.deluminated_model_path and s.transfer_model_path)
-                and not context.window_manager.momo_prt.is_running)
+        return poll_active_face(cls, context) and bool(s.deluminated_model_path and s.transfer_model_path)
 
     def job(self, context):
         s = context.scene.momo_prt

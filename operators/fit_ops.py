@@ -2,24 +2,26 @@
 and SH world), synchronous from scripts and ``blender -b``."""
 from __future__ import annotations
 
+import json
+
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, StringProperty
 
 from ..blender import faces, view
 from ..blender.images import read_image
+from ..blender.props import fit_option_properties, fit_options_of
 from ..core import sh
 from ..core.errors import MomoError
-from ..core.fitting.fitter import FitOptions, fit_steps
+from ..core.fitting.options import as_dict, from_values
+from ..core.fitting.setup import FitSetup
 from ..core.landmarks import read_tlms
-from ..core.metrics import avg_image_error
-from ..core.params import RenderParameter
+from ..core.metrics import avg_image_error, landmark_error
 from ..core.params_io import dumps
-from ..core.renderer import MoMoRenderer, PRTRenderer
 from ..core.transfer_model import read_transfer_model
+from .common import BACKGROUND_IMAGE, poll_active_face
 from .jobs import MOMO_PRT_OT_cancel_job, JobOperator
 
-BACKGROUND_IMAGE = "MoMo fit target"
 
 
 class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
@@ -33,19 +35,14 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     image: StringProperty(name="Image", subtype="FILE_PATH", description="Target photo (default: the panel's)")
     landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
                               description="Target landmarks, TLMS 2D (default: the panel's)")
-    iterations: IntProperty(name="Iterations", default=-1, min=-1,
-                            description="Image-chain iterations; -1 uses the panel's setting")
+    # plus one property per fit option (derived from core.fitting.options, added below): those
+    # given to bpy.ops.momo_prt.fit(...) override the panel's settings
     use_prt: BoolProperty(name="PRT", default=False, description="Fit with self-shadowing (PRT)")
     use_panel_prt: BoolProperty(default=True, options={"HIDDEN", "SKIP_SAVE"})
 
     @classmethod
     def poll(cls, context):
-        obj = context.active_object
-        if not faces.is_face(obj):
-            if hasattr(cls, "poll_message_set"):
-                cls.poll_message_set("select a MoMo face first")
-            return False
-        return not context.window_manager.momo_prt.is_running
+        return poll_active_face(cls, context)
 
     def invoke(self, context, event):
         if self.properties.is_property_set("use_prt"):
@@ -66,32 +63,22 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         if not image or not lms_path:
             raise MomoError("choose a target image and its landmarks (MoMo-PRT > Fit)")
         use_prt = s.fit_use_prt if self.use_panel_prt else self.use_prt
-        target = read_image(image)
-        landmarks = read_tlms(lms_path, 2)
-        tm = None
-        model = faces.load_model(obj.momo_prt.model_path)
+        inputs = {"model": bpy.path.abspath(obj.momo_prt.model_path), "image": image, "landmarks": lms_path,
+                  "options": as_dict(fit_options_of(s, "fit_", self.properties)), "transfer_model": None}
         if use_prt:
             if not s.transfer_model_path or not s.deluminated_model_path:
                 raise MomoError("PRT fit: set the deluminated model and the transfer model (Self-shadowing panel)")
-            model = faces.load_model(bpy.path.abspath(s.deluminated_model_path))
-            tm = read_transfer_model(bpy.path.abspath(s.transfer_model_path))
-            tm.check_model(model)
-            if model.n_vertices != len(obj.data.vertices):
-                raise MomoError("the deluminated model has another mesh than the active face")
-        opts = FitOptions(iterations=s.fit_iterations if self.iterations < 0 else self.iterations,
-                          with_shl_optimizer=s.fit_shl_optimizer, with_pose_initialization=s.fit_pose_init,
-                          adapt_distance=s.fit_adapt_distance, with_focal_length=s.fit_focal_length,
-                          n_shape=s.fit_shape_components, n_color=s.fit_color_components,
-                          pixel_sdev=s.fit_pixel_sdev, lm_sdev=s.fit_lm_sdev, seed=s.fit_seed)
-        H, W = target.shape[:2]
-        init = RenderParameter.default_square().fit_to_image_size(W, H)
-        work = model.neutral().truncate(min(opts.n_shape, model.shape.rank), min(opts.n_color, model.color.rank))
+            inputs["model"] = bpy.path.abspath(s.deluminated_model_path)
+            inputs["transfer_model"] = bpy.path.abspath(s.transfer_model_path)
+        setup = fit_setup(inputs)
+        if setup.model.n_vertices != len(obj.data.vertices):
+            raise MomoError("the deluminated model has another mesh than the active face")
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
-        self._ctx = {"face": obj.name, "model": model, "work": work, "tm": tm, "image": image, "target": target,
-                     "landmarks": landmarks, "renderer": PRTRenderer(work, tm) if tm is not None else MoMoRenderer(work)}
+        self._ctx = {"face": obj.name, "setup": setup, "inputs": inputs}
         _camera_background(context, image)
-        gen = fit_steps(model, target, landmarks, init, opts, tm)
+        n_image = max(setup.options.iterations, 1)
+        gen = setup.steps()
         while True:
             try:
                 step = next(gen)
@@ -104,7 +91,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                         + (f" · image error {self._image_error:.3f}" if self._image_error is not None else "") + " ·")
                 yield step.iteration, max(step.total, 1), text, step
             else:
-                yield 0, max(opts.iterations, 1), "initialising (landmarks) ·", step
+                yield 0, n_image, "initialising (landmarks) ·", step
 
     # -- writing results ----------------------------------------------------------------
     def failed(self, context):
@@ -121,7 +108,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
 
     def live(self, context, step):
         self._show(context, step.best, final=False)
-        self._image_error = avg_image_error(self._ctx["renderer"].render(step.best), self._ctx["target"])
+        setup = self._ctx["setup"]
+        self._image_error = avg_image_error(setup.renderer.render(step.best), setup.target)
 
     def cancelled(self, context, step):
         if step is None:
@@ -143,13 +131,14 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         obj = bpy.data.objects.get(c["face"])
         if obj is None:
             raise MomoError("the face object was deleted during the fit")
-        model, work, renderer = c["model"], c["work"], c["renderer"]
+        setup = c["setup"]
+        work, renderer = setup.work, setup.renderer
         points = work.shape_points(params.momo.shape)
         faces.write_points(obj.data, points)
         albedo = work.colors(params.momo.color)
         if context.scene.momo_prt.fit_display == "ALBEDO" or params.environment_map.is_empty:
             colors = albedo
-        elif c["tm"] is not None:
+        elif setup.uses_prt:
             colors = renderer.vertex_radiance(params)
         else:
             from ..core import projection as pj
@@ -170,14 +159,12 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                 for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color)):
                     for i, item in enumerate(coll):
                         item.value = float(values[i]) if i < len(values) else 0.0
-            p.fit_rps = dumps(params.with_momo(params.momo.copy_with(model_uri=model.source)))
+            p.fit_rps = dumps(params.with_momo(params.momo.copy_with(model_uri=setup.model.source)))
+            p.fit_inputs = json.dumps(c["inputs"])
             p.fit_iterations = step.iteration if step is not None and step.phase == "image" else 0
             p.fit_log_likelihood = float(step.best_log_image) if step is not None else 0.0
-            p.fit_image_error = avg_image_error(renderer.render(params), c["target"])
-            fitted = {lm.name: lm.point for lm in renderer.render_landmarks(params)}
-            used = [lm for lm in c["landmarks"] if lm.visible and lm.name in fitted]
-            p.fit_landmark_error = float(np.mean([np.hypot(*np.subtract(fitted[lm.name], lm.point))
-                                                  for lm in used])) if used else 0.0
+            p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
+            p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
             # the face's colours keep the albedo (the material shows it; the world relights it)
             faces.write_colors(obj.data, albedo)
             obj.data.update()
@@ -208,5 +195,14 @@ class MOMO_PRT_OT_fit_cancel(MOMO_PRT_OT_cancel_job):
     bl_idname = "momo_prt.fit_cancel"
     bl_label = "Cancel Fit"
 
+
+def fit_setup(inputs: dict) -> FitSetup:
+    """The FitSetup of a fit's stored inputs (paths and options; see ``Object.momo_prt.fit_inputs``)."""
+    tm = read_transfer_model(inputs["transfer_model"]) if inputs.get("transfer_model") else None
+    return FitSetup(faces.load_model(inputs["model"]), read_image(inputs["image"]),
+                    read_tlms(inputs["landmarks"], 2), from_values(inputs["options"]), tm)
+
+
+MOMO_PRT_OT_fit.__annotations__.update(fit_option_properties(skip_save=True))
 
 classes = (MOMO_PRT_OT_fit, MOMO_PRT_OT_fit_cancel)

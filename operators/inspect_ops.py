@@ -12,25 +12,15 @@ from bpy_extras.io_utils import ExportHelper
 from ..blender import faces, view
 from ..blender.images import read_image, write_png
 from ..blender.compat import node_tree
+from ..core import inspect
 from ..core import projection as pj
-from ..core import sh
 from ..core.errors import MomoError
-from ..core.mesh import vertex_normals
-from ..core.params import ColorTransform, SphericalHarmonicsLight
+from ..core.inspect import INSPECT_MODES
 from ..core.params_io import from_json, write_rps
 from ..core.renderer import MoMoRenderer, PRTRenderer
 from ..core.transfer_model import read_transfer_model
+from .common import BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, poll_active_face
 
-INSPECT_ATTRIBUTE = "inspect"
-INSPECT_MATERIAL = "MoMo inspect"
-LANDMARK_COLLECTION = "MoMo landmarks"
-MODES = [
-    ("ALBEDO", "Albedo", "The fitted albedo (the material, lit by the SH world in Material/Rendered view)"),
-    ("SHADING", "Shading", "Irradiance only: the light the surface receives (with self-shadowing if PRT)"),
-    ("SHADOWING", "Shadowing", "PRT shading ÷ local shading (1 = unshadowed), or the baked ambient occlusion"),
-    ("FULL", "Full", "Albedo × shading, as the fitter renders it"),
-    ("DIFFERENCE", "Difference", "|rendered − photo| at every visible vertex (×4)"),
-]
 
 
 def _fit_params(obj):
@@ -52,51 +42,19 @@ def _transfer(context, model):
 
 
 def vertex_shading(context, obj, params, mode):
-    """Per-vertex RGB (N, 3) of an inspect mode, from the face's model and the fit."""
+    """Per-vertex RGB (N, 3) of an inspect mode: the face's model (the deluminated one for a PRT
+    fit), its transfer model, baked occlusion and the fit's photo, handed to core.inspect."""
     model = faces.load_model(obj.momo_prt.model_path)
     if context.scene.momo_prt.fit_use_prt and context.scene.momo_prt.deluminated_model_path:
         delum = faces.load_model(bpy.path.abspath(context.scene.momo_prt.deluminated_model_path))
         if delum.n_vertices == model.n_vertices:
             model = delum
-    points = model.shape_points(params.momo.shape or None)
-    albedo = model.colors(params.momo.color or None)
-    n_world = vertex_normals(points, model.triangles) @ pj.pose_rotation(params.pose).T
-    L = params.environment_map.array
-    local = sh.lambert_shading(n_world, np.ones_like(albedo), L)
-    tm = _transfer(context, model)
-    if tm is not None:
-        shading = PRTRenderer(model, tm).vertex_radiance(params.with_momo(params.momo.copy_with(color=())))
-        shading = shading / np.maximum(model.colors(), 1e-6)      # radiance of albedo 1
-    else:
-        shading = local
-    if mode == "ALBEDO":
-        return albedo
-    if mode == "SHADING":
-        return shading
-    if mode == "SHADOWING":
-        if tm is not None:
-            return np.clip(shading / np.where(np.abs(local) > 1e-6, local, 1e-6), 0.0, 1.5)
-        if "ambient_occlusion" in obj.data.color_attributes:
-            data = obj.data.color_attributes["ambient_occlusion"].data
-            buf = np.empty(len(data) * 4, np.float32)
-            data.foreach_get("color", buf)
-            return buf.reshape(-1, 4)[:, :3]
-        raise MomoError("shadowing needs a transfer model (or a baked transfer) for this face")
-    full = albedo * shading
-    if mode == "FULL":
-        return full
-    # difference to the photo at visible vertices
-    image = bpy.data.images.get("MoMo fit target")
-    if image is None:
-        raise MomoError("no target photo: fit the face first")
-    target = read_image(bpy.path.abspath(image.filepath))
-    win = pj.project(params, points)
-    H, W = target.shape[:2]
-    x, y = np.round(win[:, 0]).astype(int), np.round(win[:, 1]).astype(int)
-    inside = (x >= 0) & (x < W) & (y >= 0) & (y < H) & (n_world[:, 2] > 0)
-    out = np.zeros_like(full)
-    out[inside] = np.abs(full[inside] - target[y[inside], x[inside], :3]) * 4
-    return out
+    ao = None
+    if "ambient_occlusion" in obj.data.color_attributes:
+        ao = faces.read_colors(obj.data, "ambient_occlusion")
+    image = bpy.data.images.get(BACKGROUND_IMAGE) if mode == "DIFFERENCE" else None
+    target = read_image(bpy.path.abspath(image.filepath)) if image is not None else None
+    return inspect.vertex_shading(model, params, mode, _transfer(context, model), ao, target)
 
 
 def _inspect_material():
@@ -122,11 +80,11 @@ class MOMO_PRT_OT_inspect(bpy.types.Operator):
     bl_label = "Inspect"
     bl_options = {"REGISTER", "UNDO"}
 
-    mode: EnumProperty(name="Mode", items=MODES, default="ALBEDO")
+    mode: EnumProperty(name="Mode", items=INSPECT_MODES, default="ALBEDO")
 
     @classmethod
     def poll(cls, context):
-        return faces.is_face(context.active_object) and not context.window_manager.momo_prt.is_running
+        return poll_active_face(cls, context)
 
     def execute(self, context):
         obj = context.active_object
@@ -165,7 +123,7 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return faces.is_face(context.active_object)
+        return poll_active_face(cls, context, idle=False)
 
     def execute(self, context):
         from ..core.landmarks import read_tlms
@@ -219,7 +177,7 @@ class _FitExport:
 
     @classmethod
     def poll(cls, context):
-        return faces.is_face(context.active_object) and bool(context.active_object.momo_prt.fit_rps)
+        return poll_active_face(cls, context, idle=False, needs_fit=True)
 
 
 class MOMO_PRT_OT_export_rps(_FitExport, bpy.types.Operator, ExportHelper):
@@ -246,8 +204,7 @@ class MOMO_PRT_OT_export_albedo(_FitExport, bpy.types.Operator, ExportHelper):
 
     def execute(self, context):
         obj = context.active_object
-        params = _fit_params(obj).with_environment_map(SphericalHarmonicsLight.ambient_white()).with_color_transform(
-            ColorTransform.neutral())
+        params = _fit_params(obj).albedo_view()
         model = faces.load_model(obj.momo_prt.model_path)
         img = MoMoRenderer(model).render(params)
         write_png(bpy.path.abspath(self.filepath), img)
@@ -255,4 +212,34 @@ class MOMO_PRT_OT_export_albedo(_FitExport, bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
-classes = (MOMO_PRT_OT_inspect, MOMO_PRT_OT_show_landmarks, MOMO_PRT_OT_export_rps, MOMO_PRT_OT_export_albedo)
+class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
+    """Write the last fit's files into a folder: fit.rps, fit.png, albedo.png, compare.png and
+    summary.json (the same files as `cli.py fit`)"""
+
+    bl_idname = "momo_prt.export_fit"
+    bl_label = "Export Fit Results"
+    directory: StringProperty(name="Folder", subtype="DIR_PATH", description="Folder the files are written to")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        from ..core.fitting.outputs import write_fit_outputs
+        from .fit_ops import fit_setup
+        obj = context.active_object
+        if not self.directory:
+            raise MomoError("choose a folder for the fit results")
+        if not obj.momo_prt.fit_inputs:
+            raise MomoError(f"'{obj.name}' has a fit without its inputs (fit again to export its results)")
+        inputs = json.loads(obj.momo_prt.fit_inputs)
+        folder = bpy.path.abspath(self.directory)
+        write_fit_outputs(folder, fit_setup(inputs), _fit_params(obj), write_png, model_uri=inputs["model"],
+                          extra={"image": inputs["image"], "iterations_done": obj.momo_prt.fit_iterations,
+                                 "best_log_image": obj.momo_prt.fit_log_likelihood})
+        self.report({"INFO"}, f"fit results written to {folder}")
+        return {"FINISHED"}
+
+
+classes = (MOMO_PRT_OT_inspect, MOMO_PRT_OT_show_landmarks, MOMO_PRT_OT_export_rps, MOMO_PRT_OT_export_albedo,
+           MOMO_PRT_OT_export_fit)

@@ -11,6 +11,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..blender import faces
 from ..core.errors import MomoError
+from .common import active_face, poll_active_face
 
 
 class MOMO_PRT_OT_import_model(bpy.types.Operator, ImportHelper):
@@ -51,22 +52,15 @@ class MOMO_PRT_OT_import_model(bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
-def _active_face(context):
-    obj = context.active_object
-    return obj if faces.is_face(obj) else None
+class FaceEditOperator:
+    """Mix-in: an operator on the active face (also while a job runs)."""
 
-
-class _FaceOperator:
     @classmethod
     def poll(cls, context):
-        if _active_face(context) is None:
-            cls.poll_message_set("select a MoMo face (File > Import > Morphable Model)") \
-                if hasattr(cls, "poll_message_set") else None
-            return False
-        return True
+        return poll_active_face(cls, context, idle=False)
 
 
-class MOMO_PRT_OT_random_face(_FaceOperator, bpy.types.Operator):
+class MOMO_PRT_OT_random_face(FaceEditOperator, bpy.types.Operator):
     """Draw random coefficients from the model prior N(0, 1) (seeded; the scene seed advances)"""
 
     bl_idname = "momo_prt.random_face"
@@ -77,7 +71,7 @@ class MOMO_PRT_OT_random_face(_FaceOperator, bpy.types.Operator):
                       description="Random seed; -1 uses the scene's seed and advances it")
 
     def execute(self, context):
-        obj = _active_face(context)
+        obj = active_face(context)
         settings = context.scene.momo_prt
         seed = settings.seed if self.seed < 0 else self.seed
         if self.seed < 0:
@@ -93,7 +87,7 @@ class MOMO_PRT_OT_random_face(_FaceOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MOMO_PRT_OT_reset_face(_FaceOperator, bpy.types.Operator):
+class MOMO_PRT_OT_reset_face(FaceEditOperator, bpy.types.Operator):
     """Set all coefficients to 0 (the model mean)"""
 
     bl_idname = "momo_prt.reset_face"
@@ -101,7 +95,7 @@ class MOMO_PRT_OT_reset_face(_FaceOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        obj = _active_face(context)
+        obj = active_face(context)
         p = obj.momo_prt
         try:
             faces.set_coefficients(obj, np.zeros(len(p.shape)), np.zeros(len(p.color)),

@@ -16,15 +16,11 @@ from ..core.errors import MomoError
 from ..core.mesh import vertex_normals
 from ..core.model_io import write_model
 from ..core.transfer_model import build_steps, read_transfer_model, write_transfer_model
+from .common import active_face, poll_active_face
 from .jobs import JobOperator
 
 TRANSFER_PREFIX = "prt_t"
 AO_ATTRIBUTE = "ambient_occlusion"
-
-
-def _face(context):
-    obj = context.active_object
-    return obj if faces.is_face(obj) else None
 
 
 def bake_steps(settings, points, triangles, normals):
@@ -51,11 +47,7 @@ def bake_function(settings):
 class _FaceJob(JobOperator):
     @classmethod
     def poll(cls, context):
-        if _face(context) is None:
-            if hasattr(cls, "poll_message_set"):
-                cls.poll_message_set("select a MoMo face first")
-            return False
-        return not context.window_manager.momo_prt.is_running
+        return poll_active_face(cls, context)
 
 
 class _FileJob(_FaceJob, ExportHelper):
@@ -90,7 +82,7 @@ class MOMO_PRT_OT_bake_transfer(_FaceJob, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def job(self, context):
-        obj = _face(context)
+        obj = active_face(context)
         s = context.scene.momo_prt
         tr.check_bands(s.prt_bands)
         tr.check_samples(s.prt_samples)
@@ -156,7 +148,7 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
 
     def job(self, context):
         s = context.scene.momo_prt
-        obj = _face(context)
+        obj = active_face(context)
         path = bpy.path.abspath(self.filepath)
         if not path:
             raise MomoError("no output file for the transfer model")
@@ -197,13 +189,13 @@ class MOMO_PRT_OT_deluminate_model(_FileJob, bpy.types.Operator):
     filepath: StringProperty(name="File Path", subtype="FILE_PATH", description="Output deluminated model (HDF5)")
 
     def default_path(self, context):
-        return os.path.splitext(_face(context).momo_prt.model_path)[0] + "_deluminated.h5"
+        return os.path.splitext(active_face(context).momo_prt.model_path)[0] + "_deluminated.h5"
 
     def job(self, context):
         s = context.scene.momo_prt
         if not s.transfer_model_path:
             raise MomoError("no transfer model: build or choose one first (Self-shadowing panel)")
-        model = faces.load_model(_face(context).momo_prt.model_path)
+        model = faces.load_model(active_face(context).momo_prt.model_path)
         tm = read_transfer_model(bpy.path.abspath(s.transfer_model_path))
         yield 0, 1, "deluminating"
         out = deluminate(model, tm)

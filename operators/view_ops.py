@@ -10,6 +10,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..blender import faces, view
 from ..core.errors import MomoError
 from ..core.params_io import read_rps
+from .common import active_face
 
 
 class MOMO_PRT_OT_setup_view(bpy.types.Operator, ImportHelper):
@@ -32,7 +33,7 @@ class MOMO_PRT_OT_setup_view(bpy.types.Operator, ImportHelper):
         except MomoError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        face = context.active_object if faces.is_face(context.active_object) else None
+        face = active_face(context)
         if face is not None:
             p = face.momo_prt
             for name, values, n in (("shape", params.momo.shape, len(p.shape)),

@@ -4,10 +4,13 @@ from __future__ import annotations
 import bpy
 
 from ..blender import faces
-from .model_panel import _SidebarPanel, draw_job
+from ..blender.props import option_key
+from ..core.fitting.options import OPTION_SPECS
+from ..core.inspect import INSPECT_MODES
+from .common import SidebarPanel, draw_job
 
 
-class MOMO_PRT_PT_fit(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_fit"
     bl_label = "Fit"
 
@@ -45,7 +48,7 @@ class MOMO_PRT_PT_fit(_SidebarPanel, bpy.types.Panel):
             box.label(text=f"image error {p.fit_image_error:.4f} · landmarks {p.fit_landmark_error:.2f} px")
 
 
-class MOMO_PRT_PT_fit_options(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_fit_options(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_fit_options"
     bl_label = "Options"
     bl_parent_id = "MOMO_PRT_PT_fit"
@@ -53,17 +56,17 @@ class MOMO_PRT_PT_fit_options(_SidebarPanel, bpy.types.Panel):
 
     def draw(self, context):
         s = context.scene.momo_prt
+        # every fit option (the same set as `cli.py fit`), numbers first, then switches
+        specs = sorted(OPTION_SPECS, key=lambda spec: spec.type is bool)
         col = self.layout.column(align=True)
-        for name in ("fit_iterations", "fit_seed", "fit_shape_components", "fit_color_components", "fit_pixel_sdev",
-                     "fit_lm_sdev"):
-            col.prop(s, name)
-        col = self.layout.column(align=True)
-        for name in ("fit_shl_optimizer", "fit_pose_init", "fit_adapt_distance", "fit_focal_length"):
-            col.prop(s, name)
+        for spec in specs:
+            if spec.type is bool and specs[specs.index(spec) - 1].type is not bool:
+                col = self.layout.column(align=True)
+            col.prop(s, "fit_" + option_key(spec))
         self.layout.prop(s, "fit_display")
 
 
-class MOMO_PRT_PT_inspect(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_inspect(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_inspect"
     bl_label = "Inspect"
     bl_options = {"DEFAULT_CLOSED"}
@@ -76,17 +79,17 @@ class MOMO_PRT_PT_inspect(_SidebarPanel, bpy.types.Panel):
             return
         current = context.scene.momo_prt.inspect_mode
         grid = layout.grid_flow(columns=2, align=True)
-        for mode, label in (("ALBEDO", "Albedo"), ("SHADING", "Shading"), ("SHADOWING", "Shadowing"),
-                            ("FULL", "Full"), ("DIFFERENCE", "Difference")):
+        for mode, label, _ in INSPECT_MODES:
             grid.operator("momo_prt.inspect", text=label, depress=current == mode).mode = mode
         layout.operator("momo_prt.show_landmarks", icon="EMPTY_SINGLE_ARROW")
         col = layout.column(align=True)
         col.operator("momo_prt.export_rps", icon="EXPORT")
         col.operator("momo_prt.export_albedo", icon="IMAGE_DATA")
+        col.operator("momo_prt.export_fit", icon="FILE_FOLDER")
         layout.label(text="Mesh: File > Export (PLY/OBJ/glTF keep the albedo)", icon="INFO")
 
 
-class MOMO_PRT_PT_experiments(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_experiments(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_experiments"
     bl_label = "Experiments"
     bl_options = {"DEFAULT_CLOSED"}

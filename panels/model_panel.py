@@ -6,32 +6,9 @@ import os
 import bpy
 
 from ..blender import faces
+from .common import SidebarPanel
 
-CATEGORY = "MoMo-PRT"
-
-
-class _SidebarPanel:
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = CATEGORY
-
-
-def draw_job(layout, context, cancel_operator="momo_prt.cancel_job") -> bool:
-    """Draw the running job's status, progress and Cancel; True if a job runs."""
-    st = context.window_manager.momo_prt
-    if not st.is_running:
-        return False
-    box = layout.box()
-    box.label(text=st.status_text, icon="TIME")
-    if hasattr(box, "progress"):          # Blender 4.0+
-        box.progress(factor=st.progress, text=f"{100 * st.progress:.0f} %")
-    else:
-        box.prop(st, "progress", text="Progress", slider=True)
-    box.operator(cancel_operator, icon="CANCEL")
-    return True
-
-
-class MOMO_PRT_PT_model(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_model(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_model"
     bl_label = "Model"
 
@@ -62,7 +39,7 @@ class MOMO_PRT_PT_model(_SidebarPanel, bpy.types.Panel):
         layout.prop(settings, "n_sliders")
 
 
-class _CoefficientPanel(_SidebarPanel):
+class _CoefficientPanel(SidebarPanel):
     bl_parent_id = "MOMO_PRT_PT_model"
     collection = ""
 
@@ -101,7 +78,7 @@ class MOMO_PRT_PT_expression(_CoefficientPanel, bpy.types.Panel):
     short = "Expr."
 
 
-class MOMO_PRT_PT_view(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_view(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_view"
     bl_label = "View & Light"
     bl_options = {"DEFAULT_CLOSED"}

@@ -4,10 +4,10 @@ from __future__ import annotations
 import bpy
 
 from ..blender import faces
-from .model_panel import _SidebarPanel, draw_job
+from .common import SidebarPanel, draw_job
 
 
-class MOMO_PRT_PT_shadowing(_SidebarPanel, bpy.types.Panel):
+class MOMO_PRT_PT_shadowing(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_shadowing"
     bl_label = "Self-shadowing"
     bl_options = {"DEFAULT_CLOSED"}

@@ -2,8 +2,9 @@
 local model from the same init and settings, and compare what each explains with shape and
 light versus what it paints into the albedo.
 
-Settings as the tutorial's: pose initialisation, distance and focal length fitted, 50 shape /
-30 colour components, σ_pixel 0.043, σ_landmark 2 px, the SH light optimiser.
+Settings as the tutorial's (the FitOptions defaults): pose initialisation, distance and focal
+length fitted, 50 shape / 30 colour components, σ_pixel 0.043, σ_landmark 2 px, the SH light
+optimiser.
 """
 from __future__ import annotations
 
@@ -14,11 +15,13 @@ import time
 import numpy as np
 
 from ..atomic import atomic_write_text
-from ..fitting.fitter import FitOptions, fit
+from ..fitting.options import FitOptions
+from ..fitting.outputs import write_fit_outputs
+from ..fitting.setup import FitSetup
 from ..metrics import avg_image_error
-from ..params import ColorTransform, RenderParameter, SphericalHarmonicsLight
+from ..params import ColorTransform, RenderParameter
 from ..params_io import to_json
-from ..renderer import MoMoRenderer, PRTRenderer
+from ..renderer import MoMoRenderer
 from .report import _html, save_png
 
 
@@ -31,11 +34,11 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     t0 = time.perf_counter()
     fits = {}
     for name, m, tm in (("prt", deluminated, transfer_model), ("local", model, None)):
-        res = fit(m, target, landmarks, init, opts, transfer_model=tm,
-                  callback=(lambda s, n=name: progress(n, s)) if progress else None)
-        work = m.neutral().truncate(min(50, m.shape.rank), min(30, m.color.rank))
-        r = PRTRenderer(work, tm) if tm is not None else MoMoRenderer(work)
-        fits[name] = (r, res.best)
+        setup = FitSetup(m, target, landmarks, opts, tm, init)
+        res = setup.run((lambda s, n=name: progress(n, s)) if progress else None)
+        fits[name] = (setup, res.best)
+        write_fit_outputs(os.path.join(out_dir, "fits", name), setup, res.best, save_png,
+                          model_uri=getattr(m, "source", "") or "")
     rows, summary = [], {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {}}
     names = ["target (landmarks red)", "PRT fit (fitted landmarks green)", "PRT albedo", "PRT shading",
              "local fit", "local albedo", "local shading"]
@@ -43,11 +46,10 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     marked = _mark(tgt.copy(), [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1))
     rows.append(marked)
     for name in ("prt", "local"):
-        r, p = fits[name]
+        setup, p = fits[name]
+        r = setup.renderer
         img = r.render(p)
-        ambient = p.with_environment_map(SphericalHarmonicsLight.ambient_white()).with_color_transform(
-            ColorTransform.neutral())
-        albedo = MoMoRenderer(r.model).render(ambient)
+        albedo = setup.local_renderer.render(p.albedo_view())
         shading = shading_only(r, p)
         m = shading[..., 3] == 1
         if m.any():                        # display scale: the 99th percentile maps to 0.9
@@ -93,8 +95,7 @@ def shading_only(r, p):
     renderer, including self-shadowing)."""
     white = p.with_momo(p.momo.copy_with(color=()))
     img = r.render(white.with_color_transform(ColorTransform.neutral()))
-    base = MoMoRenderer(r.model).render(white.with_environment_map(SphericalHarmonicsLight.ambient_white())
-                                        .with_color_transform(ColorTransform.neutral()))
+    base = MoMoRenderer(r.model).render(white.albedo_view())
     out = img.copy()
     m = img[..., 3] == 1
     out[m, :3] = img[m, :3] / np.maximum(base[m, :3], 1e-6)      # divide the mean albedo out

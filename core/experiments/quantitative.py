@@ -31,7 +31,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..atomic import atomic_write_text
-from ..fitting.fitter import FitOptions, fit
+from ..fitting.options import FitOptions
+from ..fitting.outputs import write_fit_outputs
+from ..fitting.setup import FitSetup
 from ..metrics import ground_truth_errors
 from ..params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
 from ..params_io import from_json, to_json
@@ -124,8 +126,10 @@ def fit_options(settings, seed):
                       landmark_iterations=settings.landmark_iterations)
 
 
-def run_target(setup: Setup, index: int):
-    """Select, render and fit one target (both methods); a JSON-able result dict."""
+def run_target(setup: Setup, index: int, out_dir=None):
+    """Select, render and fit one target (both methods); a JSON-able result dict. With
+    ``out_dir``, each fit's files (fit.rps, fit.png, albedo.png, compare.png, summary.json) go
+    to ``out_dir/targets/target_NNN/{prt,local}``."""
     s = setup.settings
     rng = np.random.default_rng([s.seed, index])
     t0 = time.perf_counter()
@@ -135,8 +139,15 @@ def run_target(setup: Setup, index: int):
     landmarks = setup.prt.render_landmarks(gt_global)
     init = default_init(s.size)
     opts = fit_options(s, s.seed * 1000 + index)
-    prt_fit = fit(setup.delum, target, landmarks, init, opts, transfer_model=setup.transfer_model).best
-    local_fit = fit(setup.momo, target, landmarks, init, opts).best
+    fit_setups = {"prt": FitSetup(setup.delum, target, landmarks, opts, setup.transfer_model, init),
+                  "local": FitSetup(setup.momo, target, landmarks, opts, None, init)}
+    fits = {name: fs.run().best for name, fs in fit_setups.items()}
+    prt_fit, local_fit = fits["prt"], fits["local"]
+    if out_dir is not None:
+        from .report import save_png
+        for name, fs in fit_setups.items():
+            write_fit_outputs(os.path.join(out_dir, "targets", f"target_{index:03d}", name), fs, fits[name], save_png,
+                              truth=gt_global if name == "prt" else gt_local)
     return {
         "index": index, "difference_face": d_face, "difference_light": d_light,
         "truth_global": to_json(gt_global), "truth_local": to_json(gt_local),
@@ -151,7 +162,7 @@ _SETUP = None
 
 
 def _run_in_worker(index):
-    return run_target(_SETUP, index)
+    return run_target(_SETUP[0], index, _SETUP[1])
 
 
 def run_steps(model, deluminated, transfer_model, settings: QuantitativeSettings, out_dir):
@@ -171,7 +182,7 @@ def run_steps(model, deluminated, transfer_model, settings: QuantitativeSettings
             if r.get("settings") != key:
                 r = None
         if r is None:
-            r = run_target(setup, i)
+            r = run_target(setup, i, out_dir)
             r["settings"] = key
             atomic_write_text(path, json.dumps(r))
         results.append(r)
@@ -211,13 +222,13 @@ def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_
     if jobs > 1 and len(todo) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
-        _SETUP = setup
+        _SETUP = (setup, out_dir)
         with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=mp.get_context("fork")) as pool:
             for r in pool.map(_run_in_worker, todo):
                 store(r)
     else:
         for i in todo:
-            store(run_target(setup, i))
+            store(run_target(setup, i, out_dir))
     return [results[i] for i in range(settings.targets)]
 
 

@@ -11,7 +11,6 @@ import os
 import numpy as np
 
 from ..atomic import atomic_path, atomic_write_text
-from ..params import ColorTransform, SphericalHarmonicsLight
 from ..params_io import from_json
 from .quantitative import METRICS, tutorial_printout
 
@@ -45,8 +44,7 @@ def target_images(setup, result, out_dir):
     row = [_opaque(target)]
     for name, (r, p) in fits.items():
         img = r.render(p)
-        albedo = _local_of(r).render(p.with_environment_map(SphericalHarmonicsLight.ambient_white())
-                                   .with_color_transform(ColorTransform.neutral()))
+        albedo = _local_of(r).render(p.albedo_view())
         diff = np.zeros_like(img[..., :3])
         m = img[..., 3] == 1
         diff[m] = np.abs(img[m, :3] - target[m, :3]) * 4

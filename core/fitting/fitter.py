@@ -20,41 +20,37 @@ Same seed and inputs give an identical trace.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import projection as pj
 from ..errors import MomoError
-from ..params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from ..renderer import MoMoRenderer, PRTRenderer
+from ..params import Pose, RenderParameter
 from . import evaluators as ev
 from . import proposals as pr
 from .light_solver import solve_light
 from .mh import accept
+from .options import FitOptions
+from .setup import FitSetup
 
-
-@dataclass(frozen=True)
-class FitOptions:
-    iterations: int = 10000
-    with_shl_optimizer: bool = True
-    with_pose_initialization: bool = True
-    adapt_distance: bool = True
-    with_focal_length: bool = True
-    n_shape: int = 50
-    n_color: int = 30
-    pixel_sdev: float = 0.043
-    lm_sdev: float = 2.0
-    seed: int = 0
-    landmark_iterations: int = 1000
-    reference_bugs: bool = False
-    robust_light: float | None = None
+__all__ = ["FitOptions", "FitSetup", "FitStep", "FitResult", "fit_steps", "fit", "run_fit"]
 
 
 @dataclass
 class FitStep:
-    phase: str                 # "init", "landmarks" or "image"
+    """One step of the fit, as yielded by the engine.
+
+    ``phase``: "landmarks" (the landmark-only chain after the pose initialisation), "init"
+    (once, the start of the image chain, iteration 0) or "image" (the image chain).
+    ``iteration`` counts from 1 within the phase, of ``total``. ``proposal``: the proposal's
+    name; ``accepted``: whether the chain moved. Log values are natural-log likelihoods:
+    ``log_image`` of the current sample against the target (NaN in the landmark phase),
+    ``log_landmarks`` (landmark σ in pixels), ``log_prior`` (N(0, 1) coefficients).
+    ``current`` / ``best`` are render parameters (best by image likelihood; in the landmark
+    phase by landmark likelihood). ``acceptance``: proposal name → [accepted, proposed].
+    """
+    phase: str
     iteration: int
     total: int
     proposal: str
@@ -65,13 +61,16 @@ class FitStep:
     current: RenderParameter
     best: RenderParameter
     best_log_image: float
-    acceptance: dict = field(default_factory=dict)    # proposal → [accepted, proposed]
+    acceptance: dict = field(default_factory=dict)
 
 
 @dataclass
 class FitResult:
-    best: RenderParameter               # best by image likelihood
-    best_posterior: RenderParameter     # best by image + landmarks + prior
+    """The end of a fit: ``best`` by image likelihood (the reference's result), ``best_posterior``
+    by image + landmarks + prior (natural logs), the acceptance counts, the fitted init, the
+    names of the landmarks used and the warnings (e.g. skipped landmarks)."""
+    best: RenderParameter
+    best_posterior: RenderParameter
     best_log_image: float
     best_log_posterior: float
     acceptance: dict
@@ -180,37 +179,20 @@ def _acceptance(stats, name, ok):
 
 def fit_steps(model, target_rgba, target_landmarks, init: RenderParameter, options: FitOptions = FitOptions(),
               transfer_model=None):
-    """The fit as a generator of :class:`FitStep`; returns a :class:`FitResult`."""
-    o = options
-    if o.iterations < 0:
-        raise MomoError(f"iterations must be ≥ 0, got {o.iterations}")
-    target = np.asarray(target_rgba, np.float64)
-    if target.ndim != 3 or target.shape[2] not in (3, 4):
-        raise MomoError(f"target image must be (H, W, 3|4), got {target.shape}")
-    if target.shape[2] == 3:
-        target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], 2)
-    H, W = target.shape[:2]
-    work = model.neutral().truncate(min(o.n_shape, model.shape.rank), min(o.n_color, model.color.rank))
-    if transfer_model is not None:
-        renderer = PRTRenderer(work, transfer_model)
-    else:
-        renderer = MoMoRenderer(work)
-    names, target_xy, notes = prepare_landmarks(work, target_landmarks, (W, H))
-    for n in notes:
-        warnings.warn(n)
-    lm_model = LandmarkModel(work, names)
+    """The fit as a generator of :class:`FitStep`; returns a :class:`FitResult`
+    (shorthand for ``FitSetup(...).steps()``)."""
+    return FitSetup(model, target_rgba, target_landmarks, options, transfer_model, init).steps()
+
+
+def run_fit(setup: FitSetup):
+    """The fit engine: a generator of :class:`FitStep` over ``setup``; returns a :class:`FitResult`."""
+    o = setup.options
+    target, work, renderer = setup.target, setup.work, setup.renderer
+    names, target_xy, notes = setup.landmark_data
+    lm_model = setup.landmark_model
     image_eval = ev.ImageEvaluator(target, o.pixel_sdev, o.reference_bugs)
     rng = np.random.default_rng(o.seed)
-
-    p = init
-    if (p.image_size.width, p.image_size.height) != (W, H):
-        p = p.fit_to_image_size(W, H)
-    p = p.with_momo(MoMoInstance(tuple(np.zeros(work.shape.rank)), tuple(np.zeros(work.color.rank)), (),
-                                 p.momo.model_uri))
-    if p.environment_map.is_empty:
-        p = p.with_environment_map(SphericalHarmonicsLight.frontal().with_number_of_bands(2))
-    n_light = transfer_model.n_coefficients if transfer_model is not None else 9
-    p = p.with_environment_map(p.environment_map.with_number_of_bands(int(math.isqrt(n_light)) - 1))
+    p = setup.initial_parameters
 
     def log_lm(q):
         return ev.landmarks_log_value(lm_model.window(q), target_xy, o.lm_sdev)
@@ -286,12 +268,5 @@ def fit_steps(model, target_rgba, target_landmarks, init: RenderParameter, optio
 
 
 def fit(model, target_rgba, target_landmarks, init, options=FitOptions(), transfer_model=None, callback=None):
-    """Run :func:`fit_steps` to the end (``callback(step)`` on every step)."""
-    gen = fit_steps(model, target_rgba, target_landmarks, init, options, transfer_model)
-    while True:
-        try:
-            step = next(gen)
-        except StopIteration as stop:
-            return stop.value
-        if callback is not None:
-            callback(step)
+    """Run the fit to the end (``callback(step)`` on every step); the :class:`FitResult`."""
+    return FitSetup(model, target_rgba, target_landmarks, options, transfer_model, init).run(callback)

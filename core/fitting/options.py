@@ -1,0 +1,131 @@
+"""The fit's options: one dataclass, the single source of their defaults, ranges, units and help.
+
+The CLI's flags (:func:`add_arguments`, :func:`from_arguments`), the Blender scene properties
+and the ``bpy.ops.momo_prt.fit(...)`` properties (``blender/props.py``) are all derived from
+:data:`OPTION_SPECS`, so ``cli.py fit`` and the Fit button run the same fit on the same inputs.
+Booleans become ``--name`` / ``--no-name`` flags.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+
+
+def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, unit="", optional=False):
+    return field(default=default, metadata={"label": label, "help": help, "min": minimum, "max": maximum,
+                                             "soft_max": soft_max, "unit": unit, "optional": optional})
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Options of one fit (scalismo-faces' standard fit, the tutorial's settings by default)."""
+
+    iterations: int = _opt(10000, "Iterations", "image-chain Metropolis-Hastings iterations",
+                           minimum=0, soft_max=50000)
+    landmark_iterations: int = _opt(1000, "Landmark iterations",
+                                    "landmark-only chain after the pose initialisation (pose proposals)",
+                                    minimum=0, soft_max=10000)
+    with_pose_initialization: bool = _opt(True, "Pose initialisation",
+                                          "estimate pose, distance and shape from the landmarks first "
+                                          "(off: start from the initial parameters)")
+    with_shl_optimizer: bool = _opt(True, "SH light optimiser",
+                                    "least-squares SH light at the start and as a proposal")
+    adapt_distance: bool = _opt(True, "Fit distance", "also fit the distance to the camera")
+    with_focal_length: bool = _opt(True, "Fit focal length", "also fit the focal length")
+    n_shape: int = _opt(50, "Shape components", "shape components fitted (at most the model's)",
+                        minimum=1, maximum=500)
+    n_color: int = _opt(30, "Colour components", "colour components fitted (at most the model's)",
+                        minimum=1, maximum=500)
+    pixel_sdev: float = _opt(0.043, "Pixel σ", "pixel colour standard deviation (colour values in [0, 1])",
+                             minimum=1e-4, maximum=1.0)
+    lm_sdev: float = _opt(2.0, "Landmark σ", "landmark position standard deviation", minimum=0.01,
+                          maximum=100.0, unit="px")
+    seed: int = _opt(0, "Seed", "random seed of the fit (same seed and inputs: the same fit)", minimum=0)
+    robust_light: float | None = _opt(None, "Robust light",
+                                      "fraction of worst-fitting pixels the light solver drops (hair, "
+                                      "background in the face region); none: all pixels",
+                                      minimum=0.0, maximum=0.9, optional=True)
+    reference_bugs: bool = _opt(False, "Reference deviations",
+                                "reproduce scalismo-faces' known deviations (pixel normaliser, discarded "
+                                "colour proposals, missing proposal Jacobians)")
+
+
+@dataclass(frozen=True)
+class OptionSpec:
+    name: str
+    type: type            # bool, int or float
+    default: object
+    label: str
+    help: str
+    minimum: float | None
+    maximum: float | None
+    soft_max: float | None
+    unit: str             # "" or "px"
+    optional: bool        # None allowed (Blender: 0 means none)
+
+    @property
+    def flag(self) -> str:
+        return "--" + CLI_NAMES.get(self.name, self.name).replace("_", "-")
+
+
+# CLI flag names that differ from the field names (kept from earlier releases)
+CLI_NAMES = {"with_pose_initialization": "pose_init", "with_shl_optimizer": "shl_optimizer",
+             "with_focal_length": "focal_length", "n_shape": "shape_components", "n_color": "color_components"}
+
+
+def _spec(f) -> OptionSpec:
+    kind = {"int": int, "bool": bool, "float": float, "float | None": float}[str(f.type)]
+    m = f.metadata
+    return OptionSpec(f.name, kind, f.default, m["label"], m["help"], m["min"], m["max"], m["soft_max"],
+                      m["unit"], m["optional"])
+
+
+OPTION_SPECS = tuple(_spec(f) for f in dataclasses.fields(FitOptions))
+
+
+def _help(spec: OptionSpec) -> str:
+    unit = f" {spec.unit}" if spec.unit else ""
+    if spec.type is bool:
+        return f"{spec.help} (default: {'on' if spec.default else 'off'})"
+    return f"{spec.help} (default {spec.default if spec.default is not None else 'none'}{unit})"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one flag per option (booleans as --x / --no-x) to an argparse parser."""
+    for spec in OPTION_SPECS:
+        dest = "opt_" + spec.name
+        if spec.type is bool:
+            parser.add_argument(spec.flag, dest=dest, action=argparse.BooleanOptionalAction, default=spec.default,
+                                help=_help(spec))
+        else:
+            parser.add_argument(spec.flag, dest=dest, type=spec.type, default=spec.default, help=_help(spec),
+                                metavar="PX" if spec.unit == "px" else spec.type.__name__.upper())
+
+
+def from_arguments(args: argparse.Namespace) -> FitOptions:
+    return from_values({s.name: getattr(args, "opt_" + s.name) for s in OPTION_SPECS})
+
+
+def from_values(values: dict) -> FitOptions:
+    """FitOptions from plain values (e.g. Blender properties), checked against the ranges; an
+    optional option's 0 (or None) means none."""
+    from ..errors import MomoError
+    out = {}
+    for spec in OPTION_SPECS:
+        if spec.name not in values:
+            continue
+        v = values[spec.name]
+        if spec.optional and (v is None or v == 0):
+            out[spec.name] = None
+            continue
+        v = spec.type(v)
+        if spec.type is not bool and ((spec.minimum is not None and v < spec.minimum)
+                                      or (spec.maximum is not None and v > spec.maximum)):
+            raise MomoError(f"fit option {spec.name} = {v} is outside [{spec.minimum}, {spec.maximum}]")
+        out[spec.name] = v
+    return FitOptions(**out)
+
+
+def as_dict(options: FitOptions) -> dict:
+    return {s.name: getattr(options, s.name) for s in OPTION_SPECS}

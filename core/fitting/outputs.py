@@ -1,0 +1,71 @@
+"""The files a fit leaves behind, written by one function for the CLI, the experiments and the
+"Export Fit Results" operator.
+
+In ``out_dir``: ``fit.rps`` (the best parameters, scalismo-faces V4 JSON, ``modelURI`` = the
+model file), ``fit.png`` (the fit rendered), ``albedo.png`` (the albedo view: ambient white
+light, neutral colour transform, local renderer — no shading, no self-shadowing),
+``compare.png`` (target | fit over a dimmed target | 4 × |fit − target|), ``trace.csv`` (when
+trace rows are given) and ``summary.json``. Every file is written atomically; images go
+through the caller's PNG writer (Blender's image API, or Pillow in the experiments).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+
+from ..atomic import atomic_path, atomic_write_text
+from ..metrics import avg_image_error, ground_truth_errors, landmark_error
+from ..params_io import write_rps
+from .options import as_dict
+
+TRACE_COLUMNS = ["phase", "iteration", "proposal", "accepted", "log_image", "log_landmarks", "log_prior",
+                 "best_log_image"]
+TRUTH_COLUMNS = ["avgImageError", "avgShapeError", "avgTextureError", "IlluminationError", "PositionError"]
+
+
+def trace_row(step) -> dict:
+    """One trace.csv row of a FitStep."""
+    return {"phase": step.phase, "iteration": step.iteration, "proposal": step.proposal,
+            "accepted": int(step.accepted), "log_image": step.log_image, "log_landmarks": step.log_landmarks,
+            "log_prior": step.log_prior, "best_log_image": step.best_log_image}
+
+
+def compare_image(target, fit_img):
+    """target | fit over a dimmed target | 4 × |fit − target| on the face, side by side."""
+    diff = np.zeros_like(target)
+    m = fit_img[..., 3] == 1
+    diff[m, :3] = np.abs(fit_img[m, :3] - target[m, :3]) * 4
+    diff[..., 3] = 1
+    return np.concatenate([target, np.where(m[..., None], fit_img, target * [0.3, 0.3, 0.3, 1]), diff], axis=1)
+
+
+def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=None, truth=None, extra=None) -> dict:
+    """Write the fit's files (see the module docstring); returns the summary written."""
+    os.makedirs(out_dir, exist_ok=True)
+    best = best.with_momo(best.momo.copy_with(model_uri=model_uri or best.momo.model_uri))
+    target = setup.target
+    write_rps(os.path.join(out_dir, "fit.rps"), best)
+    fit_img = setup.renderer.render(best)
+    write_png(os.path.join(out_dir, "fit.png"), fit_img)
+    write_png(os.path.join(out_dir, "albedo.png"), setup.local_renderer.render(best.albedo_view()))
+    write_png(os.path.join(out_dir, "compare.png"), compare_image(target, fit_img))
+    if trace is not None:
+        with atomic_path(os.path.join(out_dir, "trace.csv")) as tmp:
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=TRACE_COLUMNS + (TRUTH_COLUMNS if truth is not None else []),
+                                   extrasaction="ignore")
+                w.writeheader()
+                w.writerows(trace)
+    summary = {"model": model_uri or None, "prt": setup.uses_prt,
+               "transfer_model": getattr(setup.transfer_model, "source", None) or None,
+               "options": as_dict(setup.options),
+               "landmark_error_px": landmark_error(setup.renderer, best, setup.landmarks),
+               "avgImageError": avg_image_error(fit_img, target)}
+    summary.update(extra or {})
+    if truth is not None:
+        summary["ground_truth_errors"] = ground_truth_errors(setup.renderer, best, truth, target)
+    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,115 @@
+"""One description of a fit, from which everything the fit needs is built.
+
+:class:`FitSetup` holds the inputs — the model (for PRT: the deluminated model), the target
+image, the target landmarks, the initial parameters, the :class:`FitOptions` and the optional
+transfer model — and builds from them, once, the working model (neutral, truncated to the
+fitted components), its renderer (PRT when a transfer model is given, else local), the
+landmark model and the initial parameters fitted to the image. The CLI, the Fit operator and
+both experiments start from it; :meth:`FitSetup.steps` is the fit engine's generator.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ..errors import MomoError
+from ..params import MoMoInstance, RenderParameter, SphericalHarmonicsLight
+from ..renderer import MoMoRenderer, PRTRenderer
+from .options import FitOptions
+
+
+@dataclass(frozen=True, eq=False)
+class FitSetup:
+    model: object                       # MorphableModel (the deluminated one for a PRT fit)
+    target: np.ndarray                  # (H, W, 3|4) float RGB(A) in [0, 1], row 0 = top
+    landmarks: tuple                    # target landmarks (TLMS 2D, pixels)
+    options: FitOptions = FitOptions()
+    transfer_model: object = None       # LinearTransferModel, or None for the local model
+    init: RenderParameter | None = None  # default: the default square, fitted to the image
+
+    def __post_init__(self):
+        t = np.asarray(self.target, np.float64)
+        if t.ndim != 3 or t.shape[2] not in (3, 4):
+            raise MomoError(f"target image must be (H, W, 3|4), got {t.shape}")
+        if t.shape[2] == 3:
+            t = np.concatenate([t, np.ones(t.shape[:2] + (1,))], 2)
+        object.__setattr__(self, "target", t)
+        object.__setattr__(self, "landmarks", tuple(self.landmarks))
+        if self.options.iterations < 0:
+            raise MomoError(f"iterations must be ≥ 0, got {self.options.iterations}")
+        if self.transfer_model is not None:
+            self.transfer_model.check_model(self.model)
+
+    @property
+    def size(self):
+        """(W, H) of the target in pixels."""
+        return self.target.shape[1], self.target.shape[0]
+
+    @property
+    def uses_prt(self) -> bool:
+        return self.transfer_model is not None
+
+    @cached_property
+    def work(self):
+        """The working model: neutral expression, truncated to the fitted components."""
+        o = self.options
+        return self.model.neutral().truncate(min(o.n_shape, self.model.shape.rank),
+                                             min(o.n_color, self.model.color.rank))
+
+    @cached_property
+    def renderer(self):
+        """The fit's renderer: PRT (with self-shadowing) or local."""
+        return PRTRenderer(self.work, self.transfer_model) if self.uses_prt else MoMoRenderer(self.work)
+
+    @cached_property
+    def local_renderer(self):
+        """The local renderer of the working model (for albedo views: no light, no shadowing)."""
+        return self.renderer if not self.uses_prt else MoMoRenderer(self.work)
+
+    @cached_property
+    def landmark_data(self):
+        """(names, target positions (k, 2), warnings) of the usable target landmarks."""
+        from .fitter import prepare_landmarks
+        return prepare_landmarks(self.work, self.landmarks, self.size)
+
+    @cached_property
+    def landmark_model(self):
+        from .fitter import LandmarkModel
+        return LandmarkModel(self.work, self.landmark_data[0])
+
+    @cached_property
+    def initial_parameters(self) -> RenderParameter:
+        """The init fitted to the image, coefficients zeroed to the working model's ranks, an SH
+        light of the bands the renderer shades with (frontal light if the init has none)."""
+        W, H = self.size
+        p = self.init if self.init is not None else RenderParameter.default_square()
+        if (p.image_size.width, p.image_size.height) != (W, H):
+            p = p.fit_to_image_size(W, H)
+        p = p.with_momo(MoMoInstance(tuple(np.zeros(self.work.shape.rank)), tuple(np.zeros(self.work.color.rank)),
+                                     (), p.momo.model_uri))
+        if p.environment_map.is_empty:
+            p = p.with_environment_map(SphericalHarmonicsLight.frontal().with_number_of_bands(2))
+        n_light = self.transfer_model.n_coefficients if self.uses_prt else 9
+        return p.with_environment_map(p.environment_map.with_number_of_bands(int(math.isqrt(n_light)) - 1))
+
+    def steps(self):
+        """The fit as a generator of FitStep; returns a FitResult (see fitter.run_fit)."""
+        from .fitter import run_fit
+        for note in self.landmark_data[2]:
+            warnings.warn(note)
+        return run_fit(self)
+
+    def run(self, callback=None):
+        """Run :meth:`steps` to the end (``callback(step)`` on every step); the FitResult."""
+        gen = self.steps()
+        while True:
+            try:
+                step = next(gen)
+            except StopIteration as stop:
+                return stop.value
+            if callback is not None:
+                callback(step)

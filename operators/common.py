@@ -1,0 +1,31 @@
+"""What the operators share: the active-face poll and the names of the data they create."""
+from __future__ import annotations
+
+from ..blender import faces
+
+# data blocks the operators create (looked up by these names)
+BACKGROUND_IMAGE = "MoMo fit target"      # the fit's photo, behind the MoMo camera
+INSPECT_ATTRIBUTE = "inspect"             # colour attribute an inspect mode writes
+INSPECT_MATERIAL = "MoMo inspect"         # unlit material that shows it
+LANDMARK_COLLECTION = "MoMo landmarks"    # target / fitted landmark empties
+
+
+def active_face(context):
+    """The active object if it is a MoMo face, else None."""
+    obj = context.active_object
+    return obj if faces.is_face(obj) else None
+
+
+def poll_active_face(cls, context, idle=True, needs_fit=False) -> bool:
+    """Poll of an operator on the active face: a face is active (the tooltip says so if not),
+    no job runs (``idle``), and it has a fit (``needs_fit``)."""
+    obj = active_face(context)
+    if obj is None:
+        if hasattr(cls, "poll_message_set"):       # Blender 3.0+
+            cls.poll_message_set("select a MoMo face (File > Import > Morphable Model)")
+        return False
+    if needs_fit and not obj.momo_prt.fit_rps:
+        if hasattr(cls, "poll_message_set"):
+            cls.poll_message_set("fit the face first (MoMo-PRT > Fit)")
+        return False
+    return not (idle and context.window_manager.momo_prt.is_running)
