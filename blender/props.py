@@ -139,13 +139,19 @@ def option_key(spec) -> str:
 def fit_options_of(owner, prefix: str = "", override=None) -> FitOptions:
     """FitOptions from ``owner``'s fit-option properties (a scene's ``fit_*``); options set on
     ``override`` (an operator's properties, ``is_property_set``) take precedence."""
+    import numpy as np
     values = {}
     for spec in OPTION_SPECS:
         key = option_key(spec)
         if override is not None and override.is_property_set(key):
-            values[spec.name] = getattr(override, key)
+            v = getattr(override, key)
         else:
-            values[spec.name] = getattr(owner, prefix + key)
+            v = getattr(owner, prefix + key)
+        if spec.type is float:
+            # FloatProperty holds float32: 0.043 reads back as 0.0430000014…; the shortest decimal
+            # of that float32 is what the user typed, and what the CLI gets
+            v = float(str(np.float32(v)))
+        values[spec.name] = v
     return from_values(values)
 
 

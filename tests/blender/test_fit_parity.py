@@ -1,0 +1,91 @@
+"""One fit, three ways in: `cli.py fit`, bpy.ops.momo_prt.fit + Export Fit Results, and the core
+FitSetup write the same fit.rps (to 1e-9) on the same photo, landmarks and seed — with the
+defaults each of them derives from FitOptions, and with options given explicitly."""
+import json
+
+import bpy
+import numpy as np
+import pytest
+
+from momo_prt.blender import faces
+from momo_prt.blender.images import read_image, write_png
+from momo_prt.core.fitting.options import OPTION_SPECS, FitOptions, as_dict
+from momo_prt.core.fitting.outputs import write_fit_outputs
+from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.landmarks import read_tlms, write_tlms
+from momo_prt.core.model_io import read_model
+from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.params_io import read_rps, to_json
+from momo_prt.core.renderer import MoMoRenderer
+
+
+def _numbers(d):
+    if isinstance(d, dict):
+        for k in sorted(d):
+            if k != "modelURI":
+                yield from _numbers(d[k])
+    elif isinstance(d, (list, tuple)):
+        for v in d:
+            yield from _numbers(v)
+    elif isinstance(d, (int, float)) and not isinstance(d, bool):
+        yield float(d)
+
+
+def _target(model_path, folder):
+    L = np.zeros((9, 3))
+    L[0], L[1] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2]
+    truth = RenderParameter.default_square().with_image_size(ImageSize(96, 96)).with_pose(
+        Pose(1.0, (12, -6, -1000), yaw=0.25)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(np.random.default_rng(4).normal(0, 1, 6)), tuple(np.random.default_rng(5).normal(0, 1, 6))))
+    r = MoMoRenderer(read_model(model_path).truncate(6, 6))
+    img = r.render(truth)
+    img[..., 3] = 1.0
+    write_png(folder / "t.png", img)
+    write_tlms(folder / "t.tlms", r.render_landmarks(truth))
+    return folder / "t.png", folder / "t.tlms"
+
+
+CASES = {
+    # only the run length and seed given: every other option is each side's default
+    "defaults": {"iterations": 150, "landmark_iterations": 60, "seed": 3},
+    # every kind of option given explicitly, incl. switches turned off and the reference deviations
+    "explicit": {"iterations": 120, "landmark_iterations": 40, "seed": 7, "n_shape": 5, "n_color": 4,
+                 "pixel_sdev": 0.05, "lm_sdev": 3.0, "adapt_distance": False, "with_focal_length": False,
+                 "robust_light": 0.2, "reference_bugs": True},
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path):
+    values = CASES[case]
+    image, lms = _target(synthetic_low["face"], tmp_path)
+    specs = {s.name: s for s in OPTION_SPECS}
+    flags = []
+    for name, v in values.items():
+        s = specs[name]
+        flags += [s.flag if v else "--no-" + s.flag[2:]] if s.type is bool else [s.flag, str(v)]
+    r = cli("fit", synthetic_low["face"], "--image", image, "--landmarks", lms, "--out", tmp_path / "cli", *flags)
+    assert r.returncode == 0, r.stderr
+    from momo_prt.blender.props import option_key
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    assert bpy.ops.momo_prt.fit(image=str(image), landmarks=str(lms),
+                                **{option_key(specs[n]): v for n, v in values.items()}) == {"FINISHED"}
+    obj = bpy.context.active_object
+    assert json.loads(obj.momo_prt.fit_inputs)["options"] == as_dict(FitOptions(**values))
+    assert bpy.ops.momo_prt.export_fit(directory=str(tmp_path / "op")) == {"FINISHED"}
+    core = FitSetup(read_model(synthetic_low["face"]), read_image(image), read_tlms(lms, 2), FitOptions(**values))
+    write_fit_outputs(tmp_path / "core", core, core.run().best, write_png)
+    fits = {side: list(_numbers(to_json(read_rps(tmp_path / side / "fit.rps")))) for side in ("cli", "op", "core")}
+    assert len(fits["cli"]) > 20
+    np.testing.assert_allclose(fits["op"], fits["cli"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fits["core"], fits["cli"], rtol=0, atol=1e-9)
+    for f in ("fit.png", "albedo.png", "compare.png", "summary.json"):
+        assert (tmp_path / "op" / f).exists(), f
+    s_cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    s_op = json.loads((tmp_path / "op" / "summary.json").read_text())
+    assert s_cli["options"] == s_op["options"] == as_dict(FitOptions(**values))
+    assert s_cli["landmark_error_px"] == pytest.approx(s_op["landmark_error_px"], abs=1e-9)
+    # the face shows the fit: its vertices are the fitted shape
+    fitted = read_rps(tmp_path / "op" / "fit.rps")
+    np.testing.assert_allclose(faces.read_points(obj.data),
+                               read_model(synthetic_low["face"]).shape_points(fitted.momo.shape), atol=1e-3)
