@@ -478,7 +478,12 @@ def main(argv=None) -> int:
     except Exception as e:  # noqa: BLE001  (one line for users, traceback with --debug)
         if args.debug:
             raise
-        msg = str(e) if isinstance(e, known_errors) else f"{type(e).__name__}: {e}"
+        if isinstance(e, known_errors):
+            msg = str(e)
+        elif isinstance(e, OSError) and e.filename:    # e.g. "/proc/nope: No such file or directory"
+            msg = f"{e.filename}: {e.strerror or e}"
+        else:
+            msg = f"{type(e).__name__}: {e}"
         print(f"error: {msg}", file=sys.stderr)
         return 1
 

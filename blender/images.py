@@ -7,7 +7,10 @@ Greyscale, grey+alpha, RGB, RGBA, palette and 16-bit PNGs are all expanded to RG
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import tempfile
 
 import bpy
 import numpy as np
@@ -22,26 +25,54 @@ class ImageFileError(MomoError):
     pass
 
 
+@contextlib.contextmanager
+def _blender_log_held_back():
+    """Hold back what Blender's C code prints on stdout/stderr (its image loader logs
+    "ERROR IMB_load_image_from_memory: …" for a bad file); shown again unless the caller raises
+    its own one-line error."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 1)
+        os.dup2(held.fileno(), 2)
+        failed = True
+        try:
+            yield
+            failed = False
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            if not failed:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
+
+
 def read_image(path) -> np.ndarray:
     """RGBA float64 (H, W, 4) of an image file; values exactly k/255 (or k/65535)."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ImageFileError(f"{path}: image file not found")
-    try:
-        img = bpy.data.images.load(path, check_existing=False)
-    except RuntimeError as e:
-        raise ImageFileError(f"{path}: cannot read image ({str(e).strip().splitlines()[-1]})") from None
-    try:
-        img.colorspace_settings.name = NON_COLOR     # raw values, no view/display transform
-        w, h = img.size
-        if w == 0 or h == 0:
-            raise ImageFileError(f"{path}: cannot read image (unsupported or corrupt file)")
-        channels = img.channels
-        buf = np.empty(w * h * channels, np.float32)
-        img.pixels.foreach_get(buf)
-        is_float, depth = img.is_float, img.depth
-    finally:
-        bpy.data.images.remove(img)
+    with _blender_log_held_back():
+        try:
+            img = bpy.data.images.load(path, check_existing=False)
+        except RuntimeError as e:
+            raise ImageFileError(f"{path}: cannot read image ({str(e).strip().splitlines()[-1]})") from None
+        try:
+            img.colorspace_settings.name = NON_COLOR     # raw values, no view/display transform
+            w, h = img.size
+            if w == 0 or h == 0:
+                raise ImageFileError(f"{path}: cannot read image (unsupported or corrupt file)")
+            channels = img.channels
+            buf = np.empty(w * h * channels, np.float32)
+            img.pixels.foreach_get(buf)
+            is_float, depth = img.is_float, img.depth
+        finally:
+            bpy.data.images.remove(img)
     px = buf.reshape(h, w, channels)[::-1].astype(np.float64)
     if channels == 1:
         px = np.concatenate([np.repeat(px, 3, axis=2), np.ones((h, w, 1))], axis=2)

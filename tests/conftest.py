@@ -13,8 +13,14 @@ import sys
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-SCALISMO_DATA = SHARED / "data" / "scalismo-faces"
+import os  # noqa: E402
+
+# Files written by the reference implementation (scalismo-faces' test resources, Apache-2.0:
+# random-l4.h5, random-momo.h5, renderParametersV1..V4.rps). The repository does not carry
+# them; CI has them in ../shared.
+SCALISMO_DATA = pathlib.Path(os.environ.get("MOMO_PRT_REFERENCE_DATA") or
+                             REPO.parent / "shared" / "data" / "scalismo-faces")
+_skipped_reference = []
 sys.path.insert(0, str(REPO / "tools"))   # helper scripts (fake_bfm, ...) importable by tests
 
 
@@ -33,10 +39,25 @@ momo_prt = _import_repo_as_package()
 
 
 @pytest.fixture(scope="session")
-def scalismo_data():
-    if not SCALISMO_DATA.is_dir():
-        pytest.fail(f"reference test data not found at {SCALISMO_DATA} (expected ../shared next to the repo)")
+def scalismo_data(request):
+    """The reference implementation's test files. Absent: skipped outside CI (one summary line
+    at the end says which and where they come from); a failure with CI=true."""
+    if not (SCALISMO_DATA / "random-l4.h5").is_file():
+        where = (f"reference data not found at {SCALISMO_DATA} (scalismo-faces' test resources "
+                 "src/test/resources, Apache-2.0; set MOMO_PRT_REFERENCE_DATA)")
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{where} — required in CI")
+        _skipped_reference.append(request.node.nodeid)
+        pytest.skip(where)
     return SCALISMO_DATA
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _skipped_reference:
+        terminalreporter.write_line(
+            f"momo_prt: {len(_skipped_reference)} tests skipped: they compare with files written by scalismo-faces "
+            f"(its test resources src/test/resources, Apache-2.0), not found at {SCALISMO_DATA}; "
+            "set MOMO_PRT_REFERENCE_DATA to their folder", yellow=True)
 
 
 def fake_ambient_occlusion(points, triangles, normals):

@@ -266,8 +266,15 @@ def tutorial_printout(summary) -> str:
         lines.append(f"Std {m} mu: {s['local_mean']:2.4f} var: {s['local_var']:2.4f}")
     lines.append("metric / P value")
     for m in METRICS:
-        lines.append(f"{m} {summary[m]['p_value']:.3f}")
+        lines.append(f"{m} {format_p(summary[m]['p_value'])}")
     return "\n".join(lines)
+
+
+def format_p(p) -> str:
+    """A p-value for a report: three decimals, "< 0.001" below that (never "0.000")."""
+    if p is None or p != p:
+        return "n/a"
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def params_of(d):

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..atomic import atomic_path, atomic_write_text
 from ..params_io import from_json
-from .quantitative import METRICS, tutorial_printout
+from .quantitative import METRICS, format_p, tutorial_printout
 
 TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
     "IlluminationError": (2.6850, 3.8720, 0.014), "avgShapeError": (2.9166, 2.9856, 0.833),
@@ -113,7 +113,7 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
         t = TUTORIAL.get(m)
         tut = f"{t[0]} / {t[1]} / {t[2]}" if t else "—"
         md.append(f"| {m} | {s['prt_mean']:.4f} | {s['prt_var']:.4f} | {s['local_mean']:.4f} | {s['local_var']:.4f} "
-                  f"| {s['p_value']:.3f} ({s['test']}) | {tut} |")
+                  f"| {format_p(s['p_value'])} ({s['test']}) | {tut} |")
     md += ["", "```", tutorial_printout(summary), "```", ""]
     if plots:
         md += [f"![box plots]({plots})", ""]

@@ -134,3 +134,16 @@ def test_bake_with_cycles_backend(cli, synthetic_low, tmp_path):
     t = read_transfer_model(tmp_path / "t.h5")
     assert t.backend == "cycles" and t.n_coefficients == 9 and t.n_components == 0
     assert 0.8 < json.loads(r.stdout.strip().splitlines()[-1])["ambient_occlusion"]["mean"] < 1.0
+
+
+def test_cli_errors_are_one_clean_line(cli, synthetic_low, tmp_path):
+    """No exception class names, no Blender log lines: one `error: …` line naming the file."""
+    r = cli("synth", "--out", "/proc/nope", "--level", "low")
+    assert r.returncode == 1 and r.stderr.strip() == "error: /proc/nope: No such file or directory", r.stderr
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    (tmp_path / "t.tlms").write_text("center.nose.tip 1 3 3\n")
+    r = cli("fit", synthetic_low["face"], "--image", bad, "--landmarks", tmp_path / "t.tlms", "--out", tmp_path / "o")
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines() == [f"error: {bad}: cannot read image (unsupported or corrupt file)"], r.stderr
+    assert "IMB_" not in r.stdout + r.stderr and "Error" not in r.stdout

@@ -112,3 +112,9 @@ def test_qualitative_report(pair, tmp_path):
         assert (tmp_path / f).exists()
     from PIL import Image
     assert Image.open(tmp_path / "images/comparison.png").size == (7 * 96, 96)
+
+
+def test_p_values_below_a_thousandth_are_not_printed_as_zero():
+    from momo_prt.core.experiments.quantitative import format_p
+    assert format_p(0.0004) == "< 0.001" and format_p(0.0) == "< 0.001"
+    assert format_p(0.001) == "0.001" and format_p(0.0312) == "0.031" and format_p(float("nan")) == "n/a"

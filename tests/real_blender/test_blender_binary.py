@@ -67,3 +67,48 @@ def test_cycles_prt_bake_in_real_blender_agrees_with_bvh(blender_run, legacy_scr
     assert out["rms"] < 0.05, out
     assert abs(out["t0"][0] - out["t0"][1]) < 0.02, out
     assert out["batch_equals_loop"] and out["clean"], out
+
+
+def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_model, scalismo_data, tmp_path):
+    """render → params → bake → transfer-model → deluminate → fit (local and PRT) → experiment
+    (quantitative and qualitative), each through `blender -b -P cli.py -- …`, as a user runs them."""
+    face, delum = synthetic_model, synthetic_model.parent / "face_deluminated.h5"
+
+    def cli(*args):
+        r = blender_run(["-b", "--factory-startup", "-P", repo / "cli.py", "--", *map(str, args)], timeout=600)
+        assert r.returncode == 0, f"{args[0]}: " + r.stdout[-3000:] + r.stderr[-3000:]
+        assert "Traceback" not in r.stderr and "ERROR" not in r.stdout + r.stderr, r.stdout + r.stderr
+        return r
+
+    from momo_prt.core.params import Pose, RenderParameter
+    from momo_prt.core.params_io import write_rps
+    write_rps(tmp_path / "truth.rps", RenderParameter.default_square().with_pose(Pose(1.0, (10, -5, -1000), yaw=0.2)))
+    cli("render", face, "--params", tmp_path / "truth.rps", "--size", "96x96", "--shape", "1,-0.5", "--out", tmp_path / "t.png",
+        "--landmarks-out", tmp_path / "t.tlms")
+    assert (tmp_path / "t.png").stat().st_size > 1000
+    assert '"version"' in cli("params", "--show", scalismo_data / "renderParametersV1.rps").stdout
+    cli("bake", delum, "--out", tmp_path / "bake.h5", "--samples", "64")
+    cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "4",
+        "--samples", "64")
+    cli("deluminate", face, "--transfer-model", tmp_path / "tm.h5", "--out", tmp_path / "learnt.h5")
+    assert read_model(tmp_path / "learnt.h5").n_vertices == read_model(face).n_vertices
+    for name, extra in (("local", []), ("prt", ["--transfer-model", tmp_path / "tm.h5"])):
+        model = face if name == "local" else delum
+        out = tmp_path / f"fit_{name}"
+        r = cli("fit", model, "--image", tmp_path / "t.png", "--landmarks", tmp_path / "t.tlms", "--out", out,
+                "--iterations", "60", "--landmark-iterations", "30", "--shape-components", "4",
+                "--color-components", "4", *extra)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["prt"] == (name == "prt") and summary["iterations_done"] == 60
+        for f in ("fit.rps", "fit.png", "albedo.png", "compare.png", "trace.csv"):
+            assert (out / f).stat().st_size > 0, f
+        assert _json_line(r.stdout)["landmark_error_px"] < 10
+    r = cli("experiment", "quantitative", "--model", face, "--deluminated", delum, "--transfer-model",
+            tmp_path / "tm.h5", "--out", tmp_path / "quant", "--targets", "2", "--candidates", "3",
+            "--iterations", "20")
+    assert (tmp_path / "quant" / "report.md").exists()
+    assert (tmp_path / "quant" / "targets" / "target_000" / "prt" / "fit.rps").exists()
+    cli("experiment", "qualitative", "--model", face, "--deluminated", delum, "--transfer-model", tmp_path / "tm.h5",
+        "--out", tmp_path / "qual", "--image", tmp_path / "t.png", "--landmarks", tmp_path / "t.tlms",
+        "--iterations", "20")
+    assert (tmp_path / "qual" / "report.md").exists() and (tmp_path / "qual" / "fits" / "prt" / "fit.rps").exists()
