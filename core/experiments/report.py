@@ -12,6 +12,7 @@ import numpy as np
 
 from ..atomic import atomic_path, atomic_write_text
 from ..params_io import from_json
+from ..png import write_png
 from .quantitative import METRICS, format_p, tutorial_printout
 
 TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
@@ -21,12 +22,8 @@ TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
 
 
 def save_png(path, img):
-    """RGB(A) float image → 8-bit PNG (⌊v·255⌋), atomically; needs matplotlib (Pillow)."""
-    from PIL import Image
-    a = np.asarray(img, np.float64)
-    b = np.minimum(np.floor(np.clip(a, 0, 1) * 255), 255).astype(np.uint8)
-    with atomic_path(path) as tmp:
-        Image.fromarray(b, "RGBA" if b.shape[2] == 4 else "RGB").save(tmp, format="PNG")
+    """RGB(A) float image → 8-bit PNG (⌊v·255⌋), atomically (core.png: no Pillow needed)."""
+    write_png(path, img)
 
 
 def _opaque(img, background=(1.0, 1.0, 1.0)):

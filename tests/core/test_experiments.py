@@ -118,3 +118,16 @@ def test_p_values_below_a_thousandth_are_not_printed_as_zero():
     from momo_prt.core.experiments.quantitative import format_p
     assert format_p(0.0004) == "< 0.001" and format_p(0.0) == "< 0.001"
     assert format_p(0.001) == "0.001" and format_p(0.0312) == "0.031" and format_p(float("nan")) == "n/a"
+
+
+def test_core_png_writer_round_trips_through_pillow(tmp_path):
+    """core.png (no Pillow at run time) writes what Pillow reads back byte for byte."""
+    from PIL import Image
+    from momo_prt.core.png import write_png
+    rng = np.random.default_rng(0)
+    for c in (3, 4):
+        img = rng.uniform(-0.2, 1.2, (7, 11, c))
+        write_png(tmp_path / f"x{c}.png", img)
+        back = np.asarray(Image.open(tmp_path / f"x{c}.png"))
+        assert back.shape == (7, 11, c)
+        np.testing.assert_array_equal(back, np.minimum(np.floor(np.clip(img, 0, 1) * 255), 255).astype(np.uint8))
