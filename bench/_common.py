@@ -1,8 +1,8 @@
 """Shared helpers for the benchmark scripts: import the repo as ``momo_prt``, time things."""
 from __future__ import annotations
 
-import importlib.util
 import os
+import runpy
 import statistics
 import sys
 import time
@@ -12,13 +12,8 @@ sys.path.insert(0, os.path.join(REPO, "tools"))
 
 
 def package():
-    if "momo_prt" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("momo_prt", os.path.join(REPO, "__init__.py"),
-                                                      submodule_search_locations=[REPO])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules["momo_prt"] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules["momo_prt"]
+    """The checkout as ``momo_prt``, by cli.py's bootstrap."""
+    return runpy.run_path(os.path.join(REPO, "cli.py"))["load_package"]()
 
 
 def median_time(fn, repeat=5, warmup=1):

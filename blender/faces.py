@@ -16,9 +16,12 @@ import numpy as np
 
 from ..core.errors import MomoError
 from ..core.model_io import read_model
+from ..core.transfer import ambient_occlusion
 from .compat import node_tree
 
 ALBEDO_ATTRIBUTE = "albedo"
+TRANSFER_PREFIX = "prt_t"                   # FLOAT point attributes prt_t00 … of a baked transfer
+AO_ATTRIBUTE = "ambient_occlusion"          # colour attribute: its ambient occlusion
 LANDMARK_PREFIX = "lm:"
 MM_TO_BLENDER_UNITS = 0.001
 MATERIAL_NAME = "MoMo albedo"
@@ -214,3 +217,30 @@ def on_coefficient_changed(item, context):
         update_face(obj)
     except MomoError as e:
         obj.momo_prt.status = str(e)
+
+
+def write_transfer_attributes(me, t):
+    """Transfer coefficient i → FLOAT point attribute prt_tNN; ambient occlusion → colour attribute."""
+    for a in [a for a in me.attributes if a.name.startswith(TRANSFER_PREFIX)]:
+        me.attributes.remove(a)
+    for i in range(t.shape[1]):
+        a = me.attributes.new(f"{TRANSFER_PREFIX}{i:02d}", "FLOAT", "POINT")
+        a.data.foreach_set("value", np.asarray(t[:, i], np.float32))
+    ao = np.clip(ambient_occlusion(t), 0.0, 1.0).astype(np.float32)
+    if AO_ATTRIBUTE in me.color_attributes:
+        me.color_attributes.remove(me.color_attributes[AO_ATTRIBUTE])
+    ca = me.color_attributes.new(AO_ATTRIBUTE, "FLOAT_COLOR", "POINT")
+    rgba = np.repeat(ao[:, None], 4, axis=1)
+    rgba[:, 3] = 1.0
+    ca.data.foreach_set("color", rgba.ravel())
+    me.color_attributes.active_color = ca
+    me.update()
+
+
+def read_transfer_attributes(me) -> np.ndarray:
+    """(N, n) float32 transfer of the prt_tNN attributes (n = 0 when none were baked)."""
+    names = sorted(a.name for a in me.attributes if a.name.startswith(TRANSFER_PREFIX))
+    out = np.empty((len(me.vertices), len(names)), np.float32)
+    for i, n in enumerate(names):
+        me.attributes[n].data.foreach_get("value", out[:, i])
+    return out

@@ -29,7 +29,7 @@ class Cancelled(MomoError):
     """A bake was cancelled; nothing was written."""
 
 
-def _mathutils():
+def load_mathutils():
     try:
         import bpy  # noqa: F401  (the bpy wheel provides mathutils only after import bpy)
     except ImportError:
@@ -44,7 +44,7 @@ def sphere_directions(n: int) -> np.ndarray:
 
 
 def _bvh(points, triangles):
-    BVHTree = _mathutils().bvhtree.BVHTree
+    BVHTree = load_mathutils().bvhtree.BVHTree
     return BVHTree.FromPolygons([tuple(map(float, p)) for p in points],
                                 [tuple(map(int, t)) for t in triangles], all_triangles=True)
 
@@ -78,7 +78,7 @@ def visibility_steps(points, triangles, normals, directions, offset: float = 1e-
     method = resolve_method(method)
     if method != "loop":
         return (yield from _visibility_batched(points, triangles, normals, directions, offset, vertices, method))
-    Vector = _mathutils().Vector
+    Vector = load_mathutils().Vector
     origins, dirs, upper = _rays(points, normals, directions, offset, vertices)
     bvh = _bvh(points, triangles)
     out = np.zeros(upper.shape, bool)
@@ -114,7 +114,7 @@ def _caster(method, points, triangles):
         from .embree_raycast import EmbreeRayCaster
         return EmbreeRayCaster(points, triangles)
     from .batch_raycast import BatchRayCaster
-    _mathutils()
+    load_mathutils()
     return BatchRayCaster(points, triangles)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def _corner_components(points, triangles):
+def corner_components(points, triangles):
     """Per-corner coordinate rows: (a, b, c), each (3, M), contiguous (fast 1-D numpy ops)."""
     Pt = np.ascontiguousarray(np.asarray(points, np.float64).T)      # (3, N)
     tT = np.ascontiguousarray(np.asarray(triangles).T)               # (3, M)
@@ -31,7 +31,7 @@ def face_normals_rows(points, triangles) -> np.ndarray:
 
 def face_normals_and_corners(points, triangles):
     """(unit face normals (3, M), first corners a (3, M)) — rows, as ``face_normals_rows``."""
-    a, b, c = _corner_components(points, triangles)
+    a, b, c = corner_components(points, triangles)
     n = _cross_rows(b - a, c - a)
     length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0), a

@@ -167,3 +167,21 @@ def project(params: RenderParameter, points: np.ndarray) -> np.ndarray:
     """Window coordinates (N, 3) (x right, y down, depth in [0, 1]) of model points (N, 3)."""
     eye = eye_points(params, points)
     return ndc_to_window(params.image_size, eye_to_ndc(params.camera, eye))
+
+
+def window_to_eye(params: RenderParameter, window_xy, eye_z) -> np.ndarray:
+    """Eye-space points (N, 3) on the camera rays through window positions ``window_xy`` (N, 2)
+    (pixels, x right, y down, as :func:`project`) at eye depth ``eye_z`` (scalar or (N,);
+    negative: in front of the camera). The exact inverse of :func:`project`'s x and y."""
+    xy = np.asarray(window_xy, np.float64).reshape(-1, 2)
+    z = np.broadcast_to(np.asarray(eye_z, np.float64), (len(xy),))
+    W, H = params.image_size.width, params.image_size.height
+    ndc_x, ndc_y = 2 * xy[:, 0] / W - 1, 1 - 2 * xy[:, 1] / H
+    fr = Frustum.of_camera(params.camera)
+    if params.camera.orthographic:
+        P = fr.orthographic_matrix()
+        return np.stack([(ndc_x - P[0, 3]) / P[0, 0], (ndc_y - P[1, 3]) / P[1, 1], z], 1)
+    n = fr.near
+    ax, bx = 2 * n / (fr.right - fr.left), (fr.right + fr.left) / (fr.right - fr.left)
+    ay, by = 2 * n / (fr.top - fr.bottom), (fr.top + fr.bottom) / (fr.top - fr.bottom)
+    return np.stack([-z * (ndc_x + bx) / ax, -z * (ndc_y + by) / ay, z], 1)

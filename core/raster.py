@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import _corner_components
+from .mesh import corner_components
 
 MAX_CANDIDATES = 1 << 22   # per chunk, bounds memory for huge triangles
 
@@ -103,7 +103,7 @@ def perspective_inv_depth(window_z: np.ndarray, near: float, far: float) -> np.n
 
 def backface_keep(eye_points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Triangles kept by the reference's culling: normalize((b−a)×(c−a))·a ≤ 0 in eye space."""
-    a, b, c = _corner_components(eye_points, triangles)    # (3, M) rows each
+    a, b, c = corner_components(eye_points, triangles)    # (3, M) rows each
     u, v = b - a, c - a
     nx = u[1] * v[2] - u[2] * v[1]
     ny = u[2] * v[0] - u[0] * v[2]
@@ -141,7 +141,7 @@ def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int
     """
     tri_ids = np.arange(len(triangles)) if keep is None else np.flatnonzero(keep)
     t = np.take(triangles, tri_ids, axis=0)
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_components(window, t)
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = corner_components(window, t)
     abx, aby = bx - ax, by - ay
     area = abx * (cy - ay) - aby * (cx - ax)
     with np.errstate(invalid="ignore"):

@@ -17,7 +17,7 @@ from ..core import projection as pj
 from ..core.errors import MomoError
 from ..core.inspect import INSPECT_MODES
 from ..core.params_io import from_json, write_rps
-from ..core.renderer import MoMoRenderer, PRTRenderer
+from ..core.renderer import MoMoRenderer
 from ..core.transfer_model import read_transfer_model
 from .common import BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, poll_active_face
 
@@ -50,8 +50,8 @@ def vertex_shading(context, obj, params, mode):
         if delum.n_vertices == model.n_vertices:
             model = delum
     ao = None
-    if "ambient_occlusion" in obj.data.color_attributes:
-        ao = faces.read_colors(obj.data, "ambient_occlusion")
+    if faces.AO_ATTRIBUTE in obj.data.color_attributes:
+        ao = faces.read_colors(obj.data, faces.AO_ATTRIBUTE)
     image = bpy.data.images.get(BACKGROUND_IMAGE) if mode == "DIFFERENCE" else None
     target = read_image(bpy.path.abspath(image.filepath)) if image is not None else None
     return inspect.vertex_shading(model, params, mode, _transfer(context, model), ao, target)
@@ -152,12 +152,7 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
             p_model = pts[model.landmarks[name].vertex]
             fitted_world = M[:3, :3] @ p_model + M[:3, 3]
             # target: the point on the pixel's ray at the fitted landmark's eye depth
-            eye = pj.eye_points(params, p_model[None])[0]
-            c = params.camera
-            W, H = params.image_size.width, params.image_size.height
-            xn = (x - W / 2 - W / 2 * c.principal_point[0]) / (c.focal_length / c.sensor_size[0] * W)
-            yn = -(y - H / 2 + H / 2 * c.principal_point[1]) / (c.focal_length / c.sensor_size[1] * H)
-            eye_t = np.array([xn * -eye[2], yn * -eye[2], eye[2]])
+            eye_t = pj.window_to_eye(params, (x, y), pj.eye_points(params, p_model[None])[0, 2])[0]
             target_world = cam[:3, :3] @ eye_t * faces.MM_TO_BLENDER_UNITS + cam[:3, 3]
             for kind, pos, colour in (("fitted", fitted_world, (0.1, 0.9, 0.2, 1)), ("target", target_world,
                                                                                     (0.95, 0.1, 0.1, 1))):

@@ -9,7 +9,7 @@ import numpy as np
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..blender import faces
+from ..blender import baking, faces
 from ..core import transfer as tr
 from ..core.delumination import deluminate
 from ..core.errors import MomoError
@@ -19,29 +19,18 @@ from ..core.transfer_model import build_steps, read_transfer_model, write_transf
 from .common import active_face, poll_active_face
 from .jobs import JobOperator
 
-TRANSFER_PREFIX = "prt_t"
-AO_ATTRIBUTE = "ambient_occlusion"
 
 
 def bake_steps(settings, points, triangles, normals):
-    """The configured backend's bake as a step generator."""
-    if settings.prt_backend == "CYCLES":
-        from ..blender import cycles_bake
-        return cycles_bake.bake_transfer_steps(points, triangles, normals, settings.prt_samples, settings.prt_bands,
-                                               settings.prt_bounces, settings.prt_device)
-    if settings.prt_bounces:
-        raise MomoError("light bounces need the Cycles backend (the CPU ray caster is occlusion only)")
-    from ..blender import raycast
-    return raycast.bake_transfer_steps(points, triangles, normals, settings.prt_samples, settings.prt_bands,
-                                       method=settings.prt_ray_method.lower())
+    """The scene's configured bake (Self-shadowing panel) as a step generator."""
+    return baking.bake_steps(settings.prt_backend.lower(), points, triangles, normals, settings.prt_samples,
+                             settings.prt_bands, settings.prt_bounces, settings.prt_device,
+                             settings.prt_ray_method.lower())
 
 
 def bake_function(settings):
-    from ..blender.raycast import drain
-
-    def bake(points, triangles, normals):
-        return drain(bake_steps(settings, points, triangles, normals))
-    return bake
+    return baking.bake_function(settings.prt_backend.lower(), settings.prt_samples, settings.prt_bands,
+                                settings.prt_bounces, settings.prt_device, settings.prt_ray_method.lower())
 
 
 class _FaceJob(JobOperator):
@@ -99,37 +88,11 @@ class MOMO_PRT_OT_bake_transfer(_FaceJob, bpy.types.Operator):
     def finish(self, context, result):
         name, t = result
         obj = bpy.data.objects[name]
-        write_transfer_attributes(obj.data, t)
+        faces.write_transfer_attributes(obj.data, t)
         ao = tr.ambient_occlusion(t)
         self.report({"INFO"}, f"baked {t.shape[1]} transfer coefficients for {len(ao)} vertices; ambient occlusion "
-                              f"min {ao.min():.2f}, mean {ao.mean():.3f} (colour attribute '{AO_ATTRIBUTE}')")
+                              f"min {ao.min():.2f}, mean {ao.mean():.3f} (colour attribute '{faces.AO_ATTRIBUTE}')")
         return {"FINISHED"}
-
-
-def write_transfer_attributes(me, t):
-    """Transfer coefficient i → FLOAT point attribute prt_tNN; ambient occlusion → colour attribute."""
-    for a in [a for a in me.attributes if a.name.startswith(TRANSFER_PREFIX)]:
-        me.attributes.remove(a)
-    for i in range(t.shape[1]):
-        a = me.attributes.new(f"{TRANSFER_PREFIX}{i:02d}", "FLOAT", "POINT")
-        a.data.foreach_set("value", np.asarray(t[:, i], np.float32))
-    ao = np.clip(tr.ambient_occlusion(t), 0.0, 1.0).astype(np.float32)
-    if AO_ATTRIBUTE in me.color_attributes:
-        me.color_attributes.remove(me.color_attributes[AO_ATTRIBUTE])
-    ca = me.color_attributes.new(AO_ATTRIBUTE, "FLOAT_COLOR", "POINT")
-    rgba = np.repeat(ao[:, None], 4, axis=1)
-    rgba[:, 3] = 1.0
-    ca.data.foreach_set("color", rgba.ravel())
-    me.color_attributes.active_color = ca
-    me.update()
-
-
-def read_transfer_attributes(me) -> np.ndarray:
-    names = sorted(a.name for a in me.attributes if a.name.startswith(TRANSFER_PREFIX))
-    out = np.empty((len(me.vertices), len(names)), np.float32)
-    for i, n in enumerate(names):
-        me.attributes[n].data.foreach_get("value", out[:, i])
-    return out
 
 
 class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
@@ -179,7 +142,7 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
 
 class MOMO_PRT_OT_deluminate_model(_FileJob, bpy.types.Operator):
     """Build the shadow-free colour model of the active face's model from its transfer model
-    (divides sampled colours by their shapes' ambient occlusion and re-learns the PCA)"""
+    (divides the colour model by the expected shape's ambient occlusion: exact, no sampling)"""
 
     bl_idname = "momo_prt.deluminate_model"
     bl_label = "Deluminate Model"

@@ -6,8 +6,8 @@ the ``bpy`` wheel and registers the add-on from the working tree; tier 3
 """
 from __future__ import annotations
 
-import importlib.util
 import pathlib
+import runpy
 import sys
 
 import pytest
@@ -24,18 +24,8 @@ _skipped_reference = []
 sys.path.insert(0, str(REPO / "tools"))   # helper scripts (fake_bfm, ...) importable by tests
 
 
-def _import_repo_as_package(name="momo_prt"):
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(
-        name, REPO / "__init__.py", submodule_search_locations=[str(REPO)])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-momo_prt = _import_repo_as_package()
+# the checkout as the package ``momo_prt``, by cli.py's bootstrap (one copy for every entry point)
+momo_prt = runpy.run_path(str(REPO / "cli.py"))["load_package"]()
 
 
 @pytest.fixture(scope="session")

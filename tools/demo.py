@@ -17,9 +17,9 @@ A second run reuses the bakes, the transfer model and the finished experiment ta
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import os
+import runpy
 import sys
 import time
 
@@ -29,12 +29,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def load_addon():
-    spec = importlib.util.spec_from_file_location("momo_prt", os.path.join(ROOT, "__init__.py"),
-                                                  submodule_search_locations=[ROOT])
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["momo_prt"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    """The checkout as ``momo_prt``, by cli.py's bootstrap."""
+    return runpy.run_path(os.path.join(ROOT, "cli.py"))["load_package"]()
 
 
 def log(msg):

@@ -22,7 +22,7 @@ from ..metrics import avg_image_error
 from ..params import ColorTransform, RenderParameter
 from ..params_io import to_json
 from ..renderer import MoMoRenderer
-from .report import _html, save_png
+from .report import html_page, save_png
 
 
 def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
@@ -78,7 +78,7 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
           "model explains it with shape and light instead."]
     text = "\n".join(md)
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
-    atomic_write_text(os.path.join(out_dir, "report.html"), _html(text, "Qualitative experiment"))
+    atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, "Qualitative experiment"))
     return summary
 
 

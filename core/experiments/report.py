@@ -121,11 +121,11 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
                f"{r['difference_light']:.3f})", "", f"![target {r['index']}]({img})", ""]
     text = "\n".join(md)
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
-    atomic_write_text(os.path.join(out_dir, "report.html"), _html(text, title))
+    atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, title))
     return os.path.join(out_dir, "report.md")
 
 
-def _html(md, title):
+def html_page(md, title):
     """A small, dependency-free rendering of the report's markdown subset."""
     out, in_table, in_code = [f"<!doctype html><meta charset=utf-8><title>{html.escape(title)}</title>",
                               "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"

@@ -133,7 +133,6 @@ def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_l
     coefficients, by least squares on the landmark reprojection error (σ = ``lm_sdev`` px),
     from several yaw starts. Returns the initialised parameters."""
     from scipy.optimize import least_squares
-    W, H = init.image_size.width, init.image_size.height
     K = lm_model.basis.shape[1] if with_shape else 0
     pts0 = lm_model.points(())
     c = pts0.mean(0)
@@ -154,11 +153,8 @@ def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_l
         r = (pj.project(q, lm_model.points(x[6 + nf:]))[:, :2] - target_xy).ravel() / lm_sdev
         return np.concatenate([r, x[6 + nf:]]) if K else r
 
-    cam = init.camera
-    f_px = cam.focal_length / cam.sensor_size[0] * W
-    tc = target_xy.mean(0)
-    tx = (tc[0] - W / 2 - W / 2 * cam.principal_point[0]) * (-z0) / f_px - c[0]
-    ty = -(tc[1] - H / 2 + H / 2 * cam.principal_point[1]) * (-z0) / f_px - c[1]
+    # start with the landmarks' centre on the ray through the target landmarks' centre
+    tx, ty = pj.window_to_eye(init, target_xy.mean(0), z0)[0, :2] - c[:2]
     z_lo, z_hi = (-np.inf, -1.0) if adapt_distance else (z0 - 1e-9, z0 + 1e-9)
     lower = [-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-3.0] * nf + [-5.0] * K
     upper = [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [3.0] * nf + [5.0] * K

@@ -1,8 +1,9 @@
 """Proposals of the standard fitting pipeline (scalismo-faces §7.2), with the reference's
 mixture weights and constants.
 
-Each proposal has ``name`` and ``propose(params, rng) -> (params', log_ratio)`` with
-log_ratio = log q(x → x') − log q(x' → x). ``reference_bugs=True`` reproduces the
+Each proposal has ``name`` and ``propose(params, rng) -> (params', log_ratio, name)`` with
+log_ratio = log q(x → x') − log q(x' → x) and ``name`` the proposal that made the move (a
+mixture answers with the name of the component it drew). ``reference_bugs=True`` reproduces the
 reference where it deviates from correct MH:
 
 * colour-transform proposal: the reference changes only the offset (gain and contrast

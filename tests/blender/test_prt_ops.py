@@ -8,7 +8,7 @@ from momo_prt.core import transfer as tr
 from momo_prt.core.mesh import vertex_normals
 from momo_prt.core.model_io import read_model
 from momo_prt.core.transfer_model import read_transfer_model
-from momo_prt.operators.prt_ops import AO_ATTRIBUTE, read_transfer_attributes
+from momo_prt.blender.faces import AO_ATTRIBUTE, read_transfer_attributes
 
 
 @pytest.fixture()

@@ -6,19 +6,15 @@ Run by test_numpy_versions.py once in this interpreter and once in a peer interp
 other numpy major version. Needs only numpy/scipy (no bpy, no files): the low synthetic face
 with a deterministic stand-in occlusion, a local and a PRT render, and a 150 + 300 iteration fit.
 """
-import importlib.util
 import json
 import os
+import runpy
 import sys
 
 import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-spec = importlib.util.spec_from_file_location("momo_prt", os.path.join(REPO, "__init__.py"),
-                                              submodule_search_locations=[REPO])
-pkg = importlib.util.module_from_spec(spec)
-sys.modules["momo_prt"] = pkg
-spec.loader.exec_module(pkg)
+runpy.run_path(os.path.join(REPO, "cli.py"))["load_package"]()     # the checkout as momo_prt
 
 from momo_prt.core import transfer  # noqa: E402
 from momo_prt.core.fitting.fitter import FitOptions, fit_steps  # noqa: E402

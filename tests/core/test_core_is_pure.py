@@ -12,9 +12,8 @@ def test_core_imports_without_bpy(repo):
                 if name.split('.')[0] in ('bpy', 'mathutils', 'bmesh', 'bpy_extras'):
                     raise ImportError('core imported ' + name)
         sys.meta_path.insert(0, Block())
-        spec = importlib.util.spec_from_file_location('momo_prt', {str(repo / '__init__.py')!r},
-                                                      submodule_search_locations=[{str(repo)!r}])
-        pkg = importlib.util.module_from_spec(spec); sys.modules['momo_prt'] = pkg; spec.loader.exec_module(pkg)
+        import runpy
+        runpy.run_path({str(repo / 'cli.py')!r})['load_package']()
         import momo_prt.core as core
         names = [m.name for m in pkgutil.walk_packages(core.__path__, 'momo_prt.core.')]
         for n in names:

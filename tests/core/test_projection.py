@@ -87,3 +87,19 @@ def test_rotation_axes_are_right_handed():
     np.testing.assert_allclose(pj.rot_x(math.pi / 2) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
     np.testing.assert_allclose(pj.rot_y(math.pi / 2) @ [0, 0, 1], [1, 0, 0], atol=1e-15)
     np.testing.assert_allclose(pj.rot_z(math.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+
+
+def test_window_to_eye_inverts_project_for_any_camera():
+    """Pixel → eye ray at a depth, exactly back to the projected point (principal point off
+    centre, non-square image, perspective and orthographic)."""
+    from momo_prt.core import projection as pj
+    from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
+    rng = np.random.default_rng(0)
+    pts = rng.normal(0, 60, (25, 3))
+    for ortho in (False, True):
+        cam = Camera.for_35mm_film().copy_with(principal_point=(0.1, -0.2), orthographic=ortho)
+        p = RenderParameter.default_square().with_camera(cam).with_image_size(ImageSize(160, 96)).with_pose(
+            Pose(1.0, (5, -3, -900), yaw=0.3, pitch=0.1))
+        eye = pj.eye_points(p, pts)
+        back = pj.window_to_eye(p, pj.project(p, pts)[:, :2], eye[:, 2])
+        np.testing.assert_allclose(back, eye, atol=1e-8)

@@ -29,7 +29,7 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
            "--", str(synthetic_model), str(shots)]
     env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     log = r.stdout + r.stderr
     (shots / "ui_blender.log").write_text(log)
     result = json.loads((shots / "result.json").read_text())

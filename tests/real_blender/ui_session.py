@@ -225,6 +225,7 @@ def step_fit_start(iterations, seed=0):
     s.fit_image = os.path.join(OUT, "ui_target.png")
     s.fit_landmarks = os.path.join(OUT, "ui_target.tlms")
     s.fit_iterations = iterations
+    s.fit_landmark_iterations = 200      # the landmark phase runs in the UI loop too: keep it short
     s.fit_shape_components, s.fit_color_components = 10, 10
     obj = bpy.data.objects["face"]
     bpy.context.view_layer.objects.active = obj
