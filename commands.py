@@ -242,7 +242,7 @@ def cmd_fit(args):
             row = outputs.trace_row(step)
             if truth is not None and step.phase == "image" and (step.iteration % 100 == 0
                                                                   or step.iteration == step.total):
-                row.update(metrics.ground_truth_errors(setup.renderer, step.current, truth, setup.target))
+                row.update(metrics.ground_truth_errors(setup.view_renderer, step.current, truth, setup.target))
             rows.append(row)
             if step.phase == "image":
                 report(step.iteration, step.total)

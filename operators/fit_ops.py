@@ -109,7 +109,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     def live(self, context, step):
         self._show(context, step.best, final=False)
         setup = self._ctx["setup"]
-        self._image_error = avg_image_error(setup.renderer.render(step.best), setup.target)
+        self._image_error = avg_image_error(setup.view_renderer.render(step.best), setup.target)
 
     def cancelled(self, context, step):
         if step is None:
@@ -132,7 +132,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         if obj is None:
             raise MomoError("the face object was deleted during the fit")
         setup = c["setup"]
-        work, renderer = setup.work, setup.renderer
+        work, renderer = setup.work, setup.view_renderer      # never the fit's own (its caches)
         points = work.shape_points(params.momo.shape)
         faces.write_points(obj.data, points)
         albedo = work.colors(params.momo.color)

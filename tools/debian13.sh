@@ -50,9 +50,10 @@ ensure() {
   echo "==> Debian 13 root ready in $((SECONDS - t0)) s: $(du -sh "$ROOT_FS" | cut -f1)" >&2
 }
 
-run_in() {   # run_in CMD...: CMD inside the root, private mounts
+run_in() {   # run_in CMD...: CMD inside the root, private mounts (EXEC=exec: replaces this shell, so
+             # that the caller's signals reach CMD: one process from the wrapper to Blender)
   local share; share="$(dirname "$HERE")"
-  unshare -m -- bash -c '
+  ${EXEC:-} unshare -m -- bash -c '
     set -e; r="$1"; share="$2"; shift 2
     mount --make-rprivate / 2>/dev/null || true
     for d in /proc /sys /dev /dev/pts /tmp "$share"; do
@@ -65,7 +66,7 @@ run_in() {   # run_in CMD...: CMD inside the root, private mounts
 case "${1:-}" in
   ensure) ensure ;;
   run) shift; [[ -f "$STAMP" ]] || { echo "error: $ROOT_FS is not set up: tools/debian13.sh ensure" >&2; exit 2; }
-       run_in "$@" ;;
+       EXEC=exec run_in "$@" ;;
   root) echo "$ROOT_FS" ;;
   *) sed -n '2,8p' "$0" >&2; exit 2 ;;
 esac

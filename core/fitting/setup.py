@@ -66,6 +66,14 @@ class FitSetup:
         return PRTRenderer(self.work, self.transfer_model) if self.uses_prt else MoMoRenderer(self.work)
 
     @cached_property
+    def view_renderer(self):
+        """A second renderer like :attr:`renderer`, for looking at states *during* the fit (live
+        image error, ground-truth errors in the trace). The fit's renderer keeps its caches to
+        itself: a render in between changes which cached stages the next proposal reuses, whose
+        results agree only to rounding — and an MH chain diverges on rounding."""
+        return PRTRenderer(self.work, self.transfer_model) if self.uses_prt else MoMoRenderer(self.work)
+
+    @cached_property
     def local_renderer(self):
         """The local renderer of the working model (for albedo views: no light, no shadowing)."""
         return self.renderer if not self.uses_prt else MoMoRenderer(self.work)

@@ -40,7 +40,9 @@ def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
     out = tmp_path / "fit"
     res = cli("fit", synthetic_low["face"], "--image", tmp_path / "t.png", "--landmarks", tmp_path / "t.tlms",
               "--out", out, "--iterations", "400", "--landmark-iterations", "100", "--shape-components", "8",
-              "--color-components", "8", "--ground-truth", tmp_path / "gt.rps")
+              "--color-components", "8", "--ground-truth", tmp_path / "gt.rps",
+              # the truth's camera: the position error is only meaningful at the true distance and focal length
+              "--no-adapt-distance", "--no-focal-length")
     assert res.returncode == 0, res.stderr
     for f in ("fit.rps", "fit.png", "albedo.png", "compare.png", "trace.csv", "summary.json"):
         assert (out / f).exists(), f

@@ -72,7 +72,7 @@ def test_synth_without_mathutils_is_a_clear_error(repo, tmp_path):
             f"__file__ = {str(repo / 'cli.py')!r}; exec(compile(open(__file__).read(), __file__, 'exec'))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 1, r.stderr
-    assert r.stderr.startswith("error: synth needs Blender's mathutils")
+    assert r.stderr.startswith("error: ray casting needs Blender")
     assert not (tmp_path / "face.h5").exists()
 
 

@@ -29,7 +29,16 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
            "--", str(synthetic_model), str(shots)]
     env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    # its own session: on a time-out the whole group goes (xvfb-run, Xvfb and Blender), not only xvfb-run
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, 9)
+        out, err = proc.communicate()
+        pytest.fail("the UI session did not finish in 600 s:\n" + out[-3000:] + err[-3000:])
+    r = subprocess.CompletedProcess(cmd, proc.returncode, out, err)
     log = r.stdout + r.stderr
     (shots / "ui_blender.log").write_text(log)
     result = json.loads((shots / "result.json").read_text())
