@@ -2,21 +2,23 @@
 FitSetup write the same fit.rps (to 1e-9) on the same photo, landmarks and seed — with the
 defaults each of them derives from FitOptions, and with options given explicitly."""
 import json
+import pathlib
 
 import bpy
 import numpy as np
 import pytest
 
 from momo_prt.blender import faces
-from momo_prt.blender.images import read_image, write_png
+from momo_prt.blender.images import write_png
 from momo_prt.core.fitting.options import OPTION_SPECS, FitOptions, as_dict
-from momo_prt.core.fitting.outputs import write_fit_outputs
-from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.landmarks import read_tlms, write_tlms
+from momo_prt.core.landmarks import write_tlms
 from momo_prt.core.model_io import read_model
 from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import read_rps, to_json
+from momo_prt.core.params_io import from_json, read_rps, to_json
 from momo_prt.core.renderer import MoMoRenderer
+
+
+HERE = pathlib.Path(__file__).parent
 
 
 def _numbers(d):
@@ -57,6 +59,9 @@ CASES = {
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path):
+    """Each way in runs in a fresh process (as users run them)."""
+    import subprocess
+    import sys
     values = CASES[case]
     image, lms = _target(synthetic_low["face"], tmp_path)
     specs = {s.name: s for s in OPTION_SPECS}
@@ -66,26 +71,32 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
         flags += [s.flag if v else "--no-" + s.flag[2:]] if s.type is bool else [s.flag, str(v)]
     r = cli("fit", synthetic_low["face"], "--image", image, "--landmarks", lms, "--out", tmp_path / "cli", *flags)
     assert r.returncode == 0, r.stderr
-    from momo_prt.blender.props import option_key
-    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
-    assert bpy.ops.momo_prt.fit(image=str(image), landmarks=str(lms),
-                                **{option_key(specs[n]): v for n, v in values.items()}) == {"FINISHED"}
-    obj = bpy.context.active_object
-    assert json.loads(obj.momo_prt.fit_inputs)["options"] == as_dict(FitOptions(**values))
-    assert bpy.ops.momo_prt.export_fit(directory=str(tmp_path / "op")) == {"FINISHED"}
-    core = FitSetup(read_model(synthetic_low["face"]), read_image(image), read_tlms(lms, 2), FitOptions(**values))
-    write_fit_outputs(tmp_path / "core", core, core.run().best, write_png)
-    fits = {side: list(_numbers(to_json(read_rps(tmp_path / side / "fit.rps")))) for side in ("cli", "op", "core")}
+    results = {}
+    for side in ("operator", "core"):
+        r = subprocess.run([sys.executable, str(HERE / "fit_in_fresh_process.py"), side, synthetic_low["face"],
+                            str(image), str(lms), str(tmp_path / side), json.dumps(values)],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+        results[side] = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("RESULT "))[7:])
+    assert results["operator"]["inputs"]["options"] == as_dict(FitOptions(**values))
+    fits = {side: list(_numbers(to_json(read_rps(tmp_path / side / "fit.rps")))) for side in ("cli", "operator", "core")}
     assert len(fits["cli"]) > 20
-    np.testing.assert_allclose(fits["op"], fits["cli"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fits["operator"], fits["cli"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(fits["core"], fits["cli"], rtol=0, atol=1e-9)
     for f in ("fit.png", "albedo.png", "compare.png", "summary.json"):
-        assert (tmp_path / "op" / f).exists(), f
+        assert (tmp_path / "operator" / f).exists(), f
     s_cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
-    s_op = json.loads((tmp_path / "op" / "summary.json").read_text())
+    s_op = json.loads((tmp_path / "operator" / "summary.json").read_text())
     assert s_cli["options"] == s_op["options"] == as_dict(FitOptions(**values))
     assert s_cli["landmark_error_px"] == pytest.approx(s_op["landmark_error_px"], abs=1e-9)
-    # the face shows the fit: its vertices are the fitted shape
-    fitted = read_rps(tmp_path / "op" / "fit.rps")
+
+
+def test_the_operator_shows_the_fit_on_the_face(synthetic_low, tmp_path):
+    image, lms = _target(synthetic_low["face"], tmp_path)
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    assert bpy.ops.momo_prt.fit(image=str(image), landmarks=str(lms), iterations=50, landmark_iterations=20) \
+        == {"FINISHED"}
+    obj = bpy.context.active_object
+    fitted = from_json(json.loads(obj.momo_prt.fit_rps))
     np.testing.assert_allclose(faces.read_points(obj.data),
                                read_model(synthetic_low["face"]).shape_points(fitted.momo.shape), atol=1e-3)

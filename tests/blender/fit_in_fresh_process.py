@@ -1,0 +1,41 @@
+"""One fit in a fresh process, for the parity test: through the Fit operator (+ Export Fit
+Results) or through core's FitSetup. (Fresh like `cli.py fit`: the last bits of BLAS sums can
+depend on how a long-lived process has laid out its memory, and an MH chain diverges on them.)
+
+    python fit_in_fresh_process.py operator|core MODEL IMAGE LANDMARKS OUT_DIR OPTIONS_JSON
+"""
+import json
+import os
+import runpy
+import sys
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+momo_prt = runpy.run_path(os.path.join(REPO, "cli.py"))["load_package"]()
+mode, model, image, lms, out, values = sys.argv[1], *sys.argv[2:6], json.loads(sys.argv[6])
+
+import bpy  # noqa: E402
+
+from momo_prt.blender.images import read_image, write_png  # noqa: E402
+from momo_prt.blender.props import option_key  # noqa: E402
+from momo_prt.core.fitting.options import OPTION_SPECS, FitOptions  # noqa: E402
+from momo_prt.core.fitting.outputs import write_fit_outputs  # noqa: E402
+from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
+from momo_prt.core.landmarks import read_tlms  # noqa: E402
+from momo_prt.core.model_io import read_model  # noqa: E402
+
+if mode == "operator":
+    momo_prt.register()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    from momo_prt.operators import jobs
+    jobs.LIVE_SECONDS = -1.0     # the live view at every step: looking at the fit must not change it
+    specs = {s.name: s for s in OPTION_SPECS}
+    bpy.ops.momo_prt.import_model(filepath=model)
+    assert bpy.ops.momo_prt.fit(image=image, landmarks=lms,
+                                **{option_key(specs[n]): v for n, v in values.items()}) == {"FINISHED"}
+    assert bpy.ops.momo_prt.export_fit(directory=out) == {"FINISHED"}
+    obj = bpy.context.active_object
+    print("RESULT " + json.dumps({"inputs": json.loads(obj.momo_prt.fit_inputs)}))
+else:
+    setup = FitSetup(read_model(model), read_image(image), read_tlms(lms, 2), FitOptions(**values))
+    write_fit_outputs(out, setup, setup.run().best, write_png, model_uri=model)
+    print("RESULT {}")
