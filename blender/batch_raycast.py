@@ -27,12 +27,9 @@ def _enabled(sockets, name):
 
 def _node_group(bpy, occluder):
     ng = bpy.data.node_groups.new("momo_prt raycast", "GeometryNodeTree")
-    if hasattr(ng, "interface"):   # Blender ≥ 4.0
-        ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-        ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    else:
-        ng.inputs.new("NodeSocketGeometry", "Geometry")
-        ng.outputs.new("NodeSocketGeometry", "Geometry")
+    from . import compat
+    for in_out in ("INPUT", "OUTPUT"):
+        compat.new_group_socket(ng, in_out, "NodeSocketGeometry", "Geometry")
     nodes, links = ng.nodes, ng.links
     group_in, group_out = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
     target = nodes.new("GeometryNodeObjectInfo")

@@ -1,7 +1,7 @@
 """What the operators share: the active-face poll and the names of the data they create."""
 from __future__ import annotations
 
-from ..blender import faces
+from ..blender import compat, faces
 
 # data blocks the operators create (looked up by these names)
 BACKGROUND_IMAGE = "MoMo fit target"      # the fit's photo, behind the MoMo camera
@@ -21,11 +21,9 @@ def poll_active_face(cls, context, idle=True, needs_fit=False) -> bool:
     no job runs (``idle``), and it has a fit (``needs_fit``)."""
     obj = active_face(context)
     if obj is None:
-        if hasattr(cls, "poll_message_set"):       # Blender 3.0+
-            cls.poll_message_set("select a MoMo face (File > Import > Morphable Model)")
+        compat.set_poll_message(cls, "select a MoMo face (File > Import > Morphable Model)")
         return False
     if needs_fit and not obj.momo_prt.fit_rps:
-        if hasattr(cls, "poll_message_set"):
-            cls.poll_message_set("fit the face first (MoMo-PRT > Fit)")
+        compat.set_poll_message(cls, "fit the face first (MoMo-PRT > Fit)")
         return False
     return not (idle and context.window_manager.momo_prt.is_running)

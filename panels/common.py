@@ -1,6 +1,8 @@
 """What every panel of the "MoMo-PRT" sidebar tab shares: its place and the running job's box."""
 from __future__ import annotations
 
+from ..blender import compat
+
 CATEGORY = "MoMo-PRT"
 
 
@@ -19,9 +21,6 @@ def draw_job(layout, context, cancel_operator="momo_prt.cancel_job") -> bool:
         return False
     box = layout.box()
     box.label(text=st.status_text, icon="TIME")
-    if hasattr(box, "progress"):          # Blender 4.0+
-        box.progress(factor=st.progress, text=f"{100 * st.progress:.0f} %")
-    else:
-        box.prop(st, "progress", text="Progress", slider=True)
+    compat.draw_progress(box, st, "progress", f"{100 * st.progress:.0f} %")
     box.operator(cancel_operator, icon="CANCEL")
     return True

@@ -84,3 +84,12 @@ def test_params_show_any_version_as_v4(cli, scalismo_data):
     assert doc["version"] == "V4.0"
     assert from_json(doc) == read_rps(scalismo_data / "renderParametersV1.rps")
     assert r.stdout.count("\n") > 10        # pretty-printed
+
+
+def test_run_script_usage_is_clean(repo):
+    import subprocess
+    r = subprocess.run(["bash", str(repo / "run"), "foo"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert lines[0] == "unknown command 'foo'" and any("./run test" in l for l in lines)
+    assert not any(l.startswith(("set ", "#")) for l in lines), r.stderr
