@@ -315,6 +315,17 @@ def _fail(message):
     raise CliError(message)
 
 
+def _bake_arguments(s, jobs_help):
+    """The ray-casting flags that bake and transfer-model share."""
+    s.add_argument("--samples", type=int, default=900, help="ray directions per vertex (default 900)")
+    s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3 = 9 coefficients)")
+    s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
+    s.add_argument("--jobs", type=int, default=1, help=jobs_help)
+    s.add_argument("--ray-method", choices=("auto", "embree", "batch", "loop"), default="auto",
+                   help="bvh backend kernel: embree (embreex wheel), batch (Blender's BVH via Geometry Nodes), "
+                        "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="cli.py", description="momo_prt: Morphable Models with self-shadowing")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -358,14 +369,8 @@ def build_parser():
     s.add_argument("model")
     s.add_argument("--out", required=True, help="output transfer HDF5 (a transfer model with K = 0)")
     s.add_argument("--shape", type=_floats, default=[], help="shape coefficients of the baked instance")
-    s.add_argument("--samples", type=int, default=900, help="ray directions per vertex (default 900)")
-    s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3 = 9 coefficients)")
+    _bake_arguments(s, "processes for --ray-method loop (default 1)")
     s.add_argument("--bounces", type=int, default=0, help="light bounces (0 = occlusion only)")
-    s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
-    s.add_argument("--jobs", type=int, default=1, help="processes for --ray-method loop (default 1)")
-    s.add_argument("--ray-method", choices=("auto", "embree", "batch", "loop"), default="auto",
-                   help="bvh backend kernel: embree (embreex wheel), batch (Blender's BVH via Geometry Nodes), "
-                        "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
     s.set_defaults(func=cmd_bake)
 
     s = sub.add_parser("transfer-model", help="learn the linear transfer model (shape coefficients → transfer)")
@@ -373,13 +378,7 @@ def build_parser():
     s.add_argument("--out", required=True, help="output transfer model HDF5")
     s.add_argument("--components", type=int, default=50, help="shape components K (default 50)")
     s.add_argument("--shapes", type=int, default=None, help="sampled shapes M (default 2K)")
-    s.add_argument("--samples", type=int, default=900, help="ray directions per vertex (default 900)")
-    s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3)")
-    s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
-    s.add_argument("--jobs", type=int, default=1, help="parallel bake processes (default 1)")
-    s.add_argument("--ray-method", choices=("auto", "embree", "batch", "loop"), default="auto",
-                   help="bvh backend kernel: embree (embreex wheel), batch (Blender's BVH via Geometry Nodes), "
-                        "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
+    _bake_arguments(s, "parallel bake processes for --ray-method loop (default 1)")
     s.add_argument("--seed", type=int, default=0, help="seed of the sampled shapes")
     s.add_argument("--ridge", type=float, default=0.0, help="ridge penalty on the slopes")
     s.add_argument("--cache", help="per-shape bake cache folder (default: .transfer-cache next to --out)")

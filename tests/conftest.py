@@ -143,6 +143,24 @@ def brute_force_raster(window, triangles, W, H, keep=None, q=None):
 
 
 
+def rps_numbers(d):
+    """Every number of a render-parameter JSON (to_json), in a fixed order (model URI left out)."""
+    if isinstance(d, dict):
+        for k in sorted(d):
+            if k != "modelURI":
+                yield from rps_numbers(d[k])
+    elif isinstance(d, (list, tuple)):
+        for v in d:
+            yield from rps_numbers(v)
+    elif isinstance(d, (int, float)) and not isinstance(d, bool):
+        yield float(d)
+
+
+@pytest.fixture(scope="session")
+def numbers_of():
+    return lambda d: list(rps_numbers(d))
+
+
 @pytest.fixture(scope="session")
 def brute_force():
     return brute_force_raster

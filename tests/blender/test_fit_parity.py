@@ -21,17 +21,6 @@ from momo_prt.core.renderer import MoMoRenderer
 HERE = pathlib.Path(__file__).parent
 
 
-def _numbers(d):
-    if isinstance(d, dict):
-        for k in sorted(d):
-            if k != "modelURI":
-                yield from _numbers(d[k])
-    elif isinstance(d, (list, tuple)):
-        for v in d:
-            yield from _numbers(v)
-    elif isinstance(d, (int, float)) and not isinstance(d, bool):
-        yield float(d)
-
 
 def _target(model_path, folder):
     L = np.zeros((9, 3))
@@ -58,7 +47,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path):
+def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path, numbers_of):
     """Each way in runs in a fresh process (as users run them)."""
     import subprocess
     import sys
@@ -79,7 +68,7 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
         assert r.returncode == 0, r.stdout + r.stderr
         results[side] = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("RESULT "))[7:])
     assert results["operator"]["inputs"]["options"] == as_dict(FitOptions(**values))
-    fits = {side: list(_numbers(to_json(read_rps(tmp_path / side / "fit.rps")))) for side in ("cli", "operator", "core")}
+    fits = {side: numbers_of(to_json(read_rps(tmp_path / side / "fit.rps"))) for side in ("cli", "operator", "core")}
     assert len(fits["cli"]) > 20
     np.testing.assert_allclose(fits["operator"], fits["cli"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(fits["core"], fits["cli"], rtol=0, atol=1e-9)

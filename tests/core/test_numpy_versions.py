@@ -13,7 +13,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 @pytest.mark.slow
-def test_renders_and_fit_agree_between_numpy_1_and_2(tmp_path, require):
+def test_renders_and_fit_agree_between_numpy_1_and_2(tmp_path, require, numbers_of):
     peer = os.environ.get("MOMO_PRT_PEER_PYTHON", "")
     require(bool(peer) and os.path.exists(peer), "MOMO_PRT_PEER_PYTHON (a venv with the other numpy major) is not set")
     runs = {}
@@ -34,16 +34,4 @@ def test_renders_and_fit_agree_between_numpy_1_and_2(tmp_path, require):
     assert [t[:3] for t in ta] == [t[:3] for t in tb], "the chains took different accept/reject decisions"
     assert float(a["best_log_image"]) == pytest.approx(float(b["best_log_image"]), rel=1e-8)
     best_a, best_b = json.loads(str(a["best"])), json.loads(str(b["best"]))
-    flat = lambda d: np.array([v for v in _numbers(d)])   # noqa: E731
-    np.testing.assert_allclose(flat(best_a), flat(best_b), rtol=1e-6, atol=1e-9)
-
-
-def _numbers(d):
-    if isinstance(d, dict):
-        for k in sorted(d):
-            yield from _numbers(d[k])
-    elif isinstance(d, (list, tuple)):
-        for v in d:
-            yield from _numbers(v)
-    elif isinstance(d, (int, float)) and not isinstance(d, bool):
-        yield float(d)
+    np.testing.assert_allclose(numbers_of(best_a), numbers_of(best_b), rtol=1e-6, atol=1e-9)
