@@ -69,7 +69,7 @@ def test_cycles_prt_bake_in_real_blender_agrees_with_bvh(blender_run, legacy_scr
     assert out["batch_equals_loop"] and out["clean"], out
 
 
-def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_model, scalismo_data, tmp_path):
+def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_model, tmp_path):
     """render → params → bake → transfer-model → deluminate → fit (local and PRT) → experiment
     (quantitative and qualitative), each through `blender -b -P cli.py -- …`, as a user runs them."""
     face, delum = synthetic_model, synthetic_model.parent / "face_deluminated.h5"
@@ -86,7 +86,7 @@ def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_mo
     cli("render", face, "--params", tmp_path / "truth.rps", "--size", "96x96", "--shape", "1,-0.5", "--out", tmp_path / "t.png",
         "--landmarks-out", tmp_path / "t.tlms")
     assert (tmp_path / "t.png").stat().st_size > 1000
-    assert '"version"' in cli("params", "--show", scalismo_data / "renderParametersV1.rps").stdout
+    assert '"version"' in cli("params", "--show", tmp_path / "truth.rps").stdout
     cli("bake", delum, "--out", tmp_path / "bake.h5", "--samples", "64")
     cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "4",
         "--samples", "64")
