@@ -173,10 +173,26 @@ ZIP_PROBES = ("out/zip-probe/model.h5", "screenshots/zip-probe.png", "core/zip_p
 
 @pytest.fixture(scope="session")
 def built_zips(tmp_path_factory):
-    """The extension zips built by tools/build_extension.py with this venv's Python (its bpy's
-    blender_ext validates them), in a checkout made to look used."""
+    """The extension zips built by tools/build_extension.py in a checkout made to look used.
+    ``MOMO_PRT_DIST`` (set by ./run test): a folder the first tier builds into and later tiers
+    reuse — each tier still validates them with its own bpy's ``blender_ext``."""
     import shutil
     import subprocess
+    shared = os.environ.get("MOMO_PRT_DIST")
+    out = pathlib.Path(shared) if shared else tmp_path_factory.mktemp("dist")
+    zips = sorted(out.glob("momo_prt-*.zip"))
+    if zips:
+        sys.path.insert(0, str(REPO / "tools"))
+        try:
+            import build_extension
+        finally:
+            sys.path.pop(0)
+        script = build_extension.blender_ext_script()
+        for z in zips:
+            r = subprocess.run([sys.executable, script, "validate", str(z)], capture_output=True, text=True,
+                               timeout=300)
+            assert r.returncode == 0, f"{z.name}: " + r.stdout + r.stderr
+        return zips
     made = []
     for rel in ZIP_PROBES:
         path = REPO / rel
@@ -184,7 +200,6 @@ def built_zips(tmp_path_factory):
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(b"not part of the add-on")
             made.append(path)
-    out = tmp_path_factory.mktemp("dist")
     try:
         r = subprocess.run([sys.executable, str(REPO / "tools" / "build_extension.py"), "--out", str(out)],
                            capture_output=True, text=True, timeout=900)
