@@ -39,3 +39,5 @@ else:
     setup = FitSetup(read_model(model), read_image(image), read_tlms(lms, 2), FitOptions(**values))
     write_fit_outputs(out, setup, setup.run().best, write_png, model_uri=model)
     print("RESULT {}")
+sys.stdout.flush()
+os._exit(0)      # bpy 4.2's module teardown can crash after an operator run: the result is out already
