@@ -20,7 +20,7 @@ import os  # noqa: E402
 # them; CI has them in ../shared.
 SCALISMO_DATA = pathlib.Path(os.environ.get("MOMO_PRT_REFERENCE_DATA") or
                              REPO.parent / "shared" / "data" / "scalismo-faces")
-_skipped_reference = []
+
 sys.path.insert(0, str(REPO / "tools"))   # helper scripts (fake_bfm, ...) importable by tests
 
 
@@ -29,7 +29,7 @@ momo_prt = runpy.run_path(str(REPO / "cli.py"))["load_package"]()
 
 
 @pytest.fixture(scope="session")
-def scalismo_data(request):
+def scalismo_data():
     """The reference implementation's test files. Absent: skipped outside CI (one summary line
     at the end says which and where they come from); a failure with CI=true."""
     if not (SCALISMO_DATA / "random-l4.h5").is_file():
@@ -37,15 +37,15 @@ def scalismo_data(request):
                  "src/test/resources, Apache-2.0; set MOMO_PRT_REFERENCE_DATA)")
         if os.environ.get("CI") == "true":
             pytest.fail(f"{where} — required in CI")
-        _skipped_reference.append(request.node.nodeid)
         pytest.skip(where)
     return SCALISMO_DATA
 
 
 def pytest_terminal_summary(terminalreporter):
-    if _skipped_reference:
+    n = sum(1 for r in terminalreporter.stats.get("skipped", []) if "reference data not found" in str(r.longrepr))
+    if n:
         terminalreporter.write_line(
-            f"momo_prt: {len(_skipped_reference)} tests skipped: they compare with files written by scalismo-faces "
+            f"momo_prt: {n} tests skipped: they compare with files written by scalismo-faces "
             f"(its test resources src/test/resources, Apache-2.0), not found at {SCALISMO_DATA}; "
             "set MOMO_PRT_REFERENCE_DATA to their folder", yellow=True)
 
