@@ -42,10 +42,20 @@ def scalismo_data():
 
 
 def pytest_terminal_summary(terminalreporter):
-    n = sum(1 for r in terminalreporter.stats.get("skipped", []) if "reference data not found" in str(r.longrepr))
-    if n:
+    """Skips, in the summary: the reference-data ones as one line, every other one by name
+    (pytest.ini reports failures and errors itself; no skip goes unmentioned)."""
+    reference, other = 0, []
+    for r in terminalreporter.stats.get("skipped", []):
+        if "reference data not found" in str(r.longrepr):
+            reference += 1
+        else:
+            reason = r.longrepr[2] if isinstance(r.longrepr, tuple) else str(r.longrepr)
+            other.append(f"SKIPPED {r.nodeid}: {reason}")
+    for line in other:
+        terminalreporter.write_line(line, yellow=True)
+    if reference:
         terminalreporter.write_line(
-            f"momo_prt: {n} tests skipped: they compare with files written by scalismo-faces "
+            f"momo_prt: {reference} tests skipped: they compare with files written by scalismo-faces "
             f"(its test resources src/test/resources, Apache-2.0), not found at {SCALISMO_DATA}; "
             "set MOMO_PRT_REFERENCE_DATA to their folder", yellow=True)
 
