@@ -53,14 +53,16 @@ ensure() {
 run_in() {   # run_in CMD...: CMD inside the root, private mounts (EXEC=exec: replaces this shell, so
              # that the caller's signals reach CMD: one process from the wrapper to Blender)
   local share; share="$(dirname "$HERE")"
+  # ../shared may be a symlink to elsewhere (a developer's setup): bind where it points too
+  local extra=""; [[ -e "$share/shared" ]] && extra="$(realpath "$share/shared")"
   ${EXEC:-} unshare -m -- bash -c '
-    set -e; r="$1"; share="$2"; shift 2
+    set -e; r="$1"; share="$2"; extra="$3"; shift 3
     mount --make-rprivate / 2>/dev/null || true
-    for d in /proc /sys /dev /dev/pts /tmp "$share"; do
+    for d in /proc /sys /dev /dev/pts /tmp "$share" $extra; do
       [[ -d "$d" ]] || continue
       mkdir -p "$r$d"; mount --rbind "$d" "$r$d"
     done
-    exec chroot "$r" "$@"' bash "$ROOT_FS" "$share" "$@"
+    exec chroot "$r" "$@"' bash "$ROOT_FS" "$share" "$extra" "$@"
 }
 
 case "${1:-}" in
