@@ -112,7 +112,8 @@ def cmd_render(args):
     return 0
 
 
-def _progress(label):
+def progress_printer(label):
+    """report(done, total): a one-line percentage on stderr, rewritten in place."""
     state = {"last": -1}
 
     def report(done, total):
@@ -141,7 +142,7 @@ def cmd_bake(args):
     tr.check_samples(args.samples)
     if args.backend == "bvh" and args.ray_method != "loop" and args.jobs > 1:
         print(f"note: --jobs ignored with --ray-method {args.ray_method} (it uses all cores itself)", file=sys.stderr)
-    bake = _baker(args.backend, args.samples, args.bands, args.bounces, progress=_progress("bake"), jobs=args.jobs,
+    bake = _baker(args.backend, args.samples, args.bands, args.bounces, progress=progress_printer("bake"), jobs=args.jobs,
                   method=args.ray_method)
     model = io.read_model(args.model)
     if len(args.shape) > model.shape.rank:
@@ -175,7 +176,7 @@ def cmd_transfer_model(args):
     cache = args.cache or os.path.join(os.path.dirname(os.path.abspath(args.out)), ".transfer-cache")
     t0 = time.perf_counter()
     tm = tmod.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,
-                    cache_dir=cache, progress=_progress("bakes"), jobs=args.jobs,
+                    cache_dir=cache, progress=progress_printer("bakes"), jobs=args.jobs,
                     model_file=os.path.abspath(args.model))
     tmod.write_transfer_model(tm, args.out)
     print(json.dumps({"out": os.path.abspath(args.out), "components": K, "shapes": M, "held_out": tm.held_out,
@@ -189,7 +190,7 @@ def cmd_deluminate(args):
     from .core import delumination as dl
     model = io.read_model(args.model)
     tm = tmod.read_transfer_model(args.transfer_model)
-    out = dl.deluminate(model, tm, args.samples, args.seed, args.floor, progress=_progress("deluminate"),
+    out = dl.deluminate(model, tm, args.samples, args.seed, args.floor, progress=progress_printer("deluminate"),
                         method=args.method)
     io.write_model(out, args.out)
     print(json.dumps({"out": os.path.abspath(args.out), "color_components": out.color.rank,
@@ -226,7 +227,7 @@ def cmd_fit(args):
     old = signal.signal(signal.SIGINT, on_sigint)
     t0 = time.perf_counter()
     gen = setup.steps()
-    report = _progress("fit")
+    report = progress_printer("fit")
     result = None
     try:
         while True:
@@ -279,7 +280,7 @@ def cmd_experiment(args):
         from dataclasses import asdict
         settings = q.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                           iterations=args.iterations, seed=args.seed)
-        results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=_progress("targets"))
+        results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=progress_printer("targets"))
         summary = q.summarize(results)
         setup = q.Setup(model, delum, tm, settings)
         path = rep.write_report(setup, results, summary, asdict(settings), time.perf_counter() - t0, args.out)
@@ -293,7 +294,7 @@ def cmd_experiment(args):
     images = _bpy_module("images", "experiment qualitative")
     target = images.read_image(args.image)
     lms = lmio.read_tlms(args.landmarks, 2)
-    report = _progress("fit")
+    report = progress_printer("fit")
     qual.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
              progress=lambda name, s: report(s.iteration, s.total) if s.phase == "image" else None)
     print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),

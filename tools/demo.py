@@ -201,15 +201,8 @@ def pipeline(args, out, paths):
 
 
 def _bar(label):
-    state = {"last": -1}
-
-    def report(done, total):
-        pct = int(100 * done / max(total, 1))
-        if pct != state["last"]:
-            state["last"] = pct
-            print(f"\r[demo] {label}: {done}/{total} ({pct}%)", end="" if done < total else "\n",
-                  file=sys.stderr, flush=True)
-    return report
+    from momo_prt.commands import progress_printer
+    return progress_printer("[demo] " + label)
 
 
 if __name__ == "__main__":
