@@ -240,6 +240,8 @@ def cmd_fit(args):
                 result = stop.value
                 break
             last = step
+            if step.phase == "pose":            # not an MH step: no trace row
+                continue
             row = outputs.trace_row(step)
             if truth is not None and step.phase == "image" and (step.iteration % 100 == 0
                                                                   or step.iteration == step.total):

@@ -41,7 +41,8 @@ __all__ = ["FitOptions", "FitSetup", "FitStep", "FitResult", "fit_steps", "fit",
 class FitStep:
     """One step of the fit, as yielded by the engine.
 
-    ``phase``: "landmarks" (the landmark-only chain after the pose initialisation), "init"
+    ``phase``: "pose" (the deterministic pose initialisation, one step per yaw start: not an
+    MH step), "landmarks" (the landmark-only chain after the pose initialisation), "init"
     (once, the start of the image chain, iteration 0) or "image" (the image chain).
     ``iteration`` counts from 1 within the phase, of ``total``. ``proposal``: the proposal's
     name; ``accepted``: whether the chain moved. Log values are natural-log likelihoods:
@@ -126,12 +127,29 @@ def prepare_landmarks(model, target_landmarks, size=None):
     return names, np.array(pts, np.float64), notes
 
 
+YAW_STARTS = (0.0, -0.6, 0.6, -1.1, 1.1)     # radians: the pose initialisation's starts
+
+
 def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
                         adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
     """Deterministic landmark fit: rotation, translation (z only with ``adapt_distance``),
     focal length (optional) and — regularised by the N(0, 1) prior — the shape
     coefficients, by least squares on the landmark reprojection error (σ = ``lm_sdev`` px),
     from several yaw starts. Returns the initialised parameters."""
+    gen = pose_initialization_steps(lm_model, target_xy, init, with_focal_length, adapt_distance, lm_sdev,
+                                    with_shape)
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
+                              adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
+    """:func:`pose_initialization` as a generator: after each of the ``len(YAW_STARTS)``
+    starts it yields (start number from 1, number of starts, best parameters so far);
+    returns the initialised parameters."""
     from scipy.optimize import least_squares
     K = lm_model.basis.shape[1] if with_shape else 0
     pts0 = lm_model.points(())
@@ -159,11 +177,12 @@ def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_l
     lower = [-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-3.0] * nf + [-5.0] * K
     upper = [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [3.0] * nf + [5.0] * K
     best = None
-    for yaw0 in (0.0, -0.6, 0.6, -1.1, 1.1):
+    for k, yaw0 in enumerate(YAW_STARTS):
         x0 = np.array([yaw0, 0.0, 0.0, tx, ty, z0] + [0.0] * nf + [0.0] * K)
         sol = least_squares(residual, x0, bounds=(lower, upper), x_scale="jac")
         if best is None or sol.cost < best.cost:
             best = sol
+        yield k + 1, len(YAW_STARTS), make(best.x)
     return make(best.x)
 
 
@@ -217,7 +236,15 @@ def run_fit(setup: FitSetup):
 
     # -- initialisation ------------------------------------------------------------------
     if o.with_pose_initialization:
-        p = pose_initialization(lm_model, target_xy, p, o.with_focal_length, o.adapt_distance, o.lm_sdev)
+        init_steps = pose_initialization_steps(lm_model, target_xy, p, o.with_focal_length, o.adapt_distance,
+                                               o.lm_sdev)
+        while True:
+            try:
+                k, n, q = next(init_steps)
+            except StopIteration as stop:
+                p = stop.value
+                break
+            yield FitStep("pose", k, n, "pose-init", True, math.nan, log_lm(q), log_prior(q), q, q, math.nan, stats)
         pose_prop = pr.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs, centre)
         cur_lm = log_lm(p)
         best_lm, best_lm_p = cur_lm, p

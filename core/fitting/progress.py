@@ -1,0 +1,102 @@
+"""The fit as a long job: progress lines and small state snapshots, the same in Blender's
+process and in a worker process (:mod:`core.worker`).
+
+:func:`fit_progress` turns the fit engine's :class:`~.fitter.FitStep` stream into job steps
+``(done, total, text, state)``: ``done``/``total`` count within the phase (pose-initialisation
+starts, the landmark chain, the image chain) and ``state`` is a zero-argument function that
+builds the plain-data snapshot of :func:`step_state` only when someone looks. The worker task
+:func:`fit_task` runs it from plain arguments.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from ..metrics import avg_image_error
+from ..params_io import to_json
+
+PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "init": "fitting", "image": "fitting"}
+
+
+def _acceptance_percent(acceptance, landmark_chain: bool):
+    acc = tot = 0
+    for name, (a, n) in acceptance.items():
+        if name.startswith("lm:") == landmark_chain:
+            acc, tot = acc + a, tot + n
+    return 100.0 * acc / tot if tot else 0.0
+
+
+def step_text(step, image_error=None) -> str:
+    """The progress line of a FitStep (without the count)."""
+    label = PHASE_LABELS.get(step.phase, step.phase)
+    if step.phase == "pose":
+        return f"{label} · start"
+    if step.phase == "landmarks":
+        return f"{label} · accepted {_acceptance_percent(step.acceptance, True):.0f} % ·"
+    return (f"{label} · accepted {_acceptance_percent(step.acceptance, False):.0f} % · log-likelihood "
+            f"{step.log_image:.0f}" + (f" · image error {image_error:.3f}" if image_error is not None else "") + " ·")
+
+
+def step_state(step, best=None, image_error=None) -> dict:
+    """Plain data of a FitStep: phase, counts, log values (natural logs, NaN where not
+    defined), acceptance (name → [accepted, proposed]), the best parameters as a V4 RPS
+    document (``core.params_io.from_json`` reads it), and the best's image error if known."""
+    best = step.best if best is None else best
+    return {"phase": step.phase, "iteration": step.iteration, "total": step.total,
+            "log_image": float(step.log_image), "log_landmarks": float(step.log_landmarks),
+            "log_prior": float(step.log_prior), "best_log_image": float(step.best_log_image),
+            "acceptance": {k: [int(a), int(n)] for k, (a, n) in step.acceptance.items()},
+            "best": to_json(best), "image_error": image_error}
+
+
+class _ImageError:
+    """The best's average image error, recomputed at most every ``seconds`` (a render with
+    the setup's view renderer, never the fit's own: see ``FitSetup.view_renderer``)."""
+
+    def __init__(self, setup, seconds):
+        self.setup, self.seconds = setup, seconds
+        self.best, self.value, self.at = None, None, -math.inf
+
+    def __call__(self, best, force=False):
+        now = time.monotonic()
+        if best is not self.best and (force or now - self.at >= self.seconds):
+            self.best, self.at = best, now
+            self.value = float(avg_image_error(self.setup.view_renderer.render(best), self.setup.target))
+        return self.value
+
+
+def fit_progress(setup, error_seconds: float = 0.5):
+    """The fit of ``setup`` as job steps (see the module); returns the final state, whose
+    ``best`` is the fit's result (best by image likelihood) with its image error."""
+    image_error = _ImageError(setup, error_seconds)
+    gen = setup.steps()
+    step = None
+    while True:
+        try:
+            step = next(gen)
+        except StopIteration as stop:
+            best = stop.value.best
+            return step_state(step, best, image_error(best, force=True))
+        yield (step.iteration, max(step.total, 1), step_text(step, image_error.value),
+               lambda step=step: step_state(step, None, image_error(step.best)))
+
+
+def fit_task(args, report):
+    """Worker task: ``args`` = {"model": path (the deluminated one for PRT), "transfer_model":
+    path or None, "target": (H, W, 3|4) float array, "landmarks": [(name, (x, y), visible)],
+    "options": FitOptions values (``options.as_dict``)}; returns the final state."""
+    from ..landmarks import TLMSLandmark
+    from ..model_io import read_model
+    from ..transfer_model import read_transfer_model
+    from .options import from_values
+    from .setup import FitSetup
+    tm = read_transfer_model(args["transfer_model"]) if args.get("transfer_model") else None
+    landmarks = [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in args["landmarks"]]
+    setup = FitSetup(read_model(args["model"]), args["target"], landmarks, from_values(args["options"]), tm)
+    gen = fit_progress(setup)
+    while True:
+        try:
+            done, total, text, state = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        report(done, total, text, state, urgent=done <= 1 or done == total)

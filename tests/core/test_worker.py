@@ -1,0 +1,189 @@
+"""Worker processes (core.worker): a real child Python per job, streaming progress; the fit
+task gives exactly the in-process fit; no worker outlives its parent."""
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from momo_prt.core.fitting.fitter import FitOptions
+from momo_prt.core.fitting.options import as_dict
+from momo_prt.core.fitting.progress import fit_progress
+from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.model_io import read_model, write_model
+from momo_prt.core.params_io import from_json
+from momo_prt.core.worker import client
+from momo_prt.core.worker.client import Worker, WorkerStartError, python_executable
+
+
+def drain(worker, timeout=60):
+    out, deadline = [], time.monotonic() + timeout
+    while not worker.ended:
+        assert time.monotonic() < deadline, f"no terminal message in {timeout} s: {out[-3:]}"
+        out += worker.poll(timeout=0.5)
+    return out
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:      # a zombie is gone for our purposes
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except OSError:
+        return True
+
+
+def test_python_executable_is_this_interpreter_version():
+    exe = python_executable()
+    out = subprocess.run([exe, "-c", "import sys; print(sys.version_info[:2])"], capture_output=True, text=True)
+    assert out.stdout.strip() == str(tuple(sys.version_info[:2]))
+
+
+def test_a_task_streams_ready_progress_and_its_result_from_another_process():
+    w = Worker("selftest", {"steps": 30, "sleep": 0.01, "echo": [1, "two"]}, interval=0.05)
+    msgs = drain(w)
+    assert msgs[0][0] == "ready" and msgs[0][1] == w.pid != os.getpid()
+    progress = [m for m in msgs if m[0] == "progress"]
+    counts = [m[1] for m in progress]
+    assert 2 <= len(progress) < 30 and counts == sorted(counts) and counts[-1] == 30   # coalesced; the last is urgent
+    assert all(m[4]["count"] == m[1] and m[4]["pid"] == w.pid for m in progress)
+    assert msgs[-1] == ("result", {"count": 30, "echo": [1, "two"], "pid": w.pid})
+    w.close()
+    assert not w.alive and w not in client.live_workers()
+
+
+def test_stop_returns_the_newest_state_at_once_and_ends_the_process():
+    w = Worker("selftest", {"steps": 100000, "sleep": 0.002}, interval=10.0)   # progress messages: rarely
+    msgs = drain_until(w, lambda m: m[0] == "progress")
+    t0 = time.monotonic()
+    got = w.stop(timeout=1.0)
+    took = time.monotonic() - t0
+    assert got[-1][0] == "stopped", got
+    assert got[-1][1] > msgs[-1][1] and got[-1][4]["count"] == got[-1][1]     # newer than the last message
+    assert not w.alive
+    print(f"stop answered in {1000 * took:.1f} ms")
+
+
+def drain_until(w, cond, timeout=30):
+    out, deadline = [], time.monotonic() + timeout
+    while not any(cond(m) for m in out):
+        assert time.monotonic() < deadline and not w.ended, out
+        out += w.poll(timeout=0.2)
+    return out
+
+
+def test_task_errors_arrive_as_one_line_and_a_crash_as_the_end_of_the_stream():
+    w = Worker("selftest", {"steps": 10, "fail_at": 3})
+    assert drain(w)[-1] == ("error", "selftest failed at step 3")
+    w.close()
+    w = Worker("selftest", {"steps": 10, "crash_at": 3})
+    msgs = drain(w)
+    assert msgs[0][0] == "ready" and msgs[-1] == ("eof",) and w.process.wait(5) == 7
+    assert not w.failed_to_start
+
+
+def test_a_worker_that_cannot_start_says_so(tmp_path):
+    with pytest.raises(WorkerStartError, match="cannot start the worker interpreter"):
+        Worker("selftest", {}, python=str(tmp_path / "no-python"))
+    fake = tmp_path / "python-broken"
+    fake.write_text("#!/bin/sh\nexit 3\n")
+    fake.chmod(0o755)
+    w = Worker("selftest", {}, python=str(fake))
+    assert drain(w)[-1] == ("eof",) and w.failed_to_start
+    w = Worker("no-such-task", {})
+    msgs = drain(w)
+    assert w.failed_to_start and msgs[-1][0] == "error" and "unknown worker task" in msgs[-1][1]
+
+
+def test_other_python_version_is_refused_before_ready():
+    peer = os.environ.get("MOMO_PRT_PEER_PYTHON")
+    if not peer:
+        if os.environ.get("MOMO_PRT_STRICT"):
+            pytest.fail("MOMO_PRT_PEER_PYTHON (another Python version) is not set")
+        pytest.skip("MOMO_PRT_PEER_PYTHON (another Python version) is not set")
+    w = Worker("selftest", {}, python=peer)
+    msgs = drain(w)
+    assert w.failed_to_start and msgs[-1][0] == "error" and "is not the parent's" in msgs[-1][1], msgs
+
+
+PARENT = textwrap.dedent("""
+    import runpy, sys, time
+    pkg = runpy.run_path(sys.argv[1])["load_package"]()
+    import importlib
+    client = importlib.import_module(pkg.__name__ + ".core.worker.client")
+    w = client.Worker("selftest", {"steps": 1000000, "sleep": 0.01})
+    while not w.ready:
+        w.poll(timeout=0.5)
+    print(w.pid, flush=True)
+    time.sleep(600)
+""")
+
+
+@pytest.mark.skipif(os.name != "posix", reason="SIGKILL of the parent: POSIX")
+def test_no_worker_outlives_a_killed_parent(repo):
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, str(repo / "cli.py")], stdout=subprocess.PIPE, text=True)
+    try:
+        pid = int(parent.stdout.readline())
+        assert _alive(pid)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 5
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(pid), "the worker outlived its killed parent"
+    finally:
+        parent.kill()
+
+
+@pytest.fixture(scope="module")
+def fit_inputs(tmp_path_factory, fake_ao):
+    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.renderer import MoMoRenderer
+    from momo_prt.core.synthetic import synthesize
+    path = str(tmp_path_factory.mktemp("worker") / "face.h5")
+    write_model(synthesize("low", 0, fake_ao).face, path)
+    model = read_model(path)
+    L = np.zeros((9, 3))
+    L[0], L[1] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2]
+    rng = np.random.default_rng(0)
+    truth = RenderParameter.default_square().with_image_size(ImageSize(96, 96)).with_pose(
+        Pose(1.0, (10, -5, -1000), yaw=0.3)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(rng.normal(0, 1, 5)), tuple(rng.normal(0, 1, 5))))
+    r = MoMoRenderer(model.truncate(5, 5))
+    target = r.render(truth)
+    target[target[..., 3] == 0, :3] = 0.4
+    target[..., 3] = 1.0
+    options = FitOptions(iterations=300, landmark_iterations=100, n_shape=5, n_color=5, seed=3)
+    return path, model, target, r.render_landmarks(truth), options
+
+
+def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
+    path, model, target, lms, options = fit_inputs
+    gen = fit_progress(FitSetup(model, target, lms, options))
+    phases = []
+    while True:
+        try:
+            done, total, text, state = next(gen)
+        except StopIteration as stop:
+            here = stop.value
+            break
+        phases.append(text.split(" ·")[0])
+    assert phases[0] == "pose initialisation" and "landmark chain" in phases and phases[-1] == "fitting"
+    args = {"model": path, "transfer_model": None, "target": target, "options": as_dict(options),
+            "landmarks": [(lm.name, lm.point, lm.visible) for lm in lms]}
+    w = Worker("fit", args, interval=0.02)
+    msgs = drain(w, timeout=120)
+    assert msgs[-1][0] == "result", msgs[-1]
+    there = msgs[-1][1]
+    assert there == here                 # same seed, same inputs: the same chain to the last bit
+    seen = [m[4]["phase"] for m in msgs if m[0] == "progress"]
+    assert seen[0] == "pose" and "landmarks" in seen and seen[-1] == "image"
+    assert here["iteration"] == 300 and here["image_error"] > 0
+    assert from_json(there["best"]).momo.shape != (0.0,) * 5
