@@ -3,6 +3,7 @@ and SH world), synchronous from scripts and ``blender -b``."""
 from __future__ import annotations
 
 import json
+import time
 
 import bpy
 import numpy as np
@@ -17,10 +18,11 @@ from ..core.fitting.options import as_dict, from_values
 from ..core.fitting.setup import FitSetup
 from ..core.landmarks import read_tlms
 from ..core.metrics import avg_image_error, landmark_error
-from ..core.params_io import dumps
+from ..core.fitting.progress import fit_progress
+from ..core.params_io import dumps, from_json
 from ..core.transfer_model import read_transfer_model
 from .common import BACKGROUND_IMAGE, poll_active_face
-from .jobs import MOMO_PRT_OT_cancel_job, JobOperator
+from .jobs import MOMO_PRT_OT_cancel_job, JobOperator, RemoteJob
 
 
 
@@ -73,25 +75,15 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         setup = fit_setup(inputs)
         if setup.model.n_vertices != len(obj.data.vertices):
             raise MomoError("the deluminated model has another mesh than the active face")
+        setup.landmark_data                 # bad landmarks fail here, before anything changes
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
         self._ctx = {"face": obj.name, "setup": setup, "inputs": inputs}
         _camera_background(context, image)
-        n_image = max(setup.options.iterations, 1)
-        gen = setup.steps()
-        while True:
-            try:
-                step = next(gen)
-            except StopIteration as stop:
-                return stop.value.best, step
-            if step.phase == "image":
-                acc = sum(a for a, _ in step.acceptance.values())
-                tot = sum(n for _, n in step.acceptance.values()) or 1
-                text = (f"fitting · accepted {100 * acc / tot:.0f} % · log-likelihood {step.log_image:.0f}"
-                        + (f" · image error {self._image_error:.3f}" if self._image_error is not None else "") + " ·")
-                yield step.iteration, max(step.total, 1), text, step
-            else:
-                yield 0, n_image, "initialising (landmarks) ·", step
+        args = {"model": inputs["model"], "transfer_model": inputs["transfer_model"],
+                "target": setup.target, "options": inputs["options"],
+                "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in setup.landmarks]}
+        return RemoteJob("fit", args, lambda: fit_progress(setup))
 
     # -- writing results ----------------------------------------------------------------
     def failed(self, context):
@@ -104,34 +96,32 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             obj.matrix_world = Matrix(snap[3])
             obj.data.update()
 
-    _image_error = None
+    def live(self, context, state):
+        self._show(context, state, final=False)
 
-    def live(self, context, step):
-        self._show(context, step.best, final=False)
-        setup = self._ctx["setup"]
-        self._image_error = avg_image_error(setup.view_renderer.render(step.best), setup.target)
-
-    def cancelled(self, context, step):
-        if step is None:
+    def cancelled(self, context, state):
+        if state is None:
             return False
-        self._show(context, step.best, final=True, step=step)
+        self._show(context, state, final=True)
         return True
 
-    def finish(self, context, result):
-        best, last = result
-        self._show(context, best, final=True, step=last)
+    def finish(self, context, state):
+        self._show(context, state, final=True)
         obj = bpy.data.objects[self._ctx["face"]]
         p = obj.momo_prt
         self.report({"INFO"}, f"fit finished: {p.fit_iterations} iterations, image error {p.fit_image_error:.4f}, "
                               f"landmark error {p.fit_landmark_error:.2f} px")
         return {"FINISHED"}
 
-    def _show(self, context, params, final, step=None):
+    def _show(self, context, state, final):
+        """Write a fit state (``core.fitting.progress.step_state``) to the scene: mesh, colours,
+        face placement, camera, SH world; when ``final``, also the coefficients and fit results."""
         c = self._ctx
         obj = bpy.data.objects.get(c["face"])
         if obj is None:
             raise MomoError("the face object was deleted during the fit")
         setup = c["setup"]
+        params = from_json(state["best"])
         work, renderer = setup.work, setup.view_renderer      # never the fit's own (its caches)
         points = work.shape_points(params.momo.shape)
         faces.write_points(obj.data, points)
@@ -149,7 +139,6 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         obj.data.update()
         view.place_face(obj, params)
         view.setup_camera(context.scene, params)
-        import time
         if final or time.perf_counter() - getattr(self, "_world_at", 0.0) > 1.0:   # the world image is costly
             self._world_at = time.perf_counter()
             view.setup_world(context.scene, params.environment_map, pack=final)
@@ -161,8 +150,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                         item.value = float(values[i]) if i < len(values) else 0.0
             p.fit_rps = dumps(params.with_momo(params.momo.copy_with(model_uri=setup.model.source)))
             p.fit_inputs = json.dumps(c["inputs"])
-            p.fit_iterations = step.iteration if step is not None and step.phase == "image" else 0
-            p.fit_log_likelihood = float(step.best_log_image) if step is not None else 0.0
+            p.fit_iterations = state["iteration"] if state["phase"] == "image" else 0
+            p.fit_log_likelihood = state["best_log_image"] if state["phase"] in ("init", "image") else 0.0
             p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
             p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
             # the face's colours keep the albedo (the material shows it; the world relights it)

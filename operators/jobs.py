@@ -1,39 +1,72 @@
-"""One long job, two drivers: ``execute()`` drains a step generator (scripts, ``blender -b``,
-tests); ``invoke()`` + ``modal()`` step it on a window timer in ~30 ms slices so the UI
-stays responsive, with progress in the status bar and the panel, and ESC to cancel.
+"""One long job, three drivers.
 
-A job is a generator that yields ``(done, total, text[, payload])`` and returns its result;
-the operator's ``finish(context, result)`` writes it to the scene. ``live(context, payload)``
-(optional) shows intermediate results, at most every ``LIVE_SECONDS``; ``cancelled(context,
-payload)`` (optional) keeps what the last payload holds when the user cancels. Only one
-job runs at a time (``WindowManager.momo_prt.is_running``).
+A job is a generator that yields ``(done, total, text[, state])`` and returns its result;
+``state`` is the job's small snapshot, or a zero-argument function that builds it (called only
+when the snapshot is shown). A job that needs no bpy may instead be a :class:`RemoteJob`: a
+``core.worker`` task name with plain-data arguments, plus the same job as a local generator.
+
+* ``execute()`` (scripts, ``blender -b``, tests) drains the local generator in this process.
+* ``invoke()`` + ``modal()`` in the UI run a RemoteJob in a worker process: the modal handler
+  only polls its messages on a timer and shows the newest state at most every
+  ``LIVE_SECONDS``, so Blender's event loop stays free. Where no worker starts, the local
+  generator runs in ~30 ms slices on the timer instead, after a one-line warning.
+* Plain generator jobs (the Cycles and BVH bakes need Blender) always run in those slices.
+
+The operator's ``finish(context, result)`` writes the result; ``live(context, state)``
+(optional) shows intermediate states; ``cancelled(context, state)`` keeps what the newest
+state holds when the user cancels (ESC, the Cancel button); ``failed(context)`` undoes live
+updates after an error. Progress is in the status bar and the panel. Only one job runs at a
+time (``WindowManager.momo_prt.is_running``).
 """
 from __future__ import annotations
 
+import os
 import time
 import traceback
+from dataclasses import dataclass
+from typing import Callable
 
 import bpy
 
 from ..core.errors import MomoError
+from ..core.worker import client as worker_client
 
-TICK_SECONDS = 0.03
-LIVE_SECONDS = 0.1
+TICK_SECONDS = 0.03         # in-process slices: compute this long per timer event
+LOCAL_TIMER = 0.05
+REMOTE_TIMER = 0.05         # polling a worker costs nothing; showing a state does (LIVE_SECONDS)
+LIVE_SECONDS = 0.25         # the newest state (mesh, colours, camera, world) at most 4 times a second
+STOP_SECONDS = 0.15         # ESC: how long the worker may take to hand over its newest state
+
+
+@dataclass
+class RemoteJob:
+    """A job for a worker process: ``task``/``args`` (see ``core.worker.tasks``), and ``local``
+    — a function returning the same job as a generator, for ``execute()`` and the fallback."""
+    task: str
+    args: dict
+    local: Callable
+
+
+def _resolve(state):
+    return state() if callable(state) else state
 
 
 class JobOperator:
-    """Mixin for operators whose work is ``self.job(context)`` (a step generator)."""
+    """Mixin for operators whose work is ``self.job(context)`` (a generator or RemoteJob)."""
 
     _gen = None
+    _worker = None
     _timer = None
     _payload = None
+    _item = None
     _live_at = 0.0
+    _shown = None
 
-    def live(self, context, payload):
+    def live(self, context, state):
         pass
 
-    def cancelled(self, context, payload):
-        """Keep what ``payload`` holds; return True if the scene was changed (then the
+    def cancelled(self, context, state):
+        """Keep what ``state`` holds; return True if the scene was changed (then the
         operator ends FINISHED, so the kept result is an undo step)."""
         return False
 
@@ -65,27 +98,50 @@ class JobOperator:
         if self._timer is not None:
             wm.event_timer_remove(self._timer)
             self._timer = None
+        if self._worker is not None:
+            self._worker.kill()
+            self._worker = None
         wm.progress_end()
         if context.workspace is not None:
             context.workspace.status_text_set(None)
-        self._gen = None
+        if self._gen is not None:
+            self._gen.close()
+            self._gen = None
+        self._redraw(context)
 
-    def _update(self, context, done, total, text, payload=None, force_live=False):
-        if payload is not None:
-            self._payload = payload
-            now = time.perf_counter()
-            if force_live or now - self._live_at > LIVE_SECONDS:
-                self._live_at = now
-                self.live(context, payload)
-        st = self._state(context)
-        st.progress = done / total if total else 0.0
-        st.status_text = f"{text} {done}/{total}"
-        context.window_manager.progress_update(int(1000 * st.progress))
-        if context.workspace is not None and not bpy.app.background:
-            context.workspace.status_text_set(f"MoMo-PRT: {st.status_text} — ESC to cancel")
+    def _redraw(self, context):
         for area in (context.screen.areas if context.screen else ()):
             if area.type in ("VIEW_3D", "PROPERTIES"):
                 area.tag_redraw()
+
+    def _show_progress(self, context, done, total, text):
+        st = self._state(context)
+        st.progress = done / total if total else 0.0
+        st.status_text = f"{text} {done}/{total}" if total else text
+        context.window_manager.progress_update(int(1000 * st.progress))
+        if context.workspace is not None and not bpy.app.background:
+            context.workspace.status_text_set(f"MoMo-PRT: {st.status_text} — ESC to cancel")
+
+    def _keep(self, item):
+        """Remember a step: its progress, and its state if it has one."""
+        self._item = item
+        if len(item) > 3 and item[3] is not None:
+            self._payload = item[3]
+
+    def _refresh(self, context, force=False):
+        """Show the newest step (progress; state through ``live``) if it is new and the last
+        showing was at least LIVE_SECONDS ago; redraw only then."""
+        if self._item is None or (self._item is self._shown and not force):
+            return
+        now = time.perf_counter()
+        if not force and now - self._live_at < LIVE_SECONDS:
+            return
+        self._live_at, self._shown = now, self._item
+        if self._payload is not None:
+            self._payload = _resolve(self._payload)
+            self.live(context, self._payload)
+        self._show_progress(context, *self._item[:3])
+        self._redraw(context)
 
     def _fail(self, context, err):
         if not isinstance(err, MomoError):
@@ -97,27 +153,30 @@ class JobOperator:
         self.report({"ERROR"}, str(err) or type(err).__name__)
         return {"CANCELLED"}
 
+    def _done(self, context, result):
+        self._end(context)
+        return self.finish(context, result)
+
     # -- synchronous ------------------------------------------------------------------
     def execute(self, context):
         if not self._begin(context):
             return {"CANCELLED"}
         context.window_manager.progress_begin(0, 1000)
         try:
-            gen = self.job(context)
+            job = self.job(context)
+            gen = job.local() if isinstance(job, RemoteJob) else job
             while True:
                 try:
                     item = next(gen)
                 except StopIteration as stop:
                     result = stop.value
                     break
+                self._keep(item)
                 if not bpy.app.background or item[0] == item[1]:
-                    self._update(context, *item)
-                elif len(item) > 3:
-                    self._payload = item[3]
+                    self._refresh(context)
         except Exception as e:  # noqa: BLE001  (reported, the job ends cleanly)
             return self._fail(context, e)
-        self._end(context)
-        return self.finish(context, result)
+        return self._done(context, result)
 
     # -- modal (UI only; in background INVOKE_DEFAULT calls execute) ------------------
     def invoke(self, context, event):
@@ -126,42 +185,133 @@ class JobOperator:
         if not self._begin(context):
             return {"CANCELLED"}
         try:
-            self._gen = self.job(context)
+            job = self.job(context)
+            if isinstance(job, RemoteJob):
+                self._remote = job
+                self._start_worker(context, job)
+            else:
+                self._gen = job
         except Exception as e:  # noqa: BLE001
             return self._fail(context, e)
         wm = context.window_manager
         wm.progress_begin(0, 1000)
-        self._timer = wm.event_timer_add(0.05, window=context.window)
+        self._timer = wm.event_timer_add(REMOTE_TIMER if self._worker else LOCAL_TIMER, window=context.window)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
+
+    def _start_worker(self, context, job):
+        if os.environ.get("MOMO_PRT_IN_PROCESS") == "1":
+            return self._fall_back(context, "MOMO_PRT_IN_PROCESS=1")
+        try:
+            self._worker = worker_client.Worker(job.task, job.args)
+        except worker_client.WorkerStartError as e:
+            return self._fall_back(context, str(e))
+        self._show_progress(context, 0, 0, f"{self.bl_label}: starting the worker process…")
+
+    def _fall_back(self, context, why):
+        if self._worker is not None:
+            self._worker.kill()
+            self._worker = None
+        self.report({"WARNING"}, f"{self.bl_label}: no worker process ({why}); running in Blender's process (slower)")
+        self._gen = self._remote.local()
+        if self._timer is not None:            # the local slices' rate
+            wm = context.window_manager
+            wm.event_timer_remove(self._timer)
+            self._timer = wm.event_timer_add(LOCAL_TIMER, window=context.window)
 
     def modal(self, context, event):
         st = self._state(context)
         if event.type == "ESC" or st.cancel_requested:
-            self._gen.close()
-            try:
-                kept = self.cancelled(context, self._payload)
-            finally:
-                self._end(context)
-            self.report({"WARNING"}, f"{self.bl_label} cancelled" + (": the best result so far is kept" if kept else ""))
-            return {"FINISHED"} if kept else {"CANCELLED"}
+            return self._cancel_now(context)
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        deadline = time.perf_counter() + TICK_SECONDS
         try:
-            while True:
-                try:
-                    item = next(self._gen)
-                except StopIteration as stop:
-                    self._end(context)
-                    return self.finish(context, stop.value)
-                if time.perf_counter() > deadline:
-                    self._update(context, *item)
-                    return {"RUNNING_MODAL"}
-                if len(item) > 3:
-                    self._payload = item[3]
+            if self._worker is not None:
+                return self._poll_worker(context)
+            return self._step_locally(context)
         except Exception as e:  # noqa: BLE001
             return self._fail(context, e)
+
+    def _step_locally(self, context):
+        deadline = time.perf_counter() + TICK_SECONDS
+        while time.perf_counter() < deadline:
+            try:
+                item = next(self._gen)
+            except StopIteration as stop:
+                self._gen = None
+                return self._done(context, stop.value)
+            self._keep(item)
+        self._refresh(context)
+        return {"RUNNING_MODAL"}
+
+    def _poll_worker(self, context):
+        w = self._worker
+        for message in w.poll():
+            outcome = self._handle(context, message)
+            if outcome is not None:
+                return outcome
+            if self._worker is not w:          # fell back to this process
+                break
+        if self._worker is w and w.start_timed_out:
+            self._fall_back(context, f"it did not start in {worker_client.START_SECONDS:.0f} s")
+        self._refresh(context)
+        return {"RUNNING_MODAL"}
+
+    def _handle(self, context, message):
+        """Apply one worker message; a set of return flags when the job ended."""
+        kind = message[0]
+        if kind == "ready":
+            return None
+        if kind == "progress":
+            self._keep(message[1:])
+            return None
+        if kind == "result":
+            return self._done(context, message[1])
+        if kind == "stopped":
+            self._keep(message[1:])
+            return None
+        w = self._worker
+        if not w.ready:                 # it never got going: run here instead
+            detail = message[1] if kind == "error" else f"exit code {w.process.wait()}"
+            self._fall_back(context, detail)
+            return None
+        if kind == "error":
+            return self._fail(context, MomoError(message[1]))
+        code = w.process.wait()
+        return self._fail(context, MomoError(f"{self.bl_label}: the worker process ended unexpectedly "
+                                             f"(exit code {code}); the face is as before"))
+
+    def _cancel_now(self, context):
+        if self._worker is not None:
+            for message in self._worker.stop(STOP_SECONDS):
+                if message[0] == "result":             # it had just finished
+                    return self._done(context, message[1])
+                if message[0] in ("progress", "stopped"):
+                    self._keep(message[1:])
+        try:
+            kept = self.cancelled(context, _resolve(self._payload))
+        except Exception as e:  # noqa: BLE001
+            return self._fail(context, e)
+        finally:
+            if self._gen is not None or self._worker is not None or self._timer is not None:
+                self._end(context)
+        self.report({"WARNING"}, f"{self.bl_label} cancelled" + (": the best result so far is kept" if kept else ""))
+        return {"FINISHED"} if kept else {"CANCELLED"}
+
+    def cancel(self, context):
+        """Blender ends the modal operator (a file is loaded, the window closes): no result."""
+        try:
+            self.failed(context)
+        finally:
+            self._end(context)
+
+
+def stop_all_jobs():
+    """Kill every worker process and clear the running flag (before a .blend is loaded)."""
+    worker_client.stop_all()
+    for wm in bpy.data.window_managers:
+        wm.momo_prt.is_running = False
+        wm.momo_prt.cancel_requested = False
 
 
 class MOMO_PRT_OT_cancel_job(bpy.types.Operator):

@@ -168,7 +168,7 @@ def step_modal_build():
     """Start the transfer-model build modally, as the panel button does."""
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
-    s.prt_samples, s.prt_components, s.prt_shapes = 64, 3, 6
+    s.prt_samples, s.prt_components, s.prt_shapes = 1024, 3, 10     # ≈ 2 s: several progress updates (4 Hz)
     s.prt_cache = os.path.join(OUT, "prt-cache")
     import shutil
     shutil.rmtree(s.prt_cache, ignore_errors=True)     # a fresh build (a cached one finishes at once)
