@@ -21,6 +21,7 @@ time (``WindowManager.momo_prt.is_running``).
 from __future__ import annotations
 
 import os
+import sys
 import time
 import traceback
 from dataclasses import dataclass
@@ -150,7 +151,10 @@ class JobOperator:
             self.failed(context)
         finally:
             self._end(context)
-        self.report({"ERROR"}, str(err) or type(err).__name__)
+        message = str(err) or type(err).__name__
+        self.report({"ERROR"}, message)
+        if not bpy.app.background:     # Blender prints a cancelled modal operator's reports nowhere
+            print(f"MoMo-PRT error: {message}", file=sys.stderr, flush=True)
         return {"CANCELLED"}
 
     def _done(self, context, result):

@@ -45,9 +45,14 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     # A real ESC key press sets Blender's global "break" flag, which becomes its exit status (1)
     # at quit; every step ran (completed) and the log has no traceback.
     assert result.get("completed") and r.returncode in (0, 1), log
-    expected = "Error: the face object was deleted during the fit"     # the deletion test's report
+    expected = ["MoMo-PRT error: the face object was deleted during the fit",     # the deletion test's report
+                "MoMo-PRT error: Fit Face: the worker process ended unexpectedly (exit code -9); the face is as before"]
+    clean = log
+    for line in expected:
+        assert line in log, line
+        clean = clean.replace(line, "")
     for bad in ("Traceback", "Error:", "ERROR"):
-        assert bad not in log.replace(expected, ""), log
+        assert bad not in clean, log
     assert result["import"] == ["FINISHED"]
     assert result["panel_draws"] > 0, "the MoMo-PRT sidebar tab was never drawn"
     assert result["status"] == ""
@@ -64,7 +69,19 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result.get("browsed_ran_modally") and result["browsed_written"], result
     # the modal fit: progress rises and the mesh changes across timer ticks; ESC stops it and
     # keeps the best so far; a second fit runs to completion
-    assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 3
+    assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 7
+    # the fit runs in a worker process; every phase shows progress, the mesh moves in the landmark phase
+    assert result["worker_pids"], "no worker process was seen"
+    phases = result["fit_phases"]
+    names = [p[0] for p in phases]
+    assert "pose initialisation" in names or "landmark chain" in names, names
+    assert "landmark chain" in names and names[-1] == "fitting", names
+    lm = [(count, v) for p, count, v, _ in phases if p == "landmark chain"]
+    assert len({c for c, _ in lm}) > 1, f"the landmark chain's count did not move: {lm}"
+    assert len({tuple(v) for _, v in lm} | {tuple(result["vertex0_at_fit_start"][0])}) > 1, \
+        "the mesh did not change by the landmark phase"
+    moves = {tuple(loc) for p, _, _, loc in phases if p == "landmark chain"}
+    assert len(moves) > 1, "the face did not move during the landmark phase"
     prog = result["fit_progress"]
     assert prog == sorted(prog) and prog[-1] > prog[0], prog
     assert len({tuple(v) for v in result["fit_vertex0"]}) > 1
@@ -73,6 +90,22 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0
     assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0
     assert result["running_before_delete"] and not result["running_after_delete"]
+    # no worker: a one-line warning, the fit in Blender's process; worker, fallback and execute()
+    # give the same result for the same seed
+    assert "Fit Face: no worker process (cannot start the worker interpreter /nonexistent/python3" in log
+    assert result["fallback_pids"] == [] and result["exec_invoke"] == ["FINISHED"]
+    assert result["fit2_rps"] and result["fit2_rps"] == result["fallback_rps"] == result["exec_rps"]
+    # a killed worker: one error line (checked above), the face as before that fit
+    assert result["killed_worker"] and result["vertex0_after_kill"] == result["vertex0_at_fit_start"][3]
+    # a file loaded during a fit ends the job and its worker; quitting during a fit leaves no worker
+    assert result["pids_before_load"] and result["pids_after_load"] == [] and not result["running_after_load"]
+    assert result["running_at_quit"] and result["pids_at_quit"]
+    import time
+    deadline = time.monotonic() + 10
+    alive = lambda: [p for p in result["worker_pids"] if _alive(p)]   # noqa: E731
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(), f"worker processes outlived Blender: {alive()}"
     assert result["inspect"] == [["FINISHED"]] * 3
     before_fit2 = result["vertex0_at_fit_start"][1]     # recorded when the second fit started
     assert result["vertex0_after_fit2"] != before_fit2
@@ -81,3 +114,15 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     for path in result["screenshots"]:
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:      # a zombie (not reaped yet) is gone for our purposes
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except OSError:
+        return True

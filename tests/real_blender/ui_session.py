@@ -218,14 +218,14 @@ def _vertex0():
     return tuple(round(c, 4) for c in obj.data.vertices[0].co)
 
 
-def step_fit_start(iterations, seed=0):
+def step_fit_start(iterations, seed=0, landmark_iterations=200):
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
     s.fit_seed = seed
     s.fit_image = os.path.join(OUT, "ui_target.png")
     s.fit_landmarks = os.path.join(OUT, "ui_target.tlms")
     s.fit_iterations = iterations
-    s.fit_landmark_iterations = 200      # the landmark phase runs in the UI loop too: keep it short
+    s.fit_landmark_iterations = landmark_iterations
     s.fit_shape_components, s.fit_color_components = 10, 10
     obj = bpy.data.objects["face"]
     bpy.context.view_layer.objects.active = obj
@@ -234,18 +234,32 @@ def step_fit_start(iterations, seed=0):
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         result.setdefault("fit_invoke", []).append(sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT")))
     result["fit_progress"] = result.get("fit_progress") or []
+    result["worker_pids"] = sorted(set(result.get("worker_pids", []) + _worker_pids()))
+
+
+def _worker_pids():
+    from momo_prt.core.worker import client
+    return [w.pid for w in client.live_workers()]
+
+
+def _phase(status):
+    return status.split(" ·")[0]
 
 
 def step_fit_watch():
-    """Watch ticks until the image chain's progress has risen (at least 6 ticks, at most 150 —
-    the landmark phase before it takes a machine-dependent while in the UI): progress rises, the
-    mesh moves, the event loop keeps running."""
+    """Watch ticks until the image chain's progress has risen over 6 ticks (at most 300): every
+    phase shows its progress, the mesh moves already in the landmark phase."""
     st = bpy.context.window_manager.momo_prt
     prog = result["fit_progress"]
-    prog.append(round(st.progress, 4))
+    phase = _phase(st.status_text)
+    loc = [round(c, 5) for c in bpy.data.objects["face"].matrix_world.translation]
+    result.setdefault("fit_phases", []).append([phase, st.status_text.rsplit(" ", 1)[-1], _vertex0(), loc])
+    if phase == "fitting":
+        prog.append(round(st.progress, 4))
     result["fit_status"] = st.status_text
     result["fit_vertex0"].append(_vertex0())
-    return (len(prog) < 6 or prog[-1] <= prog[0]) and len(prog) < 150
+    result["worker_pids"] = sorted(set(result["worker_pids"] + _worker_pids()))
+    return (len(prog) < 6 or prog[-1] <= prog[0]) and len(result["fit_phases"]) < 300
 
 
 def step_camera_view():
@@ -276,6 +290,7 @@ def step_fit_wait():
         return True
     obj = bpy.data.objects["face"]
     result["second_fit_iterations"] = obj.momo_prt.fit_iterations
+    result["fit2_rps"] = obj.momo_prt.fit_rps
     result["second_fit_landmark_error"] = obj.momo_prt.fit_landmark_error
     return False
 
@@ -337,11 +352,79 @@ def step_after_delete():
     result["running_after_delete"] = bpy.context.window_manager.momo_prt.is_running
 
 
+def step_fallback_start():
+    """No worker can start: the fit runs in Blender's process after a one-line warning."""
+    os.environ["MOMO_PRT_WORKER_PYTHON"] = "/nonexistent/python3"
+    try:
+        step_fit_start(300, seed=1)
+    finally:
+        del os.environ["MOMO_PRT_WORKER_PYTHON"]
+    result["fallback_pids"] = _worker_pids()
+
+
+def step_fallback_wait():
+    st = bpy.context.window_manager.momo_prt
+    if st.is_running:
+        return True
+    result["fallback_rps"] = bpy.data.objects["face"].momo_prt.fit_rps
+    return False
+
+
+def step_exec_fit():
+    """The same fit synchronously (execute(): scripts, blender -b)."""
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result["exec_invoke"] = sorted(bpy.ops.momo_prt.fit("EXEC_DEFAULT"))
+    result["exec_rps"] = bpy.data.objects["face"].momo_prt.fit_rps
+
+
+def step_kill_worker():
+    """SIGKILL the worker once the image chain runs."""
+    import signal
+    st = bpy.context.window_manager.momo_prt
+    if _phase(st.status_text) != "fitting" or st.progress == 0.0:
+        return True
+    pids = _worker_pids()
+    result["killed_worker"] = pids
+    for pid in pids:
+        os.kill(pid, signal.SIGKILL)
+    result["vertex0_before_kill"] = _vertex0()
+    return False
+
+
+def step_after_kill():
+    st = bpy.context.window_manager.momo_prt
+    if st.is_running:
+        return True
+    result["vertex0_after_kill"] = _vertex0()
+    return False
+
+
+def step_load_file():
+    """Open a .blend while a fit runs: its worker goes, the job ends."""
+    result["pids_before_load"] = _worker_pids()
+    bpy.ops.wm.open_mainfile(filepath=EMPTY)
+
+
+def step_after_load():
+    result["pids_after_load"] = _worker_pids()
+    result["running_after_load"] = bpy.context.window_manager.momo_prt.is_running
+
+
+def step_reimport():
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.momo_prt.import_model("EXEC_DEFAULT", filepath=MODEL)
+
+
 STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
          "browse_build", "confirm_browser", "wait_browsed",
          "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
          "fit2_start", "fit2_wait", "undo_fit", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
-         "shot_difference", "inspect_albedo", "fit3_start", "delete_face", "after_delete", "quit"]
+         "shot_difference", "inspect_albedo", "fallback_start", "fallback_wait", "exec_fit",
+         "kill_start", "kill_worker", "after_kill", "fit3_start", "delete_face", "after_delete",
+         "reimport", "load_start", "load_file", "after_load", "reimport", "quit_fit_start", "quit"]
+EMPTY = bpy.data.filepath
 
 
 def tick():
@@ -381,7 +464,7 @@ def tick():
         elif name == "target":
             _make_target()
         elif name == "fit_start":
-            step_fit_start(100000)
+            step_fit_start(100000, landmark_iterations=30000)    # a landmark phase long enough to watch
         elif name == "fit_watch":
             again = step_fit_watch()
         elif name == "camera_view":
@@ -394,6 +477,7 @@ def tick():
             step_after_esc()
         elif name == "fit2_start":
             step_fit_start(300, seed=1)
+            result["fit2_started"] = True
         elif name == "fit2_wait":
             again = step_fit_wait() and state["tries"] < 900
             state["tries"] += 1
@@ -405,14 +489,35 @@ def tick():
             step_inspect(name.split("_", 1)[1].upper())
         elif name in ("shot_shading", "shot_difference"):
             screenshot(f"ui_inspect_{name.split('_', 1)[1]}.png")
-        elif name == "fit3_start":
+        elif name in ("fit3_start", "kill_start", "load_start", "quit_fit_start"):
             step_fit_start(100000)
+        elif name == "fallback_start":
+            step_fallback_start()
+        elif name == "fallback_wait":
+            again = step_fallback_wait() and state["tries"] < 900
+            state["tries"] += 1
+        elif name == "exec_fit":
+            step_exec_fit()
+        elif name == "kill_worker":
+            again = step_kill_worker() and state["tries"] < 300
+            state["tries"] += 1
+        elif name == "after_kill":
+            again = step_after_kill() and state["tries"] < 100
+            state["tries"] += 1
+        elif name == "load_file":
+            step_load_file()
+        elif name == "after_load":
+            step_after_load()
+        elif name == "reimport":
+            step_reimport()
         elif name == "delete_face":
             step_delete_face()
         elif name == "after_delete":
             step_after_delete()
         elif name == "quit":
             result["completed"] = True
+            result["running_at_quit"] = bpy.context.window_manager.momo_prt.is_running
+            result["pids_at_quit"] = _worker_pids()
             with open(os.path.join(OUT, "result.json"), "w") as f:
                 json.dump(result, f)
             bpy.ops.wm.quit_blender()
@@ -420,7 +525,8 @@ def tick():
         if not again:
             state["step"] += 1
             state["tries"] = 0
-        state["wait"] = 0 if name in ("wait_build", "fit2_wait", "wait_browsed") else 3   # let the UI redraw
+        state["wait"] = 0 if name in ("wait_build", "fit2_wait", "wait_browsed", "fallback_wait", "kill_worker",
+                                      "after_kill", "fit_start", "fit_watch") else 3   # let the UI redraw
         return 0.1
     except Exception:
         traceback.print_exc()
@@ -428,4 +534,4 @@ def tick():
         os._exit(1)
 
 
-bpy.app.timers.register(tick, first_interval=1.0)
+bpy.app.timers.register(tick, first_interval=1.0, persistent=True)   # survives the file load step
