@@ -80,8 +80,9 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert len({c for c, _ in lm}) > 1, f"the landmark chain's count did not move: {lm}"
     assert len({tuple(v) for _, v in lm} | {tuple(result["vertex0_at_fit_start"][0])}) > 1, \
         "the mesh did not change by the landmark phase"
-    moves = {tuple(loc) for p, _, _, loc in phases if p == "landmark chain"}
-    assert len(moves) > 1, "the face did not move during the landmark phase"
+    # the best state (placed face, camera) is shown from the landmark phase on: the pose initialisation's
+    moved = [loc for p, _, _, loc in phases if p == "landmark chain" and loc != result["location_at_fit_start"]]
+    assert moved, "the face was not placed by the landmark phase"
     prog = result["fit_progress"]
     assert prog == sorted(prog) and prog[-1] > prog[0], prog
     assert len({tuple(v) for v in result["fit_vertex0"]}) > 1

@@ -231,6 +231,7 @@ def step_fit_start(iterations, seed=0, landmark_iterations=200):
     bpy.context.view_layer.objects.active = obj
     result.setdefault("fit_vertex0", []).append(_vertex0())
     result.setdefault("vertex0_at_fit_start", []).append(_vertex0())
+    result.setdefault("location_at_fit_start", [round(c, 5) for c in obj.matrix_world.translation])
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         result.setdefault("fit_invoke", []).append(sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT")))
     result["fit_progress"] = result.get("fit_progress") or []
