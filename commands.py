@@ -225,7 +225,7 @@ def cmd_fit(args):
         nonlocal interrupted
         interrupted = True
     old = signal.signal(signal.SIGINT, on_sigint)
-    t0 = time.perf_counter()
+    t0 = t_image = time.perf_counter()
     gen = setup.steps()
     report = progress_printer("fit")
     result = None
@@ -240,6 +240,8 @@ def cmd_fit(args):
                 result = stop.value
                 break
             last = step
+            if step.phase == "init":
+                t_image = time.perf_counter()
             if step.phase == "pose":            # not an MH step: no trace row
                 continue
             row = outputs.trace_row(step)
@@ -260,7 +262,8 @@ def cmd_fit(args):
         args.out, setup, best, images.write_png, model_uri=os.path.abspath(args.model), trace=rows, truth=truth,
         extra={"image": os.path.abspath(args.image),
                "iterations_done": last.iteration if last.phase == "image" else 0, "interrupted": interrupted,
-               "seconds": round(time.perf_counter() - t0, 2), "best_log_image": last.best_log_image,
+               "seconds": round(time.perf_counter() - t0, 2),
+               "image_chain_seconds": round(time.perf_counter() - t_image, 3), "best_log_image": last.best_log_image,
                "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}})
     print(json.dumps({"out": os.path.abspath(args.out), "seconds": summary["seconds"],
                       "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],

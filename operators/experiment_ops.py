@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import asdict
 
 import bpy
@@ -11,12 +10,11 @@ from bpy.props import EnumProperty
 from ..blender import faces
 from ..blender.images import read_image
 from ..core.errors import MomoError
-from ..core.experiments import qualitative, quantitative
-from ..core.experiments.report import write_report
+from ..core.experiments import quantitative, tasks
 from ..core.landmarks import read_tlms
 from ..core.transfer_model import read_transfer_model
 from .common import poll_active_face
-from .jobs import JobOperator
+from .jobs import JobOperator, RemoteJob
 
 
 class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
@@ -37,36 +35,30 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
 
     def job(self, context):
         s = context.scene.momo_prt
-        model = faces.load_model(context.active_object.momo_prt.model_path)
-        delum = faces.load_model(bpy.path.abspath(s.deluminated_model_path))
-        tm = read_transfer_model(bpy.path.abspath(s.transfer_model_path))
+        paths = {"model": bpy.path.abspath(context.active_object.momo_prt.model_path),
+                 "deluminated": bpy.path.abspath(s.deluminated_model_path),
+                 "transfer_model": bpy.path.abspath(s.transfer_model_path)}
+        model = faces.load_model(paths["model"])
+        delum = faces.load_model(paths["deluminated"])
+        tm = read_transfer_model(paths["transfer_model"])
         tm.check_model(delum)
         out = bpy.path.abspath(s.experiment_folder) or os.path.join(os.path.dirname(model.source), "experiments")
-        t0 = time.perf_counter()
         if self.kind == "QUANTITATIVE":
             out = os.path.join(out, "quantitative")
             settings = quantitative.QuantitativeSettings(targets=s.experiment_targets,
                                                          candidates=s.experiment_candidates,
                                                          iterations=s.experiment_iterations, seed=s.fit_seed)
-            steps = quantitative.run_steps(model, delum, tm, settings, out)
-            while True:
-                try:
-                    done, total = next(steps)
-                except StopIteration as stop:
-                    results = stop.value
-                    break
-                yield done, total, "experiment targets"
-            summary = quantitative.summarize(results)
-            return write_report(quantitative.Setup(model, delum, tm, settings), results, summary, asdict(settings),
-                                time.perf_counter() - t0, out)
+            return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out},
+                             lambda: tasks.quantitative_steps(model, delum, tm, settings, out))
         if not (s.fit_image and s.fit_landmarks):
             raise MomoError("the qualitative experiment fits the Fit panel's photo: choose it and its landmarks")
         out = os.path.join(out, "qualitative")
-        yield 0, 1, "fitting the photo"
-        qualitative.run(model, delum, tm, read_image(bpy.path.abspath(s.fit_image)),
-                        read_tlms(bpy.path.abspath(s.fit_landmarks), 2), out, s.experiment_iterations, s.fit_seed)
-        yield 1, 1, "fitting the photo"
-        return os.path.join(out, "report.md")
+        target = read_image(bpy.path.abspath(s.fit_image))
+        landmarks = read_tlms(bpy.path.abspath(s.fit_landmarks), 2)
+        args = {**paths, "target": target, "out": out, "iterations": s.experiment_iterations, "seed": s.fit_seed,
+                "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in landmarks]}
+        return RemoteJob("qualitative", args, lambda: tasks.qualitative_steps(
+            model, delum, tm, target, landmarks, out, s.experiment_iterations, s.fit_seed))
 
     def finish(self, context, report):
         context.scene.momo_prt.experiment_report = report

@@ -139,7 +139,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         obj.data.update()
         view.place_face(obj, params)
         view.setup_camera(context.scene, params)
-        if final or time.perf_counter() - getattr(self, "_world_at", 0.0) > 1.0:   # the world image is costly
+        if final or (_world_visible(context) and time.perf_counter() - getattr(self, "_world_at", 0.0) > 1.0):
             self._world_at = time.perf_counter()
             view.setup_world(context.scene, params.environment_map, pack=final)
         if final:
@@ -157,6 +157,15 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             # the face's colours keep the albedo (the material shows it; the world relights it)
             faces.write_colors(obj.data, albedo)
             obj.data.update()
+
+
+def _world_visible(context):
+    """Whether a 3D view shows the world light (material preview or rendered shading): only
+    then is the costly world image worth updating during the fit."""
+    for area in (context.screen.areas if context.screen else ()):
+        if area.type == "VIEW_3D" and area.spaces.active.shading.type in ("MATERIAL", "RENDERED"):
+            return True
+    return False
 
 
 def _camera_background(context, image_path):

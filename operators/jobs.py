@@ -35,7 +35,9 @@ from ..core.worker import client as worker_client
 TICK_SECONDS = 0.03         # in-process slices: compute this long per timer event
 LOCAL_TIMER = 0.05
 REMOTE_TIMER = 0.05         # polling a worker costs nothing; showing a state does (LIVE_SECONDS)
-LIVE_SECONDS = 0.25         # the newest state (mesh, colours, camera, world) at most 4 times a second
+LIVE_SECONDS = 0.25         # the newest state (mesh, colours, camera, world) at most 4 times a second …
+LIVE_SECONDS_MAX = 3.0      # … and at least every 3 s, however slow the viewport draws
+LIVE_SHARE = 0.25           # the share of the UI loop's time that showing states may cost
 STOP_SECONDS = 0.15         # ESC: how long the worker may take to hand over its newest state
 
 
@@ -62,6 +64,10 @@ class JobOperator:
     _item = None
     _live_at = 0.0
     _shown = None
+    _tick_at = None
+    _busy_since_live = 0.0
+    _cost = None
+    _live_seconds = LIVE_SECONDS
 
     def live(self, context, state):
         pass
@@ -111,9 +117,14 @@ class JobOperator:
         self._redraw(context)
 
     def _redraw(self, context):
+        """Redraw the sidebars (the job's progress). Only them: under software OpenGL one
+        viewport redraw costs 0.1–0.3 s, and the 3D views redraw anyway when the live state
+        changes the scene."""
         for area in (context.screen.areas if context.screen else ()):
-            if area.type in ("VIEW_3D", "PROPERTIES"):
-                area.tag_redraw()
+            if area.type == "VIEW_3D":
+                for region in area.regions:
+                    if region.type == "UI":
+                        region.tag_redraw()
 
     def _show_progress(self, context, done, total, text):
         st = self._state(context)
@@ -135,8 +146,10 @@ class JobOperator:
         if self._item is None or (self._item is self._shown and not force):
             return
         now = time.perf_counter()
-        if not force and now - self._live_at < LIVE_SECONDS:
+        if not force and now - self._live_at < self._live_seconds:
             return
+        if self._worker is not None and self._shown is not None:
+            self._next_live_interval()
         self._live_at, self._shown = now, self._item
         if self._payload is not None:
             self._payload = _resolve(self._payload)
@@ -248,7 +261,25 @@ class JobOperator:
         self._refresh(context)
         return {"RUNNING_MODAL"}
 
+    def _pace(self):
+        """Count the UI loop's busy time: timer gaps beyond the timer's interval (drawing,
+        mostly — a few ms per viewport redraw on a GPU, 0.1–0.4 s under software OpenGL, once
+        per anti-aliasing sample)."""
+        now = time.perf_counter()
+        if self._tick_at is not None:
+            self._busy_since_live += max(now - self._tick_at - REMOTE_TIMER, 0.0)
+        self._tick_at = now
+
+    def _next_live_interval(self):
+        """After showing a state: the wait before the next one, so that what showing costs (the
+        busy time since the last one) stays near LIVE_SHARE of the time — that time is taken
+        from input handling and from the worker's CPU. Between LIVE_SECONDS and LIVE_SECONDS_MAX."""
+        cost, self._busy_since_live = self._busy_since_live, 0.0
+        self._cost = cost if self._cost is None else 0.5 * self._cost + 0.5 * cost
+        self._live_seconds = min(max(self._cost / LIVE_SHARE, LIVE_SECONDS), LIVE_SECONDS_MAX)
+
     def _poll_worker(self, context):
+        self._pace()
         w = self._worker
         for message in w.poll():
             outcome = self._handle(context, message)

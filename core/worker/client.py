@@ -22,6 +22,7 @@ from . import framing
 
 START_SECONDS = 60.0        # from start to "ready" (imports numpy/scipy/h5py; slow on a cold disk)
 TERMINAL = ("result", "stopped", "error", "eof")
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 _BOOT = (
     "import importlib.util, os, sys\n"
@@ -96,9 +97,14 @@ class Worker:
         if not exe:
             raise WorkerStartError("no Python interpreter found for a worker process")
         core_dir = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        # one BLAS thread: the fit's small products are fastest so (measured: 658 against 639 it/s,
+        # and half the CPU time), and the second core stays with Blender's UI and drawing
+        env = dict(os.environ)
+        for name in BLAS_THREAD_VARIABLES:
+            env.setdefault(name, "1")
         try:
             self.process = subprocess.Popen([exe, "-c", _BOOT, core_dir], stdin=subprocess.PIPE,
-                                            stdout=subprocess.PIPE)
+                                            stdout=subprocess.PIPE, env=env)
         except OSError as e:
             raise WorkerStartError(f"cannot start the worker interpreter {exe}: {e.strerror or e}") from None
         self.python, self.task = exe, task

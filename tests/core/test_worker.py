@@ -187,3 +187,36 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     assert seen[0] == "pose" and "landmarks" in seen and seen[-1] == "image"
     assert here["iteration"] == 300 and here["image_error"] > 0
     assert from_json(there["best"]).momo.shape != (0.0,) * 5
+
+
+def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(tmp_path, fake_ao):
+    from dataclasses import asdict
+    from momo_prt.core import transfer as tr
+    from momo_prt.core.experiments import quantitative as q
+    from momo_prt.core.experiments.tasks import quantitative_steps
+    from momo_prt.core.synthetic import synthesize
+    from momo_prt.core.transfer_model import build, read_transfer_model, write_transfer_model
+    syn = synthesize("low", 0, fake_ao)
+    paths = {"model": str(tmp_path / "face.h5"), "deluminated": str(tmp_path / "delum.h5"),
+             "transfer_model": str(tmp_path / "tm.h5")}
+    write_model(syn.face, paths["model"])
+    write_model(syn.deluminated, paths["deluminated"])
+    face, delum = read_model(paths["model"]), read_model(paths["deluminated"])
+    write_transfer_model(build(delum, 3, 6, lambda p, t, n: tr.unoccluded_transfer(n, 3) * 0.9, backend="analytic"),
+                         paths["transfer_model"])
+    tm = read_transfer_model(paths["transfer_model"])
+    settings = q.QuantitativeSettings(targets=2, candidates=3, iterations=20, n_shape=5, n_color=5)
+    gen = quantitative_steps(face, delum, tm, settings, str(tmp_path / "here"))
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            here = stop.value
+            break
+    w = Worker("quantitative", {**paths, "settings": asdict(settings), "out": str(tmp_path / "there")})
+    msgs = drain(w, timeout=300)
+    assert msgs[-1][0] == "result", msgs[-1]
+    there = msgs[-1][1]
+    assert there == str(tmp_path / "there" / "report.md") and here == str(tmp_path / "here" / "report.md")
+    assert [m[1:3] for m in msgs if m[0] == "progress"] == [(0, 2), (1, 2), (2, 2)]
+    assert (tmp_path / "there" / "metrics.csv").read_text() == (tmp_path / "here" / "metrics.csv").read_text()

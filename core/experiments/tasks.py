@@ -1,0 +1,78 @@
+"""The experiments as long jobs: the same steps in Blender's process and in a worker process
+(:mod:`core.worker`). Each returns the path of the report it wrote (``report.md``)."""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict
+
+from . import qualitative, quantitative
+from .report import write_report
+
+
+def quantitative_steps(model, deluminated, transfer_model, settings, out_dir):
+    """The quantitative experiment (finished targets are cached in ``out_dir``) as job steps
+    ``(done, total, text, None)``, one per target; returns the report's path."""
+    t0 = time.perf_counter()
+    steps = quantitative.run_steps(model, deluminated, transfer_model, settings, out_dir)
+    while True:
+        try:
+            done, total = next(steps)
+        except StopIteration as stop:
+            results = stop.value
+            break
+        yield done, total, "experiment targets", None
+    summary = quantitative.summarize(results)
+    return write_report(quantitative.Setup(model, deluminated, transfer_model, settings), results, summary,
+                        asdict(settings), time.perf_counter() - t0, out_dir)
+
+
+def qualitative_steps(model, deluminated, transfer_model, target, landmarks, out_dir, iterations, seed,
+                      report=None):
+    """The qualitative experiment (PRT and local fits of one photo) as job steps; ``report``
+    (optional) gets every fit step's progress as it happens. Returns the report's path."""
+    yield 0, 2, "fitting the photo", None
+
+    def progress(name, step):
+        if report is not None:
+            report(step.iteration, step.total, f"fitting the photo ({name} model, {step.phase}) ·")
+    qualitative.run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations, seed,
+                    progress=progress)
+    yield 2, 2, "fitting the photo", None
+    return os.path.join(out_dir, "report.md")
+
+
+def _models(args):
+    from ..model_io import read_model
+    from ..transfer_model import read_transfer_model
+    model, delum = read_model(args["model"]), read_model(args["deluminated"])
+    tm = read_transfer_model(args["transfer_model"])
+    tm.check_model(delum)
+    return model, delum, tm
+
+
+def _drain(gen, report):
+    while True:
+        try:
+            done, total, text, state = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        report(done, total, text, state, urgent=True)
+
+
+def quantitative_task(args, report):
+    """Worker task: ``args`` = {"model", "deluminated", "transfer_model": paths, "settings":
+    QuantitativeSettings values, "out": folder}."""
+    model, delum, tm = _models(args)
+    settings = quantitative.QuantitativeSettings(**args["settings"])
+    return _drain(quantitative_steps(model, delum, tm, settings, args["out"]), report)
+
+
+def qualitative_task(args, report):
+    """Worker task: ``args`` = {"model", "deluminated", "transfer_model": paths, "target": (H, W,
+    3|4) array, "landmarks": [(name, (x, y), visible)], "out", "iterations", "seed"}."""
+    from ..landmarks import TLMSLandmark
+    model, delum, tm = _models(args)
+    landmarks = [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in args["landmarks"]]
+    return _drain(qualitative_steps(model, delum, tm, args["target"], landmarks, args["out"], args["iterations"],
+                                    args["seed"], report), report)
