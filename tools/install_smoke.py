@@ -73,4 +73,26 @@ if out["enabled"]:
     out["fit_iterations"] = p.fit_iterations
     out["fit_landmark_error"] = p.fit_landmark_error
     out["fit_image_error"] = p.fit_image_error
+    # the same fit in a worker process, as the modal Fit runs it: the installed package's core
+    # with the extension's own wheels (h5py, scipy) on the worker's path
+    client = importlib.import_module(MODULE + ".core.worker.client")
+    inputs = json.loads(p.fit_inputs)
+    target = images.read_image(inputs["image"])
+    lms = landmarks.read_tlms(inputs["landmarks"], 2)
+    worker = client.Worker("fit", {"model": inputs["model"], "transfer_model": None, "target": target,
+                                   "options": inputs["options"],
+                                   "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in lms]})
+    import time
+    messages, deadline = [], time.monotonic() + 120
+    while not worker.ended and time.monotonic() < deadline:
+        messages += worker.poll(timeout=0.5)
+    worker.close()
+    out["worker_python"] = worker.python
+    out["worker_last"] = messages[-1][0] if messages else None
+    if messages and messages[-1][0] == "result":
+        fitted = json.loads(p.fit_rps)
+        out["worker_same_fit"] = (messages[-1][1]["best"]["pose"] == fitted["pose"]
+                                  and messages[-1][1]["best"]["momo"]["shape"] == fitted["momo"]["shape"])
+    else:
+        out["worker_error"] = messages[-1] if messages else "no message"
 print("SMOKE " + json.dumps(out))

@@ -86,3 +86,5 @@ def test_install_into_clean_venv_import_and_fit(built_zips, repo, synthetic_low,
     assert out["face_module"].startswith("bl_ext.user_default.momo_prt")
     assert out["fit_result"] == ["FINISHED"] and out["fit_iterations"] == 150, out
     assert out["fit_landmark_error"] < 3.0 and out["fit_image_error"] < 0.1, out
+    # the modal fit's worker process: the installed package, the zip's wheels, the same fit
+    assert out["worker_last"] == "result" and out["worker_same_fit"], out

@@ -33,4 +33,6 @@ def test_zip_installs_with_blenders_extension_command_and_fits(blender, blender_
     assert out["import_result"] == ["FINISHED"] and out["vertices"] == 1520, out
     assert out["fit_result"] == ["FINISHED"] and out["fit_iterations"] == 150, out
     assert out["fit_landmark_error"] < 3.0 and out["fit_image_error"] < 0.1, out
+    # the worker process (the modal fit's) runs the installed package with the extension's wheels
+    assert out["worker_last"] == "result" and out["worker_same_fit"], out
     assert "Traceback" not in r.stderr, r.stderr
