@@ -20,7 +20,6 @@ time (``WindowManager.momo_prt.is_running``).
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 import traceback
@@ -217,8 +216,6 @@ class JobOperator:
         return {"RUNNING_MODAL"}
 
     def _start_worker(self, context, job):
-        if os.environ.get("MOMO_PRT_IN_PROCESS") == "1":
-            return self._fall_back(context, "MOMO_PRT_IN_PROCESS=1")
         try:
             self._worker = worker_client.Worker(job.task, job.args)
         except worker_client.WorkerStartError as e:
