@@ -24,7 +24,8 @@ from _common import as_loaded, package  # noqa: E402
 package()
 import bpy  # noqa: E402,F401
 
-from momo_prt.blender import cycles_bake, embree_raycast, raycast  # noqa: E402
+from momo_prt.blender import cycles_bake, raycast  # noqa: E402
+from momo_prt.core import embree as embree_raycast  # noqa: E402
 from momo_prt.core import transfer as tr  # noqa: E402
 from momo_prt.core.mesh import vertex_normals  # noqa: E402
 from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402

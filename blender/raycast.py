@@ -8,7 +8,7 @@ normal, which avoids self-hits on the vertex's own triangles.
 Three ray-cast methods give the same answers on generic geometry (single precision
 everywhere; rays lying exactly in a triangle's plane may differ):
 
-* ``"embree"`` — Intel Embree occlusion queries on all cores (:mod:`.embree_raycast`,
+* ``"embree"`` — Intel Embree occlusion queries on all cores (:mod:`core.embree`,
   needs the ``embreex`` wheel: Linux x64, Windows x64), by far the fastest;
 * ``"batch"`` — Blender's BVH, all rays of a chunk in one Geometry Nodes Raycast
   evaluation (:mod:`.batch_raycast`, multi-threaded C++);
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core import rays
 from ..core import transfer as tr
 from ..core.errors import MomoError
 
@@ -50,7 +51,7 @@ def _bvh(points, triangles):
 
 
 METHODS = ("auto", "embree", "batch", "loop")
-BATCH_RAYS = 1 << 20   # rays per batch (progress / cancel granularity)
+BATCH_RAYS = rays.BATCH_RAYS
 
 
 def _check_method(method):
@@ -61,11 +62,11 @@ def _check_method(method):
 def resolve_method(method: str = "auto") -> str:
     """The method ``method`` stands for here: ``"auto"`` → ``"embree"`` if the embreex wheel
     imports, else ``"batch"``; asking for ``"embree"`` without it is an error."""
-    from . import embree_raycast
+    from ..core import embree
     _check_method(method)
     if method == "auto":
-        return "embree" if embree_raycast.available() else "batch"
-    if method == "embree" and not embree_raycast.available():
+        return "embree" if embree.available() else "batch"
+    if method == "embree" and not embree.available():
         raise MomoError("ray cast method 'embree' needs the embreex wheel (pip install embreex; "
                         "Linux x64 / Windows x64) — use 'batch' or 'loop'")
     return method
@@ -97,21 +98,12 @@ def visibility_steps(points, triangles, normals, directions, offset: float = 1e-
     return out
 
 
-def _rays(points, normals, directions, offset, vertices):
-    """(origins (V, 3), directions (S, 3), upper (V, S)): ray origins ``offset`` × the bounding-
-    box diagonal above the surface along the normal, and which directions are cast (n·ω > 0)."""
-    P = np.asarray(points, np.float64)
-    N = np.asarray(normals, np.float64)
-    dirs = np.asarray(directions, np.float64)
-    eps = offset * float(np.linalg.norm(P.max(0) - P.min(0)))
-    if vertices is not None:
-        P, N = P[vertices], N[vertices]
-    return P + eps * N, dirs, (N @ dirs.T) > 0.0
+_rays = rays.ray_setup
 
 
 def _caster(method, points, triangles):
     if method == "embree":
-        from .embree_raycast import EmbreeRayCaster
+        from ..core.embree import EmbreeRayCaster
         return EmbreeRayCaster(points, triangles)
     from .batch_raycast import BatchRayCaster
     load_mathutils()
@@ -119,24 +111,8 @@ def _caster(method, points, triangles):
 
 
 def _visibility_batched(points, triangles, normals, directions, offset, vertices, method):
-    origins, dirs, upper = _rays(points, normals, directions, offset, vertices)
-    origins, dirs32 = origins.astype(np.float32), dirs.astype(np.float32)
-    columns = np.arange(len(dirs), dtype=np.intp)
-    out = np.zeros(upper.shape, bool)
-    counts = upper.sum(1)
-    per_vertex = np.cumsum(counts)
-    n_batches = max(1, -(-int(per_vertex[-1] if len(origins) else 0) // BATCH_RAYS))
-    bounds = np.unique(np.r_[0, np.searchsorted(per_vertex, np.arange(1, n_batches) * BATCH_RAYS), len(origins)])
-    with _caster(method, points, triangles) as caster:
-        for start, stop in zip(bounds[:-1], bounds[1:]):
-            yield int(start), len(origins)
-            mask = upper[start:stop]
-            # rays in row-major (vertex, direction) order: one vertex's rays stay together,
-            # which keeps the BVH traversal coherent (direction-major order is 2x slower)
-            ray_dirs = np.take(dirs32, np.broadcast_to(columns, mask.shape)[mask], axis=0)
-            out[start:stop][mask] = ~caster.hits(np.repeat(origins[start:stop], counts[start:stop], 0), ray_dirs)
-    yield len(origins), len(origins)
-    return out
+    return rays.visibility_batched_steps(points, triangles, normals, directions, offset, vertices,
+                                         lambda p, t: _caster(method, p, t), BATCH_RAYS)
 
 
 def drain(steps, progress=None, cancel=None):

@@ -299,3 +299,40 @@ def read_transfer_model(path) -> LinearTransferModel:
                                int(a.get("seed", 0)), float(a.get("ridge", 0.0)), s(a.get("modelFile", "")),
                                {k: (float(v) if k != "samples" else int(v)) for k, v in held.items()},
                                os.path.abspath(path))
+
+
+def build_file_steps(model, n_components, n_shapes, bake, path, bands=tr.DEFAULT_BANDS, samples=tr.DEFAULT_SAMPLES,
+                     backend="", cache_dir=None, model_file=""):
+    """The transfer-model build as a long job: yields ``(done, total, "baking shapes", None)``
+    per baked shape, writes the model to ``path`` (atomically) and returns a summary
+    {"path", "n_components", "shape_samples", "held_out"} (plain data, as a worker returns it)."""
+    steps = build_steps(model, n_components, n_shapes, bake, bands, samples, backend, 0, 0.0, None, cache_dir,
+                        model_file)
+    while True:
+        try:
+            done, total = next(steps)
+        except StopIteration as stop:
+            tm = stop.value
+            break
+        yield done, total, "baking shapes", None
+    write_transfer_model(tm, path)
+    return {"path": path, "n_components": tm.n_components, "shape_samples": tm.shape_samples,
+            "held_out": {k: float(v) for k, v in tm.held_out.items()}}
+
+
+def build_task(args, report):
+    """Worker task: the build with Embree bakes (``core.rays.embree_transfer``: no Blender
+    needed). ``args`` = {"model": path, "n_components", "n_shapes", "bands", "samples",
+    "backend", "cache_dir", "model_file", "path"}."""
+    from .model_io import read_model
+    from .rays import embree_transfer
+    bands, samples = int(args["bands"]), int(args["samples"])
+    gen = build_file_steps(read_model(args["model"]), int(args["n_components"]), int(args["n_shapes"]),
+                           lambda p, t, n: embree_transfer(p, t, n, samples, bands), args["path"], bands, samples,
+                           args["backend"], args.get("cache_dir"), args.get("model_file", ""))
+    while True:
+        try:
+            done, total, text, state = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        report(done, total, text, state, urgent=True)

@@ -15,9 +15,9 @@ from ..core.delumination import deluminate
 from ..core.errors import MomoError
 from ..core.mesh import vertex_normals
 from ..core.model_io import write_model
-from ..core.transfer_model import build_steps, read_transfer_model, write_transfer_model
+from ..core.transfer_model import build_file_steps, read_transfer_model
 from .common import active_face, poll_active_face
-from .jobs import JobOperator
+from .jobs import JobOperator, RemoteJob
 
 
 
@@ -120,24 +120,34 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
         M = s.prt_shapes or 2 * K
         cache = bpy.path.abspath(s.prt_cache) if s.prt_cache else os.path.join(
             os.path.dirname(os.path.abspath(path)), ".transfer-cache")
-        steps = build_steps(model, K, M, bake_function(s), s.prt_bands, s.prt_samples, s.prt_backend.lower(), 0,
-                            0.0, None, cache, obj.momo_prt.model_path)
-        while True:
-            try:
-                done, total = next(steps)
-            except StopIteration as stop:
-                return path, stop.value
-            yield done, total, "baking shapes"
+        backend = s.prt_backend.lower()
+        baking.check(backend, s.prt_bounces)
+        tr.check_bands(s.prt_bands)
+        tr.check_samples(s.prt_samples)
+
+        def local():
+            return build_file_steps(model, K, M, bake_function(s), path, s.prt_bands, s.prt_samples, backend, cache,
+                                    obj.momo_prt.model_path)
+        if backend == "bvh" and _ray_method(s) == "embree":     # Embree needs no Blender: a worker can bake
+            args = {"model": bpy.path.abspath(obj.momo_prt.model_path), "n_components": K, "n_shapes": M,
+                    "bands": s.prt_bands, "samples": s.prt_samples, "backend": backend, "cache_dir": cache,
+                    "model_file": obj.momo_prt.model_path, "path": path}
+            return RemoteJob("transfer_model", args, local)
+        return local()
 
     def finish(self, context, result):
-        path, tm = result
-        write_transfer_model(tm, path)
-        context.scene.momo_prt.transfer_model_path = path
-        h = tm.held_out
-        self.report({"INFO"}, f"transfer model K={tm.n_components}, M={tm.shape_samples} written to {path}; "
-                              f"held-out relative RMS: transfer {h.get('transferRelRMS', float('nan')):.3f}, "
+        context.scene.momo_prt.transfer_model_path = result["path"]
+        h = result["held_out"]
+        self.report({"INFO"}, f"transfer model K={result['n_components']}, M={result['shape_samples']} written to "
+                              f"{result['path']}; held-out relative RMS: transfer "
+                              f"{h.get('transferRelRMS', float('nan')):.3f}, "
                               f"shading {h.get('shadingRelRMS', float('nan')):.3f}")
         return {"FINISHED"}
+
+
+def _ray_method(settings):
+    from ..blender import raycast
+    return raycast.resolve_method(settings.prt_ray_method.lower())
 
 
 class MOMO_PRT_OT_deluminate_model(_FileJob, bpy.types.Operator):

@@ -114,7 +114,7 @@ def test_parallel_loop_bake_equals_serial_and_batched():
 
 
 def _embree_or_fail(require):
-    from momo_prt.blender import embree_raycast
+    from momo_prt.core import embree as embree_raycast
     require(embree_raycast.available(), "the embreex wheel is not installed")
 
 
@@ -148,7 +148,8 @@ def test_batched_ray_casts_equal_per_ray_bvh_casts_on_the_face(synthetic_low, mo
 
 
 def test_auto_method_prefers_embree_and_embree_threads_agree(require):
-    from momo_prt.blender import embree_raycast, raycast
+    from momo_prt.blender import raycast
+    from momo_prt.core import embree as embree_raycast
     _embree_or_fail(require)
     assert raycast.resolve_method("auto") == "embree"
     pts, tris = _cup(1.0, 1.0, segments=32, rings=8)
@@ -168,7 +169,8 @@ def test_auto_method_prefers_embree_and_embree_threads_agree(require):
 
 
 def test_embree_without_the_wheel_is_a_clear_error(monkeypatch):
-    from momo_prt.blender import embree_raycast, raycast
+    from momo_prt.blender import raycast
+    from momo_prt.core import embree as embree_raycast
     from momo_prt.core.errors import MomoError
     monkeypatch.setattr(embree_raycast, "available", lambda: False)
     assert raycast.resolve_method("auto") == "batch"

@@ -64,6 +64,14 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     seen = result["progress_seen"]
     assert len(seen) >= 3 and seen == sorted(seen) and seen[-1] > seen[0], seen
     assert result["build_written"]
+    if result["embree"]:
+        assert result.get("build_pids"), "the Embree build did not run in a worker process"
+    else:      # Blender's BVH bakes in Blender's process
+        assert not result.get("build_pids"), result["build_pids"]
+    # the quantitative experiment from the panel ran in a worker and wrote its report
+    assert result["deluminate"] == ["FINISHED"] and result["experiment_invoke"] == ["RUNNING_MODAL"]
+    assert result["experiment_pids"] and result["experiment_report"].endswith("report.md")
+    assert os.path.exists(result["experiment_report"])
     # without a path: the file browser asks (Enter confirms), then the build still runs modally
     assert result["browse_invoke"] == ["RUNNING_MODAL"]
     assert result.get("browsed_ran_modally") and result["browsed_written"], result
@@ -103,7 +111,8 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["running_at_quit"] and result["pids_at_quit"]
     import time
     deadline = time.monotonic() + 10
-    alive = lambda: [p for p in result["worker_pids"] if _alive(p)]   # noqa: E731
+    pids = result["worker_pids"] + result.get("build_pids", []) + result["experiment_pids"]
+    alive = lambda: [p for p in pids if _alive(p)]   # noqa: E731
     while alive() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(), f"worker processes outlived Blender: {alive()}"

@@ -165,7 +165,7 @@ def step_slider():
 
 
 def step_modal_build():
-    """Start the transfer-model build modally, as the panel button does."""
+    """Start the transfer-model build modally, as the panel button does (Embree: in a worker)."""
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
     s.prt_samples, s.prt_components, s.prt_shapes = 1024, 3, 10     # ≈ 2 s: several progress updates (4 Hz)
@@ -179,6 +179,8 @@ def step_modal_build():
         result["build_invoke"] = sorted(bpy.ops.momo_prt.build_transfer_model("INVOKE_DEFAULT",
                                                                               filepath=result["build_path"]))
     result["progress_seen"] = []
+    from momo_prt.core import embree
+    result["embree"] = embree.available()     # Embree bakes run in a worker; Blender's BVH in Blender
 
 
 def step_wait_build():
@@ -186,6 +188,7 @@ def step_wait_build():
     st = bpy.context.window_manager.momo_prt
     if st.is_running:
         result["progress_seen"].append(round(st.progress, 3))
+        result["build_pids"] = sorted(set(result.get("build_pids", []) + _worker_pids()))
         return True
     result["build_written"] = os.path.exists(result["build_path"])
     return False
@@ -353,6 +356,31 @@ def step_after_delete():
     result["running_after_delete"] = bpy.context.window_manager.momo_prt.is_running
 
 
+def step_experiment_start():
+    """The quantitative experiment from the Experiments panel (tiny settings), modally."""
+    import shutil
+    win, area, region = view3d()
+    s = bpy.context.scene.momo_prt
+    s.experiment_folder = os.path.join(OUT, "experiments")
+    shutil.rmtree(s.experiment_folder, ignore_errors=True)
+    s.experiment_targets, s.experiment_candidates, s.experiment_iterations = 2, 3, 20
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result["deluminate"] = sorted(bpy.ops.momo_prt.deluminate_model(
+            "EXEC_DEFAULT", filepath=os.path.join(OUT, "ui_deluminated.h5")))
+        bpy.context.scene.momo_prt.deluminated_model_path = os.path.join(OUT, "ui_deluminated.h5")
+        result["experiment_invoke"] = sorted(bpy.ops.momo_prt.run_experiment("INVOKE_DEFAULT", kind="QUANTITATIVE"))
+    result["experiment_pids"] = _worker_pids()
+
+
+def step_experiment_wait():
+    st = bpy.context.window_manager.momo_prt
+    if st.is_running:
+        result["experiment_pids"] = sorted(set(result["experiment_pids"] + _worker_pids()))
+        return True
+    result["experiment_report"] = bpy.context.scene.momo_prt.experiment_report
+    return False
+
+
 def step_fallback_start():
     """No worker can start: the fit runs in Blender's process after a one-line warning."""
     os.environ["MOMO_PRT_WORKER_PYTHON"] = "/nonexistent/python3"
@@ -419,7 +447,7 @@ def step_reimport():
 
 
 STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider", "build", "wait_build",
-         "browse_build", "confirm_browser", "wait_browsed",
+         "browse_build", "confirm_browser", "wait_browsed", "experiment_start", "experiment_wait",
          "target", "fit_start", "fit_watch", "camera_view", "shot_fit", "esc", "after_esc",
          "fit2_start", "fit2_wait", "undo_fit", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
          "shot_difference", "inspect_albedo", "fallback_start", "fallback_wait", "exec_fit",
@@ -492,6 +520,11 @@ def tick():
             screenshot(f"ui_inspect_{name.split('_', 1)[1]}.png")
         elif name in ("fit3_start", "kill_start", "load_start", "quit_fit_start"):
             step_fit_start(100000)
+        elif name == "experiment_start":
+            step_experiment_start()
+        elif name == "experiment_wait":
+            again = step_experiment_wait() and state["tries"] < 1200
+            state["tries"] += 1
         elif name == "fallback_start":
             step_fallback_start()
         elif name == "fallback_wait":
@@ -527,6 +560,7 @@ def tick():
             state["step"] += 1
             state["tries"] = 0
         state["wait"] = 0 if name in ("wait_build", "fit2_wait", "wait_browsed", "fallback_wait", "kill_worker",
+                                      "experiment_wait",
                                       "after_kill", "fit_start", "fit_watch") else 3   # let the UI redraw
         return 0.1
     except Exception:

@@ -4,8 +4,8 @@ Embree's occlusion query ("does the ray hit anything at t > 0?") is the question
 transfer bake asks, and answers it without finding the closest hit. ``embreex`` releases
 the GIL inside a query, so a few Python threads cast disjoint slices of the rays in
 parallel. Wheels exist for Linux x64 and Windows x64; elsewhere (macOS arm64, Blender's
-own Python without the wheel) :func:`available` is False and the ray caster falls back to
-Blender's BVH (:mod:`.batch_raycast`). Both give the same answer on generic geometry.
+own Python without the wheel) :func:`available` is False and Blender's ray caster falls back to
+its BVH (``blender.batch_raycast``). Both give the same answer on generic geometry.
 """
 from __future__ import annotations
 
