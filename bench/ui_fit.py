@@ -29,10 +29,9 @@ import numpy as np  # noqa: E402
 
 from momo_prt.core.landmarks import write_tlms  # noqa: E402
 from momo_prt.core.model_io import read_model  # noqa: E402
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
 from momo_prt.core.params_io import from_json, read_rps  # noqa: E402
 from momo_prt.core.png import write_png  # noqa: E402
-from momo_prt.core.renderer import MoMoRenderer  # noqa: E402
+from momo_prt.core.synthetic import photo_target  # noqa: E402
 
 
 def blender_run(blender, args, env=None, timeout=900):
@@ -47,19 +46,10 @@ def make_target(work, blender):
     if not os.path.exists(model_path):
         blender_run(blender, ["-b", "--factory-startup", "-P", os.path.join(REPO, "cli.py"), "--", "synth",
                               "--out", work, "--level", "low"])
-    model = read_model(model_path)
-    L = np.zeros((9, 3))
-    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.35, 0.3, 0.25], [-0.3, -0.2, -0.1]
-    truth = RenderParameter.default_square().with_image_size(ImageSize(160, 160)).with_pose(
-        Pose(1.0, (20, -10, -950), yaw=0.35, pitch=-0.1)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-        MoMoInstance(tuple(np.random.default_rng(0).normal(0, 1, 10)), tuple(np.random.default_rng(1).normal(0, 1, 10))))
-    r = MoMoRenderer(model.truncate(10, 10))
-    img = r.render(truth)
-    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
-    img[..., 3] = 1.0
+    img, landmarks, _ = photo_target(read_model(model_path))
     image, tlms = os.path.join(work, "target.png"), os.path.join(work, "target.tlms")
     write_png(image, img)
-    write_tlms(tlms, r.render_landmarks(truth))
+    write_tlms(tlms, landmarks)
     return model_path, image, tlms
 
 

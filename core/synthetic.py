@@ -354,3 +354,22 @@ def write_synthetic(out_dir, level="medium", seed=0, ambient_occlusion=None) -> 
     write_model(synth.face, paths["face"])
     write_model(synth.deluminated, paths["deluminated"])
     return paths
+
+
+def photo_target(model, size: int = 160, components: int = 10):
+    """A synthetic "photo" of ``model`` with known parameters, for fits in tests and benchmarks:
+    (RGBA image (size, size, 4) on a flat blue-grey background, its landmarks (TLMS 2D, the
+    model's), the true RenderParameter). Seeded: the same every time."""
+    from .params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from .renderer import MoMoRenderer
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.35, 0.3, 0.25], [-0.3, -0.2, -0.1]
+    truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
+        Pose(1.0, (20, -10, -950), yaw=0.35, pitch=-0.1)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(np.random.default_rng(0).normal(0, 1, components)),
+                     tuple(np.random.default_rng(1).normal(0, 1, components))))
+    r = MoMoRenderer(model.truncate(components, components))
+    img = r.render(truth)
+    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+    img[..., 3] = 1.0
+    return img, r.render_landmarks(truth), truth

@@ -306,15 +306,9 @@ def build_file_steps(model, n_components, n_shapes, bake, path, bands=tr.DEFAULT
     """The transfer-model build as a long job: yields ``(done, total, "baking shapes", None)``
     per baked shape, writes the model to ``path`` (atomically) and returns a summary
     {"path", "n_components", "shape_samples", "held_out"} (plain data, as a worker returns it)."""
-    steps = build_steps(model, n_components, n_shapes, bake, bands, samples, backend, 0, 0.0, None, cache_dir,
-                        model_file)
-    while True:
-        try:
-            done, total = next(steps)
-        except StopIteration as stop:
-            tm = stop.value
-            break
-        yield done, total, "baking shapes", None
+    from .worker.tasks import with_text
+    tm = yield from with_text(build_steps(model, n_components, n_shapes, bake, bands, samples, backend, 0, 0.0, None,
+                                          cache_dir, model_file), "baking shapes")
     write_transfer_model(tm, path)
     return {"path": path, "n_components": tm.n_components, "shape_samples": tm.shape_samples,
             "held_out": {k: float(v) for k, v in tm.held_out.items()}}
@@ -327,12 +321,8 @@ def build_task(args, report):
     from .model_io import read_model
     from .rays import embree_transfer
     bands, samples = int(args["bands"]), int(args["samples"])
-    gen = build_file_steps(read_model(args["model"]), int(args["n_components"]), int(args["n_shapes"]),
-                           lambda p, t, n: embree_transfer(p, t, n, samples, bands), args["path"], bands, samples,
-                           args["backend"], args.get("cache_dir"), args.get("model_file", ""))
-    while True:
-        try:
-            done, total, text, state = next(gen)
-        except StopIteration as stop:
-            return stop.value
-        report(done, total, text, state, urgent=True)
+    from .worker.tasks import run_steps
+    return run_steps(build_file_steps(read_model(args["model"]), int(args["n_components"]), int(args["n_shapes"]),
+                                      lambda p, t, n: embree_transfer(p, t, n, samples, bands), args["path"], bands,
+                                      samples, args["backend"], args.get("cache_dir"), args.get("model_file", "")),
+                     report)

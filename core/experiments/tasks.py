@@ -7,6 +7,7 @@ import time
 from dataclasses import asdict
 
 from . import qualitative, quantitative
+from ..worker.tasks import run_steps, with_text
 from .report import write_report
 
 
@@ -14,14 +15,8 @@ def quantitative_steps(model, deluminated, transfer_model, settings, out_dir):
     """The quantitative experiment (finished targets are cached in ``out_dir``) as job steps
     ``(done, total, text, None)``, one per target; returns the report's path."""
     t0 = time.perf_counter()
-    steps = quantitative.run_steps(model, deluminated, transfer_model, settings, out_dir)
-    while True:
-        try:
-            done, total = next(steps)
-        except StopIteration as stop:
-            results = stop.value
-            break
-        yield done, total, "experiment targets", None
+    results = yield from with_text(quantitative.run_steps(model, deluminated, transfer_model, settings, out_dir),
+                                   "experiment targets")
     summary = quantitative.summarize(results)
     return write_report(quantitative.Setup(model, deluminated, transfer_model, settings), results, summary,
                         asdict(settings), time.perf_counter() - t0, out_dir)
@@ -51,21 +46,12 @@ def _models(args):
     return model, delum, tm
 
 
-def _drain(gen, report):
-    while True:
-        try:
-            done, total, text, state = next(gen)
-        except StopIteration as stop:
-            return stop.value
-        report(done, total, text, state, urgent=True)
-
-
 def quantitative_task(args, report):
     """Worker task: ``args`` = {"model", "deluminated", "transfer_model": paths, "settings":
     QuantitativeSettings values, "out": folder}."""
     model, delum, tm = _models(args)
     settings = quantitative.QuantitativeSettings(**args["settings"])
-    return _drain(quantitative_steps(model, delum, tm, settings, args["out"]), report)
+    return run_steps(quantitative_steps(model, delum, tm, settings, args["out"]), report)
 
 
 def qualitative_task(args, report):
@@ -74,5 +60,5 @@ def qualitative_task(args, report):
     from ..landmarks import TLMSLandmark
     model, delum, tm = _models(args)
     landmarks = [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in args["landmarks"]]
-    return _drain(qualitative_steps(model, delum, tm, args["target"], landmarks, args["out"], args["iterations"],
+    return run_steps(qualitative_steps(model, delum, tm, args["target"], landmarks, args["out"], args["iterations"],
                                     args["seed"], report), report)

@@ -89,14 +89,9 @@ def fit_task(args, report):
     from ..model_io import read_model
     from ..transfer_model import read_transfer_model
     from .options import from_values
+    from ..worker.tasks import run_steps
     from .setup import FitSetup
     tm = read_transfer_model(args["transfer_model"]) if args.get("transfer_model") else None
     landmarks = [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in args["landmarks"]]
     setup = FitSetup(read_model(args["model"]), args["target"], landmarks, from_values(args["options"]), tm)
-    gen = fit_progress(setup)
-    while True:
-        try:
-            done, total, text, state = next(gen)
-        except StopIteration as stop:
-            return stop.value
-        report(done, total, text, state, urgent=done <= 1 or done == total)
+    return run_steps(fit_progress(setup), report, urgent=lambda done, total: done <= 1 or done == total)

@@ -25,3 +25,27 @@ def resolve(name: str):
         raise KeyError(f"unknown worker task '{name}' (known: {', '.join(sorted(TASKS))})")
     module, function = TASKS[name]
     return getattr(importlib.import_module(module, __package__), function)
+
+
+def run_steps(steps, report=None, urgent=lambda done, total: True):
+    """Run a job's step generator — it yields ``(done, total, text, state)`` — to its return
+    value, handing each step to ``report`` (a worker's, or None); ``urgent(done, total)``
+    says which steps must reach the parent (the others are coalesced)."""
+    while True:
+        try:
+            done, total, text, state = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        if report is not None:
+            report(done, total, text, state, urgent=urgent(done, total))
+
+
+def with_text(steps, text):
+    """``(done, total)`` progress steps as job steps ``(done, total, text, None)``; returns
+    what ``steps`` returns (use ``result = yield from with_text(...)``)."""
+    while True:
+        try:
+            done, total = next(steps)[:2]
+        except StopIteration as stop:
+            return stop.value
+        yield done, total, text, None

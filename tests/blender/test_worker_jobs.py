@@ -12,17 +12,13 @@ def test_transfer_model_built_in_a_worker_equals_the_build_with_blenders_embree_
     from momo_prt.core.model_io import read_model
     from momo_prt.core.transfer_model import build_file_steps
     from momo_prt.core.worker.client import Worker
+    from momo_prt.core.worker.tasks import run_steps
     require(embree.available(), "the embreex wheel is not installed")
     model_path = str(synthetic_low["face"])
     here_path, there_path = str(tmp_path / "here.h5"), str(tmp_path / "there.h5")
-    gen = build_file_steps(read_model(model_path), 3, 5, baking.bake_function("bvh", 64, 3, method="embree"),
-                           here_path, 3, 64, "bvh", None, model_path)
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            here = stop.value
-            break
+    here = run_steps(build_file_steps(read_model(model_path), 3, 5,
+                                      baking.bake_function("bvh", 64, 3, method="embree"), here_path, 3, 64, "bvh",
+                                      None, model_path))
     w = Worker("transfer_model", {"model": model_path, "n_components": 3, "n_shapes": 5, "bands": 3, "samples": 64,
                                   "backend": "bvh", "cache_dir": None, "model_file": model_path, "path": there_path})
     msgs, deadline = [], time.monotonic() + 300

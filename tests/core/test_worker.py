@@ -18,6 +18,7 @@ from momo_prt.core.model_io import read_model, write_model
 from momo_prt.core.params_io import from_json
 from momo_prt.core.worker import client
 from momo_prt.core.worker.client import Worker, WorkerStartError, python_executable
+from momo_prt.core.worker.tasks import run_steps
 
 
 def drain(worker, timeout=60):
@@ -166,15 +167,9 @@ def fit_inputs(tmp_path_factory, fake_ao):
 
 def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     path, model, target, lms, options = fit_inputs
-    gen = fit_progress(FitSetup(model, target, lms, options))
     phases = []
-    while True:
-        try:
-            done, total, text, state = next(gen)
-        except StopIteration as stop:
-            here = stop.value
-            break
-        phases.append(text.split(" ·")[0])
+    here = run_steps(fit_progress(FitSetup(model, target, lms, options)),
+                     lambda done, total, text, state, urgent: phases.append(text.split(" ·")[0]))
     assert phases[0] == "pose initialisation" and "landmark chain" in phases and phases[-1] == "fitting"
     args = {"model": path, "transfer_model": None, "target": target, "options": as_dict(options),
             "landmarks": [(lm.name, lm.point, lm.visible) for lm in lms]}
@@ -206,13 +201,7 @@ def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(
                          paths["transfer_model"])
     tm = read_transfer_model(paths["transfer_model"])
     settings = q.QuantitativeSettings(targets=2, candidates=3, iterations=20, n_shape=5, n_color=5)
-    gen = quantitative_steps(face, delum, tm, settings, str(tmp_path / "here"))
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            here = stop.value
-            break
+    here = run_steps(quantitative_steps(face, delum, tm, settings, str(tmp_path / "here")))
     w = Worker("quantitative", {**paths, "settings": asdict(settings), "out": str(tmp_path / "there")})
     msgs = drain(w, timeout=300)
     assert msgs[-1][0] == "result", msgs[-1]

@@ -196,24 +196,13 @@ def step_wait_build():
 
 def _make_target():
     """A synthetic photo of the imported face (known parameters) and its landmarks."""
-    import numpy as np
     from momo_prt.blender.images import write_png
     from momo_prt.core.landmarks import write_tlms
     from momo_prt.core.model_io import read_model
-    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-    from momo_prt.core.renderer import MoMoRenderer
-    model = read_model(MODEL)
-    L = np.zeros((9, 3))
-    L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.35, 0.3, 0.25], [-0.3, -0.2, -0.1]
-    truth = RenderParameter.default_square().with_image_size(ImageSize(160, 160)).with_pose(
-        Pose(1.0, (20, -10, -950), yaw=0.35, pitch=-0.1)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-        MoMoInstance(tuple(np.random.default_rng(0).normal(0, 1, 10)), tuple(np.random.default_rng(1).normal(0, 1, 10))))
-    r = MoMoRenderer(model.truncate(10, 10))
-    img = r.render(truth)
-    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
-    img[..., 3] = 1.0
+    from momo_prt.core.synthetic import photo_target
+    img, landmarks, _ = photo_target(read_model(MODEL))
     write_png(os.path.join(OUT, "ui_target.png"), img)
-    write_tlms(os.path.join(OUT, "ui_target.tlms"), r.render_landmarks(truth))
+    write_tlms(os.path.join(OUT, "ui_target.tlms"), landmarks)
 
 
 def _vertex0():
