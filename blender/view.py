@@ -170,3 +170,22 @@ def _fit(values, n):
 def _matrix(m):
     from mathutils import Matrix
     return Matrix([list(map(float, row)) for row in m])
+
+
+def suspend_viewport_antialiasing(context):
+    """Turn the viewport's anti-aliasing (a user preference) off; returns the function that
+    puts it back. The preferences' unsaved-changes flag is kept as it was both times, so an
+    auto-save of the preferences never stores the temporary value."""
+    prefs = context.preferences
+    old = prefs.system.viewport_aa
+    if old == "OFF":
+        return lambda: None
+    dirty = prefs.is_dirty
+    prefs.system.viewport_aa = "OFF"
+    prefs.is_dirty = dirty
+
+    def restore():
+        was = prefs.is_dirty
+        prefs.system.viewport_aa = old
+        prefs.is_dirty = was
+    return restore

@@ -78,7 +78,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         setup.landmark_data                 # bad landmarks fail here, before anything changes
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
-        self._ctx = {"face": obj.name, "setup": setup, "inputs": inputs}
+        self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "setup": setup, "inputs": inputs}
         _camera_background(context, image)
         args = {"model": inputs["model"], "transfer_model": inputs["transfer_model"],
                 "target": setup.target, "options": inputs["options"],
@@ -89,12 +89,20 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     def failed(self, context):
         snap = getattr(self, "_snapshot", None)
         obj = bpy.data.objects.get(snap[0]) if snap else None
-        if obj is not None:               # nothing half-updated: the face as before the fit
+        if obj is not None and obj.as_pointer() == self._ctx["pointer"]:   # the face as before the fit
             from mathutils import Matrix
             faces.write_points(obj.data, snap[1])
             faces.write_colors(obj.data, snap[2])
             obj.matrix_world = Matrix(snap[3])
             obj.data.update()
+
+    def check(self, context):
+        obj = bpy.data.objects.get(self._ctx["face"])
+        if obj is None or obj.as_pointer() != self._ctx["pointer"]:
+            raise MomoError("the face object was deleted during the fit")
+
+    def fast_view(self, context):
+        return context.scene.momo_prt.fit_fast_view
 
     def live(self, context, state):
         self._show(context, state, final=False)

@@ -28,6 +28,7 @@ from typing import Callable
 
 import bpy
 
+from ..blender import view
 from ..core.errors import MomoError
 from ..core.worker import client as worker_client
 
@@ -79,6 +80,13 @@ class JobOperator:
     def failed(self, context):
         """Undo partial live updates after an error (optional)."""
 
+    def check(self, context):
+        """Raise MomoError if the job's target is gone (called on every timer event; optional)."""
+
+    def fast_view(self, context):
+        """Whether the viewport's anti-aliasing is off while the job runs modally (optional)."""
+        return False
+
     def job(self, context):  # pragma: no cover - overridden
         raise NotImplementedError
 
@@ -98,6 +106,10 @@ class JobOperator:
         return True
 
     def _end(self, context):
+        restore, self._restore_view = getattr(self, "_restore_view", None), None
+        if restore is not None and restore in _VIEW_RESTORES:
+            _VIEW_RESTORES.remove(restore)
+            restore()
         st = self._state(context)
         st.is_running, st.cancel_requested = False, False
         wm = context.window_manager
@@ -209,6 +221,9 @@ class JobOperator:
                 self._gen = job
         except Exception as e:  # noqa: BLE001
             return self._fail(context, e)
+        if self.fast_view(context):
+            self._restore_view = view.suspend_viewport_antialiasing(context)
+            _VIEW_RESTORES.append(self._restore_view)
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         self._timer = wm.event_timer_add(REMOTE_TIMER if self._worker else LOCAL_TIMER, window=context.window)
@@ -240,6 +255,7 @@ class JobOperator:
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         try:
+            self.check(context)
             if self._worker is not None:
                 return self._poll_worker(context)
             return self._step_locally(context)
@@ -338,9 +354,15 @@ class JobOperator:
             self._end(context)
 
 
+_VIEW_RESTORES = []     # what fast live views changed, until their jobs end
+
+
 def stop_all_jobs():
-    """Kill every worker process and clear the running flag (before a .blend is loaded)."""
+    """Kill every worker process, put the viewport preferences back and clear the running
+    flag (before a .blend is loaded: Blender drops running modal operators)."""
     worker_client.stop_all()
+    while _VIEW_RESTORES:
+        _VIEW_RESTORES.pop()()
     for wm in bpy.data.window_managers:
         wm.momo_prt.is_running = False
         wm.momo_prt.cancel_requested = False

@@ -64,6 +64,7 @@ class MOMO_PRT_PT_fit_options(SidebarPanel, bpy.types.Panel):
                 col = self.layout.column(align=True)
             col.prop(s, "fit_" + option_key(spec))
         self.layout.prop(s, "fit_display")
+        self.layout.prop(s, "fit_fast_view")
 
 
 class MOMO_PRT_PT_inspect(SidebarPanel, bpy.types.Panel):

@@ -284,6 +284,9 @@ def step_fit_wait():
     obj = bpy.data.objects["face"]
     result["second_fit_iterations"] = obj.momo_prt.fit_iterations
     result["fit2_rps"] = obj.momo_prt.fit_rps
+    result["aa_after_fast_fit"] = bpy.context.preferences.system.viewport_aa
+    result["prefs_dirty_after_fast_fit"] = bpy.context.preferences.is_dirty
+    bpy.context.scene.momo_prt.fit_fast_view = False
     result["second_fit_landmark_error"] = obj.momo_prt.fit_landmark_error
     return False
 
@@ -494,7 +497,11 @@ def tick():
         elif name == "after_esc":
             step_after_esc()
         elif name == "fit2_start":
+            bpy.context.scene.momo_prt.fit_fast_view = True
+            result["aa_before_fast_fit"] = bpy.context.preferences.system.viewport_aa
+            result["prefs_dirty_before_fast_fit"] = bpy.context.preferences.is_dirty
             step_fit_start(300, seed=1)
+            result["aa_during_fast_fit"] = bpy.context.preferences.system.viewport_aa
             result["fit2_started"] = True
         elif name == "fit2_wait":
             again = step_fit_wait() and state["tries"] < 900
