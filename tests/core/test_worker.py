@@ -103,12 +103,12 @@ def test_a_worker_that_cannot_start_says_so(tmp_path):
     assert w.failed_to_start and msgs[-1][0] == "error" and "unknown worker task" in msgs[-1][1]
 
 
-def test_other_python_version_is_refused_before_ready():
-    peer = os.environ.get("MOMO_PRT_PEER_PYTHON")
-    if not peer:
-        if os.environ.get("MOMO_PRT_STRICT"):
-            pytest.fail("MOMO_PRT_PEER_PYTHON (another Python version) is not set")
-        pytest.skip("MOMO_PRT_PEER_PYTHON (another Python version) is not set")
+def test_other_python_version_is_refused_before_ready(require):
+    peer = os.environ.get("MOMO_PRT_PEER_PYTHON", "")
+    require(bool(peer) and os.path.exists(peer), "MOMO_PRT_PEER_PYTHON (a venv of another Python) is not set")
+    out = subprocess.run([peer, "-c", "import sys; print(sys.version_info[:2])"], capture_output=True, text=True)
+    if out.stdout.strip() == str(tuple(sys.version_info[:2])):
+        pytest.skip(f"MOMO_PRT_PEER_PYTHON is this Python's version {sys.version_info[0]}.{sys.version_info[1]}")
     w = Worker("selftest", {}, python=peer)
     msgs = drain(w)
     assert w.failed_to_start and msgs[-1][0] == "error" and "is not the parent's" in msgs[-1][1], msgs
