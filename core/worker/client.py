@@ -103,8 +103,10 @@ class Worker:
         for name in BLAS_THREAD_VARIABLES:
             env.setdefault(name, "1")
         try:
+            # Windows: Blender is a GUI program, python.exe a console one — no console window
+            flags = getattr(subprocess, "CREATE_NO_WINDOW", 0) if os.name == "nt" else 0
             self.process = subprocess.Popen([exe, "-c", _BOOT, core_dir], stdin=subprocess.PIPE,
-                                            stdout=subprocess.PIPE, env=env)
+                                            stdout=subprocess.PIPE, env=env, creationflags=flags)
         except OSError as e:
             raise WorkerStartError(f"cannot start the worker interpreter {exe}: {e.strerror or e}") from None
         self.python, self.task = exe, task
