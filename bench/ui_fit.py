@@ -65,8 +65,8 @@ def cli_fit(blender, model, image, tlms, iterations, seed, out):
 
 def ui_fit(blender, xvfb_run, empty, scripts, model, image, tlms, iterations, seed, out_json, screen, aa):
     env = dict(os.environ, BLENDER_USER_SCRIPTS=scripts)
-    if aa == "fast":                      # the Fit panel's Fast Live View
-        env["MOMO_BENCH_FAST_VIEW"] = "1"
+    if aa == "plain":                     # Fast Live View off (it is on by default)
+        env["MOMO_BENCH_FAST_VIEW"] = "0"
     elif aa != "default":
         env["MOMO_BENCH_VIEWPORT_AA"] = aa
     cmd = [xvfb_run, "-a", "-s", f"-screen 0 {screen}x24", blender, "--factory-startup", empty, "-P",
@@ -104,10 +104,10 @@ def main():
     ap.add_argument("--iterations", type=int, default=10000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--configs", default="1600x1000:default,1600x1000:fast,1024x640:default,1024x640:fast",
-                    help="comma-separated SCREEN:VIEW (Xvfb screen size; Blender's viewport anti-aliasing "
-                         "preference: default, OFF, FXAA, 5, 8, ..., or 'fast': the default with the Fit "
-                         "panel's Fast Live View)")
+    ap.add_argument("--configs", default="1600x1000:default,1600x1000:plain,1024x640:default,1024x640:plain",
+                    help="comma-separated SCREEN:VIEW (Xvfb screen size; 'default': Blender's and the add-on's "
+                         "defaults, i.e. Fast Live View on; 'plain': Fast Live View off; or Blender's viewport "
+                         "anti-aliasing preference: OFF, FXAA, 5, 8, ...)")
     args = ap.parse_args()
     blender = os.environ.get("MOMO_PRT_BLENDER") or shutil.which("blender")
     xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")

@@ -23,7 +23,7 @@ MODEL, IMAGE, TLMS, ITERATIONS, SEED, OUT = sys.argv[sys.argv.index("--") + 1:]
 bpy.context.preferences.view.show_splash = False
 if os.environ.get("MOMO_BENCH_VIEWPORT_AA"):        # Preferences > Viewport > Anti-Aliasing
     bpy.context.preferences.system.viewport_aa = os.environ["MOMO_BENCH_VIEWPORT_AA"]
-log_aa = bpy.context.preferences.system.viewport_aa + (" + Fast Live View" if os.environ.get("MOMO_BENCH_FAST_VIEW") == "1"
+log_aa = bpy.context.preferences.system.viewport_aa + (" + Fast Live View" if os.environ.get("MOMO_BENCH_FAST_VIEW", "1") == "1"
                                                        else "")
 log = {"version": list(bpy.app.version), "viewport_aa": log_aa, "draws": [], "cpu": [], "samples": [], "mesh_updates": [], "keys_sent": [], "keys_handled": []}
 state = {"step": "start", "next_key": 0.0, "esc_sent": None}
@@ -78,7 +78,7 @@ def start_fit(iterations):
     s.fit_image, s.fit_landmarks, s.fit_iterations, s.fit_seed = IMAGE, TLMS, int(iterations), int(SEED)
     s.fit_landmark_iterations = 200
     s.fit_shape_components, s.fit_color_components = 10, 10
-    s.fit_fast_view = os.environ.get("MOMO_BENCH_FAST_VIEW") == "1"
+    s.fit_fast_view = os.environ.get("MOMO_BENCH_FAST_VIEW", "1") == "1"
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         return sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT"))
 

@@ -104,7 +104,7 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                               items=[("SHADED", "Shading", "Vertex colours with the fitted light"),
                                      ("ALBEDO", "Albedo", "The fitted albedo")],
                               description="What the face's colours show while fitting")
-    fit_fast_view: BoolProperty(name="Fast Live View", default=False,
+    fit_fast_view: BoolProperty(name="Fast Live View", default=True,
                                 description="While a fit runs in the UI, turn the viewport's anti-aliasing off "
                                             "(Preferences > Viewport; restored when the fit ends): each sample is "
                                             "a viewport redraw, 8 per live update by default — slow with software "
