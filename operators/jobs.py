@@ -37,7 +37,8 @@ LOCAL_TIMER = 0.05
 REMOTE_TIMER = 0.05         # polling a worker costs nothing; showing a state does (LIVE_SECONDS)
 LIVE_SECONDS = 0.25         # the newest state (mesh, colours, camera, world) at most 4 times a second …
 LIVE_SECONDS_MAX = 3.0      # … and at least every 3 s, however slow the viewport draws
-LIVE_SHARE = 0.25           # the share of the UI loop's time that showing states may cost
+LIVE_SHARE = 0.4           # the share of the UI loop's time that showing states may cost (measured: 0.25 gave
+                            # 0.6–1.4 Hz, 0.4 gives 0.9–2 Hz at 0.90–1.02× the CLI's speed under software OpenGL)
 STOP_SECONDS = 0.15         # ESC: how long the worker may take to hand over its newest state
 
 
