@@ -152,13 +152,13 @@ class JobOperator:
         if len(item) > 3 and item[3] is not None:
             self._payload = item[3]
 
-    def _refresh(self, context, force=False):
+    def _refresh(self, context):
         """Show the newest step (progress; state through ``live``) if it is new and the last
-        showing was at least LIVE_SECONDS ago; redraw only then."""
-        if self._item is None or (self._item is self._shown and not force):
+        showing was long enough ago (see ``_next_live_interval``); redraw only then."""
+        if self._item is None or self._item is self._shown:
             return
         now = time.perf_counter()
-        if not force and now - self._live_at < self._live_seconds:
+        if now - self._live_at < self._live_seconds:
             return
         if self._worker is not None and self._shown is not None:
             self._next_live_interval()
@@ -328,7 +328,7 @@ class JobOperator:
             return self._fail(context, MomoError(message[1]))
         code = w.process.wait()
         return self._fail(context, MomoError(f"{self.bl_label}: the worker process ended unexpectedly "
-                                             f"(exit code {code}); the face is as before"))
+                                             f"(exit code {code})"))
 
     def _cancel_now(self, context):
         if self._worker is not None:
@@ -341,9 +341,7 @@ class JobOperator:
             kept = self.cancelled(context, _resolve(self._payload))
         except Exception as e:  # noqa: BLE001
             return self._fail(context, e)
-        finally:
-            if self._gen is not None or self._worker is not None or self._timer is not None:
-                self._end(context)
+        self._end(context)
         self.report({"WARNING"}, f"{self.bl_label} cancelled" + (": the best result so far is kept" if kept else ""))
         return {"FINISHED"} if kept else {"CANCELLED"}
 

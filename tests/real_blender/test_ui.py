@@ -46,7 +46,7 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     # at quit; every step ran (completed) and the log has no traceback.
     assert result.get("completed") and r.returncode in (0, 1), log
     expected = ["MoMo-PRT error: the face object was deleted during the fit",     # the deletion test's report
-                "MoMo-PRT error: Fit Face: the worker process ended unexpectedly (exit code -9); the face is as before"]
+                "MoMo-PRT error: Fit Face: the worker process ended unexpectedly (exit code -9)"]
     clean = log
     for line in expected:
         assert line in log, line
