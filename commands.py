@@ -1,7 +1,7 @@
 """The command line of momo_prt: the same code as the Blender operators (cli.py starts it).
 
 Commands: info, synth, instance, render, params, bake, transfer-model, deluminate, fit,
-experiment. Exit status: 0 success, 2 bad arguments (with usage), 1 on an error, reported as
+experiment, landmarks. Exit status: 0 success, 2 bad arguments (with usage), 1 on an error, reported as
 one line ``error: ...`` on stderr (a traceback only with --debug), 130 when interrupted.
 """
 from __future__ import annotations
@@ -332,6 +332,38 @@ def _bake_arguments(s, jobs_help):
                         "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
 
 
+def cmd_landmarks(args):
+    """landmarks detect IMG --out L.tlms: the photo's landmarks, named as the model names them."""
+    from .core import landmarks as lmio
+    from .core.detection import detector
+    images = _bpy_module("images", "landmarks detect")
+    names = None
+    if args.model:
+        from .core import model_io as io
+        names = set(io.read_model(args.model).landmarks)
+    t0 = time.perf_counter()
+    image = images.read_image(args.image)
+    faces = detector.detect_all(image, names, source=args.image)
+    if not faces:
+        _fail(f"{args.image}: no face found")
+    if args.face >= len(faces):
+        _fail(f"{args.image}: --face {args.face} asked for, but {len(faces)} found (0 = the largest)")
+    face = faces[args.face]
+    if not face.landmarks:
+        _fail(f"{args.image}: the face was found, but {args.model} has none of the detectable landmark names")
+    lmio.write_tlms(args.out, face.tlms())
+    out = {"out": os.path.abspath(args.out), "faces": len(faces), "face": args.face,
+           "box": [round(float(v), 2) for v in face.box], "score": round(face.score, 4),
+           "presence": round(face.presence, 4), "landmarks": len(face.landmarks),
+           "not_visible": [l.name for l in face.landmarks if not l.visible],
+           "confidence": {l.name: round(l.confidence, 3) for l in face.landmarks},
+           "seconds": round(time.perf_counter() - t0, 3)}
+    if names is not None:
+        out["model_names_not_detectable"] = sorted(names - {l.name for l in face.landmarks})
+    print(json.dumps(out))
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="cli.py", description="momo_prt: Morphable Models with self-shadowing")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -427,6 +459,16 @@ def build_parser():
     s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks")
     s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")
     s.set_defaults(func=cmd_experiment)
+
+    s = sub.add_parser("landmarks", help="landmarks of a photo: detect them (offline, MediaPipe's models)")
+    lsub = s.add_subparsers(dest="landmarks_command", metavar="ACTION")
+    lsub.required = True
+    d = lsub.add_parser("detect", help="detect a face's landmarks and write them as TLMS 2D (pixels)")
+    d.add_argument("image", help="the photo (PNG/JPEG; grey, RGB(A), 8/16-bit)")
+    d.add_argument("--out", required=True, help="output TLMS 2D file")
+    d.add_argument("--model", help="keep only the landmark names this model (HDF5) has")
+    d.add_argument("--face", type=int, default=0, help="which face when there are several: 0 = the largest (default)")
+    d.set_defaults(func=cmd_landmarks)
 
     s = sub.add_parser("params", help="render parameter files")
     s.add_argument("--show", required=True, metavar="P.rps", help="print any version as pretty V4 JSON")
