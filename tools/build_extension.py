@@ -8,7 +8,8 @@ Steps: copy the add-on into a staging folder — only files git tracks, less the
 reach a zip) — ``pip download`` the wheels for each platform and each Python that the
 supported Blender versions run (3.11: Blender 4.2–5.0; 3.13: 5.1+ and distributions' builds
 such as Debian 13's 4.3), write their list and the platforms into the staged manifest
-(generated, never hand-edited), then run Blender's own extension CLI (``blender_ext.py`` from
+(generated, never hand-edited), add the landmark detector's model files (``face_models/``,
+taken from the mediapipe 0.10.21 wheel by ``fetch_face_models.py``), then run Blender's own extension CLI (``blender_ext.py`` from
 the bpy wheel) ``build --split-platforms`` and ``validate`` each zip.
 
 One zip per platform carries the wheels of both Pythons: Blender's extension installer
@@ -167,6 +168,9 @@ def main(argv=None):
     stage = os.path.join(ROOT, "build", "stage", manifest["id"])
     shutil.rmtree(os.path.dirname(stage), ignore_errors=True)
     stage_sources(stage, patterns)
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import fetch_face_models           # MediaPipe's model files (Apache-2.0), not in git
+    fetch_face_models.fetch(os.path.join(stage, "face_models"), args.wheel_cache)
     wheels = download_wheels(args.wheel_cache)
     os.makedirs(os.path.join(stage, "wheels"), exist_ok=True)
     for names in wheels.values():
