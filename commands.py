@@ -217,6 +217,7 @@ def cmd_fit(args):
         tm = tmod.read_transfer_model(args.transfer_model)
     setup = setup_mod.FitSetup(model, target, landmarks, fit_options.from_arguments(args), tm,
                                pio.read_rps(args.init) if args.init else None)
+    truth_fit = setup.to_fitting_image(truth) if truth is not None else None
     os.makedirs(args.out, exist_ok=True)
     rows, last = [], None
     interrupted = False
@@ -247,7 +248,7 @@ def cmd_fit(args):
             row = outputs.trace_row(step)
             if truth is not None and step.phase == "image" and (step.iteration % 100 == 0
                                                                   or step.iteration == step.total):
-                row.update(metrics.ground_truth_errors(setup.view_renderer, step.current, truth, setup.target))
+                row.update(metrics.ground_truth_errors(setup.view_renderer, step.current, truth_fit, setup.target))
             rows.append(row)
             if step.phase == "image":
                 report(step.iteration, step.total)
@@ -267,7 +268,9 @@ def cmd_fit(args):
                "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}})
     print(json.dumps({"out": os.path.abspath(args.out), "seconds": summary["seconds"],
                       "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
-                      "interrupted": interrupted}))
+                      "interrupted": interrupted,
+                      **({"crop": summary["crop"], "landmark_error_photo_px": summary["landmark_error_photo_px"]}
+                         if "crop" in summary else {})}))
     return 130 if interrupted else 0
 
 

@@ -145,8 +145,9 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             colors = sh.lambert_shading(n, albedo, params.environment_map.array)
         faces.write_colors(obj.data, np.clip(colors, 0.0, None))
         obj.data.update()
-        view.place_face(obj, params)
-        view.setup_camera(context.scene, params)
+        photo_params = setup.to_photo(params)          # the camera over the whole photo
+        view.place_face(obj, photo_params)
+        view.setup_camera(context.scene, photo_params)
         if final or (_world_visible(context) and time.perf_counter() - getattr(self, "_world_at", 0.0) > 1.0):
             self._world_at = time.perf_counter()
             view.setup_world(context.scene, params.environment_map, pack=final)
@@ -156,7 +157,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                 for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color)):
                     for i, item in enumerate(coll):
                         item.value = float(values[i]) if i < len(values) else 0.0
-            p.fit_rps = dumps(params.with_momo(params.momo.copy_with(model_uri=setup.model.source)))
+            p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
             p.fit_inputs = json.dumps(c["inputs"])
             p.fit_iterations = state["iteration"] if state["phase"] == "image" else 0
             p.fit_log_likelihood = state["best_log_image"] if state["phase"] in ("init", "image") else 0.0

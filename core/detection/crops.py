@@ -64,7 +64,7 @@ class Rect:
 
 
 def warp(rgb: np.ndarray, A: np.ndarray, out_w: int, out_h: int, border: str = "zero") -> np.ndarray:
-    """Sample ``rgb`` bilinearly at A·(u+½, v+½) for every output pixel (u, v).
+    """Sample ``rgb`` (H, W, C) bilinearly at A·(u+½, v+½) for every output pixel (u, v).
 
     Where a crop pixel covers more than ~2 source pixels, the source region is box-filtered
     down first (integer factor), so a 4000-px photo is not aliased into a 128-px input.
@@ -84,7 +84,7 @@ def warp(rgb: np.ndarray, A: np.ndarray, out_w: int, out_h: int, border: str = "
         y1 = y0 + (y1 - y0) // k * k
         if x1 - x0 >= k and y1 - y0 >= k:
             sub = rgb[y0:y1, x0:x1]
-            small = sub.reshape((y1 - y0) // k, k, (x1 - x0) // k, k, 3).mean(axis=(1, 3))
+            small = sub.reshape((y1 - y0) // k, k, (x1 - x0) // k, k, rgb.shape[2]).mean(axis=(1, 3))
             # small pixel j covers source [x0 + jk, x0 + (j+1)k]: continuous x_small = (x - x0)/k
             B = np.array([[1 / k, 0, -x0 / k], [0, 1 / k, -y0 / k]])
             A = B[:, :2] @ A

@@ -41,6 +41,10 @@ class FitOptions:
                              minimum=1e-4, maximum=1.0)
     lm_sdev: float = _opt(2.0, "Landmark σ", "landmark position standard deviation", minimum=0.01,
                           maximum=100.0, unit="px")
+    fit_size: int | None = _opt(256, "Fitting size",
+                                "photos larger than this (longer side) are fitted on a square crop around the "
+                                "landmarks, scaled to this size; results are for the whole photo; none: the "
+                                "photo as it is", minimum=16, maximum=4096, unit="px", optional=True)
     seed: int = _opt(0, "Seed", "random seed of the fit (same seed and inputs: the same fit)", minimum=0)
     robust_light: float | None = _opt(None, "Robust light",
                                       "fraction of worst-fitting pixels the light solver drops (hair, "
@@ -75,7 +79,7 @@ CLI_NAMES = {"with_pose_initialization": "pose_init", "with_shl_optimizer": "shl
 
 
 def _spec(f) -> OptionSpec:
-    kind = {"int": int, "bool": bool, "float": float, "float | None": float}[str(f.type)]
+    kind = {"int": int, "bool": bool, "float": float, "float | None": float, "int | None": int}[str(f.type)]
     m = f.metadata
     return OptionSpec(f.name, kind, f.default, m["label"], m["help"], m["min"], m["max"], m["soft_max"],
                       m["unit"], m["optional"])

@@ -2,7 +2,9 @@
 "Export Fit Results" operator.
 
 In ``out_dir``: ``fit.rps`` (the best parameters, scalismo-faces V4 JSON, ``modelURI`` = the
-model file), ``fit.png`` (the fit rendered), ``albedo.png`` (the albedo view: ambient white
+model file; for the whole photo, also when a large photo was fitted on a crop — then
+``fit_crop.rps`` holds the fitting image's parameters and summary.json's ``crop`` the map),
+``fit.png`` (the fit rendered, at the fitting image's size), ``albedo.png`` (the albedo view: ambient white
 light, neutral colour transform, local renderer — no shading, no self-shadowing),
 ``compare.png`` (target | fit over a dimmed target | 4 × |fit − target|), ``trace.csv`` (when
 trace rows are given) and ``summary.json``. Every file is written atomically; images go
@@ -47,7 +49,9 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     os.makedirs(out_dir, exist_ok=True)
     best = best.with_momo(best.momo.copy_with(model_uri=model_uri or best.momo.model_uri))
     target = setup.target
-    write_rps(os.path.join(out_dir, "fit.rps"), best)
+    write_rps(os.path.join(out_dir, "fit.rps"), setup.to_photo(best))
+    if setup.crop is not None:
+        write_rps(os.path.join(out_dir, "fit_crop.rps"), best)
     fit_img = setup.renderer.render(best)
     write_png(os.path.join(out_dir, "fit.png"), fit_img)
     write_png(os.path.join(out_dir, "albedo.png"), setup.local_renderer.render(best.albedo_view()))
@@ -64,8 +68,13 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
                "options": as_dict(setup.options),
                "landmark_error_px": landmark_error(setup.renderer, best, setup.landmarks),
                "avgImageError": avg_image_error(fit_img, target)}
+    if setup.crop is not None:
+        summary["crop"] = setup.crop.as_dict()
+        err = summary["landmark_error_px"]
+        summary["landmark_error_photo_px"] = None if err is None else err / setup.crop.scale
     summary.update(extra or {})
     if truth is not None:
-        summary["ground_truth_errors"] = ground_truth_errors(setup.renderer, best, truth, target)
+        summary["ground_truth_errors"] = ground_truth_errors(setup.renderer, best, setup.to_fitting_image(truth),
+                                                             target)
     atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
     return summary

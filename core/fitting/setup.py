@@ -2,7 +2,10 @@
 
 :class:`FitSetup` holds the inputs — the model (for PRT: the deluminated model), the target
 image, the target landmarks, the initial parameters, the :class:`FitOptions` and the optional
-transfer model — and builds from them, once, the working model (neutral, truncated to the
+transfer model — and builds from them, once, the fitting image (a photo larger than
+``options.fit_size`` is fitted on a crop around its landmarks, :class:`core.photo_crop.PhotoCrop`;
+``target``, ``landmarks`` and every state are then the crop's, :meth:`FitSetup.to_photo` gives
+the whole photo's parameters), the working model (neutral, truncated to the
 fitted components), its renderer (PRT when a transfer model is given, else local), the
 landmark model and the initial parameters fitted to the image. The CLI, the Fit operator and
 both experiments start from it; :meth:`FitSetup.steps` is the fit engine's generator.
@@ -37,8 +40,23 @@ class FitSetup:
             raise MomoError(f"target image must be (H, W, 3|4), got {t.shape}")
         if t.shape[2] == 3:
             t = np.concatenate([t, np.ones(t.shape[:2] + (1,))], 2)
+        landmarks = tuple(self.landmarks)
+        crop = None
+        H, W = t.shape[:2]
+        size = self.options.fit_size
+        if size is not None and max(W, H) > size:
+            from ..photo_crop import PhotoCrop
+            points = [lm.point[:2] for lm in landmarks]
+            crop = (PhotoCrop.around_landmarks(points, W, H, size) if len(points) >= 2
+                    else PhotoCrop.whole(W, H, size))
+            if self.init is not None and (self.init.image_size.width, self.init.image_size.height) == (W, H):
+                object.__setattr__(self, "init", crop.params_to_crop(self.init))
+            t = crop.image(t)
+            landmarks = crop.landmarks_to_crop(landmarks)
+        object.__setattr__(self, "crop", crop)
+        object.__setattr__(self, "photo_size", (W, H))
         object.__setattr__(self, "target", t)
-        object.__setattr__(self, "landmarks", tuple(self.landmarks))
+        object.__setattr__(self, "landmarks", landmarks)
         if self.options.iterations < 0:
             raise MomoError(f"iterations must be ≥ 0, got {self.options.iterations}")
         if self.transfer_model is not None:
@@ -46,8 +64,18 @@ class FitSetup:
 
     @property
     def size(self):
-        """(W, H) of the target in pixels."""
+        """(W, H) of the target (the fitting image) in pixels."""
         return self.target.shape[1], self.target.shape[0]
+
+    def to_photo(self, params: RenderParameter) -> RenderParameter:
+        """Parameters of the fitting image → the same view of the whole photo (no crop: as they are)."""
+        return params if self.crop is None else self.crop.params_to_photo(params)
+
+    def to_fitting_image(self, params: RenderParameter) -> RenderParameter:
+        """Parameters of the whole photo (e.g. a ground truth) → the fitting image."""
+        if self.crop is None or (params.image_size.width, params.image_size.height) != self.photo_size:
+            return params
+        return self.crop.params_to_crop(params)
 
     @property
     def uses_prt(self) -> bool:
