@@ -7,7 +7,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from ..core.inspect import INSPECT_MODES
 from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
-from . import faces
+from . import faces, photo_landmarks
 
 
 class MOMO_PRT_PG_coefficient(bpy.types.PropertyGroup):
@@ -35,6 +35,12 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     fit_image_error: FloatProperty(name="Image error", description="Mean RGB distance over the face pixels")
     fit_landmark_error: FloatProperty(name="Landmark error", subtype="PIXEL",
                                       description="Mean distance of fitted to target landmarks (pixels)")
+    # an empty that is a landmark on the photo (blender/photo_landmarks.py)
+    landmark: StringProperty(name="Landmark", description="Landmark name (Basel naming, the subject's left/right) "
+                                                          "of this point on the photo")
+    landmark_visible: BoolProperty(name="Visible", default=True, update=photo_landmarks.on_visibility_changed,
+                                   description="The point is visible in the photo (off: hidden, e.g. by the turned "
+                                               "head or hair; the fit ignores it)")
 
 
 class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
@@ -114,7 +120,7 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
 def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
     """Blender properties for the fit options, derived from ``core.fitting.options`` (defaults,
     ranges, units and tooltips): ``{prefix + CLI name: property}``, e.g. ``fit_pose_init``.
-    An optional option (robust light) is a float whose 0 means none."""
+    An optional option (robust light, fitting size) is one whose 0 means none."""
     props = {}
     for spec in OPTION_SPECS:
         kw = {"name": spec.label, "description": spec.help[0].upper() + spec.help[1:]}
@@ -129,7 +135,10 @@ def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
         if spec.unit == "px":
             kw["subtype"] = "PIXEL"
         if spec.type is int:
-            props[prefix + option_key(spec)] = IntProperty(default=spec.default, **kw)
+            if spec.optional:          # 0 = none (below the option's own minimum)
+                kw["min"] = 0
+                kw["description"] += " (0: none)"
+            props[prefix + option_key(spec)] = IntProperty(default=spec.default or 0, **kw)
         else:
             kw["description"] += " (0: none)" if spec.optional else ""
             props[prefix + option_key(spec)] = FloatProperty(default=spec.default or 0.0, precision=3, **kw)

@@ -142,6 +142,8 @@ def setup_camera(scene, params: RenderParameter, name=CAMERA_NAME):
     scene.camera = cam_obj
     scene.render.resolution_x, scene.render.resolution_y = W, H
     scene.render.resolution_percentage = 100
+    from . import photo_landmarks
+    photo_landmarks.update_frame(scene, params)      # the photo's landmarks keep their pixels
     return cam_obj
 
 

@@ -61,11 +61,12 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         s = context.scene.momo_prt
         obj = context.active_object
         image = bpy.path.abspath(self.image or s.fit_image)
-        lms_path = bpy.path.abspath(self.landmarks or s.fit_landmarks)
-        if not image or not lms_path:
-            raise MomoError("choose a target image and its landmarks (MoMo-PRT > Fit)")
+        landmarks = fit_landmarks(context, self.landmarks)
+        if not image or not landmarks:
+            raise MomoError("choose a target image and its landmarks: Detect Landmarks, Load TLMS, or a "
+                            "TLMS file (MoMo-PRT > Fit)")
         use_prt = s.fit_use_prt if self.use_panel_prt else self.use_prt
-        inputs = {"model": bpy.path.abspath(obj.momo_prt.model_path), "image": image, "landmarks": lms_path,
+        inputs = {"model": bpy.path.abspath(obj.momo_prt.model_path), "image": image, "landmarks": landmarks,
                   "options": as_dict(fit_options_of(s, "fit_", self.properties)), "transfer_model": None}
         if use_prt:
             if not s.transfer_model_path or not s.deluminated_model_path:
@@ -75,7 +76,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         setup = fit_setup(inputs)
         if setup.model.n_vertices != len(obj.data.vertices):
             raise MomoError("the deluminated model has another mesh than the active face")
-        setup.landmark_data                 # bad landmarks fail here, before anything changes
+        for note in setup.landmark_data[2]:   # bad landmarks fail here, before anything changes
+            self.report({"WARNING"}, note)
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
         self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "setup": setup, "inputs": inputs}
@@ -203,11 +205,28 @@ class MOMO_PRT_OT_fit_cancel(MOMO_PRT_OT_cancel_job):
     bl_label = "Cancel Fit"
 
 
+def fit_landmarks(context, path=""):
+    """The fit's target landmarks: a TLMS path given to the operator, else the photo's landmarks
+    in the scene (Detect Landmarks / Load TLMS, as edited), else the panel's TLMS file; as a
+    path or a list of [name, [x, y], visible]; "" when there are none."""
+    from ..blender import photo_landmarks
+    if path:
+        return bpy.path.abspath(path)
+    placed = photo_landmarks.read(context.scene)
+    if placed:
+        return [[lm.name, list(lm.point), lm.visible] for lm in placed]
+    return bpy.path.abspath(context.scene.momo_prt.fit_landmarks)
+
+
 def fit_setup(inputs: dict) -> FitSetup:
     """The FitSetup of a fit's stored inputs (paths and options; see ``Object.momo_prt.fit_inputs``)."""
+    from ..core.landmarks import TLMSLandmark
     tm = read_transfer_model(inputs["transfer_model"]) if inputs.get("transfer_model") else None
-    return FitSetup(faces.load_model(inputs["model"]), read_image(inputs["image"]),
-                    read_tlms(inputs["landmarks"], 2), from_values(inputs["options"]), tm)
+    lms = inputs["landmarks"]
+    lms = (read_tlms(lms, 2) if isinstance(lms, str)
+           else [TLMSLandmark(n, tuple(float(c) for c in p), bool(v)) for n, p, v in lms])
+    return FitSetup(faces.load_model(inputs["model"]), read_image(inputs["image"]), lms,
+                    from_values(inputs["options"]), tm)
 
 
 MOMO_PRT_OT_fit.__annotations__.update(fit_option_properties(skip_save=True))

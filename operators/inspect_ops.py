@@ -119,7 +119,8 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
     bl_label = "Show Landmarks"
     bl_options = {"REGISTER", "UNDO"}
 
-    filepath: StringProperty(name="Landmarks", subtype="FILE_PATH", description="Target TLMS (default: the panel's)")
+    filepath: StringProperty(name="Landmarks", subtype="FILE_PATH",
+                             description="Target TLMS (default: the photo's landmarks, else the panel's file)")
 
     @classmethod
     def poll(cls, context):
@@ -130,8 +131,12 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
         obj = context.active_object
         try:
             params = _fit_params(obj)
-            path = bpy.path.abspath(self.filepath or context.scene.momo_prt.fit_landmarks)
-            targets = {lm.name: lm.point for lm in read_tlms(path, 2) if lm.visible}
+            from .fit_ops import fit_landmarks
+            src = fit_landmarks(context, self.filepath)
+            if not src:
+                raise MomoError("no target landmarks (Detect Landmarks, Load TLMS or a TLMS file)")
+            targets = ({lm.name: lm.point for lm in read_tlms(src, 2) if lm.visible} if isinstance(src, str)
+                       else {n: tuple(p) for n, p, v in src if v})
         except MomoError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
@@ -229,7 +234,8 @@ class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
             raise MomoError(f"'{obj.name}' has a fit without its inputs (fit again to export its results)")
         inputs = json.loads(obj.momo_prt.fit_inputs)
         folder = bpy.path.abspath(self.directory)
-        write_fit_outputs(folder, fit_setup(inputs), _fit_params(obj), write_png, model_uri=inputs["model"],
+        setup = fit_setup(inputs)           # the fit's result is stored for the whole photo
+        write_fit_outputs(folder, setup, setup.to_fitting_image(_fit_params(obj)), write_png, model_uri=inputs["model"],
                           extra={"image": inputs["image"], "iterations_done": obj.momo_prt.fit_iterations,
                                  "best_log_image": obj.momo_prt.fit_log_likelihood})
         self.report({"INFO"}, f"fit results written to {folder}")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..blender import faces
+from ..blender import faces, photo_landmarks
 from ..blender.props import option_key
 from ..core.fitting.options import OPTION_SPECS
 from ..core.inspect import INSPECT_MODES
@@ -20,7 +20,11 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
         obj = context.active_object
         col = layout.column(align=True)
         col.prop(s, "fit_image", text="Image")
-        col.prop(s, "fit_landmarks", text="Landmarks")
+        placed = photo_landmarks.read(context.scene)
+        if placed:
+            col.label(text=f"Landmarks: {len(placed)} on the photo (Landmarks below)", icon="EMPTY_DATA")
+        else:
+            col.prop(s, "fit_landmarks", text="Landmarks")
         layout.prop(s, "fit_use_prt")
         if s.fit_use_prt:
             box = layout.box()
@@ -31,21 +35,67 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
         if draw_job(layout, context, "momo_prt.fit_cancel"):
             return
         row = layout.row()
-        ready = faces.is_face(obj) and bool(s.fit_image and s.fit_landmarks) and (
+        has_landmarks = bool(placed or s.fit_landmarks)
+        ready = faces.is_face(obj) and bool(s.fit_image and has_landmarks) and (
             not s.fit_use_prt or bool(s.deluminated_model_path and s.transfer_model_path))
         row.enabled = ready
         row.scale_y = 1.4
         row.operator("momo_prt.fit", icon="PLAY")
         if not faces.is_face(obj):
             layout.label(text="Select a MoMo face first", icon="INFO")
-        elif not (s.fit_image and s.fit_landmarks):
-            layout.label(text="Choose a target image and landmarks", icon="INFO")
+        elif not (s.fit_image and has_landmarks):
+            layout.label(text="Choose a photo, then detect or load its landmarks", icon="INFO")
         if faces.is_face(obj) and obj.momo_prt.fit_rps:
             p = obj.momo_prt
             box = layout.box()
             box.label(text="Last fit", icon="CHECKMARK")
             box.label(text=f"{p.fit_iterations} iterations · log-likelihood {p.fit_log_likelihood:.0f}")
             box.label(text=f"image error {p.fit_image_error:.4f} · landmarks {p.fit_landmark_error:.2f} px")
+
+
+class MOMO_PRT_PT_landmarks(SidebarPanel, bpy.types.Panel):
+    """The photo's landmarks: detect, load, write, add, mark not visible; G moves, X deletes."""
+    bl_idname = "MOMO_PRT_PT_landmarks"
+    bl_label = "Landmarks"
+    bl_parent_id = "MOMO_PRT_PT_fit"
+
+    def draw(self, context):
+        from ..core.detection import models
+        from ..operators.landmark_ops import model_names
+        layout = self.layout
+        reason = models.unavailable_reason()
+        row = layout.row()
+        row.enabled = reason is None and bool(context.scene.momo_prt.fit_image)
+        row.operator("momo_prt.detect_landmarks", icon="VIEWZOOM")
+        if reason:
+            layout.label(text="Detection unavailable: model files missing", icon="ERROR")
+        row = layout.row(align=True)
+        row.operator("momo_prt.load_landmarks", icon="IMPORT")
+        row.operator("momo_prt.write_landmarks", icon="EXPORT")
+        placed = photo_landmarks.read(context.scene)
+        row = layout.row(align=True)
+        row.operator("momo_prt.add_landmark", icon="ADD")
+        row.operator("momo_prt.toggle_landmark_visibility", icon="HIDE_OFF")
+        if not placed:
+            return
+        hidden = sum(not lm.visible for lm in placed)
+        layout.label(text=f"{len(placed)} points" + (f", {hidden} not visible" if hidden else "")
+                     + " · G moves, X deletes", icon="INFO")
+        known = model_names(context) if faces.is_face(context.active_object) else None
+        unknown = sorted({lm.name for lm in placed} - known) if known is not None else []
+        if unknown:
+            box = layout.box()
+            box.label(text=f"Not in the model (the fit ignores them): {len(unknown)}", icon="ERROR")
+            for name in unknown[:8]:
+                box.label(text=name)
+            if len(unknown) > 8:
+                box.label(text=f"… and {len(unknown) - 8} more")
+        obj = context.active_object
+        if obj is not None and obj.type == "EMPTY" and obj.momo_prt.landmark:
+            box = layout.box()
+            box.label(text=obj.momo_prt.landmark, icon="EMPTY_DATA")
+            box.label(text=f"x {obj.location.x:.1f} px · y {obj.location.y:.1f} px")
+            box.prop(obj.momo_prt, "landmark_visible")
 
 
 class MOMO_PRT_PT_fit_options(SidebarPanel, bpy.types.Panel):
@@ -115,4 +165,4 @@ class MOMO_PRT_PT_experiments(SidebarPanel, bpy.types.Panel):
             layout.operator("momo_prt.open_report", icon="IMAGE_DATA")
 
 
-classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_fit_options, MOMO_PRT_PT_inspect, MOMO_PRT_PT_experiments)
+classes = (MOMO_PRT_PT_fit, MOMO_PRT_PT_landmarks, MOMO_PRT_PT_fit_options, MOMO_PRT_PT_inspect, MOMO_PRT_PT_experiments)

@@ -1,0 +1,149 @@
+"""Landmarks on the photo, edited in Blender's camera view as named empties.
+
+Why the camera view: it is where the fit is looked at — the photo is the fit camera's
+background and the fitted face overlays it — so the points sit on the photo exactly where the
+fit will see them, and Blender's own tools edit them: click or box select, G (or drag with the
+Tweak tool) to move, X to delete, Ctrl+Z to undo; the Outliner lists them by name; they are
+saved with the .blend. (The Image Editor has no named, movable points of its own and the Movie
+Clip Editor's tracking markers are per frame of a clip, not named landmarks of a photo.)
+
+Layout: an empty ``FRAME`` (in collection ``COLLECTION``) whose local x, y are photo pixels
+in TLMS convention (x right, y down, pixel i at coordinate i) and whose matrix puts that pixel
+plane in front of the fit camera, between camera and face; each landmark is a child empty
+with ``location = (x, y, 0)``, ``momo_prt.landmark`` = its name and
+``momo_prt.landmark_visible``. The frame follows the camera (``update_frame``, called by
+``view.setup_camera``), so the points keep their pixels when a fit moves the camera.
+"""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from ..core import projection as pj
+from ..core.landmarks import TLMSLandmark
+from ..core.params import RenderParameter
+from . import faces
+
+COLLECTION = "MoMo photo landmarks"
+FRAME = "MoMo photo landmarks"
+VISIBLE_DISPLAY, HIDDEN_DISPLAY = "SPHERE", "CIRCLE"
+DEPTH_SHARE = 0.5          # the point plane lies at half the face's distance from the camera
+
+
+def frame_matrix(params: RenderParameter) -> np.ndarray:
+    """World matrix of the frame: local (x, y, z) = (pixel x, pixel y, depth in pixel units)."""
+    from .view import camera_matrix
+    depth = -DEPTH_SHARE * max(abs(float(params.pose.translation[2])), 1.0)    # eye z (mm), in front
+    p0, px, py = pj.window_to_eye(params, [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)], depth)
+    ex, ey = px - p0, py - p0
+    k = float(np.linalg.norm(ex))
+    E = np.eye(4)
+    E[:3, 0], E[:3, 1], E[:3, 2], E[:3, 3] = ex, ey, (0.0, 0.0, -k), p0        # det > 0: x right, y down, z away
+    S = np.diag([faces.MM_TO_BLENDER_UNITS] * 3 + [1.0])
+    return camera_matrix(params.view) @ S @ E
+
+
+def frame(scene=None):
+    obj = bpy.data.objects.get(FRAME)
+    return obj if obj is not None and obj.type == "EMPTY" else None
+
+
+def landmark_objects(scene=None) -> list:
+    """The landmark empties (children of the frame that carry a landmark name), by name."""
+    f = frame(scene)
+    if f is None:
+        return []
+    return sorted((o for o in f.children if o.type == "EMPTY" and o.momo_prt.landmark),
+                  key=lambda o: o.momo_prt.landmark)
+
+
+def read(scene=None) -> list:
+    """The photo's landmarks as TLMS 2D (pixels)."""
+    return [TLMSLandmark(o.momo_prt.landmark, (float(o.location.x), float(o.location.y)), o.momo_prt.landmark_visible)
+            for o in landmark_objects(scene)]
+
+
+def _collection(scene):
+    coll = bpy.data.collections.get(COLLECTION)
+    if coll is None:
+        coll = bpy.data.collections.new(COLLECTION)
+    if coll.name not in scene.collection.children:
+        scene.collection.children.link(coll)
+    return coll
+
+
+def _ensure_frame(scene, params, photo_size):
+    f = frame(scene)
+    coll = _collection(scene)
+    if f is None:
+        f = bpy.data.objects.new(FRAME, None)
+        f.empty_display_type = "PLAIN_AXES"
+        f.empty_display_size = 0.0
+        f.hide_select = True
+        coll.objects.link(f)
+    f["photo_size"] = [int(photo_size[0]), int(photo_size[1])]
+    return f
+
+
+def update_frame(scene, params: RenderParameter) -> None:
+    """Keep the points over their pixels after the camera changed (no frame: nothing to do)."""
+    f = frame(scene)
+    if f is not None:
+        from mathutils import Matrix
+        f.matrix_world = Matrix([list(r) for r in frame_matrix(params)])
+
+
+def new_landmark(scene, name, xy, visible=True):
+    f = frame(scene)
+    size = max(f.get("photo_size", [512, 512]))
+    o = bpy.data.objects.new(name, None)
+    o.parent = f
+    o.location = (float(xy[0]), float(xy[1]), 0.0)
+    o.empty_display_size = 0.006 * size
+    o.show_name = True
+    o.show_in_front = True
+    o.momo_prt.landmark = name
+    o.momo_prt.landmark_visible = bool(visible)
+    set_display(o)
+    _collection(scene).objects.link(o)
+    return o
+
+
+def set_display(obj) -> None:
+    obj.empty_display_type = VISIBLE_DISPLAY if obj.momo_prt.landmark_visible else HIDDEN_DISPLAY
+
+
+def on_visibility_changed(pg, context):
+    obj = pg.id_data
+    if getattr(obj, "type", None) == "EMPTY":
+        set_display(obj)
+
+
+def replace_all(scene, landmarks, params: RenderParameter, photo_size) -> list:
+    """Make ``landmarks`` (TLMS 2D) the photo's landmarks (the previous ones are removed)."""
+    from mathutils import Matrix
+    f = _ensure_frame(scene, params, photo_size)
+    f.matrix_world = Matrix([list(r) for r in frame_matrix(params)])
+    for o in landmark_objects(scene):
+        bpy.data.objects.remove(o)
+    return [new_landmark(scene, lm.name, lm.point[:2], lm.visible) for lm in landmarks]
+
+
+def pixel_of_world(scene, point) -> tuple:
+    """The photo pixel (x, y) under a world point, seen from the camera (e.g. the 3D cursor)."""
+    f = frame(scene)
+    cam = scene.camera
+    M = np.array(f.matrix_world)
+    c = np.array(cam.matrix_world)[:3, 3] if cam is not None else M[:3, 3]
+    # intersect the camera ray through the point with the frame's pixel plane (local z = 0)
+    d = np.asarray(point, np.float64) - c
+    Minv = np.linalg.inv(M)
+    c_l = Minv[:3, :3] @ c + Minv[:3, 3]
+    d_l = Minv[:3, :3] @ d
+    t = -c_l[2] / d_l[2] if abs(d_l[2]) > 1e-12 else 0.0
+    p = c_l + t * d_l
+    return float(p[0]), float(p[1])
+
+
+__all__ = ["COLLECTION", "FRAME", "frame", "landmark_objects", "read", "replace_all", "update_frame",
+           "new_landmark", "set_display", "on_visibility_changed", "pixel_of_world", "frame_matrix"]

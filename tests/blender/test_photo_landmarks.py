@@ -1,0 +1,224 @@
+"""Landmarks on the photo in Blender (bpy wheel): Detect, Load/Write TLMS, Add, Toggle Visible,
+points that stay over their pixels when the camera changes, fits from the scene's landmarks,
+a 4000×3000 photo fitted on its crop, and ``cli.py landmarks detect`` on image files of every kind."""
+from __future__ import annotations
+
+import json
+import os
+
+import bpy
+import numpy as np
+import pytest
+
+from momo_prt.blender import photo_landmarks, view
+from momo_prt.core import landmarks as lmio
+from momo_prt.core.detection import detector, models
+from momo_prt.core.params import RenderParameter
+from momo_prt.core.params_io import from_json
+
+
+@pytest.fixture(scope="module")
+def photo(repo, require):
+    require(models.unavailable_reason() is None, str(models.unavailable_reason()))
+    import fetch_astronaut
+    fetch_astronaut.fetch(os.path.join(repo, ".cache", "data"))
+    return os.path.join(repo, ".cache", "data", "astronaut.png")
+
+
+def _project(obj, scene):
+    """Blender's own projection of an empty into the camera frame, as TLMS pixels."""
+    from bpy_extras.object_utils import world_to_camera_view
+    bpy.context.view_layer.update()          # parents' matrices into the children's
+    W, H = scene.render.resolution_x, scene.render.resolution_y
+    co = world_to_camera_view(scene, scene.camera, obj.matrix_world.translation)
+    return np.array([co.x * W - 0.5, (1 - co.y) * H - 0.5])
+
+
+def test_detect_places_named_points_over_their_pixels(photo):
+    scene = bpy.context.scene
+    scene.momo_prt.fit_image = photo
+    assert bpy.ops.momo_prt.detect_landmarks() == {"FINISHED"}
+    placed = photo_landmarks.read(scene)
+    from momo_prt.blender.images import read_image
+    want = detector.detect(read_image(photo)).tlms()
+    assert [l.name for l in placed] == sorted(l.name for l in want)
+    got = {l.name: np.array(l.point) for l in placed}
+    for lm in want:
+        np.testing.assert_allclose(got[lm.name], lm.point, atol=1e-4)
+    assert scene.camera.data.background_images[0].image is not None
+    assert (scene.render.resolution_x, scene.render.resolution_y) == (512, 512)
+    for obj in photo_landmarks.landmark_objects(scene):      # Blender's projection puts each on its pixel
+        np.testing.assert_allclose(_project(obj, scene), got[obj.momo_prt.landmark], atol=1e-3)
+    # another camera (focal length, principal point): the points follow, their pixels stay
+    p = RenderParameter.default_square().fit_to_image_size(512, 512)
+    p = p.with_camera(p.camera.copy_with(focal_length=35.0, principal_point=(0.1, -0.05)))
+    view.setup_camera(scene, p)
+    for obj in photo_landmarks.landmark_objects(scene):
+        np.testing.assert_allclose(_project(obj, scene), got[obj.momo_prt.landmark], atol=1e-3)
+    assert {l.name: l.point for l in photo_landmarks.read(scene)} == {l.name: l.point for l in placed}
+
+
+def test_write_load_add_and_toggle(photo, tmp_path):
+    scene = bpy.context.scene
+    scene.momo_prt.fit_image = photo
+    bpy.ops.momo_prt.detect_landmarks()
+    nose = next(o for o in photo_landmarks.landmark_objects(scene) if o.momo_prt.landmark == "center.nose.tip")
+    nose.location.x += 7.25                                        # what dragging it does
+    out = tmp_path / "moved.tlms"
+    assert bpy.ops.momo_prt.write_landmarks(filepath=str(out)) == {"FINISHED"}
+    written = {l.name: l for l in lmio.read_tlms(out, 2)}
+    assert written["center.nose.tip"].point[0] == pytest.approx(nose.location.x, abs=1e-4)
+    # toggle: not visible in the file and drawn differently
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    nose.select_set(True)
+    assert bpy.ops.momo_prt.toggle_landmark_visibility() == {"FINISHED"}
+    assert nose.empty_display_type == photo_landmarks.HIDDEN_DISPLAY
+    bpy.ops.momo_prt.write_landmarks(filepath=str(out))
+    assert not {l.name: l for l in lmio.read_tlms(out, 2)}["center.nose.tip"].visible
+    # load replaces the points with the file's
+    small = tmp_path / "two.tlms"
+    small.write_text("center.nose.tip 1 200.5 120.25\ncenter.chin.tip 0 210 170\n")
+    assert bpy.ops.momo_prt.load_landmarks(filepath=str(small)) == {"FINISHED"}
+    lms = {l.name: l for l in photo_landmarks.read(scene)}
+    assert set(lms) == {"center.nose.tip", "center.chin.tip"} and not lms["center.chin.tip"].visible
+    assert lms["center.nose.tip"].point == pytest.approx((200.5, 120.25))
+    # add: under the 3D cursor
+    frame = photo_landmarks.frame(scene)
+    from mathutils import Vector
+    scene.cursor.location = frame.matrix_world @ Vector((300.0, 140.0, 0.0))
+    assert bpy.ops.momo_prt.add_landmark(name="left.eye.corner_outer") == {"FINISHED"}
+    added = {l.name: l for l in photo_landmarks.read(scene)}["left.eye.corner_outer"]
+    assert added.point == pytest.approx((300.0, 140.0), abs=1e-3)
+
+
+def test_bad_inputs_are_one_line_errors(photo, tmp_path):
+    scene = bpy.context.scene
+    with pytest.raises(RuntimeError, match="choose the photo first"):
+        bpy.ops.momo_prt.detect_landmarks()
+    noise = tmp_path / "noise.png"
+    from momo_prt.blender.images import write_png
+    write_png(noise, np.random.default_rng(0).uniform(0, 1, (200, 200, 3)))
+    with pytest.raises(RuntimeError, match="noise.png: no face found"):
+        bpy.ops.momo_prt.detect_landmarks(filepath=str(noise))
+    assert photo_landmarks.read(scene) == []
+    with pytest.raises(RuntimeError, match="no landmarks on the photo"):
+        bpy.ops.momo_prt.write_landmarks(filepath=str(tmp_path / "x.tlms"))
+    assert not (tmp_path / "x.tlms").exists()
+
+
+def test_fit_uses_the_scene_landmarks_and_lists_unknown_names(photo, synthetic_low):
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    face = bpy.context.active_object
+    scene = bpy.context.scene
+    scene.momo_prt.fit_image = photo
+    scene.momo_prt.fit_shape_components, scene.momo_prt.fit_color_components = 8, 8
+    bpy.ops.momo_prt.detect_landmarks()
+    photo_landmarks.new_landmark(scene, "not.a.model.landmark", (10.0, 10.0))
+    bpy.context.view_layer.objects.active = face
+    assert bpy.ops.momo_prt.fit(iterations=100) == {"FINISHED"}
+    inputs = json.loads(face.momo_prt.fit_inputs)
+    assert isinstance(inputs["landmarks"], list) and len(inputs["landmarks"]) == 34
+    assert face.momo_prt.fit_landmark_error < 6.0
+    assert "not.a.model.landmark" in {n for n, _, _ in inputs["landmarks"]}
+    from momo_prt.operators.landmark_ops import _not_in_model
+    assert _not_in_model(bpy.context, [n for n, _, _ in inputs["landmarks"]]) == ["not.a.model.landmark"]
+
+
+def test_a_4000x3000_photo_is_fitted_on_a_crop_and_overlays_the_whole_photo(photo, synthetic_low, tmp_path, cli):
+    """The astronaut up-scaled into a 4000×3000 photo: the fit runs at 256², fit.rps is for the
+    whole photo, and the fitted landmarks land on the photo's (error × 1/scale)."""
+    from PIL import Image
+    from momo_prt.core.model_io import read_model
+    from momo_prt.core.params_io import read_rps
+    from momo_prt.core.renderer import MoMoRenderer
+    big = Image.new("RGB", (4000, 3000), (40, 40, 40))
+    big.paste(Image.open(photo).convert("RGB").resize((2900, 2900), Image.BICUBIC), (800, 40))
+    path = tmp_path / "big.png"
+    big.save(path)
+    lms = tmp_path / "big.tlms"
+    r = cli("landmarks", "detect", path, "--out", lms, "--model", synthetic_low["face"])
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "fit"
+    r = cli("fit", synthetic_low["face"], "--image", path, "--landmarks", lms, "--out", out, "--iterations", "200",
+            "--landmark-iterations", "500", "--shape-components", "8", "--color-components", "8")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    crop = summary["crop"]
+    assert (crop["width"], crop["height"], crop["photo_width"], crop["photo_height"]) == (256, 256, 4000, 3000)
+    fitted = read_rps(out / "fit.rps")
+    assert (fitted.image_size.width, fitted.image_size.height) == (4000, 3000)
+    model = read_model(synthetic_low["face"]).truncate(8, 8)
+    renderer = MoMoRenderer(model)
+    target = {l.name: np.array(l.point) for l in lmio.read_tlms(lms, 2)}
+    projected = {l.name: np.array(l.point) for l in renderer.render_landmarks(fitted)}
+    err = np.mean([np.linalg.norm(projected[n] - target[n]) for n in target if n in projected])
+    assert err == pytest.approx(summary["landmark_error_px"] / crop["scale"], rel=1e-3)
+    assert err < 25.0                         # photo pixels (≈ 2 px in the 256² crop)
+    # rendered at full size, the face covers the photo's face: its landmarks' box
+    img = renderer.render(fitted)
+    mask = img[..., 3] > 0.5
+    pts = np.array(list(target.values()))
+    inside = mask[pts[:, 1].astype(int), pts[:, 0].astype(int)]
+    assert inside.mean() > 0.9
+    ys, xs = np.nonzero(mask)
+    assert pts[:, 0].min() > xs.min() and pts[:, 0].max() < xs.max()
+
+
+def test_in_blender_the_fit_of_a_large_photo_sets_the_full_size_camera(photo, synthetic_low, tmp_path):
+    from PIL import Image
+    big = Image.new("RGB", (2000, 1500), (40, 40, 40))
+    big.paste(Image.open(photo).convert("RGB").resize((1400, 1400), Image.BICUBIC), (300, 50))
+    path = tmp_path / "big.jpg"
+    big.save(path, quality=92)
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    face = bpy.context.active_object
+    scene = bpy.context.scene
+    scene.momo_prt.fit_image = str(path)
+    scene.momo_prt.fit_shape_components, scene.momo_prt.fit_color_components = 8, 8
+    bpy.ops.momo_prt.detect_landmarks()
+    bpy.context.view_layer.objects.active = face
+    assert bpy.ops.momo_prt.fit(iterations=100) == {"FINISHED"}
+    fitted = from_json(json.loads(face.momo_prt.fit_rps))
+    assert (fitted.image_size.width, fitted.image_size.height) == (2000, 1500)
+    assert (scene.render.resolution_x, scene.render.resolution_y) == (2000, 1500)
+    for obj in photo_landmarks.landmark_objects(scene):      # still over their pixels with the fitted camera
+        np.testing.assert_allclose(_project(obj, scene), obj.location.xy, atol=1e-2)
+
+
+# ---------------------------------------------------------------- cli.py landmarks detect
+
+def test_cli_detect_reads_every_kind_of_image(photo, tmp_path, cli, synthetic_low):
+    from PIL import Image
+    im = Image.open(photo)
+    ref = None
+    kinds = {"rgb.png": im.convert("RGB"), "grey.png": im.convert("L"), "rgba.png": im.convert("RGBA"),
+             "photo.jpg": im.convert("RGB")}
+    for name, img in kinds.items():
+        img.save(tmp_path / name, quality=95) if name.endswith(".jpg") else img.save(tmp_path / name)
+    a = np.asarray(im.convert("RGB")).astype(np.uint16) * 257
+    import zlib, struct                                             # a 16-bit RGB PNG by hand
+    raw = b"".join(b"\x00" + row.astype(">u2").tobytes() for row in a)
+    chunk = lambda k, d: struct.pack(">I", len(d)) + k + d + struct.pack(">I", zlib.crc32(k + d) & 0xFFFFFFFF)
+    (tmp_path / "deep.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 512, 512, 16, 2, 0, 0, 0))
+                                        + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+    for name in ["rgb.png", "grey.png", "rgba.png", "photo.jpg", "deep.png"]:
+        out = tmp_path / (name + ".tlms")
+        r = cli("landmarks", "detect", tmp_path / name, "--out", out, "--model", synthetic_low["face"])
+        assert r.returncode == 0, (name, r.stderr)
+        info = json.loads(r.stdout)
+        assert info["faces"] == 1 and info["landmarks"] >= 25
+        got = {l.name: np.array(l.point) for l in lmio.read_tlms(out, 2)}
+        if ref is None:
+            ref = got
+        err = max(np.linalg.norm(got[n] - ref[n]) for n in ref)
+        assert err <= (3.0 if name in ("grey.png", "photo.jpg") else 0.05), (name, err)
+
+
+def test_cli_detect_without_a_face_exits_1_with_one_line(tmp_path, cli):
+    from PIL import Image
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (240, 320, 3), dtype=np.uint8)).save(tmp_path / "n.png")
+    r = cli("landmarks", "detect", tmp_path / "n.png", "--out", tmp_path / "n.tlms")
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines()[-1] == f"error: {tmp_path / 'n.png'}: no face found"
+    assert not (tmp_path / "n.tlms").exists()
