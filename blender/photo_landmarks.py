@@ -7,12 +7,14 @@ Tweak tool) to move, X to delete, Ctrl+Z to undo; the Outliner lists them by nam
 saved with the .blend. (The Image Editor has no named, movable points of its own and the Movie
 Clip Editor's tracking markers are per frame of a clip, not named landmarks of a photo.)
 
-Layout: an empty ``FRAME`` (in collection ``COLLECTION``) whose local x, y are photo pixels
-in TLMS convention (x right, y down, pixel i at coordinate i) and whose matrix puts that pixel
-plane in front of the fit camera, between camera and face; each landmark is a child empty
-with ``location = (x, y, 0)``, ``momo_prt.landmark`` = its name and
-``momo_prt.landmark_visible``. The frame follows the camera (``update_frame``, called by
-``view.setup_camera``), so the points keep their pixels when a fit moves the camera.
+Layout: an empty ``FRAME`` (in collection ``COLLECTION``) whose matrix maps photo pixels in
+TLMS convention (x right, y down, pixel i at coordinate i) to a plane in front of the fit
+camera, between camera and face; each landmark is an empty of that collection on the plane,
+with ``momo_prt.landmark`` = its name and ``momo_prt.landmark_visible``. A point's pixel is
+where the camera ray through it meets the plane (so a point moved off the plane keeps what the
+camera sees). The points are not parented to the frame (no relationship lines over the
+photo); ``update_frame``, called by ``view.setup_camera``, moves them with the camera so they
+keep their pixels when a fit changes the camera.
 """
 from __future__ import annotations
 
@@ -49,18 +51,24 @@ def frame(scene=None):
 
 
 def landmark_objects(scene=None) -> list:
-    """The landmark empties (children of the frame that carry a landmark name), by name."""
-    f = frame(scene)
-    if f is None:
+    """The landmark empties (objects of the collection that carry a landmark name), by name."""
+    coll = bpy.data.collections.get(COLLECTION)
+    if coll is None or frame(scene) is None:
         return []
-    return sorted((o for o in f.children if o.type == "EMPTY" and o.momo_prt.landmark),
+    return sorted((o for o in coll.objects if o.type == "EMPTY" and o.momo_prt.landmark),
                   key=lambda o: o.momo_prt.landmark)
 
 
 def read(scene=None) -> list:
     """The photo's landmarks as TLMS 2D (pixels)."""
-    return [TLMSLandmark(o.momo_prt.landmark, (float(o.location.x), float(o.location.y)), o.momo_prt.landmark_visible)
+    scene = scene or bpy.context.scene
+    return [TLMSLandmark(o.momo_prt.landmark, pixel_of_world(scene, o.location), o.momo_prt.landmark_visible)
             for o in landmark_objects(scene)]
+
+
+def _world(f, xy):
+    M = np.array(f.matrix_world)
+    return M[:3, :3] @ np.array([float(xy[0]), float(xy[1]), 0.0]) + M[:3, 3]
 
 
 def _collection(scene):
@@ -87,19 +95,26 @@ def _ensure_frame(scene, params, photo_size):
 
 def update_frame(scene, params: RenderParameter) -> None:
     """Keep the points over their pixels after the camera changed (no frame: nothing to do)."""
+    from mathutils import Matrix
     f = frame(scene)
-    if f is not None:
-        from mathutils import Matrix
-        f.matrix_world = Matrix([list(r) for r in frame_matrix(params)])
+    if f is None:
+        return
+    M = frame_matrix(params)
+    if np.allclose(np.array(f.matrix_world), M, rtol=0, atol=1e-12):
+        return
+    placed = [(o, pixel_of_world(scene, o.location)) for o in landmark_objects(scene)]
+    f.matrix_world = Matrix([list(r) for r in M])
+    for o, xy in placed:
+        o.location = _world(f, xy)
 
 
 def new_landmark(scene, name, xy, visible=True):
     f = frame(scene)
     size = max(f.get("photo_size", [512, 512]))
+    k = float(np.linalg.norm(np.array(f.matrix_world)[:3, 0]))     # metres per pixel on the plane
     o = bpy.data.objects.new(name, None)
-    o.parent = f
-    o.location = (float(xy[0]), float(xy[1]), 0.0)
-    o.empty_display_size = 0.006 * size
+    o.location = _world(f, xy)
+    o.empty_display_size = 0.006 * size * k
     o.show_name = True
     o.show_in_front = True
     o.momo_prt.landmark = name
@@ -130,19 +145,22 @@ def replace_all(scene, landmarks, params: RenderParameter, photo_size) -> list:
 
 
 def pixel_of_world(scene, point) -> tuple:
-    """The photo pixel (x, y) under a world point, seen from the camera (e.g. the 3D cursor)."""
+    """The photo pixel (x, y) under a world point, seen from the fit camera (the point itself when
+    it lies on the frame's plane; e.g. the 3D cursor)."""
     f = frame(scene)
-    cam = scene.camera
     M = np.array(f.matrix_world)
-    c = np.array(cam.matrix_world)[:3, 3] if cam is not None else M[:3, 3]
-    # intersect the camera ray through the point with the frame's pixel plane (local z = 0)
-    d = np.asarray(point, np.float64) - c
     Minv = np.linalg.inv(M)
-    c_l = Minv[:3, :3] @ c + Minv[:3, 3]
-    d_l = Minv[:3, :3] @ d
+    p_l = Minv[:3, :3] @ np.asarray(point, np.float64) + Minv[:3, 3]
+    if abs(p_l[2]) < 1e-9:
+        return float(p_l[0]), float(p_l[1])
+    cam = scene.camera if scene is not None else None
+    if cam is None:
+        return float(p_l[0]), float(p_l[1])
+    c_l = Minv[:3, :3] @ np.array(cam.matrix_world)[:3, 3] + Minv[:3, 3]
+    d_l = p_l - c_l                 # along the camera ray to the plane (local z = 0)
     t = -c_l[2] / d_l[2] if abs(d_l[2]) > 1e-12 else 0.0
-    p = c_l + t * d_l
-    return float(p[0]), float(p[1])
+    q = c_l + t * d_l
+    return float(q[0]), float(q[1])
 
 
 __all__ = ["COLLECTION", "FRAME", "frame", "landmark_objects", "read", "replace_all", "update_frame",

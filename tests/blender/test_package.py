@@ -37,7 +37,10 @@ def test_one_validated_zip_per_platform_with_wheels_for_both_pythons(built_zips)
 @pytest.mark.slow
 def test_a_zip_holds_only_the_tracked_addon_files_and_wheels(built_zips, repo):
     """Built in a checkout made to look used (demo output, screenshots, an untracked file):
-    exactly git's tracked files less the manifest's exclusions, plus wheels."""
+    exactly git's tracked files less the manifest's exclusions, plus wheels and the landmark
+    detector's model files (MediaPipe's, with their licence; checked by SHA-256)."""
+    import hashlib
+    from momo_prt.core.detection import models
     sys.path.insert(0, str(repo / "tools"))
     try:
         import build_extension
@@ -50,8 +53,13 @@ def test_a_zip_holds_only_the_tracked_addon_files_and_wheels(built_zips, repo):
     assert not any(e.startswith(("tests/", "bench/", "tools/", ".ci/", "out/", "screenshots/")) for e in expected)
     for z in built_zips:
         with zipfile.ZipFile(z) as f:
-            files = [n for n in f.namelist() if not n.startswith("wheels/")]
+            files = [n for n in f.namelist() if not n.startswith(("wheels/", "face_models/"))]
+            face_models = {n[len("face_models/"):]: f.read(n) for n in f.namelist() if n.startswith("face_models/")}
         assert set(files) == expected, (z.name, sorted(set(files) ^ expected))
+        assert set(face_models) == set(models.SHA256) | {models.EDGES, "LICENSE"}, (z.name, sorted(face_models))
+        for name, digest in models.SHA256.items():
+            assert hashlib.sha256(face_models[name]).hexdigest() == digest
+        assert b"Apache License" in face_models["LICENSE"]
         assert not any(f.startswith(("out/", "screenshots/")) or "zip_probe" in f for f in files)
 
 

@@ -55,7 +55,10 @@ def test_detect_places_named_points_over_their_pixels(photo):
     view.setup_camera(scene, p)
     for obj in photo_landmarks.landmark_objects(scene):
         np.testing.assert_allclose(_project(obj, scene), got[obj.momo_prt.landmark], atol=1e-3)
-    assert {l.name: l.point for l in photo_landmarks.read(scene)} == {l.name: l.point for l in placed}
+    # (float32 object locations: pixels survive to ~1e-5 px)
+    now = {l.name: l.point for l in photo_landmarks.read(scene)}
+    for l in placed:
+        np.testing.assert_allclose(now[l.name], l.point, atol=1e-3)
 
 
 def test_write_load_add_and_toggle(photo, tmp_path):
@@ -63,11 +66,13 @@ def test_write_load_add_and_toggle(photo, tmp_path):
     scene.momo_prt.fit_image = photo
     bpy.ops.momo_prt.detect_landmarks()
     nose = next(o for o in photo_landmarks.landmark_objects(scene) if o.momo_prt.landmark == "center.nose.tip")
-    nose.location.x += 7.25                                        # what dragging it does
+    before = {l.name: l.point for l in photo_landmarks.read(scene)}["center.nose.tip"]
+    frame = photo_landmarks.frame(scene)
+    nose.location += frame.matrix_world.col[0].xyz * 7.25          # what dragging it 7.25 px to the right does
     out = tmp_path / "moved.tlms"
     assert bpy.ops.momo_prt.write_landmarks(filepath=str(out)) == {"FINISHED"}
     written = {l.name: l for l in lmio.read_tlms(out, 2)}
-    assert written["center.nose.tip"].point[0] == pytest.approx(nose.location.x, abs=1e-4)
+    assert written["center.nose.tip"].point == pytest.approx((before[0] + 7.25, before[1]), abs=1e-4)
     # toggle: not visible in the file and drawn differently
     for o in bpy.context.selected_objects:
         o.select_set(False)
@@ -177,13 +182,17 @@ def test_in_blender_the_fit_of_a_large_photo_sets_the_full_size_camera(photo, sy
     scene.momo_prt.fit_image = str(path)
     scene.momo_prt.fit_shape_components, scene.momo_prt.fit_color_components = 8, 8
     bpy.ops.momo_prt.detect_landmarks()
+    detected = {l.name: l.point for l in photo_landmarks.read(scene)}
     bpy.context.view_layer.objects.active = face
     assert bpy.ops.momo_prt.fit(iterations=100) == {"FINISHED"}
     fitted = from_json(json.loads(face.momo_prt.fit_rps))
     assert (fitted.image_size.width, fitted.image_size.height) == (2000, 1500)
     assert (scene.render.resolution_x, scene.render.resolution_y) == (2000, 1500)
+    pixels = {l.name: l.point for l in photo_landmarks.read(scene)}
+    for n, p in detected.items():              # the fit moved the camera, not the points
+        np.testing.assert_allclose(pixels[n], p, atol=1e-3)
     for obj in photo_landmarks.landmark_objects(scene):      # still over their pixels with the fitted camera
-        np.testing.assert_allclose(_project(obj, scene), obj.location.xy, atol=1e-2)
+        np.testing.assert_allclose(_project(obj, scene), pixels[obj.momo_prt.landmark], atol=1e-2)
 
 
 # ---------------------------------------------------------------- cli.py landmarks detect

@@ -139,3 +139,58 @@ def _alive(pid):
             return f.read().split(") ")[1][0] != "Z"
     except OSError:
         return True
+
+
+def test_landmark_editor_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path, require):
+    """Detect the astronaut's landmarks, drag the nose tip with the real mouse (Tweak tool), undo
+    and redo with real keys, write the TLMS, and fit from the scene's landmarks."""
+    import subprocess
+    import fetch_astronaut
+    import numpy as np
+    from momo_prt.core.detection import models
+    from momo_prt.core.landmarks import read_tlms
+    require(models.unavailable_reason() is None, str(models.unavailable_reason()))
+    xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")
+    require(xvfb_run is not None and shutil.which("xdotool") is not None, "xvfb-run and xdotool are needed")
+    fetch_astronaut.fetch(os.path.join(repo, ".cache", "data"))
+    photo = os.path.join(repo, ".cache", "data", "astronaut.png")
+    empty = tmp_path / "empty.blend"
+    subprocess.run([blender, "-b", "--factory-startup", "--python-expr",
+                    f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
+                   capture_output=True, text=True, timeout=120)
+    shots = repo / "screenshots"
+    shots.mkdir(exist_ok=True)
+    cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P",
+           str(repo / "tests" / "real_blender" / "ui_landmarks_session.py"), "--", str(synthetic_model), photo,
+           str(shots)]
+    env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=400)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, 9)
+        out, err = proc.communicate()
+        pytest.fail("the landmark UI session did not finish in 400 s:\n" + out[-3000:] + err[-3000:])
+    log = out + err
+    (shots / "ui_landmarks_blender.log").write_text(log)
+    result = json.loads((shots / "landmarks_result.json").read_text())
+    assert result.get("completed") and proc.returncode == 0, log
+    for bad in ("Traceback", "Error:", "ERROR"):
+        assert bad not in log, log
+    assert result["detect"] == ["FINISHED"] and len(result["detected"]) >= 25
+    name = "center.nose.tip"
+    before, dragged = np.array(result["detected"][name]), np.array(result["after_drag"][name])
+    assert result["selected_before_drag"] == [name] == result["selected_after_drag"], result
+    moved = dragged - before
+    # the mouse moved (+40, +24) screen px; the photo is shown at some zoom: same direction, > 5 px
+    assert moved[0] > 5 and moved[1] > 3 and abs(moved[1] / moved[0] - 0.6) < 0.15, moved
+    others = [n for n in result["detected"] if n != name]
+    assert all(result["after_drag"][n] == result["detected"][n] for n in others)
+    assert np.allclose(result["after_undo"][name], before) and np.allclose(result["after_redo"][name], dragged)
+    written = {l.name: l.point for l in read_tlms(result["tlms"], 2)}
+    assert np.allclose(written[name], dragged, atol=1e-4)
+    assert result["fit_invoke"] == ["RUNNING_MODAL"] and result["fit_iterations"] == 300
+    used = {n: p for n, p, v in result["fit_inputs"]["landmarks"]}
+    assert np.allclose(used[name], dragged, atol=1e-4) and len(used) == len(result["detected"])
+    assert result["fit_landmark_error"] < 8.0

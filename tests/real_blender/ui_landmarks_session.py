@@ -1,0 +1,219 @@
+"""Run inside a real Blender UI (Xvfb): the photo's landmarks — detect, drag one with the real
+mouse, undo/redo with real keys, write the TLMS, fit from the scene's landmarks.
+
+    blender --factory-startup FILE.blend -P ui_landmarks_session.py -- MODEL.h5 PHOTO.png OUT_DIR
+
+Driven by ``bpy.app.timers``; mouse and keys are real X events (xdotool). Writes screenshots
+and ``OUT_DIR/landmarks_result.json``; an exception prints a traceback and exits with 1.
+"""
+import json
+import os
+import subprocess
+import sys
+import traceback
+
+import addon_utils
+import bpy
+
+args = sys.argv[sys.argv.index("--") + 1:]
+MODEL, PHOTO, OUT = args[0], args[1], args[2]
+os.makedirs(OUT, exist_ok=True)
+bpy.context.preferences.view.show_splash = False
+result = {"version": list(bpy.app.version), "screenshots": []}
+state = {"step": 0, "wait": 0, "tries": 0}
+NAME = "center.nose.tip"
+
+
+def view3d():
+    win = bpy.context.window_manager.windows[0]
+    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.width * a.height)
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    return win, area, region
+
+
+def override():
+    win, area, region = view3d()
+    return bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region)
+
+
+def xdotool(*a):
+    subprocess.run(["xdotool", *map(str, a)], check=True, timeout=20)
+
+
+def screen_xy(win, x, y):
+    return int(win.x + x), int(win.y + win.height - y)
+
+
+def landmark(name=NAME):
+    from momo_prt.blender import photo_landmarks
+    return next(o for o in photo_landmarks.landmark_objects() if o.momo_prt.landmark == name)
+
+
+def on_screen(obj):
+    """The object's position in X screen coordinates (through the 3D view's own projection)."""
+    from bpy_extras.view3d_utils import location_3d_to_region_2d
+    win, area, region = view3d()
+    bpy.context.view_layer.update()
+    p = location_3d_to_region_2d(region, area.spaces.active.region_3d, obj.matrix_world.translation)
+    return screen_xy(win, region.x + p.x, region.y + p.y)
+
+
+def screenshot(name):
+    path = os.path.join(OUT, name)
+    with override():
+        bpy.ops.screen.screenshot(filepath=path)
+    result["screenshots"].append(path)
+
+
+def step_setup():
+    addon_utils.enable("momo_prt", default_set=True)
+    with override():
+        for ob in list(bpy.data.objects):
+            bpy.data.objects.remove(ob)
+        bpy.ops.momo_prt.import_model("EXEC_DEFAULT", True, filepath=MODEL)
+        s = bpy.context.scene.momo_prt
+        s.fit_image = PHOTO
+        s.fit_shape_components, s.fit_color_components = 8, 8
+        area = view3d()[1]
+        area.spaces.active.show_region_ui = True
+
+
+def step_detect():
+    with override():
+        result["detect"] = sorted(bpy.ops.momo_prt.detect_landmarks("EXEC_DEFAULT", True))
+        bpy.ops.view3d.view_center_camera()
+    from momo_prt.blender import photo_landmarks
+    result["detected"] = {l.name: list(l.point) for l in photo_landmarks.read()}
+
+
+def step_select():
+    """A real click on the nose tip selects it (nothing else selected; Blender's Tweak tool)."""
+    with override():
+        bpy.ops.object.select_all(action="DESELECT")
+        bpy.ops.wm.tool_set_by_id(name="builtin.select")
+    x, y = on_screen(landmark())
+    xdotool("mousemove", x, y, "click", 1)
+
+
+def step_move_tool():
+    """The Move tool: its gizmo sits on the selected point; dragging the gizmo's centre moves the
+    point in the view plane (pressing on a point with the Tweak tool would cycle the selection
+    through the points nearby)."""
+    result["selected_before_drag"] = sorted(o.name for o in bpy.context.selected_objects)
+    with override():
+        bpy.ops.wm.tool_set_by_id(name="builtin.move")
+
+
+def step_drag():
+    from momo_prt.blender import photo_landmarks
+    obj = landmark()
+    x, y = on_screen(obj)
+    result["screen_positions"] = {o.momo_prt.landmark: on_screen(o) for o in photo_landmarks.landmark_objects()}
+    win = view3d()[0]
+    result["window"] = [win.x, win.y, win.width, win.height]
+    result["drag_from"] = [x, y]
+    xdotool("mousemove", x, y, "mousedown", 1)
+    for i in range(1, 9):          # a real drag: the pointer moves in steps with the button held
+        xdotool("mousemove", x + 5 * i, y + 3 * i)
+    xdotool("mouseup", 1)
+    result["drag_to"] = [x + 40, y + 24]
+
+
+def step_after_drag():
+    from momo_prt.blender import photo_landmarks
+    result["selected_after_drag"] = sorted(o.name for o in bpy.context.selected_objects)
+    result["after_drag"] = {l.name: list(l.point) for l in photo_landmarks.read()}
+
+
+def step_undo():
+    xdotool("key", "ctrl+z")
+
+
+def step_after_undo():
+    from momo_prt.blender import photo_landmarks
+    result["after_undo"] = {l.name: list(l.point) for l in photo_landmarks.read()}
+    xdotool("key", "ctrl+shift+z")
+
+
+def step_after_redo():
+    from momo_prt.blender import photo_landmarks
+    result["after_redo"] = {l.name: list(l.point) for l in photo_landmarks.read()}
+    path = os.path.join(OUT, "dragged.tlms")
+    with override():
+        result["write"] = sorted(bpy.ops.momo_prt.write_landmarks("EXEC_DEFAULT", filepath=path))
+    result["tlms"] = path
+
+
+def step_fit_start():
+    face = bpy.data.objects["face"]
+    with override():
+        bpy.ops.object.select_all(action="DESELECT")
+        face.select_set(True)
+        bpy.context.view_layer.objects.active = face
+        result["fit_invoke"] = sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT", iterations=300))
+
+
+def step_fit_wait():
+    if bpy.context.window_manager.momo_prt.is_running:
+        return True
+    face = bpy.data.objects["face"]
+    result["fit_inputs"] = json.loads(face.momo_prt.fit_inputs)
+    result["fit_iterations"] = face.momo_prt.fit_iterations
+    result["fit_landmark_error"] = face.momo_prt.fit_landmark_error
+    return False
+
+
+STEPS = ["setup", "detect", "shot_detected", "select", "move_tool", "drag", "after_drag", "shot_dragged", "undo", "after_undo",
+         "after_redo", "fit_start", "fit_wait", "shot_fit", "quit"]
+
+
+def tick():
+    try:
+        if state["wait"] > 0:
+            state["wait"] -= 1
+            return 0.1
+        name = STEPS[state["step"]]
+        again = False
+        if name == "setup":
+            step_setup()
+        elif name == "detect":
+            step_detect()
+        elif name.startswith("shot_"):
+            screenshot(f"ui_landmarks_{name[5:]}.png")
+        elif name == "select":
+            step_select()
+        elif name == "move_tool":
+            step_move_tool()
+        elif name == "drag":
+            step_drag()
+        elif name == "after_drag":
+            step_after_drag()
+        elif name == "undo":
+            step_undo()
+        elif name == "after_undo":
+            step_after_undo()
+        elif name == "after_redo":
+            step_after_redo()
+        elif name == "fit_start":
+            step_fit_start()
+        elif name == "fit_wait":
+            again = step_fit_wait() and state["tries"] < 1200
+            state["tries"] += 1
+        elif name == "quit":
+            result["completed"] = True
+            with open(os.path.join(OUT, "landmarks_result.json"), "w") as f:
+                json.dump(result, f)
+            bpy.ops.wm.quit_blender()
+            return None
+        if not again:
+            state["step"] += 1
+            state["tries"] = 0
+        state["wait"] = 0 if name == "fit_wait" else 5      # let the UI redraw and handle the X events
+        return 0.1
+    except Exception:
+        traceback.print_exc()
+        sys.stderr.flush()
+        os._exit(1)
+
+
+bpy.app.timers.register(tick, first_interval=1.0, persistent=True)
