@@ -295,13 +295,13 @@ def cmd_experiment(args):
         print(q.tutorial_printout(summary), file=sys.stderr)
         print(json.dumps({"report": os.path.abspath(path), "seconds": round(time.perf_counter() - t0, 1)}))
         return 0
-    if not args.image or not args.landmarks:
-        _fail("experiment qualitative needs --image and --landmarks")
+    if not args.image:
+        _fail("experiment qualitative needs --image (and --landmarks, or they are detected)")
     from .core.experiments import qualitative as qual
     from .core import landmarks as lmio
     images = _bpy_module("images", "experiment qualitative")
     target = images.read_image(args.image)
-    lms = lmio.read_tlms(args.landmarks, 2)
+    lms = lmio.read_tlms(args.landmarks, 2) if args.landmarks else qual.detected_landmarks(target, delum, args.image)
     report = progress_printer("fit")
     qual.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
              progress=lambda name, s: report(s.iteration, s.total) if s.phase == "image" else None)
@@ -459,7 +459,7 @@ def build_parser():
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--jobs", type=int, default=1, help="quantitative: targets fitted in parallel processes")
     s.add_argument("--image", help="qualitative: the photo")
-    s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks")
+    s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks (default: detected in the photo)")
     s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")
     s.set_defaults(func=cmd_experiment)
 

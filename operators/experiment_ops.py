@@ -11,7 +11,7 @@ from ..blender import faces
 from ..blender.images import read_image
 from ..core.errors import MomoError
 from ..core.experiments import quantitative, tasks
-from ..core.landmarks import read_tlms
+from ..core.landmarks import TLMSLandmark, read_tlms
 from ..core.transfer_model import read_transfer_model
 from .common import poll_active_face
 from .jobs import JobOperator, RemoteJob
@@ -50,11 +50,15 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
                                                          iterations=s.experiment_iterations, seed=s.fit_seed)
             return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out},
                              lambda: tasks.quantitative_steps(model, delum, tm, settings, out))
-        if not (s.fit_image and s.fit_landmarks):
-            raise MomoError("the qualitative experiment fits the Fit panel's photo: choose it and its landmarks")
+        from .fit_ops import fit_landmarks
+        src = fit_landmarks(context)
+        if not (s.fit_image and src):
+            raise MomoError("the qualitative experiment fits the Fit panel's photo: choose it and detect or "
+                            "load its landmarks")
         out = os.path.join(out, "qualitative")
         target = read_image(bpy.path.abspath(s.fit_image))
-        landmarks = read_tlms(bpy.path.abspath(s.fit_landmarks), 2)
+        landmarks = (read_tlms(src, 2) if isinstance(src, str)
+                     else [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in src])
         args = {**paths, "target": target, "out": out, "iterations": s.experiment_iterations, "seed": s.fit_seed,
                 "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in landmarks]}
         return RemoteJob("qualitative", args, lambda: tasks.qualitative_steps(

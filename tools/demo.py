@@ -192,12 +192,20 @@ def pipeline(args, out, paths):
                             time.perf_counter() - t, qdir)
     print(quantitative.tutorial_printout(summary), file=sys.stderr)
     log(f"qualitative experiment on the astronaut photo ({args.photo_iterations} iterations per fit) …")
-    photo, lms = fetch_astronaut.fetch(os.path.join(ROOT, ".cache", "data"))
+    fetch_astronaut.fetch(os.path.join(ROOT, ".cache", "data"))
+    photo = read_image(os.path.join(ROOT, ".cache", "data", "astronaut.png"))      # the whole 512² photo
     qual = os.path.join(out, "experiment_qualitative")
-    qualitative.run(face, truth, tm, read_image(photo), read_tlms(lms, 2), qual, args.photo_iterations, args.seed,
-                    robust_light=0.2)
+    detected = qualitative.detected_landmarks(photo, truth, "astronaut.png")
+    hand = read_tlms(os.path.join(ROOT, "data", "astronaut.tlms"), 2)
+    log(f"  {len(detected)} landmarks detected (offline), against the {len(hand)} hand-placed ones")
+    table = qualitative.compare_landmark_sets(face, truth, tm, photo, {"detected": detected, "hand-placed": hand},
+                                              qual, args.photo_iterations, args.seed, robust_light=0.2)
+    for name, row in table.items():
+        log(f"  fitted to {name}: PRT image error {row['avgImageError']['prt']:.4f}, landmark error (photo px) "
+            + ", ".join(f"vs {k} {v:.2f}" for k, v in row["prt_landmark_error_photo_px"].items()))
     return {"transfer model": tm_path, "learnt deluminated model": learnt_path,
-            "quantitative report": report_q, "qualitative report": os.path.join(qual, "report.md")}
+            "quantitative report": report_q, "qualitative report": os.path.join(qual, "detected", "report.md"),
+            "landmark sets": os.path.join(qual, "landmark_sets.md")}
 
 
 def _bar(label):

@@ -18,16 +18,27 @@ from ..atomic import atomic_write_text
 from ..fitting.options import FitOptions
 from ..fitting.outputs import write_fit_outputs
 from ..fitting.setup import FitSetup
-from ..metrics import avg_image_error
+from ..metrics import avg_image_error, landmark_error
 from ..params import ColorTransform, RenderParameter
 from ..params_io import to_json
 from ..renderer import MoMoRenderer
 from .report import html_page, save_png
 
 
+def detected_landmarks(target, model, source="photo"):
+    """The photo's landmarks from the offline detector, the names the model has (TLMS 2D)."""
+    from ..detection import detector
+    return detector.detect(target, names=set(model.landmarks), source=source).tlms()
+
+
 def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
         robust_light=None, progress=None):
+    """``landmarks`` None: detected in the photo (``detected_landmarks``). A photo larger than the
+    fitting size is fitted on its crop around the face; the panels show that crop."""
     os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
+    source = "detected" if landmarks is None else "given"
+    if landmarks is None:
+        landmarks = detected_landmarks(target, deluminated)
     H, W = target.shape[:2]
     init = RenderParameter.default_square().fit_to_image_size(W, H)
     opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light)
@@ -39,9 +50,13 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
         fits[name] = (setup, res.best)
         write_fit_outputs(os.path.join(out_dir, "fits", name), setup, res.best, save_png,
                           model_uri=getattr(m, "source", "") or "")
-    rows, summary = [], {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {}}
+    rows = []
+    summary = {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {},
+               "landmarks": {"source": source, "count": len(landmarks),
+                             "visible": sum(lm.visible for lm in landmarks)}}
     names = ["target (landmarks red)", "PRT fit (fitted landmarks green)", "PRT albedo", "PRT shading",
              "local fit", "local albedo", "local shading"]
+    target, landmarks = fits["prt"][0].target, fits["prt"][0].landmarks      # the fitting image (crop)
     tgt = np.array(target[..., :3])
     marked = _mark(tgt.copy(), [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1))
     rows.append(marked)
@@ -61,7 +76,8 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
                 panel = _mark(_mark(panel, [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1)),
                               fitted, (0.1, 1.0, 0.2))
             rows.append(panel)
-        summary["fits"][name] = {"params": to_json(p), "avgImageError": avg_image_error(img, target)}
+        summary["fits"][name] = {"params": to_json(p), "avgImageError": avg_image_error(img, target),
+                                 "landmark_error_px": landmark_error(r, p, landmarks)}
     strip = np.concatenate(rows, axis=1)
     save_png(os.path.join(out_dir, "images", "comparison.png"), strip)
     for i, im in enumerate(rows):
@@ -71,8 +87,11 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     md = ["# Qualitative experiment", "",
           f"{iterations} iterations per fit, seed {seed}, wall time {summary['wall_seconds']:.0f} s.", "",
           "Left to right: " + " · ".join(names) + ".", "", "![comparison](images/comparison.png)", "",
+          f"Landmarks: {len(landmarks)} ({source}{', ' + str(summary['landmarks']['visible']) + ' visible' if summary['landmarks']['visible'] < len(landmarks) else ''}).", "",
           f"Image error (mean RGB distance on the face): PRT {summary['fits']['prt']['avgImageError']:.4f}, "
-          f"local {summary['fits']['local']['avgImageError']:.4f}.", "",
+          f"local {summary['fits']['local']['avgImageError']:.4f}. Landmark error (px, fitting image): PRT "
+          f"{summary['fits']['prt']['landmark_error_px']:.2f}, local {summary['fits']['local']['landmark_error_px']:.2f}.",
+          "",
           "The albedo columns are the tutorial's \"disable illumination and shape\" view: where the local model "
           "darkens the albedo (eye sockets, under the nose), it paints self-shadowing into the texture; the PRT "
           "model explains it with shape and light instead."]
@@ -100,3 +119,40 @@ def shading_only(r, p):
     m = img[..., 3] == 1
     out[m, :3] = img[m, :3] / np.maximum(base[m, :3], 1e-6)      # divide the mean albedo out
     return out
+
+
+def compare_landmark_sets(model, deluminated, transfer_model, target, sets: dict, out_dir, iterations, seed=0,
+                          robust_light=None, progress=None) -> dict:
+    """The qualitative experiment once per landmark set (``sets``: name → TLMS 2D landmarks of
+    the photo, e.g. detected and hand-placed) into ``out_dir/<name>``; every PRT fit's landmark
+    error is then measured in photo pixels against *every* set (fit.rps is for the whole photo),
+    so a fit to 6 points is also judged on the detector's 33, and vice versa. Writes
+    ``out_dir/landmark_sets.md`` and ``.json``; returns the table."""
+    from ..fitting.options import FitOptions
+    from ..params_io import read_rps
+    table = {}
+    for name, lms in sets.items():
+        summary = run(model, deluminated, transfer_model, target, lms, os.path.join(out_dir, name), iterations, seed,
+                      robust_light, progress)
+        row = {"landmarks": len(lms), "avgImageError": {k: summary["fits"][k]["avgImageError"] for k in ("prt", "local")}}
+        for fit in ("prt", "local"):
+            params = read_rps(os.path.join(out_dir, name, "fits", fit, "fit.rps"))
+            m = deluminated if fit == "prt" else model
+            r = MoMoRenderer(m.neutral().truncate(FitOptions().n_shape, FitOptions().n_color))
+            row[f"{fit}_landmark_error_photo_px"] = {ref: landmark_error(r, params, ref_lms)
+                                                     for ref, ref_lms in sets.items()}
+        table[name] = row
+    atomic_write_text(os.path.join(out_dir, "landmark_sets.json"), json.dumps(table, indent=2) + "\n")
+    names = list(sets)
+    md = ["# The astronaut fit with detected vs hand-placed landmarks", "",
+          f"{iterations} iterations per fit, seed {seed}. Landmark errors in photo pixels (mean distance of the fitted "
+          "model's landmarks to the set's points, visible ones), image error = mean RGB distance on the face.", "",
+          "| fitted to | points | PRT image error | local image error | "
+          + " | ".join(f"PRT error vs {n}" for n in names) + " |",
+          "|---|---|---|---|" + "---|" * len(names)]
+    for name, row in table.items():
+        md.append(f"| {name} | {row['landmarks']} | {row['avgImageError']['prt']:.4f} | "
+                  f"{row['avgImageError']['local']:.4f} | "
+                  + " | ".join(f"{row['prt_landmark_error_photo_px'][n]:.2f}" for n in names) + " |")
+    atomic_write_text(os.path.join(out_dir, "landmark_sets.md"), "\n".join(md) + "\n")
+    return table

@@ -16,8 +16,13 @@ def test_demo_runs_the_whole_pipeline(repo, tmp_path):
     for f in ("face.h5", "face_deluminated.h5", "demo.blend", "face_workbench.png", "face_cycles.png",
               "transfer_model.h5", "face_deluminated_learnt.h5", "experiment_quantitative/report.md",
               "experiment_quantitative/report.html", "experiment_quantitative/metrics.csv",
-              "experiment_qualitative/report.md", "experiment_qualitative/images/comparison.png"):
+              "experiment_qualitative/detected/report.md", "experiment_qualitative/detected/images/comparison.png",
+              "experiment_qualitative/hand-placed/report.md", "experiment_qualitative/landmark_sets.md"):
         assert (out / f).exists(), f
+    import json
+    table = json.loads((out / "experiment_qualitative" / "landmark_sets.json").read_text())
+    assert table["detected"]["landmarks"] > 6 and table["hand-placed"]["landmarks"] == 6
+    assert set(table["detected"]["prt_landmark_error_photo_px"]) == {"detected", "hand-placed"}
     assert "quantitative report:" in r.stdout and "qualitative report:" in r.stdout
     # a second run reuses the transfer model and the finished targets
     r2 = subprocess.run([sys.executable, str(repo / "tools" / "demo.py"), "--out", str(out), "--level", "low",
