@@ -191,3 +191,23 @@ def suspend_viewport_antialiasing(context):
         prefs.system.viewport_aa = old
         prefs.is_dirty = was
     return restore
+
+
+def set_camera_background(context, image_path, image_name):
+    """The photo behind the camera "MoMo camera" (created if missing; the scene's camera)."""
+    img = bpy.data.images.get(image_name)
+    if img is None or bpy.path.abspath(img.filepath) != image_path:
+        if img is not None:
+            bpy.data.images.remove(img)
+        img = bpy.data.images.load(image_path, check_existing=False)
+        img.name = image_name
+    cam = bpy.data.objects.get(CAMERA_NAME)
+    if cam is None:
+        cam = bpy.data.objects.new(CAMERA_NAME, bpy.data.cameras.new(CAMERA_NAME))
+        context.scene.collection.objects.link(cam)
+    cam.data.show_background_images = True
+    bg = cam.data.background_images[0] if len(cam.data.background_images) else cam.data.background_images.new()
+    bg.image = img
+    bg.alpha = 1.0
+    bg.display_depth = "BACK"
+    context.scene.camera = cam

@@ -52,8 +52,10 @@ class PhotoCrop:
         # inside the photo where it fits (the face near an edge: the crop shifts, not shrinks)
         x0 = float(np.clip(x0, 0.0, max(photo_width - side, 0.0))) if side <= photo_width else x0
         y0 = float(np.clip(y0, 0.0, max(photo_height - side, 0.0))) if side <= photo_height else y0
-        scale = min(1.0, fit_size / side)
-        n = max(8, int(round(side * scale)))
+        if side <= fit_size:       # no scaling: whole pixels, the crop is an exact copy of the photo's
+            n = max(8, int(round(side)))
+            return PhotoCrop(float(round(x0)), float(round(y0)), 1.0, n, n, int(photo_width), int(photo_height))
+        n = int(fit_size)
         return PhotoCrop(float(x0), float(y0), n / side, n, n, int(photo_width), int(photo_height))
 
     @staticmethod

@@ -81,7 +81,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
         self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "setup": setup, "inputs": inputs}
-        _camera_background(context, image)
+        view.set_camera_background(context, image, BACKGROUND_IMAGE)
         args = {"model": inputs["model"], "transfer_model": inputs["transfer_model"],
                 "target": setup.target, "options": inputs["options"],
                 "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in setup.landmarks]}
@@ -177,25 +177,6 @@ def _world_visible(context):
         if area.type == "VIEW_3D" and area.spaces.active.shading.type in ("MATERIAL", "RENDERED"):
             return True
     return False
-
-
-def _camera_background(context, image_path):
-    img = bpy.data.images.get(BACKGROUND_IMAGE)
-    if img is None or bpy.path.abspath(img.filepath) != image_path:
-        if img is not None:
-            bpy.data.images.remove(img)
-        img = bpy.data.images.load(image_path, check_existing=False)
-        img.name = BACKGROUND_IMAGE
-    cam = bpy.data.objects.get(view.CAMERA_NAME)
-    if cam is None:
-        cam = bpy.data.objects.new(view.CAMERA_NAME, bpy.data.cameras.new(view.CAMERA_NAME))
-        context.scene.collection.objects.link(cam)
-    cam.data.show_background_images = True
-    bg = cam.data.background_images[0] if len(cam.data.background_images) else cam.data.background_images.new()
-    bg.image = img
-    bg.alpha = 1.0
-    bg.display_depth = "BACK"
-    context.scene.camera = cam
 
 
 class MOMO_PRT_OT_fit_cancel(MOMO_PRT_OT_cancel_job):

@@ -47,9 +47,9 @@ def photo_params(context, size) -> RenderParameter:
 
 def show_photo(context, path, size):
     """The photo behind the fit camera, the camera set up for it; returns the parameters."""
-    from .fit_ops import _camera_background
+    from .common import BACKGROUND_IMAGE
     params = photo_params(context, size)
-    _camera_background(context, path)
+    view.set_camera_background(context, path, BACKGROUND_IMAGE)
     view.setup_camera(context.scene, params)
     for area in (context.screen.areas if context.screen else ()):
         if area.type == "VIEW_3D":
@@ -68,7 +68,7 @@ def model_names(context):
         return None
 
 
-def _not_in_model(context, names):
+def not_in_model(context, names):
     known = model_names(context)
     return [] if known is None else sorted(set(names) - known)
 
@@ -140,7 +140,7 @@ class MOMO_PRT_OT_load_landmarks(_LandmarkOp, bpy.types.Operator, ImportHelper):
         except MomoError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        missing = _not_in_model(context, [lm.name for lm in lms])
+        missing = not_in_model(context, [lm.name for lm in lms])
         self.report({"WARNING"} if missing else {"INFO"}, f"{len(lms)} landmarks loaded"
                     + (f"; not in the model (the fit ignores them): {', '.join(missing)}" if missing else ""))
         return {"FINISHED"}

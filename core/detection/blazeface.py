@@ -69,7 +69,7 @@ def decode(regressors: np.ndarray, scores: np.ndarray):
     return s, boxes, kp
 
 
-def _iou(box, boxes):
+def iou(box, boxes):
     x0 = np.maximum(box[0], boxes[:, 0])
     y0 = np.maximum(box[1], boxes[:, 1])
     x1 = np.minimum(box[2], boxes[:, 2])
@@ -89,7 +89,7 @@ def weighted_nms(scores, boxes, keypoints):
     for i in range(len(scores)):
         if not remaining[i]:
             continue
-        member = remaining & (_iou(boxes[i], boxes) > NMS_IOU)
+        member = remaining & (iou(boxes[i], boxes) > NMS_IOU)
         member[i] = True
         wgt = scores[member][:, None]
         box = (boxes[member] * wgt).sum(0) / wgt.sum()
@@ -115,4 +115,4 @@ def detect_faces(model, rgb: np.ndarray) -> list:
     return faces
 
 
-__all__ = ["FaceBox", "anchors", "decode", "weighted_nms", "detect_faces", "letterbox"]
+__all__ = ["FaceBox", "anchors", "decode", "iou", "weighted_nms", "detect_faces", "letterbox"]

@@ -97,7 +97,7 @@ def _candidates(detector, rgb):
     found.sort(key=lambda f: -f.score)
     kept = []
     for f in found:       # the same face seen from two tiles: keep the better one
-        if all(blazeface._iou(np.array(f.box), np.array([k.box]))[0] < 0.3 for k in kept):
+        if all(blazeface.iou(np.array(f.box), np.array([k.box]))[0] < 0.3 for k in kept):
             kept.append(f)
     return kept
 

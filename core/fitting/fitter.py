@@ -128,12 +128,17 @@ def prepare_landmarks(model, target_landmarks, size=None):
 
 
 YAW_STARTS = (0.0, -0.6, 0.6, -1.1, 1.1)     # radians: the pose initialisation's starts
+# Landmarks alone hardly tell focal length from distance (a longer lens further away gives
+# nearly the same points): without a prior the least squares creeps along that valley for
+# hundreds of steps towards a telephoto lens metres away. σ = 0.5 in log focal length (a
+# factor 1.65 either way of the init's) keeps the lens plausible; the image chain refines it.
+FOCAL_LOG_SDEV = 0.5
 
 
 def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
                         adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
     """Deterministic landmark fit: rotation, translation (z only with ``adapt_distance``),
-    focal length (optional) and — regularised by the N(0, 1) prior — the shape
+    focal length (optional; with a weak log-normal prior, ``FOCAL_LOG_SDEV``) and — regularised by the N(0, 1) prior — the shape
     coefficients, by least squares on the landmark reprojection error (σ = ``lm_sdev`` px),
     from several yaw starts. Returns the initialised parameters."""
     gen = pose_initialization_steps(lm_model, target_xy, init, with_focal_length, adapt_distance, lm_sdev,
@@ -169,7 +174,39 @@ def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_f
     def residual(x):
         q = make(x)
         r = (pj.project(q, lm_model.points(x[6 + nf:]))[:, :2] - target_xy).ravel() / lm_sdev
-        return np.concatenate([r, x[6 + nf:]]) if K else r
+        extra = [x[6:7] / FOCAL_LOG_SDEV] if nf else []       # focal length: a weak prior around the init's
+        return np.concatenate([r, *extra, x[6 + nf:]])
+
+    B = lm_model.basis.reshape(-1, 3, lm_model.basis.shape[1])[:, :, :K]       # (L, 3, K)
+    n_pose = 6 + nf
+    steps = np.array([1e-6, 1e-6, 1e-6, 1e-3, 1e-3, 1e-3] + [1e-6] * nf)
+
+    def jacobian(x):
+        """Central differences for pose (and focal length); the shape columns through the chain
+        rule — the landmarks are linear in the coefficients, so 6 projections of shifted points
+        give them all — instead of one residual per coefficient."""
+        L = len(target_xy)
+        J = np.zeros((2 * L + nf + K, x.size))
+        if nf:
+            J[2 * L, 6] = 1.0 / FOCAL_LOG_SDEV
+        pts = lm_model.points(x[n_pose:])
+        for i in range(n_pose):
+            e = np.zeros(x.size)
+            e[i] = steps[i]
+            up = pj.project(make(x + e), pts)[:, :2]
+            down = pj.project(make(x - e), pts)[:, :2]
+            J[:2 * L, i] = ((up - down) / (2 * steps[i])).ravel() / lm_sdev
+        if K:
+            q = make(x)
+            h = 1e-4                                                  # mm
+            D = np.empty((L, 2, 3))
+            for j in range(3):
+                dp = np.zeros(3)
+                dp[j] = h
+                D[:, :, j] = (pj.project(q, pts + dp)[:, :2] - pj.project(q, pts - dp)[:, :2]) / (2 * h)
+            J[:2 * L, n_pose:] = np.einsum("lij,ljk->lik", D, B).reshape(2 * L, K) / lm_sdev
+            J[2 * L + nf:, n_pose:] = np.eye(K)
+        return J
 
     # start with the landmarks' centre on the ray through the target landmarks' centre
     tx, ty = pj.window_to_eye(init, target_xy.mean(0), z0)[0, :2] - c[:2]
@@ -179,7 +216,7 @@ def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_f
     best = None
     for k, yaw0 in enumerate(YAW_STARTS):
         x0 = np.array([yaw0, 0.0, 0.0, tx, ty, z0] + [0.0] * nf + [0.0] * K)
-        sol = least_squares(residual, x0, bounds=(lower, upper), x_scale="jac")
+        sol = least_squares(residual, x0, jac=jacobian, bounds=(lower, upper), x_scale="jac")
         if best is None or sol.cost < best.cost:
             best = sol
         yield k + 1, len(YAW_STARTS), make(best.x)

@@ -126,8 +126,8 @@ def test_fit_uses_the_scene_landmarks_and_lists_unknown_names(photo, synthetic_l
     assert isinstance(inputs["landmarks"], list) and len(inputs["landmarks"]) == 34
     assert face.momo_prt.fit_landmark_error < 6.0
     assert "not.a.model.landmark" in {n for n, _, _ in inputs["landmarks"]}
-    from momo_prt.operators.landmark_ops import _not_in_model
-    assert _not_in_model(bpy.context, [n for n, _, _ in inputs["landmarks"]]) == ["not.a.model.landmark"]
+    from momo_prt.operators.landmark_ops import not_in_model
+    assert not_in_model(bpy.context, [n for n, _, _ in inputs["landmarks"]]) == ["not.a.model.landmark"]
 
 
 def test_a_4000x3000_photo_is_fitted_on_a_crop_and_overlays_the_whole_photo(photo, synthetic_low, tmp_path, cli):

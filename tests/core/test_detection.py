@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 
 import numpy as np
 import pytest
 
 from momo_prt.core import landmarks as lmio
-from momo_prt.core.detection import bfm_names, blazeface, crops, detector, models, tflite
+from momo_prt.core.detection import bfm_names, crops, detector, models, tflite
 
 KEY_NAMES = ["right.eye.corner_outer", "left.eye.corner_outer", "right.lips.corner", "left.lips.corner",
              "center.nose.tip", "center.chin.tip"]
@@ -272,3 +271,12 @@ def test_unavailable_models_say_why(monkeypatch, tmp_path):
     assert reason.startswith("landmark detection unavailable: ") and "face_landmark.tflite" in reason
     with pytest.raises(models.DetectorUnavailable):
         models.load()
+
+
+def test_the_readme_mapping_table_is_the_code_s(repo):
+    import re
+    text = (repo / "README.md").read_text()
+    rows = dict(re.findall(r"^\| `([a-z_.]+)` \| (\d+|iris model[^|]*) \|$", text, re.M))
+    want = {n: ("iris" if i == bfm_names.PUPIL else str(i)) for n, i in bfm_names.MESH_TO_BFM.items()}
+    got = {n: ("iris" if v.startswith("iris") else v) for n, v in rows.items()}
+    assert got == want

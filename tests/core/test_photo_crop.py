@@ -7,7 +7,7 @@ import pytest
 from momo_prt.core.fitting.options import FitOptions
 from momo_prt.core.fitting.setup import FitSetup
 from momo_prt.core.landmarks import TLMSLandmark
-from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
+from momo_prt.core.params import Pose, RenderParameter
 from momo_prt.core.photo_crop import PhotoCrop
 from momo_prt.core.renderer import MoMoRenderer
 from momo_prt.core.synthetic import synthesize
