@@ -95,4 +95,21 @@ if out["enabled"]:
                                   and messages[-1][1]["best"]["momo"]["shape"] == fitted["momo"]["shape"])
     else:
         out["worker_error"] = messages[-1] if messages else "no message"
+    # the landmark detector of the installed package (its model files inside the zip), through
+    # the Detect operator on a frontal render of the model at 256²
+    det_models = importlib.import_module(MODULE + ".core.detection.models")
+    out["face_models"] = det_models.models_dir()
+    out["detect_unavailable"] = det_models.unavailable_reason()
+    front = params.RenderParameter.default_square().with_image_size(params.ImageSize(256, 256)).with_pose(
+        params.Pose(1.0, (0, 0, -900))).with_environment_map(params.SphericalHarmonicsLight(L))
+    photo = renderer.MoMoRenderer(model_io.read_model(model_path)).render(front)
+    photo[photo[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+    photo[..., 3] = 1.0
+    photo_path = os.path.join(work, "front.png")
+    images.write_png(photo_path, photo)
+    try:
+        out["detect_result"] = sorted(bpy.ops.momo_prt.detect_landmarks(filepath=photo_path))
+    except RuntimeError as e:
+        out["detect_result"] = str(e)
+    out["detected"] = len(importlib.import_module(MODULE + ".blender.photo_landmarks").read(bpy.context.scene))
 print("SMOKE " + json.dumps(out))

@@ -96,3 +96,6 @@ def test_install_into_clean_venv_import_and_fit(built_zips, repo, synthetic_low,
     assert out["fit_landmark_error"] < 3.0 and out["fit_image_error"] < 0.1, out
     # the modal fit's worker process: the installed package, the zip's wheels, the same fit
     assert out["worker_last"] == "result" and out["worker_same_fit"], out
+    # the detector runs from the installed package, with the model files the zip carries
+    assert out["detect_unavailable"] is None and "momo_prt" in out["face_models"], out
+    assert out["detect_result"] == ["FINISHED"] and out["detected"] >= 20, out

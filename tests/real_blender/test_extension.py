@@ -35,4 +35,7 @@ def test_zip_installs_with_blenders_extension_command_and_fits(blender, blender_
     assert out["fit_landmark_error"] < 3.0 and out["fit_image_error"] < 0.1, out
     # the worker process (the modal fit's) runs the installed package with the extension's wheels
     assert out["worker_last"] == "result" and out["worker_same_fit"], out
+    # the detector runs from the installed package, with the model files the zip carries
+    assert out["detect_unavailable"] is None and "momo_prt" in out["face_models"], out
+    assert out["detect_result"] == ["FINISHED"] and out["detected"] >= 20, out
     assert "Traceback" not in r.stderr, r.stderr
