@@ -115,7 +115,7 @@ def new_landmark(scene, name, xy, visible=True):
     o = bpy.data.objects.new(name, None)
     o.location = _world(f, xy)
     o.empty_display_size = 0.006 * size * k
-    o.show_name = True
+    o.show_name = bool(getattr(scene.momo_prt, "landmark_names", True))
     o.show_in_front = True
     o.momo_prt.landmark = name
     o.momo_prt.landmark_visible = bool(visible)
@@ -132,6 +132,11 @@ def on_visibility_changed(pg, context):
     obj = pg.id_data
     if getattr(obj, "type", None) == "EMPTY":
         set_display(obj)
+
+
+def on_names_changed(settings, context):
+    for o in landmark_objects(settings.id_data):
+        o.show_name = settings.landmark_names
 
 
 def replace_all(scene, landmarks, params: RenderParameter, photo_size) -> list:

@@ -110,6 +110,8 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                               items=[("SHADED", "Shading", "Vertex colours with the fitted light"),
                                      ("ALBEDO", "Albedo", "The fitted albedo")],
                               description="What the face's colours show while fitting")
+    landmark_names: BoolProperty(name="Names", default=True, update=photo_landmarks.on_names_changed,
+                                 description="Show the landmarks' names next to the points on the photo")
     fit_fast_view: BoolProperty(name="Fast Live View", default=True,
                                 description="While a fit runs in the UI, turn the viewport's anti-aliasing off "
                                             "(Preferences > Viewport; restored when the fit ends): each sample is "

@@ -79,8 +79,10 @@ class MOMO_PRT_PT_landmarks(SidebarPanel, bpy.types.Panel):
         if not placed:
             return
         hidden = sum(not lm.visible for lm in placed)
-        layout.label(text=f"{len(placed)} points" + (f", {hidden} not visible" if hidden else "")
-                     + " · G moves, X deletes", icon="INFO")
+        row = layout.row()
+        row.label(text=f"{len(placed)} points" + (f", {hidden} not visible" if hidden else "")
+                  + " · G moves, X deletes", icon="INFO")
+        row.prop(context.scene.momo_prt, "landmark_names")
         known = model_names(context) if faces.is_face(context.active_object) else None
         unknown = sorted({lm.name for lm in placed} - known) if known is not None else []
         if unknown:

@@ -231,3 +231,32 @@ def test_cli_detect_without_a_face_exits_1_with_one_line(tmp_path, cli):
     assert r.returncode == 1
     assert r.stderr.strip().splitlines()[-1] == f"error: {tmp_path / 'n.png'}: no face found"
     assert not (tmp_path / "n.tlms").exists()
+
+
+def test_the_points_are_saved_with_the_blend(photo, tmp_path):
+    scene = bpy.context.scene
+    scene.momo_prt.fit_image = photo
+    bpy.ops.momo_prt.detect_landmarks()
+    nose = next(o for o in photo_landmarks.landmark_objects(scene) if o.momo_prt.landmark == "center.nose.tip")
+    nose.momo_prt.landmark_visible = False
+    before = [(l.name, l.point, l.visible) for l in photo_landmarks.read(scene)]
+    path = tmp_path / "photo.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert photo_landmarks.read(bpy.context.scene) == []
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    after = [(l.name, l.point, l.visible) for l in photo_landmarks.read(bpy.context.scene)]
+    assert [(n, v) for n, _, v in after] == [(n, v) for n, _, v in before]
+    for (_, p, _), (_, q, _) in zip(before, after):
+        np.testing.assert_allclose(p, q, atol=1e-6)
+
+
+def test_names_can_be_hidden(photo):
+    scene = bpy.context.scene
+    scene.momo_prt.fit_image = photo
+    bpy.ops.momo_prt.detect_landmarks()
+    assert all(o.show_name for o in photo_landmarks.landmark_objects(scene))
+    scene.momo_prt.landmark_names = False
+    assert not any(o.show_name for o in photo_landmarks.landmark_objects(scene))
+    photo_landmarks.new_landmark(scene, "center.front.trichion", (220.0, 40.0))
+    assert not any(o.show_name for o in photo_landmarks.landmark_objects(scene))
