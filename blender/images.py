@@ -73,16 +73,24 @@ def read_image(path) -> np.ndarray:
             is_float, depth = img.is_float, img.depth
         finally:
             bpy.data.images.remove(img)
-    px = buf.reshape(h, w, channels)[::-1].astype(np.float64)
-    if channels == 1:
-        px = np.concatenate([np.repeat(px, 3, axis=2), np.ones((h, w, 1))], axis=2)
-    elif channels == 2:
-        px = np.concatenate([np.repeat(px[..., :1], 3, axis=2), px[..., 1:2]], axis=2)
-    elif channels == 3:
-        px = np.concatenate([px, np.ones((h, w, 1))], axis=2)
     scale = 65535.0 if (is_float and depth > 64) or (is_float and _is_16bit_png(path)) else 255.0
-    # values came through float32: recover the stored integers exactly
-    return np.round(np.clip(px, 0.0, 1.0) * scale) / scale
+    # values came through float32: recover the stored integers exactly (in place, in float32:
+    # k/scale·scale is within ½ of k; a 4000×3000 photo is 48 M values)
+    np.clip(buf, 0.0, 1.0, out=buf)
+    np.multiply(buf, np.float32(scale), out=buf)
+    np.rint(buf, out=buf)
+    px = buf.reshape(h, w, channels)[::-1]
+    out = np.empty((h, w, 4), np.float64)
+    if channels in (1, 2):
+        out[..., :3] = px[..., :1]
+    else:
+        out[..., :3] = px[..., :3]
+    if channels in (2, 4):
+        out[..., 3] = px[..., -1]
+    else:
+        out[..., 3] = scale
+    out /= scale
+    return out
 
 
 def _is_16bit_png(path) -> bool:
