@@ -11,40 +11,47 @@ import pytest
 pytestmark = pytest.mark.ui
 
 
-def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path,
-                                                    require):
+def run_ui_session(blender, legacy_scripts, repo, tmp_path, require, script, args, timeout):
+    """Blender's real UI under Xvfb (1600×1000), the legacy add-on from this tree, running
+    ``tests/real_blender/SCRIPT -- ARGS``; returns (exit status, log). Screenshots go to
+    ``screenshots/``."""
     import subprocess
     xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")
     require(xvfb_run is not None, "xvfb-run is not installed (.ci/run installs xvfb)")
+    require(shutil.which("xdotool") is not None, "xdotool is not installed (.ci/run installs it)")
     empty = tmp_path / "empty.blend"   # opening a file skips the splash screen
     r = subprocess.run([blender, "-b", "--factory-startup", "--python-expr",
                         f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
                        capture_output=True, text=True, timeout=120)
     assert empty.exists(), r.stdout + r.stderr
-    shots = repo / "screenshots"
-    shots.mkdir(exist_ok=True)
-    for old in shots.glob("ui_*.png"):
-        old.unlink()
-    require(shutil.which("xdotool") is not None, "xdotool is not installed (.ci/run installs it)")
-    cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P", str(repo / "tests" / "real_blender" / "ui_session.py"),
-           "--", str(synthetic_model), str(shots)]
+    cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P",
+           str(repo / "tests" / "real_blender" / script), "--", *map(str, args)]
     env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
     # its own session: on a time-out the whole group goes (xvfb-run, Xvfb and Blender), not only xvfb-run
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
     try:
-        out, err = proc.communicate(timeout=600)
+        out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, 9)
         out, err = proc.communicate()
-        pytest.fail("the UI session did not finish in 600 s:\n" + out[-3000:] + err[-3000:])
-    r = subprocess.CompletedProcess(cmd, proc.returncode, out, err)
-    log = r.stdout + r.stderr
+        pytest.fail(f"the UI session {script} did not finish in {timeout} s:\n" + out[-3000:] + err[-3000:])
+    return proc.returncode, out + err
+
+
+def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path,
+                                                    require):
+    shots = repo / "screenshots"
+    shots.mkdir(exist_ok=True)
+    for old in shots.glob("ui_*.png"):
+        old.unlink()
+    returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path, require, "ui_session.py",
+                                     [synthetic_model, shots], 600)
     (shots / "ui_blender.log").write_text(log)
     result = json.loads((shots / "result.json").read_text())
     # A real ESC key press sets Blender's global "break" flag, which becomes its exit status (1)
     # at quit; every step ran (completed) and the log has no traceback.
-    assert result.get("completed") and r.returncode in (0, 1), log
+    assert result.get("completed") and returncode in (0, 1), log
     expected = ["MoMo-PRT error: the face object was deleted during the fit",     # the deletion test's report
                 "MoMo-PRT error: Fit Face: the worker process ended unexpectedly (exit code -9)"]
     clean = log
@@ -142,40 +149,22 @@ def _alive(pid):
 
 
 def test_landmark_editor_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path, require):
-    """Detect the astronaut's landmarks, drag the nose tip with the real mouse (Tweak tool), undo
-    and redo with real keys, write the TLMS, and fit from the scene's landmarks."""
-    import subprocess
+    """Detect the astronaut's landmarks, drag the nose tip with the real mouse (the Move tool's
+    handle), undo and redo with real keys, write the TLMS, and fit from the scene's landmarks."""
     import fetch_astronaut
     import numpy as np
     from momo_prt.core.detection import models
     from momo_prt.core.landmarks import read_tlms
     require(models.unavailable_reason() is None, str(models.unavailable_reason()))
-    xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")
-    require(xvfb_run is not None and shutil.which("xdotool") is not None, "xvfb-run and xdotool are needed")
     fetch_astronaut.fetch(os.path.join(repo, ".cache", "data"))
     photo = os.path.join(repo, ".cache", "data", "astronaut.png")
-    empty = tmp_path / "empty.blend"
-    subprocess.run([blender, "-b", "--factory-startup", "--python-expr",
-                    f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
-                   capture_output=True, text=True, timeout=120)
     shots = repo / "screenshots"
     shots.mkdir(exist_ok=True)
-    cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P",
-           str(repo / "tests" / "real_blender" / "ui_landmarks_session.py"), "--", str(synthetic_model), photo,
-           str(shots)]
-    env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=400)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, 9)
-        out, err = proc.communicate()
-        pytest.fail("the landmark UI session did not finish in 400 s:\n" + out[-3000:] + err[-3000:])
-    log = out + err
+    returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path, require, "ui_landmarks_session.py",
+                                     [synthetic_model, photo, shots], 400)
     (shots / "ui_landmarks_blender.log").write_text(log)
     result = json.loads((shots / "landmarks_result.json").read_text())
-    assert result.get("completed") and proc.returncode == 0, log
+    assert result.get("completed") and returncode == 0, log
     for bad in ("Traceback", "Error:", "ERROR"):
         assert bad not in log, log
     assert result["detect"] == ["FINISHED"] and len(result["detected"]) >= 25

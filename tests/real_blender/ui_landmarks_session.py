@@ -8,12 +8,14 @@ and ``OUT_DIR/landmarks_result.json``; an exception prints a traceback and exits
 """
 import json
 import os
-import subprocess
 import sys
 import traceback
 
 import addon_utils
 import bpy
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ui_common import screen_xy, screenshot, view3d, xdotool  # noqa: E402
 
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, PHOTO, OUT = args[0], args[1], args[2]
@@ -24,24 +26,9 @@ state = {"step": 0, "wait": 0, "tries": 0}
 NAME = "center.nose.tip"
 
 
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.width * a.height)
-    region = next(r for r in area.regions if r.type == "WINDOW")
-    return win, area, region
-
-
 def override():
     win, area, region = view3d()
     return bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region)
-
-
-def xdotool(*a):
-    subprocess.run(["xdotool", *map(str, a)], check=True, timeout=20)
-
-
-def screen_xy(win, x, y):
-    return int(win.x + x), int(win.y + win.height - y)
 
 
 def landmark(name=NAME):
@@ -56,13 +43,6 @@ def on_screen(obj):
     bpy.context.view_layer.update()
     p = location_3d_to_region_2d(region, area.spaces.active.region_3d, obj.matrix_world.translation)
     return screen_xy(win, region.x + p.x, region.y + p.y)
-
-
-def screenshot(name):
-    path = os.path.join(OUT, name)
-    with override():
-        bpy.ops.screen.screenshot(filepath=path)
-    result["screenshots"].append(path)
 
 
 def step_setup():
@@ -163,8 +143,19 @@ def step_fit_wait():
     return False
 
 
-STEPS = ["setup", "detect", "shot_detected", "select", "move_tool", "drag", "after_drag", "shot_dragged", "undo", "after_undo",
-         "after_redo", "fit_start", "fit_wait", "shot_fit", "quit"]
+def step_quit():
+    result["completed"] = True
+    with open(os.path.join(OUT, "landmarks_result.json"), "w") as f:
+        json.dump(result, f)
+    bpy.ops.wm.quit_blender()
+
+
+# (name, step, repeat while it returns True — at most this many ticks)
+STEPS = [("setup", step_setup, 0), ("detect", step_detect, 0), ("shot_detected", None, 0),
+         ("select", step_select, 0), ("move_tool", step_move_tool, 0), ("drag", step_drag, 0),
+         ("after_drag", step_after_drag, 0), ("shot_dragged", None, 0), ("undo", step_undo, 0),
+         ("after_undo", step_after_undo, 0), ("after_redo", step_after_redo, 0), ("fit_start", step_fit_start, 0),
+         ("fit_wait", step_fit_wait, 1200), ("shot_fit", None, 0), ("quit", step_quit, 0)]
 
 
 def tick():
@@ -172,43 +163,17 @@ def tick():
         if state["wait"] > 0:
             state["wait"] -= 1
             return 0.1
-        name = STEPS[state["step"]]
-        again = False
-        if name == "setup":
-            step_setup()
-        elif name == "detect":
-            step_detect()
-        elif name.startswith("shot_"):
-            screenshot(f"ui_landmarks_{name[5:]}.png")
-        elif name == "select":
-            step_select()
-        elif name == "move_tool":
-            step_move_tool()
-        elif name == "drag":
-            step_drag()
-        elif name == "after_drag":
-            step_after_drag()
-        elif name == "undo":
-            step_undo()
-        elif name == "after_undo":
-            step_after_undo()
-        elif name == "after_redo":
-            step_after_redo()
-        elif name == "fit_start":
-            step_fit_start()
-        elif name == "fit_wait":
-            again = step_fit_wait() and state["tries"] < 1200
-            state["tries"] += 1
-        elif name == "quit":
-            result["completed"] = True
-            with open(os.path.join(OUT, "landmarks_result.json"), "w") as f:
-                json.dump(result, f)
-            bpy.ops.wm.quit_blender()
+        name, step, repeat = STEPS[state["step"]]
+        if step is None:
+            screenshot(OUT, f"ui_landmarks_{name[5:]}.png", result["screenshots"])
+            again = False
+        else:
+            again = bool(step()) and state["tries"] < repeat
+        if name == "quit":
             return None
-        if not again:
-            state["step"] += 1
-            state["tries"] = 0
-        state["wait"] = 0 if name == "fit_wait" else 5      # let the UI redraw and handle the X events
+        state["tries"] = state["tries"] + 1 if again else 0
+        state["step"] += 0 if again else 1
+        state["wait"] = 0 if repeat else 5      # let the UI redraw and handle the X events
         return 0.1
     except Exception:
         traceback.print_exc()

@@ -15,6 +15,10 @@ import traceback
 import addon_utils
 import bpy
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import ui_common  # noqa: E402
+from ui_common import screen_xy, view3d, xdotool  # noqa: E402
+
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, OUT = args[0], args[1]
 os.makedirs(OUT, exist_ok=True)
@@ -24,58 +28,9 @@ bpy.context.preferences.view.show_splash = False
 result = {"version": list(bpy.app.version), "panel_draws": 0, "screenshots": []}
 
 
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.width * a.height)
-    region = next(r for r in area.regions if r.type == "WINDOW")
-    return win, area, region
-
-
-def _is_black(path):
-    img = bpy.data.images.load(path)
-    try:
-        import numpy as np
-        px = np.empty(len(img.pixels), np.float32)
-        img.pixels.foreach_get(px)
-        return float(px.reshape(-1, 4)[:, :3].max()) == 0.0
-    finally:
-        bpy.data.images.remove(img)
-
-
-def _x_capture(path):
-    """The X display's pixels (xwd -root), as a PNG written through Blender's image API."""
-    import shutil
-    import struct
-    import subprocess
-    import numpy as np
-    if shutil.which("xwd") is None:
-        return False
-    data = subprocess.run(["xwd", "-root", "-silent"], capture_output=True, timeout=30).stdout
-    h = struct.unpack(">25I", data[:100])
-    header, w, hh, bytes_per_line, ncolors = h[0], h[4], h[5], h[12], h[19]
-    off = header + ncolors * 12
-    px = np.frombuffer(data[off:off + bytes_per_line * hh], np.uint8).reshape(hh, bytes_per_line)
-    px = px[:, :w * 4].reshape(hh, w, 4)[::-1, :, [2, 1, 0]].astype(np.float32) / 255.0   # BGRX, top row first
-    img = bpy.data.images.new("x_capture", w, hh)
-    rgba = np.concatenate([px, np.ones((hh, w, 1), np.float32)], axis=2)
-    img.pixels.foreach_set(rgba.ravel())
-    img.filepath_raw, img.file_format = path, "PNG"
-    img.save()
-    bpy.data.images.remove(img)
-    return True
-
-
 def screenshot(name):
-    """Blender's own screenshot; where it reads back black (Blender 4.3 on Mesa's llvmpipe reads
-    the window's front buffer as zeros although the window shows the UI), the X display's pixels."""
-    win, area, region = view3d()
-    path = os.path.join(OUT, name)
-    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
-        bpy.ops.screen.screenshot(filepath=path)
-    if _is_black(path):
-        result.setdefault("x_captures", []).append(name)
-        _x_capture(path)
-    result["screenshots"].append(path)
+    path = ui_common.screenshot(OUT, name, result["screenshots"])
+    return path
 
 
 def step_import():
@@ -103,21 +58,11 @@ def step_import():
     area.tag_redraw()
 
 
-def xdotool(*args):
-    import subprocess
-    subprocess.run(["xdotool", *map(str, args)], check=True, timeout=20)
-
-
-def _screen_xy(win, x, y):
-    """Window coordinates (origin bottom-left) → X screen coordinates (origin top-left)."""
-    return win.x + x, win.y + win.height - y
-
-
 def step_select_tab():
     """Ctrl+wheel (real X events) over the sidebar's tab strip cycles its tabs until ours is drawn."""
     win, area, _ = view3d()
     ui = next(r for r in area.regions if r.type == "UI")
-    x, y = _screen_xy(win, ui.x + ui.width - 10, ui.y + ui.height // 2)
+    x, y = screen_xy(win, ui.x + ui.width - 10, ui.y + ui.height // 2)
     if result["panel_draws"] == 0:
         xdotool("mousemove", x, y, "keydown", "ctrl", "click", 5, "keyup", "ctrl")
     area.tag_redraw()
@@ -265,7 +210,7 @@ def step_esc():
     """A real ESC key press (xdotool) over the 3D view."""
     win, area, _ = view3d()
     result["running_before_esc"] = bpy.context.window_manager.momo_prt.is_running
-    x, y = _screen_xy(win, area.x + area.width // 2, area.y + area.height // 2)
+    x, y = screen_xy(win, area.x + area.width // 2, area.y + area.height // 2)
     xdotool("mousemove", x, y, "key", "Escape")
 
 

@@ -1,0 +1,72 @@
+"""What the real-UI session scripts share (they run inside Blender under Xvfb): the main 3D
+view, real X input with xdotool, window → screen coordinates, screenshots."""
+import os
+import subprocess
+
+import bpy
+
+
+def view3d():
+    win = bpy.context.window_manager.windows[0]
+    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.width * a.height)
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    return win, area, region
+
+
+def _is_black(path):
+    img = bpy.data.images.load(path)
+    try:
+        import numpy as np
+        px = np.empty(len(img.pixels), np.float32)
+        img.pixels.foreach_get(px)
+        return float(px.reshape(-1, 4)[:, :3].max()) == 0.0
+    finally:
+        bpy.data.images.remove(img)
+
+
+def _x_capture(path):
+    """The X display's pixels (xwd -root), as a PNG written through Blender's image API."""
+    import shutil
+    import struct
+    import subprocess
+    import numpy as np
+    if shutil.which("xwd") is None:
+        return False
+    data = subprocess.run(["xwd", "-root", "-silent"], capture_output=True, timeout=30).stdout
+    h = struct.unpack(">25I", data[:100])
+    header, w, hh, bytes_per_line, ncolors = h[0], h[4], h[5], h[12], h[19]
+    off = header + ncolors * 12
+    px = np.frombuffer(data[off:off + bytes_per_line * hh], np.uint8).reshape(hh, bytes_per_line)
+    px = px[:, :w * 4].reshape(hh, w, 4)[::-1, :, [2, 1, 0]].astype(np.float32) / 255.0   # BGRX, top row first
+    img = bpy.data.images.new("x_capture", w, hh)
+    rgba = np.concatenate([px, np.ones((hh, w, 1), np.float32)], axis=2)
+    img.pixels.foreach_set(rgba.ravel())
+    img.filepath_raw, img.file_format = path, "PNG"
+    img.save()
+    bpy.data.images.remove(img)
+    return True
+
+
+def screenshot(out_dir, name, shots=None):
+    """Blender's own screenshot; where it reads back black (Blender 4.3 on Mesa's llvmpipe reads
+    the window's front buffer as zeros although the window shows the UI), the X display's pixels."""
+    win, area, region = view3d()
+    path = os.path.join(out_dir, name)
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.screen.screenshot(filepath=path)
+    if _is_black(path):
+        _x_capture(path)
+    if shots is not None:
+        shots.append(path)
+    return path
+
+
+def xdotool(*args):
+    subprocess.run(["xdotool", *map(str, args)], check=True, timeout=20)
+
+
+def screen_xy(win, x, y):
+    """Window coordinates (origin bottom-left) → X screen coordinates (origin top-left)."""
+    return win.x + x, win.y + win.height - y
+
+
