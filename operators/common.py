@@ -11,9 +11,16 @@ LANDMARK_COLLECTION = "MoMo landmarks"    # target / fitted landmark empties
 
 
 def active_face(context):
-    """The active object if it is a MoMo face, else None."""
+    """The active object if it is a MoMo face; while a landmark point on the photo is active
+    (being edited), the scene's face if it has exactly one; else None."""
     obj = context.active_object
-    return obj if faces.is_face(obj) else None
+    if faces.is_face(obj):
+        return obj
+    if obj is not None and obj.type == "EMPTY" and obj.momo_prt.landmark:
+        found = [o for o in context.scene.objects if faces.is_face(o)]
+        if len(found) == 1:
+            return found[0]
+    return None
 
 
 def poll_active_face(cls, context, idle=True, needs_fit=False) -> bool:

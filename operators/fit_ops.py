@@ -21,7 +21,7 @@ from ..core.metrics import avg_image_error, landmark_error
 from ..core.fitting.progress import fit_progress
 from ..core.params_io import dumps, from_json
 from ..core.transfer_model import read_transfer_model
-from .common import BACKGROUND_IMAGE, poll_active_face
+from .common import BACKGROUND_IMAGE, active_face, poll_active_face
 from .jobs import MOMO_PRT_OT_cancel_job, JobOperator, RemoteJob
 
 
@@ -59,7 +59,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     # -- the job --------------------------------------------------------------------------
     def job(self, context):
         s = context.scene.momo_prt
-        obj = context.active_object
+        obj = active_face(context)
         image = bpy.path.abspath(self.image or s.fit_image)
         landmarks = fit_landmarks(context, self.landmarks)
         if not image or not landmarks:

@@ -7,6 +7,7 @@ from ..blender import faces, photo_landmarks
 from ..blender.props import option_key
 from ..core.fitting.options import OPTION_SPECS
 from ..core.inspect import INSPECT_MODES
+from ..operators.common import active_face
 from .common import SidebarPanel, draw_job
 
 
@@ -17,7 +18,7 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         s = context.scene.momo_prt
-        obj = context.active_object
+        obj = active_face(context)
         col = layout.column(align=True)
         col.prop(s, "fit_image", text="Image")
         placed = photo_landmarks.read(context.scene)
@@ -83,7 +84,7 @@ class MOMO_PRT_PT_landmarks(SidebarPanel, bpy.types.Panel):
         row.label(text=f"{len(placed)} points" + (f", {hidden} not visible" if hidden else "")
                   + " · G moves, X deletes", icon="INFO")
         row.prop(context.scene.momo_prt, "landmark_names")
-        known = model_names(context) if faces.is_face(context.active_object) else None
+        known = model_names(context)
         unknown = sorted({lm.name for lm in placed} - known) if known is not None else []
         if unknown:
             box = layout.box()
@@ -96,7 +97,8 @@ class MOMO_PRT_PT_landmarks(SidebarPanel, bpy.types.Panel):
         if obj is not None and obj.type == "EMPTY" and obj.momo_prt.landmark:
             box = layout.box()
             box.label(text=obj.momo_prt.landmark, icon="EMPTY_DATA")
-            box.label(text=f"x {obj.location.x:.1f} px · y {obj.location.y:.1f} px")
+            x, y = photo_landmarks.pixel_of_world(context.scene, obj.location)
+            box.label(text=f"x {x:.1f} px · y {y:.1f} px")
             box.prop(obj.momo_prt, "landmark_visible")
 
 

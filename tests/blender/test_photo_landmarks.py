@@ -119,8 +119,8 @@ def test_fit_uses_the_scene_landmarks_and_lists_unknown_names(photo, synthetic_l
     scene.momo_prt.fit_image = photo
     scene.momo_prt.fit_shape_components, scene.momo_prt.fit_color_components = 8, 8
     bpy.ops.momo_prt.detect_landmarks()
-    photo_landmarks.new_landmark(scene, "not.a.model.landmark", (10.0, 10.0))
-    bpy.context.view_layer.objects.active = face
+    extra = photo_landmarks.new_landmark(scene, "not.a.model.landmark", (10.0, 10.0))
+    bpy.context.view_layer.objects.active = extra       # editing a point: Fit still fits the scene's face
     assert bpy.ops.momo_prt.fit(iterations=100) == {"FINISHED"}
     inputs = json.loads(face.momo_prt.fit_inputs)
     assert isinstance(inputs["landmarks"], list) and len(inputs["landmarks"]) == 34

@@ -168,6 +168,7 @@ def test_landmark_editor_in_the_real_ui(blender, legacy_scripts, repo, synthetic
     for bad in ("Traceback", "Error:", "ERROR"):
         assert bad not in log, log
     assert result["detect"] == ["FINISHED"] and len(result["detected"]) >= 25
+    assert result.get("landmark_panel_draws"), "the Landmarks panel was never drawn"
     name = "center.nose.tip"
     before, dragged = np.array(result["detected"][name]), np.array(result["after_drag"][name])
     assert result["selected_before_drag"] == [name] == result["selected_after_drag"], result

@@ -66,6 +66,34 @@ def step_detect():
     result["detected"] = {l.name: list(l.point) for l in photo_landmarks.read()}
 
 
+def step_tab():
+    """Ctrl+wheel (real X events) over the sidebar's tab strip until the Landmarks panel draws."""
+    from momo_prt.panels import fit_panel
+    cls = fit_panel.MOMO_PRT_PT_landmarks
+    if not getattr(cls, "_counting", False):
+        original = cls.draw
+
+        def counting(self, context):
+            result["landmark_panel_draws"] = result.get("landmark_panel_draws", 0) + 1
+            original(self, context)
+        cls.draw, cls._counting = counting, True
+    win, area, _ = view3d()
+    ui = next(r for r in area.regions if r.type == "UI")
+    if not result.get("landmark_panel_draws"):
+        x, y = screen_xy(win, ui.x + ui.width - 10, ui.y + ui.height // 2)
+        xdotool("mousemove", x, y, "keydown", "ctrl", "click", 5, "keyup", "ctrl")
+    area.tag_redraw()
+    return not result.get("landmark_panel_draws")
+
+
+def step_scroll_sidebar():
+    """Scroll the sidebar (real wheel events) down to the Fit panel's Landmarks sub-panel."""
+    win, area, _ = view3d()
+    ui = next(r for r in area.regions if r.type == "UI")
+    x, y = screen_xy(win, ui.x + ui.width // 2, ui.y + ui.height // 2)
+    xdotool("mousemove", x, y, "click", "--repeat", 25, "--delay", 20, 5)
+
+
 def step_select():
     """A real click on the nose tip selects it (nothing else selected; Blender's Tweak tool)."""
     with override():
@@ -151,7 +179,8 @@ def step_quit():
 
 
 # (name, step, repeat while it returns True — at most this many ticks)
-STEPS = [("setup", step_setup, 0), ("detect", step_detect, 0), ("shot_detected", None, 0),
+STEPS = [("setup", step_setup, 0), ("detect", step_detect, 0), ("tab", step_tab, 12),
+         ("scroll", step_scroll_sidebar, 0), ("shot_detected", None, 0),
          ("select", step_select, 0), ("move_tool", step_move_tool, 0), ("drag", step_drag, 0),
          ("after_drag", step_after_drag, 0), ("shot_dragged", None, 0), ("undo", step_undo, 0),
          ("after_undo", step_after_undo, 0), ("after_redo", step_after_redo, 0), ("fit_start", step_fit_start, 0),
@@ -173,7 +202,7 @@ def tick():
             return None
         state["tries"] = state["tries"] + 1 if again else 0
         state["step"] += 0 if again else 1
-        state["wait"] = 0 if repeat else 5      # let the UI redraw and handle the X events
+        state["wait"] = 0 if name == "fit_wait" else 5      # let the UI redraw and handle the X events
         return 0.1
     except Exception:
         traceback.print_exc()
