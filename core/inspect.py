@@ -33,7 +33,8 @@ def vertex_shading(model, params, mode, transfer_model=None, ambient_occlusion=N
     (H, W, 3|4): the photo, for the difference."""
     if mode not in {m[0] for m in INSPECT_MODES}:
         raise MomoError(f"unknown inspect mode '{mode}'")
-    points = model.shape_points(params.momo.shape or None)
+    points = model.shape_points(params.momo.shape or None,
+                                (params.momo.expression or None) if model.has_expression else None)
     albedo = model.colors(params.momo.color or None)
     if mode == "ALBEDO":
         return albedo

@@ -27,6 +27,9 @@ Models
   modes with decreasing variances. 60 modes are kept.
 * Colour (true albedo, linear RGB): skin-tone, warmth, redness, brow, lip and iris
   fields plus smooth random blotches; 40 modes.
+* Expression (BFM 2017 layout, same mesh): 8 modes with meanings — smile, lip corners down,
+  jaw drop (the lips part), lip pucker, brow raise, frown, eye squint, cheek puff — made
+  orthonormal in that order; mean 0 (the shape mean is the neutral face).
 * ``face.h5`` carries, like a scan under diffuse light, the ambient occlusion of the
   mean shape multiplied into its colours (then re-PCA'd); ``face_deluminated.h5``
   has the true albedo. This is BFM 2017 and its "no self-shadowing" variant.
@@ -193,6 +196,61 @@ def shape_fields(theta, phi, rng) -> np.ndarray:
     return np.stack(cols, 1)
 
 
+# The expression modes, in this order (Gram–Schmidt keeps their meaning: mode k is field k
+# less its overlap with the earlier ones). Amplitudes are the ±1σ displacements (mm) of the
+# moving parts; ±3σ gives a strong but plausible expression.
+EXPRESSION_NAMES = ("smile", "lip corners down", "jaw drop", "lip pucker", "brow raise", "frown",
+                    "eye squint", "cheek puff")
+EXPRESSION_NOISE_VARIANCE = 0.01   # mm²
+
+
+def expression_fields(theta, phi) -> np.ndarray:
+    """Displacement fields (3N, 8) of the expressions in ``EXPRESSION_NAMES`` at +1σ (mm).
+
+    Built on the frontal-plane coordinates (X, Y) of the base surface: x outward from the
+    midline is ``s·X`` with s = sign(X); displacements in x, y and along the surface normal."""
+    P = _mean_params()
+    p0, n0, front = _base(theta, phi)
+    X, Y = p0[:, 0], p0[:, 1]
+    s = np.sign(X)
+    my, mw = P["mouth_y"], P["mouth_w"]
+    corner = sum(_g(X, Y, k * 1.75 * mw, my, 9.0, 7.0) for k in (-1, 1))
+    mouth = _g(X, Y, 0.0, my, 1.6 * mw, 8.0)
+    below = _sstep((my - 1.0 - Y) / 6.0) * (1.0 - _sstep((P["chin_y"] - 25.0 - Y) / 15.0))   # lower lip … chin
+    cheeks = sum(_g(X, Y, k * 34.0, my + 16.0, 13.0, 11.0) for k in (-1, 1))
+    brows = sum(_g(X, Y, k * P["brow_x"], P["brow_y"] + 3.0, 18.0, 9.0) for k in (-1, 1))
+    inner = sum(_g(X, Y, k * 13.0, P["brow_y"], 8.0, 7.0) for k in (-1, 1))
+    lids = sum(_g(X, Y, k * P["eye_x"], P["eye_y"] - 6.0, 11.0, 4.0) for k in (-1, 1))
+    zero = np.zeros_like(X)
+
+    def field(dx, dy, dn):
+        d = np.stack([dx, dy, zero], 1) + dn[:, None] * n0
+        return (d * front[:, None]).ravel()
+
+    cols = [
+        field(2.5 * s * corner, 3.0 * corner + 1.2 * cheeks, 1.5 * cheeks - 0.8 * corner),    # smile
+        field(0.8 * s * corner, -2.5 * corner, -0.3 * corner),                                # lip corners down
+        field(zero, -4.0 * below - 0.8 * mouth * (Y < my), -1.0 * below),                    # jaw drop, lips part
+        field(-2.0 * s * mouth * np.abs(X) / (1.6 * mw + np.abs(X)), zero, 3.5 * mouth),       # pucker
+        field(zero, 3.5 * brows, 0.5 * brows),                                                # brow raise
+        field(-1.0 * s * inner, -1.8 * inner, 0.6 * inner),                                   # frown
+        field(zero, 1.8 * lids, 0.6 * lids + 0.6 * cheeks),                                   # eye squint
+        field(0.8 * s * cheeks, zero, 4.0 * cheeks),                                          # cheek puff
+    ]
+    return np.stack(cols, 1)
+
+
+def expression_model(theta, phi) -> PCAModel:
+    """The expression sub-model: the fields of ``expression_fields`` made orthonormal in their
+    order (QR), variances = the squared lengths of what each adds; mean 0 (neutral)."""
+    F = expression_fields(theta, phi)
+    Q, R = np.linalg.qr(F)
+    sign = np.sign(np.diag(R))
+    sign[sign == 0] = 1.0
+    Q, std = Q * sign, np.abs(np.diag(R))
+    return PCAModel(np.zeros(F.shape[0]), Q, std ** 2, EXPRESSION_NOISE_VARIANCE)
+
+
 def _albedo_masks(X, Y, P):
     m = {}
     m["lips"] = np.maximum(_g(X, Y, 0.0, P["mouth_y"] + 3.0, 0.9 * P["mouth_w"], 3.0),
@@ -326,8 +384,8 @@ def synthesize(level: str = "medium", seed: int = 0, ambient_occlusion=None) -> 
         raise MomoError(f"ambient occlusion returned {ao.shape}, expected ({len(mean_shape)},)")
     color_scan = occluded_color_model(color_true, ao)
 
-    delum = MorphableModel(mean_shape, tris, shape, color_true, None, landmarks,
-                           versions={"shape": "0.9", "color": "0.9"})
+    delum = MorphableModel(mean_shape, tris, shape, color_true, expression_model(theta, phi), landmarks,
+                           versions={"shape": "0.9", "color": "0.9", "expression": "0.9"})
     face = replace(delum, color=color_scan)
     return SyntheticFace(face, delum, ao, level, seed)
 

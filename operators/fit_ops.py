@@ -133,7 +133,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         setup = c["setup"]
         params = from_json(state["best"])
         work, renderer = setup.work, setup.view_renderer      # never the fit's own (its caches)
-        points = work.shape_points(params.momo.shape)
+        points = work.shape_points(params.momo.shape, params.momo.expression or None)
         faces.write_points(obj.data, points)
         albedo = work.colors(params.momo.color)
         if context.scene.momo_prt.fit_display == "ALBEDO" or params.environment_map.is_empty:

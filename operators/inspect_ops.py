@@ -147,7 +147,7 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
             context.scene.collection.children.link(coll)
         for o in list(coll.objects):
             bpy.data.objects.remove(o)
-        pts = model.shape_points(params.momo.shape or None)
+        pts = model.shape_points(params.momo.shape or None, (params.momo.expression or None) if model.has_expression else None)
         M = view.face_matrix(params.pose)
         cam = view.camera_matrix(params.view)
         n = 0

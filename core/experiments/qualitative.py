@@ -138,7 +138,7 @@ def compare_landmark_sets(model, deluminated, transfer_model, target, sets: dict
         for fit in ("prt", "local"):
             params = read_rps(os.path.join(out_dir, name, "fits", fit, "fit.rps"))
             m = deluminated if fit == "prt" else model
-            r = MoMoRenderer(m.neutral().truncate(FitOptions().n_shape, FitOptions().n_color))
+            r = MoMoRenderer(m)           # the coefficients the fit has (shape, colour, expression)
             row[f"{fit}_landmark_error_photo_px"] = {ref: landmark_error(r, params, ref_lms)
                                                      for ref, ref_lms in sets.items()}
         table[name] = row

@@ -4,7 +4,7 @@
   isotropic Gaussian foreground on the RGB difference (σ = pixel sdev) against a 25³ RGB
   histogram background of the target; −∞ when nothing is rendered.
 * Landmarks: isotropic 2D Gaussians (σ in pixels) on the window positions.
-* Prior: N(0, 1) on the used shape and colour coefficients (no expression, pose or light prior).
+* Prior: N(0, 1) on the used shape, colour and expression coefficients (no pose or light prior).
 
 ``reference_bugs=True`` reproduces the reference's Gaussian normaliser, written
 −3/2·log 2π − 3·log σ but evaluated with Scala's integer division 3/2 = 1, i.e.
@@ -95,7 +95,9 @@ def landmarks_log_value(predicted: np.ndarray, target: np.ndarray, sigma: float)
     return float(n * (-LOG_2PI - 2 * math.log(sigma)) - 0.5 * (d * d).sum() / (sigma * sigma))
 
 
-def prior_log_value(shape, color) -> float:
-    """N(0, 1) prior on the shape and colour coefficients (an empty vector contributes 0)."""
-    a = np.concatenate([np.asarray(shape, np.float64).ravel(), np.asarray(color, np.float64).ravel()])
+def prior_log_value(shape, color, expression=()) -> float:
+    """N(0, 1) prior on the shape, colour and expression coefficients (an empty vector
+    contributes 0)."""
+    a = np.concatenate([np.asarray(shape, np.float64).ravel(), np.asarray(color, np.float64).ravel(),
+                        np.asarray(expression, np.float64).ravel()])
     return float(-0.5 * a.size * LOG_2PI - 0.5 * (a * a).sum())

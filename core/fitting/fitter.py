@@ -89,15 +89,28 @@ class LandmarkModel:
         rows = (3 * idx[:, None] + np.arange(3)).ravel()
         self.mean = model.shape.mean[rows].reshape(-1, 3)
         self.basis = np.asarray(model.shape.basis, np.float64)[rows] * model.shape.std      # (3k, K)
+        e = model.expression
+        if e is not None:       # the expression part: its mean and scaled modes at the same rows
+            self.mean = self.mean + e.mean[rows].reshape(-1, 3)
+            self.expression_basis = np.asarray(e.basis, np.float64)[rows] * e.std
+        else:
+            self.expression_basis = np.zeros((len(rows), 0))
 
-    def points(self, shape):
-        a = np.zeros(self.basis.shape[1])
-        c = np.asarray(shape, np.float64)[:a.size]
+    @staticmethod
+    def _padded(coefficients, n):
+        a = np.zeros(n)
+        c = np.asarray(coefficients, np.float64)[:n]
         a[:c.size] = c
-        return self.mean + (self.basis @ a).reshape(-1, 3)
+        return a
+
+    def points(self, shape, expression=()):
+        out = self.mean + (self.basis @ self._padded(shape, self.basis.shape[1])).reshape(-1, 3)
+        if self.expression_basis.shape[1] and np.size(expression):
+            out = out + (self.expression_basis @ self._padded(expression, self.expression_basis.shape[1])).reshape(-1, 3)
+        return out
 
     def window(self, params):
-        return pj.project(params, self.points(params.momo.shape))[:, :2]
+        return pj.project(params, self.points(params.momo.shape, params.momo.expression))[:, :2]
 
 
 def prepare_landmarks(model, target_landmarks, size=None):
@@ -250,7 +263,7 @@ def run_fit(setup: FitSetup):
         return ev.landmarks_log_value(lm_model.window(q), target_xy, o.lm_sdev)
 
     def log_prior(q):
-        return ev.prior_log_value(q.momo.shape, q.momo.color)
+        return ev.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression)
 
     def log_image(q):
         pixels, rgb = renderer.face_pixels(q)
@@ -302,7 +315,7 @@ def run_fit(setup: FitSetup):
 
     # -- image chain -------------------------------------------------------------------------
     top = pr.standard_proposal(window_of, pr.SHSolver(solver) if o.with_shl_optimizer else None,
-                               o.adapt_distance, o.with_focal_length, False, o.reference_bugs)
+                               o.adapt_distance, o.with_focal_length, setup.n_expression > 0, o.reference_bugs)
     cur = (log_lm(p), log_prior(p), log_image(p))
     best, best_img = p, cur[2]
     best_post, best_post_val = p, sum(cur)

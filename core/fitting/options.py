@@ -37,6 +37,9 @@ class FitOptions:
                         minimum=1, maximum=500)
     n_color: int = _opt(30, "Colour components", "colour components fitted (at most the model's)",
                         minimum=1, maximum=500)
+    n_expression: int = _opt(5, "Expression components",
+                             "expression components fitted (at most the model's; a model without an expression "
+                             "model: none, with a note)", minimum=0, maximum=500)
     pixel_sdev: float = _opt(0.043, "Pixel σ", "pixel colour standard deviation (colour values in [0, 1])",
                              minimum=1e-4, maximum=1.0)
     lm_sdev: float = _opt(2.0, "Landmark σ", "landmark position standard deviation", minimum=0.01,
@@ -75,7 +78,8 @@ class OptionSpec:
 
 # CLI flag names that differ from the field names (kept from earlier releases)
 CLI_NAMES = {"with_pose_initialization": "pose_init", "with_shl_optimizer": "shl_optimizer",
-             "with_focal_length": "focal_length", "n_shape": "shape_components", "n_color": "color_components"}
+             "with_focal_length": "focal_length", "n_shape": "shape_components", "n_color": "color_components",
+             "n_expression": "expression_components"}
 
 
 def _spec(f) -> OptionSpec:

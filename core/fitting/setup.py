@@ -81,12 +81,30 @@ class FitSetup:
     def uses_prt(self) -> bool:
         return self.transfer_model is not None
 
+    @property
+    def n_expression(self) -> int:
+        """Expression components fitted: the option, at most the model's (0 without an expression model)."""
+        e = self.model.expression
+        return 0 if e is None else min(self.options.n_expression, e.rank)
+
+    @property
+    def notes(self) -> list:
+        """What the fit leaves out of what was asked (one line each)."""
+        out = []
+        if self.options.n_expression and self.model.expression is None:
+            out.append(f"the model has no expression model: {self.options.n_expression} expression components "
+                       "asked for, none fitted")
+        return out
+
     @cached_property
     def work(self):
-        """The working model: neutral expression, truncated to the fitted components."""
+        """The working model, truncated to the fitted components: with expression components,
+        shape and expression (the model's expression mean included); without, the neutral face."""
         o = self.options
-        return self.model.neutral().truncate(min(o.n_shape, self.model.shape.rank),
-                                             min(o.n_color, self.model.color.rank))
+        n_shape, n_color = min(o.n_shape, self.model.shape.rank), min(o.n_color, self.model.color.rank)
+        if self.n_expression:
+            return self.model.truncate(n_shape, n_color, self.n_expression)
+        return self.model.neutral().truncate(n_shape, n_color)
 
     @cached_property
     def renderer(self):
@@ -126,7 +144,7 @@ class FitSetup:
         if (p.image_size.width, p.image_size.height) != (W, H):
             p = p.fit_to_image_size(W, H)
         p = p.with_momo(MoMoInstance(tuple(np.zeros(self.work.shape.rank)), tuple(np.zeros(self.work.color.rank)),
-                                     (), p.momo.model_uri))
+                                     tuple(np.zeros(self.n_expression)), p.momo.model_uri))
         if p.environment_map.is_empty:
             p = p.with_environment_map(SphericalHarmonicsLight.frontal().with_number_of_bands(2))
         n_light = self.transfer_model.n_coefficients if self.uses_prt else 9
@@ -135,7 +153,7 @@ class FitSetup:
     def steps(self):
         """The fit as a generator of FitStep; returns a FitResult (see fitter.run_fit)."""
         from .fitter import run_fit
-        for note in self.landmark_data[2]:
+        for note in self.notes + self.landmark_data[2]:
             warnings.warn(note)
         return run_fit(self)
 

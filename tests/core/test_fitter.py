@@ -56,8 +56,8 @@ def recovery(face):
     truth_albedo = r.model.colors(truth.momo.color)
     rows = []
     for seed in RECOVERY_SEEDS:
-        opts = FitOptions(iterations=6000, n_shape=N, n_color=N, seed=seed, landmark_iterations=500,
-                          adapt_distance=False, with_focal_length=False)
+        opts = FitOptions(iterations=6000, n_shape=N, n_color=N, n_expression=0, seed=seed, landmark_iterations=500,
+                          adapt_distance=False, with_focal_length=False)      # a neutral target: identity only
         res = fit(face, target, lms, init, opts)
         after = ground_truth_errors(r, res.best, truth, target)
         before = ground_truth_errors(r, res.init, truth, target)
