@@ -7,6 +7,7 @@ one line ``error: ...`` on stderr (a traceback only with --debug), 130 when inte
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import os
@@ -169,7 +170,12 @@ def cmd_transfer_model(args):
     bake = _baker(args.backend, args.samples, args.bands, 0, method=args.ray_method)
     model = io.read_model(args.model)
     K = args.components
-    M = args.shapes if args.shapes is not None else 2 * K
+    rank = model.expression.rank if model.has_expression else 0
+    J = min(5, rank) if args.expression_components is None else args.expression_components
+    if J and not rank:
+        print(f"note: {args.model} has no expression model: --expression-components ignored", file=sys.stderr)
+        J = 0
+    M = args.shapes if args.shapes is not None else 2 * (K + J)
     if args.backend == "cycles" and args.jobs > 1:
         print("note: --jobs ignored with the Cycles backend (Cycles uses all cores itself)", file=sys.stderr)
         args.jobs = 1
@@ -177,9 +183,10 @@ def cmd_transfer_model(args):
     t0 = time.perf_counter()
     tm = tmod.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,
                     cache_dir=cache, progress=progress_printer("bakes"), jobs=args.jobs,
-                    model_file=os.path.abspath(args.model))
+                    model_file=os.path.abspath(args.model), n_expression=J)
     tmod.write_transfer_model(tm, args.out)
-    print(json.dumps({"out": os.path.abspath(args.out), "components": K, "shapes": M, "held_out": tm.held_out,
+    print(json.dumps({"out": os.path.abspath(args.out), "components": K, "expression_components": J, "shapes": M,
+                      "held_out": tm.held_out,
                       "seconds": round(time.perf_counter() - t0, 2), "cache": cache}))
     return 0
 
@@ -418,7 +425,10 @@ def build_parser():
     s.add_argument("model")
     s.add_argument("--out", required=True, help="output transfer model HDF5")
     s.add_argument("--components", type=int, default=50, help="shape components K (default 50)")
-    s.add_argument("--shapes", type=int, default=None, help="sampled shapes M (default 2K)")
+    s.add_argument("--expression-components", type=int, default=None,
+                   help="expression components J the transfer depends on (default 5, at most the model's; "
+                        "0 without an expression model)")
+    s.add_argument("--shapes", type=int, default=None, help="sampled faces M (default 2(K+J))")
     _bake_arguments(s, "parallel bake processes for --ray-method loop (default 1)")
     s.add_argument("--seed", type=int, default=0, help="seed of the sampled shapes")
     s.add_argument("--ridge", type=float, default=0.0, help="ridge penalty on the slopes")
@@ -479,6 +489,33 @@ def build_parser():
     return p
 
 
+@contextlib.contextmanager
+def _result_only_on_stdout():
+    """While a command runs, file descriptor 1 goes to stderr and ``sys.stdout`` to the real
+    stdout: Blender's C code logs to fd 1 (bpy 5.3 prints its OCIO configuration on the first
+    image it reads), and stdout is for the command's JSON result only."""
+    try:
+        real = sys.stdout.fileno() == 1
+    except (AttributeError, OSError, ValueError):
+        real = False
+    if not real:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    old = sys.stdout
+    sys.stdout = os.fdopen(os.dup(saved), "w", encoding=old.encoding or "utf-8", errors="replace")
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stdout.close()
+        sys.stdout = old
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def main(argv=None) -> int:
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
@@ -489,7 +526,8 @@ def main(argv=None) -> int:
         return int(e.code or 0)
     known_errors = (CliError, MomoError)
     try:
-        return args.func(args)
+        with _result_only_on_stdout():
+            return args.func(args)
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

@@ -192,14 +192,76 @@ def set_coefficients(obj, shape=None, color=None, expression=None):
     update_face(obj)
 
 
+EXPRESSION_MIX_KEY = "expression (fitted)"
+
+
+def expression_key_name(k: int) -> str:
+    return f"expression {k + 1:02d}"
+
+
+def has_expression_keys(obj) -> bool:
+    keys = obj.data.shape_keys
+    return keys is not None and EXPRESSION_MIX_KEY in keys.key_blocks
+
+
+def write_expression_keys(obj, model, shape, expression, fitted=None):
+    """The expression as shape keys on the face: *Basis* = the identity (``shape``, no
+    expression); one relative key per expression coefficient, ``expression 01`` …, at +1σ of
+    its mode, whose value is the coefficient (slider −5…5: animate or mix them — the face is
+    Basis + Σ value·(key − Basis) = the model's instance exactly); ``expression (fitted)`` =
+    the fitted expression ``fitted`` (value 0: a handle to bring the fit back). The mesh's
+    vertices hold the identity. Called after a fit and whenever the coefficients change while
+    the keys exist (the expression sliders drive the key values)."""
+    me = obj.data
+    e = model.expression
+    identity = model.shape_points(shape if np.size(shape) else None, np.zeros(e.rank))
+    n = len(me.vertices) * 3
+    mix_delta = None
+    if me.shape_keys is not None and fitted is None and EXPRESSION_MIX_KEY in me.shape_keys.key_blocks:
+        old_basis, old_mix = np.empty(n, np.float32), np.empty(n, np.float32)
+        me.shape_keys.key_blocks[0].data.foreach_get("co", old_basis)
+        me.shape_keys.key_blocks[EXPRESSION_MIX_KEY].data.foreach_get("co", old_mix)
+        mix_delta = (old_mix - old_basis).astype(np.float64).reshape(-1, 3)     # kept over a new identity
+    write_points(me, identity)
+    if me.shape_keys is None:
+        obj.shape_key_add(name="Basis", from_mix=False)
+    blocks = me.shape_keys.key_blocks
+    blocks[0].data.foreach_set("co", np.asarray(identity, np.float32).ravel())
+
+    def key(name, points, value, lo=-5.0, hi=5.0):
+        kb = blocks.get(name) or obj.shape_key_add(name=name, from_mix=False)
+        kb.slider_min, kb.slider_max = lo, hi
+        kb.data.foreach_set("co", np.asarray(points, np.float32).ravel())
+        kb.value = value
+    basis = np.asarray(e.basis, np.float64) * e.std
+    coefficients = np.asarray(expression, np.float64).ravel()
+    for k in range(min(len(coefficients), basis.shape[1])):
+        key(expression_key_name(k), identity + basis[:, k].reshape(-1, 3), float(coefficients[k]))
+    mix = blocks.get(EXPRESSION_MIX_KEY)
+    value = mix.value if mix is not None else 0.0
+    if mix_delta is not None:
+        key(EXPRESSION_MIX_KEY, identity + mix_delta, value, 0.0, 1.0)
+    else:
+        f = np.asarray(coefficients if fitted is None else fitted, np.float64).ravel()
+        key(EXPRESSION_MIX_KEY, model.shape_points(shape if np.size(shape) else None, f if f.size else None),
+            value, 0.0, 1.0)
+
+
 def update_face(obj):
-    """Write the instance for the object's stored coefficients into its mesh."""
+    """Write the instance for the object's stored coefficients into its mesh (with expression
+    shape keys: the identity into the mesh, the expression into the keys)."""
     p = obj.momo_prt
     model = load_model(p.model_path)
     if model.n_vertices != len(obj.data.vertices):
         raise MomoError(f"{p.model_path}: the model has {model.n_vertices} vertices, "
                         f"the mesh of '{obj.name}' has {len(obj.data.vertices)}")
     shape, color, expr = coefficients_of(obj)
+    if has_expression_keys(obj) and model.has_expression:
+        write_expression_keys(obj, model, shape, expr)
+        write_colors(obj.data, model.colors(color if color.size else None))
+        obj.data.update()
+        p.status = ""
+        return
     points = model.shape_points(shape if shape.size else None, expr if expr.size else None)
     write_points(obj.data, points)
     write_colors(obj.data, model.colors(color if color.size else None))

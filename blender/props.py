@@ -78,8 +78,11 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                              description="Cycles device for the bakes")
     prt_components: IntProperty(name="Shape components", default=50, min=1, max=500,
                                 description="K: shape components the linear transfer model depends on")
+    prt_expression_components: IntProperty(name="Expression components", default=5, min=0, max=100,
+                                           description="J: expression components the transfer model depends on "
+                                                       "(at most the model's; none without an expression model)")
     prt_shapes: IntProperty(name="Shape samples", default=0, min=0, max=5000,
-                            description="M: baked shapes for the fit (0 = 2K)")
+                            description="M: baked faces for the fit (0 = 2(K+J))")
     prt_cache: StringProperty(name="Cache folder", subtype="DIR_PATH", default="",
                               description="Per-shape bakes are kept here so an interrupted build resumes "
                                           "(empty: next to the transfer model file)")

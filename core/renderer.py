@@ -271,9 +271,10 @@ class PRTRenderer(MoMoRenderer):
         self._transfers = _LRU(cache_size)
 
     def transfer(self, momo) -> np.ndarray:
-        """Per-vertex transfer (N, n) of the instance's shape."""
-        return self._transfers.get(momo.shape[:self.transfer_model.n_components],
-                                   lambda: self.transfer_model.predict(momo.shape))
+        """Per-vertex transfer (N, n) of the instance's shape and expression."""
+        tm = self.transfer_model
+        key = (momo.shape[:tm.n_components], momo.expression[:tm.n_expression_components])
+        return self._transfers.get(key, lambda: tm.predict(momo.shape, momo.expression))
 
     def fragments(self, params: RenderParameter) -> PRTFragments:
         def make():

@@ -156,9 +156,13 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         if final:
             p = obj.momo_prt
             with faces.suspended_updates():
-                for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color)):
+                for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color),
+                                     (p.expression, params.momo.expression)):
                     for i, item in enumerate(coll):
                         item.value = float(values[i]) if i < len(values) else 0.0
+            if setup.n_expression:       # the fitted expression, also as shape keys (the mesh: the identity)
+                faces.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
+                                            fitted=params.momo.expression)
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
             p.fit_inputs = json.dumps(c["inputs"])
             p.fit_iterations = state["iteration"] if state["phase"] == "image" else 0

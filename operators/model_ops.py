@@ -106,8 +106,34 @@ class MOMO_PRT_OT_reset_face(FaceEditOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class MOMO_PRT_OT_neutralise_expression(FaceEditOperator, bpy.types.Operator):
+    """Show the identity alone: expression coefficients (and their shape keys) to 0; the fitted
+    expression stays in the shape key "expression (fitted)"."""
+
+    bl_idname = "momo_prt.neutralise_expression"
+    bl_label = "Neutralise Expression"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        obj = active_face(context)
+        p = obj.momo_prt
+        if not len(p.expression):
+            self.report({"ERROR"}, f"'{obj.name}': its model has no expression model")
+            return {"CANCELLED"}
+        shape, color, _ = faces.coefficients_of(obj)
+        try:
+            faces.set_coefficients(obj, shape, color, np.zeros(len(p.expression)))
+        except MomoError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        if faces.has_expression_keys(obj):
+            obj.data.shape_keys.key_blocks[faces.EXPRESSION_MIX_KEY].value = 0.0
+        return {"FINISHED"}
+
+
 def menu_import(self, context):
     self.layout.operator(MOMO_PRT_OT_import_model.bl_idname, text="Morphable Model (.h5)")
 
 
-classes = (MOMO_PRT_OT_import_model, MOMO_PRT_OT_random_face, MOMO_PRT_OT_reset_face)
+classes = (MOMO_PRT_OT_import_model, MOMO_PRT_OT_random_face, MOMO_PRT_OT_reset_face,
+           MOMO_PRT_OT_neutralise_expression)

@@ -117,7 +117,8 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
             raise MomoError("no output file for the transfer model")
         model = faces.load_model(obj.momo_prt.model_path)
         K = min(s.prt_components, model.shape.rank)
-        M = s.prt_shapes or 2 * K
+        J = min(s.prt_expression_components, model.expression.rank) if model.has_expression else 0
+        M = s.prt_shapes or 2 * (K + J)
         cache = bpy.path.abspath(s.prt_cache) if s.prt_cache else os.path.join(
             os.path.dirname(os.path.abspath(path)), ".transfer-cache")
         backend = s.prt_backend.lower()
@@ -127,18 +128,19 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
 
         def local():
             return build_file_steps(model, K, M, bake_function(s), path, s.prt_bands, s.prt_samples, backend, cache,
-                                    obj.momo_prt.model_path)
+                                    obj.momo_prt.model_path, J)
         if backend == "bvh" and _ray_method(s) == "embree":     # Embree needs no Blender: a worker can bake
             args = {"model": bpy.path.abspath(obj.momo_prt.model_path), "n_components": K, "n_shapes": M,
                     "bands": s.prt_bands, "samples": s.prt_samples, "backend": backend, "cache_dir": cache,
-                    "model_file": obj.momo_prt.model_path, "path": path}
+                    "model_file": obj.momo_prt.model_path, "path": path, "n_expression": J}
             return RemoteJob("transfer_model", args, local)
         return local()
 
     def finish(self, context, result):
         context.scene.momo_prt.transfer_model_path = result["path"]
         h = result["held_out"]
-        self.report({"INFO"}, f"transfer model K={result['n_components']}, M={result['shape_samples']} written to "
+        self.report({"INFO"}, f"transfer model K={result['n_components']}, J={result.get('n_expression', 0)}, "
+                              f"M={result['shape_samples']} written to "
                               f"{result['path']}; held-out relative RMS: transfer "
                               f"{h.get('transferRelRMS', float('nan')):.3f}, "
                               f"shading {h.get('shadingRelRMS', float('nan')):.3f}")

@@ -77,6 +77,13 @@ class MOMO_PRT_PT_expression(_CoefficientPanel, bpy.types.Panel):
     collection = "expression"
     short = "Expr."
 
+    def draw(self, context):
+        super().draw(context)
+        obj = context.active_object
+        self.layout.operator("momo_prt.neutralise_expression", icon="LOOP_BACK")
+        if faces.has_expression_keys(obj):
+            self.layout.label(text="Also as shape keys (Object Data > Shape Keys)", icon="SHAPEKEY_DATA")
+
 
 class MOMO_PRT_PT_view(SidebarPanel, bpy.types.Panel):
     bl_idname = "MOMO_PRT_PT_view"

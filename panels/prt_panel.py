@@ -27,6 +27,7 @@ class MOMO_PRT_PT_shadowing(SidebarPanel, bpy.types.Panel):
         sub.prop(s, "prt_device")
         col = layout.column(align=True)
         col.prop(s, "prt_components")
+        col.prop(s, "prt_expression_components")
         col.prop(s, "prt_shapes")
         col.prop(s, "prt_cache", text="Cache")
         face = faces.is_face(context.active_object)

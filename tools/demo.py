@@ -1,7 +1,7 @@
 """./run demo — the main job: the built-in face through the whole MoMo-PRT pipeline.
 
     .venv/bin/python tools/demo.py [--out out/demo] [--level medium] [--seed 0] [--samples 32]
-                                   [--tm-components 10] [--tm-shapes 20] [--tm-spp 64]
+                                   [--tm-components 10] [--tm-shapes 20] [--tm-expression-components 5] [--tm-spp 64]
                                    [--targets 4] [--candidates 20] [--iterations 1000]
                                    [--photo-iterations 2000] [--jobs 2]
 
@@ -88,6 +88,8 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel of the renders")
     ap.add_argument("--tm-components", type=int, default=10)
     ap.add_argument("--tm-shapes", type=int, default=20)
+    ap.add_argument("--tm-expression-components", type=int, default=5,
+                    help="expression components of the transfer model (at most the model's)")
     ap.add_argument("--tm-spp", type=int, default=64, help="Cycles samples per transfer bake")
     ap.add_argument("--targets", type=int, default=4)
     ap.add_argument("--candidates", type=int, default=20)
@@ -161,14 +163,17 @@ def pipeline(args, out, paths):
     tm_path = os.path.join(out, "transfer_model.h5")
     K, M = args.tm_components, args.tm_shapes
     tm = read_transfer_model(tm_path) if os.path.exists(tm_path) else None
-    if tm is None or (tm.n_components, tm.shape_samples, tm.ray_samples) != (K, M, args.tm_spp):
-        log(f"baking the transfer model with Cycles: K = {K}, M = {M} shapes, {args.tm_spp} spp …")
+    J = min(args.tm_expression_components, truth.expression.rank) if truth.has_expression else 0
+    if tm is None or (tm.n_components, tm.n_expression_components, tm.shape_samples, tm.ray_samples) != (
+            K, J, M, args.tm_spp):
+        log(f"baking the transfer model with Cycles: K = {K} shape and J = {J} expression components, M = {M} "
+            f"faces, {args.tm_spp} spp …")
         t = time.perf_counter()
 
         def bake(p, tri, n):
             return cycles_bake.bake_transfer(p, tri, n, samples=args.tm_spp, bands=3)
         tm = build(truth, K, M, bake, 3, args.tm_spp, "cycles", cache_dir=os.path.join(out, "bake-cache"),
-                   progress=_bar("  bakes"), model_file=paths["deluminated"])
+                   progress=_bar("  bakes"), model_file=paths["deluminated"], n_expression=J)
         write_transfer_model(tm, tm_path)
         log(f"  {time.perf_counter() - t:.0f} s; held-out relative RMS: transfer {tm.held_out['transferRelRMS']:.3f},"
             f" shading {tm.held_out['shadingRelRMS']:.3f}")

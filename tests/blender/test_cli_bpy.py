@@ -75,10 +75,10 @@ def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     baked = json.loads(r.stdout.strip().splitlines()[-1])
     assert 0.3 < baked["ambient_occlusion"]["min"] < 0.9 and baked["ambient_occlusion"]["mean"] > 0.9
     r = cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "6",
-            "--samples", "128", "--cache", tmp_path / "cache")
+            "--expression-components", "2", "--samples", "128", "--cache", tmp_path / "cache")
     assert r.returncode == 0, r.stderr
     tm = read_transfer_model(tmp_path / "tm.h5")
-    assert tm.n_components == 3 and tm.shape_samples == 6 and tm.backend == "bvh"
+    assert tm.n_components == 3 and tm.n_expression_components == 2 and tm.shape_samples == 6 and tm.backend == "bvh"
     assert tm.held_out["samples"] == 2 and tm.held_out["transferRelRMS"] < 0.15
     assert len(list((tmp_path / "cache").iterdir())) == 8
     L = np.zeros((9, 3))
@@ -98,7 +98,7 @@ def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
 def test_transfer_model_bad_input(cli, synthetic_low, tmp_path):
     r = cli("transfer-model", synthetic_low["face"], "--out", tmp_path / "tm.h5", "--components", "5",
             "--shapes", "3")
-    assert r.returncode == 1 and "at least K+1" in r.stderr
+    assert r.returncode == 1 and "at least K+J+1" in r.stderr
     r = cli("bake", synthetic_low["face"], "--out", tmp_path / "t.h5", "--bands", "7")
     assert r.returncode == 1 and "bands" in r.stderr
     r = cli("bake", synthetic_low["face"], "--out", tmp_path / "t.h5", "--bounces", "1")
@@ -110,7 +110,7 @@ def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_
     from momo_prt.core.delumination import principal_angles
     face, delum = synthetic_low["face"], synthetic_low["deluminated"]
     r = cli("transfer-model", face, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "6",
-            "--samples", "128")
+            "--expression-components", "0", "--samples", "128")
     assert r.returncode == 0, r.stderr
     r = cli("deluminate", face, "--transfer-model", tmp_path / "tm.h5", "--out", tmp_path / "d.h5")
     assert r.returncode == 0, r.stderr

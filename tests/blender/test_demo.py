@@ -9,7 +9,7 @@ import pytest
 def test_demo_runs_the_whole_pipeline(repo, tmp_path):
     out = tmp_path / "demo"
     r = subprocess.run([sys.executable, str(repo / "tools" / "demo.py"), "--out", str(out), "--level", "low",
-                        "--tm-components", "2", "--tm-shapes", "3", "--tm-spp", "8", "--targets", "2",
+                        "--tm-components", "2", "--tm-shapes", "4", "--tm-expression-components", "1", "--tm-spp", "8", "--targets", "2",
                         "--candidates", "2", "--iterations", "20", "--photo-iterations", "20", "--jobs", "1",
                         "--samples", "4"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -26,7 +26,7 @@ def test_demo_runs_the_whole_pipeline(repo, tmp_path):
     assert "quantitative report:" in r.stdout and "qualitative report:" in r.stdout
     # a second run reuses the transfer model and the finished targets
     r2 = subprocess.run([sys.executable, str(repo / "tools" / "demo.py"), "--out", str(out), "--level", "low",
-                         "--tm-components", "2", "--tm-shapes", "3", "--tm-spp", "8", "--targets", "2",
+                         "--tm-components", "2", "--tm-shapes", "4", "--tm-expression-components", "1", "--tm-spp", "8", "--targets", "2",
                          "--candidates", "2", "--iterations", "20", "--photo-iterations", "20", "--jobs", "1",
                          "--samples", "4"], capture_output=True, text=True, timeout=900)
     assert r2.returncode == 0 and "baking the transfer model" not in r2.stderr

@@ -71,7 +71,7 @@ def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_lo
     from momo_prt.core.fitting.fitter import FitOptions, fit
     from momo_prt.core.transfer_model import read_transfer_model
     r = cli("transfer-model", synthetic_low["deluminated"], "--out", tmp_path / "tm.h5", "--components", "4",
-            "--shapes", "8", "--samples", "256")
+            "--shapes", "8", "--expression-components", "0", "--samples", "256")
     assert r.returncode == 0, r.stderr
     tm = read_transfer_model(tmp_path / "tm.h5")
     face, delum = read_model(synthetic_low["face"]), read_model(synthetic_low["deluminated"])

@@ -16,6 +16,7 @@ def face(synthetic_low):
     bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
     s = bpy.context.scene.momo_prt
     s.prt_samples, s.prt_components, s.prt_shapes = 64, 2, 3
+    s.prt_expression_components = 0
     return bpy.context.active_object
 
 

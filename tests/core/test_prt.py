@@ -66,7 +66,7 @@ def test_cancel_keeps_finished_bakes_and_writes_nothing_else(face, tmp_path):
 
 
 def test_bad_build_arguments(face):
-    with pytest.raises(TransferModelError, match="at least K\\+1"):
+    with pytest.raises(TransferModelError, match="at least K\\+J\\+1"):
         build(face, 10, 5, local_bake)
     with pytest.raises(Exception, match="bands"):
         build(face, 2, 5, local_bake, bands=7)

@@ -89,7 +89,7 @@ def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_mo
     assert '"version"' in cli("params", "--show", tmp_path / "truth.rps").stdout
     cli("bake", delum, "--out", tmp_path / "bake.h5", "--samples", "64")
     cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "4",
-        "--samples", "64")
+        "--expression-components", "0", "--samples", "64")
     cli("deluminate", face, "--transfer-model", tmp_path / "tm.h5", "--out", tmp_path / "learnt.h5")
     assert read_model(tmp_path / "learnt.h5").n_vertices == read_model(face).n_vertices
     for name, extra in (("local", []), ("prt", ["--transfer-model", tmp_path / "tm.h5"])):
