@@ -294,7 +294,8 @@ def cmd_experiment(args):
         from .core.experiments import report as rep
         from dataclasses import asdict
         settings = q.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
-                                          iterations=args.iterations, seed=args.seed)
+                                          iterations=args.iterations, seed=args.seed,
+                                          n_expression=args.expression_components)
         results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=progress_printer("targets"))
         summary = q.summarize(results)
         setup = q.Setup(model, delum, tm, settings)
@@ -468,6 +469,9 @@ def build_parser():
     s.add_argument("--iterations", type=int, default=100, help="fit iterations (tutorial 100; 10000 for results)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--jobs", type=int, default=1, help="quantitative: targets fitted in parallel processes")
+    s.add_argument("--expression-components", type=int, default=0,
+                   help="quantitative: targets with expressions of this many components, fitted with them; the "
+                        "report adds the expression error (mean vertex distance of the expression part, mm)")
     s.add_argument("--image", help="qualitative: the photo")
     s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks (default: detected in the photo)")
     s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")

@@ -31,9 +31,20 @@ def ground_truth_errors(renderer, params, truth_params, target, truth_model=None
     renders the truth instance; by default the renderer's own model)."""
     model = renderer.model
     tm = truth_model or model
-    inst = model.instance(params.momo.shape or None, params.momo.color or None)
+    inst = model.instance(params.momo.shape or None, params.momo.color or None)     # the identity (no expression)
     gt = tm.instance(truth_params.momo.shape or None, truth_params.momo.color or None)
+    out = {}
+    if model.has_expression and tm.has_expression and (len(params.momo.expression) or len(truth_params.momo.expression)):
+        # the expression part alone: mean vertex distance (model units, mm) of E·β fitted vs true
+        def part(m, beta):
+            z = np.zeros(m.expression.rank)
+            b = np.zeros(m.expression.rank)
+            b[:min(len(beta), b.size)] = np.asarray(beta, np.float64)[:b.size]
+            return (m.expression.instance_vector(b) - m.expression.instance_vector(z)).reshape(-1, 3)
+        out["avgExpressionError"] = float(np.linalg.norm(part(model, params.momo.expression)
+                                                         - part(tm, truth_params.momo.expression), axis=1).mean())
     return {
+        **out,
         "avgImageError": avg_image_error(renderer.render(params), np.asarray(target, np.float64)),
         "avgShapeError": float(np.linalg.norm(inst.points - gt.points, axis=1).mean()),
         "avgTextureError": float(np.linalg.norm(inst.colors - gt.colors, axis=1).mean()),

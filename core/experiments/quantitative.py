@@ -40,6 +40,13 @@ from ..params_io import from_json, to_json
 from ..renderer import MoMoRenderer, PRTRenderer
 
 METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
+EXPRESSION_METRIC = "avgExpressionError"     # with expression components: the expression part's vertex error (mm)
+
+
+def metric_names(results) -> tuple:
+    """The tutorial's metrics, plus the expression error where the results have it."""
+    extra = (EXPRESSION_METRIC,) if results and EXPRESSION_METRIC in results[0]["metrics_prt"] else ()
+    return METRICS + extra
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,7 @@ class QuantitativeSettings:
     pixel_sdev: float = 0.03
     lm_sdev: float = 1.0
     landmark_iterations: int = 0
+    n_expression: int = 0       # > 0: targets with expressions, fitted with that many components
 
 
 def default_init(size=128) -> RenderParameter:
@@ -79,9 +87,13 @@ class Setup:
 
     def __init__(self, model, deluminated, transfer_model, settings: QuantitativeSettings):
         s = settings
-        self.momo = model.neutral().truncate(min(s.n_shape, model.shape.rank), min(s.n_color, model.color.rank))
-        self.delum = deluminated.neutral().truncate(min(s.n_shape, deluminated.shape.rank),
-                                                    min(s.n_color, deluminated.color.rank))
+
+        def work(m):
+            n_shape, n_color = min(s.n_shape, m.shape.rank), min(s.n_color, m.color.rank)
+            if s.n_expression and m.has_expression:
+                return m.truncate(n_shape, n_color, min(s.n_expression, m.expression.rank))
+            return m.neutral().truncate(n_shape, n_color)
+        self.momo, self.delum = work(model), work(deluminated)
         self.local = MoMoRenderer(self.momo)
         self.prt = PRTRenderer(self.delum, transfer_model)
         self.transfer_model = transfer_model
@@ -95,10 +107,12 @@ class Setup:
 
 def _instances(setup, rng):
     c = setup.momo.sample(rng)
-    mesh = setup.momo.instance(c.shape, c.color)
+    expression = c.expression if setup.momo.has_expression else None
+    mesh = setup.momo.instance(c.shape, c.color, expression)
     cm = setup.momo.coefficients(mesh.points, mesh.colors)
     cd = setup.delum.coefficients(mesh.points, mesh.colors)
-    return (MoMoInstance(tuple(cm.shape), tuple(cm.color)), MoMoInstance(tuple(cd.shape), tuple(cd.color)))
+    return (MoMoInstance(tuple(cm.shape), tuple(cm.color), tuple(cm.expression)),
+            MoMoInstance(tuple(cd.shape), tuple(cd.color), tuple(cd.expression)))
 
 
 def select_target(setup: Setup, rng, n: int):
@@ -123,7 +137,7 @@ def fit_options(settings, seed):
     return FitOptions(iterations=settings.iterations, with_shl_optimizer=True, with_pose_initialization=False,
                       adapt_distance=False, with_focal_length=False, n_shape=settings.n_shape,
                       n_color=settings.n_color, pixel_sdev=settings.pixel_sdev, lm_sdev=settings.lm_sdev, seed=seed,
-                      landmark_iterations=settings.landmark_iterations)
+                      landmark_iterations=settings.landmark_iterations, n_expression=settings.n_expression)
 
 
 def run_target(setup: Setup, index: int, out_dir=None):
@@ -247,7 +261,7 @@ def wilcoxon(prt, local):
 def summarize(results):
     """Means, variances and Wilcoxon p-values per metric."""
     out = {}
-    for m in METRICS:
+    for m in metric_names(results):
         a = np.array([r["metrics_prt"][m] for r in results], float)
         b = np.array([r["metrics_local"][m] for r in results], float)
         p, method = wilcoxon(a, b) if len(a) > 1 else (math.nan, "n < 2")
@@ -260,12 +274,13 @@ def summarize(results):
 def tutorial_printout(summary) -> str:
     """The tutorial's printout format (means and variances, then "metric / P value")."""
     lines = []
-    for m in METRICS:
+    names = [m for m in METRICS + (EXPRESSION_METRIC,) if m in summary]
+    for m in names:
         s = summary[m]
         lines.append(f"PRT {m} mu: {s['prt_mean']:2.4f} var: {s['prt_var']:2.4f}")
         lines.append(f"Std {m} mu: {s['local_mean']:2.4f} var: {s['local_var']:2.4f}")
     lines.append("metric / P value")
-    for m in METRICS:
+    for m in names:
         lines.append(f"{m} {format_p(summary[m]['p_value'])}")
     return "\n".join(lines)
 

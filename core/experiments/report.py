@@ -13,7 +13,7 @@ import numpy as np
 from ..atomic import atomic_path, atomic_write_text
 from ..params_io import from_json
 from ..png import write_png
-from .quantitative import METRICS, format_p, tutorial_printout
+from .quantitative import format_p, metric_names, tutorial_printout
 
 TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
     "IlluminationError": (2.6850, 3.8720, 0.014), "avgShapeError": (2.9166, 2.9856, 0.833),
@@ -66,8 +66,9 @@ def box_plots(results, out_dir):
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.4))
-    for ax, m in zip(axes, METRICS):
+    names = metric_names(results)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4))
+    for ax, m in zip(axes, names):
         a = [r["metrics_prt"][m] for r in results]
         b = [r["metrics_local"][m] for r in results]
         ax.boxplot([a, b])
@@ -92,7 +93,7 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
             rows.append({"target": r["index"], "method": method, **r[f"metrics_{method}"]})
     with atomic_path(os.path.join(out_dir, "metrics.csv")) as tmp:
         with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=["target", "method", *METRICS])
+            w = csv.DictWriter(f, fieldnames=["target", "method", *metric_names(results)])
             w.writeheader()
             w.writerows(rows)
     doc = {"settings": settings, "wall_seconds": wall_seconds, "summary": summary,
@@ -105,7 +106,7 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
           f"{settings['candidates']} candidate faces and lights, wall time {wall_seconds:.0f} s.", "",
           "| metric | PRT mean | PRT var | local mean | local var | Wilcoxon p (test) | tutorial PRT / local / p |",
           "|---|---|---|---|---|---|---|"]
-    for m in METRICS:
+    for m in metric_names(results):
         s = summary[m]
         t = TUTORIAL.get(m)
         tut = f"{t[0]} / {t[1]} / {t[2]}" if t else "—"

@@ -131,3 +131,24 @@ def test_core_png_writer_round_trips_through_pillow(tmp_path):
         back = np.asarray(Image.open(tmp_path / f"x{c}.png"))
         assert back.shape == (7, 11, c)
         np.testing.assert_array_equal(back, np.minimum(np.floor(np.clip(img, 0, 1) * 255), 255).astype(np.uint8))
+
+
+def test_quantitative_with_expressions_reports_the_expression_error(fake_ao, tmp_path):
+    """Targets sampled with 2 expression components, fitted with them: every target has the
+    expression error, the summary and the report list it."""
+    from momo_prt.core.synthetic import synthesize
+    from momo_prt.core.transfer_model import build
+    from dataclasses import asdict
+    from momo_prt.core.params_io import from_json
+    s = synthesize("low", 0, fake_ao)
+    tm = build(s.deluminated, 2, 6, lambda p, t, n: tr.unoccluded_transfer(n, 3), backend="analytic", n_expression=2)
+    settings = q.QuantitativeSettings(targets=2, candidates=2, iterations=20, n_expression=2, n_shape=4, n_color=4)
+    results = q.run(s.face, s.deluminated, tm, settings, tmp_path)
+    for r in results:
+        assert len(from_json(r["truth_global"]).momo.expression) == 2
+        assert r["metrics_prt"]["avgExpressionError"] >= 0 and r["metrics_local"]["avgExpressionError"] >= 0
+    summary = q.summarize(results)
+    assert "avgExpressionError" in summary and "avgExpressionError" in q.tutorial_printout(summary)
+    report = write_report(q.Setup(s.face, s.deluminated, tm, settings), results, summary, asdict(settings), 1.0,
+                          tmp_path)
+    assert "| avgExpressionError |" in open(report).read()
