@@ -3,8 +3,9 @@
     ./run bench fit [--iterations 10000] [--level medium]
 
 Fits a synthetic 128×128 target of the medium (6k) face with the local renderer and with
-the PRT renderer (a transfer model of K = 50 components with random slopes — the cost
-does not depend on what the transfer encodes), on one core.
+the PRT renderer (a transfer model of K = 50 shape and J = 5 expression components with random
+slopes — the cost does not depend on what the transfer encodes), on one core; each without
+and with 5 expression components (the ratio is printed).
 """
 from __future__ import annotations
 
@@ -47,12 +48,15 @@ def main():
     target[..., 3] = 1.0
     lms = r.render_landmarks(truth)
     n = vertex_normals(face.points, face.triangles)
-    tm = LinearTransferModel(tr.unoccluded_transfer(n, 3).astype(np.float32),
-                             rng.normal(0, 0.01, (50, face.n_vertices, 9)).astype(np.float32), 3,
-                             model_fingerprint(face, 50))
+    T0 = tr.unoccluded_transfer(n, 3).astype(np.float32)
+    T = rng.normal(0, 0.01, (50, face.n_vertices, 9)).astype(np.float32)
+    tm = LinearTransferModel(T0, T, 3, model_fingerprint(face, 50))
+    tm_e = LinearTransferModel(T0, T, 3, model_fingerprint(face, 50),
+                               E=rng.normal(0, 0.01, (5, face.n_vertices, 9)).astype(np.float32))
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
-    for name, transfer in (("local", None), ("PRT", tm)):
-        opts = FitOptions(iterations=args.iterations, seed=1, landmark_iterations=1000)
+    rates = {}
+    for name, transfer, n_expr in (("local", None, 0), ("local", None, 5), ("PRT", tm, 0), ("PRT", tm_e, 5)):
+        opts = FitOptions(iterations=args.iterations, seed=1, landmark_iterations=1000, n_expression=n_expr)
         gen = fit_steps(face, target, lms, init, opts, transfer)
         per = defaultdict(list)
         t_start = time.perf_counter()
@@ -66,11 +70,17 @@ def main():
                 t_image = now
             t_prev = now
         total = time.perf_counter() - t_image
-        print(f"{name:5s}: {args.iterations} image-chain iterations in {total:.1f} s = "
+        rates[name, n_expr] = args.iterations / total
+        print(f"{name:5s}, {n_expr} expression components: {args.iterations} image-chain iterations in {total:.1f} s = "
               f"{args.iterations / total:.0f} it/s (whole fit incl. initialisation {time.perf_counter() - t_start:.1f} s)")
         for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1])):
             print(f"        {k:16s} {len(v):6d} proposals, median {1000 * np.median(v):6.2f} ms, "
                   f"total {sum(v):6.1f} s")
+
+
+    for name in ("local", "PRT"):
+        print(f"{name}: with 5 expression components {rates[name, 5] / rates[name, 0]:.2f}× the iterations/s "
+              "without")
 
 
 if __name__ == "__main__":

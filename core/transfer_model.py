@@ -14,7 +14,8 @@ HDF5 schema (written atomically; see README):
     /transfer/T                  float32 (K, N, n)
     /transfer/E                  float32 (J, N, n)   (absent in version-1 files: J = 0)
     /transfer/version            int32 scalar (2; version-1 files still read)
-    /metadata  attributes: modelFingerprint, modelFile, components (K), expressionComponents (J),
+    /metadata  attributes: modelFingerprint (mesh, shape mean, K modes), expressionFingerprint
+               (expression mean and J modes; "" for J = 0), modelFile, components (K), expressionComponents (J),
                bands, bounces, raySamples, backend, shapeSamples (M), seed, ridge, vertices (N)
     /metadata/heldOut attributes: samples, transferRelRMS, shadingRelRMS
 """
@@ -41,9 +42,8 @@ class TransferModelError(MomoError):
     pass
 
 
-def model_fingerprint(model, n_components: int, n_expression: int = 0) -> str:
-    """SHA-256 over the mesh, the shape mean and the first K shape modes (float32 bytes), and
-    with J > 0 expression components also the expression mean and first J modes.
+def model_fingerprint(model, n_components: int) -> str:
+    """SHA-256 over the mesh, the shape mean and the first K shape modes (float32 bytes).
 
     Truncating a model to more components keeps the fingerprint; another model, mesh or
     component set changes it.
@@ -53,11 +53,18 @@ def model_fingerprint(model, n_components: int, n_expression: int = 0) -> str:
     h.update(np.ascontiguousarray(model.shape.mean, np.float32).tobytes())
     h.update(np.ascontiguousarray(np.asarray(model.shape.basis)[:, :n_components], np.float32).tobytes())
     h.update(np.ascontiguousarray(model.shape.variance[:n_components], np.float32).tobytes())
-    if n_expression:
-        e = model.expression
-        h.update(np.ascontiguousarray(e.mean, np.float32).tobytes())
-        h.update(np.ascontiguousarray(np.asarray(e.basis)[:, :n_expression], np.float32).tobytes())
-        h.update(np.ascontiguousarray(e.variance[:n_expression], np.float32).tobytes())
+    return h.hexdigest()
+
+
+def expression_fingerprint(model, n_expression: int) -> str:
+    """SHA-256 over the expression mean and the first J expression modes ("" for J = 0)."""
+    if not n_expression:
+        return ""
+    e = model.expression
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(e.mean, np.float32).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(e.basis)[:, :n_expression], np.float32).tobytes())
+    h.update(np.ascontiguousarray(e.variance[:n_expression], np.float32).tobytes())
     return h.hexdigest()
 
 
@@ -77,6 +84,7 @@ class LinearTransferModel:
     held_out: dict = field(default_factory=dict)
     source: str = ""                   # the transfer-model file it was read from
     E: np.ndarray | None = None        # (J, N, n) expression slopes; None: J = 0
+    expression_fingerprint: str = ""
 
     def __post_init__(self):
         if self.E is None:
@@ -122,10 +130,13 @@ class LinearTransferModel:
             raise TransferModelError(f"transfer model uses {self.n_components} shape components, the model has "
                                      f"{model.shape.rank}")
         J = self.n_expression_components
-        if J and (model.expression is None or model.expression.rank < J):
-            raise TransferModelError(f"transfer model uses {J} expression components, the model has "
-                                     f"{0 if model.expression is None else model.expression.rank}")
-        if self.fingerprint and self.fingerprint != model_fingerprint(model, self.n_components, J):
+        # a model without expressions (the neutral face) uses the transfer at β = 0; one truncated
+        # below J only uses its first coefficients: the expression modes are checked when all are there
+        if J and model.expression is not None and model.expression.rank >= J and self.expression_fingerprint \
+                and self.expression_fingerprint != expression_fingerprint(model, J):
+            raise TransferModelError(f"transfer model ({self.source or 'in memory'}) was built for other "
+                                     "expression modes: expression fingerprint mismatch")
+        if self.fingerprint and self.fingerprint != model_fingerprint(model, self.n_components):
             raise TransferModelError(f"transfer model ({self.source or 'in memory'}) was built for another "
                                      "model: fingerprint mismatch (mesh or shape modes differ)")
 
@@ -176,8 +187,9 @@ def sample_betas(n_expression: int, count: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed + EXPRESSION_SEED_OFFSET).standard_normal((count, n_expression))
 
 
-def _cache_key(fp, K, J, bands, samples, backend, seed):
-    return f"{fp[:16]}-K{K}" + (f"-J{J}" if J else "") + f"-b{bands}-s{samples}-{backend or 'custom'}-seed{seed}"
+def _cache_key(fp, efp, K, J, bands, samples, backend, seed):
+    return (f"{fp[:16]}-K{K}" + (f"-J{J}-{efp[:8]}" if J else "")
+            + f"-b{bands}-s{samples}-{backend or 'custom'}-seed{seed}")
 
 
 def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT_BANDS,
@@ -197,9 +209,10 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT
         total = n_shapes + n_held
         alphas = sample_alphas(n_components, total, seed)
         betas = sample_betas(n_expression, total, seed)
-        fp = model_fingerprint(model, n_components, n_expression)
+        fp = model_fingerprint(model, n_components)
+        efp = expression_fingerprint(model, n_expression)
         one = _shape_baker(model, alphas, betas, bake, cache_dir,
-                           _cache_key(fp, n_components, n_expression, bands, samples, backend, seed))
+                           _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed))
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
         global _JOB
@@ -214,7 +227,7 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = tr.DEFAULT
                 if progress:
                     progress(done + 1, total)
         return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed,
-                               model_file)
+                               model_file, efp)
     steps = build_steps(model, n_components, n_shapes, bake, bands, samples, backend, seed, ridge, n_held_out,
                         cache_dir, model_file, n_expression)
     while True:
@@ -239,14 +252,16 @@ def build_steps(model, n_components, n_shapes, bake, bands=tr.DEFAULT_BANDS, sam
     total = n_shapes + n_held_out
     alphas = sample_alphas(n_components, total, seed)
     betas = sample_betas(n_expression, total, seed)
-    fp = model_fingerprint(model, n_components, n_expression)
+    fp = model_fingerprint(model, n_components)
+    efp = expression_fingerprint(model, n_expression)
     one = _shape_baker(model, alphas, betas, bake, cache_dir,
-                       _cache_key(fp, n_components, n_expression, bands, samples, backend, seed))
+                       _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed))
     transfers = []
     for i in range(total):
         transfers.append(one(i))
         yield i + 1, total
-    return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file)
+    return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file,
+                           efp)
 
 
 def _validate(model, n_components, n_shapes, bands, samples, n_expression=0):
@@ -282,16 +297,16 @@ def _shape_baker(model, alphas, betas, bake, cache_dir, key):
     return one
 
 
-def _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file):
+def _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file, efp=""):
     K = alphas.shape[1]
     T0, TE = fit_linear(np.hstack([alphas, betas])[:n_shapes], np.stack(transfers[:n_shapes]), ridge)
     T, E = TE[:K].astype(np.float32), TE[K:].astype(np.float32)
     tm = LinearTransferModel(T0.astype(np.float32), T, bands, fp, 0, samples, backend, n_shapes, seed, ridge,
-                             model_file, E=E)
+                             model_file, E=E, expression_fingerprint=efp)
     held = (held_out_errors(tm, alphas[n_shapes:], transfers[n_shapes:], betas=betas[n_shapes:])
             if len(transfers) > n_shapes else {})
     return LinearTransferModel(tm.T0, tm.T, bands, fp, 0, samples, backend, n_shapes, seed, ridge, model_file, held,
-                               E=E)
+                               E=E, expression_fingerprint=efp)
 
 
 _JOB = None
@@ -312,6 +327,7 @@ def write_transfer_model(tm: LinearTransferModel, path) -> None:
             m = f.create_group("metadata")
             attrs = {"modelFingerprint": tm.fingerprint, "modelFile": tm.model_file, "components": tm.n_components,
                      "expressionComponents": tm.n_expression_components,
+                     "expressionFingerprint": tm.expression_fingerprint,
                      "bands": tm.bands, "bounces": tm.bounces, "raySamples": tm.ray_samples, "backend": tm.backend,
                      "shapeSamples": tm.shape_samples, "seed": tm.seed, "ridge": tm.ridge, "vertices": tm.n_vertices}
             for k, v in attrs.items():
@@ -353,7 +369,7 @@ def read_transfer_model(path) -> LinearTransferModel:
                                int(a.get("raySamples", 0)), s(a.get("backend", "")), int(a.get("shapeSamples", 0)),
                                int(a.get("seed", 0)), float(a.get("ridge", 0.0)), s(a.get("modelFile", "")),
                                {k: (float(v) if k != "samples" else int(v)) for k, v in held.items()},
-                               os.path.abspath(path), E)
+                               os.path.abspath(path), E, s(a.get("expressionFingerprint", "")))
 
 
 def build_file_steps(model, n_components, n_shapes, bake, path, bands=tr.DEFAULT_BANDS, samples=tr.DEFAULT_SAMPLES,

@@ -78,7 +78,7 @@ class MOMO_PRT_PT_expression(_CoefficientPanel, bpy.types.Panel):
     short = "Expr."
 
     def draw(self, context):
-        super().draw(context)
+        _CoefficientPanel.draw(self, context)
         obj = context.active_object
         self.layout.operator("momo_prt.neutralise_expression", icon="LOOP_BACK")
         if faces.has_expression_keys(obj):

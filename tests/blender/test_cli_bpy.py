@@ -74,13 +74,13 @@ def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     assert r.returncode == 0, r.stderr
     baked = json.loads(r.stdout.strip().splitlines()[-1])
     assert 0.3 < baked["ambient_occlusion"]["min"] < 0.9 and baked["ambient_occlusion"]["mean"] > 0.9
-    r = cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "6",
+    r = cli("transfer-model", delum, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "10",
             "--expression-components", "2", "--samples", "128", "--cache", tmp_path / "cache")
     assert r.returncode == 0, r.stderr
     tm = read_transfer_model(tmp_path / "tm.h5")
-    assert tm.n_components == 3 and tm.n_expression_components == 2 and tm.shape_samples == 6 and tm.backend == "bvh"
+    assert tm.n_components == 3 and tm.n_expression_components == 2 and tm.shape_samples == 10 and tm.backend == "bvh"
     assert tm.held_out["samples"] == 2 and tm.held_out["transferRelRMS"] < 0.15
-    assert len(list((tmp_path / "cache").iterdir())) == 8
+    assert len(list((tmp_path / "cache").iterdir())) == 12
     L = np.zeros((9, 3))
     L[0], L[1] = 1.0, 0.6                                       # light from above
     p = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_environment_map(

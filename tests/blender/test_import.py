@@ -49,7 +49,9 @@ def test_random_is_seeded_and_reset_restores_mean(synthetic_low):
     assert bpy.ops.momo_prt.random_face(seed=7) == {"FINISHED"}
     expected = model.sample(np.random.default_rng(7))
     np.testing.assert_allclose([c.value for c in obj.momo_prt.shape], expected.shape, atol=1e-6)
-    np.testing.assert_allclose(faces.read_points(obj.data), model.shape_points(expected.shape), atol=2e-3)
+    np.testing.assert_allclose([c.value for c in obj.momo_prt.expression], expected.expression, atol=1e-6)
+    np.testing.assert_allclose(faces.read_points(obj.data), model.shape_points(expected.shape, expected.expression),
+                               atol=2e-3)
     assert bpy.ops.momo_prt.reset_face() == {"FINISHED"}
     np.testing.assert_allclose(faces.read_points(obj.data), model.mean().points, atol=1e-4)
 

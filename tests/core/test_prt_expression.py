@@ -51,8 +51,13 @@ def test_schema_round_trip_and_version_1_files(face, tmp_path):
     with h5py.File(path, "r") as f:
         assert f["transfer/version"][()] == 2 and f["metadata"].attrs["expressionComponents"] == 3
     back.check_model(face)
-    with pytest.raises(TransferModelError, match="3 expression components, the model has 0"):
-        back.check_model(face.neutral())
+    back.check_model(face.neutral())                  # the neutral face: the transfer at β = 0
+    back.check_model(face.truncate(10, 10, 2))        # fewer expression coefficients: fine
+    assert back.expression_fingerprint and read_transfer_model(path).expression_fingerprint == tm.expression_fingerprint
+    from dataclasses import replace
+    other = replace(face, expression=replace(face.expression, basis=np.asarray(face.expression.basis)[:, ::-1]))
+    with pytest.raises(TransferModelError, match="expression fingerprint"):
+        back.check_model(other)
     old = build(face, 2, 8, local_bake, backend="analytic", seed=1)
     v1 = tmp_path / "v1.h5"
     write_transfer_model(old, v1)
