@@ -237,6 +237,8 @@ BAD_CASES = {
     "inf": (lambda f: f["color/model/pcaBasis"].__setitem__((0, 0), np.inf), "color/model/pcaBasis: contains NaN or Inf"),
     "other mesh": (lambda f: f["color/representer/points"].__setitem__((0, 0), 55.0),
                    "color/representer/points: differ from the shape model"),
+    "expression on another mesh": (lambda f: f["expression/representer/points"].__setitem__((0, 1), 55.0),
+                                   "expression/representer/points: differ from the shape model"),
     "landmark json": (lambda f: (f.__delitem__("metadata/landmarks/json"),
                                  f.create_dataset("metadata/landmarks/json", data=np.bytes_(b'{"id": 3}'))),
                       "metadata/landmarks/json: expected a JSON array"),
