@@ -313,11 +313,16 @@ def light_mixture(solver=None, reference_bugs=False):
 
 def standard_proposal(landmark_window_for, solver=None, adapt_distance=True, fit_focal_length=True,
                       with_expression=False, reference_bugs=False):
-    """Top level: mixture(pose 1, colour transform 1, 3·model, 2·light)."""
-    parts = [(1.0, coefficient_mixture("shape", reference_bugs)), (1.0, coefficient_mixture("color", reference_bugs))]
-    momo = NamedMixture(parts, "momo")
+    """Top level: mixture(pose 1, colour transform 1, 3·model, 2·light); model = mixture(shape
+    1, colour 1), with expressions mixture(mixture(shape 1, expression 1) 1, colour 1): the
+    expression shares the geometry proposals' half, so colour is proposed as often as without
+    expressions and an iteration costs the same on average (a geometry proposal re-rasterises,
+    a colour one only re-shades)."""
+    geometry = coefficient_mixture("shape", reference_bugs)
     if with_expression:
-        momo = NamedMixture([(1.0, momo), (1.0, coefficient_mixture("expression", reference_bugs))], "momo")
+        geometry = NamedMixture([(1.0, geometry), (1.0, coefficient_mixture("expression", reference_bugs))],
+                                "geometry")
+    momo = NamedMixture([(1.0, geometry), (1.0, coefficient_mixture("color", reference_bugs))], "momo")
     return NamedMixture([(1.0, pose_proposal(landmark_window_for, adapt_distance, fit_focal_length, reference_bugs)),
                          (1.0, color_transform_mixture(reference_bugs)), (3.0, momo),
                          (2.0, light_mixture(solver, reference_bugs))], "top")

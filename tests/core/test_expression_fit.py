@@ -60,8 +60,8 @@ def fits(face):
 
 
 def test_fitted_expressions_follow_the_truth_and_the_shape_error_drops(fits):
-    """Medians over three seeds (measured here: correlation 0.86–0.95; mean vertex error of the
-    whole geometry 0.31–0.49× and of the identity alone 0.59–0.86× the fit without expressions)."""
+    """Medians over three seeds (measured here: correlation 0.94–0.97; mean vertex error of the
+    whole geometry 0.15–0.60× and of the identity alone 0.27–1.00× the fit without expressions)."""
     corr = [np.corrcoef(r[5]["expression"], TRUE_EXPRESSION)[0, 1] for r in fits]
     ident = [r[5]["identity_error"] / r[0]["identity_error"] for r in fits]
     geom = [r[5]["geometry_error"] / r[0]["geometry_error"] for r in fits]
