@@ -168,6 +168,9 @@ def step_fit_wait():
     result["fit_inputs"] = json.loads(face.momo_prt.fit_inputs)
     result["fit_iterations"] = face.momo_prt.fit_iterations
     result["fit_landmark_error"] = face.momo_prt.fit_landmark_error
+    keys = face.data.shape_keys
+    result["shape_keys"] = [k.name for k in keys.key_blocks] if keys else []
+    result["expression_sliders"] = [c.value for c in face.momo_prt.expression]
     return False
 
 
