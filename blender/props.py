@@ -103,6 +103,10 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                                        description="Candidate faces and lights per target (the most shadowed win)")
     experiment_iterations: IntProperty(name="Iterations", default=100, min=0, max=100000,
                                        description="Fit iterations per method and target")
+    experiment_expression_components: IntProperty(
+        name="Expression components", default=0, min=0, max=100,
+        description="Quantitative experiment: targets with expressions of this many components, fitted with them "
+                    "(the report adds the expression error); 0: neutral targets, as the tutorial")
     experiment_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
                                       description="Where reports go (empty: 'experiments' next to the model)")
     experiment_report: StringProperty(name="Report", subtype="FILE_PATH", description="The last report")

@@ -47,7 +47,8 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
             out = os.path.join(out, "quantitative")
             settings = quantitative.QuantitativeSettings(targets=s.experiment_targets,
                                                          candidates=s.experiment_candidates,
-                                                         iterations=s.experiment_iterations, seed=s.fit_seed)
+                                                         iterations=s.experiment_iterations, seed=s.fit_seed,
+                                                         n_expression=s.experiment_expression_components)
             return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out},
                              lambda: tasks.quantitative_steps(model, delum, tm, settings, out))
         from .fit_ops import fit_landmarks

@@ -156,6 +156,7 @@ class MOMO_PRT_PT_experiments(SidebarPanel, bpy.types.Panel):
         col.prop(s, "experiment_targets")
         col.prop(s, "experiment_candidates")
         col.prop(s, "experiment_iterations")
+        col.prop(s, "experiment_expression_components")
         layout.prop(s, "experiment_folder")
         if draw_job(layout, context):
             return

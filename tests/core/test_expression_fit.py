@@ -83,3 +83,15 @@ def test_the_built_in_face_has_named_orthonormal_expression_modes(face):
     for k in range(8):
         d = (B[:, k] * e.std[k] * 3).reshape(-1, 3)
         assert 3.0 < np.linalg.norm(d, axis=1).max() < 25.0, (EXPRESSION_NAMES[k], np.linalg.norm(d, axis=1).max())
+
+
+def test_a_model_without_expressions_ignores_the_option_with_a_note(scalismo_data):
+    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.landmarks import TLMSLandmark
+    from momo_prt.core.model_io import read_model
+    model = read_model(scalismo_data / "random-l4.h5")
+    setup = FitSetup(model, np.zeros((32, 32, 4)), [TLMSLandmark("a", (1.0, 2.0))], FitOptions(n_expression=5))
+    assert setup.n_expression == 0 and setup.work.expression is None
+    assert setup.notes == ["the model has no expression model: 5 expression components asked for, none fitted"]
+    assert setup.initial_parameters.momo.expression == ()
+    assert FitSetup(model, np.zeros((32, 32, 4)), [], FitOptions(n_expression=0)).notes == []
