@@ -1,7 +1,7 @@
 """./run demo — the main job: the built-in face through the whole MoMo-PRT pipeline.
 
     .venv/bin/python tools/demo.py [--out out/demo] [--level medium] [--seed 0] [--samples 32]
-                                   [--tm-components 10] [--tm-shapes 20] [--tm-expression-components 5] [--tm-spp 64]
+                                   [--tm-components 10] [--tm-shapes 30] [--tm-expression-components 5] [--tm-spp 64]
                                    [--targets 4] [--candidates 20] [--iterations 1000]
                                    [--photo-iterations 2000] [--jobs 2]
 
@@ -87,7 +87,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel of the renders")
     ap.add_argument("--tm-components", type=int, default=10)
-    ap.add_argument("--tm-shapes", type=int, default=20)
+    ap.add_argument("--tm-shapes", type=int, default=30)
     ap.add_argument("--tm-expression-components", type=int, default=5,
                     help="expression components of the transfer model (at most the model's)")
     ap.add_argument("--tm-spp", type=int, default=64, help="Cycles samples per transfer bake")

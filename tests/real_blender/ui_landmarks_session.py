@@ -174,6 +174,20 @@ def step_fit_wait():
     return False
 
 
+def step_show_keys():
+    """The face active, the Properties editor on Object Data: its shape keys in view."""
+    face = bpy.data.objects["face"]
+    with override():
+        bpy.ops.object.select_all(action="DESELECT")
+    face.select_set(True)
+    bpy.context.view_layer.objects.active = face
+    win = bpy.context.window_manager.windows[0]
+    for area in win.screen.areas:
+        if area.type == "PROPERTIES":
+            area.spaces.active.context = "DATA"
+            area.tag_redraw()
+
+
 def step_quit():
     result["completed"] = True
     with open(os.path.join(OUT, "landmarks_result.json"), "w") as f:
@@ -187,7 +201,8 @@ STEPS = [("setup", step_setup, 0), ("detect", step_detect, 0), ("tab", step_tab,
          ("select", step_select, 0), ("move_tool", step_move_tool, 0), ("drag", step_drag, 0),
          ("after_drag", step_after_drag, 0), ("shot_dragged", None, 0), ("undo", step_undo, 0),
          ("after_undo", step_after_undo, 0), ("after_redo", step_after_redo, 0), ("fit_start", step_fit_start, 0),
-         ("fit_wait", step_fit_wait, 1200), ("shot_fit", None, 0), ("quit", step_quit, 0)]
+         ("fit_wait", step_fit_wait, 1200), ("shot_fit", None, 0), ("show_keys", step_show_keys, 0),
+         ("shot_shape_keys", None, 0), ("quit", step_quit, 0)]
 
 
 def tick():
