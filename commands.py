@@ -529,6 +529,9 @@ def main(argv=None) -> int:
     except SystemExit as e:   # argparse: usage already printed
         return int(e.code or 0)
     known_errors = (CliError, MomoError)
+    import warnings
+    # the core's notes (e.g. landmarks the model does not know) as one line each
+    warnings.showwarning = lambda message, *a, **k: print(f"note: {message}", file=sys.stderr)
     try:
         with _result_only_on_stdout():
             return args.func(args)
