@@ -7,7 +7,6 @@ one line ``error: ...`` on stderr (a traceback only with --debug), 130 when inte
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import json
 import os
@@ -493,33 +492,6 @@ def build_parser():
     return p
 
 
-@contextlib.contextmanager
-def _result_only_on_stdout():
-    """While a command runs, file descriptor 1 goes to stderr and ``sys.stdout`` to the real
-    stdout: Blender's C code logs to fd 1 (bpy 5.3 prints its OCIO configuration on the first
-    image it reads), and stdout is for the command's JSON result only."""
-    try:
-        real = sys.stdout.fileno() == 1
-    except (AttributeError, OSError, ValueError):
-        real = False
-    if not real:
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(1)
-    os.dup2(2, 1)
-    old = sys.stdout
-    sys.stdout = os.fdopen(os.dup(saved), "w", encoding=old.encoding or "utf-8", errors="replace")
-    try:
-        yield
-    finally:
-        sys.stdout.flush()
-        sys.stdout.close()
-        sys.stdout = old
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def main(argv=None) -> int:
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
@@ -533,8 +505,7 @@ def main(argv=None) -> int:
     # the core's notes (e.g. landmarks the model does not know) as one line each
     warnings.showwarning = lambda message, *a, **k: print(f"note: {message}", file=sys.stderr)
     try:
-        with _result_only_on_stdout():
-            return args.func(args)
+        return args.func(args)
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

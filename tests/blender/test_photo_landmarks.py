@@ -215,7 +215,7 @@ def test_cli_detect_reads_every_kind_of_image(photo, tmp_path, cli, synthetic_lo
         out = tmp_path / (name + ".tlms")
         r = cli("landmarks", "detect", tmp_path / name, "--out", out, "--model", synthetic_low["face"])
         assert r.returncode == 0, (name, r.stderr)
-        info = json.loads(r.stdout)
+        info = json.loads(r.stdout.strip().splitlines()[-1])     # (bpy 5.3 may log a line before it)
         assert info["faces"] == 1 and info["landmarks"] >= 25
         got = {l.name: np.array(l.point) for l in lmio.read_tlms(out, 2)}
         if ref is None:
