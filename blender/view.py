@@ -194,7 +194,8 @@ def suspend_viewport_antialiasing(context):
 
 
 def set_camera_background(context, image_path, image_name):
-    """The photo behind the camera "MoMo camera" (created if missing; the scene's camera)."""
+    """The photo behind the camera "MoMo camera" (created if missing; the scene's camera); returns
+    the image."""
     img = bpy.data.images.get(image_name)
     if img is None or bpy.path.abspath(img.filepath) != image_path:
         if img is not None:
@@ -211,3 +212,4 @@ def set_camera_background(context, image_path, image_name):
     bg.alpha = 1.0
     bg.display_depth = "BACK"
     context.scene.camera = cam
+    return img

@@ -25,14 +25,6 @@ def _photo_path(context, path=""):
     return p
 
 
-def _photo_size(path):
-    img = bpy.data.images.load(path, check_existing=True)
-    w, h = img.size
-    if w == 0 or h == 0:
-        raise MomoError(f"{path}: cannot read image (unsupported or corrupt file)")
-    return int(w), int(h)
-
-
 def photo_params(context, size) -> RenderParameter:
     """The camera the points are shown with: the active face's fit when it was of this photo's
     size, else the default camera fitted to the photo."""
@@ -45,16 +37,21 @@ def photo_params(context, size) -> RenderParameter:
     return RenderParameter.default_square().fit_to_image_size(*size)
 
 
-def show_photo(context, path, size):
-    """The photo behind the fit camera, the camera set up for it; returns the parameters."""
+def show_photo(context, path, size=None):
+    """The photo behind the fit camera, the camera set up for it; returns (parameters, size);
+    ``size`` None: the photo's, from the background image."""
     from .common import BACKGROUND_IMAGE
+    img = view.set_camera_background(context, path, BACKGROUND_IMAGE)
+    if size is None:
+        size = tuple(int(v) for v in img.size)
+        if 0 in size:
+            raise MomoError(f"{path}: cannot read image (unsupported or corrupt file)")
     params = photo_params(context, size)
-    view.set_camera_background(context, path, BACKGROUND_IMAGE)
     view.setup_camera(context.scene, params)
     for area in (context.screen.areas if context.screen else ()):
         if area.type == "VIEW_3D":
             area.spaces.active.region_3d.view_perspective = "CAMERA"
-    return params
+    return params, size
 
 
 def model_names(context):
@@ -107,8 +104,7 @@ class MOMO_PRT_OT_detect_landmarks(_LandmarkOp, bpy.types.Operator):
             found = faces_found[self.face]
             known = model_names(context)
             lms = [lm for lm in found.tlms() if known is None or lm.name in known]
-            size = (image.shape[1], image.shape[0])
-            params = show_photo(context, path, size)
+            params, size = show_photo(context, path, (image.shape[1], image.shape[0]))
             photo_landmarks.replace_all(context.scene, lms, params, size)
         except MomoError as e:
             self.report({"ERROR"}, str(e))
@@ -133,9 +129,7 @@ class MOMO_PRT_OT_load_landmarks(_LandmarkOp, bpy.types.Operator, ImportHelper):
         from ..core.landmarks import read_tlms
         try:
             lms = read_tlms(bpy.path.abspath(self.filepath), 2)
-            path = _photo_path(context)
-            size = _photo_size(path)
-            params = show_photo(context, path, size)
+            params, size = show_photo(context, _photo_path(context))
             photo_landmarks.replace_all(context.scene, lms, params, size)
         except MomoError as e:
             self.report({"ERROR"}, str(e))

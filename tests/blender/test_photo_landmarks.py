@@ -260,3 +260,14 @@ def test_names_can_be_hidden(photo):
     assert not any(o.show_name for o in photo_landmarks.landmark_objects(scene))
     photo_landmarks.new_landmark(scene, "center.front.trichion", (220.0, 40.0))
     assert not any(o.show_name for o in photo_landmarks.landmark_objects(scene))
+
+
+def test_loading_points_keeps_one_image_of_the_photo(photo, tmp_path):
+    bpy.context.scene.momo_prt.fit_image = photo
+    f = tmp_path / "one.tlms"
+    f.write_text("center.nose.tip 1 200 120\n")
+    bpy.ops.momo_prt.load_landmarks(filepath=str(f))
+    bpy.ops.momo_prt.load_landmarks(filepath=str(f))
+    bpy.ops.momo_prt.detect_landmarks()
+    same = [i for i in bpy.data.images if bpy.path.abspath(i.filepath) == photo]
+    assert len(same) == 1, [i.name for i in same]
