@@ -1,7 +1,7 @@
 """The command line of momo_prt: the same code as the Blender operators (cli.py starts it).
 
 Commands: info, synth, instance, render, params, bake, transfer-model, deluminate, fit,
-experiment, landmarks. Exit status: 0 success, 2 bad arguments (with usage), 1 on an error, reported as
+experiment, landmarks, texture. Exit status: 0 success, 2 bad arguments (with usage), 1 on an error, reported as
 one line ``error: ...`` on stderr (a traceback only with --debug), 130 when interrupted.
 """
 from __future__ import annotations
@@ -374,6 +374,52 @@ def cmd_landmarks(args):
     return 0
 
 
+def cmd_texture(args):
+    """texture MODEL --fit fit.rps --image PHOTO --out DIR: the photo and de-lit albedo textures
+    in the model's UV layout, and the textured face as OBJ + MTL and glTF."""
+    from .core import asset_export as ax
+    from .core import model_io as io
+    from .core import params_io as pio
+    from .core import png
+    from .core import texture as tx
+    from .core import uv as uvm
+    images = _bpy_module("images", "texture")
+    if args.size <= 0:
+        _fail(f"--size must be a positive number of texels, got {args.size}")
+    t0 = time.perf_counter()
+    options = tx.TextureOptions(size=args.size)
+    model = io.read_model(args.model)
+    params = pio.read_rps(args.fit)
+    tx.check_fit_for_model(model, params, f"{args.fit}")
+    photo = images.read_image(args.image)
+    tm = None
+    if args.transfer_model:
+        from .core import transfer_model as tmod
+        tm = tmod.read_transfer_model(args.transfer_model)
+    uv = uvm.layout_for(model, args.model)
+    result = tx.bake(model, params, photo, uv, tm, options)
+    os.makedirs(args.out, exist_ok=True)
+    out = os.path.abspath(args.out)
+    paths = {k: os.path.join(out, f) for k, f in (("photo", "texture_photo.png"), ("albedo", "texture_albedo.png"),
+                                                  ("obj", "face.obj"), ("gltf", "face.glb"))}
+    png.write_png(paths["photo"], result.photo)
+    albedo_png = png.png_bytes(result.albedo)
+    from .core.atomic import atomic_write_bytes
+    atomic_write_bytes(paths["albedo"], albedo_png)
+    if result.albedo_prt is not None:
+        paths["albedo_local"] = os.path.join(out, "texture_albedo_local.png")
+        png.write_png(paths["albedo_local"], result.albedo_local)
+        paths["difference"] = os.path.join(out, "texture_delighting_difference.png")
+        png.write_png(paths["difference"], result.delighting_difference())
+    momo = params.momo
+    points = model.shape_points(momo.shape or None, (momo.expression or None) if model.has_expression else None)
+    paths["mtl"] = ax.write_obj(paths["obj"], points, model.triangles, uv, "texture_albedo.png")
+    ax.write_glb(paths["gltf"], points, model.triangles, uv, albedo_png)
+    print(json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
+                      **result.stats, "seconds": round(time.perf_counter() - t0, 3)}))
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="cli.py", description="momo_prt: Morphable Models with self-shadowing")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -485,6 +531,18 @@ def build_parser():
     d.add_argument("--model", help="keep only the landmark names this model (HDF5) has")
     d.add_argument("--face", type=int, default=0, help="which face when there are several: 0 = the largest (default)")
     d.set_defaults(func=cmd_landmarks)
+
+    s = sub.add_parser("texture", help="UV textures of a fit: the photo projected, and the albedo with the light "
+                                       "(and self-shadowing) divided out; OBJ + MTL and glTF of the textured face")
+    s.add_argument("model", help="the model that was fitted (with PRT: the deluminated model)")
+    s.add_argument("--fit", required=True, help="the fit's render parameters of the whole photo (DIR/fit.rps)")
+    s.add_argument("--image", required=True, help="the photo that was fitted (full resolution)")
+    s.add_argument("--out", required=True, help="output folder (texture_photo.png, texture_albedo.png, face.obj, "
+                                                "face.mtl, face.glb)")
+    s.add_argument("--size", type=int, default=1024, help="texture size in texels per side (default 1024)")
+    s.add_argument("--transfer-model", help="de-light with self-shadowing (PRT): also writes the local de-lit "
+                                            "texture and their difference")
+    s.set_defaults(func=cmd_texture)
 
     s = sub.add_parser("params", help="render parameter files")
     s.add_argument("--show", required=True, metavar="P.rps", help="print any version as pretty V4 JSON")

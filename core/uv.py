@@ -100,6 +100,14 @@ def unwrap(points, triangles, margin: float = 0.02) -> np.ndarray:
     area = _signed_areas(uv, T)
     if np.sum(area < 0) > np.sum(area > 0):
         uv[:, 0] = -uv[:, 0]
+    # upright: rotate the disk so that u follows the model's x and v its y (least squares,
+    # the rotation of the polar decomposition), so that the texture shows the face upright
+    X = np.c_[P[used, :2] - P[used, :2].mean(0)]
+    A, *_ = np.linalg.lstsq(X, uv[used] - uv[used].mean(0), rcond=None)     # uv ≈ X A
+    U, _, Vt = np.linalg.svd(A)
+    R = U @ Vt                                                              # X-frame → uv-frame rotation
+    if np.linalg.det(R) > 0:
+        uv = uv @ R.T
     lo, hi = uv[used].min(0), uv[used].max(0)
     uv = (uv - lo) / (hi - lo).max() * (1 - 2 * margin) + margin
     uv[~used] = 0.0
@@ -126,4 +134,77 @@ def layout_statistics(points, triangles, uv) -> dict:
             "mean_abs_log_area_ratio": float((np.abs(log) * a3).sum() / a3.sum())}
 
 
-__all__ = ["UVLayoutError", "boundary_loops", "unwrap", "layout_statistics"]
+def mesh_fingerprint(points, triangles) -> str:
+    """SHA-256 of the triangles (int64) and the points the layout was computed from (float32)."""
+    import hashlib
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(np.asarray(triangles, np.int64)).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(points, np.float32)).tobytes())
+    return h.hexdigest()
+
+
+def layout_path(model_path) -> str:
+    """Where a model file's layout is stored: next to it, ``face.h5`` → ``face.uv.h5``."""
+    import os
+    base = os.fspath(model_path).split("#", 1)[0]
+    root, ext = os.path.splitext(base)
+    return root + ".uv.h5"
+
+
+def write_layout(path, uv, fingerprint: str) -> None:
+    """HDF5 ``/uv/coordinates`` (N, 2) float64 (u right, v up, in [0, 1]) with the attributes
+    ``meshFingerprint`` and ``method``; written atomically."""
+    import h5py
+    from .atomic import atomic_path
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            d = f.create_dataset("uv/coordinates", data=np.asarray(uv, np.float64))
+            d.attrs["meshFingerprint"] = fingerprint
+            d.attrs["method"] = "mean-value Tutte embedding, longest boundary on a circle"
+
+
+def read_layout(path, fingerprint: str | None = None):
+    """The stored layout, or None when the file is missing or was made for another mesh."""
+    import os
+    import h5py
+    if not os.path.exists(path):
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            d = f["uv/coordinates"]
+            if fingerprint is not None and d.attrs.get("meshFingerprint") != fingerprint:
+                return None
+            return np.asarray(d[()], np.float64)
+    except (OSError, KeyError) as e:
+        raise UVLayoutError(f"{path}: not a UV layout file ({e})") from None
+
+
+_MEMORY: dict = {}
+
+
+def layout_for(model, model_path=None):
+    """The model's UV layout (N, 2): from memory, from the file next to ``model_path`` if it was
+    made for this mesh, else computed from the mean shape (and stored there when writable)."""
+    fp = mesh_fingerprint(model.shape_points(), model.triangles)
+    if fp in _MEMORY:
+        return _MEMORY[fp]
+    uv = None
+    path = layout_path(model_path) if model_path else None
+    if path:
+        uv = read_layout(path, fp)
+    if uv is None:
+        uv = unwrap(model.shape_points(), model.triangles)
+        if path:
+            try:
+                write_layout(path, uv, fp)
+            except OSError:
+                pass        # a read-only model folder: the layout is recomputed next time (deterministic)
+    if uv.shape != (model.n_vertices, 2):
+        raise UVLayoutError(f"UV layout of {len(uv)} vertices for a model of {model.n_vertices}")
+    _MEMORY.clear()
+    _MEMORY[fp] = uv
+    return uv
+
+
+__all__ = ["UVLayoutError", "boundary_loops", "unwrap", "layout_statistics", "mesh_fingerprint", "layout_path",
+           "write_layout", "read_layout", "layout_for"]

@@ -1,0 +1,206 @@
+"""Issue 16: UV textures of a fit — the photo projected, and de-lit (local and PRT).
+
+Ground truth: the built-in face rendered with known parameters (local, and PRT with a transfer
+model baked by Embree); its true per-vertex albedo rasterised into the layout is the texture
+the de-lighting must recover."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from momo_prt.core import asset_export as ax
+from momo_prt.core import texture as tx
+from momo_prt.core import uv as uvm
+from momo_prt.core.params import ColorTransform, ImageSize, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.synthetic import photo_target, synthesize
+
+SIZE = 256
+
+
+@pytest.fixture(scope="module")
+def face(fake_ao):
+    return synthesize("low", 0, fake_ao).deluminated.truncate(10, 10, 0).neutral()
+
+
+@pytest.fixture(scope="module")
+def layout(face):
+    return uvm.layout_for(face)
+
+
+@pytest.fixture(scope="module")
+def truth(face):
+    _, _, p = photo_target(face, 256, 10)
+    L = np.zeros((9, 3))            # light from above-left: shadows under the brows and beside the nose
+    L[0], L[1], L[2], L[3] = [1.0, 0.95, 0.9], [0.55, 0.5, 0.45], [0.25, 0.25, 0.25], [-0.35, -0.3, -0.3]
+    return p.with_environment_map(SphericalHarmonicsLight(L))
+
+
+@pytest.fixture(scope="module")
+def prt_model(face, require):
+    try:
+        import embreex  # noqa: F401
+        from momo_prt.core.rays import embree_transfer
+    except ImportError:
+        embree_transfer = None
+    require(embree_transfer is not None, "embreex is not installed")
+    from momo_prt.core.transfer_model import build
+    return build(face, 3, 8, lambda p, t, n: embree_transfer(p, t, n, 400, 3), backend="embree", seed=0)
+
+
+def true_texture(face, layout, params):
+    return tx.vertex_texture(layout, face.triangles, face.colors(params.momo.color), SIZE)
+
+
+def test_texel_centres_follow_the_documented_convention(face, layout):
+    """A linear function of UV (the UV itself) is reproduced exactly at every covered texel."""
+    surf = tx.texel_surface(layout, face.triangles, SIZE)
+    uv_t = surf.interpolate_rows(np.ascontiguousarray(layout.T))
+    j, i = np.divmod(surf.texels, SIZE)
+    np.testing.assert_allclose(uv_t[0], (i + 0.5) / SIZE, atol=1e-9)
+    np.testing.assert_allclose(uv_t[1], 1 - (j + 0.5) / SIZE, atol=1e-9)
+    assert np.unique(surf.texels).size == surf.texels.size
+    img = surf.image(np.ones((1, surf.texels.size)))
+    assert np.all(img == 1.0)                                      # the gutter is filled too
+
+
+def test_the_layout_is_stored_next_to_the_model_and_recomputed_for_another_mesh(face, layout, tmp_path):
+    path = tmp_path / "face.h5"
+    uvm._MEMORY.clear()
+    uv = uvm.layout_for(face, str(path))
+    stored = tmp_path / "face.uv.h5"
+    assert stored.exists()
+    np.testing.assert_array_equal(uvm.read_layout(str(stored)), uv)
+    np.testing.assert_array_equal(uv, layout)
+    fp_other = uvm.mesh_fingerprint(face.shape_points() * 1.01, face.triangles)
+    assert uvm.read_layout(str(stored), fp_other) is None           # made for another mesh: not used
+    stats = uvm.layout_statistics(face.shape_points(), face.triangles, uv)
+    assert stats["flipped"] == 0
+    # upright: the model's +y is the layout's +v, its +x the layout's +u
+    P = face.shape_points()
+    assert np.corrcoef(P[:, 1], uv[:, 1])[0, 1] > 0.9 and np.corrcoef(P[:, 0], uv[:, 0])[0, 1] > 0.9
+
+
+def test_colour_transform_is_undone_exactly():
+    ct = ColorTransform((1.2, 0.9, 1.1), 0.7, (0.02, -0.01, 0.03))
+    rgb = np.random.default_rng(0).uniform(0, 1, (3, 50))
+    from momo_prt.core.renderer import apply_color_transform
+    np.testing.assert_allclose(tx.inverse_color_transform(ct, apply_color_transform(ct, rgb)), rgb, atol=1e-12)
+
+
+def test_local_delighting_recovers_the_albedo_of_a_local_rendering(face, layout, truth):
+    params = truth.with_color_transform(ColorTransform((1.1, 0.95, 1.05), 0.8, (0.01, 0.0, -0.01)))
+    target = MoMoRenderer(face).render(params)
+    ft = tx.bake(face, params, target, layout, options=tx.TextureOptions(size=SIZE))
+    gt = true_texture(face, layout, params)
+    seen = ft.weight > 0.9
+    assert seen.sum() > 0.3 * ft.covered.sum()
+    err = np.abs(ft.albedo_local - gt).max(2)
+    assert np.median(err[seen]) < 2e-3 and np.percentile(err[seen], 99) < 0.03
+    # where the photo does not show the face the model albedo is used: exactly the truth here
+    unseen = ft.covered & (ft.weight == 0)
+    assert unseen.any() and np.abs(ft.albedo_local - gt)[unseen].max() < 1e-9
+    # the photo texture, looked up again under the fitted camera, is the target image
+    back = tx.render_textured(face, params, layout, ft.photo)
+    relit = tx.render_textured(face, params, layout, ft.albedo_local, lit=True)
+    m = back[..., 3] > 0
+    for img in (back, relit):
+        e = np.abs(img[..., :3] - target[..., :3]).mean(2)[m]
+        assert np.median(e) < 0.01, np.median(e)
+
+
+def regions(face, layout):
+    """Per texel masks of named regions (3D distance from the built-in face's landmarks)."""
+    P = face.shape_points()
+    lm = {n: P[face.landmarks[n].vertex] for n in face.landmarks}
+
+    def near(names, radius):
+        d = np.min([np.linalg.norm(P - lm[n], axis=1) for n in names], axis=0)
+        return tx.vertex_texture(layout, face.triangles, (d < radius)[:, None].astype(float), SIZE)[..., 0] > 0.5
+    chin = lm["center.chin.tip"]
+    under = ((P[:, 1] < chin[1]) & (np.linalg.norm(P - chin, axis=1) < 30))[:, None].astype(float)
+    return {"eye sockets": near(["left.eye.corner_inner", "right.eye.corner_inner", "left.eye.top", "right.eye.top"],
+                                10.0),
+            "nose sides": near(["left.nose.wing.outer", "right.nose.wing.outer"], 9.0),
+            "under the chin": tx.vertex_texture(layout, face.triangles, under, SIZE)[..., 0] > 0.5}
+
+
+def test_prt_delighting_removes_the_self_shadows_local_delighting_keeps(face, layout, truth, prt_model):
+    target = PRTRenderer(face, prt_model).render(truth)
+    ft = tx.bake(face, truth, target, layout, prt_model, tx.TextureOptions(size=SIZE))
+    gt = true_texture(face, layout, truth)
+    seen = ft.weight > 0.9
+    e_prt = np.abs(ft.albedo_prt - gt).mean(2)
+    e_loc = np.abs(ft.albedo_local - gt).mean(2)
+    assert np.median(e_prt[seen]) < 3e-3
+    # self-shadowed texels: PRT shading well below local shading
+    shadow = tx.vertex_texture(layout, face.triangles, _shadowing(face, truth, prt_model)[:, None], SIZE)[..., 0]
+    shadowed = seen & (shadow < 0.85)
+    assert shadowed.sum() > 100
+    assert e_prt[shadowed].mean() < 0.3 * e_loc[shadowed].mean(), (e_prt[shadowed].mean(), e_loc[shadowed].mean())
+    report = {}
+    for name, mask in regions(face, layout).items():
+        m = mask & seen
+        if m.sum() < 20:
+            continue
+        report[name] = (e_loc[m].mean(), e_prt[m].mean())
+        assert e_prt[m].mean() < e_loc[m].mean(), (name, report[name])
+    assert len(report) >= 2, report
+    # the difference image shows where self-shadowing was divided out
+    diff = ft.delighting_difference()
+    assert diff[shadowed].mean() > 3 * diff[seen & (shadow > 0.98)].mean()
+
+
+def _shadowing(face, params, tm):
+    from momo_prt.core import inspect
+    return inspect.vertex_shading(face, params, "SHADOWING", tm).mean(1)
+
+
+def test_dark_and_unseen_texels_fall_back_to_the_model_albedo(face, layout, truth):
+    L = np.zeros((9, 3))
+    L[0], L[3] = [0.3, 0.3, 0.3], [0.9, 0.9, 0.9]          # strong light from +x: the far side is black
+    params = truth.with_environment_map(SphericalHarmonicsLight(L))
+    target = MoMoRenderer(face).render(params)
+    ft = tx.bake(face, params, target, layout, options=tx.TextureOptions(size=SIZE))
+    assert ft.dark_local.any() and ft.stats["dark_fraction_local"] > 0
+    gt = true_texture(face, layout, params)
+    assert np.all(np.isfinite(ft.albedo_local)) and ft.albedo_local.min() >= 0 and ft.albedo_local.max() <= 1
+    np.testing.assert_allclose(ft.albedo_local[ft.dark_local], gt[ft.dark_local], atol=1e-9)
+
+
+def test_bad_inputs_are_one_line_errors(face, layout, truth):
+    target = MoMoRenderer(face).render(truth)
+    with pytest.raises(tx.TextureError, match="photo is 100×100 but the fit is of a 256×256"):
+        tx.bake(face, truth, target[:100, :100], layout)
+    with pytest.raises(tx.TextureError, match="shape coefficients, the model 10: a fit of another model"):
+        tx.bake(face, truth.with_momo(truth.momo.copy_with(shape=(0.0,) * 40)), target, layout)
+    with pytest.raises(tx.TextureError, match="texture size must be"):
+        tx.TextureOptions(size=0)
+    with pytest.raises(tx.TextureError, match="UV layout of 3 vertices"):
+        tx.bake(face, truth, target, layout[:3])
+    with pytest.raises(tx.TextureError, match="directional light"):
+        tx.bake(face, truth.with_environment_map(SphericalHarmonicsLight.empty()), target, layout)
+    for e in (tx.TextureError("x"),):
+        assert "\n" not in str(e)
+
+
+def test_obj_and_glb_exports_carry_the_mesh_the_uvs_and_the_texture(face, layout, tmp_path):
+    pts = face.shape_points()
+    mtl = ax.write_obj(tmp_path / "face.obj", pts, face.triangles, layout, "texture_albedo.png")
+    text = (tmp_path / "face.obj").read_text().splitlines()
+    assert sum(l.startswith("v ") for l in text) == face.n_vertices
+    assert sum(l.startswith("vt ") for l in text) == face.n_vertices
+    assert sum(l.startswith("f ") for l in text) == face.n_triangles
+    assert "map_Kd texture_albedo.png" in open(mtl).read()
+    from momo_prt.core.png import png_bytes
+    png = png_bytes(np.full((8, 8, 3), 0.5))
+    ax.write_glb(tmp_path / "face.glb", pts, face.triangles, layout, png)
+    doc = ax.read_glb_json(tmp_path / "face.glb")
+    assert doc["accessors"][0]["count"] == face.n_vertices and doc["accessors"][3]["count"] == 3 * face.n_triangles
+    assert doc["images"][0]["mimeType"] == "image/png"
+    np.testing.assert_allclose(doc["accessors"][0]["max"], pts.max(0) * 0.001, rtol=1e-5)
+    # the exported winding faces the front (+z), whatever the model's winding
+    for tris in (face.triangles, face.triangles[:, ::-1]):
+        T = ax.outward_triangles(pts, tris)
+        a, b, c = pts[T[:, 0]], pts[T[:, 1]], pts[T[:, 2]]
+        assert np.cross(b - a, c - a)[:, 2].sum() > 0
