@@ -380,7 +380,6 @@ def cmd_texture(args):
     from .core import asset_export as ax
     from .core import model_io as io
     from .core import params_io as pio
-    from .core import png
     from .core import texture as tx
     from .core import uv as uvm
     images = _bpy_module("images", "texture")
@@ -398,23 +397,8 @@ def cmd_texture(args):
         tm = tmod.read_transfer_model(args.transfer_model)
     uv = uvm.layout_for(model, args.model)
     result = tx.bake(model, params, photo, uv, tm, options)
-    os.makedirs(args.out, exist_ok=True)
     out = os.path.abspath(args.out)
-    paths = {k: os.path.join(out, f) for k, f in (("photo", "texture_photo.png"), ("albedo", "texture_albedo.png"),
-                                                  ("obj", "face.obj"), ("gltf", "face.glb"))}
-    png.write_png(paths["photo"], result.photo)
-    albedo_png = png.png_bytes(result.albedo)
-    from .core.atomic import atomic_write_bytes
-    atomic_write_bytes(paths["albedo"], albedo_png)
-    if result.albedo_prt is not None:
-        paths["albedo_local"] = os.path.join(out, "texture_albedo_local.png")
-        png.write_png(paths["albedo_local"], result.albedo_local)
-        paths["difference"] = os.path.join(out, "texture_delighting_difference.png")
-        png.write_png(paths["difference"], result.delighting_difference())
-    momo = params.momo
-    points = model.shape_points(momo.shape or None, (momo.expression or None) if model.has_expression else None)
-    paths["mtl"] = ax.write_obj(paths["obj"], points, model.triangles, uv, "texture_albedo.png")
-    ax.write_glb(paths["gltf"], points, model.triangles, uv, albedo_png)
+    paths = ax.write_textured_face(out, model, params, uv, result)
     print(json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
                       **result.stats, "seconds": round(time.perf_counter() - t0, 3)}))
     return 0

@@ -7,7 +7,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from ..core.inspect import INSPECT_MODES
 from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
-from . import faces, photo_landmarks
+from . import faces, photo_landmarks, textures
 
 
 class MOMO_PRT_PG_coefficient(bpy.types.PropertyGroup):
@@ -113,6 +113,10 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
     inspect_mode: EnumProperty(name="Inspect", default="ALBEDO",
                                items=INSPECT_MODES,
                                description="What the fitted face's colours show")
+    texture_mode: EnumProperty(name="Texture", default="ALBEDO", items=textures.TEXTURE_ITEMS,
+                               description="Which baked texture the face shows")
+    texture_size: IntProperty(name="Size", default=1024, min=64, max=8192, subtype="PIXEL",
+                              description="Texture size of Bake Photo Texture (texels per side)")
     fit_display: EnumProperty(name="Show", default="SHADED",
                               items=[("SHADED", "Shading", "Vertex colours with the fitted light"),
                                      ("ALBEDO", "Albedo", "The fitted albedo")],

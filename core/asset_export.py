@@ -108,6 +108,31 @@ def write_glb(path, points, triangles, uv, png: bytes, name: str = "face") -> No
     atomic_write_bytes(path, glb_bytes(points, triangles, uv, png, name))
 
 
+def write_textured_face(out_dir, model, params, uv, textures) -> dict:
+    """The files of a baked texture (``texture.FaceTextures``) in ``out_dir``: texture_photo.png,
+    texture_albedo.png (PRT-de-lit when a transfer model was used), with PRT also
+    texture_albedo_local.png and texture_delighting_difference.png, and face.obj + face.mtl +
+    face.glb of the fitted shape using the albedo texture. Returns {kind: absolute path}."""
+    from .png import png_bytes, write_png
+    out = os.path.abspath(os.fspath(out_dir))
+    os.makedirs(out, exist_ok=True)
+    paths = {k: os.path.join(out, f) for k, f in (("photo", "texture_photo.png"), ("albedo", "texture_albedo.png"),
+                                                  ("obj", "face.obj"), ("gltf", "face.glb"))}
+    write_png(paths["photo"], textures.photo)
+    albedo_png = png_bytes(textures.albedo)
+    atomic_write_bytes(paths["albedo"], albedo_png)
+    if textures.albedo_prt is not None:
+        paths["albedo_local"] = os.path.join(out, "texture_albedo_local.png")
+        write_png(paths["albedo_local"], textures.albedo_local)
+        paths["difference"] = os.path.join(out, "texture_delighting_difference.png")
+        write_png(paths["difference"], textures.delighting_difference())
+    momo = params.momo
+    points = model.shape_points(momo.shape or None, (momo.expression or None) if model.has_expression else None)
+    paths["mtl"] = write_obj(paths["obj"], points, model.triangles, uv, "texture_albedo.png")
+    write_glb(paths["gltf"], points, model.triangles, uv, albedo_png)
+    return paths
+
+
 def read_glb_json(path) -> dict:
     """The JSON chunk of a .glb (for checks)."""
     with open(path, "rb") as f:
@@ -118,4 +143,4 @@ def read_glb_json(path) -> dict:
         return json.loads(f.read(n))
 
 
-__all__ = ["outward_triangles", "write_obj", "glb_bytes", "write_glb", "read_glb_json", "GLTF_METRES_PER_UNIT"]
+__all__ = ["outward_triangles", "write_obj", "write_textured_face", "glb_bytes", "write_glb", "read_glb_json", "GLTF_METRES_PER_UNIT"]

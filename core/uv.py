@@ -182,6 +182,11 @@ def read_layout(path, fingerprint: str | None = None):
 _MEMORY: dict = {}
 
 
+def forget_layouts() -> None:
+    """Drop the layouts held in memory (the next :func:`layout_for` reads or computes again)."""
+    _MEMORY.clear()
+
+
 def layout_for(model, model_path=None):
     """The model's UV layout (N, 2): from memory, from the file next to ``model_path`` if it was
     made for this mesh, else computed from the mean shape (and stored there when writable)."""
@@ -207,4 +212,4 @@ def layout_for(model, model_path=None):
 
 
 __all__ = ["UVLayoutError", "boundary_loops", "unwrap", "layout_statistics", "mesh_fingerprint", "layout_path",
-           "write_layout", "read_layout", "layout_for"]
+           "write_layout", "read_layout", "layout_for", "forget_layouts"]

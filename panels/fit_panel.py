@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..blender import faces, photo_landmarks
+from ..blender import faces, photo_landmarks, textures
 from ..blender.props import option_key
 from ..core.fitting.options import OPTION_SPECS
 from ..core.inspect import INSPECT_MODES
@@ -137,6 +137,17 @@ class MOMO_PRT_PT_inspect(SidebarPanel, bpy.types.Panel):
         for mode, label, _ in INSPECT_MODES:
             grid.operator("momo_prt.inspect", text=label, depress=current == mode).mode = mode
         layout.operator("momo_prt.show_landmarks", icon="EMPTY_SINGLE_ARROW")
+        box = layout.box()
+        row = box.row(align=True)
+        row.operator("momo_prt.bake_photo_texture", icon="TEXTURE").size = context.scene.momo_prt.texture_size
+        row.prop(context.scene.momo_prt, "texture_size", text="")
+        if bpy.data.images.get(textures.TEXTURES[0][1]) is not None:
+            grid = box.grid_flow(columns=2, align=True)
+            current = context.scene.momo_prt.texture_mode
+            for kind, name, label, _, _ in textures.TEXTURES:
+                if bpy.data.images.get(name) is not None:
+                    grid.operator("momo_prt.show_texture", text=label, depress=current == kind).kind = kind
+            box.operator("momo_prt.export_textured_face", icon="EXPORT")
         col = layout.column(align=True)
         col.operator("momo_prt.export_rps", icon="EXPORT")
         col.operator("momo_prt.export_albedo", icon="IMAGE_DATA")

@@ -66,7 +66,7 @@ def test_texel_centres_follow_the_documented_convention(face, layout):
 
 def test_the_layout_is_stored_next_to_the_model_and_recomputed_for_another_mesh(face, layout, tmp_path):
     path = tmp_path / "face.h5"
-    uvm._MEMORY.clear()
+    uvm.forget_layouts()
     uv = uvm.layout_for(face, str(path))
     stored = tmp_path / "face.uv.h5"
     assert stored.exists()
