@@ -30,6 +30,7 @@ clamped to [0, 1] (clamped texels counted).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -97,13 +98,21 @@ class TexelSurface:
         m[self.texels] = True
         return m.reshape(self.size, self.size)
 
+    @cached_property
+    def _nearest_texel(self):
+        """Per texel of the image, the flat index of the nearest covered texel (for the gutter)."""
+        from scipy import ndimage
+        _, (ri, ci) = ndimage.distance_transform_edt(~self.mask(), return_indices=True)
+        return (ri * self.size + ci).ravel()
+
     def image(self, value_rows: np.ndarray, fill_gutter: bool = True) -> np.ndarray:
         """(S, S, C) image of per-texel rows (C, K); the gutter dilated from the nearest texel."""
         C = value_rows.shape[0]
         img = np.zeros((self.size * self.size, C))
         img[self.texels] = value_rows.T
-        img = img.reshape(self.size, self.size, C)
-        return dilate_into_gutter(img, self.mask()) if fill_gutter else img
+        if fill_gutter and self.texels.size < self.size * self.size:
+            img = img[self._nearest_texel]
+        return img.reshape(self.size, self.size, C)
 
 
 def texel_surface(uv: np.ndarray, triangles: np.ndarray, size: int) -> TexelSurface:
