@@ -176,15 +176,6 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out
 
 
-def _blur_masked(values: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian blur of an (S, S) map normalised over ``mask`` (the layout's texels only)."""
-    from scipy import ndimage
-    m = mask.astype(np.float64)
-    num = ndimage.gaussian_filter(values * m, sigma, mode="constant")
-    den = ndimage.gaussian_filter(m, sigma, mode="constant")
-    return np.divide(num, den, out=np.zeros_like(num), where=den > 1e-9)
-
-
 @dataclass(frozen=True, eq=False)
 class FaceTextures:
     """The result of :func:`bake`: (S, S, 3) textures, (S, S) maps, and figures.
@@ -299,7 +290,10 @@ def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, tran
     covered = surf.mask()
     vis_map = np.zeros(S * S)
     vis_map[surf.texels] = visible
-    soft = _blur_masked(vis_map.reshape(S, S), covered, options.feather_texels).ravel()[surf.texels]
+    # outside the layout counts as unseen: the weight also eases out towards the mask's edge,
+    # where bilinear samples of the silhouette would take in the background
+    from scipy import ndimage
+    soft = ndimage.gaussian_filter(vis_map.reshape(S, S), options.feather_texels, mode="constant").ravel()[surf.texels]
     weight = w_view * visible * _smoothstep(2.0 * soft - 1.0)
 
     sample = _bilinear(photo, x, y)
