@@ -187,3 +187,38 @@ def test_landmark_editor_in_the_real_ui(blender, legacy_scripts, repo, synthetic
     # the modal fit fitted 5 expression components and left them as shape keys on the face
     assert result["shape_keys"] == ["Basis"] + [f"expression {k:02d}" for k in range(1, 6)] + ["expression (fitted)"]
     assert any(abs(v) > 0.05 for v in result["expression_sliders"][:5])
+
+
+def test_bake_photo_texture_and_relight_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path,
+                                                       require):
+    """The astronaut: detect, modal fit, Bake Photo Texture, then the face relit by a sun from the
+    image's left in Material Preview, Cycles and EEVEE (screenshots and renders kept)."""
+    import fetch_astronaut
+    import numpy as np
+    from momo_prt.blender.images import read_image
+    from momo_prt.core.detection import models
+    require(models.unavailable_reason() is None, str(models.unavailable_reason()))
+    fetch_astronaut.fetch(os.path.join(repo, ".cache", "data"))
+    photo = os.path.join(repo, ".cache", "data", "astronaut.png")
+    shots = repo / "screenshots"
+    shots.mkdir(exist_ok=True)
+    returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path, require, "ui_texture_session.py",
+                                     [synthetic_model, photo, shots], 500)
+    (shots / "ui_texture_blender.log").write_text(log)
+    result = json.loads((shots / "texture_result.json").read_text())
+    assert result.get("completed") and returncode == 0, log
+    for bad in ("Traceback", "Error:", "ERROR"):
+        assert bad not in log, log
+    assert result["detect"] == ["FINISHED"] and result["fit_invoke"] == ["RUNNING_MODAL"]
+    assert result["fit_iterations"] == 300 and result["bake"] == ["FINISHED"] and result["show_photo"] == ["FINISHED"]
+    assert result["material"] == "MoMo textured" and result["uv_maps"] == ["MoMo UV"]
+    for engine, path in result["renders"].items():
+        img = read_image(path)[..., :3]
+        background = img[2, 2]
+        face = np.abs(img - background).max(2) > 0.03
+        assert face.mean() > 0.05, (engine, face.mean())
+        lum = img.mean(2)
+        cols = np.nonzero(face.any(0))[0]
+        mid = (cols.min() + cols.max()) // 2
+        left, right = lum[:, :mid][face[:, :mid]].mean(), lum[:, mid:][face[:, mid:]].mean()
+        assert left > 1.1 * right, (engine, left, right)      # lit by the sun from the image's left

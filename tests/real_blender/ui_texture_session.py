@@ -1,0 +1,173 @@
+"""Run inside a real Blender UI (Xvfb): photo → landmarks → modal fit → Bake Photo Texture →
+the face relit by another light (a sun from the side instead of the fitted SH world) in the
+viewport (Material Preview) and in Cycles and EEVEE renders.
+
+    blender --factory-startup FILE.blend -P ui_texture_session.py -- MODEL.h5 PHOTO.png OUT_DIR
+
+Writes screenshots, the renders ``texture_cycles.png`` / ``texture_eevee.png`` and
+``OUT_DIR/texture_result.json``; an exception prints a traceback and exits with 1.
+"""
+import json
+import math
+import os
+import sys
+import traceback
+
+import addon_utils
+import bpy
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ui_common import screenshot, view3d  # noqa: E402
+
+args = sys.argv[sys.argv.index("--") + 1:]
+MODEL, PHOTO, OUT = args[0], args[1], args[2]
+os.makedirs(OUT, exist_ok=True)
+bpy.context.preferences.view.show_splash = False
+result = {"version": list(bpy.app.version), "screenshots": []}
+state = {"step": 0, "wait": 0, "tries": 0}
+
+
+def override():
+    win, area, region = view3d()
+    return bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region)
+
+
+def face():
+    return bpy.data.objects["face"]
+
+
+def step_setup():
+    addon_utils.enable("momo_prt", default_set=True)
+    with override():
+        for ob in list(bpy.data.objects):
+            bpy.data.objects.remove(ob)
+        bpy.ops.momo_prt.import_model("EXEC_DEFAULT", True, filepath=MODEL)
+        s = bpy.context.scene.momo_prt
+        s.fit_image = PHOTO
+        s.fit_shape_components, s.fit_color_components = 8, 8
+        view3d()[1].spaces.active.show_region_ui = True
+        result["detect"] = sorted(bpy.ops.momo_prt.detect_landmarks("EXEC_DEFAULT", True))
+
+
+def step_fit_start():
+    with override():
+        bpy.ops.object.select_all(action="DESELECT")
+        face().select_set(True)
+        bpy.context.view_layer.objects.active = face()
+        result["fit_invoke"] = sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT", iterations=300))
+
+
+def step_fit_wait():
+    if bpy.context.window_manager.momo_prt.is_running:
+        return True
+    result["fit_iterations"] = face().momo_prt.fit_iterations
+    return False
+
+
+def step_bake():
+    with override():
+        bpy.ops.object.select_all(action="DESELECT")
+        face().select_set(True)
+        bpy.context.view_layer.objects.active = face()
+        result["bake"] = sorted(bpy.ops.momo_prt.bake_photo_texture("EXEC_DEFAULT", True, size=512))
+        # hide the landmark points and the photo: the face alone, through the fitted camera
+        for ob in bpy.context.scene.objects:
+            if ob.type == "EMPTY":
+                ob.hide_set(True)
+        space = view3d()[1].spaces.active
+        cam = bpy.context.scene.camera
+        if cam is not None:
+            cam.data.show_background_images = False
+        space.region_3d.view_perspective = "CAMERA"
+        space.shading.type = "SOLID"
+        space.shading.color_type = "TEXTURE"
+    result["material"] = face().data.materials[0].name
+    result["uv_maps"] = [uv.name for uv in face().data.uv_layers]
+
+
+def step_relight():
+    """Another light than the fitted one: a sun from the subject's right, a dim grey world."""
+    scene = bpy.context.scene
+    sun_data = bpy.data.lights.new("side sun", "SUN")
+    sun_data.energy = 4.0
+    sun = bpy.data.objects.new("side sun", sun_data)
+    scene.collection.objects.link(sun)
+    sun.rotation_euler = (math.radians(80), 0.0, math.radians(-70))     # from −x (image left), low
+    world = bpy.data.worlds.new("dim grey")
+    world.use_nodes = True
+    bg = world.node_tree.nodes["Background"]
+    bg.inputs["Color"].default_value = (0.05, 0.05, 0.05, 1.0)
+    scene.world = world
+    space = view3d()[1].spaces.active
+    space.shading.type = "MATERIAL"
+    space.shading.use_scene_lights = True
+    space.shading.use_scene_world = True
+
+
+def _render(engine, name):
+    scene = bpy.context.scene
+    scene.render.engine = engine
+    scene.render.resolution_x = scene.render.resolution_y = 256
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = False
+    if engine == "CYCLES":
+        scene.cycles.samples = 16
+        scene.cycles.device = "CPU"
+    path = os.path.join(OUT, name)
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    result.setdefault("renders", {})[engine] = path
+
+
+def step_render_cycles():
+    _render("CYCLES", "texture_cycles.png")
+
+
+def step_render_eevee():
+    from momo_prt.blender.compat import eevee_engine
+    _render(eevee_engine(), "texture_eevee.png")
+
+
+def step_show_photo_texture():
+    with override():
+        result["show_photo"] = sorted(bpy.ops.momo_prt.show_texture("EXEC_DEFAULT", True, kind="PHOTO"))
+
+
+def step_quit():
+    result["completed"] = True
+    with open(os.path.join(OUT, "texture_result.json"), "w") as f:
+        json.dump(result, f)
+    bpy.ops.wm.quit_blender()
+
+
+# (name, step, repeat while it returns True — at most this many ticks)
+STEPS = [("setup", step_setup, 0), ("fit_start", step_fit_start, 0), ("fit_wait", step_fit_wait, 1200),
+         ("bake", step_bake, 0), ("shot_baked", None, 0), ("relight", step_relight, 0), ("shot_relit", None, 0),
+         ("render_cycles", step_render_cycles, 0), ("render_eevee", step_render_eevee, 0),
+         ("show_photo", step_show_photo_texture, 0), ("shot_photo", None, 0), ("quit", step_quit, 0)]
+
+
+def tick():
+    try:
+        if state["wait"] > 0:
+            state["wait"] -= 1
+            return 0.1
+        name, step, repeat = STEPS[state["step"]]
+        if step is None:
+            screenshot(OUT, f"ui_texture_{name[5:]}.png", result["screenshots"])
+            again = False
+        else:
+            again = bool(step()) and state["tries"] < repeat
+        if name == "quit":
+            return None
+        state["tries"] = state["tries"] + 1 if again else 0
+        state["step"] += 0 if again else 1
+        state["wait"] = 0 if name == "fit_wait" else 8      # let the UI redraw (Material Preview compiles shaders)
+        return 0.1
+    except Exception:
+        traceback.print_exc()
+        sys.stderr.flush()
+        os._exit(1)
+
+
+bpy.app.timers.register(tick, first_interval=1.0, persistent=True)
