@@ -75,12 +75,11 @@ def step_bake():
             if ob.type == "EMPTY":
                 ob.hide_set(True)
         space = view3d()[1].spaces.active
-        cam = bpy.context.scene.camera
-        if cam is not None:
-            cam.data.show_background_images = False
-        space.region_3d.view_perspective = "CAMERA"
         space.shading.type = "SOLID"
         space.shading.color_type = "TEXTURE"
+        space.region_3d.view_perspective = "PERSP"
+        bpy.ops.view3d.view_axis(type="FRONT")        # the face looks along −y: the front view
+        bpy.ops.view3d.view_selected()
     result["material"] = face().data.materials[0].name
     result["uv_maps"] = [uv.name for uv in face().data.uv_layers]
 
@@ -107,12 +106,23 @@ def step_relight():
 def _render(engine, name):
     scene = bpy.context.scene
     scene.render.engine = engine
-    scene.render.resolution_x = scene.render.resolution_y = 256
+    scene.render.resolution_x = scene.render.resolution_y = 768
     scene.render.resolution_percentage = 100
     scene.render.film_transparent = False
+    # only the face: a render border around its projection (the camera sees the whole photo)
+    from bpy_extras.object_utils import world_to_camera_view
+    obj = face()
+    mw = obj.matrix_world
+    pts = [world_to_camera_view(scene, scene.camera, mw @ v.co) for v in list(obj.data.vertices)[::7]]
+    xs, ys = [p.x for p in pts], [p.y for p in pts]
+    m = 0.1 * max(max(xs) - min(xs), max(ys) - min(ys))
+    scene.render.use_border = scene.render.use_crop_to_border = True
+    scene.render.border_min_x, scene.render.border_max_x = max(0.0, min(xs) - m), min(1.0, max(xs) + m)
+    scene.render.border_min_y, scene.render.border_max_y = max(0.0, min(ys) - m), min(1.0, max(ys) + m)
     if engine == "CYCLES":
-        scene.cycles.samples = 16
+        scene.cycles.samples = 32
         scene.cycles.device = "CPU"
+        scene.cycles.use_denoising = False       # Debian builds Cycles without OpenImageDenoise
     path = os.path.join(OUT, name)
     scene.render.filepath = path
     bpy.ops.render.render(write_still=True)
