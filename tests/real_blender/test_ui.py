@@ -195,7 +195,7 @@ def test_bake_photo_texture_and_relight_in_the_real_ui(blender, legacy_scripts, 
     image's left in Material Preview, Cycles and EEVEE (screenshots and renders kept)."""
     import fetch_astronaut
     import numpy as np
-    from momo_prt.blender.images import read_image
+    from PIL import Image            # not bpy: importing the wheel here would set its OCIO for the binary
     from momo_prt.core.detection import models
     require(models.unavailable_reason() is None, str(models.unavailable_reason()))
     fetch_astronaut.fetch(os.path.join(repo, ".cache", "data"))
@@ -213,7 +213,7 @@ def test_bake_photo_texture_and_relight_in_the_real_ui(blender, legacy_scripts, 
     assert result["fit_iterations"] == 300 and result["bake"] == ["FINISHED"] and result["show_photo"] == ["FINISHED"]
     assert result["material"] == "MoMo textured" and result["uv_maps"] == ["MoMo UV"]
     for engine, path in result["renders"].items():
-        img = read_image(path)[..., :3]
+        img = np.asarray(Image.open(path).convert("RGB"), np.float64) / 255.0
         background = img[2, 2]
         face = np.abs(img - background).max(2) > 0.03
         assert face.mean() > 0.05, (engine, face.mean())
