@@ -221,9 +221,20 @@ def cmd_fit(args):
     if args.transfer_model:
         from .core import transfer_model as tmod
         tm = tmod.read_transfer_model(args.transfer_model)
-    setup = setup_mod.FitSetup(model, target, landmarks, fit_options.from_arguments(args), tm,
-                               pio.read_rps(args.init) if args.init else None)
+    options = fit_options.from_arguments(args)
+    init = pio.read_rps(args.init) if args.init else None
+    setup = setup_mod.FitSetup(model, target, landmarks, options, tm, init)
     truth_fit = setup.to_fitting_image(truth) if truth is not None else None
+    if args.chains < 1:
+        _fail(f"--chains must be at least 1, got {args.chains}")
+    if args.chains > 1 and options.samples == 0:
+        _fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
+    from .core.fitting import chains as chain_mod
+    seeds = chain_mod.chain_seeds(options.seed, args.chains)
+    import dataclasses
+    others = chain_mod.ChainPool(
+        lambda seed: setup_mod.FitSetup(model, target, landmarks, dataclasses.replace(options, seed=seed), tm, init),
+        seeds[1:], args.chains - 1)
     os.makedirs(args.out, exist_ok=True)
     rows, last = [], None
     interrupted = False
@@ -256,25 +267,41 @@ def cmd_fit(args):
                                                                   or step.iteration == step.total):
                 row.update(metrics.ground_truth_errors(setup.view_renderer, step.current, truth_fit, setup.target))
             rows.append(row)
-            if step.phase == "image":
-                report(step.iteration, step.total)
+            if step.phase in ("image", "sample"):
+                report(step.iteration + (options.iterations if step.phase == "sample" else 0),
+                       options.iterations + (step.total if step.phase == "sample" else 0))
     finally:
         # Inside `blender -b` the old handler is Blender's C handler, which Python sees as None
         # and cannot put back: hand Ctrl-C to Python's default then.
         signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
     if last is None:
+        others.cancel()
         _fail("the fit produced no state")
     best = result.best if result is not None else last.best
+    uncertainty = None
+    if options.samples and result is not None and not interrupted:
+        chains = [result.samples] + others.results()
+        uncertainty = outputs.write_uncertainty_outputs(args.out, setup, best, chains, images.write_png, seeds,
+                                                        truth)
+        if uncertainty["rhat_warning"]:
+            print(f"note: the chains have not mixed (split-R̂ > 1.1 for {', '.join(uncertainty['rhat_warning'])}): "
+                  "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
+    else:
+        others.cancel()
     summary = outputs.write_fit_outputs(
         args.out, setup, best, images.write_png, model_uri=os.path.abspath(args.model), trace=rows, truth=truth,
         extra={"image": os.path.abspath(args.image),
-               "iterations_done": last.iteration if last.phase == "image" else 0, "interrupted": interrupted,
+               "iterations_done": (last.iteration if last.phase == "image" else
+                                   options.iterations if last.phase == "sample" else 0), "interrupted": interrupted,
+               "samples": uncertainty["samples"] if uncertainty else 0,
                "seconds": round(time.perf_counter() - t0, 2),
                "image_chain_seconds": round(time.perf_counter() - t_image, 3), "best_log_image": last.best_log_image,
                "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}})
     print(json.dumps({"out": os.path.abspath(args.out), "seconds": summary["seconds"],
                       "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
                       "interrupted": interrupted,
+                      **({"uncertainty": {k: uncertainty[k] for k in ("samples", "position_std", "rhat_warning")}}
+                         if uncertainty else {}),
                       **({"crop": summary["crop"], "landmark_error_photo_px": summary["landmark_error_photo_px"]}
                          if "crop" in summary else {})}))
     return 130 if interrupted else 0
@@ -485,6 +512,9 @@ def build_parser():
     fit_options.add_arguments(s)
     s.add_argument("--init", help="initial render parameters (.rps; default: the default square, fitted to the image)")
     s.add_argument("--ground-truth", help="true render parameters (.rps): errors in trace.csv and summary.json")
+    s.add_argument("--chains", type=int, default=1,
+                   help="with --samples: independent chains (the whole fit with seeds S, S+1, …) in parallel "
+                        "processes, their samples merged (default 1)")
     s.set_defaults(func=cmd_fit)
 
     s = sub.add_parser("experiment", help="the tutorial's experiments: quantitative or qualitative")

@@ -190,7 +190,10 @@ def forget_layouts() -> None:
 def layout_for(model, model_path=None):
     """The model's UV layout (N, 2): from memory, from the file next to ``model_path`` if it was
     made for this mesh, else computed from the mean shape (and stored there when writable)."""
-    fp = mesh_fingerprint(model.shape_points(), model.triangles)
+    # the mean shape as float32 (the fingerprint's values): a model read from a file (float32) and
+    # the same model built in memory (float64) get the same layout, bit for bit
+    points = np.asarray(model.shape_points(), np.float32).astype(np.float64)
+    fp = mesh_fingerprint(points, model.triangles)
     if fp in _MEMORY:
         return _MEMORY[fp]
     uv = None
@@ -198,7 +201,7 @@ def layout_for(model, model_path=None):
     if path:
         uv = read_layout(path, fp)
     if uv is None:
-        uv = unwrap(model.shape_points(), model.triangles)
+        uv = unwrap(points, model.triangles)
         if path:
             try:
                 write_layout(path, uv, fp)

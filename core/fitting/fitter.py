@@ -11,6 +11,9 @@ Pipeline (scalismo-faces' standard fit, the tutorial's ``PRTFitter``):
 3. With the SH light optimiser: a one-off least-squares light.
 4. The image chain: proposals filtered by landmarks → prior → image likelihood (each an MH
    accept/reject; a rejection keeps the current state).
+5. Optionally, posterior samples: the same chain continues with the image log-likelihood divided
+   by a temperature T = image pixels / effective pixels; after a burn-in (during which the step
+   sizes adapt) every k-th state is kept (the fit's best is unchanged).
 
 Every step yields a :class:`FitStep`; the generator's return value is a :class:`FitResult`
 with the best sample by image likelihood (the reference's "best") and by posterior.
@@ -32,9 +35,10 @@ from . import proposals as pr
 from .light_solver import solve_light
 from .mh import accept
 from .options import FitOptions
+from .sampling import tempered_chain
 from .setup import FitSetup
 
-__all__ = ["FitOptions", "FitSetup", "FitStep", "FitResult", "fit_steps", "fit", "run_fit"]
+__all__ = ["FitOptions", "FitSetup", "FitStep", "FitResult", "Sample", "fit_steps", "fit", "run_fit"]
 
 
 @dataclass
@@ -43,7 +47,9 @@ class FitStep:
 
     ``phase``: "pose" (the deterministic pose initialisation, one step per yaw start: not an
     MH step), "landmarks" (the landmark-only chain after the pose initialisation), "init"
-    (once, the start of the image chain, iteration 0) or "image" (the image chain).
+    (once, the start of the image chain, iteration 0), "image" (the image chain) or "sample"
+    (with ``options.samples``: the chain run on with the image likelihood divided by the
+    sampling temperature; burn-in, then every ``sample_every``-th state kept).
     ``iteration`` counts from 1 within the phase, of ``total``. ``proposal``: the proposal's
     name; ``accepted``: whether the chain moved. Log values are natural-log likelihoods:
     ``log_image`` of the current sample against the target (NaN in the landmark phase),
@@ -65,6 +71,17 @@ class FitStep:
     acceptance: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Sample:
+    """A kept state of the sampling phase: its parameters (of the fitting image), its log values
+    (untempered natural logs) and its iteration in the sampling phase (from 1)."""
+    params: RenderParameter
+    log_image: float
+    log_landmarks: float
+    log_prior: float
+    iteration: int
+
+
 @dataclass
 class FitResult:
     """The end of a fit: ``best`` by image likelihood (the reference's result), ``best_posterior``
@@ -78,6 +95,7 @@ class FitResult:
     init: RenderParameter
     landmark_names: list
     warnings: list
+    samples: list = field(default_factory=list)     # Sample, when options.samples > 0
 
 
 class LandmarkModel:
@@ -236,6 +254,14 @@ def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_f
     return make(best.x)
 
 
+def sample_temperature(options, target) -> float:
+    """T = pixels of the fitting image / effective pixels (at least 1); 1 without effective pixels."""
+    n = options.sample_effective_pixels
+    if not n:
+        return 1.0
+    return max(1.0, target.shape[0] * target.shape[1] / float(n))
+
+
 def _acceptance(stats, name, ok):
     s = stats.setdefault(name, [0, 0])
     s[0] += int(ok)
@@ -337,7 +363,26 @@ def run_fit(setup: FitSetup):
                         best_post, best_post_val = p, sum(cur)
         _acceptance(stats, name, ok)
         yield FitStep("image", i + 1, o.iterations, name, ok, cur[2], cur[0], cur[1], p, best, best_img, stats)
-    return FitResult(best, best_post, best_img, best_post_val, stats, start, names, notes)
+
+    # -- posterior samples: the chain runs on with the image likelihood tempered -----------------
+    samples = []
+    if o.samples > 0:
+        T = sample_temperature(o, target)
+        total = o.sample_burn_in + o.samples * o.sample_every
+        sample_stats = {}
+        # the fit's proposals without the light solver (a deterministic jump, not a reversible
+        # move), their step sizes adapted during the burn-in (sampling.py)
+        sampler = pr.standard_proposal(window_of, None, o.adapt_distance, o.with_focal_length,
+                                       setup.n_expression > 0, o.reference_bugs)
+        chain = tempered_chain(p, cur, [(log_lm, 1.0), (log_prior, 1.0), (log_image, T)], sampler, total,
+                               o.sample_burn_in, rng, sample_stats)
+        for j, name, ok, p, cur in chain:
+            k = j - o.sample_burn_in
+            if k > 0 and k % o.sample_every == 0:
+                samples.append(Sample(p, cur[2], cur[0], cur[1], j))
+            yield FitStep("sample", j, total, name, ok, cur[2], cur[0], cur[1], p, best, best_img, sample_stats)
+        stats = {**stats, **{"sample:" + k: v for k, v in sample_stats.items()}}
+    return FitResult(best, best_post, best_img, best_post_val, stats, start, names, notes, samples)
 
 
 def fit(model, target_rgba, target_landmarks, init, options=FitOptions(), transfer_model=None, callback=None):

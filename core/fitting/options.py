@@ -17,6 +17,12 @@ def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, uni
                                              "soft_max": soft_max, "unit": unit, "optional": optional})
 
 
+# While sampling, the image counts as this many independent pixels (temperature = image pixels /
+# this): chosen with bench/calibration.py, where it brings the 2σ band's coverage of the true
+# surface of converged synthetic fits closest to nominal (README, Uncertainty).
+SAMPLE_EFFECTIVE_PIXELS = 16.0
+
+
 @dataclass(frozen=True)
 class FitOptions:
     """Options of one fit (scalismo-faces' standard fit, the tutorial's settings by default)."""
@@ -53,6 +59,21 @@ class FitOptions:
                                       "fraction of worst-fitting pixels the light solver drops (hair, "
                                       "background in the face region); none: all pixels",
                                       minimum=0.0, maximum=0.9, optional=True)
+    samples: int = _opt(0, "Posterior samples",
+                        "after the fit, keep this many states of the image chain, run on at the sampling "
+                        "temperature, for the uncertainty (samples.h5, uncertainty.png); 0: none",
+                        minimum=0, maximum=100000, soft_max=1000)
+    sample_every: int = _opt(20, "Sample every", "image-chain iterations between kept samples", minimum=1,
+                             maximum=10000)
+    sample_burn_in: int = _opt(1000, "Sampling burn-in",
+                               "iterations at the sampling temperature before the first kept sample", minimum=0,
+                               maximum=1000000)
+    sample_effective_pixels: float | None = _opt(
+        SAMPLE_EFFECTIVE_PIXELS, "Effective pixels",
+        "while sampling, the image counts as this many independent pixels: its log-likelihood is divided by "
+        "T = image pixels / this (the independent-pixel likelihood counts thousands of correlated pixels as "
+        "independent and makes the raw posterior far too narrow); none: the raw likelihood (T = 1); the default "
+        "is calibrated on synthetic targets (README, Uncertainty)", minimum=0.01, maximum=1e8, optional=True)
     reference_bugs: bool = _opt(False, "Reference deviations",
                                 "reproduce scalismo-faces' known deviations (pixel normaliser, discarded "
                                 "colour proposals, missing proposal Jacobians)")

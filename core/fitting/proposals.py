@@ -328,3 +328,31 @@ def standard_proposal(landmark_window_for, solver=None, adapt_distance=True, fit
                          (2.0, light_mixture(solver, reference_bugs))], "top")
 
 
+
+
+# -- step sizes for sampling ---------------------------------------------------------------------
+STEP_ATTRIBUTES = ("sigma", "log_sigma", "sg", "sc", "so")
+
+
+def leaves(proposal):
+    """The proposal's leaf proposals (through mixtures and image-centred wrappers)."""
+    if isinstance(proposal, Mixture):
+        for c in proposal.components:
+            yield from leaves(c)
+    elif isinstance(proposal, ImageCentered):
+        yield from leaves(proposal.inner)
+    else:
+        yield proposal
+
+
+def scale_steps(proposal, factors: dict) -> None:
+    """Multiply the step sizes of the leaves whose name is in ``factors`` (name → factor), in place;
+    a step never grows beyond 4× its start (the larger moves of the mixtures stay larger)."""
+    for leaf in leaves(proposal):
+        f = factors.get(leaf.name)
+        if f is None or f == 1.0:
+            continue
+        start = leaf.__dict__.setdefault("_start_steps", {a: getattr(leaf, a) for a in STEP_ATTRIBUTES
+                                                         if isinstance(getattr(leaf, a, None), (int, float))})
+        for a, v0 in start.items():
+            setattr(leaf, a, float(np.clip(getattr(leaf, a) * f, v0 / 64.0, v0 * 4.0)))

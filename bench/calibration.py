@@ -1,0 +1,92 @@
+"""Calibrating the sampling's effective pixels (temperature T = image pixels / effective pixels):
+how often the posterior's 2σ band covers the true surface of synthetic targets.
+
+    .venv/bin/python bench/calibration.py [--targets 4] [--effective-pixels 1.6,16,160,1600]
+                                          [--held-out 4] [--samples 100]
+
+Targets: the built-in face (low mesh, 10 shape / 10 colour components, no expression) with
+random coefficients N(0, 1), yaw in ±0.6, pitch ±0.15, random SH light, rendered at 128²
+(local renderer; fitted with the local model). Per target and temperature: a fit (1000 image
+iterations) then the sampling phase (burn-in 2000, every 20th state); coverage = fraction of
+vertex coordinates within 2σ of the posterior mean (nominal 0.954), Spearman ρ between per-vertex
+std and true error, medians of std and error (mm). The temperature whose mean coverage is
+closest to nominal is printed (by
+effective pixels; at 128², 16 effective pixels is T = 1024); --held-out targets (other seeds) check it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from _common import package
+
+
+def targets(model, count, seed, size=128, K=10):
+    import numpy as np
+    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.renderer import MoMoRenderer
+    rng = np.random.default_rng(seed)
+    r = MoMoRenderer(model)
+    out = []
+    for _ in range(count):
+        L = np.zeros((9, 3))
+        L[0] = rng.uniform(0.8, 1.1, 3)
+        L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
+        truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
+            Pose(1.0, (rng.normal(0, 10), rng.normal(0, 10), -1000), yaw=rng.uniform(-0.6, 0.6),
+                 pitch=rng.uniform(-0.15, 0.15))).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+            MoMoInstance(tuple(rng.normal(0, 1, K)), tuple(rng.normal(0, 1, K))))
+        img = r.render(truth)
+        img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+        img[..., 3] = 1.0
+        out.append((img, r.render_landmarks(truth), truth))
+    return out
+
+
+def run(model, target, temperature, samples, seed=1):
+    from momo_prt.core import uncertainty as un
+    from momo_prt.core.fitting.options import FitOptions
+    from momo_prt.core.fitting.setup import FitSetup
+    img, lms, truth = target
+    o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=seed,
+                   samples=samples, sample_every=20, sample_burn_in=2000, sample_effective_pixels=temperature)
+    res = FitSetup(model, img, lms, o).run()
+    s = un.summarise(model, res.best, [res.samples])
+    return {**un.calibration(model, s, truth), "temperature": temperature}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--targets", type=int, default=4)
+    ap.add_argument("--held-out", type=int, default=4)
+    ap.add_argument("--effective-pixels", dest="temperatures", default="1.6,16,160,1600")
+    ap.add_argument("--samples", type=int, default=100)
+    a = ap.parse_args()
+    package()
+    import numpy as np
+    from momo_prt.core.synthetic import synthesize
+    model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
+    temps = [float(t) for t in a.temperatures.split(",")]
+    t0 = time.perf_counter()
+    table = {T: [run(model, tg, T, a.samples) for tg in targets(model, a.targets, 100)] for T in temps}
+    print(f"calibration targets: {a.targets}, {time.perf_counter() - t0:.0f} s")
+    print("| effective pixels | coverage (mean) | coverage per target | Spearman ρ | median std (mm) | median error (mm) |")
+    print("|---|---|---|---|---|---|")
+    for T, rows in table.items():
+        cov = [r["coverage"] for r in rows]
+        print(f"| {T:g} | {np.mean(cov):.3f} | {' '.join(f'{c:.2f}' for c in cov)} | "
+              f"{np.mean([r['rank_correlation'] for r in rows]):.2f} | {np.median([r['median_std'] for r in rows]):.3f}"
+              f" | {np.median([r['median_error'] for r in rows]):.2f} |")
+    best = min(temps, key=lambda T: abs(np.mean([r["coverage"] for r in table[T]]) - 0.954))
+    print(f"closest to nominal 0.954: T = {best:g}")
+    if a.held_out:
+        rows = [run(model, tg, best, a.samples) for tg in targets(model, a.held_out, 200)]
+        cov = [r["coverage"] for r in rows]
+        print(f"held-out targets at T = {best:g}: coverage {np.mean(cov):.3f} ({' '.join(f'{c:.2f}' for c in cov)}), "
+              f"ρ {np.mean([r['rank_correlation'] for r in rows]):.2f}")
+    print(json.dumps({str(T): rows for T, rows in table.items()}))
+
+
+if __name__ == "__main__":
+    main()
