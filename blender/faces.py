@@ -306,3 +306,48 @@ def read_transfer_attributes(me) -> np.ndarray:
     for i, n in enumerate(names):
         me.attributes[n].data.foreach_get("value", out[:, i])
     return out
+
+
+# posterior spreads of the last fit with samples (core/uncertainty.py), per vertex
+UNCERTAINTY_ATTRIBUTES = {"position_std": "shape_std", "albedo_std": "albedo_std"}
+SAMPLE_KEY_PREFIX = "sample "
+
+
+def write_float_attribute(me, name: str, values) -> None:
+    """A FLOAT point attribute (replaced if it exists)."""
+    if name in me.attributes:
+        me.attributes.remove(me.attributes[name])
+    a = me.attributes.new(name, "FLOAT", "POINT")
+    a.data.foreach_set("value", np.asarray(values, np.float32))
+
+
+def read_uncertainty(me) -> dict:
+    """{"position_std": (N,), "albedo_std": (N,)} from the face's attributes ({} without them)."""
+    out = {}
+    for key, name in UNCERTAINTY_ATTRIBUTES.items():
+        if name in me.attributes:
+            v = np.empty(len(me.vertices), np.float32)
+            me.attributes[name].data.foreach_get("value", v)
+            out[key] = v.astype(np.float64)
+    return out
+
+
+def write_sample_keys(obj, model, samples) -> list:
+    """Shape keys ``sample 01`` … of posterior samples' identities (their shape coefficients, no
+    expression: relative to *Basis*, so with expression keys on, key value 1 = that sample's
+    identity with the fitted expression); replaces earlier sample keys. Returns their names."""
+    if obj.data.shape_keys is None:
+        obj.shape_key_add(name="Basis", from_mix=False)
+    blocks = obj.data.shape_keys.key_blocks
+    for kb in [kb for kb in blocks if kb.name.startswith(SAMPLE_KEY_PREFIX)]:
+        obj.shape_key_remove(kb)
+    names = []
+    zeros = np.zeros(model.expression.rank) if model.has_expression else None
+    for i, shape in enumerate(samples):
+        name = f"{SAMPLE_KEY_PREFIX}{i + 1:02d}"
+        kb = obj.shape_key_add(name=name, from_mix=False)
+        kb.data.foreach_set("co", np.asarray(model.shape_points(shape if np.size(shape) else None, zeros),
+                                             np.float32).ravel())
+        kb.slider_min, kb.slider_max, kb.value = 0.0, 1.0, 0.0
+        names.append(name)
+    return names

@@ -18,7 +18,7 @@ import struct
 
 import numpy as np
 
-from .atomic import atomic_path, atomic_write_bytes
+from .atomic import atomic_write_bytes
 from .mesh import vertex_normals
 
 GLTF_METRES_PER_UNIT = 0.001

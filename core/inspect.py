@@ -23,16 +23,41 @@ INSPECT_MODES = [
     ("SHADOWING", "Shadowing", "PRT shading ÷ local shading (1 = unshadowed), or the baked ambient occlusion"),
     ("FULL", "Full", "Albedo × shading, as the fitter renders it"),
     ("DIFFERENCE", "Difference", "|rendered − photo| at every visible vertex (×4)"),
+    ("SHAPE_UNCERTAINTY", "Shape uncertainty",
+     "Posterior std of each vertex's position (fit with posterior samples): dark blue 0 → yellow at the panel's scale"),
+    ("COLOR_UNCERTAINTY", "Colour uncertainty",
+     "Posterior std of each vertex's albedo (fit with posterior samples): dark blue 0 → yellow at the panel's scale"),
 ]
+UNCERTAINTY_MODES = {"SHAPE_UNCERTAINTY": "position_std", "COLOR_UNCERTAINTY": "albedo_std"}
 
 
-def vertex_shading(model, params, mode, transfer_model=None, ambient_occlusion=None, target=None):
+def uncertainty_scale(values) -> float:
+    """The colour scale's top of an uncertainty map: the 99th percentile rounded up to 1, 2, 2.5
+    or 5 × 10ᵏ (what the legend shows)."""
+    from .uncertainty import nice_scale
+    return nice_scale(float(np.percentile(values, 99)))
+
+
+def uncertainty_colors(values) -> np.ndarray:
+    """Per-vertex RGB (N, 3) of an uncertainty map: the ramp of ``uncertainty.colormap`` over
+    0 … ``uncertainty_scale(values)``."""
+    from .uncertainty import colormap
+    v = np.asarray(values, np.float64)
+    return colormap(v / uncertainty_scale(v))
+
+
+def vertex_shading(model, params, mode, transfer_model=None, ambient_occlusion=None, target=None, uncertainty=None):
     """Per-vertex RGB (N, 3) of an inspect ``mode`` for the fit ``params`` of ``model``.
 
     ``ambient_occlusion`` (N, 3): the shadowing shown without a transfer model; ``target``
-    (H, W, 3|4): the photo, for the difference."""
+    (H, W, 3|4): the photo, for the difference; ``uncertainty``: {"position_std": (N,),
+    "albedo_std": (N,)} of the fit's posterior samples, for the uncertainty modes."""
     if mode not in {m[0] for m in INSPECT_MODES}:
         raise MomoError(f"unknown inspect mode '{mode}'")
+    if mode in UNCERTAINTY_MODES:
+        if not uncertainty or UNCERTAINTY_MODES[mode] not in uncertainty:
+            raise MomoError("no posterior samples: fit with Posterior samples > 0 (Fit > Options)")
+        return uncertainty_colors(uncertainty[UNCERTAINTY_MODES[mode]])
     points = model.shape_points(params.momo.shape or None,
                                 (params.momo.expression or None) if model.has_expression else None)
     albedo = model.colors(params.momo.color or None)

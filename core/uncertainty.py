@@ -249,7 +249,7 @@ def colormap(t) -> np.ndarray:
     return stops[i] * (1 - f) + stops[i + 1] * f
 
 
-def _nice(v):
+def nice_scale(v):
     if v <= 0:
         return 1.0
     e = 10 ** np.floor(np.log10(v))
@@ -269,7 +269,7 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
     scale = max(1, int(round(256 / max(W, H))))
     panels = []
     for unit, values in maps:
-        top = _nice(float(np.percentile(values, 99)))
+        top = nice_scale(float(np.percentile(values, 99)))
         rgb = colormap(np.asarray(values, np.float64) / top).T
         img = vis.compose_rows(tuple(vis.interpolate_rows(np.ascontiguousarray(rgb), tris)) + (1.0,),
                                (0.08, 0.08, 0.08, 1.0))[..., :3]
@@ -290,4 +290,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "summarise", "split_rhat", "calibration", "colormap", "heat_maps"]
+           "read_samples", "Summary", "summarise", "split_rhat", "calibration", "colormap", "nice_scale", "heat_maps"]

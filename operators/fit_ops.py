@@ -165,13 +165,34 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                                             fitted=params.momo.expression)
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
             p.fit_inputs = json.dumps(c["inputs"])
-            p.fit_iterations = state["iteration"] if state["phase"] == "image" else 0
+            p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
+                                setup.options.iterations if state["phase"] == "sample" else 0)
+            self._write_uncertainty(obj, setup, params, state.get("samples"))
             p.fit_log_likelihood = state["best_log_image"] if state["phase"] in ("init", "image") else 0.0
             p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
             p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
             # the face's colours keep the albedo (the material shows it; the world relights it)
             faces.write_colors(obj.data, albedo)
             obj.data.update()
+
+
+    @staticmethod
+    def _write_uncertainty(obj, setup, best, samples):
+        """The posterior samples' spreads as point attributes shape_std (model units) and
+        albedo_std, and their shape coefficients (for Sample Faces); cleared without samples."""
+        me, p = obj.data, obj.momo_prt
+        if not samples:
+            for name in faces.UNCERTAINTY_ATTRIBUTES.values():
+                if name in me.attributes:
+                    me.attributes.remove(me.attributes[name])
+            p.fit_samples = ""
+            return
+        from ..core import uncertainty as un
+        params = [from_json(d) for d in samples]
+        summary = un.summarise(setup.work, best, [params])
+        for key, name in faces.UNCERTAINTY_ATTRIBUTES.items():
+            faces.write_float_attribute(me, name, getattr(summary, key))
+        p.fit_samples = json.dumps([list(q.momo.shape) for q in params])
 
 
 def _world_visible(context):

@@ -6,7 +6,7 @@ import json
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..blender import faces, view
@@ -19,7 +19,8 @@ from ..core.inspect import INSPECT_MODES
 from ..core.params_io import from_json, write_rps
 from ..core.renderer import MoMoRenderer
 from ..core.transfer_model import read_transfer_model
-from .common import BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, poll_active_face
+from .common import (BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, active_face,
+                     poll_active_face)
 
 
 
@@ -54,7 +55,8 @@ def vertex_shading(context, obj, params, mode):
         ao = faces.read_colors(obj.data, faces.AO_ATTRIBUTE)
     image = bpy.data.images.get(BACKGROUND_IMAGE) if mode == "DIFFERENCE" else None
     target = read_image(bpy.path.abspath(image.filepath)) if image is not None else None
-    return inspect.vertex_shading(model, params, mode, _transfer(context, model), ao, target)
+    return inspect.vertex_shading(model, params, mode, _transfer(context, model), ao, target,
+                                  faces.read_uncertainty(obj.data))
 
 
 def _inspect_material():
@@ -108,6 +110,35 @@ class MOMO_PRT_OT_inspect(bpy.types.Operator):
             me.materials[0] = _inspect_material()
         me.update()
         context.scene.momo_prt.inspect_mode = self.mode
+        return {"FINISHED"}
+
+
+class MOMO_PRT_OT_sample_faces(bpy.types.Operator):
+    """Put posterior samples of the last fit on the face as shape keys "sample 01" … (value 0 … 1),
+    to scrub through the spread of the reconstruction"""
+
+    bl_idname = "momo_prt.sample_faces"
+    bl_label = "Sample Faces"
+    bl_options = {"REGISTER", "UNDO"}
+
+    count: IntProperty(name="Samples", default=5, min=1, max=50,
+                       description="How many posterior samples become shape keys (evenly spread over the kept ones)")
+
+    @classmethod
+    def poll(cls, context):
+        return poll_active_face(cls, context, needs_fit=True)
+
+    def execute(self, context):
+        obj = active_face(context)
+        shapes = json.loads(obj.momo_prt.fit_samples or "[]")
+        if not shapes:
+            self.report({"ERROR"}, "no posterior samples: fit with Posterior samples > 0 (Fit > Options)")
+            return {"CANCELLED"}
+        pick = np.unique(np.linspace(0, len(shapes) - 1, min(self.count, len(shapes))).round().astype(int))
+        model = faces.load_model(obj.momo_prt.model_path)
+        names = faces.write_sample_keys(obj, model, [shapes[i] for i in pick])
+        obj.data.update()
+        self.report({"INFO"}, f"{len(names)} posterior samples as shape keys ({names[0]} … {names[-1]})")
         return {"FINISHED"}
 
 
@@ -242,5 +273,5 @@ class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (MOMO_PRT_OT_inspect, MOMO_PRT_OT_show_landmarks, MOMO_PRT_OT_export_rps, MOMO_PRT_OT_export_albedo,
+classes = (MOMO_PRT_OT_inspect, MOMO_PRT_OT_sample_faces, MOMO_PRT_OT_show_landmarks, MOMO_PRT_OT_export_rps, MOMO_PRT_OT_export_albedo,
            MOMO_PRT_OT_export_fit)

@@ -6,7 +6,7 @@ import bpy
 from ..blender import faces, photo_landmarks, textures
 from ..blender.props import option_key
 from ..core.fitting.options import OPTION_SPECS
-from ..core.inspect import INSPECT_MODES
+from ..core.inspect import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
 from ..operators.common import active_face
 from .common import SidebarPanel, draw_job
 
@@ -136,6 +136,14 @@ class MOMO_PRT_PT_inspect(SidebarPanel, bpy.types.Panel):
         grid = layout.grid_flow(columns=2, align=True)
         for mode, label, _ in INSPECT_MODES:
             grid.operator("momo_prt.inspect", text=label, depress=current == mode).mode = mode
+        if current in UNCERTAINTY_MODES:
+            values = faces.read_uncertainty(obj.data).get(UNCERTAINTY_MODES[current])
+            if values is not None:
+                unit = " mm" if current == "SHAPE_UNCERTAINTY" else ""
+                layout.label(text=f"dark blue 0 → teal {uncertainty_scale(values) / 2:g} → yellow "
+                                  f"{uncertainty_scale(values):g}{unit} (posterior std)", icon="COLOR")
+        if obj.momo_prt.fit_samples:
+            layout.operator("momo_prt.sample_faces", icon="SHAPEKEY_DATA")
         layout.operator("momo_prt.show_landmarks", icon="EMPTY_SINGLE_ARROW")
         box = layout.box()
         row = box.row(align=True)

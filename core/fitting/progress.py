@@ -15,7 +15,8 @@ import time
 from ..metrics import avg_image_error
 from ..params_io import to_json
 
-PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "init": "fitting", "image": "fitting"}
+PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "init": "fitting", "image": "fitting",
+                "sample": "sampling"}
 
 
 def _acceptance_percent(acceptance, landmark_chain: bool):
@@ -76,7 +77,10 @@ def fit_progress(setup, error_seconds: float = 0.5):
             step = next(gen)
         except StopIteration as stop:
             best = stop.value.best
-            return step_state(step, best, image_error(best, force=True))
+            state = step_state(step, best, image_error(best, force=True))
+            if stop.value.samples:       # posterior samples: small (coefficients, pose, light)
+                state["samples"] = [to_json(s.params) for s in stop.value.samples]
+            return state
         yield (step.iteration, max(step.total, 1), step_text(step, image_error.value),
                lambda step=step: step_state(step, None, image_error(step.best)))
 

@@ -11,7 +11,7 @@ import pytest
 from momo_prt.core import asset_export as ax
 from momo_prt.core import texture as tx
 from momo_prt.core import uv as uvm
-from momo_prt.core.params import ColorTransform, ImageSize, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.params import ColorTransform, SphericalHarmonicsLight
 from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
 from momo_prt.core.synthetic import photo_target, synthesize
 
