@@ -321,7 +321,7 @@ def cmd_experiment(args):
         from dataclasses import asdict
         settings = q.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                           iterations=args.iterations, seed=args.seed,
-                                          n_expression=args.expression_components)
+                                          n_expression=args.expression_components, samples=args.samples)
         results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=progress_printer("targets"))
         summary = q.summarize(results)
         setup = q.Setup(model, delum, tm, settings)
@@ -531,6 +531,9 @@ def build_parser():
     s.add_argument("--expression-components", type=int, default=0,
                    help="quantitative: targets with expressions of this many components, fitted with them; the "
                         "report adds the expression error (mean vertex distance of the expression part, mm)")
+    s.add_argument("--samples", type=int, default=0,
+                   help="quantitative: posterior samples per fit (every 10th after 500 burn-in iterations); the "
+                        "report adds their calibration per target and method, raw and tempered (calibration.csv)")
     s.add_argument("--image", help="qualitative: the photo")
     s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks (default: detected in the photo)")
     s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")

@@ -62,6 +62,9 @@ class QuantitativeSettings:
     lm_sdev: float = 1.0
     landmark_iterations: int = 0
     n_expression: int = 0       # > 0: targets with expressions, fitted with that many components
+    samples: int = 0            # > 0: posterior samples per fit, and their calibration (raw and tempered)
+    sample_every: int = 10
+    sample_burn_in: int = 500
 
 
 def default_init(size=128) -> RenderParameter:
@@ -137,7 +140,9 @@ def fit_options(settings, seed):
     return FitOptions(iterations=settings.iterations, with_shl_optimizer=True, with_pose_initialization=False,
                       adapt_distance=False, with_focal_length=False, n_shape=settings.n_shape,
                       n_color=settings.n_color, pixel_sdev=settings.pixel_sdev, lm_sdev=settings.lm_sdev, seed=seed,
-                      landmark_iterations=settings.landmark_iterations, n_expression=settings.n_expression)
+                      landmark_iterations=settings.landmark_iterations, n_expression=settings.n_expression,
+                      samples=settings.samples, sample_every=settings.sample_every,
+                      sample_burn_in=settings.sample_burn_in)
 
 
 def run_target(setup: Setup, index: int, out_dir=None):
@@ -155,8 +160,13 @@ def run_target(setup: Setup, index: int, out_dir=None):
     opts = fit_options(s, s.seed * 1000 + index)
     fit_setups = {"prt": FitSetup(setup.delum, target, landmarks, opts, setup.transfer_model, init),
                   "local": FitSetup(setup.momo, target, landmarks, opts, None, init)}
-    fits = {name: fs.run().best for name, fs in fit_setups.items()}
+    results = {name: fs.run() for name, fs in fit_setups.items()}
+    fits = {name: r.best for name, r in results.items()}
     prt_fit, local_fit = fits["prt"], fits["local"]
+    calibration = {}
+    if s.samples:
+        calibration = {name: posterior_calibration(fit_setups[name], results[name], truth, target, landmarks, s)
+                       for name, truth in (("prt", gt_global), ("local", gt_local))}
     if out_dir is not None:
         from .report import save_png
         for name, fs in fit_setups.items():
@@ -168,8 +178,39 @@ def run_target(setup: Setup, index: int, out_dir=None):
         "fit_prt": to_json(prt_fit), "fit_local": to_json(local_fit),
         "metrics_prt": ground_truth_errors(setup.prt, prt_fit, gt_global, target),
         "metrics_local": ground_truth_errors(setup.local, local_fit, gt_local, target),
+        **({"calibration": calibration} if calibration else {}),
         "seconds": time.perf_counter() - t0,
     }
+
+
+def posterior_calibration(fit_setup, result, truth, target, landmarks, settings) -> dict:
+    """Coverage of the true positions by the posterior's 2σ band and the rank correlation of
+    per-vertex std and true error (core.uncertainty.calibration), for the fit's own tempered samples
+    ("calibrated", the default effective pixels) and for samples at the raw likelihood ("raw":
+    the same sampling from the fit's best with temperature 1)."""
+    import dataclasses
+    from .. import uncertainty as un
+    model = fit_setup.model
+    out = {"calibrated": un.calibration(model, un.summarise(model, result.best, [result.samples]), truth)}
+    raw_opts = dataclasses.replace(fit_setup.options, iterations=0, landmark_iterations=0,
+                                   with_pose_initialization=False, with_shl_optimizer=False,
+                                   sample_effective_pixels=None)
+    raw = FitSetup(model, target, landmarks, raw_opts, fit_setup.transfer_model, result.best).run()
+    out["raw"] = un.calibration(model, un.summarise(model, result.best, [raw.samples]), truth)
+    return out
+
+
+def summarize_calibration(results) -> dict:
+    """Per method and setting: mean coverage and rank correlation over the targets (None without samples)."""
+    if not results or "calibration" not in results[0]:
+        return None
+    out = {}
+    for method in ("prt", "local"):
+        for setting in ("raw", "calibrated"):
+            rows = [r["calibration"][method][setting] for r in results]
+            out[f"{method}/{setting}"] = {k: float(np.nanmean([row[k] for row in rows]))
+                                          for k in ("coverage", "rank_correlation", "median_std", "median_error")}
+    return out
 
 
 _SETUP = None

@@ -86,6 +86,34 @@ def box_plots(results, out_dir):
     return rel
 
 
+def calibration_plot(results, out_dir):
+    """Coverage per target: PRT vs local, raw and calibrated (matplotlib; None without it)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(7.5, 3.2), sharey=True)
+    for ax, setting in zip(axes, ("raw", "calibrated")):
+        data = [[r["calibration"][m][setting]["coverage"] for r in results] for m in ("prt", "local")]
+        ax.boxplot(data)
+        ax.set_xticks([1, 2], ["PRT", "local"])
+        ax.axhline(0.954, color="grey", linestyle="--", linewidth=1)
+        ax.set_title(f"2σ coverage, {setting}", fontsize=9)
+        ax.set_ylim(0, 1.02)
+    fig.tight_layout()
+    rel = os.path.join("images", "calibration.png")
+    os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    with atomic_path(os.path.join(out_dir, rel)) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(buf.getvalue())
+    return rel
+
+
 def write_report(setup, results, summary, settings, wall_seconds, out_dir, title="Quantitative experiment"):
     rows = []
     for r in results:
@@ -102,6 +130,24 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
     images = [target_images(setup, r, out_dir) for r in results]
     plots = box_plots(results, out_dir)
+    from .quantitative import summarize_calibration
+    calibration = summarize_calibration(results)
+    if calibration:
+        doc["calibration"] = calibration
+        doc["calibration_per_target"] = [{"index": r["index"], **r["calibration"]} for r in results]
+        atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
+        with atomic_path(os.path.join(out_dir, "calibration.csv")) as tmp:
+            with open(tmp, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["target", "method", "setting", "coverage", "rank_correlation", "median_std",
+                            "median_error"])
+                for r in results:
+                    for method in ("prt", "local"):
+                        for setting in ("raw", "calibrated"):
+                            c = r["calibration"][method][setting]
+                            w.writerow([r["index"], method, setting, c["coverage"], c["rank_correlation"],
+                                        c["median_std"], c["median_error"]])
+        cal_plot = calibration_plot(results, out_dir)
     md = [f"# {title}", "", f"{len(results)} targets, {settings['iterations']} iterations, "
           f"{settings['candidates']} candidate faces and lights, wall time {wall_seconds:.0f} s.", "",
           "| metric | PRT mean | PRT var | local mean | local var | Wilcoxon p (test) | tutorial PRT / local / p |",
@@ -115,6 +161,21 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     md += ["", "```", tutorial_printout(summary), "```", ""]
     if plots:
         md += [f"![box plots]({plots})", ""]
+    if calibration:
+        md += ["## Posterior calibration", "",
+               f"{settings['samples']} posterior samples per fit (every {settings['sample_every']}th after "
+               f"{settings['sample_burn_in']} burn-in iterations). Coverage: share of vertex coordinates whose true "
+               "value lies within 2σ of the posterior mean (nominal 0.954); ρ: Spearman correlation of per-vertex "
+               "std and true error. Raw: the independent-pixel likelihood; calibrated: the default effective "
+               "pixels.", "", "| method | setting | coverage | ρ | median std (mm) | median error (mm) |",
+               "|---|---|---|---|---|---|"]
+        for key, c in calibration.items():
+            method, setting = key.split("/")
+            md.append(f"| {'PRT' if method == 'prt' else 'local'} | {setting} | {c['coverage']:.3f} | "
+                      f"{c['rank_correlation']:.2f} | {c['median_std']:.3f} | {c['median_error']:.2f} |")
+        md.append("")
+        if cal_plot:
+            md += [f"![calibration]({cal_plot})", ""]
     md += ["Per target: target · PRT fit · PRT albedo · PRT |difference|×4 · local fit · local albedo · "
            "local |difference|×4", ""]
     for r, img in zip(results, images):

@@ -152,3 +152,29 @@ def test_quantitative_with_expressions_reports_the_expression_error(fake_ao, tmp
     report = write_report(q.Setup(s.face, s.deluminated, tm, settings), results, summary, asdict(settings), 1.0,
                           tmp_path)
     assert "| avgExpressionError |" in open(report).read()
+
+
+def test_quantitative_with_samples_reports_the_posterior_calibration(pair, tmp_path):
+    """Issue 17: per target and method the 2σ coverage and the std/error rank correlation, raw and
+    calibrated; the tempered posterior is wider than the raw one (on average: these chains are short)."""
+    face, delum, tm = pair
+    settings = q.QuantitativeSettings(targets=2, candidates=3, iterations=60, n_shape=5, n_color=5, samples=15,
+                                      sample_every=4, sample_burn_in=100)
+    results = q.run(face, delum, tm, settings, str(tmp_path))
+    spread = {"raw": [], "calibrated": []}
+    for r in results:
+        for method in ("prt", "local"):
+            c = r["calibration"][method]
+            assert 0 <= c["raw"]["coverage"] <= 1 and 0 <= c["calibrated"]["coverage"] <= 1
+            for k in spread:
+                spread[k].append(c[k]["median_std"])
+    assert np.mean(spread["calibrated"]) > np.mean(spread["raw"]), spread
+    from dataclasses import asdict
+    path = write_report(q.Setup(face, delum, tm, settings), results, q.summarize(results), asdict(settings), 1.0,
+                        str(tmp_path))
+    md = open(path).read()
+    assert "## Posterior calibration" in md and "| PRT | calibrated |" in md and "| local | raw |" in md
+    rows = (tmp_path / "calibration.csv").read_text().splitlines()
+    assert rows[0].startswith("target,method,setting,coverage") and len(rows) == 1 + 2 * 2 * 2
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    assert set(doc["calibration"]) == {"prt/raw", "prt/calibrated", "local/raw", "local/calibrated"}
