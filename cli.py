@@ -33,5 +33,9 @@ if __name__ == "__main__":
     code = commands.main()
     sys.stdout.flush()
     sys.stderr.flush()
+    # multiprocessing (process pools: --jobs, --chains) registers this script's module again as
+    # __mp_main__; Blender frees the script's namespace before it quits and then crashes (3.4)
+    # looking at every module in sys.modules
+    sys.modules.pop("__mp_main__", None)
     if code:
         sys.exit(code)

@@ -180,14 +180,53 @@ def cmd_transfer_model(args):
         args.jobs = 1
     cache = args.cache or os.path.join(os.path.dirname(os.path.abspath(args.out)), ".transfer-cache")
     t0 = time.perf_counter()
-    tm = tmod.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,
-                    cache_dir=cache, progress=progress_printer("bakes"), jobs=args.jobs,
-                    model_file=os.path.abspath(args.model), n_expression=J)
+    extra = {}
+    if args.scheduler or args.cluster:
+        if args.backend != "bvh" or args.ray_method not in ("auto", "embree"):
+            _fail("--scheduler/--cluster bake with Embree on the workers: use --backend bvh with --ray-method "
+                  "auto or embree")
+        client = _cluster_client(args)
+        try:
+            tm, sent = tmod.build_on_cluster(client, model, args.model, K, M, args.bands, args.samples, args.backend,
+                                             args.seed, args.ridge, cache, os.path.abspath(args.model), J,
+                                             progress=_cluster_progress("bakes"))
+        finally:
+            _close_client(client)
+        extra = {"tasks_sent": sent}
+    else:
+        tm = tmod.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,
+                        cache_dir=cache, progress=progress_printer("bakes"), jobs=args.jobs,
+                        model_file=os.path.abspath(args.model), n_expression=J)
     tmod.write_transfer_model(tm, args.out)
     print(json.dumps({"out": os.path.abspath(args.out), "components": K, "expression_components": J, "shapes": M,
                       "held_out": tm.held_out,
-                      "seconds": round(time.perf_counter() - t0, 2), "cache": cache}))
+                      "seconds": round(time.perf_counter() - t0, 2), "cache": cache, **extra}))
     return 0
+
+
+def _cluster_client(args):
+    from .core import cluster
+    if args.scheduler and args.cluster:
+        _fail("give --scheduler or --cluster, not both")
+    return cluster.connect(scheduler=args.scheduler, cluster=args.cluster)
+
+
+def _close_client(client):
+    cluster = getattr(client, "cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
+def _cluster_progress(label):
+    from .core import cluster
+    return cluster.progress_line(label)
+
+
+def _cluster_arguments(s, what):
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help=f"run {what} on a running Dask scheduler (e.g. tcp://host:8786; needs dask and distributed)")
+    s.add_argument("--cluster", metavar="local[:N]", help=f"run {what} on a local Dask cluster of N worker processes")
 
 
 def cmd_deluminate(args):
@@ -322,12 +361,23 @@ def cmd_experiment(args):
         settings = q.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                           iterations=args.iterations, seed=args.seed,
                                           n_expression=args.expression_components, samples=args.samples)
-        results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=progress_printer("targets"))
+        extra = {}
+        if args.scheduler or args.cluster:
+            client = _cluster_client(args)
+            try:
+                results, sent = q.run_on_cluster(client, {"model": args.model, "deluminated": args.deluminated,
+                                                          "transfer_model": args.transfer_model}, settings, args.out,
+                                                 progress=_cluster_progress("targets"))
+            finally:
+                _close_client(client)
+            extra = {"tasks_sent": sent}
+        else:
+            results = q.run(model, delum, tm, settings, args.out, jobs=args.jobs, progress=progress_printer("targets"))
         summary = q.summarize(results)
         setup = q.Setup(model, delum, tm, settings)
         path = rep.write_report(setup, results, summary, asdict(settings), time.perf_counter() - t0, args.out)
         print(q.tutorial_printout(summary), file=sys.stderr)
-        print(json.dumps({"report": os.path.abspath(path), "seconds": round(time.perf_counter() - t0, 1)}))
+        print(json.dumps({"report": os.path.abspath(path), "seconds": round(time.perf_counter() - t0, 1), **extra}))
         return 0
     if not args.image:
         _fail("experiment qualitative needs --image (and --landmarks, or they are detected)")
@@ -490,6 +540,7 @@ def build_parser():
     s.add_argument("--seed", type=int, default=0, help="seed of the sampled shapes")
     s.add_argument("--ridge", type=float, default=0.0, help="ridge penalty on the slopes")
     s.add_argument("--cache", help="per-shape bake cache folder (default: .transfer-cache next to --out)")
+    _cluster_arguments(s, "the bakes (one Embree bake per task)")
     s.set_defaults(func=cmd_transfer_model)
 
     s = sub.add_parser("deluminate", help="build the shadow-free colour model from a model and its transfer model")
@@ -531,6 +582,7 @@ def build_parser():
     s.add_argument("--expression-components", type=int, default=0,
                    help="quantitative: targets with expressions of this many components, fitted with them; the "
                         "report adds the expression error (mean vertex distance of the expression part, mm)")
+    _cluster_arguments(s, "the quantitative experiment's targets (one target per task)")
     s.add_argument("--samples", type=int, default=0,
                    help="quantitative: posterior samples per fit (every 10th after 500 burn-in iterations); the "
                         "report adds their calibration per target and method, raw and tempered (calibration.csv)")

@@ -111,6 +111,10 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                     "(the report adds the expression error); 0: neutral targets, as the tutorial")
     experiment_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
                                       description="Where reports go (empty: 'experiments' next to the model)")
+    experiment_scheduler: StringProperty(name="Dask scheduler", default="",
+                                         description="Quantitative experiment on a Dask cluster: the address of a "
+                                                     "running 'dask scheduler' (e.g. tcp://host:8786; needs dask and "
+                                                     "distributed in Blender's Python); empty: this machine")
     experiment_report: StringProperty(name="Report", subtype="FILE_PATH", description="The last report")
     inspect_mode: EnumProperty(name="Inspect", default="ALBEDO",
                                items=INSPECT_MODES,

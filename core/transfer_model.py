@@ -316,6 +316,62 @@ def _run_job(i):
     return _JOB(i)
 
 
+# -- on a Dask cluster (core/cluster.py) ---------------------------------------------------
+_WORKER_MODELS: dict = {}
+
+
+def _worker_model(ref):
+    from .cluster import local_copy
+    from .model_io import read_model
+    if ref[0] not in _WORKER_MODELS:
+        _WORKER_MODELS.clear()
+        _WORKER_MODELS[ref[0]] = read_model(local_copy(ref))
+    return _WORKER_MODELS[ref[0]]
+
+
+def remote_bake(model_ref, alpha, beta, samples, bands):
+    """Worker side: the Embree occlusion transfer of one sampled face (float32 (N, bands²))."""
+    from .rays import embree_transfer
+    model = _worker_model(model_ref)
+    beta = np.asarray(beta, np.float64)
+    pts = model.shape_points(np.asarray(alpha, np.float64), beta if beta.size else None)
+    return np.asarray(embree_transfer(pts, model.triangles, vertex_normals(pts, model.triangles), samples, bands),
+                      np.float32)
+
+
+def build_on_cluster(client, model, model_path, n_components, n_shapes, bands=tr.DEFAULT_BANDS,
+                     samples=tr.DEFAULT_SAMPLES, backend="bvh", seed=0, ridge=0.0, cache_dir=None, model_file="",
+                     n_expression=0, progress=None):
+    """:func:`build` with one Embree bake per Dask task (the same faces, cache files and fit as a
+    local build with the Embree ray caster): returns (the model, number of tasks sent). Bakes whose
+    cache file exists are not sent; each arriving bake is cached at once."""
+    from . import cluster
+    _validate(model, n_components, n_shapes, bands, samples, n_expression)
+    n_held = max(2, n_shapes // 10)
+    total = n_shapes + n_held
+    alphas, betas = sample_alphas(n_components, total, seed), sample_betas(n_expression, total, seed)
+    fp, efp = model_fingerprint(model, n_components), expression_fingerprint(model, n_expression)
+    key = _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed)
+    os.makedirs(cache_dir, exist_ok=True)
+    path = lambda i: os.path.join(cache_dir, f"{key}-{i:05d}.npy")     # noqa: E731  (as _shape_baker's)
+    todo = [i for i in range(total) if not os.path.exists(path(i))]
+    if todo:
+        shared = cluster.SharedFile(client, model_path)
+        futures = {i: cluster.submit(client, "transfer_model", "remote_bake", shared.ref(), alphas[i].tolist(),
+                                     betas[i].tolist(), samples, bands) for i in todo}
+
+        def store(i, t):
+            with atomic_path(path(i)) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, np.asarray(t, np.float32))
+        base = total - len(todo)
+        cluster.run_all(client, futures, store,
+                        (lambda d, n, w: progress(base + d, total, w)) if progress else None)
+    transfers = [np.load(path(i)) for i in range(total)]
+    return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file,
+                           efp), len(todo)
+
+
 def write_transfer_model(tm: LinearTransferModel, path) -> None:
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:

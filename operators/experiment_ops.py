@@ -49,8 +49,9 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
                                                          candidates=s.experiment_candidates,
                                                          iterations=s.experiment_iterations, seed=s.fit_seed,
                                                          n_expression=s.experiment_expression_components)
-            return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out},
-                             lambda: tasks.quantitative_steps(model, delum, tm, settings, out))
+            scheduler = s.experiment_scheduler.strip()
+            return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out, "scheduler": scheduler},
+                             lambda: tasks.quantitative_steps(model, delum, tm, settings, out, scheduler, paths))
         from .fit_ops import fit_landmarks
         src = fit_landmarks(context)
         if not (s.fit_image and src):

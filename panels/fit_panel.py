@@ -177,6 +177,7 @@ class MOMO_PRT_PT_experiments(SidebarPanel, bpy.types.Panel):
         col.prop(s, "experiment_iterations")
         col.prop(s, "experiment_expression_components")
         layout.prop(s, "experiment_folder")
+        layout.prop(s, "experiment_scheduler")
         if draw_job(layout, context):
             return
         if not (s.deluminated_model_path and s.transfer_model_path):

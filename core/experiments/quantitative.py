@@ -251,16 +251,7 @@ def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_
     os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
     setup = Setup(model, deluminated, transfer_model, settings)
     key = json.dumps(asdict(settings), sort_keys=True)
-    results, todo = {}, []
-    for i in range(settings.targets):
-        path = os.path.join(out_dir, "targets", f"target_{i:03d}.json")
-        if os.path.exists(path):
-            with open(path) as f:
-                r = json.load(f)
-            if r.get("settings") == key:
-                results[i] = r
-                continue
-        todo.append(i)
+    results, todo = _cached(settings, out_dir, key)
     done = len(results)
     if progress:
         progress(done, settings.targets)
@@ -285,6 +276,75 @@ def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_
         for i in todo:
             store(run_target(setup, i, out_dir))
     return [results[i] for i in range(settings.targets)]
+
+
+# -- on a Dask cluster (core/cluster.py) ---------------------------------------------------
+_WORKER_SETUPS: dict = {}
+
+
+def remote_target(model_ref, delum_ref, tm_ref, settings: dict, index: int) -> dict:
+    """Worker side: one target, both methods (:func:`run_target` without the per-target fit files)."""
+    from ..cluster import local_copy
+    from ..model_io import read_model
+    from ..transfer_model import read_transfer_model
+    key = (model_ref[0], delum_ref[0], tm_ref[0], json.dumps(settings, sort_keys=True))
+    if key not in _WORKER_SETUPS:
+        _WORKER_SETUPS.clear()
+        _WORKER_SETUPS[key] = Setup(read_model(local_copy(model_ref)), read_model(local_copy(delum_ref)),
+                                    read_transfer_model(local_copy(tm_ref)), QuantitativeSettings(**settings))
+    return run_target(_WORKER_SETUPS[key], index, None)
+
+
+def run_on_cluster_steps(client, paths: dict, settings: QuantitativeSettings, out_dir):
+    """:func:`run` with one target per Dask task, as a generator of (done, total, per-worker
+    counts): ``paths`` = {"model", "deluminated", "transfer_model"} files (sent to the workers
+    once). The per-target cache is :func:`run`'s (an interrupted run resumes; cached targets are
+    not sent); per-target fit folders are not written (the workers' disks may not be this
+    machine's). Returns (results, number of tasks sent)."""
+    from .. import cluster
+    os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
+    key = json.dumps(asdict(settings), sort_keys=True)
+    results, todo = _cached(settings, out_dir, key)
+    base = len(results)
+    yield base, settings.targets, {}
+    if todo:
+        refs = [cluster.SharedFile(client, paths[k]).ref() for k in ("model", "deluminated", "transfer_model")]
+        futures = {i: cluster.submit(client, "experiments.quantitative", "remote_target", *refs, asdict(settings), i)
+                   for i in todo}
+
+        def store(i, r):
+            r["settings"] = key
+            atomic_write_text(os.path.join(out_dir, "targets", f"target_{i:03d}.json"), json.dumps(r))
+            results[i] = r
+        for done, _, per_worker in cluster.gather_steps(client, futures, store):
+            yield base + done, settings.targets, per_worker
+    return [results[i] for i in range(settings.targets)], len(todo)
+
+
+def run_on_cluster(client, paths: dict, settings: QuantitativeSettings, out_dir, progress=None):
+    """:func:`run_on_cluster_steps` to the end; ``progress(done, total, per_worker)``."""
+    gen = run_on_cluster_steps(client, paths, settings, out_dir)
+    while True:
+        try:
+            done, total, per_worker = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        if progress and per_worker:
+            progress(done, total, per_worker)
+
+
+def _cached(settings, out_dir, key):
+    results, todo = {}, []
+    for i in range(settings.targets):
+        path = os.path.join(out_dir, "targets", f"target_{i:03d}.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                r = json.load(f)
+            if r.get("settings") == key:
+                results[i] = r
+                continue
+        todo.append(i)
+    return results, todo
 
 
 def wilcoxon(prt, local):

@@ -11,15 +11,35 @@ from ..worker.tasks import run_steps, with_text
 from .report import write_report
 
 
-def quantitative_steps(model, deluminated, transfer_model, settings, out_dir):
+def quantitative_steps(model, deluminated, transfer_model, settings, out_dir, scheduler="", paths=None):
     """The quantitative experiment (finished targets are cached in ``out_dir``) as job steps
-    ``(done, total, text, None)``, one per target; returns the report's path."""
+    ``(done, total, text, None)``, one per target; returns the report's path. With ``scheduler``
+    (a Dask scheduler's address) the targets run on that cluster (``paths``: the model files)."""
     t0 = time.perf_counter()
-    results = yield from with_text(quantitative.run_steps(model, deluminated, transfer_model, settings, out_dir),
-                                   "experiment targets")
+    if scheduler:
+        results = yield from _on_cluster(scheduler, paths, settings, out_dir)
+    else:
+        results = yield from with_text(quantitative.run_steps(model, deluminated, transfer_model, settings, out_dir),
+                                       "experiment targets")
     summary = quantitative.summarize(results)
     return write_report(quantitative.Setup(model, deluminated, transfer_model, settings), results, summary,
                         asdict(settings), time.perf_counter() - t0, out_dir)
+
+
+def _on_cluster(scheduler, paths, settings, out_dir):
+    from .. import cluster
+    client = cluster.connect(scheduler=scheduler)
+    try:
+        gen = quantitative.run_on_cluster_steps(client, paths, settings, out_dir)
+        while True:
+            try:
+                done, total, per_worker = next(gen)
+            except StopIteration as stop:
+                return stop.value[0]
+            workers = f" · per worker {cluster.per_worker_text(per_worker)}" if per_worker else ""
+            yield done, total, f"experiment targets on {scheduler}{workers} ·", None
+    finally:
+        client.close()
 
 
 def qualitative_steps(model, deluminated, transfer_model, target, landmarks, out_dir, iterations, seed,
@@ -51,7 +71,9 @@ def quantitative_task(args, report):
     QuantitativeSettings values, "out": folder}."""
     model, delum, tm = _models(args)
     settings = quantitative.QuantitativeSettings(**args["settings"])
-    return run_steps(quantitative_steps(model, delum, tm, settings, args["out"]), report)
+    paths = {k: args[k] for k in ("model", "deluminated", "transfer_model")}
+    return run_steps(quantitative_steps(model, delum, tm, settings, args["out"], args.get("scheduler", ""), paths),
+                     report)
 
 
 def qualitative_task(args, report):

@@ -7,8 +7,6 @@ loaded model and photo; each returns its samples (plain parameter objects).
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
-
 _FACTORY = None
 
 
@@ -26,12 +24,15 @@ class ChainPool:
     waits for them: one list of Samples per seed, in order."""
 
     def __init__(self, make_setup, seeds, jobs: int):
-        import multiprocessing as mp
         global _FACTORY
         self.seeds = list(seeds)
         self._pool = self._futures = None
         if not self.seeds:
             return
+        # imported only when needed: in Debian's Blender 3.4 merely importing concurrent.futures'
+        # process pool makes Blender crash at exit (addon_utils.disable_all)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
         _FACTORY = make_setup        # the forked children inherit it
         self._pool = ProcessPoolExecutor(max(1, min(jobs, len(self.seeds))), mp_context=mp.get_context("fork"))
         self._futures = [self._pool.submit(_run, s) for s in self.seeds]

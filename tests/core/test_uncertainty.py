@@ -3,6 +3,7 @@ sampling phase (determinism, the fit unchanged, bounded memory), summaries, spli
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -96,29 +97,37 @@ def test_samples_are_deterministic_and_leave_the_fit_unchanged(face):
     assert spread(a) > 3 * spread(raw), (spread(a), spread(raw))
 
 
+def _rss_bytes():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
 @pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident set size from /proc (Linux)")
 def test_memory_stays_bounded_by_the_number_of_samples(face):
-    """10,000 sampling iterations keep 50 samples; the memory traced after 2,000 and after 10,000
-    iterations differs by less than 1 MB (the samples are a few kB each)."""
-    import tracemalloc
+    """10,000 sampling iterations keep 50 samples; the resident memory after 2,000 and after 10,000
+    iterations differs by less than 16 MB (keeping every state would add ~10,000 parameter sets:
+    the check fails then — see the second run)."""
     img, lms, _ = _target(face, size=32)
-    o = _options(samples=50, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
-    tracemalloc.start()
-    marks = {}
-    try:
+
+    def run(o, keep_all=False):
+        marks, kept = {}, []
         gen = FitSetup(face, img, lms, o).steps()
         while True:
             try:
                 step = next(gen)
             except StopIteration as stop:
-                result = stop.value
-                break
+                return stop.value, marks
+            if keep_all:
+                kept.append((step.current, np.zeros(200)))        # what an unbounded sampler would hold
             if step.phase == "sample" and step.iteration in (2000, 10000):
-                marks[step.iteration] = tracemalloc.get_traced_memory()[0]
-    finally:
-        tracemalloc.stop()
+                marks[step.iteration] = _rss_bytes()
+    o = _options(samples=50, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
+    result, marks = run(o)
     assert len(result.samples) == 50
-    assert marks[10000] - marks[2000] < 1_000_000, marks
+    assert marks[10000] - marks[2000] < 16e6, marks
+    _, unbounded = run(o, keep_all=True)
+    assert unbounded[10000] - unbounded[2000] > 10e6, unbounded      # the check can fail
 
 
 def test_summaries_equal_a_direct_computation(face):

@@ -92,7 +92,9 @@ def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_mo
         "--expression-components", "0", "--samples", "64")
     cli("deluminate", face, "--transfer-model", tmp_path / "tm.h5", "--out", tmp_path / "learnt.h5")
     assert read_model(tmp_path / "learnt.h5").n_vertices == read_model(face).n_vertices
-    for name, extra in (("local", []), ("prt", ["--transfer-model", tmp_path / "tm.h5"])):
+    # the local fit also samples with two chains in processes (Blender 3.4 once crashed at exit after a pool)
+    chains = ["--samples", "6", "--sample-every", "2", "--sample-burn-in", "10", "--chains", "2"]
+    for name, extra in (("local", chains), ("prt", ["--transfer-model", tmp_path / "tm.h5"])):
         model = face if name == "local" else delum
         out = tmp_path / f"fit_{name}"
         r = cli("fit", model, "--image", tmp_path / "t.png", "--landmarks", tmp_path / "t.tlms", "--out", out,
@@ -103,6 +105,8 @@ def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_mo
         for f in ("fit.rps", "fit.png", "albedo.png", "compare.png", "trace.csv"):
             assert (out / f).stat().st_size > 0, f
         assert _json_line(r.stdout)["landmark_error_px"] < 10
+        if name == "local":
+            assert json.loads((out / "uncertainty.json").read_text())["samples"] == 12
     r = cli("experiment", "quantitative", "--model", face, "--deluminated", delum, "--transfer-model",
             tmp_path / "tm.h5", "--out", tmp_path / "quant", "--targets", "2", "--candidates", "3",
             "--iterations", "20")
