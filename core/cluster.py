@@ -75,9 +75,13 @@ def connect(scheduler: str | None = None, cluster: str | None = None):
         if scheduler:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         else:
+            import dask
             n = parse_cluster(cluster or "local")
-            client = Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=logging.ERROR))
+            # the workers' statistical profiler samples every thread's stack 100× a second: it costs
+            # the GIL-bound fits ~25 % (measured); the local workers run without it
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                client = Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=logging.ERROR))
     except ClusterError:
         raise
     except (OSError, TimeoutError) as e:
