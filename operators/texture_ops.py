@@ -44,6 +44,11 @@ def bake_textures(obj, size: int, use_prt: bool = True):
     return model, params, uv, tx.bake(model, params, photo, uv, tm, tx.TextureOptions(size=size))
 
 
+def _size_property():
+    return IntProperty(name="Size", default=1024, min=64, max=8192, subtype="PIXEL",
+                       description="Texture size (texels per side)")
+
+
 class MOMO_PRT_OT_bake_photo_texture(bpy.types.Operator):
     """Project the fitted photo onto the face in a UV layout and divide the fitted light out (with
     self-shadowing for a PRT fit): a UV map, packed images and a material that relights"""
@@ -52,8 +57,7 @@ class MOMO_PRT_OT_bake_photo_texture(bpy.types.Operator):
     bl_label = "Bake Photo Texture"
     bl_options = {"REGISTER", "UNDO"}
 
-    size: IntProperty(name="Size", default=1024, min=64, max=8192, subtype="PIXEL",
-                      description="Texture size (texels per side)")
+    size: _size_property()
 
     @classmethod
     def poll(cls, context):
@@ -122,8 +126,7 @@ class MOMO_PRT_OT_export_textured_face(bpy.types.Operator, ExportHelper):
     filename_ext = ""
     use_filter_folder = True
     directory: StringProperty(subtype="DIR_PATH")
-    size: IntProperty(name="Size", default=1024, min=64, max=8192, subtype="PIXEL",
-                      description="Texture size (texels per side)")
+    size: _size_property()
 
     @classmethod
     def poll(cls, context):

@@ -74,8 +74,13 @@ def box_plots(results, out_dir):
         ax.boxplot([a, b])
         ax.set_xticks([1, 2], ["PRT", "local"])
         ax.set_title(m, fontsize=9)
+    return _save_figure(plt, fig, out_dir, "boxplots.png")
+
+
+def _save_figure(plt, fig, out_dir, name):
+    """Write a matplotlib figure as out_dir/images/NAME (atomically); its path relative to out_dir."""
     fig.tight_layout()
-    rel = os.path.join("images", "boxplots.png")
+    rel = os.path.join("images", name)
     os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
@@ -102,16 +107,7 @@ def calibration_plot(results, out_dir):
         ax.axhline(0.954, color="grey", linestyle="--", linewidth=1)
         ax.set_title(f"2σ coverage, {setting}", fontsize=9)
         ax.set_ylim(0, 1.02)
-    fig.tight_layout()
-    rel = os.path.join("images", "calibration.png")
-    os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    with atomic_path(os.path.join(out_dir, rel)) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(buf.getvalue())
-    return rel
+    return _save_figure(plt, fig, out_dir, "calibration.png")
 
 
 def write_report(setup, results, summary, settings, wall_seconds, out_dir, title="Quantitative experiment"):

@@ -70,3 +70,37 @@ def screen_xy(win, x, y):
     return win.x + x, win.y + win.height - y
 
 
+
+
+def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",)):
+    """Drive a session from a Blender timer: ``steps`` = [(name, step, repeat)] — a step is called
+    again while it returns True (at most ``repeat`` more ticks); ``None`` takes the screenshot
+    ``PREFIX_<name without 'shot_'>.png``; the step named "quit" ends the timer. Between steps the
+    UI gets ``wait_ticks`` ticks of 0.1 s to redraw and handle the X events. An exception prints a
+    traceback and ends Blender with status 1."""
+    import sys
+    import traceback
+    state = {"step": 0, "wait": 0, "tries": 0}
+
+    def tick():
+        try:
+            if state["wait"] > 0:
+                state["wait"] -= 1
+                return 0.1
+            name, step, repeat = steps[state["step"]]
+            if step is None:
+                screenshot(out_dir, f"{prefix}_{name[5:]}.png", shots)
+                again = False
+            else:
+                again = bool(step()) and state["tries"] < repeat
+            if name == "quit":
+                return None
+            state["tries"] = state["tries"] + 1 if again else 0
+            state["step"] += 0 if again else 1
+            state["wait"] = 0 if name in no_wait else wait_ticks
+            return 0.1
+        except Exception:
+            traceback.print_exc()
+            sys.stderr.flush()
+            os._exit(1)
+    bpy.app.timers.register(tick, first_interval=1.0, persistent=True)

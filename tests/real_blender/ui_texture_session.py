@@ -11,20 +11,18 @@ import json
 import math
 import os
 import sys
-import traceback
 
 import addon_utils
 import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ui_common import screenshot, view3d  # noqa: E402
+from ui_common import run_steps, view3d  # noqa: E402
 
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, PHOTO, OUT = args[0], args[1], args[2]
 os.makedirs(OUT, exist_ok=True)
 bpy.context.preferences.view.show_splash = False
 result = {"version": list(bpy.app.version), "screenshots": []}
-state = {"step": 0, "wait": 0, "tries": 0}
 
 
 def override():
@@ -157,27 +155,4 @@ STEPS = [("setup", step_setup, 0), ("fit_start", step_fit_start, 0), ("fit_wait"
          ("show_photo", step_show_photo_texture, 0), ("shot_photo", None, 0), ("quit", step_quit, 0)]
 
 
-def tick():
-    try:
-        if state["wait"] > 0:
-            state["wait"] -= 1
-            return 0.1
-        name, step, repeat = STEPS[state["step"]]
-        if step is None:
-            screenshot(OUT, f"ui_texture_{name[5:]}.png", result["screenshots"])
-            again = False
-        else:
-            again = bool(step()) and state["tries"] < repeat
-        if name == "quit":
-            return None
-        state["tries"] = state["tries"] + 1 if again else 0
-        state["step"] += 0 if again else 1
-        state["wait"] = 0 if name == "fit_wait" else 8      # let the UI redraw (Material Preview compiles shaders)
-        return 0.1
-    except Exception:
-        traceback.print_exc()
-        sys.stderr.flush()
-        os._exit(1)
-
-
-bpy.app.timers.register(tick, first_interval=1.0, persistent=True)
+run_steps(STEPS, OUT, "ui_texture", result["screenshots"], wait_ticks=8)
