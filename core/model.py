@@ -103,10 +103,12 @@ class PCAModel:
         reference (shrinks towards 0 when the noise is not negligible).
         """
         x = np.asarray(vector, dtype=np.float64).reshape(-1) - self.mean
-        U = self.basis
+        U = np.asarray(self.basis, np.float64)
         S = self.std
-        utx = (U.T @ x.astype(U.dtype)).astype(np.float64)
-        gram = (U.T @ U).astype(np.float64)
+        # einsum, not BLAS: the sums then run in one fixed order whatever the BLAS thread count,
+        # so a projection (the experiments' targets) is the same bit for bit on every machine
+        utx = np.einsum("ij,i->j", U, x)
+        gram = np.einsum("ij,ik->jk", U, U)
         sig2 = max(self.noise_variance, PPCA_NOISE_FLOOR)
         A = S[:, None] * gram * S[None, :] + sig2 * np.eye(self.rank)
         return np.linalg.solve(A, S * utx)
@@ -230,8 +232,8 @@ class MorphableModel:
             return Coefficients(self.shape.coefficients(x), c, np.zeros(0))
         s, e = self.shape, self.expression
         W = np.hstack([np.asarray(s.basis, np.float64) * s.std, np.asarray(e.basis, np.float64) * e.std])
-        A = W.T @ W + (s.noise_variance + e.noise_variance) * np.eye(W.shape[1])
-        sol = np.linalg.solve(A, W.T @ (x - s.mean - e.mean))
+        A = np.einsum("ij,ik->jk", W, W) + (s.noise_variance + e.noise_variance) * np.eye(W.shape[1])
+        sol = np.linalg.solve(A, np.einsum("ij,i->j", W, x - s.mean - e.mean))
         return Coefficients(sol[:s.rank], c, sol[s.rank:])
 
     # -- derived models --------------------------------------------------------

@@ -48,7 +48,7 @@ def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0
         n = transfer.shape[0]
         R = pj.pose_rotation(params.pose)
         D = sh.rotation_matrix(R.T, sh.bands_for(n))
-        basis = D.T @ transfer[:, sel]              # (n, k): radiance = albedo · basisᵀ L_world
+        basis = np.einsum("ji,jk->ik", D, transfer[:, sel])   # (n, k): radiance = albedo · basisᵀ L_world
     else:
         n = 9
         basis = sh.LAMBERT_KERNEL[:, None] * sh.basis_rows(frag.normals[:, sel], 9)
@@ -70,5 +70,7 @@ def _solve(basis, albedo, radiance, ridge):
         if ridge > 0:
             A = np.vstack([A, np.sqrt(ridge) * np.eye(n)])
             b = np.concatenate([b, np.zeros(n)])
-        L[:, c] = np.linalg.lstsq(A, b, rcond=None)[0]
+        # the normal equations summed by einsum (one fixed order, whatever the BLAS thread count:
+        # fits are then the same bit for bit on every machine), solved as a small least squares
+        L[:, c] = np.linalg.lstsq(np.einsum("ki,kj->ij", A, A), np.einsum("ki,k->i", A, b), rcond=None)[0]
     return L

@@ -1,9 +1,9 @@
 """Issue 18: the quantitative experiment and the transfer-model build on a real Dask cluster — a
 `dask scheduler` and `dask worker` processes on 127.0.0.1, driven through cli.py (no mocks).
 
-Identical outputs: Dask's workers run one BLAS thread (Dask's default), so the local reference
-runs with one too (OPENBLAS_NUM_THREADS=1); with more BLAS threads the sums round in another
-order (the last digits differ, ~1e-8 relative after an MH chain)."""
+Identical outputs, bit for bit, whatever the BLAS thread counts: the local reference runs with
+this machine's (2), the nanny-less workers with theirs; the sums that would depend on it (the
+target's projection, the light solver) are computed by einsum in one fixed order."""
 import json
 import os
 import signal
@@ -25,7 +25,6 @@ pytestmark = pytest.mark.cluster
 def dask_installed(require):
     from momo_prt.core import cluster
     require(cluster.available() is None, str(cluster.available()) + " (./run test installs them in its main venv)")
-ONE_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 DASK = str(Path(sys.executable).parent / "dask")
 
 
@@ -62,8 +61,7 @@ class Cluster:
 
     def _start(self, name, cmd):
         log = open(self.tmp / f"{name}.log", "w")
-        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, **ONE_BLAS),
-                                start_new_session=True)
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
     def logs(self):
         return "\n".join(p.read_text()[-2000:] for p in self.tmp.glob("*.log"))
@@ -98,7 +96,7 @@ def _experiment(models, out, *extra, targets=3, iterations=30):
 
 
 def _run(cmd, **kw):
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=dict(os.environ, **ONE_BLAS), **kw)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, **kw)
 
 
 def _last_json(r):
@@ -145,8 +143,7 @@ def test_a_worker_killed_mid_run_and_an_interrupted_client(cluster, models, tmp_
     assert local.returncode == 0, local.stderr
     # a worker dies after the first target: its task runs again on the other; nothing lost or doubled
     proc = subprocess.Popen(_experiment(models, tmp_path / "killed", "--scheduler", cluster.address, targets=4,
-                                        iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, **ONE_BLAS))
+                                        iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for("targets/target_*.json", tmp_path / "killed", 1, proc)
     os.killpg(cluster.workers[0].pid, signal.SIGKILL)
     out, err = proc.communicate(timeout=600)
@@ -154,8 +151,7 @@ def test_a_worker_killed_mid_run_and_an_interrupted_client(cluster, models, tmp_
     assert (tmp_path / "killed" / "metrics.csv").read_text() == (tmp_path / "local" / "metrics.csv").read_text()
     # the client interrupted after the first target: a second run sends only the missing ones
     proc = subprocess.Popen(_experiment(models, tmp_path / "resumed", "--scheduler", cluster.address, targets=4,
-                                        iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, **ONE_BLAS))
+                                        iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for("targets/target_*.json", tmp_path / "resumed", 1, proc)
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=120)
@@ -173,8 +169,7 @@ def test_bad_addresses_and_a_scheduler_that_goes_away(cluster, models, tmp_path)
     r = _run(_experiment(models, tmp_path / "bad", "--cluster", "local:x"))
     assert r.returncode == 1 and "--cluster: expected local or local:N" in r.stderr
     proc = subprocess.Popen(_experiment(models, tmp_path / "gone", "--scheduler", cluster.address, targets=6,
-                                        iterations=200), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, **ONE_BLAS))
+                                        iterations=200), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for("targets/target_*.json", tmp_path / "gone", 1, proc)
     os.killpg(cluster.scheduler.pid, signal.SIGKILL)
     out, err = proc.communicate(timeout=180)

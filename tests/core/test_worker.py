@@ -208,12 +208,6 @@ def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(
     there = msgs[-1][1]
     assert there == str(tmp_path / "there" / "report.md") and here == str(tmp_path / "here" / "report.md")
     assert [m[1:3] for m in msgs if m[0] == "progress"] == [(0, 2), (1, 2), (2, 2)]
-    # The worker runs with one BLAS thread, this process with the machine's: sums may round in
-    # another order (seen on an AMD EPYC, not on the machines before), so the figures are equal to
-    # 1e-9 relative, the text columns exactly.
-    there_rows = [r.split(",") for r in (tmp_path / "there" / "metrics.csv").read_text().splitlines()]
-    here_rows = [r.split(",") for r in (tmp_path / "here" / "metrics.csv").read_text().splitlines()]
-    assert len(there_rows) == len(here_rows) and there_rows[0] == here_rows[0]
-    for a, b in zip(there_rows[1:], here_rows[1:]):
-        assert a[:2] == b[:2]
-        np.testing.assert_allclose(np.array(a[2:], float), np.array(b[2:], float), rtol=1e-9, atol=1e-12)
+    # bit for bit, although the worker runs one BLAS thread and this process the machine's: the
+    # sums that would depend on the thread count are einsums (model.coefficients, the light solver)
+    assert (tmp_path / "there" / "metrics.csv").read_text() == (tmp_path / "here" / "metrics.csv").read_text()
