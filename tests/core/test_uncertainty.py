@@ -119,7 +119,7 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
             except StopIteration as stop:
                 return stop.value, marks
             if keep_all:
-                kept.append((step.current, np.zeros(200)))        # what an unbounded sampler would hold
+                kept.append((step.current, np.ones(400)))         # what an unbounded sampler would hold (touched pages)
             if step.phase == "sample" and step.iteration in (2000, 10000):
                 marks[step.iteration] = _rss_bytes()
     o = _options(samples=50, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
