@@ -3,7 +3,6 @@ sampling phase (determinism, the fit unchanged, bounded memory), summaries, spli
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import numpy as np
 import pytest
@@ -97,17 +96,18 @@ def test_samples_are_deterministic_and_leave_the_fit_unchanged(face):
     assert spread(a) > 3 * spread(raw), (spread(a), spread(raw))
 
 
-def _rss_bytes():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+def _live_parameters():
+    """How many RenderParameter objects are alive (what a sampler's memory grows with)."""
+    import gc
+    gc.collect()
+    return sum(isinstance(o, RenderParameter) for o in gc.get_objects())
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident set size from /proc (Linux)")
 def test_memory_stays_bounded_by_the_number_of_samples(face):
-    """10,000 sampling iterations keep 50 samples; the resident memory after 2,000 and after 10,000
-    iterations differs by less than 16 MB (keeping every state would add ~10,000 parameter sets:
-    the check fails then — see the second run)."""
+    """10,000 sampling iterations keep 50 samples: between iteration 2,000 and 10,000 the live
+    parameter sets grow by the 40 samples kept in between (plus a few), not by the 8,000 states
+    seen — the second run, which holds every state, shows that the check can fail."""
     img, lms, _ = _target(face, size=32)
 
     def run(o, keep_all=False):
@@ -119,15 +119,15 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
             except StopIteration as stop:
                 return stop.value, marks
             if keep_all:
-                kept.append((step.current, np.ones(400)))         # what an unbounded sampler would hold (touched pages)
+                kept.append(step.current)                 # what an unbounded sampler would hold
             if step.phase == "sample" and step.iteration in (2000, 10000):
-                marks[step.iteration] = _rss_bytes()
+                marks[step.iteration] = _live_parameters()
     o = _options(samples=50, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
     result, marks = run(o)
     assert len(result.samples) == 50
-    assert marks[10000] - marks[2000] < 16e6, marks
+    assert marks[10000] - marks[2000] <= 40 + 10, marks
     _, unbounded = run(o, keep_all=True)
-    assert unbounded[10000] - unbounded[2000] > 10e6, unbounded      # the check can fail
+    assert unbounded[10000] - unbounded[2000] > 1000, unbounded
 
 
 def test_summaries_equal_a_direct_computation(face):
