@@ -52,6 +52,7 @@ def fitted(synthetic_low, tmp_path_factory, cli):
             "model": synthetic_low["deluminated"]}
 
 
+@pytest.mark.slow
 def test_cli_texture_after_a_fit_writes_textures_and_meshes_that_blender_opens(fitted, cli, tmp_path):
     out = tmp_path / "tex"
     r = cli("texture", fitted["model"], "--fit", fitted["fit"], "--image", fitted["image"], "--out", out,
@@ -94,6 +95,7 @@ def test_cli_texture_after_a_fit_writes_textures_and_meshes_that_blender_opens(f
     np.testing.assert_allclose(g_pts * 1000, obj_pts, atol=1e-2)
 
 
+@pytest.mark.slow
 def test_cli_texture_bad_inputs_are_one_line_errors(fitted, cli, tmp_path, synthetic_low):
     base = [fitted["model"], "--fit", fitted["fit"], "--image", fitted["image"], "--out", tmp_path / "o"]
     r = cli("texture", *base, "--size", "0")
@@ -109,6 +111,7 @@ def test_cli_texture_bad_inputs_are_one_line_errors(fitted, cli, tmp_path, synth
     assert not (tmp_path / "o").exists()                       # nothing written on errors
 
 
+@pytest.mark.slow
 def test_bake_photo_texture_operator_after_a_fit(synthetic_low, fitted, tmp_path):
     bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
     s = bpy.context.scene.momo_prt

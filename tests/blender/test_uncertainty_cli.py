@@ -40,6 +40,7 @@ def _fit(cli, synthetic_low, target, out, *extra):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_two_chains_equal_two_single_runs_with_the_derived_seeds(cli, synthetic_low, target, tmp_path):
     res = _fit(cli, synthetic_low, target, tmp_path / "two", "--seed", "5", "--chains", "2",
                "--ground-truth", target / "gt.rps")

@@ -38,6 +38,7 @@ def _target(face, size=64, yaw=0.3, seed=0):
     return img, r.render_landmarks(truth), truth
 
 
+@pytest.mark.slow
 def test_the_tempered_chain_samples_a_closed_form_gaussian_posterior(face):
     """Landmark-only fit of 3 shape coefficients at a fixed orthographic pose: landmarks are linear
     in α, so N(0, I) prior × Gaussian landmark likelihood is Gaussian with Σ = (AᵀA/σ² + I)⁻¹,
