@@ -104,3 +104,19 @@ def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",)
             sys.stderr.flush()
             os._exit(1)
     bpy.app.timers.register(tick, first_interval=1.0, persistent=True)
+
+
+def import_face_for_photo(model, photo, components=8):
+    """The add-on enabled, an empty scene with the model's face, the photo as the Fit panel's
+    image, ``components`` shape and colour components, the sidebar open."""
+    import addon_utils
+    addon_utils.enable("momo_prt", default_set=True)
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        for ob in list(bpy.data.objects):
+            bpy.data.objects.remove(ob)
+        bpy.ops.momo_prt.import_model("EXEC_DEFAULT", True, filepath=model)
+        s = bpy.context.scene.momo_prt
+        s.fit_image = photo
+        s.fit_shape_components, s.fit_color_components = components, components
+        area.spaces.active.show_region_ui = True

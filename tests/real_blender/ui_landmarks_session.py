@@ -10,11 +10,10 @@ import json
 import os
 import sys
 
-import addon_utils
 import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ui_common import run_steps, screen_xy, view3d, xdotool  # noqa: E402
+from ui_common import import_face_for_photo, run_steps, screen_xy, view3d, xdotool  # noqa: E402
 
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, PHOTO, OUT = args[0], args[1], args[2]
@@ -44,16 +43,7 @@ def on_screen(obj):
 
 
 def step_setup():
-    addon_utils.enable("momo_prt", default_set=True)
-    with override():
-        for ob in list(bpy.data.objects):
-            bpy.data.objects.remove(ob)
-        bpy.ops.momo_prt.import_model("EXEC_DEFAULT", True, filepath=MODEL)
-        s = bpy.context.scene.momo_prt
-        s.fit_image = PHOTO
-        s.fit_shape_components, s.fit_color_components = 8, 8
-        area = view3d()[1]
-        area.spaces.active.show_region_ui = True
+    import_face_for_photo(MODEL, PHOTO)
 
 
 def step_detect():

@@ -12,11 +12,10 @@ import math
 import os
 import sys
 
-import addon_utils
 import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ui_common import run_steps, view3d  # noqa: E402
+from ui_common import import_face_for_photo, run_steps, view3d  # noqa: E402
 
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, PHOTO, OUT = args[0], args[1], args[2]
@@ -35,15 +34,8 @@ def face():
 
 
 def step_setup():
-    addon_utils.enable("momo_prt", default_set=True)
+    import_face_for_photo(MODEL, PHOTO)
     with override():
-        for ob in list(bpy.data.objects):
-            bpy.data.objects.remove(ob)
-        bpy.ops.momo_prt.import_model("EXEC_DEFAULT", True, filepath=MODEL)
-        s = bpy.context.scene.momo_prt
-        s.fit_image = PHOTO
-        s.fit_shape_components, s.fit_color_components = 8, 8
-        view3d()[1].spaces.active.show_region_ui = True
         result["detect"] = sorted(bpy.ops.momo_prt.detect_landmarks("EXEC_DEFAULT", True))
 
 
