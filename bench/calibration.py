@@ -9,7 +9,8 @@ random coefficients N(0, 1), yaw in ±0.6, pitch ±0.15, random SH light, render
 (local renderer; fitted with the local model). Per target and temperature: a fit (1000 image
 iterations) then the sampling phase (burn-in 2000, every 20th state); coverage = fraction of
 vertex coordinates within 2σ of the posterior mean (nominal 0.954), Spearman ρ between per-vertex
-std and true error, medians of std and error (mm). The temperature whose mean coverage is
+std and true error, medians of std and error (mm), effective sample sizes of the shape coefficients
+(median), yaw and distance. The temperature whose mean coverage is
 closest to nominal is printed (by
 effective pixels; at 128², 16 effective pixels is T = 1024); --held-out targets (other seeds) check it.
 """
@@ -45,6 +46,7 @@ def targets(model, count, seed, size=128, K=10):
 
 
 def run(model, target, temperature, samples, seed=1):
+    import numpy as np
     from momo_prt.core import uncertainty as un
     from momo_prt.core.fitting.options import FitOptions
     from momo_prt.core.fitting.setup import FitSetup
@@ -53,7 +55,9 @@ def run(model, target, temperature, samples, seed=1):
                    samples=samples, sample_every=20, sample_burn_in=2000, sample_effective_pixels=temperature)
     res = FitSetup(model, img, lms, o).run()
     s = un.summarise(model, res.best, [res.samples])
-    return {**un.calibration(model, s, truth), "temperature": temperature}
+    shape_ess = [un.effective_sample_size([[p.params.momo.shape[k] for p in res.samples]]) for k in range(len(truth.momo.shape))]
+    return {**un.calibration(model, s, truth), "temperature": temperature, "ess_shape": float(np.median(shape_ess)),
+            "ess_yaw": s.ess["yaw"], "ess_distance": s.ess["distance"]}
 
 
 def main():
@@ -71,13 +75,15 @@ def main():
     t0 = time.perf_counter()
     table = {T: [run(model, tg, T, a.samples) for tg in targets(model, a.targets, 100)] for T in temps}
     print(f"calibration targets: {a.targets}, {time.perf_counter() - t0:.0f} s")
-    print("| effective pixels | coverage (mean) | coverage per target | Spearman ρ | median std (mm) | median error (mm) |")
-    print("|---|---|---|---|---|---|")
+    print("| effective pixels | coverage (mean) | coverage per target | Spearman ρ | median std (mm) | median error (mm) "
+          "| ESS shape (median) / yaw / distance |")
+    print("|---|---|---|---|---|---|---|")
     for T, rows in table.items():
         cov = [r["coverage"] for r in rows]
         print(f"| {T:g} | {np.mean(cov):.3f} | {' '.join(f'{c:.2f}' for c in cov)} | "
               f"{np.mean([r['rank_correlation'] for r in rows]):.2f} | {np.median([r['median_std'] for r in rows]):.3f}"
-              f" | {np.median([r['median_error'] for r in rows]):.2f} |")
+              f" | {np.median([r['median_error'] for r in rows]):.2f} | {np.median([r['ess_shape'] for r in rows]):.0f} / "
+              f"{np.median([r['ess_yaw'] for r in rows]):.0f} / {np.median([r['ess_distance'] for r in rows]):.0f} |")
     best = min(temps, key=lambda T: abs(np.mean([r["coverage"] for r in table[T]]) - 0.954))
     print(f"closest to nominal 0.954: T = {best:g}")
     if a.held_out:

@@ -14,7 +14,8 @@ Per vertex (model frame, model units = mm for BFM and the built-in face):
 Computed in one pass over the samples (Welford), so memory does not grow with their number.
 
 ``split_rhat``: Gelman et al.'s split-R̂ of one scalar over chains (each chain split in halves);
-> 1.1 means the chains have not mixed.
+> 1.1 means the chains have not mixed. ``effective_sample_size``: how many independent samples
+the autocorrelated ones are worth (over all chains).
 """
 from __future__ import annotations
 
@@ -123,6 +124,7 @@ class Summary:
     mean_params: object          # RenderParameter: mean coefficients, the best's pose, camera, light
     n_samples: int
     rhat: dict                   # parameter → split-R̂ (NaN with < 4 samples per chain)
+    ess: dict = None             # parameter → effective sample size over all chains
 
     def as_dict(self) -> dict:
         def stats(a):
@@ -130,7 +132,9 @@ class Summary:
         return {"samples": self.n_samples, "position_std": stats(self.position_std),
                 "depth_std": stats(self.depth_std), "albedo_std": stats(self.albedo_std),
                 "rhat": {k: (None if not np.isfinite(v) else round(float(v), 4)) for k, v in self.rhat.items()},
-                "rhat_warning": [k for k, v in self.rhat.items() if np.isfinite(v) and v > RHAT_WARNING]}
+                "rhat_warning": [k for k, v in self.rhat.items() if np.isfinite(v) and v > RHAT_WARNING],
+                "effective_samples": {k: (None if not np.isfinite(v) else round(float(v), 1))
+                                      for k, v in (self.ess or {}).items()}}
 
 
 def _instance(model, p):
@@ -177,8 +181,37 @@ def summarise(model, best, chains) -> Summary:
     mean_params = best.with_momo(best.momo.copy_with(shape=mean_coeffs(lambda p: p.momo.shape),
                                                      color=mean_coeffs(lambda p: p.momo.color),
                                                      expression=mean_coeffs(lambda p: p.momo.expression)))
-    rhat = {name: split_rhat([[f(p) for p in chain] for chain in params]) for name, f in RHAT_PARAMETERS.items()}
-    return Summary(position_std, np.sqrt(m2_p / ddof), depth_std, albedo_std, mean_p.copy(), mean_params, n, rhat)
+    traces = {name: [[f(p) for p in chain] for chain in params] for name, f in RHAT_PARAMETERS.items()}
+    rhat = {name: split_rhat(t) for name, t in traces.items()}
+    ess = {name: effective_sample_size(t) for name, t in traces.items()}
+    return Summary(position_std, np.sqrt(m2_p / ddof), depth_std, albedo_std, mean_p.copy(), mean_params, n, rhat, ess)
+
+
+def effective_sample_size(chains) -> float:
+    """Effective sample size of one scalar, summed over chains: per chain n / (1 + 2 Σ ρ_t) with
+    the autocorrelations ρ_t summed in pairs while a pair's sum stays positive (Geyer's initial
+    positive sequence). NaN with fewer than 4 values in a chain; n when nothing varies."""
+    total = 0.0
+    for c in chains:
+        x = np.asarray(c, np.float64)
+        n = len(x)
+        if n < 4:
+            return float("nan")
+        x = x - x.mean()
+        v = (x * x).mean()
+        if v <= 0:
+            total += n
+            continue
+        f = np.fft.rfft(x, 2 * n)
+        rho = np.fft.irfft(f * np.conj(f))[:n] / (n * v)
+        s = 0.0
+        for t in range(1, n - 1, 2):
+            pair = rho[t] + rho[t + 1]
+            if pair <= 0:
+                break
+            s += pair
+        total += n / (1.0 + 2.0 * s)
+    return float(total)
 
 
 def split_rhat(chains) -> float:
@@ -290,4 +323,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "summarise", "split_rhat", "calibration", "colormap", "nice_scale", "heat_maps"]
+           "read_samples", "Summary", "summarise", "split_rhat", "effective_sample_size", "calibration", "colormap", "nice_scale", "heat_maps"]

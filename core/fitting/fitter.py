@@ -35,6 +35,7 @@ from . import proposals as pr
 from .light_solver import solve_light
 from .mh import accept
 from .options import FitOptions
+from .adaptive import BlockProposal, CarryCoefficients, ConditionalCoefficients, landmark_conditional, prior_gaussian
 from .sampling import tempered_chain
 from .setup import FitSetup
 
@@ -372,10 +373,19 @@ def run_fit(setup: FitSetup):
         sample_stats = {}
         # the fit's proposals without the light solver (a deterministic jump, not a reversible
         # move), their step sizes adapted during the burn-in (sampling.py)
-        sampler = pr.standard_proposal(window_of, None, o.adapt_distance, o.with_focal_length,
-                                       setup.n_expression > 0, o.reference_bugs)
+        frozen = {k for k, fitted in (("depth", o.adapt_distance), ("focal", o.with_focal_length)) if not fitted}
+        shape = ConditionalCoefficients("shape", landmark_conditional(lm_model, target_xy, o.lm_sdev))
+        pose = BlockProposal("pose", p, frozen)
+        blocks = [BlockProposal("geometry", p, frozen), BlockProposal("appearance", p), shape,
+                  ConditionalCoefficients("color", prior_gaussian("color")), pose]
+        carry = CarryCoefficients(pr.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs),
+                                  "shape", shape)
+        sampler = pr.NamedMixture([(1.0, pr.standard_proposal(window_of, None, o.adapt_distance, o.with_focal_length,
+                                                              setup.n_expression > 0, o.reference_bugs)),
+                                   (1.0, blocks[0]), (1.0, blocks[1]), (2.0, shape), (0.5, blocks[3]),
+                                   (0.5, carry), (1.0, CarryCoefficients(pose, "shape", shape, pose.name))], "sample")
         chain = tempered_chain(p, cur, [(log_lm, 1.0), (log_prior, 1.0), (log_image, T)], sampler, total,
-                               o.sample_burn_in, rng, sample_stats)
+                               o.sample_burn_in, rng, sample_stats, blocks, stages=[(0, 1), (2,)])
         for j, name, ok, p, cur in chain:
             k = j - o.sample_burn_in
             if k > 0 and k % o.sample_every == 0:

@@ -78,6 +78,86 @@ def test_the_tempered_chain_samples_a_closed_form_gaussian_posterior(face):
     np.testing.assert_allclose(np.diag(np.cov(kept.T)), np.diag(cov), rtol=0.15)
 
 
+def _orthographic_landmark_case(face, K=3, sigma=4.0):
+    """Landmarks of K shape coefficients at a fixed orthographic pose (linear in α), noisy target,
+    and the closed-form posterior N(μ, Σ) of N(0, I) prior × landmark likelihood."""
+    model = face.truncate(K, 1, 0)
+    names = list(model.landmarks)[:12]
+    lm = LandmarkModel(model, names)
+    base = RenderParameter.default_square().with_image_size(ImageSize(200, 200)).with_camera(
+        Camera(50.0, (0.0, 0.0), (36.0, 24.0), 10.0, 1e6, True)).with_pose(Pose(1.0, (0, 0, -1000), yaw=0.2))
+
+    def window(alpha):
+        return lm.window(base.with_momo(MoMoInstance(tuple(alpha), (0.0,))))[:, :2].ravel()
+    x0 = window(np.zeros(K))
+    A = np.stack([window(np.eye(K)[k]) - x0 for k in range(K)], 1)
+    target = (x0 + A @ np.array([1.0, -0.5, 0.3][:K]) + np.random.default_rng(3).normal(0, sigma, x0.size)).reshape(-1, 2)
+    cov = np.linalg.inv(A.T @ A / sigma ** 2 + np.eye(K))
+    mu = cov @ A.T @ (target.ravel() - x0) / sigma ** 2
+    return model, lm, base, window, A, x0, target, mu, cov
+
+
+def test_the_conditional_shape_move_is_exact_where_the_landmarks_are_linear(face):
+    """Orthographic camera: the landmark-conditional Gaussian equals the closed-form posterior, so
+    the pCN move leaves it invariant with every proposal accepted, and its samples have the
+    closed form's mean and covariance."""
+    from momo_prt.core.fitting.adaptive import ConditionalCoefficients, landmark_conditional
+    sigma = 4.0
+    model, lm, base, window, A, x0, target, mu, cov = _orthographic_landmark_case(face, sigma=sigma)
+    start = base.with_momo(MoMoInstance((0.0,) * 3, (0.0,)))
+    g_mu, g_P = landmark_conditional(lm, target, sigma)(start)
+    np.testing.assert_allclose(g_mu, mu, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.inv(g_P), cov, rtol=1e-9)
+
+    def log_lm(p):
+        return ev.landmarks_log_value(lm.window(p)[:, :2], target, sigma)
+
+    def log_prior(p):
+        return ev.prior_log_value(p.momo.shape, (), ())
+    move = ConditionalCoefficients("shape", landmark_conditional(lm, target, sigma), beta=0.9)
+    stats = {}
+    chain = tempered_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)], move,
+                           6000, 1000, np.random.default_rng(0), stats, [move], stages=[(0, 1)])
+    kept = np.array([p.momo.shape for j, _, _, p, _ in chain if j > 1000])
+    assert stats["conditional-shape"][0] == stats["conditional-shape"][1] == 6000
+    assert move.beta > 0.99                         # everything accepted: β adapted towards an independent draw
+    assert np.all(np.abs(kept.mean(0) - mu) < 4 * np.sqrt(np.diag(cov) / len(kept))), (kept.mean(0), mu)
+    np.testing.assert_allclose(np.cov(kept.T), cov, rtol=0.1, atol=0.02 * np.abs(cov).max())
+
+
+def test_the_carried_shape_returns_with_the_reverse_pose_move_and_its_jacobian_is_right(face):
+    """Perspective camera, a deterministic yaw step: the carry map is undone by the opposite step,
+    and its log-Jacobian equals log|det ∂α'/∂α| by finite differences."""
+    from momo_prt.core.fitting.adaptive import CarryCoefficients, ConditionalCoefficients, landmark_conditional
+    model = face.truncate(6, 1, 0)
+    img, lms, truth = _target(face, size=128)
+    names = [lm_.name for lm_ in lms if lm_.name in model.landmarks]
+    lm = LandmarkModel(model, names)
+    target = np.array([lm_.point for lm_ in lms if lm_.name in model.landmarks])
+
+    class Yaw:
+        def __init__(self, d):
+            self.d = d
+
+        def propose(self, p, rng):
+            return p.with_pose(p.pose.with_rotation(yaw=p.pose.yaw + self.d)), 0.0, "yaw"
+    cond = ConditionalCoefficients("shape", landmark_conditional(lm, target, 2.0))
+    p = truth.with_momo(MoMoInstance(tuple(np.random.default_rng(4).normal(0, 1, 6)), (0.0,)))
+    q, ratio, name = CarryCoefficients(Yaw(0.05), "shape", cond).propose(p, None)
+    assert name == "carry-shape" and q.pose.yaw == pytest.approx(p.pose.yaw + 0.05)
+    assert not np.allclose(q.momo.shape, p.momo.shape)           # the shape moved with the head
+    back, ratio_back, _ = CarryCoefficients(Yaw(-0.05), "shape", cond).propose(q, None)
+    np.testing.assert_allclose(back.momo.shape, p.momo.shape, atol=1e-9)
+    assert ratio_back == pytest.approx(-ratio, abs=1e-9)
+
+    def mapped(a):
+        return np.array(CarryCoefficients(Yaw(0.05), "shape", cond).propose(
+            p.with_momo(p.momo.copy_with(shape=tuple(a))), None)[0].momo.shape)
+    a0, h = np.array(p.momo.shape), 1e-5
+    J = np.stack([(mapped(a0 + h * e) - mapped(a0 - h * e)) / (2 * h) for e in np.eye(6)], 1)
+    assert -ratio == pytest.approx(np.log(abs(np.linalg.det(J))), abs=1e-6)
+
+
 def _options(**kw):
     return FitOptions(**{"iterations": 150, "landmark_iterations": 50, "n_shape": 10, "n_color": 10,
                          "n_expression": 0, "seed": 2, "samples": 20, "sample_every": 5, "sample_burn_in": 100, **kw})
@@ -193,3 +273,35 @@ def test_options_chains_seeds():
     assert chain_seeds(5, 3) == [5, 6, 7]
     o = dataclasses.replace(_options(), seed=6)
     assert o.seed == 6
+
+
+def test_block_vectors_round_trip_and_invalid_blocks_are_rejected(face):
+    from momo_prt.core.fitting.adaptive import BlockProposal, block_units, block_vector, with_block
+    _, _, truth = _target(face)
+    for block in ("geometry", "appearance"):
+        x = block_vector(block, truth)
+        assert len(block_units(block, truth)) == x.size
+        assert with_block(block, truth, x) == truth
+        y = x + 0.01
+        np.testing.assert_allclose(block_vector(block, with_block(block, truth, y)), y, atol=1e-12)
+    x = block_vector("geometry", truth)
+    units = block_units("geometry", truth)
+    behind = x.copy()
+    behind[units.index("depth")] = 100.0                       # the face behind the camera
+    assert with_block("geometry", truth, behind) is None
+    move = BlockProposal("geometry", truth, frozen={"depth", "focal"})
+    q, ratio, name = move.propose(truth, np.random.default_rng(0))
+    assert name == "adaptive-geometry" and ratio == 0.0 and q != truth
+    assert q.pose.translation[2] == truth.pose.translation[2] and q.camera.focal_length == truth.camera.focal_length
+
+
+def test_effective_sample_size_of_independent_and_autocorrelated_chains():
+    rng = np.random.default_rng(5)
+    iid = rng.normal(0, 1, (2, 2000))
+    assert un.effective_sample_size(iid) == pytest.approx(4000, rel=0.15)
+    phi, x = 0.9, np.zeros(20000)
+    e = rng.normal(0, 1, x.size)
+    for t in range(1, x.size):
+        x[t] = phi * x[t - 1] + e[t]
+    assert un.effective_sample_size([x]) == pytest.approx(x.size * (1 - phi) / (1 + phi), rel=0.25)
+    assert un.effective_sample_size([np.ones(10)]) == 10 and np.isnan(un.effective_sample_size([[1.0, 2.0]]))
