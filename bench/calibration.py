@@ -12,7 +12,7 @@ vertex coordinates within 2σ of the posterior mean (nominal 0.954), Spearman ρ
 std and true error, medians of std and error (mm), effective sample sizes of the shape coefficients
 (median), yaw and distance. The temperature whose mean coverage is
 closest to nominal is printed (by
-effective pixels; at 128², 16 effective pixels is T = 1024); --held-out targets (other seeds) check it.
+effective pixels; at 128², 8 effective pixels is T = 2048); --held-out targets (other seeds) check it.
 """
 from __future__ import annotations
 

@@ -18,9 +18,9 @@ def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, uni
 
 
 # While sampling, the image counts as this many independent pixels (temperature = image pixels /
-# this): chosen with bench/calibration.py, where it brings the 2σ band's coverage of the true
-# surface of converged synthetic fits closest to nominal (README, Uncertainty).
-SAMPLE_EFFECTIVE_PIXELS = 16.0
+# this): chosen with bench/calibration.py, where it brings the 2σ band's mean coverage of the true
+# surface of synthetic fits closest to nominal (README, Uncertainty).
+SAMPLE_EFFECTIVE_PIXELS = 8.0
 
 
 @dataclass(frozen=True)
@@ -65,8 +65,9 @@ class FitOptions:
                         minimum=0, maximum=100000, soft_max=1000)
     sample_every: int = _opt(20, "Sample every", "image-chain iterations between kept samples", minimum=1,
                              maximum=10000)
-    sample_burn_in: int = _opt(1000, "Sampling burn-in",
-                               "iterations at the sampling temperature before the first kept sample", minimum=0,
+    sample_burn_in: int = _opt(2000, "Sampling burn-in",
+                               "iterations at the sampling temperature before the first kept sample (the "
+                               "proposals adapt during it)", minimum=0,
                                maximum=1000000)
     sample_effective_pixels: float | None = _opt(
         SAMPLE_EFFECTIVE_PIXELS, "Effective pixels",

@@ -6,6 +6,7 @@ import pytest
 
 from momo_prt.blender.images import read_image, write_png
 from momo_prt.core import uncertainty as un
+from momo_prt.core.fitting.options import SAMPLE_EFFECTIVE_PIXELS
 from momo_prt.core.landmarks import write_tlms
 from momo_prt.core.model_io import read_model
 from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
@@ -55,7 +56,7 @@ def test_two_chains_equal_two_single_runs_with_the_derived_seeds(cli, synthetic_
     # the files
     u = json.loads((tmp_path / "two" / "uncertainty.json").read_text())
     assert u["samples"] == 24 and u["chains"] == 2 and u["seeds"] == [5, 6]
-    assert u["temperature"] == pytest.approx(96 * 96 / 16.0)
+    assert u["temperature"] == pytest.approx(96 * 96 / SAMPLE_EFFECTIVE_PIXELS)
     assert set(u["rhat"]) >= {"yaw", "shape_1", "light_00"} and "calibration" in u
     assert res["uncertainty"]["samples"] == 24
     png = read_image(tmp_path / "two" / "uncertainty.png")

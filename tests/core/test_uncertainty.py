@@ -38,46 +38,6 @@ def _target(face, size=64, yaw=0.3, seed=0):
     return img, r.render_landmarks(truth), truth
 
 
-@pytest.mark.slow
-def test_the_tempered_chain_samples_a_closed_form_gaussian_posterior(face):
-    """Landmark-only fit of 3 shape coefficients at a fixed orthographic pose: landmarks are linear
-    in α, so N(0, I) prior × Gaussian landmark likelihood is Gaussian with Σ = (AᵀA/σ² + I)⁻¹,
-    μ = Σ Aᵀ(t − x₀)/σ². The chain (the engine's shape proposals, adapted during burn-in) must
-    reproduce μ within 4 Monte-Carlo standard errors (batch means) and Σ's diagonal within 15 %."""
-    K, sigma = 3, 4.0
-    model = face.truncate(K, 1, 0)
-    names = list(model.landmarks)[:12]
-    lm = LandmarkModel(model, names)
-    base = RenderParameter.default_square().with_image_size(ImageSize(200, 200)).with_camera(
-        Camera(50.0, (0.0, 0.0), (36.0, 24.0), 10.0, 1e6, True)).with_pose(Pose(1.0, (0, 0, -1000), yaw=0.2))
-
-    def window(alpha):
-        return lm.window(base.with_momo(MoMoInstance(tuple(alpha), (0.0,))))[:, :2].ravel()
-    x0 = window(np.zeros(K))
-    A = np.stack([window(np.eye(K)[k]) - x0 for k in range(K)], 1)
-    np.testing.assert_allclose(window([0.3, -0.2, 0.5]), x0 + A @ [0.3, -0.2, 0.5], atol=1e-9)   # linear
-    target = (x0 + A @ np.array([1.0, -0.5, 0.3]) + np.random.default_rng(3).normal(0, sigma, x0.size)).reshape(-1, 2)
-    cov = np.linalg.inv(A.T @ A / sigma ** 2 + np.eye(K))
-    mu = cov @ A.T @ (target.ravel() - x0) / sigma ** 2
-
-    def log_lm(p):
-        return ev.landmarks_log_value(lm.window(p)[:, :2], target, sigma)
-
-    def log_prior(p):
-        return ev.prior_log_value(p.momo.shape, (), ())
-    start = base.with_momo(MoMoInstance((0.0,) * K, (0.0,)))
-    burn, total, every = 2000, 42000, 10
-    rng = np.random.default_rng(0)
-    chain = tempered_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)],
-                           pr.coefficient_mixture("shape"), total, burn, rng)
-    kept = np.array([p.momo.shape for j, _, _, p, _ in chain if j > burn and (j - burn) % every == 0])
-    assert len(kept) == (total - burn) // every
-    batches = kept.reshape(20, -1, K).mean(1)
-    se = batches.std(0, ddof=1) / np.sqrt(len(batches))
-    assert np.all(np.abs(kept.mean(0) - mu) < 4 * se + 1e-3), (kept.mean(0), mu, se)
-    np.testing.assert_allclose(np.diag(np.cov(kept.T)), np.diag(cov), rtol=0.15)
-
-
 def _orthographic_landmark_case(face, K=3, sigma=4.0):
     """Landmarks of K shape coefficients at a fixed orthographic pose (linear in α), noisy target,
     and the closed-form posterior N(μ, Σ) of N(0, I) prior × landmark likelihood."""
@@ -95,6 +55,34 @@ def _orthographic_landmark_case(face, K=3, sigma=4.0):
     cov = np.linalg.inv(A.T @ A / sigma ** 2 + np.eye(K))
     mu = cov @ A.T @ (target.ravel() - x0) / sigma ** 2
     return model, lm, base, window, A, x0, target, mu, cov
+
+
+@pytest.mark.slow
+def test_the_tempered_chain_samples_a_closed_form_gaussian_posterior(face):
+    """Landmark-only fit of 3 shape coefficients at a fixed orthographic pose: landmarks are linear
+    in α, so N(0, I) prior × Gaussian landmark likelihood is Gaussian with Σ = (AᵀA/σ² + I)⁻¹,
+    μ = Σ Aᵀ(t − x₀)/σ². The chain (the engine's shape proposals, adapted during burn-in) must
+    reproduce μ within 4 Monte-Carlo standard errors (batch means) and Σ's diagonal within 15 %."""
+    K, sigma = 3, 4.0
+    model, lm, base, window, A, x0, target, mu, cov = _orthographic_landmark_case(face, K, sigma)
+    np.testing.assert_allclose(window([0.3, -0.2, 0.5]), x0 + A @ [0.3, -0.2, 0.5], atol=1e-9)   # linear
+
+    def log_lm(p):
+        return ev.landmarks_log_value(lm.window(p)[:, :2], target, sigma)
+
+    def log_prior(p):
+        return ev.prior_log_value(p.momo.shape, (), ())
+    start = base.with_momo(MoMoInstance((0.0,) * K, (0.0,)))
+    burn, total, every = 2000, 42000, 10
+    rng = np.random.default_rng(0)
+    chain = tempered_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)],
+                           pr.coefficient_mixture("shape"), total, burn, rng)
+    kept = np.array([p.momo.shape for j, _, _, p, _ in chain if j > burn and (j - burn) % every == 0])
+    assert len(kept) == (total - burn) // every
+    batches = kept.reshape(20, -1, K).mean(1)
+    se = batches.std(0, ddof=1) / np.sqrt(len(batches))
+    assert np.all(np.abs(kept.mean(0) - mu) < 4 * se + 1e-3), (kept.mean(0), mu, se)
+    np.testing.assert_allclose(np.diag(np.cov(kept.T)), np.diag(cov), rtol=0.15)
 
 
 def test_the_conditional_shape_move_is_exact_where_the_landmarks_are_linear(face):
