@@ -23,26 +23,9 @@ import time
 from _common import package
 
 
-def targets(model, count, seed, size=128, K=10):
-    import numpy as np
-    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-    from momo_prt.core.renderer import MoMoRenderer
-    rng = np.random.default_rng(seed)
-    r = MoMoRenderer(model)
-    out = []
-    for _ in range(count):
-        L = np.zeros((9, 3))
-        L[0] = rng.uniform(0.8, 1.1, 3)
-        L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
-        truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
-            Pose(1.0, (rng.normal(0, 10), rng.normal(0, 10), -1000), yaw=rng.uniform(-0.6, 0.6),
-                 pitch=rng.uniform(-0.15, 0.15))).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-            MoMoInstance(tuple(rng.normal(0, 1, K)), tuple(rng.normal(0, 1, K))))
-        img = r.render(truth)
-        img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
-        img[..., 3] = 1.0
-        out.append((img, r.render_landmarks(truth), truth))
-    return out
+def targets(model, count, seed):
+    from momo_prt.core.uncertainty import calibration_targets
+    return calibration_targets(model, count, seed)
 
 
 def run(model, target, temperature, samples, seed=1):

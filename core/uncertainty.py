@@ -251,6 +251,33 @@ def calibration(model, summary: Summary, truth, k: float = 2.0) -> dict:
             "median_std": float(np.median(summary.position_std))}
 
 
+def calibration_targets(model, count: int, seed: int, size: int = 128):
+    """``count`` synthetic targets for calibrating the sampling temperature, as (image RGBA,
+    landmarks, true RenderParameter): coefficients N(0, 1) for every shape and colour component of
+    ``model``, yaw uniform in ±0.6 rad, pitch ±0.15, translation N(0, 10 mm) at 1 m, an SH light
+    with a random ambient term and a random first band; rendered with the local renderer at
+    size² on a flat grey-blue background, the landmarks projected exactly (all visible)."""
+    from .params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from .renderer import MoMoRenderer
+    rng = np.random.default_rng(seed)
+    r = MoMoRenderer(model)
+    K, Kc = model.shape.rank, model.color.rank
+    out = []
+    for _ in range(count):
+        L = np.zeros((9, 3))
+        L[0] = rng.uniform(0.8, 1.1, 3)
+        L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
+        truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
+            Pose(1.0, (rng.normal(0, 10), rng.normal(0, 10), -1000), yaw=rng.uniform(-0.6, 0.6),
+                 pitch=rng.uniform(-0.15, 0.15))).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+            MoMoInstance(tuple(rng.normal(0, 1, K)), tuple(rng.normal(0, 1, Kc))))
+        img = r.render(truth)
+        img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+        img[..., 3] = 1.0
+        out.append((img, r.render_landmarks(truth), truth))
+    return out
+
+
 # -- uncertainty.png -----------------------------------------------------------------------
 # a 3×5 bitmap font for the colour bars' labels (digits, '.', 'm', '%', '-', ' ')
 _GLYPHS = {
@@ -323,4 +350,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "summarise", "split_rhat", "effective_sample_size", "calibration", "colormap", "nice_scale", "heat_maps"]
+           "read_samples", "Summary", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "colormap", "nice_scale", "heat_maps"]

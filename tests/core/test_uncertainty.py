@@ -293,3 +293,23 @@ def test_effective_sample_size_of_independent_and_autocorrelated_chains():
         x[t] = phi * x[t - 1] + e[t]
     assert un.effective_sample_size([x]) == pytest.approx(x.size * (1 - phi) / (1 + phi), rel=0.25)
     assert un.effective_sample_size([np.ones(10)]) == 10 and np.isnan(un.effective_sample_size([[1.0, 2.0]]))
+
+
+@pytest.mark.slow
+def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face):
+    """Issue 17's calibration, on the held-out targets of bench/calibration.py (seed 200; the default
+    effective pixels were chosen on seed 100's): with the default sampling settings the mean 2σ
+    coverage of the true vertex coordinates over 4 targets lies in [0.80, 1.0] (nominal 0.954;
+    measured 0.96). The raw likelihood, same targets, covers far less — the check can fail."""
+    def coverage(o, target):
+        img, lms, truth = target
+        res = FitSetup(face, img, lms, o).run()
+        return un.calibration(face, un.summarise(face, res.best, [res.samples]), truth)["coverage"]
+    targets = un.calibration_targets(face, 4, 200)
+    o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
+                   samples=100, sample_every=20)
+    assert o.sample_effective_pixels == 8.0 and o.sample_burn_in == 2000
+    calibrated = [coverage(o, t) for t in targets]
+    assert 0.80 <= np.mean(calibrated) <= 1.0, calibrated
+    raw = coverage(dataclasses.replace(o, sample_effective_pixels=None), targets[0])
+    assert raw < 0.5, raw
