@@ -72,6 +72,23 @@ def test_stop_returns_the_newest_state_at_once_and_ends_the_process():
     print(f"stop answered in {1000 * took:.1f} ms")
 
 
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="POSIX priorities")
+def test_the_worker_runs_at_a_lower_priority_than_its_parent(monkeypatch):
+    """So that Blender's UI goes first when both want a core (issue 13's input latency)."""
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    for env, expected in ((None, min(19, own + client.WORKER_NICENESS)), ("0", own), ("3", min(19, own + 3))):
+        if env is None:
+            monkeypatch.delenv("MOMO_PRT_WORKER_NICE", raising=False)
+        else:
+            monkeypatch.setenv("MOMO_PRT_WORKER_NICE", env)
+        w = Worker("selftest", {"steps": 100000, "sleep": 0.002}, interval=10.0)
+        try:
+            drain_until(w, lambda m: m[0] == "ready")
+            assert os.getpriority(os.PRIO_PROCESS, w.process.pid) == expected, env
+        finally:
+            w.stop(timeout=1.0)
+
+
 def drain_until(w, cond, timeout=30):
     out, deadline = [], time.monotonic() + timeout
     while not any(cond(m) for m in out):

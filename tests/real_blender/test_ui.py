@@ -148,9 +148,11 @@ def _alive(pid):
         return True
 
 
-def astronaut_session(blender, legacy_scripts, repo, synthetic_model, tmp_path, require, script, name, timeout):
-    """Run a UI session on the astronaut photo (the detector's models needed); its result JSON
-    (``screenshots/NAME_result.json``), after checking it completed with a clean log."""
+@pytest.fixture(scope="module")
+def photo_session(blender, legacy_scripts, repo, synthetic_model, tmp_path_factory, require):
+    """One UI session on the astronaut photo (the detector's models needed), from landmarks to the
+    relit texture; its result JSON (``screenshots/photo_result.json``), after checking it
+    completed with a clean log. Two tests read it: the landmark editor and the texture."""
     import fetch_astronaut
     from momo_prt.core.detection import models
     require(models.unavailable_reason() is None, str(models.unavailable_reason()))
@@ -158,23 +160,22 @@ def astronaut_session(blender, legacy_scripts, repo, synthetic_model, tmp_path, 
     photo = os.path.join(repo, ".cache", "data", "astronaut.png")
     shots = repo / "screenshots"
     shots.mkdir(exist_ok=True)
-    returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path, require, script,
-                                     [synthetic_model, photo, shots], timeout)
-    (shots / f"ui_{name}_blender.log").write_text(log)
-    result = json.loads((shots / f"{name}_result.json").read_text())
+    returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path_factory.mktemp("photo_ui"), require,
+                                     "ui_photo_session.py", [synthetic_model, photo, shots], 600)
+    (shots / "ui_photo_blender.log").write_text(log)
+    result = json.loads((shots / "photo_result.json").read_text())
     assert result.get("completed") and returncode == 0, log
     for bad in ("Traceback", "Error:", "ERROR"):
         assert bad not in log, log
     return result
 
 
-def test_landmark_editor_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path, require):
+def test_landmark_editor_in_the_real_ui(photo_session):
     """Detect the astronaut's landmarks, drag the nose tip with the real mouse (the Move tool's
     handle), undo and redo with real keys, write the TLMS, and fit from the scene's landmarks."""
     import numpy as np
     from momo_prt.core.landmarks import read_tlms
-    result = astronaut_session(blender, legacy_scripts, repo, synthetic_model, tmp_path, require,
-                               "ui_landmarks_session.py", "landmarks", 400)
+    result = photo_session
     assert result["detect"] == ["FINISHED"] and len(result["detected"]) >= 25
     assert result.get("landmark_panel_draws"), "the Landmarks panel was never drawn"
     name = "center.nose.tip"
@@ -197,14 +198,12 @@ def test_landmark_editor_in_the_real_ui(blender, legacy_scripts, repo, synthetic
     assert any(abs(v) > 0.05 for v in result["expression_sliders"][:5])
 
 
-def test_bake_photo_texture_and_relight_in_the_real_ui(blender, legacy_scripts, repo, synthetic_model, tmp_path,
-                                                       require):
-    """The astronaut: detect, modal fit, Bake Photo Texture, then the face relit by a sun from the
-    image's left in Material Preview, Cycles and EEVEE (screenshots and renders kept)."""
+def test_bake_photo_texture_and_relight_in_the_real_ui(photo_session):
+    """After that fit: Bake Photo Texture, then the face relit by a sun from the image's left in
+    Material Preview, Cycles and EEVEE (screenshots and renders kept)."""
     import numpy as np
     from PIL import Image            # not bpy: importing the wheel here would set its OCIO for the binary
-    result = astronaut_session(blender, legacy_scripts, repo, synthetic_model, tmp_path, require,
-                               "ui_texture_session.py", "texture", 500)
+    result = photo_session
     assert result["detect"] == ["FINISHED"] and result["fit_invoke"] == ["RUNNING_MODAL"]
     assert result["fit_iterations"] == 300 and result["bake"] == ["FINISHED"] and result["show_photo"] == ["FINISHED"]
     assert result["material"] == "MoMo textured" and result["uv_maps"] == ["MoMo UV"]
