@@ -23,6 +23,13 @@ from . import framing
 START_SECONDS = 60.0        # from start to "ready" (imports numpy/scipy/h5py; slow on a cold disk)
 TERMINAL = ("result", "stopped", "error", "eof")
 BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# How much lower than Blender's the worker's priority is (POSIX niceness; Windows: "below
+# normal" for any value > 0); MOMO_PRT_WORKER_NICE sets it. Default 0: with software OpenGL on
+# 2 cores (README, Performance) niceness 10 made a key press wait at most 13 ms instead of 680 ms
+# in Blender 3.4.1, but the fit then ran at 0.78× instead of 0.93× the CLI's speed (0.69× vs
+# 0.93× in 4.3.2, where a single redraw already takes longer than 0.2 s); with a GPU, drawing
+# takes milliseconds and neither matters.
+WORKER_NICENESS = 0
 
 _BOOT = (
     "import importlib.util, os, sys\n"
@@ -87,6 +94,16 @@ def python_executable():
     return shutil.which(f"python{major}.{minor}")
 
 
+def worker_niceness() -> int:
+    """How much lower than this process a worker runs (``MOMO_PRT_WORKER_NICE``, default
+    :data:`WORKER_NICENESS`, clamped to 0–19; a value that is not a number: the default)."""
+    value = os.environ.get("MOMO_PRT_WORKER_NICE", "").strip()
+    try:
+        return max(0, min(19, int(value))) if value else WORKER_NICENESS
+    except ValueError:
+        return WORKER_NICENESS
+
+
 class Worker:
     """One task in a worker process. ``messages = worker.poll()`` never blocks; the first
     message is ``ready`` (or an ``error``/``eof`` if the worker could not start: then
@@ -105,10 +122,18 @@ class Worker:
         try:
             # Windows: Blender is a GUI program, python.exe a console one — no console window
             flags = getattr(subprocess, "CREATE_NO_WINDOW", 0) if os.name == "nt" else 0
+            nice = worker_niceness()
+            if os.name == "nt" and nice > 0:
+                flags |= getattr(subprocess, "BELOW_NORMAL_PRIORITY_CLASS", 0)
             self.process = subprocess.Popen([exe, "-c", _BOOT, core_dir], stdin=subprocess.PIPE,
                                             stdout=subprocess.PIPE, env=env, creationflags=flags)
         except OSError as e:
             raise WorkerStartError(f"cannot start the worker interpreter {exe}: {e.strerror or e}") from None
+        if nice > 0 and hasattr(os, "setpriority"):
+            try:
+                os.setpriority(os.PRIO_PROCESS, self.process.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+            except OSError:          # not allowed here: it runs at Blender's priority
+                pass
         self.python, self.task = exe, task
         self.started_at = time.monotonic()
         self.ready = False
