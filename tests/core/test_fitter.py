@@ -72,6 +72,7 @@ def recovery(face):
     return {k: float(np.median([row[k] for row in rows])) for k in rows[0]} | {"rows": rows}
 
 
+@pytest.mark.slow
 def test_recovery_on_the_synthetic_face(recovery):
     """Thresholds on the medians of three chains (measured here: landmarks 0.16–0.33 px,
     image 1.06–1.12× the noise floor, shape 0.46–0.82×, illumination 0.20–0.34×, position
