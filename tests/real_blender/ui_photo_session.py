@@ -149,12 +149,16 @@ def step_after_redo():
     result["tlms"] = path
 
 
+def select_only_the_face():
+    """The face selected and active, nothing else selected (call inside override())."""
+    bpy.ops.object.select_all(action="DESELECT")
+    face().select_set(True)
+    bpy.context.view_layer.objects.active = face()
+
+
 def step_fit_start():
-    face = bpy.data.objects["face"]
     with override():
-        bpy.ops.object.select_all(action="DESELECT")
-        face.select_set(True)
-        bpy.context.view_layer.objects.active = face
+        select_only_the_face()
         result["fit_invoke"] = sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT", iterations=300))
 
 
@@ -173,11 +177,8 @@ def step_fit_wait():
 
 def step_show_keys():
     """The face active, the Properties editor on Object Data: its shape keys in view."""
-    face = bpy.data.objects["face"]
     with override():
-        bpy.ops.object.select_all(action="DESELECT")
-    face.select_set(True)
-    bpy.context.view_layer.objects.active = face
+        select_only_the_face()
     win = bpy.context.window_manager.windows[0]
     for area in win.screen.areas:
         if area.type == "PROPERTIES":
@@ -187,9 +188,7 @@ def step_show_keys():
 
 def step_bake():
     with override():
-        bpy.ops.object.select_all(action="DESELECT")
-        face().select_set(True)
-        bpy.context.view_layer.objects.active = face()
+        select_only_the_face()
         result["bake"] = sorted(bpy.ops.momo_prt.bake_photo_texture("EXEC_DEFAULT", True, size=512))
         # hide the landmark points and the photo: the face alone, through the fitted camera
         for ob in bpy.context.scene.objects:
