@@ -1,4 +1,7 @@
-"""Adaptive-Metropolis block proposals for the sampling phase (Haario, Saksman & Tamminen 2001).
+"""The sampling phase's own proposals: adaptive-Metropolis blocks (Haario, Saksman & Tamminen
+2001), pCN moves of a coefficient vector with respect to its conditional Gaussian
+(:class:`ConditionalCoefficients`, e.g. the shape given the pose and the landmarks) and pose moves
+that carry the shape along (:class:`CarryCoefficients`).
 
 The fit's proposals move one kind of parameter at a time with isotropic steps; the posterior of a
 face is strongly correlated (a larger face further away, a turned head against an asymmetric
@@ -155,7 +158,7 @@ class ConditionalCoefficients:
         self._cache = []
 
     def gaussian_at(self, p):
-        """(μ, P, C) of G at p's other parameters, P = C Cᵀ (the last two are cached)."""
+        """(μ, P, C) of G at p's other parameters, P = C Cᵀ (the last two parameter sets' are kept)."""
         key = (p.pose, p.camera, p.momo.expression if self.part == "shape" else (), p.image_size)
         hit = [g for k, g in self._cache if k == key]
         if hit:
