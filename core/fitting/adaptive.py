@@ -117,6 +117,10 @@ class BlockProposal:
     def observe(self, p) -> None:
         self.history.append(block_vector(self.block, p))
 
+    def freeze(self) -> None:
+        """The burn-in is over: the states seen are no longer needed."""
+        self.history = []
+
     def adapt(self, accepted: int, proposed: int) -> None:
         """Scale towards the target acceptance (multiplicative, bounded per window)."""
         if proposed:
@@ -184,6 +188,9 @@ class ConditionalCoefficients:
         pass
 
     def refit(self) -> None:
+        pass
+
+    def freeze(self) -> None:
         pass
 
     def adapt(self, accepted: int, proposed: int) -> None:

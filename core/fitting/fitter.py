@@ -32,10 +32,10 @@ from ..errors import MomoError
 from ..params import Pose, RenderParameter
 from . import evaluators as ev
 from . import proposals as pr
+from .adaptive import BlockProposal, CarryCoefficients, ConditionalCoefficients, landmark_conditional, prior_gaussian
 from .light_solver import solve_light
 from .mh import accept
 from .options import FitOptions
-from .adaptive import BlockProposal, CarryCoefficients, ConditionalCoefficients, landmark_conditional, prior_gaussian
 from .sampling import tempered_chain
 from .setup import FitSetup
 
@@ -263,6 +263,25 @@ def sample_temperature(options, target) -> float:
     return max(1.0, target.shape[0] * target.shape[1] / float(n))
 
 
+def sampling_proposal(window_of, start, lm_model, target_xy, o, with_expression):
+    """The sampling phase's proposal and its adaptive parts: the fit's proposals without the light
+    solver (a deterministic jump, not a reversible move), the shape's conditional (pCN) moves, pose
+    moves that carry the shape along, adaptive-Metropolis blocks and the colour's prior pCN moves
+    (:mod:`.adaptive`); the landmark and prior terms are then accepted as one stage."""
+    frozen = {k for k, fitted in (("depth", o.adapt_distance), ("focal", o.with_focal_length)) if not fitted}
+    shape = ConditionalCoefficients("shape", landmark_conditional(lm_model, target_xy, o.lm_sdev))
+    color = ConditionalCoefficients("color", prior_gaussian("color"))
+    geometry, appearance = BlockProposal("geometry", start, frozen), BlockProposal("appearance", start)
+    pose = BlockProposal("pose", start, frozen)
+    fit_pose = pr.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs)
+    standard = pr.standard_proposal(window_of, None, o.adapt_distance, o.with_focal_length, with_expression,
+                                    o.reference_bugs)
+    mixture = pr.NamedMixture([(1.0, standard), (1.0, geometry), (1.0, appearance), (2.0, shape), (0.5, color),
+                               (0.5, CarryCoefficients(fit_pose, "shape", shape)),
+                               (1.0, CarryCoefficients(pose, "shape", shape, pose.name))], "sample")
+    return mixture, [geometry, appearance, shape, color, pose]
+
+
 def _acceptance(stats, name, ok):
     s = stats.setdefault(name, [0, 0])
     s[0] += int(ok)
@@ -371,21 +390,9 @@ def run_fit(setup: FitSetup):
         T = sample_temperature(o, target)
         total = o.sample_burn_in + o.samples * o.sample_every
         sample_stats = {}
-        # the fit's proposals without the light solver (a deterministic jump, not a reversible
-        # move), their step sizes adapted during the burn-in (sampling.py)
-        frozen = {k for k, fitted in (("depth", o.adapt_distance), ("focal", o.with_focal_length)) if not fitted}
-        shape = ConditionalCoefficients("shape", landmark_conditional(lm_model, target_xy, o.lm_sdev))
-        pose = BlockProposal("pose", p, frozen)
-        blocks = [BlockProposal("geometry", p, frozen), BlockProposal("appearance", p), shape,
-                  ConditionalCoefficients("color", prior_gaussian("color")), pose]
-        carry = CarryCoefficients(pr.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs),
-                                  "shape", shape)
-        sampler = pr.NamedMixture([(1.0, pr.standard_proposal(window_of, None, o.adapt_distance, o.with_focal_length,
-                                                              setup.n_expression > 0, o.reference_bugs)),
-                                   (1.0, blocks[0]), (1.0, blocks[1]), (2.0, shape), (0.5, blocks[3]),
-                                   (0.5, carry), (1.0, CarryCoefficients(pose, "shape", shape, pose.name))], "sample")
+        sampler, adaptive = sampling_proposal(window_of, p, lm_model, target_xy, o, setup.n_expression > 0)
         chain = tempered_chain(p, cur, [(log_lm, 1.0), (log_prior, 1.0), (log_image, T)], sampler, total,
-                               o.sample_burn_in, rng, sample_stats, blocks, stages=[(0, 1), (2,)])
+                               o.sample_burn_in, rng, sample_stats, adaptive, stages=[(0, 1), (2,)])
         for j, name, ok, p, cur in chain:
             k = j - o.sample_burn_in
             if k > 0 and k % o.sample_every == 0:

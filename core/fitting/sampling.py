@@ -51,7 +51,7 @@ def tempered_chain(state, values, terms, proposal, total: int, burn_in: int, rng
                     a.refit()
         elif j == burn_in:
             for a in adaptive:
-                a.history = []
+                a.freeze()
         q, ratio, name = proposal.propose(state, rng)
         new = []
         for i, stage in enumerate(stages):
