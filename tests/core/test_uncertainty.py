@@ -176,10 +176,10 @@ def _live_parameters():
 def test_memory_stays_bounded_by_the_number_of_samples(face):
     """10,000 sampling iterations keep 50 samples: between iteration 2,000 and 10,000 the live
     parameter sets grow by the 40 samples kept in between (plus a few), not by the 8,000 states
-    seen — the second run, which holds every state, shows that the check can fail."""
+    seen — the second, shorter run, which holds every state, shows that the check can fail."""
     img, lms, _ = _target(face, size=32)
 
-    def run(o, keep_all=False):
+    def run(o, keep_all=False, at=(2000, 10000)):
         marks, kept = {}, []
         gen = FitSetup(face, img, lms, o).steps()
         while True:
@@ -189,14 +189,14 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
                 return stop.value, marks
             if keep_all:
                 kept.append(step.current)                 # what an unbounded sampler would hold
-            if step.phase == "sample" and step.iteration in (2000, 10000):
+            if step.phase == "sample" and step.iteration in at:
                 marks[step.iteration] = _live_parameters()
     o = _options(samples=50, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
     result, marks = run(o)
     assert len(result.samples) == 50
     assert marks[10000] - marks[2000] <= 40 + 10, marks
-    _, unbounded = run(o, keep_all=True)
-    assert unbounded[10000] - unbounded[2000] > 1000, unbounded
+    _, unbounded = run(dataclasses.replace(o, samples=15), keep_all=True, at=(2000, 3000))
+    assert unbounded[3000] - unbounded[2000] > 500, unbounded
 
 
 def test_summaries_equal_a_direct_computation(face):

@@ -10,6 +10,7 @@ traceback and exits with 1.
 import json
 import os
 import sys
+import time
 import traceback
 
 import addon_utils
@@ -391,6 +392,7 @@ STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider
          "kill_start", "kill_worker", "after_kill", "fit3_start", "delete_face", "after_delete",
          "reimport", "load_start", "load_file", "after_load", "reimport", "quit_fit_start", "quit"]
 EMPTY = bpy.data.filepath
+START = time.time()
 
 
 def tick():
@@ -498,11 +500,20 @@ def tick():
             bpy.ops.wm.quit_blender()
             return None
         if not again:
+            result.setdefault("step_seconds", []).append([name, round(time.time() - state.setdefault("t", START), 2)])
+            state["t"] = time.time()
             state["step"] += 1
             state["tries"] = 0
-        state["wait"] = 0 if name in ("wait_build", "fit2_wait", "wait_browsed", "fallback_wait", "kill_worker",
-                                      "experiment_wait",
-                                      "after_kill", "fit_start", "fit_watch") else 3   # let the UI redraw
+        # ticks to wait before the next step: none while polling; three after a real input event
+        # and before a screenshot (the UI handles the event, then redraws); else one (≈ 1 s a
+        # tick under software OpenGL, so this is most of the session's time)
+        if name in ("wait_build", "fit2_wait", "wait_browsed", "fallback_wait", "kill_worker", "experiment_wait",
+                    "after_kill", "fit_start", "fit_watch"):
+            state["wait"] = 0
+        elif name in ("tab", "esc", "confirm_browser") or STEPS[state["step"]].startswith("shot_"):
+            state["wait"] = 3
+        else:
+            state["wait"] = 1
         return 0.1
     except Exception:
         traceback.print_exc()
