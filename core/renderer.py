@@ -202,34 +202,36 @@ class MoMoRenderer:
         names, win = self.landmark_window(params, names)
         visible = np.ones(len(names), bool)
         if occlusion:
-            visible = self._landmark_visibility(params, names, win)
+            visible = self.vertex_visibility(params, [self.model.landmarks[n].vertex for n in names])
         return [TLMSLandmark(n, (float(w[0]), float(w[1])), bool(v)) for n, w, v in zip(names, win, visible)]
 
-    def _landmark_visibility(self, params, names, win):
+    def vertex_visibility(self, params: RenderParameter, vertices=None) -> np.ndarray:
+        """Whether each vertex (all, or the indices ``vertices``) is seen in the rendering: its
+        projection lies on the image and nothing is in front of it — the depth of the surface
+        drawn at the pixel its window position rounds to (the rasterizer samples integer window
+        positions) is not nearer than the vertex by more than 1 % of the face's extent. A vertex
+        whose pixel no triangle covers (on the silhouette) counts as seen. Bool array (k,)."""
         W, H = params.image_size.width, params.image_size.height
         vis = self.visibility(params)
         pts, _ = self.shape(params.momo)
+        idx = np.arange(len(pts)) if vertices is None else np.asarray(vertices, np.int64)
         eye = pj.eye_points(params, pts)
-        tri_img = vis.triangle_image().ravel()
-        pix_bcc = np.zeros((W * H, 3))
-        pix_bcc[vis.pixels] = vis.bcc
-        diag = float(np.linalg.norm(pts.max(0) - pts.min(0)) * abs(params.pose.scaling))
-        tol = 0.01 * diag
-        out = np.zeros(len(names), bool)
-        for i, name in enumerate(names):
-            x, y = int(round(win[i, 0])), int(round(win[i, 1]))
-            if not (0 <= x < W and 0 <= y < H) or not np.isfinite(win[i]).all():
-                continue
-            p = y * W + x
-            t = tri_img[p]
-            v = self.model.landmarks[name].vertex
-            if t < 0:
-                out[i] = True      # on the silhouette between pixels: nothing in front of it
-                continue
-            corners = self.model.triangles[t]
-            z_surface = pix_bcc[p] @ eye[corners, 2]
-            out[i] = eye[v, 2] >= z_surface - tol     # eye z is negative: larger = nearer
-        return out
+        win = pj.project(params, pts[idx])
+        tol = 0.01 * float(np.linalg.norm(pts.max(0) - pts.min(0)) * abs(params.pose.scaling))
+        finite = np.isfinite(win[:, :2]).all(1)
+        x = np.where(finite, np.round(np.nan_to_num(win[:, 0])), -1).astype(np.int64)
+        y = np.where(finite, np.round(np.nan_to_num(win[:, 1])), -1).astype(np.int64)
+        inside = finite & (x >= 0) & (x < W) & (y >= 0) & (y < H)
+        pixel = np.where(inside, y * W + x, 0)
+        tri = np.where(inside, vis.triangle_image().ravel()[pixel], -1)
+        bcc = np.zeros((W * H, 3))
+        bcc[vis.pixels] = vis.bcc
+        covered = tri >= 0
+        z_surface = np.full(len(idx), -np.inf)
+        corners = self.model.triangles[tri[covered]]
+        z_surface[covered] = (bcc[pixel[covered]] * eye[corners, 2]).sum(1)
+        # eye z is negative: larger = nearer
+        return inside & (~covered | (eye[idx, 2] >= z_surface - tol))
 
 
 @dataclass(frozen=True, eq=False)

@@ -140,6 +140,45 @@ def test_landmark_occlusion_mode(face):
     assert not vis["left.eye.corner_outer"] or not vis["left.nasolabial_fold.bottom"]
 
 
+def _seen_by_brute_force(face, p, tol_fraction=0.01):
+    """Each vertex against every triangle, by hand: a vertex is hidden if a front-facing triangle
+    covers the pixel sample nearest to its projection (integer window positions, as the rasterizer
+    samples; 2D barycentrics, so depth interpolated affinely) at a depth nearer than the vertex by
+    more than ``tol_fraction`` of the face's extent."""
+    pts = face.shape_points(p.momo.shape)
+    eye = pj.eye_points(p, pts)
+    win = pj.project(p, pts)[:, :2]
+    tris = face.triangles[backface_keep(eye, face.triangles)]
+    a, b, c = win[tris[:, 0]], win[tris[:, 1]], win[tris[:, 2]]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    tol = tol_fraction * np.linalg.norm(pts.max(0) - pts.min(0))
+    seen = np.ones(len(pts), bool)
+    for v in range(len(pts)):
+        d = np.round(win[v]) - a
+        u = (d[:, 0] * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * d[:, 1]) / det
+        w = ((b[:, 0] - a[:, 0]) * d[:, 1] - d[:, 0] * (b[:, 1] - a[:, 1])) / det
+        inside = (u >= 0) & (w >= 0) & (u + w <= 1)
+        if inside.any():
+            z = (1 - u - w)[inside] * eye[tris[inside, 0], 2] + u[inside] * eye[tris[inside, 1], 2] \
+                + w[inside] * eye[tris[inside, 2], 2]
+            seen[v] = eye[v, 2] >= z.max() - tol
+    return seen
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.6, 1.2])
+def test_vertex_visibility_agrees_with_a_brute_force_depth_test(face, yaw):
+    p = _params(size=128).with_pose(Pose(1.0, (0, 0, -1000), yaw=yaw, pitch=0.2))
+    seen = MoMoRenderer(face).vertex_visibility(p)
+    brute = _seen_by_brute_force(face, p)
+    # the same sample, other arithmetic (perspective vs affine depth, the rasterizer's edge
+    # rules): a vertex right at an occluding edge may differ
+    assert np.mean(seen == brute) > 0.99, np.mean(seen == brute)
+    if yaw >= 0.6:
+        assert (~brute).sum() > 100 and (~seen[~brute]).mean() > 0.9     # the hidden ones are found
+    subset = [5, 17, 400]
+    np.testing.assert_array_equal(MoMoRenderer(face).vertex_visibility(p, subset), seen[subset])
+
+
 def test_all_behind_camera_renders_background(face):
     p = _params().with_pose(Pose(1.0, (0, 0, 2000)))
     img = MoMoRenderer(face).render(p)
