@@ -72,12 +72,13 @@ def screen_xy(win, x, y):
 
 
 
-def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",)):
+def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",), quick=()):
     """Drive a session from a Blender timer: ``steps`` = [(name, step, repeat)] — a step is called
     again while it returns True (at most ``repeat`` more ticks); ``None`` takes the screenshot
     ``PREFIX_<name without 'shot_'>.png``; the step named "quit" ends the timer. Between steps the
-    UI gets ``wait_ticks`` ticks of 0.1 s to redraw and handle the X events. An exception prints a
-    traceback and ends Blender with status 1."""
+    UI gets ``wait_ticks`` ticks of 0.1 s to redraw and handle the X events; one tick after the
+    steps named in ``quick`` (no X event sent, no screenshot next), none after ``no_wait``. An
+    exception prints a traceback and ends Blender with status 1."""
     import sys
     import traceback
     state = {"step": 0, "wait": 0, "tries": 0}
@@ -97,7 +98,7 @@ def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",)
                 return None
             state["tries"] = state["tries"] + 1 if again else 0
             state["step"] += 0 if again else 1
-            state["wait"] = 0 if name in no_wait else wait_ticks
+            state["wait"] = 0 if name in no_wait else 1 if name in quick and not again else wait_ticks
             return 0.1
         except Exception:
             traceback.print_exc()

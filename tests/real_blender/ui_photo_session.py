@@ -282,4 +282,7 @@ STEPS = [("setup", step_setup, 0), ("detect", step_detect, 0), ("tab", step_tab,
          ("show_photo", step_show_photo_texture, 0), ("shot_photo", None, 0), ("quit", step_quit, 0)]
 
 
-run_steps(STEPS, OUT, "ui_photo", result["screenshots"], wait_ticks=5)
+# one tick after the steps that send no X event and are not followed by a screenshot or a drag
+QUICK = ("setup", "after_redo", "fit_start", "shot_detected", "shot_dragged", "shot_fit", "shot_shape_keys",
+         "shot_baked", "shot_relit", "shot_photo", "render_cycles", "render_eevee")
+run_steps(STEPS, OUT, "ui_photo", result["screenshots"], wait_ticks=5, quick=QUICK)
