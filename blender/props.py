@@ -131,9 +131,10 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                                  description="Show the landmarks' names next to the points on the photo")
     fit_fast_view: BoolProperty(name="Fast Live View", default=True,
                                 description="While a fit runs in the UI, turn the viewport's anti-aliasing off "
-                                            "(Preferences > Viewport; restored when the fit ends): each sample is "
-                                            "a viewport redraw, 8 per live update by default — slow with software "
-                                            "OpenGL")
+                                            "(Preferences > Viewport: each sample is a viewport redraw, 8 per live "
+                                            "update by default) and the selection outline and text info overlays "
+                                            "of the 3D views; all restored when the fit ends. Software OpenGL "
+                                            "draws about 1.5× faster then")
 
 
 def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:

@@ -193,6 +193,51 @@ def suspend_viewport_antialiasing(context):
     return restore
 
 
+# 3D-view overlays a live fit does not need, and what each costs per redraw under software OpenGL
+# (Mesa llvmpipe, 1600×1000, measured with wm.redraw_timer: 341 ms with, 225 ms without both)
+LIVE_VIEW_OVERLAYS = ("show_outline_selected",    # the selected face's outline: a full-view pass, ≈ 75 ms
+                      "show_text")                # the text info in the view's corner, ≈ 40 ms
+
+
+def suspend_live_view_overlays(context):
+    """Turn :data:`LIVE_VIEW_OVERLAYS` off in the 3D views of every open window; returns the
+    function that turns back on those it turned off (a view closed meanwhile is skipped, one the
+    user switched on again by hand is left as it is). The photo behind the camera, the landmarks
+    and the navigation gizmos stay."""
+    changed = {}
+    for win in context.window_manager.windows:
+        for area in win.screen.areas:
+            for space in area.spaces:
+                if space.type != "VIEW_3D":
+                    continue
+                on = [name for name in LIVE_VIEW_OVERLAYS if getattr(space.overlay, name)]
+                for name in on:
+                    setattr(space.overlay, name, False)
+                if on:
+                    changed[space.as_pointer()] = on
+
+    def restore():
+        wm = bpy.context.window_manager
+        for win in (wm.windows if wm is not None else ()):
+            for area in win.screen.areas:
+                for space in area.spaces:      # only views that still exist: matched by address
+                    for name in changed.pop(space.as_pointer(), ()) if space.type == "VIEW_3D" else ():
+                        setattr(space.overlay, name, True)
+    return restore
+
+
+def suspend_for_live_view(context):
+    """Fast Live View: the viewport's anti-aliasing and the overlays a live fit does not need off
+    (see :func:`suspend_viewport_antialiasing`, :func:`suspend_live_view_overlays`); returns the
+    function that puts both back."""
+    restores = [suspend_viewport_antialiasing(context), suspend_live_view_overlays(context)]
+
+    def restore():
+        for r in restores:
+            r()
+    return restore
+
+
 def set_camera_background(context, image_path, image_name):
     """The photo behind the camera "MoMo camera" (created if missing; the scene's camera); returns
     the image."""

@@ -85,7 +85,8 @@ class JobOperator:
         """Raise MomoError if the job's target is gone (called on every timer event; optional)."""
 
     def fast_view(self, context):
-        """Whether the viewport's anti-aliasing is off while the job runs modally (optional)."""
+        """Whether the viewport's anti-aliasing and the overlays a live view does not need are off
+        while the job runs modally (optional; ``view.suspend_for_live_view``)."""
         return False
 
     def job(self, context):  # pragma: no cover - overridden
@@ -223,7 +224,7 @@ class JobOperator:
         except Exception as e:  # noqa: BLE001
             return self._fail(context, e)
         if self.fast_view(context):
-            self._restore_view = view.suspend_viewport_antialiasing(context)
+            self._restore_view = view.suspend_for_live_view(context)
             _VIEW_RESTORES.append(self._restore_view)
         wm = context.window_manager
         wm.progress_begin(0, 1000)

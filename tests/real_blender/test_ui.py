@@ -106,6 +106,9 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result["best_kept_after_esc"] and result["iterations_at_esc"] > 0
     # Fast Live View: anti-aliasing off during the fit, the preference as before afterwards (not marked unsaved)
     assert result["aa_during_fast_fit"] == "OFF" and result["aa_after_fast_fit"] == result["aa_before_fast_fit"] != "OFF"
+    # … and the selection outline and text info overlays off during it, on again afterwards
+    assert result["overlays_before_fast_fit"] == [True, True] == result["overlays_after_fast_fit"], result
+    assert result["overlays_during_fast_fit"] == [False, False], result
     assert result["prefs_dirty_after_fast_fit"] == result["prefs_dirty_before_fast_fit"]
     assert result["second_fit_iterations"] == 300 and result["second_fit_landmark_error"] < 3.0
     assert result["running_before_delete"] and not result["running_after_delete"]

@@ -223,6 +223,12 @@ def step_after_esc():
     result["iterations_at_esc"] = obj.momo_prt.fit_iterations
 
 
+def _live_view_overlays():
+    """The selection outline and text info overlays of the session's 3D view."""
+    overlay = view3d()[1].spaces.active.overlay
+    return [overlay.show_outline_selected, overlay.show_text]
+
+
 def step_fit_wait():
     st = bpy.context.window_manager.momo_prt
     if st.is_running:
@@ -231,6 +237,7 @@ def step_fit_wait():
     result["second_fit_iterations"] = obj.momo_prt.fit_iterations
     result["fit2_rps"] = obj.momo_prt.fit_rps
     result["aa_after_fast_fit"] = bpy.context.preferences.system.viewport_aa
+    result["overlays_after_fast_fit"] = _live_view_overlays()
     result["prefs_dirty_after_fast_fit"] = bpy.context.preferences.is_dirty
     bpy.context.scene.momo_prt.fit_fast_view = False
     result["second_fit_landmark_error"] = obj.momo_prt.fit_landmark_error
@@ -447,8 +454,10 @@ def tick():
             bpy.context.scene.momo_prt.fit_fast_view = True
             result["aa_before_fast_fit"] = bpy.context.preferences.system.viewport_aa
             result["prefs_dirty_before_fast_fit"] = bpy.context.preferences.is_dirty
+            result["overlays_before_fast_fit"] = _live_view_overlays()
             step_fit_start(300, seed=1)
             result["aa_during_fast_fit"] = bpy.context.preferences.system.viewport_aa
+            result["overlays_during_fast_fit"] = _live_view_overlays()
             result["fit2_started"] = True
         elif name == "fit2_wait":
             again = step_fit_wait() and state["tries"] < 900
