@@ -24,12 +24,12 @@ START_SECONDS = 60.0        # from start to "ready" (imports numpy/scipy/h5py; s
 TERMINAL = ("result", "stopped", "error", "eof")
 BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 # How much lower than Blender's the worker's priority is (POSIX niceness; Windows: "below
-# normal" for any value > 0); MOMO_PRT_WORKER_NICE sets it. Default 0: with software OpenGL on
-# 2 cores (README, Performance) niceness 10 made a key press wait at most 13 ms instead of 680 ms
-# in Blender 3.4.1, but the fit then ran at 0.78× instead of 0.93× the CLI's speed (0.69× vs
-# 0.93× in 4.3.2, where a single redraw already takes longer than 0.2 s); with a GPU, drawing
-# takes milliseconds and neither matters.
-WORKER_NICENESS = 0
+# normal" for any value > 0); MOMO_PRT_WORKER_NICE sets it. Default 10: the UI goes first when
+# both want a core. With software OpenGL on 2 cores (README, Performance; 1600×1000, Fast Live
+# View) it took the live view from 1.1 to 1.7 Hz and the slowest key press from 372 to 239 ms in
+# Blender 3.4.1, from 2.4 to 3.1 Hz and 231 to 180 ms in 4.3.2, at 0.86× / 0.82× the CLI's speed
+# instead of 0.98× / 0.96×; with a free core or a GPU it changes nothing.
+WORKER_NICENESS = 10
 
 _BOOT = (
     "import importlib.util, os, sys\n"
