@@ -35,7 +35,9 @@ from ..core.worker import client as worker_client
 TICK_SECONDS = 0.03         # in-process slices: compute this long per timer event
 LOCAL_TIMER = 0.05
 REMOTE_TIMER = 0.05         # polling a worker costs nothing; showing a state does (LIVE_SECONDS)
-LIVE_SECONDS = 0.25         # the newest state (mesh, colours, camera, world) at most 4 times a second …
+LIVE_SECONDS = 0.4          # the newest state (mesh, colours, camera, world) at most 2.5 times a second (a
+                            # draw with software OpenGL takes CPU from the lower-priority worker: 4 Hz ran the
+                            # fit at 0.79x the CLI's speed in 4.3.2, where 2 Hz is the aim) …
 LIVE_SECONDS_MAX = 3.0      # … and at least every 3 s, however slow the viewport draws
 LIVE_SHARE = 0.4           # the share of the UI loop's time that showing states may cost (measured: 0.25 gave
                             # 0.6–1.4 Hz, 0.4 gives 0.9–2 Hz at 0.90–1.02× the CLI's speed under software OpenGL)
