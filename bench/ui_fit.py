@@ -9,7 +9,7 @@ components) and one seed it runs, with the same Blender binary: the CLI fit
 the real UI under Xvfb (``bench/ui_fit_session.py``: the Fit operator as the button starts
 it). Prints the image-chain iterations/s of both and their ratio (medians over ``--repeat``
 runs), the live view's update rate, how long Blender takes to handle a real key press during
-the fit, how long ESC takes to end a fit, and whether both gave the same fit.
+the fit (keys sent at random moments by a separate process), how long ESC takes to end a fit, and whether both gave the same fit.
 """
 from __future__ import annotations
 
@@ -145,18 +145,19 @@ def main():
             lat = [x for u in uis for x in u["key_latencies"]]
             rows.append((f"{screen}", uis[0]["aa"], cli, modal, modal / cli,
                          statistics.median(u["live_hz"] for u in uis), 1000 * statistics.median(lat),
-                         1000 * max(lat), 1000 * statistics.median(u["esc_seconds"] for u in uis), all(same)))
+                         1000 * float(np.percentile(lat, 90)), 1000 * max(lat), len(lat),
+                         1000 * statistics.median(u["esc_seconds"] for u in uis), all(same)))
             version = uis[0]["version"]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"\nBlender {'.'.join(map(str, version))} under Xvfb, {os.cpu_count()} CPUs, {args.iterations} image-chain "
           f"iterations, seed {args.seed}; medians of {args.repeat} runs")
-    print("| screen | viewport AA | CLI it/s | modal it/s | ratio | live view Hz | key press median / max ms "
+    print("| screen | viewport AA | CLI it/s | modal it/s | ratio | live view Hz | key press median / 90 % / max ms (n) "
           "| ESC ms | same fit |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]:.0f} | {r[3]:.0f} | {r[4]:.2f}× | {r[5]:.1f} | {r[6]:.0f} / {r[7]:.0f} "
-              f"| {r[8]:.0f} | {'yes' if r[9] else 'no'} |")
+        print(f"| {r[0]} | {r[1]} | {r[2]:.0f} | {r[3]:.0f} | {r[4]:.2f}× | {r[5]:.1f} | {r[6]:.0f} / {r[7]:.0f} / {r[8]:.0f} ({r[9]}) "
+              f"| {r[10]:.0f} | {'yes' if r[11] else 'no'} |")
 
 
 if __name__ == "__main__":

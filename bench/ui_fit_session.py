@@ -5,9 +5,12 @@
 Started by ``bench/ui_fit.py``. Imports the face, looks through the camera, starts
 ``momo_prt.fit('INVOKE_DEFAULT')`` as the Fit button does, and records on a 20 ms timer the
 status line (phase, count); a depsgraph handler records every update of the face's mesh (the
-live view); once a second during the image chain a real key press (xdotool, the J key) goes
-to Blender and a small modal operator notes when Blender handles it. After the fit, a second
-fit is started and cancelled with a real ESC: the time until the job has ended.
+live view); during the image chain a separate process presses a real key (xdotool, the J key)
+at random moments about once a second and notes when it sent each, and a small modal operator
+notes when Blender handles it. (Sent from outside Blender's loop: a key sent from a timer in
+the loop would never arrive while Blender draws, and the latency would miss the draws.) After
+the fit, a second fit is started and cancelled with a real ESC, sent the same way at a random
+moment in the second second of the image chain: the time until the job has ended.
 """
 import json
 import os
@@ -26,7 +29,8 @@ if os.environ.get("MOMO_BENCH_VIEWPORT_AA"):        # Preferences > Viewport > A
 log_aa = bpy.context.preferences.system.viewport_aa + (" + Fast Live View" if os.environ.get("MOMO_BENCH_FAST_VIEW", "1") == "1"
                                                        else "")
 log = {"version": list(bpy.app.version), "viewport_aa": log_aa, "draws": [], "cpu": [], "samples": [], "mesh_updates": [], "keys_sent": [], "keys_handled": []}
-state = {"step": "start", "next_key": 0.0, "esc_sent": None}
+state = {"step": "start", "keys": None, "esc": None, "esc_sent": None}
+KEYS_LOG, ESC_LOG = OUT + ".keys", OUT + ".esc"
 
 
 class BENCH_OT_key_log(bpy.types.Operator):
@@ -56,6 +60,15 @@ def on_draw():
     log["draws"].append(time.time())
 
 
+def on_editor_draw(name):
+    """Counts the redraws of another editor's main region (which editors a live update redraws)."""
+    log.setdefault("editor_draws", {}).setdefault(name, []).append(time.time())
+
+
+EDITORS = (("SpaceView3D", "UI"), ("SpaceView3D", "HEADER"), ("SpaceProperties", "WINDOW"),
+           ("SpaceOutliner", "WINDOW"), ("SpaceDopeSheetEditor", "WINDOW"), ("SpaceFileBrowser", "WINDOW"))
+
+
 def cpu_seconds():
     """This process's CPU time (all threads: the UI, drawing; not the worker)."""
     t = os.times()
@@ -70,6 +83,31 @@ def view3d():
 
 def xdotool(*args):
     return subprocess.Popen(["xdotool", *map(str, args)])
+
+
+# a key pressed at random moments, from its own process: "python3 -c SENDER KEY PAUSE SPREAD COUNT LOG"
+SENDER = """
+import random, subprocess, sys, time
+key, pause, spread, count, out = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+rng = random.Random()
+for _ in range(count):
+    time.sleep(pause + spread * rng.random())
+    sent = time.time()
+    subprocess.run(["xdotool", "key", key])
+    with open(out, "a") as f:
+        f.write(repr(sent) + chr(10))
+"""
+
+
+def key_sender(key, pause, spread, count, path):
+    return subprocess.Popen(["python3", "-c", SENDER, key, str(pause), str(spread), str(count), path])
+
+
+def sent_times(path):
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [float(x) for x in f.read().split()]
 
 
 def start_fit(iterations):
@@ -93,6 +131,12 @@ def tick():
             bpy.utils.register_class(BENCH_OT_key_log)
             bpy.app.handlers.depsgraph_update_post.append(on_depsgraph)
             bpy.types.SpaceView3D.draw_handler_add(on_draw, (), "WINDOW", "POST_PIXEL")
+            for space, region_type in EDITORS:
+                try:
+                    getattr(bpy.types, space).draw_handler_add(on_editor_draw, (f"{space}.{region_type}",),
+                                                               region_type, "POST_PIXEL")
+                except (TypeError, ValueError, AttributeError):
+                    pass
             from momo_prt.operators import jobs
             cancel_now = jobs.JobOperator._cancel_now
 
@@ -126,15 +170,17 @@ def tick():
             log["samples"].append([now, st.status_text, st.progress])
             log["cpu"].append([now, cpu_seconds()])
             if not st.is_running:
+                if state["keys"] is not None:
+                    state["keys"].kill()
+                    state["keys"].wait()
+                log["keys_sent"] = sent_times(KEYS_LOG)
                 log["t_end"] = now
                 log["fit_rps"] = bpy.data.objects["face"].momo_prt.fit_rps
                 log["fit_iterations"] = bpy.data.objects["face"].momo_prt.fit_iterations
                 state["step"] = "esc_fit"
                 return 0.5
-            if st.status_text.startswith("fitting") and now >= state["next_key"]:
-                state["next_key"] = now + 1.0
-                log["keys_sent"].append(time.time())
-                xdotool("key", "j")
+            if st.status_text.startswith("fitting") and state["keys"] is None:
+                state["keys"] = key_sender("j", 0.6, 0.8, 100000, KEYS_LOG)
             return 0.02
         if step == "esc_fit":
             start_fit(100000)
@@ -143,9 +189,13 @@ def tick():
         if step == "esc_wait":
             if st.status_text.startswith("fitting") and state["esc_sent"] is None:
                 state.setdefault("fitting_since", now)
-                if now - state["fitting_since"] > 1.0:    # a second of the image chain, then ESC
-                    state["esc_sent"] = time.time()
-                    xdotool("key", "Escape")
+                if state["esc"] is None:       # ESC at a random moment 1-2 s into the image chain
+                    state["esc"] = key_sender("Escape", 1.0, 1.0, 1, ESC_LOG)
+                if sent_times(ESC_LOG):
+                    state["esc_sent"] = sent_times(ESC_LOG)[0]
+            elif state["esc_sent"] is None and not st.is_running and sent_times(ESC_LOG):
+                state["esc_sent"] = sent_times(ESC_LOG)[0]     # ended before this timer saw the log
+                return 0.005
             elif state["esc_sent"] is not None and not st.is_running:
                 # handled when the operator has kept the best and ended (noted by the wrapper
                 # below), not when this timer runs: Blender redraws the changed scene in between

@@ -111,40 +111,56 @@ def setup_world(scene, environment_map, pack=True):
 
 
 def setup_camera(scene, params: RenderParameter, name=CAMERA_NAME):
+    """The camera (and the scene's render size) for ``params``. Writes only what changed: each
+    write to a camera or render setting makes Blender redraw the editors that show it (properties,
+    outliner, timeline, headers), which during a live fit costs more than the 3D view itself."""
     cam_obj = bpy.data.objects.get(name)
     if cam_obj is None or cam_obj.type != "CAMERA":
         cam_obj = bpy.data.objects.new(name, bpy.data.cameras.new(name))
         scene.collection.objects.link(cam_obj)
-    cam = cam_obj.data
+    cam, render = cam_obj.data, scene.render
     c = params.camera
     W, H = params.image_size.width, params.image_size.height
-    cam.sensor_fit = "HORIZONTAL"
-    cam.sensor_width, cam.sensor_height = c.sensor_size
     # non-square pixels when the sensor aspect differs from the image aspect
     pixel_aspect = (c.sensor_size[1] / H) / (c.sensor_size[0] / W)
-    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = 1.0, 1.0
+    aspect = (1.0, 1.0)
     if abs(pixel_aspect - 1.0) > 1e-9:
-        if pixel_aspect > 1:
-            scene.render.pixel_aspect_y = pixel_aspect
-        else:
-            scene.render.pixel_aspect_x = 1.0 / pixel_aspect
+        aspect = (1.0, pixel_aspect) if pixel_aspect > 1 else (1.0 / pixel_aspect, 1.0)
+    settings = [(cam, "sensor_fit", "HORIZONTAL"), (cam, "sensor_width", c.sensor_size[0]),
+                (cam, "sensor_height", c.sensor_size[1]),
+                (render, "pixel_aspect_x", aspect[0]), (render, "pixel_aspect_y", aspect[1])]
     if c.orthographic:
-        cam.type = "ORTHO"
-        cam.ortho_scale = faces.MM_TO_BLENDER_UNITS * c.near * c.sensor_size[0] / c.focal_length
+        settings += [(cam, "type", "ORTHO"),
+                     (cam, "ortho_scale", faces.MM_TO_BLENDER_UNITS * c.near * c.sensor_size[0] / c.focal_length)]
     else:
-        cam.type = "PERSP"
-        cam.lens_unit = "MILLIMETERS"
-        cam.lens = c.focal_length
-    cam.shift_x, cam.shift_y = camera_shift(params)
-    cam.clip_start = faces.MM_TO_BLENDER_UNITS * c.near
-    cam.clip_end = faces.MM_TO_BLENDER_UNITS * c.far
-    cam_obj.matrix_world = _matrix(camera_matrix(params.view))
-    scene.camera = cam_obj
-    scene.render.resolution_x, scene.render.resolution_y = W, H
-    scene.render.resolution_percentage = 100
+        settings += [(cam, "type", "PERSP"), (cam, "lens_unit", "MILLIMETERS"), (cam, "lens", c.focal_length)]
+    shift_x, shift_y = camera_shift(params)
+    settings += [(cam, "shift_x", shift_x), (cam, "shift_y", shift_y),
+                 (cam, "clip_start", faces.MM_TO_BLENDER_UNITS * c.near),
+                 (cam, "clip_end", faces.MM_TO_BLENDER_UNITS * c.far),
+                 (render, "resolution_x", W), (render, "resolution_y", H), (render, "resolution_percentage", 100)]
+    for owner, attr, value in settings:
+        set_if_changed(owner, attr, value)
+    M = _matrix(camera_matrix(params.view))
+    if cam_obj.matrix_world != M:
+        cam_obj.matrix_world = M
+    if scene.camera != cam_obj:
+        scene.camera = cam_obj
     from . import photo_landmarks
     photo_landmarks.update_frame(scene, params)      # the photo's landmarks keep their pixels
     return cam_obj
+
+
+def set_if_changed(owner, attr, value):
+    """``owner.attr = value`` unless it already holds that value (floats compared as Blender
+    stores them, in single precision)."""
+    current = getattr(owner, attr)
+    if isinstance(current, float):
+        if current == float(np.float32(value)):
+            return
+    elif current == value:
+        return
+    setattr(owner, attr, value)
 
 
 def place_face(obj, params: RenderParameter):

@@ -1,4 +1,6 @@
 """Blender's camera and world from render parameters agree with the core renderer."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -104,3 +106,43 @@ def test_setup_view_operator_from_rps(synthetic_low, tmp_path):
     assert scene.world.name == view.WORLD_NAME
     assert obj.momo_prt.shape[0].value == pytest.approx(1.0)
     np.testing.assert_allclose(np.array(obj.matrix_world), view.face_matrix(p.pose), atol=1e-6)
+
+
+class _Settings:
+    """Records every attribute write (Blender sends a notifier, i.e. redraws, for each)."""
+
+    def __init__(self, **values):
+        object.__setattr__(self, "writes", [])
+        for k, v in values.items():
+            object.__setattr__(self, k, v)
+
+    def __setattr__(self, name, value):
+        self.writes.append(name)
+        object.__setattr__(self, name, value)
+
+
+def test_set_if_changed_writes_only_changes_at_blenders_precision():
+    s = _Settings(lens=float(np.float32(50.123456789)), kind="PERSP", size=160)
+    view.set_if_changed(s, "lens", 50.123456789)       # the same single-precision value
+    view.set_if_changed(s, "kind", "PERSP")
+    view.set_if_changed(s, "size", 160)
+    assert s.writes == []
+    view.set_if_changed(s, "lens", 50.2)
+    view.set_if_changed(s, "kind", "ORTHO")
+    view.set_if_changed(s, "size", 161)
+    assert s.writes == ["lens", "kind", "size"] and (s.kind, s.size) == ("ORTHO", 161)
+
+
+def test_setup_camera_again_changes_only_what_differs(face_and_params):
+    obj, p, _ = face_and_params
+    scene = bpy.context.scene
+    cam = view.setup_camera(scene, p)
+    before = (cam.data.lens, cam.data.shift_x, scene.render.resolution_x, tuple(map(tuple, cam.matrix_world)))
+    view.setup_camera(scene, p)
+    assert (cam.data.lens, cam.data.shift_x, scene.render.resolution_x, tuple(map(tuple, cam.matrix_world))) == before
+    view.setup_camera(scene, p.with_camera(dataclasses.replace(p.camera, focal_length=p.camera.focal_length * 1.1,
+                                                             principal_point=(0.0, 0.0))))
+    assert cam.data.lens == pytest.approx(p.camera.focal_length * 1.1, rel=1e-6)
+    assert cam.data.shift_x != before[1]
+    view.setup_camera(scene, p)
+    assert (cam.data.lens, cam.data.shift_x, scene.render.resolution_x, tuple(map(tuple, cam.matrix_world))) == before
