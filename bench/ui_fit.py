@@ -77,7 +77,9 @@ def ui_fit(blender, xvfb_run, empty, scripts, model, image, tlms, iterations, se
     with open(out_json) as f:
         log = json.load(f)
     shutil.copy(out_json, os.path.join(cache_dir(), "ui_fit", "last_session.json"))
-    os.remove(out_json)
+    for path in (out_json, out_json + ".keys", out_json + ".esc"):
+        if os.path.exists(path):
+            os.remove(path)
     image_samples = [(t, int(s.rsplit(" ", 1)[-1].split("/")[0])) for t, s, _ in log["samples"] if s.startswith("fitting")]
     t0, k0 = image_samples[0]
     rate = (log["fit_iterations"] - k0) / (log["t_end"] - t0)

@@ -31,6 +31,9 @@ log_aa = bpy.context.preferences.system.viewport_aa + (" + Fast Live View" if os
 log = {"version": list(bpy.app.version), "viewport_aa": log_aa, "draws": [], "cpu": [], "samples": [], "mesh_updates": [], "keys_sent": [], "keys_handled": []}
 state = {"step": "start", "keys": None, "esc": None, "esc_sent": None}
 KEYS_LOG, ESC_LOG = OUT + ".keys", OUT + ".esc"
+for _path in (KEYS_LOG, ESC_LOG):       # an earlier run's
+    if os.path.exists(_path):
+        os.remove(_path)
 
 
 class BENCH_OT_key_log(bpy.types.Operator):

@@ -186,8 +186,9 @@ def _phase(status):
 
 
 def step_fit_watch():
-    """Watch ticks until the image chain's progress has risen over 6 ticks (at most 300): every
-    phase shows its progress, the mesh moves already in the landmark phase."""
+    """Watch ticks until the image chain's progress has risen over 6 ticks (at most 240 s: the
+    landmark phase takes 30-70 s, depending on the machine's day): every phase shows its
+    progress, the mesh moves already in the landmark phase."""
     st = bpy.context.window_manager.momo_prt
     prog = result["fit_progress"]
     phase = _phase(st.status_text)
@@ -198,7 +199,8 @@ def step_fit_watch():
     result["fit_status"] = st.status_text
     result["fit_vertex0"].append(_vertex0())
     result["worker_pids"] = sorted(set(result["worker_pids"] + _worker_pids()))
-    return (len(prog) < 6 or prog[-1] <= prog[0]) and len(result["fit_phases"]) < 300
+    watched = time.time() - result.setdefault("fit_watch_since", time.time())
+    return (len(prog) < 6 or prog[-1] <= prog[0]) and watched < 240
 
 
 def step_camera_view():
