@@ -9,12 +9,11 @@ import pytest
 pytestmark = pytest.mark.real_blender
 
 
-def test_zip_installs_with_blenders_extension_command_and_fits(blender, blender_version, blender_run, request,
+def test_zip_installs_with_blenders_extension_command_and_fits(blender, blender_version, blender_run, built_zips,
                                                              repo, synthetic_model, tmp_path):
     if blender_version < (4, 2, 0):
         pytest.skip(f"Blender {'.'.join(map(str, blender_version))} has no extension system "
                     "(its legacy add-on path is tested in test_blender_binary.py)")
-    built_zips = request.getfixturevalue("built_zips")     # only now: 3.4.1's tier runs beside the one that builds them
     linux = next(z for z in built_zips if "linux_x64" in z.name)
     env = {"BLENDER_USER_RESOURCES": str(tmp_path / "user")}
     r = blender_run(["--command", "extension", "install-file", "-r", "user_default", "-e", linux], env_extra=env)
