@@ -300,7 +300,9 @@ def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nomin
     """Issue 17's calibration, on the held-out targets of bench/calibration.py (seed 200; the default
     effective pixels were chosen on seed 100's): with the default sampling settings the mean 2σ
     coverage of the true vertex coordinates over 4 targets lies in [0.80, 1.0] (nominal 0.954;
-    measured 0.96). The raw likelihood, same targets, covers far less — the check can fail."""
+    measured 0.96). The raw likelihood, same targets, covers far less — the check can fail.
+    Known (README, issue 17): this is one realisation — fit seeds 2–5, or one BLAS thread, give
+    mean coverages 0.65–0.84 on these targets; the default is not yet calibrated in general."""
     def coverage(o, target):
         img, lms, truth = target
         res = FitSetup(face, img, lms, o).run()
