@@ -2,7 +2,7 @@
 how often the posterior's 2σ band covers the true surface of synthetic targets.
 
     .venv/bin/python bench/calibration.py [--targets 4] [--effective-pixels 1.6,16,160,1600]
-                                          [--held-out 4] [--samples 100]
+                                          [--held-out 4] [--samples 100] [--fit-seeds 1,2,3]
 
 Targets: the built-in face (low mesh, 10 shape / 10 colour components, no expression) with
 random coefficients N(0, 1), yaw in ±0.6, pitch ±0.15, random SH light, rendered at 128²
@@ -13,6 +13,12 @@ std and true error, medians of std and error (mm), effective sample sizes of the
 (median), yaw and distance. The temperature whose mean coverage is
 closest to nominal is printed (by
 effective pixels; at 128², 8 effective pixels is T = 2048); --held-out targets (other seeds) check it.
+
+One fit per target is one realisation of the chains: the same targets with another fit seed (or
+another BLAS thread count, which changes the rounding and so the chains' paths) cover quite
+differently (held-out, 8 effective pixels: mean coverage 0.65–0.96 over seeds 1–5). --fit-seeds
+runs every target with each seed; coverage is then the mean over targets and seeds, and the
+spread of the per-seed means is printed.
 """
 from __future__ import annotations
 
@@ -49,16 +55,19 @@ def main():
     ap.add_argument("--held-out", type=int, default=4)
     ap.add_argument("--effective-pixels", dest="temperatures", default="1.6,16,160,1600")
     ap.add_argument("--samples", type=int, default=100)
+    ap.add_argument("--fit-seeds", default="1", help="comma-separated fit seeds: each target is fitted with each")
     a = ap.parse_args()
+    seeds = [int(x) for x in a.fit_seeds.split(",")]
     package()
     import numpy as np
     from momo_prt.core.synthetic import synthesize
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
     temps = [float(t) for t in a.temperatures.split(",")]
     t0 = time.perf_counter()
-    table = {T: [run(model, tg, T, a.samples) for tg in targets(model, a.targets, 100)] for T in temps}
-    print(f"calibration targets: {a.targets}, {time.perf_counter() - t0:.0f} s")
-    print("| effective pixels | coverage (mean) | coverage per target | Spearman ρ | median std (mm) | median error (mm) "
+    table = {T: [run(model, tg, T, a.samples, seed) for seed in seeds for tg in targets(model, a.targets, 100)]
+             for T in temps}
+    print(f"calibration targets: {a.targets}, fit seeds {seeds}, {time.perf_counter() - t0:.0f} s")
+    print("| effective pixels | coverage (mean) | coverage per target (seed by seed) | Spearman ρ | median std (mm) | median error (mm) "
           "| ESS shape (median) / yaw / distance |")
     print("|---|---|---|---|---|---|---|")
     for T, rows in table.items():
@@ -67,13 +76,20 @@ def main():
               f"{np.mean([r['rank_correlation'] for r in rows]):.2f} | {np.median([r['median_std'] for r in rows]):.3f}"
               f" | {np.median([r['median_error'] for r in rows]):.2f} | {np.median([r['ess_shape'] for r in rows]):.0f} / "
               f"{np.median([r['ess_yaw'] for r in rows]):.0f} / {np.median([r['ess_distance'] for r in rows]):.0f} |")
+    if len(seeds) > 1:
+        for T, rows in table.items():
+            per_seed = [np.mean([r["coverage"] for r in rows[k * a.targets:(k + 1) * a.targets]]) for k in range(len(seeds))]
+            print(f"effective pixels {T:g}: mean coverage per fit seed {' '.join(f'{c:.2f}' for c in per_seed)} "
+                  f"(min {min(per_seed):.2f}, max {max(per_seed):.2f})")
     best = min(temps, key=lambda T: abs(np.mean([r["coverage"] for r in table[T]]) - 0.954))
     print(f"closest to nominal 0.954: T = {best:g}")
     if a.held_out:
-        rows = [run(model, tg, best, a.samples) for tg in targets(model, a.held_out, 200)]
+        rows = [run(model, tg, best, a.samples, seed) for seed in seeds for tg in targets(model, a.held_out, 200)]
         cov = [r["coverage"] for r in rows]
+        per_seed = [np.mean(cov[k * a.held_out:(k + 1) * a.held_out]) for k in range(len(seeds))]
         print(f"held-out targets at T = {best:g}: coverage {np.mean(cov):.3f} ({' '.join(f'{c:.2f}' for c in cov)}), "
-              f"ρ {np.mean([r['rank_correlation'] for r in rows]):.2f}")
+              f"ρ {np.mean([r['rank_correlation'] for r in rows]):.2f}; per fit seed "
+              f"{' '.join(f'{c:.2f}' for c in per_seed)}")
     print(json.dumps({str(T): rows for T, rows in table.items()}))
 
 
