@@ -26,9 +26,10 @@ BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THR
 # How much lower than Blender's the worker's priority is (POSIX niceness; Windows: "below
 # normal" for any value > 0); MOMO_PRT_WORKER_NICE sets it. Default 10: the UI goes first when
 # both want a core. With software OpenGL on 2 cores (README, Performance; 1600×1000, Fast Live
-# View) it took the live view from 1.1 to 1.7 Hz and the slowest key press from 372 to 239 ms in
-# Blender 3.4.1, from 2.4 to 3.1 Hz and 231 to 180 ms in 4.3.2, at 0.86× / 0.82× the CLI's speed
-# instead of 0.98× / 0.96×; with a free core or a GPU it changes nothing.
+# View) it took the live view from 1.1 to 1.7 Hz in Blender 3.4.1 and from 2.4 to 3.1 Hz in
+# 4.3.2, at 0.86× / 0.82× the CLI's speed instead of 0.98× / 0.96× (key latency figures of that
+# comparison were timer-sent, i.e. lower bounds: README, Performance). It also yields to any
+# other busy program; MOMO_PRT_WORKER_NICE=0 on a busy machine. With a GPU it changes nothing.
 WORKER_NICENESS = 10
 
 _BOOT = (
