@@ -142,7 +142,7 @@ class BlockProposal:
         self.scale = 2.38 / math.sqrt(n)
 
 
-__all__ = ["BLOCKS", "BlockProposal", "CarryCoefficients", "ConditionalCoefficients", "TARGET_ACCEPTANCE", "block_units", "block_vector", "with_block"]
+__all__ = ["BLOCKS", "BlockProposal", "CarryCoefficients", "ConditionalCoefficients", "LogDolly", "TARGET_ACCEPTANCE", "block_units", "block_vector", "with_block"]
 
 
 class ConditionalCoefficients:
@@ -199,6 +199,56 @@ class ConditionalCoefficients:
             s = math.log(math.tan(math.asin(self.beta)))
             s += float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5))
             self.beta = float(np.clip(math.sin(math.atan(math.exp(s))), 1e-3, 0.999))
+
+
+class LogDolly:
+    """A "dolly zoom" along the ridge a single photo leaves open: the face moves to e^z times its
+    distance d and the focal length f scales by the same factor, so the face keeps its image
+    size and only the perspective changes. A translation in (ln d, ln f): its Jacobian in
+    (translation z, focal length) is e^{2z}. Two kinds, chosen at random:
+
+    * a random walk, z ~ N(0, s²) (log transition ratio −2z), s adapting towards
+      ``TARGET_ACCEPTANCE`` during the burn-in;
+    * with probability ``independent`` and a ``prior`` (ln f₀, σ): ln f' drawn from N(ln f₀, σ²)
+      whatever the current f — the photo hardly tells f, so its posterior is close to that prior
+      and such a jump crosses the whole ridge in one move (ratio −2z + log q(f') − log q(f)).
+
+    Wrap it in :class:`CarryCoefficients` so that the shape follows the perspective."""
+
+    def __init__(self, sigma: float = 0.2, prior=None, independent: float = 0.3):
+        self.sigma, self.prior, self.independent, self.name = sigma, prior, independent if prior else 0.0, "dolly"
+
+    def propose(self, p, rng):
+        f = p.camera.focal_length
+        ratio = 0.0
+        if rng.random() < self.independent:
+            mu, sd = self.prior
+            u = float(rng.normal(mu, sd))
+            z = u - math.log(f)
+            ratio = 0.5 * ((math.log(f) - mu) / sd) ** 2 - 0.5 * ((u - mu) / sd) ** 2
+        else:
+            z = float(rng.normal(0.0, self.sigma))
+        d = p.view.translation[2] - p.pose.translation[2]
+        if d * math.exp(z) <= p.camera.near:
+            return p, math.inf, self.name
+        t = list(p.pose.translation)
+        t[2] = p.view.translation[2] - d * math.exp(z)
+        cam = p.camera.copy_with(focal_length=f * math.exp(z))
+        return p.with_pose(p.pose.with_translation(t)).with_camera(cam), ratio - 2.0 * z, self.name
+
+    def observe(self, p) -> None:
+        pass
+
+    def refit(self) -> None:
+        pass
+
+    def freeze(self) -> None:
+        pass
+
+    def adapt(self, accepted: int, proposed: int) -> None:
+        if proposed:
+            self.sigma *= math.exp(float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5)))
+            self.sigma = float(np.clip(self.sigma, 1e-3, 2.0))
 
 
 def prior_gaussian(part):

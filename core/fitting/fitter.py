@@ -32,7 +32,8 @@ from ..errors import MomoError
 from ..params import Pose, RenderParameter
 from . import evaluators as ev
 from . import proposals as pr
-from .adaptive import BlockProposal, CarryCoefficients, ConditionalCoefficients, landmark_conditional, prior_gaussian
+from .adaptive import (BlockProposal, CarryCoefficients, ConditionalCoefficients, LogDolly, landmark_conditional,
+                       prior_gaussian)
 from .light_solver import solve_light
 from .mh import accept
 from .options import FitOptions
@@ -167,6 +168,16 @@ YAW_STARTS = (0.0, -0.6, 0.6, -1.1, 1.1)     # radians: the pose initialisation'
 FOCAL_LOG_SDEV = 0.5
 
 
+def focal_log_prior(focal_length: float, reference: float) -> float:
+    """Log density (natural log, up to a constant, per unit of focal length) of the sampling
+    phase's log-normal prior on the focal length: ln f ~ N(ln f₀, FOCAL_LOG_SDEV²) around the
+    init's f₀. Without it the posterior is improper along the ridge where a longer lens further
+    away gives the same image (the likelihood tends to the orthographic fit's, not to zero),
+    and a tempered chain drifts metres away along it, dragging the shape with it."""
+    z = math.log(focal_length / reference) / FOCAL_LOG_SDEV
+    return -0.5 * z * z - math.log(focal_length)
+
+
 def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
                         adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
     """Deterministic landmark fit: rotation, translation (z only with ``adapt_distance``),
@@ -263,12 +274,14 @@ def sample_temperature(options, target) -> float:
     return max(1.0, target.shape[0] * target.shape[1] / float(n))
 
 
-def sampling_proposal(window_of, start, lm_model, target_xy, o, with_expression):
+def sampling_proposal(window_of, start, lm_model, target_xy, o, with_expression, focal_reference=None):
     """The sampling phase's proposal and its adaptive parts: the fit's proposals without the light
     solver (a deterministic jump, not a reversible move), the shape's conditional (pCN) moves, pose
     moves that carry the shape along, adaptive-Metropolis blocks and the colour's prior pCN moves
     (:mod:`.adaptive`); the landmark and prior terms are then accepted as one stage."""
     frozen = {k for k, fitted in (("depth", o.adapt_distance), ("focal", o.with_focal_length)) if not fitted}
+    dolly = LogDolly(prior=(math.log(focal_reference or start.camera.focal_length), FOCAL_LOG_SDEV))
+    movable = o.adapt_distance and o.with_focal_length
     shape = ConditionalCoefficients("shape", landmark_conditional(lm_model, target_xy, o.lm_sdev))
     color = ConditionalCoefficients("color", prior_gaussian("color"))
     geometry, appearance = BlockProposal("geometry", start, frozen), BlockProposal("appearance", start)
@@ -276,10 +289,11 @@ def sampling_proposal(window_of, start, lm_model, target_xy, o, with_expression)
     fit_pose = pr.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs)
     standard = pr.standard_proposal(window_of, None, o.adapt_distance, o.with_focal_length, with_expression,
                                     o.reference_bugs)
-    mixture = pr.NamedMixture([(1.0, standard), (1.0, geometry), (1.0, appearance), (2.0, shape), (0.5, color),
-                               (0.5, CarryCoefficients(fit_pose, "shape", shape)),
-                               (1.0, CarryCoefficients(pose, "shape", shape, pose.name))], "sample")
-    return mixture, [geometry, appearance, shape, color, pose]
+    mixture = pr.NamedMixture([(0.5, standard), (1.0, geometry), (1.0, appearance), (1.5, shape), (0.5, color),
+                               (1.0, CarryCoefficients(fit_pose, "shape", shape)),
+                               (2.0, CarryCoefficients(pose, "shape", shape, pose.name))]
+                              + ([(1.0, CarryCoefficients(dolly, "shape", shape, dolly.name))] if movable else []), "sample")
+    return mixture, [geometry, appearance, shape, color, pose] + ([dolly] if movable else [])
 
 
 def _acceptance(stats, name, ok):
@@ -390,8 +404,13 @@ def run_fit(setup: FitSetup):
         T = sample_temperature(o, target)
         total = o.sample_burn_in + o.samples * o.sample_every
         sample_stats = {}
-        sampler, adaptive = sampling_proposal(window_of, p, lm_model, target_xy, o, setup.n_expression > 0)
-        chain = tempered_chain(p, cur, [(log_lm, 1.0), (log_prior, 1.0), (log_image, T)], sampler, total,
+        focal0 = start.camera.focal_length
+        sampler, adaptive = sampling_proposal(window_of, p, lm_model, target_xy, o, setup.n_expression > 0, focal0)
+
+        def log_prior_sampling(q):
+            return log_prior(q) + focal_log_prior(q.camera.focal_length, focal0)
+        cur = (cur[0], log_prior_sampling(p), cur[2])
+        chain = tempered_chain(p, cur, [(log_lm, 1.0), (log_prior_sampling, 1.0), (log_image, T)], sampler, total,
                                o.sample_burn_in, rng, sample_stats, adaptive, stages=[(0, 1), (2,)])
         for j, name, ok, p, cur in chain:
             k = j - o.sample_burn_in

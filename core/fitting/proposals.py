@@ -74,12 +74,17 @@ class GaussianTranslation(Proposal):
 
 
 class GaussianDistance(Proposal):
-    """Move the face along z; the focal length compensates so its image size stays."""
+    """Move the face along z; the focal length compensates so its image size stays.
+
+    The move is a translation in (distance d, f/d), not in (d, f): its Jacobian in the parameters
+    the posterior is defined over (translation, focal length) is d'/d, so the log transition ratio
+    (log q(x'|x) − log q(x|x'), :func:`.mh.accept`) is −log(d'/d). scalismo-faces leaves it out
+    (``reference_bugs``); the chain then samples the posterior times 1/d (nearer, wider lens)."""
 
     name = "distance"
 
-    def __init__(self, sigma):
-        self.sigma = sigma
+    def __init__(self, sigma, reference_bugs=False):
+        self.sigma, self.reference_bugs = sigma, reference_bugs
 
     def propose(self, p, rng):
         d = p.view.translation[2] - p.pose.translation[2]
@@ -87,7 +92,8 @@ class GaussianDistance(Proposal):
         t = list(p.pose.translation)
         t[2] += shift
         cam = p.camera.copy_with(focal_length=p.camera.focal_length * (d - shift) / d)
-        return p.with_pose(p.pose.with_translation(t)).with_camera(cam), 0.0, self.name
+        ratio = 0.0 if self.reference_bugs else -math.log((d - shift) / d)
+        return p.with_pose(p.pose.with_translation(t)).with_camera(cam), ratio, self.name
 
 
 class FocalLength(Proposal):
@@ -141,8 +147,9 @@ def pose_proposal(landmark_window_for, adapt_distance=True, fit_focal_length=Tru
     """
     moving = [(1.0, rotation_mixture())]
     if adapt_distance:
-        moving.append((1.0, NamedMixture([(0.2, GaussianDistance(500)), (0.6, GaussianDistance(50)),
-                                          (0.2, GaussianDistance(5))], "distance")))
+        moving.append((1.0, NamedMixture([(0.2, GaussianDistance(500, reference_bugs)),
+                                          (0.6, GaussianDistance(50, reference_bugs)),
+                                          (0.2, GaussianDistance(5, reference_bugs))], "distance")))
     if fit_focal_length:
         moving.append((1.0, NamedMixture([(0.2, FocalLength(0.15, reference_bugs)),
                                           (0.6, FocalLength(0.05, reference_bugs)),

@@ -3,6 +3,7 @@ sampling phase (determinism, the fit unchanged, bounded memory), summaries, spli
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -315,3 +316,53 @@ def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nomin
     assert 0.80 <= np.mean(calibrated) <= 1.0, calibrated
     raw = coverage(dataclasses.replace(o, sample_effective_pixels=None), targets[0])
     assert raw < 0.5, raw
+
+
+@pytest.mark.parametrize("reference_bugs", [False, True])
+def test_distance_and_dolly_moves_sample_a_known_density_over_distance_and_focal_length(reference_bugs):
+    """The distance move (focal length compensating) and the sampling phase's dolly move are
+    translations in (d, f/d) and (ln d, ln f), not in (d, f) (the dolly also jumps to a focal
+    length drawn from a log-normal of its own, here wider than the density's and off-centre); with their
+    Jacobians in the transition ratio, an MH chain of them (plus the focal-length move) samples a density given
+    over (distance, focal length): here d ~ N(1000, 250²) mm, ln f ~ N(ln 7.5, 0.3²). Without the
+    distance move's Jacobian (scalismo-faces, ``reference_bugs``) the chain samples the density
+    times 1/d: the mean distance comes out short (≈ σ²/d = 62 mm with that move alone), which the check sees."""
+    from momo_prt.core.fitting.adaptive import LogDolly
+    from momo_prt.core.fitting.mh import Mixture, accept
+
+    def log_density(p):
+        d = p.view.translation[2] - p.pose.translation[2]
+        f = p.camera.focal_length
+        return -0.5 * ((d - 1000.0) / 250.0) ** 2 - 0.5 * (math.log(f / 7.5) / 0.3) ** 2 - math.log(f)
+    moves = Mixture([(1.0, pr.GaussianDistance(200.0, reference_bugs)), (1.0, pr.FocalLength(0.2)), (1.0, LogDolly(0.15, prior=(math.log(7.5) + 0.3, 0.5), independent=0.9))])
+    rng = np.random.default_rng(5)
+    p = RenderParameter.default_square()
+    cur = log_density(p)
+    d, lf = [], []
+    for i in range(150000):
+        q, ratio, _ = moves.propose(p, rng)
+        new = log_density(q) if np.isfinite(ratio) else -math.inf
+        if accept(new, cur, ratio, rng):
+            p, cur = q, new
+        if i >= 2000 and i % 5 == 0:
+            d.append(p.view.translation[2] - p.pose.translation[2])
+            lf.append(math.log(p.camera.focal_length))
+    d, lf = np.array(d), np.array(lf)
+    err_d = 250.0 / math.sqrt(un.effective_sample_size([d]))
+    if reference_bugs:
+        assert np.mean(d) < 1000.0 - 4 * err_d, (np.mean(d), err_d)
+        return
+    assert abs(np.mean(d) - 1000.0) < 4 * err_d and np.std(d) == pytest.approx(250.0, rel=0.1), (np.mean(d), err_d)
+    assert abs(np.mean(lf) - math.log(7.5)) < 4 * 0.3 / math.sqrt(un.effective_sample_size([lf]))
+    assert np.std(lf) == pytest.approx(0.3, rel=0.1)
+
+
+def test_the_focal_prior_is_the_log_normal_density_per_unit_focal_length():
+    """The sampling phase's focal prior: ln f ~ N(ln f₀, 0.5²) as a density over f (what the
+    moves' transition ratios are written for), i.e. scipy's log-normal up to a constant."""
+    from scipy import stats
+    from momo_prt.core.fitting.fitter import FOCAL_LOG_SDEV, focal_log_prior
+    f = np.array([2.0, 5.0, 7.5, 12.0, 40.0])
+    ours = np.array([focal_log_prior(x, 7.5) for x in f])
+    ref = stats.lognorm(s=FOCAL_LOG_SDEV, scale=7.5).logpdf(f)
+    assert np.allclose(ours - ours[2], ref - ref[2], atol=1e-12)
