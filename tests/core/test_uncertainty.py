@@ -299,24 +299,23 @@ def test_effective_sample_size_of_independent_and_autocorrelated_chains():
 
 @pytest.mark.slow
 def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face):
-    """Issue 17's calibration, on the held-out targets of bench/calibration.py (seed 200; the default
-    effective pixels were chosen on seed 100's), each fitted with seeds 1 and 2 (one fit is one
-    realisation of the chains): with the default sampling settings the mean 2σ coverage of the
-    true vertex coordinates over the 8 fits lies in [0.75, 1.0]. Measured (session 10): 0.84 with
-    the default BLAS threads, 0.80 with one (per seed 0.71–0.96 over seeds 1–3) — below the
-    nominal 0.954: the perspective ridge mixes slowly (README, issue 17), so the bound guards
-    what is reached, not the goal. The raw likelihood, same targets, covers far less — the check
-    can fail."""
+    """Issue 17's calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
+    the default effective pixels were chosen on seed 100's): with the default sampling settings
+    the mean 2σ coverage of the true vertex coordinates lies within 0.1 of nominal (0.954), in
+    [0.85, 1.0]. Measured (session 10): 0.928 with the default BLAS threads, 0.868 with one (its
+    chains take other paths); two more sets of 10 (seeds 400, 500) cover 0.986 and 0.951. Most
+    fits over-cover (1.0), a few end far off along the perspective ridge (0.35–0.76) — README,
+    issue 17. The raw likelihood, same targets, covers far less — the check can fail."""
     def coverage(o, target):
         img, lms, truth = target
         res = FitSetup(face, img, lms, o).run()
         return un.calibration(face, un.summarise(face, res.best, [res.samples]), truth)["coverage"]
-    targets = un.calibration_targets(face, 4, 200)
+    targets = un.calibration_targets(face, 12, 200)
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
                    samples=100, sample_every=20)
     assert o.sample_effective_pixels == 8.0 and o.sample_burn_in == 2000
-    calibrated = [coverage(dataclasses.replace(o, seed=seed), t) for seed in (1, 2) for t in targets]
-    assert 0.75 <= np.mean(calibrated) <= 1.0, calibrated
+    calibrated = [coverage(o, t) for t in targets]
+    assert 0.85 <= np.mean(calibrated) <= 1.0, calibrated
     raw = coverage(dataclasses.replace(o, sample_effective_pixels=None), targets[0])
     assert raw < 0.5, raw
 
