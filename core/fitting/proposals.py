@@ -79,21 +79,25 @@ class GaussianDistance(Proposal):
     The move is a translation in (distance d, f/d), not in (d, f): its Jacobian in the parameters
     the posterior is defined over (translation, focal length) is d'/d, so the log transition ratio
     (log q(x'|x) − log q(x|x'), :func:`.mh.accept`) is −log(d'/d). scalismo-faces leaves it out
-    (``reference_bugs``); the chain then samples the posterior times 1/d (nearer, wider lens)."""
+    (``reference_bugs``); the chain then samples the posterior times 1/d (nearer, wider lens).
+    ``compensate=False`` (a fixed focal length) moves only z, a plain translation (ratio 0)."""
 
     name = "distance"
 
-    def __init__(self, sigma, reference_bugs=False):
-        self.sigma, self.reference_bugs = sigma, reference_bugs
+    def __init__(self, sigma, reference_bugs=False, compensate=True):
+        self.sigma, self.reference_bugs, self.compensate = sigma, reference_bugs, compensate
 
     def propose(self, p, rng):
         d = p.view.translation[2] - p.pose.translation[2]
         shift = min(d - 1.0, rng.normal(0, self.sigma))
         t = list(p.pose.translation)
         t[2] += shift
+        q = p.with_pose(p.pose.with_translation(t))
+        if not self.compensate:
+            return q, 0.0, self.name
         cam = p.camera.copy_with(focal_length=p.camera.focal_length * (d - shift) / d)
         ratio = 0.0 if self.reference_bugs else -math.log((d - shift) / d)
-        return p.with_pose(p.pose.with_translation(t)).with_camera(cam), ratio, self.name
+        return q.with_camera(cam), ratio, self.name
 
 
 class FocalLength(Proposal):
@@ -143,13 +147,15 @@ def pose_proposal(landmark_window_for, adapt_distance=True, fit_focal_length=Tru
     """totalPose: 4 image-centred wrappers of (rotation | distance | focal length), + translation.
 
     ``landmark_window_for(name)`` returns a function params → (x, y) window position.
-    Components that are switched off are left out (the others keep equal weights).
+    Components that are switched off are left out (the others keep equal weights); with the focal
+    length not fitted, the distance moves leave it alone (scalismo-faces: ``compensateScaling``).
     """
     moving = [(1.0, rotation_mixture())]
     if adapt_distance:
-        moving.append((1.0, NamedMixture([(0.2, GaussianDistance(500, reference_bugs)),
-                                          (0.6, GaussianDistance(50, reference_bugs)),
-                                          (0.2, GaussianDistance(5, reference_bugs))], "distance")))
+        moving.append((1.0, NamedMixture([(0.2, GaussianDistance(500, reference_bugs, fit_focal_length)),
+                                          (0.6, GaussianDistance(50, reference_bugs, fit_focal_length)),
+                                          (0.2, GaussianDistance(5, reference_bugs, fit_focal_length))],
+                                         "distance")))
     if fit_focal_length:
         moving.append((1.0, NamedMixture([(0.2, FocalLength(0.15, reference_bugs)),
                                           (0.6, FocalLength(0.05, reference_bugs)),

@@ -368,3 +368,19 @@ def test_the_focal_prior_is_the_log_normal_density_per_unit_focal_length():
     ours = np.array([focal_log_prior(x, 7.5) for x in f])
     ref = stats.lognorm(s=FOCAL_LOG_SDEV, scale=7.5).logpdf(f)
     assert np.allclose(ours - ours[2], ref - ref[2], atol=1e-12)
+
+
+def test_a_fixed_focal_length_stays_fixed_under_the_distance_moves():
+    """With the focal length not fitted, the pose proposals' distance moves only move the face
+    (scalismo-faces' compensateScaling = false); fitted, they change it (a dolly zoom)."""
+    rng = np.random.default_rng(2)
+    for fitted in (False, True):
+        prop = pr.pose_proposal(lambda name: (lambda q: (0.0, 0.0)), adapt_distance=True, fit_focal_length=fitted)
+        p = RenderParameter.default_square()
+        focals, distances = set(), set()
+        for _ in range(300):
+            p, _, _ = prop.propose(p, rng)
+            focals.add(p.camera.focal_length)
+            distances.add(p.pose.translation[2])
+        assert len(distances) > 50
+        assert (focals == {7.5}) != fitted, (fitted, len(focals))
