@@ -145,7 +145,26 @@ class BlockProposal:
 __all__ = ["BLOCKS", "BlockProposal", "CarryCoefficients", "ConditionalCoefficients", "LogDolly", "TARGET_ACCEPTANCE", "block_units", "block_vector", "with_block"]
 
 
-class ConditionalCoefficients:
+class _ScaleAdaptive:
+    """A move with one step size tuned during the burn-in and nothing learnt from the states:
+    ``observe``/``refit``/``freeze`` do nothing; :meth:`_log_step` is the bounded multiplicative
+    correction towards ``TARGET_ACCEPTANCE`` for one window."""
+
+    def observe(self, p) -> None:
+        pass
+
+    def refit(self) -> None:
+        pass
+
+    def freeze(self) -> None:
+        pass
+
+    @staticmethod
+    def _log_step(accepted: int, proposed: int) -> float:
+        return float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5))
+
+
+class ConditionalCoefficients(_ScaleAdaptive):
     """Preconditioned Crank–Nicolson move of one coefficient vector α (Cotter et al. 2013) with
     respect to a Gaussian G = N(μ, P⁻¹) that depends only on the other parameters:
     α' = μ + √(1 − β²)(α − μ) + β·P^−½·z. The move leaves G invariant, so its transition ratio is
@@ -184,24 +203,15 @@ class ConditionalCoefficients:
         q = p.with_momo(p.momo.copy_with(**{self.part: tuple(b)}))
         return q, log_g(b) - log_g(a), self.name
 
-    def observe(self, p) -> None:
-        pass
-
-    def refit(self) -> None:
-        pass
-
-    def freeze(self) -> None:
-        pass
-
     def adapt(self, accepted: int, proposed: int) -> None:
         if proposed:
             # β = sin θ: θ moves on a log scale of tan θ, so β stays in (0, 1)
             s = math.log(math.tan(math.asin(self.beta)))
-            s += float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5))
+            s += self._log_step(accepted, proposed)
             self.beta = float(np.clip(math.sin(math.atan(math.exp(s))), 1e-3, 0.999))
 
 
-class LogDolly:
+class LogDolly(_ScaleAdaptive):
     """A "dolly zoom" along the ridge a single photo leaves open: the face moves to e^z times its
     distance d and the focal length f scales by the same factor, so the face keeps its image
     size and only the perspective changes. A translation in (ln d, ln f): its Jacobian in
@@ -236,19 +246,9 @@ class LogDolly:
         cam = p.camera.copy_with(focal_length=f * math.exp(z))
         return p.with_pose(p.pose.with_translation(t)).with_camera(cam), ratio - 2.0 * z, self.name
 
-    def observe(self, p) -> None:
-        pass
-
-    def refit(self) -> None:
-        pass
-
-    def freeze(self) -> None:
-        pass
-
     def adapt(self, accepted: int, proposed: int) -> None:
         if proposed:
-            self.sigma *= math.exp(float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5)))
-            self.sigma = float(np.clip(self.sigma, 1e-3, 2.0))
+            self.sigma = float(np.clip(self.sigma * math.exp(self._log_step(accepted, proposed)), 1e-3, 2.0))
 
 
 def prior_gaussian(part):
