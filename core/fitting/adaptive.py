@@ -96,6 +96,12 @@ def with_block(block: str, p, x):
              .with_environment_map(SphericalHarmonicsLight(light.reshape(-1, 3))))
 
 
+def acceptance_log_step(accepted: int, proposed: int) -> float:
+    """The burn-in's correction of a step size for one window, on a log scale: towards
+    ``TARGET_ACCEPTANCE``, bounded to ±0.5 per window."""
+    return float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5))
+
+
 class BlockProposal:
     """θ' = θ + s·C^½·z over one block; ``observe``/``adapt``/``refit`` during the burn-in only.
     Entries of the unit kinds in ``frozen`` (e.g. ``depth`` when the distance is not fitted) stay."""
@@ -124,7 +130,7 @@ class BlockProposal:
     def adapt(self, accepted: int, proposed: int) -> None:
         """Scale towards the target acceptance (multiplicative, bounded per window)."""
         if proposed:
-            self.scale *= math.exp(float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5)))
+            self.scale *= math.exp(acceptance_log_step(accepted, proposed))
 
     def refit(self) -> None:
         """C from the second half of the states observed so far (the first half is the chain
@@ -147,8 +153,7 @@ __all__ = ["BLOCKS", "BlockProposal", "CarryCoefficients", "ConditionalCoefficie
 
 class _ScaleAdaptive:
     """A move with one step size tuned during the burn-in and nothing learnt from the states:
-    ``observe``/``refit``/``freeze`` do nothing; :meth:`_log_step` is the bounded multiplicative
-    correction towards ``TARGET_ACCEPTANCE`` for one window."""
+    ``observe``/``refit``/``freeze`` do nothing (the step follows :func:`acceptance_log_step`)."""
 
     def observe(self, p) -> None:
         pass
@@ -159,9 +164,6 @@ class _ScaleAdaptive:
     def freeze(self) -> None:
         pass
 
-    @staticmethod
-    def _log_step(accepted: int, proposed: int) -> float:
-        return float(np.clip(2.0 * (accepted / proposed - TARGET_ACCEPTANCE), -0.5, 0.5))
 
 
 class ConditionalCoefficients(_ScaleAdaptive):
@@ -207,7 +209,7 @@ class ConditionalCoefficients(_ScaleAdaptive):
         if proposed:
             # β = sin θ: θ moves on a log scale of tan θ, so β stays in (0, 1)
             s = math.log(math.tan(math.asin(self.beta)))
-            s += self._log_step(accepted, proposed)
+            s += acceptance_log_step(accepted, proposed)
             self.beta = float(np.clip(math.sin(math.atan(math.exp(s))), 1e-3, 0.999))
 
 
@@ -248,7 +250,7 @@ class LogDolly(_ScaleAdaptive):
 
     def adapt(self, accepted: int, proposed: int) -> None:
         if proposed:
-            self.sigma = float(np.clip(self.sigma * math.exp(self._log_step(accepted, proposed)), 1e-3, 2.0))
+            self.sigma = float(np.clip(self.sigma * math.exp(acceptance_log_step(accepted, proposed)), 1e-3, 2.0))
 
 
 def prior_gaussian(part):
