@@ -388,7 +388,8 @@ def cmd_experiment(args):
     lms = lmio.read_tlms(args.landmarks, 2) if args.landmarks else qual.detected_landmarks(target, delum, args.image)
     report = progress_printer("fit")
     qual.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
-             progress=lambda name, s: report(s.iteration, s.total) if s.phase == "image" else None)
+             progress=lambda name, s: report(s.iteration, s.total) if s.phase == "image" else None,
+             samples=args.samples)
     print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),
                       "seconds": round(time.perf_counter() - t0, 1)}))
     return 0
@@ -584,8 +585,9 @@ def build_parser():
                         "report adds the expression error (mean vertex distance of the expression part, mm)")
     _cluster_arguments(s, "the quantitative experiment's targets (one target per task)")
     s.add_argument("--samples", type=int, default=0,
-                   help="quantitative: posterior samples per fit (every 10th after 500 burn-in iterations); the "
-                        "report adds their calibration per target and method, raw and tempered (calibration.csv)")
+                   help="posterior samples per fit; quantitative: every 10th after 500 burn-in iterations, the "
+                        "report adds their calibration per target and method, raw and tempered (calibration.csv); "
+                        "both: samples.h5, uncertainty.png and uncertainty.json beside each fit's files")
     s.add_argument("--image", help="qualitative: the photo")
     s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks (default: detected in the photo)")
     s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")

@@ -8,9 +8,10 @@ Targets: the built-in face (low mesh, 10 shape / 10 colour components, no expres
 random coefficients N(0, 1), yaw in ±0.6, pitch ±0.15, random SH light, rendered at 128²
 (local renderer; fitted with the local model). Per target and temperature: a fit (1000 image
 iterations) then the sampling phase (burn-in 2000, every 20th state); coverage = fraction of
-vertex coordinates within 2σ of the posterior mean (nominal 0.954), Spearman ρ between per-vertex
-std and true error, medians of std and error (mm), effective sample sizes of the shape coefficients
-(median), yaw and distance. The temperature whose mean coverage is
+vertex coordinates within 2σ of the posterior mean (nominal 0.954), placed frame
+(core/uncertainty.py; in brackets the model frame's), Spearman ρ between per-vertex std and true
+error, medians of std and error (mm), effective sample sizes of the shape coefficients (median), yaw
+and distance. The temperature whose mean coverage is
 closest to nominal is printed (by
 effective pixels; at 128², 8 effective pixels is T = 2048); --held-out targets (other seeds) check it.
 
@@ -70,12 +71,13 @@ def main():
     table = {T: [run(model, tg, T, a.samples, seed) for seed in seeds for tg in targets(model, a.targets, 100)]
              for T in temps}
     print(f"calibration targets: {a.targets}, fit seeds {seeds}, {time.perf_counter() - t0:.0f} s")
-    print("| effective pixels | coverage (mean) | coverage per target (seed by seed) | Spearman ρ | median std (mm) | median error (mm) "
-          "| ESS shape (median) / yaw / distance |")
+    print("| effective pixels | coverage (mean; model frame) | coverage per target (seed by seed) | Spearman ρ | median std (mm) "
+          "| median error (mm) | ESS shape (median) / yaw / distance |")
     print("|---|---|---|---|---|---|---|")
     for T, rows in table.items():
         cov = [r["coverage"] for r in rows]
-        print(f"| {T:g} | {np.mean(cov):.3f} | {' '.join(f'{c:.2f}' for c in cov)} | "
+        model_cov = np.mean([r["model_frame"]["coverage"] for r in rows])
+        print(f"| {T:g} | {np.mean(cov):.3f} ({model_cov:.3f}) | {' '.join(f'{c:.2f}' for c in cov)} | "
               f"{np.mean([r['rank_correlation'] for r in rows]):.2f} | {np.median([r['median_std'] for r in rows]):.3f}"
               f" | {np.median([r['median_error'] for r in rows]):.2f} | {np.median([r['ess_shape'] for r in rows]):.0f} / "
               f"{np.median([r['ess_yaw'] for r in rows]):.0f} / {np.median([r['ess_distance'] for r in rows]):.0f} |")
@@ -90,7 +92,8 @@ def main():
         rows = [run(model, tg, best, a.samples, seed) for seed in seeds for tg in targets(model, a.held_out, 200)]
         cov = [r["coverage"] for r in rows]
         per_seed = [np.mean(cov[k * a.held_out:(k + 1) * a.held_out]) for k in range(len(seeds))]
-        print(f"held-out targets at T = {best:g}: coverage {np.mean(cov):.3f} ({' '.join(f'{c:.2f}' for c in cov)}), "
+        print(f"held-out targets at T = {best:g}: coverage {np.mean(cov):.3f} ({' '.join(f'{c:.2f}' for c in cov)}; "
+              f"model frame {np.mean([r['model_frame']['coverage'] for r in rows]):.3f}), "
               f"ρ {np.mean([r['rank_correlation'] for r in rows]):.2f}; per fit seed "
               f"{' '.join(f'{c:.2f}' for c in per_seed)}")
     print(json.dumps({str(T): rows for T, rows in table.items()}))

@@ -13,7 +13,11 @@ would see (``render_landmarks(occlusion=True)``). Vertices are split by the trut
 Per target it prints (medians over the vertices of each part, mm):
 
 * **sampled**: the fit with the default sampling settings (8 effective pixels, burn-in 2000,
-  100 samples every 20th state) — position std of seen / hidden vertices, and their true error;
+  100 samples every 20th state) — position std of seen / hidden vertices in the placed frame
+  (core/uncertainty.py) and in the model frame, and the true error of the placed posterior mean;
+* **Laplace with the pose**: the posterior of shape, angles, translation and focal length (with
+  the sampling phase's focal-length prior) linearised at the truth, at each effective pixel count:
+  std of seen / hidden vertices in the placed frame, and in the model frame;
 * **Laplace**: the shape posterior linearised at the true parameters with everything else fixed —
   covariance (I + J_lᵀJ_l/σ_l² + J_iᵀJ_i/(σ²·T))⁻¹ with central-difference Jacobians of the
   landmarks (J_l, σ_l = 2 px) and of the image (J_i, σ = 0.043; T = pixels / effective pixels) —
@@ -83,6 +87,57 @@ def laplace_std(model, renderer, truth, landmarks, effective_pixels, pixel_sdev=
     return out
 
 
+def laplace_with_pose_std(model, renderer, truth, landmarks, effective_pixels, pixel_sdev=0.043, lm_sdev=2.0):
+    """{label: (placed std (N,), model-frame std (N,))} of the posterior of shape, angles,
+    translation and focal length (log-normal focal prior of the sampling phase) linearised at
+    ``truth``."""
+    import numpy as np
+    from dataclasses import replace
+    from momo_prt.core import projection as pj
+    from momo_prt.core.fitting.fitter import FOCAL_LOG_SDEV
+    from momo_prt.core.params import MoMoInstance, Pose
+    K = model.shape.rank
+    names = [lm.name for lm in landmarks if lm.visible]
+    P = truth.pose
+    x0 = np.concatenate([truth.momo.shape, [P.yaw, P.pitch, P.roll, *P.translation, truth.camera.focal_length]])
+
+    def at(x):
+        yaw, pitch, roll, tx, ty, tz, f = x[K:]
+        return truth.with_momo(MoMoInstance(tuple(x[:K]), truth.momo.color)).with_pose(
+            Pose(1.0, (tx, ty, tz), yaw=yaw, pitch=pitch, roll=roll)).with_camera(replace(truth.camera, focal_length=f))
+
+    def frames(p):
+        x = model.shape_points(p.momo.shape, None)
+        cam = x @ pj.model_view(p)[:3, :3].T
+        return cam - cam.mean(0), x
+    steps = np.concatenate([np.full(K, 0.02), [1e-3] * 3, [0.5, 0.5, 2.0, 0.01]])
+    Ji, Jl, Jp, Jm = [], [], [], []
+    for k, h in enumerate(steps):
+        e = np.zeros_like(x0)
+        e[k] = h
+        hi, lo = at(x0 + e), at(x0 - e)
+        ih, il = renderer.render(hi), renderer.render(lo)
+        d = (ih[..., :3] - il[..., :3]) / (2 * h)
+        d[~((ih[..., 3] > 0) & (il[..., 3] > 0))] = 0.0
+        Ji.append(d.ravel())
+        Jl.append(((renderer.landmark_window(hi, names)[1][:, :2] - renderer.landmark_window(lo, names)[1][:, :2])
+                   / (2 * h)).ravel())
+        (ph, mh), (pl, ml) = frames(hi), frames(lo)
+        Jp.append((ph - pl) / (2 * h))
+        Jm.append((mh - ml) / (2 * h))
+    Ji, Jl = np.array(Ji).T, np.array(Jl).T
+    Jp, Jm = np.array(Jp).transpose(1, 2, 0), np.array(Jm).transpose(1, 2, 0)
+    prior = np.zeros(x0.size)
+    prior[:K] = 1.0
+    prior[-1] = 1.0 / (FOCAL_LOG_SDEV * truth.camera.focal_length) ** 2
+    pixels = truth.image_size.width * truth.image_size.height
+    out = {}
+    for n in effective_pixels:
+        C = np.linalg.inv(np.diag(prior) + Jl.T @ Jl / lm_sdev ** 2 + Ji.T @ Ji / pixel_sdev ** 2 / (pixels / n))
+        out[f"{n:g} px"] = tuple(np.sqrt(np.einsum("vip,pq,viq->v", J, C, J)) for J in (Jp, Jm))
+    return out
+
+
 def refine(model, renderer, img, landmarks, start, sdev=0.043, lm_sdev=2.0):
     """Gauss–Newton (trust region, finite-difference Jacobian) on pixel, landmark and prior
     residuals over shape, colour, pose, focal length and light, from ``start``."""
@@ -143,14 +198,20 @@ def main():
                        n_expression=0, seed=1, samples=100, sample_every=20)
         res = FitSetup(model, img, lms, o).run()
         s = un.summarise(model, res.best, [res.samples])
-        err = np.linalg.norm(s.mean_points - model.shape_points(truth.momo.shape, None), axis=1)
+        x_true = model.shape_points(truth.momo.shape, None)
+        err = np.linalg.norm(s.mean_points - un.placed_points(x_true, truth.pose, res.best.pose,
+                                                              model.shape_points(res.best.momo.shape, None)), axis=1)
 
         def pair(v):
             return f"{np.median(v[seen]):.2f} / {np.median(v[~seen]):.2f}"
+        c = un.calibration(model, s, truth)
         print(f"\ntarget {seed}: {int((~seen).sum())} of {seen.size} vertices hidden, "
               f"{sum(lm.visible for lm in lms)} of {len(lms)} landmarks seen")
-        print(f"  sampled (defaults): std {pair(s.position_std)}, error of the posterior mean {pair(err)}, "
-              f"coverage {un.calibration(model, s, truth)['coverage']:.2f}")
+        print(f"  sampled (defaults): placed std {pair(s.position_std)} (model frame {pair(s.model_position_std)}), "
+              f"error of the posterior mean {pair(err)}, coverage {c['coverage']:.2f} "
+              f"(model frame {c['model_frame']['coverage']:.2f})")
+        print("  Laplace with the pose at the truth, placed (model frame): " + ", ".join(
+            f"{k} {pair(p)} ({pair(m)})" for k, (p, m) in laplace_with_pose_std(model, renderer, truth, lms, eff).items()))
         lap = laplace_std(model, renderer, truth, lms, eff)
         print("  Laplace at the truth: " + ", ".join(f"{k} {pair(v)}" for k, v in lap.items()))
         ev = ImageEvaluator(img)

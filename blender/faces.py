@@ -332,10 +332,16 @@ def read_uncertainty(me) -> dict:
     return out
 
 
-def write_sample_keys(obj, model, samples) -> list:
+def write_sample_keys(obj, model, samples, best) -> list:
     """Shape keys ``sample 01`` … of posterior samples' identities (their shape coefficients, no
     expression: relative to *Basis*, so with expression keys on, key value 1 = that sample's
-    identity with the fitted expression); replaces earlier sample keys. Returns their names."""
+    identity with the fitted expression), each in the placed frame of the fit ``best``
+    (``core.uncertainty.placed_points``: turned by the sample's pose relative to the best's,
+    so the object's transform shows it as it lies over the photo). ``samples``:
+    ``{"shape": […], "pose": [yaw, pitch, roll, scaling]}`` (a bare coefficient list: the
+    best's pose). Replaces earlier sample keys. Returns their names."""
+    from ..core.params import Pose
+    from ..core.uncertainty import placed_points
     if obj.data.shape_keys is None:
         obj.shape_key_add(name="Basis", from_mix=False)
     blocks = obj.data.shape_keys.key_blocks
@@ -343,10 +349,17 @@ def write_sample_keys(obj, model, samples) -> list:
         obj.shape_key_remove(kb)
     names = []
     zeros = np.zeros(model.expression.rank) if model.has_expression else None
-    for i, shape in enumerate(samples):
+
+    def identity(shape):
+        return model.shape_points(shape if np.size(shape) else None, zeros)
+    best_points = identity(best.momo.shape)
+    for i, sample in enumerate(samples):
+        shape, pose = (sample["shape"], sample["pose"]) if isinstance(sample, dict) else (sample, None)
+        pose = best.pose if pose is None else Pose(pose[3], best.pose.translation, yaw=pose[0], pitch=pose[1],
+                                                   roll=pose[2])
         name = f"{SAMPLE_KEY_PREFIX}{i + 1:02d}"
         kb = obj.shape_key_add(name=name, from_mix=False)
-        kb.data.foreach_set("co", np.asarray(model.shape_points(shape if np.size(shape) else None, zeros),
+        kb.data.foreach_set("co", np.asarray(placed_points(identity(shape), pose, best.pose, best_points),
                                              np.float32).ravel())
         kb.slider_min, kb.slider_max, kb.value = 0.0, 1.0, 0.0
         names.append(name)

@@ -35,8 +35,9 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     fit_image_error: FloatProperty(name="Image error", description="Mean RGB distance over the face pixels")
     fit_landmark_error: FloatProperty(name="Landmark error", subtype="PIXEL",
                                       description="Mean distance of fitted to target landmarks (pixels)")
-    fit_samples: StringProperty(name="Posterior samples", description="Shape coefficients of the last fit's posterior "
-                                                                      "samples (JSON list), for Sample Faces")
+    fit_samples: StringProperty(name="Posterior samples", description="Shape coefficients and pose rotations of the "
+                                                                      "last fit's posterior samples (JSON list), for "
+                                                                      "Sample Faces")
     # an empty that is a landmark on the photo (blender/photo_landmarks.py)
     landmark: StringProperty(name="Landmark", description="Landmark name (Basel naming, the subject's left/right) "
                                                           "of this point on the photo")

@@ -7,9 +7,20 @@ independent, which makes the raw posterior orders of magnitude too narrow (per-v
 0.01 mm where the fit is mm off); dividing the log-likelihood by T is the same as counting
 N/T independent pixels. T's default is calibrated on synthetic targets (bench/calibration.py).
 
-Per vertex (model frame, model units = mm for BFM and the built-in face):
+Per vertex, in the **placed frame** (model units = mm for BFM and the built-in face): each
+sample's points turned by its own pose into the camera's orientation and centred on their
+centroid, then expressed in the best fit's model axes (``placed_points``; the best itself is
+unchanged). This is the face as it lies over the photo, less its position: the photo pins the
+surface it sees in the camera's orientation, so a sample whose head is turned a little more and
+whose seen cheek is counter-deformed to match the photo is a sample whose *far* side swung. In the
+model frame the same sample counts as uncertainty of the *seen* side (``model_position_std``: the
+pose-shape compensation moves the pose's spread onto the seen side). The centroid removes the
+translation, whose depth is the perspective ridge's (a longer lens further away: 0.3–0.6 m of
+spread that moves every vertex alike and says nothing about which part is determined).
+
 * ``position_std``: √(σₓ² + σ_y² + σ_z²), the RMS distance of the samples from their mean;
 * ``depth_std``: the std along the viewing direction of the best fit (vertex → camera);
+* ``model_position_std``: ``position_std`` of the shapes alone (model frame, pose ignored);
 * ``albedo_std``: √(mean over RGB of σ²) of the albedo (linear RGB).
 Computed in one pass over the samples (Welford), so memory does not grow with their number.
 
@@ -116,21 +127,26 @@ def read_samples(path) -> dict:
 class Summary:
     """Per-vertex spreads of the samples (see the module docstring) and the posterior mean."""
 
-    position_std: np.ndarray     # (N,) model units
-    axis_std: np.ndarray         # (N, 3) std per model axis
-    depth_std: np.ndarray        # (N,)
+    position_std: np.ndarray     # (N,) model units, placed frame
+    axis_std: np.ndarray         # (N, 3) std per axis (the best's model axes), placed frame
+    depth_std: np.ndarray        # (N,) placed frame
     albedo_std: np.ndarray       # (N,)
-    mean_points: np.ndarray      # (N, 3) posterior mean shape (model frame)
+    mean_points: np.ndarray      # (N, 3) posterior mean of the placed points
     mean_params: object          # RenderParameter: mean coefficients, the best's pose, camera, light
     n_samples: int
     rhat: dict                   # parameter → split-R̂ (NaN with < 4 samples per chain)
     ess: dict = None             # parameter → effective sample size over all chains
+    model_position_std: np.ndarray = None   # (N,) model frame (the shapes alone)
+    model_axis_std: np.ndarray = None       # (N, 3) model frame
+    model_mean_points: np.ndarray = None    # (N, 3) posterior mean shape, model frame
+    best: object = None                     # the RenderParameter the placed frame is the fit's of
 
     def as_dict(self) -> dict:
         def stats(a):
             return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(a.max())}
         return {"samples": self.n_samples, "position_std": stats(self.position_std),
                 "depth_std": stats(self.depth_std), "albedo_std": stats(self.albedo_std),
+                "model_position_std": stats(self.model_position_std),
                 "rhat": {k: (None if not np.isfinite(v) else round(float(v), 4)) for k, v in self.rhat.items()},
                 "rhat_warning": [k for k, v in self.rhat.items() if np.isfinite(v) and v > RHAT_WARNING],
                 "effective_samples": {k: (None if not np.isfinite(v) else round(float(v), 1))
@@ -140,6 +156,22 @@ class Summary:
 def _instance(model, p):
     expr = (p.momo.expression or None) if model.has_expression else None
     return model.shape_points(p.momo.shape or None, expr), model.colors(p.momo.color or None)
+
+
+def _turn(pose) -> np.ndarray:
+    """The pose's linear part (rotation × scaling), model → world."""
+    return pj.pose_rotation(pose) * pose.scaling
+
+
+def placed_points(points, pose, best_pose, best_points) -> np.ndarray:
+    """``points`` (N, 3, model frame) of a sample with ``pose`` in the placed frame of the fit
+    (``best_pose``, ``best_points``): turned by the sample's pose, centred, turned back by the
+    best's, and put at the best's centroid — A_best⁻¹ (A x − mean(A x)) + mean(x_best), with A
+    a pose's rotation × scaling. The camera's orientation is common to all samples and cancels;
+    so does the translation. For the best itself: its own points."""
+    world = points @ _turn(pose).T
+    world -= world.mean(0)
+    return np.linalg.solve(_turn(best_pose), world.T).T + best_points.mean(0)
 
 
 def summarise(model, best, chains) -> Summary:
@@ -155,21 +187,19 @@ def summarise(model, best, chains) -> Summary:
     view = cam - pts0
     view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
     n = 0
-    mean_p, m2_p = np.zeros((N, 3)), np.zeros((N, 3))
-    mean_d, m2_d = np.zeros(N), np.zeros(N)
-    mean_c, m2_c = np.zeros((N, 3)), np.zeros((N, 3))
+    moments = {k: (np.zeros(shape), np.zeros(shape)) for k, shape in
+               (("placed", (N, 3)), ("model", (N, 3)), ("depth", N), ("albedo", (N, 3)))}
     for p in flat:
         pts, col = _instance(model, p)
-        d = (pts * view).sum(1)
+        placed = placed_points(pts, p.pose, best.pose, pts0)
         n += 1
-        for x, mean, m2 in ((pts, mean_p, m2_p), (d, mean_d, m2_d), (col, mean_c, m2_c)):
+        for key, x in (("placed", placed), ("model", pts), ("depth", (placed * view).sum(1)), ("albedo", col)):
+            mean, m2 = moments[key]
             delta = x - mean
             mean += delta / n
             m2 += delta * (x - mean)
     ddof = max(n - 1, 1)
-    position_std = np.sqrt(m2_p.sum(1) / ddof)
-    depth_std = np.sqrt(m2_d / ddof)
-    albedo_std = np.sqrt(m2_c.mean(1) / ddof)
+    var = {k: m2 / ddof for k, (_, m2) in moments.items()}
 
     def mean_coeffs(get):
         k = max(len(get(p)) for p in flat)
@@ -184,7 +214,10 @@ def summarise(model, best, chains) -> Summary:
     traces = {name: [[f(p) for p in chain] for chain in params] for name, f in RHAT_PARAMETERS.items()}
     rhat = {name: split_rhat(t) for name, t in traces.items()}
     ess = {name: effective_sample_size(t) for name, t in traces.items()}
-    return Summary(position_std, np.sqrt(m2_p / ddof), depth_std, albedo_std, mean_p.copy(), mean_params, n, rhat, ess)
+    return Summary(np.sqrt(var["placed"].sum(1)), np.sqrt(var["placed"]), np.sqrt(var["depth"]),
+                   np.sqrt(var["albedo"].mean(1)), moments["placed"][0].copy(), mean_params, n, rhat, ess,
+                   model_position_std=np.sqrt(var["model"].sum(1)), model_axis_std=np.sqrt(var["model"]),
+                   model_mean_points=moments["model"][0].copy(), best=best)
 
 
 def effective_sample_size(chains) -> float:
@@ -235,20 +268,29 @@ def split_rhat(chains) -> float:
 
 
 def calibration(model, summary: Summary, truth, k: float = 2.0) -> dict:
-    """How well the spread predicts the real error against the true parameters ``truth``:
-    ``coverage`` — the fraction of vertex coordinates (x, y, z, model frame) whose true value
+    """How well the spread predicts the real error against the true parameters ``truth``, in the
+    placed frame (the truth's points placed by its own pose, in the summary's fit's frame): ``coverage`` — the fraction of vertex coordinates whose true value
     lies within k·σ of the posterior mean (nominal 0.954 for k = 2 if the posterior were right);
-    ``rank_correlation`` — Spearman's ρ between per-vertex position std and true error (mm);
-    ``median_error`` and ``median_std`` in model units."""
-    from scipy import stats
+    ``rank_correlation`` — Spearman's ρ between per-vertex position std and true error;
+    ``median_error`` and ``median_std`` in model units; ``model_frame``: the same of the shapes
+    alone (model frame, pose ignored)."""
+    best = summary.best
     true_pts, _ = _instance(model, truth)
-    err = summary.mean_points - true_pts
-    sigma = summary.axis_std
-    inside = np.abs(err) <= k * np.maximum(sigma, 1e-12)
+    best_pts, _ = _instance(model, best)
+    placed = _coverage(summary.mean_points, summary.axis_std, summary.position_std,
+                       placed_points(true_pts, truth.pose, best.pose, best_pts), k)
+    return {**placed, "model_frame": _coverage(summary.model_mean_points, summary.model_axis_std,
+                                               summary.model_position_std, true_pts, k)}
+
+
+def _coverage(mean, axis_std, std, truth, k) -> dict:
+    from scipy import stats
+    err = mean - truth
+    inside = np.abs(err) <= k * np.maximum(axis_std, 1e-12)
     e = np.linalg.norm(err, axis=1)
-    rho = stats.spearmanr(summary.position_std, e).correlation
+    rho = stats.spearmanr(std, e).correlation
     return {"coverage": float(inside.mean()), "rank_correlation": float(rho), "median_error": float(np.median(e)),
-            "median_std": float(np.median(summary.position_std))}
+            "median_std": float(np.median(std))}
 
 
 def calibration_targets(model, count: int, seed: int, size: int = 128):
@@ -350,4 +392,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "colormap", "nice_scale", "heat_maps"]
+           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "colormap", "nice_scale", "heat_maps"]

@@ -178,8 +178,9 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
 
     @staticmethod
     def _write_uncertainty(obj, setup, best, samples):
-        """The posterior samples' spreads as point attributes shape_std (model units) and
-        albedo_std, and their shape coefficients (for Sample Faces); cleared without samples."""
+        """The posterior samples' spreads as point attributes shape_std (model units, placed
+        frame: core/uncertainty.py) and albedo_std, and their shape coefficients and pose
+        rotations (for Sample Faces); cleared without samples."""
         me, p = obj.data, obj.momo_prt
         if not samples:
             for name in faces.UNCERTAINTY_ATTRIBUTES.values():
@@ -192,7 +193,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         summary = un.summarise(setup.work, best, [params])
         for key, name in faces.UNCERTAINTY_ATTRIBUTES.items():
             faces.write_float_attribute(me, name, getattr(summary, key))
-        p.fit_samples = json.dumps([list(q.momo.shape) for q in params])
+        p.fit_samples = json.dumps([{"shape": list(q.momo.shape), "pose": [q.pose.yaw, q.pose.pitch, q.pose.roll,
+                                                                          q.pose.scaling]} for q in params])
 
 
 def _world_visible(context):

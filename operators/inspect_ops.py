@@ -115,7 +115,8 @@ class MOMO_PRT_OT_inspect(bpy.types.Operator):
 
 class MOMO_PRT_OT_sample_faces(bpy.types.Operator):
     """Put posterior samples of the last fit on the face as shape keys "sample 01" … (value 0 … 1),
-    to scrub through the spread of the reconstruction"""
+    each as it lies over the photo (turned by its own pose relative to the fit's), to scrub
+    through the spread of the reconstruction"""
 
     bl_idname = "momo_prt.sample_faces"
     bl_label = "Sample Faces"
@@ -130,13 +131,13 @@ class MOMO_PRT_OT_sample_faces(bpy.types.Operator):
 
     def execute(self, context):
         obj = active_face(context)
-        shapes = json.loads(obj.momo_prt.fit_samples or "[]")
-        if not shapes:
+        samples = json.loads(obj.momo_prt.fit_samples or "[]")
+        if not samples:
             self.report({"ERROR"}, "no posterior samples: fit with Posterior samples > 0 (Fit > Options)")
             return {"CANCELLED"}
-        pick = np.unique(np.linspace(0, len(shapes) - 1, min(self.count, len(shapes))).round().astype(int))
+        pick = np.unique(np.linspace(0, len(samples) - 1, min(self.count, len(samples))).round().astype(int))
         model = faces.load_model(obj.momo_prt.model_path)
-        names = faces.write_sample_keys(obj, model, [shapes[i] for i in pick])
+        names = faces.write_sample_keys(obj, model, [samples[i] for i in pick], _fit_params(obj))
         obj.data.update()
         self.report({"INFO"}, f"{len(names)} posterior samples as shape keys ({names[0]} … {names[-1]})")
         return {"FINISHED"}

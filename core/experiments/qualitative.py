@@ -32,24 +32,30 @@ def detected_landmarks(target, model, source="photo"):
 
 
 def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
-        robust_light=None, progress=None):
+        robust_light=None, progress=None, samples=0):
     """``landmarks`` None: detected in the photo (``detected_landmarks``). A photo larger than the
-    fitting size is fitted on its crop around the face; the panels show that crop."""
+    fitting size is fitted on its crop around the face; the panels show that crop. ``samples`` >
+    0: that many posterior samples per fit (the default sampling settings), their files in
+    ``fits/{prt,local}`` (samples.h5, uncertainty.png, uncertainty.json, posterior_mean.rps) and
+    both uncertainty maps in the report."""
     os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
     source = "detected" if landmarks is None else "given"
     if landmarks is None:
         landmarks = detected_landmarks(target, deluminated)
     H, W = target.shape[:2]
     init = RenderParameter.default_square().fit_to_image_size(W, H)
-    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light)
+    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light, samples=samples)
     t0 = time.perf_counter()
-    fits = {}
+    fits, uncertainty = {}, {}
     for name, m, tm in (("prt", deluminated, transfer_model), ("local", model, None)):
         setup = FitSetup(m, target, landmarks, opts, tm, init)
         res = setup.run((lambda s, n=name: progress(n, s)) if progress else None)
         fits[name] = (setup, res.best)
-        write_fit_outputs(os.path.join(out_dir, "fits", name), setup, res.best, save_png,
-                          model_uri=getattr(m, "source", "") or "")
+        fit_dir = os.path.join(out_dir, "fits", name)
+        write_fit_outputs(fit_dir, setup, res.best, save_png, model_uri=getattr(m, "source", "") or "")
+        if samples:
+            from ..fitting.outputs import write_uncertainty_outputs
+            uncertainty[name] = write_uncertainty_outputs(fit_dir, setup, res.best, [res.samples], save_png, (seed,))
     rows = []
     summary = {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {},
                "landmarks": {"source": source, "count": len(landmarks),
@@ -82,6 +88,10 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     save_png(os.path.join(out_dir, "images", "comparison.png"), strip)
     for i, im in enumerate(rows):
         save_png(os.path.join(out_dir, "images", f"{i}_{names[i].split(' (')[0].replace(' ', '_')}.png"), im)
+    if uncertainty:
+        summary["uncertainty"] = {name: {k: u[k] for k in ("samples", "temperature", "position_std", "depth_std",
+                                                          "albedo_std", "rhat_warning")}
+                                  for name, u in uncertainty.items()}
     summary["wall_seconds"] = time.perf_counter() - t0
     atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
     md = ["# Qualitative experiment", "",
@@ -95,6 +105,12 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
           "The albedo columns are the tutorial's \"disable illumination and shape\" view: where the local model "
           "darkens the albedo (eye sockets, under the nose), it paints self-shadowing into the texture; the PRT "
           "model explains it with shape and light instead."]
+    for name, u in uncertainty.items():
+        md += ["", f"**{'PRT' if name == 'prt' else 'Local'} posterior** ({u['samples']} samples, temperature "
+               f"{u['temperature']:g}): median position std {u['position_std']['median']:.2f} mm, depth std "
+               f"{u['depth_std']['median']:.2f} mm (placed frame){'; split-R̂ > 1.1: ' + ', '.join(u['rhat_warning']) if u['rhat_warning'] else ''}. "
+               "Position std, depth std and albedo std at the fitted pose:", "",
+               f"![{name} uncertainty](fits/{name}/uncertainty.png)"]
     text = "\n".join(md)
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
     atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, "Qualitative experiment"))

@@ -147,8 +147,9 @@ def fit_options(settings, seed):
 
 def run_target(setup: Setup, index: int, out_dir=None):
     """Select, render and fit one target (both methods); a JSON-able result dict. With
-    ``out_dir``, each fit's files (fit.rps, fit.png, albedo.png, compare.png, summary.json) go
-    to ``out_dir/targets/target_NNN/{prt,local}``."""
+    ``out_dir``, each fit's files (fit.rps, fit.png, albedo.png, compare.png, summary.json; with
+    samples also samples.h5, uncertainty.png, uncertainty.json, posterior_mean.rps) go to
+    ``out_dir/targets/target_NNN/{prt,local}``."""
     s = setup.settings
     rng = np.random.default_rng([s.seed, index])
     t0 = time.perf_counter()
@@ -168,10 +169,15 @@ def run_target(setup: Setup, index: int, out_dir=None):
         calibration = {name: posterior_calibration(fit_setups[name], results[name], truth, target, landmarks, s)
                        for name, truth in (("prt", gt_global), ("local", gt_local))}
     if out_dir is not None:
+        from ..fitting.outputs import write_uncertainty_outputs
         from .report import save_png
         for name, fs in fit_setups.items():
-            write_fit_outputs(os.path.join(out_dir, "targets", f"target_{index:03d}", name), fs, fits[name], save_png,
-                              truth=gt_global if name == "prt" else gt_local)
+            fit_dir = os.path.join(out_dir, "targets", f"target_{index:03d}", name)
+            truth = gt_global if name == "prt" else gt_local
+            write_fit_outputs(fit_dir, fs, fits[name], save_png, truth=truth)
+            if s.samples:
+                write_uncertainty_outputs(fit_dir, fs, fits[name], [results[name].samples], save_png, (opts.seed,),
+                                          truth=truth)
     return {
         "index": index, "difference_face": d_face, "difference_light": d_light,
         "truth_global": to_json(gt_global), "truth_local": to_json(gt_local),

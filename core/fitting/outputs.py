@@ -83,7 +83,7 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
 def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(), truth=None) -> dict:
     """The posterior samples' files (``chains``: one list of fitter Samples per chain):
     ``samples.h5`` (schema: core/uncertainty.py, README), ``uncertainty.png`` (position std,
-    depth std in model units, albedo std at the fit's pose), ``posterior_mean.rps`` (the mean
+    depth std in model units — placed frame, core/uncertainty.py — and albedo std at the fit's pose), ``posterior_mean.rps`` (the mean
     coefficients with the best's pose, camera and light, for the whole photo) and
     ``uncertainty.json``; returns the JSON's content."""
     from .. import uncertainty as un
@@ -101,7 +101,7 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
     write_rps(os.path.join(out_dir, "posterior_mean.rps"), setup.to_photo(summary.mean_params))
     out = {"temperature": T, "effective_pixels": o.sample_effective_pixels, "every": o.sample_every,
            "burn_in": o.sample_burn_in, "chains": len(chains), "seeds": list(seeds) or [o.seed],
-           "panels": ["position std (mm)", "depth std (mm)", "albedo std"], **summary.as_dict()}
+           "panels": ["position std (mm)", "depth std (mm)", "albedo std"], "frame": "placed", **summary.as_dict()}
     if truth is not None:
         out["calibration"] = un.calibration(setup.model, summary, setup.to_fitting_image(truth))
     atomic_write_text(os.path.join(out_dir, "uncertainty.json"), json.dumps(out, indent=2) + "\n")

@@ -42,14 +42,24 @@ def test_fit_with_samples_gives_uncertainty_modes_and_sample_faces(synthetic_low
     face = bpy.context.active_object
     assert _fit(target, samples=10, sample_every=5, sample_burn_in=20) == {"FINISHED"}
     assert face.momo_prt.fit_iterations == 100
-    shapes = json.loads(face.momo_prt.fit_samples)
-    assert len(shapes) == 10
+    samples = json.loads(face.momo_prt.fit_samples)
+    assert len(samples) == 10
     spread = faces.read_uncertainty(face.data)
     assert set(spread) == {"position_std", "albedo_std"} and spread["position_std"].max() > 0
-    # the spreads are those of the samples (recomputed here from their shape coefficients)
+    # the spreads are those of the samples, placed (recomputed here from their shape coefficients
+    # and pose rotations: camera orientation, centred, back in the fit's model axes)
+    from momo_prt.core.projection import pose_rotation
     model = read_model(synthetic_low["face"])
-    pts = np.array([model.shape_points(s) for s in shapes])
-    np.testing.assert_allclose(spread["position_std"], np.sqrt(pts.var(0, ddof=1).sum(1)), rtol=1e-4, atol=1e-5)
+    best = from_json(json.loads(face.momo_prt.fit_rps))
+    back = np.linalg.inv(pose_rotation(best.pose))
+
+    def placed(s):
+        x = model.shape_points(s["shape"]) @ (pose_rotation(Pose(1.0, (0, 0, 0), yaw=s["pose"][0], pitch=s["pose"][1],
+                                                                   roll=s["pose"][2])) * s["pose"][3]).T
+        return (x - x.mean(0)) @ back.T / best.pose.scaling + model.shape_points(best.momo.shape).mean(0)
+    pts = np.array([placed(s) for s in samples])
+    assert np.ptp([s["pose"][0] for s in samples]) > 0          # the samples' yaw varies
+    np.testing.assert_allclose(spread["position_std"], np.sqrt(pts.var(0, ddof=1).sum(1)), rtol=1e-3, atol=1e-4)
     assert bpy.ops.momo_prt.inspect(mode="SHAPE_UNCERTAINTY") == {"FINISHED"}
     attr = face.data.color_attributes["inspect"]
     rgba = np.empty(len(face.data.vertices) * 4, np.float32)
@@ -62,7 +72,7 @@ def test_fit_with_samples_gives_uncertainty_modes_and_sample_faces(synthetic_low
     assert names == ["sample 01", "sample 02", "sample 03"]
     co = np.empty(len(face.data.vertices) * 3, np.float32)
     keys["sample 03"].data.foreach_get("co", co)
-    np.testing.assert_allclose(co.reshape(-1, 3), model.shape_points(shapes[-1]), atol=1e-3)
+    np.testing.assert_allclose(co.reshape(-1, 3), pts[-1], atol=1e-3)
     # again: replaced, not added
     assert bpy.ops.momo_prt.sample_faces(count=2) == {"FINISHED"}
     assert [k.name for k in face.data.shape_keys.key_blocks if k.name.startswith("sample ")] == ["sample 01",

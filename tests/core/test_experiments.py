@@ -114,6 +114,24 @@ def test_qualitative_report(pair, tmp_path):
     assert Image.open(tmp_path / "images/comparison.png").size == (7 * 96, 96)
 
 
+@pytest.mark.slow
+def test_qualitative_with_samples_writes_each_fits_uncertainty(pair, tmp_path):
+    from momo_prt.core.experiments import qualitative
+    from momo_prt.core.params import ImageSize
+    face, delum, tm = pair
+    r = MoMoRenderer(face.truncate(5, 5))
+    p = RenderParameter.default_square().with_image_size(ImageSize(64, 64))
+    target = r.render(p)
+    target[..., 3] = 1.0
+    summary = qualitative.run(face, delum, tm, target, r.render_landmarks(p), tmp_path, iterations=10, samples=4)
+    md = (tmp_path / "report.md").read_text()
+    for name in ("prt", "local"):
+        u = json.loads((tmp_path / "fits" / name / "uncertainty.json").read_text())
+        assert u["samples"] == 4 and summary["uncertainty"][name]["position_std"] == u["position_std"]
+        assert (tmp_path / "fits" / name / "uncertainty.png").exists()
+        assert f"fits/{name}/uncertainty.png" in md
+
+
 def test_p_values_below_a_thousandth_are_not_printed_as_zero():
     from momo_prt.core.experiments.quantitative import format_p
     assert format_p(0.0004) == "< 0.001" and format_p(0.0) == "< 0.001"
@@ -179,3 +197,13 @@ def test_quantitative_with_samples_reports_the_posterior_calibration(pair, tmp_p
     assert rows[0].startswith("target,method,setting,coverage") and len(rows) == 1 + 2 * 2 * 2
     doc = json.loads((tmp_path / "summary.json").read_text())
     assert set(doc["calibration"]) == {"prt/raw", "prt/calibrated", "local/raw", "local/calibrated"}
+    # and beside each fit's files, its posterior's: samples.h5, uncertainty.png/.json (the same
+    # calibration as the report's "calibrated")
+    from PIL import Image
+    for r in results:
+        for method in ("prt", "local"):
+            d = tmp_path / "targets" / f"target_{r['index']:03d}" / method
+            u = json.loads((d / "uncertainty.json").read_text())
+            assert u["samples"] == 15 and u["frame"] == "placed"
+            assert u["calibration"]["coverage"] == pytest.approx(r["calibration"][method]["calibrated"]["coverage"])
+            assert Image.open(d / "uncertainty.png").size[0] > 3 * 128 and (d / "samples.h5").exists()

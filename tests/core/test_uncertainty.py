@@ -205,19 +205,58 @@ def test_summaries_equal_a_direct_computation(face):
     rng = np.random.default_rng(1)
     _, _, truth = _target(face)
     params = [truth.with_momo(truth.momo.copy_with(shape=tuple(rng.normal(0, 1, 10)), color=tuple(rng.normal(0, 1, 10))))
+              .with_pose(Pose(1.0, tuple(np.array(truth.pose.translation) + rng.normal(0, 30, 3)),
+                              yaw=truth.pose.yaw + rng.normal(0, 0.05), pitch=rng.normal(0, 0.05), roll=rng.normal(0, 0.05)))
               for _ in range(30)]
     s = un.summarise(face, truth, [params[:15], params[15:]])
     pts = np.array([face.shape_points(p.momo.shape) for p in params])
     col = np.array([face.colors(p.momo.color) for p in params])
-    np.testing.assert_allclose(s.axis_std, pts.std(0, ddof=1), rtol=1e-9)
-    np.testing.assert_allclose(s.position_std, np.sqrt((pts.var(0, ddof=1)).sum(1)), rtol=1e-9)
+    # placed frame, directly: camera-frame points (the full model-view transform) less their
+    # centroid, rotated back by the best's model-view rotation, at the best's centroid
+    from momo_prt.core import projection as pj
+    best_pts = face.shape_points(truth.momo.shape)
+    back = np.linalg.inv(pj.model_view(truth)[:3, :3])
+    placed = []
+    for p, x in zip(params, pts):
+        mv = pj.model_view(p)
+        cam = x @ mv[:3, :3].T + mv[:3, 3]
+        placed.append((cam - cam.mean(0)) @ back.T + best_pts.mean(0))
+    placed = np.array(placed)
+    np.testing.assert_allclose(s.axis_std, placed.std(0, ddof=1), rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(s.position_std, np.sqrt((placed.var(0, ddof=1)).sum(1)), rtol=1e-7)
+    np.testing.assert_allclose(s.mean_points, placed.mean(0), atol=1e-8)
+    np.testing.assert_allclose(s.model_axis_std, pts.std(0, ddof=1), rtol=1e-9)
+    np.testing.assert_allclose(s.model_position_std, np.sqrt((pts.var(0, ddof=1)).sum(1)), rtol=1e-9)
+    np.testing.assert_allclose(s.model_mean_points, pts.mean(0), atol=1e-9)
     np.testing.assert_allclose(s.albedo_std, np.sqrt(col.var(0, ddof=1).mean(1)), rtol=1e-9)
-    np.testing.assert_allclose(s.mean_points, pts.mean(0), atol=1e-9)
     assert s.n_samples == 30 and s.depth_std.shape == (face.n_vertices,)
+    # the best itself is unchanged by the placing
+    np.testing.assert_allclose(un.placed_points(best_pts, truth.pose, truth.pose, best_pts), best_pts, atol=1e-9)
     # the posterior mean's coefficients are the samples' mean
     np.testing.assert_allclose(s.mean_params.momo.shape, np.mean([p.momo.shape for p in params], 0), atol=1e-12)
     c = un.calibration(face, s, params[0])
     assert 0.0 <= c["coverage"] <= 1.0 and -1.0 <= c["rank_correlation"] <= 1.0
+    assert 0.0 <= c["model_frame"]["coverage"] <= 1.0
+
+
+def test_the_placed_frame_ignores_where_the_face_is_and_sees_how_it_is_turned(face):
+    """Samples that differ only in translation have no placed spread; samples that differ only
+    in rotation have no model-frame spread, and their placed spread grows with the distance
+    from the turn's axis through the centroid."""
+    _, _, truth = _target(face)
+    rng = np.random.default_rng(2)
+    moved = [truth.with_pose(dataclasses.replace(truth.pose, translation=tuple(
+        np.array(truth.pose.translation) + rng.normal(0, 50, 3)))) for _ in range(10)]
+    s = un.summarise(face, truth, [moved])
+    assert s.position_std.max() < 1e-9 and s.model_position_std.max() < 1e-9
+    turned = [truth.with_pose(dataclasses.replace(truth.pose, yaw=truth.pose.yaw + d))
+              for d in rng.normal(0, 0.02, 10)]
+    s = un.summarise(face, truth, [turned])
+    assert s.model_position_std.max() < 1e-9
+    x = face.shape_points(truth.momo.shape)
+    r = np.linalg.norm((x - x.mean(0))[:, [0, 2]], axis=1)      # distance from the vertical axis (yaw)
+    np.testing.assert_allclose(s.position_std, r * np.std([p.pose.yaw for p in turned], ddof=1), rtol=0.01,
+                               atol=1e-3)
 
 
 def test_split_rhat_is_one_for_mixed_chains_and_large_for_stuck_ones():
@@ -295,6 +334,99 @@ def test_effective_sample_size_of_independent_and_autocorrelated_chains():
         x[t] = phi * x[t - 1] + e[t]
     assert un.effective_sample_size([x]) == pytest.approx(x.size * (1 - phi) / (1 + phi), rel=0.25)
     assert un.effective_sample_size([np.ones(10)]) == 10 and np.isnan(un.effective_sample_size([[1.0, 2.0]]))
+
+
+def _yaw_06_target(face, seed):
+    """A turned face (yaw 0.6) with the landmarks a detector would see, and which vertices the
+    camera sees (bench/far_side.py's targets)."""
+    rng = np.random.default_rng(1000 + seed)
+    L = np.zeros((9, 3))
+    L[0] = rng.uniform(0.8, 1.1, 3)
+    L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
+    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (0, 0, -1000), yaw=0.6)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(rng.normal(0, 1, face.shape.rank)), tuple(rng.normal(0, 1, face.color.rank))))
+    r = MoMoRenderer(face)
+    img = r.render(truth)
+    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+    img[..., 3] = 1.0
+    return img, r.render_landmarks(truth, occlusion=True), truth, r.vertex_visibility(truth)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_at_the_truth_the_posterior_leaves_the_far_side_more_open_where_the_face_is_placed(face, seed):
+    """The posterior linearised at the truth of a yaw-0.6 target (Laplace: prior N(0, I) on the
+    shape and the sampling phase's log-normal focal-length prior; landmarks σ = 2 px; the image
+    at the default 8 effective pixels; central-difference Jacobians; shape, angles, translation
+    and focal length free) — what a perfectly mixing sampler would show. In the placed frame the
+    hidden vertices' median std exceeds the seen ones' by more than 5 % (measured 10–19 %);
+    in the model frame it does *not* (0.94–0.97): there the pose's spread, compensated by the
+    shape, lands on the seen side. This is why the summaries are placed (core/uncertainty.py)."""
+    from dataclasses import replace
+    from momo_prt.core import projection as pj
+    from momo_prt.core.fitting.fitter import FOCAL_LOG_SDEV
+    img, lms, truth, seen = _yaw_06_target(face, seed)
+    r = MoMoRenderer(face)
+    names = [lm.name for lm in lms if lm.visible]
+    K = face.shape.rank
+    P = truth.pose
+    x0 = np.concatenate([truth.momo.shape, [P.yaw, P.pitch, P.roll, *P.translation, truth.camera.focal_length]])
+
+    def at(x):
+        yaw, pitch, roll, tx, ty, tz, f = x[K:]
+        return truth.with_momo(truth.momo.copy_with(shape=tuple(x[:K]))).with_pose(
+            Pose(1.0, (tx, ty, tz), yaw=yaw, pitch=pitch, roll=roll)).with_camera(replace(truth.camera, focal_length=f))
+
+    def frames(p):
+        x = face.shape_points(p.momo.shape)
+        mv = pj.model_view(p)
+        cam = x @ mv[:3, :3].T + mv[:3, 3]
+        return cam - cam.mean(0), x
+    steps = np.concatenate([np.full(K, 0.02), [1e-3] * 3, [0.5, 0.5, 2.0, 0.01]])
+    Ji, Jl, Jp, Jm = [], [], [], []
+    for k, h in enumerate(steps):
+        e = np.zeros_like(x0)
+        e[k] = h
+        hi, lo = at(x0 + e), at(x0 - e)
+        ih, il = r.render(hi), r.render(lo)
+        d = (ih[..., :3] - il[..., :3]) / (2 * h)
+        d[~((ih[..., 3] > 0) & (il[..., 3] > 0))] = 0.0
+        Ji.append(d.ravel())
+        Jl.append(((r.landmark_window(hi, names)[1][:, :2] - r.landmark_window(lo, names)[1][:, :2]) / (2 * h)).ravel())
+        (ph, mh), (pl, ml) = frames(hi), frames(lo)
+        Jp.append((ph - pl) / (2 * h))
+        Jm.append((mh - ml) / (2 * h))
+    Ji, Jl = np.array(Ji).T, np.array(Jl).T
+    prior = np.zeros(x0.size)
+    prior[:K] = 1.0
+    prior[-1] = 1.0 / (FOCAL_LOG_SDEV * truth.camera.focal_length) ** 2
+    o = FitOptions()
+    T = 128 * 128 / o.sample_effective_pixels
+    C = np.linalg.inv(np.diag(prior) + Jl.T @ Jl / o.lm_sdev ** 2 + Ji.T @ Ji / o.pixel_sdev ** 2 / T)
+
+    def far_over_near(J):
+        J = np.array(J).transpose(1, 2, 0)
+        std = np.sqrt(np.einsum("vip,pq,viq->v", J, C, J))
+        return np.median(std[~seen]) / np.median(std[seen])
+    placed, model_frame = far_over_near(Jp), far_over_near(Jm)
+    assert placed > 1.05 and model_frame < 1.0, (placed, model_frame)
+
+
+@pytest.mark.slow
+def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_side(face):
+    """Issue 17's far-side check: yaw 0.6, the default sampling (8 effective pixels, 100 samples
+    every 20th), the landmarks a detector would see. The hidden vertices' median position std
+    (placed frame) exceeds the seen ones' by more than 5 %, on each of three targets; measured
+    (fit seeds 1–3, default and one BLAS thread, 15 fits): 11–24 %; the depth std 10–41 %."""
+    o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
+                   samples=100, sample_every=20)
+    ratios = []
+    for seed in range(3):
+        img, lms, truth, seen = _yaw_06_target(face, seed)
+        res = FitSetup(face, img, lms, o).run()
+        s = un.summarise(face, res.best, [res.samples])
+        ratios.append(np.median(s.position_std[~seen]) / np.median(s.position_std[seen]))
+    assert min(ratios) > 1.05, ratios
 
 
 @pytest.mark.slow
