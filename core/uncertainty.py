@@ -299,25 +299,49 @@ def calibration_targets(model, count: int, seed: int, size: int = 128):
     ``model``, yaw uniform in ±0.6 rad, pitch ±0.15, translation N(0, 10 mm) at 1 m, an SH light
     with a random ambient term and a random first band; rendered with the local renderer at
     size² on a flat grey-blue background, the landmarks projected exactly (all visible)."""
-    from .params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
     from .renderer import MoMoRenderer
     rng = np.random.default_rng(seed)
     r = MoMoRenderer(model)
-    K, Kc = model.shape.rank, model.color.rank
     out = []
     for _ in range(count):
-        L = np.zeros((9, 3))
-        L[0] = rng.uniform(0.8, 1.1, 3)
-        L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
-        truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
-            Pose(1.0, (rng.normal(0, 10), rng.normal(0, 10), -1000), yaw=rng.uniform(-0.6, 0.6),
-                 pitch=rng.uniform(-0.15, 0.15))).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-            MoMoInstance(tuple(rng.normal(0, 1, K)), tuple(rng.normal(0, 1, Kc))))
-        img = r.render(truth)
-        img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
-        img[..., 3] = 1.0
-        out.append((img, r.render_landmarks(truth), truth))
+        light = _random_light(rng)
+        pose = dict(translation=(rng.normal(0, 10), rng.normal(0, 10), -1000), yaw=rng.uniform(-0.6, 0.6),
+                    pitch=rng.uniform(-0.15, 0.15))
+        out.append(_synthetic_target(r, rng, size, light, pose, occlusion=False))
     return out
+
+
+def far_side_target(model, seed: int, yaw: float = 0.6, size: int = 128):
+    """A turned face for the far-side check, as (image RGBA, landmarks, truth, seen): coefficients
+    N(0, 1), yaw ``yaw`` at 1 m, a random SH light as ``calibration_targets``', the landmarks a
+    detector would see (occluded ones not visible) and ``seen`` (N,) bool, the vertices the camera
+    sees (``MoMoRenderer.vertex_visibility``)."""
+    from .renderer import MoMoRenderer
+    rng = np.random.default_rng(1000 + seed)
+    r = MoMoRenderer(model)
+    img, lms, truth = _synthetic_target(r, rng, size, _random_light(rng), dict(translation=(0, 0, -1000), yaw=yaw),
+                                        occlusion=True)
+    return img, lms, truth, r.vertex_visibility(truth)
+
+
+def _random_light(rng):
+    from .params import SphericalHarmonicsLight
+    L = np.zeros((9, 3))
+    L[0] = rng.uniform(0.8, 1.1, 3)
+    L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
+    return SphericalHarmonicsLight(L)
+
+
+def _synthetic_target(renderer, rng, size, light, pose: dict, occlusion: bool):
+    from .params import ImageSize, MoMoInstance, Pose, RenderParameter
+    model = renderer.model
+    truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
+        Pose(1.0, **pose)).with_environment_map(light).with_momo(
+        MoMoInstance(tuple(rng.normal(0, 1, model.shape.rank)), tuple(rng.normal(0, 1, model.color.rank))))
+    img = renderer.render(truth)
+    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
+    img[..., 3] = 1.0
+    return img, renderer.render_landmarks(truth, occlusion=occlusion), truth
 
 
 # -- uncertainty.png -----------------------------------------------------------------------
@@ -392,4 +416,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "colormap", "nice_scale", "heat_maps"]
+           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "far_side_target", "colormap", "nice_scale", "heat_maps"]

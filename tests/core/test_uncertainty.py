@@ -336,79 +336,37 @@ def test_effective_sample_size_of_independent_and_autocorrelated_chains():
     assert un.effective_sample_size([np.ones(10)]) == 10 and np.isnan(un.effective_sample_size([[1.0, 2.0]]))
 
 
-def _yaw_06_target(face, seed):
-    """A turned face (yaw 0.6) with the landmarks a detector would see, and which vertices the
-    camera sees (bench/far_side.py's targets)."""
-    rng = np.random.default_rng(1000 + seed)
-    L = np.zeros((9, 3))
-    L[0] = rng.uniform(0.8, 1.1, 3)
-    L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
-    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
-        Pose(1.0, (0, 0, -1000), yaw=0.6)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-        MoMoInstance(tuple(rng.normal(0, 1, face.shape.rank)), tuple(rng.normal(0, 1, face.color.rank))))
-    r = MoMoRenderer(face)
-    img = r.render(truth)
-    img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
-    img[..., 3] = 1.0
-    return img, r.render_landmarks(truth, occlusion=True), truth, r.vertex_visibility(truth)
+def test_the_laplace_posterior_of_a_landmark_only_shape_fit_is_the_closed_form(face):
+    """core.laplace with the pose fixed and no image term, against the closed-form posterior of
+    the orthographic landmark case: per-vertex std √diag(B Σ Bᵀ) with B the shape basis."""
+    from momo_prt.core.laplace import laplace_position_std
+    model, lm, base, window, A, x0, target, mu, cov = _orthographic_landmark_case(face, K=3, sigma=4.0)
+    p = base.with_momo(MoMoInstance(tuple(mu), (0.0,)))
+    std = laplace_position_std(MoMoRenderer(model), p, lm.names, [None], with_pose=False, lm_sdev=4.0)[None]
+    B = np.stack([model.shape_points(np.eye(3)[k]) - model.shape_points(np.zeros(3)) for k in range(3)], 2)
+    expected = np.sqrt(np.einsum("vik,kl,vil->v", B, cov, B))
+    np.testing.assert_allclose(std["model"], expected, rtol=1e-3)
+    assert std["placed"].shape == expected.shape
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_at_the_truth_the_posterior_leaves_the_far_side_more_open_where_the_face_is_placed(face, seed):
-    """The posterior linearised at the truth of a yaw-0.6 target (Laplace: prior N(0, I) on the
-    shape and the sampling phase's log-normal focal-length prior; landmarks σ = 2 px; the image
-    at the default 8 effective pixels; central-difference Jacobians; shape, angles, translation
-    and focal length free) — what a perfectly mixing sampler would show. In the placed frame the
-    hidden vertices' median std exceeds the seen ones' by more than 5 % (measured 10–19 %);
-    in the model frame it does *not* (0.94–0.97): there the pose's spread, compensated by the
-    shape, lands on the seen side. This is why the summaries are placed (core/uncertainty.py)."""
-    from dataclasses import replace
-    from momo_prt.core import projection as pj
-    from momo_prt.core.fitting.fitter import FOCAL_LOG_SDEV
-    img, lms, truth, seen = _yaw_06_target(face, seed)
-    r = MoMoRenderer(face)
-    names = [lm.name for lm in lms if lm.visible]
-    K = face.shape.rank
-    P = truth.pose
-    x0 = np.concatenate([truth.momo.shape, [P.yaw, P.pitch, P.roll, *P.translation, truth.camera.focal_length]])
-
-    def at(x):
-        yaw, pitch, roll, tx, ty, tz, f = x[K:]
-        return truth.with_momo(truth.momo.copy_with(shape=tuple(x[:K]))).with_pose(
-            Pose(1.0, (tx, ty, tz), yaw=yaw, pitch=pitch, roll=roll)).with_camera(replace(truth.camera, focal_length=f))
-
-    def frames(p):
-        x = face.shape_points(p.momo.shape)
-        mv = pj.model_view(p)
-        cam = x @ mv[:3, :3].T + mv[:3, 3]
-        return cam - cam.mean(0), x
-    steps = np.concatenate([np.full(K, 0.02), [1e-3] * 3, [0.5, 0.5, 2.0, 0.01]])
-    Ji, Jl, Jp, Jm = [], [], [], []
-    for k, h in enumerate(steps):
-        e = np.zeros_like(x0)
-        e[k] = h
-        hi, lo = at(x0 + e), at(x0 - e)
-        ih, il = r.render(hi), r.render(lo)
-        d = (ih[..., :3] - il[..., :3]) / (2 * h)
-        d[~((ih[..., 3] > 0) & (il[..., 3] > 0))] = 0.0
-        Ji.append(d.ravel())
-        Jl.append(((r.landmark_window(hi, names)[1][:, :2] - r.landmark_window(lo, names)[1][:, :2]) / (2 * h)).ravel())
-        (ph, mh), (pl, ml) = frames(hi), frames(lo)
-        Jp.append((ph - pl) / (2 * h))
-        Jm.append((mh - ml) / (2 * h))
-    Ji, Jl = np.array(Ji).T, np.array(Jl).T
-    prior = np.zeros(x0.size)
-    prior[:K] = 1.0
-    prior[-1] = 1.0 / (FOCAL_LOG_SDEV * truth.camera.focal_length) ** 2
+    """The posterior linearised at the truth of a yaw-0.6 target (core.laplace: shape, angles,
+    translation and focal length free, the image at the default 8 effective pixels) — what a
+    perfectly mixing sampler would show. In the placed frame the hidden vertices' median std
+    exceeds the seen ones' by more than 5 % (measured 10–19 %); in the model frame it does *not*
+    (0.94–0.97): there the pose's spread, compensated by the shape, lands on the seen side. This
+    is why the summaries are placed (core/uncertainty.py)."""
+    from momo_prt.core.laplace import laplace_position_std
+    img, lms, truth, seen = un.far_side_target(face, seed)
     o = FitOptions()
-    T = 128 * 128 / o.sample_effective_pixels
-    C = np.linalg.inv(np.diag(prior) + Jl.T @ Jl / o.lm_sdev ** 2 + Ji.T @ Ji / o.pixel_sdev ** 2 / T)
+    std = laplace_position_std(MoMoRenderer(face), truth, [lm.name for lm in lms if lm.visible],
+                               [o.sample_effective_pixels], pixel_sdev=o.pixel_sdev,
+                               lm_sdev=o.lm_sdev)[o.sample_effective_pixels]
 
-    def far_over_near(J):
-        J = np.array(J).transpose(1, 2, 0)
-        std = np.sqrt(np.einsum("vip,pq,viq->v", J, C, J))
-        return np.median(std[~seen]) / np.median(std[seen])
-    placed, model_frame = far_over_near(Jp), far_over_near(Jm)
+    def far_over_near(v):
+        return np.median(v[~seen]) / np.median(v[seen])
+    placed, model_frame = far_over_near(std["placed"]), far_over_near(std["model"])
     assert placed > 1.05 and model_frame < 1.0, (placed, model_frame)
 
 
@@ -422,7 +380,7 @@ def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_
                    samples=100, sample_every=20)
     ratios = []
     for seed in range(3):
-        img, lms, truth, seen = _yaw_06_target(face, seed)
+        img, lms, truth, seen = un.far_side_target(face, seed)
         res = FitSetup(face, img, lms, o).run()
         s = un.summarise(face, res.best, [res.samples])
         ratios.append(np.median(s.position_std[~seen]) / np.median(s.position_std[seen]))
@@ -433,11 +391,11 @@ def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_
 def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face):
     """Issue 17's calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
     the default effective pixels were chosen on seed 100's): with the default sampling settings
-    the mean 2σ coverage of the true vertex coordinates lies within 0.1 of nominal (0.954), in
-    [0.85, 1.0]. Measured (session 10): 0.928 with the default BLAS threads, 0.868 with one (its
-    chains take other paths); two more sets of 10 (seeds 400, 500) cover 0.986 and 0.951. Most
-    fits over-cover (1.0), a few end far off along the perspective ridge (0.35–0.76) — README,
-    issue 17. The raw likelihood, same targets, covers far less — the check can fail."""
+    the mean 2σ coverage of the true vertex coordinates (placed frame) lies within 0.1 of nominal
+    (0.954), in [0.85, 1.0]. Measured (session 11): 0.938 with the default BLAS threads and 0.938
+    with one (its chains take other paths; in the model frame 0.928 / 0.868). Most fits cover
+    0.93–1.0, a few end off along the perspective ridge (0.48–0.84) — README, issue 17. The raw
+    likelihood, same targets, covers far less (0.01) — the check can fail."""
     def coverage(o, target):
         img, lms, truth = target
         res = FitSetup(face, img, lms, o).run()
