@@ -83,8 +83,10 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
 def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(), truth=None) -> dict:
     """The posterior samples' files (``chains``: one list of fitter Samples per chain):
     ``samples.h5`` (schema: core/uncertainty.py, README), ``uncertainty.png`` (position std,
-    depth std in model units — placed frame, core/uncertainty.py — and albedo std at the fit's pose), ``posterior_mean.rps`` (the mean
-    coefficients with the best's pose, camera and light, for the whole photo) and
+    depth std in model units — placed frame, core/uncertainty.py — and albedo std at the fit's pose),
+    ``posterior_mean.png`` (the posterior mean face rendered like ``fit.png``, to set beside it),
+    ``posterior_mean.rps`` (the mean coefficients with the best's pose, camera and light, for the
+    whole photo) and
     ``uncertainty.json``; returns the JSON's content."""
     from .. import uncertainty as un
     from .fitter import sample_temperature
@@ -99,6 +101,7 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
         setup.local_renderer, best, [("mm", summary.position_std), ("mm", summary.depth_std),
                                      ("", summary.albedo_std)]))
     write_rps(os.path.join(out_dir, "posterior_mean.rps"), setup.to_photo(summary.mean_params))
+    write_png(os.path.join(out_dir, "posterior_mean.png"), setup.renderer.render(summary.mean_params))
     out = {"temperature": T, "effective_pixels": o.sample_effective_pixels, "every": o.sample_every,
            "burn_in": o.sample_burn_in, "chains": len(chains), "seeds": list(seeds) or [o.seed],
            "panels": ["position std (mm)", "depth std (mm)", "albedo std"], "frame": "placed", **summary.as_dict()}

@@ -63,6 +63,10 @@ def test_two_chains_equal_two_single_runs_with_the_derived_seeds(cli, synthetic_
     assert png.shape[1] > 3 * 96 and png.shape[0] > 96
     mean = read_rps(tmp_path / "two" / "posterior_mean.rps")
     np.testing.assert_allclose(mean.momo.shape, np.mean(two["shape"], 0), atol=1e-9)
+    # … rendered beside the best: the same size as fit.png, a face on it, not the best's image
+    mean_png, fit_png = read_image(tmp_path / "two" / "posterior_mean.png"), read_image(tmp_path / "two" / "fit.png")
+    assert mean_png.shape == fit_png.shape and (mean_png[..., 3] > 0).mean() > 0.1
+    assert np.abs(mean_png - fit_png).max() > 0
     summary = json.loads((tmp_path / "two" / "summary.json").read_text())
     assert summary["samples"] == 24 and summary["iterations_done"] == 150
     # the samples are of the whole photo, as fit.rps

@@ -84,7 +84,7 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     assert result.get("browsed_ran_modally") and result["browsed_written"], result
     # the modal fit: progress rises and the mesh changes across timer ticks; ESC stops it and
     # keeps the best so far; a second fit runs to completion
-    assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 7
+    assert result["fit_invoke"] == [["RUNNING_MODAL"]] * 8
     # the fit runs in a worker process; every phase shows progress, the mesh moves in the landmark phase
     assert result["worker_pids"], "no worker process was seen"
     phases = result["fit_phases"]
@@ -129,7 +129,10 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
     while alive() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(), f"worker processes outlived Blender: {alive()}"
-    assert result["inspect"] == [["FINISHED"]] * 3
+    assert result["inspect"] == [["FINISHED"]] * 4
+    # a fit with posterior samples: the spreads on the face, Shape uncertainty shown, Sample Faces
+    assert result["samples_kept"] == 20 and result["uncertainty_attributes"] == ["albedo_std", "shape_std"]
+    assert result["sample_faces"] == ["FINISHED"] and result["sample_keys"] == ["sample 01", "sample 02", "sample 03"]
     before_fit2 = result["vertex0_at_fit_start"][1]     # recorded when the second fit started
     assert result["vertex0_after_fit2"] != before_fit2
     assert result["vertex0_after_undo"] == before_fit2, "undo did not restore the face before the fit"

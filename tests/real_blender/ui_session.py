@@ -274,6 +274,36 @@ def step_wait_browsed():
     return False
 
 
+def step_samples_fit_start():
+    """A fit with posterior samples (issue 17): the spreads go onto the face as attributes."""
+    s = bpy.context.scene.momo_prt
+    s.fit_samples, s.fit_sample_every, s.fit_sample_burn_in = 20, 5, 100
+    step_fit_start(300, seed=2)
+
+
+def step_samples_fit_wait():
+    if bpy.context.window_manager.momo_prt.is_running:
+        return True
+    s = bpy.context.scene.momo_prt
+    s.fit_samples = 0                       # the later fits without samples
+    obj = bpy.data.objects["face"]
+    result["samples_kept"] = len(json.loads(obj.momo_prt.fit_samples or "[]"))
+    result["uncertainty_attributes"] = sorted(a.name for a in obj.data.attributes if a.name.endswith("_std"))
+    return False
+
+
+def step_sample_faces():
+    """Sample Faces, then one sample's key at 1: that sample as it lies over the photo."""
+    win, area, region = view3d()
+    obj = bpy.data.objects["face"]
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        result["sample_faces"] = sorted(bpy.ops.momo_prt.sample_faces(count=3))
+    keys = obj.data.shape_keys.key_blocks
+    result["sample_keys"] = [k.name for k in keys if k.name.startswith("sample ")]
+    keys["sample 03"].value = 1.0
+    obj.data.update()
+
+
 state = {"step": 0, "tries": 0, "wait": 0}
 def step_inspect(mode):
     win, area, region = view3d()
@@ -399,7 +429,9 @@ STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider
          "fit2_start", "fit2_wait", "undo_fit", "shot_final", "inspect_shading", "shot_shading", "inspect_difference",
          "shot_difference", "inspect_albedo", "fallback_start", "fallback_wait", "exec_fit",
          "kill_start", "kill_worker", "after_kill", "fit3_start", "delete_face", "after_delete",
-         "reimport", "load_start", "load_file", "after_load", "reimport", "quit_fit_start", "quit"]
+         "reimport", "load_start", "load_file", "after_load", "reimport", "samples_fit_start", "samples_fit_wait",
+         "camera_view", "inspect_shape_uncertainty", "shot_shape_uncertainty", "sample_faces", "shot_sample_face",
+         "quit_fit_start", "quit"]
 EMPTY = bpy.data.filepath
 START = time.time()
 
@@ -470,8 +502,17 @@ def tick():
             step_undo_fit()
         elif name.startswith("inspect_"):
             step_inspect(name.split("_", 1)[1].upper())
-        elif name in ("shot_shading", "shot_difference"):
+        elif name in ("shot_shading", "shot_difference", "shot_shape_uncertainty"):
             screenshot(f"ui_inspect_{name.split('_', 1)[1]}.png")
+        elif name == "samples_fit_start":
+            step_samples_fit_start()
+        elif name == "samples_fit_wait":
+            again = step_samples_fit_wait() and state["tries"] < 900
+            state["tries"] += 1
+        elif name == "sample_faces":
+            step_sample_faces()
+        elif name == "shot_sample_face":
+            screenshot("ui_sample_face.png")
         elif name in ("fit3_start", "kill_start", "load_start", "quit_fit_start"):
             step_fit_start(100000)
         elif name == "experiment_start":
@@ -519,7 +560,7 @@ def tick():
         # and before a screenshot (the UI handles the event, then redraws); else one (≈ 1 s a
         # tick under software OpenGL, so this is most of the session's time)
         if name in ("wait_build", "fit2_wait", "wait_browsed", "fallback_wait", "kill_worker", "experiment_wait",
-                    "after_kill", "fit_start", "fit_watch"):
+                    "after_kill", "fit_start", "fit_watch", "samples_fit_wait"):
             state["wait"] = 0
         elif name in ("tab", "esc", "confirm_browser") or STEPS[state["step"]].startswith("shot_"):
             state["wait"] = 3
