@@ -392,10 +392,10 @@ def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nomin
     """Issue 17's calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
     the default effective pixels were chosen on seed 100's): with the default sampling settings
     the mean 2σ coverage of the true vertex coordinates (placed frame) lies within 0.1 of nominal
-    (0.954), in [0.85, 1.0]. Measured (session 11): 0.938 with the default BLAS threads and 0.938
+    (0.954), in [0.85, 1.0]. Measured (session 11): 0.938 with the default BLAS threads and 0.937
     with one (its chains take other paths; in the model frame 0.928 / 0.868). Most fits cover
-    0.93–1.0, a few end off along the perspective ridge (0.48–0.84) — README, issue 17. The raw
-    likelihood, same targets, covers far less (0.01) — the check can fail."""
+    0.92–1.0, two to four end off along the perspective ridge (0.47–0.92) — README, issue 17. The
+    raw likelihood, same targets, covers far less (0.01–0.02) — the check can fail."""
     def coverage(o, target):
         img, lms, truth = target
         res = FitSetup(face, img, lms, o).run()
