@@ -67,6 +67,57 @@ def fake_ambient_occlusion(points, triangles, normals):
     return 0.75 + 0.25 * np.tanh(normals[:, 2])
 
 
+def in_two_processes_of_one_thread(work, items):
+    """``[work(item) for item in items]``, the items split over two forked processes that run at
+    once, each limited to one BLAS thread (threadpoolctl, when installed: ./run installs it) —
+    BLAS threads do not make a fit faster, two of them beside each other only spin. The limit
+    changes the speed, not the numbers (measured: the same coverages as in this process; unlike
+    ``OPENBLAS_NUM_THREADS=1`` at start-up, whose chains take other paths)."""
+    import contextlib
+    import multiprocessing as mp
+    import traceback
+    try:
+        from threadpoolctl import threadpool_limits
+
+        def one_thread():
+            return threadpool_limits(limits=1)
+    except ImportError:
+        one_thread = contextlib.nullcontext
+    ctx = mp.get_context("fork")
+    halves = [list(range(len(items)))[k::2] for k in range(2)]
+
+    def child(indices, conn):
+        try:
+            with one_thread():
+                conn.send(("ok", [work(items[i]) for i in indices]))
+        except BaseException:
+            conn.send(("error", traceback.format_exc()))
+        finally:
+            conn.close()
+    running = []
+    for indices in halves:
+        receive, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=child, args=(indices, send))
+        proc.start()
+        send.close()
+        running.append((indices, proc, receive))
+    out = [None] * len(items)
+    for indices, proc, receive in running:
+        status, value = receive.recv()
+        proc.join()
+        assert status == "ok", value
+        for i, v in zip(indices, value):
+            out[i] = v
+    return out
+
+
+@pytest.fixture(scope="session")
+def in_two_processes():
+    """``in_two_processes(work, items)``: ``[work(item) for item in items]`` on two forked
+    processes at once (``in_two_processes_of_one_thread``), for tests made of several fits."""
+    return in_two_processes_of_one_thread
+
+
 @pytest.fixture(scope="session")
 def fake_ao():
     return fake_ambient_occlusion

@@ -36,10 +36,10 @@ def _target(face, seed):
 
 
 @pytest.fixture(scope="module")
-def fits(face):
+def fits(face, in_two_processes):
     model = face.truncate(N, N, 8)
-    out = []
-    for seed in SEEDS:
+
+    def fits_of(seed):
         truth, img, lms = _target(face, seed)
         row = {}
         for k in (5, 0):
@@ -55,8 +55,8 @@ def fits(face):
                       "geometry_error": float(np.linalg.norm(whole - model.shape_points(truth.momo.shape,
                                                                                           TRUE_EXPRESSION),
                                                              axis=1).mean())}
-        out.append(row)
-    return out
+        return row
+    return in_two_processes(fits_of, list(SEEDS))
 
 
 @pytest.mark.slow

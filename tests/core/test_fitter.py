@@ -46,16 +46,16 @@ RECOVERY_SEEDS = (1, 2, 3)
 
 
 @pytest.fixture(scope="module")
-def recovery(face):
-    """Three fits (chain seeds 1–3) of one target from the default square init with pose
-    initialisation: per fit, the error ratios after/before. MH chains are chaotic — a
+def recovery(face, in_two_processes):
+    """Three fits (chain seeds 1–3, two at a time) of one target from the default square init
+    with pose initialisation: per fit, the error ratios after/before. MH chains are chaotic — a
     different CPU's rounding gives another chain — so the thresholds apply to medians."""
     truth, target, lms, floor = make_target(face)
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
     r = MoMoRenderer(face.neutral().truncate(N, N))
     truth_albedo = r.model.colors(truth.momo.color)
-    rows = []
-    for seed in RECOVERY_SEEDS:
+
+    def one_fit(seed):
         opts = FitOptions(iterations=6000, n_shape=N, n_color=N, n_expression=0, seed=seed, landmark_iterations=500,
                           adapt_distance=False, with_focal_length=False)      # a neutral target: identity only
         res = fit(face, target, lms, init, opts)
@@ -68,7 +68,8 @@ def recovery(face):
         row["image_vs_noise"] = after["avgImageError"] / floor
         row["scaled_texture"] = (_scaled_texture_error(r.model.colors(res.best.momo.color), truth_albedo)
                                  / _scaled_texture_error(r.model.colors(), truth_albedo))
-        rows.append(row)
+        return row
+    rows = in_two_processes(one_fit, list(RECOVERY_SEEDS))
     return {k: float(np.median([row[k] for row in rows])) for k in rows[0]} | {"rows": rows}
 
 

@@ -371,42 +371,45 @@ def test_at_the_truth_the_posterior_leaves_the_far_side_more_open_where_the_face
 
 
 @pytest.mark.slow
-def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_side(face):
+def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_side(face, in_two_processes):
     """Issue 17's far-side check: yaw 0.6, the default sampling (8 effective pixels, 100 samples
     every 20th), the landmarks a detector would see. The hidden vertices' median position std
     (placed frame) exceeds the seen ones' by more than 5 %, on each of three targets; measured
     (fit seeds 1–3, default and one BLAS thread, 15 fits): 11–24 %; the depth std 10–41 %."""
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
                    samples=100, sample_every=20)
-    ratios = []
-    for seed in range(3):
+
+    def far_over_near(seed):
         img, lms, truth, seen = un.far_side_target(face, seed)
         res = FitSetup(face, img, lms, o).run()
         s = un.summarise(face, res.best, [res.samples])
-        ratios.append(np.median(s.position_std[~seen]) / np.median(s.position_std[seen]))
+        return np.median(s.position_std[~seen]) / np.median(s.position_std[seen])
+    ratios = in_two_processes(far_over_near, [0, 1, 2])
     assert min(ratios) > 1.05, ratios
 
 
 @pytest.mark.slow
-def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face):
+def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face, in_two_processes):
     """Issue 17's calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
     the default effective pixels were chosen on seed 100's): with the default sampling settings
     the mean 2σ coverage of the true vertex coordinates (placed frame) lies within 0.1 of nominal
-    (0.954), in [0.85, 1.0]. Measured (session 11): 0.938 with the default BLAS threads and 0.937
-    with one (its chains take other paths; in the model frame 0.928 / 0.868). Most fits cover
-    0.92–1.0, two to four end off along the perspective ridge (0.47–0.92) — README, issue 17. The
-    raw likelihood, same targets, covers far less (0.01–0.02) — the check can fail."""
-    def coverage(o, target):
-        img, lms, truth = target
-        res = FitSetup(face, img, lms, o).run()
-        return un.calibration(face, un.summarise(face, res.best, [res.samples]), truth)["coverage"]
-    targets = un.calibration_targets(face, 12, 200)
+    (0.954), in [0.85, 1.0]. The fits run two at a time (83 s instead of 170–200 s). Measured
+    (session 11): 0.938 (per fit 0.47–1.0; in the model frame 0.928); started with
+    ``OPENBLAS_NUM_THREADS=1`` the chains take other paths: 0.937 (0.77–1.0; model frame
+    0.868). A few fits end off along the perspective ridge — README, issue 17. The raw
+    likelihood, same targets, covers far less (0.01–0.02) — the check can fail."""
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
                    samples=100, sample_every=20)
     assert o.sample_effective_pixels == 8.0 and o.sample_burn_in == 2000
-    calibrated = [coverage(o, t) for t in targets]
+    raw_options = dataclasses.replace(o, sample_effective_pixels=None)
+    targets = un.calibration_targets(face, 12, 200)
+
+    def coverage(job):
+        options, (img, lms, truth) = job
+        res = FitSetup(face, img, lms, options).run()
+        return un.calibration(face, un.summarise(face, res.best, [res.samples]), truth)["coverage"]
+    *calibrated, raw = in_two_processes(coverage, [(o, t) for t in targets] + [(raw_options, targets[0])])
     assert 0.85 <= np.mean(calibrated) <= 1.0, calibrated
-    raw = coverage(dataclasses.replace(o, sample_effective_pixels=None), targets[0])
     assert raw < 0.5, raw
 
 
