@@ -24,7 +24,8 @@ INSPECT_MODES = [
     ("FULL", "Full", "Albedo × shading, as the fitter renders it"),
     ("DIFFERENCE", "Difference", "|rendered − photo| at every visible vertex (×4)"),
     ("SHAPE_UNCERTAINTY", "Shape uncertainty",
-     "Posterior std of each vertex's position (fit with posterior samples): dark blue 0 → yellow at the panel's scale"),
+     "Posterior std of each vertex's position as the face lies over the photo (fit with posterior samples): "
+     "dark blue 0 → yellow at the panel's scale"),
     ("COLOR_UNCERTAINTY", "Colour uncertainty",
      "Posterior std of each vertex's albedo (fit with posterior samples): dark blue 0 → yellow at the panel's scale"),
 ]

@@ -161,9 +161,11 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
         md += ["## Posterior calibration", "",
                f"{settings['samples']} posterior samples per fit (every {settings['sample_every']}th after "
                f"{settings['sample_burn_in']} burn-in iterations). Coverage: share of vertex coordinates whose true "
-               "value lies within 2σ of the posterior mean (nominal 0.954); ρ: Spearman correlation of per-vertex "
-               "std and true error. Raw: the independent-pixel likelihood; calibrated: the default effective "
-               "pixels.", "", "| method | setting | coverage | ρ | median std (mm) | median error (mm) |",
+               "value lies within 2σ of the posterior mean (nominal 0.954), in the placed frame (each sample turned "
+               "by its own pose, centred: the face as it lies over the photo, less its position); ρ: Spearman "
+               "correlation of per-vertex std and true error. Raw: the independent-pixel likelihood; calibrated: "
+               "the default effective pixels. Each fit's own files: `targets/target_NNN/{prt,local}/"
+               "uncertainty.png`, `.json`.", "", "| method | setting | coverage | ρ | median std (mm) | median error (mm) |",
                "|---|---|---|---|---|---|"]
         for key, c in calibration.items():
             method, setting = key.split("/")
