@@ -154,7 +154,10 @@ class Worker:
             try:
                 framing.write(self.process.stdin, job)
             except OSError:            # the worker died before reading: its exit shows as "eof"
-                pass
+                try:                   # drop the unsent job (flushed at garbage collection, it
+                    self.process.stdin.close()      # would raise where nobody catches it)
+                except OSError:
+                    pass
 
     def _read(self):
         stream = self.process.stdout
@@ -214,11 +217,13 @@ class Worker:
     def close(self, grace: float = 0.2) -> None:
         """End the process: close its stdin (it exits by itself), kill it after ``grace`` s."""
         proc = self.process
+        try:
+            # also when it has ended: a job it never read stays in the buffer, and flushing
+            # that at garbage collection would raise BrokenPipeError where nobody catches it
+            proc.stdin.close()
+        except OSError:
+            pass
         if proc.poll() is None:
-            try:
-                proc.stdin.close()
-            except OSError:
-                pass
             try:
                 proc.wait(grace)
             except subprocess.TimeoutExpired:

@@ -109,6 +109,7 @@ def test_task_errors_arrive_as_one_line_and_a_crash_as_the_end_of_the_stream():
     assert not w.failed_to_start
 
 
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")   # the unsent job's pipe
 def test_a_worker_that_cannot_start_says_so(tmp_path):
     with pytest.raises(WorkerStartError, match="cannot start the worker interpreter"):
         Worker("selftest", {}, python=str(tmp_path / "no-python"))
