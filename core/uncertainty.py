@@ -345,6 +345,18 @@ def _synthetic_target(renderer, rng, size, light, pose: dict, occlusion: bool):
 
 
 # -- uncertainty.png -----------------------------------------------------------------------
+OTHER_SIDE_MIN_YAW = 0.6     # rad: the second row's view turns at least this far
+
+
+def other_side(params, min_yaw: float = OTHER_SIDE_MIN_YAW):
+    """``params`` with the head turned to show the side the camera saw least: yaw → −sign(yaw)
+    · max(|yaw|, ``min_yaw``) (a frontal fit: −``min_yaw``), the rest unchanged — the far
+    cheek of a turned face, the nose's depth of a frontal one."""
+    yaw = params.pose.yaw
+    turned = -(1.0 if yaw >= 0 else -1.0) * max(abs(yaw), min_yaw)
+    return params.with_pose(params.pose.copy_with(yaw=turned))
+
+
 # a 3×5 bitmap font for the colour bars' labels (digits, '.', 'm', '%', '-', ' ')
 _GLYPHS = {
     "0": "111101101101111", "1": "010110010010111", "2": "111001111100111", "3": "111001111001111",
@@ -416,4 +428,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "far_side_target", "colormap", "nice_scale", "heat_maps"]
+           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "far_side_target", "other_side", "colormap", "nice_scale", "heat_maps"]

@@ -83,7 +83,8 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
 def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(), truth=None) -> dict:
     """The posterior samples' files (``chains``: one list of fitter Samples per chain):
     ``samples.h5`` (schema: core/uncertainty.py, README), ``uncertainty.png`` (position std,
-    depth std in model units — placed frame, core/uncertainty.py — and albedo std at the fit's pose),
+    depth std in model units — placed frame, core/uncertainty.py — and albedo std; a row at the
+    fit's pose and one turned to the side it saw least, ``uncertainty.other_side``),
     ``posterior_mean.png`` (the posterior mean face rendered like ``fit.png``, to set beside it),
     ``posterior_mean.rps`` (the mean coefficients with the best's pose, camera and light, for the
     whole photo) and
@@ -97,14 +98,17 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
                      {"temperature": T, "effectivePixels": o.sample_effective_pixels or 0.0, "every": o.sample_every,
                       "burnIn": o.sample_burn_in, "seeds": np.asarray(list(seeds) or [o.seed], np.int64),
                       "chains": len(chains)}, to_photo=setup.to_photo)
-    write_png(os.path.join(out_dir, "uncertainty.png"), un.heat_maps(
-        setup.local_renderer, best, [("mm", summary.position_std), ("mm", summary.depth_std),
-                                     ("", summary.albedo_std)]))
+    maps = [("mm", summary.position_std), ("mm", summary.depth_std), ("", summary.albedo_std)]
+    rows = [un.heat_maps(setup.local_renderer, p, maps) for p in (best, un.other_side(best))]
+    write_png(os.path.join(out_dir, "uncertainty.png"),
+              np.concatenate([rows[0], np.ones((6,) + rows[0].shape[1:]), rows[1]], axis=0))
     write_rps(os.path.join(out_dir, "posterior_mean.rps"), setup.to_photo(summary.mean_params))
     write_png(os.path.join(out_dir, "posterior_mean.png"), setup.renderer.render(summary.mean_params))
     out = {"temperature": T, "effective_pixels": o.sample_effective_pixels, "every": o.sample_every,
            "burn_in": o.sample_burn_in, "chains": len(chains), "seeds": list(seeds) or [o.seed],
-           "panels": ["position std (mm)", "depth std (mm)", "albedo std"], "frame": "placed", **summary.as_dict()}
+           "panels": ["position std (mm)", "depth std (mm)", "albedo std"],
+           "rows": ["at the fitted pose", f"turned to yaw {un.other_side(best).pose.yaw:.2f} rad"], "frame": "placed",
+           **summary.as_dict()}
     if truth is not None:
         out["calibration"] = un.calibration(setup.model, summary, setup.to_fitting_image(truth))
     atomic_write_text(os.path.join(out_dir, "uncertainty.json"), json.dumps(out, indent=2) + "\n")

@@ -60,7 +60,8 @@ def test_two_chains_equal_two_single_runs_with_the_derived_seeds(cli, synthetic_
     assert set(u["rhat"]) >= {"yaw", "shape_1", "light_00"} and "calibration" in u
     assert res["uncertainty"]["samples"] == 24
     png = read_image(tmp_path / "two" / "uncertainty.png")
-    assert png.shape[1] > 3 * 96 and png.shape[0] > 96
+    assert png.shape[1] > 3 * 96 and png.shape[0] > 2 * 96        # two rows: the fitted view, the other side
+    assert u["rows"][0] == "at the fitted pose" and u["rows"][1].startswith("turned to yaw")
     mean = read_rps(tmp_path / "two" / "posterior_mean.rps")
     np.testing.assert_allclose(mean.momo.shape, np.mean(two["shape"], 0), atol=1e-9)
     # … rendered beside the best: the same size as fit.png, a face on it, not the best's image

@@ -297,6 +297,20 @@ def test_heat_maps_draw_the_face_and_a_labelled_colour_bar(face):
     assert (img[256 + 22:256 + 32] == 1.0).all(2).any()          # the labels are drawn (white)
 
 
+def test_the_second_view_turns_to_the_side_the_camera_saw_least(face):
+    _, _, truth = _target(face)                       # yaw 0.3: the subject's left seen less
+    assert un.other_side(truth).pose.yaw == pytest.approx(-0.6)
+    turned = truth.with_pose(truth.pose.copy_with(yaw=-0.8))
+    assert un.other_side(turned).pose.yaw == pytest.approx(0.8)
+    assert un.other_side(truth.with_pose(truth.pose.copy_with(yaw=0.0))).pose.yaw == pytest.approx(-0.6)
+    assert un.other_side(truth).pose.translation == truth.pose.translation and un.other_side(truth).momo == truth.momo
+    # the vertices the fitted view hides are mostly seen in the other one
+    r = MoMoRenderer(face)
+    far = ~r.vertex_visibility(truth.with_pose(truth.pose.copy_with(yaw=0.6)))
+    assert r.vertex_visibility(truth.with_pose(truth.pose.copy_with(yaw=0.6)).with_pose(
+        un.other_side(truth.with_pose(truth.pose.copy_with(yaw=0.6))).pose))[far].mean() > 0.6
+
+
 def test_options_chains_seeds():
     from momo_prt.core.fitting.chains import chain_seeds
     assert chain_seeds(5, 3) == [5, 6, 7]
