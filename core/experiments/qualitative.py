@@ -109,7 +109,8 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
         md += ["", f"**{'PRT' if name == 'prt' else 'Local'} posterior** ({u['samples']} samples, temperature "
                f"{u['temperature']:g}): median position std {u['position_std']['median']:.2f} mm, depth std "
                f"{u['depth_std']['median']:.2f} mm (placed frame){'; split-R̂ > 1.1: ' + ', '.join(u['rhat_warning']) if u['rhat_warning'] else ''}. "
-               "Position std, depth std and albedo std at the fitted pose:", "",
+               "Position std, depth std and albedo std at the fitted pose (top) and turned to the side the photo "
+               "saw least (bottom):", "",
                f"![{name} uncertainty](fits/{name}/uncertainty.png)"]
     text = "\n".join(md)
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
