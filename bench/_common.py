@@ -39,7 +39,7 @@ def as_loaded(model):
     float64 and slower to instantiate)."""
     import tempfile
     package()
-    from momo_prt.core.model_io import read_model, write_model
+    from momo_prt.core.files.model_io import read_model, write_model
     with tempfile.TemporaryDirectory() as d:
         write_model(model, os.path.join(d, "model.h5"))
         return read_model(os.path.join(d, "model.h5"))

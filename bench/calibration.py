@@ -9,7 +9,7 @@ random coefficients N(0, 1), yaw in ±0.6, pitch ±0.15, random SH light, render
 (local renderer; fitted with the local model). Per target and temperature: a fit (1000 image
 iterations) then the sampling phase (burn-in 2000, every 20th state); coverage = fraction of
 vertex coordinates within 2σ of the posterior mean (nominal 0.954), placed frame
-(core/uncertainty.py; in brackets the model frame's), Spearman ρ between per-vertex std and true
+(core/uncertainty/posterior.py; in brackets the model frame's), Spearman ρ between per-vertex std and true
 error, medians of std and error (mm), effective sample sizes of the shape coefficients (median), yaw
 and distance. The temperature whose mean coverage is
 closest to nominal is printed (by
@@ -34,19 +34,20 @@ from _common import package
 
 
 def targets(model, count, seed):
-    from momo_prt.core.uncertainty import calibration_targets
+    from momo_prt.core.uncertainty.posterior import calibration_targets
     return calibration_targets(model, count, seed)
 
 
 def run(model, target, temperature, samples, seed=1):
     import numpy as np
-    from momo_prt.core import uncertainty as un
+    from momo_prt.core.uncertainty import posterior as un
     from momo_prt.core.fitting.options import FitOptions
     from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.fitting.run import run_fit
     img, lms, truth = target
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=seed,
                    samples=samples, sample_every=20, sample_burn_in=2000, sample_effective_pixels=temperature)
-    res = FitSetup(model, img, lms, o).run()
+    res = run_fit(FitSetup(model, img, lms, o))
     s = un.summarise(model, res.best, [res.samples])
     shape_ess = [un.effective_sample_size([[p.params.momo.shape[k] for p in res.samples]]) for k in range(len(truth.momo.shape))]
     return {**un.calibration(model, s, truth), "temperature": temperature, "ess_shape": float(np.median(shape_ess)),
@@ -64,7 +65,7 @@ def main():
     seeds = [int(x) for x in a.fit_seeds.split(",")]
     package()
     import numpy as np
-    from momo_prt.core.synthetic import synthesize
+    from momo_prt.core.model.synthetic import synthesize
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
     temps = [float(t) for t in a.temperatures.split(",")]
     t0 = time.perf_counter()

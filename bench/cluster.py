@@ -30,10 +30,10 @@ def main():
     a = ap.parse_args()
     package()
     import numpy as np
-    from momo_prt.core import transfer as tr
-    from momo_prt.core.synthetic import write_synthetic
-    from momo_prt.core.transfer_model import build, write_transfer_model
-    from momo_prt.core.model_io import read_model
+    from momo_prt.core.prt import transfer as tr
+    from momo_prt.core.model.synthetic import write_synthetic
+    from momo_prt.core.prt.transfer_model import build, write_transfer_model
+    from momo_prt.core.files.model_io import read_model
     d = tempfile.mkdtemp(prefix="bench_cluster_")
     paths = write_synthetic(d, "low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2]))
     tm = build(read_model(paths["deluminated"]), 3, 6, lambda p, t, n: tr.unoccluded_transfer(n, 3) * 0.9,

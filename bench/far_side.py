@@ -14,8 +14,8 @@ Per target it prints (medians over the vertices of each part, mm):
 
 * **sampled**: the fit with the default sampling settings (8 effective pixels, burn-in 2000,
   100 samples every 20th state) — position std of seen / hidden vertices in the placed frame
-  (core/uncertainty.py) and in the model frame, and the true error of the placed posterior mean;
-* **Laplace with the pose** (``core.laplace``): the posterior of shape, angles, translation and
+  (core/uncertainty/posterior.py) and in the model frame, and the true error of the placed posterior mean;
+* **Laplace with the pose** (``core.uncertainty.laplace``): the posterior of shape, angles, translation and
   focal length (with the sampling phase's focal-length prior) linearised at the truth, at each
   effective pixel count: std of seen / hidden vertices in the placed frame, and in the model frame;
 * **Laplace**: the shape posterior alone linearised at the truth, everything else fixed — per-vertex
@@ -39,7 +39,7 @@ def refine(model, renderer, img, landmarks, start, sdev=0.043, lm_sdev=2.0):
     residuals over shape, colour, pose, focal length and light, from ``start``."""
     import numpy as np
     from scipy.optimize import least_squares
-    from momo_prt.core.params import MoMoInstance, Pose, SphericalHarmonicsLight
+    from momo_prt.core.render.params import MoMoInstance, Pose, SphericalHarmonicsLight
     K, Kc = model.shape.rank, model.color.rank
     names = [lm.name for lm in landmarks if lm.visible]
     txy = np.array([lm.point for lm in landmarks if lm.visible])
@@ -74,13 +74,14 @@ def main():
     a = ap.parse_args()
     package()
     import numpy as np
-    from momo_prt.core import uncertainty as un
+    from momo_prt.core.uncertainty import posterior as un
     from momo_prt.core.fitting.evaluators import ImageEvaluator
-    from momo_prt.core.laplace import laplace_position_std
+    from momo_prt.core.uncertainty.laplace import laplace_position_std
     from momo_prt.core.fitting.options import FitOptions
     from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.renderer import MoMoRenderer
-    from momo_prt.core.synthetic import synthesize
+    from momo_prt.core.fitting.run import run_fit
+    from momo_prt.core.render.renderer import MoMoRenderer
+    from momo_prt.core.model.synthetic import synthesize
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(
         a.components, 10, 0).neutral()
     renderer = MoMoRenderer(model)
@@ -92,7 +93,7 @@ def main():
         img, lms, truth, seen = un.far_side_target(model, seed)
         o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=model.shape.rank, n_color=10,
                        n_expression=0, seed=1, samples=100, sample_every=20)
-        res = FitSetup(model, img, lms, o).run()
+        res = run_fit(FitSetup(model, img, lms, o))
         s = un.summarise(model, res.best, [res.samples])
         x_true = model.shape_points(truth.momo.shape, None)
         err = np.linalg.norm(s.mean_points - un.placed_points(x_true, truth.pose, res.best.pose,

@@ -22,13 +22,15 @@ import numpy as np  # noqa: E402
 from _common import as_loaded, package  # noqa: E402
 
 package()
-from momo_prt.core import transfer as tr  # noqa: E402
-from momo_prt.core.fitting.fitter import FitOptions, fit_steps  # noqa: E402
-from momo_prt.core.mesh import vertex_normals  # noqa: E402
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
-from momo_prt.core.renderer import MoMoRenderer  # noqa: E402
-from momo_prt.core.synthetic import synthesize  # noqa: E402
-from momo_prt.core.transfer_model import LinearTransferModel, model_fingerprint  # noqa: E402
+from momo_prt.core.prt import transfer as tr
+from momo_prt.core.fitting.fitter import fit_steps  # noqa: E402
+from momo_prt.core.fitting.options import FitOptions  # noqa: E402
+from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
 
 
 def main():
@@ -57,7 +59,7 @@ def main():
     rates = {}
     for name, transfer, n_expr in (("local", None, 0), ("local", None, 5), ("PRT", tm, 0), ("PRT", tm_e, 5)):
         opts = FitOptions(iterations=args.iterations, seed=1, landmark_iterations=1000, n_expression=n_expr)
-        gen = fit_steps(face, target, lms, init, opts, transfer)
+        gen = fit_steps(FitSetup(face, target, lms, opts, transfer, init))
         per = defaultdict(list)
         t_start = time.perf_counter()
         t_prev = t_start

@@ -15,7 +15,7 @@ import numpy as np
 from _common import cache_dir, median_time, package
 
 pkg = package()
-from momo_prt.core.model_io import read_model  # noqa: E402
+from momo_prt.core.files.model_io import read_model
 
 import fake_bfm  # noqa: E402
 
@@ -36,7 +36,7 @@ def main():
 
     import bpy
     from momo_prt.blender.raycast import ambient_occlusion
-    from momo_prt.core import synthetic
+    from momo_prt.core.model import synthetic
     for level, rep in (("low", 3), ("medium", 3), ("high", 1)):
         med, _ = median_time(lambda: synthetic.synthesize(level, 0, ambient_occlusion), repeat=rep, warmup=0)
         print(f"synthetic face, level {level:6s}: build {med:.2f} s (median of {rep})")

@@ -38,8 +38,8 @@ def main():
     from PIL import Image
     import fetch_astronaut
     from momo_prt.core.detection import detector
-    from momo_prt.core import landmarks as lmio
-    from momo_prt.core.photo_crop import PhotoCrop
+    from momo_prt.core.files import landmarks as lmio
+    from momo_prt.core.fitting.photo_crop import PhotoCrop
     d = cache_dir()
     fetch_astronaut.fetch(os.path.join(REPO, ".cache", "data"))
     small = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")

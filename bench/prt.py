@@ -25,13 +25,13 @@ package()
 import bpy  # noqa: E402,F401
 
 from momo_prt.blender import cycles_bake, raycast  # noqa: E402
-from momo_prt.core import embree as embree_raycast  # noqa: E402
-from momo_prt.core import transfer as tr  # noqa: E402
-from momo_prt.core.mesh import vertex_normals  # noqa: E402
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer  # noqa: E402
-from momo_prt.core.synthetic import synthesize  # noqa: E402
-from momo_prt.core.transfer_model import build  # noqa: E402
+from momo_prt.core.prt import embree as embree_raycast
+from momo_prt.core.prt import transfer as tr
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import build
 
 
 def rays_cast(normals, samples):

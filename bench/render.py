@@ -26,12 +26,12 @@ import numpy as np  # noqa: E402
 from _common import as_loaded, cache_dir, package  # noqa: E402
 
 package()
-from momo_prt.core import projection as pj  # noqa: E402
-from momo_prt.core import sh  # noqa: E402
-from momo_prt.core.mesh import vertex_normals  # noqa: E402
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
-from momo_prt.core.renderer import MoMoRenderer  # noqa: E402
-from momo_prt.core.synthetic import synthesize  # noqa: E402
+from momo_prt.core.render import projection as pj
+from momo_prt.core.render import sh
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
 
 
 def _ao_free(points, triangles, normals):

@@ -30,18 +30,19 @@ def main():
     a = ap.parse_args()
     package()
     import numpy as np
-    from momo_prt.core import texture as tx
-    from momo_prt.core import transfer as tr
-    from momo_prt.core import uv as uvm
+    from momo_prt.core.texture import photo_texture as tx
+    from momo_prt.core.prt import transfer as tr
+    from momo_prt.core.texture import uv as uvm
     from momo_prt.core.fitting.options import FitOptions
     from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.params import SphericalHarmonicsLight
-    from momo_prt.core.png import write_png
-    from momo_prt.core.rays import embree_transfer
-    from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
-    from momo_prt.core.synthetic import photo_target, synthesize
-    from momo_prt.core.transfer_model import build
-    from momo_prt.core import inspect
+    from momo_prt.core.fitting.run import run_fit
+    from momo_prt.core.render.params import SphericalHarmonicsLight
+    from momo_prt.core.files.png import write_png
+    from momo_prt.core.prt.rays import embree_transfer
+    from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+    from momo_prt.core.model.synthetic import photo_target, synthesize
+    from momo_prt.core.prt.transfer_model import build
+    from momo_prt.core.render import shading_modes as inspect
 
     def ao(p, t, n):
         return tr.ambient_occlusion(embree_transfer(p, t, n, 400, 3))
@@ -99,7 +100,7 @@ def main():
         setup = FitSetup(model, target, landmarks, FitOptions(iterations=a.iterations, landmark_iterations=500,
                                                                n_shape=K, n_color=K, n_expression=0, seed=1), transfer)
         t0 = time.perf_counter()
-        result = setup.run()
+        result = run_fit(setup)
         fit = setup.to_photo(result.best)
         ftf = tx.bake(model, fit, target, uv, transfer, tx.TextureOptions(size=S))
         rows[label] = {**errors(ftf.albedo, ftf.weight), "fit seconds": round(time.perf_counter() - t0, 1)}

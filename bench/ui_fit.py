@@ -27,11 +27,11 @@ from _common import REPO, cache_dir, package
 package()
 import numpy as np  # noqa: E402
 
-from momo_prt.core.landmarks import write_tlms  # noqa: E402
-from momo_prt.core.model_io import read_model  # noqa: E402
-from momo_prt.core.params_io import from_json, read_rps  # noqa: E402
-from momo_prt.core.png import write_png  # noqa: E402
-from momo_prt.core.synthetic import photo_target  # noqa: E402
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.files.params_io import from_json, read_rps
+from momo_prt.core.files.png import write_png
+from momo_prt.core.model.synthetic import photo_target
 
 
 def blender_run(blender, args, env=None, timeout=900):

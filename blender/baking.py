@@ -2,7 +2,7 @@
 
 Backends: ``"bvh"`` — the CPU ray caster (occlusion only; kernel ``method`` auto | embree |
 batch | loop, see ``raycast``) — or ``"cycles"`` — Cycles DIFFUSE bakes (``device`` CPU | GPU;
-``bounces`` > 0 adds interreflections). Both give the transfer (N, bands²) of core.transfer.
+``bounces`` > 0 adds interreflections). Both give the transfer (N, bands²) of core.prt.transfer.
 """
 from __future__ import annotations
 

@@ -19,8 +19,8 @@ import math
 import bpy
 import numpy as np
 
-from ..core import sh
-from ..core import transfer as tr
+from ..core.render import sh
+from ..core.prt import transfer
 from .compat import node_tree
 
 ENV_SIZE = (256, 128)
@@ -88,8 +88,8 @@ class _TempBakeScene:
                 pass
 
 
-def bake_transfer(points, triangles, normals=None, samples: int = tr.DEFAULT_SAMPLES,
-                  bands: int = tr.DEFAULT_BANDS, bounces: int = 0, device: str = "CPU", albedo: float = 0.8,
+def bake_transfer(points, triangles, normals=None, samples: int = transfer.DEFAULT_SAMPLES,
+                  bands: int = transfer.DEFAULT_BANDS, bounces: int = 0, device: str = "CPU", albedo: float = 0.8,
                   progress=None, cancel=None) -> np.ndarray:
     """Transfer (N, bands²) by Cycles bakes (three SH functions per bake); see
     :func:`bake_transfer_steps`."""
@@ -98,8 +98,9 @@ def bake_transfer(points, triangles, normals=None, samples: int = tr.DEFAULT_SAM
                  progress, cancel)
 
 
-def bake_transfer_steps(points, triangles, normals=None, samples: int = tr.DEFAULT_SAMPLES,
-                        bands: int = tr.DEFAULT_BANDS, bounces: int = 0, device: str = "CPU", albedo: float = 0.8):
+def bake_transfer_steps(points, triangles, normals=None, samples: int = transfer.DEFAULT_SAMPLES,
+                        bands: int = transfer.DEFAULT_BANDS, bounces: int = 0, device: str = "CPU",
+                        albedo: float = 0.8):
     """Generator: one Cycles bake (three SH functions) per step, yielding (done, total);
     returns the transfer (N, bands²).
 
@@ -107,11 +108,11 @@ def bake_transfer_steps(points, triangles, normals=None, samples: int = tr.DEFAU
     are Cycles samples per bake. With ``bounces`` > 0 the indirect pass adds
     interreflections off a grey diffuse surface of reflectance ``albedo``.
     """
-    tr.check_bands(bands)
-    tr.check_samples(samples)
+    transfer.check_bands(bands)
+    transfer.check_samples(samples)
     if not isinstance(bounces, (int, np.integer)) or bounces < 0:
-        raise tr.MomoError(f"bounces must be a non-negative integer, got {bounces!r}")
-    n = tr.n_coefficients(bands)
+        raise transfer.MomoError(f"bounces must be a non-negative integer, got {bounces!r}")
+    n = transfer.n_coefficients(bands)
     groups = [list(range(i, min(i + 3, n))) for i in range(0, n, 3)]
     out = np.zeros((len(points), n))
     with _TempBakeScene(points, triangles, albedo) as tmp:

@@ -15,8 +15,8 @@ import bpy
 import numpy as np
 
 from ..core.errors import MomoError
-from ..core.model_io import read_model
-from ..core.transfer import ambient_occlusion
+from ..core.files.model_io import read_model
+from ..core.prt.transfer import ambient_occlusion
 from .compat import node_tree
 
 ALBEDO_ATTRIBUTE = "albedo"
@@ -308,7 +308,7 @@ def read_transfer_attributes(me) -> np.ndarray:
     return out
 
 
-# posterior spreads of the last fit with samples (core/uncertainty.py), per vertex
+# posterior spreads of the last fit with samples (core/uncertainty/posterior.py), per vertex
 UNCERTAINTY_ATTRIBUTES = {"position_std": "shape_std", "albedo_std": "albedo_std"}
 SAMPLE_KEY_PREFIX = "sample "
 
@@ -336,12 +336,12 @@ def write_sample_keys(obj, model, samples, best) -> list:
     """Shape keys ``sample 01`` … of posterior samples' identities (their shape coefficients, no
     expression: relative to *Basis*, so with expression keys on, key value 1 = that sample's
     identity with the fitted expression), each in the placed frame of the fit ``best``
-    (``core.uncertainty.placed_points``: turned by the sample's pose relative to the best's,
+    (``core.uncertainty.posterior.placed_points``: turned by the sample's pose relative to the best's,
     so the object's transform shows it as it lies over the photo). ``samples``:
     ``{"shape": […], "pose": [yaw, pitch, roll, scaling]}`` (a bare coefficient list: the
     best's pose). Replaces earlier sample keys. Returns their names."""
-    from ..core.params import Pose
-    from ..core.uncertainty import placed_points
+    from ..core.render.params import Pose
+    from ..core.uncertainty.posterior import placed_points
     if obj.data.shape_keys is None:
         obj.shape_key_add(name="Basis", from_mix=False)
     blocks = obj.data.shape_keys.key_blocks

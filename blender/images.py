@@ -15,7 +15,7 @@ import tempfile
 import bpy
 import numpy as np
 
-from ..core.atomic import atomic_path
+from ..core.files.atomic import atomic_path
 from ..core.errors import MomoError
 
 NON_COLOR = "Non-Color"

@@ -21,10 +21,11 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..core import projection as pj
-from ..core.landmarks import TLMSLandmark
-from ..core.params import RenderParameter
+from ..core.render import projection
+from ..core.files.landmarks import TLMSLandmark
+from ..core.render.params import RenderParameter
 from . import faces
+from .frames import camera_matrix
 
 COLLECTION = "MoMo photo landmarks"
 FRAME = "MoMo photo landmarks"
@@ -34,9 +35,8 @@ DEPTH_SHARE = 0.5          # the point plane lies at half the face's distance fr
 
 def frame_matrix(params: RenderParameter) -> np.ndarray:
     """World matrix of the frame: local (x, y, z) = (pixel x, pixel y, depth in pixel units)."""
-    from .view import camera_matrix
     depth = -DEPTH_SHARE * max(abs(float(params.pose.translation[2])), 1.0)    # eye z (mm), in front
-    p0, px, py = pj.window_to_eye(params, [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)], depth)
+    p0, px, py = projection.window_to_eye(params, [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)], depth)
     ex, ey = px - p0, py - p0
     k = float(np.linalg.norm(ex))
     E = np.eye(4)

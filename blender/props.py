@@ -5,7 +5,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from ..core.inspect import INSPECT_MODES
+from ..core.render.shading_modes import INSPECT_MODES
 from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
 from . import faces, photo_landmarks, textures
 

@@ -8,7 +8,7 @@ normal, which avoids self-hits on the vertex's own triangles.
 Three ray-cast methods give the same answers on generic geometry (single precision
 everywhere; rays lying exactly in a triangle's plane may differ):
 
-* ``"embree"`` — Intel Embree occlusion queries on all cores (:mod:`core.embree`,
+* ``"embree"`` — Intel Embree occlusion queries on all cores (:mod:`core.prt.embree`,
   needs the ``embreex`` wheel: Linux x64, Windows x64), by far the fastest;
 * ``"batch"`` — Blender's BVH, all rays of a chunk in one Geometry Nodes Raycast
   evaluation (:mod:`.batch_raycast`, multi-threaded C++);
@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core import rays
-from ..core import transfer as tr
+from ..core.prt import rays
+from ..core.prt import transfer
 from ..core.errors import MomoError
 
 
@@ -41,7 +41,7 @@ def load_mathutils():
 
 
 def sphere_directions(n: int) -> np.ndarray:
-    return tr.sphere_directions(n)
+    return transfer.sphere_directions(n)
 
 
 def _bvh(points, triangles):
@@ -62,7 +62,7 @@ def _check_method(method):
 def resolve_method(method: str = "auto") -> str:
     """The method ``method`` stands for here: ``"auto"`` → ``"embree"`` if the embreex wheel
     imports, else ``"batch"``; asking for ``"embree"`` without it is an error."""
-    from ..core import embree
+    from ..core.prt import embree
     _check_method(method)
     if method == "auto":
         return "embree" if embree.available() else "batch"
@@ -103,7 +103,7 @@ _rays = rays.ray_setup
 
 def _caster(method, points, triangles):
     if method == "embree":
-        from ..core.embree import EmbreeRayCaster
+        from ..core.prt.embree import EmbreeRayCaster
         return EmbreeRayCaster(points, triangles)
     from .batch_raycast import BatchRayCaster
     load_mathutils()
@@ -151,22 +151,22 @@ def ambient_occlusion(points, triangles, normals, n_directions: int = 256, offse
     N = np.asarray(normals, np.float64)
     if vertices is not None:
         N = N[vertices]
-    return np.clip(tr.ambient_occlusion(tr.transfer_from_visibility(N, dirs, vis, 1)), 0.0, 1.0)
+    return np.clip(transfer.ambient_occlusion(transfer.transfer_from_visibility(N, dirs, vis, 1)), 0.0, 1.0)
 
 
-def bake_transfer_steps(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES,
-                        bands: int = tr.DEFAULT_BANDS, offset: float = 1e-3, method: str = "auto"):
+def bake_transfer_steps(points, triangles, normals, samples: int = transfer.DEFAULT_SAMPLES,
+                        bands: int = transfer.DEFAULT_BANDS, offset: float = 1e-3, method: str = "auto"):
     """Generator: yields (done, total) while ray casting, returns the transfer (N, bands²)."""
-    tr.check_bands(bands)
-    tr.check_samples(samples)
+    transfer.check_bands(bands)
+    transfer.check_samples(samples)
     dirs = sphere_directions(samples)
     vis = yield from visibility_steps(points, triangles, normals, dirs, offset, method=method)
-    return tr.transfer_from_visibility(normals, dirs, vis, bands)
+    return transfer.transfer_from_visibility(normals, dirs, vis, bands)
 
 
-def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES, bands: int = tr.DEFAULT_BANDS,
-                  offset: float = 1e-3, progress=None, cancel=None, jobs: int = 1, method: str = "auto") -> np.ndarray:
-    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.transfer``).
+def bake_transfer(points, triangles, normals, samples: int = transfer.DEFAULT_SAMPLES,
+                  bands: int = transfer.DEFAULT_BANDS, offset: float = 1e-3, progress=None, cancel=None, jobs: int = 1, method: str = "auto") -> np.ndarray:
+    """Occlusion-only transfer (N, bands²) by BVH ray casting (see ``core.prt.transfer``).
 
     The ``"embree"`` and ``"batch"`` methods use every core by themselves. With
     ``method="loop"``, ``jobs`` > 1 splits the vertices over that many forked processes
@@ -176,8 +176,8 @@ def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES,
     if jobs <= 1 or method != "loop":
         return drain(bake_transfer_steps(points, triangles, normals, samples, bands, offset, method), progress,
                      cancel)
-    tr.check_bands(bands)
-    tr.check_samples(samples)
+    transfer.check_bands(bands)
+    transfer.check_samples(samples)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     global _PARALLEL
@@ -188,7 +188,7 @@ def bake_transfer(points, triangles, normals, samples: int = tr.DEFAULT_SAMPLES,
         vis = np.concatenate(list(pool.map(_visibility_part, parts)))
     if progress is not None:
         progress(len(points), len(points))
-    return tr.transfer_from_visibility(normals, dirs, vis, bands)
+    return transfer.transfer_from_visibility(normals, dirs, vis, bands)
 
 
 _PARALLEL = None

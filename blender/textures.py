@@ -1,5 +1,5 @@
 """Bpy side of the photo textures: the face's UV map, the texture images (packed into the
-.blend) and the textured material (core/texture.py computes the textures).
+.blend) and the textured material (core/texture/photo_texture.py computes the textures).
 
 Material "MoMo textured": Image Texture (UV map ``UV_MAP``) → Principled BSDF base colour
 (roughness 0.6), so the de-lit albedo relights under any world/HDRI in Material Preview,

@@ -1,13 +1,6 @@
 """Camera, face transform and SH world in Blender from render parameters.
 
-Frames: the reference world (mm, +y up, camera looking down −z) maps to Blender
-(metres, +z up) by C = S(0.001)·Rx(+90°) — the same conversion the face objects use.
-So the face object's matrix is C·M_pose, the camera's is Rx·[R_v | t_v] with the
-translation in metres (Blender cameras also look down their local −z, +y up).
-
-Lens: focal length and sensor size (mm) as they are; the principal point (NDC) and
-the reference's pixel-sampling convention (pixel i sampled at window coordinate i,
-i.e. half a pixel off Blender's pixel centres) become the camera shift.
+Frames and the camera shift: :mod:`.frames`.
 
 World: an equirectangular float image (Non-Color) of the radiance E(ω) = π·Σ Lᵢ Yᵢ(ω)
 (so that a Cycles/EEVEE diffuse BSDF, which integrates E·max(0, n·ω)/π, gives the
@@ -21,38 +14,16 @@ import math
 import bpy
 import numpy as np
 
-from ..core import projection as pj
-from ..core import sh
-from ..core.params import RenderParameter
+from ..core.render import sh
+from ..core.render.params import RenderParameter
 from . import faces
+from . import photo_landmarks
 from .compat import node_tree
+from .frames import WORLD_ROTATION, camera_matrix, camera_shift, face_matrix
 
 CAMERA_NAME = "MoMo camera"
 WORLD_NAME = "MoMo SH light"
 ENV_IMAGE_NAME = "MoMo SH environment"
-_RX = pj.rot_x(math.pi / 2)
-
-
-def face_matrix(pose) -> np.ndarray:
-    """4×4 Blender world matrix of a face object for a pose (model mm → Blender m)."""
-    C = np.eye(4)
-    C[:3, :3] = faces.MM_TO_BLENDER_UNITS * _RX
-    return C @ pj.model_to_world(pose)
-
-
-def camera_matrix(view) -> np.ndarray:
-    M = np.eye(4)
-    M[:3, :3] = _RX @ pj.view_rotation(view)
-    M[:3, 3] = faces.MM_TO_BLENDER_UNITS * (_RX @ np.asarray(view.translation))
-    return M
-
-
-def camera_shift(params: RenderParameter):
-    """Blender shift_x/shift_y: principal point plus the half-pixel sampling offset."""
-    W, H = params.image_size.width, params.image_size.height
-    M = max(W, H)
-    px, py = params.camera.principal_point
-    return -px * W / (2 * M) - 0.5 / M, -py * H / (2 * M) + 0.5 / M
 
 
 def environment_pixels(coefficients, width=256, height=128) -> np.ndarray:
@@ -64,7 +35,7 @@ def environment_pixels(coefficients, width=256, height=128) -> np.ndarray:
     lat = (v - 0.5) * math.pi                        # asin(z)
     LAT, PHI = np.meshgrid(lat, phi, indexing="ij")
     d_blender = np.stack([np.cos(LAT) * np.cos(PHI), np.cos(LAT) * np.sin(PHI), np.sin(LAT)], -1)
-    d_ref = d_blender @ _RX                          # Rxᵀ d: Blender → reference world
+    d_ref = d_blender @ WORLD_ROTATION                          # Rxᵀ d: Blender → reference world
     n = min(len(L), sh.n_coefficients(sh.MAX_BANDS))
     E = math.pi * (sh.basis(d_ref.reshape(-1, 3), n) @ L[:n]) if n else np.zeros((width * height, 3))
     out = np.ones((height, width, 4), np.float32)
@@ -146,7 +117,6 @@ def setup_camera(scene, params: RenderParameter, name=CAMERA_NAME):
         cam_obj.matrix_world = M
     if scene.camera != cam_obj:
         scene.camera = cam_obj
-    from . import photo_landmarks
     photo_landmarks.update_frame(scene, params)      # the photo's landmarks keep their pixels
     return cam_obj
 

@@ -11,8 +11,8 @@ from ..blender import faces
 from ..blender.images import read_image
 from ..core.errors import MomoError
 from ..core.experiments import quantitative, tasks
-from ..core.landmarks import TLMSLandmark, read_tlms
-from ..core.transfer_model import read_transfer_model
+from ..core.files.landmarks import TLMSLandmark, read_tlms
+from ..core.prt.transfer_model import read_transfer_model
 from .common import poll_active_face
 from .jobs import JobOperator, RemoteJob
 

@@ -12,15 +12,13 @@ from bpy.props import BoolProperty, StringProperty
 from ..blender import faces, view
 from ..blender.images import read_image
 from ..blender.props import fit_option_properties, fit_options_of
-from ..core import sh
+from ..core.render import sh
 from ..core.errors import MomoError
-from ..core.fitting.options import as_dict, from_values
+from ..core.fitting.inputs import FitInputs
 from ..core.fitting.setup import FitSetup
-from ..core.landmarks import read_tlms
-from ..core.metrics import avg_image_error, landmark_error
+from ..core.experiments.metrics import avg_image_error, landmark_error
 from ..core.fitting.progress import fit_progress
-from ..core.params_io import dumps, from_json
-from ..core.transfer_model import read_transfer_model
+from ..core.files.params_io import dumps, from_json
 from .common import BACKGROUND_IMAGE, active_face, poll_active_face
 from .jobs import MOMO_PRT_OT_cancel_job, JobOperator, RemoteJob
 
@@ -66,13 +64,12 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             raise MomoError("choose a target image and its landmarks: Detect Landmarks, Load TLMS, or a "
                             "TLMS file (MoMo-PRT > Fit)")
         use_prt = s.fit_use_prt if self.use_panel_prt else self.use_prt
-        inputs = {"model": bpy.path.abspath(obj.momo_prt.model_path), "image": image, "landmarks": landmarks,
-                  "options": as_dict(fit_options_of(s, "fit_", self.properties)), "transfer_model": None}
+        model, transfer_model = bpy.path.abspath(obj.momo_prt.model_path), None
         if use_prt:
             if not s.transfer_model_path or not s.deluminated_model_path:
                 raise MomoError("PRT fit: set the deluminated model and the transfer model (Self-shadowing panel)")
-            inputs["model"] = bpy.path.abspath(s.deluminated_model_path)
-            inputs["transfer_model"] = bpy.path.abspath(s.transfer_model_path)
+            model, transfer_model = bpy.path.abspath(s.deluminated_model_path), bpy.path.abspath(s.transfer_model_path)
+        inputs = FitInputs(model, image, landmarks, fit_options_of(s, "fit_", self.properties), transfer_model)
         setup = fit_setup(inputs)
         if setup.model.n_vertices != len(obj.data.vertices):
             raise MomoError("the deluminated model has another mesh than the active face")
@@ -82,9 +79,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                           [list(r) for r in obj.matrix_world])
         self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "setup": setup, "inputs": inputs}
         view.set_camera_background(context, image, BACKGROUND_IMAGE)
-        args = {"model": inputs["model"], "transfer_model": inputs["transfer_model"],
-                "target": setup.target, "options": inputs["options"],
-                "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in setup.landmarks]}
+        # the worker gets the fitting image (a large photo's crop) and its landmarks, not the photo
+        args = {"inputs": inputs.with_landmarks(setup.landmarks).as_dict(), "target": setup.target}
         return RemoteJob("fit", args, lambda: fit_progress(setup))
 
     # -- writing results ----------------------------------------------------------------
@@ -141,9 +137,9 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         elif setup.uses_prt:
             colors = renderer.vertex_radiance(params)
         else:
-            from ..core import projection as pj
-            from ..core.mesh import vertex_normals
-            n = vertex_normals(points, work.triangles) @ pj.pose_rotation(params.pose).T
+            from ..core.render import projection
+            from ..core.model.mesh import vertex_normals
+            n = vertex_normals(points, work.triangles) @ projection.pose_rotation(params.pose).T
             colors = sh.lambert_shading(n, albedo, params.environment_map.array)
         faces.write_colors(obj.data, np.clip(colors, 0.0, None))
         obj.data.update()
@@ -164,7 +160,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                 faces.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
                                             fitted=params.momo.expression)
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
-            p.fit_inputs = json.dumps(c["inputs"])
+            p.fit_inputs = c["inputs"].to_json()
             p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
                                 setup.options.iterations if state["phase"] == "sample" else 0)
             self._write_uncertainty(obj, setup, params, state.get("samples"))
@@ -179,7 +175,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     @staticmethod
     def _write_uncertainty(obj, setup, best, samples):
         """The posterior samples' spreads as point attributes shape_std (model units, placed
-        frame: core/uncertainty.py) and albedo_std, and their shape coefficients and pose
+        frame: core/uncertainty/posterior.py) and albedo_std, and their shape coefficients and pose
         rotations (for Sample Faces); cleared without samples."""
         me, p = obj.data, obj.momo_prt
         if not samples:
@@ -188,9 +184,9 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                     me.attributes.remove(me.attributes[name])
             p.fit_samples = ""
             return
-        from ..core import uncertainty as un
+        from ..core.uncertainty import posterior
         params = [from_json(d) for d in samples]
-        summary = un.summarise(setup.work, best, [params])
+        summary = posterior.summarise(setup.work, best, [params])
         for key, name in faces.UNCERTAINTY_ATTRIBUTES.items():
             faces.write_float_attribute(me, name, getattr(summary, key))
         p.fit_samples = json.dumps([{"shape": list(q.momo.shape), "pose": [q.pose.yaw, q.pose.pitch, q.pose.roll,
@@ -226,15 +222,10 @@ def fit_landmarks(context, path=""):
     return bpy.path.abspath(context.scene.momo_prt.fit_landmarks)
 
 
-def fit_setup(inputs: dict) -> FitSetup:
-    """The FitSetup of a fit's stored inputs (paths and options; see ``Object.momo_prt.fit_inputs``)."""
-    from ..core.landmarks import TLMSLandmark
-    tm = read_transfer_model(inputs["transfer_model"]) if inputs.get("transfer_model") else None
-    lms = inputs["landmarks"]
-    lms = (read_tlms(lms, 2) if isinstance(lms, str)
-           else [TLMSLandmark(n, tuple(float(c) for c in p), bool(v)) for n, p, v in lms])
-    return FitSetup(faces.load_model(inputs["model"]), read_image(inputs["image"]), lms,
-                    from_values(inputs["options"]), tm)
+def fit_setup(inputs: FitInputs) -> FitSetup:
+    """The FitSetup of a fit's inputs (as stored in ``Object.momo_prt.fit_inputs``), with Blender's
+    image reader and model cache."""
+    return FitSetup.from_inputs(inputs, read_image, read_model=faces.load_model)
 
 
 MOMO_PRT_OT_fit.__annotations__.update(fit_option_properties(skip_save=True))

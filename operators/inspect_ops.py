@@ -12,13 +12,17 @@ from bpy_extras.io_utils import ExportHelper
 from ..blender import faces, view
 from ..blender.images import read_image, write_png
 from ..blender.compat import node_tree
-from ..core import inspect
-from ..core import projection as pj
+from ..core.render import shading_modes
+from ..core.render import projection
 from ..core.errors import MomoError
-from ..core.inspect import INSPECT_MODES
-from ..core.params_io import from_json, write_rps
-from ..core.renderer import MoMoRenderer
-from ..core.transfer_model import read_transfer_model
+from ..core.render.shading_modes import INSPECT_MODES
+from ..core.files.landmarks import read_tlms
+from ..core.files.params_io import from_json, write_rps
+from ..core.fitting.inputs import FitInputs
+from ..core.fitting.outputs import write_fit_outputs
+from ..core.render.renderer import MoMoRenderer
+from ..core.prt.transfer_model import read_transfer_model
+from .fit_ops import fit_landmarks, fit_setup
 from .common import (BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, active_face,
                      poll_active_face)
 
@@ -44,7 +48,7 @@ def _transfer(context, model):
 
 def vertex_shading(context, obj, params, mode):
     """Per-vertex RGB (N, 3) of an inspect mode: the face's model (the deluminated one for a PRT
-    fit), its transfer model, baked occlusion and the fit's photo, handed to core.inspect."""
+    fit), its transfer model, baked occlusion and the fit's photo, handed to core.render.shading_modes."""
     model = faces.load_model(obj.momo_prt.model_path)
     if context.scene.momo_prt.fit_use_prt and context.scene.momo_prt.deluminated_model_path:
         delum = faces.load_model(bpy.path.abspath(context.scene.momo_prt.deluminated_model_path))
@@ -55,8 +59,8 @@ def vertex_shading(context, obj, params, mode):
         ao = faces.read_colors(obj.data, faces.AO_ATTRIBUTE)
     image = bpy.data.images.get(BACKGROUND_IMAGE) if mode == "DIFFERENCE" else None
     target = read_image(bpy.path.abspath(image.filepath)) if image is not None else None
-    return inspect.vertex_shading(model, params, mode, _transfer(context, model), ao, target,
-                                  faces.read_uncertainty(obj.data))
+    return shading_modes.vertex_shading(model, params, mode, _transfer(context, model), ao, target,
+                                        faces.read_uncertainty(obj.data))
 
 
 def _inspect_material():
@@ -159,11 +163,9 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
         return poll_active_face(cls, context, idle=False)
 
     def execute(self, context):
-        from ..core.landmarks import read_tlms
         obj = context.active_object
         try:
             params = _fit_params(obj)
-            from .fit_ops import fit_landmarks
             src = fit_landmarks(context, self.filepath)
             if not src:
                 raise MomoError("no target landmarks (Detect Landmarks, Load TLMS or a TLMS file)")
@@ -189,7 +191,7 @@ class MOMO_PRT_OT_show_landmarks(bpy.types.Operator):
             p_model = pts[model.landmarks[name].vertex]
             fitted_world = M[:3, :3] @ p_model + M[:3, 3]
             # target: the point on the pixel's ray at the fitted landmark's eye depth
-            eye_t = pj.window_to_eye(params, (x, y), pj.eye_points(params, p_model[None])[0, 2])[0]
+            eye_t = projection.window_to_eye(params, (x, y), projection.eye_points(params, p_model[None])[0, 2])[0]
             target_world = cam[:3, :3] @ eye_t * faces.MM_TO_BLENDER_UNITS + cam[:3, 3]
             for kind, pos, colour in (("fitted", fitted_world, (0.1, 0.9, 0.2, 1)), ("target", target_world,
                                                                                     (0.95, 0.1, 0.1, 1))):
@@ -257,18 +259,16 @@ class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        from ..core.fitting.outputs import write_fit_outputs
-        from .fit_ops import fit_setup
         obj = context.active_object
         if not self.directory:
             raise MomoError("choose a folder for the fit results")
         if not obj.momo_prt.fit_inputs:
             raise MomoError(f"'{obj.name}' has a fit without its inputs (fit again to export its results)")
-        inputs = json.loads(obj.momo_prt.fit_inputs)
+        inputs = FitInputs.from_json(obj.momo_prt.fit_inputs)
         folder = bpy.path.abspath(self.directory)
         setup = fit_setup(inputs)           # the fit's result is stored for the whole photo
-        write_fit_outputs(folder, setup, setup.to_fitting_image(_fit_params(obj)), write_png, model_uri=inputs["model"],
-                          extra={"image": inputs["image"], "iterations_done": obj.momo_prt.fit_iterations,
+        write_fit_outputs(folder, setup, setup.to_fitting_image(_fit_params(obj)), write_png, model_uri=inputs.model,
+                          extra={"image": inputs.image, "iterations_done": obj.momo_prt.fit_iterations,
                                  "best_log_image": obj.momo_prt.fit_log_likelihood})
         self.report({"INFO"}, f"fit results written to {folder}")
         return {"FINISHED"}

@@ -30,7 +30,7 @@ import bpy
 
 from ..blender import view
 from ..core.errors import MomoError
-from ..core.worker import client as worker_client
+from ..core.worker import client
 
 TICK_SECONDS = 0.03         # in-process slices: compute this long per timer event
 LOCAL_TIMER = 0.05
@@ -236,8 +236,8 @@ class JobOperator:
 
     def _start_worker(self, context, job):
         try:
-            self._worker = worker_client.Worker(job.task, job.args)
-        except worker_client.WorkerStartError as e:
+            self._worker = client.Worker(job.task, job.args)
+        except client.WorkerStartError as e:
             return self._fall_back(context, str(e))
         self._show_progress(context, 0, 0, f"{self.bl_label}: starting the worker process…")
 
@@ -305,7 +305,7 @@ class JobOperator:
             if self._worker is not w:          # fell back to this process
                 break
         if self._worker is w and w.start_timed_out:
-            self._fall_back(context, f"it did not start in {worker_client.START_SECONDS:.0f} s")
+            self._fall_back(context, f"it did not start in {client.START_SECONDS:.0f} s")
         self._refresh(context)
         return {"RUNNING_MODAL"}
 
@@ -362,7 +362,7 @@ _VIEW_RESTORES = []     # what fast live views changed, until their jobs end
 def stop_all_jobs():
     """Kill every worker process, put the viewport preferences back and clear the running
     flag (before a .blend is loaded: Blender drops running modal operators)."""
-    worker_client.stop_all()
+    client.stop_all()
     while _VIEW_RESTORES:
         _VIEW_RESTORES.pop()()
     for wm in bpy.data.window_managers:

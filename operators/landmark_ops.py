@@ -11,8 +11,8 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..blender import faces, photo_landmarks, view
 from ..core.errors import MomoError
-from ..core.params import RenderParameter
-from ..core.params_io import from_json
+from ..core.render.params import RenderParameter
+from ..core.files.params_io import from_json
 from .common import active_face
 
 
@@ -126,7 +126,7 @@ class MOMO_PRT_OT_load_landmarks(_LandmarkOp, bpy.types.Operator, ImportHelper):
     filter_glob: StringProperty(default="*.tlms;*.txt", options={"HIDDEN"})
 
     def execute(self, context):
-        from ..core.landmarks import read_tlms
+        from ..core.files.landmarks import read_tlms
         try:
             lms = read_tlms(bpy.path.abspath(self.filepath), 2)
             params, size = show_photo(context, _photo_path(context))
@@ -149,7 +149,7 @@ class MOMO_PRT_OT_write_landmarks(_LandmarkOp, bpy.types.Operator, ExportHelper)
     filter_glob: StringProperty(default="*.tlms", options={"HIDDEN"})
 
     def execute(self, context):
-        from ..core.landmarks import write_tlms
+        from ..core.files.landmarks import write_tlms
         lms = photo_landmarks.read(context.scene)
         if not lms:
             self.report({"ERROR"}, "no landmarks on the photo (Detect Landmarks or Load TLMS first)")

@@ -10,12 +10,12 @@ from bpy.props import StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..blender import baking, faces
-from ..core import transfer as tr
-from ..core.delumination import deluminate
+from ..core.prt import transfer
+from ..core.prt.delumination import deluminate
 from ..core.errors import MomoError
-from ..core.mesh import vertex_normals
-from ..core.model_io import write_model
-from ..core.transfer_model import build_file_steps, read_transfer_model
+from ..core.model.mesh import vertex_normals
+from ..core.files.model_io import write_model
+from ..core.prt.transfer_model import build_file_steps, read_transfer_model
 from .common import active_face, poll_active_face
 from .jobs import JobOperator, RemoteJob
 
@@ -73,8 +73,8 @@ class MOMO_PRT_OT_bake_transfer(_FaceJob, bpy.types.Operator):
     def job(self, context):
         obj = active_face(context)
         s = context.scene.momo_prt
-        tr.check_bands(s.prt_bands)
-        tr.check_samples(s.prt_samples)
+        transfer.check_bands(s.prt_bands)
+        transfer.check_samples(s.prt_samples)
         model = faces.load_model(obj.momo_prt.model_path)
         points = faces.read_points(obj.data).astype(np.float64)
         steps = bake_steps(s, points, model.triangles, vertex_normals(points, model.triangles))
@@ -89,7 +89,7 @@ class MOMO_PRT_OT_bake_transfer(_FaceJob, bpy.types.Operator):
         name, t = result
         obj = bpy.data.objects[name]
         faces.write_transfer_attributes(obj.data, t)
-        ao = tr.ambient_occlusion(t)
+        ao = transfer.ambient_occlusion(t)
         self.report({"INFO"}, f"baked {t.shape[1]} transfer coefficients for {len(ao)} vertices; ambient occlusion "
                               f"min {ao.min():.2f}, mean {ao.mean():.3f} (colour attribute '{faces.AO_ATTRIBUTE}')")
         return {"FINISHED"}
@@ -123,8 +123,8 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
             os.path.dirname(os.path.abspath(path)), ".transfer-cache")
         backend = s.prt_backend.lower()
         baking.check(backend, s.prt_bounces)
-        tr.check_bands(s.prt_bands)
-        tr.check_samples(s.prt_samples)
+        transfer.check_bands(s.prt_bands)
+        transfer.check_samples(s.prt_samples)
 
         def local():
             return build_file_steps(model, K, M, bake_function(s), path, s.prt_bands, s.prt_samples, backend, cache,

@@ -11,12 +11,13 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..blender import faces, textures
 from ..blender.images import read_image
-from ..core import asset_export
-from ..core import texture as tx
-from ..core import uv as uvm
+from ..core.texture import asset_export
+from ..core.texture import photo_texture
+from ..core.texture.uv import layout_for
 from ..core.errors import MomoError
-from ..core.params_io import from_json
-from ..core.transfer_model import read_transfer_model
+from ..core.files.params_io import from_json
+from ..core.fitting.inputs import FitInputs
+from ..core.prt.transfer_model import read_transfer_model
 from .common import active_face, poll_active_face
 
 
@@ -25,12 +26,11 @@ def _fit_inputs(obj):
     p = obj.momo_prt
     if not p.fit_rps:
         raise MomoError(f"'{obj.name}' has no fit yet (MoMo-PRT > Fit)")
-    inputs = json.loads(p.fit_inputs or "{}")
-    model = inputs.get("model") or p.model_path
-    image = inputs.get("image", "")
+    inputs = FitInputs.from_json(p.fit_inputs) if p.fit_inputs else None
+    image = inputs.image if inputs else ""
     if not image or not os.path.isfile(image):
         raise MomoError(f"the fitted photo is missing: '{image}'")
-    return model, image, inputs.get("transfer_model") or ""
+    return inputs.model or p.model_path, image, inputs.transfer_model or ""
 
 
 def bake_textures(obj, size: int, use_prt: bool = True):
@@ -39,9 +39,9 @@ def bake_textures(obj, size: int, use_prt: bool = True):
     model = faces.load_model(model_path)
     params = from_json(json.loads(obj.momo_prt.fit_rps))
     tm = read_transfer_model(tm_path) if (use_prt and tm_path) else None
-    uv = uvm.layout_for(model, model_path)
+    uv = layout_for(model, model_path)
     photo = read_image(image_path)
-    return model, params, uv, tx.bake(model, params, photo, uv, tm, tx.TextureOptions(size=size))
+    return model, params, uv, photo_texture.bake(model, params, photo, uv, tm, photo_texture.TextureOptions(size=size))
 
 
 def _size_property():

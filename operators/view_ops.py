@@ -7,9 +7,9 @@ import bpy
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from ..blender import faces, view
+from ..blender import view
 from ..core.errors import MomoError
-from ..core.params_io import read_rps
+from ..core.files.params_io import read_rps
 from .common import active_face
 
 

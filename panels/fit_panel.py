@@ -6,7 +6,7 @@ import bpy
 from ..blender import faces, photo_landmarks, textures
 from ..blender.props import option_key
 from ..core.fitting.options import OPTION_SPECS
-from ..core.inspect import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
+from ..core.render.shading_modes import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
 from ..operators.common import active_face
 from .common import SidebarPanel, draw_job
 

@@ -104,8 +104,8 @@ def main(argv=None):
     import bpy
     addon = load_addon()
     from momo_prt.blender.raycast import ambient_occlusion
-    from momo_prt.core.model_io import read_model
-    from momo_prt.core.synthetic import write_synthetic
+    from momo_prt.core.files.model_io import read_model
+    from momo_prt.core.model.synthetic import write_synthetic
 
     t0 = time.perf_counter()
     log(f"building the synthetic face (level {args.level}, seed {args.seed}) with ray-cast ambient occlusion …")
@@ -151,12 +151,12 @@ def pipeline(args, out, paths):
 
     from momo_prt.blender import cycles_bake
     from momo_prt.blender.images import read_image
-    from momo_prt.core.delumination import deluminate, principal_angles
+    from momo_prt.core.prt.delumination import deluminate, principal_angles
     from momo_prt.core.experiments import qualitative, quantitative
     from momo_prt.core.experiments.report import write_report
-    from momo_prt.core.landmarks import read_tlms
-    from momo_prt.core.model_io import read_model, write_model
-    from momo_prt.core.transfer_model import build, read_transfer_model, write_transfer_model
+    from momo_prt.core.files.landmarks import read_tlms
+    from momo_prt.core.files.model_io import read_model, write_model
+    from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     import fetch_astronaut
     face, truth = read_model(paths["face"]), read_model(paths["deluminated"])
@@ -214,7 +214,7 @@ def pipeline(args, out, paths):
 
 
 def _bar(label):
-    from momo_prt.commands import progress_printer
+    from momo_prt.commands.common import progress_printer
     return progress_printer("[demo] " + label)
 
 

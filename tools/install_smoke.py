@@ -48,10 +48,10 @@ if out["enabled"]:
     out["face_module"] = type(obj.momo_prt).__module__ if obj else None
 
     # a target rendered by the installed package, then a short fit through the operator
-    model_io = importlib.import_module(MODULE + ".core.model_io")
-    params = importlib.import_module(MODULE + ".core.params")
-    renderer = importlib.import_module(MODULE + ".core.renderer")
-    landmarks = importlib.import_module(MODULE + ".core.landmarks")
+    model_io = importlib.import_module(MODULE + ".core.files.model_io")
+    params = importlib.import_module(MODULE + ".core.render.params")
+    renderer = importlib.import_module(MODULE + ".core.render.renderer")
+    landmarks = importlib.import_module(MODULE + ".core.files.landmarks")
     images = importlib.import_module(MODULE + ".blender.images")
     model = model_io.read_model(model_path).truncate(6, 6)
     L = np.zeros((9, 3))
@@ -76,12 +76,10 @@ if out["enabled"]:
     # the same fit in a worker process, as the modal Fit runs it: the installed package's core
     # with the extension's own wheels (h5py, scipy) on the worker's path
     client = importlib.import_module(MODULE + ".core.worker.client")
-    inputs = json.loads(p.fit_inputs)
-    target = images.read_image(inputs["image"])
-    lms = landmarks.read_tlms(inputs["landmarks"], 2)
-    worker = client.Worker("fit", {"model": inputs["model"], "transfer_model": None, "target": target,
-                                   "options": inputs["options"],
-                                   "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in lms]})
+    inputs = importlib.import_module(MODULE + ".core.fitting.inputs").FitInputs.from_json(p.fit_inputs)
+    target = images.read_image(inputs.image)
+    worker = client.Worker("fit", {"inputs": inputs.with_landmarks(inputs.read_landmarks()).as_dict(),
+                                   "target": target})
     import time
     messages, deadline = [], time.monotonic() + 120
     while not worker.ended and time.monotonic() < deadline:

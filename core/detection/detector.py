@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import MomoError
-from ..landmarks import TLMSLandmark
+from ..files.landmarks import TLMSLandmark
 from . import blazeface, crops, face_mesh, models
 from .bfm_names import MESH_TO_BFM, PUPIL
 

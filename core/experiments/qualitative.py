@@ -14,14 +14,15 @@ import time
 
 import numpy as np
 
-from ..atomic import atomic_write_text
+from ..files.atomic import atomic_write_text
 from ..fitting.options import FitOptions
 from ..fitting.outputs import write_fit_outputs
+from ..fitting.run import run_fit
 from ..fitting.setup import FitSetup
-from ..metrics import avg_image_error, landmark_error
-from ..params import ColorTransform, RenderParameter
-from ..params_io import to_json
-from ..renderer import MoMoRenderer
+from .metrics import avg_image_error, landmark_error
+from ..render.params import ColorTransform, RenderParameter
+from ..files.params_io import to_json
+from ..render.renderer import MoMoRenderer
 from .report import html_page, save_png
 
 
@@ -49,7 +50,7 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     fits, uncertainty = {}, {}
     for name, m, tm in (("prt", deluminated, transfer_model), ("local", model, None)):
         setup = FitSetup(m, target, landmarks, opts, tm, init)
-        res = setup.run((lambda s, n=name: progress(n, s)) if progress else None)
+        res = run_fit(setup, (lambda s, n=name: progress(n, s)) if progress else None)
         fits[name] = (setup, res.best)
         fit_dir = os.path.join(out_dir, "fits", name)
         write_fit_outputs(fit_dir, setup, res.best, save_png, model_uri=getattr(m, "source", "") or "")
@@ -146,7 +147,7 @@ def compare_landmark_sets(model, deluminated, transfer_model, target, sets: dict
     so a fit to 6 points is also judged on the detector's 33, and vice versa. Writes
     ``out_dir/landmark_sets.md`` and ``.json``; returns the table."""
     from ..fitting.options import FitOptions
-    from ..params_io import read_rps
+    from ..files.params_io import read_rps
     table = {}
     for name, lms in sets.items():
         summary = run(model, deluminated, transfer_model, target, lms, os.path.join(out_dir, name), iterations, seed,

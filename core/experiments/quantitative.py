@@ -30,14 +30,16 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..atomic import atomic_write_text
+from ..files.atomic import atomic_write_text
 from ..fitting.options import FitOptions
-from ..fitting.outputs import write_fit_outputs
+from ..files.png import write_png
+from ..fitting.outputs import write_fit_outputs, write_uncertainty_outputs
+from ..fitting.run import run_fit
 from ..fitting.setup import FitSetup
-from ..metrics import ground_truth_errors
-from ..params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
-from ..params_io import from_json, to_json
-from ..renderer import MoMoRenderer, PRTRenderer
+from .metrics import ground_truth_errors
+from ..render.params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
+from ..files.params_io import from_json, to_json
+from ..render.renderer import MoMoRenderer, PRTRenderer
 
 METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
 EXPRESSION_METRIC = "avgExpressionError"     # with expression components: the expression part's vertex error (mm)
@@ -161,7 +163,7 @@ def run_target(setup: Setup, index: int, out_dir=None):
     opts = fit_options(s, s.seed * 1000 + index)
     fit_setups = {"prt": FitSetup(setup.delum, target, landmarks, opts, setup.transfer_model, init),
                   "local": FitSetup(setup.momo, target, landmarks, opts, None, init)}
-    results = {name: fs.run() for name, fs in fit_setups.items()}
+    results = {name: run_fit(fs) for name, fs in fit_setups.items()}
     fits = {name: r.best for name, r in results.items()}
     prt_fit, local_fit = fits["prt"], fits["local"]
     calibration = {}
@@ -169,14 +171,12 @@ def run_target(setup: Setup, index: int, out_dir=None):
         calibration = {name: posterior_calibration(fit_setups[name], results[name], truth, target, landmarks, s)
                        for name, truth in (("prt", gt_global), ("local", gt_local))}
     if out_dir is not None:
-        from ..fitting.outputs import write_uncertainty_outputs
-        from .report import save_png
         for name, fs in fit_setups.items():
             fit_dir = os.path.join(out_dir, "targets", f"target_{index:03d}", name)
             truth = gt_global if name == "prt" else gt_local
-            write_fit_outputs(fit_dir, fs, fits[name], save_png, truth=truth)
+            write_fit_outputs(fit_dir, fs, fits[name], write_png, truth=truth)
             if s.samples:
-                write_uncertainty_outputs(fit_dir, fs, fits[name], [results[name].samples], save_png, (opts.seed,),
+                write_uncertainty_outputs(fit_dir, fs, fits[name], [results[name].samples], write_png, (opts.seed,),
                                           truth=truth)
     return {
         "index": index, "difference_face": d_face, "difference_light": d_light,
@@ -191,18 +191,18 @@ def run_target(setup: Setup, index: int, out_dir=None):
 
 def posterior_calibration(fit_setup, result, truth, target, landmarks, settings) -> dict:
     """Coverage of the true positions by the posterior's 2σ band and the rank correlation of
-    per-vertex std and true error (core.uncertainty.calibration), for the fit's own tempered samples
+    per-vertex std and true error (core.uncertainty.posterior.calibration), for the fit's own tempered samples
     ("calibrated", the default effective pixels) and for samples at the raw likelihood ("raw":
     the same sampling from the fit's best with temperature 1)."""
     import dataclasses
-    from .. import uncertainty as un
+    from ..uncertainty import posterior
     model = fit_setup.model
-    out = {"calibrated": un.calibration(model, un.summarise(model, result.best, [result.samples]), truth)}
+    out = {"calibrated": posterior.calibration(model, posterior.summarise(model, result.best, [result.samples]), truth)}
     raw_opts = dataclasses.replace(fit_setup.options, iterations=0, landmark_iterations=0,
                                    with_pose_initialization=False, with_shl_optimizer=False,
                                    sample_effective_pixels=None)
-    raw = FitSetup(model, target, landmarks, raw_opts, fit_setup.transfer_model, result.best).run()
-    out["raw"] = un.calibration(model, un.summarise(model, result.best, [raw.samples]), truth)
+    raw = run_fit(FitSetup(model, target, landmarks, raw_opts, fit_setup.transfer_model, result.best))
+    out["raw"] = posterior.calibration(model, posterior.summarise(model, result.best, [raw.samples]), truth)
     return out
 
 
@@ -284,15 +284,15 @@ def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_
     return [results[i] for i in range(settings.targets)]
 
 
-# -- on a Dask cluster (core/cluster.py) ---------------------------------------------------
+# -- on a Dask cluster (core/worker/cluster.py) ---------------------------------------------------
 _WORKER_SETUPS: dict = {}
 
 
 def remote_target(model_ref, delum_ref, tm_ref, settings: dict, index: int) -> dict:
     """Worker side: one target, both methods (:func:`run_target` without the per-target fit files)."""
-    from ..cluster import local_copy
-    from ..model_io import read_model
-    from ..transfer_model import read_transfer_model
+    from ..worker.cluster import local_copy
+    from ..files.model_io import read_model
+    from ..prt.transfer_model import read_transfer_model
     key = (model_ref[0], delum_ref[0], tm_ref[0], json.dumps(settings, sort_keys=True))
     if key not in _WORKER_SETUPS:
         _WORKER_SETUPS.clear()
@@ -307,7 +307,7 @@ def run_on_cluster_steps(client, paths: dict, settings: QuantitativeSettings, ou
     once). The per-target cache is :func:`run`'s (an interrupted run resumes; cached targets are
     not sent); per-target fit folders are not written (the workers' disks may not be this
     machine's). Returns (results, number of tasks sent)."""
-    from .. import cluster
+    from ..worker import cluster
     os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
     key = json.dumps(asdict(settings), sort_keys=True)
     results, todo = _cached(settings, out_dir, key)
@@ -315,7 +315,7 @@ def run_on_cluster_steps(client, paths: dict, settings: QuantitativeSettings, ou
     yield base, settings.targets, {}
     if todo:
         refs = [cluster.SharedFile(client, paths[k]).ref() for k in ("model", "deluminated", "transfer_model")]
-        futures = {i: cluster.submit(client, "experiments.quantitative", "remote_target", *refs, asdict(settings), i)
+        futures = {i: cluster.submit(client, remote_target, *refs, asdict(settings), i)
                    for i in todo}
 
         def store(i, r):

@@ -10,10 +10,10 @@ import os
 
 import numpy as np
 
-from ..atomic import atomic_path, atomic_write_text
-from ..params_io import from_json
-from ..png import write_png
-from .quantitative import format_p, metric_names, tutorial_printout
+from ..files.atomic import atomic_path, atomic_write_text
+from ..files.params_io import from_json
+from ..files.png import write_png
+from .quantitative import format_p, metric_names, summarize_calibration, tutorial_printout
 
 TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
     "IlluminationError": (2.6850, 3.8720, 0.014), "avgShapeError": (2.9166, 2.9856, 0.833),
@@ -22,7 +22,7 @@ TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
 
 
 def save_png(path, img):
-    """RGB(A) float image → 8-bit PNG (⌊v·255⌋), atomically (core.png: no Pillow needed)."""
+    """RGB(A) float image → 8-bit PNG (⌊v·255⌋), atomically (core.files.png: no Pillow needed)."""
     write_png(path, img)
 
 
@@ -55,7 +55,7 @@ def target_images(setup, result, out_dir):
 
 def _local_of(renderer):
     """A local renderer of the same model (albedo under ambient white is the plain albedo)."""
-    from ..renderer import MoMoRenderer
+    from ..render.renderer import MoMoRenderer
     return MoMoRenderer(renderer.model)
 
 
@@ -126,7 +126,6 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
     images = [target_images(setup, r, out_dir) for r in results]
     plots = box_plots(results, out_dir)
-    from .quantitative import summarize_calibration
     calibration = summarize_calibration(results)
     if calibration:
         doc["calibration"] = calibration

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from ..params import ColorTransform, Pose, SphericalHarmonicsLight
+from ..render.params import ColorTransform, Pose, SphericalHarmonicsLight
 
 TARGET_ACCEPTANCE = 0.25
 # steps of the first, diagonal covariance (before the chain has states of its own), per unit
@@ -265,7 +265,7 @@ def landmark_conditional(lm_model, target_xy, sigma: float):
     """G(α | pose) ∝ N(α; 0, I)·Π N(x_i(α); t_i, σ²) with the landmarks x(α) linearised at α = 0
     (x(α) ≈ x(0) + Aα, columns of A from unit steps; exact for an orthographic camera, within
     the perspective's curvature otherwise): precision P = AᵀA/σ² + I, μ = P⁻¹Aᵀ(t − x(0))/σ²."""
-    from .. import projection as pj
+    from ..render import projection
     t = np.asarray(target_xy, np.float64).ravel()
 
     def gaussian(p):
@@ -273,7 +273,7 @@ def landmark_conditional(lm_model, target_xy, sigma: float):
         base = lm_model.points((), p.momo.expression)
         B = lm_model.basis[:, :k].reshape(-1, 3, k)
         pts = np.concatenate([base] + [base + B[:, :, j] for j in range(k)])
-        x = pj.project(p, pts)[:, :2].reshape(k + 1, -1)
+        x = projection.project(p, pts)[:, :2].reshape(k + 1, -1)
         x0, A = x[0], (x[1:] - x[0]).T
         P = A.T @ A / sigma ** 2 + np.eye(k)
         return np.linalg.solve(P, A.T @ (t - x0) / sigma ** 2), P

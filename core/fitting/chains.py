@@ -7,6 +7,8 @@ loaded model and photo; each returns its samples (plain parameter objects).
 """
 from __future__ import annotations
 
+from .run import run_fit
+
 _FACTORY = None
 
 
@@ -16,7 +18,7 @@ def chain_seeds(seed: int, chains: int) -> list:
 
 
 def _run(seed):
-    return list(_FACTORY(seed).run().samples)
+    return list(run_fit(_FACTORY(seed)).samples)
 
 
 class ChainPool:

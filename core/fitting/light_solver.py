@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import projection as pj
-from .. import sh
-from ..params import ColorTransform, SphericalHarmonicsLight
+from ..render import projection
+from ..render import sh
+from ..render.params import ColorTransform, SphericalHarmonicsLight
 
 
 def inverse_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndarray:
@@ -46,7 +46,7 @@ def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0
     transfer = getattr(frag, "transfer", None)
     if transfer is not None:
         n = transfer.shape[0]
-        R = pj.pose_rotation(params.pose)
+        R = projection.pose_rotation(params.pose)
         D = sh.rotation_matrix(R.T, sh.bands_for(n))
         basis = np.einsum("ji,jk->ik", D, transfer[:, sel])   # (n, k): radiance = albedo · basisᵀ L_world
     else:

@@ -18,9 +18,9 @@ import os
 
 import numpy as np
 
-from ..atomic import atomic_path, atomic_write_text
-from ..metrics import avg_image_error, ground_truth_errors, landmark_error
-from ..params_io import write_rps
+from ..files.atomic import atomic_path, atomic_write_text
+from ..experiments.metrics import avg_image_error, ground_truth_errors, landmark_error
+from ..files.params_io import write_rps
 from .options import as_dict
 
 TRACE_COLUMNS = ["phase", "iteration", "proposal", "accepted", "log_image", "log_landmarks", "log_prior",
@@ -82,24 +82,24 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
 
 def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(), truth=None) -> dict:
     """The posterior samples' files (``chains``: one list of fitter Samples per chain):
-    ``samples.h5`` (schema: core/uncertainty.py, README), ``uncertainty.png`` (position std,
-    depth std in model units — placed frame, core/uncertainty.py — and albedo std; a row at the
+    ``samples.h5`` (schema: core/uncertainty/posterior.py, README), ``uncertainty.png`` (position std,
+    depth std in model units — placed frame, core/uncertainty/posterior.py — and albedo std; a row at the
     fit's pose and one turned to the side it saw least, ``uncertainty.other_side``),
     ``posterior_mean.png`` (the posterior mean face rendered like ``fit.png``, to set beside it),
     ``posterior_mean.rps`` (the mean coefficients with the best's pose, camera and light, for the
     whole photo) and
     ``uncertainty.json``; returns the JSON's content."""
-    from .. import uncertainty as un
+    from ..uncertainty import posterior
     from .fitter import sample_temperature
     o = setup.options
     T = sample_temperature(o, setup.target)
-    summary = un.summarise(setup.model, best, chains)
-    un.write_samples(os.path.join(out_dir, "samples.h5"), chains,
-                     {"temperature": T, "effectivePixels": o.sample_effective_pixels or 0.0, "every": o.sample_every,
-                      "burnIn": o.sample_burn_in, "seeds": np.asarray(list(seeds) or [o.seed], np.int64),
-                      "chains": len(chains)}, to_photo=setup.to_photo)
+    summary = posterior.summarise(setup.model, best, chains)
+    posterior.write_samples(os.path.join(out_dir, "samples.h5"), chains,
+                            {"temperature": T, "effectivePixels": o.sample_effective_pixels or 0.0, "every": o.sample_every,
+                             "burnIn": o.sample_burn_in, "seeds": np.asarray(list(seeds) or [o.seed], np.int64),
+                             "chains": len(chains)}, to_photo=setup.to_photo)
     maps = [("mm", summary.position_std), ("mm", summary.depth_std), ("", summary.albedo_std)]
-    rows = [un.heat_maps(setup.local_renderer, p, maps) for p in (best, un.other_side(best))]
+    rows = [posterior.heat_maps(setup.local_renderer, p, maps) for p in (best, posterior.other_side(best))]
     write_png(os.path.join(out_dir, "uncertainty.png"),
               np.concatenate([rows[0], np.ones((6,) + rows[0].shape[1:]), rows[1]], axis=0))
     write_rps(os.path.join(out_dir, "posterior_mean.rps"), setup.to_photo(summary.mean_params))
@@ -107,9 +107,10 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
     out = {"temperature": T, "effective_pixels": o.sample_effective_pixels, "every": o.sample_every,
            "burn_in": o.sample_burn_in, "chains": len(chains), "seeds": list(seeds) or [o.seed],
            "panels": ["position std (mm)", "depth std (mm)", "albedo std"],
-           "rows": ["at the fitted pose", f"turned to yaw {un.other_side(best).pose.yaw:.2f} rad"], "frame": "placed",
+           "rows": ["at the fitted pose", f"turned to yaw {posterior.other_side(best).pose.yaw:.2f} rad"],
+           "frame": "placed",
            **summary.as_dict()}
     if truth is not None:
-        out["calibration"] = un.calibration(setup.model, summary, setup.to_fitting_image(truth))
+        out["calibration"] = posterior.calibration(setup.model, summary, setup.to_fitting_image(truth))
     atomic_write_text(os.path.join(out_dir, "uncertainty.json"), json.dumps(out, indent=2) + "\n")
     return out

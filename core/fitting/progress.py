@@ -12,8 +12,12 @@ from __future__ import annotations
 import math
 import time
 
-from ..metrics import avg_image_error
-from ..params_io import to_json
+from ..experiments.metrics import avg_image_error
+from ..files.params_io import to_json
+from ..steps import run_steps
+from .inputs import FitInputs
+from .run import FitRun
+from .setup import FitSetup
 
 PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "init": "fitting", "image": "fitting",
                 "sample": "sampling"}
@@ -41,7 +45,7 @@ def step_text(step, image_error=None) -> str:
 def step_state(step, best=None, image_error=None) -> dict:
     """Plain data of a FitStep: phase, counts, log values (natural logs, NaN where not
     defined), acceptance (name → [accepted, proposed]), the best parameters as a V4 RPS
-    document (``core.params_io.from_json`` reads it), and the best's image error if known."""
+    document (``core.files.params_io.from_json`` reads it), and the best's image error if known."""
     best = step.best if best is None else best
     return {"phase": step.phase, "iteration": step.iteration, "total": step.total,
             "log_image": float(step.log_image), "log_landmarks": float(step.log_landmarks),
@@ -70,7 +74,7 @@ def fit_progress(setup, error_seconds: float = 0.5):
     """The fit of ``setup`` as job steps (see the module); returns the final state, whose
     ``best`` is the fit's result (best by image likelihood) with its image error."""
     image_error = _ImageError(setup, error_seconds)
-    gen = setup.steps()
+    gen = FitRun(setup).steps()
     step = None
     while True:
         try:
@@ -86,16 +90,7 @@ def fit_progress(setup, error_seconds: float = 0.5):
 
 
 def fit_task(args, report):
-    """Worker task: ``args`` = {"model": path (the deluminated one for PRT), "transfer_model":
-    path or None, "target": (H, W, 3|4) float array, "landmarks": [(name, (x, y), visible)],
-    "options": FitOptions values (``options.as_dict``)}; returns the final state."""
-    from ..landmarks import TLMSLandmark
-    from ..model_io import read_model
-    from ..transfer_model import read_transfer_model
-    from .options import from_values
-    from ..worker.tasks import run_steps
-    from .setup import FitSetup
-    tm = read_transfer_model(args["transfer_model"]) if args.get("transfer_model") else None
-    landmarks = [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in args["landmarks"]]
-    setup = FitSetup(read_model(args["model"]), args["target"], landmarks, from_values(args["options"]), tm)
+    """Worker task: ``args`` = {"inputs": :meth:`FitInputs.as_dict` (its landmarks in the
+    target's pixels), "target": (H, W, 3|4) float array, the fitting image}; returns the final state."""
+    setup = FitSetup.from_inputs(FitInputs.from_dict(args["inputs"]), target=args["target"])
     return run_steps(fit_progress(setup), report, urgent=lambda done, total: done <= 1 or done == total)

@@ -19,11 +19,11 @@ import math
 
 import numpy as np
 
-from .. import projection as pj
-from ..params import ColorTransform, Pose, RenderParameter, SphericalHarmonicsLight
+from ..render import projection
+from ..render.params import ColorTransform, Pose, RenderParameter, SphericalHarmonicsLight
 from .mh import Mixture
 
-AXES = {"yaw": pj.rot_y, "pitch": pj.rot_x, "roll": pj.rot_z}
+AXES = {"yaw": projection.rot_y, "pitch": projection.rot_x, "roll": projection.rot_z}
 
 
 class Proposal:
@@ -57,7 +57,7 @@ class GaussianRotation(Proposal):
 
     def propose(self, p, rng):
         R = AXES[self.axis](rng.normal(0.0, self.sigma))
-        pitch, yaw, roll = pj.decompose_xyz(R)
+        pitch, yaw, roll = projection.decompose_xyz(R)
         q = p.pose
         return p.with_pose(Pose(q.scaling, q.translation, q.roll + roll, q.yaw + yaw, q.pitch + pitch)), 0.0, self.name
 

@@ -3,26 +3,31 @@
 :class:`FitSetup` holds the inputs — the model (for PRT: the deluminated model), the target
 image, the target landmarks, the initial parameters, the :class:`FitOptions` and the optional
 transfer model — and builds from them, once, the fitting image (a photo larger than
-``options.fit_size`` is fitted on a crop around its landmarks, :class:`core.photo_crop.PhotoCrop`;
+``options.fit_size`` is fitted on a crop around its landmarks, :class:`core.fitting.photo_crop.PhotoCrop`;
 ``target``, ``landmarks`` and every state are then the crop's, :meth:`FitSetup.to_photo` gives
 the whole photo's parameters), the working model (neutral, truncated to the
 fitted components), its renderer (PRT when a transfer model is given, else local), the
 landmark model and the initial parameters fitted to the image. The CLI, the Fit operator and
-both experiments start from it; :meth:`FitSetup.steps` is the fit engine's generator.
+both experiments start from it; :mod:`.run` runs the fit of a setup.
 """
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from ..errors import MomoError
-from ..params import MoMoInstance, RenderParameter, SphericalHarmonicsLight
-from ..renderer import MoMoRenderer, PRTRenderer
+from ..render.params import MoMoInstance, RenderParameter, SphericalHarmonicsLight
+from ..render.renderer import MoMoRenderer, PRTRenderer
+from ..files.model_io import read_model
+from ..files.params_io import read_rps
+from ..prt.transfer_model import read_transfer_model
+from .inputs import FitInputs
+from .landmark_model import LandmarkModel, prepare_landmarks
 from .options import FitOptions
+from .photo_crop import PhotoCrop
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,6 +38,17 @@ class FitSetup:
     options: FitOptions = FitOptions()
     transfer_model: object = None       # LinearTransferModel, or None for the local model
     init: RenderParameter | None = None  # default: the default square, fitted to the image
+
+    @classmethod
+    def from_inputs(cls, inputs: FitInputs, read_image=None, *, target=None, read_model=read_model) -> FitSetup:
+        """The setup of ``inputs`` — the one way a fit is built from what its callers hold. The
+        target is ``target`` (an image array, e.g. the one a worker is handed) or
+        ``read_image(inputs.image)``; models are read with ``read_model`` (e.g. Blender's cache)."""
+        if target is None:
+            target = read_image(inputs.image)
+        tm = read_transfer_model(inputs.transfer_model) if inputs.transfer_model else None
+        init = read_rps(inputs.init) if inputs.init else None
+        return cls(read_model(inputs.model), target, inputs.read_landmarks(), inputs.options, tm, init)
 
     def __post_init__(self):
         t = np.asarray(self.target, np.float64)
@@ -45,7 +61,6 @@ class FitSetup:
         H, W = t.shape[:2]
         size = self.options.fit_size
         if size is not None and max(W, H) > size:
-            from ..photo_crop import PhotoCrop
             points = [lm.point[:2] for lm in landmarks]
             crop = (PhotoCrop.around_landmarks(points, W, H, size) if len(points) >= 2
                     else PhotoCrop.whole(W, H, size))
@@ -127,12 +142,10 @@ class FitSetup:
     @cached_property
     def landmark_data(self):
         """(names, target positions (k, 2), warnings) of the usable target landmarks."""
-        from .fitter import prepare_landmarks
         return prepare_landmarks(self.work, self.landmarks, self.size)
 
     @cached_property
     def landmark_model(self):
-        from .fitter import LandmarkModel
         return LandmarkModel(self.work, self.landmark_data[0])
 
     @cached_property
@@ -149,21 +162,3 @@ class FitSetup:
             p = p.with_environment_map(SphericalHarmonicsLight.frontal().with_number_of_bands(2))
         n_light = self.transfer_model.n_coefficients if self.uses_prt else 9
         return p.with_environment_map(p.environment_map.with_number_of_bands(int(math.isqrt(n_light)) - 1))
-
-    def steps(self):
-        """The fit as a generator of FitStep; returns a FitResult (see fitter.run_fit)."""
-        from .fitter import run_fit
-        for note in self.notes + self.landmark_data[2]:
-            warnings.warn(note)
-        return run_fit(self)
-
-    def run(self, callback=None):
-        """Run :meth:`steps` to the end (``callback(step)`` on every step); the FitResult."""
-        gen = self.steps()
-        while True:
-            try:
-                step = next(gen)
-            except StopIteration as stop:
-                return stop.value
-            if callback is not None:
-                callback(step)

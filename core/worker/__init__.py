@@ -1,4 +1,5 @@
-"""Long jobs in a separate Python process, so Blender's UI loop stays free.
+"""Long jobs outside Blender's process: a worker process (so Blender's UI loop stays free) and,
+for the bakes and the experiments' targets, a Dask cluster (:mod:`.cluster`).
 
 The parent (the add-on inside Blender, or any Python) starts :class:`client.Worker` with a
 task name and its arguments (plain data: numbers, strings, lists, dicts, numpy arrays). The
@@ -12,6 +13,6 @@ task's small plain-data snapshot, or None); then exactly one of ``("result", val
 ``("error", one_line_message)``. The worker ends with its task, when asked to stop, and at
 once when the parent's end of the pipe closes (the parent quit or was killed).
 
-Tasks are registered by name in :mod:`.tasks`; each is ``task(args, report)`` where
+Tasks are registered by name in :mod:`core.jobs`, above this package; each is ``task(args, report)`` where
 ``report(done, total, text, state=None, urgent=False)`` may raise :class:`Stopped`.
 """

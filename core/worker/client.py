@@ -40,8 +40,9 @@ _BOOT = (
     "m = importlib.util.module_from_spec(s)\n"
     "sys.modules[s.name] = m\n"
     "s.loader.exec_module(m)\n"
+    "from momo_prt_worker_core import jobs\n"
     "from momo_prt_worker_core.worker import serve\n"
-    "sys.exit(serve.main())\n")
+    "sys.exit(serve.main(jobs.load))\n")
 
 _LIVE: "weakref.WeakSet[Worker]" = weakref.WeakSet()
 

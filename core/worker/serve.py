@@ -1,7 +1,8 @@
 """The worker process's side: read the job, run the task, stream its progress (see the package).
 
 Started by :class:`.client.Worker` as ``python -c BOOT CORE_DIR``; ``BOOT`` imports this
-``core`` package under the name ``momo_prt_worker_core`` and calls :func:`main`.
+``core`` package under the name ``momo_prt_worker_core`` and calls :func:`main` with the
+task registry :func:`core.jobs.load`.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import threading
 import time
 import traceback
 
+from ..errors import MomoError
 from . import framing
 from .tasks import Stopped, resolve
 
@@ -55,15 +57,16 @@ def _watch_parent(stdin, stop: threading.Event):
         os._exit(0)
 
 
-def main() -> int:
-    """Run one job; ends the process (``os._exit``: the stdin watcher thread must not hold up
+def main(load_tasks) -> int:
+    """Run one job, its task looked up in ``load_tasks()`` (the registry, :func:`core.jobs.load`);
+    ends the process (``os._exit``: the stdin watcher thread must not hold up
     the interpreter's shutdown)."""
-    code = _serve()
+    code = _serve(load_tasks)
     sys.stderr.flush()
     os._exit(code)
 
 
-def _serve() -> int:
+def _serve(load_tasks) -> int:
     channel = os.fdopen(os.dup(1), "wb")       # the messages; from here on prints go to stderr
     os.dup2(2, 1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C in Blender's terminal is the parent's to handle
@@ -90,13 +93,12 @@ def _serve() -> int:
     stop = threading.Event()
     threading.Thread(target=_watch_parent, args=(stdin, stop), daemon=True).start()
     try:
-        task = resolve(job["task"])
+        task = resolve(job["task"], load_tasks())
     except Exception as e:  # noqa: BLE001  (reported before "ready": the parent falls back)
         send(("error", f"worker cannot import its task: {type(e).__name__}: {e}"))
         return 2
     send(("ready", os.getpid(), list(sys.version_info[:3])))
     report = Reporter(send, stop, float(job.get("interval", 0.1)))
-    from ..errors import MomoError
     try:
         result = task(job.get("args", {}), report)
     except Stopped:

@@ -20,8 +20,9 @@ from momo_prt.blender.props import option_key  # noqa: E402
 from momo_prt.core.fitting.options import OPTION_SPECS, FitOptions  # noqa: E402
 from momo_prt.core.fitting.outputs import write_fit_outputs  # noqa: E402
 from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
-from momo_prt.core.landmarks import read_tlms  # noqa: E402
-from momo_prt.core.model_io import read_model  # noqa: E402
+from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.files.landmarks import read_tlms
+from momo_prt.core.files.model_io import read_model
 
 if mode == "operator":
     momo_prt.register()
@@ -37,7 +38,7 @@ if mode == "operator":
     print("RESULT " + json.dumps({"inputs": json.loads(obj.momo_prt.fit_inputs)}))
 else:
     setup = FitSetup(read_model(model), read_image(image), read_tlms(lms, 2), FitOptions(**values))
-    write_fit_outputs(out, setup, setup.run().best, write_png, model_uri=model)
+    write_fit_outputs(out, setup, run_fit(setup).best, write_png, model_uri=model)
     print("RESULT {}")
 sys.stdout.flush()
 os._exit(0)      # bpy 4.2's module teardown can crash after an operator run: the result is out already

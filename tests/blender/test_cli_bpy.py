@@ -4,7 +4,7 @@ import json
 import bpy
 import numpy as np
 
-from momo_prt.core.model_io import read_model
+from momo_prt.core.files.model_io import read_model
 
 
 def test_synth_writes_both_models(cli, tmp_path):
@@ -37,10 +37,10 @@ def test_instance_ply_imports_into_blender_with_colours(cli, synthetic_low, tmp_
 
 def test_render_writes_png_and_landmarks_matching_the_core(cli, synthetic_low, tmp_path):
     from momo_prt.blender.images import read_image, to_bytes
-    from momo_prt.core.landmarks import read_tlms
-    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter
-    from momo_prt.core.params_io import write_rps
-    from momo_prt.core.renderer import MoMoRenderer
+    from momo_prt.core.files.landmarks import read_tlms
+    from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter
+    from momo_prt.core.files.params_io import write_rps
+    from momo_prt.core.render.renderer import MoMoRenderer
     p = RenderParameter.default_square().with_image_size(ImageSize(200, 150)).with_pose(
         Pose(1.0, (0, 10, -1000), yaw=0.3)).with_momo(MoMoInstance((0.5, 0.2), (1.0,)))
     write_rps(tmp_path / "p.rps", p)
@@ -66,9 +66,9 @@ def test_render_bad_rps_names_the_field(cli, synthetic_low, tmp_path):
 
 def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     from momo_prt.blender.images import read_image
-    from momo_prt.core.params import ImageSize, RenderParameter, SphericalHarmonicsLight
-    from momo_prt.core.params_io import write_rps
-    from momo_prt.core.transfer_model import read_transfer_model
+    from momo_prt.core.render.params import ImageSize, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.files.params_io import write_rps
+    from momo_prt.core.prt.transfer_model import read_transfer_model
     delum = synthetic_low["deluminated"]
     r = cli("bake", delum, "--out", tmp_path / "t.h5", "--samples", "128")
     assert r.returncode == 0, r.stderr
@@ -107,7 +107,7 @@ def test_transfer_model_bad_input(cli, synthetic_low, tmp_path):
 
 
 def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_path):
-    from momo_prt.core.delumination import principal_angles
+    from momo_prt.core.prt.delumination import principal_angles
     face, delum = synthetic_low["face"], synthetic_low["deluminated"]
     r = cli("transfer-model", face, "--out", tmp_path / "tm.h5", "--components", "3", "--shapes", "6",
             "--expression-components", "0", "--samples", "128")
@@ -128,7 +128,7 @@ def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_
 
 
 def test_bake_with_cycles_backend(cli, synthetic_low, tmp_path):
-    from momo_prt.core.transfer_model import read_transfer_model
+    from momo_prt.core.prt.transfer_model import read_transfer_model
     r = cli("bake", synthetic_low["deluminated"], "--out", tmp_path / "t.h5", "--samples", "32", "--backend", "cycles")
     assert r.returncode == 0, r.stderr
     t = read_transfer_model(tmp_path / "t.h5")

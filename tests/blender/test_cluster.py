@@ -16,14 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from momo_prt.core.transfer_model import read_transfer_model
+from momo_prt.core.prt.transfer_model import read_transfer_model
 
 pytestmark = pytest.mark.cluster
 
 
 @pytest.fixture(autouse=True)
 def dask_installed(require):
-    from momo_prt.core import cluster
+    from momo_prt.core.worker import cluster
     require(cluster.available() is None, str(cluster.available()) + " (./run test installs them in its main venv)")
 DASK = str(Path(sys.executable).parent / "dask")
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from momo_prt.blender import cycles_bake, raycast
-from momo_prt.core import transfer as tr
-from momo_prt.core.mesh import vertex_normals
-from momo_prt.core.model_io import read_model
+from momo_prt.core.prt import transfer as tr
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.files.model_io import read_model
 
 
 def _sphere(n_lat=20, n_lon=40, radius=100.0):
@@ -34,7 +34,7 @@ def test_environment_channels_hold_basis_functions():
     u, v = (i + 0.5) / 64, (j + 0.5) / 32
     phi, lat = (0.5 - u) * 2 * np.pi, (v - 0.5) * np.pi
     d = [np.cos(lat) * np.cos(phi), np.cos(lat) * np.sin(phi), np.sin(lat)]
-    from momo_prt.core import sh
+    from momo_prt.core.render import sh
     np.testing.assert_allclose(img[j, i, :3], sh.basis(d, 9)[[4, 7, 8]], atol=1e-6)
 
 

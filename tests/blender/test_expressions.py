@@ -10,11 +10,11 @@ import pytest
 
 from momo_prt.blender import faces
 from momo_prt.blender.images import write_png
-from momo_prt.core.landmarks import write_tlms
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import from_json
-from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import from_json
+from momo_prt.core.render.renderer import MoMoRenderer
 
 
 def _evaluated_points(obj):

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from momo_prt.blender.images import read_image, write_png
-from momo_prt.core.landmarks import write_tlms
-from momo_prt.core.metrics import ground_truth_errors
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import read_rps, write_rps
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.experiments.metrics import ground_truth_errors
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import read_rps, write_rps
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
 
 
 def _truth(n=8, seed=0, light=None):
@@ -68,8 +68,10 @@ def test_cli_fit_bad_input(cli, synthetic_low, tmp_path):
 
 @pytest.mark.slow
 def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_low, tmp_path):
-    from momo_prt.core.fitting.fitter import FitOptions, fit
-    from momo_prt.core.transfer_model import read_transfer_model
+    from momo_prt.core.fitting.options import FitOptions
+    from momo_prt.core.fitting.run import run_fit
+    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.prt.transfer_model import read_transfer_model
     r = cli("transfer-model", synthetic_low["deluminated"], "--out", tmp_path / "tm.h5", "--components", "4",
             "--shapes", "8", "--expression-components", "0", "--samples", "256")
     assert r.returncode == 0, r.stderr
@@ -85,8 +87,8 @@ def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_lo
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
     opts = FitOptions(iterations=3000, n_shape=4, n_color=8, seed=3, landmark_iterations=300,
                       adapt_distance=False, with_focal_length=False, pixel_sdev=0.03, lm_sdev=1.0)
-    prt_fit = fit(delum, target, lms, init, opts, transfer_model=tm).best
-    local_fit = fit(face, target, lms, init, opts).best
+    prt_fit = run_fit(FitSetup(delum, target, lms, opts, tm, init)).best
+    local_fit = run_fit(FitSetup(face, target, lms, opts, None, init)).best
     # ground truth of each model: its own instance of the target mesh and albedo (the tutorial's protocol)
     gt_points = delum.shape_points(truth.momo.shape)
     gt_albedo = delum.colors(truth.momo.color)

@@ -7,11 +7,11 @@ import pytest
 
 from momo_prt.blender import faces
 from momo_prt.blender.images import write_png
-from momo_prt.core.landmarks import write_tlms
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import from_json
-from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import from_json
+from momo_prt.core.render.renderer import MoMoRenderer
 
 
 @pytest.fixture()
@@ -66,7 +66,7 @@ def test_fit_operator_errors(synthetic_low, target, tmp_path):
 
 def test_inspect_modes_landmarks_exports_and_reopen(synthetic_low, target, tmp_path):
     from momo_prt.blender.images import read_image
-    from momo_prt.core.params_io import read_rps
+    from momo_prt.core.files.params_io import read_rps
     img, lms, truth = target
     bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
     obj = bpy.context.active_object

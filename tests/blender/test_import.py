@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from momo_prt.blender import faces
-from momo_prt.core.model_io import read_model
+from momo_prt.core.files.model_io import read_model
 
 
 def _import(path):

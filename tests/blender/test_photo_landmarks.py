@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from momo_prt.blender import photo_landmarks, view
-from momo_prt.core import landmarks as lmio
+from momo_prt.core.files import landmarks as lmio
 from momo_prt.core.detection import detector, models
-from momo_prt.core.params import RenderParameter
-from momo_prt.core.params_io import from_json
+from momo_prt.core.render.params import RenderParameter
+from momo_prt.core.files.params_io import from_json
 
 
 @pytest.fixture(scope="module")
@@ -134,9 +134,9 @@ def test_a_4000x3000_photo_is_fitted_on_a_crop_and_overlays_the_whole_photo(phot
     """The astronaut up-scaled into a 4000×3000 photo: the fit runs at 256², fit.rps is for the
     whole photo, and the fitted landmarks land on the photo's (error × 1/scale)."""
     from PIL import Image
-    from momo_prt.core.model_io import read_model
-    from momo_prt.core.params_io import read_rps
-    from momo_prt.core.renderer import MoMoRenderer
+    from momo_prt.core.files.model_io import read_model
+    from momo_prt.core.files.params_io import read_rps
+    from momo_prt.core.render.renderer import MoMoRenderer
     big = Image.new("RGB", (4000, 3000), (40, 40, 40))
     big.paste(Image.open(photo).convert("RGB").resize((2900, 2900), Image.BICUBIC), (800, 40))
     path = tmp_path / "big.png"

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from momo_prt.blender.raycast import ambient_occlusion, sphere_directions
-from momo_prt.core.mesh import vertex_normals
-from momo_prt.core.model_io import read_model
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.files.model_io import read_model
 
 
 def _uv_sphere(n_lat=24, n_lon=48):
@@ -78,7 +78,7 @@ def test_synthetic_face_is_darker_in_its_concavities(synthetic_low):
 
 def test_bvh_transfer_of_a_convex_sphere_equals_local_shading_transfer():
     from momo_prt.blender.raycast import bake_transfer
-    from momo_prt.core import transfer as tr
+    from momo_prt.core.prt import transfer as tr
     pts, tris = _uv_sphere(16, 32)
     n = pts / np.linalg.norm(pts, axis=1, keepdims=True)
     t = bake_transfer(pts, tris, n, samples=900, bands=3)
@@ -88,8 +88,8 @@ def test_bvh_transfer_of_a_convex_sphere_equals_local_shading_transfer():
 def test_bvh_transfer_at_the_floor_of_a_cup_matches_the_analytic_cone():
     import math
     from momo_prt.blender.raycast import visibility
-    from momo_prt.core import sh
-    from momo_prt.core import transfer as tr
+    from momo_prt.core.render import sh
+    from momo_prt.core.prt import transfer as tr
     pts, tris = _cup(1.0, 1.0)
     normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     dirs = tr.sphere_directions(6000)
@@ -114,7 +114,7 @@ def test_parallel_loop_bake_equals_serial_and_batched():
 
 
 def _embree_or_fail(require):
-    from momo_prt.core import embree as embree_raycast
+    from momo_prt.core.prt import embree as embree_raycast
     require(embree_raycast.available(), "the embreex wheel is not installed")
 
 
@@ -149,7 +149,7 @@ def test_batched_ray_casts_equal_per_ray_bvh_casts_on_the_face(synthetic_low, mo
 
 def test_auto_method_prefers_embree_and_embree_threads_agree(require):
     from momo_prt.blender import raycast
-    from momo_prt.core import embree as embree_raycast
+    from momo_prt.core.prt import embree as embree_raycast
     _embree_or_fail(require)
     assert raycast.resolve_method("auto") == "embree"
     pts, tris = _cup(1.0, 1.0, segments=32, rings=8)
@@ -170,7 +170,7 @@ def test_auto_method_prefers_embree_and_embree_threads_agree(require):
 
 def test_embree_without_the_wheel_is_a_clear_error(monkeypatch):
     from momo_prt.blender import raycast
-    from momo_prt.core import embree as embree_raycast
+    from momo_prt.core.prt import embree as embree_raycast
     from momo_prt.core.errors import MomoError
     monkeypatch.setattr(embree_raycast, "available", lambda: False)
     assert raycast.resolve_method("auto") == "batch"

@@ -10,13 +10,13 @@ import pytest
 
 from momo_prt.blender import textures
 from momo_prt.blender.images import read_image, write_png
-from momo_prt.core.landmarks import write_tlms
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import read_rps, write_rps
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core import texture as tx
-from momo_prt.core import uv as uvm
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import read_rps, write_rps
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.texture import photo_texture as tx
+from momo_prt.core.texture import uv as uvm
 
 
 def _truth(n=8):
@@ -34,7 +34,7 @@ def fitted(synthetic_low, tmp_path_factory, cli):
     r = cli("transfer-model", synthetic_low["deluminated"], "--out", d / "tm.h5", "--components", "4",
             "--shapes", "8", "--expression-components", "0", "--samples", "256")
     assert r.returncode == 0, r.stderr
-    from momo_prt.core.transfer_model import read_transfer_model
+    from momo_prt.core.prt.transfer_model import read_transfer_model
     tm = read_transfer_model(d / "tm.h5")
     delum = read_model(synthetic_low["deluminated"]).truncate(8, 8).neutral()
     truth = _truth()

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 
 from momo_prt.blender.images import read_image, write_png
-from momo_prt.core import uncertainty as un
+from momo_prt.core.uncertainty import posterior as un
 from momo_prt.core.fitting.options import SAMPLE_EFFECTIVE_PIXELS
-from momo_prt.core.landmarks import write_tlms
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import read_rps, write_rps
-from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import read_rps, write_rps
+from momo_prt.core.render.renderer import MoMoRenderer
 
 SMALL = ["--iterations", "150", "--landmark-iterations", "50", "--shape-components", "6", "--color-components", "6",
          "--expression-components", "0", "--samples", "12", "--sample-every", "5", "--sample-burn-in", "40"]

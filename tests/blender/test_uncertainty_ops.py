@@ -8,12 +8,12 @@ import pytest
 
 from momo_prt.blender import faces
 from momo_prt.blender.images import write_png
-from momo_prt.core.inspect import uncertainty_colors
-from momo_prt.core.landmarks import write_tlms
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.params_io import from_json
-from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.render.shading_modes import uncertainty_colors
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import from_json
+from momo_prt.core.render.renderer import MoMoRenderer
 
 
 @pytest.fixture()
@@ -48,7 +48,7 @@ def test_fit_with_samples_gives_uncertainty_modes_and_sample_faces(synthetic_low
     assert set(spread) == {"position_std", "albedo_std"} and spread["position_std"].max() > 0
     # the spreads are those of the samples, placed (recomputed here from their shape coefficients
     # and pose rotations: camera orientation, centred, back in the fit's model axes)
-    from momo_prt.core.projection import pose_rotation
+    from momo_prt.core.render.projection import pose_rotation
     model = read_model(synthetic_low["face"])
     best = from_json(json.loads(face.momo_prt.fit_rps))
     back = np.linalg.inv(pose_rotation(best.pose))

@@ -10,11 +10,10 @@ from mathutils import Vector
 
 from momo_prt.blender import faces, view
 from momo_prt.blender.images import read_image
-from momo_prt.core import sh
-from momo_prt.core.model_io import read_model
-from momo_prt.core.params import (Camera, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight,
-                                  ViewParameter)
-from momo_prt.core.renderer import MoMoRenderer
+from momo_prt.core.render import sh
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.render.params import Camera, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight, ViewParameter
+from momo_prt.core.render.renderer import MoMoRenderer
 
 
 def _params(size=(160, 120), pp=(0.04, -0.06)):
@@ -93,7 +92,7 @@ def test_environment_image_is_the_sh_radiance():
 
 
 def test_setup_view_operator_from_rps(synthetic_low, tmp_path):
-    from momo_prt.core.params_io import write_rps
+    from momo_prt.core.files.params_io import write_rps
     bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
     obj = bpy.context.active_object
     p = _params()

@@ -8,11 +8,11 @@ import numpy as np
 def test_transfer_model_built_in_a_worker_equals_the_build_with_blenders_embree_caster(synthetic_low, tmp_path,
                                                                                        require):
     from momo_prt.blender import baking
-    from momo_prt.core import embree
-    from momo_prt.core.model_io import read_model
-    from momo_prt.core.transfer_model import build_file_steps
+    from momo_prt.core.prt import embree
+    from momo_prt.core.files.model_io import read_model
+    from momo_prt.core.prt.transfer_model import build_file_steps
     from momo_prt.core.worker.client import Worker
-    from momo_prt.core.worker.tasks import run_steps
+    from momo_prt.core.steps import run_steps
     require(embree.available(), "the embreex wheel is not installed")
     model_path = str(synthetic_low["face"])
     here_path, there_path = str(tmp_path / "here.h5"), str(tmp_path / "there.h5")

@@ -16,15 +16,17 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 runpy.run_path(os.path.join(REPO, "cli.py"))["load_package"]()     # the checkout as momo_prt
 
-from momo_prt.core import transfer  # noqa: E402
-from momo_prt.core.fitting.fitter import FitOptions, fit_steps  # noqa: E402
-from momo_prt.core.mesh import vertex_normals  # noqa: E402
-from momo_prt.core.model_io import read_model, write_model  # noqa: E402
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
-from momo_prt.core.params_io import to_json  # noqa: E402
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer  # noqa: E402
-from momo_prt.core.synthetic import synthesize  # noqa: E402
-from momo_prt.core.transfer_model import LinearTransferModel  # noqa: E402
+from momo_prt.core.prt import transfer
+from momo_prt.core.fitting.fitter import fit_steps  # noqa: E402
+from momo_prt.core.fitting.options import FitOptions  # noqa: E402
+from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.files.model_io import read_model, write_model
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.files.params_io import to_json
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import LinearTransferModel
 
 
 def fake_ao(points, triangles, normals):
@@ -57,7 +59,7 @@ def main(out):
     target[..., 3] = 1.0
     lms = local.render_landmarks(truth)
     opts = FitOptions(iterations=300, landmark_iterations=150, n_shape=8, n_color=8, seed=3)
-    gen = fit_steps(face, target, lms, RenderParameter.default_square(), opts)
+    gen = fit_steps(FitSetup(face, target, lms, opts, None, RenderParameter.default_square()))
     trace = []
     while True:
         try:

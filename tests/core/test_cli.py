@@ -3,7 +3,7 @@ import json
 
 import numpy as np
 
-from momo_prt.core.model_io import read_model
+from momo_prt.core.files.model_io import read_model
 
 
 def test_info_prints_json(cli, scalismo_data):
@@ -77,7 +77,7 @@ def test_synth_without_mathutils_is_a_clear_error(repo, tmp_path):
 
 
 def test_params_show_any_version_as_v4(cli, scalismo_data):
-    from momo_prt.core.params_io import from_json, read_rps
+    from momo_prt.core.files.params_io import from_json, read_rps
     r = cli("params", "--show", scalismo_data / "renderParametersV1.rps")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)

@@ -13,7 +13,7 @@ import os
 import numpy as np
 import pytest
 
-from momo_prt.core import landmarks as lmio
+from momo_prt.core.files import landmarks as lmio
 from momo_prt.core.detection import bfm_names, crops, detector, models, tflite
 
 KEY_NAMES = ["right.eye.corner_outer", "left.eye.corner_outer", "right.lips.corner", "left.lips.corner",
@@ -219,13 +219,13 @@ def test_a_small_face_in_a_large_photo_is_found(face_models, astronaut):
 
 @pytest.fixture(scope="module")
 def built_in(fake_ao):
-    from momo_prt.core.renderer import MoMoRenderer
-    from momo_prt.core.synthetic import synthesize
+    from momo_prt.core.render.renderer import MoMoRenderer
+    from momo_prt.core.model.synthetic import synthesize
     return MoMoRenderer(synthesize("medium", 0, fake_ao).face)
 
 
 def _render(renderer, yaw, size=256):
-    from momo_prt.core.params import ImageSize, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.render.params import ImageSize, Pose, RenderParameter, SphericalHarmonicsLight
     L = np.zeros((9, 3))
     L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2], [-0.2, -0.2, -0.1]
     p = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(

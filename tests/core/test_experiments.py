@@ -5,14 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from momo_prt.core import transfer as tr
+from momo_prt.core.prt import transfer as tr
 from momo_prt.core.experiments import quantitative as q
 from momo_prt.core.experiments.report import write_report
-from momo_prt.core.metrics import avg_image_error, ground_truth_errors, illumination_error
-from momo_prt.core.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer
-from momo_prt.core.synthetic import synthesize
-from momo_prt.core.transfer_model import build
+from momo_prt.core.experiments.metrics import avg_image_error, ground_truth_errors, illumination_error
+from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import build
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +103,7 @@ def test_qualitative_report(pair, tmp_path):
     from momo_prt.core.experiments import qualitative
     face, delum, tm = pair
     r = MoMoRenderer(face.truncate(5, 5))
-    p = RenderParameter.default_square().with_image_size(__import__("momo_prt.core.params", fromlist=["x"]).ImageSize(96, 96))
+    p = RenderParameter.default_square().with_image_size(__import__("momo_prt.core.render.params", fromlist=["x"]).ImageSize(96, 96))
     target = r.render(p)
     target[..., 3] = 1.0
     summary = qualitative.run(face, delum, tm, target, r.render_landmarks(p), tmp_path, iterations=10)
@@ -117,7 +117,7 @@ def test_qualitative_report(pair, tmp_path):
 @pytest.mark.slow
 def test_qualitative_with_samples_writes_each_fits_uncertainty(pair, tmp_path):
     from momo_prt.core.experiments import qualitative
-    from momo_prt.core.params import ImageSize
+    from momo_prt.core.render.params import ImageSize
     face, delum, tm = pair
     r = MoMoRenderer(face.truncate(5, 5))
     p = RenderParameter.default_square().with_image_size(ImageSize(64, 64))
@@ -139,9 +139,9 @@ def test_p_values_below_a_thousandth_are_not_printed_as_zero():
 
 
 def test_core_png_writer_round_trips_through_pillow(tmp_path):
-    """core.png (no Pillow at run time) writes what Pillow reads back byte for byte."""
+    """core.files.png (no Pillow at run time) writes what Pillow reads back byte for byte."""
     from PIL import Image
-    from momo_prt.core.png import write_png
+    from momo_prt.core.files.png import write_png
     rng = np.random.default_rng(0)
     for c in (3, 4):
         img = rng.uniform(-0.2, 1.2, (7, 11, c))
@@ -154,10 +154,10 @@ def test_core_png_writer_round_trips_through_pillow(tmp_path):
 def test_quantitative_with_expressions_reports_the_expression_error(fake_ao, tmp_path):
     """Targets sampled with 2 expression components, fitted with them: every target has the
     expression error, the summary and the report list it."""
-    from momo_prt.core.synthetic import synthesize
-    from momo_prt.core.transfer_model import build
+    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.prt.transfer_model import build
     from dataclasses import asdict
-    from momo_prt.core.params_io import from_json
+    from momo_prt.core.files.params_io import from_json
     s = synthesize("low", 0, fake_ao)
     tm = build(s.deluminated, 2, 6, lambda p, t, n: tr.unoccluded_transfer(n, 3), backend="analytic", n_expression=2)
     settings = q.QuantitativeSettings(targets=2, candidates=2, iterations=20, n_expression=2, n_shape=4, n_color=4)

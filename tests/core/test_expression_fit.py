@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.fitter import fit
+from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.fitting.setup import FitSetup
 from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer
-from momo_prt.core.synthetic import EXPRESSION_NAMES, synthesize
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import EXPRESSION_NAMES, synthesize
 
 N = 10
 TRUE_EXPRESSION = (2.0, 0.0, 1.5, 0.0, 1.0)        # smile, lip corners down, jaw drop, pucker, brow raise
@@ -45,8 +46,7 @@ def fits(face, in_two_processes):
         for k in (5, 0):
             opts = FitOptions(iterations=4000, landmark_iterations=500, n_shape=N, n_color=N, n_expression=k,
                               seed=seed, adapt_distance=False, with_focal_length=False)
-            best = fit(face, img, lms, RenderParameter.default_square().with_image_size(ImageSize(128, 128)),
-                       opts).best
+            best = run_fit(FitSetup(face, img, lms, opts, None, RenderParameter.default_square().with_image_size(ImageSize(128, 128)))).best
             ident = model.shape_points(best.momo.shape, np.zeros(8))
             whole = model.shape_points(best.momo.shape, best.momo.expression or None)
             row[k] = {"expression": np.array(best.momo.expression),
@@ -87,9 +87,8 @@ def test_the_built_in_face_has_named_orthonormal_expression_modes(face):
 
 
 def test_a_model_without_expressions_ignores_the_option_with_a_note(scalismo_data):
-    from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.landmarks import TLMSLandmark
-    from momo_prt.core.model_io import read_model
+    from momo_prt.core.files.landmarks import TLMSLandmark
+    from momo_prt.core.files.model_io import read_model
     model = read_model(scalismo_data / "random-l4.h5")
     setup = FitSetup(model, np.zeros((32, 32, 4)), [TLMSLandmark("a", (1.0, 2.0))], FitOptions(n_expression=5))
     assert setup.n_expression == 0 and setup.work.expression is None

@@ -6,13 +6,16 @@ import numpy as np
 import pytest
 
 from momo_prt.core.fitting import proposals as pr
-from momo_prt.core.fitting.fitter import FitOptions, LandmarkModel, fit, fit_steps
-from momo_prt.core.landmarks import TLMSLandmark
-from momo_prt.core.metrics import ground_truth_errors
-from momo_prt.core.params import (ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter,
-                                  SphericalHarmonicsLight)
-from momo_prt.core.renderer import MoMoRenderer
-from momo_prt.core.synthetic import synthesize
+from momo_prt.core.fitting.fitter import fit_steps
+from momo_prt.core.fitting.landmark_model import LandmarkModel
+from momo_prt.core.fitting.options import FitOptions
+from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.files.landmarks import TLMSLandmark
+from momo_prt.core.experiments.metrics import ground_truth_errors
+from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
 
 N = 10
 
@@ -58,7 +61,7 @@ def recovery(face, in_two_processes):
     def one_fit(seed):
         opts = FitOptions(iterations=6000, n_shape=N, n_color=N, n_expression=0, seed=seed, landmark_iterations=500,
                           adapt_distance=False, with_focal_length=False)      # a neutral target: identity only
-        res = fit(face, target, lms, init, opts)
+        res = run_fit(FitSetup(face, target, lms, opts, None, init))
         after = ground_truth_errors(r, res.best, truth, target)
         before = ground_truth_errors(r, res.init, truth, target)
         fitted = {l.name: l.point for l in r.render_landmarks(res.best)}
@@ -107,13 +110,13 @@ def test_same_seed_same_trace_and_zero_iterations(face):
     a, b = trace(), trace()
     assert a == b and len(a) == 5 + 50 + 1 + 150      # pose-initialisation starts, chains
     assert [s[0] for s in a[:6]] == ["pose"] * 5 + ["landmarks"]
-    res = fit(face, target, lms, init, FitOptions(iterations=0, n_shape=N, n_color=N, landmark_iterations=0,
-                                                  with_pose_initialization=False, with_shl_optimizer=False))
+    res = run_fit(FitSetup(face, target, lms, FitOptions(iterations=0, n_shape=N, n_color=N, landmark_iterations=0,
+                                                  with_pose_initialization=False, with_shl_optimizer=False), None, init))
     assert res.best.pose == init.pose and res.best.environment_map == init.environment_map
 
 
 def _steps(face, target, lms, init, opts):
-    gen = fit_steps(face, target, lms, init, opts)
+    gen = fit_steps(FitSetup(face, target, lms, opts, None, init))
     out = []
     while True:
         try:
@@ -125,7 +128,7 @@ def _steps(face, target, lms, init, opts):
 def test_closing_the_generator_keeps_the_best_so_far(face):
     truth, target, lms, _ = make_target(face, seed=4)
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
-    gen = fit_steps(face, target, lms, init, FitOptions(iterations=1000, n_shape=N, n_color=N, landmark_iterations=20))
+    gen = fit_steps(FitSetup(face, target, lms, FitOptions(iterations=1000, n_shape=N, n_color=N, landmark_iterations=20), None, init))
     last = None
     for _ in range(200):
         last = next(gen)
@@ -143,21 +146,21 @@ def test_landmark_input_handling(face):
                                TLMSLandmark("center.nose.tip", (0, 0), False)]
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        res = fit(face, target, extra, init, opts)
+        res = run_fit(FitSetup(face, target, extra, opts, None, init))
     assert any("unknown to the model" in str(x.message) for x in w)
     assert any("outside the image" in str(x.message) for x in w) and far.name not in res.landmark_names
     assert "unknown.point" not in res.landmark_names
     with pytest.raises(Exception, match="at least 4"):
-        fit(face, target, lms[:3], init, opts)
+        run_fit(FitSetup(face, target, lms[:3], opts, None, init))
     with pytest.raises(Exception, match="non-finite"):
-        fit(face, target, lms[:5] + [TLMSLandmark(lms[5].name, (float("nan"), 1.0), True)], init, opts)
+        run_fit(FitSetup(face, target, lms[:5] + [TLMSLandmark(lms[5].name, (float("nan"), 1.0), True)], opts, None, init))
 
 
 def test_target_of_another_size_and_greyscale(face):
     truth, target, lms, _ = make_target(face, seed=6)
     grey = np.repeat(target[..., :1], 3, axis=2)                  # (H, W, 3), no alpha
     init = RenderParameter.default_square()                        # 512², fitted to 128²
-    res = fit(face, grey, lms, init, FitOptions(iterations=20, n_shape=N, n_color=N, landmark_iterations=10))
+    res = run_fit(FitSetup(face, grey, lms, FitOptions(iterations=20, n_shape=N, n_color=N, landmark_iterations=10), None, init))
     assert (res.best.image_size.width, res.best.image_size.height) == (128, 128)
 
 
@@ -188,7 +191,8 @@ def test_reference_bug_flags():
 
 @pytest.mark.parametrize("yaw", [-1.05, -0.5, 0.0, 0.5, 1.05])
 def test_pose_initialisation_finds_faces_at_any_position_scale_and_yaw(face, yaw):
-    from momo_prt.core.fitting.fitter import pose_initialization, prepare_landmarks
+    from momo_prt.core.fitting.landmark_model import prepare_landmarks
+    from momo_prt.core.fitting.pose_init import pose_initialization
     rng = np.random.default_rng(int(10 * yaw) + 20)
     work = face.truncate(N, N)
     truth = RenderParameter.default_square().with_image_size(ImageSize(200, 160)).with_pose(

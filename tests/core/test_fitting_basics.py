@@ -4,14 +4,14 @@ import math
 import numpy as np
 import pytest
 
-from momo_prt.core import sh
+from momo_prt.core.render import sh
 from momo_prt.core.fitting import evaluators as ev
 from momo_prt.core.fitting.light_solver import inverse_color_transform, solve_light
 from momo_prt.core.fitting.mh import Mixture, accept
-from momo_prt.core.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer, apply_color_transform
-from momo_prt.core.synthetic import synthesize
-from momo_prt.core.transfer_model import LinearTransferModel, model_fingerprint
+from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer, apply_color_transform
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import fake_bfm  # tools/, put on sys.path by tests/conftest.py
 import numpy as np
 import pytest
 
-from momo_prt.core.model_io import read_model
+from momo_prt.core.files.model_io import read_model
 
 
 @pytest.mark.slow

@@ -2,8 +2,7 @@ import numpy as np
 import pytest
 
 from momo_prt.core.errors import LandmarkFileError
-from momo_prt.core.landmarks import (TLMSLandmark, format_tlms, match_to_vertices, parse_landmark_json,
-                                     parse_tlms, read_tlms, write_tlms)
+from momo_prt.core.files.landmarks import TLMSLandmark, format_tlms, match_to_vertices, parse_landmark_json, parse_tlms, read_tlms, write_tlms
 
 
 def test_tlms_round_trip_is_float32_rounded(tmp_path):

@@ -1,12 +1,12 @@
 """The layers of the add-on import only downwards — panels → operators → blender helpers → core
-(cli.py/commands.py beside the operators) — and no module uses another module's private names."""
+(cli.py and commands/ beside the operators) — and no module uses another module's private names."""
 import ast
 import pathlib
 
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
-PRODUCT = ["__init__.py", "addon.py", "cli.py", "commands.py", "core", "blender", "operators", "panels"]
+PRODUCT = ["__init__.py", "addon.py", "cli.py", "commands", "core", "blender", "operators", "panels"]
 # layer → the layers it may import from (besides itself)
 ALLOWED = {
     "core": set(),

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from momo_prt.core.errors import ModelFileError, MomoError
-from momo_prt.core.model import MorphableModel, PCAModel
-from momo_prt.core.model_io import model_info, read_model, write_model
+from momo_prt.core.model.morphable import MorphableModel, PCAModel
+from momo_prt.core.files.model_io import model_info, read_model, write_model
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +165,7 @@ def test_writes_are_atomic(momo, tmp_path):
         pass
 
     broken = MorphableModel(momo.points, momo.triangles, momo.shape, momo.color, None, {})
-    import momo_prt.core.model_io as mio
+    import momo_prt.core.files.model_io as mio
     original = mio._write_sub
     try:
         def fail(*a, **k):
@@ -283,7 +283,7 @@ def test_written_files_get_the_umask_permissions_not_0600(momo, tmp_path):
     """The atomic writer's temporary file (mkstemp: 0600) must not leak its mode into the result."""
     import os
     import stat
-    from momo_prt.core.atomic import atomic_write_text
+    from momo_prt.core.files.atomic import atomic_write_text
     old = os.umask(0o022)
     try:
         write_model(momo, tmp_path / "m.h5")

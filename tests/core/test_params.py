@@ -4,9 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from momo_prt.core.params import (Camera, ColorTransform, DirectionalLight, ImageSize, MoMoInstance, ParameterError,
-                                  Pose, RenderParameter, SphericalHarmonicsLight, ViewParameter)
-from momo_prt.core.params_io import RenderParameterFileError, dumps, from_json, read_rps, to_json, write_rps
+from momo_prt.core.render.params import Camera, ColorTransform, DirectionalLight, ImageSize, MoMoInstance, ParameterError, Pose, RenderParameter, SphericalHarmonicsLight, ViewParameter
+from momo_prt.core.files.params_io import RenderParameterFileError, dumps, from_json, read_rps, to_json, write_rps
 
 TARGET = RenderParameter(
     pose=Pose(1.0, (0, 0, -1000), roll=0.125, yaw=-0.125, pitch=0.25),

@@ -6,11 +6,12 @@ import pytest
 
 from momo_prt.core.fitting.options import FitOptions
 from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.landmarks import TLMSLandmark
-from momo_prt.core.params import Pose, RenderParameter
-from momo_prt.core.photo_crop import PhotoCrop
-from momo_prt.core.renderer import MoMoRenderer
-from momo_prt.core.synthetic import synthesize
+from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.files.landmarks import TLMSLandmark
+from momo_prt.core.render.params import Pose, RenderParameter
+from momo_prt.core.fitting.photo_crop import PhotoCrop
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +95,7 @@ def test_a_fit_of_a_large_photo_gives_parameters_for_the_whole_photo(model):
     img[..., 3] = 1
     lms = r.render_landmarks(truth)
     setup = FitSetup(model, img, lms, FitOptions(iterations=200, landmark_iterations=300, seed=1))
-    best = setup.run().best
+    best = run_fit(setup).best
     photo_best = setup.to_photo(best)
     assert (photo_best.image_size.width, photo_best.image_size.height) == (1600, 1200)
     want = {l.name: np.array(l.point) for l in lms}

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from momo_prt.core import projection as pj
-from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter, ViewParameter
+from momo_prt.core.render import projection as pj
+from momo_prt.core.render.params import Camera, ImageSize, Pose, RenderParameter, ViewParameter
 
 
 def test_frustum_projections_from_the_reference_tests():
@@ -92,8 +92,8 @@ def test_rotation_axes_are_right_handed():
 def test_window_to_eye_inverts_project_for_any_camera():
     """Pixel → eye ray at a depth, exactly back to the projected point (principal point off
     centre, non-square image, perspective and orthographic)."""
-    from momo_prt.core import projection as pj
-    from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
+    from momo_prt.core.render import projection as pj
+    from momo_prt.core.render.params import Camera, ImageSize, Pose, RenderParameter
     rng = np.random.default_rng(0)
     pts = rng.normal(0, 60, (25, 3))
     for ortho in (False, True):

@@ -2,15 +2,14 @@
 import numpy as np
 import pytest
 
-from momo_prt.core import sh
-from momo_prt.core import transfer as tr
-from momo_prt.core import projection as pj
-from momo_prt.core.mesh import vertex_normals
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core.synthetic import synthesize
-from momo_prt.core.transfer_model import (LinearTransferModel, TransferModelError, build, fit_linear,
-                                          model_fingerprint, read_transfer_model, write_transfer_model)
+from momo_prt.core.render import sh
+from momo_prt.core.prt import transfer as tr
+from momo_prt.core.render import projection as pj
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import LinearTransferModel, TransferModelError, build, fit_linear, model_fingerprint, read_transfer_model, write_transfer_model
 
 
 @pytest.fixture(scope="module")
@@ -143,8 +142,8 @@ def test_prt_reshade_uses_cached_visibility(face, unoccluded_tm):
 def test_delumination_inverts_a_known_occlusion(face):
     """Colours darkened by a shape-independent AO are recovered exactly in expectation."""
     from dataclasses import replace
-    from momo_prt.core.delumination import deluminate, principal_angles
-    from momo_prt.core.synthetic import occluded_color_model
+    from momo_prt.core.prt.delumination import deluminate, principal_angles
+    from momo_prt.core.model.synthetic import occluded_color_model
     rng = np.random.default_rng(8)
     ao = rng.uniform(0.5, 1.0, face.n_vertices)
     t0 = ao * np.pi * sh.Y00                              # constant transfer whose AO is `ao`
@@ -171,7 +170,7 @@ def test_delumination_inverts_a_known_occlusion(face):
 def test_expected_delumination_is_the_exact_affine_model_of_a_shape_dependent_occlusion(face):
     """With occlusion that varies with shape, "expected" divides by the mean shape's AO:
     mean μ/AO₀ and covariance D·Σ·D (D = diag(1/AO₀)), up to the float32 basis."""
-    from momo_prt.core.delumination import deluminate
+    from momo_prt.core.prt.delumination import deluminate
     rng = np.random.default_rng(3)
     small = face.truncate(4, 6)
     T0 = np.zeros((small.n_vertices, 1))

@@ -6,12 +6,11 @@ import h5py
 import numpy as np
 import pytest
 
-from momo_prt.core import transfer as tr
-from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core.synthetic import synthesize
-from momo_prt.core.transfer_model import (TransferModelError, build, read_transfer_model, sample_alphas,
-                                          sample_betas, write_transfer_model)
+from momo_prt.core.prt import transfer as tr
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import TransferModelError, build, read_transfer_model, sample_alphas, sample_betas, write_transfer_model
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +74,7 @@ def test_held_out_faces_with_expressions_are_predicted_as_well_as_reported(face,
     faces (α, β) are predicted within the held-out error the build reports (1.5× slack for
     the sample of 4)."""
     try:
-        from momo_prt.core.rays import embree_transfer
+        from momo_prt.core.prt.rays import embree_transfer
         import embreex  # noqa: F401
     except ImportError:
         embree_transfer = None
@@ -86,7 +85,7 @@ def test_held_out_faces_with_expressions_are_predicted_as_well_as_reported(face,
     num = den = 0.0
     for a, b in zip(alphas, betas):
         pts = face.shape_points(a, b)
-        from momo_prt.core.mesh import vertex_normals
+        from momo_prt.core.model.mesh import vertex_normals
         t = bake(pts, face.triangles, vertex_normals(pts, face.triangles))
         num += float(((tm.predict(a, b) - t) ** 2).sum())
         den += float((t ** 2).sum())

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from momo_prt.core import projection as pj
-from momo_prt.core.params import Camera, ImageSize, Pose, RenderParameter
-from momo_prt.core.raster import backface_keep, backface_keep_affine, perspective_inv_depth, rasterize
+from momo_prt.core.render import projection as pj
+from momo_prt.core.render.params import Camera, ImageSize, Pose, RenderParameter
+from momo_prt.core.render.raster import backface_keep, backface_keep_affine, perspective_inv_depth, rasterize
 
 
 def _compare(vis, ref):

@@ -2,14 +2,13 @@
 import numpy as np
 import pytest
 
-from momo_prt.core import projection as pj
-from momo_prt.core import sh
-from momo_prt.core.mesh import vertex_normals
-from momo_prt.core.params import (ColorTransform, DirectionalLight, ImageSize, MoMoInstance, Pose, RenderParameter,
-                                  SphericalHarmonicsLight)
-from momo_prt.core.raster import backface_keep, perspective_inv_depth
-from momo_prt.core.renderer import MoMoRenderer
-from momo_prt.core.synthetic import synthesize
+from momo_prt.core.render import projection as pj
+from momo_prt.core.render import sh
+from momo_prt.core.model.mesh import vertex_normals
+from momo_prt.core.render.params import ColorTransform, DirectionalLight, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.raster import backface_keep, perspective_inv_depth
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from momo_prt.core import sh
-from momo_prt.core.params import SphericalHarmonicsLight
+from momo_prt.core.render import sh
+from momo_prt.core.render.params import SphericalHarmonicsLight
 
 
 def sphere_quadrature(n_theta=16, n_phi=32, upper_only=False):

@@ -8,12 +8,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momo_prt.core import asset_export as ax
-from momo_prt.core import texture as tx
-from momo_prt.core import uv as uvm
-from momo_prt.core.params import ColorTransform, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core.synthetic import photo_target, synthesize
+from momo_prt.core.texture import asset_export as ax
+from momo_prt.core.texture import photo_texture as tx
+from momo_prt.core.texture import uv as uvm
+from momo_prt.core.render.params import ColorTransform, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.model.synthetic import photo_target, synthesize
 
 SIZE = 256
 
@@ -40,11 +40,11 @@ def truth(face):
 def prt_model(face, require):
     try:
         import embreex  # noqa: F401
-        from momo_prt.core.rays import embree_transfer
+        from momo_prt.core.prt.rays import embree_transfer
     except ImportError:
         embree_transfer = None
     require(embree_transfer is not None, "embreex is not installed")
-    from momo_prt.core.transfer_model import build
+    from momo_prt.core.prt.transfer_model import build
     return build(face, 3, 8, lambda p, t, n: embree_transfer(p, t, n, 400, 3), backend="embree", seed=0)
 
 
@@ -84,7 +84,7 @@ def test_the_layout_is_stored_next_to_the_model_and_recomputed_for_another_mesh(
 def test_colour_transform_is_undone_exactly():
     ct = ColorTransform((1.2, 0.9, 1.1), 0.7, (0.02, -0.01, 0.03))
     rgb = np.random.default_rng(0).uniform(0, 1, (3, 50))
-    from momo_prt.core.renderer import apply_color_transform
+    from momo_prt.core.render.renderer import apply_color_transform
     np.testing.assert_allclose(tx.inverse_color_transform(ct, apply_color_transform(ct, rgb)), rgb, atol=1e-12)
 
 
@@ -152,7 +152,7 @@ def test_prt_delighting_removes_the_self_shadows_local_delighting_keeps(face, la
 
 
 def _shadowing(face, params, tm):
-    from momo_prt.core import inspect
+    from momo_prt.core.render import shading_modes as inspect
     return inspect.vertex_shading(face, params, "SHADOWING", tm).mean(1)
 
 
@@ -192,7 +192,7 @@ def test_obj_and_glb_exports_carry_the_mesh_the_uvs_and_the_texture(face, layout
     assert sum(l.startswith("vt ") for l in text) == face.n_vertices
     assert sum(l.startswith("f ") for l in text) == face.n_triangles
     assert "map_Kd texture_albedo.png" in open(mtl).read()
-    from momo_prt.core.png import png_bytes
+    from momo_prt.core.files.png import png_bytes
     png = png_bytes(np.full((8, 8, 3), 0.5))
     ax.write_glb(tmp_path / "face.glb", pts, face.triangles, layout, png)
     doc = ax.read_glb_json(tmp_path / "face.glb")

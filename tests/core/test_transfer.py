@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from momo_prt.core import sh
-from momo_prt.core import transfer as tr
+from momo_prt.core.render import sh
+from momo_prt.core.prt import transfer as tr
 from momo_prt.core.errors import MomoError
 
 

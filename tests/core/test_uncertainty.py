@@ -8,16 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from momo_prt.core import uncertainty as un
+from momo_prt.core.uncertainty import posterior as un
 from momo_prt.core.fitting import evaluators as ev
 from momo_prt.core.fitting import proposals as pr
-from momo_prt.core.fitting.fitter import LandmarkModel
+from momo_prt.core.fitting.landmark_model import LandmarkModel
 from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.sampling import tempered_chain
+from momo_prt.core.fitting.chain import mh_chain
 from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.params import Camera, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from momo_prt.core.renderer import MoMoRenderer
-from momo_prt.core.synthetic import synthesize
+from momo_prt.core.fitting.fitter import fit_steps
+from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.render.params import Camera, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+from momo_prt.core.model.synthetic import synthesize
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +78,7 @@ def test_the_tempered_chain_samples_a_closed_form_gaussian_posterior(face):
     start = base.with_momo(MoMoInstance((0.0,) * K, (0.0,)))
     burn, total, every = 2000, 42000, 10
     rng = np.random.default_rng(0)
-    chain = tempered_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)],
+    chain = mh_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)],
                            pr.coefficient_mixture("shape"), total, burn, rng)
     kept = np.array([p.momo.shape for j, _, _, p, _ in chain if j > burn and (j - burn) % every == 0])
     assert len(kept) == (total - burn) // every
@@ -105,7 +107,7 @@ def test_the_conditional_shape_move_is_exact_where_the_landmarks_are_linear(face
         return ev.prior_log_value(p.momo.shape, (), ())
     move = ConditionalCoefficients("shape", landmark_conditional(lm, target, sigma), beta=0.9)
     stats = {}
-    chain = tempered_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)], move,
+    chain = mh_chain(start, (log_lm(start), log_prior(start)), [(log_lm, 1.0), (log_prior, 1.0)], move,
                            6000, 1000, np.random.default_rng(0), stats, [move], stages=[(0, 1)])
     kept = np.array([p.momo.shape for j, _, _, p, _ in chain if j > 1000])
     assert stats["conditional-shape"][0] == stats["conditional-shape"][1] == 6000
@@ -154,15 +156,15 @@ def _options(**kw):
 
 def test_samples_are_deterministic_and_leave_the_fit_unchanged(face):
     img, lms, _ = _target(face)
-    a = FitSetup(face, img, lms, _options()).run()
-    b = FitSetup(face, img, lms, _options()).run()
-    none = FitSetup(face, img, lms, _options(samples=0)).run()
+    a = run_fit(FitSetup(face, img, lms, _options()))
+    b = run_fit(FitSetup(face, img, lms, _options()))
+    none = run_fit(FitSetup(face, img, lms, _options(samples=0)))
     assert len(a.samples) == 20 and [s.iteration for s in a.samples] == list(range(105, 201, 5))
     assert [s.params for s in a.samples] == [s.params for s in b.samples]
     assert a.best == none.best and none.samples == []
     # tempered: the chain moves far more than at the raw likelihood (2×, not more: at T = 1 the
     # dolly moves still carry the shape along the perspective ridge; 0.35 vs 0.13 in a wheel tier)
-    raw = FitSetup(face, img, lms, _options(sample_effective_pixels=None)).run()
+    raw = run_fit(FitSetup(face, img, lms, _options(sample_effective_pixels=None)))
     spread = lambda r: np.std([s.params.momo.shape for s in r.samples], axis=0).mean()   # noqa: E731
     assert spread(a) > 2 * spread(raw), (spread(a), spread(raw))
 
@@ -183,7 +185,7 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
 
     def run(o, keep_all=False, at=(2000, 10000)):
         marks, kept = {}, []
-        gen = FitSetup(face, img, lms, o).steps()
+        gen = fit_steps(FitSetup(face, img, lms, o))
         while True:
             try:
                 step = next(gen)
@@ -213,7 +215,7 @@ def test_summaries_equal_a_direct_computation(face):
     col = np.array([face.colors(p.momo.color) for p in params])
     # placed frame, directly: camera-frame points (the full model-view transform) less their
     # centroid, rotated back by the best's model-view rotation, at the best's centroid
-    from momo_prt.core import projection as pj
+    from momo_prt.core.render import projection as pj
     best_pts = face.shape_points(truth.momo.shape)
     back = np.linalg.inv(pj.model_view(truth)[:3, :3])
     placed = []
@@ -272,7 +274,7 @@ def test_split_rhat_is_one_for_mixed_chains_and_large_for_stuck_ones():
 
 def test_samples_file_round_trip(face, tmp_path):
     img, lms, _ = _target(face)
-    r = FitSetup(face, img, lms, _options()).run()
+    r = run_fit(FitSetup(face, img, lms, _options()))
     path = tmp_path / "samples.h5"
     un.write_samples(path, [r.samples, r.samples[:5]], {"temperature": 4.0, "seeds": np.array([2, 3])})
     back = un.read_samples(path)
@@ -351,9 +353,9 @@ def test_effective_sample_size_of_independent_and_autocorrelated_chains():
 
 
 def test_the_laplace_posterior_of_a_landmark_only_shape_fit_is_the_closed_form(face):
-    """core.laplace with the pose fixed and no image term, against the closed-form posterior of
+    """core.uncertainty.laplace with the pose fixed and no image term, against the closed-form posterior of
     the orthographic landmark case: per-vertex std √diag(B Σ Bᵀ) with B the shape basis."""
-    from momo_prt.core.laplace import laplace_position_std
+    from momo_prt.core.uncertainty.laplace import laplace_position_std
     model, lm, base, window, A, x0, target, mu, cov = _orthographic_landmark_case(face, K=3, sigma=4.0)
     p = base.with_momo(MoMoInstance(tuple(mu), (0.0,)))
     std = laplace_position_std(MoMoRenderer(model), p, lm.names, [None], with_pose=False, lm_sdev=4.0)[None]
@@ -365,13 +367,13 @@ def test_the_laplace_posterior_of_a_landmark_only_shape_fit_is_the_closed_form(f
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_at_the_truth_the_posterior_leaves_the_far_side_more_open_where_the_face_is_placed(face, seed):
-    """The posterior linearised at the truth of a yaw-0.6 target (core.laplace: shape, angles,
+    """The posterior linearised at the truth of a yaw-0.6 target (core.uncertainty.laplace: shape, angles,
     translation and focal length free, the image at the default 8 effective pixels) — what a
     perfectly mixing sampler would show. In the placed frame the hidden vertices' median std
     exceeds the seen ones' by more than 5 % (measured 10–19 %); in the model frame it does *not*
     (0.94–0.97): there the pose's spread, compensated by the shape, lands on the seen side. This
-    is why the summaries are placed (core/uncertainty.py)."""
-    from momo_prt.core.laplace import laplace_position_std
+    is why the summaries are placed (core/uncertainty/posterior.py)."""
+    from momo_prt.core.uncertainty.laplace import laplace_position_std
     img, lms, truth, seen = un.far_side_target(face, seed)
     o = FitOptions()
     std = laplace_position_std(MoMoRenderer(face), truth, [lm.name for lm in lms if lm.visible],
@@ -395,7 +397,7 @@ def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_
 
     def far_over_near(seed):
         img, lms, truth, seen = un.far_side_target(face, seed)
-        res = FitSetup(face, img, lms, o).run()
+        res = run_fit(FitSetup(face, img, lms, o))
         s = un.summarise(face, res.best, [res.samples])
         return np.median(s.position_std[~seen]) / np.median(s.position_std[seen])
     ratios = in_two_processes(far_over_near, [0, 1, 2])
@@ -420,7 +422,7 @@ def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nomin
 
     def coverage(job):
         options, (img, lms, truth) = job
-        res = FitSetup(face, img, lms, options).run()
+        res = run_fit(FitSetup(face, img, lms, options))
         return un.calibration(face, un.summarise(face, res.best, [res.samples]), truth)["coverage"]
     *calibrated, raw = in_two_processes(coverage, [(o, t) for t in targets] + [(raw_options, targets[0])])
     assert 0.85 <= np.mean(calibrated) <= 1.0, calibrated
@@ -470,7 +472,7 @@ def test_the_focal_prior_is_the_log_normal_density_per_unit_focal_length():
     """The sampling phase's focal prior: ln f ~ N(ln f₀, 0.5²) as a density over f (what the
     moves' transition ratios are written for), i.e. scipy's log-normal up to a constant."""
     from scipy import stats
-    from momo_prt.core.fitting.fitter import FOCAL_LOG_SDEV, focal_log_prior
+    from momo_prt.core.fitting.pose_init import FOCAL_LOG_SDEV, focal_log_prior
     f = np.array([2.0, 5.0, 7.5, 12.0, 40.0])
     ours = np.array([focal_log_prior(x, 7.5) for x in f])
     ref = stats.lognorm(s=FOCAL_LOG_SDEV, scale=7.5).logpdf(f)

@@ -6,8 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from momo_prt.core.synthetic import synthesize
-from momo_prt.core.uv import UVLayoutError, boundary_loops, layout_statistics, unwrap
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.texture.uv import UVLayoutError, boundary_loops, layout_statistics, unwrap
 
 
 def _polygon_area(xy):

@@ -10,15 +10,15 @@ import time
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.fitter import FitOptions
-from momo_prt.core.fitting.options import as_dict
+from momo_prt.core.fitting.inputs import FitInputs
+from momo_prt.core.fitting.options import FitOptions
 from momo_prt.core.fitting.progress import fit_progress
 from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.model_io import read_model, write_model
-from momo_prt.core.params_io import from_json
+from momo_prt.core.files.model_io import read_model, write_model
+from momo_prt.core.files.params_io import from_json
 from momo_prt.core.worker import client
 from momo_prt.core.worker.client import Worker, WorkerStartError, python_executable
-from momo_prt.core.worker.tasks import run_steps
+from momo_prt.core.steps import run_steps
 
 
 def drain(worker, timeout=60):
@@ -165,9 +165,9 @@ def test_no_worker_outlives_a_killed_parent(repo):
 
 @pytest.fixture(scope="module")
 def fit_inputs(tmp_path_factory, fake_ao):
-    from momo_prt.core.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-    from momo_prt.core.renderer import MoMoRenderer
-    from momo_prt.core.synthetic import synthesize
+    from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.render.renderer import MoMoRenderer
+    from momo_prt.core.model.synthetic import synthesize
     path = str(tmp_path_factory.mktemp("worker") / "face.h5")
     write_model(synthesize("low", 0, fake_ao).face, path)
     model = read_model(path)
@@ -191,8 +191,8 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     here = run_steps(fit_progress(FitSetup(model, target, lms, options)),
                      lambda done, total, text, state, urgent: phases.append(text.split(" ·")[0]))
     assert phases[0] == "pose initialisation" and "landmark chain" in phases and phases[-1] == "fitting"
-    args = {"model": path, "transfer_model": None, "target": target, "options": as_dict(options),
-            "landmarks": [(lm.name, lm.point, lm.visible) for lm in lms]}
+    inputs = FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in lms], options)
+    args = {"inputs": inputs.as_dict(), "target": target}
     w = Worker("fit", args, interval=0.02)
     msgs = drain(w, timeout=120)
     assert msgs[-1][0] == "result", msgs[-1]
@@ -206,11 +206,11 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
 
 def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(tmp_path, fake_ao):
     from dataclasses import asdict
-    from momo_prt.core import transfer as tr
+    from momo_prt.core.prt import transfer as tr
     from momo_prt.core.experiments import quantitative as q
     from momo_prt.core.experiments.tasks import quantitative_steps
-    from momo_prt.core.synthetic import synthesize
-    from momo_prt.core.transfer_model import build, read_transfer_model, write_transfer_model
+    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
     syn = synthesize("low", 0, fake_ao)
     paths = {"model": str(tmp_path / "face.h5"), "deluminated": str(tmp_path / "delum.h5"),
              "transfer_model": str(tmp_path / "tm.h5")}

@@ -3,8 +3,8 @@
 import sys, numpy as np, addon_utils, json
 addon_utils.enable("momo_prt", default_set=True)
 from momo_prt.blender import cycles_bake, raycast
-from momo_prt.core.model_io import read_model
-from momo_prt.core.mesh import vertex_normals
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.model.mesh import vertex_normals
 m = read_model(sys.argv[sys.argv.index("--")+1])
 n = vertex_normals(m.points, m.triangles)
 cyc = cycles_bake.bake_transfer(m.points, m.triangles, samples=64, bands=3)

@@ -5,7 +5,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from momo_prt.core.model_io import read_model
+from momo_prt.core.files.model_io import read_model
 
 HERE = pathlib.Path(__file__).parent
 pytestmark = pytest.mark.real_blender
@@ -80,8 +80,8 @@ def test_every_cli_command_end_to_end_in_blender(blender_run, repo, synthetic_mo
         assert "Traceback" not in r.stderr and "ERROR" not in r.stdout + r.stderr, r.stdout + r.stderr
         return r
 
-    from momo_prt.core.params import Pose, RenderParameter
-    from momo_prt.core.params_io import write_rps
+    from momo_prt.core.render.params import Pose, RenderParameter
+    from momo_prt.core.files.params_io import write_rps
     write_rps(tmp_path / "truth.rps", RenderParameter.default_square().with_pose(Pose(1.0, (10, -5, -1000), yaw=0.2)))
     cli("render", face, "--params", tmp_path / "truth.rps", "--size", "96x96", "--shape", "1,-0.5", "--out", tmp_path / "t.png",
         "--landmarks-out", tmp_path / "t.tlms")

@@ -180,7 +180,7 @@ def test_landmark_editor_in_the_real_ui(photo_session):
     """Detect the astronaut's landmarks, drag the nose tip with the real mouse (the Move tool's
     handle), undo and redo with real keys, write the TLMS, and fit from the scene's landmarks."""
     import numpy as np
-    from momo_prt.core.landmarks import read_tlms
+    from momo_prt.core.files.landmarks import read_tlms
     result = photo_session
     assert result["detect"] == ["FINISHED"] and len(result["detected"]) >= 25
     assert result.get("landmark_panel_draws"), "the Landmarks panel was never drawn"

@@ -89,7 +89,7 @@ def step_random():
 def step_undo():
     """Undo the random face: coefficients and mesh are back to the mean in one step."""
     import numpy as np
-    from momo_prt.core.model_io import read_model
+    from momo_prt.core.files.model_io import read_model
     win, area, region = view3d()
     with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
         bpy.ops.ed.undo()
@@ -125,7 +125,7 @@ def step_modal_build():
         result["build_invoke"] = sorted(bpy.ops.momo_prt.build_transfer_model("INVOKE_DEFAULT",
                                                                               filepath=result["build_path"]))
     result["progress_seen"] = []
-    from momo_prt.core import embree
+    from momo_prt.core.prt import embree
     result["embree"] = embree.available()     # Embree bakes run in a worker; Blender's BVH in Blender
 
 
@@ -143,9 +143,9 @@ def step_wait_build():
 def _make_target():
     """A synthetic photo of the imported face (known parameters) and its landmarks."""
     from momo_prt.blender.images import write_png
-    from momo_prt.core.landmarks import write_tlms
-    from momo_prt.core.model_io import read_model
-    from momo_prt.core.synthetic import photo_target
+    from momo_prt.core.files.landmarks import write_tlms
+    from momo_prt.core.files.model_io import read_model
+    from momo_prt.core.model.synthetic import photo_target
     img, landmarks, _ = photo_target(read_model(MODEL))
     write_png(os.path.join(OUT, "ui_target.png"), img)
     write_tlms(os.path.join(OUT, "ui_target.tlms"), landmarks)

@@ -1,0 +1,61 @@
+"""The command line of momo_prt: the same code as the Blender operators (cli.py starts it).
+
+One module per command, each with ``add_parser(sub)`` and ``run(args)``; :data:`COMMANDS` joins
+them in the order ``--help`` lists them. Exit status: 0 success, 2 bad arguments (with usage),
+1 on an error, reported as one line ``error: ...`` on stderr (a traceback only with --debug),
+130 when interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+from ..core.errors import MomoError
+from . import (bake, deluminate, experiment, fit, info, instance, landmarks, params, render, synth, texture,
+               transfer_model)
+from .common import CliError
+
+COMMANDS = (info, synth, instance, render, bake, transfer_model, deluminate, fit, experiment, landmarks, texture,
+            params)
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="cli.py", description="momo_prt: Morphable Models with self-shadowing")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for command in COMMANDS:
+        command.add_parser(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:   # argparse: usage already printed
+        return int(e.code or 0)
+    # the core's notes (e.g. landmarks the model does not know) as one line each
+    warnings.showwarning = lambda message, *a, **k: print(f"note: {message}", file=sys.stderr)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001  (one line for users, traceback with --debug)
+        if args.debug:
+            raise
+        print(f"error: {one_line(e)}", file=sys.stderr)
+        return 1
+
+
+def one_line(e: Exception) -> str:
+    """The error line of an exception: our own errors as they are, a file error with its file."""
+    if isinstance(e, (CliError, MomoError)):
+        return str(e)
+    if isinstance(e, OSError) and e.filename:    # e.g. "/proc/nope: No such file or directory"
+        return f"{e.filename}: {e.strerror or e}"
+    return f"{type(e).__name__}: {e}"

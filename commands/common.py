@@ -1,0 +1,101 @@
+"""What the commands share: one-line errors, argument types, the progress line, the ray-casting
+and Dask flags."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..blender import baking
+from ..core.worker import cluster
+
+
+class CliError(Exception):
+    """An error reported as one line, exit status 1."""
+
+
+def fail(message):
+    raise CliError(message)
+
+
+def floats(text: str):
+    """Argument type: comma-separated numbers ("" → [])."""
+    if text is None or text == "":
+        return []
+    try:
+        return [float(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got '{text}'") from None
+
+
+def size(text: str):
+    """Argument type: WIDTHxHEIGHT in pixels."""
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 128x128, got '{text}'") from None
+
+
+def blender_module(name, what):
+    """A module of ``blender/`` that needs bpy (e.g. "images": Blender's image API), imported when a
+    command needs it, so that the commands without it run in a Python without Blender."""
+    try:
+        return importlib.import_module(f"..blender.{name}", __package__)
+    except ImportError:
+        fail(f"{what} needs Blender's image API: run it with blender -b -P cli.py or the bpy venv")
+
+
+def progress_printer(label):
+    """report(done, total): a one-line percentage on stderr, rewritten in place."""
+    state = {"last": -1}
+
+    def report(done, total):
+        pct = int(100 * done / max(total, 1))
+        if pct != state["last"]:
+            state["last"] = pct
+            print(f"\r{label}: {done}/{total} ({pct}%)", end="" if done < total else "\n", file=sys.stderr,
+                  flush=True)
+    return report
+
+
+def bake_arguments(s, jobs_help):
+    """The ray-casting flags that bake and transfer-model share."""
+    s.add_argument("--samples", type=int, default=900, help="ray directions per vertex (default 900)")
+    s.add_argument("--bands", type=int, default=3, help="SH bands 1–5 (default 3 = 9 coefficients)")
+    s.add_argument("--backend", choices=("bvh", "cycles"), default="bvh", help="ray caster (default bvh)")
+    s.add_argument("--jobs", type=int, default=1, help=jobs_help)
+    s.add_argument("--ray-method", choices=("auto", "embree", "batch", "loop"), default="auto",
+                   help="bvh backend kernel: embree (embreex wheel), batch (Blender's BVH via Geometry Nodes), "
+                        "loop (BVHTree.ray_cast per ray); auto = embree if installed, else batch")
+
+
+def baker(backend, samples, bands, bounces, progress=None, jobs=1, method="auto"):
+    """bake(points, triangles, normals) -> transfer for the chosen backend (blender.baking)."""
+    baking.check(backend, bounces)
+    baking.require_ray_casting()
+    return baking.bake_function(backend, samples, bands, bounces, method=method, jobs=jobs, progress=progress)
+
+
+def cluster_arguments(s, what):
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help=f"run {what} on a running Dask scheduler (e.g. tcp://host:8786; needs dask and distributed)")
+    s.add_argument("--cluster", metavar="local[:N]", help=f"run {what} on a local Dask cluster of N worker processes")
+
+
+def cluster_client(args):
+    """The Dask client of --scheduler or --cluster (a local cluster is started)."""
+    if args.scheduler and args.cluster:
+        fail("give --scheduler or --cluster, not both")
+    return cluster.connect(scheduler=args.scheduler, cluster=args.cluster)
+
+
+def close_client(client):
+    local = getattr(client, "cluster", None)
+    client.close()
+    if local is not None:
+        local.close()
+
+
+def cluster_progress(label):
+    return cluster.progress_line(label)

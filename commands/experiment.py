@@ -1,0 +1,97 @@
+"""`cli.py experiment`: the tutorial's two experiments — quantitative (PRT vs local on synthetic
+targets) and qualitative (one photo)."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict
+
+from ..core.experiments import qualitative
+from ..core.experiments import quantitative
+from ..core.experiments import report
+from ..core.files import landmarks
+from ..core.files import model_io
+from ..core.prt import transfer_model
+from .common import (blender_module, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
+                     progress_printer)
+
+
+def add_parser(sub):
+    s = sub.add_parser("experiment", help="the tutorial's experiments: quantitative or qualitative")
+    s.add_argument("kind", choices=("quantitative", "qualitative"))
+    s.add_argument("--model", required=True, help="standard model (colours with baked-in occlusion)")
+    s.add_argument("--deluminated", required=True, help="deluminated model (true albedo)")
+    s.add_argument("--transfer-model", required=True, help="transfer model of the deluminated model")
+    s.add_argument("--out", required=True, help="output folder (report.md, report.html, metrics.csv, summary.json)")
+    s.add_argument("--targets", type=int, default=4, help="quantitative: targets (tutorial 4; ≥ 8 recommended)")
+    s.add_argument("--candidates", type=int, default=200, help="quantitative: candidate faces and lights (200)")
+    s.add_argument("--iterations", type=int, default=100, help="fit iterations (tutorial 100; 10000 for results)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--jobs", type=int, default=1, help="quantitative: targets fitted in parallel processes")
+    s.add_argument("--expression-components", type=int, default=0,
+                   help="quantitative: targets with expressions of this many components, fitted with them; the "
+                        "report adds the expression error (mean vertex distance of the expression part, mm)")
+    cluster_arguments(s, "the quantitative experiment's targets (one target per task)")
+    s.add_argument("--samples", type=int, default=0,
+                   help="posterior samples per fit; quantitative: every 10th after 500 burn-in iterations, the "
+                        "report adds their calibration per target and method, raw and tempered (calibration.csv); "
+                        "both: samples.h5, uncertainty.png and uncertainty.json beside each fit's files")
+    s.add_argument("--image", help="qualitative: the photo")
+    s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks (default: detected in the photo)")
+    s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    model = model_io.read_model(args.model)
+    delum = model_io.read_model(args.deluminated)
+    tm = transfer_model.read_transfer_model(args.transfer_model)
+    tm.check_model(delum)
+    if args.kind == "quantitative":
+        return _quantitative(args, model, delum, tm)
+    return _qualitative(args, model, delum, tm)
+
+
+def _quantitative(args, model, delum, tm):
+    t0 = time.perf_counter()
+    settings = quantitative.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
+                                                 iterations=args.iterations, seed=args.seed,
+                                                 n_expression=args.expression_components, samples=args.samples)
+    extra = {}
+    if args.scheduler or args.cluster:
+        client = cluster_client(args)
+        try:
+            files = {"model": args.model, "deluminated": args.deluminated, "transfer_model": args.transfer_model}
+            results, sent = quantitative.run_on_cluster(client, files, settings, args.out,
+                                                        progress=cluster_progress("targets"))
+        finally:
+            close_client(client)
+        extra = {"tasks_sent": sent}
+    else:
+        results = quantitative.run(model, delum, tm, settings, args.out, jobs=args.jobs,
+                                   progress=progress_printer("targets"))
+    summary = quantitative.summarize(results)
+    setup = quantitative.Setup(model, delum, tm, settings)
+    path = report.write_report(setup, results, summary, asdict(settings), time.perf_counter() - t0, args.out)
+    print(quantitative.tutorial_printout(summary), file=sys.stderr)
+    print(json.dumps({"report": os.path.abspath(path), "seconds": round(time.perf_counter() - t0, 1), **extra}))
+    return 0
+
+
+def _qualitative(args, model, delum, tm):
+    t0 = time.perf_counter()
+    if not args.image:
+        fail("experiment qualitative needs --image (and --landmarks, or they are detected)")
+    images = blender_module("images", "experiment qualitative")
+    target = images.read_image(args.image)
+    lms = (landmarks.read_tlms(args.landmarks, 2) if args.landmarks
+           else qualitative.detected_landmarks(target, delum, args.image))
+    progress = progress_printer("fit")
+    qualitative.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
+                    progress=lambda name, step: progress(step.iteration, step.total) if step.phase == "image" else None,
+                    samples=args.samples)
+    print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),
+                      "seconds": round(time.perf_counter() - t0, 1)}))
+    return 0

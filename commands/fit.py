@@ -1,0 +1,96 @@
+"""`cli.py fit`: fit a model to a photo and its landmarks; the fit's files in a folder.
+
+Ctrl-C stops the fit and writes the best state so far (exit status 130).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+
+from ..core.files import params_io
+from ..core.fitting import chains, options, outputs, run as fit_run
+from ..core.fitting.inputs import FitInputs
+from ..core.fitting.setup import FitSetup
+from .common import blender_module, fail, progress_printer
+
+
+def add_parser(sub):
+    s = sub.add_parser("fit", help="fit the model to a photo and its landmarks (Metropolis-Hastings)")
+    s.add_argument("model")
+    s.add_argument("--image", required=True, help="target photo (PNG/JPEG)")
+    s.add_argument("--landmarks", required=True, help="target landmarks, TLMS 2D (pixels)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--transfer-model", help="fit with self-shadowing (PRT); use the deluminated model")
+    options.add_arguments(s)
+    s.add_argument("--init", help="initial render parameters (.rps; default: the default square, fitted to the image)")
+    s.add_argument("--ground-truth", help="true render parameters (.rps): errors in trace.csv and summary.json")
+    s.add_argument("--chains", type=int, default=1,
+                   help="with --samples: independent chains (the whole fit with seeds S, S+1, …) in parallel "
+                        "processes, their samples merged (default 1)")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    images = blender_module("images", "fit")
+    inputs = FitInputs(args.model, args.image, args.landmarks, options.from_arguments(args), args.transfer_model,
+                       args.init)
+    if args.chains < 1:
+        fail(f"--chains must be at least 1, got {args.chains}")
+    if args.chains > 1 and inputs.options.samples == 0:
+        fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
+    target = images.read_image(args.image)
+    setup = FitSetup.from_inputs(inputs, target=target)
+    truth = params_io.read_rps(args.ground_truth) if args.ground_truth else None
+    fit = fit_run.FitRun(setup, trace=True, truth=truth)
+
+    def chain_setup(seed):          # chains 1…C−1 (run beside this one): the same inputs, their own seeds
+        return FitSetup.from_inputs(inputs.with_options(dataclasses.replace(inputs.options, seed=seed)),
+                                    target=target, read_model=lambda path: setup.model)
+    seeds = chains.chain_seeds(inputs.options.seed, args.chains)
+    others = chains.ChainPool(chain_setup, seeds[1:], args.chains - 1)
+    os.makedirs(args.out, exist_ok=True)
+    with fit_run.stop_on_interrupt(fit):
+        result = fit.run(_progress(inputs.options.iterations))
+    if fit.last is None:
+        others.cancel()
+        fail("the fit produced no state")
+    uncertainty = None
+    if inputs.options.samples and result is not None:
+        uncertainty = outputs.write_uncertainty_outputs(args.out, setup, fit.best, [result.samples] + others.results(),
+                                                        images.write_png, seeds, truth)
+        if uncertainty["rhat_warning"]:
+            print(f"note: the chains have not mixed (split-R̂ > 1.1 for {', '.join(uncertainty['rhat_warning'])}): "
+                  "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
+    else:
+        others.cancel()
+    summary = outputs.write_fit_outputs(
+        args.out, setup, fit.best, images.write_png, model_uri=os.path.abspath(args.model), trace=fit.rows,
+        truth=truth, extra={"image": os.path.abspath(args.image), **fit.summary(),
+                            "samples": uncertainty["samples"] if uncertainty else 0})
+    print(json.dumps(_printed(args.out, summary, fit.stopped, uncertainty)))
+    return 130 if fit.stopped else 0
+
+
+def _progress(iterations):
+    """on_step: one percentage over the image chain and the sampling chain after it."""
+    report = progress_printer("fit")
+
+    def on_step(step):
+        if step.phase in ("image", "sample"):
+            sampling = step.phase == "sample"
+            report(step.iteration + (iterations if sampling else 0), iterations + (step.total if sampling else 0))
+    return on_step
+
+
+def _printed(out, summary, interrupted, uncertainty) -> dict:
+    """The JSON line on stdout: where the files are and the fit's main numbers."""
+    printed = {"out": os.path.abspath(out), "seconds": summary["seconds"],
+               "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
+               "interrupted": interrupted}
+    if uncertainty:
+        printed["uncertainty"] = {k: uncertainty[k] for k in ("samples", "position_std", "rhat_warning")}
+    if "crop" in summary:
+        printed.update(crop=summary["crop"], landmark_error_photo_px=summary["landmark_error_photo_px"])
+    return printed

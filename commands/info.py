@@ -1,0 +1,18 @@
+"""`cli.py info`: a Morphable Model file's summary as JSON."""
+from __future__ import annotations
+
+import json
+
+from ..core.files import model_io
+
+
+def add_parser(sub):
+    s = sub.add_parser("info", help="summary of a Morphable Model file as JSON")
+    s.add_argument("model", help="model HDF5 file (file.h5 or file.h5#/root)")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    model = model_io.read_model(args.model)
+    print(json.dumps(model_io.model_info(model)))
+    return 0

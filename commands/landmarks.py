@@ -1,0 +1,52 @@
+"""`cli.py landmarks`: landmarks of a photo (``landmarks detect``), named as the model names them."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from ..core.detection import detector
+from ..core.files import landmarks
+from ..core.files import model_io
+from .common import blender_module, fail
+
+
+def add_parser(sub):
+    s = sub.add_parser("landmarks", help="landmarks of a photo: detect them (offline, MediaPipe's models)")
+    lsub = s.add_subparsers(dest="landmarks_command", metavar="ACTION")
+    lsub.required = True
+    d = lsub.add_parser("detect", help="detect a face's landmarks and write them as TLMS 2D (pixels)")
+    d.add_argument("image", help="the photo (PNG/JPEG; grey, RGB(A), 8/16-bit)")
+    d.add_argument("--out", required=True, help="output TLMS 2D file")
+    d.add_argument("--model", help="keep only the landmark names this model (HDF5) has")
+    d.add_argument("--face", type=int, default=0, help="which face when there are several: 0 = the largest (default)")
+    d.set_defaults(func=run)
+
+
+def run(args):
+    """landmarks detect IMG --out L.tlms: the photo's landmarks, named as the model names them."""
+    images = blender_module("images", "landmarks detect")
+    names = None
+    if args.model:
+        names = set(model_io.read_model(args.model).landmarks)
+    t0 = time.perf_counter()
+    image = images.read_image(args.image)
+    faces = detector.detect_all(image, names, source=args.image)
+    if not faces:
+        fail(f"{args.image}: no face found")
+    if args.face >= len(faces):
+        fail(f"{args.image}: --face {args.face} asked for, but {len(faces)} found (0 = the largest)")
+    face = faces[args.face]
+    if not face.landmarks:
+        fail(f"{args.image}: the face was found, but {args.model} has none of the detectable landmark names")
+    landmarks.write_tlms(args.out, face.tlms())
+    out = {"out": os.path.abspath(args.out), "faces": len(faces), "face": args.face,
+           "box": [round(float(v), 2) for v in face.box], "score": round(face.score, 4),
+           "presence": round(face.presence, 4), "landmarks": len(face.landmarks),
+           "not_visible": [l.name for l in face.landmarks if not l.visible],
+           "confidence": {l.name: round(l.confidence, 3) for l in face.landmarks},
+           "seconds": round(time.perf_counter() - t0, 3)}
+    if names is not None:
+        out["model_names_not_detectable"] = sorted(names - {l.name for l in face.landmarks})
+    print(json.dumps(out))
+    return 0

@@ -1,0 +1,27 @@
+"""`cli.py synth`: write the built-in synthetic face (face.h5 and face_deluminated.h5)."""
+from __future__ import annotations
+
+import json
+import time
+
+from ..blender import baking
+from ..blender import raycast
+from ..core.model import synthetic
+
+
+def add_parser(sub):
+    s = sub.add_parser("synth", help="write the built-in synthetic face (face.h5, face_deluminated.h5)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--level", choices=("low", "medium", "high"), default="medium",
+                   help="mesh resolution: ~1.5k, ~6k or ~24k vertices (default medium)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    baking.require_ray_casting()
+    t0 = time.perf_counter()
+    paths = synthetic.write_synthetic(args.out, args.level, args.seed, raycast.ambient_occlusion)
+    print(json.dumps({**paths, "level": args.level, "seed": args.seed,
+                      "seconds": round(time.perf_counter() - t0, 3)}))
+    return 0

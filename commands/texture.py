@@ -1,0 +1,52 @@
+"""`cli.py texture`: the photo and de-lit albedo textures of a fit, and the textured face as OBJ + MTL and glTF."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from ..core.files import model_io
+from ..core.files import params_io
+from ..core.prt import transfer_model
+from ..core.texture import asset_export
+from ..core.texture import photo_texture
+from ..core.texture.uv import layout_for
+from .common import blender_module, fail
+
+
+def add_parser(sub):
+    s = sub.add_parser("texture", help="UV textures of a fit: the photo projected, and the albedo with the light "
+                                       "(and self-shadowing) divided out; OBJ + MTL and glTF of the textured face")
+    s.add_argument("model", help="the model that was fitted (with PRT: the deluminated model)")
+    s.add_argument("--fit", required=True, help="the fit's render parameters of the whole photo (DIR/fit.rps)")
+    s.add_argument("--image", required=True, help="the photo that was fitted (full resolution)")
+    s.add_argument("--out", required=True, help="output folder (texture_photo.png, texture_albedo.png, face.obj, "
+                                                "face.mtl, face.glb)")
+    s.add_argument("--size", type=int, default=1024, help="texture size in texels per side (default 1024)")
+    s.add_argument("--transfer-model", help="de-light with self-shadowing (PRT): also writes the local de-lit "
+                                            "texture and their difference")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    """texture MODEL --fit fit.rps --image PHOTO --out DIR: the photo and de-lit albedo textures
+    in the model's UV layout, and the textured face as OBJ + MTL and glTF."""
+    images = blender_module("images", "texture")
+    if args.size <= 0:
+        fail(f"--size must be a positive number of texels, got {args.size}")
+    t0 = time.perf_counter()
+    options = photo_texture.TextureOptions(size=args.size)
+    model = model_io.read_model(args.model)
+    params = params_io.read_rps(args.fit)
+    photo_texture.check_fit_for_model(model, params, f"{args.fit}")
+    photo = images.read_image(args.image)
+    tm = None
+    if args.transfer_model:
+        tm = transfer_model.read_transfer_model(args.transfer_model)
+    uv = layout_for(model, args.model)
+    result = photo_texture.bake(model, params, photo, uv, tm, options)
+    out = os.path.abspath(args.out)
+    paths = asset_export.write_textured_face(out, model, params, uv, result)
+    print(json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
+                      **result.stats, "seconds": round(time.perf_counter() - t0, 3)}))
+    return 0

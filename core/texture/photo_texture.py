@@ -1,0 +1,378 @@
+"""Textures of a fitted face in its UV layout: the photo projected onto the fitted surface
+(lighting included), and the albedo with the fitted light — and with PRT the self-shadowing —
+divided out, so that the face can be relit.
+
+Conventions
+* A texture is (S, S, 3) float, row 0 = the top of the image = v 1 (Blender's and glTF's UV
+  convention with the image stored top row first); texel (i, j) = (column, row) has its centre
+  at uv ((i + ½)/S, 1 − (j + ½)/S). Texels no triangle covers (the gutter) get the value of the
+  nearest covered texel, so bilinear and mip-mapped lookups see no dark seams.
+* Photo pixels have their centres at integer window coordinates (the rasterizer samples there);
+  the photo is sampled bilinearly at a surface point's projection (:func:`projection.project`
+  of the fit's render parameters, which are those of the *whole* photo, as ``fit.rps``).
+* Colours are the model's: linear RGB in [0, 1], the photo's values used as they are — the
+  fitter compares them so.
+
+Per texel: the surface point (barycentric in the UV layout), its normal, its visibility from the
+fitted camera (depth against the fitted face's visibility buffer at the photo's resolution), the
+view cosine. The photo's weight is smoothstep over the view cosine (``grazing``), zero where
+occluded or outside the photo, and eased in over ``feather`` texels from occlusion boundaries; the
+rest is filled from the model (its rendered colour for the photo texture, its albedo for the
+de-lit one).
+
+De-lighting: photo = C(albedo ⊙ shading) with C the fitted colour transform (affine, inverted
+exactly) and shading the SH irradiance — local: Σₗ kₗYᵢ(n)Lᵢ (the local renderer's 9
+coefficients), PRT: the interpolated transfer T(α, β)·L in the model frame (all bands, as the PRT
+renderer). Where the shading's luminance is below ``dark`` × its median over the visible face,
+division is unsafe: those texels are flagged and eased over to the model albedo; results are
+clamped to [0, 1] (clamped texels counted).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from ..render import projection
+from ..render import sh
+from ..errors import MomoError
+from ..model.mesh import vertex_normals
+from ..render.params import ColorTransform, RenderParameter
+from ..render.raster import rasterize
+from ..render.renderer import MoMoRenderer, apply_color_transform, light_in_model_frame
+
+MAX_SIZE = 8192
+
+
+class TextureError(MomoError):
+    pass
+
+
+@dataclass(frozen=True)
+class TextureOptions:
+    """size: texels per side; grazing: view cosines (c₀, c₁) over which the photo's weight rises
+    from 0 to 1; feather: texels over which the weight eases in at occlusion and photo
+    boundaries; dark: shading luminance, as a fraction of its median on the visible face, below
+    which de-lighting falls back to the model albedo; depth_tolerance: fraction of the camera
+    distance a texel may lie behind the visible surface and still count as visible."""
+
+    size: int = 1024
+    grazing: tuple = (0.15, 0.45)
+    feather: float | None = None        # default size / 128
+    dark: float = 0.15
+    depth_tolerance: float = 0.01
+
+    def __post_init__(self):
+        if not isinstance(self.size, (int, np.integer)) or not 8 <= self.size <= MAX_SIZE:
+            raise TextureError(f"texture size must be an integer in 8–{MAX_SIZE}, got {self.size!r}")
+        c0, c1 = self.grazing
+        if not 0.0 <= c0 < c1 <= 1.0:
+            raise TextureError(f"grazing cosines must satisfy 0 ≤ c₀ < c₁ ≤ 1, got {self.grazing}")
+        if not 0.0 < self.dark < 1.0:
+            raise TextureError(f"dark must be in (0, 1), got {self.dark}")
+
+    @property
+    def feather_texels(self) -> float:
+        return float(self.feather) if self.feather is not None else self.size / 128.0
+
+
+@dataclass(frozen=True, eq=False)
+class TexelSurface:
+    """The texels the UV layout covers: flat indices j·S + i, their triangle and barycentrics."""
+
+    size: int
+    texels: np.ndarray        # (K,) int64
+    triangles: np.ndarray     # (K,) triangle ids
+    bcc_rows: np.ndarray      # (3, K)
+    mesh_triangles: np.ndarray
+
+    def interpolate_rows(self, vertex_rows: np.ndarray) -> np.ndarray:
+        c = np.take(self.mesh_triangles, self.triangles, axis=0).T
+        b = self.bcc_rows
+        return (np.take(vertex_rows, c[0], axis=1) * b[0] + np.take(vertex_rows, c[1], axis=1) * b[1]
+                + np.take(vertex_rows, c[2], axis=1) * b[2])
+
+    def mask(self) -> np.ndarray:
+        m = np.zeros(self.size * self.size, bool)
+        m[self.texels] = True
+        return m.reshape(self.size, self.size)
+
+    @cached_property
+    def _nearest_texel(self):
+        """Per texel of the image, the flat index of the nearest covered texel (for the gutter)."""
+        from scipy import ndimage
+        _, (ri, ci) = ndimage.distance_transform_edt(~self.mask(), return_indices=True)
+        return (ri * self.size + ci).ravel()
+
+    def image(self, value_rows: np.ndarray, fill_gutter: bool = True) -> np.ndarray:
+        """(S, S, C) image of per-texel rows (C, K); the gutter dilated from the nearest texel."""
+        C = value_rows.shape[0]
+        img = np.zeros((self.size * self.size, C))
+        img[self.texels] = value_rows.T
+        if fill_gutter and self.texels.size < self.size * self.size:
+            img = img[self._nearest_texel]
+        return img.reshape(self.size, self.size, C)
+
+
+def texel_surface(uv: np.ndarray, triangles: np.ndarray, size: int) -> TexelSurface:
+    """Rasterise the layout: texel centres in window coordinates are x = u·S − ½, y = (1 − v)·S − ½."""
+    uv = np.asarray(uv, np.float64)
+    window = np.stack([uv[:, 0] * size - 0.5, (1.0 - uv[:, 1]) * size - 0.5, np.zeros(len(uv))], 1)
+    tris = np.asarray(triangles, np.int64)
+    vis = rasterize(window, tris, size, size)
+    return TexelSurface(size, vis.pixels, vis.triangles, vis.bcc_rows, tris)
+
+
+def vertex_texture(uv, triangles, vertex_values, size: int) -> np.ndarray:
+    """Per-vertex values (N, C) rasterised into the UV layout: an (S, S, C) texture."""
+    surf = texel_surface(uv, triangles, size)
+    return surf.image(surf.interpolate_rows(np.ascontiguousarray(np.asarray(vertex_values, np.float64).T)))
+
+
+def dilate_into_gutter(img: np.ndarray, covered: np.ndarray) -> np.ndarray:
+    """Copy every uncovered texel from its nearest covered one (Euclidean)."""
+    if covered.all() or not covered.any():
+        return img
+    from scipy import ndimage
+    _, (ri, ci) = ndimage.distance_transform_edt(~covered, return_indices=True)
+    return img[ri, ci]
+
+
+def inverse_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndarray:
+    """The colour before the fitted colour transform: M⁻¹((c′ − offset) ⊘ gain) with
+    M = k·I + (1 − k)·1·wᵀ (w the luminance weights)."""
+    if ct.is_neutral:
+        return rgb_rows
+    gain = np.asarray(ct.gain, np.float64)
+    if np.any(np.abs(gain) < 1e-6) or abs(ct.color_contrast) < 1e-6:
+        raise TextureError("the fit's colour transform cannot be undone (a gain or the contrast is 0)")
+    k = ct.color_contrast
+    w = np.array([0.3, 0.59, 0.11])
+    M = k * np.eye(3) + (1 - k) * np.outer(np.ones(3), w)
+    y = (rgb_rows - np.asarray(ct.offset)[:, None]) / gain[:, None]
+    return np.linalg.solve(M, y)
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(3, K) samples of img (H, W, ≥3) at window positions (pixel centres at integers)."""
+    H, W = img.shape[:2]
+    x = np.clip(x, 0.0, W - 1.0)
+    y = np.clip(y, 0.0, H - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), W - 2) if W > 1 else np.zeros(len(x), np.int64)
+    y0 = np.minimum(np.floor(y).astype(np.int64), H - 2) if H > 1 else np.zeros(len(y), np.int64)
+    fx, fy = x - x0, y - y0
+    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+    out = np.empty((3, len(x)))
+    for c in range(3):
+        ch = img[..., c]
+        out[c] = ((ch[y0, x0] * (1 - fx) + ch[y0, x1] * fx) * (1 - fy)
+                  + (ch[y1, x0] * (1 - fx) + ch[y1, x1] * fx) * fy)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class FaceTextures:
+    """The result of :func:`bake`: (S, S, 3) textures, (S, S) maps, and figures.
+
+    photo: the photo on the surface, the model's rendering where the photo does not show it;
+    albedo_local / albedo_prt: de-lit with local shading / with PRT (``None`` without a transfer
+    model); model_albedo: the fitted model albedo; weight: the photo's weight; dark_local /
+    dark_prt: where the shading was too dark to divide by; covered: the layout's texels."""
+
+    size: int
+    photo: np.ndarray
+    albedo_local: np.ndarray
+    albedo_prt: np.ndarray | None
+    model_albedo: np.ndarray
+    weight: np.ndarray
+    dark_local: np.ndarray
+    dark_prt: np.ndarray | None
+    covered: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def albedo(self) -> np.ndarray:
+        """The de-lit texture: with self-shadowing divided out when a transfer model was given."""
+        return self.albedo_prt if self.albedo_prt is not None else self.albedo_local
+
+    def delighting_difference(self, gain: float = 4.0) -> np.ndarray:
+        """|PRT − local de-lit albedo| × gain: where self-shadowing changed the texture."""
+        if self.albedo_prt is None:
+            raise TextureError("the local/PRT difference needs a transfer model")
+        return np.clip(np.abs(self.albedo_prt - self.albedo_local) * gain, 0.0, 1.0)
+
+
+def check_fit_for_model(model, params: RenderParameter, what: str = "the fit") -> None:
+    """One-line error when ``params`` has more coefficients than ``model`` has components."""
+    ranks = model.ranks()
+    for name, values in (("shape", params.momo.shape), ("color", params.momo.color),
+                         ("expression", params.momo.expression)):
+        if len(values) > ranks.get(name, 0):
+            raise TextureError(f"{what} has {len(values)} {name} coefficients, the model {ranks.get(name, 0)}: "
+                               "a fit of another model?")
+
+
+def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, transfer_model=None,
+         options: TextureOptions = TextureOptions()) -> FaceTextures:
+    """Photo and de-lit albedo textures of the fit ``params`` (of the whole ``photo``, (H, W, 3|4))."""
+    photo = np.asarray(photo)
+    if photo.ndim != 3 or photo.shape[2] < 3 or min(photo.shape[:2]) < 2:
+        raise TextureError(f"expected an RGB(A) photo, got an array of shape {photo.shape}")
+    W, H = params.image_size.width, params.image_size.height
+    if (photo.shape[1], photo.shape[0]) != (W, H):
+        raise TextureError(f"the photo is {photo.shape[1]}×{photo.shape[0]} but the fit is of a {W}×{H} image "
+                           "(use the fit's whole-photo parameters, fit.rps)")
+    if params.environment_map.is_empty:
+        raise TextureError("the fit has a directional light, no SH environment map: de-lighting needs SH")
+    check_fit_for_model(model, params)
+    uv = np.asarray(uv, np.float64)
+    if uv.shape != (model.n_vertices, 2):
+        raise TextureError(f"UV layout of {uv.shape[0]} vertices for a model of {model.n_vertices}")
+    if transfer_model is not None:
+        transfer_model.check_model(model)
+    S = options.size
+    tris = model.triangles
+    surf = texel_surface(uv, tris, S)
+    if surf.texels.size == 0:
+        raise TextureError("the UV layout covers no texel")
+
+    # the fitted surface at every texel
+    momo = params.momo
+    expr = (momo.expression or None) if model.has_expression else None
+    points = model.shape_points(momo.shape or None, expr)
+    normals = vertex_normals(points, tris)
+    albedo_v = model.colors(momo.color or None)
+    rows = [points.T, normals.T, albedo_v.T]
+    T = None
+    if transfer_model is not None:
+        T = transfer_model.predict(momo.shape, momo.expression)
+        rows.append(T.T)
+    vals = surf.interpolate_rows(np.ascontiguousarray(np.vstack(rows)))
+    p_model, n_model, albedo = vals[0:3], vals[3:6], vals[6:9]
+    n_model = n_model / np.maximum(np.sqrt((n_model * n_model).sum(0)), 1e-12)
+
+    # camera: eye position, view cosine, window position
+    mv = projection.model_view(params)
+    eye = projection.transform_points(mv, p_model.T)
+    n_eye = mv[:3, :3] @ n_model
+    n_eye /= np.maximum(np.sqrt((n_eye * n_eye).sum(0)), 1e-12)
+    if np.linalg.det(mv[:3, :3]) < 0:
+        n_eye = -n_eye
+    if params.camera.orthographic:
+        view = np.tile([[0.0], [0.0], [1.0]], (1, eye.shape[0]))
+    else:
+        view = -eye.T / np.maximum(np.linalg.norm(eye, axis=1), 1e-12)
+    cos = (n_eye * view).sum(0)
+    win = projection.ndc_to_window(params.image_size, projection.eye_to_ndc(params.camera, eye))
+    x, y = win[:, 0], win[:, 1]
+    inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1) & (eye[:, 2] < 0)
+
+    # visibility: the texel's distance against the visible surface's at its nearest pixel
+    renderer = MoMoRenderer(model)
+    vis = renderer.visibility(params)
+    eye_v = projection.transform_points(mv, points)
+    depth = np.full(W * H, np.inf)
+    depth[vis.pixels] = -vis.interpolate_rows(np.ascontiguousarray(eye_v[:, 2:3].T), tris)[0]
+    xi = np.clip(np.rint(x), 0, W - 1).astype(np.int64)
+    yi = np.clip(np.rint(y), 0, H - 1).astype(np.int64)
+    d = -eye[:, 2]
+    visible = inside & (cos > 0) & (d <= depth[yi * W + xi] + options.depth_tolerance * np.abs(d))
+
+    # the photo's weight: view angle × eased visibility
+    c0, c1 = options.grazing
+    w_view = _smoothstep((cos - c0) / (c1 - c0))
+    covered = surf.mask()
+    vis_map = np.zeros(S * S)
+    vis_map[surf.texels] = visible
+    # outside the layout counts as unseen: the weight also eases out towards the mask's edge,
+    # where bilinear samples of the silhouette would take in the background
+    from scipy import ndimage
+    soft = ndimage.gaussian_filter(vis_map.reshape(S, S), options.feather_texels, mode="constant").ravel()[surf.texels]
+    weight = w_view * visible * _smoothstep(2.0 * soft - 1.0)
+
+    sample = _bilinear(photo, x, y)
+    # shading (irradiance of albedo 1), local and PRT
+    R = projection.pose_rotation(params.pose) * np.sign(params.pose.scaling or 1.0)
+    n_world = R @ n_model
+    env = params.environment_map.array
+    shading_local = sh.lambert_irradiance_rows(n_world, env)
+    shading_prt = None
+    if T is not None:
+        L = light_in_model_frame(params, T.shape[1])
+        shading_prt = L.T @ vals[9:9 + T.shape[1]]
+    shading_model = shading_prt if shading_prt is not None else shading_local
+    ct = params.color_transform
+    rendered = apply_color_transform(ct, albedo * shading_model)
+    photo_rows = weight * sample + (1 - weight) * rendered
+    linear = inverse_color_transform(ct, sample)
+
+    stats = {"size": S, "texels": int(surf.texels.size),
+             "photo_fraction": round(float(weight.mean()), 4),
+             "visible_fraction": round(float(visible.mean()), 4)}
+
+    def delight(shading, label):
+        lum = 0.3 * shading[0] + 0.59 * shading[1] + 0.11 * shading[2]
+        ref = np.median(lum[visible]) if visible.any() else np.median(lum)
+        ref = ref if ref > 0 else 1.0
+        r = lum / ref
+        ok = _smoothstep((r - options.dark) / options.dark)     # 0 at dark, 1 at 2·dark
+        dark = r < options.dark
+        safe = np.where(shading > 1e-6 * ref, shading, 1e-6 * ref)
+        raw = linear / safe
+        clamped = ((raw < 0) | (raw > 1)).any(0) & (weight * ok > 0)
+        w = weight * ok
+        out = w * np.clip(raw, 0.0, 1.0) + (1 - w) * albedo
+        stats[f"dark_fraction_{label}"] = round(float((dark & visible).mean()), 4)
+        stats[f"clamped_fraction_{label}"] = round(float(clamped.mean()), 4)
+        return out, dark
+
+    albedo_local, dark_local = delight(shading_local, "local")
+    albedo_prt = dark_prt = None
+    if shading_prt is not None:
+        albedo_prt, dark_prt = delight(shading_prt, "prt")
+
+    def img(r):
+        return surf.image(r)
+
+    def flag(m):
+        return surf.image(m[None].astype(np.float64), fill_gutter=False)[..., 0] > 0.5
+
+    return FaceTextures(
+        S, img(photo_rows), img(albedo_local), img(albedo_prt) if albedo_prt is not None else None,
+        img(albedo), surf.image(weight[None], fill_gutter=False)[..., 0], flag(dark_local),
+        flag(dark_prt) if dark_prt is not None else None, covered, stats)
+
+
+def render_textured(model, params: RenderParameter, uv: np.ndarray, texture: np.ndarray, lit: bool = False,
+                    transfer_model=None, clear=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """RGBA image (H, W, 4) of the fitted face with ``texture`` (S, S, 3) looked up bilinearly at
+    every pixel's interpolated UV. ``lit=False``: the texture as it is (a photo texture carries
+    its light); ``lit=True``: texture as albedo × the fitted shading (PRT with a transfer model,
+    else local), then the colour transform — the renderers' image with the texture's albedo."""
+    renderer = MoMoRenderer(model)
+    frag = renderer.fragments(params)
+    vis = frag.visibility
+    t_uv = vis.interpolate_rows(np.ascontiguousarray(np.asarray(uv, np.float64).T), model.triangles)
+    S = texture.shape[0]
+    rgb = _bilinear(np.asarray(texture, np.float64), t_uv[0] * S - 0.5, (1.0 - t_uv[1]) * S - 0.5)
+    if lit:
+        if transfer_model is not None:
+            from ..render.renderer import PRTRenderer
+            prt = PRTRenderer(model, transfer_model)
+            f = prt.fragments(params)
+            L = light_in_model_frame(params, f.transfer.shape[0])
+            shading = L.T @ f.transfer
+        else:
+            shading = sh.lambert_irradiance_rows(frag.normals, params.environment_map.array)
+        rgb = apply_color_transform(params.color_transform, rgb * shading)
+    return vis.compose_rows((rgb[0], rgb[1], rgb[2], 1.0), clear)
+
+
+__all__ = ["TextureError", "TextureOptions", "TexelSurface", "FaceTextures", "texel_surface", "vertex_texture",
+           "dilate_into_gutter", "inverse_color_transform", "check_fit_for_model", "bake", "render_textured"]
