@@ -3,6 +3,9 @@
 Backends: ``"bvh"`` — the CPU ray caster (occlusion only; kernel ``method`` auto | embree |
 batch | loop, see ``raycast``) — or ``"cycles"`` — Cycles DIFFUSE bakes (``device`` CPU | GPU;
 ``bounces`` > 0 adds interreflections). Both give the transfer (N, bands²) of core.prt.transfer.
+
+The bake modules are imported where a bake runs: ``cycles_bake`` needs bpy, and this module is
+imported by every CLI command, which must run (``info``, ``params``, …) in a Python without Blender.
 """
 from __future__ import annotations
 

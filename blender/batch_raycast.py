@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import compat
+
 DIR_ATTRIBUTE = "momo_prt_dir"
 HIT_ATTRIBUTE = "momo_prt_hit"
 
@@ -27,7 +29,6 @@ def _enabled(sockets, name):
 
 def _node_group(bpy, occluder):
     ng = bpy.data.node_groups.new("momo_prt raycast", "GeometryNodeTree")
-    from . import compat
     for in_out in ("INPUT", "OUTPUT"):
         compat.new_group_socket(ng, in_out, "NodeSocketGeometry", "Geometry")
     nodes, links = ng.nodes, ng.links

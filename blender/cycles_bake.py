@@ -19,9 +19,11 @@ import math
 import bpy
 import numpy as np
 
-from ..core.render import sh
 from ..core.prt import transfer
+from ..core.render import sh
 from .compat import node_tree
+from .faces import build_mesh
+from .raycast import drain
 
 ENV_SIZE = (256, 128)
 
@@ -49,7 +51,6 @@ class _TempBakeScene:
         self.points, self.triangles, self.albedo = points, triangles, albedo
 
     def __enter__(self):
-        from .faces import build_mesh
         self.scene = bpy.data.scenes.new("momo_prt bake")
         self.mesh = build_mesh("momo_prt bake", self.points, self.triangles, np.ones((len(self.points), 3)))
         self.obj = bpy.data.objects.new("momo_prt bake", self.mesh)
@@ -93,7 +94,6 @@ def bake_transfer(points, triangles, normals=None, samples: int = transfer.DEFAU
                   progress=None, cancel=None) -> np.ndarray:
     """Transfer (N, bands²) by Cycles bakes (three SH functions per bake); see
     :func:`bake_transfer_steps`."""
-    from .raycast import drain
     return drain(bake_transfer_steps(points, triangles, normals, samples, bands, bounces, device, albedo),
                  progress, cancel)
 

@@ -17,6 +17,8 @@ import numpy as np
 from ..core.errors import MomoError
 from ..core.files.model_io import read_model
 from ..core.prt.transfer import ambient_occlusion
+from ..core.render.params import Pose
+from ..core.uncertainty.posterior import placed_points
 from .compat import node_tree
 
 ALBEDO_ATTRIBUTE = "albedo"
@@ -340,8 +342,6 @@ def write_sample_keys(obj, model, samples, best) -> list:
     so the object's transform shows it as it lies over the photo). ``samples``:
     ``{"shape": […], "pose": [yaw, pitch, roll, scaling]}`` (a bare coefficient list: the
     best's pose). Replaces earlier sample keys. Returns their names."""
-    from ..core.render.params import Pose
-    from ..core.uncertainty.posterior import placed_points
     if obj.data.shape_keys is None:
         obj.shape_key_add(name="Basis", from_mix=False)
     blocks = obj.data.shape_keys.key_blocks

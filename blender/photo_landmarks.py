@@ -19,6 +19,7 @@ keep their pixels when a fit changes the camera.
 from __future__ import annotations
 
 import bpy
+from mathutils import Matrix
 import numpy as np
 
 from ..core.render import projection
@@ -95,7 +96,6 @@ def _ensure_frame(scene, params, photo_size):
 
 def update_frame(scene, params: RenderParameter) -> None:
     """Keep the points over their pixels after the camera changed (no frame: nothing to do)."""
-    from mathutils import Matrix
     f = frame(scene)
     if f is None:
         return
@@ -141,7 +141,6 @@ def on_names_changed(settings, context):
 
 def replace_all(scene, landmarks, params: RenderParameter, photo_size) -> list:
     """Make ``landmarks`` (TLMS 2D) the photo's landmarks (the previous ones are removed)."""
-    from mathutils import Matrix
     f = _ensure_frame(scene, params, photo_size)
     f.matrix_world = Matrix([list(r) for r in frame_matrix(params)])
     for o in landmark_objects(scene):

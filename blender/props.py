@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import bpy
+import numpy as np
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from ..core.render.shading_modes import INSPECT_MODES
-from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
 from . import faces, photo_landmarks, textures
+from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
+from ..core.render.shading_modes import INSPECT_MODES
 
 
 class MOMO_PRT_PG_coefficient(bpy.types.PropertyGroup):
@@ -174,7 +175,6 @@ def option_key(spec) -> str:
 def fit_options_of(owner, prefix: str = "", override=None) -> FitOptions:
     """FitOptions from ``owner``'s fit-option properties (a scene's ``fit_*``); options set on
     ``override`` (an operator's properties, ``is_property_set``) take precedence."""
-    import numpy as np
     values = {}
     for spec in OPTION_SPECS:
         key = option_key(spec)

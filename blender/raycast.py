@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.prt import rays
-from ..core.prt import transfer
 from ..core.errors import MomoError
+from ..core.prt import embree, rays, transfer
+from ..core.prt.embree import EmbreeRayCaster
 
 
 class Cancelled(MomoError):
@@ -62,7 +62,6 @@ def _check_method(method):
 def resolve_method(method: str = "auto") -> str:
     """The method ``method`` stands for here: ``"auto"`` → ``"embree"`` if the embreex wheel
     imports, else ``"batch"``; asking for ``"embree"`` without it is an error."""
-    from ..core.prt import embree
     _check_method(method)
     if method == "auto":
         return "embree" if embree.available() else "batch"
@@ -103,10 +102,10 @@ _rays = rays.ray_setup
 
 def _caster(method, points, triangles):
     if method == "embree":
-        from ..core.prt.embree import EmbreeRayCaster
         return EmbreeRayCaster(points, triangles)
-    from .batch_raycast import BatchRayCaster
     load_mathutils()
+    # bpy-only path (Geometry Nodes): this module must import where only mathutils is loaded lazily
+    from .batch_raycast import BatchRayCaster
     return BatchRayCaster(points, triangles)
 
 
@@ -178,6 +177,8 @@ def bake_transfer(points, triangles, normals, samples: int = transfer.DEFAULT_SA
                      cancel)
     transfer.check_bands(bands)
     transfer.check_samples(samples)
+    # imported only here: in Debian's Blender 3.4 merely importing concurrent.futures' process
+    # pool makes Blender crash at exit (addon_utils.disable_all)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     global _PARALLEL

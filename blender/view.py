@@ -12,12 +12,12 @@ from __future__ import annotations
 import math
 
 import bpy
+from mathutils import Matrix
 import numpy as np
 
 from ..core.render import sh
 from ..core.render.params import RenderParameter
-from . import faces
-from . import photo_landmarks
+from . import faces, photo_landmarks
 from .compat import node_tree
 from .frames import WORLD_ROTATION, camera_matrix, camera_shift, face_matrix
 
@@ -156,7 +156,6 @@ def _fit(values, n):
 
 
 def _matrix(m):
-    from mathutils import Matrix
     return Matrix([list(map(float, row)) for row in m])
 
 

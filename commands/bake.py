@@ -5,12 +5,6 @@ import json
 import os
 import sys
 
-import numpy as np
-
-from ..core.files import model_io
-from ..core.model import mesh
-from ..core.prt import transfer
-from ..core.prt import transfer_model
 from .common import bake_arguments, baker, fail, floats, progress_printer
 
 
@@ -25,6 +19,10 @@ def add_parser(sub):
 
 
 def run(args):
+    import numpy as np
+    from ..core.files import model_io
+    from ..core.model import mesh
+    from ..core.prt import transfer, transfer_model
     transfer.check_bands(args.bands)
     transfer.check_samples(args.samples)
     if args.backend == "bvh" and args.ray_method != "loop" and args.jobs > 1:

@@ -9,7 +9,6 @@ import sys
 from ..blender import baking
 from ..core.worker import cluster
 
-
 class CliError(Exception):
     """An error reported as one line, exit status 1."""
 

@@ -4,9 +4,6 @@ from __future__ import annotations
 import json
 import os
 
-from ..core.files import model_io
-from ..core.prt import delumination
-from ..core.prt import transfer_model
 from .common import progress_printer
 
 
@@ -25,6 +22,8 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import model_io
+    from ..core.prt import delumination, transfer_model
     model = model_io.read_model(args.model)
     tm = transfer_model.read_transfer_model(args.transfer_model)
     out = delumination.deluminate(model, tm, args.samples, args.seed, args.floor,

@@ -8,12 +8,6 @@ import sys
 import time
 from dataclasses import asdict
 
-from ..core.experiments import qualitative
-from ..core.experiments import quantitative
-from ..core.experiments import report
-from ..core.files import landmarks
-from ..core.files import model_io
-from ..core.prt import transfer_model
 from .common import (blender_module, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
                      progress_printer)
 
@@ -45,6 +39,8 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import model_io
+    from ..core.prt import transfer_model
     model = model_io.read_model(args.model)
     delum = model_io.read_model(args.deluminated)
     tm = transfer_model.read_transfer_model(args.transfer_model)
@@ -55,6 +51,7 @@ def run(args):
 
 
 def _quantitative(args, model, delum, tm):
+    from ..core.experiments import quantitative, report
     t0 = time.perf_counter()
     settings = quantitative.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                                  iterations=args.iterations, seed=args.seed,
@@ -81,6 +78,8 @@ def _quantitative(args, model, delum, tm):
 
 
 def _qualitative(args, model, delum, tm):
+    from ..core.experiments import qualitative
+    from ..core.files import landmarks
     t0 = time.perf_counter()
     if not args.image:
         fail("experiment qualitative needs --image (and --landmarks, or they are detected)")

@@ -9,10 +9,7 @@ import json
 import os
 import sys
 
-from ..core.files import params_io
-from ..core.fitting import chains, options, outputs, run as fit_run
-from ..core.fitting.inputs import FitInputs
-from ..core.fitting.setup import FitSetup
+from ..core.fitting import options
 from .common import blender_module, fail, progress_printer
 
 
@@ -33,6 +30,10 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import params_io
+    from ..core.fitting import chains, outputs, run as fit_run
+    from ..core.fitting.inputs import FitInputs
+    from ..core.fitting.setup import FitSetup
     images = blender_module("images", "fit")
     inputs = FitInputs(args.model, args.image, args.landmarks, options.from_arguments(args), args.transfer_model,
                        args.init)

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 
-from ..core.files import model_io
 
 
 def add_parser(sub):
@@ -13,6 +12,7 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import model_io
     model = model_io.read_model(args.model)
     print(json.dumps(model_io.model_info(model)))
     return 0

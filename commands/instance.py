@@ -4,8 +4,6 @@ from __future__ import annotations
 import json
 import os
 
-from ..core.files import model_io
-from ..core.files import ply
 from .common import fail, floats
 
 
@@ -20,6 +18,7 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import model_io, ply
     model = model_io.read_model(args.model)
     expression = args.expression if model.has_expression else None
     if args.expression and not model.has_expression:

@@ -5,9 +5,6 @@ import json
 import os
 import time
 
-from ..core.detection import detector
-from ..core.files import landmarks
-from ..core.files import model_io
 from .common import blender_module, fail
 
 
@@ -25,6 +22,8 @@ def add_parser(sub):
 
 def run(args):
     """landmarks detect IMG --out L.tlms: the photo's landmarks, named as the model names them."""
+    from ..core.detection import detector
+    from ..core.files import landmarks, model_io
     images = blender_module("images", "landmarks detect")
     names = None
     if args.model:

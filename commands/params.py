@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import sys
 
-from ..core.files import params_io
 
 
 def add_parser(sub):
@@ -13,5 +12,6 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import params_io
     sys.stdout.write(params_io.dumps(params_io.read_rps(args.show), pretty=True))
     return 0

@@ -4,11 +4,6 @@ from __future__ import annotations
 import json
 import os
 
-from ..core.files import landmarks
-from ..core.files import model_io
-from ..core.files import params_io
-from ..core.prt import transfer_model
-from ..core.render.renderer import MoMoRenderer, PRTRenderer
 from .common import blender_module, fail, floats, size
 
 
@@ -29,6 +24,9 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import landmarks, model_io, params_io
+    from ..core.prt import transfer_model
+    from ..core.render.renderer import MoMoRenderer, PRTRenderer
     images = blender_module("images", "render")
     model = model_io.read_model(args.model)
     params = params_io.read_rps(args.params)

@@ -4,9 +4,6 @@ from __future__ import annotations
 import json
 import time
 
-from ..blender import baking
-from ..blender import raycast
-from ..core.model import synthetic
 
 
 def add_parser(sub):
@@ -19,6 +16,8 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..blender import baking, raycast
+    from ..core.model import synthetic
     baking.require_ray_casting()
     t0 = time.perf_counter()
     paths = synthetic.write_synthetic(args.out, args.level, args.seed, raycast.ambient_occlusion)

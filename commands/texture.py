@@ -5,12 +5,6 @@ import json
 import os
 import time
 
-from ..core.files import model_io
-from ..core.files import params_io
-from ..core.prt import transfer_model
-from ..core.texture import asset_export
-from ..core.texture import photo_texture
-from ..core.texture.uv import layout_for
 from .common import blender_module, fail
 
 
@@ -31,6 +25,10 @@ def add_parser(sub):
 def run(args):
     """texture MODEL --fit fit.rps --image PHOTO --out DIR: the photo and de-lit albedo textures
     in the model's UV layout, and the textured face as OBJ + MTL and glTF."""
+    from ..core.files import model_io, params_io
+    from ..core.prt import transfer_model
+    from ..core.texture import asset_export, photo_texture
+    from ..core.texture.uv import layout_for
     images = blender_module("images", "texture")
     if args.size <= 0:
         fail(f"--size must be a positive number of texels, got {args.size}")

@@ -6,9 +6,6 @@ import os
 import sys
 import time
 
-from ..core.files import model_io
-from ..core.prt import transfer
-from ..core.prt import transfer_model
 from .common import (bake_arguments, baker, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
                      progress_printer)
 
@@ -31,6 +28,8 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files import model_io
+    from ..core.prt import transfer, transfer_model
     transfer.check_bands(args.bands)
     transfer.check_samples(args.samples)
     bake = baker(args.backend, args.samples, args.bands, 0, method=args.ray_method)

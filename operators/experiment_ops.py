@@ -14,6 +14,7 @@ from ..core.experiments import quantitative, tasks
 from ..core.files.landmarks import TLMSLandmark, read_tlms
 from ..core.prt.transfer_model import read_transfer_model
 from .common import poll_active_face
+from .fit_ops import fit_landmarks
 from .jobs import JobOperator, RemoteJob
 
 
@@ -52,7 +53,6 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
             scheduler = s.experiment_scheduler.strip()
             return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out, "scheduler": scheduler},
                              lambda: tasks.quantitative_steps(model, delum, tm, settings, out, scheduler, paths))
-        from .fit_ops import fit_landmarks
         src = fit_landmarks(context)
         if not (s.fit_image and src):
             raise MomoError("the qualitative experiment fits the Fit panel's photo: choose it and detect or "

@@ -6,19 +6,22 @@ import json
 import time
 
 import bpy
+from mathutils import Matrix
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
-from ..blender import faces, view
+from ..blender import faces, photo_landmarks, view
 from ..blender.images import read_image
 from ..blender.props import fit_option_properties, fit_options_of
-from ..core.render import sh
 from ..core.errors import MomoError
-from ..core.fitting.inputs import FitInputs
-from ..core.fitting.setup import FitSetup
 from ..core.experiments.metrics import avg_image_error, landmark_error
-from ..core.fitting.progress import fit_progress
 from ..core.files.params_io import dumps, from_json
+from ..core.fitting.inputs import FitInputs
+from ..core.fitting.progress import fit_progress
+from ..core.fitting.setup import FitSetup
+from ..core.model.mesh import vertex_normals
+from ..core.render import projection, sh
+from ..core.uncertainty import posterior
 from .common import BACKGROUND_IMAGE, active_face, poll_active_face
 from .jobs import MOMO_PRT_OT_cancel_job, JobOperator, RemoteJob
 
@@ -88,7 +91,6 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         snap = getattr(self, "_snapshot", None)
         obj = bpy.data.objects.get(snap[0]) if snap else None
         if obj is not None and obj.as_pointer() == self._ctx["pointer"]:   # the face as before the fit
-            from mathutils import Matrix
             faces.write_points(obj.data, snap[1])
             faces.write_colors(obj.data, snap[2])
             obj.matrix_world = Matrix(snap[3])
@@ -137,8 +139,6 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         elif setup.uses_prt:
             colors = renderer.vertex_radiance(params)
         else:
-            from ..core.render import projection
-            from ..core.model.mesh import vertex_normals
             n = vertex_normals(points, work.triangles) @ projection.pose_rotation(params.pose).T
             colors = sh.lambert_shading(n, albedo, params.environment_map.array)
         faces.write_colors(obj.data, np.clip(colors, 0.0, None))
@@ -184,7 +184,6 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                     me.attributes.remove(me.attributes[name])
             p.fit_samples = ""
             return
-        from ..core.uncertainty import posterior
         params = [from_json(d) for d in samples]
         summary = posterior.summarise(setup.work, best, [params])
         for key, name in faces.UNCERTAINTY_ATTRIBUTES.items():
@@ -213,7 +212,6 @@ def fit_landmarks(context, path=""):
     """The fit's target landmarks: a TLMS path given to the operator, else the photo's landmarks
     in the scene (Detect Landmarks / Load TLMS, as edited), else the panel's TLMS file; as a
     path or a list of [name, [x, y], visible]; "" when there are none."""
-    from ..blender import photo_landmarks
     if path:
         return bpy.path.abspath(path)
     placed = photo_landmarks.read(context.scene)

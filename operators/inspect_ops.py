@@ -12,8 +12,7 @@ from bpy_extras.io_utils import ExportHelper
 from ..blender import faces, view
 from ..blender.images import read_image, write_png
 from ..blender.compat import node_tree
-from ..core.render import shading_modes
-from ..core.render import projection
+from ..core.render import projection, shading_modes
 from ..core.errors import MomoError
 from ..core.render.shading_modes import INSPECT_MODES
 from ..core.files.landmarks import read_tlms

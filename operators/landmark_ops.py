@@ -3,6 +3,7 @@
 (``blender/photo_landmarks.py``); moving and deleting them are Blender's own G and X."""
 from __future__ import annotations
 
+import json
 import os
 
 import bpy
@@ -10,10 +11,14 @@ from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..blender import faces, photo_landmarks, view
+from ..blender.images import read_image
+from ..core.detection import detector, models
+from ..core.detection.bfm_names import MESH_TO_BFM
 from ..core.errors import MomoError
-from ..core.render.params import RenderParameter
+from ..core.files.landmarks import read_tlms, write_tlms
 from ..core.files.params_io import from_json
-from .common import active_face
+from ..core.render.params import RenderParameter
+from .common import BACKGROUND_IMAGE, active_face
 
 
 def _photo_path(context, path=""):
@@ -30,7 +35,6 @@ def photo_params(context, size) -> RenderParameter:
     size, else the default camera fitted to the photo."""
     obj = active_face(context)
     if obj is not None and obj.momo_prt.fit_rps:
-        import json
         p = from_json(json.loads(obj.momo_prt.fit_rps))
         if (p.image_size.width, p.image_size.height) == tuple(size):
             return p
@@ -40,7 +44,6 @@ def photo_params(context, size) -> RenderParameter:
 def show_photo(context, path, size=None):
     """The photo behind the fit camera, the camera set up for it; returns (parameters, size);
     ``size`` None: the photo's, from the background image."""
-    from .common import BACKGROUND_IMAGE
     img = view.set_camera_background(context, path, BACKGROUND_IMAGE)
     if size is None:
         size = tuple(int(v) for v in img.size)
@@ -88,8 +91,6 @@ class MOMO_PRT_OT_detect_landmarks(_LandmarkOp, bpy.types.Operator):
     face: IntProperty(name="Face", default=0, min=0, description="Which face when there are several (0 = the largest)")
 
     def execute(self, context):
-        from ..blender.images import read_image
-        from ..core.detection import detector, models
         try:
             reason = models.unavailable_reason()
             if reason:
@@ -126,7 +127,6 @@ class MOMO_PRT_OT_load_landmarks(_LandmarkOp, bpy.types.Operator, ImportHelper):
     filter_glob: StringProperty(default="*.tlms;*.txt", options={"HIDDEN"})
 
     def execute(self, context):
-        from ..core.files.landmarks import read_tlms
         try:
             lms = read_tlms(bpy.path.abspath(self.filepath), 2)
             params, size = show_photo(context, _photo_path(context))
@@ -149,7 +149,6 @@ class MOMO_PRT_OT_write_landmarks(_LandmarkOp, bpy.types.Operator, ExportHelper)
     filter_glob: StringProperty(default="*.tlms", options={"HIDDEN"})
 
     def execute(self, context):
-        from ..core.files.landmarks import write_tlms
         lms = photo_landmarks.read(context.scene)
         if not lms:
             self.report({"ERROR"}, "no landmarks on the photo (Detect Landmarks or Load TLMS first)")
@@ -166,7 +165,6 @@ class MOMO_PRT_OT_write_landmarks(_LandmarkOp, bpy.types.Operator, ExportHelper)
 
 def _addable(self, context):
     have = {lm.name for lm in photo_landmarks.read(context.scene)}
-    from ..core.detection.bfm_names import MESH_TO_BFM
     names = model_names(context) or set(MESH_TO_BFM)
     items = [(n, n, f"Place '{n}' on the photo") for n in sorted(names - have)]
     _addable.keep = items             # Blender needs the strings kept alive

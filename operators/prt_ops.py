@@ -9,12 +9,12 @@ import numpy as np
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..blender import baking, faces
+from ..blender import baking, faces, raycast
+from ..core.errors import MomoError
+from ..core.files.model_io import write_model
+from ..core.model.mesh import vertex_normals
 from ..core.prt import transfer
 from ..core.prt.delumination import deluminate
-from ..core.errors import MomoError
-from ..core.model.mesh import vertex_normals
-from ..core.files.model_io import write_model
 from ..core.prt.transfer_model import build_file_steps, read_transfer_model
 from .common import active_face, poll_active_face
 from .jobs import JobOperator, RemoteJob
@@ -148,7 +148,6 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
 
 
 def _ray_method(settings):
-    from ..blender import raycast
     return raycast.resolve_method(settings.prt_ray_method.lower())
 
 

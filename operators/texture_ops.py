@@ -11,8 +11,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..blender import faces, textures
 from ..blender.images import read_image
-from ..core.texture import asset_export
-from ..core.texture import photo_texture
+from ..core.texture import asset_export, photo_texture
 from ..core.texture.uv import layout_for
 from ..core.errors import MomoError
 from ..core.files.params_io import from_json

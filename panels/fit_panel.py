@@ -5,9 +5,11 @@ import bpy
 
 from ..blender import faces, photo_landmarks, textures
 from ..blender.props import option_key
+from ..core.detection import models
 from ..core.fitting.options import OPTION_SPECS
 from ..core.render.shading_modes import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
 from ..operators.common import active_face
+from ..operators.landmark_ops import model_names
 from .common import SidebarPanel, draw_job
 
 
@@ -61,8 +63,6 @@ class MOMO_PRT_PT_landmarks(SidebarPanel, bpy.types.Panel):
     bl_parent_id = "MOMO_PRT_PT_fit"
 
     def draw(self, context):
-        from ..core.detection import models
-        from ..operators.landmark_ops import model_names
         layout = self.layout
         reason = models.unavailable_reason()
         row = layout.row()

@@ -13,6 +13,7 @@ import os
 import numpy as np
 
 from ..errors import MomoError
+from .tflite import TFLiteModel
 
 PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 DETECTOR = "face_detection_short_range.tflite"
@@ -50,7 +51,6 @@ def unavailable_reason():
 
 def load():
     """(detector, mesh, iris TFLiteModels, mesh edges (E, 2)); raises DetectorUnavailable."""
-    from .tflite import TFLiteModel
     reason = unavailable_reason()
     if reason:
         raise DetectorUnavailable(reason)

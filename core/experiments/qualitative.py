@@ -14,21 +14,21 @@ import time
 
 import numpy as np
 
+from ..detection import detector
 from ..files.atomic import atomic_write_text
+from ..files.params_io import read_rps, to_json
 from ..fitting.options import FitOptions
-from ..fitting.outputs import write_fit_outputs
+from ..fitting.outputs import write_fit_outputs, write_uncertainty_outputs
 from ..fitting.run import run_fit
 from ..fitting.setup import FitSetup
-from .metrics import avg_image_error, landmark_error
 from ..render.params import ColorTransform, RenderParameter
-from ..files.params_io import to_json
 from ..render.renderer import MoMoRenderer
+from .metrics import avg_image_error, landmark_error
 from .report import html_page, save_png
 
 
 def detected_landmarks(target, model, source="photo"):
     """The photo's landmarks from the offline detector, the names the model has (TLMS 2D)."""
-    from ..detection import detector
     return detector.detect(target, names=set(model.landmarks), source=source).tlms()
 
 
@@ -55,7 +55,6 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
         fit_dir = os.path.join(out_dir, "fits", name)
         write_fit_outputs(fit_dir, setup, res.best, save_png, model_uri=getattr(m, "source", "") or "")
         if samples:
-            from ..fitting.outputs import write_uncertainty_outputs
             uncertainty[name] = write_uncertainty_outputs(fit_dir, setup, res.best, [res.samples], save_png, (seed,))
     rows = []
     summary = {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {},
@@ -146,8 +145,6 @@ def compare_landmark_sets(model, deluminated, transfer_model, target, sets: dict
     error is then measured in photo pixels against *every* set (fit.rps is for the whole photo),
     so a fit to 6 points is also judged on the detector's 33, and vice versa. Writes
     ``out_dir/landmark_sets.md`` and ``.json``; returns the table."""
-    from ..fitting.options import FitOptions
-    from ..files.params_io import read_rps
     table = {}
     for name, lms in sets.items():
         summary = run(model, deluminated, transfer_model, target, lms, os.path.join(out_dir, name), iterations, seed,

@@ -22,6 +22,7 @@ resumes with the finished targets.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -31,15 +32,20 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..files.atomic import atomic_write_text
-from ..fitting.options import FitOptions
+from ..files.model_io import read_model
+from ..files.params_io import from_json, to_json
 from ..files.png import write_png
+from ..fitting.options import FitOptions
 from ..fitting.outputs import write_fit_outputs, write_uncertainty_outputs
 from ..fitting.run import run_fit
 from ..fitting.setup import FitSetup
-from .metrics import ground_truth_errors
+from ..prt.transfer_model import read_transfer_model
 from ..render.params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
-from ..files.params_io import from_json, to_json
 from ..render.renderer import MoMoRenderer, PRTRenderer
+from ..uncertainty import posterior
+from ..worker import cluster
+from ..worker.cluster import local_copy
+from .metrics import ground_truth_errors
 
 METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
 EXPRESSION_METRIC = "avgExpressionError"     # with expression components: the expression part's vertex error (mm)
@@ -194,8 +200,6 @@ def posterior_calibration(fit_setup, result, truth, target, landmarks, settings)
     per-vertex std and true error (core.uncertainty.posterior.calibration), for the fit's own tempered samples
     ("calibrated", the default effective pixels) and for samples at the raw likelihood ("raw":
     the same sampling from the fit's best with temperature 1)."""
-    import dataclasses
-    from ..uncertainty import posterior
     model = fit_setup.model
     out = {"calibrated": posterior.calibration(model, posterior.summarise(model, result.best, [result.samples]), truth)}
     raw_opts = dataclasses.replace(fit_setup.options, iterations=0, landmark_iterations=0,
@@ -290,9 +294,6 @@ _WORKER_SETUPS: dict = {}
 
 def remote_target(model_ref, delum_ref, tm_ref, settings: dict, index: int) -> dict:
     """Worker side: one target, both methods (:func:`run_target` without the per-target fit files)."""
-    from ..worker.cluster import local_copy
-    from ..files.model_io import read_model
-    from ..prt.transfer_model import read_transfer_model
     key = (model_ref[0], delum_ref[0], tm_ref[0], json.dumps(settings, sort_keys=True))
     if key not in _WORKER_SETUPS:
         _WORKER_SETUPS.clear()
@@ -307,7 +308,6 @@ def run_on_cluster_steps(client, paths: dict, settings: QuantitativeSettings, ou
     once). The per-target cache is :func:`run`'s (an interrupted run resumes; cached targets are
     not sent); per-target fit folders are not written (the workers' disks may not be this
     machine's). Returns (results, number of tasks sent)."""
-    from ..worker import cluster
     os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
     key = json.dumps(asdict(settings), sort_keys=True)
     results, todo = _cached(settings, out_dir, key)
@@ -355,12 +355,12 @@ def _cached(settings, out_dir, key):
 
 def wilcoxon(prt, local):
     """Two-sided Wilcoxon signed-rank test of paired samples: (p, method)."""
-    from scipy.stats import wilcoxon as scipy_wilcoxon
     d = np.asarray(prt, float) - np.asarray(local, float)
     if np.all(d == 0):
         return 1.0, "no differences"
     no_ties = np.count_nonzero(d) == len(d) and len(np.unique(np.abs(d))) == len(d)
     method = "exact" if len(d) <= 25 and no_ties else "approx"     # exact needs no zeros and no ties
+    from scipy.stats import wilcoxon as scipy_wilcoxon     # ≈ 1 s to import: loaded when a report is made
     res = scipy_wilcoxon(prt, local, alternative="two-sided", method=method)
     return float(res.pvalue), method
 

@@ -13,6 +13,7 @@ import numpy as np
 from ..files.atomic import atomic_path, atomic_write_text
 from ..files.params_io import from_json
 from ..files.png import write_png
+from ..render.renderer import MoMoRenderer
 from .quantitative import format_p, metric_names, summarize_calibration, tutorial_printout
 
 TUTORIAL = {  # the tutorial's published means and p-values (PRT, local, p)
@@ -55,7 +56,6 @@ def target_images(setup, result, out_dir):
 
 def _local_of(renderer):
     """A local renderer of the same model (albedo under ambient white is the plain albedo)."""
-    from ..render.renderer import MoMoRenderer
     return MoMoRenderer(renderer.model)
 
 

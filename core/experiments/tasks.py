@@ -7,7 +7,11 @@ import time
 from dataclasses import asdict
 
 from . import qualitative, quantitative
+from ..files.landmarks import TLMSLandmark
+from ..files.model_io import read_model
+from ..prt.transfer_model import read_transfer_model
 from ..steps import run_steps, with_text
+from ..worker import cluster
 from .report import write_report
 
 
@@ -27,7 +31,6 @@ def quantitative_steps(model, deluminated, transfer_model, settings, out_dir, sc
 
 
 def _on_cluster(scheduler, paths, settings, out_dir):
-    from ..worker import cluster
     client = cluster.connect(scheduler=scheduler)
     try:
         gen = quantitative.run_on_cluster_steps(client, paths, settings, out_dir)
@@ -58,8 +61,6 @@ def qualitative_steps(model, deluminated, transfer_model, target, landmarks, out
 
 
 def _models(args):
-    from ..files.model_io import read_model
-    from ..prt.transfer_model import read_transfer_model
     model, delum = read_model(args["model"]), read_model(args["deluminated"])
     tm = read_transfer_model(args["transfer_model"])
     tm.check_model(delum)
@@ -79,7 +80,6 @@ def quantitative_task(args, report):
 def qualitative_task(args, report):
     """Worker task: ``args`` = {"model", "deluminated", "transfer_model": paths, "target": (H, W,
     3|4) array, "landmarks": [(name, (x, y), visible)], "out", "iterations", "seed"}."""
-    from ..files.landmarks import TLMSLandmark
     model, delum, tm = _models(args)
     landmarks = [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in args["landmarks"]]
     return run_steps(qualitative_steps(model, delum, tm, args["target"], landmarks, args["out"], args["iterations"],

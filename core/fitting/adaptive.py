@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from ..render import projection
 from ..render.params import ColorTransform, Pose, SphericalHarmonicsLight
 
 TARGET_ACCEPTANCE = 0.25
@@ -265,7 +266,6 @@ def landmark_conditional(lm_model, target_xy, sigma: float):
     """G(α | pose) ∝ N(α; 0, I)·Π N(x_i(α); t_i, σ²) with the landmarks x(α) linearised at α = 0
     (x(α) ≈ x(0) + Aα, columns of A from unit steps; exact for an orthographic camera, within
     the perspective's curvature otherwise): precision P = AᵀA/σ² + I, μ = P⁻¹Aᵀ(t − x(0))/σ²."""
-    from ..render import projection
     t = np.asarray(target_xy, np.float64).ravel()
 
     def gaussian(p):

@@ -28,8 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import evaluators
-from . import proposals
+from . import evaluators, proposals
 from .adaptive import (BlockProposal, CarryCoefficients, ConditionalCoefficients, LogDolly, landmark_conditional,
                        prior_gaussian)
 from .light_solver import solve_light

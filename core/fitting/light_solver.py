@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..render import projection
-from ..render import sh
+from ..render import projection, sh
 from ..render.params import ColorTransform, SphericalHarmonicsLight
 
 

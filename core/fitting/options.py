@@ -11,6 +11,8 @@ import argparse
 import dataclasses
 from dataclasses import dataclass, field
 
+from ..errors import MomoError
+
 
 def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, unit="", optional=False):
     return field(default=default, metadata={"label": label, "help": help, "min": minimum, "max": maximum,
@@ -140,7 +142,6 @@ def from_arguments(args: argparse.Namespace) -> FitOptions:
 def from_values(values: dict) -> FitOptions:
     """FitOptions from plain values (e.g. Blender properties), checked against the ranges; an
     optional option's 0 (or None) means none."""
-    from ..errors import MomoError
     out = {}
     for spec in OPTION_SPECS:
         if spec.name not in values:

@@ -18,9 +18,11 @@ import os
 
 import numpy as np
 
-from ..files.atomic import atomic_path, atomic_write_text
 from ..experiments.metrics import avg_image_error, ground_truth_errors, landmark_error
+from ..files.atomic import atomic_path, atomic_write_text
 from ..files.params_io import write_rps
+from ..uncertainty import posterior
+from .fitter import sample_temperature
 from .options import as_dict
 
 TRACE_COLUMNS = ["phase", "iteration", "proposal", "accepted", "log_image", "log_landmarks", "log_prior",
@@ -89,8 +91,6 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
     ``posterior_mean.rps`` (the mean coefficients with the best's pose, camera and light, for the
     whole photo) and
     ``uncertainty.json``; returns the JSON's content."""
-    from ..uncertainty import posterior
-    from .fitter import sample_temperature
     o = setup.options
     T = sample_temperature(o, setup.target)
     summary = posterior.summarise(setup.model, best, chains)

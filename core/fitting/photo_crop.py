@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..detection.crops import warp
 from ..errors import MomoError
 from ..files.landmarks import TLMSLandmark
 from ..render.params import ImageSize, RenderParameter
@@ -85,7 +86,6 @@ class PhotoCrop:
     def image(self, photo: np.ndarray) -> np.ndarray:
         """The fitting image (height, width, C) sampled from the photo (box-filtered, bilinear;
         outside the photo: its edge pixels)."""
-        from ..detection.crops import warp
         s = 1.0 / self.scale
         # warp() maps continuous output coordinates (j + ½) to continuous photo coordinates
         A = np.array([[s, 0.0, self.x0 + 0.5 - 0.5 * s], [0.0, s, self.y0 + 0.5 - 0.5 * s]])

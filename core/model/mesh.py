@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 
 
 def corner_components(points, triangles):
@@ -59,7 +60,6 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray, incidence=None, fa
 
 def incidence_matrix(n_vertices: int, triangles: np.ndarray):
     """Sparse (N, M) matrix with a 1 where vertex i is a corner of triangle j."""
-    import scipy.sparse
     t = np.asarray(triangles)
     rows = t.reshape(-1)
     cols = np.repeat(np.arange(len(t)), 3)

@@ -44,6 +44,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import MomoError
+from ..files.model_io import write_model
+from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from ..render.renderer import MoMoRenderer
 from .mesh import vertex_normals
 from .morphable import Landmark, MorphableModel, PCAModel
 
@@ -404,7 +407,6 @@ def occluded_color_model(color: PCAModel, ambient: np.ndarray) -> PCAModel:
 
 def write_synthetic(out_dir, level="medium", seed=0, ambient_occlusion=None) -> dict:
     """Write ``face.h5`` and ``face_deluminated.h5`` into ``out_dir``; returns the paths."""
-    from ..files.model_io import write_model
     synth = synthesize(level, seed, ambient_occlusion)
     os.makedirs(out_dir, exist_ok=True)
     paths = {"face": os.path.join(out_dir, "face.h5"),
@@ -418,8 +420,6 @@ def photo_target(model, size: int = 160, components: int = 10):
     """A synthetic "photo" of ``model`` with known parameters, for fits in tests and benchmarks:
     (RGBA image (size, size, 4) on a flat blue-grey background, its landmarks (TLMS 2D, the
     model's), the true RenderParameter). Seeded: the same every time."""
-    from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-    from ..render.renderer import MoMoRenderer
     L = np.zeros((9, 3))
     L[0], L[1], L[3] = [1.0, 0.9, 0.8], [0.35, 0.3, 0.25], [-0.3, -0.2, -0.1]
     truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(

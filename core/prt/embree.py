@@ -34,6 +34,7 @@ class EmbreeRayCaster:
     """
 
     def __init__(self, points, triangles, threads: int | None = None):
+        # embreex is optional (see available()): imported when a caster is made
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
         self._scene = rtcore_scene.EmbreeScene()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import transfer
+from .embree import EmbreeRayCaster
 
 BATCH_RAYS = 1 << 20   # rays per batch (progress / cancel granularity)
 
@@ -56,7 +57,6 @@ def embree_transfer(points, triangles, normals, samples: int = transfer.DEFAULT_
                     bands: int = transfer.DEFAULT_BANDS, offset: float = 1e-3) -> np.ndarray:
     """The occlusion-only transfer (N, bands²) with Embree; the same as Blender's ray caster
     with method ``embree`` (``blender.raycast``)."""
-    from .embree import EmbreeRayCaster
     transfer.check_bands(bands)
     transfer.check_samples(samples)
     dirs = transfer.sphere_directions(samples)

@@ -30,9 +30,14 @@ import h5py
 import numpy as np
 
 from . import transfer
-from ..files.atomic import atomic_path
 from ..errors import MomoError
+from ..files.atomic import atomic_path
+from ..files.model_io import read_model
 from ..model.mesh import vertex_normals
+from ..steps import run_steps, with_text
+from ..worker import cluster
+from ..worker.cluster import local_copy
+from .rays import embree_transfer
 
 SCHEMA_VERSION = 2
 EXPRESSION_SEED_OFFSET = 1_000_003     # the expression draws' own stream (the shape draws stay as in version 1)
@@ -213,6 +218,8 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = transfer.D
         efp = expression_fingerprint(model, n_expression)
         one = _shape_baker(model, alphas, betas, bake, cache_dir,
                            _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed))
+        # imported only here: in Debian's Blender 3.4 merely importing concurrent.futures' process
+        # pool makes Blender crash at exit (addon_utils.disable_all)
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
         global _JOB
@@ -321,8 +328,6 @@ _WORKER_MODELS: dict = {}
 
 
 def _worker_model(ref):
-    from ..worker.cluster import local_copy
-    from ..files.model_io import read_model
     if ref[0] not in _WORKER_MODELS:
         _WORKER_MODELS.clear()
         _WORKER_MODELS[ref[0]] = read_model(local_copy(ref))
@@ -331,7 +336,6 @@ def _worker_model(ref):
 
 def remote_bake(model_ref, alpha, beta, samples, bands):
     """Worker side: the Embree occlusion transfer of one sampled face (float32 (N, bands²))."""
-    from .rays import embree_transfer
     model = _worker_model(model_ref)
     beta = np.asarray(beta, np.float64)
     pts = model.shape_points(np.asarray(alpha, np.float64), beta if beta.size else None)
@@ -345,7 +349,6 @@ def build_on_cluster(client, model, model_path, n_components, n_shapes, bands=tr
     """:func:`build` with one Embree bake per Dask task (the same faces, cache files and fit as a
     local build with the Embree ray caster): returns (the model, number of tasks sent). Bakes whose
     cache file exists are not sent; each arriving bake is cached at once."""
-    from ..worker import cluster
     _validate(model, n_components, n_shapes, bands, samples, n_expression)
     n_held = max(2, n_shapes // 10)
     total = n_shapes + n_held
@@ -433,7 +436,6 @@ def build_file_steps(model, n_components, n_shapes, bake, path, bands=transfer.D
     """The transfer-model build as a long job: yields ``(done, total, "baking shapes", None)``
     per baked shape, writes the model to ``path`` (atomically) and returns a summary
     {"path", "n_components", "shape_samples", "held_out"} (plain data, as a worker returns it)."""
-    from ..steps import with_text
     tm = yield from with_text(build_steps(model, n_components, n_shapes, bake, bands, samples, backend, 0, 0.0, None,
                                           cache_dir, model_file, n_expression), "baking shapes")
     write_transfer_model(tm, path)
@@ -446,10 +448,7 @@ def build_task(args, report):
     """Worker task: the build with Embree bakes (``core.prt.rays.embree_transfer``: no Blender
     needed). ``args`` = {"model": path, "n_components", "n_shapes", "bands", "samples",
     "backend", "cache_dir", "model_file", "path", "n_expression" (optional, 0)}."""
-    from ..files.model_io import read_model
-    from .rays import embree_transfer
     bands, samples = int(args["bands"]), int(args["samples"])
-    from ..steps import run_steps
     return run_steps(build_file_steps(read_model(args["model"]), int(args["n_components"]), int(args["n_shapes"]),
                                       lambda p, t, n: embree_transfer(p, t, n, samples, bands), args["path"], bands,
                                       samples, args["backend"], args.get("cache_dir"), args.get("model_file", ""),

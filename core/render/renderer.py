@@ -19,8 +19,7 @@ from functools import cached_property
 
 import numpy as np
 
-from . import projection
-from . import sh
+from . import projection, sh
 from ..files.landmarks import TLMSLandmark
 from ..model.mesh import face_normals_and_corners, incidence_matrix, vertex_normals
 from .params import ColorTransform, RenderParameter

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import projection
-from . import sh
+from . import projection, sh
 from ..errors import MomoError
 from ..model.mesh import vertex_normals
+from ..uncertainty.posterior import colormap, nice_scale
 from .renderer import PRTRenderer
 
 INSPECT_MODES = [
@@ -35,14 +35,12 @@ UNCERTAINTY_MODES = {"SHAPE_UNCERTAINTY": "position_std", "COLOR_UNCERTAINTY": "
 def uncertainty_scale(values) -> float:
     """The colour scale's top of an uncertainty map: the 99th percentile rounded up to 1, 2, 2.5
     or 5 × 10ᵏ (what the legend shows)."""
-    from ..uncertainty.posterior import nice_scale
     return nice_scale(float(np.percentile(values, 99)))
 
 
 def uncertainty_colors(values) -> np.ndarray:
     """Per-vertex RGB (N, 3) of an uncertainty map: the ramp of ``uncertainty.colormap`` over
     0 … ``uncertainty_scale(values)``."""
-    from ..uncertainty.posterior import colormap
     v = np.asarray(values, np.float64)
     return colormap(v / uncertainty_scale(v))
 

@@ -19,6 +19,7 @@ import struct
 import numpy as np
 
 from ..files.atomic import atomic_write_bytes
+from ..files.png import png_bytes, write_png
 from ..model.mesh import vertex_normals
 
 GLTF_METRES_PER_UNIT = 0.001
@@ -113,7 +114,6 @@ def write_textured_face(out_dir, model, params, uv, textures) -> dict:
     texture_albedo.png (PRT-de-lit when a transfer model was used), with PRT also
     texture_albedo_local.png and texture_delighting_difference.png, and face.obj + face.mtl +
     face.glb of the fitted shape using the albedo texture. Returns {kind: absolute path}."""
-    from ..files.png import png_bytes, write_png
     out = os.path.abspath(os.fspath(out_dir))
     os.makedirs(out, exist_ok=True)
     paths = {k: os.path.join(out, f) for k, f in (("photo", "texture_photo.png"), ("albedo", "texture_albedo.png"),

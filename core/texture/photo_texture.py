@@ -33,14 +33,14 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+from scipy import ndimage
 
-from ..render import projection
-from ..render import sh
 from ..errors import MomoError
 from ..model.mesh import vertex_normals
+from ..render import projection, sh
 from ..render.params import ColorTransform, RenderParameter
 from ..render.raster import rasterize
-from ..render.renderer import MoMoRenderer, apply_color_transform, light_in_model_frame
+from ..render.renderer import MoMoRenderer, PRTRenderer, apply_color_transform, light_in_model_frame
 
 MAX_SIZE = 8192
 
@@ -101,7 +101,6 @@ class TexelSurface:
     @cached_property
     def _nearest_texel(self):
         """Per texel of the image, the flat index of the nearest covered texel (for the gutter)."""
-        from scipy import ndimage
         _, (ri, ci) = ndimage.distance_transform_edt(~self.mask(), return_indices=True)
         return (ri * self.size + ci).ravel()
 
@@ -134,7 +133,6 @@ def dilate_into_gutter(img: np.ndarray, covered: np.ndarray) -> np.ndarray:
     """Copy every uncovered texel from its nearest covered one (Euclidean)."""
     if covered.all() or not covered.any():
         return img
-    from scipy import ndimage
     _, (ri, ci) = ndimage.distance_transform_edt(~covered, return_indices=True)
     return img[ri, ci]
 
@@ -292,7 +290,6 @@ def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, tran
     vis_map[surf.texels] = visible
     # outside the layout counts as unseen: the weight also eases out towards the mask's edge,
     # where bilinear samples of the silhouette would take in the background
-    from scipy import ndimage
     soft = ndimage.gaussian_filter(vis_map.reshape(S, S), options.feather_texels, mode="constant").ravel()[surf.texels]
     weight = w_view * visible * _smoothstep(2.0 * soft - 1.0)
 
@@ -363,7 +360,6 @@ def render_textured(model, params: RenderParameter, uv: np.ndarray, texture: np.
     rgb = _bilinear(np.asarray(texture, np.float64), t_uv[0] * S - 0.5, (1.0 - t_uv[1]) * S - 0.5)
     if lit:
         if transfer_model is not None:
-            from ..render.renderer import PRTRenderer
             prt = PRTRenderer(model, transfer_model)
             f = prt.fragments(params)
             L = light_in_model_frame(params, f.transfer.shape[0])

@@ -15,9 +15,16 @@ share).
 """
 from __future__ import annotations
 
+import hashlib
+import os
+
+import h5py
 import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import splu
 
 from ..errors import MomoError
+from ..files.atomic import atomic_path
 
 
 class UVLayoutError(MomoError):
@@ -49,7 +56,6 @@ def boundary_loops(triangles: np.ndarray) -> list:
 
 def _mean_value_weights(points, triangles):
     """Sparse (N, N) matrix of Floater's mean-value weights w_ij = (tan(α/2) + tan(β/2)) / |p_i − p_j|."""
-    from scipy import sparse
     P = np.asarray(points, np.float64)
     T = np.asarray(triangles, np.int64)
     rows, cols, vals = [], [], []
@@ -70,8 +76,6 @@ def _mean_value_weights(points, triangles):
 
 def unwrap(points, triangles, margin: float = 0.02) -> np.ndarray:
     """Per-vertex UV (N, 2) in [margin, 1 − margin]² (see the module docstring)."""
-    from scipy import sparse
-    from scipy.sparse.linalg import splu
     P = np.asarray(points, np.float64)
     T = np.asarray(triangles, np.int64)
     loops = boundary_loops(T)
@@ -136,7 +140,6 @@ def layout_statistics(points, triangles, uv) -> dict:
 
 def mesh_fingerprint(points, triangles) -> str:
     """SHA-256 of the triangles (int64) and the points the layout was computed from (float32)."""
-    import hashlib
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(np.asarray(triangles, np.int64)).tobytes())
     h.update(np.ascontiguousarray(np.asarray(points, np.float32)).tobytes())
@@ -145,7 +148,6 @@ def mesh_fingerprint(points, triangles) -> str:
 
 def layout_path(model_path) -> str:
     """Where a model file's layout is stored: next to it, ``face.h5`` → ``face.uv.h5``."""
-    import os
     base = os.fspath(model_path).split("#", 1)[0]
     root, ext = os.path.splitext(base)
     return root + ".uv.h5"
@@ -154,8 +156,6 @@ def layout_path(model_path) -> str:
 def write_layout(path, uv, fingerprint: str) -> None:
     """HDF5 ``/uv/coordinates`` (N, 2) float64 (u right, v up, in [0, 1]) with the attributes
     ``meshFingerprint`` and ``method``; written atomically."""
-    import h5py
-    from ..files.atomic import atomic_path
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             d = f.create_dataset("uv/coordinates", data=np.asarray(uv, np.float64))
@@ -165,8 +165,6 @@ def write_layout(path, uv, fingerprint: str) -> None:
 
 def read_layout(path, fingerprint: str | None = None):
     """The stored layout, or None when the file is missing or was made for another mesh."""
-    import os
-    import h5py
     if not os.path.exists(path):
         return None
     try:

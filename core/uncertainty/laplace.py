@@ -21,8 +21,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..fitting.pose_init import FOCAL_LOG_SDEV
 from ..render import projection
-from ..render.params import Pose
+
 
 # central-difference steps: shape (prior std units), angles (rad), translation (mm), focal length (mm)
 SHAPE_STEP, ANGLE_STEP, SHIFT_STEP, DEPTH_STEP, FOCAL_STEP = 0.02, 1e-3, 0.5, 2.0, 0.01
@@ -48,7 +49,6 @@ def laplace_position_std(renderer, params, landmark_names, effective_pixels, wit
     """{effective pixels: {"placed": (N,), "model": (N,)}} per-vertex std of the posterior
     linearised at ``params`` (see the module docstring) for each entry of ``effective_pixels``
     (None: the landmarks and the prior only, no image term)."""
-    from ..fitting.pose_init import FOCAL_LOG_SDEV
     model = renderer.model
     K = len(params.momo.shape)
     P = params.pose

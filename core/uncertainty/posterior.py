@@ -33,11 +33,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+import h5py
 import numpy as np
 
-from ..render import projection
 from ..errors import MomoError
+from ..files.atomic import atomic_path
 from ..files.params_io import from_json, to_json
+from ..render import projection
+from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from ..render.renderer import MoMoRenderer
 
 SAMPLES_VERSION = 1
 RHAT_WARNING = 1.1
@@ -66,8 +70,6 @@ def write_samples(path, chains, attrs: dict | None = None, to_photo=None) -> Non
     ``principalPoint`` (n, 2), ``light`` (n, L, 3) SH coefficients (world frame), ``rps``
     (n,) the V4 render parameters as JSON (of the whole photo when ``to_photo`` is given);
     ``attrs`` go onto ``/samples`` (``temperature``, ``every``, ``burnIn``, ``seeds``, …)."""
-    import h5py
-    from ..files.atomic import atomic_path
     rows = [(c, s) for c, chain in enumerate(chains) for s in chain]
     if not rows:
         raise UncertaintyError("no samples to write")
@@ -109,7 +111,6 @@ def write_samples(path, chains, attrs: dict | None = None, to_photo=None) -> Non
 
 def read_samples(path) -> dict:
     """``{"params": [RenderParameter], "chain": (n,), "iteration": (n,), "attrs": {…}, …arrays}``."""
-    import h5py
     try:
         with h5py.File(path, "r") as f:
             g = f["samples"]
@@ -284,10 +285,10 @@ def calibration(model, summary: Summary, truth, k: float = 2.0) -> dict:
 
 
 def _coverage(mean, axis_std, std, truth, k) -> dict:
-    from scipy import stats
     err = mean - truth
     inside = np.abs(err) <= k * np.maximum(axis_std, 1e-12)
     e = np.linalg.norm(err, axis=1)
+    from scipy import stats      # ≈ 1 s to import: loaded when a calibration needs it, not with the add-on
     rho = stats.spearmanr(std, e).correlation
     return {"coverage": float(inside.mean()), "rank_correlation": float(rho), "median_error": float(np.median(e)),
             "median_std": float(np.median(std))}
@@ -299,7 +300,6 @@ def calibration_targets(model, count: int, seed: int, size: int = 128):
     ``model``, yaw uniform in ±0.6 rad, pitch ±0.15, translation N(0, 10 mm) at 1 m, an SH light
     with a random ambient term and a random first band; rendered with the local renderer at
     size² on a flat grey-blue background, the landmarks projected exactly (all visible)."""
-    from ..render.renderer import MoMoRenderer
     rng = np.random.default_rng(seed)
     r = MoMoRenderer(model)
     out = []
@@ -316,7 +316,6 @@ def far_side_target(model, seed: int, yaw: float = 0.6, size: int = 128):
     N(0, 1), yaw ``yaw`` at 1 m, a random SH light as ``calibration_targets``', the landmarks a
     detector would see (occluded ones not visible) and ``seen`` (N,) bool, the vertices the camera
     sees (``MoMoRenderer.vertex_visibility``)."""
-    from ..render.renderer import MoMoRenderer
     rng = np.random.default_rng(1000 + seed)
     r = MoMoRenderer(model)
     img, lms, truth = _synthetic_target(r, rng, size, _random_light(rng), dict(translation=(0, 0, -1000), yaw=yaw),
@@ -325,7 +324,6 @@ def far_side_target(model, seed: int, yaw: float = 0.6, size: int = 128):
 
 
 def _random_light(rng):
-    from ..render.params import SphericalHarmonicsLight
     L = np.zeros((9, 3))
     L[0] = rng.uniform(0.8, 1.1, 3)
     L[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
@@ -333,7 +331,6 @@ def _random_light(rng):
 
 
 def _synthetic_target(renderer, rng, size, light, pose: dict, occlusion: bool):
-    from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter
     model = renderer.model
     truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
         Pose(1.0, **pose)).with_environment_map(light).with_momo(

@@ -23,12 +23,16 @@ starts a local cluster of N worker processes (one thread each). Then:
 from __future__ import annotations
 
 import hashlib
+import importlib
 import io
+import logging
 import os
+import sys
 import tempfile
 import zipfile
 
 from ..errors import MomoError
+from ..files.atomic import atomic_path
 
 PACKAGE_ON_WORKERS = "momo_prt_core"
 CONNECT_TIMEOUT = "10s"
@@ -68,7 +72,6 @@ def connect(scheduler: str | None = None, cluster: str | None = None):
     why = available()
     if why:
         raise ClusterError(why)
-    import logging
     from distributed import Client, LocalCluster
     logging.getLogger("distributed").setLevel(logging.ERROR)
     try:
@@ -134,7 +137,6 @@ def local_copy(ref) -> str:
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, sha + suffix)
     if not os.path.exists(path):
-        from ..files.atomic import atomic_path
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 f.write(data)
@@ -146,7 +148,6 @@ def _make_call():
     # the scheduler and workers never need to import this client's package (``momo_prt`` or
     # ``bl_ext.….momo_prt``), only the uploaded ``momo_prt_core``.
     def call(module, function, *args):
-        import importlib
         from distributed import get_worker
         result = getattr(importlib.import_module(module), function)(*args)
         return result, get_worker().address
@@ -209,7 +210,6 @@ def per_worker_text(per_worker: dict) -> str:
 
 def progress_line(label):
     """progress(done, total, per_worker): one line on stderr, rewritten in place."""
-    import sys
 
     def report(done, total, per_worker):
         sys.stderr.write(f"\r{label}: {done}/{total} tasks (per worker {per_worker_text(per_worker)})")
