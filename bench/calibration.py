@@ -17,10 +17,10 @@ effective pixels; at 128², 8 effective pixels is T = 2048); --held-out targets 
 
 One fit per target is one realisation of the chains: the same targets with another fit seed (or
 another BLAS thread count, which changes the rounding and so the chains' paths) cover quite
-differently (session 10, 8 effective pixels: per fit 0.35–1.0; most fits cover 1.0, about one in
+differently (8 effective pixels: per fit 0.35–1.0; most fits cover 1.0, about one in
 five ends off along the perspective ridge), so use ≥ 10 targets (--targets 12: ≈ 6 min for two
 temperatures). On these noiseless in-model targets coverage is flat in the temperature: it
-measures the sampler's mixing (README, Uncertainty). --fit-seeds
+measures the sampler's mixing (docs/results.md, Uncertainty). --fit-seeds
 runs every target with each seed; coverage is then the mean over targets and seeds, and the
 spread of the per-seed means is printed.
 """

@@ -1,4 +1,4 @@
-"""Issue 17's far-side check, taken apart: at yaw 0.6, is the part of the face the camera does not
+"""The far-side check, taken apart: at yaw 0.6, is the part of the face the camera does not
 see more uncertain than the part it sees — in the sampled posterior, and in the posterior's
 linearisation (Laplace) at the truth?
 

@@ -1,4 +1,4 @@
-"""Fit benchmark (issue 5's figures): iterations per second and cost per proposal type.
+"""Fit benchmark: iterations per second and cost per proposal type.
 
     ./run bench fit [--iterations 10000] [--level medium]
 

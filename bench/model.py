@@ -1,4 +1,4 @@
-"""Model I/O and Blender import benchmarks (issue 2's closing figures).
+"""Model I/O and Blender import benchmarks (docs/results.md, Speed).
 
     ./run bench model
 

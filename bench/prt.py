@@ -1,4 +1,4 @@
-"""PRT benchmark (issue 4's figures).
+"""PRT benchmark: ray casters, Cycles bakes, the transfer model, PRT against local renders.
 
     ./run bench prt [--levels medium,high] [--samples 900] [--cycles-samples 128] [--repeat 5]
                     [--tm-components 50 --tm-shapes 100] [--jobs 2] [--skip-tm] [--skip-cycles]

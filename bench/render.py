@@ -1,4 +1,4 @@
-"""Render benchmark: median ms per render of the synthetic face (issue 3's figures).
+"""Render benchmark: median ms per render of the synthetic face (docs/results.md, Rendering).
 
     ./run bench render [--renders 60] [--levels low,medium,high] [--sizes 128,512]
 

@@ -1,4 +1,4 @@
-"""The live fit in the real Blender UI against the CLI (issue 13's figures).
+"""The live fit in the real Blender UI against the CLI (docs/results.md, The live fit in Blender's UI).
 
     ./run bench ui_fit [--iterations 10000] [--seed 0] [--repeat 3]
     MOMO_PRT_BLENDER=tools/blender-debian13 MOMO_PRT_XVFB_RUN=tools/xvfb-run-debian13 ./run bench ui_fit

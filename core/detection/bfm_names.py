@@ -5,7 +5,7 @@ the image's left in a frontal photo). "pupil" points come from the iris model, t
 indices into MediaPipe's 468-point mesh. Only names whose anatomical point the mesh has are
 listed: the mesh has no nostril interior (``nose.hole.center``), no hairline
 (``center.front.trichion``) and no reliable fold points (``nasolabial_fold.*``), so those are
-left to the user. The README's table is generated from this dictionary.
+left to the user. The table in docs/method.md is kept equal to this dictionary by a test.
 """
 from __future__ import annotations
 

@@ -43,10 +43,37 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     source = "detected" if landmarks is None else "given"
     if landmarks is None:
         landmarks = detected_landmarks(target, deluminated)
+    t0 = time.perf_counter()
+    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light, samples=samples)
+    fits, uncertainty = _fit_both(model, deluminated, transfer_model, target, landmarks, opts, out_dir, progress)
+    summary = {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {},
+               "landmarks": {"source": source, "count": len(landmarks),
+                             "visible": sum(lm.visible for lm in landmarks)}}
+    rows = _panels(fits, summary)
+    save_png(os.path.join(out_dir, "images", "comparison.png"), np.concatenate(rows, axis=1))
+    for i, im in enumerate(rows):
+        save_png(os.path.join(out_dir, "images", f"{i}_{PANELS[i].split(' (')[0].replace(' ', '_')}.png"), im)
+    if uncertainty:
+        summary["uncertainty"] = {name: {k: u[k] for k in ("samples", "temperature", "position_std", "depth_std",
+                                                          "albedo_std", "rhat_warning")}
+                                  for name, u in uncertainty.items()}
+    summary["wall_seconds"] = time.perf_counter() - t0
+    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    text = _report_text(summary, uncertainty, len(fits["prt"][0].landmarks))
+    atomic_write_text(os.path.join(out_dir, "report.md"), text)
+    atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, "Qualitative experiment"))
+    return summary
+
+
+PANELS = ["target (landmarks red)", "PRT fit (fitted landmarks green)", "PRT albedo", "PRT shading",
+          "local fit", "local albedo", "local shading"]
+
+
+def _fit_both(model, deluminated, transfer_model, target, landmarks, opts, out_dir, progress):
+    """The PRT fit (deluminated model) and the local fit from the same init and options, each
+    fit's files in ``fits/{prt,local}``; returns ({name: (setup, best)}, {name: uncertainty summary})."""
     H, W = target.shape[:2]
     init = RenderParameter.default_square().fit_to_image_size(W, H)
-    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light, samples=samples)
-    t0 = time.perf_counter()
     fits, uncertainty = {}, {}
     for name, m, tm in (("prt", deluminated, transfer_model), ("local", model, None)):
         setup = FitSetup(m, target, landmarks, opts, tm, init)
@@ -54,18 +81,18 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
         fits[name] = (setup, res.best)
         fit_dir = os.path.join(out_dir, "fits", name)
         write_fit_outputs(fit_dir, setup, res.best, save_png, model_uri=getattr(m, "source", "") or "")
-        if samples:
-            uncertainty[name] = write_uncertainty_outputs(fit_dir, setup, res.best, [res.samples], save_png, (seed,))
-    rows = []
-    summary = {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {},
-               "landmarks": {"source": source, "count": len(landmarks),
-                             "visible": sum(lm.visible for lm in landmarks)}}
-    names = ["target (landmarks red)", "PRT fit (fitted landmarks green)", "PRT albedo", "PRT shading",
-             "local fit", "local albedo", "local shading"]
-    target, landmarks = fits["prt"][0].target, fits["prt"][0].landmarks      # the fitting image (crop)
+        if opts.samples:
+            uncertainty[name] = write_uncertainty_outputs(fit_dir, setup, res.best, [res.samples], save_png,
+                                                          (opts.seed,))
+    return fits, uncertainty
+
+
+def _panels(fits, summary):
+    """The report's images (``PANELS``) of the fitting image (a large photo's crop); each fit's
+    image and landmark errors go into ``summary["fits"]``."""
+    target, landmarks = fits["prt"][0].target, fits["prt"][0].landmarks
     tgt = np.array(target[..., :3])
-    marked = _mark(tgt.copy(), [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1))
-    rows.append(marked)
+    rows = [_mark(tgt.copy(), [lm.point for lm in landmarks if lm.visible], (1.0, 0.1, 0.1))]
     for name in ("prt", "local"):
         setup, p = fits[name]
         r = setup.renderer
@@ -84,38 +111,34 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
             rows.append(panel)
         summary["fits"][name] = {"params": to_json(p), "avgImageError": avg_image_error(img, target),
                                  "landmark_error_px": landmark_error(r, p, landmarks)}
-    strip = np.concatenate(rows, axis=1)
-    save_png(os.path.join(out_dir, "images", "comparison.png"), strip)
-    for i, im in enumerate(rows):
-        save_png(os.path.join(out_dir, "images", f"{i}_{names[i].split(' (')[0].replace(' ', '_')}.png"), im)
-    if uncertainty:
-        summary["uncertainty"] = {name: {k: u[k] for k in ("samples", "temperature", "position_std", "depth_std",
-                                                          "albedo_std", "rhat_warning")}
-                                  for name, u in uncertainty.items()}
-    summary["wall_seconds"] = time.perf_counter() - t0
-    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    return rows
+
+
+def _report_text(summary, uncertainty, n_landmarks) -> str:
+    """report.md: the panels, both fits' errors, and with samples both uncertainty maps."""
+    fits, lms = summary["fits"], summary["landmarks"]
+    visible = f", {lms['visible']} visible" if lms["visible"] < n_landmarks else ""
     md = ["# Qualitative experiment", "",
-          f"{iterations} iterations per fit, seed {seed}, wall time {summary['wall_seconds']:.0f} s.", "",
-          "Left to right: " + " · ".join(names) + ".", "", "![comparison](images/comparison.png)", "",
-          f"Landmarks: {len(landmarks)} ({source}{', ' + str(summary['landmarks']['visible']) + ' visible' if summary['landmarks']['visible'] < len(landmarks) else ''}).", "",
-          f"Image error (mean RGB distance on the face): PRT {summary['fits']['prt']['avgImageError']:.4f}, "
-          f"local {summary['fits']['local']['avgImageError']:.4f}. Landmark error (px, fitting image): PRT "
-          f"{summary['fits']['prt']['landmark_error_px']:.2f}, local {summary['fits']['local']['landmark_error_px']:.2f}.",
+          f"{summary['iterations']} iterations per fit, seed {summary['seed']}, wall time "
+          f"{summary['wall_seconds']:.0f} s.", "",
+          "Left to right: " + " · ".join(PANELS) + ".", "", "![comparison](images/comparison.png)", "",
+          f"Landmarks: {n_landmarks} ({lms['source']}{visible}).", "",
+          f"Image error (mean RGB distance on the face): PRT {fits['prt']['avgImageError']:.4f}, "
+          f"local {fits['local']['avgImageError']:.4f}. Landmark error (px, fitting image): PRT "
+          f"{fits['prt']['landmark_error_px']:.2f}, local {fits['local']['landmark_error_px']:.2f}.",
           "",
           "The albedo columns are the tutorial's \"disable illumination and shape\" view: where the local model "
           "darkens the albedo (eye sockets, under the nose), it paints self-shadowing into the texture; the PRT "
           "model explains it with shape and light instead."]
     for name, u in uncertainty.items():
+        rhat = "; split-R̂ > 1.1: " + ", ".join(u["rhat_warning"]) if u["rhat_warning"] else ""
         md += ["", f"**{'PRT' if name == 'prt' else 'Local'} posterior** ({u['samples']} samples, temperature "
                f"{u['temperature']:g}): median position std {u['position_std']['median']:.2f} mm, depth std "
-               f"{u['depth_std']['median']:.2f} mm (placed frame){'; split-R̂ > 1.1: ' + ', '.join(u['rhat_warning']) if u['rhat_warning'] else ''}. "
+               f"{u['depth_std']['median']:.2f} mm (placed frame){rhat}. "
                "Position std, depth std and albedo std at the fitted pose (top) and turned to the side the photo "
                "saw least (bottom):", "",
                f"![{name} uncertainty](fits/{name}/uncertainty.png)"]
-    text = "\n".join(md)
-    atomic_write_text(os.path.join(out_dir, "report.md"), text)
-    atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, "Qualitative experiment"))
-    return summary
+    return "\n".join(md)
 
 
 def _mark(img, points, colour, radius=1):

@@ -111,10 +111,10 @@ def calibration_plot(results, out_dir):
 
 
 def write_report(setup, results, summary, settings, wall_seconds, out_dir, title="Quantitative experiment"):
-    rows = []
-    for r in results:
-        for method in ("prt", "local"):
-            rows.append({"target": r["index"], "method": method, **r[f"metrics_{method}"]})
+    """metrics.csv, summary.json, with samples calibration.csv, the images and report.md/.html of
+    the quantitative experiment in ``out_dir``; returns the path of report.md."""
+    rows = [{"target": r["index"], "method": method, **r[f"metrics_{method}"]}
+            for r in results for method in ("prt", "local")]
     with atomic_path(os.path.join(out_dir, "metrics.csv")) as tmp:
         with open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=["target", "method", *metric_names(results)])
@@ -127,52 +127,20 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     images = [target_images(setup, r, out_dir) for r in results]
     plots = box_plots(results, out_dir)
     calibration = summarize_calibration(results)
+    cal_plot = None
     if calibration:
         doc["calibration"] = calibration
         doc["calibration_per_target"] = [{"index": r["index"], **r["calibration"]} for r in results]
         atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
-        with atomic_path(os.path.join(out_dir, "calibration.csv")) as tmp:
-            with open(tmp, "w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(["target", "method", "setting", "coverage", "rank_correlation", "median_std",
-                            "median_error"])
-                for r in results:
-                    for method in ("prt", "local"):
-                        for setting in ("raw", "calibrated"):
-                            c = r["calibration"][method][setting]
-                            w.writerow([r["index"], method, setting, c["coverage"], c["rank_correlation"],
-                                        c["median_std"], c["median_error"]])
+        _write_calibration_csv(results, out_dir)
         cal_plot = calibration_plot(results, out_dir)
     md = [f"# {title}", "", f"{len(results)} targets, {settings['iterations']} iterations, "
           f"{settings['candidates']} candidate faces and lights, wall time {wall_seconds:.0f} s.", "",
-          "| metric | PRT mean | PRT var | local mean | local var | Wilcoxon p (test) | tutorial PRT / local / p |",
-          "|---|---|---|---|---|---|---|"]
-    for m in metric_names(results):
-        s = summary[m]
-        t = TUTORIAL.get(m)
-        tut = f"{t[0]} / {t[1]} / {t[2]}" if t else "—"
-        md.append(f"| {m} | {s['prt_mean']:.4f} | {s['prt_var']:.4f} | {s['local_mean']:.4f} | {s['local_var']:.4f} "
-                  f"| {format_p(s['p_value'])} ({s['test']}) | {tut} |")
-    md += ["", "```", tutorial_printout(summary), "```", ""]
+          *_results_table(results, summary), "", "```", tutorial_printout(summary), "```", ""]
     if plots:
         md += [f"![box plots]({plots})", ""]
     if calibration:
-        md += ["## Posterior calibration", "",
-               f"{settings['samples']} posterior samples per fit (every {settings['sample_every']}th after "
-               f"{settings['sample_burn_in']} burn-in iterations). Coverage: share of vertex coordinates whose true "
-               "value lies within 2σ of the posterior mean (nominal 0.954), in the placed frame (each sample turned "
-               "by its own pose, centred: the face as it lies over the photo, less its position); ρ: Spearman "
-               "correlation of per-vertex std and true error. Raw: the independent-pixel likelihood; calibrated: "
-               "the default effective pixels. Each fit's own files: `targets/target_NNN/{prt,local}/"
-               "uncertainty.png`, `.json`.", "", "| method | setting | coverage | ρ | median std (mm) | median error (mm) |",
-               "|---|---|---|---|---|---|"]
-        for key, c in calibration.items():
-            method, setting = key.split("/")
-            md.append(f"| {'PRT' if method == 'prt' else 'local'} | {setting} | {c['coverage']:.3f} | "
-                      f"{c['rank_correlation']:.2f} | {c['median_std']:.3f} | {c['median_error']:.2f} |")
-        md.append("")
-        if cal_plot:
-            md += [f"![calibration]({cal_plot})", ""]
+        md += _calibration_section(calibration, settings, cal_plot)
     md += ["Per target: target · PRT fit · PRT albedo · PRT |difference|×4 · local fit · local albedo · "
            "local |difference|×4", ""]
     for r, img in zip(results, images):
@@ -182,6 +150,53 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
     atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, title))
     return os.path.join(out_dir, "report.md")
+
+
+def _results_table(results, summary) -> list:
+    """The report's table: per metric the means and variances, the test's p-value, the tutorial's."""
+    md = ["| metric | PRT mean | PRT var | local mean | local var | Wilcoxon p (test) | tutorial PRT / local / p |",
+          "|---|---|---|---|---|---|---|"]
+    for m in metric_names(results):
+        s = summary[m]
+        t = TUTORIAL.get(m)
+        tut = f"{t[0]} / {t[1]} / {t[2]}" if t else "—"
+        md.append(f"| {m} | {s['prt_mean']:.4f} | {s['prt_var']:.4f} | {s['local_mean']:.4f} | {s['local_var']:.4f} "
+                  f"| {format_p(s['p_value'])} ({s['test']}) | {tut} |")
+    return md
+
+
+def _write_calibration_csv(results, out_dir):
+    with atomic_path(os.path.join(out_dir, "calibration.csv")) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["target", "method", "setting", "coverage", "rank_correlation", "median_std",
+                        "median_error"])
+            for r in results:
+                for method in ("prt", "local"):
+                    for setting in ("raw", "calibrated"):
+                        c = r["calibration"][method][setting]
+                        w.writerow([r["index"], method, setting, c["coverage"], c["rank_correlation"],
+                                    c["median_std"], c["median_error"]])
+
+
+def _calibration_section(calibration, settings, cal_plot) -> list:
+    md = ["## Posterior calibration", "",
+          f"{settings['samples']} posterior samples per fit (every {settings['sample_every']}th after "
+          f"{settings['sample_burn_in']} burn-in iterations). Coverage: share of vertex coordinates whose true "
+          "value lies within 2σ of the posterior mean (nominal 0.954), in the placed frame (each sample turned "
+          "by its own pose, centred: the face as it lies over the photo, less its position); ρ: Spearman "
+          "correlation of per-vertex std and true error. Raw: the independent-pixel likelihood; calibrated: "
+          "the default effective pixels. Each fit's own files: `targets/target_NNN/{prt,local}/"
+          "uncertainty.png`, `.json`.", "", "| method | setting | coverage | ρ | median std (mm) | median error (mm) |",
+          "|---|---|---|---|---|---|"]
+    for key, c in calibration.items():
+        method, setting = key.split("/")
+        md.append(f"| {'PRT' if method == 'prt' else 'local'} | {setting} | {c['coverage']:.3f} | "
+                  f"{c['rank_correlation']:.2f} | {c['median_std']:.3f} | {c['median_error']:.2f} |")
+    md.append("")
+    if cal_plot:
+        md += [f"![calibration]({cal_plot})", ""]
+    return md
 
 
 def html_page(md, title):

@@ -128,76 +128,107 @@ def sampling_proposal(window_of, start, lm_model, target_xy, o, with_expression,
     return mixture, [geometry, appearance, shape, color, pose] + ([dolly] if movable else [])
 
 
+class FitTerms:
+    """The fit's log terms (natural logs) and landmark windows over one setup: landmarks
+    (σ = ``lm_sdev`` px), the N(0, 1) coefficient prior, the image likelihood, the SH light solver."""
+
+    def __init__(self, setup: FitSetup):
+        o = setup.options
+        self.setup, self.options = setup, o
+        self.names, self.target_xy, self.notes = setup.landmark_data
+        self.lm_model = setup.landmark_model
+        self._image = evaluators.ImageEvaluator(setup.target, o.pixel_sdev, o.reference_bugs)
+
+    def log_lm(self, q):
+        return evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.options.lm_sdev)
+
+    @staticmethod
+    def log_prior(q):
+        return evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression)
+
+    def log_image(self, q):
+        pixels, rgb = self.setup.renderer.face_pixels(q)
+        return self._image.log_value_fragments(pixels, rgb)
+
+    def solve_light(self, q, n, rng):
+        return solve_light(self.setup.renderer, q, self.setup.target, n, rng, robust=self.options.robust_light)
+
+    def window_of(self, name):
+        """q → the window position of landmark ``name`` (a target landmark's, or any the model has)."""
+        if name in self.names:
+            i = self.names.index(name)
+            return lambda q: self.lm_model.window(q)[i]
+        full = LandmarkModel(self.setup.work, [name])
+        return lambda q: full.window(q)[0]
+
+
 def fit_steps(setup: FitSetup):
     """The fit engine: a generator of :class:`FitStep` over ``setup``; returns a :class:`FitResult`.
     Drive it with :mod:`.run` (the CLI, the operator, the worker and the experiments do)."""
     for note in setup.notes + setup.landmark_data[2]:
         warnings.warn(note)
     o = setup.options
-    target, work, renderer = setup.target, setup.work, setup.renderer
-    names, target_xy, notes = setup.landmark_data
-    lm_model = setup.landmark_model
-    image_eval = evaluators.ImageEvaluator(target, o.pixel_sdev, o.reference_bugs)
+    terms = FitTerms(setup)
     rng = np.random.default_rng(o.seed)
-    p = setup.initial_parameters
-
-    def log_lm(q):
-        return evaluators.landmarks_log_value(lm_model.window(q), target_xy, o.lm_sdev)
-
-    def log_prior(q):
-        return evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression)
-
-    def log_image(q):
-        pixels, rgb = renderer.face_pixels(q)
-        return image_eval.log_value_fragments(pixels, rgb)
-
-    def solver(q, n, r):
-        return solve_light(renderer, q, target, n, r, robust=o.robust_light)
-
-    def window_of(name):
-        i = names.index(name) if name in names else None
-        if i is not None:
-            return lambda q: lm_model.window(q)[i]
-        full = LandmarkModel(work, [name])
-        return lambda q: full.window(q)[0]
-
-    centre = [n for n in ("right.eye.corner_outer", "left.eye.corner_outer", "right.lips.corner", "left.lips.corner")
-              if n in work.landmarks] or names[:4]
     stats = {}
-    start = p
-
-    # -- initialisation: pose least squares, then the landmark chain ------------------------------
+    start = setup.initial_parameters
+    p = start
     if o.with_pose_initialization:
-        init_steps = pose_initialization_steps(lm_model, target_xy, p, o.with_focal_length, o.adapt_distance,
-                                               o.lm_sdev)
-        while True:
-            try:
-                k, n, q = next(init_steps)
-            except StopIteration as stop:
-                p = stop.value
-                break
-            yield FitStep("pose", k, n, "pose-init", True, math.nan, log_lm(q), log_prior(q), q, q, math.nan, stats)
-        pose_prop = proposals.pose_proposal(window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs, centre)
-        best_lm, best_lm_p = log_lm(p), p
-        chain = mh_chain(p, (best_lm,), [(log_lm, 1.0)], pose_prop, o.landmark_iterations, 0, rng, stats,
-                         stat_prefix="lm:")
-        for i, name, ok, p, (cur_lm,) in chain:
-            if ok and cur_lm > best_lm:
-                best_lm, best_lm_p = cur_lm, p
-            yield FitStep("landmarks", i, o.landmark_iterations, name, ok, math.nan, cur_lm, log_prior(p), p,
-                          best_lm_p, math.nan, stats)
-        p = best_lm_p
+        p = yield from _initialisation(terms, p, rng, stats)
     if o.with_shl_optimizer:
-        p = p.with_environment_map(solver(p, None, rng))
+        p = p.with_environment_map(terms.solve_light(p, None, rng))
+    p, cur, best, best_img, best_post, best_post_val = yield from _image_chain(terms, p, rng, stats)
+    samples = []
+    if o.samples > 0:
+        samples, sample_stats = yield from _sampling(terms, p, cur, start, best, best_img, rng)
+        stats = {**stats, **{"sample:" + k: v for k, v in sample_stats.items()}}
+    return FitResult(best, best_post, best_img, best_post_val, stats, start, terms.names, terms.notes, samples)
 
-    # -- image chain: landmarks → prior → image --------------------------------------------------
-    top = proposals.standard_proposal(window_of, proposals.SHSolver(solver) if o.with_shl_optimizer else None,
-                                      o.adapt_distance, o.with_focal_length, setup.n_expression > 0, o.reference_bugs)
-    cur = (log_lm(p), log_prior(p), log_image(p))
+
+def _initialisation(terms: FitTerms, p, rng, stats):
+    """Pose initialisation from the landmarks, then the landmark chain; returns the best state
+    by landmark likelihood."""
+    o = terms.options
+    init_steps = pose_initialization_steps(terms.lm_model, terms.target_xy, p, o.with_focal_length,
+                                           o.adapt_distance, o.lm_sdev)
+    while True:
+        try:
+            k, n, q = next(init_steps)
+        except StopIteration as stop:
+            p = stop.value
+            break
+        yield FitStep("pose", k, n, "pose-init", True, math.nan, terms.log_lm(q), terms.log_prior(q), q, q,
+                      math.nan, stats)
+    landmarks = terms.setup.work.landmarks
+    centre = [n for n in ("right.eye.corner_outer", "left.eye.corner_outer", "right.lips.corner", "left.lips.corner")
+              if n in landmarks] or terms.names[:4]
+    pose_prop = proposals.pose_proposal(terms.window_of, o.adapt_distance, o.with_focal_length, o.reference_bugs,
+                                        centre)
+    best_lm, best_lm_p = terms.log_lm(p), p
+    chain = mh_chain(p, (best_lm,), [(terms.log_lm, 1.0)], pose_prop, o.landmark_iterations, 0, rng, stats,
+                     stat_prefix="lm:")
+    for i, name, ok, p, (cur_lm,) in chain:
+        if ok and cur_lm > best_lm:
+            best_lm, best_lm_p = cur_lm, p
+        yield FitStep("landmarks", i, o.landmark_iterations, name, ok, math.nan, cur_lm, terms.log_prior(p), p,
+                      best_lm_p, math.nan, stats)
+    return best_lm_p
+
+
+def _image_chain(terms: FitTerms, p, rng, stats):
+    """The image chain (landmarks → prior → image); returns its last state and values, the best
+    by image likelihood and the best by posterior."""
+    o = terms.options
+    top = proposals.standard_proposal(terms.window_of,
+                                      proposals.SHSolver(terms.solve_light) if o.with_shl_optimizer else None,
+                                      o.adapt_distance, o.with_focal_length, terms.setup.n_expression > 0,
+                                      o.reference_bugs)
+    cur = (terms.log_lm(p), terms.log_prior(p), terms.log_image(p))
     best, best_img = p, cur[2]
     best_post, best_post_val = p, sum(cur)
     yield FitStep("init", 0, o.iterations, "init", True, cur[2], cur[0], cur[1], p, best, best_img, stats)
-    chain = mh_chain(p, cur, [(log_lm, 1.0), (log_prior, 1.0), (log_image, 1.0)], top, o.iterations, 0, rng, stats)
+    chain = mh_chain(p, cur, [(terms.log_lm, 1.0), (terms.log_prior, 1.0), (terms.log_image, 1.0)], top,
+                     o.iterations, 0, rng, stats)
     for i, name, ok, p, cur in chain:
         if ok:
             if cur[2] > best_img:
@@ -205,25 +236,28 @@ def fit_steps(setup: FitSetup):
             if sum(cur) > best_post_val:
                 best_post, best_post_val = p, sum(cur)
         yield FitStep("image", i, o.iterations, name, ok, cur[2], cur[0], cur[1], p, best, best_img, stats)
+    return p, cur, best, best_img, best_post, best_post_val
 
-    # -- posterior samples: the chain runs on with the image likelihood tempered -----------------
-    samples = []
-    if o.samples > 0:
-        T = sample_temperature(o, target)
-        total = o.sample_burn_in + o.samples * o.sample_every
-        sample_stats = {}
-        focal0 = start.camera.focal_length
-        sampler, adaptive = sampling_proposal(window_of, p, lm_model, target_xy, o, setup.n_expression > 0, focal0)
 
-        def log_prior_sampling(q):
-            return log_prior(q) + focal_log_prior(q.camera.focal_length, focal0)
-        cur = (cur[0], log_prior_sampling(p), cur[2])
-        chain = mh_chain(p, cur, [(log_lm, 1.0), (log_prior_sampling, 1.0), (log_image, T)], sampler, total,
-                         o.sample_burn_in, rng, sample_stats, adaptive, stages=[(0, 1), (2,)])
-        for j, name, ok, p, cur in chain:
-            k = j - o.sample_burn_in
-            if k > 0 and k % o.sample_every == 0:
-                samples.append(Sample(p, cur[2], cur[0], cur[1], j))
-            yield FitStep("sample", j, total, name, ok, cur[2], cur[0], cur[1], p, best, best_img, sample_stats)
-        stats = {**stats, **{"sample:" + k: v for k, v in sample_stats.items()}}
-    return FitResult(best, best_post, best_img, best_post_val, stats, start, names, notes, samples)
+def _sampling(terms: FitTerms, p, cur, start, best, best_img, rng):
+    """The chain run on with the image likelihood tempered (and the focal length's prior):
+    burn-in, then every ``sample_every``-th state kept; returns (samples, acceptance counts)."""
+    o = terms.options
+    T = sample_temperature(o, terms.setup.target)
+    total = o.sample_burn_in + o.samples * o.sample_every
+    sample_stats, samples = {}, []
+    focal0 = start.camera.focal_length
+    sampler, adaptive = sampling_proposal(terms.window_of, p, terms.lm_model, terms.target_xy, o,
+                                          terms.setup.n_expression > 0, focal0)
+
+    def log_prior_sampling(q):
+        return terms.log_prior(q) + focal_log_prior(q.camera.focal_length, focal0)
+    cur = (cur[0], log_prior_sampling(p), cur[2])
+    chain = mh_chain(p, cur, [(terms.log_lm, 1.0), (log_prior_sampling, 1.0), (terms.log_image, T)], sampler, total,
+                     o.sample_burn_in, rng, sample_stats, adaptive, stages=[(0, 1), (2,)])
+    for j, name, ok, p, cur in chain:
+        k = j - o.sample_burn_in
+        if k > 0 and k % o.sample_every == 0:
+            samples.append(Sample(p, cur[2], cur[0], cur[1], j))
+        yield FitStep("sample", j, total, name, ok, cur[2], cur[0], cur[1], p, best, best_img, sample_stats)
+    return samples, sample_stats

@@ -21,7 +21,7 @@ def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, uni
 
 # While sampling, the image counts as this many independent pixels (temperature = image pixels /
 # this): chosen with bench/calibration.py, where it brings the 2σ band's mean coverage of the true
-# surface of synthetic fits closest to nominal (README, Uncertainty).
+# surface of synthetic fits closest to nominal (docs/results.md, Uncertainty).
 SAMPLE_EFFECTIVE_PIXELS = 8.0
 
 
@@ -76,7 +76,7 @@ class FitOptions:
         "while sampling, the image counts as this many independent pixels: its log-likelihood is divided by "
         "T = image pixels / this (the independent-pixel likelihood counts thousands of correlated pixels as "
         "independent and makes the raw posterior far too narrow); none: the raw likelihood (T = 1); the default "
-        "is calibrated on synthetic targets (README, Uncertainty)", minimum=0.01, maximum=1e8, optional=True)
+        "is calibrated on synthetic targets (docs/results.md, Uncertainty)", minimum=0.01, maximum=1e8, optional=True)
     reference_bugs: bool = _opt(False, "Reference deviations",
                                 "reproduce scalismo-faces' known deviations (pixel normaliser, discarded "
                                 "colour proposals, missing proposal Jacobians)")

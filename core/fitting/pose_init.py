@@ -52,7 +52,9 @@ def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_f
                               adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
     """:func:`pose_initialization` as a generator: after each of the ``len(YAW_STARTS)``
     starts it yields (start number from 1, number of starts, best parameters so far);
-    returns the initialised parameters."""
+    returns the initialised parameters. Its residual, Jacobian and parameter map are closures
+    over one parameter layout (yaw, pitch, roll, translation, [log focal factor], shape), kept
+    together so that they cannot disagree about it."""
     K = lm_model.basis.shape[1] if with_shape else 0
     pts0 = lm_model.points(())
     c = pts0.mean(0)

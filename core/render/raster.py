@@ -138,6 +138,9 @@ def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int
     ``keep``: optional (M,) bool mask (culling). ``depth_for_correction``: per-vertex
     depths for the perspective barycentric correction (see ``perspective_inv_depth``);
     None for orthographic projections (screen barycentrics are used as they are).
+
+    One function on purpose: it is the renderer's hot path, one vectorised pass whose large
+    per-candidate arrays (bounding boxes, edge functions, depths) stay local and are freed as it goes.
     """
     tri_ids = np.arange(len(triangles)) if keep is None else np.flatnonzero(keep)
     t = np.take(triangles, tri_ids, axis=0)

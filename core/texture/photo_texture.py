@@ -218,7 +218,45 @@ def check_fit_for_model(model, params: RenderParameter, what: str = "the fit") -
 
 def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, transfer_model=None,
          options: TextureOptions = TextureOptions()) -> FaceTextures:
-    """Photo and de-lit albedo textures of the fit ``params`` (of the whole ``photo``, (H, W, 3|4))."""
+    """Photo and de-lit albedo textures of the fit ``params`` (of the whole ``photo``, (H, W, 3|4)),
+    in stages: the fitted surface at every texel, where the camera sees it, the photo's weight,
+    the shading, then the de-lighting (local, and PRT with a transfer model)."""
+    photo, uv = _checked_inputs(model, params, photo, uv, transfer_model)
+    surf = texel_surface(uv, model.triangles, options.size)
+    if surf.texels.size == 0:
+        raise TextureError("the UV layout covers no texel")
+    points, vals, T = _surface_at_texels(model, params, surf, transfer_model)
+    p_model, n_model, albedo = vals[0:3], vals[3:6], vals[6:9]
+    n_model = n_model / np.maximum(np.sqrt((n_model * n_model).sum(0)), 1e-12)
+    eye, cos, x, y, inside = _camera_view(params, p_model, n_model)
+    visible = inside & (cos > 0) & _unoccluded(model, params, points, eye, x, y, options.depth_tolerance)
+    weight = _photo_weight(surf, cos, visible, options)
+    sample = _bilinear(photo, x, y)
+    shading_local, shading_prt = _shading(params, n_model, T, vals[9:])
+    ct = params.color_transform
+    rendered = apply_color_transform(ct, albedo * (shading_prt if shading_prt is not None else shading_local))
+    photo_rows = weight * sample + (1 - weight) * rendered
+    linear = inverse_color_transform(ct, sample)
+    stats = {"size": options.size, "texels": int(surf.texels.size),
+             "photo_fraction": round(float(weight.mean()), 4),
+             "visible_fraction": round(float(visible.mean()), 4)}
+    albedo_local, dark_local = _delight(linear, shading_local, visible, weight, albedo, options, stats, "local")
+    albedo_prt = dark_prt = None
+    if shading_prt is not None:
+        albedo_prt, dark_prt = _delight(linear, shading_prt, visible, weight, albedo, options, stats, "prt")
+
+    def flag(m):
+        return surf.image(m[None].astype(np.float64), fill_gutter=False)[..., 0] > 0.5
+
+    return FaceTextures(
+        options.size, surf.image(photo_rows), surf.image(albedo_local),
+        surf.image(albedo_prt) if albedo_prt is not None else None, surf.image(albedo),
+        surf.image(weight[None], fill_gutter=False)[..., 0], flag(dark_local),
+        flag(dark_prt) if dark_prt is not None else None, surf.mask(), stats)
+
+
+def _checked_inputs(model, params, photo, uv, transfer_model):
+    """The photo and the UV layout as arrays; one-line errors for what does not fit together."""
     photo = np.asarray(photo)
     if photo.ndim != 3 or photo.shape[2] < 3 or min(photo.shape[:2]) < 2:
         raise TextureError(f"expected an RGB(A) photo, got an array of shape {photo.shape}")
@@ -234,28 +272,26 @@ def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, tran
         raise TextureError(f"UV layout of {uv.shape[0]} vertices for a model of {model.n_vertices}")
     if transfer_model is not None:
         transfer_model.check_model(model)
-    S = options.size
-    tris = model.triangles
-    surf = texel_surface(uv, tris, S)
-    if surf.texels.size == 0:
-        raise TextureError("the UV layout covers no texel")
+    return photo, uv
 
-    # the fitted surface at every texel
+
+def _surface_at_texels(model, params, surf, transfer_model):
+    """The fitted instance's vertices (N, 3), and per texel (columns) the rows position (3),
+    normal (3), albedo (3) and, with a transfer model, the transfer (n); the transfer (N, n) or None."""
     momo = params.momo
     expr = (momo.expression or None) if model.has_expression else None
     points = model.shape_points(momo.shape or None, expr)
-    normals = vertex_normals(points, tris)
-    albedo_v = model.colors(momo.color or None)
-    rows = [points.T, normals.T, albedo_v.T]
+    rows = [points.T, vertex_normals(points, model.triangles).T, model.colors(momo.color or None).T]
     T = None
     if transfer_model is not None:
         T = transfer_model.predict(momo.shape, momo.expression)
         rows.append(T.T)
-    vals = surf.interpolate_rows(np.ascontiguousarray(np.vstack(rows)))
-    p_model, n_model, albedo = vals[0:3], vals[3:6], vals[6:9]
-    n_model = n_model / np.maximum(np.sqrt((n_model * n_model).sum(0)), 1e-12)
+    return points, surf.interpolate_rows(np.ascontiguousarray(np.vstack(rows))), T
 
-    # camera: eye position, view cosine, window position
+
+def _camera_view(params, p_model, n_model):
+    """Per texel: eye position (K, 3), view cosine, window x and y, and whether it projects into
+    the image in front of the camera."""
     mv = projection.model_view(params)
     eye = projection.transform_points(mv, p_model.T)
     n_eye = mv[:3, :3] @ n_model
@@ -269,81 +305,68 @@ def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, tran
     cos = (n_eye * view).sum(0)
     win = projection.ndc_to_window(params.image_size, projection.eye_to_ndc(params.camera, eye))
     x, y = win[:, 0], win[:, 1]
+    W, H = params.image_size.width, params.image_size.height
     inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1) & (eye[:, 2] < 0)
+    return eye, cos, x, y, inside
 
-    # visibility: the texel's distance against the visible surface's at its nearest pixel
-    renderer = MoMoRenderer(model)
-    vis = renderer.visibility(params)
+
+def _unoccluded(model, params, points, eye, x, y, tolerance):
+    """Whether each texel's distance is that of the visible surface at its nearest pixel (within
+    ``tolerance`` × the distance)."""
+    W, H = params.image_size.width, params.image_size.height
+    mv = projection.model_view(params)
+    vis = MoMoRenderer(model).visibility(params)
     eye_v = projection.transform_points(mv, points)
     depth = np.full(W * H, np.inf)
-    depth[vis.pixels] = -vis.interpolate_rows(np.ascontiguousarray(eye_v[:, 2:3].T), tris)[0]
+    depth[vis.pixels] = -vis.interpolate_rows(np.ascontiguousarray(eye_v[:, 2:3].T), model.triangles)[0]
     xi = np.clip(np.rint(x), 0, W - 1).astype(np.int64)
     yi = np.clip(np.rint(y), 0, H - 1).astype(np.int64)
     d = -eye[:, 2]
-    visible = inside & (cos > 0) & (d <= depth[yi * W + xi] + options.depth_tolerance * np.abs(d))
+    return d <= depth[yi * W + xi] + tolerance * np.abs(d)
 
-    # the photo's weight: view angle × eased visibility
+
+def _photo_weight(surf, cos, visible, options):
+    """The photo's weight per texel: the view angle's smoothstep × visibility eased in from the
+    occlusion boundaries and the layout's edge."""
     c0, c1 = options.grazing
     w_view = _smoothstep((cos - c0) / (c1 - c0))
-    covered = surf.mask()
+    S = options.size
     vis_map = np.zeros(S * S)
     vis_map[surf.texels] = visible
     # outside the layout counts as unseen: the weight also eases out towards the mask's edge,
     # where bilinear samples of the silhouette would take in the background
     soft = ndimage.gaussian_filter(vis_map.reshape(S, S), options.feather_texels, mode="constant").ravel()[surf.texels]
-    weight = w_view * visible * _smoothstep(2.0 * soft - 1.0)
+    return w_view * visible * _smoothstep(2.0 * soft - 1.0)
 
-    sample = _bilinear(photo, x, y)
-    # shading (irradiance of albedo 1), local and PRT
+
+def _shading(params, n_model, T, transfer_rows):
+    """Irradiance of albedo 1 per texel (3, K): local (9 SH coefficients, Lambert) and, with a
+    transfer model, PRT (the transfer with the light in the model frame; else None)."""
     R = projection.pose_rotation(params.pose) * np.sign(params.pose.scaling or 1.0)
-    n_world = R @ n_model
-    env = params.environment_map.array
-    shading_local = sh.lambert_irradiance_rows(n_world, env)
-    shading_prt = None
-    if T is not None:
-        L = light_in_model_frame(params, T.shape[1])
-        shading_prt = L.T @ vals[9:9 + T.shape[1]]
-    shading_model = shading_prt if shading_prt is not None else shading_local
-    ct = params.color_transform
-    rendered = apply_color_transform(ct, albedo * shading_model)
-    photo_rows = weight * sample + (1 - weight) * rendered
-    linear = inverse_color_transform(ct, sample)
+    shading_local = sh.lambert_irradiance_rows(R @ n_model, params.environment_map.array)
+    if T is None:
+        return shading_local, None
+    L = light_in_model_frame(params, T.shape[1])
+    return shading_local, L.T @ transfer_rows[:T.shape[1]]
 
-    stats = {"size": S, "texels": int(surf.texels.size),
-             "photo_fraction": round(float(weight.mean()), 4),
-             "visible_fraction": round(float(visible.mean()), 4)}
 
-    def delight(shading, label):
-        lum = 0.3 * shading[0] + 0.59 * shading[1] + 0.11 * shading[2]
-        ref = np.median(lum[visible]) if visible.any() else np.median(lum)
-        ref = ref if ref > 0 else 1.0
-        r = lum / ref
-        ok = _smoothstep((r - options.dark) / options.dark)     # 0 at dark, 1 at 2·dark
-        dark = r < options.dark
-        safe = np.where(shading > 1e-6 * ref, shading, 1e-6 * ref)
-        raw = linear / safe
-        clamped = ((raw < 0) | (raw > 1)).any(0) & (weight * ok > 0)
-        w = weight * ok
-        out = w * np.clip(raw, 0.0, 1.0) + (1 - w) * albedo
-        stats[f"dark_fraction_{label}"] = round(float((dark & visible).mean()), 4)
-        stats[f"clamped_fraction_{label}"] = round(float(clamped.mean()), 4)
-        return out, dark
-
-    albedo_local, dark_local = delight(shading_local, "local")
-    albedo_prt = dark_prt = None
-    if shading_prt is not None:
-        albedo_prt, dark_prt = delight(shading_prt, "prt")
-
-    def img(r):
-        return surf.image(r)
-
-    def flag(m):
-        return surf.image(m[None].astype(np.float64), fill_gutter=False)[..., 0] > 0.5
-
-    return FaceTextures(
-        S, img(photo_rows), img(albedo_local), img(albedo_prt) if albedo_prt is not None else None,
-        img(albedo), surf.image(weight[None], fill_gutter=False)[..., 0], flag(dark_local),
-        flag(dark_prt) if dark_prt is not None else None, covered, stats)
+def _delight(linear, shading, visible, weight, albedo, options, stats, label):
+    """The photo's linear colour divided by the shading, eased over to the model albedo where the
+    photo is not seen or the shading is dark; records the dark and clamped fractions in ``stats``."""
+    lum = 0.3 * shading[0] + 0.59 * shading[1] + 0.11 * shading[2]
+    ref = np.median(lum[visible]) if visible.any() else np.median(lum)
+    ref = ref if ref > 0 else 1.0
+    r = lum / ref
+    ok = _smoothstep((r - options.dark) / options.dark)     # 0 at dark, 1 at 2·dark
+    dark = r < options.dark
+    safe = np.where(shading > 1e-6 * ref, shading, 1e-6 * ref)
+    raw = linear / safe
+    clamped = ((raw < 0) | (raw > 1)).any(0) & (weight * ok > 0)
+    w = weight * ok
+    out = w * np.clip(raw, 0.0, 1.0) + (1 - w) * albedo
+    stats[f"dark_fraction_{label}"] = round(float((dark & visible).mean()), 4)
+    stats[f"clamped_fraction_{label}"] = round(float(clamped.mean()), 4)
+    return out, dark
 
 
 def render_textured(model, params: RenderParameter, uv: np.ndarray, texture: np.ndarray, lit: bool = False,

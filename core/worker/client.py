@@ -25,11 +25,11 @@ TERMINAL = ("result", "stopped", "error", "eof")
 BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 # How much lower than Blender's the worker's priority is (POSIX niceness; Windows: "below
 # normal" for any value > 0); MOMO_PRT_WORKER_NICE sets it. Default 10: the UI goes first when
-# both want a core. With software OpenGL on 2 cores (README, Performance; 1600×1000, Fast Live
-# View) it took the live view from 1.1 to 1.7 Hz in Blender 3.4.1 and from 2.4 to 3.1 Hz in
-# 4.3.2, at 0.86× / 0.82× the CLI's speed instead of 0.98× / 0.96× (key latency figures of that
-# comparison were timer-sent, i.e. lower bounds: README, Performance). It also yields to any
-# other busy program; MOMO_PRT_WORKER_NICE=0 on a busy machine. With a GPU it changes nothing.
+# both want a core. With software OpenGL on 2 cores (1600×1000, Fast Live View) it takes the
+# live view from 1.1 to 1.7 Hz in Blender 3.4.1 and from 2.4 to 3.1 Hz in 4.3.2, at 0.86× /
+# 0.82× the CLI's speed instead of 0.98× / 0.96× (measured with ./run bench ui_fit). It also
+# yields to any other busy program; MOMO_PRT_WORKER_NICE=0 on a busy machine. With a GPU it
+# changes nothing.
 WORKER_NICENESS = 10
 
 _BOOT = (

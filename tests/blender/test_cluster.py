@@ -1,8 +1,8 @@
-"""Issue 18: the quantitative experiment and the transfer-model build on a real Dask cluster — a
+"""The quantitative experiment and the transfer-model build on a real Dask cluster — a
 `dask scheduler` and `dask worker` processes on 127.0.0.1, driven through cli.py (no mocks).
 
 Identical outputs, bit for bit, whatever the BLAS thread counts: the local reference runs with
-this machine's (2), the nanny-less workers with theirs; the sums that would depend on it (the
+the machine's, the nanny-less workers with theirs; the sums that would depend on it (the
 target's projection, the light solver) are computed by einsum in one fixed order."""
 import json
 import os

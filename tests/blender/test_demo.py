@@ -1,4 +1,4 @@
-"""./run demo's script end to end on tiny sizes (the real sizes are the README's)."""
+"""./run demo's script end to end on tiny sizes (the real sizes are the demo's defaults)."""
 import subprocess
 import sys
 

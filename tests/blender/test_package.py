@@ -50,7 +50,8 @@ def test_a_zip_holds_only_the_tracked_addon_files_and_wheels(built_zips, repo):
         patterns = tomllib.load(f)["build"]["paths_exclude_pattern"]
     expected = set(build_extension.addon_files(patterns))
     assert {"__init__.py", "blender_manifest.toml", "core/files/model_io.py", "operators/fit_ops.py"} <= expected
-    assert not any(e.startswith(("tests/", "bench/", "tools/", ".ci/", "out/", "screenshots/")) for e in expected)
+    assert not any(e.startswith(("tests/", "bench/", "tools/", "docs/", ".ci/", "out/", "screenshots/")) for e in expected)
+    assert "CHANGELOG.md" not in expected
     for z in built_zips:
         with zipfile.ZipFile(z) as f:
             files = [n for n in f.namelist() if not n.startswith(("wheels/", "face_models/"))]

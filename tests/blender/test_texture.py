@@ -1,4 +1,4 @@
-"""Issue 16 in Blender: cli.py texture after a real fit, the exports opened again by Blender's
+"""Textures in Blender: cli.py texture after a real fit, the exports opened again by Blender's
 OBJ and glTF importers, and the Bake Photo Texture / Show Texture operators."""
 import json
 import os

@@ -1,4 +1,4 @@
-"""Issue 17 through cli.py fit: posterior samples, --chains, the uncertainty files."""
+"""Uncertainty through cli.py fit: posterior samples, --chains, the uncertainty files."""
 import json
 
 import numpy as np

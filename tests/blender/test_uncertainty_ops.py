@@ -1,4 +1,4 @@
-"""Issue 17 in Blender: a fit with posterior samples leaves the spreads on the face (inspect
+"""Uncertainty in Blender: a fit with posterior samples leaves the spreads on the face (inspect
 modes Shape/Colour uncertainty) and its samples for Sample Faces (shape keys)."""
 import json
 

@@ -273,9 +273,9 @@ def test_unavailable_models_say_why(monkeypatch, tmp_path):
         models.load()
 
 
-def test_the_readme_mapping_table_is_the_code_s(repo):
+def test_the_documented_mapping_table_is_the_code_s(repo):
     import re
-    text = (repo / "README.md").read_text()
+    text = (repo / "docs" / "method.md").read_text()
     rows = dict(re.findall(r"^\| `([a-z_.]+)` \| (\d+|iris model[^|]*) \|$", text, re.M))
     want = {n: ("iris" if i == bfm_names.PUPIL else str(i)) for n, i in bfm_names.MESH_TO_BFM.items()}
     got = {n: ("iris" if v.startswith("iris") else v) for n, v in rows.items()}

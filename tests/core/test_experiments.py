@@ -174,7 +174,7 @@ def test_quantitative_with_expressions_reports_the_expression_error(fake_ao, tmp
 
 @pytest.mark.slow
 def test_quantitative_with_samples_reports_the_posterior_calibration(pair, tmp_path):
-    """Issue 17: per target and method the 2σ coverage and the std/error rank correlation, raw and
+    """With samples: per target and method the 2σ coverage and the std/error rank correlation, raw and
     calibrated; the tempered posterior is wider than the raw one (on average: these chains are short)."""
     face, delum, tm = pair
     settings = q.QuantitativeSettings(targets=2, candidates=3, iterations=60, n_shape=5, n_color=5, samples=15,

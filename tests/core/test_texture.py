@@ -1,4 +1,4 @@
-"""Issue 16: UV textures of a fit — the photo projected, and de-lit (local and PRT).
+"""UV textures of a fit — the photo projected, and de-lit (local and PRT).
 
 Ground truth: the built-in face rendered with known parameters (local, and PRT with a transfer
 model baked by Embree); its true per-vertex albedo rasterised into the layout is the texture

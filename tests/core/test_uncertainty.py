@@ -1,4 +1,4 @@
-"""Issue 17: posterior samples — the tempered chain against a closed-form posterior, the engine's
+"""Posterior samples — the tempered chain against a closed-form posterior, the engine's
 sampling phase (determinism, the fit unchanged, bounded memory), summaries, split-R̂, samples.h5."""
 from __future__ import annotations
 
@@ -388,7 +388,7 @@ def test_at_the_truth_the_posterior_leaves_the_far_side_more_open_where_the_face
 
 @pytest.mark.slow
 def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_side(face, in_two_processes):
-    """Issue 17's far-side check: yaw 0.6, the default sampling (8 effective pixels, 100 samples
+    """The far-side check: yaw 0.6, the default sampling (8 effective pixels, 100 samples
     every 20th), the landmarks a detector would see. The hidden vertices' median position std
     (placed frame) exceeds the seen ones' by more than 5 %, on each of three targets; measured
     (fit seeds 1–3, default and one BLAS thread, 15 fits): 11–24 %; the depth std 10–41 %."""
@@ -406,13 +406,12 @@ def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_
 
 @pytest.mark.slow
 def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face, in_two_processes):
-    """Issue 17's calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
+    """The calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
     the default effective pixels were chosen on seed 100's): with the default sampling settings
     the mean 2σ coverage of the true vertex coordinates (placed frame) lies within 0.1 of nominal
-    (0.954), in [0.85, 1.0]. The fits run two at a time (83 s instead of 170–200 s). Measured
-    (session 11): 0.938 (per fit 0.47–1.0; in the model frame 0.928); started with
+    (0.954), in [0.85, 1.0]. The fits run two at a time. Measured: 0.938 (per fit 0.47–1.0; in the model frame 0.928); started with
     ``OPENBLAS_NUM_THREADS=1`` the chains take other paths: 0.937 (0.77–1.0; model frame
-    0.868). A few fits end off along the perspective ridge — README, issue 17. The raw
+    0.868). A few fits end off along the perspective ridge (docs/results.md). The raw
     likelihood, same targets, covers far less (0.01–0.02) — the check can fail."""
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
                    samples=100, sample_every=20)

@@ -75,7 +75,7 @@ def test_stop_returns_the_newest_state_at_once_and_ends_the_process():
 @pytest.mark.skipif(not hasattr(os, "getpriority"), reason="POSIX priorities")
 def test_the_worker_priority_follows_the_niceness_setting(monkeypatch):
     """MOMO_PRT_WORKER_NICE lowers the worker's priority below its parent's, so that Blender's UI
-    can go first when both want a core (issue 13's input latency; README, Performance)."""
+    can go first when both want a core (the UI's input latency; docs/results.md)."""
     own = os.getpriority(os.PRIO_PROCESS, 0)
     for env, expected in ((None, min(19, own + client.WORKER_NICENESS)), ("0", own), ("3", min(19, own + 3)),
                           ("10", min(19, own + 10)), ("x", min(19, own + client.WORKER_NICENESS))):

@@ -275,7 +275,7 @@ def step_wait_browsed():
 
 
 def step_samples_fit_start():
-    """A fit with posterior samples (issue 17): the spreads go onto the face as attributes."""
+    """A fit with posterior samples: the spreads go onto the face as attributes."""
     s = bpy.context.scene.momo_prt
     s.fit_samples, s.fit_sample_every, s.fit_sample_burn_in = 20, 5, 100
     step_fit_start(300, seed=2)
