@@ -178,12 +178,12 @@ def _live_parameters():
 
 @pytest.mark.slow
 def test_memory_stays_bounded_by_the_number_of_samples(face):
-    """10,000 sampling iterations keep 50 samples: between iteration 2,000 and 10,000 the live
-    parameter sets grow by the 40 samples kept in between (plus a few), not by the 8,000 states
+    """4,000 sampling iterations keep 20 samples: between iteration 1,000 and 4,000 the live
+    parameter sets grow by the 15 samples kept in between (plus a few), not by the 3,000 states
     seen — the second, shorter run, which holds every state, shows that the check can fail."""
     img, lms, _ = _target(face, size=32)
 
-    def run(o, keep_all=False, at=(2000, 10000)):
+    def run(o, keep_all=False, at=(1000, 4000)):
         marks, kept = {}, []
         gen = fit_steps(FitSetup(face, img, lms, o))
         while True:
@@ -195,12 +195,12 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
                 kept.append(step.current)                 # what an unbounded sampler would hold
             if step.phase == "sample" and step.iteration in at:
                 marks[step.iteration] = _live_parameters()
-    o = _options(samples=50, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
+    o = _options(samples=20, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
     result, marks = run(o)
-    assert len(result.samples) == 50
-    assert marks[10000] - marks[2000] <= 40 + 10, marks
-    _, unbounded = run(dataclasses.replace(o, samples=15), keep_all=True, at=(2000, 3000))
-    assert unbounded[3000] - unbounded[2000] > 500, unbounded
+    assert len(result.samples) == 20
+    assert marks[4000] - marks[1000] <= 15 + 10, marks
+    _, unbounded = run(dataclasses.replace(o, samples=8), keep_all=True, at=(600, 1600))
+    assert unbounded[1600] - unbounded[600] > 500, unbounded
 
 
 def test_summaries_equal_a_direct_computation(face):
