@@ -18,7 +18,7 @@ bl_info = {
 
 
 def register():
-    from . import addon
+    from . import addon       # bpy-only: the package itself (core, the CLI) imports without Blender
     addon.register()
 
 

@@ -66,6 +66,7 @@ def refine(model, renderer, img, landmarks, start, sdev=0.043, lm_sdev=2.0):
 
 
 def main():
+    """The benchmark as one linear script: its options, then each measurement printed as it is made."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--targets", type=int, default=3)
     ap.add_argument("--components", type=int, default=60)

@@ -39,6 +39,7 @@ def rays_cast(normals, samples):
 
 
 def main():
+    """The benchmark as one linear script: its options, then each measurement printed as it is made."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--levels", default="medium,high")
     ap.add_argument("--samples", type=int, default=900)

@@ -22,6 +22,7 @@ from _common import cache_dir, package
 
 
 def main():
+    """The benchmark as one linear script: its options, then each measurement printed as it is made."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--level", default="medium", choices=("low", "medium", "high"))
     ap.add_argument("--iterations", type=int, default=2000)

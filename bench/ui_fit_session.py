@@ -125,6 +125,8 @@ def start_fit(iterations):
 
 
 def tick():
+    """One tick of the session's state machine (a Blender timer): the steps of a measured fit in
+    order, kept in one function so that the timer sees every transition in one place."""
     try:
         now = time.time()
         step = state["step"]

@@ -74,7 +74,7 @@ class BatchRayCaster:
     """
 
     def __init__(self, points, triangles):
-        import bpy
+        import bpy            # bpy-only path: raycast imports this module where only mathutils is loaded
         self._bpy = bpy
         self._points = np.asarray(points, np.float64).tolist()
         self._triangles = np.asarray(triangles).tolist()

@@ -31,6 +31,7 @@ class Cancelled(MomoError):
 
 
 def load_mathutils():
+    """Blender's mathutils, imported when a ray cast needs it (this module imports without it)."""
     try:
         import bpy  # noqa: F401  (the bpy wheel provides mathutils only after import bpy)
     except ImportError:

@@ -81,6 +81,8 @@ def render(bpy, engine, path, samples):
 
 
 def main(argv=None):
+    """The demo from its options to its last line: one linear script (the models, the .blend and
+    renders, then :func:`pipeline`), long because each stage prints where its files are."""
     ap = argparse.ArgumentParser(description="momo_prt demo: synthetic face → Blender → renders")
     ap.add_argument("--out", default=os.path.join(ROOT, "out", "demo"))
     ap.add_argument("--level", default="medium", choices=("low", "medium", "high"))
@@ -146,7 +148,8 @@ Open the scene with:  blender {blend}{extra}""")
 
 
 def pipeline(args, out, paths):
-    """Transfer model (Cycles), delumination, the two experiments; returns report paths."""
+    """Transfer model (Cycles), delumination, the two experiments; returns report paths. One linear
+    script, long because each stage logs what it made."""
     from dataclasses import asdict
 
     from momo_prt.blender import cycles_bake

@@ -276,6 +276,8 @@ def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_
             progress(done, settings.targets)
 
     if jobs > 1 and len(todo) > 1:
+        # imported only here: in Debian's Blender 3.4 merely importing concurrent.futures' process
+        # pool makes Blender crash at exit (addon_utils.disable_all)
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
         _SETUP = (setup, out_dir)

@@ -60,7 +60,7 @@ def _local_of(renderer):
 
 
 def box_plots(results, out_dir):
-    try:
+    try:        # optional: Blender's Python has no matplotlib (the report then has no plots)
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
