@@ -31,7 +31,7 @@ def add_parser(sub):
 
 def run(args):
     from ..core.files import params_io
-    from ..core.fitting import chains, outputs, run as fit_run
+    from ..core.fitting import chains, run as fit_run
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.setup import FitSetup
     images = blender_module("images", "fit")
@@ -57,19 +57,17 @@ def run(args):
     if fit.last is None:
         others.cancel()
         fail("the fit produced no state")
-    uncertainty = None
     if inputs.options.samples and result is not None:
-        uncertainty = outputs.write_uncertainty_outputs(args.out, setup, fit.best, [result.samples] + others.results(),
-                                                        images.write_png, seeds, truth)
-        if uncertainty["rhat_warning"]:
-            print(f"note: the chains have not mixed (split-R̂ > 1.1 for {', '.join(uncertainty['rhat_warning'])}): "
-                  "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
+        other_chains = others.results()
     else:
+        other_chains = []
         others.cancel()
-    summary = outputs.write_fit_outputs(
-        args.out, setup, fit.best, images.write_png, model_uri=os.path.abspath(args.model), trace=fit.rows,
-        truth=truth, extra={"image": os.path.abspath(args.image), **fit.summary(),
-                            "samples": uncertainty["samples"] if uncertainty else 0})
+    summary, uncertainty = fit.write(args.out, images.write_png, model_uri=os.path.abspath(args.model),
+                                     extra={"image": os.path.abspath(args.image)}, other_chains=other_chains,
+                                     seeds=seeds)
+    if uncertainty and uncertainty["rhat_warning"]:
+        print(f"note: the chains have not mixed (split-R̂ > 1.1 for {', '.join(uncertainty['rhat_warning'])}): "
+              "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
     print(json.dumps(_printed(args.out, summary, fit.stopped, uncertainty)))
     return 130 if fit.stopped else 0
 

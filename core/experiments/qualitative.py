@@ -18,8 +18,7 @@ from ..detection import detector
 from ..files.atomic import atomic_write_text
 from ..files.params_io import read_rps, to_json
 from ..fitting.options import FitOptions
-from ..fitting.outputs import write_fit_outputs, write_uncertainty_outputs
-from ..fitting.run import run_fit
+from ..fitting.run import FitRun
 from ..fitting.setup import FitSetup
 from ..render.params import ColorTransform, RenderParameter
 from ..render.renderer import MoMoRenderer
@@ -77,13 +76,13 @@ def _fit_both(model, deluminated, transfer_model, target, landmarks, opts, out_d
     fits, uncertainty = {}, {}
     for name, m, tm in (("prt", deluminated, transfer_model), ("local", model, None)):
         setup = FitSetup(m, target, landmarks, opts, tm, init)
-        res = run_fit(setup, (lambda s, n=name: progress(n, s)) if progress else None)
-        fits[name] = (setup, res.best)
-        fit_dir = os.path.join(out_dir, "fits", name)
-        write_fit_outputs(fit_dir, setup, res.best, save_png, model_uri=getattr(m, "source", "") or "")
-        if opts.samples:
-            uncertainty[name] = write_uncertainty_outputs(fit_dir, setup, res.best, [res.samples], save_png,
-                                                          (opts.seed,))
+        fit = FitRun(setup)
+        fit.run((lambda s, n=name: progress(n, s)) if progress else None)
+        fits[name] = (setup, fit.best)
+        _, u = fit.write(os.path.join(out_dir, "fits", name), save_png, model_uri=getattr(m, "source", "") or "",
+                         seeds=(opts.seed,))
+        if u is not None:
+            uncertainty[name] = u
     return fits, uncertainty
 
 

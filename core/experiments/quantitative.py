@@ -36,8 +36,7 @@ from ..files.model_io import read_model
 from ..files.params_io import from_json, to_json
 from ..files.png import write_png
 from ..fitting.options import FitOptions
-from ..fitting.outputs import write_fit_outputs, write_uncertainty_outputs
-from ..fitting.run import run_fit
+from ..fitting.run import FitRun, run_fit
 from ..fitting.setup import FitSetup
 from ..prt.transfer_model import read_transfer_model
 from ..render.params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
@@ -169,7 +168,9 @@ def run_target(setup: Setup, index: int, out_dir=None):
     opts = fit_options(s, s.seed * 1000 + index)
     fit_setups = {"prt": FitSetup(setup.delum, target, landmarks, opts, setup.transfer_model, init),
                   "local": FitSetup(setup.momo, target, landmarks, opts, None, init)}
-    results = {name: run_fit(fs) for name, fs in fit_setups.items()}
+    truths = {"prt": gt_global, "local": gt_local}
+    runs = {name: FitRun(fs, truth=truths[name]) for name, fs in fit_setups.items()}
+    results = {name: fit.run() for name, fit in runs.items()}
     fits = {name: r.best for name, r in results.items()}
     prt_fit, local_fit = fits["prt"], fits["local"]
     calibration = {}
@@ -177,13 +178,9 @@ def run_target(setup: Setup, index: int, out_dir=None):
         calibration = {name: posterior_calibration(fit_setups[name], results[name], truth, target, landmarks, s)
                        for name, truth in (("prt", gt_global), ("local", gt_local))}
     if out_dir is not None:
-        for name, fs in fit_setups.items():
-            fit_dir = os.path.join(out_dir, "targets", f"target_{index:03d}", name)
-            truth = gt_global if name == "prt" else gt_local
-            write_fit_outputs(fit_dir, fs, fits[name], write_png, truth=truth)
-            if s.samples:
-                write_uncertainty_outputs(fit_dir, fs, fits[name], [results[name].samples], write_png, (opts.seed,),
-                                          truth=truth)
+        for name, fit in runs.items():
+            fit.write(os.path.join(out_dir, "targets", f"target_{index:03d}", name), write_png,
+                      model_uri=fit.setup.model.source, seeds=(opts.seed,))
     return {
         "index": index, "difference_face": d_face, "difference_light": d_light,
         "truth_global": to_json(gt_global), "truth_local": to_json(gt_local),

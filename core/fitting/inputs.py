@@ -18,7 +18,7 @@ from .options import FitOptions, as_dict, from_values
 @dataclass(frozen=True)
 class FitInputs:
     model: str                          # Morphable Model HDF5 (for a PRT fit: the deluminated model)
-    image: str                          # the photo
+    image: str                          # the photo ("" for a target given as an array, e.g. rendered)
     landmarks: object                   # TLMS 2D path, or a tuple of (name, (x, y), visible)
     options: FitOptions = FitOptions()
     transfer_model: str | None = None   # transfer model HDF5: a PRT fit; None: the local model

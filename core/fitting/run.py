@@ -3,8 +3,9 @@
 :class:`FitRun` steps the engine for a :class:`~.setup.FitSetup`, keeps the last step, the
 trace rows (``trace.csv``; with a ground truth, the tutorial's errors every 100 image
 iterations), the wall times, and can be asked to stop — the best state so far is kept. The CLI
-(Ctrl-C: :func:`stop_on_interrupt`), the Fit operator and the worker (through :func:`.progress.fit_progress`, which steps
-:meth:`FitRun.steps`) and both experiments use it; :func:`run_fit` is the plain loop.
+(Ctrl-C: :func:`stop_on_interrupt`), the Fit operator and the worker (through
+:func:`.progress.fit_progress`, which steps :meth:`FitRun.steps`) and both experiments use it; :meth:`FitRun.write` writes the fit's files;
+:func:`run_fit` is the plain loop.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import time
 
 from ..experiments.metrics import ground_truth_errors
 from .fitter import fit_steps
-from .outputs import trace_row
+from .outputs import trace_row, write_fit_outputs, write_uncertainty_outputs
 
 TRUTH_EVERY = 100         # image iterations between the ground-truth error rows of the trace
 
@@ -25,6 +26,7 @@ class FitRun:
 
     def __init__(self, setup, trace: bool = False, truth=None):
         self.setup, self.trace = setup, trace
+        self.truth_photo = truth
         self.truth = setup.to_fitting_image(truth) if truth is not None else None
         self.rows, self.last, self.result = [], None, None
         self.stopped = False
@@ -93,6 +95,22 @@ class FitRun:
         if last is None:
             return 0
         return last.iteration if last.phase == "image" else o.iterations if last.phase == "sample" else 0
+
+    def write(self, out_dir, write_png, *, model_uri="", extra=None, other_chains=(), seeds=()):
+        """The fit's files in ``out_dir`` (:mod:`.outputs`): with posterior samples (and the run not
+        stopped) the uncertainty files of this chain and ``other_chains`` (lists of samples, seeds
+        ``seeds``); then fit.rps, the images, the trace (if kept) and summary.json with what
+        :meth:`summary` records. Returns (the summary, the uncertainty summary or None)."""
+        uncertainty = None
+        if self.setup.options.samples and self.result is not None:
+            uncertainty = write_uncertainty_outputs(out_dir, self.setup, self.best,
+                                                    [self.result.samples, *other_chains], write_png, seeds,
+                                                    self.truth_photo)
+        summary = write_fit_outputs(out_dir, self.setup, self.best, write_png, model_uri=model_uri,
+                                    trace=self.rows if self.trace else None, truth=self.truth_photo,
+                                    extra={**self.summary(), "samples": uncertainty["samples"] if uncertainty else 0,
+                                           **(extra or {})})
+        return summary, uncertainty
 
     def summary(self) -> dict:
         """What summary.json records of the run itself: iterations, stop, wall times (s), the best's

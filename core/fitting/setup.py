@@ -40,10 +40,12 @@ class FitSetup:
     init: RenderParameter | None = None  # default: the default square, fitted to the image
 
     @classmethod
-    def from_inputs(cls, inputs: FitInputs, read_image=None, *, target=None, read_model=read_model) -> FitSetup:
+    def from_inputs(cls, inputs: FitInputs, read_image=None, *, target=None, read_model=read_model,
+                    read_transfer_model=read_transfer_model) -> FitSetup:
         """The setup of ``inputs`` — the one way a fit is built from what its callers hold. The
-        target is ``target`` (an image array, e.g. the one a worker is handed) or
-        ``read_image(inputs.image)``; models are read with ``read_model`` (e.g. Blender's cache)."""
+        target is ``target`` (an image array: the one a worker is handed, an experiment's rendered
+        target) or ``read_image(inputs.image)``; models are read with ``read_model`` and
+        ``read_transfer_model`` (e.g. Blender's cache, or the models an experiment holds)."""
         if target is None:
             target = read_image(inputs.image)
         tm = read_transfer_model(inputs.transfer_model) if inputs.transfer_model else None
