@@ -187,8 +187,8 @@ def _phase(status):
 
 def step_fit_watch():
     """Watch ticks until the image chain's progress has risen over 6 ticks (at most 240 s: the
-    landmark phase takes 30-70 s, depending on the machine's day): every phase shows its
-    progress, the mesh moves already in the landmark phase."""
+    landmark phase of 8,000 iterations takes 8-20 s, longer on a busy machine): every phase shows
+    its progress, the mesh moves already in the landmark phase."""
     st = bpy.context.window_manager.momo_prt
     prog = result["fit_progress"]
     phase = _phase(st.status_text)
@@ -473,7 +473,7 @@ def tick():
         elif name == "target":
             _make_target()
         elif name == "fit_start":
-            step_fit_start(100000, landmark_iterations=30000)    # a landmark phase long enough to watch
+            step_fit_start(100000, landmark_iterations=8000)     # a landmark phase long enough to watch
         elif name == "fit_watch":
             again = step_fit_watch()
         elif name == "camera_view":
