@@ -14,7 +14,7 @@ from ..blender import faces, photo_landmarks, view
 from ..blender.images import read_image
 from ..blender.props import fit_option_properties, fit_options_of
 from ..core.errors import MomoError
-from ..core.experiments.metrics import avg_image_error, landmark_error
+from ..core.fitting.metrics import avg_image_error, landmark_error
 from ..core.files.params_io import dumps, from_json
 from ..core.fitting.inputs import FitInputs
 from ..core.fitting.progress import fit_progress

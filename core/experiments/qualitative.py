@@ -22,7 +22,7 @@ from ..fitting.run import FitRun
 from ..fitting.setup import FitSetup
 from ..render.params import ColorTransform, RenderParameter
 from ..render.renderer import MoMoRenderer
-from .metrics import avg_image_error, landmark_error
+from ..fitting.metrics import avg_image_error, landmark_error
 from .report import html_page, save_png
 
 

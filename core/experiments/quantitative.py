@@ -44,7 +44,7 @@ from ..render.renderer import MoMoRenderer, PRTRenderer
 from ..uncertainty import posterior
 from ..worker import cluster
 from ..worker.cluster import local_copy
-from .metrics import ground_truth_errors
+from ..fitting.metrics import ground_truth_errors
 
 METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
 EXPRESSION_METRIC = "avgExpressionError"     # with expression components: the expression part's vertex error (mm)

@@ -18,7 +18,7 @@ import os
 
 import numpy as np
 
-from ..experiments.metrics import avg_image_error, ground_truth_errors, landmark_error
+from .metrics import avg_image_error, ground_truth_errors, landmark_error
 from ..files.atomic import atomic_path, atomic_write_text
 from ..files.params_io import write_rps
 from ..uncertainty import posterior

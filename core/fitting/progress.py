@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 
-from ..experiments.metrics import avg_image_error
+from .metrics import avg_image_error
 from ..files.params_io import to_json
 from ..steps import run_steps
 from .inputs import FitInputs

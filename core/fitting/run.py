@@ -13,7 +13,7 @@ import contextlib
 import signal
 import time
 
-from ..experiments.metrics import ground_truth_errors
+from .metrics import ground_truth_errors
 from .fitter import fit_steps
 from .outputs import trace_row, write_fit_outputs, write_uncertainty_outputs
 

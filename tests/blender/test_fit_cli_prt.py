@@ -6,7 +6,7 @@ import pytest
 
 from momo_prt.blender.images import read_image, write_png
 from momo_prt.core.files.landmarks import write_tlms
-from momo_prt.core.experiments.metrics import ground_truth_errors
+from momo_prt.core.fitting.metrics import ground_truth_errors
 from momo_prt.core.files.model_io import read_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.files.params_io import read_rps, write_rps

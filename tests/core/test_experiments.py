@@ -8,7 +8,7 @@ import pytest
 from momo_prt.core.prt import transfer as tr
 from momo_prt.core.experiments import quantitative as q
 from momo_prt.core.experiments.report import write_report
-from momo_prt.core.experiments.metrics import avg_image_error, ground_truth_errors, illumination_error
+from momo_prt.core.fitting.metrics import avg_image_error, ground_truth_errors, illumination_error
 from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 from momo_prt.core.model.synthetic import synthesize

@@ -12,7 +12,7 @@ from momo_prt.core.fitting.options import FitOptions
 from momo_prt.core.fitting.run import run_fit
 from momo_prt.core.fitting.setup import FitSetup
 from momo_prt.core.files.landmarks import TLMSLandmark
-from momo_prt.core.experiments.metrics import ground_truth_errors
+from momo_prt.core.fitting.metrics import ground_truth_errors
 from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 from momo_prt.core.model.synthetic import synthesize

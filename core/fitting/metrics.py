@@ -1,4 +1,5 @@
-"""Ground-truth error measures of the tutorial's quantitative experiment.
+"""How good a fit is: the ground-truth error measures of the tutorial (its quantitative experiment),
+and the image and landmark errors every fit reports.
 
 * avgImageError: mean RGB distance (Euclidean norm) between the rendering and the target
   over the rendering's face pixels (alpha = 1);
