@@ -11,6 +11,7 @@ import atexit
 import os
 import queue
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -53,6 +54,18 @@ class WorkerError(MomoError):
 
 class WorkerStartError(WorkerError):
     """No worker could be started (no interpreter, or it failed before it was ready)."""
+
+
+def ignore_broken_pipes() -> None:
+    """A worker that dies must not take its parent with it. Blender embeds Python without Python's
+    signal setup, so SIGPIPE keeps its default action there — end the process — and a write to the
+    pipe of a worker that has just died (the stop line, an unsent job flushed on close) would end
+    Blender. Ignored, the write raises BrokenPipeError, which the client handles. Main thread only
+    (where signal dispositions can be set); plain Python already ignores SIGPIPE."""
+    if not hasattr(signal, "SIGPIPE") or threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGPIPE) != signal.SIG_IGN:
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
 
 
 def _is_python(path) -> bool:
@@ -112,6 +125,7 @@ class Worker:
     :attr:`failed_to_start` is True), the last one of :data:`TERMINAL`."""
 
     def __init__(self, task: str, args=None, *, python=None, interval: float = 0.1):
+        ignore_broken_pipes()
         exe = python or python_executable()
         if not exe:
             raise WorkerStartError("no Python interpreter found for a worker process")

@@ -231,3 +231,48 @@ def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(
     # bit for bit, although the worker runs one BLAS thread and this process the machine's: the
     # sums that would depend on the thread count are einsums (model.coefficients, the light solver)
     assert (tmp_path / "there" / "metrics.csv").read_text() == (tmp_path / "here" / "metrics.csv").read_text()
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGPIPE"), reason="POSIX signals")
+def test_a_dead_worker_cannot_end_a_parent_that_dies_of_sigpipe(tmp_path, repo):
+    """Blender keeps SIGPIPE's default action (terminate): the parent here does too. Its worker is
+    killed, then the parent writes to the dead worker's pipe (a stop line, a close) again and again;
+    it must live on — the client ignores SIGPIPE once it starts a worker. A parent that writes to
+    a dead child's pipe without that dies of SIGPIPE (the second part shows the check can fail)."""
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, signal, subprocess, sys, time
+        sys.path.insert(0, {str(repo.parent)!r})
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)           # as in Blender
+        if sys.argv[1] == "bare":
+            p = subprocess.Popen([sys.executable, "-c", "pass"], stdin=subprocess.PIPE)
+            p.wait()
+            for _ in range(50):
+                p.stdin.write(b"stop\\n" * 1000)
+                p.stdin.flush()
+            print("alive")
+            sys.exit(0)
+        import importlib.util
+        spec = importlib.util.spec_from_file_location("momo_prt", {str(repo / "__init__.py")!r},
+                                                      submodule_search_locations=[{str(repo)!r}])
+        m = importlib.util.module_from_spec(spec); sys.modules["momo_prt"] = m; spec.loader.exec_module(m)
+        from momo_prt.core.worker.client import Worker
+        w = Worker("selftest", {{"steps": 100000, "sleep": 0.01}}, interval=0.05)
+        deadline = time.monotonic() + 30
+        while not w.ready and time.monotonic() < deadline:
+            w.poll(timeout=0.1)
+        os.kill(w.process.pid, signal.SIGKILL)
+        w.process.wait()
+        for _ in range(50):
+            try:
+                w.process.stdin.write(b"stop\\n" * 1000)
+                w.process.stdin.flush()
+            except BrokenPipeError:
+                pass
+        w.stop(timeout=0.5)
+        print("alive")
+    """))
+    r = subprocess.run([sys.executable, str(script), "worker"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "alive" in r.stdout, (r.returncode, r.stderr[-2000:])
+    bare = subprocess.run([sys.executable, str(script), "bare"], capture_output=True, text=True, timeout=60)
+    assert bare.returncode == -signal.SIGPIPE, (bare.returncode, bare.stderr[-500:])

@@ -43,8 +43,8 @@ def test_sidebar_import_and_sliders_in_the_real_ui(blender, legacy_scripts, repo
                                                     require):
     shots = repo / "screenshots"
     shots.mkdir(exist_ok=True)
-    for old in shots.glob("ui_*.png"):
-        old.unlink()
+    for old in [*shots.glob("ui_*.png"), shots / "result.json"]:      # a session that dies writes none
+        old.unlink(missing_ok=True)
     returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path, require, "ui_session.py",
                                      [synthetic_model, shots], 600)
     (shots / "ui_blender.log").write_text(log)
@@ -166,6 +166,7 @@ def photo_session(blender, legacy_scripts, repo, synthetic_model, tmp_path_facto
     photo = os.path.join(repo, ".cache", "data", "astronaut.png")
     shots = repo / "screenshots"
     shots.mkdir(exist_ok=True)
+    (shots / "photo_result.json").unlink(missing_ok=True)          # a session that dies writes none
     returncode, log = run_ui_session(blender, legacy_scripts, repo, tmp_path_factory.mktemp("photo_ui"), require,
                                      "ui_photo_session.py", [synthetic_model, photo, shots], 600)
     (shots / "ui_photo_blender.log").write_text(log)
