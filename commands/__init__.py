@@ -3,9 +3,10 @@
 One module per command, each with ``add_parser(sub)`` and ``run(args)``; :data:`COMMANDS` joins
 them in the order ``--help`` lists them. Every start builds every command's parser, so a command
 imports the modules it works with when it runs (at the top of ``run``): with them all at the top,
-``cli.py info`` would start in 1.1 s instead of 0.15 s (numpy, scipy, h5py for every command). Exit status: 0 success, 2 bad arguments (with usage),
-1 on an error, reported as one line ``error: ...`` on stderr (a traceback only with --debug),
-130 when interrupted.
+``cli.py info`` would start in 1.1 s instead of 0.06 s (numpy, scipy, h5py for every command).
+
+Exit status: 0 success, 2 bad arguments (with usage), 1 on an error, reported as one line
+``error: ...`` on stderr (a traceback only with --debug), 130 when interrupted.
 """
 from __future__ import annotations
 

@@ -36,11 +36,11 @@ def size(text: str):
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 128x128, got '{text}'") from None
 
 
-def blender_module(name, what):
-    """A module of ``blender/`` that needs bpy (e.g. "images": Blender's image API), imported when a
-    command needs it, so that the commands without it run in a Python without Blender."""
+def blender_images(what):
+    """``blender/images.py`` (Blender's image API: PNG/JPEG), imported when a command reads or
+    writes images, so that the commands without images run in a Python without Blender."""
     try:
-        return importlib.import_module(f"..blender.{name}", __package__)
+        return importlib.import_module("..blender.images", __package__)
     except ImportError:
         fail(f"{what} needs Blender's image API: run it with blender -b -P cli.py or the bpy venv")
 

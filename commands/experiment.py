@@ -8,7 +8,7 @@ import sys
 import time
 from dataclasses import asdict
 
-from .common import (blender_module, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
+from .common import (blender_images, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
                      progress_printer)
 
 
@@ -83,7 +83,7 @@ def _qualitative(args, model, delum, tm):
     t0 = time.perf_counter()
     if not args.image:
         fail("experiment qualitative needs --image (and --landmarks, or they are detected)")
-    images = blender_module("images", "experiment qualitative")
+    images = blender_images("experiment qualitative")
     target = images.read_image(args.image)
     lms = (landmarks.read_tlms(args.landmarks, 2) if args.landmarks
            else qualitative.detected_landmarks(target, delum, args.image))

@@ -10,7 +10,7 @@ import os
 import sys
 
 from ..core.fitting import options
-from .common import blender_module, fail, progress_printer
+from .common import blender_images, fail, progress_printer
 
 
 def add_parser(sub):
@@ -34,7 +34,7 @@ def run(args):
     from ..core.fitting import chains, run as fit_run
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.setup import FitSetup
-    images = blender_module("images", "fit")
+    images = blender_images("fit")
     inputs = FitInputs(args.model, args.image, args.landmarks, options.from_arguments(args), args.transfer_model,
                        args.init)
     if args.chains < 1:

@@ -5,7 +5,7 @@ import json
 import os
 import time
 
-from .common import blender_module, fail
+from .common import blender_images, fail
 
 
 def add_parser(sub):
@@ -24,7 +24,7 @@ def run(args):
     """landmarks detect IMG --out L.tlms: the photo's landmarks, named as the model names them."""
     from ..core.detection import detector
     from ..core.files import landmarks, model_io
-    images = blender_module("images", "landmarks detect")
+    images = blender_images("landmarks detect")
     names = None
     if args.model:
         names = set(model_io.read_model(args.model).landmarks)

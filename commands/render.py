@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 import os
 
-from .common import blender_module, fail, floats, size
+from .common import blender_images, fail, floats, size
 
 
 def add_parser(sub):
@@ -27,7 +27,7 @@ def run(args):
     from ..core.files import landmarks, model_io, params_io
     from ..core.prt import transfer_model
     from ..core.render.renderer import MoMoRenderer, PRTRenderer
-    images = blender_module("images", "render")
+    images = blender_images("render")
     model = model_io.read_model(args.model)
     params = params_io.read_rps(args.params)
     momo = params.momo

@@ -5,7 +5,7 @@ import json
 import os
 import time
 
-from .common import blender_module, fail
+from .common import blender_images, fail
 
 
 def add_parser(sub):
@@ -29,7 +29,7 @@ def run(args):
     from ..core.prt import transfer_model
     from ..core.texture import asset_export, photo_texture
     from ..core.texture.uv import layout_for
-    images = blender_module("images", "texture")
+    images = blender_images("texture")
     if args.size <= 0:
         fail(f"--size must be a positive number of texels, got {args.size}")
     t0 = time.perf_counter()

@@ -4,8 +4,8 @@
 trace rows (``trace.csv``; with a ground truth, the tutorial's errors every 100 image
 iterations), the wall times, and can be asked to stop — the best state so far is kept. The CLI
 (Ctrl-C: :func:`stop_on_interrupt`), the Fit operator and the worker (through
-:func:`.progress.fit_progress`, which steps :meth:`FitRun.steps`) and both experiments use it; :meth:`FitRun.write` writes the fit's files;
-:func:`run_fit` is the plain loop.
+:func:`.progress.fit_progress`, which steps :meth:`FitRun.steps`) and both experiments use it;
+:meth:`FitRun.write` writes the fit's files; :func:`run_fit` is the plain loop.
 """
 from __future__ import annotations
 
@@ -118,7 +118,8 @@ class FitRun:
         end = self.ended if self.ended is not None else time.perf_counter()
         last = self.last
         return {"iterations_done": self.image_iterations_done, "interrupted": self.stopped,
-                "seconds": round(end - self.started, 2), "image_chain_seconds": round(end - self.image_chain_started, 3),
+                "seconds": round(end - self.started, 2),
+                "image_chain_seconds": round(end - self.image_chain_started, 3),
                 "best_log_image": last.best_log_image,
                 "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}}
 
