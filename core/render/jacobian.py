@@ -1,0 +1,464 @@
+"""The rendered face pixels and their derivatives with respect to the render parameters, with
+the visibility held fixed (the mode finder's linearisation, :mod:`core.fitting.mode_finder`).
+
+Fixed visibility: every face pixel keeps its triangle; its barycentrics follow the triangle's
+moving corners (the pixel is sampled at window coordinate (i, j) exactly, as by the
+rasterizer). Screen barycentrics s of the fixed pixel position change as δs = −G·Σⱼ sⱼ δvⱼ
+(G: the gradients of s with respect to the sample position, constant per triangle; vⱼ the
+corners' window positions); the perspective ("world") barycentrics are wᵢ = (sᵢ/qᵢ) / Σ sⱼ/qⱼ
+with the rasterizer's per-vertex depth q = −2F·d/(d + F) (eye depth d, far plane F), the form
+``raster.perspective_inv_depth`` takes for the window depth; orthographic: w = s.
+
+The parameters are increments δ on a :class:`ParameterBlocks` layout: Euler angle increments
+(yaw, pitch, roll; rad), translation (x, y and, when the distance is fitted, z; model units),
+log focal length, shape / expression / colour coefficients (standardised) and the SH light
+(coefficient-major, channels inner). Light and colour enter the local and the PRT shading
+linearly; the colour transform is held fixed (a linear map of the shaded colour). Local
+shading: albedo ⊙ Σ kₗ Yₗ(n̂) Lₗ with n̂ the normalised interpolated world normal; the vertex
+normals (the unweighted sum of unit face normals) move with shape and expression. PRT:
+albedo ⊙ (Σ wᵢ Tᵢ(α))ᵀ D(R_poseᵀ) L, the transfer's slopes its linear model's.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from . import projection, sh
+from .params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+
+
+@dataclass(frozen=True)
+class ParameterBlocks:
+    """The layout of the parameter increments δ: block name → slice, in the order
+    rotation (yaw, pitch, roll), translation (x, y[, z]), focal (log f), shape, expression,
+    colour, light ((n_light, 3) raveled)."""
+
+    n_shape: int
+    n_color: int
+    n_expression: int = 0
+    n_light: int = 9
+    fit_distance: bool = True
+    fit_focal: bool = True
+
+    @property
+    def sizes(self):
+        return (("rotation", 3), ("translation", 3 if self.fit_distance else 2), ("focal", int(self.fit_focal)),
+                ("shape", self.n_shape), ("expression", self.n_expression), ("color", self.n_color),
+                ("light", 3 * self.n_light))
+
+    @property
+    def slices(self) -> dict:
+        out, k = {}, 0
+        for name, n in self.sizes:
+            out[name] = slice(k, k + n)
+            k += n
+        return out
+
+    @property
+    def size(self) -> int:
+        return sum(n for _, n in self.sizes)
+
+    @property
+    def geometry(self) -> slice:
+        """The blocks that move the geometry (rotation … expression): a prefix of the layout."""
+        return slice(0, self.slices["expression"].stop)
+
+    @property
+    def coefficients(self):
+        """Indices of the standardised coefficients (the N(0, 1) prior's)."""
+        s = self.slices
+        return np.r_[s["shape"], s["expression"], s["color"]]
+
+    def apply(self, p: RenderParameter, delta) -> RenderParameter:
+        """The parameters ``p`` moved by the increments ``delta``."""
+        d = np.asarray(delta, np.float64)
+        s = self.slices
+        yaw, pitch, roll = d[s["rotation"]]
+        t = np.array(p.pose.translation, np.float64)
+        t[:s["translation"].stop - s["translation"].start] += d[s["translation"]]
+        pose = Pose(p.pose.scaling, tuple(t), p.pose.roll + roll, p.pose.yaw + yaw, p.pose.pitch + pitch)
+        q = p.with_pose(pose)
+        if self.fit_focal:
+            q = q.with_camera(p.camera.copy_with(focal_length=p.camera.focal_length * math.exp(d[s["focal"]][0])))
+        m = p.momo
+        momo = MoMoInstance(_add(m.shape, d[s["shape"]]), _add(m.color, d[s["color"]]),
+                            _add(m.expression, d[s["expression"]]), m.model_uri)
+        L = p.environment_map.array + d[s["light"]].reshape(-1, 3)
+        return q.with_momo(momo).with_environment_map(SphericalHarmonicsLight(L))
+
+    def coefficient_values(self, p: RenderParameter) -> np.ndarray:
+        """The prior's coefficients of ``p`` in layout order (shape, expression, colour)."""
+        m = p.momo
+        return np.concatenate([np.asarray(m.shape[:self.n_shape]), np.asarray(m.expression[:self.n_expression]),
+                               np.asarray(m.color[:self.n_color])])
+
+
+def _add(values, delta):
+    v = np.array(values, np.float64)
+    v[:delta.size] += delta
+    return tuple(v)
+
+
+def blocks_for(renderer, p: RenderParameter, fit_distance=True, fit_focal=True) -> ParameterBlocks:
+    """The layout for fitting every coefficient ``p`` has with ``renderer``'s model."""
+    return ParameterBlocks(len(p.momo.shape), len(p.momo.color), len(p.momo.expression),
+                           len(p.environment_map.coefficients), fit_distance, fit_focal)
+
+
+# -- rotations -----------------------------------------------------------------------------
+
+def _d_rot(axis, a):
+    c, s = math.cos(a), math.sin(a)
+    if axis == "x":
+        return np.array([[0.0, 0, 0], [0, -s, -c], [0, c, -s]])
+    if axis == "y":
+        return np.array([[-s, 0, c], [0, 0.0, 0], [-c, 0, -s]])
+    return np.array([[-s, -c, 0], [c, -s, 0], [0, 0, 0.0]])
+
+
+def pose_rotation_derivatives(pose: Pose) -> np.ndarray:
+    """dR/d(yaw, pitch, roll) of R = Rz(roll)·Ry(yaw)·Rx(pitch): (3, 3, 3)."""
+    Rx, Ry, Rz = projection.rot_x(pose.pitch), projection.rot_y(pose.yaw), projection.rot_z(pose.roll)
+    return np.stack([Rz @ _d_rot("y", pose.yaw) @ Rx, Rz @ Ry @ _d_rot("x", pose.pitch),
+                     _d_rot("z", pose.roll) @ Ry @ Rx])
+
+
+@lru_cache(maxsize=None)
+def _sh_generators(bands: int):
+    """dD(R_axis(θ))/dθ at θ = 0 for the x, y, z axes ((n, n) each): D is exact for every
+    rotation, so the central difference over ±1e-5 rad is exact to rounding (~1e-11)."""
+    h = 1e-5
+    return {a: (sh.rotation_matrix(f(h), bands) - sh.rotation_matrix(f(-h), bands)) / (2 * h)
+            for a, f in (("x", projection.rot_x), ("y", projection.rot_y), ("z", projection.rot_z))}
+
+
+def model_light_derivatives(pose: Pose, n: int):
+    """(D(Rᵀ), d D(Rᵀ)/d(yaw, pitch, roll) (3, n, n)) with D(Rᵀ) = D(Rx(−p))·D(Ry(−y))·D(Rz(−r))."""
+    bands = sh.bands_for(n)
+    Dx = sh.rotation_matrix(projection.rot_x(-pose.pitch), bands)
+    Dy = sh.rotation_matrix(projection.rot_y(-pose.yaw), bands)
+    Dz = sh.rotation_matrix(projection.rot_z(-pose.roll), bands)
+    G = _sh_generators(bands)
+    D = Dx @ Dy @ Dz
+    return D, np.stack([-Dx @ G["y"] @ Dy @ Dz, -G["x"] @ D, -D @ G["z"]])
+
+
+def sh_gradient_rows(nh: np.ndarray, n: int) -> np.ndarray:
+    """∂Yᵢ/∂(x, y, z) of the polynomial SH basis (first n ≤ 9 coefficients, as
+    ``sh.basis_rows``) at unit directions rows (3, K) → (n, 3, K)."""
+    x, y, z = nh
+    g = np.zeros((9, 3, x.size))
+    n1, a, b, c = sh.N1, sh._N2_1, sh._N2_0, sh._N2_2
+    g[1, 1] = g[2, 2] = g[3, 0] = n1
+    g[4, 0], g[4, 1] = a * y, a * x
+    g[5, 1], g[5, 2] = a * z, a * y
+    g[6, 2] = 6 * b * z
+    g[7, 0], g[7, 2] = a * z, a * x
+    g[8, 0], g[8, 1] = 2 * c * x, -2 * c * y
+    return g[:n]
+
+
+def color_transform_matrix(ct) -> tuple:
+    """(M (3, 3), offset (3,)) of the colour transform c' = M c + offset."""
+    k = ct.color_contrast
+    M = np.asarray(ct.gain)[:, None] * (k * np.eye(3) + (1 - k) * np.tile([0.3, 0.59, 0.11], (3, 1)))
+    return M, np.asarray(ct.offset, np.float64)
+
+
+# -- vertices --------------------------------------------------------------------------------
+
+class _Projection:
+    """Window positions of eye points and their derivatives (x, y; pixel units)."""
+
+    def __init__(self, p: RenderParameter):
+        self.p = p
+        cam, size = p.camera, p.image_size
+        self.W, self.H = size.width, size.height
+        self.ortho = cam.orthographic
+        fr = projection.Frustum.of_camera(cam)
+        self.pp = cam.principal_point
+        if self.ortho:
+            P = fr.orthographic_matrix()
+            self.ax, self.ay, self.bx, self.by = P[0, 0], P[1, 1], P[0, 3], P[1, 3]
+        else:
+            self.ax, self.ay = 2 * fr.near / (fr.right - fr.left), 2 * fr.near / (fr.top - fr.bottom)
+        self.far = cam.far
+
+    def window(self, eye):
+        """(x, y) window rows (2, n) of eye points (n, 3)."""
+        x, y, z = eye.T
+        if self.ortho:
+            return np.stack([self.W / 2 * (self.ax * x + self.bx + 1), self.H / 2 * (1 - self.ay * y - self.by)])
+        return np.stack([self.W / 2 * (1 + self.pp[0] - self.ax * x / z), self.H / 2 * (1 - self.pp[1] + self.ay * y / z)])
+
+    def derivative(self, eye):
+        """d(x, y)/d eye: (n, 2, 3)."""
+        n = len(eye)
+        J = np.zeros((n, 2, 3))
+        if self.ortho:
+            J[:, 0, 0], J[:, 1, 1] = self.W / 2 * self.ax, -self.H / 2 * self.ay
+            return J
+        x, y, z = eye.T
+        J[:, 0, 0] = -self.W / 2 * self.ax / z
+        J[:, 0, 2] = self.W / 2 * self.ax * x / (z * z)
+        J[:, 1, 1] = self.H / 2 * self.ay / z
+        J[:, 1, 2] = -self.H / 2 * self.ay * y / (z * z)
+        return J
+
+    def focal_derivative(self, win):
+        """d(x, y)/d log f (2, n) of window rows (the image scales about the principal point)."""
+        return np.stack([win[0] - self.W / 2 * (1 + self.pp[0]), win[1] - self.H / 2 * (1 - self.pp[1])])
+
+    def depth(self, eye):
+        """The rasterizer's per-vertex q (n,) and dq/dz_eye (n,) (perspective only)."""
+        d, F = -eye[:, 2], self.far
+        return -2 * F * d / (d + F), 2 * F * F / ((d + F) ** 2)
+
+
+def _model_rows(pca, vertices, n):
+    """Scaled basis rows (k, 3, n) of ``vertices`` for the first n components of a PCA model."""
+    if pca is None or n == 0:
+        return np.zeros((len(vertices), 3, n))
+    rows = (3 * np.asarray(vertices)[:, None] + np.arange(3)).ravel()
+    return (np.asarray(pca.basis[rows, :n], np.float64) * pca.std[:n]).reshape(len(vertices), 3, n)
+
+
+def vertex_derivatives(p: RenderParameter, blocks: ParameterBlocks, points, shape_rows, expression_rows):
+    """Window positions (2, n) of model points (n, 3) and their derivatives (n, 2, G) with
+    respect to the geometry blocks; also the eye points (n, 3) and d eye/dθ (n, 3, G)."""
+    mv = projection.model_view(p)
+    A = mv[:3, :3]
+    Rv_t = projection.world_to_eye(p.view)[:3, :3]
+    eye = points @ A.T + mv[:3, 3]
+    proj = _Projection(p)
+    win = proj.window(eye)
+    s, g = blocks.slices, blocks.geometry.stop
+    d_eye = np.zeros((len(points), 3, g))
+    dR = pose_rotation_derivatives(p.pose) * p.pose.scaling
+    for k in range(3):
+        d_eye[:, :, k] = points @ (Rv_t @ dR[k]).T
+    tr = s["translation"]
+    d_eye[:, :, tr] = Rv_t[None, :, :tr.stop - tr.start]
+    d_eye[:, :, s["shape"]] = np.einsum("ij,njk->nik", A, shape_rows)
+    d_eye[:, :, s["expression"]] = np.einsum("ij,njk->nik", A, expression_rows)
+    d_win = np.einsum("nij,njk->nik", proj.derivative(eye), d_eye)
+    if blocks.fit_focal:
+        d_win[:, :, s["focal"].start] = proj.focal_derivative(win).T
+    return win, d_win, eye, d_eye, proj
+
+
+def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
+    """Unit vertex normals (k, 3) of ``vertices`` (the unweighted sum of the adjacent unit face
+    normals, normalised, as ``mesh.vertex_normals``) and their derivatives (k, 3, P), where
+    ``d_points_of(ids)`` gives d point/dθ (len(ids), 3, P) of any vertices."""
+    n_all = len(points)
+    want = np.zeros(n_all, bool)
+    want[vertices] = True
+    tri = triangles[want[triangles].any(1)]
+    ring, inv = np.unique(tri, return_inverse=True)
+    corners = inv.reshape(-1, 3)
+    P, dP = points[ring], d_points_of(ring)
+    a, b, c = (P[corners[:, k]] for k in range(3))
+    da, db, dc = (dP[corners[:, k]] for k in range(3))
+    u, v, du, dv = b - a, c - a, db - da, dc - da
+    cr = np.cross(u, v)
+    dcr = np.cross(du, v[:, :, None], axisa=1, axisb=1, axisc=1) + np.cross(u[:, :, None], dv, axisa=1, axisb=1, axisc=1)
+    length = np.linalg.norm(cr, axis=1)
+    ok = length > 0
+    f = np.divide(cr, length[:, None], out=np.zeros_like(cr), where=ok[:, None])
+    df = np.where(ok[:, None, None], (dcr - f[:, :, None] * np.einsum("mi,mik->mk", f, dcr)[:, None, :])
+                  / np.where(ok, length, 1.0)[:, None, None], 0.0)
+    acc = np.zeros((len(ring), 3))
+    d_acc = np.zeros((len(ring), 3, dP.shape[2]))
+    for k in range(3):
+        np.add.at(acc, corners[:, k], f)
+        np.add.at(d_acc, corners[:, k], df)
+    local = np.searchsorted(ring, vertices)
+    S, dS = acc[local], d_acc[local]
+    ls = np.linalg.norm(S, axis=1)
+    ok = ls > 0
+    nrm = np.divide(S, ls[:, None], out=np.zeros_like(S), where=ok[:, None])
+    d_nrm = np.where(ok[:, None, None], (dS - nrm[:, :, None] * np.einsum("ni,nik->nk", nrm, dS)[:, None, :])
+                     / np.where(ok, ls, 1.0)[:, None, None], 0.0)
+    return nrm, d_nrm
+
+
+# -- pixels ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class PixelLinearisation:
+    """Face pixels (K,) of a visibility, their colours rows (3, K) and d colour/dδ (3, K, P)
+    (columns of blocks not asked for are zero)."""
+
+    pixels: np.ndarray
+    rgb: np.ndarray
+    jacobian: np.ndarray
+
+
+def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visibility=None,
+                     geometry: bool = True) -> PixelLinearisation:
+    """The colours of the face pixels of ``visibility`` (default: ``p``'s own) at ``p`` with the
+    visibility held fixed, and their derivatives; ``geometry=False`` leaves the geometry blocks'
+    columns zero (the appearance blocks only: cheaper)."""
+    model = renderer.model
+    vis = renderer.visibility(p) if visibility is None else visibility
+    K, P = vis.count, blocks.size
+    s = blocks.slices
+    tris = model.triangles[vis.triangles]
+    used, inv = np.unique(tris, return_inverse=True)
+    corner = inv.reshape(K, 3)
+    momo = p.momo
+    shape = renderer.shape(momo)
+    pts = shape.points[used]
+    g = blocks.geometry.stop if geometry else 0
+    shape_rows = _model_rows(model.shape, used, blocks.n_shape) if geometry else np.zeros((len(used), 3, blocks.n_shape))
+    expr_rows = (_model_rows(model.expression, used, blocks.n_expression) if geometry
+                 else np.zeros((len(used), 3, blocks.n_expression)))
+    win, d_win, eye, d_eye, proj = vertex_derivatives(p, blocks, pts, shape_rows, expr_rows)
+    d_win, d_eye = d_win[:, :, :g], d_eye[:, :, :g]
+    # screen barycentrics of the fixed pixel positions and their gradients G (K, 3, 2)
+    W = vis.width
+    px, py = (vis.pixels % W).astype(np.float64), (vis.pixels // W).astype(np.float64)
+    vx, vy = win[0][corner], win[1][corner]                 # (K, 3)
+    ax, ay, bx, by, cx, cy = vx[:, 0], vy[:, 0], vx[:, 1], vy[:, 1], vx[:, 2], vy[:, 2]
+    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    sb = ((ax - cx) * (py - cy) - (ay - cy) * (px - cx)) / area
+    sc = ((bx - ax) * (py - ay) - (by - ay) * (px - ax)) / area
+    sbar = np.stack([1 - sb - sc, sb, sc], 1)
+    G = np.zeros((K, 3, 2))
+    G[:, 1, 0], G[:, 1, 1] = (cy - ay) / area, (ax - cx) / area
+    G[:, 2, 0], G[:, 2, 1] = (ay - by) / area, (bx - ax) / area
+    G[:, 0] = -G[:, 1] - G[:, 2]
+    # motion of the pixel's screen point: Σⱼ sⱼ dvⱼ (K, 2, g) → ds (K, 3, g)
+    motion = np.einsum("kj,kjdg->kdg", sbar, d_win[corner])
+    ds = -np.einsum("kid,kdg->kig", G, motion)
+    if proj.ortho:
+        w, dw = sbar, ds
+    else:
+        q, dq_dz = proj.depth(eye)
+        qc = q[corner]
+        u = sbar / qc
+        U = u.sum(1, keepdims=True)
+        w = u / U
+        dq = dq_dz[corner][:, :, None] * d_eye[:, 2, :][corner]          # (K, 3, g)
+        du = ds / qc[:, :, None] - (sbar / (qc * qc))[:, :, None] * dq
+        dw = (du - w[:, :, None] * du.sum(1, keepdims=True)) / U[:, :, None]
+    albedo_v = renderer.colors(momo)[used]
+    albedo = np.einsum("kj,kjc->kc", w, albedo_v[corner])                    # (K, 3)
+    J = np.zeros((K, 3, P))
+    d_albedo = np.einsum("kjg,kjc->kcg", dw, albedo_v[corner])               # (K, 3, g)
+    color_rows = _model_rows(model.color, used, blocks.n_color)              # (n, 3, nc)
+    d_albedo_color = np.einsum("kj,kjcn->kcn", w, color_rows[corner])
+    env = p.environment_map.array
+    transfer = getattr(renderer, "transfer", None)
+    if transfer is None:
+        shading, d_shading, light_cols = _local_shading(renderer, p, blocks, used, corner, w, dw, geometry)
+    else:
+        shading, d_shading, light_cols = _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry)
+    rgb_pre = albedo * shading
+    J[:, :, :g] = d_albedo * shading[:, :, None] + albedo[:, :, None] * d_shading
+    J[:, :, s["color"]] = d_albedo_color * shading[:, :, None]
+    # light: channel c of coefficient l moves channel c only
+    nl = env.shape[0]
+    for c in range(3):
+        J[:, c, s["light"].start + c:s["light"].stop:3] = albedo[:, c:c + 1] * light_cols[:, :nl]
+    M, offset = color_transform_matrix(p.color_transform)
+    rgb = rgb_pre @ M.T + offset
+    J = np.einsum("ij,kjp->ikp", M, J)
+    return PixelLinearisation(vis.pixels, rgb.T, J)
+
+
+def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
+    """Irradiance (K, 3), its geometry derivative (K, 3, g) and the light basis (K, n)."""
+    g = dw.shape[2]
+    s = blocks.slices
+    model = renderer.model
+    shape = renderer.shape(p.momo)
+    if geometry and (blocks.n_shape or blocks.n_expression):
+        def d_points(ids):
+            out = np.zeros((len(ids), 3, g))
+            out[:, :, s["shape"]] = _model_rows(model.shape, ids, blocks.n_shape)
+            out[:, :, s["expression"]] = _model_rows(model.expression, ids, blocks.n_expression)
+            return out
+        nrm_v, d_nrm_v = vertex_normal_derivatives(shape.points, model.triangles, used, d_points)
+    else:
+        nrm_v, d_nrm_v = shape.normals[used], np.zeros((len(used), 3, g))
+    sign = np.sign(p.pose.scaling or 1.0)
+    R = projection.pose_rotation(p.pose) * sign
+    m = np.einsum("kj,kjx->kx", w, nrm_v[corner])                           # model-frame normal (K, 3)
+    n = m @ R.T
+    length = np.linalg.norm(n, axis=1)
+    safe = np.where(length > 0, length, 1.0)
+    nh = n / safe[:, None]
+    L = p.environment_map.array
+    nl = min(len(L), 9)
+    Lk = sh.LAMBERT_KERNEL[:nl, None] * L[:nl]                               # (nl, 3)
+    Y = sh.basis_rows(nh.T, nl)                                              # (nl, K)
+    shading = (Lk.T @ Y).T
+    light_cols = (sh.LAMBERT_KERNEL[:nl, None] * Y).T                        # (K, nl)
+    if len(L) > nl:
+        light_cols = np.concatenate([light_cols, np.zeros((len(nh), len(L) - nl))], 1)
+    if g == 0:
+        return shading, np.zeros(shading.shape + (0,)), light_cols
+    dm = np.einsum("kjg,kjx->kxg", dw, nrm_v[corner]) + np.einsum("kj,kjxg->kxg", w, d_nrm_v[corner])
+    dn = np.einsum("ij,kjg->kig", R, dm)
+    dR = pose_rotation_derivatives(p.pose) * sign
+    dn[:, :, 0:3] += np.einsum("rij,kj->kir", dR, m)
+    dnh = (dn - nh[:, :, None] * np.einsum("ki,kig->kg", nh, dn)[:, None, :]) / safe[:, None, None]
+    grad = sh_gradient_rows(nh.T, nl)                                        # (nl, 3, K)
+    d_shading = np.einsum("lc,lxk,kxg->kcg", Lk, grad, dnh)
+    return shading, d_shading, light_cols
+
+
+def _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry):
+    """PRT radiance factor (K, 3), its geometry derivative (K, 3, g) and the light basis (K, n)."""
+    g = dw.shape[2]
+    s = blocks.slices
+    tm = renderer.transfer_model
+    T = renderer.transfer(p.momo)[used]                                      # (n_used, nT)
+    nT = T.shape[1]
+    L = p.environment_map.array
+    L = np.vstack([L, np.zeros((max(0, nT - len(L)), 3))])[:nT]
+    D, dD = model_light_derivatives(p.pose, nT)
+    Lm = D @ L
+    S_v = T @ Lm                                                             # (n_used, 3)
+    shading = np.einsum("kj,kjc->kc", w, S_v[corner])
+    t_pix = np.einsum("kj,kjn->kn", w, T[corner])                            # (K, nT)
+    light_cols = t_pix @ D                                                   # (K, nT) world-light basis
+    if g == 0:
+        return shading, np.zeros(shading.shape + (0,)), light_cols
+    d_shading = np.einsum("kjg,kjc->kcg", dw, S_v[corner])
+    d_shading[:, :, 0:3] += np.einsum("kn,rnm,mc->kcr", t_pix, dD, L)
+    for name, slopes in (("shape", tm.T), ("expression", tm.E)):
+        sl = s[name]
+        k = min(sl.stop - sl.start, slopes.shape[0])
+        if k:
+            slope_v = np.einsum("jnm,mc->njc", np.asarray(slopes[:k][:, used], np.float64), Lm)   # (n_used, k, 3)
+            d_shading[:, :, sl.start:sl.start + k] += np.einsum("kj,kjnc->kcn", w, slope_v[corner])
+    return shading, d_shading, light_cols
+
+
+def render_fixed(renderer, p: RenderParameter, visibility) -> np.ndarray:
+    """Colours rows (3, K) of ``visibility``'s pixels at ``p`` with that visibility held fixed
+    (the function :func:`linearise_pixels` differentiates; for checks)."""
+    blocks = blocks_for(renderer, p, False, False)
+    return linearise_pixels(renderer, p, blocks, visibility, geometry=False).rgb
+
+
+def landmark_linearisation(lm_model, p: RenderParameter, blocks: ParameterBlocks):
+    """Landmark window positions (k, 2) and d/dδ (k, 2, P) (:class:`.LandmarkModel` rows)."""
+    k = len(lm_model.names)
+    pts = lm_model.points(p.momo.shape, p.momo.expression)
+    shape_rows = np.zeros((k, 3, blocks.n_shape))
+    ns = min(blocks.n_shape, lm_model.basis.shape[1])
+    shape_rows[:, :, :ns] = lm_model.basis[:, :ns].reshape(k, 3, ns)
+    expr_rows = np.zeros((k, 3, blocks.n_expression))
+    ne = min(blocks.n_expression, lm_model.expression_basis.shape[1])
+    expr_rows[:, :, :ne] = lm_model.expression_basis[:, :ne].reshape(k, 3, ne)
+    win, d_win, *_ = vertex_derivatives(p, blocks, pts, shape_rows, expr_rows)
+    J = np.zeros((k, 2, blocks.size))
+    J[:, :, :blocks.geometry.stop] = d_win
+    return win.T, J
