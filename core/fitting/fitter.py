@@ -9,6 +9,10 @@ Pipeline (scalismo-faces' standard fit, the tutorial's ``PRTFitter``):
    prior (the reference starts from the mean face), tried from several yaw starts, then the
    reference's landmark-only MH chain (pose proposals against the landmark likelihood).
 3. With the SH light optimiser: a one-off least-squares light.
+3b. With the mode finder (``options.mode_finder``): Levenberg–Marquardt on the log posterior
+   (:mod:`.mode_finder`) from one or more starts; the image chain starts at the mode of the
+   highest posterior. Deterministic (no random numbers): with it off, the chain is exactly the
+   reference's, draw for draw.
 4. The image chain: proposals filtered by landmarks → prior → image likelihood (each an MH
    accept/reject; a rejection keeps the current state).
 5. Optionally, posterior samples: the same chain continues with the image log-likelihood divided
@@ -35,6 +39,7 @@ from .light_solver import solve_light
 from ..render.params import RenderParameter
 from .chain import mh_chain
 from .landmark_model import LandmarkModel
+from .mode_finder import ModeFinder, blocks_of
 from .pose_init import FOCAL_LOG_SDEV, focal_log_prior, pose_initialization_steps
 from .setup import FitSetup
 
@@ -46,7 +51,8 @@ class FitStep:
     """One step of the fit, as yielded by the engine.
 
     ``phase``: "pose" (the deterministic pose initialisation, one step per yaw start: not an
-    MH step), "landmarks" (the landmark-only chain after the pose initialisation), "init"
+    MH step), "landmarks" (the landmark-only chain after the pose initialisation), "mode" (the
+    mode finder: one step per Levenberg–Marquardt iteration, counted over its starts), "init"
     (once, the start of the image chain, iteration 0), "image" (the image chain) or "sample"
     (with ``options.samples``: the chain run on with the image likelihood divided by the
     sampling temperature; burn-in, then every ``sample_every``-th state kept).
@@ -139,6 +145,11 @@ class FitTerms:
         self.lm_model = setup.landmark_model
         self._image = evaluators.ImageEvaluator(setup.target, o.pixel_sdev, o.reference_bugs)
 
+    @property
+    def image_evaluator(self) -> evaluators.ImageEvaluator:
+        """The image likelihood's evaluator (per-pixel background, Gaussian normaliser, σ)."""
+        return self._image
+
     def log_lm(self, q):
         return evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.options.lm_sdev)
 
@@ -172,11 +183,14 @@ def fit_steps(setup: FitSetup):
     rng = np.random.default_rng(o.seed)
     stats = {}
     start = setup.initial_parameters
-    p = start
+    p = starts = start
     if o.with_pose_initialization:
-        p = yield from _initialisation(terms, p, rng, stats)
+        p, pose_p = yield from _initialisation(terms, p, rng, stats)
+        starts = [p, pose_p]
     if o.with_shl_optimizer:
         p = p.with_environment_map(terms.solve_light(p, None, rng))
+    if o.mode_finder:
+        p = yield from _mode_search(terms, _mode_starts(terms, p, starts), stats)
     p, cur, best, best_img, best_post, best_post_val = yield from _image_chain(terms, p, rng, stats)
     samples = []
     if o.samples > 0:
@@ -195,7 +209,7 @@ def _initialisation(terms: FitTerms, p, rng, stats):
         try:
             k, n, q = next(init_steps)
         except StopIteration as stop:
-            p = stop.value
+            p = pose_p = stop.value
             break
         yield FitStep("pose", k, n, "pose-init", True, math.nan, terms.log_lm(q), terms.log_prior(q), q, q,
                       math.nan, stats)
@@ -212,7 +226,57 @@ def _initialisation(terms: FitTerms, p, rng, stats):
             best_lm, best_lm_p = cur_lm, p
         yield FitStep("landmarks", i, o.landmark_iterations, name, ok, math.nan, cur_lm, terms.log_prior(p), p,
                       best_lm_p, math.nan, stats)
-    return best_lm_p
+    return best_lm_p, pose_p
+
+
+def _mode_starts(terms: FitTerms, p, starts):
+    """The mode finder's starts (``options.mode_finder_starts`` of them): ``p`` (the landmark
+    chain's best, lit), the pose initialisation's state with ``p``'s light, then ``p`` moved along
+    the perspective ridge (distance and focal length × 0.8, × 1.25: the ambiguity landmarks
+    leave); one start without a pose initialisation."""
+    n = terms.options.mode_finder_starts
+    if not isinstance(starts, list):
+        return [p]
+    env = p.environment_map
+    out = [p, starts[1].with_environment_map(env), _along_ridge(p, 0.8), _along_ridge(p, 1.25)]
+    return out[:n]
+
+
+def _along_ridge(p, factor):
+    """``p`` moved along the perspective ridge: the distance × ``factor``, the focal length
+    alike (the face keeps its size in the image)."""
+    d = p.view.translation[2] - p.pose.translation[2]
+    t = list(p.pose.translation)
+    t[2] = p.view.translation[2] - d * factor
+    return p.with_pose(p.pose.with_translation(t)).with_camera(
+        p.camera.copy_with(focal_length=p.camera.focal_length * factor))
+
+
+def _mode_search(terms: FitTerms, starts, stats):
+    """The mode finder (:mod:`.mode_finder`) from each start; returns the mode of the highest
+    log posterior. Its steps are FitSteps of phase "mode", counted over all starts."""
+    o = terms.options
+    finder = ModeFinder(terms, o.mode_finder_iterations)
+    total = len(starts) * o.mode_finder_iterations
+    best, best_val, best_image = None, -math.inf, -math.inf
+    key = "mode:steps"
+    for k, start in enumerate(starts):
+        blocks = blocks_of(terms.setup, start)
+        steps = finder.steps(start, blocks)
+        while True:
+            try:
+                step = next(steps)
+            except StopIteration as stop:
+                mode, vals = stop.value
+                break
+            acc, tried = stats.get(key, (0, 0))
+            stats[key] = [acc + int(step.accepted), tried + 1]
+            shown = (step.params, step.log_image) if step.log_posterior > best_val else (best, best_image)
+            yield FitStep("mode", k * o.mode_finder_iterations + step.iteration, total, key, step.accepted, step.log_image, step.log_landmarks,
+                          step.log_prior, step.params, shown[0], shown[1], stats)
+        if sum(vals) > best_val:
+            best, best_val, best_image = mode, sum(vals), vals[2]
+    return best
 
 
 def _image_chain(terms: FitTerms, p, rng, stats):

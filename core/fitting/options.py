@@ -56,6 +56,16 @@ class FitOptions:
                                 "photos larger than this (longer side) are fitted on a square crop around the "
                                 "landmarks, scaled to this size; results are for the whole photo; none: the "
                                 "photo as it is", minimum=16, maximum=4096, unit="px", optional=True)
+    mode_finder: bool = _opt(True, "Mode finder",
+                             "before the image chain, find the posterior's mode by Levenberg–Marquardt on the fit's own "
+                             "objective (analytic Jacobians; off: the reference's chain alone)")
+    mode_finder_iterations: int = _opt(40, "Mode-finder iterations",
+                                       "at most this many Levenberg–Marquardt iterations per start", minimum=1,
+                                       maximum=1000)
+    mode_finder_starts: int = _opt(2, "Mode-finder starts",
+                                   "starts of the mode finder, the highest posterior kept: 1 the landmark chain's "
+                                   "best state, 2 also the pose initialisation's, 3 and 4 also the first moved along "
+                                   "the distance–focal-length ridge (× 0.8, × 1.25)", minimum=1, maximum=4)
     seed: int = _opt(0, "Seed", "random seed of the fit (same seed and inputs: the same fit)", minimum=0)
     robust_light: float | None = _opt(None, "Robust light",
                                       "fraction of worst-fitting pixels the light solver drops (hair, "

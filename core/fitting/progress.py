@@ -19,14 +19,14 @@ from .inputs import FitInputs
 from .run import FitRun
 from .setup import FitSetup
 
-PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "init": "fitting", "image": "fitting",
+PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "mode": "mode finder", "init": "fitting", "image": "fitting",
                 "sample": "sampling"}
 
 
 def _acceptance_percent(acceptance, landmark_chain: bool):
     acc = tot = 0
     for name, (a, n) in acceptance.items():
-        if name.startswith("lm:") == landmark_chain:
+        if name.startswith("lm:") == landmark_chain and not name.startswith("mode:"):
             acc, tot = acc + a, tot + n
     return 100.0 * acc / tot if tot else 0.0
 
@@ -38,6 +38,9 @@ def step_text(step, image_error=None) -> str:
         return f"{label} · start"
     if step.phase == "landmarks":
         return f"{label} · accepted {_acceptance_percent(step.acceptance, True):.0f} % ·"
+    if step.phase == "mode":
+        return (f"{label} · log posterior {step.log_image + step.log_landmarks + step.log_prior:.0f} · "
+                f"log-likelihood {step.log_image:.0f} ·")
     return (f"{label} · accepted {_acceptance_percent(step.acceptance, False):.0f} % · log-likelihood "
             f"{step.log_image:.0f}" + (f" · image error {image_error:.3f}" if image_error is not None else "") + " ·")
 

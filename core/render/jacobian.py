@@ -290,12 +290,14 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
 
 @dataclass(frozen=True, eq=False)
 class PixelLinearisation:
-    """Face pixels (K,) of a visibility, their colours rows (3, K) and d colour/dδ (3, K, P)
-    (columns of blocks not asked for are zero)."""
+    """Face pixels (K,) of a visibility, their colours rows (3, K), d colour/dδ (3, K, P)
+    (columns of blocks not asked for are zero) and the image motion (K, 2, G) of the surface
+    point under each pixel with respect to the geometry blocks (pixels; G = 0 without them)."""
 
     pixels: np.ndarray
     rgb: np.ndarray
     jacobian: np.ndarray
+    motion: np.ndarray
 
 
 def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visibility=None,
@@ -368,7 +370,7 @@ def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visi
     M, offset = color_transform_matrix(p.color_transform)
     rgb = rgb_pre @ M.T + offset
     J = np.einsum("ij,kjp->ikp", M, J)
-    return PixelLinearisation(vis.pixels, rgb.T, J)
+    return PixelLinearisation(vis.pixels, rgb.T, J, motion)
 
 
 def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):

@@ -1,0 +1,213 @@
+"""The mode finder: Levenberg–Marquardt on the fit's own log posterior, before the chain.
+
+Objective: the fit's natural-log posterior, log image + log landmarks + log prior
+(:class:`.fitter.FitTerms`, the pixel likelihood with the histogram background over the
+rendered face, landmark σ in pixels, N(0, 1) coefficients). For a fixed visibility (the face
+pixels and their triangles) the image term is −½ Σ |c − t|²/σ² + constants, so with the
+landmarks (residuals /σ_lm) and the prior (the coefficients) the objective is a least-squares
+problem over all blocks of :class:`core.render.jacobian.ParameterBlocks`: pose, translation
+(with the distance where it is fitted), log focal length (where fitted), shape, expression,
+colour and SH light. Each iteration:
+
+1. re-rasterise at the current state (silhouettes and occlusions move between iterations);
+   linearise the pixel colours with the visibility held fixed (analytic Jacobians,
+   :func:`core.render.jacobian.linearise_pixels`), the landmarks and the prior, and add the
+   silhouette's part of the image term, which a fixed visibility cannot see, as quadratic
+   wells on the silhouette's displacement (:meth:`ModeFinder._silhouette_rows`): without it the
+   steps trade a few nats inside the face for pixels flipped at its outline worth ten each;
+2. solve the damped normal equations (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr (Marquardt scaling);
+3. at the moved state, solve the SH light and then the colour coefficients in closed form
+   (both enter the rendering linearly: one exact least-squares solve each, the colour with its
+   prior), which can only raise the objective for the state's own visibility;
+4. accept the state only if the *true* log posterior (re-rendered, new visibility) is higher;
+   otherwise raise λ and retry — so every accepted step raises the posterior.
+
+It stops after ``max_iterations``, when no damped step raises the posterior, or when an accepted
+step gains less than ``tolerance`` nats. Deterministic: the same inputs give the same steps
+(normal equations summed by einsum in one fixed order, whatever the BLAS thread count).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..render.jacobian import ParameterBlocks, landmark_linearisation, linearise_pixels
+from ..render.params import ParameterError, RenderParameter
+
+TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
+MAX_TRIES = 12             # damped steps tried per iteration before giving up
+INITIAL_DAMPING = 1e-3
+
+
+@dataclass(frozen=True)
+class ModeStep:
+    """One iteration of the mode finder: ``iteration`` (from 1) of at most ``total``; the state
+    after it and its log values (natural logs); whether its step was accepted; the damping λ."""
+    iteration: int
+    total: int
+    accepted: bool
+    params: RenderParameter
+    log_image: float
+    log_landmarks: float
+    log_prior: float
+    damping: float
+
+    @property
+    def log_posterior(self) -> float:
+        return self.log_image + self.log_landmarks + self.log_prior
+
+
+def blocks_of(setup, p: RenderParameter) -> ParameterBlocks:
+    """The fitted blocks of a setup's fit at state ``p``: every coefficient the state has, the
+    distance and focal length as the options say."""
+    o = setup.options
+    return ParameterBlocks(len(p.momo.shape), len(p.momo.color), len(p.momo.expression),
+                           len(p.environment_map.coefficients), o.adapt_distance, o.with_focal_length)
+
+
+class ModeFinder:
+    """Levenberg–Marquardt over one fit's terms (:class:`.fitter.FitTerms`)."""
+
+    def __init__(self, terms, max_iterations: int, tolerance: float = TOLERANCE):
+        self.terms, self.max_iterations, self.tolerance = terms, int(max_iterations), float(tolerance)
+        setup = terms.setup
+        self.renderer = setup.renderer
+        self.target = np.asarray(setup.target, np.float64)[..., :3].reshape(-1, 3)
+        self.sigma = terms.options.pixel_sdev
+        self.lm_sigma = terms.options.lm_sdev
+        self.renderer_size = setup.size
+
+    # -- objective -------------------------------------------------------------------------
+    def values(self, p):
+        """(log landmarks, log prior, log image) of ``p`` (−∞ image when nothing is rendered)."""
+        t = self.terms
+        return t.log_lm(p), t.log_prior(p), t.log_image(p)
+
+    def _system(self, p, blocks, geometry=True, columns=None):
+        """Normal equations (JᵀJ, Jᵀr) of the stacked residuals at ``p`` (pixels, landmarks,
+        prior), restricted to ``columns`` (indices) if given."""
+        lin = linearise_pixels(self.renderer, p, blocks, geometry=geometry)
+        r_pix = ((lin.rgb - self.target[lin.pixels].T) / self.sigma).reshape(-1)
+        J_pix = (lin.jacobian / self.sigma).reshape(-1, blocks.size)
+        parts = [(r_pix, J_pix)]
+        if geometry:
+            win, J_lm = landmark_linearisation(self.terms.lm_model, p, blocks)
+            parts.append((((win - self.terms.target_xy) / self.lm_sigma).reshape(-1),
+                          (J_lm / self.lm_sigma).reshape(-1, blocks.size)))
+        idx = blocks.coefficients
+        J_prior = np.zeros((idx.size, blocks.size))
+        J_prior[np.arange(idx.size), idx] = 1.0
+        parts.append((blocks.coefficient_values(p), J_prior))
+        if columns is not None:
+            parts = [(r, J[:, columns]) for r, J in parts]
+        if geometry:
+            parts.append(self._silhouette_rows(lin, blocks))
+        H = sum(np.einsum("ri,rj->ij", J, J) for _, J in parts)
+        g = sum(np.einsum("ri,r->i", J, r) for r, J in parts)
+        return H, g
+
+    def _silhouette_rows(self, lin, blocks):
+        """Residuals and Jacobian rows (n, P) of the silhouette's part of the image term, which a
+        fixed visibility cannot see. For every face pixel i with a background 4-neighbour o (inside
+        the image), the silhouette's displacement e towards o (pixels) changes the objective in
+        steps: by +Δₒ when o is covered (with i's colour), by −Δᵢ when i is uncovered (Δ = fg − bg
+        of that colour against the target pixel). As a quadratic well −½κ(e − e*)²: where both
+        say stay (Δₒ ≤ 0 ≤ Δᵢ) a spring at e* = 0 whose cost at one pixel is the smaller step
+        (κ = 2·min(−Δₒ, Δᵢ)); where covering o gains (Δₒ > 0 ≤ Δᵢ), e* = +1 with κ = Δₒ; where
+        i is wrong (Δᵢ < 0, Δₒ ≤ 0), e* = −1 with κ = −Δᵢ; where the two disagree, nothing.
+        The silhouette's normal motion is that of the surface point under pixel i (first order,
+        for a smooth surface): e(δ) = u·motionᵢ·δ with u the unit step from i to o."""
+        ev = self.terms.image_evaluator
+        W, H = self.renderer_size
+        K = lin.pixels.size
+        where = np.full(W * H, -1, np.int64)
+        where[lin.pixels] = np.arange(K)
+        x, y = lin.pixels % W, lin.pixels // W
+        rows_i, rows_o, dirs = [], [], []
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            ox, oy = x + dx, y + dy
+            inside = (ox >= 0) & (ox < W) & (oy >= 0) & (oy < H)
+            k = np.flatnonzero(inside)
+            o = oy[k] * W + ox[k]
+            edge = where[o] < 0
+            rows_i.append(k[edge])
+            rows_o.append(o[edge])
+            dirs.append(np.tile([dx, dy], (int(edge.sum()), 1)))
+        ki, po, u = np.concatenate(rows_i), np.concatenate(rows_o), np.concatenate(dirs).astype(np.float64)
+        if ki.size == 0:
+            return np.zeros(0), np.zeros((0, blocks.size))
+        c = lin.rgb[:, ki]
+        pi = lin.pixels[ki]
+
+        def delta(target_pixels):
+            d = c - self.target[target_pixels].T
+            return ev.norm - 0.5 * (d * d).sum(0) / (ev.sigma * ev.sigma) - ev.background[target_pixels]
+        d_in, d_out = delta(pi), delta(po)
+        out, keep = d_out > 0, d_in >= 0
+        e_star = np.where(out & keep, 1.0, np.where(~out & ~keep, -1.0, 0.0))
+        kappa = np.select([~out & keep, out & keep, ~out & ~keep], [2 * np.minimum(-d_out, d_in), d_out, -d_in], 0.0)
+        J = np.zeros((ki.size, blocks.size))
+        g = lin.motion.shape[2]
+        J[:, :g] = np.einsum("nd,ndg->ng", u, lin.motion[ki])
+        w = np.sqrt(kappa)
+        return -w * e_star, w[:, None] * J
+
+    def solve_appearance(self, p, blocks):
+        """``p`` with the SH light, then the colour coefficients, each replaced by its exact
+        least-squares solution for ``p``'s visibility (the colour's with its N(0, 1) prior)."""
+        s = blocks.slices
+        for name in ("light", "color"):
+            cols = np.arange(s[name].start, s[name].stop)
+            if cols.size == 0:
+                continue
+            H, g = self._system(p, blocks, geometry=False, columns=cols)
+            step = np.zeros(blocks.size)
+            step[cols] = -np.linalg.lstsq(H, g, rcond=None)[0]
+            p = blocks.apply(p, step)
+        return p
+
+    # -- search ------------------------------------------------------------------------------
+    def steps(self, p, blocks: ParameterBlocks):
+        """Generator of :class:`ModeStep` from ``p``; returns (the mode, its log values)."""
+        vals = self.values(p)
+        q = self._candidate(lambda: self.solve_appearance(p, blocks))
+        if q is not None:
+            qv = self.values(q)
+            if sum(qv) > sum(vals):
+                p, vals = q, qv
+        damping = INITIAL_DAMPING
+        for it in range(1, self.max_iterations + 1):
+            H, g = self._system(p, blocks)
+            scale = np.diag(H).copy()
+            scale[scale <= 0] = 1.0
+            accepted, gain = False, 0.0
+            for _ in range(MAX_TRIES):
+                try:
+                    delta = -np.linalg.solve(H + damping * np.diag(scale), g)
+                except np.linalg.LinAlgError:
+                    damping *= 4.0
+                    continue
+                q = self._candidate(lambda: self.solve_appearance(blocks.apply(p, delta), blocks))
+                qv = self.values(q) if q is not None else None
+                if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
+                    gain = sum(qv) - sum(vals)
+                    p, vals, accepted = q, qv, True
+                    damping = max(damping / 3.0, 1e-9)
+                    break
+                damping *= 4.0
+            yield ModeStep(it, self.max_iterations, accepted, p, vals[2], vals[0], vals[1], damping)
+            if not accepted or gain < self.tolerance:
+                break
+        return p, vals
+
+    @staticmethod
+    def _candidate(make):
+        """The state ``make()`` builds, or None where it is not a valid state (e.g. NaN, a
+        camera behind the face)."""
+        try:
+            q = make()
+        except (ParameterError, np.linalg.LinAlgError, FloatingPointError):
+            return None
+        return q

@@ -1,0 +1,147 @@
+"""The mode finder: its Jacobians against finite differences, block by block (local and PRT,
+perspective and orthographic, with expressions, turned heads with silhouette pixels), and the
+search itself (never lowers the posterior; with it off the fit is the reference's chain)."""
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from momo_prt.core.files.params_io import to_json
+from momo_prt.core.fitting.fitter import FitTerms
+from momo_prt.core.fitting.mode_finder import ModeFinder, blocks_of
+from momo_prt.core.fitting.options import FitOptions
+from momo_prt.core.fitting.run import FitRun
+from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
+from momo_prt.core.render import jacobian as jac
+from momo_prt.core.render.params import (ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter,
+                                         SphericalHarmonicsLight)
+from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
+from momo_prt.core.uncertainty.posterior import calibration_targets
+
+
+@pytest.fixture(scope="module")
+def face(fake_ao):
+    return synthesize("low", 0, fake_ao).face.truncate(6, 5, 3)
+
+
+def _params(rng, yaw, orthographic, n_light=9):
+    L = rng.normal(0, 0.3, (n_light, 3))
+    L[0] += 1.5
+    p = RenderParameter.default_square().with_image_size(ImageSize(96, 96)).with_pose(
+        Pose(1.0, (20, -10, -900), roll=0.1, yaw=yaw, pitch=-0.1)).with_environment_map(
+        SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(rng.normal(0, 1, 6)), tuple(rng.normal(0, 1, 5)), tuple(rng.normal(0, 0.5, 3))))
+    if orthographic:
+        p = p.with_camera(p.camera.copy_with(orthographic=True, sensor_size=(225.0, 225.0)))
+    return p.with_color_transform(ColorTransform((1.1, 0.9, 1.0), 0.8, (0.01, 0.0, 0.02)))
+
+
+def _renderer(face, kind, rng):
+    if kind == "local":
+        return MoMoRenderer(face)
+    tm = LinearTransferModel(rng.normal(0, 0.3, (face.n_vertices, 16)), rng.normal(0, 0.05, (4, face.n_vertices, 16)),
+                             3, model_fingerprint(face, 4), E=rng.normal(0, 0.05, (2, face.n_vertices, 16)))
+    return PRTRenderer(face, tm)
+
+
+@pytest.mark.parametrize("kind", ["local", "prt"])
+@pytest.mark.parametrize("orthographic", [False, True])
+@pytest.mark.parametrize("yaw", [0.2, 1.1])
+def test_pixel_jacobian_matches_finite_differences_for_every_block(face, kind, orthographic, yaw):
+    rng = np.random.default_rng(int(yaw * 10) + 2 * orthographic + (kind == "prt"))
+    r = _renderer(face, kind, rng)
+    p = _params(rng, yaw, orthographic, 9 if kind == "local" else 16)
+    blocks = jac.blocks_for(r, p)
+    vis = r.visibility(p)
+    lin = jac.linearise_pixels(r, p, blocks, vis)
+    pixels, rgb = r.face_pixels(p)
+    # at the state itself the fixed-visibility colours are the renderer's
+    np.testing.assert_array_equal(lin.pixels, pixels)
+    np.testing.assert_allclose(lin.rgb, rgb, atol=1e-12)
+    # silhouette pixels (a background 4-neighbour) are among those checked
+    mask = vis.mask()
+    edge = mask & ~(np.roll(mask, 1, 0) & np.roll(mask, -1, 0) & np.roll(mask, 1, 1) & np.roll(mask, -1, 1))
+    assert edge.sum() > 50
+    h = 1e-6
+    for name, sl in blocks.slices.items():
+        for i in range(sl.start, sl.stop):
+            d = np.zeros(blocks.size)
+            d[i] = h
+            fd = (jac.render_fixed(r, blocks.apply(p, d), vis) - jac.render_fixed(r, blocks.apply(p, -d), vis)) / (2 * h)
+            scale = np.abs(fd).max()
+            # every parameter moves the image, except the depth under an orthographic camera
+            assert scale > 0 or (orthographic and name == "translation" and i == sl.stop - 1), (name, i)
+            assert np.abs(lin.jacobian[:, :, i] - fd).max() <= 2e-5 * scale + 1e-12, (name, i - sl.start)
+
+
+def test_landmark_jacobian_matches_finite_differences(face):
+    from momo_prt.core.fitting.landmark_model import LandmarkModel
+    rng = np.random.default_rng(3)
+    r = MoMoRenderer(face)
+    p = _params(rng, 0.4, False)
+    lm = LandmarkModel(face, list(face.landmarks)[:10])
+    blocks = jac.blocks_for(r, p)
+    win, J = jac.landmark_linearisation(lm, p, blocks)
+    np.testing.assert_allclose(win, lm.window(p), atol=1e-9)
+    h = 1e-6
+    for i in range(blocks.geometry.stop):
+        d = np.zeros(blocks.size)
+        d[i] = h
+        fd = (lm.window(blocks.apply(p, d)) - lm.window(blocks.apply(p, -d))) / (2 * h)
+        np.testing.assert_allclose(J[:, :, i], fd, atol=1e-5 * max(1.0, np.abs(fd).max()))
+
+
+@pytest.fixture(scope="module")
+def model(fake_ao):
+    return synthesize("low", 0, fake_ao).face.truncate(10, 10, 0).neutral()
+
+
+@pytest.fixture(scope="module")
+def targets(model):
+    return [(np.round(img * 255) / 255, lms, truth) for img, lms, truth in calibration_targets(model, 2, 7)]
+
+
+def test_mode_finder_never_lowers_the_posterior(model, targets):
+    img, lms, truth = targets[1]
+    setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
+    terms = FitTerms(setup)
+    finder = ModeFinder(terms, 15)
+    start = setup.initial_parameters
+    previous = sum(finder.values(start))
+    steps = finder.steps(start, blocks_of(setup, start))
+    accepted = 0
+    while True:
+        try:
+            step = next(steps)
+        except StopIteration as stop:
+            mode, values = stop.value
+            break
+        assert step.log_posterior >= previous
+        accepted += step.accepted
+        previous = step.log_posterior
+    assert accepted >= 3
+    assert sum(values) == pytest.approx(previous, abs=1e-9)
+    assert previous > sum(finder.values(start)) + 100
+
+
+def _fit_digest(model, target, **options):
+    img, lms, _ = target
+    o = FitOptions(iterations=300, landmark_iterations=100, n_shape=10, n_color=10, n_expression=0, **options)
+    run = FitRun(FitSetup(model, img, lms, o), trace=True)
+    run.run()
+    doc = json.dumps(to_json(run.best), sort_keys=True) + json.dumps(run.rows, sort_keys=True, default=repr)
+    return hashlib.sha256(doc.encode()).hexdigest()
+
+
+def test_without_the_mode_finder_the_fit_is_the_reference_chain(model, targets):
+    """The digest of fit.rps and the trace of a short fit with the mode finder off is the one the
+    fit gave before the mode finder existed (same seed, inputs and numpy)."""
+    assert _fit_digest(model, targets[0], mode_finder=False) == OFF_DIGEST
+
+
+OFF_DIGEST = "5eaa22e6b02ce3dbd307c71e36b68ad3c4d927e0d771bb3b3d03f8ed644df1d2"   # f6b3d62, numpy of .venv
