@@ -142,7 +142,8 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
 def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
     """Blender properties for the fit options, derived from ``core.fitting.options`` (defaults,
     ranges, units and tooltips): ``{prefix + CLI name: property}``, e.g. ``fit_pose_init``.
-    An optional option (robust light, fitting size) is one whose 0 means none."""
+    An optional option (robust light, fitting size, iterations) is one whose ``none_value`` (0,
+    or −1 for the iterations, whose 0 is a count) means none."""
     props = {}
     for spec in OPTION_SPECS:
         kw = {"name": spec.label, "description": spec.help[0].upper() + spec.help[1:]}
@@ -157,10 +158,11 @@ def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
         if spec.unit == "px":
             kw["subtype"] = "PIXEL"
         if spec.type is int:
-            if spec.optional:          # 0 = none (below the option's own minimum)
-                kw["min"] = 0
-                kw["description"] += " (0: none)"
-            props[prefix + option_key(spec)] = IntProperty(default=spec.default or 0, **kw)
+            if spec.optional:          # none: 0 below the option's own minimum, or −1
+                kw["min"] = spec.none_value
+                kw["description"] += f" ({spec.none_value}: none)"
+            props[prefix + option_key(spec)] = IntProperty(
+                default=spec.none_value if spec.default is None else spec.default, **kw)
         else:
             kw["description"] += " (0: none)" if spec.optional else ""
             props[prefix + option_key(spec)] = FloatProperty(default=spec.default or 0.0, precision=3, **kw)

@@ -53,7 +53,7 @@ def run(args):
     others = chains.ChainPool(chain_setup, seeds[1:], args.chains - 1)
     os.makedirs(args.out, exist_ok=True)
     with fit_run.stop_on_interrupt(fit):
-        result = fit.run(_progress(inputs.options.iterations))
+        result = fit.run(_progress(inputs.options.chain_iterations))
     if fit.last is None:
         others.cancel()
         fail("the fit produced no state")

@@ -162,7 +162,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
             p.fit_inputs = c["inputs"].to_json()
             p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
-                                setup.options.iterations if state["phase"] == "sample" else 0)
+                                setup.options.chain_iterations if state["phase"] in ("polish", "sample") else 0)
             self._write_uncertainty(obj, setup, params, state.get("samples"))
             p.fit_log_likelihood = state["best_log_image"] if state["phase"] in ("init", "image") else 0.0
             p.fit_image_error = avg_image_error(renderer.render(params), setup.target)

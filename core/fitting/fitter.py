@@ -12,7 +12,7 @@ Pipeline (scalismo-faces' standard fit, the tutorial's ``PRTFitter``):
 3b. With the mode finder (``options.mode_finder``): Levenberg–Marquardt on the log posterior
    (:mod:`.mode_finder`) from one or more starts; the image chain starts at the mode of the
    highest posterior. Deterministic (no random numbers): with it off, the chain is exactly the
-   reference's, draw for draw.
+   reference's, draw for draw. After the chain it polishes the chain's best state the same way.
 4. The image chain: proposals filtered by landmarks → prior → image likelihood (each an MH
    accept/reject; a rejection keeps the current state).
 5. Optionally, posterior samples: the same chain continues with the image log-likelihood divided
@@ -53,7 +53,8 @@ class FitStep:
     ``phase``: "pose" (the deterministic pose initialisation, one step per yaw start: not an
     MH step), "landmarks" (the landmark-only chain after the pose initialisation), "mode" (the
     mode finder: one step per Levenberg–Marquardt iteration, counted over its starts), "init"
-    (once, the start of the image chain, iteration 0), "image" (the image chain) or "sample"
+    (once, the start of the image chain, iteration 0), "image" (the image chain), "polish" (with
+    the mode finder: its steps from the image chain's best state by posterior) or "sample"
     (with ``options.samples``: the chain run on with the image likelihood divided by the
     sampling temperature; burn-in, then every ``sample_every``-th state kept).
     ``iteration`` counts from 1 within the phase, of ``total``. ``proposal``: the proposal's
@@ -192,6 +193,13 @@ def fit_steps(setup: FitSetup):
     if o.mode_finder:
         p = yield from _mode_search(terms, _mode_starts(terms, p, starts), stats)
     p, cur, best, best_img, best_post, best_post_val = yield from _image_chain(terms, p, rng, stats)
+    if o.mode_finder and o.chain_iterations > 0:
+        polished = yield from _mode_search(terms, [best_post], stats, "polish", (best, best_img))
+        values = (terms.log_lm(polished), terms.log_prior(polished), terms.log_image(polished))
+        if sum(values) > best_post_val:
+            best_post, best_post_val = polished, sum(values)
+        if values[2] > best_img:
+            best, best_img = polished, values[2]
     samples = []
     if o.samples > 0:
         samples, sample_stats = yield from _sampling(terms, p, cur, start, best, best_img, rng)
@@ -238,8 +246,8 @@ def _mode_starts(terms: FitTerms, p, starts):
     if not isinstance(starts, list):
         return [p]
     env = p.environment_map
-    out = [p, starts[1].with_environment_map(env), _along_ridge(p, 0.8), _along_ridge(p, 1.25)]
-    return out[:n]
+    out = [p, starts[1].with_environment_map(env), _along_ridge(p, 0.8), _along_ridge(p, 1.25)][:n]
+    return [q for k, q in enumerate(out) if q not in out[:k]]      # the landmark chain may not have moved
 
 
 def _along_ridge(p, factor):
@@ -252,14 +260,17 @@ def _along_ridge(p, factor):
         p.camera.copy_with(focal_length=p.camera.focal_length * factor))
 
 
-def _mode_search(terms: FitTerms, starts, stats):
+def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
     """The mode finder (:mod:`.mode_finder`) from each start; returns the mode of the highest
-    log posterior. Its steps are FitSteps of phase "mode", counted over all starts."""
+    log posterior. Its steps are FitSteps of phase ``phase`` ("mode" before the image chain,
+    "polish" from the chain's best after it), counted over all starts. Their ``best``: the best
+    mode so far by posterior — or, given ``image_best`` (state, log image), the better of the two
+    by image likelihood (the fit's best as the chain counts it)."""
     o = terms.options
     finder = ModeFinder(terms, o.mode_finder_iterations)
     total = len(starts) * o.mode_finder_iterations
     best, best_val, best_image = None, -math.inf, -math.inf
-    key = "mode:steps"
+    key = f"mode:{phase}"
     for k, start in enumerate(starts):
         blocks = blocks_of(terms.setup, start)
         steps = finder.steps(start, blocks)
@@ -272,8 +283,10 @@ def _mode_search(terms: FitTerms, starts, stats):
             acc, tried = stats.get(key, (0, 0))
             stats[key] = [acc + int(step.accepted), tried + 1]
             shown = (step.params, step.log_image) if step.log_posterior > best_val else (best, best_image)
-            yield FitStep("mode", k * o.mode_finder_iterations + step.iteration, total, key, step.accepted, step.log_image, step.log_landmarks,
-                          step.log_prior, step.params, shown[0], shown[1], stats)
+            if image_best is not None and image_best[1] >= shown[1]:
+                shown = image_best
+            yield FitStep(phase, k * o.mode_finder_iterations + step.iteration, total, key, step.accepted,
+                          step.log_image, step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
         if sum(vals) > best_val:
             best, best_val, best_image = mode, sum(vals), vals[2]
     return best
@@ -290,16 +303,16 @@ def _image_chain(terms: FitTerms, p, rng, stats):
     cur = (terms.log_lm(p), terms.log_prior(p), terms.log_image(p))
     best, best_img = p, cur[2]
     best_post, best_post_val = p, sum(cur)
-    yield FitStep("init", 0, o.iterations, "init", True, cur[2], cur[0], cur[1], p, best, best_img, stats)
+    yield FitStep("init", 0, o.chain_iterations, "init", True, cur[2], cur[0], cur[1], p, best, best_img, stats)
     chain = mh_chain(p, cur, [(terms.log_lm, 1.0), (terms.log_prior, 1.0), (terms.log_image, 1.0)], top,
-                     o.iterations, 0, rng, stats)
+                     o.chain_iterations, 0, rng, stats)
     for i, name, ok, p, cur in chain:
         if ok:
             if cur[2] > best_img:
                 best, best_img = p, cur[2]
             if sum(cur) > best_post_val:
                 best_post, best_post_val = p, sum(cur)
-        yield FitStep("image", i, o.iterations, name, ok, cur[2], cur[0], cur[1], p, best, best_img, stats)
+        yield FitStep("image", i, o.chain_iterations, name, ok, cur[2], cur[0], cur[1], p, best, best_img, stats)
     return p, cur, best, best_img, best_post, best_post_val
 
 

@@ -19,11 +19,13 @@ colour and SH light. Each iteration:
 3. at the moved state, solve the SH light and then the colour coefficients in closed form
    (both enter the rendering linearly: one exact least-squares solve each, the colour with its
    prior), which can only raise the objective for the state's own visibility;
-4. accept the state only if the *true* log posterior (re-rendered, new visibility) is higher;
-   otherwise raise λ and retry — so every accepted step raises the posterior.
+4. accept the state only if the *true* log posterior (re-rendered, new visibility) is higher.
+   Otherwise: if the step flipped outline pixels for the worse (more than ``FLIP_COST`` nats
+   each), pin those pixels' outline (a stiff well, ``BARRIER`` × the cost) and solve again;
+   else raise λ and retry — so every accepted step raises the posterior.
 
-It stops after ``max_iterations``, when no damped step raises the posterior, or when an accepted
-step gains less than ``tolerance`` nats. Deterministic: the same inputs give the same steps
+It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
+``STALL_ITERATIONS`` accepted steps in a row that gain less than ``tolerance`` nats each. Deterministic: the same inputs give the same steps
 (normal equations summed by einsum in one fixed order, whatever the BLAS thread count).
 """
 from __future__ import annotations
@@ -39,6 +41,9 @@ from ..render.params import ParameterError, RenderParameter
 TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
 MAX_TRIES = 12             # damped steps tried per iteration before giving up
 INITIAL_DAMPING = 1e-3
+FLIP_COST = 1.0           # nats: a flipped outline pixel costing more gets a barrier
+BARRIER = 8.0              # stiffness of a barrier per nat of the flip it prevents
+STALL_ITERATIONS = 3       # iterations in a row gaining less than the tolerance end the search
 
 
 @dataclass(frozen=True)
@@ -85,9 +90,9 @@ class ModeFinder:
         t = self.terms
         return t.log_lm(p), t.log_prior(p), t.log_image(p)
 
-    def _system(self, p, blocks, geometry=True, columns=None):
-        """Normal equations (JᵀJ, Jᵀr) of the stacked residuals at ``p`` (pixels, landmarks,
-        prior), restricted to ``columns`` (indices) if given."""
+    def _parts(self, p, blocks, geometry=True):
+        """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the
+        geometry) landmarks, prior."""
         lin = linearise_pixels(self.renderer, p, blocks, geometry=geometry)
         r_pix = ((lin.rgb - self.target[lin.pixels].T) / self.sigma).reshape(-1)
         J_pix = (lin.jacobian / self.sigma).reshape(-1, blocks.size)
@@ -100,25 +105,56 @@ class ModeFinder:
         J_prior = np.zeros((idx.size, blocks.size))
         J_prior[np.arange(idx.size), idx] = 1.0
         parts.append((blocks.coefficient_values(p), J_prior))
+        return lin, parts
+
+    @staticmethod
+    def _normal_equations(parts, columns=None):
+        """(JᵀJ, Jᵀr) of residual parts, restricted to ``columns`` if given (einsum: one fixed
+        summation order)."""
         if columns is not None:
             parts = [(r, J[:, columns]) for r, J in parts]
-        if geometry:
-            parts.append(self._silhouette_rows(lin, blocks))
         H = sum(np.einsum("ri,rj->ij", J, J) for _, J in parts)
         g = sum(np.einsum("ri,r->i", J, r) for r, J in parts)
         return H, g
 
-    def _silhouette_rows(self, lin, blocks):
+    def _pixel_values(self, p):
+        """(face pixels, their fg − bg) of ``p``'s rendering: the image term's per-pixel parts."""
+        ev = self.terms.image_evaluator
+        pixels, rgb = self.renderer.face_pixels(p)
+        d = rgb - self.target[pixels].T
+        return pixels, ev.norm - 0.5 * (d * d).sum(0) / (ev.sigma * ev.sigma) - ev.background[pixels]
+
+    def _bad_flips(self, before, after, barriers):
+        """Add to ``barriers`` (flat pixel → cost) the pixels the step from ``before`` to ``after``
+        (``_pixel_values``) covered or uncovered at a cost above ``FLIP_COST`` nats; True if any
+        new ones."""
+        (p0, v0), (p1, v1) = before, after
+        new = np.setdiff1d(p1, p0, assume_unique=True)
+        gone = np.setdiff1d(p0, p1, assume_unique=True)
+        order1 = np.argsort(p1)
+        cost_new = -v1[order1][np.searchsorted(p1[order1], new)] if new.size else np.zeros(0)
+        order0 = np.argsort(p0)
+        cost_gone = v0[order0][np.searchsorted(p0[order0], gone)] if gone.size else np.zeros(0)
+        added = False
+        for pix, cost in zip(np.concatenate([new, gone]), np.concatenate([cost_new, cost_gone])):
+            if cost > FLIP_COST and int(pix) not in barriers:
+                barriers[int(pix)] = float(cost)
+                added = True
+        return added
+
+    def _silhouette_rows(self, lin, blocks, barriers=None):
         """Residuals and Jacobian rows (n, P) of the silhouette's part of the image term, which a
         fixed visibility cannot see. For every face pixel i with a background 4-neighbour o (inside
-        the image), the silhouette's displacement e towards o (pixels) changes the objective in
-        steps: by +Δₒ when o is covered (with i's colour), by −Δᵢ when i is uncovered (Δ = fg − bg
-        of that colour against the target pixel). As a quadratic well −½κ(e − e*)²: where both
-        say stay (Δₒ ≤ 0 ≤ Δᵢ) a spring at e* = 0 whose cost at one pixel is the smaller step
-        (κ = 2·min(−Δₒ, Δᵢ)); where covering o gains (Δₒ > 0 ≤ Δᵢ), e* = +1 with κ = Δₒ; where
-        i is wrong (Δᵢ < 0, Δₒ ≤ 0), e* = −1 with κ = −Δᵢ; where the two disagree, nothing.
-        The silhouette's normal motion is that of the surface point under pixel i (first order,
-        for a smooth surface): e(δ) = u·motionᵢ·δ with u the unit step from i to o."""
+        the image), moving the outline by e pixels towards o changes the objective in steps of
+        Δ = fg − bg (of i's colour against the target pixel): +Δₒ when o is covered, −Δᵢ when i is
+        uncovered. As a quadratic well −½κ(e − e*)²: where both say stay (Δₒ ≤ 0 ≤ Δᵢ) a spring
+        at e* = 0 whose cost at one pixel is the smaller step (κ = 2·min(−Δₒ, Δᵢ)); where covering
+        o gains (Δₒ > 0 ≤ Δᵢ), e* = +1 with κ = Δₒ; where i is wrong (Δᵢ < 0, Δₒ ≤ 0), e* = −1 with
+        κ = −Δᵢ; where the two disagree, nothing. ``barriers``: flat pixel → cost (nats) of pixels a
+        tried step flipped for the worse; their pairs get a stiff spring that keeps the outline on
+        the side it is (e* = 0, κ = BARRIER·cost). The outline's normal motion is that of the surface
+        point under pixel i (first order, for a smooth surface): e(δ) = u·motionᵢ·δ, u the unit
+        step from i to o."""
         ev = self.terms.image_evaluator
         W, H = self.renderer_size
         K = lin.pixels.size
@@ -128,16 +164,16 @@ class ModeFinder:
         rows_i, rows_o, dirs = [], [], []
         for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             ox, oy = x + dx, y + dy
-            inside = (ox >= 0) & (ox < W) & (oy >= 0) & (oy < H)
-            k = np.flatnonzero(inside)
+            k = np.flatnonzero((ox >= 0) & (ox < W) & (oy >= 0) & (oy < H))
             o = oy[k] * W + ox[k]
             edge = where[o] < 0
             rows_i.append(k[edge])
             rows_o.append(o[edge])
             dirs.append(np.tile([dx, dy], (int(edge.sum()), 1)))
-        ki, po, u = np.concatenate(rows_i), np.concatenate(rows_o), np.concatenate(dirs).astype(np.float64)
+        ki, po = np.concatenate(rows_i), np.concatenate(rows_o)
         if ki.size == 0:
             return np.zeros(0), np.zeros((0, blocks.size))
+        u = np.concatenate(dirs).astype(np.float64)
         c = lin.rgb[:, ki]
         pi = lin.pixels[ki]
 
@@ -148,6 +184,14 @@ class ModeFinder:
         out, keep = d_out > 0, d_in >= 0
         e_star = np.where(out & keep, 1.0, np.where(~out & ~keep, -1.0, 0.0))
         kappa = np.select([~out & keep, out & keep, ~out & ~keep], [2 * np.minimum(-d_out, d_in), d_out, -d_in], 0.0)
+        if barriers:
+            flat = np.array(list(barriers), np.int64)
+            cost = np.zeros(W * H)
+            cost[flat] = list(barriers.values())
+            hit = np.maximum(cost[pi], cost[po])
+            stiff = hit > 0
+            e_star = np.where(stiff, 0.0, e_star)
+            kappa = np.where(stiff, np.maximum(kappa, BARRIER * hit), kappa)
         J = np.zeros((ki.size, blocks.size))
         g = lin.motion.shape[2]
         J[:, :g] = np.einsum("nd,ndg->ng", u, lin.motion[ki])
@@ -162,7 +206,7 @@ class ModeFinder:
             cols = np.arange(s[name].start, s[name].stop)
             if cols.size == 0:
                 continue
-            H, g = self._system(p, blocks, geometry=False, columns=cols)
+            H, g = self._normal_equations(self._parts(p, blocks, geometry=False)[1], cols)
             step = np.zeros(blocks.size)
             step[cols] = -np.linalg.lstsq(H, g, rcond=None)[0]
             p = blocks.apply(p, step)
@@ -177,13 +221,18 @@ class ModeFinder:
             qv = self.values(q)
             if sum(qv) > sum(vals):
                 p, vals = q, qv
-        damping = INITIAL_DAMPING
+        damping, small = INITIAL_DAMPING, 0
         for it in range(1, self.max_iterations + 1):
-            H, g = self._system(p, blocks)
-            scale = np.diag(H).copy()
-            scale[scale <= 0] = 1.0
+            lin, parts = self._parts(p, blocks)
+            H0, g0 = self._normal_equations(parts)
+            before = self._pixel_values(p)
+            barriers = {}
             accepted, gain = False, 0.0
             for _ in range(MAX_TRIES):
+                H, g = self._normal_equations([self._silhouette_rows(lin, blocks, barriers)])
+                H, g = H + H0, g + g0
+                scale = np.diag(H).copy()
+                scale[scale <= 0] = 1.0
                 try:
                     delta = -np.linalg.solve(H + damping * np.diag(scale), g)
                 except np.linalg.LinAlgError:
@@ -196,9 +245,13 @@ class ModeFinder:
                     p, vals, accepted = q, qv, True
                     damping = max(damping / 3.0, 1e-9)
                     break
-                damping *= 4.0
+                # a step that flipped outline pixels for the worse is tried again with those pinned;
+                # otherwise with more damping
+                if q is None or not self._bad_flips(before, self._pixel_values(q), barriers):
+                    damping *= 4.0
             yield ModeStep(it, self.max_iterations, accepted, p, vals[2], vals[0], vals[1], damping)
-            if not accepted or gain < self.tolerance:
+            small = small + 1 if gain < self.tolerance else 0
+            if not accepted or small == STALL_ITERATIONS:
                 break
         return p, vals
 

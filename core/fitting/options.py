@@ -24,13 +24,20 @@ def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, uni
 # surface of synthetic fits closest to nominal (docs/results.md, Uncertainty).
 SAMPLE_EFFECTIVE_PIXELS = 8.0
 
+# The image chain's default length: the reference's 10,000 iterations alone; after the mode
+# finder 2,000 reach the same image error as 10,000 (bench/mode_finder.py, docs/results.md).
+ITERATIONS_ALONE = 10000
+ITERATIONS_AFTER_MODE = 2000
+
 
 @dataclass(frozen=True)
 class FitOptions:
     """Options of one fit (scalismo-faces' standard fit, the tutorial's settings by default)."""
 
-    iterations: int = _opt(10000, "Iterations", "image-chain Metropolis-Hastings iterations",
-                           minimum=0, soft_max=50000)
+    iterations: int | None = _opt(None, "Iterations",
+                                  f"image-chain Metropolis-Hastings iterations; none: {ITERATIONS_ALONE:,}, or "
+                                  f"{ITERATIONS_AFTER_MODE:,} after the mode finder", minimum=0, soft_max=50000,
+                                  optional=True)
     landmark_iterations: int = _opt(1000, "Landmark iterations",
                                     "landmark-only chain after the pose initialisation (pose proposals)",
                                     minimum=0, soft_max=10000)
@@ -92,6 +99,15 @@ class FitOptions:
                                 "colour proposals, missing proposal Jacobians)")
 
 
+    @property
+    def chain_iterations(self) -> int:
+        """The image chain's iterations: ``iterations``, or by default 10,000 (2,000 after the
+        mode finder)."""
+        if self.iterations is not None:
+            return self.iterations
+        return ITERATIONS_AFTER_MODE if self.mode_finder else ITERATIONS_ALONE
+
+
 @dataclass(frozen=True)
 class OptionSpec:
     name: str
@@ -104,6 +120,12 @@ class OptionSpec:
     soft_max: float | None
     unit: str             # "" or "px"
     optional: bool        # None allowed (Blender: 0 means none)
+
+    @property
+    def none_value(self):
+        """What stands for none where a number must be given (Blender): 0, or −1 for an optional
+        count whose 0 means something (iterations)."""
+        return -1 if self.type is int and self.minimum == 0 else 0
 
     @property
     def flag(self) -> str:
@@ -151,13 +173,13 @@ def from_arguments(args: argparse.Namespace) -> FitOptions:
 
 def from_values(values: dict) -> FitOptions:
     """FitOptions from plain values (e.g. Blender properties), checked against the ranges; an
-    optional option's 0 (or None) means none."""
+    optional option's ``none_value`` (or None) means none."""
     out = {}
     for spec in OPTION_SPECS:
         if spec.name not in values:
             continue
         v = values[spec.name]
-        if spec.optional and (v is None or v == 0):
+        if spec.optional and (v is None or v == spec.none_value):
             out[spec.name] = None
             continue
         v = spec.type(v)

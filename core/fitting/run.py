@@ -94,7 +94,9 @@ class FitRun:
         o, last = self.setup.options, self.last
         if last is None:
             return 0
-        return last.iteration if last.phase == "image" else o.iterations if last.phase == "sample" else 0
+        if last.phase == "image":
+            return last.iteration
+        return o.chain_iterations if last.phase in ("polish", "sample") else 0
 
     def write(self, out_dir, write_png, *, model_uri="", extra=None, other_chains=(), seeds=()):
         """The fit's files in ``out_dir`` (:mod:`.outputs`): with posterior samples (and the run not

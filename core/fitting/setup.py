@@ -74,7 +74,7 @@ class FitSetup:
         object.__setattr__(self, "photo_size", (W, H))
         object.__setattr__(self, "target", t)
         object.__setattr__(self, "landmarks", landmarks)
-        if self.options.iterations < 0:
+        if self.options.iterations is not None and self.options.iterations < 0:
             raise MomoError(f"iterations must be ≥ 0, got {self.options.iterations}")
         if self.transfer_model is not None:
             self.transfer_model.check_model(self.model)

@@ -292,12 +292,25 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
 class PixelLinearisation:
     """Face pixels (K,) of a visibility, their colours rows (3, K), d colour/dδ (3, K, P)
     (columns of blocks not asked for are zero) and the image motion (K, 2, G) of the surface
-    point under each pixel with respect to the geometry blocks (pixels; G = 0 without them)."""
+    point under each pixel with respect to the geometry blocks (pixels; G = 0 without them);
+    the screen barycentrics (K, 3) of each pixel in its triangle and their gradients (K, 3, 2)
+    with respect to the sample position (per pixel of window x, y)."""
 
     pixels: np.ndarray
     rgb: np.ndarray
     jacobian: np.ndarray
     motion: np.ndarray
+    screen_barycentrics: np.ndarray = None
+    barycentric_gradients: np.ndarray = None
+
+    def edge_distance(self, rows, direction) -> np.ndarray:
+        """Distance (pixels) from the sample positions of pixels ``rows`` along ``direction``
+        (n, 2) (unit steps) to the edge where they leave their triangle (inf: never)."""
+        s = self.screen_barycentrics[rows]
+        rate = np.einsum("nid,nd->ni", self.barycentric_gradients[rows], direction)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(rate < 0, -s / rate, np.inf)
+        return np.clip(t.min(1), 0.0, None)
 
 
 def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visibility=None,
@@ -370,7 +383,7 @@ def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visi
     M, offset = color_transform_matrix(p.color_transform)
     rgb = rgb_pre @ M.T + offset
     J = np.einsum("ij,kjp->ikp", M, J)
-    return PixelLinearisation(vis.pixels, rgb.T, J, motion)
+    return PixelLinearisation(vis.pixels, rgb.T, J, motion, sbar, G)
 
 
 def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):

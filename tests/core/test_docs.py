@@ -10,7 +10,7 @@ def _default_text(spec):
     if spec.type is bool:
         return "on" if spec.default else "off"
     text = "none" if spec.default is None else str(spec.default)
-    return text + (" " + spec.unit if spec.unit else "") + (" (Blender: 0 = none)" if spec.optional else "")
+    return text + (" " + spec.unit if spec.unit else "") + (f" (Blender: {spec.none_value} = none)" if spec.optional else "")
 
 
 def test_the_fit_option_table_is_the_option_list(repo):

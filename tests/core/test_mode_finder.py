@@ -145,3 +145,36 @@ def test_without_the_mode_finder_the_fit_is_the_reference_chain(model, targets):
 
 
 OFF_DIGEST = "5eaa22e6b02ce3dbd307c71e36b68ad3c4d927e0d771bb3b3d03f8ed644df1d2"   # f6b3d62, numpy of .venv
+
+
+def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
+    """Started at the truth (8-bit target: the truth is not exactly the mode) the search stays."""
+    from momo_prt.core.fitting.metrics import ground_truth_errors
+    for img, lms, truth in targets:
+        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
+        finder = ModeFinder(FitTerms(setup), 20)
+        steps = finder.steps(truth, blocks_of(setup, truth))
+        while True:
+            try:
+                next(steps)
+            except StopIteration as stop:
+                mode, values = stop.value
+                break
+        assert 0 <= sum(values) - sum(finder.values(truth)) < 2.0
+        assert ground_truth_errors(setup.renderer, mode, truth, img)["avgShapeError"] < 0.1
+
+
+def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error(model, targets):
+    """From the landmarks alone (no chain), on two noise-free in-model targets: image error within
+    1.2× the truth's (8-bit rounding) and shape error below 1 mm; the reference chain alone
+    (10,000 iterations) stays at about 2× the truth's on these (docs/results.md)."""
+    from momo_prt.core.fitting.metrics import ground_truth_errors
+    for img, lms, truth in targets:
+        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
+        run = FitRun(setup)
+        phases = [step.phase for step in run.steps()]
+        assert "mode" in phases and "polish" not in phases
+        fit = ground_truth_errors(setup.renderer, run.result.best, truth, img)
+        ideal = ground_truth_errors(setup.renderer, truth, truth, img)
+        assert fit["avgImageError"] <= 1.2 * ideal["avgImageError"]
+        assert fit["avgShapeError"] < 1.0

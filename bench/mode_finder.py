@@ -1,0 +1,150 @@
+"""The mode finder against the reference's chain alone, side by side on noise-free in-model targets.
+
+    .venv/bin/python bench/mode_finder.py [--targets 12] [--seed 7] [--iterations 10000] [--jobs 2]
+                                          [--plot docs/images/time_to_quality.png] [--json out.json]
+
+Targets: ``core.uncertainty.posterior.calibration_targets`` (the built-in face, low mesh, 10 shape /
+10 colour components, no expression; coefficients N(0, 1), yaw ±0.6, pitch ±0.15, random SH
+light, 128²), rounded to 8 bits as a PNG would be; landmarks exact. Per target two fits with the
+same seed: the mode finder off (today's reference chain) and on (the default), both with
+``--iterations`` image iterations. Along each fit the best state's image error (mean RGB distance
+over the face) and shape error (mean vertex distance, mm) are taken at every mode-finder step and
+every 250 image iterations, against the fit's own wall time (the measuring itself not counted).
+
+Prints per target and a summary (medians, worst, failures = shape error > 3 mm, wall time), the
+image error relative to the truth's (8-bit rounding), and the same numbers for the mode finder
+followed by only 2,000 iterations (read off the curve: the chain's first 2,000 iterations are the
+same). ``--plot``: time to quality, median image error / truth's against seconds, both ways.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from _common import package
+
+CHECK_EVERY = 250
+
+
+def one_fit(model, target, mode_finder, iterations, seed=0):
+    """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals."""
+    from momo_prt.core.fitting.metrics import ground_truth_errors
+    from momo_prt.core.fitting.options import FitOptions
+    from momo_prt.core.fitting.run import FitRun
+    from momo_prt.core.fitting.setup import FitSetup
+    img, lms, truth = target
+    o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=mode_finder)
+    setup = FitSetup(model, img, lms, o)
+    run = FitRun(setup)
+    curve, measuring = [], 0.0
+    start = time.perf_counter()
+
+    def check(best):
+        nonlocal measuring
+        t0 = time.perf_counter()
+        e = ground_truth_errors(setup.view_renderer, best, truth, img)
+        curve.append((t0 - start - measuring, e["avgImageError"], e["avgShapeError"]))
+        measuring += time.perf_counter() - t0
+    for step in run.steps():
+        if step.phase == "mode" or step.phase == "init" or (step.phase == "image" and step.iteration % CHECK_EVERY == 0):
+            check(step.best)
+    seconds = time.perf_counter() - start - measuring
+    truth_error = ground_truth_errors(setup.view_renderer, truth, truth, img)["avgImageError"]
+    final = ground_truth_errors(setup.view_renderer, run.result.best, truth, img)
+    return {"curve": curve, "seconds": seconds, "truth_image_error": truth_error,
+            "image_error": final["avgImageError"], "shape_error": final["avgShapeError"],
+            "mode_steps": run.result.acceptance.get("mode:steps")}
+
+
+def at_iterations(result, n, iterations):
+    """(seconds, image error, shape error) of the curve's point after ``n`` image iterations."""
+    curve = result["curve"]
+    return curve[len(curve) - 1 - (iterations - n) // CHECK_EVERY]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--targets", type=int, default=12)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--iterations", type=int, default=10000)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--plot", default="")
+    ap.add_argument("--json", default="")
+    a = ap.parse_args()
+    package()
+    import numpy as np
+    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.uncertainty.posterior import calibration_targets
+    model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
+    targets = [(np.round(img * 255) / 255, lms, truth) for img, lms, truth in
+               calibration_targets(model, a.targets, a.seed)]
+
+    def work(k):
+        return {"off": one_fit(model, targets[k], False, a.iterations), "on": one_fit(model, targets[k], True, a.iterations)}
+    if a.jobs > 1:
+        import sys
+        sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
+        from conftest import in_two_processes_of_one_thread
+        rows = in_two_processes_of_one_thread(work, list(range(len(targets))))
+    else:
+        rows = [work(k) for k in range(len(targets))]
+    short = 2000
+    print("| target | off: image / truth's | off: shape mm | off: s | on: image / truth's | on: shape mm | on: s "
+          f"| on + {short}: image / truth's | shape mm | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    table = {"off": [], "on": [], "on_short": []}
+    for k, r in enumerate(rows):
+        t = r["off"]["truth_image_error"]
+        s_t, s_img, s_shape = at_iterations(r["on"], short, a.iterations)
+        table["off"].append((r["off"]["image_error"] / t, r["off"]["shape_error"], r["off"]["seconds"]))
+        table["on"].append((r["on"]["image_error"] / t, r["on"]["shape_error"], r["on"]["seconds"]))
+        table["on_short"].append((s_img / t, s_shape, s_t))
+        print(f"| {k} | " + " | ".join(f"{x:.2f} | {y:.3f} | {z:.1f}" for x, y, z in
+                                      (table["off"][-1], table["on"][-1], table["on_short"][-1])) + " |")
+    print()
+    print("| fit | median image / truth's | median shape mm | worst shape mm | failures (> 3 mm) | median s |")
+    print("|---|---|---|---|---|---|")
+    names = {"off": f"mode finder off, {a.iterations} iterations (reference)",
+             "on": f"mode finder on, {a.iterations} iterations", "on_short": f"mode finder on, {short} iterations"}
+    for key, vals in table.items():
+        v = np.array(vals)
+        print(f"| {names[key]} | {np.median(v[:, 0]):.2f} | {np.median(v[:, 1]):.3f} | {v[:, 1].max():.3f} | "
+              f"{int((v[:, 1] > 3).sum())} of {len(v)} | {np.median(v[:, 2]):.1f} |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f)
+    if a.plot:
+        plot(rows, a.plot)
+
+
+def plot(rows, path):
+    """Median over targets of the best's image error / the truth's against seconds."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for key, label, colour in (("off", "Metropolis-Hastings alone (reference)", "tab:gray"),
+                               ("on", "mode finder, then Metropolis-Hastings", "tab:blue")):
+        end = max(r[key]["curve"][-1][0] for r in rows)
+        grid = np.linspace(0, end, 200)
+        curves = []
+        for r in rows:
+            t = np.array([c[0] for c in r[key]["curve"]])
+            e = np.array([c[1] for c in r[key]["curve"]]) / r[key]["truth_image_error"]
+            idx = np.searchsorted(t, grid, side="right") - 1
+            curves.append(np.where(idx >= 0, e[np.maximum(idx, 0)], np.nan))
+        ax.plot(grid, np.nanmedian(np.array(curves), 0), label=label, color=colour)
+    ax.axhline(1.5, color="tab:red", lw=0.8, ls="--", label="1.5 × the truth's")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds (one fit, 2 fits at once on 2 cores)")
+    ax.set_ylabel("image error / the truth's (median)")
+    ax.set_title(f"Time to quality, {len(rows)} noise-free in-model targets")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+if __name__ == "__main__":
+    main()
