@@ -2,6 +2,7 @@
 targets) and qualitative (one photo)."""
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
@@ -23,6 +24,9 @@ def add_parser(sub):
     s.add_argument("--candidates", type=int, default=200, help="quantitative: candidate faces and lights (200)")
     s.add_argument("--iterations", type=int, default=100, help="fit iterations (tutorial 100; 10000 for results)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--mode-finder", action=argparse.BooleanOptionalAction, default=True,
+                   help="the fits' mode finder before the chain (default: on; --no-mode-finder: the chain alone, "
+                        "as the tutorial)")
     s.add_argument("--jobs", type=int, default=1, help="quantitative: targets fitted in parallel processes")
     s.add_argument("--expression-components", type=int, default=0,
                    help="quantitative: targets with expressions of this many components, fitted with them; the "
@@ -55,7 +59,8 @@ def _quantitative(args, model, delum, tm):
     t0 = time.perf_counter()
     settings = quantitative.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                                  iterations=args.iterations, seed=args.seed,
-                                                 n_expression=args.expression_components, samples=args.samples)
+                                                 n_expression=args.expression_components, samples=args.samples,
+                                                 mode_finder=args.mode_finder)
     extra = {}
     if args.scheduler or args.cluster:
         client = cluster_client(args)
@@ -90,7 +95,7 @@ def _qualitative(args, model, delum, tm):
     progress = progress_printer("fit")
     qualitative.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
                     progress=lambda name, step: progress(step.iteration, step.total) if step.phase == "image" else None,
-                    samples=args.samples)
+                    samples=args.samples, mode_finder=args.mode_finder)
     print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),
                       "seconds": round(time.perf_counter() - t0, 1)}))
     return 0

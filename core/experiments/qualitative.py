@@ -32,7 +32,7 @@ def detected_landmarks(target, model, source="photo"):
 
 
 def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
-        robust_light=None, progress=None, samples=0):
+        robust_light=None, progress=None, samples=0, mode_finder=True):
     """``landmarks`` None: detected in the photo (``detected_landmarks``). A photo larger than the
     fitting size is fitted on its crop around the face; the panels show that crop. ``samples`` >
     0: that many posterior samples per fit (the default sampling settings), their files in
@@ -43,7 +43,8 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     if landmarks is None:
         landmarks = detected_landmarks(target, deluminated)
     t0 = time.perf_counter()
-    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light, samples=samples)
+    opts = FitOptions(iterations=iterations, seed=seed, robust_light=robust_light, samples=samples,
+                      mode_finder=mode_finder)
     fits, uncertainty = _fit_both(model, deluminated, transfer_model, target, landmarks, opts, out_dir, progress)
     summary = {"iterations": iterations, "seed": seed, "wall_seconds": 0.0, "fits": {},
                "landmarks": {"source": source, "count": len(landmarks),

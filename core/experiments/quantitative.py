@@ -72,6 +72,7 @@ class QuantitativeSettings:
     samples: int = 0            # > 0: posterior samples per fit, and their calibration (raw and tempered)
     sample_every: int = 10
     sample_burn_in: int = 500
+    mode_finder: bool = True    # the fits' mode finder before (and polish after) the chain
 
 
 def default_init(size=128) -> RenderParameter:
@@ -149,7 +150,7 @@ def fit_options(settings, seed):
                       n_color=settings.n_color, pixel_sdev=settings.pixel_sdev, lm_sdev=settings.lm_sdev, seed=seed,
                       landmark_iterations=settings.landmark_iterations, n_expression=settings.n_expression,
                       samples=settings.samples, sample_every=settings.sample_every,
-                      sample_burn_in=settings.sample_burn_in)
+                      sample_burn_in=settings.sample_burn_in, mode_finder=settings.mode_finder)
 
 
 def run_target(setup: Setup, index: int, out_dir=None):
@@ -201,7 +202,7 @@ def posterior_calibration(fit_setup, result, truth, target, landmarks, settings)
     out = {"calibrated": posterior.calibration(model, posterior.summarise(model, result.best, [result.samples]), truth)}
     raw_opts = dataclasses.replace(fit_setup.options, iterations=0, landmark_iterations=0,
                                    with_pose_initialization=False, with_shl_optimizer=False,
-                                   sample_effective_pixels=None)
+                                   sample_effective_pixels=None, mode_finder=False)
     raw = run_fit(FitSetup(model, target, landmarks, raw_opts, fit_setup.transfer_model, result.best))
     out["raw"] = posterior.calibration(model, posterior.summarise(model, result.best, [raw.samples]), truth)
     return out

@@ -208,7 +208,7 @@ class ModeFinder:
                 continue
             H, g = self._normal_equations(self._parts(p, blocks, geometry=False)[1], cols)
             step = np.zeros(blocks.size)
-            step[cols] = -np.linalg.lstsq(H, g, rcond=None)[0]
+            step[cols] = -solve_spd(H, g)
             p = blocks.apply(p, step)
         return p
 
@@ -233,11 +233,7 @@ class ModeFinder:
                 H, g = H + H0, g + g0
                 scale = np.diag(H).copy()
                 scale[scale <= 0] = 1.0
-                try:
-                    delta = -np.linalg.solve(H + damping * np.diag(scale), g)
-                except np.linalg.LinAlgError:
-                    damping *= 4.0
-                    continue
+                delta = -solve_spd(H + damping * np.diag(scale), g)
                 q = self._candidate(lambda: self.solve_appearance(blocks.apply(p, delta), blocks))
                 qv = self.values(q) if q is not None else None
                 if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
@@ -264,3 +260,26 @@ class ModeFinder:
         except (ParameterError, np.linalg.LinAlgError, FloatingPointError):
             return None
         return q
+
+
+def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b for a symmetric positive semi-definite A (normal equations), by Cholesky in
+    plain numpy — LAPACK's blocked factorisations round differently with the BLAS thread count.
+    A relative ridge of 1e-12 of the largest diagonal keeps a semi-definite A (a direction the
+    data does not see, e.g. the depth under an orthographic camera) solvable: with b in the range
+    of A (normal equations) x is 0 there."""
+    A = np.array(A, np.float64)
+    n = len(A)
+    A[np.diag_indices(n)] += 1e-12 * max(float(np.abs(np.diag(A)).max(initial=0.0)), 1e-300)
+    L = np.zeros_like(A)
+    for j in range(n):
+        d = A[j, j] - np.einsum("i,i->", L[j, :j], L[j, :j])
+        L[j, j] = math.sqrt(d) if d > 0 else math.inf
+        L[j + 1:, j] = (A[j + 1:, j] - np.einsum("ki,i->k", L[j + 1:, :j], L[j, :j])) / L[j, j]
+    y = np.zeros(n)
+    for j in range(n):
+        y[j] = (b[j] - np.einsum("i,i->", L[j, :j], y[:j])) / L[j, j]
+    x = np.zeros(n)
+    for j in range(n - 1, -1, -1):
+        x[j] = (y[j] - np.einsum("i,i->", L[j + 1:, j], x[j + 1:])) / L[j, j]
+    return x

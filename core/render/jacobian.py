@@ -17,6 +17,10 @@ linearly; the colour transform is held fixed (a linear map of the shaded colour)
 shading: albedo ⊙ Σ kₗ Yₗ(n̂) Lₗ with n̂ the normalised interpolated world normal; the vertex
 normals (the unweighted sum of unit face normals) move with shape and expression. PRT:
 albedo ⊙ (Σ wᵢ Tᵢ(α))ᵀ D(R_poseᵀ) L, the transfer's slopes its linear model's.
+
+Every sum over pixels or vertices is an einsum (one fixed summation order): the mode finder's
+steps, and so the chain after them, are the same bit for bit whatever the BLAS thread count
+(a worker process runs with one thread).
 """
 from __future__ import annotations
 
@@ -232,14 +236,14 @@ def vertex_derivatives(p: RenderParameter, blocks: ParameterBlocks, points, shap
     mv = projection.model_view(p)
     A = mv[:3, :3]
     Rv_t = projection.world_to_eye(p.view)[:3, :3]
-    eye = points @ A.T + mv[:3, 3]
+    eye = np.einsum("nj,ij->ni", points, A) + mv[:3, 3]
     proj = _Projection(p)
     win = proj.window(eye)
     s, g = blocks.slices, blocks.geometry.stop
     d_eye = np.zeros((len(points), 3, g))
     dR = pose_rotation_derivatives(p.pose) * p.pose.scaling
     for k in range(3):
-        d_eye[:, :, k] = points @ (Rv_t @ dR[k]).T
+        d_eye[:, :, k] = np.einsum("nj,ij->ni", points, Rv_t @ dR[k])
     tr = s["translation"]
     d_eye[:, :, tr] = Rv_t[None, :, :tr.stop - tr.start]
     d_eye[:, :, s["shape"]] = np.einsum("ij,njk->nik", A, shape_rows)
@@ -381,7 +385,7 @@ def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visi
     for c in range(3):
         J[:, c, s["light"].start + c:s["light"].stop:3] = albedo[:, c:c + 1] * light_cols[:, :nl]
     M, offset = color_transform_matrix(p.color_transform)
-    rgb = rgb_pre @ M.T + offset
+    rgb = np.einsum("kj,ij->ki", rgb_pre, M) + offset
     J = np.einsum("ij,kjp->ikp", M, J)
     return PixelLinearisation(vis.pixels, rgb.T, J, motion, sbar, G)
 
@@ -404,7 +408,7 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     sign = np.sign(p.pose.scaling or 1.0)
     R = projection.pose_rotation(p.pose) * sign
     m = np.einsum("kj,kjx->kx", w, nrm_v[corner])                           # model-frame normal (K, 3)
-    n = m @ R.T
+    n = np.einsum("kj,ij->ki", m, R)
     length = np.linalg.norm(n, axis=1)
     safe = np.where(length > 0, length, 1.0)
     nh = n / safe[:, None]
@@ -412,7 +416,7 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     nl = min(len(L), 9)
     Lk = sh.LAMBERT_KERNEL[:nl, None] * L[:nl]                               # (nl, 3)
     Y = sh.basis_rows(nh.T, nl)                                              # (nl, K)
-    shading = (Lk.T @ Y).T
+    shading = np.einsum("lc,lk->kc", Lk, Y)
     light_cols = (sh.LAMBERT_KERNEL[:nl, None] * Y).T                        # (K, nl)
     if len(L) > nl:
         light_cols = np.concatenate([light_cols, np.zeros((len(nh), len(L) - nl))], 1)
@@ -439,10 +443,10 @@ def _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     L = np.vstack([L, np.zeros((max(0, nT - len(L)), 3))])[:nT]
     D, dD = model_light_derivatives(p.pose, nT)
     Lm = D @ L
-    S_v = T @ Lm                                                             # (n_used, 3)
+    S_v = np.einsum("vn,nc->vc", T, Lm)                                                            # (n_used, 3)
     shading = np.einsum("kj,kjc->kc", w, S_v[corner])
     t_pix = np.einsum("kj,kjn->kn", w, T[corner])                            # (K, nT)
-    light_cols = t_pix @ D                                                   # (K, nT) world-light basis
+    light_cols = np.einsum("kn,nm->km", t_pix, D)                                                  # (K, nT) world-light basis
     if g == 0:
         return shading, np.zeros(shading.shape + (0,)), light_cols
     d_shading = np.einsum("kjg,kjc->kcg", dw, S_v[corner])

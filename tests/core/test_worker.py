@@ -190,7 +190,8 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     phases = []
     here = run_steps(fit_progress(FitSetup(model, target, lms, options)),
                      lambda done, total, text, state, urgent: phases.append(text.split(" ·")[0]))
-    assert phases[0] == "pose initialisation" and "landmark chain" in phases and phases[-1] == "fitting"
+    assert phases[0] == "pose initialisation" and "landmark chain" in phases and "mode finder" in phases
+    assert "fitting" in phases and phases[-1] == "mode finder (polish)"
     inputs = FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in lms], options)
     args = {"inputs": inputs.as_dict(), "target": target}
     w = Worker("fit", args, interval=0.02)
@@ -199,8 +200,8 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     there = msgs[-1][1]
     assert there == here                 # same seed, same inputs: the same chain to the last bit
     seen = [m[4]["phase"] for m in msgs if m[0] == "progress"]
-    assert seen[0] == "pose" and "landmarks" in seen and seen[-1] == "image"
-    assert here["iteration"] == 300 and here["image_error"] > 0
+    assert seen[0] == "pose" and "landmarks" in seen and "mode" in seen and seen[-1] == "polish"
+    assert here["phase"] == "polish" and here["image_error"] > 0
     assert from_json(there["best"]).momo.shape != (0.0,) * 5
 
 
