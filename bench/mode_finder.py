@@ -1,6 +1,7 @@
 """The mode finder against the reference's chain alone, side by side on noise-free in-model targets.
 
     .venv/bin/python bench/mode_finder.py [--targets 12] [--seed 7] [--iterations 10000] [--jobs 2]
+                                          [--variant in-model|out-of-model]
                                           [--plot docs/images/time_to_quality.png] [--json out.json]
 
 Targets: ``core.uncertainty.posterior.calibration_targets`` (the built-in face, low mesh, 10 shape /
@@ -15,6 +16,11 @@ Prints per target and a summary (medians, worst, failures = shape error > 3 mm, 
 image error relative to the truth's (8-bit rounding), and the same numbers for the mode finder
 followed by only 2,000 iterations (read off the curve: the chain's first 2,000 iterations are the
 same). ``--plot``: time to quality, median image error / truth's against seconds, both ways.
+
+``--variant out-of-model``: targets the fitted model cannot represent exactly — rendered with 20
+shape and 20 colour components (10 of each fitted), over a real background (the top right
+128² of the astronaut photo: ``tools/fetch_astronaut.py`` fetches it into .cache/data), with
+sensor noise (σ = 0.01 per channel) before the 8-bit rounding; errors against that truth.
 """
 from __future__ import annotations
 
@@ -27,10 +33,12 @@ from _common import package
 CHECK_EVERY = 250
 
 
-def one_fit(model, target, mode_finder, iterations, seed=0):
-    """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals."""
-    from momo_prt.core.fitting.metrics import ground_truth_errors
+def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None):
+    """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals
+    (errors against the truth rendered with ``truth_model``, by default ``model``)."""
+    from momo_prt.core.fitting.metrics import avg_image_error, ground_truth_errors
     from momo_prt.core.fitting.options import FitOptions
+    from momo_prt.core.render.renderer import MoMoRenderer
     from momo_prt.core.fitting.run import FitRun
     from momo_prt.core.fitting.setup import FitSetup
     img, lms, truth = target
@@ -43,18 +51,42 @@ def one_fit(model, target, mode_finder, iterations, seed=0):
     def check(best):
         nonlocal measuring
         t0 = time.perf_counter()
-        e = ground_truth_errors(setup.view_renderer, best, truth, img)
+        e = ground_truth_errors(setup.view_renderer, best, truth, img, truth_model)
         curve.append((t0 - start - measuring, e["avgImageError"], e["avgShapeError"]))
         measuring += time.perf_counter() - t0
     for step in run.steps():
         if step.phase == "mode" or step.phase == "init" or (step.phase == "image" and step.iteration % CHECK_EVERY == 0):
             check(step.best)
     seconds = time.perf_counter() - start - measuring
-    truth_error = ground_truth_errors(setup.view_renderer, truth, truth, img)["avgImageError"]
-    final = ground_truth_errors(setup.view_renderer, run.result.best, truth, img)
+    truth_render = MoMoRenderer(truth_model) if truth_model is not None else setup.view_renderer
+    truth_error = avg_image_error(truth_render.render(truth), img)
+    final = ground_truth_errors(setup.view_renderer, run.result.best, truth, img, truth_model)
     return {"curve": curve, "seconds": seconds, "truth_image_error": truth_error,
             "image_error": final["avgImageError"], "shape_error": final["avgShapeError"],
             "mode_steps": run.result.acceptance.get("mode:steps")}
+
+
+def out_of_model_targets(truth_model, count, seed):
+    """Targets of ``truth_model`` (as ``calibration_targets``) over the astronaut photo's top right
+    128², with N(0, 0.01²) sensor noise, rounded to 8 bits."""
+    import os
+    import numpy as np
+    import matplotlib.image
+    from momo_prt.core.uncertainty.posterior import calibration_targets
+    photo = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "data", "astronaut.png")
+    if not os.path.exists(photo):
+        raise SystemExit(f"{photo} not found: run tools/fetch_astronaut.py first")
+    background = np.asarray(matplotlib.image.imread(photo), np.float64)[:128, -128:, :3]
+    rng = np.random.default_rng(seed + 1)
+    out = []
+    for img, lms, truth in calibration_targets(truth_model, count, seed):
+        from momo_prt.core.render.renderer import MoMoRenderer
+        mask = MoMoRenderer(truth_model).render(truth)[..., 3] == 1
+        img = img.copy()
+        img[~mask, :3] = background[~mask]
+        img[..., :3] = np.clip(img[..., :3] + rng.normal(0, 0.01, img[..., :3].shape), 0, 1)
+        out.append((np.round(img * 255) / 255, lms, truth))
+    return out
 
 
 def at_iterations(result, n, iterations):
@@ -69,6 +101,7 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--iterations", type=int, default=10000)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--variant", choices=("in-model", "out-of-model"), default="in-model")
     ap.add_argument("--plot", default="")
     ap.add_argument("--json", default="")
     a = ap.parse_args()
@@ -76,12 +109,19 @@ def main():
     import numpy as np
     from momo_prt.core.model.synthetic import synthesize
     from momo_prt.core.uncertainty.posterior import calibration_targets
-    model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
-    targets = [(np.round(img * 255) / 255, lms, truth) for img, lms, truth in
-               calibration_targets(model, a.targets, a.seed)]
+    face = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face
+    model = face.truncate(10, 10, 0).neutral()
+    truth_model = None
+    if a.variant == "in-model":
+        targets = [(np.round(img * 255) / 255, lms, truth) for img, lms, truth in
+                   calibration_targets(model, a.targets, a.seed)]
+    else:
+        truth_model = face.truncate(20, 20, 0).neutral()
+        targets = out_of_model_targets(truth_model, a.targets, a.seed)
 
     def work(k):
-        return {"off": one_fit(model, targets[k], False, a.iterations), "on": one_fit(model, targets[k], True, a.iterations)}
+        return {key: one_fit(model, targets[k], on, a.iterations, truth_model=truth_model)
+                for key, on in (("off", False), ("on", True))}
     if a.jobs > 1:
         import sys
         sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))

@@ -164,7 +164,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
                                 setup.options.chain_iterations if state["phase"] in ("polish", "sample") else 0)
             self._write_uncertainty(obj, setup, params, state.get("samples"))
-            p.fit_log_likelihood = state["best_log_image"] if state["phase"] in ("init", "image") else 0.0
+            p.fit_log_likelihood = (state["best_log_image"] if state["phase"] in ("mode", "init", "image", "polish")
+                                    else 0.0)
             p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
             p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
             # the face's colours keep the albedo (the material shows it; the world relights it)

@@ -13,8 +13,9 @@ colour and SH light. Each iteration:
    linearise the pixel colours with the visibility held fixed (analytic Jacobians,
    :func:`core.render.jacobian.linearise_pixels`), the landmarks and the prior, and add the
    silhouette's part of the image term, which a fixed visibility cannot see, as quadratic
-   wells on the silhouette's displacement (:meth:`ModeFinder._silhouette_rows`): without it the
-   steps trade a few nats inside the face for pixels flipped at its outline worth ten each;
+   wells on the silhouette's displacement (:meth:`ModeFinder._silhouette_rows`): without them
+   the steps trade a few nats inside the face for pixels flipped at its outline, worth about ten
+   nats each at 128²;
 2. solve the damped normal equations (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr (Marquardt scaling);
 3. at the moved state, solve the SH light and then the colour coefficients in closed form
    (both enter the rendering linearly: one exact least-squares solve each, the colour with its
@@ -25,8 +26,9 @@ colour and SH light. Each iteration:
    else raise λ and retry — so every accepted step raises the posterior.
 
 It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
-``STALL_ITERATIONS`` accepted steps in a row that gain less than ``tolerance`` nats each. Deterministic: the same inputs give the same steps
-(normal equations summed by einsum in one fixed order, whatever the BLAS thread count).
+``STALL_ITERATIONS`` accepted steps in a row that gain less than ``tolerance`` nats each.
+Deterministic: the same inputs give the same steps (sums by einsum in one fixed order and a
+plain-numpy Cholesky, whatever the BLAS thread count). It draws no random numbers.
 """
 from __future__ import annotations
 
@@ -35,13 +37,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..render.jacobian import ParameterBlocks, landmark_linearisation, linearise_pixels
+from ..render.jacobian import (ParameterBlocks, appearance_basis, color_rows_of, landmark_linearisation,
+                               linearise_pixels)
 from ..render.params import ParameterError, RenderParameter
 
 TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
 MAX_TRIES = 12             # damped steps tried per iteration before giving up
 INITIAL_DAMPING = 1e-3
-FLIP_COST = 1.0           # nats: a flipped outline pixel costing more gets a barrier
+FLIP_COST = 1.0            # nats: a flipped outline pixel costing more gets a barrier
 BARRIER = 8.0              # stiffness of a barrier per nat of the flip it prevents
 STALL_ITERATIONS = 3       # iterations in a row gaining less than the tolerance end the search
 
@@ -83,6 +86,7 @@ class ModeFinder:
         self.sigma = terms.options.pixel_sdev
         self.lm_sigma = terms.options.lm_sdev
         self.renderer_size = setup.size
+        self._color_rows = None
 
     # -- objective -------------------------------------------------------------------------
     def values(self, p):
@@ -202,15 +206,26 @@ class ModeFinder:
         """``p`` with the SH light, then the colour coefficients, each replaced by its exact
         least-squares solution for ``p``'s visibility (the colour's with its N(0, 1) prior)."""
         s = blocks.slices
-        for name in ("light", "color"):
-            cols = np.arange(s[name].start, s[name].stop)
-            if cols.size == 0:
-                continue
-            H, g = self._normal_equations(self._parts(p, blocks, geometry=False)[1], cols)
-            step = np.zeros(blocks.size)
-            step[cols] = -solve_spd(H, g)
-            p = blocks.apply(p, step)
-        return p
+        if self._color_rows is None or self._color_rows.shape[0] != 3 * blocks.n_color:
+            self._color_rows = color_rows_of(self.renderer.model, blocks.n_color)
+        basis = appearance_basis(self.renderer, p, self._color_rows)
+        target = self.target[basis.pixels]
+        L = p.environment_map.array
+        beta = np.asarray(p.momo.color[:blocks.n_color], np.float64)
+        step = np.zeros(blocks.size)
+        # the light: no prior
+        r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
+        J = basis.light_jacobian().reshape(-1, 3 * len(L)) / self.sigma
+        d_light = -solve_spd(*self._normal_equations([(r, J)]))
+        L = L + d_light.reshape(-1, 3)
+        step[s["light"]] = d_light
+        if blocks.n_color:
+            # then the colour, with its N(0, 1) prior
+            r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
+            J = basis.color_jacobian(L).reshape(-1, blocks.n_color) / self.sigma
+            H, g = self._normal_equations([(r, J), (beta, np.eye(blocks.n_color))])
+            step[s["color"]] = -solve_spd(H, g)
+        return blocks.apply(p, step)
 
     # -- search ------------------------------------------------------------------------------
     def steps(self, p, blocks: ParameterBlocks):

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import scipy.sparse
 
 from . import projection, sh
 from .params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
@@ -268,18 +269,20 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
     a, b, c = (P[corners[:, k]] for k in range(3))
     da, db, dc = (dP[corners[:, k]] for k in range(3))
     u, v, du, dv = b - a, c - a, db - da, dc - da
-    cr = np.cross(u, v)
-    dcr = np.cross(du, v[:, :, None], axisa=1, axisb=1, axisc=1) + np.cross(u[:, :, None], dv, axisa=1, axisb=1, axisc=1)
-    length = np.linalg.norm(cr, axis=1)
+    cr = _cross(u, v)
+    dcr = _cross(du, v[:, :, None]) + _cross(u[:, :, None], dv)              # (m, 3, P)
+    length = np.sqrt(np.einsum("mi,mi->m", cr, cr))
     ok = length > 0
-    f = np.divide(cr, length[:, None], out=np.zeros_like(cr), where=ok[:, None])
+    safe = np.where(ok, length, 1.0)
+    f = np.where(ok[:, None], cr / safe[:, None], 0.0)
     df = np.where(ok[:, None, None], (dcr - f[:, :, None] * np.einsum("mi,mik->mk", f, dcr)[:, None, :])
-                  / np.where(ok, length, 1.0)[:, None, None], 0.0)
-    acc = np.zeros((len(ring), 3))
-    d_acc = np.zeros((len(ring), 3, dP.shape[2]))
-    for k in range(3):
-        np.add.at(acc, corners[:, k], f)
-        np.add.at(d_acc, corners[:, k], df)
+                  / safe[:, None, None], 0.0)
+    # the sums over each vertex's triangles as one sparse product (sequential: the same bits always)
+    m = len(tri)
+    incidence = scipy.sparse.csr_matrix((np.ones(3 * m), (corners.T.ravel(), np.tile(np.arange(m), 3))),
+                                        shape=(len(ring), m))
+    acc = incidence @ f
+    d_acc = (incidence @ df.reshape(m, -1)).reshape(len(ring), 3, -1)
     local = np.searchsorted(ring, vertices)
     S, dS = acc[local], d_acc[local]
     ls = np.linalg.norm(S, axis=1)
@@ -288,6 +291,12 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
     d_nrm = np.where(ok[:, None, None], (dS - nrm[:, :, None] * np.einsum("ni,nik->nk", nrm, dS)[:, None, :])
                      / np.where(ok, ls, 1.0)[:, None, None], 0.0)
     return nrm, d_nrm
+
+
+def _cross(u, v):
+    """Cross products along axis 1 of (n, 3[, P]) arrays (broadcasting over the rest)."""
+    return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)
 
 
 # -- pixels ------------------------------------------------------------------------------------
@@ -397,12 +406,12 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     model = renderer.model
     shape = renderer.shape(p.momo)
     if geometry and (blocks.n_shape or blocks.n_expression):
-        def d_points(ids):
-            out = np.zeros((len(ids), 3, g))
-            out[:, :, s["shape"]] = _model_rows(model.shape, ids, blocks.n_shape)
-            out[:, :, s["expression"]] = _model_rows(model.expression, ids, blocks.n_expression)
-            return out
-        nrm_v, d_nrm_v = vertex_normal_derivatives(shape.points, model.triangles, used, d_points)
+        def d_points(ids):          # the shape and expression columns only (the rest move no normal)
+            return np.concatenate([_model_rows(model.shape, ids, blocks.n_shape),
+                                   _model_rows(model.expression, ids, blocks.n_expression)], 2)
+        nrm_v, d_coeff = vertex_normal_derivatives(shape.points, model.triangles, used, d_points)
+        d_nrm_v = np.zeros((len(used), 3, g))
+        d_nrm_v[:, :, s["shape"].start:s["expression"].stop] = d_coeff
     else:
         nrm_v, d_nrm_v = shape.normals[used], np.zeros((len(used), 3, g))
     sign = np.sign(p.pose.scaling or 1.0)
@@ -428,7 +437,7 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     dn[:, :, 0:3] += np.einsum("rij,kj->kir", dR, m)
     dnh = (dn - nh[:, :, None] * np.einsum("ki,kig->kg", nh, dn)[:, None, :]) / safe[:, None, None]
     grad = sh_gradient_rows(nh.T, nl)                                        # (nl, 3, K)
-    d_shading = np.einsum("lc,lxk,kxg->kcg", Lk, grad, dnh)
+    d_shading = np.einsum("cxk,kxg->kcg", np.einsum("lc,lxk->cxk", Lk, grad), dnh)   # two steps: far fewer products
     return shading, d_shading, light_cols
 
 
@@ -450,7 +459,7 @@ def _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     if g == 0:
         return shading, np.zeros(shading.shape + (0,)), light_cols
     d_shading = np.einsum("kjg,kjc->kcg", dw, S_v[corner])
-    d_shading[:, :, 0:3] += np.einsum("kn,rnm,mc->kcr", t_pix, dD, L)
+    d_shading[:, :, 0:3] += np.einsum("kn,rnc->kcr", t_pix, np.einsum("rnm,mc->rnc", dD, L))
     for name, slopes in (("shape", tm.T), ("expression", tm.E)):
         sl = s[name]
         k = min(sl.stop - sl.start, slopes.shape[0])
@@ -458,6 +467,68 @@ def _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry):
             slope_v = np.einsum("jnm,mc->njc", np.asarray(slopes[:k][:, used], np.float64), Lm)   # (n_used, k, 3)
             d_shading[:, :, sl.start:sl.start + k] += np.einsum("kj,kjnc->kcn", w, slope_v[corner])
     return shading, d_shading, light_cols
+
+
+@dataclass(frozen=True, eq=False)
+class AppearanceBasis:
+    """What the rendered face pixels are linear in, for fixed geometry: per pixel (K of them)
+    the albedo (K, 3), d albedo/d colour coefficient (K, 3, n_c), the light basis (K, n_L) — the
+    radiance per unit SH coefficient of a channel, before the albedo (local: kₗ·Yₗ(n̂); PRT: the
+    transfer's model-frame projection of the world light) — and the colour transform
+    c' = M c + offset. rgb = M·(albedo ⊙ (light_basis · L)) + offset."""
+
+    pixels: np.ndarray
+    albedo: np.ndarray
+    color_basis: np.ndarray
+    light_basis: np.ndarray
+    M: np.ndarray
+    offset: np.ndarray
+
+    def rgb(self, albedo, L) -> np.ndarray:
+        """(K, 3) colours for per-pixel albedo (K, 3) and light L (n_L, 3)."""
+        pre = albedo * np.einsum("kl,lc->kc", self.light_basis, L)
+        return np.einsum("kj,ij->ki", pre, self.M) + self.offset
+
+    def light_jacobian(self) -> np.ndarray:
+        """d rgb / d L (K, 3, n_L·3), coefficient-major with channels inner (the light block's order)."""
+        J = np.einsum("ic,kc,kl->kilc", self.M, self.albedo, self.light_basis)
+        return J.reshape(len(self.pixels), 3, -1)
+
+    def color_jacobian(self, L) -> np.ndarray:
+        """d rgb / d colour coefficients (K, 3, n_c) under light L."""
+        shading = np.einsum("kl,lc->kc", self.light_basis, L)
+        return np.einsum("ic,kcn,kc->kin", self.M, self.color_basis, shading)
+
+
+def appearance_basis(renderer, p: RenderParameter, color_rows: np.ndarray) -> AppearanceBasis:
+    """The :class:`AppearanceBasis` of ``p``'s face pixels from the renderer's cached fragments;
+    ``color_rows``: the colour model's scaled basis as per-vertex rows (3·n_c, N), row c·n_c + j."""
+    frag = renderer.fragments(p)
+    vis = frag.visibility
+    L = p.environment_map.array
+    transfer = getattr(frag, "transfer", None)
+    if transfer is not None:
+        bands = sh.bands_for(transfer.shape[0])
+        D = sh.rotation_matrix(projection.pose_rotation(p.pose).T, bands)
+        light = np.einsum("nk,nm->km", transfer, D)[:, :len(L)]
+        if light.shape[1] < len(L):
+            light = np.concatenate([light, np.zeros((light.shape[0], len(L) - light.shape[1]))], 1)
+    else:
+        nl = min(len(L), 9)
+        light = (sh.LAMBERT_KERNEL[:nl, None] * sh.basis_rows(frag.normals, nl)).T
+        if len(L) > nl:
+            light = np.concatenate([light, np.zeros((light.shape[0], len(L) - nl))], 1)
+    nc = color_rows.shape[0] // 3
+    basis = vis.interpolate_rows(color_rows, renderer.model.triangles).reshape(3, nc, -1).transpose(2, 0, 1)
+    M, offset = color_transform_matrix(p.color_transform)
+    return AppearanceBasis(vis.pixels, np.ascontiguousarray(frag.albedo.T), basis, light, M, offset)
+
+
+def color_rows_of(model, n_color: int) -> np.ndarray:
+    """The colour model's first ``n_color`` scaled modes as per-vertex rows (3·n_color, N)."""
+    N = model.n_vertices
+    U = np.asarray(model.color.basis[:, :n_color], np.float64) * model.color.std[:n_color]
+    return np.ascontiguousarray(U.reshape(N, 3, n_color).transpose(1, 2, 0).reshape(3 * n_color, N))
 
 
 def render_fixed(renderer, p: RenderParameter, visibility) -> np.ndarray:

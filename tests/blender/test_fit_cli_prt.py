@@ -54,7 +54,10 @@ def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
     assert read_image(out / "compare.png").shape == (128, 384, 4)
     lines = (out / "trace.csv").read_text().splitlines()
     assert lines[0].startswith("phase,iteration,proposal,accepted") and "avgShapeError" in lines[0]
-    assert len(lines) == 1 + 100 + 1 + 400
+    phases = [line.split(",")[0] for line in lines[1:]]
+    assert phases.count("landmarks") == 100 and phases.count("init") == 1 and phases.count("image") == 400
+    assert phases.count("mode") > 0 and phases.count("polish") > 0 and len(lines) == 1 + len(phases)
+    assert phases.index("init") > phases.index("mode") and phases.index("polish") > phases.index("init")
 
 
 def test_cli_fit_bad_input(cli, synthetic_low, tmp_path):
@@ -111,7 +114,7 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
     proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
                              str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
                              "--iterations", "1000000", "--landmark-iterations", "50", "--shape-components", "8",
-                             "--color-components", "8"],
+                             "--color-components", "8", "--mode-finder-iterations", "3"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(8.0)                     # loading, pose initialisation, then image-chain iterations
     proc.send_signal(signal.SIGINT)
