@@ -266,13 +266,21 @@ class ModeFinder:
                 break
         return p, vals
 
-    @staticmethod
-    def _candidate(make):
-        """The state ``make()`` builds, or None where it is not a valid state (e.g. NaN, a
-        camera behind the face)."""
+    def _candidate(self, make):
+        """The state ``make()`` builds, or None where it is not a valid state: NaN, a camera behind
+        the face, or light and albedo that are not physical — a non-positive ambient (SH DC) term
+        in a channel, or a negative mean albedo over the face pixels in a channel. (Albedo and light
+        trade off exactly, s·albedo under L/s, s < 0 included; the chain's small moves never cross
+        to negative albedo, a least-squares step can.)"""
         try:
             q = make()
         except (ParameterError, np.linalg.LinAlgError, FloatingPointError):
+            return None
+        L = q.environment_map.array
+        if len(L) and (L[0] <= 0).any():
+            return None
+        frag = self.renderer.fragments(q)
+        if frag.visibility.count and (frag.albedo.mean(1) < 0).any():
             return None
         return q
 
