@@ -20,7 +20,8 @@ colour and SH light. Each iteration:
 3. at the moved state, solve the SH light and then the colour coefficients in closed form
    (both enter the rendering linearly: one exact least-squares solve each, the colour with its
    prior), which can only raise the objective for the state's own visibility;
-4. accept the state only if the *true* log posterior (re-rendered, new visibility) is higher.
+4. keep every coefficient within ±3 standard deviations (:func:`project`) and accept the
+   state only if the *true* log posterior (re-rendered, new visibility) is higher.
    Otherwise: if the step flipped outline pixels for the worse (more than ``FLIP_COST`` nats
    each), pin those pixels' outline (a stiff well, ``BARRIER`` × the cost) and solve again;
    else raise λ and retry — so every accepted step raises the posterior.
@@ -46,6 +47,7 @@ MAX_TRIES = 12             # damped steps tried per iteration before giving up
 INITIAL_DAMPING = 1e-3
 FLIP_COST = 1.0            # nats: a flipped outline pixel costing more gets a barrier
 BARRIER = 8.0              # stiffness of a barrier per nat of the flip it prevents
+COEFFICIENT_BOX = 3.0      # standard deviations: the coefficients' range (:func:`project`)
 STALL_ITERATIONS = 3       # iterations in a row gaining less than the tolerance end the search
 
 
@@ -220,18 +222,29 @@ class ModeFinder:
         L = L + d_light.reshape(-1, 3)
         step[s["light"]] = d_light
         if blocks.n_color:
-            # then the colour, with its N(0, 1) prior
+            # then the colour, with its N(0, 1) prior, inside the box: coefficients the solution
+            # takes beyond it are held at the bound and the rest solved again
             r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
             J = basis.color_jacobian(L).reshape(-1, blocks.n_color) / self.sigma
             H, g = self._normal_equations([(r, J), (beta, np.eye(blocks.n_color))])
-            step[s["color"]] = -solve_spd(H, g)
+            fixed = np.zeros(blocks.n_color, bool)
+            d = np.zeros(blocks.n_color)
+            for _ in range(3):
+                free = ~fixed
+                d[free] = -solve_spd(H[np.ix_(free, free)], g[free] + H[np.ix_(free, fixed)] @ d[fixed])
+                out = np.abs(beta + d) > COEFFICIENT_BOX
+                if not out.any():
+                    break
+                d[out] = np.sign(beta + d)[out] * COEFFICIENT_BOX - beta[out]
+                fixed |= out
+            step[s["color"]] = d
         return blocks.apply(p, step)
 
     # -- search ------------------------------------------------------------------------------
     def steps(self, p, blocks: ParameterBlocks):
         """Generator of :class:`ModeStep` from ``p``; returns (the mode, its log values)."""
         vals = self.values(p)
-        q = self._candidate(lambda: self.solve_appearance(p, blocks))
+        q = self._candidate(lambda: project(self.solve_appearance(p, blocks)))
         if q is not None:
             qv = self.values(q)
             if sum(qv) > sum(vals):
@@ -245,11 +258,11 @@ class ModeFinder:
             accepted, gain = False, 0.0
             for _ in range(MAX_TRIES):
                 H, g = self._normal_equations([self._silhouette_rows(lin, blocks, barriers)])
-                H, g = H + H0, g + g0
+                H, g = _hold_at_bounds(H + H0, g + g0, blocks, p)
                 scale = np.diag(H).copy()
                 scale[scale <= 0] = 1.0
                 delta = -solve_spd(H + damping * np.diag(scale), g)
-                q = self._candidate(lambda: self.solve_appearance(blocks.apply(p, delta), blocks))
+                q = self._candidate(lambda: project(self.solve_appearance(project(blocks.apply(p, delta)), blocks)))
                 qv = self.values(q) if q is not None else None
                 if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
                     gain = sum(qv) - sum(vals)
@@ -283,6 +296,36 @@ class ModeFinder:
         if frag.visibility.count and (frag.albedo.mean(1) < 0).any():
             return None
         return q
+
+
+def _hold_at_bounds(H, g, blocks, p):
+    """The normal equations with the coefficients that sit on the box and are pushed outwards
+    held (their step 0): their rows and columns replaced by the identity, their gradient by 0."""
+    idx = blocks.coefficients
+    values = blocks.coefficient_values(p)
+    pushed = (np.abs(values) >= COEFFICIENT_BOX - 1e-9) & (np.sign(values) * -g[idx] > 0)
+    if not pushed.any():
+        return H, g
+    held = idx[pushed]
+    H, g = H.copy(), g.copy()
+    H[held, :] = 0.0
+    H[:, held] = 0.0
+    H[held, held] = 1.0
+    g[held] = 0.0
+    return H, g
+
+
+def project(p: RenderParameter) -> RenderParameter:
+    """``p`` with every shape, expression and colour coefficient clipped to ±``COEFFICIENT_BOX``
+    standard deviations. The posterior has no such bound, but where the model cannot match the
+    photo its mode can lie far outside the model's range: along the albedo–light ambiguity (a
+    darker albedo under a brighter light renders the same) to a black albedo under a light
+    hundreds of times too bright, or in shapes no face has. The chain's small moves never get
+    there; the box keeps the mode finder where the model is a face."""
+    m = p.momo
+    b = COEFFICIENT_BOX
+    clip = lambda v: tuple(np.clip(np.asarray(v, np.float64), -b, b))     # noqa: E731
+    return p.with_momo(m.copy_with(shape=clip(m.shape), color=clip(m.color), expression=clip(m.expression)))
 
 
 def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
