@@ -7,15 +7,14 @@
 Targets: ``core.uncertainty.posterior.calibration_targets`` (the built-in face, low mesh, 10 shape /
 10 colour components, no expression; coefficients N(0, 1), yaw ±0.6, pitch ±0.15, random SH
 light, 128²), rounded to 8 bits as a PNG would be; landmarks exact. Per target two fits with the
-same seed: the mode finder off (today's reference chain) and on (the default), both with
-``--iterations`` image iterations. Along each fit the best state's image error (mean RGB distance
+same seed: the mode finder off with ``--iterations`` image iterations (the reference's chain,
+today's default before the mode finder) and the default (the mode finder, 2,000 iterations, the
+polish). Along each fit the best state's image error (mean RGB distance
 over the face) and shape error (mean vertex distance, mm) are taken at every mode-finder step and
 every 250 image iterations, against the fit's own wall time (the measuring itself not counted).
 
 Prints per target and a summary (medians, worst, failures = shape error > 3 mm, wall time), the
-image error relative to the truth's (8-bit rounding), and the same numbers for the mode finder
-followed by only 2,000 iterations (read off the curve: the chain's first 2,000 iterations are the
-same). ``--plot``: time to quality, median image error / truth's against seconds, both ways.
+image error relative to the truth's (8-bit rounding). ``--plot``: time to quality, median image error / truth's against seconds, both ways.
 
 ``--variant out-of-model``: targets the fitted model cannot represent exactly — rendered with 20
 shape and 20 colour components (10 of each fitted), over a real background (the top right
@@ -89,12 +88,6 @@ def out_of_model_targets(truth_model, count, seed):
     return out
 
 
-def at_iterations(result, n, iterations):
-    """(seconds, image error, shape error) of the curve's point after ``n`` image iterations."""
-    curve = result["curve"]
-    return curve[len(curve) - 1 - (iterations - n) // CHECK_EVERY]
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--targets", type=int, default=12)
@@ -120,8 +113,8 @@ def main():
         targets = out_of_model_targets(truth_model, a.targets, a.seed)
 
     def work(k):
-        return {key: one_fit(model, targets[k], on, a.iterations, truth_model=truth_model)
-                for key, on in (("off", False), ("on", True))}
+        return {"off": one_fit(model, targets[k], False, a.iterations, truth_model=truth_model),
+                "on": one_fit(model, targets[k], True, None, truth_model=truth_model)}
     if a.jobs > 1:
         import sys
         sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
@@ -129,24 +122,20 @@ def main():
         rows = in_two_processes_of_one_thread(work, list(range(len(targets))))
     else:
         rows = [work(k) for k in range(len(targets))]
-    short = 2000
-    print("| target | off: image / truth's | off: shape mm | off: s | on: image / truth's | on: shape mm | on: s "
-          f"| on + {short}: image / truth's | shape mm | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    table = {"off": [], "on": [], "on_short": []}
+    print("| target | off: image / truth's | off: shape mm | off: s | on: image / truth's | on: shape mm | on: s |")
+    print("|---|---|---|---|---|---|---|")
+    table = {"off": [], "on": []}
     for k, r in enumerate(rows):
         t = r["off"]["truth_image_error"]
-        s_t, s_img, s_shape = at_iterations(r["on"], short, a.iterations)
         table["off"].append((r["off"]["image_error"] / t, r["off"]["shape_error"], r["off"]["seconds"]))
         table["on"].append((r["on"]["image_error"] / t, r["on"]["shape_error"], r["on"]["seconds"]))
-        table["on_short"].append((s_img / t, s_shape, s_t))
         print(f"| {k} | " + " | ".join(f"{x:.2f} | {y:.3f} | {z:.1f}" for x, y, z in
-                                      (table["off"][-1], table["on"][-1], table["on_short"][-1])) + " |")
+                                      (table["off"][-1], table["on"][-1])) + " |")
     print()
     print("| fit | median image / truth's | median shape mm | worst shape mm | failures (> 3 mm) | median s |")
     print("|---|---|---|---|---|---|")
-    names = {"off": f"mode finder off, {a.iterations} iterations (reference)",
-             "on": f"mode finder on, {a.iterations} iterations", "on_short": f"mode finder on, {short} iterations"}
+    names = {"off": f"mode finder off, {a.iterations} iterations (the reference's chain)",
+             "on": "mode finder on, 2000 iterations and the polish (the default)"}
     for key, vals in table.items():
         v = np.array(vals)
         print(f"| {names[key]} | {np.median(v[:, 0]):.2f} | {np.median(v[:, 1]):.3f} | {v[:, 1].max():.3f} | "

@@ -24,9 +24,8 @@ def add_parser(sub):
     s.add_argument("--candidates", type=int, default=200, help="quantitative: candidate faces and lights (200)")
     s.add_argument("--iterations", type=int, default=100, help="fit iterations (tutorial 100; 10000 for results)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--mode-finder", action=argparse.BooleanOptionalAction, default=True,
-                   help="the fits' mode finder before the chain (default: on; --no-mode-finder: the chain alone, "
-                        "as the tutorial)")
+    s.add_argument("--mode-finder", action=argparse.BooleanOptionalAction, default=False,
+                   help="the fits' mode finder before the chain (default: off, the chain alone, as the tutorial)")
     s.add_argument("--jobs", type=int, default=1, help="quantitative: targets fitted in parallel processes")
     s.add_argument("--expression-components", type=int, default=0,
                    help="quantitative: targets with expressions of this many components, fitted with them; the "

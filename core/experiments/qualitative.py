@@ -32,7 +32,7 @@ def detected_landmarks(target, model, source="photo"):
 
 
 def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
-        robust_light=None, progress=None, samples=0, mode_finder=True):
+        robust_light=None, progress=None, samples=0, mode_finder=False):
     """``landmarks`` None: detected in the photo (``detected_landmarks``). A photo larger than the
     fitting size is fitted on its crop around the face; the panels show that crop. ``samples`` >
     0: that many posterior samples per fit (the default sampling settings), their files in

@@ -72,7 +72,7 @@ class QuantitativeSettings:
     samples: int = 0            # > 0: posterior samples per fit, and their calibration (raw and tempered)
     sample_every: int = 10
     sample_burn_in: int = 500
-    mode_finder: bool = True    # the fits' mode finder before (and polish after) the chain
+    mode_finder: bool = False   # the fits' mode finder before (and polish after) the chain
 
 
 def default_init(size=128) -> RenderParameter:

@@ -211,6 +211,8 @@ class ModeFinder:
         if self._color_rows is None or self._color_rows.shape[0] != 3 * blocks.n_color:
             self._color_rows = color_rows_of(self.renderer.model, blocks.n_color)
         basis = appearance_basis(self.renderer, p, self._color_rows)
+        if basis.pixels.size == 0:          # nothing rendered: nothing to solve for
+            return p
         target = self.target[basis.pixels]
         L = p.environment_map.array
         beta = np.asarray(p.momo.color[:blocks.n_color], np.float64)
@@ -251,6 +253,8 @@ class ModeFinder:
                 p, vals = q, qv
         damping, small = INITIAL_DAMPING, 0
         for it in range(1, self.max_iterations + 1):
+            if self.renderer.visibility(p).count == 0:      # the face is not in the image
+                break
             lin, parts = self._parts(p, blocks)
             H0, g0 = self._normal_equations(parts)
             before = self._pixel_values(p)

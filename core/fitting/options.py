@@ -63,9 +63,10 @@ class FitOptions:
                                 "photos larger than this (longer side) are fitted on a square crop around the "
                                 "landmarks, scaled to this size; results are for the whole photo; none: the "
                                 "photo as it is", minimum=16, maximum=4096, unit="px", optional=True)
-    mode_finder: bool = _opt(True, "Mode finder",
-                             "before the image chain, find the posterior's mode by Levenberg–Marquardt on the fit's own "
-                             "objective (analytic Jacobians; off: the reference's chain alone)")
+    mode_finder: bool = _opt(False, "Mode finder",
+                             "before the image chain, search the posterior's mode by Levenberg–Marquardt on the fit's own "
+                             "objective (analytic Jacobians), and polish the chain's best after it; off: the "
+                             "reference's chain alone")
     mode_finder_iterations: int = _opt(40, "Mode-finder iterations",
                                        "at most this many Levenberg–Marquardt iterations per start", minimum=1,
                                        maximum=1000)

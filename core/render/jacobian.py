@@ -263,6 +263,9 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
     want = np.zeros(n_all, bool)
     want[vertices] = True
     tri = triangles[want[triangles].any(1)]
+    if len(tri) == 0:
+        P = d_points_of(np.zeros(0, np.int64)).shape[2]
+        return np.zeros((len(vertices), 3)), np.zeros((len(vertices), 3, P))
     ring, inv = np.unique(tri, return_inverse=True)
     corners = inv.reshape(-1, 3)
     P, dP = points[ring], d_points_of(ring)
@@ -492,7 +495,7 @@ class AppearanceBasis:
     def light_jacobian(self) -> np.ndarray:
         """d rgb / d L (K, 3, n_L·3), coefficient-major with channels inner (the light block's order)."""
         J = np.einsum("ic,kc,kl->kilc", self.M, self.albedo, self.light_basis)
-        return J.reshape(len(self.pixels), 3, -1)
+        return J.reshape(len(self.pixels), 3, 3 * self.light_basis.shape[1])
 
     def color_jacobian(self, L) -> np.ndarray:
         """d rgb / d colour coefficients (K, 3, n_c) under light L."""
@@ -519,7 +522,7 @@ def appearance_basis(renderer, p: RenderParameter, color_rows: np.ndarray) -> Ap
         if len(L) > nl:
             light = np.concatenate([light, np.zeros((light.shape[0], len(L) - nl))], 1)
     nc = color_rows.shape[0] // 3
-    basis = vis.interpolate_rows(color_rows, renderer.model.triangles).reshape(3, nc, -1).transpose(2, 0, 1)
+    basis = vis.interpolate_rows(color_rows, renderer.model.triangles).reshape(3, nc, vis.count).transpose(2, 0, 1)
     M, offset = color_transform_matrix(p.color_transform)
     return AppearanceBasis(vis.pixels, np.ascontiguousarray(frag.albedo.T), basis, light, M, offset)
 

@@ -42,7 +42,7 @@ def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
               "--out", out, "--iterations", "400", "--landmark-iterations", "100", "--shape-components", "8",
               "--color-components", "8", "--ground-truth", tmp_path / "gt.rps",
               # the truth's camera: the position error is only meaningful at the true distance and focal length
-              "--no-adapt-distance", "--no-focal-length")
+              "--no-adapt-distance", "--no-focal-length", "--mode-finder")
     assert res.returncode == 0, res.stderr
     for f in ("fit.rps", "fit.png", "albedo.png", "compare.png", "trace.csv", "summary.json"):
         assert (out / f).exists(), f
@@ -114,7 +114,7 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
     proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
                              str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
                              "--iterations", "1000000", "--landmark-iterations", "50", "--shape-components", "8",
-                             "--color-components", "8", "--mode-finder-iterations", "3"],
+                             "--color-components", "8"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(8.0)                     # loading, pose initialisation, then image-chain iterations
     proc.send_signal(signal.SIGINT)

@@ -43,6 +43,9 @@ CASES = {
     "explicit": {"iterations": 120, "landmark_iterations": 40, "seed": 7, "n_shape": 5, "n_color": 4,
                  "pixel_sdev": 0.05, "lm_sdev": 3.0, "adapt_distance": False, "with_focal_length": False,
                  "robust_light": 0.2, "reference_bugs": True},
+    # the mode finder before and after the chain (deterministic: the same fit everywhere too)
+    "mode_finder": {"iterations": 100, "landmark_iterations": 40, "seed": 5, "mode_finder": True,
+                    "mode_finder_iterations": 15},
 }
 
 

@@ -159,9 +159,7 @@ def test_a_4000x3000_photo_is_fitted_on_a_crop_and_overlays_the_whole_photo(phot
     projected = {l.name: np.array(l.point) for l in renderer.render_landmarks(fitted)}
     err = np.mean([np.linalg.norm(projected[n] - target[n]) for n in target if n in projected])
     assert err == pytest.approx(summary["landmark_error_px"] / crop["scale"], rel=1e-3)
-    # photo pixels (≈ 3.5 px in the 256² crop): the built-in face cannot match this person, and
-    # near the posterior's mode (the mode finder) the image outweighs the landmarks (σ = 2 px)
-    assert err < 40.0
+    assert err < 25.0                         # photo pixels (≈ 2 px in the 256² crop)
     # rendered at full size, the face covers the photo's face: its landmarks' box
     img = renderer.render(fitted)
     mask = img[..., 3] > 0.5

@@ -170,7 +170,8 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error(model, targ
     (10,000 iterations) stays at about 2× the truth's on these (docs/results.md)."""
     from momo_prt.core.fitting.metrics import ground_truth_errors
     for img, lms, truth in targets:
-        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
+        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
+                                                     mode_finder=True))
         run = FitRun(setup)
         phases = [step.phase for step in run.steps()]
         assert "mode" in phases and "polish" not in phases
@@ -178,3 +179,16 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error(model, targ
         ideal = ground_truth_errors(setup.renderer, truth, truth, img)
         assert fit["avgImageError"] <= 1.2 * ideal["avgImageError"]
         assert fit["avgShapeError"] < 1.0
+
+
+def test_a_state_that_renders_nothing_ends_the_search_without_an_error(model, targets):
+    img, lms, _ = targets[0]
+    setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
+    start = setup.initial_parameters
+    away = start.with_pose(start.pose.with_translation((5000.0, 0.0, -1000.0)))      # beside the image
+    assert setup.renderer.visibility(away).count == 0
+    steps = ModeFinder(FitTerms(setup), 5).steps(away, blocks_of(setup, away))
+    with pytest.raises(StopIteration) as stop:
+        next(steps)
+    mode, values = stop.value.value
+    assert mode == away and values[2] == -np.inf

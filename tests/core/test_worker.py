@@ -181,7 +181,7 @@ def fit_inputs(tmp_path_factory, fake_ao):
     target = r.render(truth)
     target[target[..., 3] == 0, :3] = 0.4
     target[..., 3] = 1.0
-    options = FitOptions(iterations=300, landmark_iterations=100, n_shape=5, n_color=5, seed=3)
+    options = FitOptions(iterations=300, landmark_iterations=100, n_shape=5, n_color=5, seed=3, mode_finder=True)
     return path, model, target, r.render_landmarks(truth), options
 
 
