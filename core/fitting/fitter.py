@@ -241,12 +241,15 @@ def _mode_starts(terms: FitTerms, p, starts):
     """The mode finder's starts (``options.mode_finder_starts`` of them): ``p`` (the landmark
     chain's best, lit), the pose initialisation's state with ``p``'s light, then ``p`` moved along
     the perspective ridge (distance and focal length × 0.8, × 1.25: the ambiguity landmarks
-    leave); one start without a pose initialisation."""
+    leave; where both are fitted); one start without a pose initialisation."""
     n = terms.options.mode_finder_starts
     if not isinstance(starts, list):
         return [p]
-    env = p.environment_map
-    out = [p, starts[1].with_environment_map(env), _along_ridge(p, 0.8), _along_ridge(p, 1.25)][:n]
+    o = terms.options
+    out = [p, starts[1].with_environment_map(p.environment_map)]
+    if o.adapt_distance and o.with_focal_length:     # the ridge only where both are fitted
+        out += [_along_ridge(p, 0.8), _along_ridge(p, 1.25)]
+    out = out[:n]
     return [q for k, q in enumerate(out) if q not in out[:k]]      # the landmark chain may not have moved
 
 
