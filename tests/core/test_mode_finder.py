@@ -3,13 +3,9 @@ perspective and orthographic, with expressions, turned heads with silhouette pix
 search itself (never lowers the posterior; with it off the fit is the reference's chain)."""
 from __future__ import annotations
 
-import hashlib
-import json
-
 import numpy as np
 import pytest
 
-from momo_prt.core.files.params_io import to_json
 from momo_prt.core.fitting.fitter import FitTerms
 from momo_prt.core.fitting.mode_finder import ModeFinder, blocks_of
 from momo_prt.core.fitting.options import FitOptions
@@ -129,22 +125,57 @@ def test_mode_finder_never_lowers_the_posterior(model, targets):
     assert previous > sum(finder.values(start)) + 100
 
 
-def _fit_digest(model, target, **options):
-    img, lms, _ = target
-    o = FitOptions(iterations=300, landmark_iterations=100, n_shape=10, n_color=10, n_expression=0, **options)
-    run = FitRun(FitSetup(model, img, lms, o), trace=True)
-    run.run()
-    doc = json.dumps(to_json(run.best), sort_keys=True) + json.dumps(run.rows, sort_keys=True, default=repr)
-    return hashlib.sha256(doc.encode()).hexdigest()
+REFERENCE_COMMIT = "f6b3d62"      # the last commit before the mode finder
+
+# The same short fit in a checkout given as argv[1] (its own cli.py bootstrap, synthetic face and
+# targets); argv[2] "off": with mode_finder=False (an option the reference commit does not have).
+DIGEST_SCRIPT = """
+import hashlib, json, runpy, sys
+runpy.run_path(sys.argv[1] + "/cli.py")["load_package"]()
+import numpy as np
+from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.uncertainty.posterior import calibration_targets
+from momo_prt.core.fitting.options import FitOptions
+from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.fitting.run import FitRun
+from momo_prt.core.files.params_io import to_json
+model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
+img, lms, truth = calibration_targets(model, 2, 7)[0]
+img = np.round(img * 255) / 255
+extra = {"mode_finder": False} if sys.argv[2] == "off" else {}
+o = FitOptions(iterations=300, landmark_iterations=100, n_shape=10, n_color=10, n_expression=0, **extra)
+run = FitRun(FitSetup(model, img, lms, o), trace=True)
+run.run()
+doc = json.dumps(to_json(run.best), sort_keys=True) + json.dumps(run.rows, sort_keys=True, default=repr)
+print(hashlib.sha256(doc.encode()).hexdigest())
+"""
 
 
-def test_without_the_mode_finder_the_fit_is_the_reference_chain(model, targets):
-    """The digest of fit.rps and the trace of a short fit with the mode finder off is the one the
-    fit gave before the mode finder existed (same seed, inputs and numpy)."""
-    assert _fit_digest(model, targets[0], mode_finder=False) == OFF_DIGEST
+def test_without_the_mode_finder_the_fit_is_the_reference_chain(repo, tmp_path, require):
+    """fit.rps and the trace of a short fit with the mode finder off are, bit for bit, those of the
+    code before the mode finder existed (its tree from git, run by this interpreter: the same numpy,
+    the same BLAS threads)."""
+    import io
+    import subprocess
+    import sys
+    import tarfile
+    archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", REFERENCE_COMMIT],
+                             capture_output=True)
+    require(archive.returncode == 0, f"the checkout's git history (commit {REFERENCE_COMMIT}) is needed: "
+                                     + archive.stderr.decode(errors="replace").strip())
+    old = tmp_path / "reference"
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+        tar.extractall(old, filter="data") if hasattr(tarfile, "data_filter") else tar.extractall(old)
+    script = tmp_path / "digest.py"
+    script.write_text(DIGEST_SCRIPT)
 
-
-OFF_DIGEST = "5eaa22e6b02ce3dbd307c71e36b68ad3c4d927e0d771bb3b3d03f8ed644df1d2"   # f6b3d62, numpy of .venv
+    def digest(tree, flag):
+        r = subprocess.run([sys.executable, str(script), str(tree), flag], capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip()
+    reference, ours = digest(old, "reference"), digest(repo, "off")
+    assert len(reference) == 64 and ours == reference
 
 
 def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
