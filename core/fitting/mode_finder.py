@@ -38,8 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..render.jacobian import (ParameterBlocks, appearance_basis, color_rows_of, landmark_linearisation,
-                               linearise_pixels)
+from ..render.jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of,
+                               landmark_linearisation, linearise_pixels)
 from ..render.params import ParameterError, RenderParameter
 
 TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
@@ -72,9 +72,7 @@ class ModeStep:
 def blocks_of(setup, p: RenderParameter) -> ParameterBlocks:
     """The fitted blocks of a setup's fit at state ``p``: every coefficient the state has, the
     distance and focal length as the options say."""
-    o = setup.options
-    return ParameterBlocks(len(p.momo.shape), len(p.momo.color), len(p.momo.expression),
-                           len(p.environment_map.coefficients), o.adapt_distance, o.with_focal_length)
+    return blocks_for(setup.renderer, p, setup.options.adapt_distance, setup.options.with_focal_length)
 
 
 class ModeFinder:
