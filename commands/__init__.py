@@ -15,11 +15,11 @@ import sys
 import warnings
 
 from ..core.errors import MomoError
-from . import (bake, deluminate, experiment, fit, info, instance, landmarks, params, render, synth, texture,
+from . import (bake, convert, deluminate, experiment, fit, info, instance, landmarks, params, render, synth, texture,
                transfer_model)
 from .common import CliError
 
-COMMANDS = (info, synth, instance, render, bake, transfer_model, deluminate, fit, experiment, landmarks, texture,
+COMMANDS = (info, convert, synth, instance, render, bake, transfer_model, deluminate, fit, experiment, landmarks, texture,
             params)
 
 

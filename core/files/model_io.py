@@ -12,6 +12,12 @@ another root):
 * ``M/version/{majorVersion, minorVersion}`` scalar ints.
 * ``metadata/landmarks/json`` (scalismo landmark JSON) or ``metadata/landmarks/text``
   (TLMS 3D); each landmark is mapped to the nearest vertex within a tolerance.
+* This project's additions, which other readers ignore (scalismo-faces reads only the above):
+  ``metadata/expression/{kind, names}`` — ``kind`` "blendshapes" marks a named blendshape
+  expression model (see core/model/morphable.py; the PCA datasets then hold the unit deltas and
+  their squared norms), ``names`` a JSON list; ``metadata/source/{licence, provenance}`` — the
+  converted source's licence text and a JSON record of where the file came from;
+  ``metadata/uv/{coordinates (T, 2), triangles (M, 3)}`` — the source's own per-corner UV layout.
 
 The writer produces what the current scalismo-faces reader accepts: float32 data,
 int32 cells, scalar int32 versions (0.9), 1-element noiseVariance, JSON landmarks
@@ -20,6 +26,7 @@ as a scalar string. Writes are atomic.
 from __future__ import annotations
 
 import datetime
+import json
 import os
 
 import h5py
@@ -253,12 +260,52 @@ def read_model(uri) -> MorphableModel:
                 epoints, etris, _ = _read_representer(r, "expression")
                 _check_same_mesh(r, "expression", points, tris, epoints, etris)
                 expression, versions["expression"] = _read_pca(r, "expression", len(points))
+                expression = _read_expression_kind(r, expression)
             landmarks, warnings = _read_landmarks(r, points)
+            metadata = {key: r.string(f"metadata/source/{key}") for key in SOURCE_RECORDS
+                        if r.has(f"metadata/source/{key}")}
+            uv = _read_uv(r, len(tris))
         except (OSError, KeyError, RuntimeError) as e:
             # h5py raises these for corrupted or truncated files
             raise ModelFileError(path, "", f"corrupted or truncated file ({e})") from None
     return MorphableModel(points, tris, shape, color, expression, landmarks,
-                          source=os.path.abspath(path), warnings=warnings, versions=versions)
+                          source=os.path.abspath(path), warnings=warnings, versions=versions,
+                          metadata=metadata, uv=uv)
+
+
+SOURCE_RECORDS = ("licence", "provenance")
+
+
+def _read_expression_kind(r: _Reader, expression: PCAModel) -> PCAModel:
+    kind = r.string("metadata/expression/kind") if r.has("metadata/expression/kind") else "pca"
+    names = ()
+    if r.has("metadata/expression/names"):
+        try:
+            names = json.loads(r.string("metadata/expression/names"))
+            if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+                raise ValueError
+        except ValueError:
+            raise r.err("metadata/expression/names", "is not a JSON list of names") from None
+        if len(names) != expression.rank:
+            raise r.err("metadata/expression/names", f"has {len(names)} names for {expression.rank} components")
+    if kind not in ("pca", "blendshapes"):
+        raise r.err("metadata/expression/kind", f"unknown kind '{kind}' (expected pca or blendshapes)")
+    return PCAModel(expression.mean, expression.basis, expression.variance, expression.noise_variance,
+                    kind, tuple(names))
+
+
+def _read_uv(r: _Reader, n_triangles):
+    if not r.has("metadata/uv/coordinates"):
+        return None
+    uvs = r.array("metadata/uv/coordinates", 2)
+    corners = r.array("metadata/uv/triangles", 2, "iu").astype(np.int64)
+    if uvs.shape[1] != 2:
+        raise r.err("metadata/uv/coordinates", f"has shape {uvs.shape}, expected (T, 2)")
+    if corners.shape != (n_triangles, 3):
+        raise r.err("metadata/uv/triangles", f"has shape {corners.shape}, expected ({n_triangles}, 3)")
+    if corners.size and (corners.min() < 0 or corners.max() >= len(uvs)):
+        raise r.err("metadata/uv/triangles", f"indices out of range [0, {len(uvs) - 1}]")
+    return uvs.astype(np.float64), corners
 
 
 def _check_same_mesh(r, sub, points, tris, other_points, other_tris):
@@ -330,6 +377,20 @@ def write_model(model: MorphableModel, path) -> None:
             lm = meta.create_group("landmarks")
             text = format_landmark_json((l.name, l.point) for l in model.landmarks.values())
             _write_string(lm, "json", text)
+            e = model.expression
+            if e is not None and (e.kind != "pca" or e.names):
+                g = meta.create_group("expression")
+                _write_string(g, "kind", e.kind)
+                _write_string(g, "names", json.dumps(list(e.names)))
+            records = {k: v for k, v in model.metadata.items() if k in SOURCE_RECORDS}
+            if records:
+                g = meta.create_group("source")
+                for key, value in records.items():
+                    _write_string(g, key, value)
+            if model.uv is not None:
+                g = meta.create_group("uv")
+                g.create_dataset("coordinates", data=np.asarray(model.uv[0], np.float32))
+                g.create_dataset("triangles", data=np.asarray(model.uv[1], np.int32))
 
 
 def model_info(model: MorphableModel) -> dict:
@@ -342,6 +403,9 @@ def model_info(model: MorphableModel) -> dict:
         "noise_variance": {"shape": model.shape.noise_variance, "color": model.color.noise_variance,
                            **({"expression": model.expression.noise_variance} if model.expression else {})},
         "landmarks": sorted(model.landmarks),
+        "expression_kind": model.expression.kind if model.expression else None,
+        **({"expression_names": list(model.expression.names)} if model.expression and model.expression.names else {}),
+        **({"provenance": json.loads(model.metadata["provenance"])} if "provenance" in model.metadata else {}),
         "version": dict(model.versions),
         "warnings": list(model.warnings),
     }

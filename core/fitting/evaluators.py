@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from ..model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
+
 LOG_2PI = math.log(2 * math.pi)
 HISTOGRAM_BINS = 25
 
@@ -95,9 +97,26 @@ def landmarks_log_value(predicted: np.ndarray, target: np.ndarray, sigma: float)
     return float(n * (-LOG_2PI - 2 * math.log(sigma)) - 0.5 * (d * d).sum() / (sigma * sigma))
 
 
-def prior_log_value(shape, color, expression=()) -> float:
+def prior_log_value(shape, color, expression=(), blendshapes: bool = False) -> float:
     """N(0, 1) prior on the shape, colour and expression coefficients (an empty vector
-    contributes 0)."""
+    contributes 0). With ``blendshapes`` the expression coefficients are blendshape weights:
+    a half-normal N(0, σ_b²) truncated to [0, 1] (σ_b = ``BLENDSHAPE_PRIOR_SDEV``), −inf outside."""
+    if blendshapes:
+        return prior_log_value(shape, color) + blendshape_log_prior(expression)
     a = np.concatenate([np.asarray(shape, np.float64).ravel(), np.asarray(color, np.float64).ravel(),
                         np.asarray(expression, np.float64).ravel()])
     return float(-0.5 * a.size * LOG_2PI - 0.5 * (a * a).sum())
+
+
+def blendshape_log_prior(weights) -> float:
+    """Σ log density of the truncated half-normal on [0, 1] (normalised), −inf outside [0, 1]."""
+    w = np.asarray(weights, np.float64).ravel()
+    if w.size == 0:
+        return 0.0
+    lo, hi = BLENDSHAPE_BOUNDS
+    if (w < lo).any() or (w > hi).any():
+        return -math.inf
+    s = BLENDSHAPE_PRIOR_SDEV
+    # density 2 φ(w/s) / (s · erf(1/(s√2))) on [0, 1]
+    log_norm = math.log(2.0) - 0.5 * LOG_2PI - math.log(s) - math.log(math.erf(hi / (s * math.sqrt(2.0))))
+    return float(w.size * log_norm - 0.5 * ((w / s) ** 2).sum())

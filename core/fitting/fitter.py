@@ -154,9 +154,10 @@ class FitTerms:
     def log_lm(self, q):
         return evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.options.lm_sdev)
 
-    @staticmethod
-    def log_prior(q):
-        return evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression)
+    def log_prior(self, q):
+        e = self.setup.work.expression
+        return evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression,
+                                          e is not None and e.is_blendshapes)
 
     def log_image(self, q):
         pixels, rgb = self.setup.renderer.face_pixels(q)

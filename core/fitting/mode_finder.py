@@ -41,6 +41,7 @@ import numpy as np
 from ..render.jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of,
                                landmark_linearisation, linearise_pixels)
 from ..render.params import ParameterError, RenderParameter
+from ..model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
 
 TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
 MAX_TRIES = 12             # damped steps tried per iteration before giving up
@@ -87,6 +88,8 @@ class ModeFinder:
         self.lm_sigma = terms.options.lm_sdev
         self.renderer_size = setup.size
         self._color_rows = None
+        e = setup.work.expression
+        self.blendshapes = e is not None and e.is_blendshapes
 
     # -- objective -------------------------------------------------------------------------
     def values(self, p):
@@ -106,9 +109,10 @@ class ModeFinder:
             parts.append((((win - self.terms.target_xy) / self.lm_sigma).reshape(-1),
                           (J_lm / self.lm_sigma).reshape(-1, blocks.size)))
         idx = blocks.coefficients
+        scale = prior_scale(blocks, self.blendshapes)
         J_prior = np.zeros((idx.size, blocks.size))
-        J_prior[np.arange(idx.size), idx] = 1.0
-        parts.append((blocks.coefficient_values(p), J_prior))
+        J_prior[np.arange(idx.size), idx] = scale
+        parts.append((blocks.coefficient_values(p) * scale, J_prior))
         return lin, parts
 
     @staticmethod
@@ -244,7 +248,7 @@ class ModeFinder:
     def steps(self, p, blocks: ParameterBlocks):
         """Generator of :class:`ModeStep` from ``p``; returns (the mode, its log values)."""
         vals = self.values(p)
-        q = self._candidate(lambda: project(self.solve_appearance(p, blocks)))
+        q = self._candidate(lambda: self.project(self.solve_appearance(p, blocks)))
         if q is not None:
             qv = self.values(q)
             if sum(qv) > sum(vals):
@@ -260,11 +264,12 @@ class ModeFinder:
             accepted, gain = False, 0.0
             for _ in range(MAX_TRIES):
                 H, g = self._normal_equations([self._silhouette_rows(lin, blocks, barriers)])
-                H, g = _hold_at_bounds(H + H0, g + g0, blocks, p)
+                H, g = _hold_at_bounds(H + H0, g + g0, blocks, p, self.blendshapes)
                 scale = np.diag(H).copy()
                 scale[scale <= 0] = 1.0
                 delta = -solve_spd(H + damping * np.diag(scale), g)
-                q = self._candidate(lambda: project(self.solve_appearance(project(blocks.apply(p, delta)), blocks)))
+                q = self._candidate(lambda: self.project(self.solve_appearance(self.project(blocks.apply(p, delta)),
+                                                                               blocks)))
                 qv = self.values(q) if q is not None else None
                 if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
                     gain = sum(qv) - sum(vals)
@@ -280,6 +285,9 @@ class ModeFinder:
             if not accepted or small == STALL_ITERATIONS:
                 break
         return p, vals
+
+    def project(self, p):
+        return project(p, self.blendshapes)
 
     def _candidate(self, make):
         """The state ``make()`` builds, or None where it is not a valid state: NaN, a camera behind
@@ -300,12 +308,32 @@ class ModeFinder:
         return q
 
 
-def _hold_at_bounds(H, g, blocks, p):
+def prior_scale(blocks, blendshapes: bool) -> np.ndarray:
+    """1/σ of each prior coefficient in layout order: 1 (N(0, 1)), blendshape weights 1/σ_b."""
+    scale = np.ones(blocks.coefficients.size)
+    if blendshapes:
+        scale[blocks.n_shape:blocks.n_shape + blocks.n_expression] = 1.0 / BLENDSHAPE_PRIOR_SDEV
+    return scale
+
+
+def coefficient_bounds(blocks, blendshapes: bool):
+    """(lower, upper) of each prior coefficient in layout order: ±``COEFFICIENT_BOX``, and
+    blendshape weights [0, 1]."""
+    lower = np.full(blocks.coefficients.size, -COEFFICIENT_BOX)
+    upper = np.full(blocks.coefficients.size, COEFFICIENT_BOX)
+    if blendshapes:
+        e = slice(blocks.n_shape, blocks.n_shape + blocks.n_expression)
+        lower[e], upper[e] = BLENDSHAPE_BOUNDS
+    return lower, upper
+
+
+def _hold_at_bounds(H, g, blocks, p, blendshapes=False):
     """The normal equations with the coefficients that sit on the box and are pushed outwards
     held (their step 0): their rows and columns replaced by the identity, their gradient by 0."""
     idx = blocks.coefficients
     values = blocks.coefficient_values(p)
-    pushed = (np.abs(values) >= COEFFICIENT_BOX - 1e-9) & (np.sign(values) * -g[idx] > 0)
+    lower, upper = coefficient_bounds(blocks, blendshapes)
+    pushed = ((values >= upper - 1e-9) & (-g[idx] > 0)) | ((values <= lower + 1e-9) & (-g[idx] < 0))
     if not pushed.any():
         return H, g
     held = idx[pushed]
@@ -317,9 +345,9 @@ def _hold_at_bounds(H, g, blocks, p):
     return H, g
 
 
-def project(p: RenderParameter) -> RenderParameter:
+def project(p: RenderParameter, blendshapes: bool = False) -> RenderParameter:
     """``p`` with every shape, expression and colour coefficient clipped to ±``COEFFICIENT_BOX``
-    standard deviations. The posterior has no such bound, but where the model cannot match the
+    standard deviations (blendshape weights, with ``blendshapes``, to [0, 1]). The posterior has no such bound, but where the model cannot match the
     photo its mode can lie far outside the model's range: along the albedo–light ambiguity (a
     darker albedo under a brighter light renders the same) to a black albedo under a light
     hundreds of times too bright, or in shapes no face has. The chain's small moves never get
@@ -327,7 +355,9 @@ def project(p: RenderParameter) -> RenderParameter:
     m = p.momo
     b = COEFFICIENT_BOX
     clip = lambda v: tuple(np.clip(np.asarray(v, np.float64), -b, b))     # noqa: E731
-    return p.with_momo(m.copy_with(shape=clip(m.shape), color=clip(m.color), expression=clip(m.expression)))
+    expression = tuple(np.clip(np.asarray(m.expression, np.float64), *BLENDSHAPE_BOUNDS)) if blendshapes \
+        else clip(m.expression)
+    return p.with_momo(m.copy_with(shape=clip(m.shape), color=clip(m.color), expression=expression))
 
 
 def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:

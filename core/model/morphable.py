@@ -9,6 +9,11 @@ Conventions
   An instance is ``mean + U @ (sqrt(λ) * α)`` with α ~ N(0, I).
 * Short coefficient vectors are zero-padded; longer ones are an error.
 * Objects are immutable: arrays are read-only and updates return new objects.
+* Two kinds of sub-model share one class (:class:`PCAModel`): ``kind = "pca"`` (orthonormal
+  basis, coefficients α ~ N(0, 1)) and ``kind = "blendshapes"`` — named full-strength deltas
+  (ARKit-style) stored as unit columns ``basis = D / ‖D‖`` with ``variance = ‖D‖²``, so that
+  ``basis · sqrt(variance) · w = D w``; the coefficients are the blendshape *weights*, bounded to
+  [0, 1], the columns are not orthogonal, and the prior is :data:`BLENDSHAPE_PRIOR_SDEV` (below).
 """
 from __future__ import annotations
 
@@ -20,6 +25,12 @@ import numpy as np
 from ..errors import MomoError
 
 PPCA_NOISE_FLOOR = 1e-15
+KINDS = ("pca", "blendshapes")
+BLENDSHAPE_BOUNDS = (0.0, 1.0)
+# The blendshape weights' prior: a half-normal N(0, 0.5²) truncated to [0, 1] — most of a face's
+# blendshapes are off in a photo, a full-strength one is 2σ (log density −2 relative to 0), so a
+# clear expression costs little but the 53 weights do not drift to explain noise.
+BLENDSHAPE_PRIOR_SDEV = 0.5
 
 
 def _readonly(a):
@@ -41,6 +52,8 @@ class PCAModel:
     basis: np.ndarray
     variance: np.ndarray
     noise_variance: float = 0.0
+    kind: str = "pca"
+    names: tuple = ()
 
     def __post_init__(self):
         mean = np.asarray(self.mean, dtype=np.float64).reshape(-1)
@@ -58,6 +71,31 @@ class PCAModel:
         object.__setattr__(self, "basis", _readonly(basis))
         object.__setattr__(self, "variance", _readonly(variance))
         object.__setattr__(self, "noise_variance", float(self.noise_variance))
+        if self.kind not in KINDS:
+            raise MomoError(f"unknown sub-model kind '{self.kind}' (expected one of {', '.join(KINDS)})")
+        names = tuple(str(n) for n in self.names)
+        if names and len(names) != variance.size:
+            raise MomoError(f"{len(names)} component names for {variance.size} components")
+        object.__setattr__(self, "names", names)
+
+    @property
+    def is_blendshapes(self) -> bool:
+        return self.kind == "blendshapes"
+
+    @property
+    def bounds(self):
+        """(lower, upper) of each coefficient: (−inf, inf) for PCA, [0, 1] for blendshape weights."""
+        return BLENDSHAPE_BOUNDS if self.is_blendshapes else (-np.inf, np.inf)
+
+    @property
+    def prior_sdev(self) -> float:
+        """The coefficients' prior standard deviation (1 for PCA; blendshapes: a truncated half-normal)."""
+        return BLENDSHAPE_PRIOR_SDEV if self.is_blendshapes else 1.0
+
+    @property
+    def deltas(self) -> np.ndarray:
+        """basis · sqrt(variance): (3N, K) float64 — the displacement of one unit of each coefficient."""
+        return np.asarray(self.basis, np.float64) * self.std
 
     @property
     def rank(self) -> int:
@@ -116,10 +154,24 @@ class PCAModel:
     def truncate(self, n: int) -> "PCAModel":
         if not 0 <= n <= self.rank:
             raise MomoError(f"cannot truncate a model of rank {self.rank} to {n} components")
-        return PCAModel(self.mean, self.basis[:, :n], self.variance[:n], self.noise_variance)
+        return PCAModel(self.mean, self.basis[:, :n], self.variance[:n], self.noise_variance,
+                        self.kind, self.names[:n])
+
+    def select(self, indices) -> "PCAModel":
+        """The model with only the components ``indices`` (in that order)."""
+        idx = np.asarray(indices, np.int64).reshape(-1)
+        return PCAModel(self.mean, self.basis[:, idx], self.variance[idx], self.noise_variance,
+                        self.kind, tuple(self.names[i] for i in idx) if self.names else ())
 
     def sample_coefficients(self, rng: np.random.Generator) -> np.ndarray:
-        return rng.standard_normal(self.rank)
+        """Coefficients from the prior: N(0, 1), or blendshape weights from the truncated half-normal."""
+        if not self.is_blendshapes:
+            return rng.standard_normal(self.rank)
+        w = np.abs(rng.standard_normal(self.rank)) * BLENDSHAPE_PRIOR_SDEV
+        while (w > 1).any():
+            bad = w > 1
+            w[bad] = np.abs(rng.standard_normal(int(bad.sum()))) * BLENDSHAPE_PRIOR_SDEV
+        return w
 
 
 @dataclass(frozen=True)
@@ -168,6 +220,10 @@ class MorphableModel:
     source: str = ""
     warnings: tuple = ()
     versions: Mapping[str, str] = field(default_factory=dict)
+    # text records carried from a converted source: "licence", "provenance" (JSON), … (see
+    # core/convert); and the source's own UV layout, (uvs (T, 2), triangle_uvs (M, 3)) or None
+    metadata: Mapping[str, str] = field(default_factory=dict)
+    uv: tuple | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "points", _readonly(np.asarray(self.points, np.float64).reshape(-1, 3)))
@@ -177,6 +233,7 @@ class MorphableModel:
             if m is not None and m.dim != n3:
                 raise MomoError(f"{name} model has dimension {m.dim}, the mesh needs {n3}")
         object.__setattr__(self, "landmarks", dict(self.landmarks))
+        object.__setattr__(self, "metadata", dict(self.metadata))
 
     # -- sizes ---------------------------------------------------------------
     @property

@@ -1,0 +1,52 @@
+"""`cli.py convert`: a face model from another source → a Morphable Model HDF5 file."""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+REGIONS = ("face", "narrow", "head")
+FORMATS = ("ict", "sfm", "bfm2009", "deep3d", "flame")
+
+
+def _count(text):
+    n = int(text)
+    if n < 1:
+        raise ValueError
+    return n
+
+
+def add_parser(sub):
+    s = sub.add_parser("convert", help="convert ICT-FaceKit, Surrey (eos), BFM 2009, Deep3DFaceRecon or FLAME "
+                                       "into a Morphable Model file")
+    s.add_argument("source", help="ICT-FaceKit folder (FaceXModel/), .bin (eos), .mat (BFM 2009 / Deep3D), .pkl (FLAME)")
+    s.add_argument("--out", required=True, help="the Morphable Model HDF5 file to write")
+    s.add_argument("--format", choices=FORMATS, help="the source's format (default: detected)")
+    s.add_argument("--region", choices=REGIONS, default="face",
+                   help="ICT: face (skin of the face, default), narrow (inner face) or head (face, head and neck); "
+                        "eyes, teeth, mouth and eye sockets are left out")
+    s.add_argument("--shape-components", type=_count, metavar="N", help="keep the first N shape components (default all)")
+    s.add_argument("--expression-components", type=_count, metavar="N", help="keep the first N expression "
+                   "components or blendshapes (default all)")
+    s.add_argument("--color-components", type=_count, metavar="N", help="colour components (default: all the "
+                   "source has; 40 of the smooth albedo prior for sources without colour)")
+    s.add_argument("--landmark-mapping", metavar="FILE", help="eos TOML mapping iBUG-68 → vertices "
+                   "(e.g. ibug_to_bfm2009.txt; for SFM found beside the model)")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    from ..core import convert
+    from ..core.files import model_io
+    t0 = time.perf_counter()
+    result = convert.convert(args.source, args.format, region=args.region, n_shape=args.shape_components,
+                             n_color=args.color_components, n_expression=args.expression_components,
+                             landmark_mapping=args.landmark_mapping)
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    model_io.write_model(result.model, args.out)
+    info = model_io.model_info(model_io.read_model(args.out))
+    info.pop("provenance", None)
+    info["seconds"] = round(time.perf_counter() - t0, 2)
+    print(json.dumps(info))
+    return 0

@@ -1,0 +1,94 @@
+"""A colour model for face models that have none (ICT-FaceKit, the Surrey Face Model, FLAME).
+
+A shape-only model cannot be fitted to a photo without an albedo, and the fit, the de-lit
+texture and the inspection modes need one with a prior. This one is a Gaussian model on the
+surface, in the PCA layout every model has:
+
+* **mean** — the built-in face's base skin albedo (linear RGB 0.66, 0.47, 0.38), the same on
+  every vertex;
+* **global skin-tone modes** — the built-in face's first two colour modes on the whole surface:
+  brightness (σ = 7.5 % of the mean) and warmth (σ = ±0.025 in red and blue);
+* **a smooth albedo field** — a Gaussian process on the surface with a Matérn-like spectrum over
+  the Laplace–Beltrami eigenfunctions φᵢ of the mesh (cotangent weights, lumped vertex areas;
+  eigenvalues λᵢ in 1/mm²): weight wᵢ ∝ (1 + λᵢ ℓ²)⁻², ℓ = ``length`` mm, scaled so that the
+  field's area-averaged variance is ``sdev``² per channel (default 0.04), channels independent.
+
+The modes are joined and re-diagonalised (an SVD of their displacement columns), so the basis is
+orthonormal in the vertex-interleaved layout and the variances are exact; ``n_components`` keeps
+the largest. The photo texture (``texture``) then supplies detail the prior does not have.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import eigsh
+
+from ..errors import MomoError
+from .morphable import PCAModel
+
+SKIN_ALBEDO = np.array([0.66, 0.47, 0.38])
+BRIGHTNESS_SDEV = 0.075          # relative to the mean
+WARMTH = np.array([0.025, 0.0, -0.025])
+NOISE_VARIANCE = 1e-6
+
+
+def cotangent_laplacian(points, triangles):
+    """(L, areas): the cotangent Laplacian (N, N), symmetric positive semi-definite, and the
+    lumped vertex areas (N,) (a third of each incident triangle's area), in the points' units."""
+    P = np.asarray(points, np.float64)
+    T = np.asarray(triangles, np.int64)
+    n = len(P)
+    L_rows, L_cols, L_vals = [], [], []
+    a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
+    double_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    safe = np.maximum(double_area, 1e-12)
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        # the angle at corner k faces the edge (i, j)
+        u, v = P[T[:, i]] - P[T[:, k]], P[T[:, j]] - P[T[:, k]]
+        cot = np.einsum("ij,ij->i", u, v) / safe
+        L_rows += [T[:, i], T[:, j]]
+        L_cols += [T[:, j], T[:, i]]
+        L_vals += [-0.5 * cot, -0.5 * cot]
+    W = sparse.coo_matrix((np.concatenate(L_vals), (np.concatenate(L_rows), np.concatenate(L_cols))),
+                          shape=(n, n)).tocsr()
+    L = W - sparse.diags(np.asarray(W.sum(axis=1)).ravel())
+    areas = np.bincount(T.ravel(), weights=np.repeat(double_area / 6.0, 3), minlength=n)
+    return L, areas
+
+
+def surface_eigenfunctions(points, triangles, k: int):
+    """The k smoothest Laplace–Beltrami eigenpairs (λ (k,) 1/unit², φ (N, k) area-orthonormal)."""
+    L, areas = cotangent_laplacian(points, triangles)
+    used = areas > 0
+    if used.sum() < k + 2:
+        raise MomoError(f"the mesh has {int(used.sum())} vertices in triangles; a smooth colour model of "
+                        f"{k} functions needs more")
+    idx = np.flatnonzero(used)
+    Lu = L[idx][:, idx]
+    M = sparse.diags(areas[idx])
+    shift = -1e-8 * float(abs(Lu.diagonal()).max())
+    lam, phi_u = eigsh(Lu, k=k, M=M, sigma=shift, which="LM")
+    order = np.argsort(lam)
+    phi = np.zeros((len(points), k))
+    phi[idx] = phi_u[:, order]
+    return np.maximum(lam[order], 0.0), phi, areas
+
+
+def smooth_color_model(points, triangles, n_components: int = 40, length: float = 25.0,
+                       sdev: float = 0.04, n_functions: int = 40) -> PCAModel:
+    """The colour model described above for a mesh in mm (points (N, 3), triangles (M, 3))."""
+    P = np.asarray(points, np.float64)
+    n = len(P)
+    lam, phi, areas = surface_eigenfunctions(P, triangles, n_functions)
+    w = (1.0 + lam * length * length) ** -2
+    w *= sdev * sdev * areas.sum() / w.sum()
+    columns = [np.kron(np.ones(n), BRIGHTNESS_SDEV * SKIN_ALBEDO), np.kron(np.ones(n), WARMTH)]
+    for i in range(n_functions):
+        for ch in range(3):
+            e = np.zeros(3)
+            e[ch] = np.sqrt(w[i])
+            columns.append(np.kron(phi[:, i], e))
+    D = np.stack(columns, axis=1)
+    U, s, _ = np.linalg.svd(D, full_matrices=False)
+    keep = min(n_components, int((s > 1e-9 * s[0]).sum()))
+    return PCAModel(np.tile(SKIN_ALBEDO, n), U[:, :keep], s[:keep] ** 2, NOISE_VARIANCE)
