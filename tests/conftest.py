@@ -21,6 +21,10 @@ import os  # noqa: E402
 SCALISMO_DATA = pathlib.Path(os.environ.get("MOMO_PRT_REFERENCE_DATA") or
                              REPO.parent / "shared" / "data" / "scalismo-faces")
 
+# Real face models for the converter tests (ICT-FaceKit subset, MIT; the Surrey Face Model from eos,
+# non-commercial): never in the repository; CI has them in ../shared/data (READMEs there).
+FACE_MODEL_DATA = pathlib.Path(os.environ.get("MOMO_PRT_FACE_MODEL_DATA") or REPO.parent / "shared" / "data")
+
 sys.path.insert(0, str(REPO / "tools"))   # helper scripts (fake_bfm, ...) importable by tests
 
 
@@ -41,6 +45,34 @@ def scalismo_data():
     return SCALISMO_DATA
 
 
+def _shared_or_skip(path, what):
+    if not path.exists():
+        where = f"reference data not found at {path} ({what}; set MOMO_PRT_FACE_MODEL_DATA)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{where} — required in CI")
+        pytest.skip(where)
+    return path
+
+
+@pytest.fixture(scope="session")
+def ict_facekit(tmp_path_factory):
+    """The ICT-FaceKit subset unpacked (FaceXModel/: neutral, 40 identity modes, 53 expressions)."""
+    import tarfile
+    archive = _shared_or_skip(FACE_MODEL_DATA / "ict-facekit" / "FaceXModel-subset.tar.xz",
+                              "ICT-FaceKit subset, github.com/ICT-VGL/ICT-FaceKit, MIT")
+    out = tmp_path_factory.mktemp("ict")
+    with tarfile.open(archive) as t:
+        t.extractall(out, filter="data") if hasattr(tarfile, "data_filter") else t.extractall(out)
+    return out / "FaceXModel"
+
+
+@pytest.fixture(scope="session")
+def eos_sfm():
+    """eos's share/ files: sfm_shape_3448.bin, expression_blendshapes_3448.bin, ibug_to_*.txt."""
+    return _shared_or_skip(FACE_MODEL_DATA / "eos-sfm" / "sfm_shape_3448.bin",
+                           "the Surrey Face Model from github.com/patrikhuber/eos, share/").parent
+
+
 def pytest_terminal_summary(terminalreporter):
     """Skips, in the summary: the reference-data ones as one line, every other one by name
     (pytest.ini reports failures and errors itself; no skip goes unmentioned)."""
@@ -56,8 +88,9 @@ def pytest_terminal_summary(terminalreporter):
     if reference:
         terminalreporter.write_line(
             f"momo_prt: {reference} tests skipped: they compare with files written by scalismo-faces "
-            f"(its test resources src/test/resources, Apache-2.0), not found at {SCALISMO_DATA}; "
-            "set MOMO_PRT_REFERENCE_DATA to their folder", yellow=True)
+            f"(its test resources src/test/resources, Apache-2.0), not found at {SCALISMO_DATA}, or read "
+            f"real face models not found under {FACE_MODEL_DATA}; set MOMO_PRT_REFERENCE_DATA / "
+            "MOMO_PRT_FACE_MODEL_DATA to their folders", yellow=True)
 
 
 def fake_ambient_occlusion(points, triangles, normals):

@@ -7,6 +7,7 @@ matrix and chumpy ``Ch`` objects (written under Python 2). This unpickler resolv
 * numpy's array reconstruction (``numpy.core.multiarray._reconstruct``/``scalar``, also under
   ``numpy._core``), ``numpy.ndarray`` and ``numpy.dtype``;
 * ``copy_reg._reconstructor`` / ``copyreg._reconstructor`` — only for the stand-ins below;
+* ``_codecs.encode`` — only latin-1 text to bytes (how protocol 2 stores bytes);
 * ``chumpy.ch.Ch`` and chumpy's other array classes, and ``scipy.sparse`` matrix classes — as
   inert stand-ins (:class:`Stand`) that keep the pickled state, so no chumpy is needed and no
   constructor of those libraries runs.
@@ -61,6 +62,13 @@ def _reconstructor(cls, base, state):
     return object.__new__(cls)
 
 
+def _latin1_bytes(text, encoding="latin1"):
+    """Protocol-2 pickles written by Python 3 store bytes as ``_codecs.encode(str, 'latin1')``."""
+    if encoding.replace("-", "").lower() != "latin1" or not isinstance(text, str):
+        raise UnsafePickle(f"_codecs.encode with {encoding!r} is not allowed")
+    return text.encode("latin1")
+
+
 _NUMPY = {
     ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
     ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
@@ -76,6 +84,8 @@ class _Unpickler(pickle.Unpickler):
             if name == "scalar":
                 return np.float64(0).__reduce__()[0]        # numpy's own scalar reconstructor
             return getattr(np, name)
+        if (module, name) == ("_codecs", "encode"):
+            return _latin1_bytes
         if (module, name) in (("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor")):
             return _reconstructor
         if module.startswith("chumpy.") or module == "chumpy":

@@ -302,7 +302,7 @@ def _image_chain(terms: FitTerms, p, rng, stats):
     o = terms.options
     top = proposals.standard_proposal(terms.window_of,
                                       proposals.SHSolver(terms.solve_light) if o.with_shl_optimizer else None,
-                                      o.adapt_distance, o.with_focal_length, terms.setup.n_expression > 0,
+                                      o.adapt_distance, o.with_focal_length, terms.setup.expression_kind,
                                       o.reference_bugs)
     cur = (terms.log_lm(p), terms.log_prior(p), terms.log_image(p))
     best, best_img = p, cur[2]
@@ -329,7 +329,7 @@ def _sampling(terms: FitTerms, p, cur, start, best, best_img, rng):
     sample_stats, samples = {}, []
     focal0 = start.camera.focal_length
     sampler, adaptive = sampling_proposal(terms.window_of, p, terms.lm_model, terms.target_xy, o,
-                                          terms.setup.n_expression > 0, focal0)
+                                          terms.setup.expression_kind, focal0)
 
     def log_prior_sampling(q):
         return terms.log_prior(q) + focal_log_prior(q.camera.focal_length, focal0)

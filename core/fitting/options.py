@@ -28,6 +28,9 @@ SAMPLE_EFFECTIVE_PIXELS = 8.0
 # finder 2,000 reach the same image error as 10,000 (bench/mode_finder.py, docs/results.md).
 ITERATIONS_ALONE = 10000
 ITERATIONS_AFTER_MODE = 2000
+# Expression components fitted by default of a PCA expression model (BFM 2017's are ordered by
+# variance; a blendshape model's are not ordered, so all of them are fitted)
+PCA_EXPRESSIONS = 5
 
 
 @dataclass(frozen=True)
@@ -52,9 +55,11 @@ class FitOptions:
                         minimum=1, maximum=500)
     n_color: int = _opt(30, "Colour components", "colour components fitted (at most the model's)",
                         minimum=1, maximum=500)
-    n_expression: int = _opt(5, "Expression components",
-                             "expression components fitted (at most the model's; a model without an expression "
-                             "model: none, with a note)", minimum=0, maximum=500)
+    n_expression: int | None = _opt(None, "Expression components",
+                                    f"expression components fitted (at most the model's; a model without an "
+                                    f"expression model: none, with a note); none: {PCA_EXPRESSIONS} of a PCA "
+                                    f"expression model, every blendshape of a blendshape model (ICT's 53 ARKit "
+                                    f"shapes)", minimum=0, maximum=500, optional=True)
     pixel_sdev: float = _opt(0.043, "Pixel σ", "pixel colour standard deviation (colour values in [0, 1])",
                              minimum=1e-4, maximum=1.0)
     lm_sdev: float = _opt(2.0, "Landmark σ", "landmark position standard deviation", minimum=0.01,

@@ -194,6 +194,35 @@ class CaricatureCoefficients(Proposal):
         return p.with_momo(p.momo.copy_with(**{self.part: tuple(v * math.exp(z))})), ratio, self.name
 
 
+def reflect_into_unit(v: np.ndarray) -> np.ndarray:
+    """Values reflected at 0 and 1 into [0, 1] (a symmetric random walk stays symmetric)."""
+    v = np.mod(v, 2.0)
+    return np.where(v > 1.0, 2.0 - v, v)
+
+
+class BlendshapeWeights(Proposal):
+    """Blendshape weights: ``count`` of them (all if None) chosen uniformly, moved by N(0, σ²) and
+    reflected into [0, 1]. Symmetric (the choice is uniform, the reflected Gaussian symmetric), so
+    the proposal ratio is 0. A Gaussian move of all 53 ICT weights at once would put half of them
+    below 0, where the prior is 0: almost every such move would be rejected."""
+
+    def __init__(self, sigma, count=1):
+        self.sigma, self.count = sigma, count
+        self.name = "expression"
+
+    def propose(self, p, rng):
+        v = np.array(p.momo.expression, np.float64)
+        idx = np.arange(v.size) if self.count is None or self.count >= v.size else \
+            rng.choice(v.size, self.count, replace=False)
+        v[idx] = reflect_into_unit(v[idx] + rng.normal(0, self.sigma, idx.size))
+        return p.with_momo(p.momo.copy_with(expression=tuple(v))), 0.0, self.name
+
+
+def blendshape_mixture():
+    return NamedMixture([(0.4, BlendshapeWeights(0.3, 1)), (0.3, BlendshapeWeights(0.1, 1)),
+                         (0.2, BlendshapeWeights(0.1, 3)), (0.1, BlendshapeWeights(0.02, None))], "expression")
+
+
 def coefficient_mixture(part, reference_bugs=False):
     return NamedMixture([(0.1, GaussianCoefficients(part, 0.2)), (0.5, GaussianCoefficients(part, 0.1)),
                          (0.2, GaussianCoefficients(part, 0.025)),
@@ -330,11 +359,13 @@ def standard_proposal(landmark_window_for, solver=None, adapt_distance=True, fit
     1, colour 1), with expressions mixture(mixture(shape 1, expression 1) 1, colour 1): the
     expression shares the geometry proposals' half, so colour is proposed as often as without
     expressions and an iteration costs the same on average (a geometry proposal re-rasterises,
-    a colour one only re-shades)."""
+    a colour one only re-shades). ``with_expression`` "blendshapes": the expression's moves are
+    :func:`blendshape_mixture`'s (bounded weights)."""
     geometry = coefficient_mixture("shape", reference_bugs)
     if with_expression:
-        geometry = NamedMixture([(1.0, geometry), (1.0, coefficient_mixture("expression", reference_bugs))],
-                                "geometry")
+        expression = blendshape_mixture() if with_expression == "blendshapes" else \
+            coefficient_mixture("expression", reference_bugs)
+        geometry = NamedMixture([(1.0, geometry), (1.0, expression)], "geometry")
     momo = NamedMixture([(1.0, geometry), (1.0, coefficient_mixture("color", reference_bugs))], "momo")
     return NamedMixture([(1.0, pose_proposal(landmark_window_for, adapt_distance, fit_focal_length, reference_bugs)),
                          (1.0, color_transform_mixture(reference_bugs)), (3.0, momo),

@@ -26,7 +26,7 @@ from ..files.params_io import read_rps
 from ..prt.transfer_model import read_transfer_model
 from .inputs import FitInputs
 from .landmark_model import LandmarkModel, prepare_landmarks
-from .options import FitOptions
+from .options import PCA_EXPRESSIONS, FitOptions
 from .photo_crop import PhotoCrop
 
 
@@ -102,7 +102,12 @@ class FitSetup:
     def n_expression(self) -> int:
         """Expression components fitted: the option, at most the model's (0 without an expression model)."""
         e = self.model.expression
-        return 0 if e is None else min(self.options.n_expression, e.rank)
+        if e is None:
+            return 0
+        n = self.options.n_expression
+        if n is None:
+            n = e.rank if e.is_blendshapes else PCA_EXPRESSIONS
+        return min(n, e.rank)
 
     @property
     def notes(self) -> list:
@@ -112,6 +117,13 @@ class FitSetup:
             out.append(f"the model has no expression model: {self.options.n_expression} expression components "
                        "asked for, none fitted")
         return out
+
+    @property
+    def expression_kind(self):
+        """What the fit's expression proposals are: False (none fitted), "pca" or "blendshapes"."""
+        if not self.n_expression:
+            return False
+        return self.model.expression.kind
 
     @cached_property
     def work(self):

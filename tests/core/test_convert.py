@@ -1,0 +1,334 @@
+"""The face-model converters (core/convert) on the real files in ../shared (ICT-FaceKit subset,
+the Surrey Face Model, checked against eos-py) and on files written here in the public layouts of
+BFM 2009, Deep3DFaceRecon and FLAME; the safe unpickler against a pickle that would run code."""
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+import types
+
+import h5py
+import numpy as np
+import pytest
+
+
+
+from momo_prt.core.convert import bfm_mat, convert, detect_format, flame, ibug68, ict, safe_pickle, sfm
+from momo_prt.core.errors import ModelFileError
+from momo_prt.core.files.model_io import read_model, write_model
+from momo_prt.core.detection.bfm_names import MESH_TO_BFM
+
+
+def obj_points(path):
+    """An independent, naive OBJ vertex reader."""
+    with open(path) as f:
+        return np.array([[float(t) for t in line.split()[1:4]] for line in f if line.startswith("v ")])
+
+
+# -- ICT-FaceKit ---------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def ict_model(ict_facekit):
+    return ict.convert(ict_facekit, "face").model
+
+
+def test_ict_counts_names_and_units(ict_model, ict_facekit):
+    m = ict_model
+    assert m.n_vertices == 9409
+    assert m.triangles.max() < 9409 and m.n_triangles > 18000
+    assert m.shape.rank == 40 and m.shape.kind == "pca"
+    names = json.load(open(ict_facekit / "vertex_indices.json"))["expressions"]
+    assert m.expression.kind == "blendshapes" and list(m.expression.names) == names and len(names) == 53
+    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
+    np.testing.assert_allclose(m.points, neutral[:9409] * 10.0, rtol=0, atol=1e-9)          # cm → mm
+    assert m.uv is not None and m.uv[1].shape == (m.n_triangles, 3)
+    assert "MIT" in m.metadata["licence"] and json.loads(m.metadata["provenance"])["format"] == "ict-facekit"
+
+
+def test_ict_shape_is_the_same_gaussian_as_the_modes(ict_model, ict_facekit):
+    """U S² Uᵀ = D Dᵀ on the region (D the one-σ modes, read independently), and the variances are
+    the eigenvalues of DᵀD; over the whole mesh the modes are orthogonal with variance ‖D_k‖²."""
+    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
+    full = np.stack([(obj_points(ict_facekit / f"identity{k:03d}.obj") - neutral).ravel() * 10.0
+                     for k in range(40)], axis=1)
+    G = full.T @ full
+    norms2 = np.diag(G)
+    assert np.abs(G - np.diag(norms2)).max() < 1e-3 * norms2.max()        # orthogonal on the full mesh
+    D = full[:3 * 9409]
+    np.testing.assert_allclose(np.sort(ict_model.shape.variance), np.sort(np.linalg.eigvalsh(D.T @ D)), rtol=1e-5)
+    x = np.random.default_rng(0).normal(size=(3 * 9409, 3))
+    U, S2 = np.asarray(ict_model.shape.basis, np.float64), ict_model.shape.variance
+    np.testing.assert_allclose(U @ (S2[:, None] * (U.T @ x)), D @ (D.T @ x), rtol=1e-4, atol=1e-3)
+    assert (ict_model.shape.variance < norms2.max() * 1.0001).all()
+
+
+def test_ict_blendshapes_are_the_full_strength_deltas(ict_model, ict_facekit):
+    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")[:9409] * 10.0
+    m = ict_model
+    for name in ("jawOpen", "mouthSmile_L", "eyeBlink_R"):
+        w = np.zeros(m.expression.rank)
+        w[m.expression.names.index(name)] = 1.0
+        want = obj_points(ict_facekit / f"{name}.obj")[:9409] * 10.0
+        np.testing.assert_allclose(m.shape_points(expression=w), want, rtol=0, atol=2e-4)
+        assert np.abs(want - neutral).max() > 1.0          # it moves the face by more than a mm
+
+
+def test_ict_landmarks_sit_on_the_sources_ibug_vertices(ict_model, ict_facekit):
+    idx = json.load(open(ict_facekit / "vertex_indices.json"))["idx_to_landmark_verts"]
+    for point, name in ibug68.IBUG68_TO_BFM.items():
+        lm = ict_model.landmarks[name]
+        assert lm.vertex == idx[point]
+        np.testing.assert_allclose(lm.point, ict_model.points[idx[point]], atol=1e-3)
+    # subject's right eye on the −x side (the Basel frame), nose tip in front
+    L = ict_model.landmarks
+    assert L["right.eye.corner_outer"].point[0] < 0 < L["left.eye.corner_outer"].point[0]
+    assert L["center.nose.tip"].point[2] > L["right.eye.corner_outer"].point[2]
+
+
+def test_ibug_names_are_names_the_detector_writes():
+    assert set(ibug68.IBUG68_TO_BFM.values()) <= set(MESH_TO_BFM)
+    assert ibug68.ibug68_name(0) == "ibug68.00"
+
+
+def test_ict_round_trip_and_scalismo_layout(ict_model, tmp_path):
+    path = tmp_path / "ict.h5"
+    write_model(ict_model, path)
+    back = read_model(path)
+    np.testing.assert_allclose(back.points, ict_model.points, atol=1e-3)
+    assert np.array_equal(back.triangles, ict_model.triangles)
+    assert back.expression.kind == "blendshapes" and back.expression.names == ict_model.expression.names
+    np.testing.assert_allclose(back.expression.variance, ict_model.expression.variance, rtol=1e-6)
+    assert back.metadata == ict_model.metadata and np.array_equal(back.uv[1], ict_model.uv[1])
+    with h5py.File(path) as f:       # what scalismo-faces' MoMoIO.read needs
+        for sub in ("shape", "color", "expression"):
+            assert f[f"{sub}/model/pcaBasis"].shape == (3 * 9409, {"shape": 40, "color": 40, "expression": 53}[sub])
+            assert f[f"{sub}/representer/points"].shape == (3, 9409)
+            assert f[f"{sub}/representer/cells"].dtype == np.int32
+        assert f["version/majorVersion"][()] == 0 and f["version/minorVersion"][()] == 9
+
+
+def test_ict_regions_and_component_counts(ict_facekit):
+    head = ict.convert(ict_facekit, "head", n_shape=5, n_expression=3, n_color=10).model
+    assert head.n_vertices == 11248 and head.shape.rank == 5 and head.color.rank == 10
+    assert head.expression.names == ("browDown_L", "browDown_R", "browInnerUp_L")
+    with pytest.raises(ValueError, match="region"):
+        ict.convert(ict_facekit, "teeth")
+
+
+def test_ict_bad_sources_name_the_file(ict_facekit, tmp_path):
+    bad = tmp_path / "FaceXModel"
+    bad.mkdir()
+    for f in os.listdir(ict_facekit):
+        if f != "identity005.obj":
+            os.symlink(ict_facekit / f, bad / f)
+    with pytest.raises(ModelFileError, match="identity005.obj.*missing identity mode"):
+        ict.convert(bad)
+    os.remove(bad / "identity003.obj")
+    lines = open(ict_facekit / "identity003.obj").read().splitlines()
+    v = [i for i, l in enumerate(lines) if l.startswith("v ")]
+    (bad / "identity003.obj").write_text("\n".join(lines[:v[-1]] + lines[v[-1] + 1:]))
+    (bad / "identity005.obj").symlink_to(ict_facekit / "identity005.obj")
+    with pytest.raises(ModelFileError, match=r"identity003.obj: 'v' records: has 26718 vertices"):
+        ict.convert(bad)
+
+
+# -- the Surrey Face Model, against eos-py ------------------------------------------------------
+
+EOS_DUMP = """
+import sys, numpy as np, eos
+m = eos.morphablemodel.load_model(sys.argv[1]); s = m.get_shape_model()
+b = eos.morphablemodel.load_blendshapes(sys.argv[2])
+np.savez(sys.argv[3], mean=np.array(s.get_mean()), basis=np.array(s.get_orthonormal_pca_basis()),
+         ev=np.array(s.get_eigenvalues()), tris=np.array(s.get_triangle_list()),
+         uv=np.array(m.get_texture_coordinates()), names=np.array([x.name for x in b]),
+         deltas=np.stack([np.array(x.deformation) for x in b], axis=1))
+"""
+
+
+def _eos_python():
+    """An interpreter with eos-py (only a Python 3.11 wheel exists: the 3.13 tier uses its peer's)."""
+    for py in (sys.executable, os.environ.get("MOMO_PRT_PEER_PYTHON")):
+        if py and subprocess.run([py, "-c", "import eos"], capture_output=True).returncode == 0:
+            return py
+    if os.environ.get("CI") == "true":
+        pytest.fail("eos-py is not installed in this or the peer interpreter (./run installs it)")
+    pytest.skip("eos-py not installed (./run installs it in the Python 3.11 venv)")
+
+
+def test_sfm_reader_equals_eos_py(eos_sfm, tmp_path):
+    dump = tmp_path / "eos.npz"
+    subprocess.run([_eos_python(), "-c", EOS_DUMP, str(eos_sfm / "sfm_shape_3448.bin"),
+                    str(eos_sfm / "expression_blendshapes_3448.bin"), str(dump)], check=True)
+    ref = np.load(dump)
+    mean, basis, ev, tris, uv = sfm.read_eos_model(eos_sfm / "sfm_shape_3448.bin")
+    assert np.array_equal(mean, ref["mean"].astype(np.float64)) and np.array_equal(basis, ref["basis"])
+    assert np.array_equal(ev, ref["ev"].astype(np.float64)) and np.array_equal(tris, ref["tris"])
+    assert np.array_equal(uv, ref["uv"])
+    shapes = sfm.read_blendshapes(eos_sfm / "expression_blendshapes_3448.bin")
+    assert [n for n, _ in shapes] == list(ref["names"])
+    np.testing.assert_array_equal(np.stack([d for _, d in shapes], axis=1), ref["deltas"])
+
+
+def test_sfm_conversion(eos_sfm, tmp_path):
+    c = convert(eos_sfm / "sfm_shape_3448.bin")
+    m = c.model
+    assert (m.n_vertices, m.n_triangles, m.shape.rank) == (3448, 6736, 63)
+    assert m.expression.kind == "blendshapes" and m.expression.names[3] == "happiness"
+    mapping = sfm.read_ibug_mapping(eos_sfm / "ibug_to_sfm.txt")
+    assert m.landmarks["center.nose.tip"].vertex == mapping[30] == 114
+    assert m.landmarks["right.eye.corner_outer"].point[0] < 0
+    assert "non-commercial" in m.metadata["licence"]
+    write_model(m, tmp_path / "sfm.h5")
+    assert read_model(tmp_path / "sfm.h5").shape.rank == 63
+
+
+def test_sfm_truncated_file_names_the_field(eos_sfm, tmp_path):
+    data = (eos_sfm / "sfm_shape_3448.bin").read_bytes()
+    (tmp_path / "cut.bin").write_bytes(data[:200000])
+    with pytest.raises(ModelFileError, match="cut.bin: shape model basis: the file ends early"):
+        sfm.read_eos_model(tmp_path / "cut.bin")
+
+
+# -- BFM 2009 and Deep3DFaceRecon, in files written here -----------------------------------------
+
+def small_mesh(n_side=8):
+    """A bumpy half-sphere face mask (mm) with its triangles (0-based, outward)."""
+    th, ph = np.meshgrid(np.linspace(-1.2, 1.2, n_side), np.linspace(-1.0, 1.0, n_side))
+    P = np.stack([80 * np.sin(th) * np.cos(ph), 90 * np.sin(ph), 70 * np.cos(th) * np.cos(ph)], -1).reshape(-1, 3)
+    i = np.arange(n_side * n_side).reshape(n_side, n_side)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
+    T = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return P, T
+
+
+def test_bfm2009_mat_units_variances_and_triangles(tmp_path):
+    from scipy.io import savemat
+    P, T = small_mesh()
+    rng = np.random.default_rng(1)
+    n3, K = P.size, 4
+    U, _ = np.linalg.qr(rng.normal(size=(n3, K)))
+    sd = np.array([4000.0, 2000.0, 1000.0, 500.0])               # µm, standard deviations
+    tex = rng.uniform(80, 200, n3)
+    Ut, _ = np.linalg.qr(rng.normal(size=(n3, 3)))
+    mapping = tmp_path / "map.txt"
+    mapping.write_text("[landmark_mappings]\n31 = 5 # nose tip (iBUG 1-based)\n37 = 2\n")
+    for name, save in (("v5.mat", lambda p, d: savemat(p, d)), ("v73.mat", None)):
+        path = tmp_path / name
+        fields = {"shapeMU": (P.reshape(-1, 1) * 1000.0), "shapePC": U, "shapeEV": sd.reshape(-1, 1),
+                  "texMU": tex.reshape(-1, 1), "texPC": Ut, "texEV": np.array([[20.0], [10.0], [5.0]]),
+                  "tl": (T[:, [0, 2, 1]] + 1).astype(np.float64)}          # clockwise, 1-based, as stored
+        if save:
+            save(path, fields)
+        else:
+            with h5py.File(path, "w") as f:                                # MATLAB v7.3: HDF5, transposed
+                for k, v in fields.items():
+                    f[k] = np.asarray(v).T
+        assert detect_format(path) == "bfm2009"
+        m = convert(path, landmark_mapping=mapping).model
+        np.testing.assert_allclose(m.points, P, atol=1e-9)
+        np.testing.assert_allclose(m.shape.variance, (sd / 1000.0) ** 2)
+        np.testing.assert_allclose(m.color.mean, tex / 255.0)
+        np.testing.assert_allclose(m.color.variance, (np.array([20.0, 10.0, 5.0]) / 255.0) ** 2)
+        assert sorted(map(tuple, np.sort(m.triangles, 1))) == sorted(map(tuple, np.sort(T, 1)))
+        tri = m.triangles[0]
+        n = np.cross(P[tri[1]] - P[tri[0]], P[tri[2]] - P[tri[0]])
+        assert n @ (P[tri].mean(0) - P.mean(0)) > 0                           # made counter-clockwise outside
+        assert m.landmarks["center.nose.tip"].vertex == 5 and m.landmarks["right.eye.corner_outer"].vertex == 2
+    bad = tmp_path / "nofield.mat"
+    savemat(bad, {k: v for k, v in fields.items() if k != "texEV"})
+    with pytest.raises(ModelFileError, match="nofield.mat: texEV: missing field"):
+        convert(bad)
+
+
+def test_deep3d_scaled_bases_become_the_same_gaussians(tmp_path):
+    from scipy.io import savemat
+    P, T = small_mesh()
+    rng = np.random.default_rng(2)
+    n3 = P.size
+    id_base, ex_base, tex_base = rng.normal(0, 0.01, (n3, 5)), rng.normal(0, 0.005, (n3, 3)), rng.normal(0, 3, (n3, 4))
+    path = tmp_path / "BFM_model_front.mat"
+    savemat(path, {"meanshape": P.reshape(1, -1) / 100.0, "idBase": id_base, "exBase": ex_base,
+                   "meantex": rng.uniform(80, 200, (1, n3)), "texBase": tex_base, "tri": T + 1,
+                   "keypoints": (np.arange(68) % len(P) + 1).reshape(1, -1)})
+    assert detect_format(path) == "deep3d"
+    m = convert(path).model
+    np.testing.assert_allclose(m.points, P, atol=1e-9)
+    def cov(pca):
+        B = np.asarray(pca.basis, np.float64) * pca.std
+        return B @ B.T
+    np.testing.assert_allclose(cov(m.shape), (id_base * 100) @ (id_base * 100).T, atol=1e-9)
+    np.testing.assert_allclose(cov(m.expression), (ex_base * 100) @ (ex_base * 100).T, atol=1e-9)
+    np.testing.assert_allclose(cov(m.color), (tex_base / 255) @ (tex_base / 255).T, atol=1e-9)
+    assert m.expression.kind == "pca" and m.landmarks["center.nose.tip"].vertex == 30
+
+
+# -- FLAME and the allow-list unpickler ---------------------------------------------------------
+
+def _fake_chumpy():
+    """A module ``chumpy.ch`` with a class ``Ch`` (state {'x': array}), as FLAME's pickles name it."""
+    mod, ch = types.ModuleType("chumpy"), types.ModuleType("chumpy.ch")
+
+    class Ch:
+        def __init__(self, x):
+            self.x = x
+    Ch.__module__, Ch.__qualname__ = "chumpy.ch", "Ch"
+    ch.Ch, mod.ch = Ch, ch
+    return {"chumpy": mod, "chumpy.ch": ch}
+
+
+def test_flame_pickle_with_chumpy_arrays_loads_without_chumpy(tmp_path, monkeypatch):
+    P, T = small_mesh()
+    rng = np.random.default_rng(3)
+    dirs = rng.normal(0, 1e-3, (len(P), 3, 302))                     # metres: 300 shape + 2 expression
+    fake = _fake_chumpy()
+    for k, v in fake.items():
+        monkeypatch.setitem(sys.modules, k, v)
+    data = {"v_template": fake["chumpy.ch"].Ch(P / 1000.0), "f": T.astype(np.uint32),
+            "shapedirs": fake["chumpy.ch"].Ch(dirs), "kintree_table": np.zeros((2, 5), np.int64)}
+    path = tmp_path / "generic_model.pkl"
+    path.write_bytes(pickle.dumps(data, protocol=2))
+    for k in fake:
+        monkeypatch.delitem(sys.modules, k)
+    assert detect_format(path) == "flame"
+    c = convert(path, n_shape=300)
+    m = c.model
+    np.testing.assert_allclose(m.points, P, atol=1e-9)
+    B = dirs.reshape(-1, 302) * 1000.0
+    np.testing.assert_allclose(np.sort(m.shape.variance), np.sort(np.linalg.svd(B[:, :300], compute_uv=False) ** 2)
+                               [-m.shape.rank:], rtol=1e-9)
+    assert m.expression.rank == 2 and m.color.rank > 0 and "landmark" in c.notes[0]
+
+
+def test_a_pickle_that_would_run_code_is_refused(tmp_path):
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+    path = tmp_path / "flame2023.pkl"
+    path.write_bytes(pickle.dumps({"v_template": Evil()}, protocol=2))
+    with pytest.raises(ModelFileError, match=r"flame2023.pkl: the pickle asks for (posix|os)\.system.*refused"):
+        flame.convert(path)
+    assert not marker.exists()
+    with pytest.raises(safe_pickle.UnsafePickle):
+        safe_pickle.load(pickle.dumps(subprocess.Popen))
+
+
+# -- the command --------------------------------------------------------------------------------
+
+def test_cli_convert_writes_a_model_and_bad_input_writes_nothing(eos_sfm, tmp_path, capsys):
+    from momo_prt.commands import main
+    out = tmp_path / "sfm.h5"
+    assert main(["convert", str(eos_sfm / "sfm_shape_3448.bin"), "--out", str(out), "--shape-components", "20"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["components"] == {"shape": 20, "color": 40, "expression": 6} and info["expression_kind"] == "blendshapes"
+    assert read_model(out).shape.rank == 20
+    bad = tmp_path / "x.pkl"
+    bad.write_bytes(b"not a pickle")
+    assert main(["convert", str(bad), "--out", str(tmp_path / "bad.h5")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "x.pkl" in err[0]
+    assert not (tmp_path / "bad.h5").exists()
