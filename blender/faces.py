@@ -141,10 +141,14 @@ def read_colors(me, attribute: str = ALBEDO_ATTRIBUTE) -> np.ndarray:
     return buf.reshape(-1, 4)[:, :3]
 
 
-def _set_collection(coll, values):
+def _set_collection(coll, values, names=()):
+    """The collection set to ``values``; items named ``names`` (e.g. ARKit blendshape names)."""
     coll.clear()
-    for v in values:
-        coll.add().value = float(v)
+    for i, v in enumerate(values):
+        item = coll.add()
+        item.value = float(v)
+        if i < len(names):
+            item.name = names[i]
 
 
 def create_face_object(context, model, model_path: str, name: str | None = None):
@@ -166,7 +170,8 @@ def create_face_object(context, model, model_path: str, name: str | None = None)
     with suspended_updates():
         _set_collection(props.shape, np.zeros(model.shape.rank))
         _set_collection(props.color, np.zeros(model.color.rank))
-        _set_collection(props.expression, np.zeros(model.expression.rank if model.expression else 0))
+        e = model.expression
+        _set_collection(props.expression, np.zeros(e.rank if e else 0), e.names if e else ())
     context.collection.objects.link(obj)
     for o in context.view_layer.objects:
         o.select_set(False)
@@ -195,9 +200,15 @@ def set_coefficients(obj, shape=None, color=None, expression=None):
 
 
 EXPRESSION_MIX_KEY = "expression (fitted)"
+NEUTRAL_IDENTITY_KEY = "neutral identity (model mean)"
 
 
-def expression_key_name(k: int) -> str:
+def expression_key_name(k: int, model=None) -> str:
+    """The shape key of expression coefficient ``k``: the blendshape's own name where the model
+    names them (ICT's ARKit names: ``jawOpen``, ``mouthSmile_L`` …), else ``expression 01`` …"""
+    e = model.expression if model is not None else None
+    if e is not None and k < len(e.names):
+        return e.names[k]
     return f"expression {k + 1:02d}"
 
 
@@ -210,10 +221,14 @@ def write_expression_keys(obj, model, shape, expression, fitted=None):
     """The expression as shape keys on the face: *Basis* = the identity (``shape``, no
     expression); one relative key per expression coefficient, ``expression 01`` …, at +1σ of
     its mode, whose value is the coefficient (slider −5…5: animate or mix them — the face is
-    Basis + Σ value·(key − Basis) = the model's instance exactly); ``expression (fitted)`` =
-    the fitted expression ``fitted`` (value 0: a handle to bring the fit back). The mesh's
-    vertices hold the identity. Called after a fit and whenever the coefficients change while
-    the keys exist (the expression sliders drive the key values)."""
+    Basis + Σ value·(key − Basis) = the model's instance exactly); for a blendshape model the
+    keys carry the blendshapes' names (ICT: the ARKit names, so ARKit / Live Link-style face
+    capture drives them directly), hold the full-strength shape and their value is the fitted
+    weight (slider 0…1); ``expression (fitted)`` = the fitted expression ``fitted`` (value 0: a
+    handle to bring the fit back); ``neutral identity (model mean)`` = the model's average face
+    without expression (value 0; at 1 the keys sit on the average head, e.g. to compare or to
+    retarget). The mesh's vertices hold the identity. Called after a fit and whenever the
+    coefficients change while the keys exist (the expression sliders drive the key values)."""
     me = obj.data
     e = model.expression
     identity = model.shape_points(shape if np.size(shape) else None, np.zeros(e.rank))
@@ -237,8 +252,9 @@ def write_expression_keys(obj, model, shape, expression, fitted=None):
         kb.value = value
     basis = np.asarray(e.basis, np.float64) * e.std
     coefficients = np.asarray(expression, np.float64).ravel()
+    lo, hi = (0.0, 1.0) if e.is_blendshapes else (-5.0, 5.0)
     for k in range(min(len(coefficients), basis.shape[1])):
-        key(expression_key_name(k), identity + basis[:, k].reshape(-1, 3), float(coefficients[k]))
+        key(expression_key_name(k, model), identity + basis[:, k].reshape(-1, 3), float(coefficients[k]), lo, hi)
     mix = blocks.get(EXPRESSION_MIX_KEY)
     value = mix.value if mix is not None else 0.0
     if mix_delta is not None:
@@ -247,6 +263,8 @@ def write_expression_keys(obj, model, shape, expression, fitted=None):
         f = np.asarray(coefficients if fitted is None else fitted, np.float64).ravel()
         key(EXPRESSION_MIX_KEY, model.shape_points(shape if np.size(shape) else None, f if f.size else None),
             value, 0.0, 1.0)
+    neutral = blocks.get(NEUTRAL_IDENTITY_KEY)
+    key(NEUTRAL_IDENTITY_KEY, model.shape_points(None, np.zeros(e.rank)), neutral.value if neutral else 0.0, 0.0, 1.0)
 
 
 def update_face(obj):

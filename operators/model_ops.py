@@ -6,25 +6,36 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import IntProperty, StringProperty
+from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ..blender import faces
+from ..core import convert
 from ..core.errors import MomoError
 from .common import active_face, poll_active_face
 
 
 class MOMO_PRT_OT_import_model(bpy.types.Operator, ImportHelper):
-    """Import a Morphable Model (scalismo-faces / BFM HDF5) as a face mesh of its mean"""
+    """Import a Morphable Model (scalismo-faces / BFM HDF5) as a face mesh of its mean; other face
+    models (ICT-FaceKit, Surrey/eos, BFM 2009, Deep3DFaceRecon, FLAME) are converted first, into
+    an HDF5 file beside the source (reused while the source is unchanged)"""
 
     bl_idname = "momo_prt.import_model"
     bl_label = "Import Morphable Model"
     bl_options = {"REGISTER", "UNDO"}
 
     filename_ext = ".h5"
-    filter_glob: StringProperty(default="*.h5;*.hdf5", options={"HIDDEN"})
+    filter_glob: StringProperty(default="*.h5;*.hdf5;*.bin;*.mat;*.pkl;generic_neutral_mesh.obj;vertex_indices.json",
+                                options={"HIDDEN"})
     filepath: StringProperty(name="File Path", subtype="FILE_PATH",
-                             description="Morphable Model HDF5 file (shape, color[, expression] groups)")
+                             description="Morphable Model HDF5 file (shape, color[, expression] groups), or a "
+                                         "source to convert: an ICT-FaceKit FaceXModel folder (or its "
+                                         "generic_neutral_mesh.obj), eos .bin, BFM 2009 / Deep3D .mat, FLAME .pkl")
+    region: EnumProperty(name="Region", default="face",
+                         items=[("face", "Face", "ICT-FaceKit: the skin of the face (no eyes, teeth, mouth socket)"),
+                                ("narrow", "Narrow face", "ICT-FaceKit: the inner face"),
+                                ("head", "Head and neck", "ICT-FaceKit: face, head and neck")],
+                         description="The part of an ICT-FaceKit head to convert (other sources: ignored)")
 
     def invoke(self, context, event):
         if not self.filepath and context.scene.momo_prt.model_path:
@@ -38,10 +49,20 @@ class MOMO_PRT_OT_import_model(bpy.types.Operator, ImportHelper):
             return {"CANCELLED"}
         t0 = time.perf_counter()
         try:
+            source = path
+            path, notes, reused = convert.ensure_converted(path, self.region)
+            if path != source:
+                for note in notes:
+                    self.report({"WARNING"}, note)
+                self.report({"INFO"}, f"{'reused' if reused else 'converted'} {os.path.basename(source.rstrip(os.sep))}"
+                                      f" → {path}")
             model = faces.load_model(path)
             obj = faces.create_face_object(context, model, path)
         except MomoError as e:
             self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        except OSError as e:         # the converted model cannot be written beside its source
+            self.report({"ERROR"}, f"{e.filename or path}: cannot write the converted model ({e.strerror or e})")
             return {"CANCELLED"}
         for w in model.warnings:
             self.report({"WARNING"}, w)
@@ -132,7 +153,7 @@ class MOMO_PRT_OT_neutralise_expression(FaceEditOperator, bpy.types.Operator):
 
 
 def menu_import(self, context):
-    self.layout.operator(MOMO_PRT_OT_import_model.bl_idname, text="Morphable Model (.h5)")
+    self.layout.operator(MOMO_PRT_OT_import_model.bl_idname, text="Morphable Model (.h5, ICT, eos, BFM, FLAME)")
 
 
 classes = (MOMO_PRT_OT_import_model, MOMO_PRT_OT_random_face, MOMO_PRT_OT_reset_face,

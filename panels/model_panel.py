@@ -53,7 +53,7 @@ class _CoefficientPanel(SidebarPanel):
         n = context.scene.momo_prt.n_sliders
         col = self.layout.column(align=True)
         for i, item in enumerate(getattr(obj.momo_prt, self.collection)[:n]):
-            col.prop(item, "value", text=f"{self.short} {i + 1}", slider=True)
+            col.prop(item, "value", text=item.name or f"{self.short} {i + 1}", slider=True)
 
 
 class MOMO_PRT_PT_shape(_CoefficientPanel, bpy.types.Panel):

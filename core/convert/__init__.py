@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 
-from ..errors import ModelFileError
+from ..errors import ModelFileError, MomoError
 from .common import Conversion
 
 FORMATS = ("ict", "sfm", "bfm2009", "deep3d", "flame")
@@ -34,6 +34,8 @@ def detect_format(source) -> str:
             return "ict"
         raise ModelFileError(s, "", "a folder that is not an ICT-FaceKit model (no generic_neutral_mesh.obj "
                                     "and vertex_indices.json)")
+    if ict.find_folder(s):
+        return "ict"
     low = s.lower()
     if low.endswith(".pkl"):
         return "flame"
@@ -68,4 +70,56 @@ def convert(source, format: str | None = None, *, region: str = "face", n_shape=
     return flame.convert(source, n_shape, n_expression, **colour)
 
 
-__all__ = ["FORMATS", "Conversion", "convert", "detect_format"]
+def is_model_file(path) -> bool:
+    """True for a Morphable Model HDF5 file (nothing to convert)."""
+    return os.fspath(path).lower().endswith((".h5", ".hdf5"))
+
+
+def converted_path(source, format: str, region: str = "face") -> str:
+    """Where :func:`ensure_converted` writes a source's model: beside it, ``<name>.h5`` (ICT:
+    ``<folder>_<region>.h5`` beside the FaceXModel folder)."""
+    s = os.path.abspath(os.fspath(source))
+    if format == "ict":
+        from . import ict
+        folder = ict.find_folder(s)
+        return f"{folder.rstrip(os.sep)}_{region}.h5"
+    return os.path.splitext(s)[0] + ".h5"
+
+
+def ensure_converted(source, region: str = "face"):
+    """(model path, notes, reused): a Morphable Model file for ``source`` — the file itself when it
+    is one; otherwise converted (with the default options and ``region``) and written beside it, or
+    an earlier conversion there reused when its provenance records the same source, options and
+    source files (SHA-256)."""
+    from ..files import model_io
+    if is_model_file(source):
+        return os.fspath(source), (), False
+    fmt = detect_format(source)
+    out = converted_path(source, fmt, region)
+    if os.path.isfile(out) and _same_conversion(out, fmt, region):
+        return out, (), True
+    result = convert(source, fmt, region=region)
+    model_io.write_model(result.model, out)
+    return out, result.notes, False
+
+
+def _same_conversion(out, fmt, region) -> bool:
+    """True when ``out`` records a conversion of the same format (and ICT region) whose source
+    files are all unchanged (their SHA-256)."""
+    import json
+    from ..files import model_io
+    from .common import sha256_of
+    try:
+        record = json.loads(model_io.read_model(out).metadata.get("provenance", "{}"))
+        source = record["source"]
+        folder = source if os.path.isdir(source) else os.path.dirname(source)
+        if record["format"] != fmt or (fmt == "ict" and record["options"].get("region") != region):
+            return False
+        files = record["files"]
+        return bool(files) and all(sha256_of(os.path.join(folder, name)) == digest for name, digest in files.items())
+    except (MomoError, OSError, ValueError, KeyError, TypeError):
+        return False
+
+
+__all__ = ["FORMATS", "Conversion", "convert", "converted_path", "detect_format", "ensure_converted",
+           "is_model_file"]

@@ -48,6 +48,8 @@ _IDENTITY = re.compile(r"^identity(\d{3})\.obj$")
 def find_folder(source) -> str | None:
     """The FaceXModel folder at or under ``source``, or None."""
     s = os.fspath(source)
+    if os.path.isfile(s) and os.path.basename(s) in (NEUTRAL, INDICES):     # a file inside the folder
+        s = os.path.dirname(os.path.abspath(s))
     for d in (s, os.path.join(s, "FaceXModel")):
         if os.path.isfile(os.path.join(d, NEUTRAL)) and os.path.isfile(os.path.join(d, INDICES)):
             return d
@@ -141,7 +143,7 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
         notes.append("no LICENSE file beside the model: the ICT-FaceKit licence is MIT (ICT-VGL/ICT-FaceKit)")
     options = {"region": region, "shape_components": len(files),
                "expressions": len(expression.names) if expression is not None else 0, "color_components": color.rank}
-    record = provenance("ict-facekit", folder, [os.path.join(folder, NEUTRAL), os.path.join(folder, INDICES)] + files
+    record = provenance("ict", folder, [os.path.join(folder, NEUTRAL), os.path.join(folder, INDICES)] + files
                         + expr_files, options, "cm",
                         {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none",
                          "licence_name": "MIT", "copyright": "2020 USC Institute for Creative Technologies"})

@@ -167,7 +167,7 @@ def convert(source, blendshapes=None, mapping=None, n_shape=None, n_color: int =
     color = smooth_color_model(points, tris, n_color)
     options = {"shape_components": int(ev.size), "expressions": expression.rank if expression else 0,
                "color_components": color.rank}
-    record = provenance("eos-sfm", path, files, options, "mm",
+    record = provenance("sfm", path, files, options, "mm",
                         {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none",
                          "licence_name": "non-commercial (Surrey Face Model)"})
     model = MorphableModel(points, tris, shape, color, expression, landmarks_at(points, named),

@@ -56,7 +56,10 @@ def test_the_fit_leaves_its_expression_as_shape_keys(fitted):
     assert len(params.momo.expression) == 3 and np.abs(params.momo.expression).max() > 0.1
     assert [round(c.value, 6) for c in p.expression][:3] == pytest.approx(list(params.momo.expression), abs=1e-6)
     names = [k.name for k in obj.data.shape_keys.key_blocks]
-    assert names == ["Basis", "expression 01", "expression 02", "expression 03", faces.EXPRESSION_MIX_KEY]
+    assert names == ["Basis", "expression 01", "expression 02", "expression 03", faces.EXPRESSION_MIX_KEY,
+                     faces.NEUTRAL_IDENTITY_KEY]
+    np.testing.assert_allclose(np.array([v.co for v in obj.data.shape_keys.key_blocks[faces.NEUTRAL_IDENTITY_KEY].data]),
+                               model.shape_points(None, np.zeros(model.expression.rank)), atol=1e-3)
     want = model.shape_points(params.momo.shape, params.momo.expression)
     np.testing.assert_allclose(_evaluated_points(obj), want, atol=1e-3)      # Basis + Σ βₖ·(key − Basis)
     identity = model.shape_points(params.momo.shape, np.zeros(model.expression.rank))

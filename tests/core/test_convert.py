@@ -45,7 +45,7 @@ def test_ict_counts_names_and_units(ict_model, ict_facekit):
     neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
     np.testing.assert_allclose(m.points, neutral[:9409] * 10.0, rtol=0, atol=1e-9)          # cm → mm
     assert m.uv is not None and m.uv[1].shape == (m.n_triangles, 3)
-    assert "MIT" in m.metadata["licence"] and json.loads(m.metadata["provenance"])["format"] == "ict-facekit"
+    assert "MIT" in m.metadata["licence"] and json.loads(m.metadata["provenance"])["format"] == "ict"
 
 
 def test_ict_shape_is_the_same_gaussian_as_the_modes(ict_model, ict_facekit):

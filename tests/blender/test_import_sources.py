@@ -1,0 +1,92 @@
+"""File > Import with face models of other formats (converted beside the source, reused while it
+is unchanged), blendshape sliders with their names, and a fit that leaves the blendshapes as
+named shape keys (SFM's six here; ICT's 53 ARKit names in the ICT test)."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import bpy
+import numpy as np
+import pytest
+
+from momo_prt.blender import faces
+from momo_prt.blender.images import write_png
+from momo_prt.core.files.landmarks import write_tlms
+from momo_prt.core.files.model_io import read_model
+from momo_prt.core.files.params_io import from_json
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+
+
+@pytest.fixture()
+def sfm_copy(eos_sfm, tmp_path):
+    """eos's files copied into a writable folder (../shared is read-only)."""
+    for name in ("sfm_shape_3448.bin", "expression_blendshapes_3448.bin", "ibug_to_sfm.txt"):
+        shutil.copy(eos_sfm / name, tmp_path / name)
+    return tmp_path / "sfm_shape_3448.bin"
+
+
+def test_import_converts_beside_the_source_and_reuses_it(sfm_copy):
+    assert bpy.ops.momo_prt.import_model(filepath=str(sfm_copy)) == {"FINISHED"}
+    h5 = sfm_copy.with_suffix(".h5")
+    assert h5.is_file()
+    obj = bpy.context.active_object
+    assert obj.momo_prt.model_path == str(h5) and len(obj.data.vertices) == 3448
+    assert [c.name for c in obj.momo_prt.expression] == ["anger", "disgust", "fear", "happiness", "sadness", "surprise"]
+    stamp = h5.stat().st_mtime_ns
+    assert bpy.ops.momo_prt.import_model(filepath=str(sfm_copy)) == {"FINISHED"}
+    assert h5.stat().st_mtime_ns == stamp                    # reused, not converted again
+
+
+def test_a_bad_source_is_one_error_and_leaves_the_scene(tmp_path):
+    bad = tmp_path / "generic_model.pkl"
+    bad.write_bytes(b"\x80\x02cos\nsystem\nq\x00.")
+    before = set(bpy.data.objects.keys())
+    with pytest.raises(RuntimeError, match=r"generic_model.pkl: the pickle asks for os.system"):
+        bpy.ops.momo_prt.import_model(filepath=str(bad))
+    assert set(bpy.data.objects.keys()) == before and not bad.with_suffix(".h5").exists()
+
+
+def test_a_fit_leaves_named_blendshape_keys_with_their_weights(sfm_copy, tmp_path):
+    bpy.ops.momo_prt.import_model(filepath=str(sfm_copy))
+    obj = bpy.context.active_object
+    model = read_model(obj.momo_prt.model_path)
+    L = np.zeros((9, 3))
+    L[0], L[1] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2]
+    weights = (0.0, 0.0, 0.0, 0.8, 0.0, 0.0)                  # happiness
+    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (0, 0, -1000), yaw=0.15)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance((0.5,) * 6, (), weights))
+    r = MoMoRenderer(model.truncate(6, 6, 6))
+    img = r.render(truth)
+    img[img[..., 3] == 0, :3] = 0.4
+    img[..., 3] = 1.0
+    write_png(tmp_path / "t.png", img)
+    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 6, 6
+    assert bpy.ops.momo_prt.fit(image=str(tmp_path / "t.png"), landmarks=str(tmp_path / "t.tlms"),
+                                iterations=600) == {"FINISHED"}
+    params = from_json(json.loads(obj.momo_prt.fit_rps))
+    w = np.asarray(params.momo.expression)
+    assert w.size == 6 and w.min() >= 0 and w.max() <= 1
+    keys = obj.data.shape_keys.key_blocks
+    assert [k.name for k in keys] == ["Basis", "anger", "disgust", "fear", "happiness", "sadness", "surprise",
+                                      faces.EXPRESSION_MIX_KEY, faces.NEUTRAL_IDENTITY_KEY]
+    for name, value in zip(model.expression.names, w):
+        assert keys[name].value == pytest.approx(value, abs=1e-6)
+        assert (keys[name].slider_min, keys[name].slider_max) == (0.0, 1.0)
+    happy = np.array([v.co for v in keys["happiness"].data]) - np.array([v.co for v in keys["Basis"].data])
+    np.testing.assert_allclose(happy, model.expression.deltas[:, 3].reshape(-1, 3), atol=1e-3)   # full strength
+
+
+def test_ict_imports_from_its_mesh_file_with_arkit_sliders(ict_facekit, tmp_path):
+    folder = tmp_path / "FaceXModel"
+    shutil.copytree(ict_facekit, folder, symlinks=False)
+    assert bpy.ops.momo_prt.import_model(filepath=str(folder / "generic_neutral_mesh.obj"), region="face") == {"FINISHED"}
+    obj = bpy.context.active_object
+    assert obj.momo_prt.model_path == str(tmp_path / "FaceXModel_face.h5")
+    names = [c.name for c in obj.momo_prt.expression]
+    assert len(names) == 53 and {"jawOpen", "mouthSmile_L", "eyeBlink_R"} <= set(names)
+    assert len(obj.data.vertices) == 9409 and faces.LANDMARK_PREFIX + "center.nose.tip" in obj.vertex_groups
