@@ -4,8 +4,8 @@ PRT transfer.
     t(α, β) = T₀ + Σ_{k<K} α_k T_k + Σ_{j<J} β_j E_j      (per vertex, per SH coefficient)
 
 fitted by least squares (optional ridge) over M sampled faces α ~ N(0, I) of the first K
-shape components and β ~ N(0, I) of the first J expression components (J = 0: identity only,
-as before), each baked by a ray caster. One shared design matrix [1, α, β] serves every
+shape components and β ~ N(0, I) of the first J expression components (blendshape weights:
+uniform in [0, 1]; J = 0: identity only, as before), each baked by a ray caster. One shared design matrix [1, α, β] serves every
 vertex, so the fit is a single (K+J+1)-column solve.
 
 HDF5 schema (written atomically; see README):
@@ -187,9 +187,18 @@ def sample_alphas(n_components: int, count: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).standard_normal((count, n_components))
 
 
-def sample_betas(n_expression: int, count: int, seed: int) -> np.ndarray:
-    """The expression coefficients of the sampled faces (their own random stream)."""
-    return np.random.default_rng(seed + EXPRESSION_SEED_OFFSET).standard_normal((count, n_expression))
+def sample_betas(n_expression: int, count: int, seed: int, blendshapes: bool = False) -> np.ndarray:
+    """The expression coefficients of the sampled faces (their own random stream): N(0, 1), or
+    for a blendshape model weights uniform in [0, 1] (the whole range a fit can reach, so the
+    linear model is fitted where it is used)."""
+    rng = np.random.default_rng(seed + EXPRESSION_SEED_OFFSET)
+    if blendshapes:
+        return rng.uniform(0.0, 1.0, (count, n_expression))
+    return rng.standard_normal((count, n_expression))
+
+
+def _blendshapes(model) -> bool:
+    return model.expression is not None and model.expression.is_blendshapes
 
 
 def _cache_key(fp, efp, K, J, bands, samples, backend, seed):
@@ -213,7 +222,7 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = transfer.D
         _validate(model, n_components, n_shapes, bands, samples, n_expression)
         total = n_shapes + n_held
         alphas = sample_alphas(n_components, total, seed)
-        betas = sample_betas(n_expression, total, seed)
+        betas = sample_betas(n_expression, total, seed, _blendshapes(model))
         fp = model_fingerprint(model, n_components)
         efp = expression_fingerprint(model, n_expression)
         one = _shape_baker(model, alphas, betas, bake, cache_dir,
@@ -258,7 +267,7 @@ def build_steps(model, n_components, n_shapes, bake, bands=transfer.DEFAULT_BAND
     n_held_out = max(2, n_shapes // 10) if n_held_out is None else n_held_out
     total = n_shapes + n_held_out
     alphas = sample_alphas(n_components, total, seed)
-    betas = sample_betas(n_expression, total, seed)
+    betas = sample_betas(n_expression, total, seed, _blendshapes(model))
     fp = model_fingerprint(model, n_components)
     efp = expression_fingerprint(model, n_expression)
     one = _shape_baker(model, alphas, betas, bake, cache_dir,
@@ -352,7 +361,7 @@ def build_on_cluster(client, model, model_path, n_components, n_shapes, bands=tr
     _validate(model, n_components, n_shapes, bands, samples, n_expression)
     n_held = max(2, n_shapes // 10)
     total = n_shapes + n_held
-    alphas, betas = sample_alphas(n_components, total, seed), sample_betas(n_expression, total, seed)
+    alphas, betas = sample_alphas(n_components, total, seed), sample_betas(n_expression, total, seed, _blendshapes(model))
     fp, efp = model_fingerprint(model, n_components), expression_fingerprint(model, n_expression)
     key = _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed)
     os.makedirs(cache_dir, exist_ok=True)
