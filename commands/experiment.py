@@ -38,6 +38,13 @@ def add_parser(sub):
     s.add_argument("--image", help="qualitative: the photo")
     s.add_argument("--landmarks", help="qualitative: its TLMS 2D landmarks (default: detected in the photo)")
     s.add_argument("--robust-light", type=float, default=None, help="qualitative: trimmed light solver fraction")
+    s.add_argument("--compare-model", metavar="MODEL.h5", help="qualitative: a second face model fitted to the same "
+                   "photo, side by side in the report (e.g. one from `convert`)")
+    s.add_argument("--compare-deluminated", metavar="MODEL.h5", help="qualitative: its deluminated model (default: "
+                   "--compare-model itself, right for a model without baked-in occlusion such as ICT-FaceKit)")
+    s.add_argument("--compare-transfer-model", metavar="TM.h5", help="qualitative: the transfer model of the second "
+                   "deluminated model (required with --compare-model)")
+    s.add_argument("--compare-name", help="qualitative: the second model's name in the report (default: its file name)")
     s.set_defaults(func=run)
 
 
@@ -81,6 +88,25 @@ def _quantitative(args, model, delum, tm):
     return 0
 
 
+def _compare_set(args):
+    """The second model of the qualitative experiment (--compare-*), read and checked; or None."""
+    if not args.compare_model:
+        if args.compare_deluminated or args.compare_transfer_model:
+            fail("--compare-deluminated and --compare-transfer-model need --compare-model")
+        return None
+    if not args.compare_transfer_model:
+        fail("--compare-model needs --compare-transfer-model (the transfer model of its deluminated model)")
+    from ..core.experiments.qualitative import ModelSet
+    from ..core.files import model_io
+    from ..core.prt.transfer_model import read_transfer_model
+    m = model_io.read_model(args.compare_model)
+    d = model_io.read_model(args.compare_deluminated) if args.compare_deluminated else m
+    tm = read_transfer_model(args.compare_transfer_model)
+    tm.check_model(d)
+    name = args.compare_name or os.path.splitext(os.path.basename(args.compare_model))[0]
+    return ModelSet(name, m, d, tm)
+
+
 def _qualitative(args, model, delum, tm):
     from ..core.experiments import qualitative
     from ..core.files import landmarks
@@ -91,10 +117,12 @@ def _qualitative(args, model, delum, tm):
     target = images.read_image(args.image)
     lms = (landmarks.read_tlms(args.landmarks, 2) if args.landmarks
            else qualitative.detected_landmarks(target, delum, args.image))
+    compare = _compare_set(args)
     progress = progress_printer("fit")
-    qualitative.run(model, delum, tm, target, lms, args.out, args.iterations, args.seed, args.robust_light,
+    qualitative.run(model, delum, tm, target, lms if args.landmarks or compare is None else None, args.out,
+                    args.iterations, args.seed, args.robust_light,
                     progress=lambda name, step: progress(step.iteration, step.total) if step.phase == "image" else None,
-                    samples=args.samples, mode_finder=args.mode_finder)
+                    samples=args.samples, mode_finder=args.mode_finder, compare=compare)
     print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),
                       "seconds": round(time.perf_counter() - t0, 1)}))
     return 0

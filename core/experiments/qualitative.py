@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,15 +32,30 @@ def detected_landmarks(target, model, source="photo"):
     return detector.detect(target, names=set(model.landmarks), source=source).tlms()
 
 
+@dataclass(frozen=True)
+class ModelSet:
+    """A second face model for the experiment (e.g. a converted ICT-FaceKit model beside the
+    built-in face): its name in the report, the standard and the deluminated model (the same for
+    a model without baked-in occlusion) and the deluminated model's transfer model."""
+
+    name: str
+    model: object
+    deluminated: object
+    transfer_model: object
+
+
 def run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations=10000, seed=0,
-        robust_light=None, progress=None, samples=0, mode_finder=False):
+        robust_light=None, progress=None, samples=0, mode_finder=False, compare: ModelSet | None = None):
     """``landmarks`` None: detected in the photo (``detected_landmarks``). A photo larger than the
     fitting size is fitted on its crop around the face; the panels show that crop. ``samples`` >
     0: that many posterior samples per fit (the default sampling settings), their files in
     ``fits/{prt,local}`` (samples.h5, uncertainty.png, uncertainty.json, posterior_mean.rps) and
-    both uncertainty maps in the report."""
+    both uncertainty maps in the report. ``compare``: the same two fits with a second model (its
+    files in ``compare/<name>/fits/{prt,local}``), its panels and errors beside the first's and
+    both fitted shapes side by side (``images/shapes.png``)."""
     os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
     source = "detected" if landmarks is None else "given"
+    given = landmarks
     if landmarks is None:
         landmarks = detected_landmarks(target, deluminated)
     t0 = time.perf_counter()
@@ -53,6 +69,17 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     save_png(os.path.join(out_dir, "images", "comparison.png"), np.concatenate(rows, axis=1))
     for i, im in enumerate(rows):
         save_png(os.path.join(out_dir, "images", f"{i}_{PANELS[i].split(' (')[0].replace(' ', '_')}.png"), im)
+    if compare is not None:
+        c_landmarks = given if given is not None else detected_landmarks(target, compare.deluminated)
+        c_fits, _ = _fit_both(compare.model, compare.deluminated, compare.transfer_model, target, c_landmarks, opts,
+                              os.path.join(out_dir, "compare", _slug(compare.name)),
+                              (lambda n, st: progress(f"{compare.name} {n}", st)) if progress else None)
+        c_summary = {"fits": {}}
+        c_rows = _panels(c_fits, c_summary)
+        save_png(os.path.join(out_dir, "images", f"comparison_{_slug(compare.name)}.png"), np.concatenate(c_rows, axis=1))
+        save_png(os.path.join(out_dir, "images", "shapes.png"), shapes_side_by_side([fits["prt"], c_fits["prt"]]))
+        summary["compare"] = {"name": compare.name, "model": getattr(compare.deluminated, "source", "") or "",
+                              "landmarks": len(c_landmarks), "fits": c_summary["fits"]}
     if uncertainty:
         summary["uncertainty"] = {name: {k: u[k] for k in ("samples", "temperature", "position_std", "depth_std",
                                                           "albedo_std", "rhat_warning")}
@@ -60,6 +87,8 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
     summary["wall_seconds"] = time.perf_counter() - t0
     atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
     text = _report_text(summary, uncertainty, len(fits["prt"][0].landmarks))
+    if compare is not None:
+        text += _compare_text(summary, getattr(deluminated, "source", "") or "the first model")
     atomic_write_text(os.path.join(out_dir, "report.md"), text)
     atomic_write_text(os.path.join(out_dir, "report.html"), html_page(text, "Qualitative experiment"))
     return summary
@@ -139,6 +168,53 @@ def _report_text(summary, uncertainty, n_landmarks) -> str:
                "saw least (bottom):", "",
                f"![{name} uncertainty](fits/{name}/uncertainty.png)"]
     return "\n".join(md)
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "model"
+
+
+def _compare_text(summary, first_model) -> str:
+    c = summary["compare"]
+    slug = _slug(c["name"])
+    rows = [("first model", os.path.basename(first_model), summary["fits"], summary["landmarks"]["count"]),
+            (c["name"], os.path.basename(c["model"]), c["fits"], c["landmarks"])]
+    md = ["", "", f"## The same photo with {c['name']}", "",
+          "Left to right as above (its own landmarks: the names the model has).", "",
+          f"![{c['name']}](images/comparison_{slug}.png)", "",
+          "| model | file | landmarks | PRT image error | local image error | PRT landmark error (px) | "
+          "local landmark error (px) |", "|---|---|---|---|---|---|---|"]
+    for label, file, fits, n in rows:
+        md.append(f"| {label} | {file} | {n} | {fits['prt']['avgImageError']:.4f} | {fits['local']['avgImageError']:.4f}"
+                  f" | {fits['prt']['landmark_error_px']:.2f} | {fits['local']['landmark_error_px']:.2f} |")
+    md += ["", "The fitted shapes (PRT fits, grey, lit from the camera): at the fitted pose and turned by 0.9 rad; "
+           "first model top, " + c["name"] + " bottom.", "", "![shapes](images/shapes.png)"]
+    return "\n".join(md)
+
+
+def shapes_side_by_side(fits, turn: float = 0.9):
+    """Each fit's shape as grey clay (albedo 0.7, a light from the camera), at its pose and turned
+    by ``turn`` rad of yaw, one row per fit: (rows·H, 2·W, 3)."""
+    L = np.zeros((9, 3))
+    L[0], L[2] = 0.45, 0.35          # ambient + a light along the camera's axis (+z)
+    out = []
+    for setup, p in fits:
+        local = setup.local_renderer
+        clay = p.with_momo(p.momo.copy_with(color=())).with_color_transform(ColorTransform.neutral())
+        clay = clay.with_environment_map(type(p.environment_map)(L))
+        row = []
+        for yaw in (0.0, turn):
+            q = clay.with_pose(p.pose.copy_with(yaw=p.pose.yaw + yaw))
+            img = MoMoRenderer(_grey(local.model)).render(q)
+            row.append(np.where(img[..., 3:4] == 1, np.clip(img[..., :3], 0, 1), 0.15))
+        out.append(np.concatenate(row, axis=1))
+    return np.concatenate(out, axis=0)
+
+
+def _grey(model):
+    from ..model.morphable import PCAModel
+    grey = PCAModel(np.full(model.n_vertices * 3, 0.7), np.zeros((model.n_vertices * 3, 0)), np.zeros(0))
+    return model.with_color_model(grey)
 
 
 def _mark(img, points, colour, radius=1):

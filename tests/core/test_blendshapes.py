@@ -12,7 +12,7 @@ from momo_prt.core.fitting import evaluators
 from momo_prt.core.fitting.fitter import FitTerms
 from momo_prt.core.fitting.mode_finder import ModeFinder, blocks_of
 from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.proposals import BlendshapeWeights, reflect_into_unit
+from momo_prt.core.fitting.proposals import reflect_into_unit
 from momo_prt.core.fitting.run import run_fit
 from momo_prt.core.fitting.setup import FitSetup
 from momo_prt.core.model.morphable import PCAModel

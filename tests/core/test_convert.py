@@ -16,7 +16,7 @@ import pytest
 
 
 
-from momo_prt.core.convert import bfm_mat, convert, detect_format, flame, ibug68, ict, safe_pickle, sfm
+from momo_prt.core.convert import convert, detect_format, flame, ibug68, ict, safe_pickle, sfm
 from momo_prt.core.errors import ModelFileError
 from momo_prt.core.files.model_io import read_model, write_model
 from momo_prt.core.detection.bfm_names import MESH_TO_BFM

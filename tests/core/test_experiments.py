@@ -114,6 +114,31 @@ def test_qualitative_report(pair, tmp_path):
     assert Image.open(tmp_path / "images/comparison.png").size == (7 * 96, 96)
 
 
+def test_qualitative_compares_a_second_model_side_by_side(pair, tmp_path):
+    """--compare-model: a second model's two fits, its panels, both errors in one table and both
+    shapes (clay, two views, one row per model) — here the same face under another name, whose
+    fits must then equal the first's."""
+    from momo_prt.core.experiments import qualitative
+    from momo_prt.core.render.params import ImageSize
+    face, delum, tm = pair
+    r = MoMoRenderer(face.truncate(5, 5))
+    p = RenderParameter.default_square().with_image_size(ImageSize(64, 64))
+    target = r.render(p)
+    target[..., 3] = 1.0
+    summary = qualitative.run(face, delum, tm, target, r.render_landmarks(p), tmp_path, iterations=10,
+                              compare=qualitative.ModelSet("second face", face, delum, tm))
+    c = summary["compare"]
+    assert c["name"] == "second face" and set(c["fits"]) == {"prt", "local"}
+    for k in ("prt", "local"):
+        assert c["fits"][k]["avgImageError"] == summary["fits"][k]["avgImageError"]
+        assert (tmp_path / "compare" / "second_face" / "fits" / k / "fit.rps").is_file()
+    md = (tmp_path / "report.md").read_text()
+    assert "## The same photo with second face" in md and "images/comparison_second_face.png" in md
+    from PIL import Image
+    assert Image.open(tmp_path / "images/shapes.png").size == (2 * 64, 2 * 64)
+    assert Image.open(tmp_path / "images/comparison_second_face.png").size == (7 * 64, 64)
+
+
 @pytest.mark.slow
 def test_qualitative_with_samples_writes_each_fits_uncertainty(pair, tmp_path):
     from momo_prt.core.experiments import qualitative
