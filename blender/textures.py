@@ -14,6 +14,8 @@ import numpy as np
 
 from .compat import node_tree
 from .images import NON_COLOR
+from ..core.errors import MomoError
+from ..core.texture.uv import CornerUV
 
 UV_MAP = "MoMo UV"
 MATERIAL = "MoMo textured"
@@ -30,12 +32,20 @@ TEXTURES = [
 TEXTURE_ITEMS = [(k, label, tip) for k, _, label, tip, _ in TEXTURES]
 
 
-def write_uv_map(me, uv: np.ndarray, name: str = UV_MAP):
-    """A UV map with each loop at its vertex's UV (the layout is per vertex: no seams)."""
+def write_uv_map(me, uv, name: str = UV_MAP):
+    """A UV map: with a per-vertex layout (N, 2) each loop at its vertex's UV (no seams); with
+    a source's own layout (``CornerUV``, seams) each loop at its triangle corner's UV — the face
+    meshes' loops are their triangles' corners in order (``faces.build_mesh``)."""
     layer = me.uv_layers.get(name) or me.uv_layers.new(name=name)
-    loops = np.empty(len(me.loops), np.int64)
-    me.loops.foreach_get("vertex_index", loops)
-    layer.data.foreach_set("uv", np.asarray(uv, np.float32)[loops].ravel())
+    if isinstance(uv, CornerUV):
+        if len(me.loops) != uv.corners.size:
+            raise MomoError(f"the UV layout has {uv.corners.size} corners, the mesh {len(me.loops)} loops")
+        per_loop = np.asarray(uv.uvs, np.float32)[np.asarray(uv.corners).ravel()]
+    else:
+        loops = np.empty(len(me.loops), np.int64)
+        me.loops.foreach_get("vertex_index", loops)
+        per_loop = np.asarray(uv, np.float32)[loops]
+    layer.data.foreach_set("uv", per_loop.ravel())
     me.uv_layers.active = layer
     return layer
 

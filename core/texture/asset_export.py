@@ -21,6 +21,7 @@ import numpy as np
 from ..files.atomic import atomic_write_bytes
 from ..files.png import png_bytes, write_png
 from ..model.mesh import vertex_normals
+from .uv import split_at_seams
 
 GLTF_METRES_PER_UNIT = 0.001
 
@@ -128,8 +129,9 @@ def write_textured_face(out_dir, model, params, uv, textures) -> dict:
         write_png(paths["difference"], textures.delighting_difference())
     momo = params.momo
     points = model.shape_points(momo.shape or None, (momo.expression or None) if model.has_expression else None)
-    paths["mtl"] = write_obj(paths["obj"], points, model.triangles, uv, "texture_albedo.png")
-    write_glb(paths["gltf"], points, model.triangles, uv, albedo_png)
+    points, triangles, uv = split_at_seams(points, model.triangles, uv)     # one UV per exported vertex
+    paths["mtl"] = write_obj(paths["obj"], points, triangles, uv, "texture_albedo.png")
+    write_glb(paths["gltf"], points, triangles, uv, albedo_png)
     return paths
 
 

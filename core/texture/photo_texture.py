@@ -41,6 +41,7 @@ from ..render import projection, sh
 from ..render.params import ColorTransform, RenderParameter
 from ..render.raster import rasterize
 from ..render.renderer import MoMoRenderer, PRTRenderer, apply_color_transform, light_in_model_frame
+from .uv import CornerUV, corner_uvs
 
 MAX_SIZE = 8192
 
@@ -114,12 +115,14 @@ class TexelSurface:
         return img.reshape(self.size, self.size, C)
 
 
-def texel_surface(uv: np.ndarray, triangles: np.ndarray, size: int) -> TexelSurface:
-    """Rasterise the layout: texel centres in window coordinates are x = u·S − ½, y = (1 − v)·S − ½."""
-    uv = np.asarray(uv, np.float64)
-    window = np.stack([uv[:, 0] * size - 0.5, (1.0 - uv[:, 1]) * size - 0.5, np.zeros(len(uv))], 1)
+def texel_surface(uv, triangles: np.ndarray, size: int) -> TexelSurface:
+    """Rasterise the layout (per vertex (N, 2) or a :class:`~core.texture.uv.CornerUV` with
+    seams): texel centres in window coordinates are x = u·S − ½, y = (1 − v)·S − ½. The texels'
+    triangles and barycentrics refer to the mesh's ``triangles`` either way."""
+    uvs, corners = corner_uvs(uv, triangles)
+    window = np.stack([uvs[:, 0] * size - 0.5, (1.0 - uvs[:, 1]) * size - 0.5, np.zeros(len(uvs))], 1)
     tris = np.asarray(triangles, np.int64)
-    vis = rasterize(window, tris, size, size)
+    vis = rasterize(window, corners, size, size)
     return TexelSurface(size, vis.pixels, vis.triangles, vis.bcc_rows, tris)
 
 
@@ -267,9 +270,13 @@ def _checked_inputs(model, params, photo, uv, transfer_model):
     if params.environment_map.is_empty:
         raise TextureError("the fit has a directional light, no SH environment map: de-lighting needs SH")
     check_fit_for_model(model, params)
-    uv = np.asarray(uv, np.float64)
-    if uv.shape != (model.n_vertices, 2):
-        raise TextureError(f"UV layout of {uv.shape[0]} vertices for a model of {model.n_vertices}")
+    if isinstance(uv, CornerUV):
+        if np.asarray(uv.corners).shape != (model.n_triangles, 3):
+            raise TextureError(f"UV layout of {len(uv.corners)} triangles for a model of {model.n_triangles}")
+    else:
+        uv = np.asarray(uv, np.float64)
+        if uv.shape != (model.n_vertices, 2):
+            raise TextureError(f"UV layout of {uv.shape[0]} vertices for a model of {model.n_vertices}")
     if transfer_model is not None:
         transfer_model.check_model(model)
     return photo, uv
@@ -378,7 +385,8 @@ def render_textured(model, params: RenderParameter, uv: np.ndarray, texture: np.
     renderer = MoMoRenderer(model)
     frag = renderer.fragments(params)
     vis = frag.visibility
-    t_uv = vis.interpolate_rows(np.ascontiguousarray(np.asarray(uv, np.float64).T), model.triangles)
+    uvs, corners = corner_uvs(uv, model.triangles)
+    t_uv = vis.interpolate_rows(np.ascontiguousarray(uvs.T), corners)
     S = texture.shape[0]
     rgb = _bilinear(np.asarray(texture, np.float64), t_uv[0] * S - 0.5, (1.0 - t_uv[1]) * S - 0.5)
     if lit:

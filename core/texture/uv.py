@@ -16,6 +16,7 @@ share).
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 import os
 
 import h5py
@@ -29,6 +30,37 @@ from ..files.atomic import atomic_path
 
 class UVLayoutError(MomoError):
     pass
+
+
+@dataclass(frozen=True, eq=False)
+class CornerUV:
+    """A UV layout with seams, as a model's source ships it (ICT-FaceKit, the Surrey model):
+    ``uvs`` (T, 2) in [0, 1] (u right, v up) and ``corners`` (M, 3), the UV of each triangle
+    corner — one vertex can have several UVs where the layout is cut. A per-vertex layout is an
+    (N, 2) array instead; the texture code takes either (:func:`corner_uvs`)."""
+
+    uvs: np.ndarray
+    corners: np.ndarray
+
+
+def corner_uvs(uv, triangles):
+    """(uvs, corners) of either layout kind: a per-vertex (N, 2) layout's corners are the triangles."""
+    if isinstance(uv, CornerUV):
+        return np.asarray(uv.uvs, np.float64), np.asarray(uv.corners, np.int64)
+    return np.asarray(uv, np.float64), np.asarray(triangles, np.int64)
+
+
+def split_at_seams(points, triangles, uv):
+    """(points, triangles, per-vertex uv) for exporters that need one UV per vertex (OBJ as we
+    write it, glTF): each (vertex, UV) pair of the corners becomes a vertex; a per-vertex layout
+    comes back unchanged."""
+    if not isinstance(uv, CornerUV):
+        return points, triangles, uv
+    T = np.asarray(triangles, np.int64)
+    pairs = np.stack([T.ravel(), np.asarray(uv.corners, np.int64).ravel()], 1)
+    unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
+    return (np.asarray(points)[unique[:, 0]], inverse.reshape(-1, 3),
+            np.asarray(uv.uvs, np.float64)[unique[:, 1]])
 
 
 def boundary_loops(triangles: np.ndarray) -> list:
@@ -186,8 +218,15 @@ def forget_layouts() -> None:
 
 
 def layout_for(model, model_path=None):
-    """The model's UV layout (N, 2): from memory, from the file next to ``model_path`` if it was
-    made for this mesh, else computed from the mean shape (and stored there when writable)."""
+    """The model's UV layout: its source's own (a :class:`CornerUV`, for converted ICT-FaceKit
+    and Surrey models — where artists expect the texture); else a per-vertex (N, 2) layout from
+    memory, from the file next to ``model_path`` if it was made for this mesh, else computed from
+    the mean shape (and stored there when writable)."""
+    if getattr(model, "uv", None) is not None:
+        uvs, corners = model.uv
+        if corners.shape != (model.n_triangles, 3):
+            raise UVLayoutError(f"the model's UV corners are {corners.shape}, its mesh has {model.n_triangles} triangles")
+        return CornerUV(np.asarray(uvs, np.float64), np.asarray(corners, np.int64))
     # the mean shape as float32 (the fingerprint's values): a model read from a file (float32) and
     # the same model built in memory (float64) get the same layout, bit for bit
     points = np.asarray(model.shape_points(), np.float32).astype(np.float64)
@@ -212,5 +251,5 @@ def layout_for(model, model_path=None):
     return uv
 
 
-__all__ = ["UVLayoutError", "boundary_loops", "unwrap", "layout_statistics", "mesh_fingerprint", "layout_path",
+__all__ = ["UVLayoutError", "CornerUV", "corner_uvs", "split_at_seams", "boundary_loops", "unwrap", "layout_statistics", "mesh_fingerprint", "layout_path",
            "write_layout", "read_layout", "layout_for", "forget_layouts"]

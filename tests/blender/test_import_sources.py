@@ -79,6 +79,11 @@ def test_a_fit_leaves_named_blendshape_keys_with_their_weights(sfm_copy, tmp_pat
         assert (keys[name].slider_min, keys[name].slider_max) == (0.0, 1.0)
     happy = np.array([v.co for v in keys["happiness"].data]) - np.array([v.co for v in keys["Basis"].data])
     np.testing.assert_allclose(happy, model.expression.deltas[:, 3].reshape(-1, 3), atol=1e-3)   # full strength
+    # the photo texture lands in the source's own UV layout (SFM's per-vertex UVs, as corners)
+    assert bpy.ops.momo_prt.bake_photo_texture(size=128) == {"FINISHED"}
+    from momo_prt.blender.textures import UV_MAP, read_uv_map
+    uvs, corners = model.uv
+    np.testing.assert_allclose(read_uv_map(obj.data, UV_MAP), uvs[corners.ravel()], atol=1e-6)
 
 
 def test_ict_imports_from_its_mesh_file_with_arkit_sliders(ict_facekit, tmp_path):

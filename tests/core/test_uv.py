@@ -50,3 +50,40 @@ def test_the_high_level_face_unwraps_in_seconds(fake_ao):
     stats = layout_statistics(m.points, m.triangles, uv)
     print(f"\n24k vertices: {seconds:.2f} s, {stats}")
     assert stats["flipped"] == 0
+
+
+def _seamed(fake_ao):
+    """The low built-in face with its own layout cut along x = 0: the corners of triangles on the
+    left get their own copies of the UVs (shifted by 0 — the same values, other indices), as a
+    source layout with seams stores them."""
+    from dataclasses import replace
+    m = synthesize("low", 0, fake_ao).face.truncate(3, 3, 0).neutral()
+    uv = unwrap(m.points, m.triangles)
+    left = m.points[m.triangles].mean(1)[:, 0] < 0
+    corners = m.triangles.copy()
+    corners[left] += m.n_vertices                    # second copy of every UV for the left half
+    uvs = np.concatenate([uv, uv])
+    return replace(m, uv=(uvs, corners)), uv
+
+
+def test_a_layout_with_seams_rasterises_like_the_same_layout_per_vertex(fake_ao):
+    from momo_prt.core.texture.photo_texture import texel_surface
+    from momo_prt.core.texture.uv import CornerUV, layout_for
+    model, uv = _seamed(fake_ao)
+    seamed = layout_for(model)
+    assert isinstance(seamed, CornerUV)
+    a, b = texel_surface(uv, model.triangles, 64), texel_surface(seamed, model.triangles, 64)
+    assert np.array_equal(a.texels, b.texels) and np.array_equal(a.triangles, b.triangles)
+    np.testing.assert_allclose(a.bcc_rows, b.bcc_rows, atol=1e-12)
+
+
+def test_split_at_seams_gives_one_uv_per_exported_vertex(fake_ao):
+    from momo_prt.core.texture.uv import layout_for, split_at_seams
+    model, uv = _seamed(fake_ao)
+    seamed = layout_for(model)
+    P, T, UV = split_at_seams(model.points, model.triangles, seamed)
+    seam = np.intersect1d(model.triangles[seamed.corners >= model.n_vertices], model.triangles[seamed.corners < model.n_vertices])
+    assert len(P) == len(np.unique(model.triangles)) + len(seam) and seam.size > 0     # seam vertices doubled
+    np.testing.assert_array_equal(P[T], model.points[model.triangles])                  # the same surface
+    np.testing.assert_array_equal(UV[T], seamed.uvs[seamed.corners])                    # each corner's UV
+    assert split_at_seams(model.points, model.triangles, uv)[2] is uv                    # per vertex: as it is
