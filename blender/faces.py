@@ -173,11 +173,119 @@ def create_face_object(context, model, model_path: str, name: str | None = None)
         e = model.expression
         _set_collection(props.expression, np.zeros(e.rank if e else 0), e.names if e else ())
     context.collection.objects.link(obj)
+    create_part_objects(context, obj, model)
     for o in context.view_layer.objects:
         o.select_set(False)
     obj.select_set(True)
     context.view_layer.objects.active = obj
     return obj
+
+
+PART_PROPERTY = "momo_prt_part"
+# display albedo of the parts (linear RGB), by the first word of their name
+PART_COLOURS = {"eyeball": (0.85, 0.83, 0.8), "teeth": (0.85, 0.8, 0.68), "gums": (0.6, 0.25, 0.25),
+                "mouth": (0.2, 0.06, 0.06), "eye": (0.25, 0.1, 0.1), "eyelashes": (0.03, 0.025, 0.02)}
+
+
+def _part_colour(name):
+    return PART_COLOURS.get(name.split("_")[0], (0.5, 0.5, 0.5))
+
+
+def create_part_objects(context, obj, model, shape=None, expression=None):
+    """One mesh object per model part (ICT's eyeballs, teeth, …), parented to the face so they
+    follow its placement, at the face's coefficients; custom property ``momo_prt_part`` = the
+    part's name. Existing part objects of ``obj`` are replaced."""
+    for child in part_objects(obj):
+        bpy.data.objects.remove(child, do_unlink=True)
+    made = []
+    for part in model.parts:
+        pts = part.instance(shape, expression)
+        me = build_mesh(f"{obj.name} {part.name}", pts, part.triangles, np.tile(_part_colour(part.name), (len(pts), 1)))
+        me.materials.append(_albedo_material())
+        po = bpy.data.objects.new(f"{obj.name} · {part.name}", me)
+        po[PART_PROPERTY] = part.name
+        po.parent = obj                      # model frame: the face's transform places it
+        for coll in obj.users_collection or [context.collection]:
+            coll.objects.link(po)
+        made.append(po)
+    return made
+
+
+def part_objects(obj) -> list:
+    return [c for c in obj.children if PART_PROPERTY in c.keys()]
+
+
+def update_parts(obj, model, shape, expression):
+    """The part objects' vertices at the face's coefficients (without expression keys)."""
+    parts = {p.name: p for p in model.parts}
+    for po in part_objects(obj):
+        part = parts.get(po[PART_PROPERTY])
+        if part is not None and len(po.data.vertices) == len(part.points):
+            write_points(po.data, part.instance(shape if np.size(shape) else None,
+                                                expression if np.size(expression) else None))
+            po.data.update()
+
+
+def _drive_from(kb, face_keys, name):
+    """``kb.value`` driven by the face's key ``name`` (a SUM driver: no Python expression runs)."""
+    path = f'key_blocks["{kb.name}"].value'
+    anim = kb.id_data.animation_data
+    if anim is not None and any(d.data_path == path for d in anim.drivers):
+        return
+    drv = kb.driver_add("value").driver
+    drv.type = "SUM"
+    var = drv.variables.new()
+    var.type = "SINGLE_PROP"
+    var.targets[0].id_type = "KEY"
+    var.targets[0].id = face_keys
+    var.targets[0].data_path = f'key_blocks["{name}"].value'
+
+
+def write_part_keys(obj, model, shape, fitted):
+    """The parts' shape keys, as the face's (``write_expression_keys``): Basis = the part at the
+    fitted identity, one key per expression coefficient with the same name, the fitted mix and the
+    neutral identity — each key's value driven by the face's key of that name, so the teeth open
+    with ``jawOpen`` and the eyes turn with ``eyeLookOut_L`` whoever drives the face's keys."""
+    face_keys = obj.data.shape_keys
+    if face_keys is None or model.expression is None:
+        return
+    parts = {p.name: p for p in model.parts}
+    e = model.expression
+    shape = shape if np.size(shape) else None
+    for po in part_objects(obj):
+        part = parts.get(po[PART_PROPERTY])
+        if part is None:
+            continue
+        identity = part.instance(shape, None)
+        mix = None
+        if po.data.shape_keys is not None and fitted is None and EXPRESSION_MIX_KEY in po.data.shape_keys.key_blocks:
+            kbs = po.data.shape_keys.key_blocks          # keep the fitted mix over a new identity
+            mix = identity + (_key_points(kbs[EXPRESSION_MIX_KEY]) - _key_points(kbs[0]))
+        write_points(po.data, identity)
+        if po.data.shape_keys is None:
+            po.shape_key_add(name="Basis", from_mix=False)
+        blocks = po.data.shape_keys.key_blocks
+        blocks[0].data.foreach_set("co", np.asarray(identity, np.float32).ravel())
+        targets = [(expression_key_name(k, model), identity + part.expression[:, k].reshape(-1, 3))
+                   for k in range(min(part.expression.shape[1], e.rank))]
+        f = np.asarray(fitted if fitted is not None else np.zeros(e.rank), np.float64).ravel()
+        targets.append((EXPRESSION_MIX_KEY, mix if mix is not None else part.instance(shape, f)))
+        targets.append((NEUTRAL_IDENTITY_KEY, part.instance(None, None)))
+        for name, points in targets:
+            if name not in face_keys.key_blocks:
+                continue
+            kb = blocks.get(name) or po.shape_key_add(name=name, from_mix=False)
+            face_kb = face_keys.key_blocks[name]
+            kb.slider_min, kb.slider_max = face_kb.slider_min, face_kb.slider_max
+            kb.data.foreach_set("co", np.asarray(points, np.float32).ravel())
+            _drive_from(kb, face_keys, name)
+        po.data.update()
+
+
+def _key_points(kb) -> np.ndarray:
+    a = np.empty(len(kb.data) * 3, np.float32)
+    kb.data.foreach_get("co", a)
+    return a.astype(np.float64).reshape(-1, 3)
 
 
 def coefficients_of(obj):
@@ -265,6 +373,8 @@ def write_expression_keys(obj, model, shape, expression, fitted=None):
             value, 0.0, 1.0)
     neutral = blocks.get(NEUTRAL_IDENTITY_KEY)
     key(NEUTRAL_IDENTITY_KEY, model.shape_points(None, np.zeros(e.rank)), neutral.value if neutral else 0.0, 0.0, 1.0)
+    if model.parts:
+        write_part_keys(obj, model, shape, fitted)
 
 
 def update_face(obj):
@@ -286,6 +396,7 @@ def update_face(obj):
     write_points(obj.data, points)
     write_colors(obj.data, model.colors(color if color.size else None))
     obj.data.update()
+    update_parts(obj, model, shape, expr)
     p.status = ""
 
 

@@ -143,6 +143,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             colors = sh.lambert_shading(n, albedo, params.environment_map.array)
         faces.write_colors(obj.data, np.clip(colors, 0.0, None))
         obj.data.update()
+        faces.update_parts(obj, work, params.momo.shape, params.momo.expression)
         photo_params = setup.to_photo(params)          # the camera over the whole photo
         view.place_face(obj, photo_params)
         view.setup_camera(context.scene, photo_params)

@@ -11,8 +11,10 @@ Conversion (units mm):
 * The **region** — a prefix of the vertex order (the repository README's tables): ``face``
   (vertices 0–9,408: the skin of the face with eyelids and lips, no mouth or eye sockets),
   ``narrow`` (0–6,705, the inner face), ``head`` (0–11,247: face, head and neck). Eyes, teeth,
-  gums, sockets and lashes are left out, so they cannot pull the fit. Triangles: the source's
-  quads split into two (fan), kept where all three corners are in the region.
+  gums, sockets and lashes are not in the fitted mesh, so they cannot pull the fit; they are kept
+  as separate **parts** (``PARTS``; ``parts=False``: left out) that move with the shape and
+  expression coefficients and follow the face in Blender. Triangles: the source's quads split
+  into two (fan), kept where all three corners are in the region.
 * **Shape**: the modes D (3n, K) restricted to the region. Over the whole mesh they are
   orthogonal and mode k's variance is ‖D_k‖²; on a region they are not, so the model is the same
   Gaussian re-diagonalised: D = U S Vᵀ, basis U, variances S² (exact: U S² Uᵀ = D Dᵀ).
@@ -31,7 +33,7 @@ import re
 import numpy as np
 
 from ..errors import ModelFileError
-from ..model.morphable import MorphableModel, PCAModel
+from ..model.morphable import ModelPart, MorphableModel, PCAModel
 from ..model.smooth_color import smooth_color_model
 from .common import Conversion, landmarks_at, need_file, provenance
 from .ibug68 import named_vertices
@@ -39,6 +41,14 @@ from .obj import read_obj, read_obj_points
 
 CM = 10.0                                   # mm per source unit
 REGIONS = {"face": 9409, "narrow": 6706, "head": 11248}
+# The separate parts (vertex ranges [start, stop) of the repository README's table), carried as
+# objects that follow the fitted face; the fit never sees them
+PARTS = {
+    "mouth_socket": (11248, 13294), "eye_socket_left": (13294, 13678), "eye_socket_right": (13678, 14062),
+    "gums_and_tongue": (14062, 17039), "teeth": (17039, 21451),
+    "eyeball_left": (21451, 23021), "eyeball_right": (23021, 24591),
+    "eyelashes_left": (25351, 26035), "eyelashes_right": (26035, 26719),
+}
 SHAPE_NOISE_VARIANCE = 1e-4                 # mm²
 NEUTRAL = "generic_neutral_mesh.obj"
 INDICES = "vertex_indices.json"
@@ -69,18 +79,32 @@ def identity_files(folder) -> list:
     return [os.path.join(folder, f"identity{k:03d}.obj") for k in numbers]
 
 
-def _displacements(files, neutral, n, region_rows):
-    cols = np.empty((3 * n, len(files)))
+def _displacements(files, neutral):
+    """(N, 3, K) displacements of every vertex of the whole head, mm."""
+    cols = np.empty((len(neutral), 3, len(files)))
     for k, path in enumerate(files):
         p = read_obj_points(path)
         if p.shape != neutral.shape:
             raise ModelFileError(path, "'v' records", f"has {len(p)} vertices, {NEUTRAL} has {len(neutral)}")
-        cols[:, k] = ((p[:n] - neutral[:n]) * CM).reshape(-1)
+        cols[:, :, k] = (p - neutral) * CM
     return cols
 
 
+def _parts(mesh, D_full, V, E_full, names):
+    """The parts of ``names`` (PARTS) as ModelPart: mean, triangles, shape deltas D_p V (the
+    model's shape coefficients α move the raw modes by c = V α, since D V = U S), blendshapes."""
+    out = []
+    for name in names:
+        a, b = PARTS[name]
+        keep = np.all((mesh.triangles >= a) & (mesh.triangles < b), axis=1)
+        shape = D_full[a:b].reshape(-1, D_full.shape[2]) @ V
+        expression = E_full[a:b].reshape(-1, E_full.shape[2]) if E_full is not None else np.zeros((3 * (b - a), 0))
+        out.append(ModelPart(name, mesh.points[a:b] * CM, mesh.triangles[keep] - a, shape, expression))
+    return tuple(out)
+
+
 def convert(source, region: str = "face", n_shape: int | None = None, n_expression: int | None = None,
-            n_color: int = 40) -> Conversion:
+            n_color: int = 40, parts: bool = True) -> Conversion:
     folder = find_folder(source)
     if folder is None:
         raise ModelFileError(source, "", f"not an ICT-FaceKit folder (no {NEUTRAL} and {INDICES})")
@@ -114,8 +138,9 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
     triangles = mesh.triangles[keep]
     points = neutral[:n] * CM
 
-    D = _displacements(files, neutral, n, keep)
-    U, s, _ = np.linalg.svd(D, full_matrices=False)
+    D_full = _displacements(files, neutral)
+    D = D_full[:n].reshape(3 * n, -1)
+    U, s, Vt = np.linalg.svd(D, full_matrices=False)
     shape = PCAModel(points.reshape(-1), U, s ** 2, SHAPE_NOISE_VARIANCE)
 
     expr_files = [need_file(os.path.join(folder, f"{name}.obj"), f"expression blendshape '{name}'")
@@ -123,14 +148,16 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
     if n_expression is not None:
         expr_files, expression_names = expr_files[:n_expression], expression_names[:n_expression]
     expression = None
+    E_full = None
     if expr_files:
-        E = _displacements(expr_files, neutral, n, keep)
+        E_full = _displacements(expr_files, neutral)
+        E = E_full[:n].reshape(3 * n, -1)
         norms = np.linalg.norm(E, axis=0)
         moving = norms > 1e-6 * max(float(norms.max()), 1e-300)
         for name in np.array(expression_names)[~moving]:
             notes.append(f"blendshape '{name}' does not move the {region} region; left out")
         if moving.any():
-            E, norms = E[:, moving], norms[moving]
+            E, norms, E_full = E[:, moving], norms[moving], E_full[:, :, moving]
             names = tuple(np.array(expression_names)[moving])
             expression = PCAModel(np.zeros(3 * n), E / norms, norms ** 2, 0.0, "blendshapes", names)
 
@@ -141,7 +168,7 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
     licence = open(licence_path, encoding="utf-8", errors="replace").read() if os.path.isfile(licence_path) else ""
     if not licence:
         notes.append("no LICENSE file beside the model: the ICT-FaceKit licence is MIT (ICT-VGL/ICT-FaceKit)")
-    options = {"region": region, "shape_components": len(files),
+    options = {"region": region, "shape_components": len(files), "parts": bool(parts),
                "expressions": len(expression.names) if expression is not None else 0, "color_components": color.rank}
     record = provenance("ict", folder, [os.path.join(folder, NEUTRAL), os.path.join(folder, INDICES)] + files
                         + expr_files, options, "cm",
@@ -150,7 +177,8 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
     uv = None
     if len(mesh.uvs) and (mesh.triangle_uvs[keep] >= 0).all():
         uv = (mesh.uvs, mesh.triangle_uvs[keep])
+    head_parts = _parts(mesh, D_full, Vt.T, E_full if expression is not None else None, PARTS) if parts else ()
     model = MorphableModel(points, triangles, shape, color, expression, landmarks_at(points, named),
                            versions={"shape": "0.9", "color": "0.9", "expression": "0.9"},
-                           metadata={"licence": licence, "provenance": record}, uv=uv)
+                           metadata={"licence": licence, "provenance": record}, uv=uv, parts=head_parts)
     return Conversion(model, tuple(notes))

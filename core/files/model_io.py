@@ -17,7 +17,9 @@ another root):
   expression model (see core/model/morphable.py; the PCA datasets then hold the unit deltas and
   their squared norms), ``names`` a JSON list; ``metadata/source/{licence, provenance}`` — the
   converted source's licence text and a JSON record of where the file came from;
-  ``metadata/uv/{coordinates (T, 2), triangles (M, 3)}`` — the source's own per-corner UV layout.
+  ``metadata/uv/{coordinates (T, 2), triangles (M, 3)}`` — the source's own per-corner UV layout;
+  ``metadata/parts/<name>/{points (3, n), cells (3, m), shape (3n, K), expression (3n, J)}`` —
+  separate parts (eyeballs, teeth, …) with their displacement per shape / expression coefficient.
 
 The writer produces what the current scalismo-faces reader accepts: float32 data,
 int32 cells, scalar int32 versions (0.9), 1-element noiseVariance, JSON landmarks
@@ -35,7 +37,7 @@ import numpy as np
 from .atomic import atomic_path
 from ..errors import LandmarkFileError, ModelFileError
 from .landmarks import format_landmark_json, match_to_vertices, parse_landmark_json, parse_tlms
-from ..model.morphable import Landmark, MorphableModel, PCAModel
+from ..model.morphable import Landmark, ModelPart, MorphableModel, PCAModel
 
 SUBMODELS = ("shape", "color", "expression")
 REPRESENTER_NAMES = {
@@ -265,12 +267,36 @@ def read_model(uri) -> MorphableModel:
             metadata = {key: r.string(f"metadata/source/{key}") for key in SOURCE_RECORDS
                         if r.has(f"metadata/source/{key}")}
             uv = _read_uv(r, len(tris))
+            parts = _read_parts(r, shape.rank, expression.rank if expression is not None else 0)
         except (OSError, KeyError, RuntimeError) as e:
             # h5py raises these for corrupted or truncated files
             raise ModelFileError(path, "", f"corrupted or truncated file ({e})") from None
     return MorphableModel(points, tris, shape, color, expression, landmarks,
                           source=os.path.abspath(path), warnings=warnings, versions=versions,
-                          metadata=metadata, uv=uv)
+                          metadata=metadata, uv=uv, parts=parts)
+
+
+def _read_parts(r: _Reader, n_shape, n_expression):
+    if not r.has("metadata/parts"):
+        return ()
+    out = []
+    for name in sorted(r.f[r.full("metadata/parts")]):
+        base = f"metadata/parts/{name}"
+        pts = r.array(base + "/points", 2)
+        cells = r.array(base + "/cells", 2, "iu").astype(np.int64)
+        shape = r.array(base + "/shape", 2)
+        expression = r.array(base + "/expression", 2)
+        n = pts.shape[1] if pts.shape[0] == 3 else -1
+        if n < 0:
+            raise r.err(base + "/points", f"has shape {pts.shape}, expected (3, n)")
+        if cells.shape[0] != 3 or (cells.size and (cells.min() < 0 or cells.max() >= n)):
+            raise r.err(base + "/cells", f"expected (3, m) indices in 0…{n - 1}")
+        if shape.shape != (3 * n, n_shape):
+            raise r.err(base + "/shape", f"has shape {shape.shape}, expected ({3 * n}, {n_shape})")
+        if expression.shape != (3 * n, n_expression):
+            raise r.err(base + "/expression", f"has shape {expression.shape}, expected ({3 * n}, {n_expression})")
+        out.append(ModelPart(name, pts.T, cells.T, shape, expression))
+    return tuple(out)
 
 
 SOURCE_RECORDS = ("licence", "provenance")
@@ -387,6 +413,14 @@ def write_model(model: MorphableModel, path) -> None:
                 g = meta.create_group("source")
                 for key, value in records.items():
                     _write_string(g, key, value)
+            if model.parts:
+                g = meta.create_group("parts")
+                for part in model.parts:
+                    pg = g.create_group(part.name)
+                    pg.create_dataset("points", data=np.ascontiguousarray(part.points.T, np.float32))
+                    pg.create_dataset("cells", data=np.ascontiguousarray(part.triangles.T, np.int32))
+                    pg.create_dataset("shape", data=np.asarray(part.shape, np.float32))
+                    pg.create_dataset("expression", data=np.asarray(part.expression, np.float32))
             if model.uv is not None:
                 g = meta.create_group("uv")
                 g.create_dataset("coordinates", data=np.asarray(model.uv[0], np.float32))
@@ -404,6 +438,7 @@ def model_info(model: MorphableModel) -> dict:
                            **({"expression": model.expression.noise_variance} if model.expression else {})},
         "landmarks": sorted(model.landmarks),
         "expression_kind": model.expression.kind if model.expression else None,
+        **({"parts": {p.name: len(p.points) for p in model.parts}} if model.parts else {}),
         **({"expression_names": list(model.expression.names)} if model.expression and model.expression.names else {}),
         **({"provenance": json.loads(model.metadata["provenance"])} if "provenance" in model.metadata else {}),
         "version": dict(model.versions),

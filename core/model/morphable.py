@@ -203,6 +203,46 @@ class Coefficients:
 
 
 @dataclass(frozen=True, eq=False)
+class ModelPart:
+    """A separate part of a converted head (ICT-FaceKit's eyeballs, teeth, gums and tongue, mouth
+    and eye sockets, eyelashes): never rendered in the fit (it cannot pull it), but it follows the
+    fitted face in Blender. ``points`` (n, 3) mean, ``triangles`` (m, 3); ``shape`` (3n, K) the
+    part's displacement per unit of each of the model's shape coefficients, ``expression`` (3n, J)
+    per unit of each expression coefficient (vertex-interleaved, model units)."""
+
+    name: str
+    points: np.ndarray
+    triangles: np.ndarray
+    shape: np.ndarray
+    expression: np.ndarray
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, np.float64).reshape(-1, 3)
+        n3 = pts.size
+        object.__setattr__(self, "points", _readonly(pts))
+        object.__setattr__(self, "triangles", _readonly(np.asarray(self.triangles, np.int64).reshape(-1, 3)))
+        for key in ("shape", "expression"):
+            a = np.asarray(getattr(self, key), np.float64)
+            a = a.reshape(n3, -1) if a.size else np.zeros((n3, 0))
+            if a.shape[0] != n3:
+                raise MomoError(f"part '{self.name}': {key} deltas have {a.shape[0]} rows, the part needs {n3}")
+            object.__setattr__(self, key, _readonly(a))
+
+    def instance(self, shape=None, expression=None) -> np.ndarray:
+        """The part's points (n, 3) for the model's coefficients (zero-padded or cut to its columns)."""
+        x = np.array(self.points.reshape(-1))
+        for D, c in ((self.shape, shape), (self.expression, expression)):
+            if c is not None and np.size(c) and D.shape[1]:
+                c = np.asarray(c, np.float64).ravel()[:D.shape[1]]
+                x += D[:, :c.size] @ c
+        return x.reshape(-1, 3)
+
+    def truncate(self, n_shape: int, n_expression: int) -> "ModelPart":
+        return ModelPart(self.name, self.points, self.triangles, self.shape[:, :n_shape],
+                         self.expression[:, :n_expression])
+
+
+@dataclass(frozen=True, eq=False)
 class MorphableModel:
     """A face model: reference mesh + shape, colour and optional expression models.
 
@@ -224,6 +264,7 @@ class MorphableModel:
     # core/convert); and the source's own UV layout, (uvs (T, 2), triangle_uvs (M, 3)) or None
     metadata: Mapping[str, str] = field(default_factory=dict)
     uv: tuple | None = None
+    parts: tuple = ()          # ModelPart, e.g. ICT's eyeballs and teeth
 
     def __post_init__(self):
         object.__setattr__(self, "points", _readonly(np.asarray(self.points, np.float64).reshape(-1, 3)))
@@ -234,6 +275,7 @@ class MorphableModel:
                 raise MomoError(f"{name} model has dimension {m.dim}, the mesh needs {n3}")
         object.__setattr__(self, "landmarks", dict(self.landmarks))
         object.__setattr__(self, "metadata", dict(self.metadata))
+        object.__setattr__(self, "parts", tuple(self.parts))
 
     # -- sizes ---------------------------------------------------------------
     @property
@@ -300,8 +342,9 @@ class MorphableModel:
             expr = expr.truncate(expr.rank if n_expression is None else n_expression)
         elif n_expression:
             raise MomoError("cannot keep expression components: the model has no expression model")
+        parts = tuple(p.truncate(n_shape, expr.rank if expr is not None else 0) for p in self.parts)
         return replace(self, shape=self.shape.truncate(n_shape), color=self.color.truncate(n_color),
-                       expression=expr)
+                       expression=expr, parts=parts)
 
     def neutral(self) -> "MorphableModel":
         """The model without its expression part (expression mean dropped too)."""

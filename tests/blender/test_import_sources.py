@@ -95,3 +95,61 @@ def test_ict_imports_from_its_mesh_file_with_arkit_sliders(ict_facekit, tmp_path
     names = [c.name for c in obj.momo_prt.expression]
     assert len(names) == 53 and {"jawOpen", "mouthSmile_L", "eyeBlink_R"} <= set(names)
     assert len(obj.data.vertices) == 9409 and faces.LANDMARK_PREFIX + "center.nose.tip" in obj.vertex_groups
+
+
+def _evaluated(obj):
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(dg)
+    me = ev.to_mesh()
+    a = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", a)
+    ev.to_mesh_clear()
+    return a.reshape(-1, 3).astype(np.float64)
+
+
+def test_ict_parts_follow_the_face_and_its_arkit_keys(ict_facekit, tmp_path):
+    """Eyeballs, teeth, … come along as child objects; sliders move them; after a fit they have
+    the face's key names, driven by the face's keys (jawOpen on the face opens the teeth)."""
+    folder = tmp_path / "FaceXModel"
+    shutil.copytree(ict_facekit, folder)
+    bpy.ops.momo_prt.import_model(filepath=str(folder), region="face")
+    obj = bpy.context.active_object
+    model = read_model(obj.momo_prt.model_path)
+    parts = {c["momo_prt_part"]: c for c in obj.children}
+    assert set(parts) == {p.name for p in model.parts} >= {"teeth", "eyeball_left", "eyeball_right", "gums_and_tongue"}
+    teeth = next(p for p in model.parts if p.name == "teeth")
+    jaw = model.expression.names.index("jawOpen")
+    obj.momo_prt.expression[jaw].value = 1.0                      # a slider
+    want = teeth.instance(None, np.eye(model.expression.rank)[jaw])
+    np.testing.assert_allclose(faces.read_points(parts["teeth"].data), want, atol=1e-3)
+    raw = np.array([[float(t) for t in l.split()[1:4]] for l in open(folder / "jawOpen.obj") if l.startswith("v ")])
+    np.testing.assert_allclose(want, raw[17039:21451] * 10.0, atol=2e-3)          # the source's open jaw
+    obj.momo_prt.expression[jaw].value = 0.0
+
+    L = np.zeros((9, 3))
+    L[0] = [1.0, 0.9, 0.8]
+    w = np.zeros(model.expression.rank)
+    w[jaw] = 0.6
+    truth = RenderParameter.default_square().with_image_size(ImageSize(96, 96)).with_pose(
+        Pose(1.0, (0, 0, -900), yaw=0.1)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance((0.0,) * 5, (), tuple(w)))
+    r = MoMoRenderer(model.truncate(5, 5))
+    img = r.render(truth)
+    img[img[..., 3] == 0, :3] = 0.4
+    img[..., 3] = 1.0
+    write_png(tmp_path / "t.png", img)
+    write_tlms(tmp_path / "t.tlms", r.render_landmarks(truth))
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 5, 5
+    assert bpy.ops.momo_prt.fit(image=str(tmp_path / "t.png"), landmarks=str(tmp_path / "t.tlms"),
+                                iterations=100) == {"FINISHED"}
+    face_keys = obj.data.shape_keys.key_blocks
+    teeth_keys = parts["teeth"].data.shape_keys.key_blocks
+    assert "jawOpen" in teeth_keys and "mouthSmile_L" in teeth_keys
+    for k in face_keys:
+        if k.name != "Basis":
+            k.value = 0.0
+    face_keys["jawOpen"].value = 1.0
+    shape = np.array([c.value for c in obj.momo_prt.shape])
+    np.testing.assert_allclose(_evaluated(parts["teeth"]), teeth.instance(shape, np.eye(model.expression.rank)[jaw]),
+                               atol=1e-3)

@@ -332,3 +332,29 @@ def test_cli_convert_writes_a_model_and_bad_input_writes_nothing(eos_sfm, tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "x.pkl" in err[0]
     assert not (tmp_path / "bad.h5").exists()
+
+
+def test_ict_parts_move_with_the_shape_and_expression_coefficients(ict_model, ict_facekit, tmp_path):
+    """The parts (eyeballs, teeth, …) at any shape coefficients α are the source's raw modes at
+    c = V α — the same identity the face region shows — and the blendshapes move them as the
+    source's files do; they survive a round trip and truncation."""
+    m = ict_model
+    names = {p.name for p in m.parts}
+    assert {"teeth", "eyeball_left", "eyeball_right", "gums_and_tongue", "mouth_socket"} <= names
+    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
+    D = np.stack([(obj_points(ict_facekit / f"identity{k:03d}.obj") - neutral).ravel() * 10.0 for k in range(40)], 1)
+    a = np.random.default_rng(1).normal(size=40)
+    c = np.linalg.lstsq(D[:3 * 9409], (m.shape_points(a) - m.points).ravel(), rcond=None)[0]
+    full = (neutral.ravel() * 10.0 + D @ c).reshape(-1, 3)
+    for p in m.parts:
+        a0, b0 = ict.PARTS[p.name]
+        np.testing.assert_allclose(p.instance(a), full[a0:b0], atol=1e-6)
+        assert p.triangles.min() >= 0 and p.triangles.max() < b0 - a0
+    eye = next(p for p in m.parts if p.name == "eyeball_left")
+    k = m.expression.names.index("eyeLookOut_L")
+    look = obj_points(ict_facekit / "eyeLookOut_L.obj")[21451:23021] * 10.0
+    np.testing.assert_allclose(eye.instance(None, np.eye(m.expression.rank)[k]), look, atol=2e-4)
+    write_model(m, tmp_path / "p.h5")
+    back = {p.name: p for p in read_model(tmp_path / "p.h5").truncate(10, 10, 5).parts}
+    assert back["teeth"].shape.shape[1] == 10 and back["teeth"].expression.shape[1] == 5
+    assert len(ict.convert(ict_facekit, n_shape=3, n_expression=2, parts=False).model.parts) == 0
