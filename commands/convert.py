@@ -1,6 +1,7 @@
 """`cli.py convert`: a face model from another source → a Morphable Model HDF5 file."""
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -25,6 +26,9 @@ def add_parser(sub):
     s.add_argument("--region", choices=REGIONS, default="face",
                    help="ICT: face (skin of the face, default), narrow (inner face) or head (face, head and neck); "
                         "eyes, teeth, mouth and eye sockets are left out")
+    s.add_argument("--parts", action=argparse.BooleanOptionalAction, default=True,
+                   help="ICT: keep eyeballs, teeth, gums and tongue, mouth and eye sockets, lashes as separate parts "
+                        "that follow the face in Blender (never fitted); --no-parts leaves them out")
     s.add_argument("--shape-components", type=_count, metavar="N", help="keep the first N shape components (default all)")
     s.add_argument("--expression-components", type=_count, metavar="N", help="keep the first N expression "
                    "components or blendshapes (default all)")
@@ -41,7 +45,7 @@ def run(args):
     t0 = time.perf_counter()
     result = convert.convert(args.source, args.format, region=args.region, n_shape=args.shape_components,
                              n_color=args.color_components, n_expression=args.expression_components,
-                             landmark_mapping=args.landmark_mapping)
+                             landmark_mapping=args.landmark_mapping, parts=args.parts)
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
     model_io.write_model(result.model, args.out)

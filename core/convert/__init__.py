@@ -52,14 +52,14 @@ def detect_format(source) -> str:
 
 
 def convert(source, format: str | None = None, *, region: str = "face", n_shape=None, n_color=None,
-            n_expression=None, landmark_mapping=None) -> Conversion:
+            n_expression=None, landmark_mapping=None, parts: bool = True) -> Conversion:
     fmt = format or detect_format(source)
     if fmt not in FORMATS:
         raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got '{fmt}'")
     colour = {} if n_color is None else {"n_color": n_color}
     if fmt == "ict":
         from . import ict
-        return ict.convert(source, region, n_shape, n_expression, **colour)
+        return ict.convert(source, region, n_shape, n_expression, parts=parts, **colour)
     if fmt == "sfm":
         from . import sfm
         return sfm.convert(source, mapping=landmark_mapping, n_shape=n_shape, **colour)

@@ -86,9 +86,19 @@ def test_a_fit_leaves_named_blendshape_keys_with_their_weights(sfm_copy, tmp_pat
     np.testing.assert_allclose(read_uv_map(obj.data, UV_MAP), uvs[corners.ravel()], atol=1e-6)
 
 
-def test_ict_imports_from_its_mesh_file_with_arkit_sliders(ict_facekit, tmp_path):
-    folder = tmp_path / "FaceXModel"
-    shutil.copytree(ict_facekit, folder, symlinks=False)
+@pytest.fixture(scope="module")
+def ict_copy(ict_facekit, tmp_path_factory):
+    """The ICT subset copied into a writable folder once: the first import converts beside it,
+    the next ones reuse the converted file."""
+    folder = tmp_path_factory.mktemp("ictcopy") / "FaceXModel"
+    shutil.copytree(ict_facekit, folder)
+    return folder
+
+
+@pytest.mark.slow
+def test_ict_imports_from_its_mesh_file_with_arkit_sliders(ict_copy):
+    folder = ict_copy
+    tmp_path = folder.parent
     assert bpy.ops.momo_prt.import_model(filepath=str(folder / "generic_neutral_mesh.obj"), region="face") == {"FINISHED"}
     obj = bpy.context.active_object
     assert obj.momo_prt.model_path == str(tmp_path / "FaceXModel_face.h5")
@@ -107,11 +117,11 @@ def _evaluated(obj):
     return a.reshape(-1, 3).astype(np.float64)
 
 
-def test_ict_parts_follow_the_face_and_its_arkit_keys(ict_facekit, tmp_path):
+@pytest.mark.slow
+def test_ict_parts_follow_the_face_and_its_arkit_keys(ict_copy, tmp_path):
     """Eyeballs, teeth, … come along as child objects; sliders move them; after a fit they have
     the face's key names, driven by the face's keys (jawOpen on the face opens the teeth)."""
-    folder = tmp_path / "FaceXModel"
-    shutil.copytree(ict_facekit, folder)
+    folder = ict_copy
     bpy.ops.momo_prt.import_model(filepath=str(folder), region="face")
     obj = bpy.context.active_object
     model = read_model(obj.momo_prt.model_path)

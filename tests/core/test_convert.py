@@ -30,11 +30,24 @@ def obj_points(path):
 
 # -- ICT-FaceKit ---------------------------------------------------------------------------------
 
+# the ICT tests read the 240 MB subset (≈ 30 s in all): marked slow, they run once, in the main
+# tier (the other tiers run the fast SFM and layout tests)
+
+
 @pytest.fixture(scope="module")
 def ict_model(ict_facekit):
     return ict.convert(ict_facekit, "face").model
 
 
+@pytest.fixture(scope="module")
+def ict_modes(ict_facekit):
+    """(neutral (N, 3) cm, D (3N, 40) one-σ modes in mm of the whole head), read independently."""
+    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
+    return neutral, np.stack([(obj_points(ict_facekit / f"identity{k:03d}.obj") - neutral).ravel() * 10.0
+                              for k in range(40)], axis=1)
+
+
+@pytest.mark.slow
 def test_ict_counts_names_and_units(ict_model, ict_facekit):
     m = ict_model
     assert m.n_vertices == 9409
@@ -48,12 +61,11 @@ def test_ict_counts_names_and_units(ict_model, ict_facekit):
     assert "MIT" in m.metadata["licence"] and json.loads(m.metadata["provenance"])["format"] == "ict"
 
 
-def test_ict_shape_is_the_same_gaussian_as_the_modes(ict_model, ict_facekit):
+@pytest.mark.slow
+def test_ict_shape_is_the_same_gaussian_as_the_modes(ict_model, ict_modes):
     """U S² Uᵀ = D Dᵀ on the region (D the one-σ modes, read independently), and the variances are
     the eigenvalues of DᵀD; over the whole mesh the modes are orthogonal with variance ‖D_k‖²."""
-    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
-    full = np.stack([(obj_points(ict_facekit / f"identity{k:03d}.obj") - neutral).ravel() * 10.0
-                     for k in range(40)], axis=1)
+    neutral, full = ict_modes
     G = full.T @ full
     norms2 = np.diag(G)
     assert np.abs(G - np.diag(norms2)).max() < 1e-3 * norms2.max()        # orthogonal on the full mesh
@@ -65,6 +77,7 @@ def test_ict_shape_is_the_same_gaussian_as_the_modes(ict_model, ict_facekit):
     assert (ict_model.shape.variance < norms2.max() * 1.0001).all()
 
 
+@pytest.mark.slow
 def test_ict_blendshapes_are_the_full_strength_deltas(ict_model, ict_facekit):
     neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")[:9409] * 10.0
     m = ict_model
@@ -76,6 +89,7 @@ def test_ict_blendshapes_are_the_full_strength_deltas(ict_model, ict_facekit):
         assert np.abs(want - neutral).max() > 1.0          # it moves the face by more than a mm
 
 
+@pytest.mark.slow
 def test_ict_landmarks_sit_on_the_sources_ibug_vertices(ict_model, ict_facekit):
     idx = json.load(open(ict_facekit / "vertex_indices.json"))["idx_to_landmark_verts"]
     for point, name in ibug68.IBUG68_TO_BFM.items():
@@ -93,6 +107,7 @@ def test_ibug_names_are_names_the_detector_writes():
     assert ibug68.ibug68_name(0) == "ibug68.00"
 
 
+@pytest.mark.slow
 def test_ict_round_trip_and_scalismo_layout(ict_model, tmp_path):
     path = tmp_path / "ict.h5"
     write_model(ict_model, path)
@@ -110,6 +125,7 @@ def test_ict_round_trip_and_scalismo_layout(ict_model, tmp_path):
         assert f["version/majorVersion"][()] == 0 and f["version/minorVersion"][()] == 9
 
 
+@pytest.mark.slow
 def test_ict_regions_and_component_counts(ict_facekit):
     head = ict.convert(ict_facekit, "head", n_shape=5, n_expression=3, n_color=10).model
     assert head.n_vertices == 11248 and head.shape.rank == 5 and head.color.rank == 10
@@ -118,6 +134,7 @@ def test_ict_regions_and_component_counts(ict_facekit):
         ict.convert(ict_facekit, "teeth")
 
 
+@pytest.mark.slow
 def test_ict_bad_sources_name_the_file(ict_facekit, tmp_path):
     bad = tmp_path / "FaceXModel"
     bad.mkdir()
@@ -334,15 +351,15 @@ def test_cli_convert_writes_a_model_and_bad_input_writes_nothing(eos_sfm, tmp_pa
     assert not (tmp_path / "bad.h5").exists()
 
 
-def test_ict_parts_move_with_the_shape_and_expression_coefficients(ict_model, ict_facekit, tmp_path):
+@pytest.mark.slow
+def test_ict_parts_move_with_the_shape_and_expression_coefficients(ict_model, ict_modes, ict_facekit, tmp_path):
     """The parts (eyeballs, teeth, …) at any shape coefficients α are the source's raw modes at
     c = V α — the same identity the face region shows — and the blendshapes move them as the
     source's files do; they survive a round trip and truncation."""
     m = ict_model
     names = {p.name for p in m.parts}
     assert {"teeth", "eyeball_left", "eyeball_right", "gums_and_tongue", "mouth_socket"} <= names
-    neutral = obj_points(ict_facekit / "generic_neutral_mesh.obj")
-    D = np.stack([(obj_points(ict_facekit / f"identity{k:03d}.obj") - neutral).ravel() * 10.0 for k in range(40)], 1)
+    neutral, D = ict_modes
     a = np.random.default_rng(1).normal(size=40)
     c = np.linalg.lstsq(D[:3 * 9409], (m.shape_points(a) - m.points).ravel(), rcond=None)[0]
     full = (neutral.ravel() * 10.0 + D @ c).reshape(-1, 3)

@@ -28,3 +28,10 @@ def test_the_readme_links_to_files_that_exist(repo):
     missing = [link for link in links if not (repo / link).exists()]
     assert not missing
     assert len(text.splitlines()) <= 250
+
+
+def test_the_ibug_table_is_the_converters_mapping(repo):
+    from momo_prt.core.convert.ibug68 import IBUG68_TO_BFM
+    text = (repo / "docs" / "models.md").read_text()
+    rows = {int(k): v for k, v in re.findall(r"^\| (\d+) \| `([a-z_.]+)` \|$", text, re.M)}
+    assert rows == IBUG68_TO_BFM
