@@ -172,15 +172,28 @@ def bench_photos(a):
             if a.out:
                 os.makedirs(a.out, exist_ok=True)
                 run.write(os.path.join(a.out, f"{photo}_{name}"), save_png)
-        clay.append(qualitative.shapes_side_by_side(fits))
+        clay.append([(photo, name, qualitative.shapes_side_by_side([f])) for name, f in zip(models, fits)])
     print("\n| photo | model | landmarks | image error | landmark error (photo px) | fit (s) |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['photo']} | {r['model']} | {r['landmarks']} | {r['image_error']:.4f} | "
               f"{r['landmark_error_photo_px']:.2f} | {r['seconds']:.1f} |")
     if a.plot:
-        H = max(c.shape[0] for c in clay)
-        save_png(a.plot, np.concatenate([np.pad(c, ((0, H - c.shape[0]), (0, 0), (0, 0))) for c in clay], axis=1))
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, axes = plt.subplots(len(models), len(clay), figsize=(4.2 * len(clay), 2.3 * len(models)))
+        for j, column in enumerate(clay):
+            for i, (photo, name, img) in enumerate(column):
+                r = next(x for x in rows if x["photo"] == photo and x["model"] == name)
+                ax = axes[i][j]
+                ax.imshow(img)
+                ax.set_axis_off()
+                ax.set_title(f"{photo} · {name}: image error {r['image_error']:.3f}", fontsize=8)
+        fig.suptitle(f"Fitted shapes, {a.iterations:,} iterations, local shading (bench/real_models.py photos)",
+                     fontsize=9)
+        fig.tight_layout()
+        fig.savefig(a.plot, dpi=110)
         print("wrote", a.plot)
 
 
