@@ -82,9 +82,11 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                              description="Cycles device for the bakes")
     prt_components: IntProperty(name="Shape components", default=50, min=1, max=500,
                                 description="K: shape components the linear transfer model depends on")
-    prt_expression_components: IntProperty(name="Expression components", default=5, min=0, max=100,
+    prt_expression_components: IntProperty(name="Expression components", default=-1, min=-1, max=100,
                                            description="J: expression components the transfer model depends on "
-                                                       "(at most the model's; none without an expression model)")
+                                                       "(at most the model's; none without an expression model); "
+                                                       "-1: 5 of a PCA expression model, every blendshape of a "
+                                                       "blendshape model")
     prt_shapes: IntProperty(name="Shape samples", default=0, min=0, max=5000,
                             description="M: baked faces for the fit (0 = 2(K+J))")
     prt_cache: StringProperty(name="Cache folder", subtype="DIR_PATH", default="",

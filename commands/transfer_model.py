@@ -16,8 +16,8 @@ def add_parser(sub):
     s.add_argument("--out", required=True, help="output transfer model HDF5")
     s.add_argument("--components", type=int, default=50, help="shape components K (default 50)")
     s.add_argument("--expression-components", type=int, default=None,
-                   help="expression components J the transfer depends on (default 5, at most the model's; "
-                        "0 without an expression model)")
+                   help="expression components J the transfer depends on (default 5 of a PCA expression "
+                        "model, every blendshape of a blendshape model; at most the model's; 0 without one)")
     s.add_argument("--shapes", type=int, default=None, help="sampled faces M (default 2(K+J))")
     bake_arguments(s, "parallel bake processes for --ray-method loop (default 1)")
     s.add_argument("--seed", type=int, default=0, help="seed of the sampled shapes")
@@ -36,7 +36,8 @@ def run(args):
     model = model_io.read_model(args.model)
     K = args.components
     rank = model.expression.rank if model.has_expression else 0
-    J = min(5, rank) if args.expression_components is None else args.expression_components
+    J = transfer_model.default_expression_components(model) if args.expression_components is None \
+        else args.expression_components
     if J and not rank:
         print(f"note: {args.model} has no expression model: --expression-components ignored", file=sys.stderr)
         J = 0

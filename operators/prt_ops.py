@@ -15,7 +15,7 @@ from ..core.files.model_io import write_model
 from ..core.model.mesh import vertex_normals
 from ..core.prt import transfer
 from ..core.prt.delumination import deluminate
-from ..core.prt.transfer_model import build_file_steps, read_transfer_model
+from ..core.prt.transfer_model import build_file_steps, default_expression_components, read_transfer_model
 from .common import active_face, poll_active_face
 from .jobs import JobOperator, RemoteJob
 
@@ -117,7 +117,8 @@ class MOMO_PRT_OT_build_transfer_model(_FileJob, bpy.types.Operator):
             raise MomoError("no output file for the transfer model")
         model = faces.load_model(obj.momo_prt.model_path)
         K = min(s.prt_components, model.shape.rank)
-        J = min(s.prt_expression_components, model.expression.rank) if model.has_expression else 0
+        J = (default_expression_components(model) if s.prt_expression_components < 0 else
+             min(s.prt_expression_components, model.expression.rank)) if model.has_expression else 0
         M = s.prt_shapes or 2 * (K + J)
         cache = bpy.path.abspath(s.prt_cache) if s.prt_cache else os.path.join(
             os.path.dirname(os.path.abspath(path)), ".transfer-cache")

@@ -3,14 +3,15 @@
     .venv/bin/python tools/demo.py [--out out/demo] [--level medium] [--seed 0] [--samples 32]
                                    [--tm-components 10] [--tm-shapes 30] [--tm-expression-components 5] [--tm-spp 64]
                                    [--targets 4] [--candidates 20] [--iterations 1000]
-                                   [--photo-iterations 2000] [--jobs 2]
+                                   [--photo-iterations 2000] [--jobs 2] [--ict FaceXModel]
 
 1. the synthetic model pair (face.h5 with baked-in occlusion, face_deluminated.h5);
 2. the pair imported into Blender (demo.blend) and rendered (Workbench and Cycles);
 3. the linear transfer model baked with Cycles (transfer_model.h5; bakes cached);
 4. the deluminated model learnt from it (face_deluminated_learnt.h5, compared with the truth);
 5. a small quantitative experiment (experiment_quantitative/report.md);
-6. the qualitative experiment on the astronaut photo (experiment_qualitative/report.md).
+6. the qualitative experiment on the astronaut photo (experiment_qualitative/report.md);
+   with ``--ict DIR`` (an ICT-FaceKit FaceXModel folder) also with ICT-FaceKit, side by side.
 
 A second run reuses the bakes, the transfer model and the finished experiment targets.
 """
@@ -99,6 +100,9 @@ def main(argv=None):
     ap.add_argument("--photo-iterations", type=int, default=2000)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--skip-experiments", action="store_true")
+    ap.add_argument("--ict", metavar="DIR", help="an ICT-FaceKit FaceXModel folder (git clone "
+                    "https://github.com/ICT-VGL/ICT-FaceKit): the qualitative experiment then also fits the "
+                    "astronaut with it, side by side with the built-in face (experiment_qualitative/with_ict)")
     args = ap.parse_args(argv)
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
@@ -211,9 +215,38 @@ def pipeline(args, out, paths):
     for name, row in table.items():
         log(f"  fitted to {name}: PRT image error {row['avgImageError']['prt']:.4f}, landmark error (photo px) "
             + ", ".join(f"vs {k} {v:.2f}" for k, v in row["prt_landmark_error_photo_px"].items()))
-    return {"transfer model": tm_path, "learnt deluminated model": learnt_path,
-            "quantitative report": report_q, "qualitative report": os.path.join(qual, "detected", "report.md"),
-            "landmark sets": os.path.join(qual, "landmark_sets.md")}
+    reports = {"transfer model": tm_path, "learnt deluminated model": learnt_path,
+               "quantitative report": report_q, "qualitative report": os.path.join(qual, "detected", "report.md"),
+               "landmark sets": os.path.join(qual, "landmark_sets.md")}
+    if args.ict:
+        reports["with ICT-FaceKit"] = with_ict(args, out, face, truth, tm, photo, qual)
+    return reports
+
+
+def with_ict(args, out, face, truth, tm, photo, qual):
+    """ICT-FaceKit converted (once), its transfer model baked with Embree (K = 10, every
+    blendshape, 400 directions; bakes cached), and the qualitative experiment with both models."""
+    from momo_prt.blender import baking
+    from momo_prt.core.convert import convert
+    from momo_prt.core.experiments import qualitative
+    from momo_prt.core.files.model_io import read_model, write_model
+    from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
+    path, tm_path = os.path.join(out, "ict_face.h5"), os.path.join(out, "ict_transfer_model.h5")
+    if not os.path.exists(path):
+        log(f"converting ICT-FaceKit from {args.ict} …")
+        write_model(convert(args.ict, "ict").model, path)
+    ict = read_model(path)
+    if not os.path.exists(tm_path):
+        J = ict.expression.rank
+        log(f"baking ICT's transfer model with Embree: K = 10, J = {J} blendshapes, M = {2 * (10 + J)} faces …")
+        bake = baking.bake_function("bvh", 400, 3, 0, method="auto")
+        write_transfer_model(build(ict, 10, 2 * (10 + J), bake, 3, 400, "bvh", cache_dir=os.path.join(out, "bake-cache"),
+                                   progress=_bar("  bakes"), model_file=path, n_expression=J), tm_path)
+    log(f"qualitative experiment with the built-in face and ICT-FaceKit ({args.photo_iterations} iterations per fit) …")
+    target = os.path.join(qual, "with_ict")
+    qualitative.run(face, truth, tm, photo, None, target, args.photo_iterations, args.seed, robust_light=0.2,
+                    compare=qualitative.ModelSet("ICT-FaceKit", ict, ict, read_transfer_model(tm_path)))
+    return os.path.join(target, "report.md")
 
 
 def _bar(label):

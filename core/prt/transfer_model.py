@@ -197,6 +197,15 @@ def sample_betas(n_expression: int, count: int, seed: int, blendshapes: bool = F
     return rng.standard_normal((count, n_expression))
 
 
+def default_expression_components(model) -> int:
+    """J when none is given: 5 of a PCA expression model, every blendshape of a blendshape model
+    (they are not ordered by importance), 0 without an expression model."""
+    e = model.expression
+    if e is None:
+        return 0
+    return e.rank if e.is_blendshapes else min(5, e.rank)
+
+
 def _blendshapes(model) -> bool:
     return model.expression is not None and model.expression.is_blendshapes
 
