@@ -183,7 +183,7 @@ def create_face_object(context, model, model_path: str, name: str | None = None)
 
 PART_PROPERTY = "momo_prt_part"
 # display albedo of the parts (linear RGB), by the first word of their name
-PART_COLOURS = {"eyeball": (0.85, 0.83, 0.8), "teeth": (0.85, 0.8, 0.68), "gums": (0.6, 0.25, 0.25),
+PART_COLOURS = {"sclera": (0.85, 0.83, 0.8), "iris": (0.12, 0.07, 0.04), "teeth": (0.85, 0.8, 0.68), "gums": (0.6, 0.25, 0.25),
                 "mouth": (0.2, 0.06, 0.06), "eye": (0.25, 0.1, 0.1), "eyelashes": (0.03, 0.025, 0.02)}
 
 

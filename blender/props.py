@@ -11,11 +11,23 @@ from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_val
 from ..core.render.shading_modes import INSPECT_MODES
 
 
+def _get_weight(self):
+    return min(max(self.value, 0.0), 1.0)
+
+
+def _set_weight(self, v):
+    self.value = v
+
+
 class MOMO_PRT_PG_coefficient(bpy.types.PropertyGroup):
     value: FloatProperty(
         name="Coefficient", description="Standardised model coefficient (standard deviations; prior N(0, 1))",
         default=0.0, soft_min=-3.0, soft_max=3.0, min=-10.0, max=10.0, step=10, precision=2,
         update=faces.on_coefficient_changed)
+    # the same number as a blendshape weight (0 … 1), for the named sliders of a blendshape model
+    weight: FloatProperty(
+        name="Weight", description="Blendshape weight: 0 neutral, 1 the full shape (prior: half-normal, σ 0.5)",
+        min=0.0, max=1.0, step=5, precision=2, get=_get_weight, set=_set_weight)
 
 
 class MOMO_PRT_PG_object(bpy.types.PropertyGroup):

@@ -52,8 +52,10 @@ class _CoefficientPanel(SidebarPanel):
         obj = context.active_object
         n = context.scene.momo_prt.n_sliders
         col = self.layout.column(align=True)
-        for i, item in enumerate(getattr(obj.momo_prt, self.collection)[:n]):
-            col.prop(item, "value", text=item.name or f"{self.short} {i + 1}", slider=True)
+        items = getattr(obj.momo_prt, self.collection)
+        named = len(items) > 0 and bool(items[0].name)      # blendshapes (ARKit names): all of them
+        for i, item in enumerate(items if named else items[:n]):
+            col.prop(item, "weight" if named else "value", text=item.name or f"{self.short} {i + 1}", slider=True)
 
 
 class MOMO_PRT_PT_shape(_CoefficientPanel, bpy.types.Panel):

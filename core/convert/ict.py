@@ -46,7 +46,8 @@ REGIONS = {"face": 9409, "narrow": 6706, "head": 11248}
 PARTS = {
     "mouth_socket": (11248, 13294), "eye_socket_left": (13294, 13678), "eye_socket_right": (13678, 14062),
     "gums_and_tongue": (14062, 17039), "teeth": (17039, 21451),
-    "eyeball_left": (21451, 23021), "eyeball_right": (23021, 24591),
+    "sclera_left": (21451, 22221), "iris_left": (22221, 23021),
+    "sclera_right": (23021, 23791), "iris_right": (23791, 24591),
     "eyelashes_left": (25351, 26035), "eyelashes_right": (26035, 26719),
 }
 SHAPE_NOISE_VARIANCE = 1e-4                 # mm²

@@ -126,7 +126,7 @@ def test_ict_parts_follow_the_face_and_its_arkit_keys(ict_copy, tmp_path):
     obj = bpy.context.active_object
     model = read_model(obj.momo_prt.model_path)
     parts = {c["momo_prt_part"]: c for c in obj.children}
-    assert set(parts) == {p.name for p in model.parts} >= {"teeth", "eyeball_left", "eyeball_right", "gums_and_tongue"}
+    assert set(parts) == {p.name for p in model.parts} >= {"teeth", "sclera_left", "iris_left", "sclera_right", "iris_right", "gums_and_tongue"}
     teeth = next(p for p in model.parts if p.name == "teeth")
     jaw = model.expression.names.index("jawOpen")
     obj.momo_prt.expression[jaw].value = 1.0                      # a slider

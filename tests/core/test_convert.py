@@ -358,7 +358,7 @@ def test_ict_parts_move_with_the_shape_and_expression_coefficients(ict_model, ic
     source's files do; they survive a round trip and truncation."""
     m = ict_model
     names = {p.name for p in m.parts}
-    assert {"teeth", "eyeball_left", "eyeball_right", "gums_and_tongue", "mouth_socket"} <= names
+    assert {"teeth", "sclera_left", "iris_left", "iris_right", "gums_and_tongue", "mouth_socket"} <= names
     neutral, D = ict_modes
     a = np.random.default_rng(1).normal(size=40)
     c = np.linalg.lstsq(D[:3 * 9409], (m.shape_points(a) - m.points).ravel(), rcond=None)[0]
@@ -367,9 +367,9 @@ def test_ict_parts_move_with_the_shape_and_expression_coefficients(ict_model, ic
         a0, b0 = ict.PARTS[p.name]
         np.testing.assert_allclose(p.instance(a), full[a0:b0], atol=1e-6)
         assert p.triangles.min() >= 0 and p.triangles.max() < b0 - a0
-    eye = next(p for p in m.parts if p.name == "eyeball_left")
+    eye = next(p for p in m.parts if p.name == "iris_left")
     k = m.expression.names.index("eyeLookOut_L")
-    look = obj_points(ict_facekit / "eyeLookOut_L.obj")[21451:23021] * 10.0
+    look = obj_points(ict_facekit / "eyeLookOut_L.obj")[22221:23021] * 10.0
     np.testing.assert_allclose(eye.instance(None, np.eye(m.expression.rank)[k]), look, atol=2e-4)
     write_model(m, tmp_path / "p.h5")
     back = {p.name: p for p in read_model(tmp_path / "p.h5").truncate(10, 10, 5).parts}
