@@ -34,8 +34,9 @@ def add_parser(sub):
                    "components or blendshapes (default all)")
     s.add_argument("--color-components", type=_count, metavar="N", help="colour components (default: all the "
                    "source has; 40 of the smooth albedo prior for sources without colour)")
-    s.add_argument("--landmark-mapping", metavar="FILE", help="eos TOML mapping iBUG-68 → vertices "
-                   "(e.g. ibug_to_bfm2009.txt; for SFM found beside the model)")
+    s.add_argument("--landmark-mapping", metavar="FILE", help="landmarks of the source: eos's TOML mapping "
+                   "iBUG-68 → vertices (ibug_to_bfm2009.txt; for SFM found beside the model), or FLAME's landmark "
+                   "embedding (flame_static_embedding.pkl, DECA's landmark_embedding.npy)")
     s.set_defaults(func=run)
 
 

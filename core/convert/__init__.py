@@ -67,7 +67,7 @@ def convert(source, format: str | None = None, *, region: str = "face", n_shape=
         from . import bfm_mat
         return bfm_mat.convert(source, landmark_mapping, n_shape, n_color, n_expression)
     from . import flame
-    return flame.convert(source, n_shape, n_expression, **colour)
+    return flame.convert(source, n_shape, n_expression, landmark_mapping=landmark_mapping, **colour)
 
 
 def is_model_file(path) -> bool:

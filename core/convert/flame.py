@@ -6,8 +6,15 @@ expression columns; 300 + 100 in FLAME 2020 and 2023) — often chumpy arrays �
 data (joints, pose correctives), which a static face model does not use. The columns are one-σ
 displacements (FLAME's coefficients are standardised), so each block becomes the same Gaussian
 in PCA form by an SVD; the expression a PCA expression model. Units → mm (× 1000). FLAME has no
-colour model (its albedo models are separate downloads): the smooth albedo prior. Landmarks:
-FLAME's embedding (faces and barycentric coordinates) is not read yet; landmarks can be clicked.
+colour model (its albedo models are separate downloads): the smooth albedo prior.
+
+Landmarks: FLAME embeds them as points on triangles (a face index and barycentric coordinates
+each), in a separate file given as ``landmark_mapping``: FLAME's ``flame_static_embedding.pkl``
+(``lmk_face_idx`` (51,), ``lmk_b_coords`` (51, 3): iBUG points 17–67, the jaw contour left out)
+or DECA's ``landmark_embedding.npy`` (a pickled dict: ``full_lmk_faces_idx`` (1, 68),
+``full_lmk_bary_coords`` (1, 68, 3), all 68 points). Both are read through the allow-list
+unpickler. This project's landmarks sit on vertices: each point becomes the corner with the
+largest barycentric weight (documented offset: at most half an edge, about 2 mm on FLAME).
 """
 from __future__ import annotations
 
@@ -19,7 +26,8 @@ from ..errors import ModelFileError
 from ..model.morphable import MorphableModel, PCAModel
 from ..model.smooth_color import smooth_color_model
 from . import safe_pickle
-from .common import Conversion, provenance
+from .common import Conversion, landmarks_at, provenance
+from .ibug68 import named_vertices
 from .mesh_checks import outward
 
 LICENCE = ("FLAME: obtained from flame.is.tue.mpg.de under its licence (non-commercial scientific research "
@@ -56,7 +64,42 @@ def read_flame(path) -> dict:
     return d
 
 
-def convert(source, n_shape=None, n_expression=None, n_color: int = 40) -> Conversion:
+def read_embedding(path) -> tuple:
+    """(iBUG points (k,), triangle indices (k,), barycentrics (k, 3)) of a FLAME landmark embedding."""
+    if not os.path.isfile(path):
+        raise ModelFileError(path, "", "file not found")
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:6] == b"\x93NUMPY":                     # np.save of a dict: the pickle after the header
+        major = data[6]
+        header_len = int.from_bytes(data[8:10], "little") if major == 1 else int.from_bytes(data[8:12], "little")
+        data = data[(10 if major == 1 else 12) + header_len:]
+    try:
+        d = safe_pickle.load(data)
+    except safe_pickle.UnsafePickle as e:
+        raise ModelFileError(path, "", str(e)) from None
+    except Exception as e:  # noqa: BLE001
+        raise ModelFileError(path, "", f"not a readable landmark embedding ({type(e).__name__}: {e})") from None
+    if isinstance(d, np.ndarray) and d.dtype == object and d.shape == ():
+        d = d.item()
+    if not isinstance(d, dict):
+        raise ModelFileError(path, "", "expected a dict (FLAME's or DECA's landmark embedding)")
+    if "full_lmk_faces_idx" in d:
+        faces = _array(path, d, "full_lmk_faces_idx").reshape(-1).astype(np.int64)
+        bary = _array(path, d, "full_lmk_bary_coords").reshape(-1, 3)
+        points = np.arange(68)
+    elif "lmk_face_idx" in d:
+        faces = _array(path, d, "lmk_face_idx").reshape(-1).astype(np.int64)
+        bary = _array(path, d, "lmk_b_coords").reshape(-1, 3)
+        points = np.arange(17, 68)
+    else:
+        raise ModelFileError(path, "lmk_face_idx", "missing field (neither FLAME's nor DECA's embedding)")
+    if len(faces) != len(points) or len(bary) != len(points):
+        raise ModelFileError(path, "", f"{len(faces)} faces and {len(bary)} barycentrics for {len(points)} iBUG points")
+    return points, faces, bary
+
+
+def convert(source, n_shape=None, n_expression=None, n_color: int = 40, landmark_mapping=None) -> Conversion:
     path = os.fspath(source)
     d = read_flame(path)
     v = _array(path, d, "v_template")
@@ -86,10 +129,19 @@ def convert(source, n_shape=None, n_expression=None, n_color: int = 40) -> Conve
     color = smooth_color_model(points, tris, n_color)
     options = {"shape_components": shape.rank, "expressions": expression.rank if expression else 0,
                "color_components": color.rank}
-    record = provenance("flame", path, [path], options, "m",
+    record = provenance("flame", path, [path] + ([landmark_mapping] if landmark_mapping else []), options, "m",
                         {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none"})
-    model = MorphableModel(points, tris, shape, color, expression, {},
+    named, notes = {}, []
+    if landmark_mapping:
+        ibug, faces, bary = read_embedding(landmark_mapping)
+        if faces.min() < 0 or faces.max() >= len(f):
+            raise ModelFileError(landmark_mapping, "", f"triangle index out of range 0…{len(f) - 1}")
+        corner = f[faces, np.argmax(bary, axis=1)]          # the source's f: the orientation does not matter
+        named = named_vertices(dict(zip(ibug.tolist(), corner.tolist())))
+    else:
+        notes.append("no landmark embedding given (--landmark-mapping flame_static_embedding.pkl or DECA's "
+                     "landmark_embedding.npy): the model has no landmarks")
+    model = MorphableModel(points, tris, shape, color, expression, landmarks_at(points, named),
                            versions={"shape": "0.9", "color": "0.9", "expression": "0.9"},
                            metadata={"licence": LICENCE, "provenance": record})
-    return Conversion(model, ("FLAME's landmark embedding is not read: the model has no landmarks; click them "
-                              "in Blender or give a landmark file",))
+    return Conversion(model, tuple(notes))

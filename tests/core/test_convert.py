@@ -375,3 +375,27 @@ def test_ict_parts_move_with_the_shape_and_expression_coefficients(ict_model, ic
     back = {p.name: p for p in read_model(tmp_path / "p.h5").truncate(10, 10, 5).parts}
     assert back["teeth"].shape.shape[1] == 10 and back["teeth"].expression.shape[1] == 5
     assert len(ict.convert(ict_facekit, n_shape=3, n_expression=2, parts=False).model.parts) == 0
+
+
+def test_flame_landmark_embeddings_name_the_ibug_points(tmp_path):
+    """FLAME's static embedding (51 points, iBUG 17–67) and DECA's npy (68 points): each point on
+    the triangle corner with the largest barycentric weight, under the detector's names."""
+    P, T = small_mesh()
+    path = tmp_path / "generic_model.pkl"
+    path.write_bytes(pickle.dumps({"v_template": P / 1000.0, "f": T, "shapedirs": np.zeros((len(P), 3, 2))}, protocol=2))
+    rng = np.random.default_rng(4)
+    faces = rng.integers(0, len(T), 51)
+    bary = rng.dirichlet([1, 1, 1], 51)
+    static = tmp_path / "flame_static_embedding.pkl"
+    static.write_bytes(pickle.dumps({"lmk_face_idx": faces, "lmk_b_coords": bary}, protocol=2))
+    m = convert(path, landmark_mapping=static).model
+    k = 30 - 17                                                 # iBUG 30, the nose tip, is the 14th point
+    assert m.landmarks["center.nose.tip"].vertex == T[faces[k], np.argmax(bary[k])]
+    assert "ibug68.00" not in m.landmarks and len(m.landmarks) == 51
+    full_faces, full_bary = rng.integers(0, len(T), (1, 68)), rng.dirichlet([1, 1, 1], (1, 68))
+    deca = tmp_path / "landmark_embedding.npy"
+    np.save(deca, {"full_lmk_faces_idx": full_faces, "full_lmk_bary_coords": full_bary,
+                   "static_lmk_faces_idx": faces}, allow_pickle=True)
+    m = convert(path, landmark_mapping=deca).model
+    assert len(m.landmarks) == 68
+    assert m.landmarks["center.chin.tip"].vertex == T[full_faces[0, 8], np.argmax(full_bary[0, 8])]
