@@ -177,7 +177,8 @@ def _slug(name: str) -> str:
 def _compare_text(summary, first_model) -> str:
     c = summary["compare"]
     slug = _slug(c["name"])
-    rows = [("first model", os.path.basename(first_model), summary["fits"], summary["landmarks"]["count"]),
+    first = os.path.splitext(os.path.basename(first_model))[0] or "first model"
+    rows = [(first, os.path.basename(first_model), summary["fits"], summary["landmarks"]["count"]),
             (c["name"], os.path.basename(c["model"]), c["fits"], c["landmarks"])]
     md = ["", "", f"## The same photo with {c['name']}", "",
           "Left to right as above (its own landmarks: the names the model has).", "",
@@ -188,7 +189,7 @@ def _compare_text(summary, first_model) -> str:
         md.append(f"| {label} | {file} | {n} | {fits['prt']['avgImageError']:.4f} | {fits['local']['avgImageError']:.4f}"
                   f" | {fits['prt']['landmark_error_px']:.2f} | {fits['local']['landmark_error_px']:.2f} |")
     md += ["", "The fitted shapes (PRT fits, grey, lit from the camera): at the fitted pose and turned by 0.9 rad; "
-           "first model top, " + c["name"] + " bottom.", "", "![shapes](images/shapes.png)"]
+           f"{first} top, " + c["name"] + " bottom.", "", "![shapes](images/shapes.png)"]
     return "\n".join(md)
 
 
