@@ -201,7 +201,8 @@ def test_landmark_editor_in_the_real_ui(photo_session):
     assert np.allclose(used[name], dragged, atol=1e-4) and len(used) == len(result["detected"])
     assert result["fit_landmark_error"] < 8.0
     # the modal fit fitted 5 expression components and left them as shape keys on the face
-    assert result["shape_keys"] == ["Basis"] + [f"expression {k:02d}" for k in range(1, 6)] + ["expression (fitted)"]
+    assert result["shape_keys"] == (["Basis"] + [f"expression {k:02d}" for k in range(1, 6)]
+                                    + ["expression (fitted)", "neutral identity (model mean)"])
     assert any(abs(v) > 0.05 for v in result["expression_sliders"][:5])
 
 
