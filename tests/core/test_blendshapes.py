@@ -100,3 +100,23 @@ def test_the_mode_finder_keeps_weights_in_bounds_and_raises_the_posterior(blend_
         assert step.log_posterior >= previous
         previous = step.log_posterior
     assert math.isfinite(sum(values)) and sum(values) > sum(finder.values(start)) + 50
+
+
+def test_the_transfer_model_of_a_blendshape_model_is_trained_on_weights_in_the_unit_interval(blend_model):
+    """Its faces' weights are uniform in [0, 1] (where a fit can go), and an exactly linear 'bake'
+    in (α, w) is recovered — the PRT renderer then shades a blendshape fit."""
+    from momo_prt.core.prt.transfer_model import build, sample_betas
+    w = sample_betas(8, 400, 0, blendshapes=True)
+    assert w.min() >= 0 and w.max() <= 1 and abs(w.mean() - 0.5) < 0.02
+    rng = np.random.default_rng(0)
+    m = blend_model.truncate(3, 3, 8)
+    N = m.n_vertices
+    T0, T, E = rng.standard_normal((N, 9)), rng.standard_normal((3, N, 9)), rng.standard_normal((8, N, 9))
+    W = np.hstack([m.shape.deltas[:, :3], m.expression.deltas])
+
+    def linear_bake(points, triangles, normals):
+        coef, *_ = np.linalg.lstsq(W, (points - m.shape_points()).ravel(), rcond=None)
+        return T0 + np.einsum("k,knc->nc", coef[:3], T) + np.einsum("j,jnc->nc", coef[3:], E)
+    tm = build(m, 3, 24, linear_bake, backend="analytic", seed=2, n_expression=8)
+    np.testing.assert_allclose(tm.E, E, atol=1e-3)
+    assert tm.held_out["transferRelRMS"] < 1e-4
