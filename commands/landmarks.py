@@ -46,6 +46,10 @@ def run(args):
            "confidence": {l.name: round(l.confidence, 3) for l in face.landmarks},
            "seconds": round(time.perf_counter() - t0, 3)}
     if names is not None:
-        out["model_names_not_detectable"] = sorted(names - {l.name for l in face.landmarks})
+        missing = names - {l.name for l in face.landmarks}
+        # a converted model's unnamed iBUG points (ibug68.NN: the jaw contour, …) as one count
+        out["model_names_not_detectable"] = sorted(n for n in missing if not n.startswith("ibug68."))
+        if any(n.startswith("ibug68.") for n in missing):
+            out["model_ibug68_points_not_detectable"] = sum(n.startswith("ibug68.") for n in missing)
     print(json.dumps(out))
     return 0
