@@ -3,7 +3,9 @@ and Dask flags."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
 
 from ..blender import baking
@@ -98,3 +100,17 @@ def close_client(client):
 
 def cluster_progress(label):
     return cluster.progress_line(label)
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """While inside, Ctrl-C (SIGINT) is remembered instead of raised — for the few seconds in
+    which an output set is written and put in place, so that it is written whole; yields a
+    function telling whether it came. Main thread only."""
+    came = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: came.append(signum))
+    try:
+        yield lambda: bool(came)
+    finally:
+        # inside `blender -b` the old handler is Blender's C handler (None to Python)
+        signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)

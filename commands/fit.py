@@ -1,6 +1,8 @@
 """`cli.py fit`: fit a model to a photo and its landmarks; the fit's files in a folder.
 
-Ctrl-C stops the fit and writes the best state so far (exit status 130).
+Ctrl-C stops the fit and writes the best state so far (exit status 130). The files are one set
+(``core/files/output_set.py``): written beside ``--out`` and put in place whole; an interrupted
+fit never replaces a complete earlier one (it goes to ``<out>.interrupted``).
 """
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import os
 import sys
 
 from ..core.fitting import options
-from .common import blender_images, fail, progress_printer
+from .common import blender_images, deferred_interrupt, fail, progress_printer
 
 
 def add_parser(sub):
@@ -31,6 +33,7 @@ def add_parser(sub):
 
 def run(args):
     from ..core.files import params_io
+    from ..core.files.output_set import OutputSet
     from ..core.fitting import chains, run as fit_run
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.setup import FitSetup
@@ -51,25 +54,31 @@ def run(args):
                                     target=target, read_model=lambda path: setup.model)
     seeds = chains.chain_seeds(inputs.options.seed, args.chains)
     others = chains.ChainPool(chain_setup, seeds[1:], args.chains - 1)
-    os.makedirs(args.out, exist_ok=True)
-    with fit_run.stop_on_interrupt(fit):
-        result = fit.run(_progress(inputs.options.chain_iterations))
-    if fit.last is None:
-        others.cancel()
-        fail("the fit produced no state")
-    if inputs.options.samples and result is not None:
-        other_chains = others.results()
-    else:
-        other_chains = []
-        others.cancel()
-    summary, uncertainty = fit.write(args.out, images.write_png, model_uri=os.path.abspath(args.model),
-                                     extra={"image": os.path.abspath(args.image)}, other_chains=other_chains,
-                                     seeds=seeds)
+    with OutputSet(args.out, "fit", options.as_dict(inputs.options),
+                   model=setup.model, inputs={"model": os.path.abspath(args.model),
+                                              "image": os.path.abspath(args.image)}) as outputs:
+        with fit_run.stop_on_interrupt(fit):
+            result = fit.run(_progress(inputs.options.chain_iterations))
+        if fit.last is None:
+            others.cancel()
+            fail("the fit produced no state")
+        if inputs.options.samples and result is not None:
+            other_chains = others.results()
+        else:
+            other_chains = []
+            others.cancel()
+        with deferred_interrupt() as interrupted:       # the set is written whole or not at all
+            summary, uncertainty = fit.write(outputs.folder, images.write_png, model_uri=os.path.abspath(args.model),
+                                             extra={"image": os.path.abspath(args.image)}, other_chains=other_chains,
+                                             seeds=seeds)
+            where, note = outputs.commit(interrupted=fit.stopped or interrupted())
+    if note:
+        print(f"note: {note}", file=sys.stderr)
     if uncertainty and uncertainty["rhat_warning"]:
         print(f"note: the chains have not mixed (split-R̂ > 1.1 for {', '.join(uncertainty['rhat_warning'])}): "
               "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
-    print(json.dumps(_printed(args.out, summary, fit.stopped, uncertainty)))
-    return 130 if fit.stopped else 0
+    print(json.dumps(_printed(where, summary, fit.stopped, uncertainty)))
+    return 130 if fit.stopped or interrupted() else 0
 
 
 def _progress(iterations):

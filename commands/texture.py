@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 
-from .common import blender_images, fail
+from .common import blender_images, deferred_interrupt, fail
 
 
 def add_parser(sub):
@@ -26,6 +27,7 @@ def run(args):
     """texture MODEL --fit fit.rps --image PHOTO --out DIR: the photo and de-lit albedo textures
     in the model's UV layout, and the textured face as OBJ + MTL and glTF."""
     from ..core.files import model_io, params_io
+    from ..core.files.output_set import OutputSet, check_fit_model
     from ..core.prt import transfer_model
     from ..core.texture import asset_export, photo_texture
     from ..core.texture.uv import layout_for
@@ -37,14 +39,22 @@ def run(args):
     model = model_io.read_model(args.model)
     params = params_io.read_rps(args.fit)
     photo_texture.check_fit_for_model(model, params, f"{args.fit}")
+    check_fit_model(args.fit, model, args.model)
     photo = images.read_image(args.image)
     tm = None
     if args.transfer_model:
         tm = transfer_model.read_transfer_model(args.transfer_model)
-    uv = layout_for(model, args.model)
-    result = photo_texture.bake(model, params, photo, uv, tm, options)
-    out = os.path.abspath(args.out)
-    paths = asset_export.write_textured_face(out, model, params, uv, result)
+    with OutputSet(args.out, "texture", {"size": args.size}, model=model,
+                   inputs={"model": os.path.abspath(args.model), "fit": os.path.abspath(args.fit),
+                           "image": os.path.abspath(args.image)}) as outputs:
+        uv = layout_for(model, args.model)
+        result = photo_texture.bake(model, params, photo, uv, tm, options)
+        with deferred_interrupt() as interrupted:
+            paths = asset_export.write_textured_face(outputs.folder, model, params, uv, result)
+            out, note = outputs.commit()
+    paths = {k: os.path.join(out, os.path.relpath(v, outputs.folder)) for k, v in paths.items()}
+    if note:
+        print(f"note: {note}", file=sys.stderr)
     print(json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
                       **result.stats, "seconds": round(time.perf_counter() - t0, 3)}))
-    return 0
+    return 130 if interrupted() else 0

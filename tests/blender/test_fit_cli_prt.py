@@ -1,5 +1,6 @@
 """cli.py fit end to end, and PRT vs local fits of a self-shadowed target."""
 import json
+import os
 
 import numpy as np
 import pytest
@@ -123,3 +124,64 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and 0 < summary["iterations_done"] < 1000000
     assert (out / "fit.rps").exists() and (out / "fit.png").exists()
+
+
+@pytest.mark.slow
+def test_a_kill_at_any_moment_leaves_a_complete_set_and_ctrl_c_keeps_the_finished_one(repo, synthetic_low, tmp_path):
+    """SIGKILL at random moments of re-fits into a folder holding a finished fit (loading, fitting,
+    writing, the renames): afterwards the folder is always a complete set, the old or a new one,
+    its files as the manifest lists them; the next run leaves no staging folder or lock. Then a
+    Ctrl-C'd re-fit goes beside the finished one."""
+    import hashlib
+    import signal
+    import subprocess
+    import sys
+    import time
+    from momo_prt.core.files.output_set import is_complete, read_manifest
+    _write_target(synthetic_low["face"], tmp_path)
+    out = tmp_path / "fit"
+    cmd = [sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image", str(tmp_path / "t.png"),
+           "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out), "--landmark-iterations", "50",
+           "--shape-components", "8", "--color-components", "8"]
+    assert subprocess.run(cmd + ["--iterations", "200"], capture_output=True).returncode == 0
+
+    def check():
+        assert is_complete(out)
+        m = read_manifest(out)
+        for name, f in m["files"].items():
+            assert hashlib.sha256((out / name).read_bytes()).hexdigest() == f["sha256"], name
+        assert set(os.listdir(out)) == set(m["files"]) | {"manifest.json"}
+    rng = np.random.default_rng(0)
+    for delay in rng.uniform(0.3, 4.0, 6):
+        p = subprocess.Popen(cmd + ["--iterations", "300"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        p.kill()
+        p.wait()
+        check()
+    assert subprocess.run(cmd + ["--iterations", "100"], capture_output=True).returncode == 0
+    check()
+    assert not [f for f in os.listdir(tmp_path) if ".staging-" in f or f.endswith(".lock")]
+    finished = (out / "fit.rps").read_bytes()
+    p = subprocess.Popen(cmd + ["--iterations", "1000000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 130 and "complete result" in stderr
+    assert (out / "fit.rps").read_bytes() == finished and is_complete(out)
+    assert json.loads(stdout)["out"] == str(out) + ".interrupted"
+    assert read_manifest(str(out) + ".interrupted")["interrupted"]
+
+
+def test_a_second_writer_of_the_same_folder_stops_at_its_start(repo, synthetic_low, tmp_path):
+    import subprocess
+    import sys
+    _write_target(synthetic_low["face"], tmp_path)
+    out = tmp_path / "fit"
+    (tmp_path / "fit.lock").write_text(f"{os.getpid()}\n")          # a live writer (this test)
+    r = subprocess.run([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
+                        str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
+                        "--iterations", "10"], capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.strip().splitlines()[-1] == (
+        f"error: {out}: another run (pid {os.getpid()}) is writing this output folder; wait for it to end or "
+        "choose another --out")
+    assert not out.exists()

@@ -1,0 +1,247 @@
+"""A command's output folder as one set: written whole, put in place in one step, never mixed.
+
+A command (``fit``, ``texture``) writes into a **staging folder** beside ``--out``
+(``.<name>.staging-<pid>``), then :meth:`OutputSet.commit` adds ``manifest.json`` — the files of
+the set with their sizes and SHA-256, the command and its options, the model's fingerprint,
+``complete: true`` and whether the run was interrupted — and renames the staging folder into
+place:
+
+* ``--out`` absent → the new set becomes it;
+* ``--out`` holds a set (or anything else) and the new set is complete → the old one is kept as
+  ``<out>.previous`` (replacing an older ``.previous``) and the new set becomes ``--out``;
+* ``--out`` holds a *complete, uninterrupted* set and the new one was interrupted (Ctrl-C, ESC)
+  → the new set goes beside it, to ``<out>.interrupted``, and the complete one stays: an
+  interrupted run never replaces a finished result.
+
+So a reader sees the old set or the new set, never a mix, and files of an earlier run cannot
+linger beside a new summary (the folder is replaced, not overwritten file by file). Between the
+two renames of a replacement ``--out`` is briefly absent; :func:`recover` (run on every start)
+finishes a replacement a kill interrupted there. A **lock** ``<out>.lock`` (the writer's pid)
+makes a second writer of the same folder stop at its start with one line; a lock or a staging
+folder left by a killed process (its pid no longer runs) is removed. The lock is taken when the
+command starts, so a folder that cannot be written fails before the work, not after it.
+``--out`` given as a symlink stays one: the set is put at its target.
+"""
+from __future__ import annotations
+
+import datetime
+import glob
+import hashlib
+import json
+import os
+import shutil
+
+import numpy as np
+
+from ..errors import MomoError
+
+MANIFEST = "manifest.json"
+MANIFEST_VERSION = 1
+
+
+class OutputSetError(MomoError):
+    pass
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def model_fingerprint(model) -> str:
+    """SHA-256 of what makes a fit's coefficients mean a face: the mesh, the shape and colour
+    means and bases (float32, as stored), the expression's if any."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(model.points, np.float32).tobytes())
+    h.update(np.ascontiguousarray(model.triangles, np.int64).tobytes())
+    for sub in (model.shape, model.color, model.expression):
+        if sub is not None:
+            for a in (sub.mean, sub.basis, sub.variance):
+                h.update(np.ascontiguousarray(a, np.float32).tobytes())
+    return h.hexdigest()
+
+
+def read_manifest(folder) -> dict | None:
+    """The manifest of a set folder, or None (no manifest, unreadable)."""
+    try:
+        with open(os.path.join(folder, MANIFEST), encoding="utf-8") as f:
+            m = json.load(f)
+        return m if isinstance(m, dict) else None
+    except (OSError, ValueError):
+        return None
+
+
+def is_complete(folder) -> bool:
+    """A set whose manifest says complete and uninterrupted, with every listed file of the listed size."""
+    m = read_manifest(folder)
+    if not m or not m.get("complete") or m.get("interrupted"):
+        return False
+    try:
+        return all(os.path.getsize(os.path.join(folder, name)) == f["bytes"] for name, f in m["files"].items())
+    except (OSError, KeyError, TypeError):
+        return False
+
+
+def _target(out) -> str:
+    out = os.path.abspath(os.fspath(out))
+    return os.path.realpath(out) if os.path.islink(out) else out
+
+
+def recover(out) -> None:
+    """Clean what killed writers of ``out`` left: their staging folders and lock; finish a
+    replacement interrupted between its two renames (``out`` absent, a complete staging folder)."""
+    out = _target(out)
+    parent, name = os.path.dirname(out), os.path.basename(out)
+    lock = out + ".lock"
+    pid = _lock_pid(lock)
+    if pid is not None and not _alive(pid):
+        _remove(lock)
+    for staging in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.staging-*")):
+        try:
+            spid = int(staging.rsplit("-", 1)[1])
+        except ValueError:
+            continue
+        if _alive(spid):
+            continue
+        if not os.path.exists(out) and read_manifest(staging) and read_manifest(staging).get("complete"):
+            os.replace(staging, out)            # the kill came between moving the old set and this
+        else:
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def _lock_pid(lock):
+    try:
+        with open(lock, encoding="utf-8") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None if not os.path.exists(lock) else 0
+
+
+def _remove(path):
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+class OutputSet:
+    """``with OutputSet(out, "fit", options) as s:`` write into ``s.folder``, then
+    ``s.commit(interrupted)``; leaving without a commit removes the staging folder (the old set
+    stays). ``commit`` returns (the folder the set went to, a note for the user or None)."""
+
+    def __init__(self, out, command: str, options: dict | None = None, model=None, inputs: dict | None = None):
+        self.requested = os.path.abspath(os.fspath(out))
+        self.out = _target(out)
+        self.command, self.options, self.inputs = command, options or {}, inputs or {}
+        self.fingerprint = model_fingerprint(model) if model is not None else None
+        self.lock = self.out + ".lock"
+        self.folder = os.path.join(os.path.dirname(self.out), f".{os.path.basename(self.out)}.staging-{os.getpid()}")
+        self._locked = self._committed = False
+
+    def __enter__(self):
+        parent = os.path.dirname(self.out)
+        if os.path.exists(self.out) and not os.path.isdir(self.out):
+            raise OutputSetError(f"{self.requested}: exists and is not a folder (an output set is a folder)")
+        try:
+            os.makedirs(parent, exist_ok=True)
+            recover(self.out)
+        except OSError as e:
+            raise OutputSetError(f"{e.filename or parent}: cannot write the output folder here "
+                                 f"({e.strerror or e})") from None
+        try:
+            fd = os.open(self.lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            pid = _lock_pid(self.lock)
+            raise OutputSetError(f"{self.requested}: another run (pid {pid}) is writing this output folder; "
+                                 "wait for it to end or choose another --out") from None
+        except OSError as e:
+            raise OutputSetError(f"{e.filename or parent}: cannot write the output folder here "
+                                 f"({e.strerror or e})") from None
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()}\n")
+        self._locked = True
+        try:
+            os.makedirs(self.folder)
+        except OSError as e:
+            self._release()
+            raise OutputSetError(f"{self.folder}: cannot create the staging folder ({e.strerror or e})") from None
+        return self
+
+    def __exit__(self, *exc):
+        if not self._committed:
+            shutil.rmtree(self.folder, ignore_errors=True)
+        self._release()
+        return False
+
+    def _release(self):
+        if self._locked:
+            _remove(self.lock)
+            self._locked = False
+
+    def path(self, name: str) -> str:
+        return os.path.join(self.folder, name)
+
+    def manifest(self, interrupted: bool) -> dict:
+        files = {}
+        for root, _, names in os.walk(self.folder):
+            for n in sorted(names):
+                p = os.path.join(root, n)
+                rel = os.path.relpath(p, self.folder)
+                if rel != MANIFEST:
+                    files[rel] = {"bytes": os.path.getsize(p), "sha256": _sha256(p)}
+        return {"manifest_version": MANIFEST_VERSION, "command": self.command, "options": self.options,
+                "inputs": self.inputs, "model_fingerprint": self.fingerprint, "complete": True,
+                "interrupted": bool(interrupted), "pid": os.getpid(),
+                "written": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                "files": files}
+
+    def commit(self, interrupted: bool = False):
+        """Put the set in place (module docstring); returns (its folder, a note or None)."""
+        with open(self.path(MANIFEST), "w", encoding="utf-8") as f:
+            json.dump(self.manifest(interrupted), f, indent=1)
+        note = None
+        if interrupted and os.path.isdir(self.out) and is_complete(self.out):
+            target = self.out + ".interrupted"
+            shutil.rmtree(target, ignore_errors=True)
+            os.replace(self.folder, target)
+            note = (f"the interrupted run's best is in {target}; the complete result in {self.requested} is kept")
+        else:
+            target = self.out
+            if os.path.lexists(self.out):
+                previous = self.out + ".previous"
+                shutil.rmtree(previous, ignore_errors=True)
+                os.replace(self.out, previous)
+                note = f"the earlier result is kept as {previous}"
+            os.replace(self.folder, target)
+        self._committed = True
+        return target, note
+
+
+def check_fit_model(fit_rps, model, model_path="") -> None:
+    """A fit's ``fit.rps`` used with ``model``: where the fit's folder has a manifest (fits written
+    by this project), its model fingerprint must be the model's — coefficients of another model
+    of the same ranks would otherwise give a wrong face without a word."""
+    m = read_manifest(os.path.dirname(os.path.abspath(os.fspath(fit_rps))))
+    want = (m or {}).get("model_fingerprint")
+    if want and want != model_fingerprint(model):
+        fitted = (m.get("inputs") or {}).get("model", "another model")
+        raise OutputSetError(f"{fit_rps}: this fit is of {fitted}, not of {model_path or 'the given model'} "
+                             "(model fingerprint differs)")
+
+
+__all__ = ["check_fit_model", "MANIFEST", "OutputSet", "OutputSetError", "is_complete", "model_fingerprint", "read_manifest", "recover"]

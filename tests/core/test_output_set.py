@@ -1,0 +1,145 @@
+"""A command's outputs as one set (core/files/output_set.py): staged, put in place whole, the
+previous complete set kept, an interrupted set beside a complete one, one writer at a time."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from momo_prt.core.files.output_set import (OutputSet, OutputSetError, check_fit_model, is_complete,
+                                            model_fingerprint, read_manifest, recover)
+
+
+def _write(s, **files):
+    for name, text in files.items():
+        with open(s.path(name), "w") as f:
+            f.write(text)
+
+
+def test_a_set_is_staged_then_put_in_place_with_its_manifest(tmp_path):
+    out = tmp_path / "F"
+    with OutputSet(out, "fit", {"iterations": 10}) as s:
+        _write(s, **{"fit.rps": "a", "summary.json": "{}"})
+        assert not out.exists() and os.path.isdir(s.folder) and (tmp_path / "F.lock").exists()
+        where, note = s.commit()
+    assert where == str(out) and note is None and not (tmp_path / "F.lock").exists()
+    m = read_manifest(out)
+    assert m["complete"] and not m["interrupted"] and set(m["files"]) == {"fit.rps", "summary.json"}
+    assert m["files"]["fit.rps"]["bytes"] == 1 and len(m["files"]["fit.rps"]["sha256"]) == 64
+    assert is_complete(out) and sorted(os.listdir(tmp_path)) == ["F"]
+
+
+def test_a_new_set_replaces_the_old_whole_and_keeps_it_as_previous(tmp_path):
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"fit.rps": "old", "samples.h5": "x", "uncertainty.png": "x"})
+        s.commit()
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"fit.rps": "new"})
+        where, note = s.commit()
+    assert sorted(os.listdir(out)) == ["fit.rps", "manifest.json"]          # no stale samples.h5
+    assert (out / "fit.rps").read_text() == "new" and "previous" in note
+    assert (tmp_path / "F.previous" / "samples.h5").exists()
+
+
+def test_an_interrupted_set_never_replaces_a_complete_one(tmp_path):
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"fit.rps": "complete"})
+        s.commit()
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"fit.rps": "interrupted"})
+        where, note = s.commit(interrupted=True)
+    assert where == str(tmp_path / "F.interrupted") and "kept" in note
+    assert (out / "fit.rps").read_text() == "complete" and read_manifest(where)["interrupted"]
+    # over an interrupted (or no) set an interrupted one does take the place
+    with OutputSet(tmp_path / "G", "fit") as s:
+        _write(s, **{"fit.rps": "i"})
+        assert s.commit(interrupted=True)[0] == str(tmp_path / "G")
+
+
+def test_leaving_without_a_commit_leaves_the_old_set_and_no_staging(tmp_path):
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"fit.rps": "old"})
+        s.commit()
+    with pytest.raises(RuntimeError):
+        with OutputSet(out, "fit") as s:
+            _write(s, **{"fit.rps": "half"})
+            raise RuntimeError("the command failed")
+    assert sorted(os.listdir(tmp_path)) == ["F"] and (out / "fit.rps").read_text() == "old"
+
+
+def test_one_writer_at_a_time_and_a_dead_writers_leftovers_are_recovered(tmp_path):
+    out = tmp_path / "F"
+    with OutputSet(out, "fit"):
+        with pytest.raises(OutputSetError, match=r"F: another run \(pid \d+\) is writing this output folder"):
+            OutputSet(out, "fit").__enter__()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    (tmp_path / "F.lock").write_text(dead + "\n")
+    stale = tmp_path / f".F.staging-{dead}"
+    stale.mkdir()
+    (stale / "fit.rps").write_text("half")
+    with OutputSet(out, "fit") as s:                      # the dead writer's lock and staging are gone
+        assert not stale.exists()
+        s.commit()
+    assert sorted(os.listdir(tmp_path)) == ["F"]
+
+
+def test_a_kill_between_the_two_renames_is_finished_on_the_next_start(tmp_path):
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"fit.rps": "old"})
+        s.commit()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    staging = tmp_path / f".F.staging-{dead}"
+    staging.mkdir()
+    (staging / "fit.rps").write_text("new")
+    (staging / "manifest.json").write_text(json.dumps({"complete": True, "files": {"fit.rps": {"bytes": 3}}}))
+    os.replace(out, tmp_path / "F.previous")              # the kill came here
+    recover(out)
+    assert (out / "fit.rps").read_text() == "new" and is_complete(out)
+
+
+def test_an_unwritable_folder_fails_at_the_start(tmp_path):
+    if os.geteuid() == 0:
+        blocker = tmp_path / "file"
+        blocker.write_text("not a folder")
+        with pytest.raises(OutputSetError, match="cannot write the output folder here"):
+            OutputSet(blocker / "F", "fit").__enter__()
+    else:
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o500)
+        with pytest.raises(OutputSetError, match="cannot write the output folder here"):
+            OutputSet(ro / "F", "fit").__enter__()
+    (tmp_path / "plain").write_text("x")
+    with pytest.raises(OutputSetError, match="plain: exists and is not a folder"):
+        OutputSet(tmp_path / "plain", "fit").__enter__()
+
+
+def test_a_symlinked_out_stays_a_symlink(tmp_path):
+    (tmp_path / "real").mkdir()
+    os.symlink(tmp_path / "real", tmp_path / "link")
+    with OutputSet(tmp_path / "link", "fit") as s:
+        _write(s, **{"fit.rps": "a"})
+        s.commit()
+    assert os.path.islink(tmp_path / "link") and (tmp_path / "link" / "fit.rps").read_text() == "a"
+
+
+def test_a_fit_of_another_model_of_the_same_ranks_is_refused(fake_ao, tmp_path):
+    from momo_prt.core.model.synthetic import synthesize
+    a = synthesize("low", 0, fake_ao).face.truncate(5, 5, 0)
+    b = synthesize("low", 1, fake_ao).face.truncate(5, 5, 0)          # same ranks, other modes
+    assert model_fingerprint(a) != model_fingerprint(b)
+    with OutputSet(tmp_path / "F", "fit", model=a, inputs={"model": "a.h5"}) as s:
+        _write(s, **{"fit.rps": "{}"})
+        s.commit()
+    check_fit_model(tmp_path / "F" / "fit.rps", a)
+    with pytest.raises(OutputSetError, match=r"F/fit.rps: this fit is of a.h5, not of b.h5"):
+        check_fit_model(tmp_path / "F" / "fit.rps", b, "b.h5")
+    check_fit_model(tmp_path / "elsewhere.rps", b)         # no manifest (a reference .rps): nothing to check
