@@ -7,8 +7,10 @@ the set with their sizes and SHA-256, the command and its options, the model's f
 place:
 
 * ``--out`` absent → the new set becomes it;
-* ``--out`` holds a set (or anything else) and the new set is complete → the old one is kept as
-  ``<out>.previous`` (replacing an older ``.previous``) and the new set becomes ``--out``;
+* ``--out`` holds a set and the new set is complete → the old one is kept as ``<out>.previous``
+  (replacing an older ``.previous``) and the new set becomes ``--out``; an empty folder is simply
+  replaced; a folder holding files the project's commands do not write (``KNOWN_FILES``; e.g. a
+  home folder given as ``--out``) is refused at the start — it is never moved;
 * ``--out`` holds a *complete, uninterrupted* set and the new one was interrupted (Ctrl-C, ESC)
   → the new set goes beside it, to ``<out>.interrupted``, and the complete one stays: an
   interrupted run never replaces a finished result.
@@ -37,6 +39,12 @@ from ..errors import MomoError
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
+# what a folder of this project's commands holds (sets written before manifests existed count as
+# sets: a re-fit into one replaces it); a folder with anything else is never moved or replaced
+KNOWN_FILES = {"fit.rps", "fit_crop.rps", "fit.png", "albedo.png", "compare.png", "summary.json", "trace.csv",
+               "samples.h5", "uncertainty.png", "uncertainty.json", "posterior_mean.rps", "posterior_mean.png",
+               "texture_photo.png", "texture_albedo.png", "texture_albedo_local.png",
+               "texture_delighting_difference.png", "face.obj", "face.mtl", "face.glb", MANIFEST}
 
 
 class OutputSetError(MomoError):
@@ -95,6 +103,18 @@ def is_complete(folder) -> bool:
         return all(os.path.getsize(os.path.join(folder, name)) == f["bytes"] for name, f in m["files"].items())
     except (OSError, KeyError, TypeError):
         return False
+
+
+def is_ours(folder) -> bool:
+    """A folder this project may replace: a set with a manifest, or one holding only the files
+    its commands write (and their atomic writes' temporary files)."""
+    if read_manifest(folder) is not None:
+        return True
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return False
+    return all(n in KNOWN_FILES or (n.startswith(".") and n.endswith(".tmp")) for n in names)
 
 
 def _target(out) -> str:
@@ -157,6 +177,9 @@ class OutputSet:
         parent = os.path.dirname(self.out)
         if os.path.exists(self.out) and not os.path.isdir(self.out):
             raise OutputSetError(f"{self.requested}: exists and is not a folder (an output set is a folder)")
+        if os.path.isdir(self.out) and not is_ours(self.out):
+            raise OutputSetError(f"{self.requested}: holds files this command did not write; its results go into "
+                                 "a folder of their own — give a new or empty folder as --out")
         try:
             os.makedirs(parent, exist_ok=True)
             recover(self.out)
@@ -222,6 +245,8 @@ class OutputSet:
             note = (f"the interrupted run's best is in {target}; the complete result in {self.requested} is kept")
         else:
             target = self.out
+            if os.path.isdir(self.out) and not os.listdir(self.out):
+                os.rmdir(self.out)                  # an empty folder: nothing to keep
             if os.path.lexists(self.out):
                 previous = self.out + ".previous"
                 shutil.rmtree(previous, ignore_errors=True)

@@ -143,3 +143,25 @@ def test_a_fit_of_another_model_of_the_same_ranks_is_refused(fake_ao, tmp_path):
     with pytest.raises(OutputSetError, match=r"F/fit.rps: this fit is of a.h5, not of b.h5"):
         check_fit_model(tmp_path / "F" / "fit.rps", b, "b.h5")
     check_fit_model(tmp_path / "elsewhere.rps", b)         # no manifest (a reference .rps): nothing to check
+
+
+def test_a_folder_of_other_files_is_refused_and_an_old_fit_folder_is_replaced(tmp_path):
+    home = tmp_path / "home"
+    home.mkdir()
+    (home / "thesis.tex").write_text("precious")
+    with pytest.raises(OutputSetError, match="home: holds files this command did not write"):
+        OutputSet(home, "fit").__enter__()
+    assert (home / "thesis.tex").read_text() == "precious" and sorted(os.listdir(tmp_path)) == ["home"]
+    old = tmp_path / "old_fit"                  # written before manifests: only the fit's own files
+    old.mkdir()
+    (old / "fit.rps").write_text("old")
+    (old / "summary.json").write_text("{}")
+    with OutputSet(old, "fit") as s:
+        _write(s, **{"fit.rps": "new"})
+        s.commit()
+    assert (old / "fit.rps").read_text() == "new" and (tmp_path / "old_fit.previous" / "summary.json").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with OutputSet(empty, "fit") as s:
+        _write(s, **{"fit.rps": "x"})
+        assert s.commit() == (str(empty), None)
