@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from ..errors import MomoError
@@ -189,6 +190,8 @@ def from_values(values: dict) -> FitOptions:
             out[spec.name] = None
             continue
         v = spec.type(v)
+        if spec.type is float and not math.isfinite(v):
+            raise MomoError(f"fit option {spec.name} = {v} is not a finite number")
         if spec.type is not bool and ((spec.minimum is not None and v < spec.minimum)
                                       or (spec.maximum is not None and v > spec.maximum)):
             raise MomoError(f"fit option {spec.name} = {v} is outside [{spec.minimum}, {spec.maximum}]")

@@ -165,3 +165,16 @@ def test_a_folder_of_other_files_is_refused_and_an_old_fit_folder_is_replaced(tm
     with OutputSet(empty, "fit") as s:
         _write(s, **{"fit.rps": "x"})
         assert s.commit() == (str(empty), None)
+
+
+def test_non_finite_numbers_are_refused_with_their_name():
+    import argparse
+    from momo_prt.commands.common import floats
+    from momo_prt.core.errors import MomoError
+    from momo_prt.core.fitting.options import from_values
+    with pytest.raises(MomoError, match="fit option pixel_sdev = nan is not a finite number"):
+        from_values({"pixel_sdev": float("nan")})
+    with pytest.raises(MomoError, match="lm_sdev = inf is not a finite number"):
+        from_values({"lm_sdev": float("inf")})
+    with pytest.raises(argparse.ArgumentTypeError, match="expected finite numbers, got 'nan,1'"):
+        floats("nan,1")
