@@ -19,6 +19,8 @@ from ..core.files.landmarks import read_tlms
 from ..core.files.params_io import from_json, write_rps
 from ..core.fitting.inputs import FitInputs
 from ..core.fitting.outputs import write_fit_outputs
+from ..core.files.output_set import OutputSet
+from ..core.fitting.options import as_dict
 from ..core.render.renderer import MoMoRenderer
 from ..core.prt.transfer_model import read_transfer_model
 from .fit_ops import fit_landmarks, fit_setup
@@ -266,10 +268,16 @@ class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
         inputs = FitInputs.from_json(obj.momo_prt.fit_inputs)
         folder = bpy.path.abspath(self.directory)
         setup = fit_setup(inputs)           # the fit's result is stored for the whole photo
-        write_fit_outputs(folder, setup, setup.to_fitting_image(_fit_params(obj)), write_png, model_uri=inputs.model,
-                          extra={"image": inputs.image, "iterations_done": obj.momo_prt.fit_iterations,
-                                 "best_log_image": obj.momo_prt.fit_log_likelihood})
-        self.report({"INFO"}, f"fit results written to {folder}")
+        with OutputSet(folder, "export fit", as_dict(setup.options), model=setup.model,
+                       inputs={"model": inputs.model, "image": inputs.image}) as outputs:
+            write_fit_outputs(outputs.folder, setup, setup.to_fitting_image(_fit_params(obj)), write_png,
+                              model_uri=inputs.model,
+                              extra={"image": inputs.image, "iterations_done": obj.momo_prt.fit_iterations,
+                                     "best_log_image": obj.momo_prt.fit_log_likelihood})
+            where, note = outputs.commit()
+        if note:
+            self.report({"INFO"}, note)
+        self.report({"INFO"}, f"fit results written to {where}")
         return {"FINISHED"}
 
 

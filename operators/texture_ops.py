@@ -15,6 +15,7 @@ from ..core.texture import asset_export, photo_texture
 from ..core.texture.uv import layout_for
 from ..core.errors import MomoError
 from ..core.files.params_io import from_json
+from ..core.files.output_set import OutputSet
 from ..core.fitting.inputs import FitInputs
 from ..core.prt.transfer_model import read_transfer_model
 from .common import active_face, poll_active_face
@@ -134,11 +135,15 @@ class MOMO_PRT_OT_export_textured_face(bpy.types.Operator, ExportHelper):
     def execute(self, context):
         out = bpy.path.abspath(self.directory or os.path.dirname(self.filepath))
         try:
-            model, params, uv, result = bake_textures(active_face(context), self.size)
-            paths = asset_export.write_textured_face(out, model, params, uv, result)
+            with OutputSet(out, "export textured face", {"size": self.size}) as outputs:
+                model, params, uv, result = bake_textures(active_face(context), self.size)
+                paths = asset_export.write_textured_face(outputs.folder, model, params, uv, result)
+                out, note = outputs.commit()
         except (MomoError, OSError) as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        if note:
+            self.report({"INFO"}, note)
         self.report({"INFO"}, f"Wrote {len(paths)} files to {out}")
         return {"FINISHED"}
 

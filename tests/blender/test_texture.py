@@ -140,6 +140,17 @@ def test_bake_photo_texture_operator_after_a_fit(synthetic_low, fitted, tmp_path
     assert bpy.ops.momo_prt.show_texture(kind="PHOTO") == {"FINISHED"}
     assert nodes["texture"].image.name == "MoMo photo texture" and nodes["unlit"].inputs["Fac"].default_value == 1
     assert s.texture_mode == "PHOTO"
+    # the exports write a set: a new folder gets it with its manifest; a folder of other files is refused
+    from momo_prt.core.files.output_set import is_complete
+    assert bpy.ops.momo_prt.export_textured_face(directory=str(tmp_path / "tex"), size=64) == {"FINISHED"}
+    assert is_complete(tmp_path / "tex") and (tmp_path / "tex" / "face.glb").exists()
+    assert bpy.ops.momo_prt.export_fit(directory=str(tmp_path / "fitset")) == {"FINISHED"}
+    assert is_complete(tmp_path / "fitset") and (tmp_path / "fitset" / "fit.rps").exists()
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    with pytest.raises(RuntimeError, match="mine: holds files this command did not write"):
+        bpy.ops.momo_prt.export_fit(directory=str(tmp_path / "mine"))
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["notes.txt"]
     # the .blend keeps the packed images, also those the material does not show
     path = tmp_path / "textured.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
