@@ -27,7 +27,7 @@ class TLMSLandmark:
 def parse_tlms(text: str, dim: int, source: str = "<text>") -> list[TLMSLandmark]:
     if dim not in (2, 3):
         raise ValueError("dim must be 2 or 3")
-    out = []
+    out, first = [], {}
     for lineno, line in enumerate(text.splitlines(), 1):
         fields = line.split()
         if not fields:
@@ -44,6 +44,9 @@ def parse_tlms(text: str, dim: int, source: str = "<text>") -> list[TLMSLandmark
             raise LandmarkFileError(f"{source}:{lineno}: {e}") from None
         if not all(np.isfinite(coords)):
             raise LandmarkFileError(f"{source}:{lineno}: landmark '{name}' has a non-finite coordinate")
+        if name in first:
+            raise LandmarkFileError(f"{source}:{lineno}: landmark '{name}' is given twice (first on line {first[name]})")
+        first[name] = lineno
         out.append(TLMSLandmark(name, coords, visible))
     return out
 

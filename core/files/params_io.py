@@ -17,6 +17,7 @@ Errors name the file and the field; writes are atomic (compact JSON + newline).
 from __future__ import annotations
 
 import json
+import math
 
 from .atomic import atomic_write_text
 from ..errors import MomoError
@@ -59,6 +60,8 @@ class _Doc:
         v = self.get(key)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ParameterError(f"{self._name(key)}: expected a number, got {json.dumps(v)[:40]}")
+        if not math.isfinite(v):
+            raise ParameterError(f"{self._name(key)}: expected a finite number, got {v}")
         return float(v)
 
     def vec(self, key, n=None):
@@ -67,6 +70,8 @@ class _Doc:
             raise ParameterError(f"{self._name(key)}: expected a list of numbers")
         if n is not None and len(v) != n:
             raise ParameterError(f"{self._name(key)}: expected {n} numbers, got {len(v)}")
+        if not all(math.isfinite(x) for x in v):
+            raise ParameterError(f"{self._name(key)}: contains NaN or Infinity")
         return [float(x) for x in v]
 
     def rgb(self, key):
@@ -224,6 +229,8 @@ def read_rps(path) -> RenderParameter:
         raise RenderParameterFileError(f"{path}: cannot read ({e.strerror})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RenderParameterFileError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise RenderParameterFileError(f"{path}: JSON nested too deeply to be render parameters") from None
     return from_json(data, str(path))
 
 

@@ -66,7 +66,9 @@ def prepare_landmarks(model, target_landmarks, size=None):
         notes.append(f"{len(bad)} target landmarks unknown to the model were skipped: {', '.join(bad[:6])}"
                      + (" …" if len(bad) > 6 else ""))
     if outside:
-        notes.append(f"{len(outside)} target landmarks outside the image were skipped: {', '.join(outside[:6])}")
+        notes.append(f"{len(outside)} target landmarks outside the image were skipped: {', '.join(outside[:6])}"
+                     + (" …" if len(outside) > 6 else ""))
     if len(names) < 4:
-        raise MomoError(f"only {len(names)} usable target landmarks (need at least 4 the model knows)")
+        raise MomoError(f"only {len(names)} usable target landmarks (need at least 4 the model knows)"
+                        + "".join(f"; {n}" for n in notes))       # what was skipped, in the same line
     return names, np.array(pts, np.float64), notes

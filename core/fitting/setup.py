@@ -63,7 +63,10 @@ class FitSetup:
         H, W = t.shape[:2]
         size = self.options.fit_size
         if size is not None and max(W, H) > size:
-            points = [lm.point[:2] for lm in landmarks]
+            # the crop around the points the fit can use: a point outside the photo (a typo,
+            # x = −3000) must not stretch it until the face is a few pixels (it is skipped, with a note)
+            points = [lm.point[:2] for lm in landmarks
+                      if lm.visible and -1 <= lm.point[0] <= W and -1 <= lm.point[1] <= H]
             crop = (PhotoCrop.around_landmarks(points, W, H, size) if len(points) >= 2
                     else PhotoCrop.whole(W, H, size))
             if self.init is not None and (self.init.image_size.width, self.init.image_size.height) == (W, H):

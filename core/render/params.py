@@ -121,6 +121,8 @@ class Camera(_Updatable):
             raise ParameterError(f"camera.sensorSize: must be > 0, got {self.sensor_size}")
         if not self.near < self.far:
             raise ParameterError(f"camera.near/far: near ({self.near}) must be < far ({self.far})")
+        if not self.orthographic and self.near <= 0:
+            raise ParameterError(f"camera.near: must be > 0 for a perspective camera, got {self.near}")
 
     @staticmethod
     def for_35mm_film(focal_length=50.0):
