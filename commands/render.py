@@ -28,8 +28,11 @@ def run(args):
     from ..core.prt import transfer_model
     from ..core.render.renderer import MoMoRenderer, PRTRenderer
     images = blender_images("render")
+    from ..core.files.output_set import check_fit_model
     model = model_io.read_model(args.model)
     params = params_io.read_rps(args.params)
+    if args.shape is None and args.color is None and args.expression is None:
+        check_fit_model(args.params, model, args.model)      # a fit's coefficients mean this model's face
     momo = params.momo
     if args.shape is not None:
         momo = momo.copy_with(shape=tuple(args.shape))

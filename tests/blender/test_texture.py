@@ -108,7 +108,13 @@ def test_cli_texture_bad_inputs_are_one_line_errors(fitted, cli, tmp_path, synth
     r = cli("texture", fitted["model"], "--fit", tmp_path / "other.rps", "--image", fitted["image"],
             "--out", tmp_path / "o")
     assert r.returncode == 1 and "a fit of another model" in r.stderr and r.stderr.count("\n") == 1
-    assert not (tmp_path / "o").exists()                       # nothing written on errors
+    # the same ranks, another model (face.h5's colours carry occlusion): the fit's manifest tells
+    r = cli("texture", synthetic_low["face"], "--fit", fitted["fit"], "--image", fitted["image"],
+            "--out", tmp_path / "o")
+    assert r.returncode == 1 and "this fit is of" in r.stderr and "model fingerprint differs" in r.stderr, r.stderr
+    r = cli("render", synthetic_low["face"], "--params", fitted["fit"], "--out", tmp_path / "o.png")
+    assert r.returncode == 1 and "this fit is of" in r.stderr and r.stderr.count("\n") == 1
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o.png").exists()    # nothing written on errors
 
 
 @pytest.mark.slow
