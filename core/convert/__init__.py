@@ -108,7 +108,7 @@ def _same_conversion(out, fmt, region) -> bool:
     files are all unchanged (their SHA-256)."""
     import json
     from ..files import model_io
-    from .common import sha256_of
+    from ..files.atomic import sha256_of
     try:
         record = json.loads(model_io.read_model(out).metadata.get("provenance", "{}"))
         source = record["source"]

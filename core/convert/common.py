@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import datetime
-import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -10,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ModelFileError
+from ..files.atomic import sha256_of
 from ..model.morphable import Landmark, MorphableModel
 
 CONVERTER_VERSION = 1
@@ -21,14 +21,6 @@ class Conversion:
 
     model: MorphableModel
     notes: tuple = field(default_factory=tuple)
-
-
-def sha256_of(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def provenance(fmt: str, source, files, options: dict, units: str, extra: dict | None = None) -> str:

@@ -48,17 +48,25 @@ def _array(path, d, key):
     return a
 
 
-def read_flame(path) -> dict:
+def _file_bytes(path) -> bytes:
     if not os.path.isfile(path):
         raise ModelFileError(path, "", "file not found")
     with open(path, "rb") as f:
-        data = f.read()
+        return f.read()
+
+
+def _unpickled(path, data, what):
+    """The object of a pickle through the allow-list unpickler; one line naming the file otherwise."""
     try:
-        d = safe_pickle.load(data)
+        return safe_pickle.load(data)
     except safe_pickle.UnsafePickle as e:
         raise ModelFileError(path, "", str(e)) from None
     except Exception as e:  # noqa: BLE001  (a broken pickle raises many kinds)
-        raise ModelFileError(path, "", f"not a readable FLAME pickle ({type(e).__name__}: {e})") from None
+        raise ModelFileError(path, "", f"not a readable {what} ({type(e).__name__}: {e})") from None
+
+
+def read_flame(path) -> dict:
+    d = _unpickled(path, _file_bytes(path), "FLAME pickle")
     if not isinstance(d, dict):
         raise ModelFileError(path, "", f"holds a {type(d).__name__}, expected FLAME's dict")
     return d
@@ -66,20 +74,12 @@ def read_flame(path) -> dict:
 
 def read_embedding(path) -> tuple:
     """(iBUG points (k,), triangle indices (k,), barycentrics (k, 3)) of a FLAME landmark embedding."""
-    if not os.path.isfile(path):
-        raise ModelFileError(path, "", "file not found")
-    with open(path, "rb") as f:
-        data = f.read()
+    data = _file_bytes(path)
     if data[:6] == b"\x93NUMPY":                     # np.save of a dict: the pickle after the header
         major = data[6]
         header_len = int.from_bytes(data[8:10], "little") if major == 1 else int.from_bytes(data[8:12], "little")
         data = data[(10 if major == 1 else 12) + header_len:]
-    try:
-        d = safe_pickle.load(data)
-    except safe_pickle.UnsafePickle as e:
-        raise ModelFileError(path, "", str(e)) from None
-    except Exception as e:  # noqa: BLE001
-        raise ModelFileError(path, "", f"not a readable landmark embedding ({type(e).__name__}: {e})") from None
+    d = _unpickled(path, data, "landmark embedding")
     if isinstance(d, np.ndarray) and d.dtype == object and d.shape == ():
         d = d.item()
     if not isinstance(d, dict):

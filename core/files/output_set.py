@@ -36,6 +36,7 @@ import shutil
 import numpy as np
 
 from ..errors import MomoError
+from .atomic import sha256_of
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
@@ -61,14 +62,6 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
-
-
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def model_fingerprint(model) -> str:
@@ -226,7 +219,7 @@ class OutputSet:
                 p = os.path.join(root, n)
                 rel = os.path.relpath(p, self.folder)
                 if rel != MANIFEST:
-                    files[rel] = {"bytes": os.path.getsize(p), "sha256": _sha256(p)}
+                    files[rel] = {"bytes": os.path.getsize(p), "sha256": sha256_of(p)}
         return {"manifest_version": MANIFEST_VERSION, "command": self.command, "options": self.options,
                 "inputs": self.inputs, "model_fingerprint": self.fingerprint, "complete": True,
                 "interrupted": bool(interrupted), "pid": os.getpid(),
