@@ -19,6 +19,12 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files.output_set import OutputFile
+    with OutputFile(args.out):          # locked and known writable before the bake
+        return _bake(args)
+
+
+def _bake(args):
     import numpy as np
     from ..core.files import model_io
     from ..core.model import mesh

@@ -43,13 +43,15 @@ def add_parser(sub):
 def run(args):
     from ..core import convert
     from ..core.files import model_io
+    from ..core.files.output_set import OutputFile
     t0 = time.perf_counter()
     result = convert.convert(args.source, args.format, region=args.region, n_shape=args.shape_components,
                              n_color=args.color_components, n_expression=args.expression_components,
                              landmark_mapping=args.landmark_mapping, parts=args.parts)
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
-    model_io.write_model(result.model, args.out)
+    with OutputFile(args.out):
+        model_io.write_model(result.model, args.out)
     info = model_io.model_info(model_io.read_model(args.out))
     info.pop("provenance", None)
     info["seconds"] = round(time.perf_counter() - t0, 2)

@@ -23,12 +23,14 @@ def add_parser(sub):
 
 def run(args):
     from ..core.files import model_io
+    from ..core.files.output_set import OutputFile
     from ..core.prt import delumination, transfer_model
     model = model_io.read_model(args.model)
     tm = transfer_model.read_transfer_model(args.transfer_model)
-    out = delumination.deluminate(model, tm, args.samples, args.seed, args.floor,
-                                  progress=progress_printer("deluminate"), method=args.method)
-    model_io.write_model(out, args.out)
+    with OutputFile(args.out):
+        out = delumination.deluminate(model, tm, args.samples, args.seed, args.floor,
+                                      progress=progress_printer("deluminate"), method=args.method)
+        model_io.write_model(out, args.out)
     print(json.dumps({"out": os.path.abspath(args.out), "color_components": out.color.rank,
                       "mean_albedo_change": float((out.color.mean / model.color.mean - 1).mean())}))
     return 0

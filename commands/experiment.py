@@ -9,8 +9,8 @@ import sys
 import time
 from dataclasses import asdict
 
-from .common import (blender_images, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
-                     progress_printer)
+from .common import (blender_images, close_client, cluster_arguments, cluster_client, cluster_progress,
+                     deferred_interrupt, fail, progress_printer)
 
 
 def add_parser(sub):
@@ -62,30 +62,46 @@ def run(args):
 
 def _quantitative(args, model, delum, tm):
     from ..core.experiments import quantitative, report
+    from ..core.experiments.tasks import experiment_set
     t0 = time.perf_counter()
     settings = quantitative.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                                  iterations=args.iterations, seed=args.seed,
                                                  n_expression=args.expression_components, samples=args.samples,
                                                  mode_finder=args.mode_finder)
     extra = {}
-    if args.scheduler or args.cluster:
-        client = cluster_client(args)
+    files = {"model": args.model, "deluminated": args.deluminated, "transfer_model": args.transfer_model}
+    outputs = experiment_set("quantitative", args.out, asdict(settings), model, files)
+    with outputs:
+        if outputs.resumes:
+            print(f"note: resuming from {outputs.folder}", file=sys.stderr)
         try:
-            files = {"model": args.model, "deluminated": args.deluminated, "transfer_model": args.transfer_model}
-            results, sent = quantitative.run_on_cluster(client, files, settings, args.out,
-                                                        progress=cluster_progress("targets"))
-        finally:
-            close_client(client)
-        extra = {"tasks_sent": sent}
-    else:
-        results = quantitative.run(model, delum, tm, settings, args.out, jobs=args.jobs,
-                                   progress=progress_printer("targets"))
-    summary = quantitative.summarize(results)
-    setup = quantitative.Setup(model, delum, tm, settings)
-    path = report.write_report(setup, results, summary, asdict(settings), time.perf_counter() - t0, args.out)
+            if args.scheduler or args.cluster:
+                client = cluster_client(args)
+                try:
+                    results, sent = quantitative.run_on_cluster(client, files, settings, outputs.folder,
+                                                                progress=cluster_progress("targets"))
+                finally:
+                    close_client(client)
+                extra = {"tasks_sent": sent}
+            else:
+                results = quantitative.run(model, delum, tm, settings, outputs.folder, jobs=args.jobs,
+                                           progress=progress_printer("targets"))
+            summary = quantitative.summarize(results)
+            setup = quantitative.Setup(model, delum, tm, settings)
+            with deferred_interrupt() as interrupted:
+                report.write_report(setup, results, summary, asdict(settings), time.perf_counter() - t0,
+                                    outputs.folder)
+                where, note = outputs.commit()
+        except BaseException:
+            if outputs.left_note():
+                print(f"note: {outputs.left_note()}", file=sys.stderr)
+            raise
+    if note:
+        print(f"note: {note}", file=sys.stderr)
     print(quantitative.tutorial_printout(summary), file=sys.stderr)
-    print(json.dumps({"report": os.path.abspath(path), "seconds": round(time.perf_counter() - t0, 1), **extra}))
-    return 0
+    print(json.dumps({"report": os.path.join(where, "report.md"), "seconds": round(time.perf_counter() - t0, 1),
+                      **extra}))
+    return 130 if interrupted() else 0
 
 
 def _compare_set(args):
@@ -119,10 +135,21 @@ def _qualitative(args, model, delum, tm):
            else qualitative.detected_landmarks(target, delum, args.image))
     compare = _compare_set(args)
     progress = progress_printer("fit")
-    qualitative.run(model, delum, tm, target, lms if args.landmarks or compare is None else None, args.out,
-                    args.iterations, args.seed, args.robust_light,
-                    progress=lambda name, step: progress(step.iteration, step.total) if step.phase == "image" else None,
-                    samples=args.samples, mode_finder=args.mode_finder, compare=compare)
-    print(json.dumps({"report": os.path.abspath(os.path.join(args.out, "report.md")),
+    from ..core.experiments.tasks import experiment_set
+    with experiment_set("qualitative", args.out, {"iterations": args.iterations, "seed": args.seed,
+                                                  "samples": args.samples, "mode_finder": args.mode_finder,
+                                                  "robust_light": args.robust_light,
+                                                  "compare_model": args.compare_model}, model,
+                        {"model": args.model, "deluminated": args.deluminated, "transfer_model": args.transfer_model,
+                         "image": args.image, "landmarks": args.landmarks}) as outputs:
+        qualitative.run(model, delum, tm, target, lms if args.landmarks or compare is None else None, outputs.folder,
+                        args.iterations, args.seed, args.robust_light,
+                        progress=lambda name, step: progress(step.iteration, step.total) if step.phase == "image"
+                        else None, samples=args.samples, mode_finder=args.mode_finder, compare=compare)
+        with deferred_interrupt() as interrupted:
+            where, note = outputs.commit()
+    if note:
+        print(f"note: {note}", file=sys.stderr)
+    print(json.dumps({"report": os.path.join(where, "report.md"),
                       "seconds": round(time.perf_counter() - t0, 1)}))
-    return 0
+    return 130 if interrupted() else 0

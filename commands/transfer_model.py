@@ -28,6 +28,12 @@ def add_parser(sub):
 
 
 def run(args):
+    from ..core.files.output_set import OutputFile
+    with OutputFile(args.out):          # locked and known writable before the bakes
+        return _build(args)
+
+
+def _build(args):
     from ..core.files import model_io
     from ..core.prt import transfer, transfer_model
     transfer.check_bands(args.bands)

@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass
 
@@ -234,23 +235,23 @@ def run_steps(model, deluminated, transfer_model, settings: QuantitativeSettings
     os.makedirs(os.path.join(out_dir, "targets"), exist_ok=True)
     setup = Setup(model, deluminated, transfer_model, settings)
     key = json.dumps(asdict(settings), sort_keys=True)
-    results = []
-    for i in range(settings.targets):
-        yield i, settings.targets
-        path = os.path.join(out_dir, "targets", f"target_{i:03d}.json")
-        r = None
-        if os.path.exists(path):
-            with open(path) as f:
-                r = json.load(f)
-            if r.get("settings") != key:
-                r = None
-        if r is None:
-            r = run_target(setup, i, out_dir)
-            r["settings"] = key
-            atomic_write_text(path, json.dumps(r))
-        results.append(r)
+    results, todo = _cached(settings, out_dir, key)
+    for i in todo:
+        yield len(results), settings.targets
+        _store(out_dir, key, run_target(setup, i, out_dir), results)
     yield settings.targets, settings.targets
-    return results
+    return [results[i] for i in range(settings.targets)]
+
+
+def _store(out_dir, key, r, results):
+    """Cache one finished target (atomically) and add it to ``results``."""
+    r["settings"] = key
+    atomic_write_text(_cache_path(out_dir, r["index"]), json.dumps(r))
+    results[r["index"]] = r
+
+
+def _cache_path(out_dir, index):
+    return os.path.join(out_dir, "targets", f"target_{index:03d}.json")
 
 
 def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_dir, jobs: int = 1, progress=None):
@@ -266,9 +267,7 @@ def run(model, deluminated, transfer_model, settings: QuantitativeSettings, out_
 
     def store(r):
         nonlocal done
-        r["settings"] = key
-        atomic_write_text(os.path.join(out_dir, "targets", f"target_{r['index']:03d}.json"), json.dumps(r))
-        results[r["index"]] = r
+        _store(out_dir, key, r, results)
         done += 1
         if progress:
             progress(done, settings.targets)
@@ -319,9 +318,7 @@ def run_on_cluster_steps(client, paths: dict, settings: QuantitativeSettings, ou
                    for i in todo}
 
         def store(i, r):
-            r["settings"] = key
-            atomic_write_text(os.path.join(out_dir, "targets", f"target_{i:03d}.json"), json.dumps(r))
-            results[i] = r
+            _store(out_dir, key, r, results)
         for done, _, per_worker in cluster.gather_steps(client, futures, store):
             yield base + done, settings.targets, per_worker
     return [results[i] for i in range(settings.targets)], len(todo)
@@ -340,16 +337,27 @@ def run_on_cluster(client, paths: dict, settings: QuantitativeSettings, out_dir,
 
 
 def _cached(settings, out_dir, key):
+    """The finished targets cached in ``out_dir/targets`` for these settings, and the indices still
+    to run. What does not belong to this run — another settings' targets, indices beyond
+    ``settings.targets``, an unreadable cache file, a target's fit folder without its finished
+    result — is removed, so the set written at the end holds this run's targets only."""
     results, todo = {}, []
+    folder = os.path.join(out_dir, "targets")
     for i in range(settings.targets):
-        path = os.path.join(out_dir, "targets", f"target_{i:03d}.json")
-        if os.path.exists(path):
-            with open(path) as f:
+        try:
+            with open(_cache_path(out_dir, i), encoding="utf-8") as f:
                 r = json.load(f)
-            if r.get("settings") == key:
+            if isinstance(r, dict) and r.get("settings") == key and r.get("index") == i:
                 results[i] = r
                 continue
+        except (OSError, ValueError):
+            pass
         todo.append(i)
+    keep = {f"target_{i:03d}{ext}" for i in results for ext in ("", ".json")}
+    for name in os.listdir(folder) if os.path.isdir(folder) else ():
+        if name not in keep:
+            path = os.path.join(folder, name)
+            shutil.rmtree(path) if os.path.isdir(path) and not os.path.islink(path) else os.unlink(path)
     return results, todo
 
 

@@ -8,6 +8,7 @@ from dataclasses import asdict
 
 from . import qualitative, quantitative
 from ..files.landmarks import TLMSLandmark
+from ..files.output_set import OutputSet
 from ..files.model_io import read_model
 from ..prt.transfer_model import read_transfer_model
 from ..steps import run_steps, with_text
@@ -15,19 +16,31 @@ from ..worker import cluster
 from .report import write_report
 
 
+def experiment_set(kind, out_dir, options: dict, model, paths: dict | None = None) -> OutputSet:
+    """The experiment's output folder as one set (core/files/output_set.py); the quantitative
+    experiment's is resumable: its finished targets survive a stop and are reused."""
+    inputs = {k: os.path.abspath(v) for k, v in (paths or {}).items() if v}
+    return OutputSet(out_dir, f"experiment {kind}", options, model=model, inputs=inputs,
+                     resumable=kind == "quantitative")
+
+
 def quantitative_steps(model, deluminated, transfer_model, settings, out_dir, scheduler="", paths=None):
-    """The quantitative experiment (finished targets are cached in ``out_dir``) as job steps
-    ``(done, total, text, None)``, one per target; returns the report's path. With ``scheduler``
-    (a Dask scheduler's address) the targets run on that cluster (``paths``: the model files)."""
+    """The quantitative experiment as job steps ``(done, total, text, None)``, one per target;
+    returns the report's path. Written as one set into ``out_dir``; finished targets are kept
+    (``.<out>.partial``) when it stops and reused by the next run. With ``scheduler`` (a Dask
+    scheduler's address) the targets run on that cluster (``paths``: the model files)."""
     t0 = time.perf_counter()
-    if scheduler:
-        results = yield from _on_cluster(scheduler, paths, settings, out_dir)
-    else:
-        results = yield from with_text(quantitative.run_steps(model, deluminated, transfer_model, settings, out_dir),
-                                       "experiment targets")
-    summary = quantitative.summarize(results)
-    return write_report(quantitative.Setup(model, deluminated, transfer_model, settings), results, summary,
-                        asdict(settings), time.perf_counter() - t0, out_dir)
+    with experiment_set("quantitative", out_dir, asdict(settings), model, paths) as outputs:
+        if scheduler:
+            results = yield from _on_cluster(scheduler, paths, settings, outputs.folder)
+        else:
+            results = yield from with_text(quantitative.run_steps(model, deluminated, transfer_model, settings,
+                                                                  outputs.folder), "experiment targets")
+        summary = quantitative.summarize(results)
+        write_report(quantitative.Setup(model, deluminated, transfer_model, settings), results, summary,
+                     asdict(settings), time.perf_counter() - t0, outputs.folder)
+        where, _ = outputs.commit()
+    return os.path.join(where, "report.md")
 
 
 def _on_cluster(scheduler, paths, settings, out_dir):
@@ -54,10 +67,12 @@ def qualitative_steps(model, deluminated, transfer_model, target, landmarks, out
     def progress(name, step):
         if report is not None:
             report(step.iteration, step.total, f"fitting the photo ({name} model, {step.phase}) ·")
-    qualitative.run(model, deluminated, transfer_model, target, landmarks, out_dir, iterations, seed,
-                    progress=progress)
+    with experiment_set("qualitative", out_dir, {"iterations": iterations, "seed": seed}, model) as outputs:
+        qualitative.run(model, deluminated, transfer_model, target, landmarks, outputs.folder, iterations, seed,
+                        progress=progress)
+        where, _ = outputs.commit()
     yield 2, 2, "fitting the photo", None
-    return os.path.join(out_dir, "report.md")
+    return os.path.join(where, "report.md")
 
 
 def _models(args):

@@ -373,7 +373,14 @@ def _write_sub(f, sub, model: PCAModel, points32, cells32, build_time):
 
 
 def write_model(model: MorphableModel, path) -> None:
-    """Write ``model`` to ``path`` atomically in the scalismo-faces writer layout."""
+    """Write ``model`` to ``path`` atomically in the scalismo-faces writer layout; refused
+    (nothing written) if the mesh or a mean, basis or variance holds NaN or Inf."""
+    for name, a in [("shape/representer/points", model.points)] + [
+            (f"{sub}/model/{dataset}", getattr(getattr(model, sub), part))
+            for sub in ("shape", "color", "expression") if getattr(model, sub) is not None
+            for part, dataset in (("mean", "mean"), ("basis", "pcaBasis"), ("variance", "pcaVariance"))]:
+        if not np.isfinite(a).all():
+            raise ModelFileError(path, name, "NaN or Inf in the model to be written (not written)")
     points32 = np.ascontiguousarray(model.points.T, np.float32)
     cells = model.triangles
     if cells.size and cells.max() > np.iinfo(np.int32).max:

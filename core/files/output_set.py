@@ -23,9 +23,17 @@ makes a second writer of the same folder stop at its start with one line; a lock
 folder left by a killed process (its pid no longer runs) is removed. The lock is taken when the
 command starts, so a folder that cannot be written fails before the work, not after it.
 ``--out`` given as a symlink stays one: the set is put at its target.
+
+A **resumable** set (the quantitative experiment: hours of targets) works in ``.<name>.partial``
+instead, a folder of a stable name: a run that stops (Ctrl-C, a kill, ESC) leaves it — and the
+complete ``--out`` untouched — and the same command started again goes on from what it holds.
+When ``--out`` holds a complete set of the same command and no partial folder exists, the new
+run starts from a copy of that set's ``targets/`` (the experiment reuses the targets whose
+settings match), never from the set itself.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime
 import glob
 import hashlib
@@ -45,7 +53,12 @@ MANIFEST_VERSION = 1
 KNOWN_FILES = {"fit.rps", "fit_crop.rps", "fit.png", "albedo.png", "compare.png", "summary.json", "trace.csv",
                "samples.h5", "uncertainty.png", "uncertainty.json", "posterior_mean.rps", "posterior_mean.png",
                "texture_photo.png", "texture_albedo.png", "texture_albedo_local.png",
-               "texture_delighting_difference.png", "face.obj", "face.mtl", "face.glb", MANIFEST}
+               "texture_delighting_difference.png", "face.obj", "face.mtl", "face.glb", MANIFEST,
+               # the experiments' folders
+               "report.md", "report.html", "metrics.csv", "calibration.csv", "images", "targets", "fits", "compare",
+               "landmark_sets.json", "landmark_sets.md"}
+# what a resumable run starts from when --out holds a complete set of the same command
+RESUMABLE_PARTS = ("targets",)
 
 
 class OutputSetError(MomoError):
@@ -124,6 +137,10 @@ def recover(out) -> None:
     pid = _lock_pid(lock)
     if pid is not None and not _alive(pid):
         _remove(lock)
+    for fresh in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.partial.new-*")):
+        with contextlib.suppress(ValueError):
+            if not _alive(int(fresh.rsplit("-", 1)[1])):
+                shutil.rmtree(fresh, ignore_errors=True)
     for staging in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.staging-*")):
         try:
             spid = int(staging.rsplit("-", 1)[1])
@@ -135,6 +152,21 @@ def recover(out) -> None:
             os.replace(staging, out)            # the kill came between moving the old set and this
         else:
             shutil.rmtree(staging, ignore_errors=True)
+
+
+def _take_lock(lock, requested, parent) -> bool:
+    """Create ``lock`` holding this pid (exclusive); one line naming the holder if it exists."""
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        pid = _lock_pid(lock)
+        raise OutputSetError(f"{requested}: another run (pid {pid}) is writing this output; "
+                             "wait for it to end or choose another --out") from None
+    except OSError as e:
+        raise OutputSetError(f"{e.filename or parent}: cannot write the output here ({e.strerror or e})") from None
+    with os.fdopen(fd, "w") as f:
+        f.write(f"{os.getpid()}\n")
+    return True
 
 
 def _lock_pid(lock):
@@ -157,13 +189,16 @@ class OutputSet:
     ``s.commit(interrupted)``; leaving without a commit removes the staging folder (the old set
     stays). ``commit`` returns (the folder the set went to, a note for the user or None)."""
 
-    def __init__(self, out, command: str, options: dict | None = None, model=None, inputs: dict | None = None):
+    def __init__(self, out, command: str, options: dict | None = None, model=None, inputs: dict | None = None,
+                 resumable: bool = False):
         self.requested = os.path.abspath(os.fspath(out))
         self.out = _target(out)
         self.command, self.options, self.inputs = command, options or {}, inputs or {}
         self.fingerprint = model_fingerprint(model) if model is not None else None
         self.lock = self.out + ".lock"
-        self.folder = os.path.join(os.path.dirname(self.out), f".{os.path.basename(self.out)}.staging-{os.getpid()}")
+        self.resumable = resumable
+        parent, name = os.path.dirname(self.out), os.path.basename(self.out)
+        self.folder = os.path.join(parent, f".{name}.partial" if resumable else f".{name}.staging-{os.getpid()}")
         self._locked = self._committed = False
 
     def __enter__(self):
@@ -177,32 +212,51 @@ class OutputSet:
             os.makedirs(parent, exist_ok=True)
             recover(self.out)
         except OSError as e:
-            raise OutputSetError(f"{e.filename or parent}: cannot write the output folder here "
-                                 f"({e.strerror or e})") from None
+            raise OutputSetError(f"{e.filename or parent}: cannot write the output here ({e.strerror or e})") from None
+        self._locked = _take_lock(self.lock, self.requested, parent)
         try:
-            fd = os.open(self.lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            pid = _lock_pid(self.lock)
-            raise OutputSetError(f"{self.requested}: another run (pid {pid}) is writing this output folder; "
-                                 "wait for it to end or choose another --out") from None
-        except OSError as e:
-            raise OutputSetError(f"{e.filename or parent}: cannot write the output folder here "
-                                 f"({e.strerror or e})") from None
-        with os.fdopen(fd, "w") as f:
-            f.write(f"{os.getpid()}\n")
-        self._locked = True
-        try:
-            os.makedirs(self.folder)
+            if self.resumable:
+                self._start_partial()
+            else:
+                os.makedirs(self.folder)
         except OSError as e:
             self._release()
             raise OutputSetError(f"{self.folder}: cannot create the staging folder ({e.strerror or e})") from None
         return self
 
+    def _start_partial(self):
+        """The resumable run's folder: kept from an earlier run, else new — seeded with a copy of
+        the reusable parts of a complete set of the same command in ``--out``."""
+        if os.path.isdir(self.folder):
+            _remove(os.path.join(self.folder, MANIFEST))    # a commit a kill cut short: not a set yet
+            return
+        fresh = f"{self.folder}.new-{os.getpid()}"
+        shutil.rmtree(fresh, ignore_errors=True)
+        os.makedirs(fresh)
+        m = read_manifest(self.out) if os.path.isdir(self.out) else None
+        if m and m.get("command") == self.command and is_complete(self.out):
+            for part in RESUMABLE_PARTS:
+                if os.path.isdir(os.path.join(self.out, part)):
+                    shutil.copytree(os.path.join(self.out, part), os.path.join(fresh, part))
+        os.replace(fresh, self.folder)
+
+    @property
+    def resumes(self) -> bool:
+        """A resumable run's folder left by an earlier run (or seeded from the complete set)."""
+        return self.resumable and any(os.scandir(self.folder))
+
     def __exit__(self, *exc):
-        if not self._committed:
+        if not self._committed and not self.resumable:
             shutil.rmtree(self.folder, ignore_errors=True)
         self._release()
         return False
+
+    def left_note(self) -> str | None:
+        """After a resumable run stopped before its commit: where its work is kept."""
+        if self.resumable and not self._committed and os.path.isdir(self.folder):
+            return (f"the finished work is kept in {self.folder}; the same command resumes from it"
+                    + (f" ({self.requested} is unchanged)" if os.path.isdir(self.out) else ""))
+        return None
 
     def _release(self):
         if self._locked:
@@ -250,6 +304,43 @@ class OutputSet:
         return target, note
 
 
+class OutputFile:
+    """``with OutputFile(path):`` one output file (a transfer model, a model) under the lock of a
+    set: a second writer of ``path`` stops at its start with one line, an unwritable folder fails
+    before the work, and the temporary files of killed writers of ``path`` (``.<name>.*.tmp`` of
+    the atomic writes; no writer of it can be alive while the lock is held) are removed. The file
+    itself is written whole by its atomic writer (``files/atomic.py``)."""
+
+    def __init__(self, path):
+        self.requested = os.path.abspath(os.fspath(path))
+        self.path = _target(path)
+        self.lock = self.path + ".lock"
+        self._locked = False
+
+    def __enter__(self):
+        parent = os.path.dirname(self.path)
+        if os.path.isdir(self.path):
+            raise OutputSetError(f"{self.requested}: is a folder (the output is one file)")
+        try:
+            os.makedirs(parent, exist_ok=True)
+            pid = _lock_pid(self.lock)
+            if pid is not None and not _alive(pid):
+                _remove(self.lock)
+        except OSError as e:
+            raise OutputSetError(f"{e.filename or parent}: cannot write the output here ({e.strerror or e})") from None
+        self._locked = _take_lock(self.lock, self.requested, parent)
+        name = os.path.basename(self.path)
+        for tmp in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.*.tmp")):
+            _remove(tmp)
+        return self
+
+    def __exit__(self, *exc):
+        if self._locked:
+            _remove(self.lock)
+            self._locked = False
+        return False
+
+
 def check_fit_model(fit_rps, model, model_path="") -> None:
     """A fit's ``fit.rps`` used with ``model``: where the fit's folder has a manifest (fits written
     by this project), its model fingerprint must be the model's — coefficients of another model
@@ -262,4 +353,4 @@ def check_fit_model(fit_rps, model, model_path="") -> None:
                              "(model fingerprint differs)")
 
 
-__all__ = ["check_fit_model", "MANIFEST", "OutputSet", "OutputSetError", "is_complete", "model_fingerprint", "read_manifest", "recover"]
+__all__ = ["check_fit_model", "MANIFEST", "OutputFile", "OutputSet", "OutputSetError", "is_complete", "model_fingerprint", "read_manifest", "recover"]

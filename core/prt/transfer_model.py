@@ -21,9 +21,11 @@ HDF5 schema (written atomically; see README):
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 
 import h5py
@@ -33,6 +35,7 @@ from . import transfer
 from ..errors import MomoError
 from ..files.atomic import atomic_path
 from ..files.model_io import read_model
+from ..files.output_set import OutputFile
 from ..model.mesh import vertex_normals
 from ..steps import run_steps, with_text
 from ..worker import cluster
@@ -310,16 +313,55 @@ def _shape_baker(model, alphas, betas, bake, cache_dir, key):
 
     def one(i):
         path = os.path.join(cache_dir, f"{key}-{i:05d}.npy") if cache_dir else None
-        if path and os.path.exists(path):
-            return np.load(path)
+        cached = read_cached_bake(path, model.n_vertices) if path else None
+        if cached is not None:
+            return cached
         pts = model.shape_points(alphas[i], betas[i] if betas.shape[1] else None)
-        t = np.asarray(bake(pts, model.triangles, vertex_normals(pts, model.triangles)), np.float32)
+        t = check_bake(bake(pts, model.triangles, vertex_normals(pts, model.triangles)), i)
         if path:
             with atomic_path(path) as tmp:
                 with open(tmp, "wb") as f:
                     np.save(f, t)
         return t
     return one
+
+
+# no vertex receives more than the whole sphere's light: |t| ≤ 4π bounds every SH coefficient of
+# visibility × cosine (and of a few bounces of albedo < 1 on top); a larger value is a broken bake
+TRANSFER_BOUND = 4 * math.pi
+
+
+def check_bake(t, index) -> np.ndarray:
+    """A fresh bake as float32, refused (one line naming the sampled face) if not finite."""
+    t = np.asarray(t, np.float32)
+    if not np.isfinite(t).all():
+        raise TransferModelError(f"sampled face {index}: the bake gave NaN or Inf transfer values")
+    return t
+
+
+def read_cached_bake(path, n_vertices):
+    """A cached bake (float32 (N, bands²)), or None when missing or not usable — unreadable, of
+    another shape, NaN/Inf or beyond :data:`TRANSFER_BOUND`: such an entry is named in a note,
+    removed and baked again, so a damaged cache can never yield a transfer model of NaN."""
+    if not os.path.exists(path):
+        return None
+    try:
+        t = np.load(path, allow_pickle=False)
+        problem = None
+        if t.ndim != 2 or t.shape[0] != n_vertices or t.dtype.kind != "f":
+            problem = f"holds a {t.dtype} array of shape {t.shape}, expected ({n_vertices}, bands²) floats"
+        elif not np.isfinite(t).all():
+            problem = "holds NaN or Inf"
+        elif np.abs(t).max() > TRANSFER_BOUND:
+            problem = f"holds |values| up to {float(np.abs(t).max()):.3g} (at most 4π possible)"
+    except (OSError, ValueError, EOFError) as e:
+        problem = f"cannot be read ({e})"
+    if problem is None:
+        return np.asarray(t, np.float32)
+    warnings.warn(f"{path}: bake cache entry {problem}: baked again")
+    with contextlib.suppress(OSError):
+        os.unlink(path)
+    return None
 
 
 def _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file, efp=""):
@@ -375,25 +417,30 @@ def build_on_cluster(client, model, model_path, n_components, n_shapes, bands=tr
     key = _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed)
     os.makedirs(cache_dir, exist_ok=True)
     path = lambda i: os.path.join(cache_dir, f"{key}-{i:05d}.npy")     # noqa: E731  (as _shape_baker's)
-    todo = [i for i in range(total) if not os.path.exists(path(i))]
+    transfers = {i: read_cached_bake(path(i), model.n_vertices) for i in range(total)}
+    todo = [i for i, t in transfers.items() if t is None]
     if todo:
         shared = cluster.SharedFile(client, model_path)
         futures = {i: cluster.submit(client, remote_bake, shared.ref(), alphas[i].tolist(),
                                      betas[i].tolist(), samples, bands) for i in todo}
 
         def store(i, t):
+            transfers[i] = t = check_bake(t, i)
             with atomic_path(path(i)) as tmp:
                 with open(tmp, "wb") as f:
-                    np.save(f, np.asarray(t, np.float32))
+                    np.save(f, t)
         base = total - len(todo)
         cluster.run_all(client, futures, store,
                         (lambda d, n, w: progress(base + d, total, w)) if progress else None)
-    transfers = [np.load(path(i)) for i in range(total)]
-    return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file,
+    return _fit_and_report([transfers[i] for i in range(total)], alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file,
                            efp), len(todo)
 
 
 def write_transfer_model(tm: LinearTransferModel, path) -> None:
+    """Write ``tm`` atomically; refused (nothing written) if any array holds NaN or Inf."""
+    for name, a in (("T0", tm.T0), ("T", tm.T), ("E", tm.E)):
+        if not np.isfinite(a).all():
+            raise TransferModelError(f"{path}: transfer/{name}: NaN or Inf in the model to be written (not written)")
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             g = f.create_group("transfer")
@@ -454,9 +501,10 @@ def build_file_steps(model, n_components, n_shapes, bake, path, bands=transfer.D
     """The transfer-model build as a long job: yields ``(done, total, "baking shapes", None)``
     per baked shape, writes the model to ``path`` (atomically) and returns a summary
     {"path", "n_components", "shape_samples", "held_out"} (plain data, as a worker returns it)."""
-    tm = yield from with_text(build_steps(model, n_components, n_shapes, bake, bands, samples, backend, 0, 0.0, None,
-                                          cache_dir, model_file, n_expression), "baking shapes")
-    write_transfer_model(tm, path)
+    with OutputFile(path):
+        tm = yield from with_text(build_steps(model, n_components, n_shapes, bake, bands, samples, backend, 0, 0.0,
+                                              None, cache_dir, model_file, n_expression), "baking shapes")
+        write_transfer_model(tm, path)
     return {"path": path, "n_components": tm.n_components, "n_expression": tm.n_expression_components,
             "shape_samples": tm.shape_samples,
             "held_out": {k: float(v) for k, v in tm.held_out.items()}}

@@ -182,6 +182,6 @@ def test_a_second_writer_of_the_same_folder_stops_at_its_start(repo, synthetic_l
                         str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
                         "--iterations", "10"], capture_output=True, text=True)
     assert r.returncode == 1 and r.stderr.strip().splitlines()[-1] == (
-        f"error: {out}: another run (pid {os.getpid()}) is writing this output folder; wait for it to end or "
+        f"error: {out}: another run (pid {os.getpid()}) is writing this output; wait for it to end or "
         "choose another --out")
     assert not out.exists()

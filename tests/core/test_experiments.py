@@ -1,5 +1,6 @@
 """The experiments: metrics, Wilcoxon, target selection, a tiny end-to-end run and resume."""
 import json
+import os
 import math
 
 import numpy as np
@@ -97,6 +98,18 @@ def test_tiny_quantitative_run_report_and_resume(pair, tmp_path, monkeypatch):
                                                       n_color=5), tmp_path)
     assert calls == [1]
     assert math.isfinite(summary["avgShapeError"]["prt_mean"])
+    # the other settings' run removed the cached targets of these (its folder holds its own run only)
+    monkeypatch.setattr(q, "run_target", lambda setup, i, out: calls.append(i) or dict(results[i]))
+    q.run(face, delum, tm, settings, tmp_path)
+    assert calls == [1, 0, 1]
+    # a damaged cache entry is run again; what does not belong to this run is removed
+    targets = tmp_path / "targets"
+    (targets / "target_001.json").write_text('{"trunc')
+    (targets / ".target_000.json.ab12.tmp").write_text("half")
+    (targets / "target_007.json").write_text("{}")
+    (targets / "target_007").mkdir()
+    q.run(face, delum, tm, settings, tmp_path)
+    assert calls == [1, 0, 1, 1] and sorted(os.listdir(targets)) == ["target_000.json", "target_001.json"]
 
 
 def test_qualitative_report(pair, tmp_path):

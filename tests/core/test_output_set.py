@@ -76,7 +76,7 @@ def test_leaving_without_a_commit_leaves_the_old_set_and_no_staging(tmp_path):
 def test_one_writer_at_a_time_and_a_dead_writers_leftovers_are_recovered(tmp_path):
     out = tmp_path / "F"
     with OutputSet(out, "fit"):
-        with pytest.raises(OutputSetError, match=r"F: another run \(pid \d+\) is writing this output folder"):
+        with pytest.raises(OutputSetError, match=r"F: another run \(pid \d+\) is writing this output"):
             OutputSet(out, "fit").__enter__()
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True).stdout.strip()
@@ -110,12 +110,12 @@ def test_an_unwritable_folder_fails_at_the_start(tmp_path):
     if os.geteuid() == 0:
         blocker = tmp_path / "file"
         blocker.write_text("not a folder")
-        with pytest.raises(OutputSetError, match="cannot write the output folder here"):
+        with pytest.raises(OutputSetError, match="cannot write the output here"):
             OutputSet(blocker / "F", "fit").__enter__()
     else:
         ro = tmp_path / "ro"
         ro.mkdir(mode=0o500)
-        with pytest.raises(OutputSetError, match="cannot write the output folder here"):
+        with pytest.raises(OutputSetError, match="cannot write the output here"):
             OutputSet(ro / "F", "fit").__enter__()
     (tmp_path / "plain").write_text("x")
     with pytest.raises(OutputSetError, match="plain: exists and is not a folder"):
@@ -166,3 +166,50 @@ def test_a_folder_of_other_files_is_refused_and_an_old_fit_folder_is_replaced(tm
         _write(s, **{"fit.rps": "x"})
         assert s.commit() == (str(empty), None)
 
+
+
+def _dead_pid():
+    return subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+
+
+def test_a_resumable_set_keeps_its_work_when_stopped_and_starts_from_the_complete_sets_targets(tmp_path):
+    out = tmp_path / "Q"
+    with OutputSet(out, "experiment quantitative", resumable=True) as s:
+        os.makedirs(s.path("targets"))
+        _write(s, **{"targets/target_000.json": "t0", "report.md": "r1"})
+        s.commit()
+    with pytest.raises(KeyboardInterrupt):
+        with OutputSet(out, "experiment quantitative", resumable=True) as s:
+            assert s.resumes and sorted(os.listdir(s.folder)) == ["targets"]      # the targets, not the report
+            _write(s, **{"targets/target_001.json": "t1"})
+            raise KeyboardInterrupt
+    assert "resumes from it" in s.left_note() and (out / "report.md").read_text() == "r1" and is_complete(out)
+    (tmp_path / "Q.lock").write_text(_dead_pid() + "\n")                         # and then it was killed
+    with OutputSet(out, "experiment quantitative", resumable=True) as s:
+        assert sorted(os.listdir(s.path("targets"))) == ["target_000.json", "target_001.json"]
+        _write(s, **{"report.md": "r2"})
+        where, note = s.commit()
+    assert (out / "report.md").read_text() == "r2" and "Q.previous" in note
+    assert set(read_manifest(out)["files"]) == {"report.md", "targets/target_000.json", "targets/target_001.json"}
+    assert sorted(os.listdir(tmp_path)) == ["Q", "Q.previous"]
+    with OutputSet(tmp_path / "R", "experiment quantitative", resumable=True) as s:
+        assert not s.resumes                                                   # nothing to start from
+
+
+def test_one_output_file_one_writer_and_a_killed_writers_temporary_files_removed(tmp_path):
+    from momo_prt.core.files.atomic import atomic_write_text
+    from momo_prt.core.files.output_set import OutputFile
+    out = tmp_path / "tm.h5"
+    with OutputFile(out):
+        with pytest.raises(OutputSetError, match=r"tm.h5: another run \(pid \d+\) is writing this output"):
+            OutputFile(out).__enter__()
+        atomic_write_text(out, "model")
+    assert sorted(os.listdir(tmp_path)) == ["tm.h5"]
+    (tmp_path / "tm.h5.lock").write_text(_dead_pid() + "\n")
+    (tmp_path / ".tm.h5.x1y2.tmp").write_text("half a model")                    # SIGKILL mid-write
+    (tmp_path / ".other.h5.x1y2.tmp").write_text("not ours")
+    with OutputFile(out):
+        assert sorted(os.listdir(tmp_path)) == [".other.h5.x1y2.tmp", "tm.h5", "tm.h5.lock"]
+    with pytest.raises(OutputSetError, match="is a folder"):
+        OutputFile(tmp_path).__enter__()

@@ -186,3 +186,38 @@ def test_expected_delumination_is_the_exact_affine_model_of_a_shape_dependent_oc
     G = np.asarray(got.color.basis, np.float64) * got.color.std
     np.testing.assert_allclose(G @ G.T, cov_expected, atol=1e-5 * np.abs(cov_expected).max())
     assert got.color.rank == small.color.rank and got.shape is small.shape
+
+
+def test_a_damaged_bake_cache_entry_is_named_and_baked_again(face, tmp_path):
+    """NaN, an out-of-range value, another shape and a truncated file in the cache: each named in a
+    note and baked again, so the model stays equal to an uncached build; a bake of NaN is refused."""
+    ref = build(face, 4, 12, local_bake, cache_dir=tmp_path, backend="analytic", seed=2, n_held_out=3)
+    files = sorted(tmp_path.glob("*.npy"))
+    np.save(files[0], np.full((face.n_vertices, 9), np.nan, np.float32))
+    np.save(files[1], np.full((face.n_vertices, 9), 1e30, np.float32))
+    np.save(files[2], np.zeros((7, 9), np.float32))
+    files[3].write_bytes(files[3].read_bytes()[:50])
+    with pytest.warns(UserWarning) as notes:
+        again = build(face, 4, 12, local_bake, cache_dir=tmp_path, backend="analytic", seed=2, n_held_out=3)
+    said = [str(n.message) for n in notes]
+    assert len(said) == 4 and all("bake cache entry" in s and "baked again" in s for s in said)
+    assert any("NaN or Inf" in s for s in said) and any("at most 4π" in s for s in said)
+    assert any("shape (7, 9)" in s for s in said) and any("cannot be read" in s for s in said)
+    np.testing.assert_array_equal(again.T, ref.T)
+    with pytest.raises(TransferModelError, match="sampled face 0: the bake gave NaN or Inf"):
+        build(face, 4, 12, lambda p, t, n: np.full((len(p), 9), np.nan), backend="nan", seed=5)
+
+
+def test_a_model_or_transfer_model_of_nan_is_never_written(face, unoccluded_tm, tmp_path):
+    import dataclasses
+    from momo_prt.core.errors import ModelFileError
+    from momo_prt.core.files.model_io import write_model
+    bad = dataclasses.replace(unoccluded_tm, T=unoccluded_tm.T.copy())
+    bad.T[0, 0, 0] = np.nan
+    with pytest.raises(TransferModelError, match=r"tm.h5: transfer/T: NaN or Inf .* \(not written\)"):
+        write_transfer_model(bad, tmp_path / "tm.h5")
+    basis = face.color.basis.copy()
+    basis[0, 0] = np.inf
+    with pytest.raises(ModelFileError, match="m.h5: color/model/pcaBasis: NaN or Inf"):
+        write_model(dataclasses.replace(face, color=dataclasses.replace(face.color, basis=basis)), tmp_path / "m.h5")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
