@@ -16,9 +16,11 @@ place:
   interrupted run never replaces a finished result.
 
 So a reader sees the old set or the new set, never a mix, and files of an earlier run cannot
-linger beside a new summary (the folder is replaced, not overwritten file by file). Between the
-two renames of a replacement ``--out`` is briefly absent; :func:`recover` (run on every start)
-finishes a replacement a kill interrupted there. A **lock** ``<out>.lock`` (the writer's pid)
+linger beside a new summary (the folder is replaced, not overwritten file by file). A
+replacement is one atomic exchange of the two folders (Linux ``renameat2``; ``--out`` is never
+absent), then the old set is renamed to ``.previous``; where the file system cannot exchange,
+two renames, between which ``--out`` is briefly absent. :func:`recover` (run on every start)
+finishes a commit a kill cut short at any of these steps. A **lock** ``<out>.lock`` (the writer's pid)
 makes a second writer of the same folder stop at its start with one line; a lock or a staging
 folder left by a killed process (its pid no longer runs) is removed. The lock is taken when the
 command starts, so a folder that cannot be written fails before the work, not after it.
@@ -44,7 +46,7 @@ import shutil
 import numpy as np
 
 from ..errors import MomoError
-from .atomic import sha256_of
+from .atomic import alive, exchange, remove_orphans, replace, sha256_of
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
@@ -63,18 +65,6 @@ RESUMABLE_PARTS = ("targets",)
 
 class OutputSetError(MomoError):
     pass
-
-
-def _alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def model_fingerprint(model) -> str:
@@ -129,29 +119,61 @@ def _target(out) -> str:
 
 
 def recover(out) -> None:
-    """Clean what killed writers of ``out`` left: their staging folders and lock; finish a
-    replacement interrupted between its two renames (``out`` absent, a complete staging folder)."""
+    """Clean what killed writers of ``out`` left — their lock, half-written staging folders — and
+    finish a commit a kill cut short: a staging folder whose manifest is complete is either the
+    new set not yet in place (it is put in place now, by the same rules) or, after the exchange,
+    the old set displaced by it (it becomes ``<out>.previous``)."""
     out = _target(out)
     parent, name = os.path.dirname(out), os.path.basename(out)
     lock = out + ".lock"
     pid = _lock_pid(lock)
-    if pid is not None and not _alive(pid):
+    if pid is not None and not alive(pid):
         _remove(lock)
     for fresh in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.partial.new-*")):
         with contextlib.suppress(ValueError):
-            if not _alive(int(fresh.rsplit("-", 1)[1])):
+            if not alive(int(fresh.rsplit("-", 1)[1])):
                 shutil.rmtree(fresh, ignore_errors=True)
     for staging in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.staging-*")):
         try:
             spid = int(staging.rsplit("-", 1)[1])
         except ValueError:
             continue
-        if _alive(spid):
+        if alive(spid):
             continue
-        if not os.path.exists(out) and read_manifest(staging) and read_manifest(staging).get("complete"):
-            os.replace(staging, out)            # the kill came between moving the old set and this
-        else:
+        m = read_manifest(staging) or {}
+        placed = read_manifest(out) if os.path.isdir(out) else None
+        if not m.get("complete"):
             shutil.rmtree(staging, ignore_errors=True)
+        elif m.get("pid") != spid and placed and placed.get("pid") == spid:
+            previous = out + ".previous"            # the displaced old set
+            shutil.rmtree(previous, ignore_errors=True)
+            replace(staging, previous)
+        else:
+            _place(staging, out, out)
+
+
+def _place(staging, out, shown):
+    """Put the complete set ``staging`` in place at ``out`` (the module docstring's rules); returns
+    (where it went, a note or None). ``shown``: ``out`` as the user named it."""
+    m = read_manifest(staging) or {}
+    if m.get("interrupted") and os.path.isdir(out) and is_complete(out):
+        target = out + ".interrupted"
+        shutil.rmtree(target, ignore_errors=True)
+        replace(staging, target)
+        return target, f"the interrupted run's best is in {target}; the complete result in {shown} is kept"
+    if os.path.isdir(out) and not os.listdir(out):
+        os.rmdir(out)                           # an empty folder: nothing to keep
+    if not os.path.lexists(out):
+        replace(staging, out)
+        return out, None
+    previous = out + ".previous"
+    shutil.rmtree(previous, ignore_errors=True)
+    if exchange(staging, out):                  # --out is the new set at once, the old one at the staging name
+        replace(staging, previous)
+    else:
+        replace(out, previous)                  # --out briefly absent: recover() finishes a kill here
+        replace(staging, out)
+    return out, f"the earlier result is kept as {previous}"
 
 
 def _take_lock(lock, requested, parent) -> bool:
@@ -238,7 +260,7 @@ class OutputSet:
             for part in RESUMABLE_PARTS:
                 if os.path.isdir(os.path.join(self.out, part)):
                     shutil.copytree(os.path.join(self.out, part), os.path.join(fresh, part))
-        os.replace(fresh, self.folder)
+        replace(fresh, self.folder)
 
     @property
     def resumes(self) -> bool:
@@ -284,31 +306,19 @@ class OutputSet:
         """Put the set in place (module docstring); returns (its folder, a note or None)."""
         with open(self.path(MANIFEST), "w", encoding="utf-8") as f:
             json.dump(self.manifest(interrupted), f, indent=1)
-        note = None
-        if interrupted and os.path.isdir(self.out) and is_complete(self.out):
-            target = self.out + ".interrupted"
-            shutil.rmtree(target, ignore_errors=True)
-            os.replace(self.folder, target)
-            note = (f"the interrupted run's best is in {target}; the complete result in {self.requested} is kept")
-        else:
-            target = self.out
-            if os.path.isdir(self.out) and not os.listdir(self.out):
-                os.rmdir(self.out)                  # an empty folder: nothing to keep
-            if os.path.lexists(self.out):
-                previous = self.out + ".previous"
-                shutil.rmtree(previous, ignore_errors=True)
-                os.replace(self.out, previous)
-                note = f"the earlier result is kept as {previous}"
-            os.replace(self.folder, target)
+        staging = self.folder
+        if self.resumable:                      # a staging folder of this pid, as recover() knows them
+            staging = os.path.join(os.path.dirname(self.out), f".{os.path.basename(self.out)}.staging-{os.getpid()}")
+            replace(self.folder, staging)
+        where = _place(staging, self.out, self.requested)
         self._committed = True
-        return target, note
+        return where
 
 
 class OutputFile:
     """``with OutputFile(path):`` one output file (a transfer model, a model) under the lock of a
     set: a second writer of ``path`` stops at its start with one line, an unwritable folder fails
-    before the work, and the temporary files of killed writers of ``path`` (``.<name>.*.tmp`` of
-    the atomic writes; no writer of it can be alive while the lock is held) are removed. The file
+    before the work, and the temporary files killed writers of ``path`` left are removed. The file
     itself is written whole by its atomic writer (``files/atomic.py``)."""
 
     def __init__(self, path):
@@ -324,14 +334,12 @@ class OutputFile:
         try:
             os.makedirs(parent, exist_ok=True)
             pid = _lock_pid(self.lock)
-            if pid is not None and not _alive(pid):
+            if pid is not None and not alive(pid):
                 _remove(self.lock)
         except OSError as e:
             raise OutputSetError(f"{e.filename or parent}: cannot write the output here ({e.strerror or e})") from None
         self._locked = _take_lock(self.lock, self.requested, parent)
-        name = os.path.basename(self.path)
-        for tmp in glob.glob(os.path.join(glob.escape(parent), f".{glob.escape(name)}.*.tmp")):
-            _remove(tmp)
+        remove_orphans(parent, glob.escape(os.path.basename(self.path)))
         return self
 
     def __exit__(self, *exc):

@@ -33,7 +33,7 @@ import numpy as np
 
 from . import transfer
 from ..errors import MomoError
-from ..files.atomic import atomic_path
+from ..files.atomic import atomic_path, remove_orphans
 from ..files.model_io import read_model
 from ..files.output_set import OutputFile
 from ..model.mesh import vertex_normals
@@ -310,6 +310,7 @@ def _validate(model, n_components, n_shapes, bands, samples, n_expression=0):
 def _shape_baker(model, alphas, betas, bake, cache_dir, key):
     if cache_dir:
         os.makedirs(cache_dir, exist_ok=True)
+        remove_orphans(cache_dir)               # half-written bakes of killed builds
 
     def one(i):
         path = os.path.join(cache_dir, f"{key}-{i:05d}.npy") if cache_dir else None
@@ -416,6 +417,7 @@ def build_on_cluster(client, model, model_path, n_components, n_shapes, bands=tr
     fp, efp = model_fingerprint(model, n_components), expression_fingerprint(model, n_expression)
     key = _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed)
     os.makedirs(cache_dir, exist_ok=True)
+    remove_orphans(cache_dir)
     path = lambda i: os.path.join(cache_dir, f"{key}-{i:05d}.npy")     # noqa: E731  (as _shape_baker's)
     transfers = {i: read_cached_bake(path(i), model.n_vertices) for i in range(total)}
     todo = [i for i, t in transfers.items() if t is None]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -206,10 +207,59 @@ def test_one_output_file_one_writer_and_a_killed_writers_temporary_files_removed
             OutputFile(out).__enter__()
         atomic_write_text(out, "model")
     assert sorted(os.listdir(tmp_path)) == ["tm.h5"]
-    (tmp_path / "tm.h5.lock").write_text(_dead_pid() + "\n")
-    (tmp_path / ".tm.h5.x1y2.tmp").write_text("half a model")                    # SIGKILL mid-write
-    (tmp_path / ".other.h5.x1y2.tmp").write_text("not ours")
+    dead = _dead_pid()
+    (tmp_path / "tm.h5.lock").write_text(dead + "\n")
+    (tmp_path / f".tm.h5.{dead}.x1y2.tmp").write_text("half a model")             # SIGKILL mid-write
+    (tmp_path / f".tm.h5.{os.getpid()}.x1y2.tmp").write_text("a live writer's")
+    (tmp_path / f".other.h5.{dead}.x1y2.tmp").write_text("not this output's")
     with OutputFile(out):
-        assert sorted(os.listdir(tmp_path)) == [".other.h5.x1y2.tmp", "tm.h5", "tm.h5.lock"]
+        assert sorted(os.listdir(tmp_path)) == [f".other.h5.{dead}.x1y2.tmp", f".tm.h5.{os.getpid()}.x1y2.tmp",
+                                                "tm.h5", "tm.h5.lock"]
     with pytest.raises(OutputSetError, match="is a folder"):
         OutputFile(tmp_path).__enter__()
+
+
+_WRITER = """
+import sys, runpy
+momo_prt = runpy.run_path(sys.argv[1])["load_package"]()
+from momo_prt.core.files.atomic import atomic_write_text
+from momo_prt.core.files.output_set import OutputSet
+with OutputSet(sys.argv[2], "fit", resumable=sys.argv[3] == "1") as s:
+    atomic_write_text(s.path("fit.rps"), sys.argv[4])
+    atomic_write_text(s.path("summary.json"), sys.argv[4])
+    s.commit()
+"""
+
+
+@pytest.mark.parametrize("resumable", [False, True])
+def test_a_kill_at_each_rename_leaves_the_old_or_the_new_set_and_the_next_start_finishes_it(tmp_path, resumable):
+    """SIGKILL just before each rename of a re-write (the files' atomic writes, the exchange, the
+    move of the old set to .previous): --out is always a complete set, the old or the new one, and
+    after recover() it is the new one with the old one as .previous, or the old one alone."""
+    from pathlib import Path
+    repo = Path(__file__).parents[2]
+    out = tmp_path / "F"
+    script = tmp_path / "writer.py"
+    script.write_text(_WRITER)
+
+    def write(text, fault=None):
+        env = {**os.environ, **({"MOMO_PRT_FAULT_AT_REPLACE": str(fault)} if fault else {})}
+        return subprocess.run([sys.executable, str(script), str(repo / "cli.py"), str(out), "1" if resumable else "0",
+                               text], env=env, capture_output=True, text=True).returncode
+    k = 0
+    while True:
+        k += 1
+        shutil.rmtree(tmp_path / "F.previous", ignore_errors=True)
+        assert write("old") == 0 and (out / "fit.rps").read_text() == "old"
+        rc = write("new", fault=k)
+        assert is_complete(out) and (out / "fit.rps").read_text() in ("old", "new"), k      # never absent, never mixed
+        recover(out)
+        now = (out / "fit.rps").read_text()
+        assert is_complete(out) and (out / "summary.json").read_text() == now
+        if now == "new":
+            assert (tmp_path / "F.previous" / "fit.rps").read_text() == "old", k
+        left = {n for n in os.listdir(tmp_path) if ".staging-" in n or n.endswith(".lock")}
+        assert not left, (k, left)
+        if rc == 0:
+            break
+    assert k >= 4                      # two files, then the exchange and the move to .previous

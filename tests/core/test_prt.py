@@ -197,6 +197,8 @@ def test_a_damaged_bake_cache_entry_is_named_and_baked_again(face, tmp_path):
     np.save(files[1], np.full((face.n_vertices, 9), 1e30, np.float32))
     np.save(files[2], np.zeros((7, 9), np.float32))
     files[3].write_bytes(files[3].read_bytes()[:50])
+    orphan = tmp_path / f".{files[4].name}.999999999.ab12.tmp"                  # a killed build's half bake
+    orphan.write_bytes(b"half")
     with pytest.warns(UserWarning) as notes:
         again = build(face, 4, 12, local_bake, cache_dir=tmp_path, backend="analytic", seed=2, n_held_out=3)
     said = [str(n.message) for n in notes]
@@ -204,6 +206,7 @@ def test_a_damaged_bake_cache_entry_is_named_and_baked_again(face, tmp_path):
     assert any("NaN or Inf" in s for s in said) and any("at most 4π" in s for s in said)
     assert any("shape (7, 9)" in s for s in said) and any("cannot be read" in s for s in said)
     np.testing.assert_array_equal(again.T, ref.T)
+    assert not orphan.exists()
     with pytest.raises(TransferModelError, match="sampled face 0: the bake gave NaN or Inf"):
         build(face, 4, 12, lambda p, t, n: np.full((len(p), 9), np.nan), backend="nan", seed=5)
 
