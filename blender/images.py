@@ -16,13 +16,11 @@ import bpy
 import numpy as np
 
 from ..core.files.atomic import atomic_path
-from ..core.errors import MomoError
+from ..core.files.image_header import ImageFileError, check_image_file
 
 NON_COLOR = "Non-Color"
 
 
-class ImageFileError(MomoError):
-    pass
 
 
 @contextlib.contextmanager
@@ -53,10 +51,11 @@ def _blender_log_held_back():
 
 
 def read_image(path) -> np.ndarray:
-    """RGBA float64 (H, W, 4) of an image file; values exactly k/255 (or k/65535)."""
+    """RGBA float64 (H, W, 4) of an image file; values exactly k/255 (or k/65535). PNG and JPEG
+    files are checked first (core/files/image_header.py: truncated files and sizes above the
+    limit refused before decoding)."""
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise ImageFileError(f"{path}: image file not found")
+    check_image_file(path)          # whole, within the size limit: before Blender decodes it
     with _blender_log_held_back():
         try:
             img = bpy.data.images.load(path, check_existing=False)

@@ -15,6 +15,7 @@ import bpy
 from mathutils import Matrix
 import numpy as np
 
+from ..core.files.image_header import check_image_file
 from ..core.render import sh
 from ..core.render.params import RenderParameter
 from . import faces, photo_landmarks
@@ -230,6 +231,7 @@ def set_camera_background(context, image_path, image_name):
     if img is None or bpy.path.abspath(img.filepath) != image_path:
         if img is not None:
             bpy.data.images.remove(img)
+        check_image_file(image_path)
         img = bpy.data.images.load(image_path, check_existing=False)
         img.name = image_name
     cam = bpy.data.objects.get(CAMERA_NAME)

@@ -17,10 +17,28 @@ import warnings
 from ..core.errors import MomoError
 from . import (bake, convert, deluminate, experiment, fit, info, instance, landmarks, params, render, synth, texture,
                transfer_model)
-from .common import CliError
+from .common import CliError, end_progress_line
 
 COMMANDS = (info, convert, synth, instance, render, bake, transfer_model, deluminate, fit, experiment, landmarks, texture,
             params)
+
+
+# the commands that load Blender's Python module (images, ray casting, Cycles)
+BLENDER_COMMANDS = {"render", "bake", "transfer-model", "fit", "experiment", "landmarks", "texture"}
+
+
+def _start_blender() -> bool:
+    """Import bpy (the bpy wheel; in a real Blender it is there) with Ctrl-C held back: an
+    interrupt inside bpy's start-up crashes it (SIGSEGV and a traceback). False if one came."""
+    if "bpy" in sys.modules:
+        return True
+    from .common import deferred_interrupt
+    with deferred_interrupt() as interrupted:
+        try:
+            import bpy  # noqa: F401
+        except ImportError:         # the command says what it needs, as without this
+            pass
+    return not interrupted()
 
 
 def build_parser():
@@ -44,11 +62,16 @@ def main(argv=None) -> int:
     # the core's notes (e.g. landmarks the model does not know) as one line each
     warnings.showwarning = lambda message, *a, **k: print(f"note: {message}", file=sys.stderr)
     try:
+        if args.command in BLENDER_COMMANDS and not _start_blender():
+            print("error: interrupted", file=sys.stderr)
+            return 130
         return args.func(args)
     except KeyboardInterrupt:
+        end_progress_line()
         print("error: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001  (one line for users, traceback with --debug)
+        end_progress_line()
         if args.debug:
             raise
         print(f"error: {one_line(e)}", file=sys.stderr)

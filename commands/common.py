@@ -35,11 +35,17 @@ def floats(text: str):
 
 def size(text: str):
     """Argument type: WIDTHxHEIGHT in pixels."""
+    from ..core.files.image_header import max_pixels
     try:
-        w, h = text.lower().split("x")
-        return int(w), int(h)
+        w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 128x128, got '{text}'") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive width and height, got '{text}'")
+    if w * h > max_pixels():
+        raise argparse.ArgumentTypeError(f"'{text}' is {w * h:,} pixels, above the limit of {max_pixels():,} "
+                                         "(MOMO_PRT_MAX_IMAGE_PIXELS)")
+    return w, h
 
 
 def blender_images(what):
@@ -49,6 +55,9 @@ def blender_images(what):
         return importlib.import_module("..blender.images", __package__)
     except ImportError:
         fail(f"{what} needs Blender's image API: run it with blender -b -P cli.py or the bpy venv")
+
+
+_PROGRESS_LINE_OPEN = [False]
 
 
 def progress_printer(label):
@@ -61,7 +70,16 @@ def progress_printer(label):
             state["last"] = pct
             print(f"\r{label}: {done}/{total} ({pct}%)", end="" if done < total else "\n", file=sys.stderr,
                   flush=True)
+            _PROGRESS_LINE_OPEN[0] = done < total
     return report
+
+
+def end_progress_line():
+    """End a progress line left open (a run stopped in the middle), so that the next line — an
+    error, a note — starts on its own."""
+    if _PROGRESS_LINE_OPEN[0]:
+        print(file=sys.stderr, flush=True)
+        _PROGRESS_LINE_OPEN[0] = False
 
 
 def bake_arguments(s, jobs_help):
@@ -103,7 +121,12 @@ def close_client(client):
 
 
 def cluster_progress(label):
-    return cluster.progress_line(label)
+    line = cluster.progress_line(label)
+
+    def report(done, total, per_worker):
+        line(done, total, per_worker)
+        _PROGRESS_LINE_OPEN[0] = done < total
+    return report
 
 
 @contextlib.contextmanager

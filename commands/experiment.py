@@ -10,7 +10,7 @@ import time
 from dataclasses import asdict
 
 from .common import (blender_images, close_client, cluster_arguments, cluster_client, cluster_progress,
-                     deferred_interrupt, fail, progress_printer)
+                     deferred_interrupt, end_progress_line, fail, progress_printer)
 
 
 def add_parser(sub):
@@ -70,13 +70,13 @@ def _quantitative(args, model, delum, tm):
                                                  mode_finder=args.mode_finder)
     extra = {}
     files = {"model": args.model, "deluminated": args.deluminated, "transfer_model": args.transfer_model}
+    client = cluster_client(args) if args.scheduler or args.cluster else None      # reachable before anything
     outputs = experiment_set("quantitative", args.out, asdict(settings), model, files)
     with outputs:
         if outputs.resumes:
             print(f"note: resuming from {outputs.folder}", file=sys.stderr)
         try:
-            if args.scheduler or args.cluster:
-                client = cluster_client(args)
+            if client is not None:
                 try:
                     results, sent = quantitative.run_on_cluster(client, files, settings, outputs.folder,
                                                                 progress=cluster_progress("targets"))
@@ -94,6 +94,7 @@ def _quantitative(args, model, delum, tm):
                 where, note = outputs.commit()
         except BaseException:
             if outputs.left_note():
+                end_progress_line()
                 print(f"note: {outputs.left_note()}", file=sys.stderr)
             raise
     if note:

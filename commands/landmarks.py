@@ -24,6 +24,8 @@ def run(args):
     """landmarks detect IMG --out L.tlms: the photo's landmarks, named as the model names them."""
     from ..core.detection import detector
     from ..core.files import landmarks, model_io
+    if args.face < 0:
+        fail(f"--face must be 0 or more (0 = the largest face), got {args.face}")
     images = blender_images("landmarks detect")
     names = None
     if args.model:

@@ -305,3 +305,20 @@ def built_zips(tmp_path_factory):
                 shutil.rmtree(REPO / d)
     assert r.returncode == 0, r.stdout + r.stderr
     return sorted(out.glob("momo_prt-*.zip"))
+
+
+@pytest.fixture
+def png_bomb():
+    """write(path, width, height): a PNG whose header declares width × height pixels but whose
+    data is a few bytes (a "decompression bomb"); returns the path."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    def write(path, width, height):
+        path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+                         + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
+        return path
+    return write

@@ -52,15 +52,21 @@ LANDMARK_TOLERANCE = 1e-3
 
 
 def split_uri(uri) -> tuple[str, str]:
-    """``file.h5#/path`` → (file.h5, /path); a ``file:`` scheme prefix is accepted."""
+    """``file.h5#/path`` → (file.h5, /path); a ``file:`` scheme prefix is accepted. A file whose
+    name holds a ``#`` (``we#ird.h5``) is that file: the name is split only where the part
+    before the ``#`` is a file and the whole is not."""
     s = os.fspath(uri)
     if s.startswith("file:"):
         s = s[5:]
         if s.startswith("//"):
             s = s[2:]
-    path, _, root = s.partition("#")
-    root = root or "/"
-    return path, root
+    if "#" not in s or os.path.exists(s):
+        return s, "/"
+    path, _, root = s.rpartition("#")
+    if not os.path.exists(path):
+        first, _, rest = s.partition("#")
+        path, root = (first, rest) if os.path.exists(first) else (s, "")
+    return path, root or "/"
 
 
 def _to_str(value) -> str:

@@ -176,6 +176,10 @@ def _place(staging, out, shown):
     return out, f"the earlier result is kept as {previous}"
 
 
+def _holds_files(folder) -> bool:
+    return any(names for _, _, names in os.walk(folder))
+
+
 def _take_lock(lock, requested, parent) -> bool:
     """Create ``lock`` holding this pid (exclusive); one line naming the holder if it exists."""
     try:
@@ -265,17 +269,17 @@ class OutputSet:
     @property
     def resumes(self) -> bool:
         """A resumable run's folder left by an earlier run (or seeded from the complete set)."""
-        return self.resumable and any(os.scandir(self.folder))
+        return self.resumable and _holds_files(self.folder)
 
     def __exit__(self, *exc):
-        if not self._committed and not self.resumable:
-            shutil.rmtree(self.folder, ignore_errors=True)
+        if not self._committed and (not self.resumable or not _holds_files(self.folder)):
+            shutil.rmtree(self.folder, ignore_errors=True)       # a partial folder only with work in it
         self._release()
         return False
 
     def left_note(self) -> str | None:
         """After a resumable run stopped before its commit: where its work is kept."""
-        if self.resumable and not self._committed and os.path.isdir(self.folder):
+        if self.resumable and not self._committed and _holds_files(self.folder):
             return (f"the finished work is kept in {self.folder}; the same command resumes from it"
                     + (f" ({self.requested} is unchanged)" if os.path.isdir(self.out) else ""))
         return None

@@ -213,10 +213,14 @@ def from_json(data, source="<json>") -> RenderParameter:
             raise ParameterError("document: expected a JSON object")
         version = data.get("version", "")
         if version in ("", "legacy", "1.0", None):
-            return _from_v1(_Doc(data))
-        if version not in _READERS:
+            reader = _from_v1
+        elif version in _READERS:
+            reader = _READERS[version]
+        else:
             raise ParameterError(f"version: unknown render parameter version '{version}' (V1–V4.0 supported)")
-        return _READERS[version](_Doc(data))
+        p = reader(_Doc(data))
+        p.camera.check_field_of_view()
+        return p
     except ParameterError as e:
         raise RenderParameterFileError(f"{source}: {e}") from None
 

@@ -45,10 +45,12 @@ class LandmarkModel:
         return projection.project(params, self.points(params.momo.shape, params.momo.expression))[:, :2]
 
 
-def prepare_landmarks(model, target_landmarks, size=None):
+def prepare_landmarks(model, target_landmarks, size=None, notes=()):
     """Visible target landmarks known to the model (and inside the image, if ``size`` =
-    (W, H) is given); returns (names, positions (k, 2), warnings)."""
-    names, pts, notes, bad, outside = [], [], [], [], []
+    (W, H) is given); returns (names, positions (k, 2), warnings). ``notes``: what was said of the
+    landmarks before (e.g. outliers dropped), first among the warnings and in the error."""
+    names, pts, bad, outside = [], [], [], []
+    notes = list(notes)
     for lm in target_landmarks:
         if not lm.visible:
             continue

@@ -26,6 +26,7 @@ from ..files.params_io import read_rps
 from ..prt.transfer_model import read_transfer_model
 from .inputs import FitInputs
 from .landmark_model import LandmarkModel, prepare_landmarks
+from .landmark_outliers import drop_inconsistent
 from .options import PCA_EXPRESSIONS, FitOptions
 from .photo_crop import PhotoCrop
 
@@ -58,9 +59,12 @@ class FitSetup:
             raise MomoError(f"target image must be (H, W, 3|4), got {t.shape}")
         if t.shape[2] == 3:
             t = np.concatenate([t, np.ones(t.shape[:2] + (1,))], 2)
-        landmarks = tuple(self.landmarks)
-        crop = None
+        # a landmark no pose explains is dropped before it can stretch the crop or drag the pose
         H, W = t.shape[:2]
+        landmarks, outlier_note = drop_inconsistent(self.model, tuple(self.landmarks), (W, H))
+        landmarks = tuple(landmarks)
+        object.__setattr__(self, "_landmark_notes", (outlier_note,) if outlier_note else ())
+        crop = None
         size = self.options.fit_size
         if size is not None and max(W, H) > size:
             # the crop around the points the fit can use: a point outside the photo (a typo,
@@ -159,7 +163,7 @@ class FitSetup:
     @cached_property
     def landmark_data(self):
         """(names, target positions (k, 2), warnings) of the usable target landmarks."""
-        return prepare_landmarks(self.work, self.landmarks, self.size)
+        return prepare_landmarks(self.work, self.landmarks, self.size, notes=self._landmark_notes)
 
     @cached_property
     def landmark_model(self):

@@ -99,6 +99,11 @@ class ViewParameter(_Updatable):
         return ViewParameter()
 
 
+# focal length / sensor size: a field of view from ≈ 180° down to ≈ 0.001° (beyond, the projection
+# is a point or overflows: an empty image, not an error)
+FOCAL_TO_SENSOR = (1e-4, 5e4)
+
+
 @dataclass(frozen=True)
 class Camera(_Updatable):
     focal_length: float = 50.0
@@ -123,6 +128,16 @@ class Camera(_Updatable):
             raise ParameterError(f"camera.near/far: near ({self.near}) must be < far ({self.far})")
         if not self.orthographic and self.near <= 0:
             raise ParameterError(f"camera.near: must be > 0 for a perspective camera, got {self.near}")
+
+    def check_field_of_view(self) -> None:
+        """Raise unless the field of view is within ≈ 0.001°…180° (:data:`FOCAL_TO_SENSOR`): beyond,
+        the projection is a point or overflows and renders an empty image. Checked where render
+        parameters are read from a file, not in the constructor (a fit's steps may pass through)."""
+        ratio = self.focal_length / max(self.sensor_size)
+        if not FOCAL_TO_SENSOR[0] <= ratio <= FOCAL_TO_SENSOR[1]:
+            raise ParameterError(f"camera.focalLength: {self.focal_length:g} with a sensor of "
+                                 f"{max(self.sensor_size):g} is a field of view outside ≈ 0.001°…180° "
+                                 f"(focal length / sensor size must be in {FOCAL_TO_SENSOR[0]:g}…{FOCAL_TO_SENSOR[1]:g})")
 
     @staticmethod
     def for_35mm_film(focal_length=50.0):

@@ -144,7 +144,7 @@ def test_a_worker_killed_mid_run_and_an_interrupted_client(cluster, models, tmp_
     # a worker dies after the first target: its task runs again on the other; nothing lost or doubled
     proc = subprocess.Popen(_experiment(models, tmp_path / "killed", "--scheduler", cluster.address, targets=4,
                                         iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for("targets/target_*.json", tmp_path / "killed", 1, proc)
+    _wait_for("targets/target_*.json", tmp_path / ".killed.partial", 1, proc)     # the run's work in progress
     os.killpg(cluster.workers[0].pid, signal.SIGKILL)
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err + cluster.logs()
@@ -152,11 +152,12 @@ def test_a_worker_killed_mid_run_and_an_interrupted_client(cluster, models, tmp_
     # the client interrupted after the first target: a second run sends only the missing ones
     proc = subprocess.Popen(_experiment(models, tmp_path / "resumed", "--scheduler", cluster.address, targets=4,
                                         iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for("targets/target_*.json", tmp_path / "resumed", 1, proc)
+    _wait_for("targets/target_*.json", tmp_path / ".resumed.partial", 1, proc)
     proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=120)
-    cached = len(list((tmp_path / "resumed").glob("targets/target_*.json")))
-    assert 1 <= cached
+    _, err = proc.communicate(timeout=120)
+    cached = len(list((tmp_path / ".resumed.partial").glob("targets/target_*.json")))
+    assert 1 <= cached < 4 and proc.returncode == 130 and "the same command resumes from it" in err, err
+    assert not (tmp_path / "resumed").exists()
     r = _run(_experiment(models, tmp_path / "resumed", "--scheduler", cluster.address, targets=4, iterations=150))
     assert r.returncode == 0, r.stderr
     assert _last_json(r)["tasks_sent"] == 4 - cached
@@ -170,13 +171,13 @@ def test_bad_addresses_and_a_scheduler_that_goes_away(cluster, models, tmp_path)
     assert r.returncode == 1 and "--cluster: expected local or local:N" in r.stderr
     proc = subprocess.Popen(_experiment(models, tmp_path / "gone", "--scheduler", cluster.address, targets=6,
                                         iterations=200), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for("targets/target_*.json", tmp_path / "gone", 1, proc)
+    _wait_for("targets/target_*.json", tmp_path / ".gone.partial", 1, proc)
     os.killpg(cluster.scheduler.pid, signal.SIGKILL)
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 1, err
     lines = [l for l in err.splitlines() if l.startswith("error:")]
     assert len(lines) == 1 and "run again to resume" in lines[0], err
-    assert len(list((tmp_path / "gone").glob("targets/target_*.json"))) >= 1      # what finished is kept
+    assert len(list((tmp_path / ".gone.partial").glob("targets/target_*.json"))) >= 1      # what finished is kept
 
 
 def test_a_local_cluster(models, tmp_path):
