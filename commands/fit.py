@@ -34,7 +34,7 @@ def add_parser(sub):
 def run(args):
     from ..core.files import params_io
     from ..core.files.output_set import OutputSet
-    from ..core.fitting import chains, run as fit_run
+    from ..core.fitting import chains, outputs as fit_outputs, run as fit_run
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.setup import FitSetup
     images = blender_images("fit")
@@ -54,9 +54,9 @@ def run(args):
                                     target=target, read_model=lambda path: setup.model)
     seeds = chains.chain_seeds(inputs.options.seed, args.chains)
     others = chains.ChainPool(chain_setup, seeds[1:], args.chains - 1)
-    with OutputSet(args.out, "fit", options.as_dict(inputs.options),
-                   model=setup.model, inputs={"model": os.path.abspath(args.model),
-                                              "image": os.path.abspath(args.image)}) as outputs:
+    with OutputSet(args.out, "fit", options.as_dict(inputs.options), model=setup.model,
+                   inputs={"model": os.path.abspath(args.model), "image": os.path.abspath(args.image)},
+                   need_bytes=fit_outputs.estimated_bytes(setup, args.chains)) as outputs:
         with fit_run.stop_on_interrupt(fit):
             result = fit.run(_progress(inputs.options.chain_iterations))
         if fit.last is None:

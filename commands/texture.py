@@ -46,7 +46,8 @@ def run(args):
         tm = transfer_model.read_transfer_model(args.transfer_model)
     with OutputSet(args.out, "texture", {"size": args.size}, model=model,
                    inputs={"model": os.path.abspath(args.model), "fit": os.path.abspath(args.fit),
-                           "image": os.path.abspath(args.image)}) as outputs:
+                           "image": os.path.abspath(args.image)},
+                   need_bytes=asset_export.estimated_bytes(model, args.size)) as outputs:
         uv = layout_for(model, args.model)
         result = photo_texture.bake(model, params, photo, uv, tm, options)
         with deferred_interrupt() as interrupted:

@@ -28,18 +28,20 @@ def add_parser(sub):
 
 
 def run(args):
-    from ..core.files.output_set import OutputFile
-    with OutputFile(args.out):          # locked and known writable before the bakes
-        return _build(args)
-
-
-def _build(args):
     from ..core.files import model_io
+    from ..core.files.output_set import OutputFile
+    from ..core.prt.transfer_model import estimated_bytes
+    model = model_io.read_model(args.model)
+    need = estimated_bytes(model, args.components, args.shapes, args.bands)
+    with OutputFile(args.out, need_bytes=need):          # locked, writable and room for it before the bakes
+        return _build(args, model)
+
+
+def _build(args, model):
     from ..core.prt import transfer, transfer_model
     transfer.check_bands(args.bands)
     transfer.check_samples(args.samples)
     bake = baker(args.backend, args.samples, args.bands, 0, method=args.ray_method)
-    model = model_io.read_model(args.model)
     K = args.components
     rank = model.expression.rank if model.has_expression else 0
     J = transfer_model.default_expression_components(model) if args.expression_components is None \

@@ -18,7 +18,7 @@ from ..core.render.shading_modes import INSPECT_MODES
 from ..core.files.landmarks import read_tlms
 from ..core.files.params_io import from_json, write_rps
 from ..core.fitting.inputs import FitInputs
-from ..core.fitting.outputs import write_fit_outputs
+from ..core.fitting.outputs import estimated_bytes, write_fit_outputs
 from ..core.files.output_set import OutputSet
 from ..core.fitting.options import as_dict
 from ..core.render.renderer import MoMoRenderer
@@ -269,7 +269,8 @@ class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
         folder = bpy.path.abspath(self.directory)
         setup = fit_setup(inputs)           # the fit's result is stored for the whole photo
         with OutputSet(folder, "export fit", as_dict(setup.options), model=setup.model,
-                       inputs={"model": inputs.model, "image": inputs.image}) as outputs:
+                       inputs={"model": inputs.model, "image": inputs.image},
+                       need_bytes=estimated_bytes(setup)) as outputs:
             write_fit_outputs(outputs.folder, setup, setup.to_fitting_image(_fit_params(obj)), write_png,
                               model_uri=inputs.model,
                               extra={"image": inputs.image, "iterations_done": obj.momo_prt.fit_iterations,

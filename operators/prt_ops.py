@@ -12,6 +12,7 @@ from bpy_extras.io_utils import ExportHelper
 from ..blender import baking, faces, raycast
 from ..core.errors import MomoError
 from ..core.files.model_io import write_model
+from ..core.files.output_set import OutputFile
 from ..core.model.mesh import vertex_normals
 from ..core.prt import transfer
 from ..core.prt.delumination import deluminate
@@ -172,10 +173,11 @@ class MOMO_PRT_OT_deluminate_model(_FileJob, bpy.types.Operator):
             raise MomoError("no transfer model: build or choose one first (Self-shadowing panel)")
         model = faces.load_model(active_face(context).momo_prt.model_path)
         tm = read_transfer_model(bpy.path.abspath(s.transfer_model_path))
-        yield 0, 1, "deluminating"
-        out = deluminate(model, tm)
         path = bpy.path.abspath(self.filepath)
-        write_model(out, path)
+        with OutputFile(path):
+            yield 0, 1, "deluminating"
+            out = deluminate(model, tm)
+            write_model(out, path)
         yield 1, 1, "deluminating"
         return path
 

@@ -7,8 +7,9 @@ import bpy
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from ..blender import view
+from ..blender import faces, view
 from ..core.errors import MomoError
+from ..core.files.output_set import check_fit_model
 from ..core.files.params_io import read_rps
 from .common import active_face
 
@@ -35,6 +36,11 @@ class MOMO_PRT_OT_setup_view(bpy.types.Operator, ImportHelper):
             return {"CANCELLED"}
         face = active_face(context)
         if face is not None:
+            try:        # a fit of another model would pose this one with meaningless coefficients
+                check_fit_model(path, faces.load_model(face.momo_prt.model_path), face.momo_prt.model_path)
+            except MomoError as e:
+                self.report({"ERROR"}, str(e))
+                return {"CANCELLED"}
             p = face.momo_prt
             for name, values, n in (("shape", params.momo.shape, len(p.shape)),
                                     ("colour", params.momo.color, len(p.color))):

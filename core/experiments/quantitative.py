@@ -154,6 +154,17 @@ def fit_options(settings, seed):
                       sample_burn_in=settings.sample_burn_in, mode_finder=settings.mode_finder)
 
 
+def estimated_bytes(settings: QuantitativeSettings) -> int:
+    """A generous bound on the experiment's folder (bytes): per target two fits' files (five
+    uncompressed RGBA images, 400 bytes of trace per iteration; with samples 8 images more and
+    the samples), its strip of images and cached result, plus the report's plots."""
+    image = 4 * settings.size * settings.size
+    fit = image * 5 + 400 * (settings.iterations + settings.landmark_iterations + 1000) + (1 << 20)
+    if settings.samples:
+        fit += image * 8 + settings.samples * (settings.n_shape + settings.n_color + settings.n_expression + 64) * 8
+    return int(settings.targets * (2 * fit + 8 * image + (1 << 20)) + (8 << 20))
+
+
 def run_target(setup: Setup, index: int, out_dir=None):
     """Select, render and fit one target (both methods); a JSON-able result dict. With
     ``out_dir``, each fit's files (fit.rps, fit.png, albedo.png, compare.png, summary.json; with

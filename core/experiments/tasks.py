@@ -18,10 +18,12 @@ from .report import write_report
 
 def experiment_set(kind, out_dir, options: dict, model, paths: dict | None = None) -> OutputSet:
     """The experiment's output folder as one set (core/files/output_set.py); the quantitative
-    experiment's is resumable: its finished targets survive a stop and are reused."""
+    experiment's is resumable: its finished targets survive a stop and are reused, and the room
+    its files need is checked before it starts."""
     inputs = {k: os.path.abspath(v) for k, v in (paths or {}).items() if v}
+    need = quantitative.estimated_bytes(quantitative.QuantitativeSettings(**options)) if kind == "quantitative" else 0
     return OutputSet(out_dir, f"experiment {kind}", options, model=model, inputs=inputs,
-                     resumable=kind == "quantitative")
+                     resumable=kind == "quantitative", need_bytes=need)
 
 
 def quantitative_steps(model, deluminated, transfer_model, settings, out_dir, scheduler="", paths=None):

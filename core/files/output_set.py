@@ -176,6 +176,44 @@ def _place(staging, out, shown):
     return out, f"the earlier result is kept as {previous}"
 
 
+def check_space(folder, need_bytes: int) -> None:
+    """Refuse (one line naming the folder) to start a run whose outputs — about ``need_bytes``,
+    the caller's generous estimate — would not fit on the folder's file system."""
+    if need_bytes <= 0:
+        return
+    free = shutil.disk_usage(folder).free
+    if free < need_bytes:
+        raise OutputSetError(f"{folder}: {free / 1e6:.1f} MB free, this run writes about {need_bytes / 1e6:.1f} MB; "
+                             "free some space or choose another --out")
+
+
+def verify_staged(folder) -> None:
+    """Every file of a staged set readable as what its name says — PNG/JPEG whole and within the
+    size limit, JSON parsed, .rps read (finite, in range), HDF5 opened — before the set is put in
+    place; else one line naming the file (the set is not put in place, the earlier one stays)."""
+    from .image_header import check_image_file
+    from .params_io import read_rps
+    for root, _, names in os.walk(folder):
+        for n in names:
+            path = os.path.join(root, n)
+            ext = os.path.splitext(n)[1].lower()
+            try:
+                if ext in (".png", ".jpg", ".jpeg") and check_image_file(path) is None:
+                    raise ValueError(f"not a {ext[1:].upper()} file")
+                elif ext == ".json" and n != MANIFEST:
+                    with open(path, encoding="utf-8") as f:
+                        json.load(f)
+                elif ext == ".rps":
+                    read_rps(path)
+                elif ext == ".h5":
+                    import h5py
+                    with h5py.File(path, "r"):
+                        pass
+            except (MomoError, OSError, ValueError) as e:
+                raise OutputSetError(f"{os.path.relpath(path, folder)}: the output written is not readable ({e}); "
+                                     "the earlier result stays") from None
+
+
 def _holds_files(folder) -> bool:
     return any(names for _, _, names in os.walk(folder))
 
@@ -216,13 +254,14 @@ class OutputSet:
     stays). ``commit`` returns (the folder the set went to, a note for the user or None)."""
 
     def __init__(self, out, command: str, options: dict | None = None, model=None, inputs: dict | None = None,
-                 resumable: bool = False):
+                 resumable: bool = False, need_bytes: int = 0):
         self.requested = os.path.abspath(os.fspath(out))
         self.out = _target(out)
         self.command, self.options, self.inputs = command, options or {}, inputs or {}
         self.fingerprint = model_fingerprint(model) if model is not None else None
         self.lock = self.out + ".lock"
         self.resumable = resumable
+        self.need_bytes = int(need_bytes)
         parent, name = os.path.dirname(self.out), os.path.basename(self.out)
         self.folder = os.path.join(parent, f".{name}.partial" if resumable else f".{name}.staging-{os.getpid()}")
         self._locked = self._committed = False
@@ -240,6 +279,11 @@ class OutputSet:
         except OSError as e:
             raise OutputSetError(f"{e.filename or parent}: cannot write the output here ({e.strerror or e})") from None
         self._locked = _take_lock(self.lock, self.requested, parent)
+        try:
+            check_space(parent, self.need_bytes)
+        except OutputSetError:
+            self._release()
+            raise
         try:
             if self.resumable:
                 self._start_partial()
@@ -302,12 +346,15 @@ class OutputSet:
                     files[rel] = {"bytes": os.path.getsize(p), "sha256": sha256_of(p)}
         return {"manifest_version": MANIFEST_VERSION, "command": self.command, "options": self.options,
                 "inputs": self.inputs, "model_fingerprint": self.fingerprint, "complete": True,
+                "estimated_bytes": self.need_bytes,
                 "interrupted": bool(interrupted), "pid": os.getpid(),
                 "written": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                 "files": files}
 
     def commit(self, interrupted: bool = False):
-        """Put the set in place (module docstring); returns (its folder, a note or None)."""
+        """Check the staged files (:func:`verify_staged`), then put the set in place (module
+        docstring); returns (its folder, a note or None)."""
+        verify_staged(self.folder)
         with open(self.path(MANIFEST), "w", encoding="utf-8") as f:
             json.dump(self.manifest(interrupted), f, indent=1)
         staging = self.folder
@@ -325,7 +372,8 @@ class OutputFile:
     before the work, and the temporary files killed writers of ``path`` left are removed. The file
     itself is written whole by its atomic writer (``files/atomic.py``)."""
 
-    def __init__(self, path):
+    def __init__(self, path, need_bytes: int = 0):
+        self.need_bytes = int(need_bytes)
         self.requested = os.path.abspath(os.fspath(path))
         self.path = _target(path)
         self.lock = self.path + ".lock"
@@ -344,6 +392,11 @@ class OutputFile:
             raise OutputSetError(f"{e.filename or parent}: cannot write the output here ({e.strerror or e})") from None
         self._locked = _take_lock(self.lock, self.requested, parent)
         remove_orphans(parent, glob.escape(os.path.basename(self.path)))
+        try:
+            check_space(parent, self.need_bytes)
+        except OutputSetError:
+            self.__exit__()
+            raise
         return self
 
     def __exit__(self, *exc):
@@ -365,4 +418,4 @@ def check_fit_model(fit_rps, model, model_path="") -> None:
                              "(model fingerprint differs)")
 
 
-__all__ = ["check_fit_model", "MANIFEST", "OutputFile", "OutputSet", "OutputSetError", "is_complete", "model_fingerprint", "read_manifest", "recover"]
+__all__ = ["check_fit_model", "check_space", "MANIFEST", "OutputFile", "OutputSet", "verify_staged", "OutputSetError", "is_complete", "model_fingerprint", "read_manifest", "recover"]

@@ -82,6 +82,20 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     return summary
 
 
+def estimated_bytes(setup, chains: int = 1) -> int:
+    """A generous bound on what :func:`write_fit_outputs` and, with samples,
+    :func:`write_uncertainty_outputs` write for ``setup`` (bytes): every image as uncompressed
+    RGBA at the fitting size, 400 bytes of trace per iteration, 8 bytes per sampled value."""
+    W, H = setup.size
+    o = setup.options
+    image = 4 * W * H
+    total = image * 5 + 400 * (o.chain_iterations + o.landmark_iterations + 1000) + (1 << 20)
+    if o.samples:
+        values = setup.work.shape.rank + setup.work.color.rank + setup.n_expression + 64
+        total += image * 8 + chains * o.samples * values * 8
+    return int(total)
+
+
 def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(), truth=None) -> dict:
     """The posterior samples' files (``chains``: one list of fitter Samples per chain):
     ``samples.h5`` (schema: core/uncertainty/posterior.py, README), ``uncertainty.png`` (position std,

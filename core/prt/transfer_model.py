@@ -200,6 +200,16 @@ def sample_betas(n_expression: int, count: int, seed: int, blendshapes: bool = F
     return rng.standard_normal((count, n_expression))
 
 
+def estimated_bytes(model, n_components: int, n_shapes: int | None, bands: int) -> int:
+    """A generous bound on a build's bytes on disk: the model file (float32 T₀, T, E) and the
+    bake cache beside it (one float32 transfer per sampled face, held-out ones included), every
+    expression component counted."""
+    J = model.expression.rank if model.has_expression else 0
+    per_face = 4 * model.n_vertices * bands * bands
+    M = n_shapes if n_shapes is not None else 2 * (n_components + J)
+    return int(per_face * ((n_components + J + 1) + 1.2 * M + 4) + (1 << 20))
+
+
 def default_expression_components(model) -> int:
     """J when none is given: 5 of a PCA expression model, every blendshape of a blendshape model
     (they are not ordered by importance), 0 without an expression model."""

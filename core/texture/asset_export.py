@@ -110,6 +110,12 @@ def write_glb(path, points, triangles, uv, png: bytes, name: str = "face") -> No
     atomic_write_bytes(path, glb_bytes(points, triangles, uv, png, name))
 
 
+def estimated_bytes(model, size: int) -> int:
+    """A generous bound on what :func:`write_textured_face` writes (bytes): four textures as
+    uncompressed RGBA, twice (the glTF embeds the albedo), and 400 bytes per vertex of mesh text."""
+    return int(8 * 4 * size * size + 400 * model.n_vertices + (1 << 20))
+
+
 def write_textured_face(out_dir, model, params, uv, textures) -> dict:
     """The files of a baked texture (``texture.FaceTextures``) in ``out_dir``: texture_photo.png,
     texture_albedo.png (PRT-de-lit when a transfer model was used), with PRT also

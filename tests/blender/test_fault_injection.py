@@ -94,6 +94,7 @@ def _complete_set(out):
     assert present == listed, present ^ listed
     for name, f in m["files"].items():
         assert hashlib.sha256((out / name).read_bytes()).hexdigest() == f["sha256"], name
+    assert 0 < sum(f["bytes"] for f in m["files"].values()) <= m["estimated_bytes"]     # the space check's bound
     return m
 
 

@@ -49,6 +49,8 @@ def test_cli_fit_writes_all_outputs(cli, synthetic_low, tmp_path):
         assert (out / f).exists(), f
     summary = json.loads((out / "summary.json").read_text())
     assert summary["iterations_done"] == 400 and summary["landmark_error_px"] < 3.0
+    manifest = json.loads((out / "manifest.json").read_text())      # the free-space check's bound holds
+    assert 0 < sum(f["bytes"] for f in manifest["files"].values()) <= manifest["estimated_bytes"]
     assert summary["ground_truth_errors"]["PositionError"] < 30
     fit = read_rps(out / "fit.rps")
     assert len(fit.momo.shape) == 8 and fit.momo.model_uri.endswith("face.h5")

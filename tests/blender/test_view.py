@@ -105,6 +105,16 @@ def test_setup_view_operator_from_rps(synthetic_low, tmp_path):
     assert scene.world.name == view.WORLD_NAME
     assert obj.momo_prt.shape[0].value == pytest.approx(1.0)
     np.testing.assert_allclose(np.array(obj.matrix_world), view.face_matrix(p.pose), atol=1e-6)
+    # the parameters of a fit of another model (its manifest's fingerprint): refused, nothing changes
+    import json
+    fit = tmp_path / "other_fit"
+    fit.mkdir()
+    write_rps(fit / "fit.rps", p.with_momo(p.momo.copy_with(shape=(3.0,))))
+    (fit / "manifest.json").write_text(json.dumps({"complete": True, "model_fingerprint": "0" * 64,
+                                                   "inputs": {"model": "/elsewhere/other.h5"}, "files": {}}))
+    with pytest.raises(RuntimeError, match=r"fit.rps: this fit is of /elsewhere/other.h5, not of .*face.h5"):
+        bpy.ops.momo_prt.setup_view(filepath=str(fit / "fit.rps"))
+    assert obj.momo_prt.shape[0].value == pytest.approx(1.0)
 
 
 class _Settings:

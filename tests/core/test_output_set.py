@@ -23,55 +23,55 @@ def _write(s, **files):
 def test_a_set_is_staged_then_put_in_place_with_its_manifest(tmp_path):
     out = tmp_path / "F"
     with OutputSet(out, "fit", {"iterations": 10}) as s:
-        _write(s, **{"fit.rps": "a", "summary.json": "{}"})
+        _write(s, **{"trace.csv": "a", "report.html": "{}"})
         assert not out.exists() and os.path.isdir(s.folder) and (tmp_path / "F.lock").exists()
         where, note = s.commit()
     assert where == str(out) and note is None and not (tmp_path / "F.lock").exists()
     m = read_manifest(out)
-    assert m["complete"] and not m["interrupted"] and set(m["files"]) == {"fit.rps", "summary.json"}
-    assert m["files"]["fit.rps"]["bytes"] == 1 and len(m["files"]["fit.rps"]["sha256"]) == 64
+    assert m["complete"] and not m["interrupted"] and set(m["files"]) == {"trace.csv", "report.html"}
+    assert m["files"]["trace.csv"]["bytes"] == 1 and len(m["files"]["trace.csv"]["sha256"]) == 64
     assert is_complete(out) and sorted(os.listdir(tmp_path)) == ["F"]
 
 
 def test_a_new_set_replaces_the_old_whole_and_keeps_it_as_previous(tmp_path):
     out = tmp_path / "F"
     with OutputSet(out, "fit") as s:
-        _write(s, **{"fit.rps": "old", "samples.h5": "x", "uncertainty.png": "x"})
+        _write(s, **{"trace.csv": "old", "report.md": "x", "metrics.csv": "x"})
         s.commit()
     with OutputSet(out, "fit") as s:
-        _write(s, **{"fit.rps": "new"})
+        _write(s, **{"trace.csv": "new"})
         where, note = s.commit()
-    assert sorted(os.listdir(out)) == ["fit.rps", "manifest.json"]          # no stale samples.h5
-    assert (out / "fit.rps").read_text() == "new" and "previous" in note
-    assert (tmp_path / "F.previous" / "samples.h5").exists()
+    assert sorted(os.listdir(out)) == ["manifest.json", "trace.csv"]          # no stale report.md
+    assert (out / "trace.csv").read_text() == "new" and "previous" in note
+    assert (tmp_path / "F.previous" / "report.md").exists()
 
 
 def test_an_interrupted_set_never_replaces_a_complete_one(tmp_path):
     out = tmp_path / "F"
     with OutputSet(out, "fit") as s:
-        _write(s, **{"fit.rps": "complete"})
+        _write(s, **{"trace.csv": "complete"})
         s.commit()
     with OutputSet(out, "fit") as s:
-        _write(s, **{"fit.rps": "interrupted"})
+        _write(s, **{"trace.csv": "interrupted"})
         where, note = s.commit(interrupted=True)
     assert where == str(tmp_path / "F.interrupted") and "kept" in note
-    assert (out / "fit.rps").read_text() == "complete" and read_manifest(where)["interrupted"]
+    assert (out / "trace.csv").read_text() == "complete" and read_manifest(where)["interrupted"]
     # over an interrupted (or no) set an interrupted one does take the place
     with OutputSet(tmp_path / "G", "fit") as s:
-        _write(s, **{"fit.rps": "i"})
+        _write(s, **{"trace.csv": "i"})
         assert s.commit(interrupted=True)[0] == str(tmp_path / "G")
 
 
 def test_leaving_without_a_commit_leaves_the_old_set_and_no_staging(tmp_path):
     out = tmp_path / "F"
     with OutputSet(out, "fit") as s:
-        _write(s, **{"fit.rps": "old"})
+        _write(s, **{"trace.csv": "old"})
         s.commit()
     with pytest.raises(RuntimeError):
         with OutputSet(out, "fit") as s:
-            _write(s, **{"fit.rps": "half"})
+            _write(s, **{"trace.csv": "half"})
             raise RuntimeError("the command failed")
-    assert sorted(os.listdir(tmp_path)) == ["F"] and (out / "fit.rps").read_text() == "old"
+    assert sorted(os.listdir(tmp_path)) == ["F"] and (out / "trace.csv").read_text() == "old"
 
 
 def test_one_writer_at_a_time_and_a_dead_writers_leftovers_are_recovered(tmp_path):
@@ -84,7 +84,7 @@ def test_one_writer_at_a_time_and_a_dead_writers_leftovers_are_recovered(tmp_pat
     (tmp_path / "F.lock").write_text(dead + "\n")
     stale = tmp_path / f".F.staging-{dead}"
     stale.mkdir()
-    (stale / "fit.rps").write_text("half")
+    (stale / "trace.csv").write_text("half")
     with OutputSet(out, "fit") as s:                      # the dead writer's lock and staging are gone
         assert not stale.exists()
         s.commit()
@@ -94,17 +94,17 @@ def test_one_writer_at_a_time_and_a_dead_writers_leftovers_are_recovered(tmp_pat
 def test_a_kill_between_the_two_renames_is_finished_on_the_next_start(tmp_path):
     out = tmp_path / "F"
     with OutputSet(out, "fit") as s:
-        _write(s, **{"fit.rps": "old"})
+        _write(s, **{"trace.csv": "old"})
         s.commit()
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True).stdout.strip()
     staging = tmp_path / f".F.staging-{dead}"
     staging.mkdir()
-    (staging / "fit.rps").write_text("new")
-    (staging / "manifest.json").write_text(json.dumps({"complete": True, "files": {"fit.rps": {"bytes": 3}}}))
+    (staging / "trace.csv").write_text("new")
+    (staging / "manifest.json").write_text(json.dumps({"complete": True, "files": {"trace.csv": {"bytes": 3}}}))
     os.replace(out, tmp_path / "F.previous")              # the kill came here
     recover(out)
-    assert (out / "fit.rps").read_text() == "new" and is_complete(out)
+    assert (out / "trace.csv").read_text() == "new" and is_complete(out)
 
 
 def test_an_unwritable_folder_fails_at_the_start(tmp_path):
@@ -127,9 +127,9 @@ def test_a_symlinked_out_stays_a_symlink(tmp_path):
     (tmp_path / "real").mkdir()
     os.symlink(tmp_path / "real", tmp_path / "link")
     with OutputSet(tmp_path / "link", "fit") as s:
-        _write(s, **{"fit.rps": "a"})
+        _write(s, **{"trace.csv": "a"})
         s.commit()
-    assert os.path.islink(tmp_path / "link") and (tmp_path / "link" / "fit.rps").read_text() == "a"
+    assert os.path.islink(tmp_path / "link") and (tmp_path / "link" / "trace.csv").read_text() == "a"
 
 
 def test_a_fit_of_another_model_of_the_same_ranks_is_refused(fake_ao, tmp_path):
@@ -137,8 +137,10 @@ def test_a_fit_of_another_model_of_the_same_ranks_is_refused(fake_ao, tmp_path):
     a = synthesize("low", 0, fake_ao).face.truncate(5, 5, 0)
     b = synthesize("low", 1, fake_ao).face.truncate(5, 5, 0)          # same ranks, other modes
     assert model_fingerprint(a) != model_fingerprint(b)
+    from momo_prt.core.files.params_io import write_rps
+    from momo_prt.core.render.params import RenderParameter
     with OutputSet(tmp_path / "F", "fit", model=a, inputs={"model": "a.h5"}) as s:
-        _write(s, **{"fit.rps": "{}"})
+        write_rps(s.path("fit.rps"), RenderParameter.default_square())
         s.commit()
     check_fit_model(tmp_path / "F" / "fit.rps", a)
     with pytest.raises(OutputSetError, match=r"F/fit.rps: this fit is of a.h5, not of b.h5"):
@@ -155,16 +157,16 @@ def test_a_folder_of_other_files_is_refused_and_an_old_fit_folder_is_replaced(tm
     assert (home / "thesis.tex").read_text() == "precious" and sorted(os.listdir(tmp_path)) == ["home"]
     old = tmp_path / "old_fit"                  # written before manifests: only the fit's own files
     old.mkdir()
-    (old / "fit.rps").write_text("old")
-    (old / "summary.json").write_text("{}")
+    (old / "trace.csv").write_text("old")
+    (old / "report.html").write_text("{}")
     with OutputSet(old, "fit") as s:
-        _write(s, **{"fit.rps": "new"})
+        _write(s, **{"trace.csv": "new"})
         s.commit()
-    assert (old / "fit.rps").read_text() == "new" and (tmp_path / "old_fit.previous" / "summary.json").exists()
+    assert (old / "trace.csv").read_text() == "new" and (tmp_path / "old_fit.previous" / "report.html").exists()
     empty = tmp_path / "empty"
     empty.mkdir()
     with OutputSet(empty, "fit") as s:
-        _write(s, **{"fit.rps": "x"})
+        _write(s, **{"trace.csv": "x"})
         assert s.commit() == (str(empty), None)
 
 
@@ -178,12 +180,12 @@ def test_a_resumable_set_keeps_its_work_when_stopped_and_starts_from_the_complet
     out = tmp_path / "Q"
     with OutputSet(out, "experiment quantitative", resumable=True) as s:
         os.makedirs(s.path("targets"))
-        _write(s, **{"targets/target_000.json": "t0", "report.md": "r1"})
+        _write(s, **{"targets/target_000.json": "[0]", "report.md": "r1"})
         s.commit()
     with pytest.raises(KeyboardInterrupt):
         with OutputSet(out, "experiment quantitative", resumable=True) as s:
             assert s.resumes and sorted(os.listdir(s.folder)) == ["targets"]      # the targets, not the report
-            _write(s, **{"targets/target_001.json": "t1"})
+            _write(s, **{"targets/target_001.json": "[1]"})
             raise KeyboardInterrupt
     assert "resumes from it" in s.left_note() and (out / "report.md").read_text() == "r1" and is_complete(out)
     (tmp_path / "Q.lock").write_text(_dead_pid() + "\n")                         # and then it was killed
@@ -225,8 +227,8 @@ momo_prt = runpy.run_path(sys.argv[1])["load_package"]()
 from momo_prt.core.files.atomic import atomic_write_text
 from momo_prt.core.files.output_set import OutputSet
 with OutputSet(sys.argv[2], "fit", resumable=sys.argv[3] == "1") as s:
-    atomic_write_text(s.path("fit.rps"), sys.argv[4])
-    atomic_write_text(s.path("summary.json"), sys.argv[4])
+    atomic_write_text(s.path("trace.csv"), sys.argv[4])
+    atomic_write_text(s.path("report.html"), sys.argv[4])
     s.commit()
 """
 
@@ -250,16 +252,37 @@ def test_a_kill_at_each_rename_leaves_the_old_or_the_new_set_and_the_next_start_
     while True:
         k += 1
         shutil.rmtree(tmp_path / "F.previous", ignore_errors=True)
-        assert write("old") == 0 and (out / "fit.rps").read_text() == "old"
+        assert write("old") == 0 and (out / "trace.csv").read_text() == "old"
         rc = write("new", fault=k)
-        assert is_complete(out) and (out / "fit.rps").read_text() in ("old", "new"), k      # never absent, never mixed
+        assert is_complete(out) and (out / "trace.csv").read_text() in ("old", "new"), k      # never absent, never mixed
         recover(out)
-        now = (out / "fit.rps").read_text()
-        assert is_complete(out) and (out / "summary.json").read_text() == now
+        now = (out / "trace.csv").read_text()
+        assert is_complete(out) and (out / "report.html").read_text() == now
         if now == "new":
-            assert (tmp_path / "F.previous" / "fit.rps").read_text() == "old", k
+            assert (tmp_path / "F.previous" / "trace.csv").read_text() == "old", k
         left = {n for n in os.listdir(tmp_path) if ".staging-" in n or n.endswith(".lock")}
         assert not left, (k, left)
         if rc == 0:
             break
     assert k >= 4                      # two files, then the exchange and the move to .previous
+
+
+def test_a_set_is_checked_before_it_is_put_in_place_and_space_before_the_work(tmp_path, monkeypatch):
+    import shutil as sh
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"trace.csv": "old"})
+        s.commit()
+    for name, text, problem in (("fit.rps", '{"version": "V4.0"}', "fit.rps: the output written is not readable"),
+                                ("summary.json", '{"cut', "summary.json: the output written is not readable"),
+                                ("fit.png", "\x89PNG\r\n\x1a\n", "fit.png: the output written is not readable")):
+        with pytest.raises(OutputSetError, match=problem):
+            with OutputSet(out, "fit") as s:
+                _write(s, **{name: text})
+                s.commit()
+        assert sorted(os.listdir(out)) == ["manifest.json", "trace.csv"] and sorted(os.listdir(tmp_path)) == ["F"]
+    usage = sh.disk_usage(tmp_path)
+    monkeypatch.setattr(sh, "disk_usage", lambda p: usage._replace(free=5_000_000))
+    with pytest.raises(OutputSetError, match=r": 5.0 MB free, this run writes about 12.0 MB"):
+        OutputSet(tmp_path / "G", "fit", need_bytes=12_000_000).__enter__()
+    assert sorted(os.listdir(tmp_path)) == ["F"]                  # no lock left behind
