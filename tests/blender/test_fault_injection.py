@@ -33,13 +33,16 @@ def inputs(tmp_path_factory, repo):
     from momo_prt.core.model.synthetic import photo_target, write_synthetic
     d = tmp_path_factory.mktemp("faults")
     paths = write_synthetic(d / "m", "low", 0, ambient_occlusion)
-    img, _, truth = photo_target(read_model(paths["face"]), 96, 5)
+    img, lms, truth = photo_target(read_model(paths["face"]), 96, 5)
     write_png(d / "photo.png", img)
     write_rps(d / "fit.rps", truth)
+    from momo_prt.core.files.landmarks import write_tlms
+    write_tlms(d / "photo.tlms", lms)
     assert _run(repo, _transfer_model_args(paths["deluminated"], d / "tm.h5")).returncode == 0
     assert _run(repo, ["deluminate", paths["face"], "--transfer-model", d / "tm.h5", "--out", d / "d.h5"]
                 ).returncode == 0
-    return {**paths, "tm": d / "tm.h5", "delum": d / "d.h5", "photo": d / "photo.png", "fit": d / "fit.rps"}
+    return {**paths, "tm": d / "tm.h5", "delum": d / "d.h5", "photo": d / "photo.png", "fit": d / "fit.rps",
+            "landmarks": d / "photo.tlms"}
 
 
 def _transfer_model_args(model, out, shapes=6, samples=64):
@@ -48,6 +51,7 @@ def _transfer_model_args(model, out, shapes=6, samples=64):
 
 
 def _run(repo, args, fault=None, **kw):
+    """The command as a child process; ``fault``: MOMO_PRT_FAULT_AT_REPLACE (K or K:SIGNAL)."""
     env = {**os.environ, **({"MOMO_PRT_FAULT_AT_REPLACE": str(fault)} if fault else {})}
     return subprocess.run([sys.executable, str(repo / "cli.py"), *map(str, args)], env=env, capture_output=True,
                           text=True, timeout=300, **kw)
@@ -86,9 +90,10 @@ def _at_random_moments(repo, args, check, seconds, n=2, seed=0):
 
 
 def _complete_set(out):
-    """``out`` is a complete set: manifest complete, every file as listed, nothing else."""
-    assert is_complete(out), out
+    """``out`` is a complete set (an interrupted run's too): manifest complete, every file as
+    listed, nothing else."""
     m = read_manifest(out)
+    assert m and m["complete"] and (m["interrupted"] or is_complete(out)), out
     listed = set(m["files"]) | {"manifest.json"}
     present = {os.path.relpath(os.path.join(root, n), out) for root, _, names in os.walk(out) for n in names}
     assert present == listed, present ^ listed
@@ -102,6 +107,34 @@ def _nothing_left(folder):
     left = [os.path.join(root, n) for root, dirs, names in os.walk(folder) for n in names + dirs
             if n.endswith((".tmp", ".lock")) or ".staging-" in n or ".partial" in n]
     assert not left, left
+
+
+def test_a_fit_killed_or_interrupted_at_each_rename_keeps_the_finished_one(repo, inputs, tmp_path):
+    """SIGKILL before each rename: the finished fit stays or the new one is whole. Ctrl-C
+    (SIGINT) at each rename: the set is still written whole (the interrupt waits for it), marked
+    interrupted, and put beside the finished fit, which stays."""
+    out = tmp_path / "fit"
+    args = ["fit", inputs["face"], "--image", inputs["photo"], "--landmarks", inputs["landmarks"], "--out", out,
+            "--iterations", "60", "--landmark-iterations", "20", "--shape-components", "5", "--color-components", "5"]
+    assert _run(repo, args).returncode == 0
+    first = _complete_set(out)
+    fit = (out / "fit.rps").read_bytes()
+
+    def check():
+        m = _complete_set(out)
+        assert not m["interrupted"] and (out / "fit.rps").read_bytes() == fit       # the same seed: the same fit
+    renames, _ = _at_each_rename(repo, args, check, stride=1)
+    assert renames == len(first["files"]) + 2        # each file, the exchange, the move to .previous
+    for k in (1, renames // 2, renames - 1, renames):
+        r = _run(repo, args, fault=f"{k}:INT")
+        assert r.returncode == 130, r.stderr
+        check()
+        beside = tmp_path / "fit.interrupted"
+        m = _complete_set(beside)
+        assert m["interrupted"] and set(m["files"]) == set(first["files"]), k
+    assert _run(repo, args).returncode == 0
+    check()
+    _nothing_left(tmp_path)
 
 
 def test_texture_killed_at_each_rename_and_at_random_keeps_a_whole_set(repo, inputs, tmp_path):
