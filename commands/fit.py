@@ -18,11 +18,14 @@ from .common import blender_images, deferred_interrupt, fail, progress_printer
 def add_parser(sub):
     s = sub.add_parser("fit", help="fit the model to a photo and its landmarks (Metropolis-Hastings)")
     s.add_argument("model")
-    s.add_argument("--image", required=True, help="target photo (PNG/JPEG)")
-    s.add_argument("--landmarks", required=True, help="target landmarks, TLMS 2D (pixels)")
+    s.add_argument("--image", required=True, action="append",
+                   help="target photo (PNG/JPEG); several --image/--landmarks pairs: photos of one person, "
+                        "fitted jointly (one identity, each photo its own pose, camera, light and expression)")
+    s.add_argument("--landmarks", required=True, action="append", help="target landmarks, TLMS 2D (pixels)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--transfer-model", help="fit with self-shadowing (PRT); use the deluminated model")
     options.add_arguments(s)
+    s.set_defaults(opt_mode_finder=None)        # on for several photos, off for one (the reference's chain)
     s.add_argument("--init", help="initial render parameters (.rps; default: the default square, fitted to the image)")
     s.add_argument("--ground-truth", help="true render parameters (.rps): errors in trace.csv and summary.json")
     s.add_argument("--chains", type=int, default=1,
@@ -38,6 +41,13 @@ def run(args):
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.setup import FitSetup
     images = blender_images("fit")
+    if len(args.image) != len(args.landmarks):
+        fail(f"{len(args.image)} --image and {len(args.landmarks)} --landmarks: give them in pairs, in order")
+    if args.opt_mode_finder is None:
+        args.opt_mode_finder = len(args.image) > 1
+    if len(args.image) > 1:
+        return _joint(args, images)
+    args.image, args.landmarks = args.image[0], args.landmarks[0]
     inputs = FitInputs(args.model, args.image, args.landmarks, options.from_arguments(args), args.transfer_model,
                        args.init)
     if args.chains < 1:
@@ -79,6 +89,55 @@ def run(args):
               "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
     print(json.dumps(_printed(where, summary, fit.stopped, uncertainty)))
     return 130 if fit.stopped or interrupted() else 0
+
+
+def _joint(args, images):
+    """Several photos fitted jointly (core/fitting/joint.py); the folder as one set."""
+    from ..core.files.output_set import OutputSet
+    from ..core.fitting import joint_run, run as fit_run
+    from ..core.fitting.inputs import FitInputs
+    from ..core.fitting.joint import JointSetup
+    from ..core.fitting.setup import FitSetup
+    for flag, given in (("--chains", args.chains > 1), ("--init", args.init), ("--ground-truth", args.ground_truth),
+                        ("--samples", args.opt_samples)):
+        if given:
+            fail(f"{flag} is not available for several photos yet (fit them one by one for it)")
+    from ..core.files.model_io import read_model
+    from ..core.prt.transfer_model import read_transfer_model
+    opts = options.from_arguments(args)
+    model = read_model(args.model)                   # one model (and transfer model) for every photo
+    tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
+    setups = [FitSetup.from_inputs(FitInputs(args.model, image, lms, opts, args.transfer_model),
+                                   target=images.read_image(image), read_model=lambda path: model,
+                                   read_transfer_model=lambda path: tm)
+              for image, lms in zip(args.image, args.landmarks)]
+    joint = JointSetup(setups)
+    run = joint_run.JointRun(joint, trace=True)
+    paths = [os.path.abspath(i) for i in args.image]
+    with OutputSet(args.out, "fit", options.as_dict(opts), model=model,
+                   inputs={"model": os.path.abspath(args.model), "images": paths},
+                   need_bytes=joint_run.estimated_bytes(joint)) as outputs:
+        report = progress_printer("fit")
+        with fit_run.stop_on_interrupt(run):
+            run.run(lambda step: report(step.iteration, step.total) if step.phase == "image" else None)
+        if run.best is None:
+            fail("the fit produced no state")
+        with deferred_interrupt() as interrupted:
+            summary = run.write(outputs.folder, images.write_png, model_uri=os.path.abspath(args.model),
+                                images=paths)
+            where, note = outputs.commit(interrupted=run.stopped or interrupted())
+    if note:
+        print(f"note: {note}", file=sys.stderr)
+    for k in summary["inconsistent_photos"]:
+        print(f"note: photo {k} ({args.image[k - 1]}): its landmarks are far from what the other photos' face "
+              f"explains (landmark error {summary['photos'][k - 1]['landmark_error_px']:.1f} px) — another person, "
+              "or wrong landmarks?", file=sys.stderr)
+    print(json.dumps({"out": os.path.abspath(where), "photos": len(setups), "seconds": summary["seconds"],
+                      "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
+                      "per_photo": [{k: p[k] for k in ("folder", "landmark_error_px", "avgImageError")}
+                                    for p in summary["photos"]],
+                      "interrupted": run.stopped}))
+    return 130 if run.stopped or interrupted() else 0
 
 
 def _progress(iterations):

@@ -187,3 +187,44 @@ def test_a_second_writer_of_the_same_folder_stops_at_its_start(repo, synthetic_l
         f"error: {out}: another run (pid {os.getpid()}) is writing this output; wait for it to end or "
         "choose another --out")
     assert not out.exists()
+
+
+def test_cli_fits_several_photos_of_one_person_jointly(cli, synthetic_low, tmp_path):
+    """Two photos of different sizes (--image/--landmarks pairs): one folder with a fit.rps per
+    photo (each of its own image, the same identity), identity.json, a compare row per photo, the
+    summary per photo and in total; the mode finder on by default for several photos."""
+    from momo_prt.core.files.landmarks import write_tlms
+    face = read_model(synthetic_low["face"]).truncate(8, 8)
+    r = MoMoRenderer(face)
+    args = []
+    for k, (yaw, size) in enumerate(((-0.5, (128, 96)), (0.4, (96, 128)))):
+        p = _truth().with_image_size(ImageSize(*size)).fit_to_image_size(*size).with_pose(
+            Pose(1.0, (0, 0, -1000), yaw=yaw))
+        img = r.render(p)
+        img[..., 3] = 1.0
+        write_png(tmp_path / f"p{k}.png", img)
+        write_tlms(tmp_path / f"p{k}.tlms", [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible])
+        args += ["--image", tmp_path / f"p{k}.png", "--landmarks", tmp_path / f"p{k}.tlms"]
+    out = tmp_path / "joint"
+    res = cli("fit", synthetic_low["face"], *args, "--out", out, "--iterations", "20", "--landmark-iterations", "20",
+              "--shape-components", "8", "--color-components", "8", "--mode-finder-iterations", "2")
+    assert res.returncode == 0, res.stderr
+    printed = json.loads(res.stdout.strip().splitlines()[-1])
+    assert printed["photos"] == 2 and [p["folder"] for p in printed["per_photo"]] == ["photo_01", "photo_02"]
+    fits = [read_rps(out / f"photo_0{k}" / "fit.rps") for k in (1, 2)]
+    assert [(f.image_size.width, f.image_size.height) for f in fits] == [(128, 96), (96, 128)]
+    assert fits[0].momo.shape == fits[1].momo.shape and fits[0].momo.color == fits[1].momo.color
+    assert fits[0].pose.yaw < 0 < fits[1].pose.yaw
+    identity = json.loads((out / "identity.json").read_text())
+    assert tuple(identity["shape"]) == fits[0].momo.shape and identity["photos"] == 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["photos"]) == 2 and summary["inconsistent_photos"] == [] and summary["iterations_done"] == 40
+    assert read_image(out / "compare.png").shape == (96 + 128, 3 * 128, 4)
+    phases = {line.split(",")[0] for line in (out / "trace.csv").read_text().splitlines()[1:]}
+    assert {"landmarks", "mode", "init", "image"} <= phases
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "photo_02/fit.rps" in manifest["files"] and len(manifest["inputs"]["images"]) == 2
+    for extra, message in ((["--samples", "5"], "--samples is not available for several photos yet"),
+                           (["--landmarks", tmp_path / "p0.tlms"], "2 --image and 3 --landmarks: give them in pairs")):
+        bad = cli("fit", synthetic_low["face"], *args, *extra, "--out", tmp_path / "bad")
+        assert bad.returncode == 1 and message in bad.stderr.strip().splitlines()[-1], bad.stderr

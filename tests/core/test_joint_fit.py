@@ -1,0 +1,127 @@
+"""Several photos of one person fitted jointly (core/fitting/joint.py, joint_mode.py): one
+identity, per-photo views; moves of the identity on every photo, per-photo moves on one; the
+joint mode finder; the joint fit against single-view fits of the same face."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from momo_prt.core.fitting.joint import (JointProposal, JointSetup, JointTerms, inconsistent_photos, run_joint_fit,
+                                         with_identity)
+from momo_prt.core.fitting.options import FitOptions
+from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.renderer import MoMoRenderer
+
+YAWS = (-0.6, 0.0, 0.6)
+
+
+@pytest.fixture(scope="module")
+def face(fake_ao):
+    from momo_prt.core.model.synthetic import synthesize
+    return synthesize("low", 0, fake_ao).face.neutral()
+
+
+def views(model, seed, options, sizes=((128, 128),) * 3, n=12):
+    """The same random face (seeded) from the three yaws, each under its own random grey light;
+    returns (setups, the true shape coefficients, the true parameters)."""
+    rng = np.random.default_rng(seed)
+    shape, color = tuple(rng.normal(0, 1, n)), tuple(rng.normal(0, 1, n))
+    r = MoMoRenderer(model)
+    setups, truths = [], []
+    for yaw, size in zip(YAWS, sizes):
+        L = np.zeros((9, 3))
+        L[0], L[1:4] = 1.0, rng.normal(0, 0.3, (3, 1))
+        p = RenderParameter.default_square().fit_to_image_size(*size).with_pose(
+            Pose(1.0, (0, 0, -1000), yaw=yaw, pitch=float(rng.normal(0, 0.05)))).with_environment_map(
+            SphericalHarmonicsLight(L)).with_momo(MoMoInstance(shape, color))
+        img = r.render(p)
+        img[img[..., 3] == 0, :3] = 0.4
+        img[..., 3] = 1.0
+        lms = [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible]
+        setups.append(FitSetup(model, img, lms, options))
+        truths.append(p)
+    return setups, shape, truths
+
+
+def shape_error(model, fitted, truth):
+    """Mean vertex distance (mm) of the shapes, and of the cheeks (|x| > 20 mm) apart."""
+    a, b = model.instance(fitted).points, model.instance(truth).points
+    d = np.linalg.norm(a - b, axis=1)
+    return float(d.mean()), float(d[b[:, 0] > 20].mean()), float(d[b[:, 0] < -20].mean())
+
+
+def test_identity_moves_reach_every_photo_and_a_photos_move_costs_one_render(face):
+    opts = FitOptions(iterations=10, landmark_iterations=10, n_shape=8, n_color=8)
+    setups, _, truths = views(face, 0, opts)
+    joint = JointSetup(setups)
+    terms = JointTerms(joint)
+    state = tuple(s.initial_parameters for s in setups)
+    calls = [0] * 3
+    for k, s in enumerate(setups):
+        inner = s.renderer.face_pixels
+
+        def counted(q, k=k, inner=inner):
+            calls[k] += 1
+            return inner(q)
+        s.renderer.face_pixels = counted
+    terms.log_image(state)
+    assert calls == [1, 1, 1]
+
+    class Only:                                # a proposal that moves one block, as the mixture's leaves do
+        def __init__(self, move):
+            self.move = move
+
+        def propose(self, q, rng):
+            return self.move(q), 0.0, "only"
+    shape_move = JointProposal([Only(lambda q: q.with_momo(q.momo.copy_with(shape=(0.5,) * 8)))] * 3)
+    moved, _, name = shape_move.propose(state, np.random.default_rng(0))
+    assert name == "identity:only" and all(q.momo.shape == (0.5,) * 8 for q in moved)
+    assert all(q.pose == p.pose for q, p in zip(moved, state))
+    pose_move = JointProposal([Only(lambda q: q.with_pose(q.pose.with_rotation(yaw=0.3)))] * 3)
+    moved, _, name = pose_move.propose(state, np.random.default_rng(1))
+    changed = [k for k in range(3) if moved[k] is not state[k]]
+    assert name == "only" and len(changed) == 1 and moved[changed[0]].pose.yaw == 0.3
+    terms.log_image(moved)
+    assert sorted(calls) == [1, 1, 2]           # the other photos' values came from the cache
+    # the prior counts the identity once
+    from momo_prt.core.fitting.evaluators import prior_log_value
+    assert terms.log_prior(state) == pytest.approx(prior_log_value(state[0].momo.shape, state[0].momo.color))
+    with pytest.raises(ValueError, match="at least two photos"):
+        JointSetup(setups[:1])
+    with pytest.raises(ValueError, match="one set of fit options"):
+        JointSetup([setups[0], FitSetup(face, setups[1].target, setups[1].landmarks, FitOptions(seed=3))])
+
+
+def test_a_photo_the_identity_cannot_explain_is_named(face):
+    opts = FitOptions(n_shape=8, n_color=8)
+    setups, _, truths = views(face, 1, opts, n=8)
+    joint = JointSetup(setups)
+    best = tuple(s.to_fitting_image(t) for s, t in zip(setups, truths))
+    assert inconsistent_photos(joint, best) == []
+    off = list(best)
+    off[2] = off[2].with_pose(off[2].pose.with_translation((40.0, 0.0, -1000.0)))      # ~ 10 px off
+    assert inconsistent_photos(joint, tuple(off)) == [2]
+
+
+@pytest.mark.slow
+def test_three_views_jointly_beat_the_best_single_view(face):
+    """Seeds 100–102: the median shape error of the joint fit (mode finder, 300 iterations per
+    photo) is clearly below the median of each face's best single-view fit, on the whole face and
+    on each cheek."""
+    opts = FitOptions(iterations=300, landmark_iterations=200, n_shape=12, n_color=12, seed=1, mode_finder=True)
+    joint_errors, single_errors = [], []
+    warnings.simplefilter("ignore")
+    for seed in (100, 101, 102):
+        setups, truth, _ = views(face, seed, opts)
+        singles = [shape_error(face, run_fit(s).best.momo.shape, truth) for s in setups]
+        single_errors.append(min(singles))
+        result = run_joint_fit(JointSetup(setups))
+        assert len({q.momo.shape for q in result.best}) == 1                 # one identity
+        joint_errors.append(shape_error(face, result.best[0].momo.shape, truth))
+    print("single (best view)", single_errors, "\njoint", joint_errors)
+    joint_med, single_med = np.median(joint_errors, axis=0), np.median(single_errors, axis=0)
+    assert (joint_med < 0.8 * single_med).all(), (joint_med, single_med)
