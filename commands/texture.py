@@ -13,8 +13,10 @@ def add_parser(sub):
     s = sub.add_parser("texture", help="UV textures of a fit: the photo projected, and the albedo with the light "
                                        "(and self-shadowing) divided out; OBJ + MTL and glTF of the textured face")
     s.add_argument("model", help="the model that was fitted (with PRT: the deluminated model)")
-    s.add_argument("--fit", required=True, help="the fit's render parameters of the whole photo (DIR/fit.rps)")
-    s.add_argument("--image", required=True, help="the photo that was fitted (full resolution)")
+    s.add_argument("--fit", required=True, action="append",
+                   help="the fit's render parameters of the whole photo (DIR/fit.rps); several --fit/--image pairs "
+                        "(a joint fit's DIR/photo_NN/fit.rps): one texture blended from all the photos")
+    s.add_argument("--image", required=True, action="append", help="the photo that was fitted (full resolution)")
     s.add_argument("--out", required=True, help="output folder (texture_photo.png, texture_albedo.png, face.obj, "
                                                 "face.mtl, face.glb)")
     s.add_argument("--size", type=int, default=1024, help="texture size in texels per side (default 1024)")
@@ -35,23 +37,28 @@ def run(args):
     if args.size <= 0:
         fail(f"--size must be a positive number of texels, got {args.size}")
     t0 = time.perf_counter()
+    if len(args.fit) != len(args.image):
+        fail(f"{len(args.fit)} --fit and {len(args.image)} --image: give them in pairs, in order")
     options = photo_texture.TextureOptions(size=args.size)
     model = model_io.read_model(args.model)
-    params = params_io.read_rps(args.fit)
-    photo_texture.check_fit_for_model(model, params, f"{args.fit}")
-    check_fit_model(args.fit, model, args.model)
-    photo = images.read_image(args.image)
+    fits = [params_io.read_rps(f) for f in args.fit]
+    for f, params in zip(args.fit, fits):
+        photo_texture.check_fit_for_model(model, params, f"{f}")
+        check_fit_model(f, model, args.model)
+    photos = [images.read_image(i) for i in args.image]
     tm = None
     if args.transfer_model:
         tm = transfer_model.read_transfer_model(args.transfer_model)
+    one = len(fits) == 1
     with OutputSet(args.out, "texture", {"size": args.size}, model=model,
-                   inputs={"model": os.path.abspath(args.model), "fit": os.path.abspath(args.fit),
-                           "image": os.path.abspath(args.image)},
+                   inputs={"model": os.path.abspath(args.model),
+                           "fit": os.path.abspath(args.fit[0]) if one else [os.path.abspath(f) for f in args.fit],
+                           "image": os.path.abspath(args.image[0]) if one else [os.path.abspath(i) for i in args.image]},
                    need_bytes=asset_export.estimated_bytes(model, args.size)) as outputs:
         uv = layout_for(model, args.model)
-        result = photo_texture.bake(model, params, photo, uv, tm, options)
+        result = photo_texture.bake_several(model, fits, photos, uv, tm, options)
         with deferred_interrupt() as interrupted:
-            paths = asset_export.write_textured_face(outputs.folder, model, params, uv, result)
+            paths = asset_export.write_textured_face(outputs.folder, model, fits[0], uv, result)
             out, note = outputs.commit()
     paths = {k: os.path.join(out, os.path.relpath(v, outputs.folder)) for k, v in paths.items()}
     if note:

@@ -58,7 +58,7 @@ KNOWN_FILES = {"fit.rps", "fit_crop.rps", "fit.png", "albedo.png", "compare.png"
                "texture_delighting_difference.png", "face.obj", "face.mtl", "face.glb", MANIFEST,
                # the experiments' folders
                "report.md", "report.html", "metrics.csv", "calibration.csv", "images", "targets", "fits", "compare",
-               "landmark_sets.json", "landmark_sets.md"}
+               "landmark_sets.json", "landmark_sets.md", "identity.json"}
 # what a resumable run starts from when --out holds a complete set of the same command
 RESUMABLE_PARTS = ("targets",)
 
@@ -410,7 +410,12 @@ def check_fit_model(fit_rps, model, model_path="") -> None:
     """A fit's ``fit.rps`` used with ``model``: where the fit's folder has a manifest (fits written
     by this project), its model fingerprint must be the model's — coefficients of another model
     of the same ranks would otherwise give a wrong face without a word."""
-    m = read_manifest(os.path.dirname(os.path.abspath(os.fspath(fit_rps))))
+    folder = os.path.dirname(os.path.abspath(os.fspath(fit_rps)))
+    m = read_manifest(folder)
+    if m is None:                     # a photo's fit inside a joint fit's set (DIR/photo_NN/fit.rps)
+        parent = read_manifest(os.path.dirname(folder))
+        rel = os.path.join(os.path.basename(folder), os.path.basename(os.fspath(fit_rps)))
+        m = parent if parent and rel in (parent.get("files") or {}) else None
     want = (m or {}).get("model_fingerprint")
     if want and want != model_fingerprint(model):
         fitted = (m.get("inputs") or {}).get("model", "another model")

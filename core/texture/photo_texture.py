@@ -224,10 +224,64 @@ def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, tran
     """Photo and de-lit albedo textures of the fit ``params`` (of the whole ``photo``, (H, W, 3|4)),
     in stages: the fitted surface at every texel, where the camera sees it, the photo's weight,
     the shading, then the de-lighting (local, and PRT with a transfer model)."""
-    photo, uv = _checked_inputs(model, params, photo, uv, transfer_model)
-    surf = texel_surface(uv, model.triangles, options.size)
-    if surf.texels.size == 0:
-        raise TextureError("the UV layout covers no texel")
+    return bake_several(model, [params], [photo], uv, transfer_model, options)
+
+
+# several photos: each texel's photos weighted by their weight to this power, so that the photo
+# that sees it best dominates and a grazing view adds little (1 would average them evenly)
+BLEND_SHARPNESS = 4.0
+
+
+def bake_several(model, params_list, photos, uv, transfer_model=None,
+                 options: TextureOptions = TextureOptions()) -> FaceTextures:
+    """The textures of one face seen in several photos (a joint fit: one identity, each photo
+    its fit's parameters). Per texel every photo is de-lit with its own light, colour transform
+    and expression's surface; the photos are blended with weights (weight × safe shading)^
+    :data:`BLEND_SHARPNESS` — the one that sees the texel best dominates — and the model fills in
+    by 1 − the largest weight. The photo texture blends the photos' samples alike. One photo:
+    :func:`bake`'s textures exactly."""
+    if len(params_list) != len(photos) or not photos:
+        raise TextureError(f"{len(params_list)} fits and {len(photos)} photos: give them in pairs")
+    first = params_list[0].momo
+    for k, p in enumerate(params_list[1:], 2):
+        if tuple(p.momo.shape) != tuple(first.shape) or tuple(p.momo.color) != tuple(first.color):
+            raise TextureError(f"fit {k} has another face than fit 1 (shape or colour coefficients differ): "
+                               "the fits of one texture are of one identity (a joint fit)")
+    layers = []
+    surf = None
+    for params, photo in zip(params_list, photos):
+        photo, uv = _checked_inputs(model, params, photo, uv, transfer_model)
+        if surf is None:
+            surf = texel_surface(uv, model.triangles, options.size)
+            if surf.texels.size == 0:
+                raise TextureError("the UV layout covers no texel")
+        layers.append(_photo_layer(model, params, photo, surf, transfer_model, options))
+    albedo = layers[0]["albedo"]
+    stats = {"size": options.size, "texels": int(surf.texels.size), "photos": len(layers)}
+    W = np.max([l["weight"] for l in layers], axis=0)
+    stats.update(photo_fraction=round(float(W.mean()), 4),
+                 visible_fraction=round(float(np.any([l["visible"] for l in layers], axis=0).mean()), 4))
+    photo_rows = _blend([(l["weight"], l["sample"]) for l in layers], W, layers[0]["rendered"])
+    albedo_local, dark_local = _blend_delit(layers, "local", albedo, options, stats)
+    albedo_prt = dark_prt = None
+    if layers[0]["shading_prt"] is not None:
+        albedo_prt, dark_prt = _blend_delit(layers, "prt", albedo, options, stats)
+    if len(layers) > 1:
+        stats["per_photo_fraction"] = [round(float(l["weight"].mean()), 4) for l in layers]
+
+    def flag(m):
+        return surf.image(m[None].astype(np.float64), fill_gutter=False)[..., 0] > 0.5
+
+    return FaceTextures(
+        options.size, surf.image(photo_rows), surf.image(albedo_local),
+        surf.image(albedo_prt) if albedo_prt is not None else None, surf.image(albedo),
+        surf.image(W[None], fill_gutter=False)[..., 0], flag(dark_local),
+        flag(dark_prt) if dark_prt is not None else None, surf.mask(), stats)
+
+
+def _photo_layer(model, params, photo, surf, transfer_model, options) -> dict:
+    """One photo at every texel: its surface (with its expression), visibility, weight, sample,
+    linear colour, shadings and the model's rendering under its light."""
     points, vals, T = _surface_at_texels(model, params, surf, transfer_model)
     p_model, n_model, albedo = vals[0:3], vals[3:6], vals[6:9]
     n_model = n_model / np.maximum(np.sqrt((n_model * n_model).sum(0)), 1e-12)
@@ -238,24 +292,56 @@ def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, tran
     shading_local, shading_prt = _shading(params, n_model, T, vals[9:])
     ct = params.color_transform
     rendered = apply_color_transform(ct, albedo * (shading_prt if shading_prt is not None else shading_local))
-    photo_rows = weight * sample + (1 - weight) * rendered
-    linear = inverse_color_transform(ct, sample)
-    stats = {"size": options.size, "texels": int(surf.texels.size),
-             "photo_fraction": round(float(weight.mean()), 4),
-             "visible_fraction": round(float(visible.mean()), 4)}
-    albedo_local, dark_local = _delight(linear, shading_local, visible, weight, albedo, options, stats, "local")
-    albedo_prt = dark_prt = None
-    if shading_prt is not None:
-        albedo_prt, dark_prt = _delight(linear, shading_prt, visible, weight, albedo, options, stats, "prt")
+    return {"albedo": albedo, "visible": visible, "weight": weight, "sample": sample, "rendered": rendered,
+            "linear": inverse_color_transform(ct, sample), "shading_local": shading_local,
+            "shading_prt": shading_prt}
 
-    def flag(m):
-        return surf.image(m[None].astype(np.float64), fill_gutter=False)[..., 0] > 0.5
 
-    return FaceTextures(
-        options.size, surf.image(photo_rows), surf.image(albedo_local),
-        surf.image(albedo_prt) if albedo_prt is not None else None, surf.image(albedo),
-        surf.image(weight[None], fill_gutter=False)[..., 0], flag(dark_local),
-        flag(dark_prt) if dark_prt is not None else None, surf.mask(), stats)
+def _blend(weighted, W, fill):
+    """Σ wₖ^s vₖ / Σ wₖ^s where any photo sees the texel, × the largest weight W, + (1 − W) × fill;
+    one photo: w v + (1 − w) fill."""
+    if len(weighted) == 1:
+        w, v = weighted[0]
+        return w * v + (1 - w) * fill
+    p = np.array([w for w, _ in weighted]) ** BLEND_SHARPNESS
+    total = p.sum(0)
+    mixed = sum(pk * v for pk, (_, v) in zip(p, weighted)) / np.where(total > 0, total, 1.0)
+    return W * mixed + (1 - W) * fill
+
+
+def _blend_delit(layers, label, albedo, options, stats):
+    """Each photo de-lit with its own shading (:func:`_delight`), blended by weight × safe shading."""
+    if len(layers) == 1:
+        l = layers[0]
+        return _delight(l["linear"], l[f"shading_{label}"], l["visible"], l["weight"], albedo, options, stats, label)
+    parts, darks = [], []
+    for k, l in enumerate(layers):
+        raw, w, dark = _delit_photo(l["linear"], l[f"shading_{label}"], l["visible"], l["weight"], options)
+        parts.append((w, raw))
+        darks.append(dark & l["visible"])
+    W = np.max([w for w, _ in parts], axis=0)
+    out = _blend(parts, W, albedo)
+    dark = np.all([d | ~l["visible"] for d, l in zip(darks, layers)], axis=0) & np.any(darks, axis=0)
+    stats[f"dark_fraction_{label}"] = round(float(dark.mean()), 4)
+    return out, dark
+
+
+def _delit_parts(linear, shading, visible, options):
+    """The photo's linear colour divided by the shading (unclamped), how safe that is per texel
+    (0 at ``dark`` × the median shading over the visible face, 1 at twice that) and where it is dark."""
+    lum = 0.3 * shading[0] + 0.59 * shading[1] + 0.11 * shading[2]
+    ref = np.median(lum[visible]) if visible.any() else np.median(lum)
+    ref = ref if ref > 0 else 1.0
+    r = lum / ref
+    safe = np.where(shading > 1e-6 * ref, shading, 1e-6 * ref)
+    return linear / safe, _smoothstep((r - options.dark) / options.dark), r < options.dark
+
+
+def _delit_photo(linear, shading, visible, weight, options):
+    """One photo's de-lit colour (clamped to [0, 1]), its weight eased out where its shading is
+    dark, and where it is dark."""
+    raw, ok, dark = _delit_parts(linear, shading, visible, options)
+    return np.clip(raw, 0.0, 1.0), weight * ok, dark
 
 
 def _checked_inputs(model, params, photo, uv, transfer_model):
@@ -360,14 +446,7 @@ def _shading(params, n_model, T, transfer_rows):
 def _delight(linear, shading, visible, weight, albedo, options, stats, label):
     """The photo's linear colour divided by the shading, eased over to the model albedo where the
     photo is not seen or the shading is dark; records the dark and clamped fractions in ``stats``."""
-    lum = 0.3 * shading[0] + 0.59 * shading[1] + 0.11 * shading[2]
-    ref = np.median(lum[visible]) if visible.any() else np.median(lum)
-    ref = ref if ref > 0 else 1.0
-    r = lum / ref
-    ok = _smoothstep((r - options.dark) / options.dark)     # 0 at dark, 1 at 2·dark
-    dark = r < options.dark
-    safe = np.where(shading > 1e-6 * ref, shading, 1e-6 * ref)
-    raw = linear / safe
+    raw, ok, dark = _delit_parts(linear, shading, visible, options)
     clamped = ((raw < 0) | (raw > 1)).any(0) & (weight * ok > 0)
     w = weight * ok
     out = w * np.clip(raw, 0.0, 1.0) + (1 - w) * albedo

@@ -8,12 +8,11 @@ import warnings
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.joint import (JointProposal, JointSetup, JointTerms, inconsistent_photos, run_joint_fit,
-                                         with_identity)
+from momo_prt.core.fitting.joint import JointProposal, JointSetup, JointTerms, inconsistent_photos, run_joint_fit
 from momo_prt.core.fitting.options import FitOptions
 from momo_prt.core.fitting.run import run_fit
 from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 
 YAWS = (-0.6, 0.0, 0.6)

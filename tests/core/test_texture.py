@@ -204,3 +204,40 @@ def test_obj_and_glb_exports_carry_the_mesh_the_uvs_and_the_texture(face, layout
         T = ax.outward_triangles(pts, tris)
         a, b, c = pts[T[:, 0]], pts[T[:, 1]], pts[T[:, 2]]
         assert np.cross(b - a, c - a)[:, 2].sum() > 0
+
+
+def test_several_photos_give_the_far_cheek_the_photos_albedo(face, layout, truth):
+    """A face whose albedo has detail the model cannot represent (a stripe pattern), seen from
+    yaw −0.6, 0 and +0.6 under three lights: from the frontal photo alone the far sides fall back
+    to the model's plain albedo; blended from all three, each texel de-lit with its own photo's
+    light, they carry the pattern — and where every photo sees the face the result matches the
+    single photo's quality. One photo through bake_several is bake exactly."""
+    import dataclasses
+    P = face.shape_points()
+    stripes = 1.0 + 0.25 * np.sign(np.sin(P[:, 1] / 4.0))          # 8 mm stripes the model's modes lack
+    painted = dataclasses.replace(face, color=dataclasses.replace(
+        face.color, mean=(face.color.mean.reshape(-1, 3) * stripes[:, None]).ravel()))
+    gt = tx.vertex_texture(layout, face.triangles, painted.colors(truth.momo.color), SIZE)
+    fits, photos = [], []
+    for k, yaw in enumerate((-0.6, 0.0, 0.6)):
+        L = np.array(truth.environment_map.array)
+        L[1:4] *= (-1) ** k                                        # another light per photo
+        p = truth.with_pose(truth.pose.with_rotation(yaw=yaw)).with_environment_map(SphericalHarmonicsLight(L))
+        fits.append(p)
+        photos.append(MoMoRenderer(painted).render(p))
+    options = tx.TextureOptions(size=SIZE)
+    one = tx.bake(face, fits[1], photos[1], layout, options=options)
+    same = tx.bake_several(face, fits[1:2], photos[1:2], layout, options=options)
+    np.testing.assert_array_equal(one.albedo_local, same.albedo_local)
+    three = tx.bake_several(face, fits, photos, layout, options=options)
+    assert three.stats["photos"] == 3 and three.weight.mean() > one.weight.mean() + 0.1
+    far = one.covered & (one.weight == 0) & (three.weight > 0.9)     # only the side photos see it
+    assert far.sum() > 0.05 * one.covered.sum()
+    err_one = np.abs(one.albedo_local - gt).max(2)[far]
+    err_three = np.abs(three.albedo_local - gt).max(2)[far]
+    print("far side: one photo", np.median(err_one), "three", np.median(err_three))
+    assert np.median(err_three) < 0.25 * np.median(err_one)
+    seen = one.weight > 0.9
+    assert np.median(np.abs(three.albedo_local - gt).max(2)[seen]) < 0.01
+    with pytest.raises(tx.TextureError, match="fit 2 has another face than fit 1"):
+        tx.bake_several(face, [fits[0], fits[1].with_momo(fits[1].momo.copy_with(shape=(1.0,)))], photos[:2], layout)
