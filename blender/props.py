@@ -41,6 +41,8 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     expression: CollectionProperty(type=MOMO_PRT_PG_coefficient, name="Expression coefficients")
     status: StringProperty(name="Status", description="Last problem updating this face, if any")
     fit_rps: StringProperty(name="Fitted parameters", description="Render parameters (.rps JSON) of the last fit")
+    fit_photos: StringProperty(name="Fitted photos", description="A joint fit's photos: JSON list of {image, rps} "
+                                                                 "(each photo's render parameters, whole photo)")
     fit_inputs: StringProperty(name="Fit inputs", description="Model, image, landmarks, transfer model (paths) and "
                                                               "options of the last fit (JSON)")
     fit_iterations: IntProperty(name="Iterations", description="Image-chain iterations of the last fit")
@@ -57,6 +59,13 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     landmark_visible: BoolProperty(name="Visible", default=True, update=photo_landmarks.on_visibility_changed,
                                    description="The point is visible in the photo (off: hidden, e.g. by the turned "
                                                "head or hair; the fit ignores it)")
+
+
+class MOMO_PRT_PG_photo(bpy.types.PropertyGroup):
+    """Another photo of the same person, fitted jointly with the Fit panel's photo."""
+    image: StringProperty(name="Photo", subtype="FILE_PATH", description="Another photo of the same person (PNG/JPEG)")
+    landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
+                              description="Its landmarks (TLMS 2D, pixels; Detect Landmarks writes them)")
 
 
 class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
@@ -110,6 +119,13 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
     fit_image: StringProperty(name="Target image", subtype="FILE_PATH", description="Photo to fit (PNG/JPEG)")
     fit_landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
                                   description="Target landmarks of the photo (TLMS 2D, pixels)")
+    fit_photos: CollectionProperty(type=MOMO_PRT_PG_photo, name="More photos",
+                                   description="More photos of the same person: with them the fit is joint (one "
+                                               "face, each photo its own camera, light and expression)")
+    fit_photo_index: IntProperty(name="Photo", default=0, min=0)
+    fit_show_photo: IntProperty(name="Show photo", default=1, min=1,
+                                description="Which photo's camera and light the view shows during and after a joint "
+                                            "fit (1 = the Fit panel's photo)")
     fit_use_prt: BoolProperty(name="Self-shadowing (PRT)", default=False,
                               description="Fit the deluminated model with the transfer model instead of the "
                                           "face's standard model with local illumination")
@@ -217,7 +233,7 @@ class MOMO_PRT_PG_window(bpy.types.PropertyGroup):
     cancel_requested: BoolProperty(default=False)
 
 
-classes = (MOMO_PRT_PG_coefficient, MOMO_PRT_PG_object, MOMO_PRT_PG_scene, MOMO_PRT_PG_window)
+classes = (MOMO_PRT_PG_coefficient, MOMO_PRT_PG_object, MOMO_PRT_PG_photo, MOMO_PRT_PG_scene, MOMO_PRT_PG_window)
 
 
 def attach():

@@ -91,26 +91,16 @@ def setup_camera(scene, params: RenderParameter, name=CAMERA_NAME):
         cam_obj = bpy.data.objects.new(name, bpy.data.cameras.new(name))
         scene.collection.objects.link(cam_obj)
     cam, render = cam_obj.data, scene.render
-    c = params.camera
     W, H = params.image_size.width, params.image_size.height
+    c = params.camera
     # non-square pixels when the sensor aspect differs from the image aspect
     pixel_aspect = (c.sensor_size[1] / H) / (c.sensor_size[0] / W)
     aspect = (1.0, 1.0)
     if abs(pixel_aspect - 1.0) > 1e-9:
         aspect = (1.0, pixel_aspect) if pixel_aspect > 1 else (1.0 / pixel_aspect, 1.0)
-    settings = [(cam, "sensor_fit", "HORIZONTAL"), (cam, "sensor_width", c.sensor_size[0]),
-                (cam, "sensor_height", c.sensor_size[1]),
-                (render, "pixel_aspect_x", aspect[0]), (render, "pixel_aspect_y", aspect[1])]
-    if c.orthographic:
-        settings += [(cam, "type", "ORTHO"),
-                     (cam, "ortho_scale", faces.MM_TO_BLENDER_UNITS * c.near * c.sensor_size[0] / c.focal_length)]
-    else:
-        settings += [(cam, "type", "PERSP"), (cam, "lens_unit", "MILLIMETERS"), (cam, "lens", c.focal_length)]
-    shift_x, shift_y = camera_shift(params)
-    settings += [(cam, "shift_x", shift_x), (cam, "shift_y", shift_y),
-                 (cam, "clip_start", faces.MM_TO_BLENDER_UNITS * c.near),
-                 (cam, "clip_end", faces.MM_TO_BLENDER_UNITS * c.far),
-                 (render, "resolution_x", W), (render, "resolution_y", H), (render, "resolution_percentage", 100)]
+    settings = _lens_settings(cam, params) + [
+        (render, "pixel_aspect_x", aspect[0]), (render, "pixel_aspect_y", aspect[1]),
+        (render, "resolution_x", W), (render, "resolution_y", H), (render, "resolution_percentage", 100)]
     for owner, attr, value in settings:
         set_if_changed(owner, attr, value)
     M = _matrix(camera_matrix(params.view))
@@ -119,6 +109,49 @@ def setup_camera(scene, params: RenderParameter, name=CAMERA_NAME):
     if scene.camera != cam_obj:
         scene.camera = cam_obj
     photo_landmarks.update_frame(scene, params)      # the photo's landmarks keep their pixels
+    return cam_obj
+
+
+def _lens_settings(cam, params: RenderParameter):
+    """(owner, attribute, value) of a camera's lens, sensor, shift and clipping for ``params``."""
+    c = params.camera
+    settings = [(cam, "sensor_fit", "HORIZONTAL"), (cam, "sensor_width", c.sensor_size[0]),
+                (cam, "sensor_height", c.sensor_size[1])]
+    if c.orthographic:
+        settings += [(cam, "type", "ORTHO"),
+                     (cam, "ortho_scale", faces.MM_TO_BLENDER_UNITS * c.near * c.sensor_size[0] / c.focal_length)]
+    else:
+        settings += [(cam, "type", "PERSP"), (cam, "lens_unit", "MILLIMETERS"), (cam, "lens", c.focal_length)]
+    shift_x, shift_y = camera_shift(params)
+    return settings + [(cam, "shift_x", shift_x), (cam, "shift_y", shift_y),
+                       (cam, "clip_start", faces.MM_TO_BLENDER_UNITS * c.near),
+                       (cam, "clip_end", faces.MM_TO_BLENDER_UNITS * c.far)]
+
+
+def photo_camera(scene, params: RenderParameter, face_params: RenderParameter, image_path, name):
+    """A camera (created if missing) that sees the face — placed by ``face_params``' pose — as
+    the photo of ``params`` does, with that photo behind it; the scene's camera and render size
+    stay as they are (a joint fit: one face, a camera per photo). Its world matrix is
+    F_face · F_photo⁻¹ · C_photo (F: the face's placement for a pose, C: the camera's for a view)."""
+    cam_obj = bpy.data.objects.get(name)
+    if cam_obj is None or cam_obj.type != "CAMERA":
+        cam_obj = bpy.data.objects.new(name, bpy.data.cameras.new(name))
+        scene.collection.objects.link(cam_obj)
+    for owner, attr, value in _lens_settings(cam_obj.data, params):
+        set_if_changed(owner, attr, value)
+    M = face_matrix(face_params.pose) @ np.linalg.inv(face_matrix(params.pose)) @ camera_matrix(params.view)
+    cam_obj.matrix_world = _matrix(M)
+    check_image_file(image_path)
+    img = bpy.data.images.get(name)
+    if img is None or bpy.path.abspath(img.filepath) != image_path:
+        if img is not None:
+            bpy.data.images.remove(img)
+        img = bpy.data.images.load(image_path, check_existing=False)
+        img.name = name
+    cam = cam_obj.data
+    cam.show_background_images = True
+    bg = cam.background_images[0] if len(cam.background_images) else cam.background_images.new()
+    bg.image, bg.alpha, bg.display_depth = img, 1.0, "BACK"
     return cam_obj
 
 

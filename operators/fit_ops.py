@@ -74,6 +74,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             model, transfer_model = bpy.path.abspath(s.deluminated_model_path), bpy.path.abspath(s.transfer_model_path)
         inputs = FitInputs(model, image, landmarks, fit_options_of(s, "fit_", self.properties), transfer_model)
         setup = fit_setup(inputs)
+        others = _other_photos(s, inputs, setup)
         if setup.model.n_vertices != len(obj.data.vertices):
             raise MomoError("the deluminated model has another mesh than the active face")
         for note in setup.landmark_data[2]:   # bad landmarks fail here, before anything changes
@@ -81,10 +82,23 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
         self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "setup": setup, "inputs": inputs}
+        if others:
+            return self._joint_job(context, setup, inputs, others)
         view.set_camera_background(context, image, BACKGROUND_IMAGE)
         # the worker gets the fitting image (a large photo's crop) and its landmarks, not the photo
         args = {"inputs": inputs.with_landmarks(setup.landmarks).as_dict(), "target": setup.target}
         return RemoteJob("fit", args, lambda: fit_progress(setup))
+
+    def _joint_job(self, context, setup, inputs, others):
+        """The Fit panel's photo and the More Photos, fitted jointly (core/fitting/joint.py)."""
+        from ..core.fitting.joint import JointSetup
+        from ..core.fitting.progress import joint_fit_progress
+        joint = JointSetup([setup] + [st for _, st in others])
+        all_inputs = [inputs] + [inp for inp, _ in others]
+        self._ctx.update(joint=joint, images=[i.image for i in all_inputs], shown=None)
+        args = {"photos": [{"inputs": i.with_landmarks(st.landmarks).as_dict(), "target": st.target}
+                           for i, st in zip(all_inputs, joint.setups)]}
+        return RemoteJob("joint_fit", args, lambda: joint_fit_progress(joint))
 
     # -- writing results ----------------------------------------------------------------
     def failed(self, context):
@@ -129,7 +143,15 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         if obj is None:
             raise MomoError("the face object was deleted during the fit")
         setup = c["setup"]
-        params = from_json(state["best"])
+        joint = c.get("joint")
+        if joint is not None:           # the photo the panel asks to see (it may change during the fit)
+            k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(joint)) - 1
+            setup, params = joint.setups[k], from_json(state["best"][k])
+            if c["shown"] != k:
+                view.set_camera_background(context, c["images"][k], BACKGROUND_IMAGE)
+                c["shown"] = k
+        else:
+            params = from_json(state["best"])
         work, renderer = setup.work, setup.view_renderer      # never the fit's own (its caches)
         points = work.shape_points(params.momo.shape, params.momo.expression or None)
         faces.write_points(obj.data, points)
@@ -161,6 +183,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                 faces.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
                                             fitted=params.momo.expression)
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
+            p.fit_photos = _joint_photos(context, joint, state, c.get("images"), obj) if joint is not None else ""
             p.fit_inputs = c["inputs"].to_json()
             p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
                                 setup.options.chain_iterations if state["phase"] in ("polish", "sample") else 0)
@@ -192,6 +215,100 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             faces.write_float_attribute(me, name, getattr(summary, key))
         p.fit_samples = json.dumps([{"shape": list(q.momo.shape), "pose": [q.pose.yaw, q.pose.pitch, q.pose.roll,
                                                                           q.pose.scaling]} for q in params])
+
+
+def _other_photos(s, inputs, setup):
+    """The More Photos of the Fit panel as (FitInputs, FitSetup) pairs, with the same model,
+    options and transfer model as the panel's photo; one-line errors naming the photo."""
+    out = []
+    for k, ph in enumerate(s.fit_photos, 2):
+        if not ph.image:
+            continue
+        if not ph.landmarks:
+            raise MomoError(f"photo {k} ({bpy.path.basename(ph.image)}): choose its landmarks (TLMS)")
+        inp = FitInputs(inputs.model, bpy.path.abspath(ph.image), bpy.path.abspath(ph.landmarks), inputs.options,
+                        inputs.transfer_model)
+        out.append((inp, FitSetup.from_inputs(inp, read_image, read_model=faces.load_model,
+                                              read_transfer_model=lambda path: setup.transfer_model)))
+    return out
+
+
+def _joint_photos(context, joint, state, images, obj) -> str:
+    """After a joint fit: a camera per photo (its photo behind it), placed so that it sees the face
+    as its photo does — the face stays where the shown photo's pose puts it — and the photos'
+    parameters as JSON for Show Photo."""
+    k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(joint)) - 1
+    photos = [joint.setups[j].to_photo(from_json(state["best"][j])) for j in range(len(joint))]
+    for j, params in enumerate(photos):
+        view.photo_camera(context.scene, params, photos[k], images[j], f"{view.CAMERA_NAME} · photo {j + 1}")
+    view.setup_camera(context.scene, photos[k])           # the scene's camera and render size: the shown photo's
+    return json.dumps([{"image": images[j], "rps": dumps(q.with_momo(q.momo.copy_with(model_uri=obj.momo_prt.model_path)))}
+                       for j, q in enumerate(photos)])
+
+
+class MOMO_PRT_OT_show_photo(bpy.types.Operator):
+    """Look through one photo's camera of the last joint fit: its photo, pose, camera and light"""
+
+    bl_idname = "momo_prt.show_photo"
+    bl_label = "Show Photo"
+    bl_options = {"REGISTER", "UNDO"}
+
+    photo: bpy.props.IntProperty(name="Photo", default=1, min=1, description="The photo's number (1 = the Fit "
+                                                                             "panel's photo)")
+
+    @classmethod
+    def poll(cls, context):
+        obj = active_face(context)
+        return obj is not None and bool(obj.momo_prt.fit_photos)
+
+    def execute(self, context):
+        obj = active_face(context)
+        photos = json.loads(obj.momo_prt.fit_photos)
+        if not 1 <= self.photo <= len(photos):
+            self.report({"ERROR"}, f"photo {self.photo}: the last fit has {len(photos)} photos")
+            return {"CANCELLED"}
+        ph = photos[self.photo - 1]
+        params = from_json(json.loads(ph["rps"]))
+        context.scene.momo_prt.fit_show_photo = self.photo
+        view.set_camera_background(context, ph["image"], BACKGROUND_IMAGE)
+        view.place_face(obj, params)
+        faces.set_coefficients(obj, list(params.momo.shape), list(params.momo.color), list(params.momo.expression))
+        view.setup_camera(context.scene, params)
+        view.setup_world(context.scene, params.environment_map)
+        obj.momo_prt.fit_rps = ph["rps"]
+        self.report({"INFO"}, f"photo {self.photo}: {bpy.path.basename(ph['image'])}")
+        return {"FINISHED"}
+
+
+class MOMO_PRT_OT_photo_add(bpy.types.Operator):
+    """Add another photo of the same person: the fit becomes joint (one face, each photo its own
+    camera, light and expression)"""
+
+    bl_idname = "momo_prt.photo_add"
+    bl_label = "Add Photo"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        context.scene.momo_prt.fit_photos.add()
+        context.scene.momo_prt.fit_photo_index = len(context.scene.momo_prt.fit_photos) - 1
+        return {"FINISHED"}
+
+
+class MOMO_PRT_OT_photo_remove(bpy.types.Operator):
+    """Remove this photo from the joint fit"""
+
+    bl_idname = "momo_prt.photo_remove"
+    bl_label = "Remove Photo"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: bpy.props.IntProperty(default=0, min=0)
+
+    def execute(self, context):
+        photos = context.scene.momo_prt.fit_photos
+        if self.index >= len(photos):
+            return {"CANCELLED"}
+        photos.remove(self.index)
+        return {"FINISHED"}
 
 
 def _world_visible(context):
@@ -230,4 +347,5 @@ def fit_setup(inputs: FitInputs) -> FitSetup:
 
 MOMO_PRT_OT_fit.__annotations__.update(fit_option_properties(skip_save=True))
 
-classes = (MOMO_PRT_OT_fit, MOMO_PRT_OT_fit_cancel)
+classes = (MOMO_PRT_OT_fit, MOMO_PRT_OT_fit_cancel, MOMO_PRT_OT_show_photo, MOMO_PRT_OT_photo_add,
+           MOMO_PRT_OT_photo_remove)

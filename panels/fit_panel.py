@@ -28,6 +28,7 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
             col.label(text=f"Landmarks: {len(placed)} on the photo (Landmarks below)", icon="EMPTY_DATA")
         else:
             col.prop(s, "fit_landmarks", text="Landmarks")
+        _draw_more_photos(layout, s)
         layout.prop(s, "fit_use_prt")
         if s.fit_use_prt:
             box = layout.box()
@@ -54,6 +55,27 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
             box.label(text="Last fit", icon="CHECKMARK")
             box.label(text=f"{p.fit_iterations} iterations · log-likelihood {p.fit_log_likelihood:.0f}")
             box.label(text=f"image error {p.fit_image_error:.4f} · landmarks {p.fit_landmark_error:.2f} px")
+            if p.fit_photos:
+                row = box.row(align=True)
+                row.label(text="Show photo")
+                for k in range(1, len(s.fit_photos) + 2):
+                    op = row.operator("momo_prt.show_photo", text=str(k), depress=k == s.fit_show_photo)
+                    op.photo = k
+
+
+def _draw_more_photos(layout, s):
+    """More photos of the same person (a joint fit): each with its landmarks, removable."""
+    if len(s.fit_photos):
+        box = layout.box()
+        box.label(text=f"{len(s.fit_photos) + 1} photos, fitted jointly (one face)", icon="IMAGE_DATA")
+        for k, ph in enumerate(s.fit_photos):
+            col = box.column(align=True)
+            row = col.row(align=True)
+            row.prop(ph, "image", text=f"Photo {k + 2}")
+            row.operator("momo_prt.photo_remove", text="", icon="X").index = k
+            col.prop(ph, "landmarks", text="Landmarks")
+        box.prop(s, "fit_show_photo", text="Show during the fit")
+    layout.operator("momo_prt.photo_add", icon="ADD")
 
 
 class MOMO_PRT_PT_landmarks(SidebarPanel, bpy.types.Panel):

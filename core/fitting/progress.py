@@ -92,6 +92,49 @@ def fit_progress(setup, error_seconds: float = 0.5):
                lambda step=step: step_state(step, None, image_error(step.best)))
 
 
+def joint_fit_progress(joint, error_seconds: float = 0.5):
+    """A joint fit (:mod:`.joint`) as job steps, as :func:`fit_progress`: the state's ``best`` is a
+    list of V4 RPS documents, one per photo (of its fitting image), ``image_error`` the photos'
+    mean; the final state adds ``inconsistent`` (photos, from 0, the identity cannot explain)."""
+    from .joint import joint_fit_steps
+    errors = [_ImageError(s, error_seconds) for s in joint.setups]
+
+    def state(step, best, force=False):
+        out = step_state(step, best[0])
+        out["best"] = [to_json(q) for q in best]
+        values = [e(q, force) for e, q in zip(errors, best)]
+        out["image_error"] = float(sum(values) / len(values)) if None not in values else None
+        return out
+    gen = joint_fit_steps(joint)
+    step = None
+    while True:
+        try:
+            step = next(gen)
+        except StopIteration as stop:
+            final = state(step, stop.value.best, force=True)
+            final["inconsistent"] = list(stop.value.inconsistent)
+            return final
+        shown = errors[0].value
+        yield (step.iteration, max(step.total, 1), step_text(step, shown) + f" {len(joint)} photos ·",
+               lambda step=step: state(step, step.best))
+
+
+def joint_fit_task(args, report):
+    """Worker task: ``args`` = {"photos": [{"inputs": FitInputs.as_dict(), "target": array}, …]}
+    (each photo's fitting image and landmarks); returns the final state."""
+    from ..files.model_io import read_model
+    from ..prt.transfer_model import read_transfer_model
+    from .joint import JointSetup
+    first = FitInputs.from_dict(args["photos"][0]["inputs"])
+    model = read_model(first.model)
+    tm = read_transfer_model(first.transfer_model) if first.transfer_model else None
+    setups = [FitSetup.from_inputs(FitInputs.from_dict(p["inputs"]), target=p["target"],
+                                   read_model=lambda path: model, read_transfer_model=lambda path: tm)
+              for p in args["photos"]]
+    return run_steps(joint_fit_progress(JointSetup(setups)), report,
+                     urgent=lambda done, total: done <= 1 or done == total)
+
+
 def fit_task(args, report):
     """Worker task: ``args`` = {"inputs": :meth:`FitInputs.as_dict` (its landmarks in the
     target's pixels), "target": (H, W, 3|4) float array, the fitting image}; returns the final state."""

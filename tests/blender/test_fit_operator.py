@@ -107,3 +107,51 @@ def test_inspect_modes_landmarks_exports_and_reopen(synthetic_low, target, tmp_p
     bpy.context.view_layer.objects.active = obj
     assert obj.momo_prt.fit_rps and bpy.context.scene.camera.name == "MoMo camera"
     assert bpy.ops.momo_prt.inspect(mode="FULL") == {"FINISHED"}
+
+
+def test_a_joint_fit_of_three_photos_gives_one_face_and_a_camera_per_photo(synthetic_low, tmp_path):
+    """The Fit panel's photo and two More Photos (other yaws and sizes): one face (the shared
+    identity), a camera per photo with its photo behind it that sees the face as the photo does,
+    and Show Photo switching the scene's camera, pose and light to another photo."""
+    from momo_prt.blender import frames
+    model = read_model(synthetic_low["face"])
+    r = MoMoRenderer(model.truncate(8, 8))
+    truth = RenderParameter.default_square().with_momo(MoMoInstance(tuple(np.random.default_rng(3).normal(0, 1, 8))))
+    paths = []
+    for k, (yaw, size) in enumerate(((0.0, (128, 128)), (-0.5, (144, 112)), (0.5, (112, 144)))):
+        p = truth.fit_to_image_size(*size).with_pose(Pose(1.0, (0, 0, -1000), yaw=yaw))
+        img = r.render(p)
+        img[..., 3] = 1.0
+        write_png(tmp_path / f"p{k}.png", img)
+        write_tlms(tmp_path / f"p{k}.tlms", [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible])
+        paths.append((str(tmp_path / f"p{k}.png"), str(tmp_path / f"p{k}.tlms")))
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    obj = bpy.context.active_object
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 8, 8
+    s.fit_mode_finder, s.fit_mode_finder_iterations = True, 3
+    for image, lms in paths[1:]:
+        assert bpy.ops.momo_prt.photo_add() == {"FINISHED"}
+        s.fit_photos[-1].image, s.fit_photos[-1].landmarks = image, lms
+    assert bpy.ops.momo_prt.fit(image=paths[0][0], landmarks=paths[0][1], iterations=20,
+                                landmark_iterations=50) == {"FINISHED"}
+    photos = json.loads(obj.momo_prt.fit_photos)
+    fits = [from_json(json.loads(ph["rps"])) for ph in photos]
+    assert [ph["image"] for ph in photos] == [im for im, _ in paths]
+    assert len({f.momo.shape for f in fits}) == 1 and fits[1].pose.yaw < 0 < fits[2].pose.yaw
+    assert [(f.image_size.width, f.image_size.height) for f in fits] == [(128, 128), (144, 112), (112, 144)]
+    np.testing.assert_allclose(faces.read_points(obj.data), model.shape_points(fits[0].momo.shape), atol=1e-3)
+    # each photo's camera sees the face (placed by photo 1) as its photo does: camera⁻¹ · face the same
+    face_world = np.array(obj.matrix_world)
+    for k, f in enumerate(fits):
+        cam = bpy.data.objects[f"MoMo camera · photo {k + 1}"]
+        assert cam.data.background_images[0].image.filepath.endswith(f"p{k}.png")
+        seen = np.linalg.inv(np.array(cam.matrix_world)) @ face_world
+        want = np.linalg.inv(frames.camera_matrix(f.view)) @ frames.face_matrix(f.pose)
+        np.testing.assert_allclose(seen, want, atol=1e-5)
+    assert bpy.ops.momo_prt.show_photo(photo=3) == {"FINISHED"}
+    scene = bpy.context.scene
+    assert (scene.render.resolution_x, scene.render.resolution_y) == (112, 144) and s.fit_show_photo == 3
+    np.testing.assert_allclose(np.array(obj.matrix_world), frames.face_matrix(fits[2].pose), atol=1e-6)
+    assert scene.camera.data.background_images[0].image.filepath.endswith("p2.png")
+    assert bpy.ops.momo_prt.photo_remove(index=0) == {"FINISHED"} and len(s.fit_photos) == 1

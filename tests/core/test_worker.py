@@ -1,5 +1,6 @@
 """Worker processes (core.worker): a real child Python per job, streaming progress; the fit
 task gives exactly the in-process fit; no worker outlives its parent."""
+import dataclasses
 import os
 import signal
 import subprocess
@@ -277,3 +278,23 @@ def test_a_dead_worker_cannot_end_a_parent_that_dies_of_sigpipe(tmp_path, repo):
     assert r.returncode == 0 and "alive" in r.stdout, (r.returncode, r.stderr[-2000:])
     bare = subprocess.run([sys.executable, str(script), "bare"], capture_output=True, text=True, timeout=60)
     assert bare.returncode == -signal.SIGPIPE, (bare.returncode, bare.stderr[-500:])
+
+
+def test_a_joint_fit_in_a_worker_equals_the_joint_fit_in_this_process(fit_inputs):
+    """The joint fit's worker task (two photos: the target and a copy shifted by 6 px) gives the
+    state the same steps give here."""
+    from momo_prt.core.fitting.joint import JointSetup
+    from momo_prt.core.fitting.progress import joint_fit_progress
+    path, model, target, lms, options = fit_inputs
+    options = dataclasses.replace(options, iterations=40, mode_finder_iterations=3)
+    mirrored = np.roll(target, 6, axis=1)
+    lms2 = [type(lm)(lm.name, (lm.point[0] + 6, lm.point[1]), lm.visible) for lm in lms]
+    setups = [FitSetup(model, target, lms, options), FitSetup(model, mirrored, lms2, options)]
+    here = run_steps(joint_fit_progress(JointSetup(setups)))
+    photos = [{"inputs": FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in ls], options).as_dict(),
+               "target": t} for ls, t in ((lms, target), (lms2, mirrored))]
+    msgs = drain(Worker("joint_fit", {"photos": photos}, interval=0.02), timeout=120)
+    assert msgs[-1][0] == "result", msgs[-1]
+    there = msgs[-1][1]
+    assert there == here and len(there["best"]) == 2 and "inconsistent" in there
+    assert from_json(there["best"][0]).momo.shape == from_json(there["best"][1]).momo.shape
