@@ -57,7 +57,7 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
             box.label(text=f"image error {p.fit_image_error:.4f} · landmarks {p.fit_landmark_error:.2f} px")
             if p.fit_photos:
                 row = box.row(align=True)
-                row.label(text="Show photo")
+                row.label(text="View")
                 for k in range(1, len(s.fit_photos) + 2):
                     op = row.operator("momo_prt.show_photo", text=str(k), depress=k == s.fit_show_photo)
                     op.photo = k
@@ -67,14 +67,14 @@ def _draw_more_photos(layout, s):
     """More photos of the same person (a joint fit): each with its landmarks, removable."""
     if len(s.fit_photos):
         box = layout.box()
-        box.label(text=f"{len(s.fit_photos) + 1} photos, fitted jointly (one face)", icon="IMAGE_DATA")
+        box.label(text=f"{len(s.fit_photos) + 1} photos · one face", icon="IMAGE_DATA")
         for k, ph in enumerate(s.fit_photos):
             col = box.column(align=True)
             row = col.row(align=True)
-            row.prop(ph, "image", text=f"Photo {k + 2}")
+            row.prop(ph, "image", text=f"{k + 2}")
             row.operator("momo_prt.photo_remove", text="", icon="X").index = k
-            col.prop(ph, "landmarks", text="Landmarks")
-        box.prop(s, "fit_show_photo", text="Show during the fit")
+            col.prop(ph, "landmarks", text="TLMS")
+        box.prop(s, "fit_show_photo", text="Live view")
     layout.operator("momo_prt.photo_add", icon="ADD")
 
 
