@@ -43,7 +43,7 @@ from .mode_finder import ModeFinder, blocks_of
 from .pose_init import FOCAL_LOG_SDEV, focal_log_prior, pose_initialization_steps
 from .setup import FitSetup
 
-__all__ = ["FitStep", "FitResult", "Sample", "fit_steps"]
+__all__ = ["FitStep", "FitResult", "Sample", "fit_steps", "landmark_initialisation"]
 
 
 @dataclass
@@ -187,7 +187,7 @@ def fit_steps(setup: FitSetup):
     start = setup.initial_parameters
     p = starts = start
     if o.with_pose_initialization:
-        p, pose_p = yield from _initialisation(terms, p, rng, stats)
+        p, pose_p = yield from landmark_initialisation(terms, p, rng, stats)
         starts = [p, pose_p]
     if o.with_shl_optimizer:
         p = p.with_environment_map(terms.solve_light(p, None, rng))
@@ -208,7 +208,7 @@ def fit_steps(setup: FitSetup):
     return FitResult(best, best_post, best_img, best_post_val, stats, start, terms.names, terms.notes, samples)
 
 
-def _initialisation(terms: FitTerms, p, rng, stats):
+def landmark_initialisation(terms: FitTerms, p, rng, stats):
     """Pose initialisation from the landmarks, then the landmark chain; returns the best state
     by landmark likelihood."""
     o = terms.options

@@ -9,7 +9,7 @@ length, principal point, distance), SH light, colour transform and expression. T
 (natural logs; the identity's prior counted once). Pipeline:
 
 1. Per photo, the single fit's landmark stage: pose initialisation and the landmark chain
-   (:func:`.fitter._initialisation`, each photo with its own random stream), from which the
+   (:func:`.fitter.landmark_initialisation`, each photo with its own random stream), from which the
    identity starts as the mean of the photos' shape estimates; then each photo's light by the
    least-squares solver.
 2. The joint image chain (:func:`.chain.mh_chain`, landmarks → prior → image): each iteration
@@ -33,7 +33,7 @@ import numpy as np
 
 from . import evaluators, proposals
 from .chain import mh_chain
-from .fitter import FitStep, FitTerms, _initialisation
+from .fitter import FitStep, FitTerms, landmark_initialisation
 from .pose_init import FOCAL_LOG_SDEV
 
 # a photo whose landmark error after the fit is this many times the others' median (and more
@@ -162,7 +162,7 @@ def joint_fit_steps(joint: JointSetup):
     if o.with_pose_initialization:
         for k, t in enumerate(terms.photos):
             rng_k = np.random.default_rng([o.seed, k])
-            gen = _initialisation(t, state[k], rng_k, stats)
+            gen = landmark_initialisation(t, state[k], rng_k, stats)
             while True:
                 try:
                     step = next(gen)

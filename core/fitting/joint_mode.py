@@ -59,8 +59,8 @@ class JointModeFinder:
         prior is added once, jointly, in :meth:`_system`)."""
         out = []
         for f, q, b in zip(self.finders, state, blocks):
-            lin, parts = f._parts(q, b)
-            out.append((lin, f._normal_equations(parts[:-1])))
+            lin, parts = f.parts(q, b)
+            out.append((lin, f.normal_equations(parts[:-1])))
         return out
 
     def _system(self, state, blocks, cols, size, shared, linearised, barriers):
@@ -68,7 +68,7 @@ class JointModeFinder:
         silhouette wells (with its ``barriers``), the expressions' and the identity's priors."""
         H, g = np.zeros((size, size)), np.zeros(size)
         for f, q, b, c, (lin, (Hp, gp)), bar in zip(self.finders, state, blocks, cols, linearised, barriers):
-            Hs, gs = f._normal_equations([f._silhouette_rows(lin, b, bar)])
+            Hs, gs = f.normal_equations([f.silhouette_rows(lin, b, bar)])
             H[np.ix_(c, c)] += Hp + Hs
             g[c] += gp + gs
             e = b.slices["expression"]
@@ -90,7 +90,7 @@ class JointModeFinder:
         out = []
         for f, q, b, c in zip(self.finders, state, blocks, cols):
             light_only = dataclasses.replace(b, n_color=0)      # the colour is the identity's: in the joint step
-            moved = f._candidate(lambda: f.project(f.solve_appearance(project(b.apply(q, delta[c]), f.blendshapes),
+            moved = f.candidate(lambda: f.project(f.solve_appearance(project(b.apply(q, delta[c]), f.blendshapes),
                                                                       light_only)))
             if moved is None:
                 return None
@@ -108,7 +108,7 @@ class JointModeFinder:
                 break
             blocks, cols, size, shared = self._layout(state)
             linearised = self._linearised(state, blocks)
-            before = [f._pixel_values(q) for f, q in zip(self.finders, state)]
+            before = [f.pixel_values(q) for f, q in zip(self.finders, state)]
             barriers = [{} for _ in state]
             accepted, gain = False, 0.0
             for _ in range(MAX_TRIES):
@@ -125,7 +125,7 @@ class JointModeFinder:
                     break
                 # outline pixels a step flipped for the worse are pinned and the step solved again
                 # (as the single mode finder does, per photo); otherwise more damping
-                flipped = q is not None and any([f._bad_flips(b0, f._pixel_values(q1), bar) for f, b0, q1, bar
+                flipped = q is not None and any([f.bad_flips(b0, f.pixel_values(q1), bar) for f, b0, q1, bar
                                                  in zip(self.finders, before, q, barriers)])
                 if not flipped:
                     damping *= 4.0

@@ -13,7 +13,7 @@ colour and SH light. Each iteration:
    linearise the pixel colours with the visibility held fixed (analytic Jacobians,
    :func:`core.render.jacobian.linearise_pixels`), the landmarks and the prior, and add the
    silhouette's part of the image term, which a fixed visibility cannot see, as quadratic
-   wells on the silhouette's displacement (:meth:`ModeFinder._silhouette_rows`): without them
+   wells on the silhouette's displacement (:meth:`ModeFinder.silhouette_rows`): without them
    the steps trade a few nats inside the face for pixels flipped at its outline, worth about ten
    nats each at 128²;
 2. solve the damped normal equations (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr (Marquardt scaling);
@@ -97,7 +97,7 @@ class ModeFinder:
         t = self.terms
         return t.log_lm(p), t.log_prior(p), t.log_image(p)
 
-    def _parts(self, p, blocks, geometry=True):
+    def parts(self, p, blocks, geometry=True):
         """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the
         geometry) landmarks, prior."""
         lin = linearise_pixels(self.renderer, p, blocks, geometry=geometry)
@@ -116,7 +116,7 @@ class ModeFinder:
         return lin, parts
 
     @staticmethod
-    def _normal_equations(parts, columns=None):
+    def normal_equations(parts, columns=None):
         """(JᵀJ, Jᵀr) of residual parts, restricted to ``columns`` if given (einsum: one fixed
         summation order)."""
         if columns is not None:
@@ -125,16 +125,16 @@ class ModeFinder:
         g = sum(np.einsum("ri,r->i", J, r) for r, J in parts)
         return H, g
 
-    def _pixel_values(self, p):
+    def pixel_values(self, p):
         """(face pixels, their fg − bg) of ``p``'s rendering: the image term's per-pixel parts."""
         ev = self.terms.image_evaluator
         pixels, rgb = self.renderer.face_pixels(p)
         d = rgb - self.target[pixels].T
         return pixels, ev.norm - 0.5 * (d * d).sum(0) / (ev.sigma * ev.sigma) - ev.background[pixels]
 
-    def _bad_flips(self, before, after, barriers):
+    def bad_flips(self, before, after, barriers):
         """Add to ``barriers`` (flat pixel → cost) the pixels the step from ``before`` to ``after``
-        (``_pixel_values``) covered or uncovered at a cost above ``FLIP_COST`` nats; True if any
+        (``pixel_values``) covered or uncovered at a cost above ``FLIP_COST`` nats; True if any
         new ones."""
         (p0, v0), (p1, v1) = before, after
         new = np.setdiff1d(p1, p0, assume_unique=True)
@@ -150,7 +150,7 @@ class ModeFinder:
                 added = True
         return added
 
-    def _silhouette_rows(self, lin, blocks, barriers=None):
+    def silhouette_rows(self, lin, blocks, barriers=None):
         """Residuals and Jacobian rows (n, P) of the silhouette's part of the image term, which a
         fixed visibility cannot see. For every face pixel i with a background 4-neighbour o (inside
         the image), moving the outline by e pixels towards o changes the objective in steps of
@@ -222,7 +222,7 @@ class ModeFinder:
         # the light: no prior
         r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
         J = basis.light_jacobian().reshape(-1, 3 * len(L)) / self.sigma
-        d_light = -solve_spd(*self._normal_equations([(r, J)]))
+        d_light = -solve_spd(*self.normal_equations([(r, J)]))
         L = L + d_light.reshape(-1, 3)
         step[s["light"]] = d_light
         if blocks.n_color:
@@ -230,7 +230,7 @@ class ModeFinder:
             # takes beyond it are held at the bound and the rest solved again
             r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
             J = basis.color_jacobian(L).reshape(-1, blocks.n_color) / self.sigma
-            H, g = self._normal_equations([(r, J), (beta, np.eye(blocks.n_color))])
+            H, g = self.normal_equations([(r, J), (beta, np.eye(blocks.n_color))])
             fixed = np.zeros(blocks.n_color, bool)
             d = np.zeros(blocks.n_color)
             for _ in range(3):
@@ -248,7 +248,7 @@ class ModeFinder:
     def steps(self, p, blocks: ParameterBlocks):
         """Generator of :class:`ModeStep` from ``p``; returns (the mode, its log values)."""
         vals = self.values(p)
-        q = self._candidate(lambda: self.project(self.solve_appearance(p, blocks)))
+        q = self.candidate(lambda: self.project(self.solve_appearance(p, blocks)))
         if q is not None:
             qv = self.values(q)
             if sum(qv) > sum(vals):
@@ -257,18 +257,18 @@ class ModeFinder:
         for it in range(1, self.max_iterations + 1):
             if self.renderer.visibility(p).count == 0:      # the face is not in the image
                 break
-            lin, parts = self._parts(p, blocks)
-            H0, g0 = self._normal_equations(parts)
-            before = self._pixel_values(p)
+            lin, parts = self.parts(p, blocks)
+            H0, g0 = self.normal_equations(parts)
+            before = self.pixel_values(p)
             barriers = {}
             accepted, gain = False, 0.0
             for _ in range(MAX_TRIES):
-                H, g = self._normal_equations([self._silhouette_rows(lin, blocks, barriers)])
+                H, g = self.normal_equations([self.silhouette_rows(lin, blocks, barriers)])
                 H, g = _hold_at_bounds(H + H0, g + g0, blocks, p, self.blendshapes)
                 scale = np.diag(H).copy()
                 scale[scale <= 0] = 1.0
                 delta = -solve_spd(H + damping * np.diag(scale), g)
-                q = self._candidate(lambda: self.project(self.solve_appearance(self.project(blocks.apply(p, delta)),
+                q = self.candidate(lambda: self.project(self.solve_appearance(self.project(blocks.apply(p, delta)),
                                                                                blocks)))
                 qv = self.values(q) if q is not None else None
                 if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
@@ -278,7 +278,7 @@ class ModeFinder:
                     break
                 # a step that flipped outline pixels for the worse is tried again with those pinned;
                 # otherwise with more damping
-                if q is None or not self._bad_flips(before, self._pixel_values(q), barriers):
+                if q is None or not self.bad_flips(before, self.pixel_values(q), barriers):
                     damping *= 4.0
             yield ModeStep(it, self.max_iterations, accepted, p, vals[2], vals[0], vals[1], damping)
             small = small + 1 if gain < self.tolerance else 0
@@ -289,7 +289,7 @@ class ModeFinder:
     def project(self, p):
         return project(p, self.blendshapes)
 
-    def _candidate(self, make):
+    def candidate(self, make):
         """The state ``make()`` builds, or None where it is not a valid state: NaN, a camera behind
         the face, or light and albedo that are not physical — a non-positive ambient (SH DC) term
         in a channel, or a negative mean albedo over the face pixels in a channel. (Albedo and light

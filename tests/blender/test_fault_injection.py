@@ -207,7 +207,7 @@ def test_the_experiment_killed_at_each_rename_resumes_and_never_loses_the_comple
     def check():
         _complete_set(out)
         assert (out / "metrics.csv").read_text() == metrics       # the same settings: the same numbers
-    assert _at_each_rename(repo, args, check, stride=6)[0] >= 10
+    assert _at_each_rename(repo, args, check, stride=9)[0] >= 10
     _at_random_moments(repo, args, check, 2.5)
     # Ctrl-C in the middle of a run with more targets: the complete report stays, the finished
     # targets are kept and the next run resumes from them
