@@ -214,7 +214,10 @@ def test_the_experiment_killed_at_each_rename_resumes_and_never_loses_the_comple
     more = [{"2": "3", "10": "300"}.get(a, a) for a in args]
     p = subprocess.Popen([sys.executable, str(repo / "cli.py"), *map(str, more)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)                     # start-up, then about one target of three
+    deadline = time.monotonic() + 120                 # the first of three targets finished, then Ctrl-C
+    while not list((tmp_path / ".Q.partial").glob("targets/target_*.json")):
+        assert p.poll() is None and time.monotonic() < deadline, p.communicate()
+        time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "the same command resumes from it" in err, err
