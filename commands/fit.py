@@ -98,8 +98,7 @@ def _joint(args, images):
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.joint import JointSetup
     from ..core.fitting.setup import FitSetup
-    for flag, given in (("--chains", args.chains > 1), ("--init", args.init), ("--ground-truth", args.ground_truth),
-                        ("--samples", args.opt_samples)):
+    for flag, given in (("--chains", args.chains > 1), ("--init", args.init), ("--ground-truth", args.ground_truth)):
         if given:
             fail(f"{flag} is not available for several photos yet (fit them one by one for it)")
     from ..core.files.model_io import read_model

@@ -21,7 +21,8 @@ length, principal point, distance), SH light, colour transform and expression. T
 
 With one photo use the single fit (:func:`.fitter.fit_steps`): the same seed gives the same fit.
 With ``options.mode_finder`` the joint mode finder (:mod:`.joint_mode`) runs before the chain, on
-the joint least-squares system. Not yet joint: posterior samples (refused by the callers).
+the joint least-squares system. With ``options.samples`` the chain runs on as the single fit's
+sampling phase, each photo's image term at its own temperature: samples of the joint posterior.
 """
 from __future__ import annotations
 
@@ -145,6 +146,7 @@ class JointResult:
     landmark_names: list
     warnings: list
     inconsistent: list = field(default_factory=list)
+    samples: list = field(default_factory=list)     # fitter Samples of state tuples, with options.samples
 
 
 def joint_fit_steps(joint: JointSetup):
@@ -195,9 +197,57 @@ def joint_fit_steps(joint: JointSetup):
         if ok and cur[2] > best_img:
             best, best_img = state, cur[2]
         yield FitStep("image", i, total, name, ok, cur[2], cur[0], cur[1], state, best, best_img, stats)
+    samples = []
+    if o.samples > 0:
+        samples = yield from _joint_sampling(terms, state, cur, inits, best, best_img, rng)
     photo_images = [v[1] for v in terms.photo_values(best)]
     return JointResult(best, best_img, photo_images, stats, inits, [t.names for t in terms.photos],
-                       [n for t in terms.photos for n in t.notes], inconsistent_photos(joint, best))
+                       [n for t in terms.photos for n in t.notes], inconsistent_photos(joint, best), samples)
+
+
+def _joint_sampling(terms: JointTerms, state, cur, inits, best, best_img, rng):
+    """The joint chain run on as the single fit's sampling phase: each photo's image term divided
+    by its own temperature (:func:`.fitter.sample_temperature`), each photo's focal length with
+    the sampling prior around its init's; burn-in (the step sizes adapt), then every
+    ``sample_every``-th state kept as a fitter Sample whose ``params`` is the state tuple. The
+    proposals are the photos' own without the light solver (a deterministic jump)."""
+    from .fitter import Sample, sample_temperature
+    from .pose_init import focal_log_prior
+    o = terms.joint.options
+    temperatures = [sample_temperature(o, s.target) for s in terms.joint.setups]
+    focal0 = [q.camera.focal_length for q in inits]
+
+    def log_image_tempered(st):
+        return float(sum(f(q) / T for f, q, T in zip(terms._image, st, temperatures)))
+
+    def log_prior_sampling(st):
+        return terms.log_prior(st) + sum(focal_log_prior(q.camera.focal_length, f0) for q, f0 in zip(st, focal0))
+    per_photo = [proposals.standard_proposal(t.window_of, None, o.adapt_distance, o.with_focal_length,
+                                             s.expression_kind, o.reference_bugs)      # no solver: reversible moves
+                 for s, t in zip(terms.joint.setups, terms.photos)]
+    total = o.sample_burn_in + o.samples * o.sample_every
+    stats, samples = {}, []
+    values = (cur[0], log_prior_sampling(state), log_image_tempered(state))
+    chain = mh_chain(state, values, [(terms.log_lm, 1.0), (log_prior_sampling, 1.0), (log_image_tempered, 1.0)],
+                     _Steps(per_photo), total, o.sample_burn_in, rng, stats, stages=[(0, 1), (2,)])
+    for j, name, ok, state, vals in chain:
+        k = j - o.sample_burn_in
+        if k > 0 and k % o.sample_every == 0:
+            samples.append(Sample(state, terms.log_image(state), vals[0], vals[1], j))
+        yield FitStep("sample", j, total, name, ok, vals[2], vals[0], vals[1], state, best, best_img, stats)
+    return samples
+
+
+class _Steps(proposals.NamedMixture):
+    """:class:`JointProposal` as a mixture of the photos' proposals, so that the chain's burn-in
+    adapts their step sizes (:func:`.proposals.scale_steps` walks a mixture's leaves)."""
+
+    def __init__(self, per_photo):
+        super().__init__([(1.0, p) for p in per_photo], "joint")
+        self.joint = JointProposal(per_photo)
+
+    def propose(self, state, rng):
+        return self.joint.propose(state, rng)
 
 
 def _joint_mode(terms: JointTerms, state, stats):

@@ -7,7 +7,9 @@ for its image, ``fit.png``, ``albedo.png``, ``compare.png``, ``summary.json``) â
 ``identity.json`` (the shared shape and colour coefficients and the model), ``compare.png``
 (one row per photo: target | fit | 4 Ã— difference), ``trace.csv`` (the joint chain's steps) and
 ``summary.json`` (per photo and in total: landmark and image errors; the photos whose
-landmarks the shared identity cannot explain; iterations, times, acceptance).
+landmarks the shared identity cannot explain; iterations, times, acceptance); with samples of
+the joint posterior also ``samples.h5``, ``uncertainty.png``, ``uncertainty.json``,
+``posterior_mean.rps`` and ``posterior_mean.png`` of the identity in photo 1's frame.
 """
 from __future__ import annotations
 
@@ -93,6 +95,14 @@ class JointRun:
                     w = csv.DictWriter(f, fieldnames=TRACE_COLUMNS, extrasaction="ignore")
                     w.writeheader()
                     w.writerows(self.rows)
+        uncertainty = None
+        if self.joint.options.samples and self.result is not None and self.result.samples:
+            from .fitter import Sample
+            from .outputs import write_uncertainty_outputs
+            first = [Sample(s.params[0], s.log_image, s.log_landmarks, s.log_prior, s.iteration)
+                     for s in self.result.samples]          # the identity, in photo 1's frame
+            uncertainty = write_uncertainty_outputs(out_dir, self.joint.setups[0], best[0], [first], write_png,
+                                                    (self.joint.options.seed,))
         inconsistent = (self.result.inconsistent if self.result is not None
                         else inconsistent_photos(self.joint, best))
         errors = [p["landmark_error_px"] for p in photos if p["landmark_error_px"] is not None]
@@ -101,7 +111,10 @@ class JointRun:
                    "landmark_error_px": float(np.mean(errors)) if errors else None,
                    "avgImageError": float(np.mean([p["avgImageError"] for p in photos])),
                    "inconsistent_photos": [k + 1 for k in inconsistent],
-                   "iterations_done": last.iteration if last is not None and last.phase == "image" else 0,
+                   "samples": uncertainty["samples"] if uncertainty else 0,
+                   "iterations_done": (last.iteration if last is not None and last.phase == "image" else
+                                       self.joint.options.chain_iterations * len(self.joint)
+                                       if last is not None and last.phase == "sample" else 0),
                    "interrupted": self.stopped,
                    "seconds": round((self.ended or time.perf_counter()) - self.started, 2),
                    "best_log_image": last.best_log_image if last is not None else None,

@@ -207,7 +207,8 @@ def test_cli_fits_several_photos_of_one_person_jointly(cli, synthetic_low, tmp_p
         args += ["--image", tmp_path / f"p{k}.png", "--landmarks", tmp_path / f"p{k}.tlms"]
     out = tmp_path / "joint"
     res = cli("fit", synthetic_low["face"], *args, "--out", out, "--iterations", "20", "--landmark-iterations", "20",
-              "--shape-components", "8", "--color-components", "8", "--mode-finder-iterations", "2")
+              "--shape-components", "8", "--color-components", "8", "--mode-finder-iterations", "2",
+              "--samples", "3", "--sample-every", "2", "--sample-burn-in", "10")
     assert res.returncode == 0, res.stderr
     printed = json.loads(res.stdout.strip().splitlines()[-1])
     assert printed["photos"] == 2 and [p["folder"] for p in printed["per_photo"]] == ["photo_01", "photo_02"]
@@ -218,13 +219,16 @@ def test_cli_fits_several_photos_of_one_person_jointly(cli, synthetic_low, tmp_p
     identity = json.loads((out / "identity.json").read_text())
     assert tuple(identity["shape"]) == fits[0].momo.shape and identity["photos"] == 2
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["photos"]) == 2 and summary["inconsistent_photos"] == [] and summary["iterations_done"] == 40
+    assert len(summary["photos"]) == 2 and summary["inconsistent_photos"] == [] and summary["samples"] == 3
+    assert summary["iterations_done"] == 40
+    for f in ("samples.h5", "uncertainty.png", "uncertainty.json", "posterior_mean.rps"):
+        assert (out / f).exists(), f                      # the joint posterior's, in photo 1's frame
     assert read_image(out / "compare.png").shape == (96 + 128, 3 * 128, 4)
     phases = {line.split(",")[0] for line in (out / "trace.csv").read_text().splitlines()[1:]}
-    assert {"landmarks", "mode", "init", "image"} <= phases
+    assert {"landmarks", "mode", "init", "image", "sample"} <= phases
     manifest = json.loads((out / "manifest.json").read_text())
     assert "photo_02/fit.rps" in manifest["files"] and len(manifest["inputs"]["images"]) == 2
-    for extra, message in ((["--samples", "5"], "--samples is not available for several photos yet"),
+    for extra, message in ((["--chains", "2", "--samples", "2"], "--chains is not available for several photos yet"),
                            (["--landmarks", tmp_path / "p0.tlms"], "2 --image and 3 --landmarks: give them in pairs")):
         bad = cli("fit", synthetic_low["face"], *args, *extra, "--out", tmp_path / "bad")
         assert bad.returncode == 1 and message in bad.stderr.strip().splitlines()[-1], bad.stderr

@@ -124,3 +124,25 @@ def test_three_views_jointly_beat_the_best_single_view(face):
     print("single (best view)", single_errors, "\njoint", joint_errors)
     joint_med, single_med = np.median(joint_errors, axis=0), np.median(single_errors, axis=0)
     assert (joint_med < 0.8 * single_med).all(), (joint_med, single_med)
+
+
+@pytest.mark.slow
+def test_the_joint_posterior_pins_the_shape_down_more_than_one_photo(face):
+    """Posterior samples (default temperature) of the frontal photo alone and of the three views
+    jointly, seed 100: the shape's spread (model frame, the identity alone) is narrower jointly,
+    most of all on the sides the frontal photo sees worst."""
+    from momo_prt.core.uncertainty import posterior
+    opts = FitOptions(iterations=200, landmark_iterations=200, n_shape=12, n_color=12, seed=1, mode_finder=True,
+                      samples=40, sample_every=5, sample_burn_in=300)
+    warnings.simplefilter("ignore")
+    setups, truth, _ = views(face, 100, opts)
+    single = run_fit(setups[1])
+    joint = run_joint_fit(JointSetup(setups))
+    assert len(joint.samples) == 40 and len({s.params[0].momo.shape for s in joint.samples}) > 5
+    one = posterior.summarise(face, single.best, [single.samples])
+    both = posterior.summarise(face, joint.best[1], [[s.params[1] for s in joint.samples]])
+    a, b = one.model_position_std, both.model_position_std
+    x = face.shape_points()[:, 0]
+    sides = np.abs(x) > 30
+    print("median std one photo", np.median(a), "three", np.median(b), "sides", np.median(a[sides]), np.median(b[sides]))
+    assert np.median(b) < 0.8 * np.median(a) and np.median(b[sides]) < 0.8 * np.median(a[sides])
