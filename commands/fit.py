@@ -6,6 +6,7 @@ fit never replaces a complete earlier one (it goes to ``<out>.interrupted``).
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -18,10 +19,13 @@ from .common import blender_images, deferred_interrupt, fail, progress_printer
 def add_parser(sub):
     s = sub.add_parser("fit", help="fit the model to a photo and its landmarks (Metropolis-Hastings)")
     s.add_argument("model")
-    s.add_argument("--image", required=True, action="append",
-                   help="target photo (PNG/JPEG); several --image/--landmarks pairs: photos of one person, "
+    s.add_argument("--image", required=True, action=_Photo, dest="photos",
+                   help="target photo (PNG/JPEG); several --image [--landmarks] pairs: photos of one person, "
                         "fitted jointly (one identity, each photo its own pose, camera, light and expression)")
-    s.add_argument("--landmarks", required=True, action="append", help="target landmarks, TLMS 2D (pixels)")
+    s.add_argument("--landmarks", action=_PhotoLandmarks, dest="photos",
+                   help="the target landmarks of the --image before it, TLMS 2D (pixels)")
+    s.add_argument("--detect-landmarks", action="store_true",
+                   help="detect the landmarks of every photo given without --landmarks (offline detector)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--transfer-model", help="fit with self-shadowing (PRT); use the deluminated model")
     options.add_arguments(s)
@@ -34,6 +38,52 @@ def add_parser(sub):
     s.set_defaults(func=run)
 
 
+class _Photo(argparse.Action):
+    """--image: a new photo, [image, landmarks or None]; landmarks given before it are its own."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        photos = list(getattr(namespace, self.dest, None) or [])
+        pending = getattr(namespace, "_pending_landmarks", None)
+        photos.append([value, pending])
+        namespace._pending_landmarks = None
+        setattr(namespace, self.dest, photos)
+
+
+class _PhotoLandmarks(argparse.Action):
+    """--landmarks: the landmarks of the last --image (or of the next, when given first)."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        photos = list(getattr(namespace, self.dest, None) or [])
+        if photos and photos[-1][1] is None:
+            photos[-1][1] = value
+            setattr(namespace, self.dest, photos)
+        elif getattr(namespace, "_pending_landmarks", None) is None:
+            namespace._pending_landmarks = value
+        else:
+            parser.error("--landmarks given twice without an --image between them")
+
+
+def _resolve_photos(args, images):
+    """(images, landmarks) of the photos: each TLMS path, or with --detect-landmarks the
+    detector's landmarks (names the model knows) for photos given without."""
+    from ..core.files.model_io import read_model
+    if getattr(args, "_pending_landmarks", None) is not None:
+        fail(f"--landmarks {args._pending_landmarks}: no --image after it")
+    paths, marks, names = [], [], None
+    for k, (image, lms) in enumerate(args.photos, 1):
+        if lms is None:
+            if not args.detect_landmarks:
+                fail(f"photo {k} ({image}): no --landmarks (give its TLMS file, or --detect-landmarks)")
+            from ..core.detection import detector
+            names = names if names is not None else set(read_model(args.model).landmarks)
+            found = detector.detect(images.read_image(image), names=names, source=image).tlms()
+            lms = [(lm.name, tuple(lm.point), lm.visible) for lm in found]
+            print(f"note: photo {k} ({image}): {len(lms)} landmarks detected", file=sys.stderr)
+        paths.append(image)
+        marks.append(lms)
+    return paths, marks
+
+
 def run(args):
     from ..core.files import params_io
     from ..core.files.output_set import OutputSet
@@ -41,8 +91,7 @@ def run(args):
     from ..core.fitting.inputs import FitInputs
     from ..core.fitting.setup import FitSetup
     images = blender_images("fit")
-    if len(args.image) != len(args.landmarks):
-        fail(f"{len(args.image)} --image and {len(args.landmarks)} --landmarks: give them in pairs, in order")
+    args.image, args.landmarks = _resolve_photos(args, images)
     if args.opt_mode_finder is None:
         args.opt_mode_finder = len(args.image) > 1
     if len(args.image) > 1:

@@ -229,6 +229,6 @@ def test_cli_fits_several_photos_of_one_person_jointly(cli, synthetic_low, tmp_p
     manifest = json.loads((out / "manifest.json").read_text())
     assert "photo_02/fit.rps" in manifest["files"] and len(manifest["inputs"]["images"]) == 2
     for extra, message in ((["--chains", "2", "--samples", "2"], "--chains is not available for several photos yet"),
-                           (["--landmarks", tmp_path / "p0.tlms"], "2 --image and 3 --landmarks: give them in pairs")):
+                           (["--landmarks", tmp_path / "p0.tlms"], "p0.tlms: no --image after it")):
         bad = cli("fit", synthetic_low["face"], *args, *extra, "--out", tmp_path / "bad")
-        assert bad.returncode == 1 and message in bad.stderr.strip().splitlines()[-1], bad.stderr
+        assert bad.returncode in (1, 2) and message in bad.stderr.strip().splitlines()[-1], bad.stderr

@@ -271,3 +271,21 @@ def test_loading_points_keeps_one_image_of_the_photo(photo, tmp_path):
     bpy.ops.momo_prt.detect_landmarks()
     same = [i for i in bpy.data.images if bpy.path.abspath(i.filepath) == photo]
     assert len(same) == 1, [i.name for i in same]
+
+
+def test_fit_detects_the_landmarks_of_photos_given_without(photo, synthetic_low, cli, tmp_path):
+    """--detect-landmarks: each photo without --landmarks gets the detector's; one photo (the
+    single fit) and two (the astronaut and her mirror image, jointly); without the flag one line."""
+    from PIL import Image
+    Image.open(photo).convert("RGB").transpose(Image.FLIP_LEFT_RIGHT).save(tmp_path / "mirror.png")
+    common = ["--iterations", "5", "--landmark-iterations", "10", "--shape-components", "5", "--color-components",
+              "5", "--no-mode-finder"]
+    r = cli("fit", synthetic_low["face"], "--image", photo, "--detect-landmarks", "--out", tmp_path / "one", *common)
+    assert r.returncode == 0 and "photo 1 (" in r.stderr and "landmarks detected" in r.stderr, r.stderr
+    r = cli("fit", synthetic_low["face"], "--image", photo, "--image", tmp_path / "mirror.png", "--detect-landmarks",
+            "--out", tmp_path / "two", *common)
+    assert r.returncode == 0 and r.stderr.count("landmarks detected") == 2, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["photos"] == 2
+    r = cli("fit", synthetic_low["face"], "--image", photo, "--out", tmp_path / "none", *common)
+    assert r.returncode == 1 and r.stderr.strip().splitlines()[-1].endswith(
+        "no --landmarks (give its TLMS file, or --detect-landmarks)"), r.stderr
