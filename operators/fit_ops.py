@@ -187,7 +187,10 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             p.fit_inputs = c["inputs"].to_json()
             p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
                                 setup.options.chain_iterations if state["phase"] in ("polish", "sample") else 0)
-            self._write_uncertainty(obj, setup, params, state.get("samples"))
+            samples = state.get("samples")
+            if joint is not None and samples:          # the joint posterior, seen from the shown photo
+                samples = [s[k] for s in samples]
+            self._write_uncertainty(obj, setup, params, samples)
             p.fit_log_likelihood = (state["best_log_image"] if state["phase"] in ("mode", "init", "image", "polish")
                                     else 0.0)
             p.fit_image_error = avg_image_error(renderer.render(params), setup.target)

@@ -113,6 +113,8 @@ def joint_fit_progress(joint, error_seconds: float = 0.5):
         except StopIteration as stop:
             final = state(step, stop.value.best, force=True)
             final["inconsistent"] = list(stop.value.inconsistent)
+            if stop.value.samples:       # per sample, every photo's parameters
+                final["samples"] = [[to_json(q) for q in s.params] for s in stop.value.samples]
             return final
         shown = errors[0].value
         yield (step.iteration, max(step.total, 1), step_text(step, shown) + f" {len(joint)} photos ·",

@@ -130,6 +130,7 @@ def test_a_joint_fit_of_three_photos_gives_one_face_and_a_camera_per_photo(synth
     s = bpy.context.scene.momo_prt
     s.fit_shape_components, s.fit_color_components = 8, 8
     s.fit_mode_finder, s.fit_mode_finder_iterations = True, 3
+    s.fit_samples, s.fit_sample_every, s.fit_sample_burn_in = 4, 2, 10
     for image, lms in paths[1:]:
         assert bpy.ops.momo_prt.photo_add() == {"FINISHED"}
         s.fit_photos[-1].image, s.fit_photos[-1].landmarks = image, lms
@@ -141,6 +142,7 @@ def test_a_joint_fit_of_three_photos_gives_one_face_and_a_camera_per_photo(synth
     assert len({f.momo.shape for f in fits}) == 1 and fits[1].pose.yaw < 0 < fits[2].pose.yaw
     assert [(f.image_size.width, f.image_size.height) for f in fits] == [(128, 128), (144, 112), (112, 144)]
     np.testing.assert_allclose(faces.read_points(obj.data), model.shape_points(fits[0].momo.shape), atol=1e-3)
+    assert len(json.loads(obj.momo_prt.fit_samples)) == 4 and "shape_std" in obj.data.attributes   # joint posterior
     # each photo's camera sees the face (placed by photo 1) as its photo does: camera⁻¹ · face the same
     face_world = np.array(obj.matrix_world)
     for k, f in enumerate(fits):
