@@ -35,6 +35,7 @@ import numpy as np
 from . import evaluators, proposals
 from .chain import mh_chain
 from .fitter import FitStep, FitTerms, landmark_initialisation
+from .joint_mode import JointModeFinder
 from .pose_init import FOCAL_LOG_SDEV
 
 # a photo whose landmark error after the fit is this many times the others' median (and more
@@ -252,7 +253,6 @@ class _Steps(proposals.NamedMixture):
 
 def _joint_mode(terms: JointTerms, state, stats):
     """The joint mode finder (:mod:`.joint_mode`) from ``state``; its steps as FitSteps "mode"."""
-    from .joint_mode import JointModeFinder
     finder = JointModeFinder(terms, terms.joint.options.mode_finder_iterations)
     steps = finder.steps(state)
     while True:

@@ -20,7 +20,6 @@ import numpy as np
 
 from .mode_finder import (INITIAL_DAMPING, MAX_TRIES, STALL_ITERATIONS, TOLERANCE, ModeFinder, ModeStep,
                           blocks_of, prior_scale, project, solve_spd)
-from .joint import with_identity
 
 
 class JointModeFinder:
@@ -96,7 +95,7 @@ class JointModeFinder:
                 return None
             out.append(moved)
         shape, color = out[0].momo.shape, out[0].momo.color          # equal in every photo (shared columns)
-        return tuple(with_identity(q, shape, color) for q in out)
+        return tuple(q.with_momo(q.momo.copy_with(shape=shape, color=color)) for q in out)
 
     def steps(self, state):
         """Generator of :class:`.mode_finder.ModeStep` (``params``: the state tuple) from

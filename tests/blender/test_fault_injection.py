@@ -20,7 +20,7 @@ import pytest
 
 from momo_prt.core.files.output_set import is_complete, read_manifest
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.lane_b]      # long: CI runs it in lane B (./run)
 
 
 @pytest.fixture(scope="module")

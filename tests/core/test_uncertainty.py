@@ -405,6 +405,7 @@ def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b          # the longest test: CI runs it in lane B (./run)
 def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nominal(face, in_two_processes):
     """The calibration, on 12 held-out targets (``calibration_targets(face, 12, 200)``;
     the default effective pixels were chosen on seed 100's): with the default sampling settings
