@@ -11,6 +11,7 @@ Exit status: 0 success, 2 bad arguments (with usage), 1 on an error, reported as
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import warnings
 
@@ -65,6 +66,9 @@ def main(argv=None) -> int:
         if args.command in BLENDER_COMMANDS and not _start_blender():
             print("error: interrupted", file=sys.stderr)
             return 130
+        # Ctrl-C as KeyboardInterrupt in every command: some bpy wheels (4.2) leave SIGINT at its
+        # default action after their start-up, which kills the process without a word
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         return args.func(args)
     except KeyboardInterrupt:
         end_progress_line()
