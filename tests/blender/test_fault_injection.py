@@ -212,10 +212,11 @@ def test_the_experiment_killed_at_each_rename_resumes_and_never_loses_the_comple
     # Ctrl-C in the middle of a run with more targets: the complete report stays, the finished
     # targets are kept and the next run resumes from them
     more = [{"2": "3", "10": "300"}.get(a, a) for a in args]
+    started = time.time()               # a target this run finished (killed runs may have left some)
     p = subprocess.Popen([sys.executable, str(repo / "cli.py"), *map(str, more)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120                 # the first of three targets finished, then Ctrl-C
-    while not list((tmp_path / ".Q.partial").glob("targets/target_*.json")):
+    while not [f for f in (tmp_path / ".Q.partial").glob("targets/target_*.json") if f.stat().st_mtime > started]:
         assert p.poll() is None and time.monotonic() < deadline, p.communicate()
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
