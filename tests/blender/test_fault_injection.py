@@ -89,6 +89,18 @@ def _at_random_moments(repo, args, check, seconds, n=2, seed=0):
         check()
 
 
+def _newer(paths, since):
+    """The paths modified after ``since`` (a file removed meanwhile is not)."""
+    out = []
+    for f in paths:
+        try:
+            if f.stat().st_mtime > since:
+                out.append(f)
+        except FileNotFoundError:
+            pass
+    return out
+
+
 def _complete_set(out):
     """``out`` is a complete set (an interrupted run's too): manifest complete, every file as
     listed, nothing else."""
@@ -216,7 +228,7 @@ def test_the_experiment_killed_at_each_rename_resumes_and_never_loses_the_comple
     p = subprocess.Popen([sys.executable, str(repo / "cli.py"), *map(str, more)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120                 # the first of three targets finished, then Ctrl-C
-    while not [f for f in (tmp_path / ".Q.partial").glob("targets/target_*.json") if f.stat().st_mtime > started]:
+    while not _newer((tmp_path / ".Q.partial").glob("targets/target_*.json"), started):
         assert p.poll() is None and time.monotonic() < deadline, p.communicate()
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
