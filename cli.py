@@ -29,8 +29,12 @@ def load_package(name="momo_prt"):
 
 
 if __name__ == "__main__":
-    commands = importlib.import_module(load_package().__name__ + ".commands")
-    code = commands.main()
+    try:
+        commands = importlib.import_module(load_package().__name__ + ".commands")
+        code = commands.main()
+    except KeyboardInterrupt:            # Ctrl-C while the modules load, before the command runs
+        print("error: interrupted", file=sys.stderr)
+        code = 130
     sys.stdout.flush()
     sys.stderr.flush()
     # multiprocessing (process pools: --jobs, --chains) registers this script's module again as

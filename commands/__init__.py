@@ -62,13 +62,14 @@ def main(argv=None) -> int:
         return int(e.code or 0)
     # the core's notes (e.g. landmarks the model does not know) as one line each
     warnings.showwarning = lambda message, *a, **k: print(f"note: {message}", file=sys.stderr)
+    inherited = signal.getsignal(signal.SIGINT)      # SIG_IGN for a job started in the background
     try:
         if args.command in BLENDER_COMMANDS and not _start_blender():
             print("error: interrupted", file=sys.stderr)
             return 130
         # Ctrl-C as KeyboardInterrupt in every command: some bpy wheels (4.2) leave SIGINT at its
         # default action after their start-up, which kills the process without a word
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, signal.SIG_IGN if inherited == signal.SIG_IGN else signal.default_int_handler)
         return args.func(args)
     except KeyboardInterrupt:
         end_progress_line()
