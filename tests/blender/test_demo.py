@@ -6,6 +6,7 @@ import pytest
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b          # long beside the other lane: CI runs it in lane B (./run)
 def test_demo_runs_the_whole_pipeline(repo, tmp_path):
     out = tmp_path / "demo"
     r = subprocess.run([sys.executable, str(repo / "tools" / "demo.py"), "--out", str(out), "--level", "low",
