@@ -21,7 +21,8 @@ length, principal point, distance), SH light, colour transform and expression. T
 
 With one photo use the single fit (:func:`.fitter.fit_steps`): the same seed gives the same fit.
 With ``options.mode_finder`` the joint mode finder (:mod:`.joint_mode`) runs before the chain, on
-the joint least-squares system. With ``options.samples`` the chain runs on as the single fit's
+the joint least-squares system, and polishes the chain's best after it (kept if its image
+likelihood is higher), as in the single fit. With ``options.samples`` the chain runs on as the single fit's
 sampling phase, each photo's image term at its own temperature: samples of the joint posterior.
 """
 from __future__ import annotations
@@ -198,6 +199,10 @@ def joint_fit_steps(joint: JointSetup):
         if ok and cur[2] > best_img:
             best, best_img = state, cur[2]
         yield FitStep("image", i, total, name, ok, cur[2], cur[0], cur[1], state, best, best_img, stats)
+    if o.mode_finder and total > 0:      # the polish, as the single fit's: the mode finder from the chain's best
+        polished = yield from _joint_mode(terms, best, stats, "polish", (best, best_img))
+        if terms.log_image(polished) > best_img:
+            best, best_img = polished, terms.log_image(polished)
     samples = []
     if o.samples > 0:
         samples = yield from _joint_sampling(terms, state, cur, inits, best, best_img, rng)
@@ -251,8 +256,11 @@ class _Steps(proposals.NamedMixture):
         return self.joint.propose(state, rng)
 
 
-def _joint_mode(terms: JointTerms, state, stats):
-    """The joint mode finder (:mod:`.joint_mode`) from ``state``; its steps as FitSteps "mode"."""
+def _joint_mode(terms: JointTerms, state, stats, phase="mode", image_best=None):
+    """The joint mode finder (:mod:`.joint_mode`) from ``state``; its steps as FitSteps of
+    ``phase`` ("mode" before the chain, "polish" from its best after it). Their ``best``: the
+    step's state — or, given ``image_best`` (state, log image), the better of the two by image
+    likelihood (the fit's best as the chain counts it)."""
     finder = JointModeFinder(terms, terms.joint.options.mode_finder_iterations)
     steps = finder.steps(state)
     while True:
@@ -260,10 +268,14 @@ def _joint_mode(terms: JointTerms, state, stats):
             step = next(steps)
         except StopIteration as stop:
             return stop.value[0]
-        acc, tried = stats.get("mode:mode", (0, 0))
-        stats["mode:mode"] = [acc + int(step.accepted), tried + 1]
-        yield FitStep("mode", step.iteration, step.total, "mode:mode", step.accepted, step.log_image,
-                      step.log_landmarks, step.log_prior, step.params, step.params, step.log_image, stats)
+        key = f"mode:{phase}"
+        acc, tried = stats.get(key, (0, 0))
+        stats[key] = [acc + int(step.accepted), tried + 1]
+        shown = (step.params, step.log_image)
+        if image_best is not None and image_best[1] >= shown[1]:
+            shown = image_best
+        yield FitStep(phase, step.iteration, step.total, key, step.accepted, step.log_image,
+                      step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
 
 
 def joint_landmark_fit(joint: JointSetup, terms: JointTerms, states):

@@ -114,7 +114,7 @@ class JointRun:
                    "samples": uncertainty["samples"] if uncertainty else 0,
                    "iterations_done": (last.iteration if last is not None and last.phase == "image" else
                                        self.joint.options.chain_iterations * len(self.joint)
-                                       if last is not None and last.phase == "sample" else 0),
+                                       if last is not None and last.phase in ("sample", "polish") else 0),
                    "interrupted": self.stopped,
                    "seconds": round((self.ended or time.perf_counter()) - self.started, 2),
                    "best_log_image": last.best_log_image if last is not None else None,

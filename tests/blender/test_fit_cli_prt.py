@@ -225,7 +225,7 @@ def test_cli_fits_several_photos_of_one_person_jointly(cli, synthetic_low, tmp_p
         assert (out / f).exists(), f                      # the joint posterior's, in photo 1's frame
     assert read_image(out / "compare.png").shape == (96 + 128, 3 * 128, 4)
     phases = {line.split(",")[0] for line in (out / "trace.csv").read_text().splitlines()[1:]}
-    assert {"landmarks", "mode", "init", "image", "sample"} <= phases
+    assert {"landmarks", "mode", "init", "image", "polish", "sample"} <= phases
     manifest = json.loads((out / "manifest.json").read_text())
     assert "photo_02/fit.rps" in manifest["files"] and len(manifest["inputs"]["images"]) == 2
     for extra, message in ((["--chains", "2", "--samples", "2"], "--chains is not available for several photos yet"),
