@@ -63,7 +63,8 @@ def main():
     args = ap.parse_args()
     package()
     warnings.simplefilter("ignore")
-    from momo_prt.core.fitting.joint import JointSetup, run_joint_fit
+    from momo_prt.core.fitting.joint import JointSetup
+    from momo_prt.core.fitting.joint_run import run_joint_fit
     from momo_prt.core.fitting.options import FitOptions
     from momo_prt.core.fitting.run import run_fit
     from momo_prt.core.model.synthetic import synthesize

@@ -339,17 +339,5 @@ def inconsistent_photos(joint: JointSetup, best) -> list:
     return out
 
 
-def run_joint_fit(joint: JointSetup, on_step=None) -> JointResult:
-    """The joint fit run to the end (``on_step(step)`` on every step)."""
-    gen = joint_fit_steps(joint)
-    while True:
-        try:
-            step = next(gen)
-        except StopIteration as stop:
-            return stop.value
-        if on_step is not None:
-            on_step(step)
-
-
 __all__ = ["JointProposal", "JointResult", "JointSetup", "JointTerms", "inconsistent_photos", "joint_fit_steps",
-           "run_joint_fit", "with_identity"]
+           "with_identity"]

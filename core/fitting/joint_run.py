@@ -23,49 +23,26 @@ import numpy as np
 from ..files.atomic import atomic_path, atomic_write_text
 from .joint import joint_fit_steps
 from .outputs import TRACE_COLUMNS, compare_image, trace_row, write_fit_outputs
+from .run import FitRun
 
 
-class JointRun:
-    """One run of a joint fit; :meth:`stop` ends it after the current step, keeping the best."""
+class JointRun(FitRun):
+    """One run of a joint fit: :class:`.run.FitRun`'s loop (steps, run, stop keeping the best) over
+    :func:`.joint.joint_fit_steps`."""
 
     def __init__(self, joint, trace: bool = False):
         self.joint, self.trace = joint, trace
         self.rows, self.last, self.result = [], None, None
         self.stopped = self._stop = False
-        self.started = self.ended = None
+        self.started = self.image_chain_started = self.ended = None
 
-    def stop(self):
-        self._stop = True
+    def _engine(self):
+        return joint_fit_steps(self.joint)
 
-    def run(self, on_step=None):
-        """Run to the end or until :meth:`stop`; the JointResult, or None when stopped."""
-        self.started = time.perf_counter()
-        gen = joint_fit_steps(self.joint)
-        try:
-            while True:
-                if self._stop:
-                    gen.close()
-                    self.stopped = True
-                    return None
-                try:
-                    step = next(gen)
-                except StopIteration as stop:
-                    self.result = stop.value
-                    return self.result
-                self.last = step
-                if self.trace and step.phase != "pose":
-                    self.rows.append(trace_row(step))
-                if on_step is not None:
-                    on_step(step)
-        finally:
-            self.ended = time.perf_counter()
-
-    @property
-    def best(self):
-        """One render parameter per photo: the result's best, or the last step's when stopped."""
-        if self.result is not None:
-            return self.result.best
-        return self.last.best if self.last is not None else None
+    def _record(self, step):
+        self.last = step
+        if self.trace and step.phase != "pose":
+            self.rows.append(trace_row(step))
 
     def write(self, out_dir, write_png, *, model_uri="", images=()) -> dict:
         """The joint fit's folder (module docstring); returns the summary written."""
@@ -124,6 +101,11 @@ class JointRun:
         return summary
 
 
+def run_joint_fit(joint, on_step=None):
+    """The joint fit run to the end (``on_step(step)`` on every step); its JointResult."""
+    return JointRun(joint).run(on_step)
+
+
 def estimated_bytes(joint) -> int:
     """A generous bound on the folder's bytes: each photo's single-fit files, its compare row again
     and the joint trace."""
@@ -132,4 +114,4 @@ def estimated_bytes(joint) -> int:
                + 400 * joint.options.chain_iterations * len(joint))
 
 
-__all__ = ["JointRun", "estimated_bytes"]
+__all__ = ["JointRun", "estimated_bytes", "run_joint_fit"]

@@ -41,7 +41,7 @@ class FitRun:
     def steps(self):
         """The engine's FitSteps, recorded; returns the FitResult, or None when stopped."""
         self.started = self.image_chain_started = time.perf_counter()
-        gen = fit_steps(self.setup)
+        gen = self._engine()
         try:
             while True:
                 if self._stop:
@@ -57,6 +57,10 @@ class FitRun:
                 yield step
         finally:
             self.ended = time.perf_counter()
+
+    def _engine(self):
+        """The generator of steps this run drives (the fit engine)."""
+        return fit_steps(self.setup)
 
     def run(self, on_step=None):
         """Run to the end, or until :meth:`stop` (``on_step(step)`` on every step); the

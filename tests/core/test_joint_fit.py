@@ -8,7 +8,8 @@ import warnings
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.joint import JointProposal, JointSetup, JointTerms, inconsistent_photos, run_joint_fit
+from momo_prt.core.fitting.joint import JointProposal, JointSetup, JointTerms, inconsistent_photos
+from momo_prt.core.fitting.joint_run import run_joint_fit
 from momo_prt.core.fitting.options import FitOptions
 from momo_prt.core.fitting.run import run_fit
 from momo_prt.core.fitting.setup import FitSetup
