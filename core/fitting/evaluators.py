@@ -62,22 +62,47 @@ class ImageEvaluator:
 
     The background of every target pixel is computed once; a rendering is then scored
     on its face pixels only: Σ α·(fg − bg) with α = 1 on face pixels.
+
+    ``broad_sigma`` (the mode finder's sharpened likelihood, :func:`.fitter._sharpen`): the
+    foreground is the better of two Gaussians, σ and ``broad_sigma`` — a pixel explained to
+    about σ counts at σ, one far off (an outline pixel the rendering covers wrongly) costs what it
+    does at ``broad_sigma``, not the (broad/σ)² times more a single small σ would charge.
     """
 
-    def __init__(self, target_rgba: np.ndarray, sigma: float = 0.043, reference_bugs: bool = False):
+    def __init__(self, target_rgba: np.ndarray, sigma: float = 0.043, reference_bugs: bool = False,
+                 broad_sigma: float | None = None):
         t = np.asarray(target_rgba, np.float64)
         self.height, self.width = t.shape[:2]
         self.target = t[..., :3].reshape(-1, 3)
         self.sigma = float(sigma)
         self.norm = gaussian_pixel_norm(sigma, reference_bugs)
+        self.broad = None if broad_sigma is None else (float(broad_sigma),
+                                                       gaussian_pixel_norm(broad_sigma, reference_bugs))
         self.background = HistogramBackground(t).log_value(self.target)      # (H·W,)
+
+    def foreground(self, d2: np.ndarray) -> np.ndarray:
+        """Foreground log densities of pixels whose squared RGB differences (summed over the
+        channels) are ``d2``."""
+        fg = self.norm - 0.5 * d2 / (self.sigma * self.sigma)
+        if self.broad is not None:
+            s, norm = self.broad
+            fg = np.maximum(fg, norm - 0.5 * d2 / (s * s))
+        return fg
+
+    def pixel_sigma(self, d2: np.ndarray) -> np.ndarray:
+        """Per pixel, the σ of the Gaussian its foreground takes (:meth:`foreground`)."""
+        sigma = np.full(np.shape(d2), self.sigma)
+        if self.broad is not None:
+            s, norm = self.broad
+            sigma[norm - 0.5 * d2 / (s * s) > self.norm - 0.5 * d2 / (self.sigma * self.sigma)] = s
+        return sigma
 
     def log_value_fragments(self, pixels: np.ndarray, rgb_rows: np.ndarray) -> float:
         """Likelihood of a rendering given as face pixels (K,) and their colours (3, K)."""
         if pixels.size == 0:
             return -math.inf
         d = rgb_rows - self.target[pixels].T
-        fg = self.norm - 0.5 * (d * d).sum(0) / (self.sigma * self.sigma)
+        fg = self.foreground((d * d).sum(0))
         return float((fg - self.background[pixels]).sum())
 
     def log_value(self, rendering_rgba: np.ndarray) -> float:
@@ -86,7 +111,7 @@ class ImageEvaluator:
         if alpha.sum() == 0:
             return -math.inf
         d = r[:, :3] - self.target
-        fg = self.norm - 0.5 * (d * d).sum(1) / (self.sigma * self.sigma)
+        fg = self.foreground((d * d).sum(1))
         return float((alpha * (fg - self.background)).sum())
 
 

@@ -43,6 +43,10 @@ from .mode_finder import ModeFinder, blocks_of
 from .pose_init import FOCAL_LOG_SDEV, focal_log_prior, pose_initialization_steps
 from .setup import FitSetup
 
+SHARPEN_RATIO = 0.7      # sharpen while the mode's residual σ̂ is below this × the σ searched with
+SHARPEN_FLOOR = 0.004    # σ̂ at least about one 8-bit step (1/255): residuals below are quantisation
+SHARPEN_STAGES = 4       # at most this many sharpened searches
+
 __all__ = ["FitStep", "FitResult", "Sample", "fit_steps", "landmark_initialisation"]
 
 
@@ -139,12 +143,19 @@ class FitTerms:
     """The fit's log terms (natural logs) and landmark windows over one setup: landmarks
     (σ = ``lm_sdev`` px), the N(0, 1) coefficient prior, the image likelihood, the SH light solver."""
 
-    def __init__(self, setup: FitSetup):
+    def __init__(self, setup: FitSetup, pixel_sdev: float | None = None, broad_sdev: float | None = None):
         o = setup.options
         self.setup, self.options = setup, o
         self.names, self.target_xy, self.notes = setup.landmark_data
         self.lm_model = setup.landmark_model
-        self._image = evaluators.ImageEvaluator(setup.target, o.pixel_sdev, o.reference_bugs)
+        self.pixel_sdev = float(pixel_sdev or o.pixel_sdev)
+        self._image = evaluators.ImageEvaluator(setup.target, self.pixel_sdev, o.reference_bugs, broad_sdev)
+
+    def sharpened(self, pixel_sdev: float) -> "FitTerms":
+        """The same terms with the image likelihood's σ ``pixel_sdev`` for the pixels explained to
+        about that, the fit's σ for the rest (:class:`.evaluators.ImageEvaluator` ``broad_sigma``;
+        the mode finder's sharpening)."""
+        return FitTerms(self.setup, pixel_sdev, self.options.pixel_sdev)
 
     @property
     def image_evaluator(self) -> evaluators.ImageEvaluator:
@@ -191,16 +202,29 @@ def fit_steps(setup: FitSetup):
         starts = [p, pose_p]
     if o.with_shl_optimizer:
         p = p.with_environment_map(terms.solve_light(p, None, rng))
+    judge = terms
     if o.mode_finder:
-        p = yield from _mode_search(terms, _mode_starts(terms, p, starts), stats)
+        p, judge = yield from _mode_search(terms, _mode_starts(terms, p, starts), stats)
+    mode = p
     p, cur, best, best_img, best_post, best_post_val = yield from _image_chain(terms, p, rng, stats)
     if o.mode_finder and o.chain_iterations > 0:
-        polished = yield from _mode_search(terms, [best_post], stats, "polish", (best, best_img))
-        values = (terms.log_lm(polished), terms.log_prior(polished), terms.log_image(polished))
-        if sum(values) > best_post_val:
-            best_post, best_post_val = polished, sum(values)
-        if values[2] > best_img:
-            best, best_img = polished, values[2]
+        polished, polish_judge = yield from _mode_search(terms, [best_post], stats, "polish", (best, best_img))
+        if polish_judge.pixel_sdev < judge.pixel_sdev:
+            judge = polish_judge
+        if judge is terms:
+            values = (terms.log_lm(polished), terms.log_prior(polished), terms.log_image(polished))
+            if sum(values) > best_post_val:
+                best_post, best_post_val = polished, sum(values)
+            if values[2] > best_img:
+                best, best_img = polished, values[2]
+    if judge is not terms:
+        # sharpened: the result is the state the sharpened likelihood prefers among the mode, the
+        # chain's best and the polish (at the fit's σ the chain can drift along the flat posterior)
+        candidates = [mode, best, best_post] + ([polished] if o.chain_iterations > 0 else [])
+        best = max(candidates, key=judge.log_image)
+        best_post = max(candidates, key=lambda q: judge.log_lm(q) + judge.log_prior(q) + judge.log_image(q))
+        best_img = terms.log_image(best)
+        best_post_val = terms.log_lm(best_post) + terms.log_prior(best_post) + terms.log_image(best_post)
     samples = []
     if o.samples > 0:
         samples, sample_stats = yield from _sampling(terms, p, cur, start, best, best_img, rng)
@@ -269,23 +293,25 @@ def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
     log posterior. Its steps are FitSteps of phase ``phase`` ("mode" before the image chain,
     "polish" from the chain's best after it), counted over all starts. Their ``best``: the best
     mode so far by posterior — or, given ``image_best`` (state, log image), the better of the two
-    by image likelihood (the fit's best as the chain counts it)."""
+    by image likelihood (the fit's best as the chain counts it).
+
+    With ``options.mode_finder_sharpen`` the search is then sharpened (:func:`_sharpen`). Returns
+    (the mode, the terms it was last searched with: ``terms``, or sharpened ones).""" 
     o = terms.options
     finder = ModeFinder(terms, o.mode_finder_iterations)
-    total = len(starts) * o.mode_finder_iterations
+    sharpen = o.mode_finder_sharpen
+    total = (len(starts) + (SHARPEN_STAGES if sharpen else 0)) * o.mode_finder_iterations
     best, best_val, best_image = None, -math.inf, -math.inf
     key = f"mode:{phase}"
     for k, start in enumerate(starts):
-        blocks = blocks_of(terms.setup, start)
-        steps = finder.steps(start, blocks)
+        steps = finder.steps(start, blocks_of(terms.setup, start))
         while True:
             try:
                 step = next(steps)
             except StopIteration as stop:
                 mode, vals = stop.value
                 break
-            acc, tried = stats.get(key, (0, 0))
-            stats[key] = [acc + int(step.accepted), tried + 1]
+            _count(stats, key, step.accepted)
             shown = (step.params, step.log_image) if step.log_posterior > best_val else (best, best_image)
             if image_best is not None and image_best[1] >= shown[1]:
                 shown = image_best
@@ -293,7 +319,62 @@ def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
                           step.log_image, step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
         if sum(vals) > best_val:
             best, best_val, best_image = mode, sum(vals), vals[2]
-    return best
+    judge = terms
+    if sharpen and best is not None:
+        best, judge = yield from _sharpen(terms, best, stats, key, phase, len(starts) * o.mode_finder_iterations,
+                                          total)
+    return best, judge
+
+
+def _count(stats, key, accepted):
+    acc, tried = stats.get(key, (0, 0))
+    stats[key] = [acc + int(accepted), tried + 1]
+
+
+def residual_sdev(terms: FitTerms, p) -> float:
+    """The RMS colour residual of ``p``'s rendering against the target over its face pixels, per
+    channel (colour values in [0, 1]); inf when nothing is rendered."""
+    pixels, rgb = terms.setup.renderer.face_pixels(p)
+    if pixels.size == 0:
+        return math.inf
+    d = rgb - terms.image_evaluator.target[pixels].T
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def _sharpen(terms: FitTerms, p, stats, key, phase, first, total):
+    """The mode finder again from the mode ``p`` with the image likelihood's σ set to the mode's own
+    residual σ̂ (:func:`residual_sdev`, at least ``SHARPEN_FLOOR``), repeated while σ̂ is below
+    ``SHARPEN_RATIO`` × the σ searched with (at most ``SHARPEN_STAGES`` times); returns the last mode
+    and the terms of its σ.
+
+    Why: at the fit's σ (0.043 by default) a pixel's face-against-background term is worth about
+    a nat, so where the photo is explained to a few hundredths the posterior is nearly flat along
+    shape, distance and focal length together, and its staircase of outline pixels stops the
+    search millimetres from the shape that explains the photo best (bench/mode_finder.py). A σ that
+    matches how well the photo is explained makes those differences count. Where it is not
+    explained that well (a real photo: σ̂ of 0.05–0.2) nothing changes. The chain and the samples
+    keep the fit's σ; the fit's result is then the state the sharpened likelihood prefers
+    (:func:`fit_steps`). The steps' log values are the fit's own (at its σ)."""
+    o = terms.options
+    sharp = terms
+    n = o.mode_finder_iterations
+    for stage in range(SHARPEN_STAGES):
+        s_hat = max(residual_sdev(terms, p), SHARPEN_FLOOR)
+        if not s_hat < SHARPEN_RATIO * sharp.pixel_sdev:
+            break
+        sharp = terms.sharpened(s_hat)
+        steps = ModeFinder(sharp, n).steps(p, blocks_of(terms.setup, p))
+        while True:
+            try:
+                step = next(steps)
+            except StopIteration as stop:
+                p = stop.value[0]
+                break
+            _count(stats, key, step.accepted)
+            li = terms.log_image(step.params)
+            yield FitStep(phase, first + stage * n + step.iteration, total, key, step.accepted, li,
+                          step.log_landmarks, step.log_prior, step.params, step.params, li, stats)
+    return p, sharp
 
 
 def _image_chain(terms: FitTerms, p, rng, stats):

@@ -84,7 +84,6 @@ class ModeFinder:
         setup = terms.setup
         self.renderer = setup.renderer
         self.target = np.asarray(setup.target, np.float64)[..., :3].reshape(-1, 3)
-        self.sigma = terms.options.pixel_sdev
         self.lm_sigma = terms.options.lm_sdev
         self.renderer_size = setup.size
         self._color_rows = None
@@ -101,8 +100,10 @@ class ModeFinder:
         """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the
         geometry) landmarks, prior."""
         lin = linearise_pixels(self.renderer, p, blocks, geometry=geometry)
-        r_pix = ((lin.rgb - self.target[lin.pixels].T) / self.sigma).reshape(-1)
-        J_pix = (lin.jacobian / self.sigma).reshape(-1, blocks.size)
+        d = lin.rgb - self.target[lin.pixels].T
+        sigma = self.terms.image_evaluator.pixel_sigma((d * d).sum(0))         # IRLS: each pixel's σ
+        r_pix = (d / sigma).reshape(-1)
+        J_pix = (lin.jacobian / sigma[None, :, None]).reshape(-1, blocks.size)
         parts = [(r_pix, J_pix)]
         if geometry:
             win, J_lm = landmark_linearisation(self.terms.lm_model, p, blocks)
@@ -130,7 +131,7 @@ class ModeFinder:
         ev = self.terms.image_evaluator
         pixels, rgb = self.renderer.face_pixels(p)
         d = rgb - self.target[pixels].T
-        return pixels, ev.norm - 0.5 * (d * d).sum(0) / (ev.sigma * ev.sigma) - ev.background[pixels]
+        return pixels, ev.foreground((d * d).sum(0)) - ev.background[pixels]
 
     def bad_flips(self, before, after, barriers):
         """Add to ``barriers`` (flat pixel → cost) the pixels the step from ``before`` to ``after``
@@ -187,7 +188,7 @@ class ModeFinder:
 
         def delta(target_pixels):
             d = c - self.target[target_pixels].T
-            return ev.norm - 0.5 * (d * d).sum(0) / (ev.sigma * ev.sigma) - ev.background[target_pixels]
+            return ev.foreground((d * d).sum(0)) - ev.background[target_pixels]
         d_in, d_out = delta(pi), delta(po)
         out, keep = d_out > 0, d_in >= 0
         e_star = np.where(out & keep, 1.0, np.where(~out & ~keep, -1.0, 0.0))
@@ -219,17 +220,19 @@ class ModeFinder:
         L = p.environment_map.array
         beta = np.asarray(p.momo.color[:blocks.n_color], np.float64)
         step = np.zeros(blocks.size)
-        # the light: no prior
-        r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
-        J = basis.light_jacobian().reshape(-1, 3 * len(L)) / self.sigma
+        # the light: no prior; each pixel's σ from its residual before the solve (IRLS)
+        d = basis.rgb(basis.albedo, L) - target
+        sigma = self.terms.image_evaluator.pixel_sigma((d * d).sum(1))[:, None]
+        r = (d / sigma).reshape(-1)
+        J = (basis.light_jacobian() / sigma[..., None]).reshape(-1, 3 * len(L))
         d_light = -solve_spd(*self.normal_equations([(r, J)]))
         L = L + d_light.reshape(-1, 3)
         step[s["light"]] = d_light
         if blocks.n_color:
             # then the colour, with its N(0, 1) prior, inside the box: coefficients the solution
             # takes beyond it are held at the bound and the rest solved again
-            r = ((basis.rgb(basis.albedo, L) - target) / self.sigma).reshape(-1)
-            J = basis.color_jacobian(L).reshape(-1, blocks.n_color) / self.sigma
+            r = ((basis.rgb(basis.albedo, L) - target) / sigma).reshape(-1)
+            J = (basis.color_jacobian(L) / sigma[..., None]).reshape(-1, blocks.n_color)
             H, g = self.normal_equations([(r, J), (beta, np.eye(blocks.n_color))])
             fixed = np.zeros(blocks.n_color, bool)
             d = np.zeros(blocks.n_color)

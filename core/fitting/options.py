@@ -76,6 +76,11 @@ class FitOptions:
     mode_finder_iterations: int = _opt(40, "Mode-finder iterations",
                                        "at most this many Levenberg–Marquardt iterations per start", minimum=1,
                                        maximum=1000)
+    mode_finder_sharpen: bool = _opt(True, "Sharpen mode",
+                                     "after the mode finder's search, search again with the pixel σ set to "
+                                     "how well the mode explains the photo (its RMS colour residual), while that "
+                                     "is well below the pixel σ: the shape the photo pins down; the chain keeps "
+                                     "the pixel σ")
     mode_finder_starts: int = _opt(2, "Mode-finder starts",
                                    "starts of the mode finder, the highest posterior kept: 1 the landmark chain's "
                                    "best state, 2 also the pose initialisation's, 3 and 4 also the first moved along "

@@ -196,21 +196,53 @@ def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
         assert ground_truth_errors(setup.renderer, mode, truth, img)["avgShapeError"] < 0.1
 
 
-def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error(model, targets):
+def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(model, targets):
     """From the landmarks alone (no chain), on two noise-free in-model targets: image error within
-    1.2× the truth's (8-bit rounding) and shape error below 1 mm; the reference chain alone
-    (10,000 iterations) stays at about 2× the truth's on these (docs/results.md)."""
+    1.2× the truth's (8-bit rounding) and shape error within the issue's aim, 0.35 mm — which the
+    sharpening gives (without it these fits end 0.7–0.9 mm off along the flat posterior); the
+    reference chain alone (10,000 iterations) stays at about 2× the truth's (docs/results.md)."""
     from momo_prt.core.fitting.metrics import ground_truth_errors
+    unsharpened = []
     for img, lms, truth in targets:
-        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
-                                                     mode_finder=True))
-        run = FitRun(setup)
-        phases = [step.phase for step in run.steps()]
-        assert "mode" in phases and "polish" not in phases
-        fit = ground_truth_errors(setup.renderer, run.result.best, truth, img)
+        errors = {}
+        for sharpen in (True, False):
+            setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
+                                                         mode_finder=True, mode_finder_sharpen=sharpen))
+            run = FitRun(setup)
+            phases = [step.phase for step in run.steps()]
+            assert "mode" in phases and "polish" not in phases
+            errors[sharpen] = ground_truth_errors(setup.renderer, run.result.best, truth, img)
         ideal = ground_truth_errors(setup.renderer, truth, truth, img)
-        assert fit["avgImageError"] <= 1.2 * ideal["avgImageError"]
-        assert fit["avgShapeError"] < 1.0
+        assert errors[True]["avgImageError"] <= 1.2 * ideal["avgImageError"]
+        assert errors[True]["avgShapeError"] < 0.35
+        unsharpened.append(errors[False]["avgShapeError"])
+    assert max(unsharpened) > 0.35
+
+
+def test_sharpening_leaves_a_fit_the_model_does_not_explain_closely_alone(model, targets):
+    """A target with sensor noise (σ 0.05 per channel) leaves the mode's residual σ̂ near the pixel σ:
+    no sharpened search, the same steps and result as with sharpening off."""
+    from momo_prt.core.fitting.fitter import FitTerms, residual_sdev
+    img, lms, truth = targets[0]
+    noisy = img.copy()
+    noisy[..., :3] = np.clip(img[..., :3] + np.random.default_rng(3).normal(0, 0.05, img[..., :3].shape), 0, 1)
+    results = {}
+    for sharpen in (True, False):
+        setup = FitSetup(model, noisy, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
+                                                       mode_finder=True, mode_finder_sharpen=sharpen))
+        run = FitRun(setup)
+        results[sharpen] = ([(s.iteration, s.log_image) for s in run.steps()], run.result.best)
+    assert results[True] == results[False]
+    assert residual_sdev(FitTerms(setup), results[True][1]) >= 0.7 * 0.043
+
+
+def test_the_residual_sdev_of_the_truth_is_the_targets_rounding(model, targets):
+    from momo_prt.core.fitting.fitter import FitTerms, residual_sdev
+    img, lms, truth = targets[0]
+    terms = FitTerms(FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0)))
+    assert 0.0005 < residual_sdev(terms, truth) < 1 / 255          # 8 bits: uniform ±½/255 → 0.0011
+    assert terms.sharpened(0.01).image_evaluator.sigma == 0.01
+    assert terms.sharpened(0.01).log_image(truth) > terms.log_image(truth)
 
 
 def test_a_state_that_renders_nothing_ends_the_search_without_an_error(model, targets):
