@@ -35,7 +35,8 @@ import numpy as np
 
 from . import evaluators, proposals
 from .chain import mh_chain
-from .fitter import FitStep, FitTerms, landmark_initialisation
+from .fitter import (SHARPEN_FLOOR, SHARPEN_RATIO, SHARPEN_STAGES, FitStep, FitTerms, landmark_initialisation,
+                     residual_sdev)
 from .joint_mode import JointModeFinder
 from .pose_init import FOCAL_LOG_SDEV
 
@@ -88,9 +89,9 @@ class _Cached:
 class JointTerms:
     """The joint posterior's terms over a state (a tuple, one render parameter per photo)."""
 
-    def __init__(self, joint: JointSetup):
+    def __init__(self, joint: JointSetup, photos=None):
         self.joint = joint
-        self.photos = [FitTerms(s) for s in joint.setups]
+        self.photos = list(photos) if photos is not None else [FitTerms(s) for s in joint.setups]
         self._lm = [_Cached(t.log_lm) for t in self.photos]
         self._image = [_Cached(t.log_image) for t in self.photos]
         e = joint.setups[0].work.expression
@@ -106,6 +107,18 @@ class JointTerms:
         identity = evaluators.prior_log_value(state[0].momo.shape, state[0].momo.color)
         return identity + sum(evaluators.prior_log_value((), (), q.momo.expression, self._blendshapes)
                               for q in state)
+
+    def sharpened(self, state):
+        """Terms whose photos are sharpened as the single fit's (:func:`.fitter._sharpen`): each
+        photo whose residual σ̂ at ``state`` is below ``SHARPEN_RATIO`` × the σ it was searched
+        with gets its own σ̂; None when no photo is."""
+        photos, any_sharper = [], False
+        for t, q in zip(self.photos, state):
+            s_hat = max(residual_sdev(t, q), SHARPEN_FLOOR)
+            sharper = s_hat < SHARPEN_RATIO * t.pixel_sdev
+            photos.append(t.sharpened(s_hat) if sharper else t)
+            any_sharper |= sharper
+        return JointTerms(self.joint, photos) if any_sharper else None
 
     def photo_values(self, state):
         """Per photo: (log landmarks, log image) of ``state``."""
@@ -182,8 +195,10 @@ def joint_fit_steps(joint: JointSetup):
     if o.with_shl_optimizer:
         state = [q.with_environment_map(t.solve_light(q, None, rng)) for q, t in zip(state, terms.photos)]
     state = tuple(state)
+    judge = terms
     if o.mode_finder:
-        state = yield from _joint_mode(terms, state, stats)
+        state, judge = yield from _joint_mode(terms, state, stats)
+    mode = state
     per_photo = [proposals.standard_proposal(t.window_of,
                                              proposals.SHSolver(t.solve_light) if o.with_shl_optimizer else None,
                                              o.adapt_distance, o.with_focal_length, s.expression_kind,
@@ -199,10 +214,18 @@ def joint_fit_steps(joint: JointSetup):
         if ok and cur[2] > best_img:
             best, best_img = state, cur[2]
         yield FitStep("image", i, total, name, ok, cur[2], cur[0], cur[1], state, best, best_img, stats)
+    candidates = [mode, best]
     if o.mode_finder and total > 0:      # the polish, as the single fit's: the mode finder from the chain's best
-        polished = yield from _joint_mode(terms, best, stats, "polish", (best, best_img))
-        if terms.log_image(polished) > best_img:
+        polished, polish_judge = yield from _joint_mode(terms, best, stats, "polish", (best, best_img))
+        candidates.append(polished)
+        if judge is terms:
+            judge = polish_judge
+        if judge is terms and terms.log_image(polished) > best_img:
             best, best_img = polished, terms.log_image(polished)
+    if judge is not terms:
+        # sharpened: as the single fit, the state the sharpened likelihood prefers
+        best = max(candidates, key=judge.log_image)
+        best_img = terms.log_image(best)
     samples = []
     if o.samples > 0:
         samples = yield from _joint_sampling(terms, state, cur, inits, best, best_img, rng)
@@ -260,22 +283,36 @@ def _joint_mode(terms: JointTerms, state, stats, phase="mode", image_best=None):
     """The joint mode finder (:mod:`.joint_mode`) from ``state``; its steps as FitSteps of
     ``phase`` ("mode" before the chain, "polish" from its best after it). Their ``best``: the
     step's state — or, given ``image_best`` (state, log image), the better of the two by image
-    likelihood (the fit's best as the chain counts it)."""
-    finder = JointModeFinder(terms, terms.joint.options.mode_finder_iterations)
-    steps = finder.steps(state)
-    while True:
-        try:
-            step = next(steps)
-        except StopIteration as stop:
-            return stop.value[0]
-        key = f"mode:{phase}"
-        acc, tried = stats.get(key, (0, 0))
-        stats[key] = [acc + int(step.accepted), tried + 1]
-        shown = (step.params, step.log_image)
-        if image_best is not None and image_best[1] >= shown[1]:
-            shown = image_best
-        yield FitStep(phase, step.iteration, step.total, key, step.accepted, step.log_image,
-                      step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
+    likelihood (the fit's best as the chain counts it). With ``options.mode_finder_sharpen`` the
+    search is then sharpened per photo (:meth:`JointTerms.sharpened`). Returns (the mode, the terms
+    it was last searched with)."""
+    o = terms.joint.options
+    n = o.mode_finder_iterations
+    key = f"mode:{phase}"
+    searched, judge = terms, terms
+    for stage in range(1 + (SHARPEN_STAGES if o.mode_finder_sharpen else 0)):
+        if stage:       # sharpened (the single fit's _sharpen, per photo); log values the fit's own
+            sharper = searched.sharpened(state)
+            if sharper is None:
+                break
+            searched = judge = sharper
+        steps = JointModeFinder(searched, n).steps(state)
+        while True:
+            try:
+                step = next(steps)
+            except StopIteration as stop:
+                state = stop.value[0]
+                break
+            acc, tried = stats.get(key, (0, 0))
+            stats[key] = [acc + int(step.accepted), tried + 1]
+            li = step.log_image if stage == 0 else terms.log_image(step.params)
+            shown = (step.params, li)
+            if image_best is not None and image_best[1] >= shown[1] and stage == 0:
+                shown = image_best
+            yield FitStep(phase, stage * n + step.iteration, n * (1 + (SHARPEN_STAGES if o.mode_finder_sharpen else 0)),
+                          key, step.accepted, li, step.log_landmarks, step.log_prior, step.params, shown[0], shown[1],
+                          stats)
+    return state, judge
 
 
 def joint_landmark_fit(joint: JointSetup, terms: JointTerms, states):

@@ -147,3 +147,24 @@ def test_the_joint_posterior_pins_the_shape_down_more_than_one_photo(face):
     sides = np.abs(x) > 30
     print("median std one photo", np.median(a), "three", np.median(b), "sides", np.median(a[sides]), np.median(b[sides]))
     assert np.median(b) < 0.8 * np.median(a) and np.median(b[sides]) < 0.8 * np.median(a[sides])
+
+
+def test_a_photo_explained_closely_is_sharpened_one_with_noise_is_not(face):
+    """JointTerms.sharpened, per photo as the single fit's sharpening: at the truth the noise-free
+    photos get their residual σ̂ (≥ the floor), a photo with σ 0.05 sensor noise keeps the fit's σ;
+    with none explained closely there is nothing to sharpen."""
+    from momo_prt.core.fitting.fitter import SHARPEN_FLOOR
+    opts = FitOptions(n_shape=8, n_color=8)
+    setups, _, truths = views(face, 1, opts, n=8)
+    noisy = setups[2].target.copy()
+    noisy[..., :3] = np.clip(noisy[..., :3] + np.random.default_rng(0).normal(0, 0.05, noisy[..., :3].shape), 0, 1)
+    setups[2] = FitSetup(face, noisy, setups[2].landmarks, opts)
+    joint = JointSetup(setups)
+    terms = JointTerms(joint)
+    truth = tuple(s.to_fitting_image(t) for s, t in zip(setups, truths))
+    sharp = terms.sharpened(truth)
+    sigmas = [t.pixel_sdev for t in sharp.photos]
+    assert sigmas[0] == sigmas[1] == SHARPEN_FLOOR and sigmas[2] == opts.pixel_sdev
+    assert sharp.photos[2] is terms.photos[2]
+    assert sharp.log_image(truth) > terms.log_image(truth)
+    assert JointTerms(JointSetup([setups[2], setups[2]])).sharpened((truth[2], truth[2])) is None
