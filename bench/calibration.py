@@ -3,6 +3,7 @@ how often the posterior's 2σ band covers the true surface of synthetic targets.
 
     .venv/bin/python bench/calibration.py [--targets 4] [--effective-pixels 1.6,16,160,1600]
                                           [--held-out 4] [--samples 100] [--fit-seeds 1,2,3]
+                                          [--mode-finder]
 
 Targets: the built-in face (low mesh, 10 shape / 10 colour components, no expression) with
 random coefficients N(0, 1), yaw in ±0.6, pitch ±0.15, random SH light, rendered at 128²
@@ -38,7 +39,7 @@ def targets(model, count, seed):
     return calibration_targets(model, count, seed)
 
 
-def run(model, target, temperature, samples, seed=1):
+def run(model, target, temperature, samples, seed=1, mode_finder=False):
     import numpy as np
     from momo_prt.core.uncertainty import posterior as un
     from momo_prt.core.fitting.options import FitOptions
@@ -46,7 +47,8 @@ def run(model, target, temperature, samples, seed=1):
     from momo_prt.core.fitting.run import run_fit
     img, lms, truth = target
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=seed,
-                   samples=samples, sample_every=20, sample_burn_in=2000, sample_effective_pixels=temperature)
+                   samples=samples, sample_every=20, sample_burn_in=2000, sample_effective_pixels=temperature,
+                   mode_finder=mode_finder)
     res = run_fit(FitSetup(model, img, lms, o))
     s = un.summarise(model, res.best, [res.samples])
     shape_ess = [un.effective_sample_size([[p.params.momo.shape[k] for p in res.samples]]) for k in range(len(truth.momo.shape))]
@@ -61,6 +63,7 @@ def main():
     ap.add_argument("--effective-pixels", dest="temperatures", default="1.6,16,160,1600")
     ap.add_argument("--samples", type=int, default=100)
     ap.add_argument("--fit-seeds", default="1", help="comma-separated fit seeds: each target is fitted with each")
+    ap.add_argument("--mode-finder", action="store_true", help="fits with the mode finder (the chain starts at the mode)")
     a = ap.parse_args()
     seeds = [int(x) for x in a.fit_seeds.split(",")]
     package()
@@ -69,7 +72,7 @@ def main():
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
     temps = [float(t) for t in a.temperatures.split(",")]
     t0 = time.perf_counter()
-    table = {T: [run(model, tg, T, a.samples, seed) for seed in seeds for tg in targets(model, a.targets, 100)]
+    table = {T: [run(model, tg, T, a.samples, seed, a.mode_finder) for seed in seeds for tg in targets(model, a.targets, 100)]
              for T in temps}
     print(f"calibration targets: {a.targets}, fit seeds {seeds}, {time.perf_counter() - t0:.0f} s")
     print("| effective pixels | coverage (mean; model frame) | coverage per target (seed by seed) | Spearman ρ | median std (mm) "
@@ -90,7 +93,7 @@ def main():
     best = min(temps, key=lambda T: abs(np.mean([r["coverage"] for r in table[T]]) - 0.954))
     print(f"closest to nominal 0.954: T = {best:g}")
     if a.held_out:
-        rows = [run(model, tg, best, a.samples, seed) for seed in seeds for tg in targets(model, a.held_out, 200)]
+        rows = [run(model, tg, best, a.samples, seed, a.mode_finder) for seed in seeds for tg in targets(model, a.held_out, 200)]
         cov = [r["coverage"] for r in rows]
         per_seed = [np.mean(cov[k * a.held_out:(k + 1) * a.held_out]) for k in range(len(seeds))]
         print(f"held-out targets at T = {best:g}: coverage {np.mean(cov):.3f} ({' '.join(f'{c:.2f}' for c in cov)}; "

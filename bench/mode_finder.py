@@ -9,7 +9,7 @@ Targets: ``core.uncertainty.posterior.calibration_targets`` (the built-in face, 
 light, 128²), rounded to 8 bits as a PNG would be; landmarks exact. Per target two fits with the
 same seed: the mode finder off with ``--iterations`` image iterations (the reference's chain,
 today's default before the mode finder) and the default (the mode finder, 2,000 iterations, the
-polish). Along each fit the best state's image error (mean RGB distance
+polish; with ``--unsharpened`` also the mode finder without its sharpening). Along each fit the best state's image error (mean RGB distance
 over the face) and shape error (mean vertex distance, mm) are taken at every mode-finder step and
 every 250 image iterations, against the fit's own wall time (the measuring itself not counted).
 
@@ -32,7 +32,7 @@ from _common import package
 CHECK_EVERY = 250
 
 
-def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None):
+def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sharpen=True):
     """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals
     (errors against the truth rendered with ``truth_model``, by default ``model``)."""
     from momo_prt.core.fitting.metrics import avg_image_error, ground_truth_errors
@@ -41,7 +41,8 @@ def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None):
     from momo_prt.core.fitting.run import FitRun
     from momo_prt.core.fitting.setup import FitSetup
     img, lms, truth = target
-    o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=mode_finder)
+    o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=mode_finder,
+                   mode_finder_sharpen=sharpen)
     setup = FitSetup(model, img, lms, o)
     run = FitRun(setup)
     curve, measuring = [], 0.0
@@ -54,7 +55,7 @@ def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None):
         curve.append((t0 - start - measuring, e["avgImageError"], e["avgShapeError"]))
         measuring += time.perf_counter() - t0
     for step in run.steps():
-        if step.phase == "mode" or step.phase == "init" or (step.phase == "image" and step.iteration % CHECK_EVERY == 0):
+        if step.phase in ("mode", "sharpen", "init") or (step.phase == "image" and step.iteration % CHECK_EVERY == 0):
             check(step.best)
     seconds = time.perf_counter() - start - measuring
     truth_render = MoMoRenderer(truth_model) if truth_model is not None else setup.view_renderer
@@ -97,6 +98,8 @@ def main():
     ap.add_argument("--variant", choices=("in-model", "out-of-model"), default="in-model")
     ap.add_argument("--plot", default="")
     ap.add_argument("--json", default="")
+    ap.add_argument("--unsharpened", action="store_true",
+                    help="also the mode finder without its sharpening (--no-mode-finder-sharpen)")
     a = ap.parse_args()
     package()
     import numpy as np
@@ -113,8 +116,11 @@ def main():
         targets = out_of_model_targets(truth_model, a.targets, a.seed)
 
     def work(k):
-        return {"off": one_fit(model, targets[k], False, a.iterations, truth_model=truth_model),
-                "on": one_fit(model, targets[k], True, None, truth_model=truth_model)}
+        out = {"off": one_fit(model, targets[k], False, a.iterations, truth_model=truth_model),
+               "on": one_fit(model, targets[k], True, None, truth_model=truth_model)}
+        if a.unsharpened:
+            out["unsharpened"] = one_fit(model, targets[k], True, None, truth_model=truth_model, sharpen=False)
+        return out
     if a.jobs > 1:
         import sys
         sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
@@ -122,20 +128,22 @@ def main():
         rows = in_two_processes_of_one_thread(work, list(range(len(targets))))
     else:
         rows = [work(k) for k in range(len(targets))]
-    print("| target | off: image / truth's | off: shape mm | off: s | on: image / truth's | on: shape mm | on: s |")
-    print("|---|---|---|---|---|---|---|")
-    table = {"off": [], "on": []}
+    arms = [key for key in ("off", "unsharpened", "on") if key in rows[0]]
+    print("| target | " + " | ".join(f"{key}: image / truth's | {key}: shape mm | {key}: s" for key in arms) + " |")
+    print("|---|" + "---|---|---|" * len(arms))
+    table = {key: [] for key in arms}
     for k, r in enumerate(rows):
         t = r["off"]["truth_image_error"]
-        table["off"].append((r["off"]["image_error"] / t, r["off"]["shape_error"], r["off"]["seconds"]))
-        table["on"].append((r["on"]["image_error"] / t, r["on"]["shape_error"], r["on"]["seconds"]))
+        for key in arms:
+            table[key].append((r[key]["image_error"] / t, r[key]["shape_error"], r[key]["seconds"]))
         print(f"| {k} | " + " | ".join(f"{x:.2f} | {y:.3f} | {z:.1f}" for x, y, z in
-                                      (table["off"][-1], table["on"][-1])) + " |")
+                                      (table[key][-1] for key in arms)) + " |")
     print()
     print("| fit | median image / truth's | median shape mm | worst shape mm | failures (> 3 mm) | median s |")
     print("|---|---|---|---|---|---|")
     names = {"off": f"mode finder off, {a.iterations} iterations (the reference's chain)",
-             "on": "mode finder on, 2000 iterations and the polish (the default)"}
+             "unsharpened": "mode finder without sharpening, 2000 iterations and the polish",
+             "on": "mode finder on, 2000 iterations and the polish"}
     for key, vals in table.items():
         v = np.array(vals)
         print(f"| {names[key]} | {np.median(v[:, 0]):.2f} | {np.median(v[:, 1]):.3f} | {v[:, 1].max():.3f} | "

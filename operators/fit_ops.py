@@ -191,7 +191,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             if joint is not None and samples:          # the joint posterior, seen from the shown photo
                 samples = [s[k] for s in samples]
             self._write_uncertainty(obj, setup, params, samples)
-            p.fit_log_likelihood = (state["best_log_image"] if state["phase"] in ("mode", "init", "image", "polish")
+            p.fit_log_likelihood = (state["best_log_image"] if state["phase"] in ("mode", "sharpen", "init", "image", "polish")
                                     else 0.0)
             p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
             p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0

@@ -56,7 +56,8 @@ class FitStep:
 
     ``phase``: "pose" (the deterministic pose initialisation, one step per yaw start: not an
     MH step), "landmarks" (the landmark-only chain after the pose initialisation), "mode" (the
-    mode finder: one step per Levenberg–Marquardt iteration, counted over its starts), "init"
+    mode finder: one step per Levenberg–Marquardt iteration, counted over its starts), "sharpen"
+    (its sharpened searches, :func:`_sharpen`), "init"
     (once, the start of the image chain, iteration 0), "image" (the image chain), "polish" (with
     the mode finder: its steps from the image chain's best state by posterior) or "sample"
     (with ``options.samples``: the chain run on with the image likelihood divided by the
@@ -300,7 +301,7 @@ def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
     o = terms.options
     finder = ModeFinder(terms, o.mode_finder_iterations)
     sharpen = o.mode_finder_sharpen
-    total = (len(starts) + (SHARPEN_STAGES if sharpen else 0)) * o.mode_finder_iterations
+    total = len(starts) * o.mode_finder_iterations
     best, best_val, best_image = None, -math.inf, -math.inf
     key = f"mode:{phase}"
     for k, start in enumerate(starts):
@@ -321,8 +322,7 @@ def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
             best, best_val, best_image = mode, sum(vals), vals[2]
     judge = terms
     if sharpen and best is not None:
-        best, judge = yield from _sharpen(terms, best, stats, key, phase, len(starts) * o.mode_finder_iterations,
-                                          total)
+        best, judge = yield from _sharpen(terms, best, stats, key, phase)
     return best, judge
 
 
@@ -341,11 +341,12 @@ def residual_sdev(terms: FitTerms, p) -> float:
     return float(np.sqrt(np.mean(d * d)))
 
 
-def _sharpen(terms: FitTerms, p, stats, key, phase, first, total):
+def _sharpen(terms: FitTerms, p, stats, key, phase):
     """The mode finder again from the mode ``p`` with the image likelihood's σ set to the mode's own
     residual σ̂ (:func:`residual_sdev`, at least ``SHARPEN_FLOOR``), repeated while σ̂ is below
     ``SHARPEN_RATIO`` × the σ searched with (at most ``SHARPEN_STAGES`` times); returns the last mode
-    and the terms of its σ.
+    and the terms of its σ. Its steps: phase "sharpen" after the search before the chain, "polish"
+    after the polish's, counted over the stages.
 
     Why: at the fit's σ (0.043 by default) a pixel's face-against-background term is worth about
     a nat, so where the photo is explained to a few hundredths the posterior is nearly flat along
@@ -358,6 +359,7 @@ def _sharpen(terms: FitTerms, p, stats, key, phase, first, total):
     o = terms.options
     sharp = terms
     n = o.mode_finder_iterations
+    phase = "sharpen" if phase == "mode" else phase      # the polish's sharpening stays "polish"
     for stage in range(SHARPEN_STAGES):
         s_hat = max(residual_sdev(terms, p), SHARPEN_FLOOR)
         if not s_hat < SHARPEN_RATIO * sharp.pixel_sdev:
@@ -372,7 +374,7 @@ def _sharpen(terms: FitTerms, p, stats, key, phase, first, total):
                 break
             _count(stats, key, step.accepted)
             li = terms.log_image(step.params)
-            yield FitStep(phase, first + stage * n + step.iteration, total, key, step.accepted, li,
+            yield FitStep(phase, stage * n + step.iteration, SHARPEN_STAGES * n, key, step.accepted, li,
                           step.log_landmarks, step.log_prior, step.params, step.params, li, stats)
     return p, sharp
 

@@ -309,9 +309,12 @@ def _joint_mode(terms: JointTerms, state, stats, phase="mode", image_best=None):
             shown = (step.params, li)
             if image_best is not None and image_best[1] >= shown[1] and stage == 0:
                 shown = image_best
-            yield FitStep(phase, stage * n + step.iteration, n * (1 + (SHARPEN_STAGES if o.mode_finder_sharpen else 0)),
-                          key, step.accepted, li, step.log_landmarks, step.log_prior, step.params, shown[0], shown[1],
-                          stats)
+            if stage == 0:
+                count = (phase, step.iteration, n)
+            else:       # as the single fit's: "sharpen" before the chain, "polish" after it
+                count = ("sharpen" if phase == "mode" else phase, (stage - 1) * n + step.iteration, SHARPEN_STAGES * n)
+            yield FitStep(count[0], count[1], count[2], key, step.accepted, li, step.log_landmarks, step.log_prior,
+                          step.params, shown[0], shown[1], stats)
     return state, judge
 
 

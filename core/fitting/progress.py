@@ -19,7 +19,8 @@ from .inputs import FitInputs
 from .run import FitRun
 from .setup import FitSetup
 
-PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "mode": "mode finder", "polish": "mode finder (polish)", "init": "fitting", "image": "fitting",
+PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "mode": "mode finder",
+                "sharpen": "mode finder (sharpened)", "polish": "mode finder (polish)", "init": "fitting", "image": "fitting",
                 "sample": "sampling"}
 
 
@@ -38,7 +39,7 @@ def step_text(step, image_error=None) -> str:
         return f"{label} · start"
     if step.phase == "landmarks":
         return f"{label} · accepted {_acceptance_percent(step.acceptance, True):.0f} % ·"
-    if step.phase in ("mode", "polish"):
+    if step.phase in ("mode", "sharpen", "polish"):
         return (f"{label} · log posterior {step.log_image + step.log_landmarks + step.log_prior:.0f} · "
                 f"log-likelihood {step.log_image:.0f} ·")
     return (f"{label} · accepted {_acceptance_percent(step.acceptance, False):.0f} % · log-likelihood "

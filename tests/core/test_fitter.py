@@ -109,9 +109,10 @@ def test_same_seed_same_trace_and_zero_iterations(face):
     trace = lambda: [(s.phase, s.proposal, s.accepted, s.log_image) for s in _steps(face, target, lms, init, opts)]  # noqa
     a, b = trace(), trace()
     phases = [s[0] for s in a]
-    assert a == b and len(a) == 5 + 50 + phases.count("mode") + 1 + 150 + phases.count("polish")
+    searched = phases.count("mode") + phases.count("sharpen")        # the mode finder and its sharpening
+    assert a == b and len(a) == 5 + 50 + searched + 1 + 150 + phases.count("polish")
     assert phases[:6] == ["pose"] * 5 + ["landmarks"]
-    assert phases.index("init") == 5 + 50 + phases.count("mode") and phases[-1] == "polish"   # mode finder, chain
+    assert phases.index("init") == 5 + 50 + searched and phases[-1] == "polish"   # mode finder, chain
     res = run_fit(FitSetup(face, target, lms, FitOptions(iterations=0, n_shape=N, n_color=N, landmark_iterations=0,
                                                   with_pose_initialization=False, with_shl_optimizer=False,
                                                   mode_finder=False), None, init))

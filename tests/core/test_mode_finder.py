@@ -202,6 +202,7 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
     sharpening gives (without it these fits end 0.7–0.9 mm off along the flat posterior); the
     reference chain alone (10,000 iterations) stays at about 2× the truth's (docs/results.md)."""
     from momo_prt.core.fitting.metrics import ground_truth_errors
+    from momo_prt.core.fitting.progress import step_text
     unsharpened = []
     for img, lms, truth in targets:
         errors = {}
@@ -209,8 +210,13 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
             setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
                                                          mode_finder=True, mode_finder_sharpen=sharpen))
             run = FitRun(setup)
-            phases = [step.phase for step in run.steps()]
-            assert "mode" in phases and "polish" not in phases
+            steps = list(run.steps())
+            phases = [step.phase for step in steps]
+            assert "mode" in phases and "polish" not in phases and ("sharpen" in phases) == sharpen
+            if sharpen:         # after the search; its own label and count in the status line
+                first = phases.index("sharpen")
+                assert "mode" not in phases[first:] and steps[first].iteration == 1
+                assert step_text(steps[first]).startswith("mode finder (sharpened) · log posterior")
             errors[sharpen] = ground_truth_errors(setup.renderer, run.result.best, truth, img)
         ideal = ground_truth_errors(setup.renderer, truth, truth, img)
         assert errors[True]["avgImageError"] <= 1.2 * ideal["avgImageError"]
