@@ -1,6 +1,7 @@
 """Several photos of one person: the joint fit against single-view fits, and its speed.
 
     .venv/bin/python bench/joint_fit.py [--faces 5] [--seed 100] [--iterations 300] [--json out.json]
+                                        [--variant in-model|out-of-model]
 
 Targets: the built-in face (low mesh, 12 shape and 12 colour components, neutral), a random face
 (coefficients N(0, 1), seeded ``--seed`` + k) rendered from yaw −0.6, 0 and +0.6 (pitch
@@ -12,6 +13,9 @@ far side: ``MoMoRenderer.vertex_visibility``) — for a single fit its own view'
 fit every view's. Speed: image-chain iterations per second (mode finder off, 2,000 iterations
 per photo) of one photo alone and of the three jointly (an iteration of the joint chain moves one
 photo, or the identity on all three), medians of 3 runs.
+
+``--variant out-of-model``: the faces have 24 shape and 24 colour components (12 of each fitted)
+and the photos N(0, 0.01²) sensor noise, rounded to 8 bits; errors against that truth.
 """
 from __future__ import annotations
 
@@ -27,12 +31,15 @@ from _common import package
 YAWS = (-0.6, 0.0, 0.6)
 
 
-def views(model, seed, options, n=12):
+def views(model, seed, options, n=12, out_of_model=False):
     from momo_prt.core.fitting.setup import FitSetup
     from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
     from momo_prt.core.render.renderer import MoMoRenderer
     rng = np.random.default_rng(seed)
     shape, color = tuple(rng.normal(0, 1, n)), tuple(rng.normal(0, 1, n))
+    if out_of_model:        # components the fit does not have, and sensor noise
+        shape, color = shape + tuple(rng.normal(0, 1, n)), color + tuple(rng.normal(0, 1, n))
+    noise = np.random.default_rng(seed + 1000)
     r = MoMoRenderer(model)
     setups, seen = [], []
     for yaw in YAWS:
@@ -44,6 +51,8 @@ def views(model, seed, options, n=12):
         img = r.render(p)
         img[img[..., 3] == 0, :3] = 0.4
         img[..., 3] = 1.0
+        if out_of_model:
+            img[..., :3] = np.round(np.clip(img[..., :3] + noise.normal(0, 0.01, img[..., :3].shape), 0, 1) * 255) / 255
         setups.append(FitSetup(model, img, [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible], options))
         seen.append(r.vertex_visibility(p))
     return setups, shape, seen
@@ -60,6 +69,7 @@ def main():
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--iterations", type=int, default=300)
     ap.add_argument("--json")
+    ap.add_argument("--variant", choices=("in-model", "out-of-model"), default="in-model")
     args = ap.parse_args()
     package()
     warnings.simplefilter("ignore")
@@ -73,7 +83,7 @@ def main():
                       mode_finder=True)
     rows = []
     for k in range(args.faces):
-        setups, truth, seen = views(model, args.seed + k, opts)
+        setups, truth, seen = views(model, args.seed + k, opts, out_of_model=args.variant == "out-of-model")
         t0 = time.perf_counter()
         singles = [errors(model, run_fit(s).best.momo.shape, truth, [seen[v]]) for v, s in enumerate(setups)]
         t1 = time.perf_counter()
