@@ -2,7 +2,7 @@
 see more uncertain than the part it sees — in the sampled posterior, and in the posterior's
 linearisation (Laplace) at the truth?
 
-    .venv/bin/python bench/far_side.py [--targets 3] [--components 60] [--effective-pixels 8,32,256,2048]
+    .venv/bin/python bench/far_side.py [--targets 3] [--components 60] [--effective-pixels 8,32,256,2048] [--mode-finder]
                                        [--refine]
 
 Targets: the built-in face (low mesh, ``--components`` shape and 10 colour components, no
@@ -72,6 +72,7 @@ def main():
     ap.add_argument("--components", type=int, default=60)
     ap.add_argument("--effective-pixels", default="8,32,256,2048")
     ap.add_argument("--refine", action="store_true")
+    ap.add_argument("--mode-finder", action="store_true", help="fits with the mode finder (the chain starts at the mode)")
     a = ap.parse_args()
     package()
     import numpy as np
@@ -93,7 +94,7 @@ def main():
         t0 = time.perf_counter()
         img, lms, truth, seen = un.far_side_target(model, seed)
         o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=model.shape.rank, n_color=10,
-                       n_expression=0, seed=1, samples=100, sample_every=20)
+                       n_expression=0, seed=1, samples=100, sample_every=20, mode_finder=a.mode_finder)
         res = run_fit(FitSetup(model, img, lms, o))
         s = un.summarise(model, res.best, [res.samples])
         x_true = model.shape_points(truth.momo.shape, None)
