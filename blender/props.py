@@ -61,11 +61,19 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
                                                "head or hair; the fit ignores it)")
 
 
+def _landmarks_file_chosen(photo, context):
+    if photo.landmarks:         # a file chosen replaces the points last placed on the photo
+        photo.points = ""
+
+
 class MOMO_PRT_PG_photo(bpy.types.PropertyGroup):
     """Another photo of the same person, fitted jointly with the Fit panel's photo."""
     image: StringProperty(name="Photo", subtype="FILE_PATH", description="Another photo of the same person (PNG/JPEG)")
-    landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
+    landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH", update=_landmarks_file_chosen,
                               description="Its landmarks (TLMS 2D, pixels; Detect Landmarks writes them)")
+    points: StringProperty(name="Placed landmarks", default="", options={"HIDDEN"},
+                           description="Its landmarks as last placed on the photo with Edit on Photo (JSON "
+                                       "[name, [x, y], visible], pixels); used instead of a TLMS file")
 
 
 class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):

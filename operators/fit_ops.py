@@ -227,10 +227,11 @@ def _other_photos(s, inputs, setup):
     for k, ph in enumerate(s.fit_photos, 2):
         if not ph.image:
             continue
-        if not ph.landmarks:
-            raise MomoError(f"photo {k} ({bpy.path.basename(ph.image)}): choose its landmarks (TLMS)")
-        inp = FitInputs(inputs.model, bpy.path.abspath(ph.image), bpy.path.abspath(ph.landmarks), inputs.options,
-                        inputs.transfer_model)
+        if not (ph.landmarks or ph.points):
+            raise MomoError(f"photo {k} ({bpy.path.basename(ph.image)}): choose its landmarks (TLMS) or place them "
+                            f"(Edit on Photo)")
+        landmarks = json.loads(ph.points) if ph.points else bpy.path.abspath(ph.landmarks)
+        inp = FitInputs(inputs.model, bpy.path.abspath(ph.image), landmarks, inputs.options, inputs.transfer_model)
         out.append((inp, FitSetup.from_inputs(inp, read_image, read_model=faces.load_model,
                                               read_transfer_model=lambda path: setup.transfer_model)))
     return out

@@ -15,7 +15,7 @@ from ..blender.images import read_image
 from ..core.detection import detector, models
 from ..core.detection.bfm_names import MESH_TO_BFM
 from ..core.errors import MomoError
-from ..core.files.landmarks import read_tlms, write_tlms
+from ..core.files.landmarks import TLMSLandmark, read_tlms, write_tlms
 from ..core.files.params_io import from_json
 from ..core.render.params import RenderParameter
 from .common import BACKGROUND_IMAGE, active_face
@@ -221,5 +221,57 @@ class MOMO_PRT_OT_toggle_landmark_visibility(_LandmarkOp, bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (MOMO_PRT_OT_detect_landmarks, MOMO_PRT_OT_load_landmarks, MOMO_PRT_OT_write_landmarks,
+def listed_photo_landmarks(photo) -> list:
+    """A More Photos entry's landmarks (TLMS 2D): those last placed on it, else its TLMS file's,
+    else none."""
+    if photo.points:
+        return [TLMSLandmark(str(n), (float(p[0]), float(p[1])), bool(v)) for n, p, v in json.loads(photo.points)]
+    if photo.landmarks:
+        return read_tlms(bpy.path.abspath(photo.landmarks), 2)
+    return []
+
+
+class MOMO_PRT_OT_photo_edit(bpy.types.Operator):
+    """Edit this photo's landmarks on the photo: it becomes the Fit panel's photo with its landmarks
+    placed on it (to detect, drag or load), and the panel's photo with its landmarks takes its place
+    in the list"""
+
+    bl_idname = "momo_prt.photo_edit"
+    bl_label = "Edit on Photo"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: IntProperty(default=0, min=0, description="The entry in More Photos (0 = photo 2)")
+
+    def execute(self, context):
+        from .fit_ops import fit_landmarks
+        s = context.scene.momo_prt
+        if self.index >= len(s.fit_photos):
+            return {"CANCELLED"}
+        photo = s.fit_photos[self.index]
+        number = self.index + 2
+        try:
+            if not photo.image:
+                raise MomoError(f"photo {number}: choose its image first")
+            incoming = listed_photo_landmarks(photo)
+            current = fit_landmarks(context) if s.fit_image else ""
+            params, size = show_photo(context, _photo_path(context, photo.image))
+        except MomoError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        image = photo.image
+        photo.image = s.fit_image
+        if isinstance(current, list):       # placed on the photo: kept as placed
+            photo.landmarks = ""
+            photo.points = json.dumps(current)
+        else:
+            photo.points = ""
+            photo.landmarks = s.fit_landmarks
+        s.fit_image, s.fit_landmarks = image, ""
+        photo_landmarks.replace_all(context.scene, incoming, params, size)
+        self.report({"INFO"}, f"{bpy.path.basename(image)}: {len(incoming)} landmarks on the photo; the previous "
+                              f"photo is photo {number} now")
+        return {"FINISHED"}
+
+
+classes = (MOMO_PRT_OT_photo_edit, MOMO_PRT_OT_detect_landmarks, MOMO_PRT_OT_load_landmarks, MOMO_PRT_OT_write_landmarks,
            MOMO_PRT_OT_add_landmark, MOMO_PRT_OT_toggle_landmark_visibility)

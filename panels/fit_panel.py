@@ -1,6 +1,8 @@
 """The Fit sub-tab: target, options, Fit/Cancel, progress and the result."""
 from __future__ import annotations
 
+import json
+
 import bpy
 
 from ..blender import faces, photo_landmarks, textures
@@ -72,7 +74,10 @@ def _draw_more_photos(layout, s):
             col = box.column(align=True)
             row = col.row(align=True)
             row.prop(ph, "image", text=f"{k + 2}")
+            row.operator("momo_prt.photo_edit", text="", icon="GREASEPENCIL").index = k
             row.operator("momo_prt.photo_remove", text="", icon="X").index = k
+            if ph.points:
+                col.label(text=f"{len(json.loads(ph.points))} landmarks placed on the photo", icon="EMPTY_AXIS")
             col.prop(ph, "landmarks", text="TLMS")
         box.prop(s, "fit_show_photo", text="Live view")
     layout.operator("momo_prt.photo_add", icon="ADD")

@@ -157,3 +157,67 @@ def test_a_joint_fit_of_three_photos_gives_one_face_and_a_camera_per_photo(synth
     np.testing.assert_allclose(np.array(obj.matrix_world), frames.face_matrix(fits[2].pose), atol=1e-6)
     assert scene.camera.data.background_images[0].image.filepath.endswith("p2.png")
     assert bpy.ops.momo_prt.photo_remove(index=0) == {"FINISHED"} and len(s.fit_photos) == 1
+
+
+def test_edit_on_photo_swaps_a_listed_photo_with_the_panels_and_keeps_both_landmark_sets(synthetic_low, tmp_path):
+    """Edit on Photo: the listed photo becomes the panel's photo with its TLMS landmarks placed on it;
+    the panel's photo and its placed landmarks take its place in the list (kept as placed, used by
+    the joint fit); a point moved there survives the swap back."""
+    from momo_prt.blender import photo_landmarks
+    from momo_prt.core.fitting.inputs import FitInputs
+    from momo_prt.operators import fit_ops
+    model = read_model(synthetic_low["face"])
+    r = MoMoRenderer(model.truncate(8, 8))
+    paths, truths = [], []
+    for k, (yaw, size) in enumerate(((0.0, (128, 128)), (-0.5, (144, 112)))):
+        p = RenderParameter.default_square().fit_to_image_size(*size).with_pose(Pose(1.0, (0, 0, -1000), yaw=yaw))
+        img = r.render(p)
+        img[..., 3] = 1.0
+        write_png(tmp_path / f"p{k}.png", img)
+        lms = [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible]
+        write_tlms(tmp_path / f"p{k}.tlms", lms)
+        paths.append((str(tmp_path / f"p{k}.png"), str(tmp_path / f"p{k}.tlms")))
+        truths.append({lm.name: lm.point[:2] for lm in lms})
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    s = bpy.context.scene.momo_prt
+    s.fit_image = paths[0][0]
+    assert bpy.ops.momo_prt.load_landmarks(filepath=paths[0][1]) == {"FINISHED"}
+    assert bpy.ops.momo_prt.photo_add() == {"FINISHED"}
+    s.fit_photos[0].image, s.fit_photos[0].landmarks = paths[1]
+
+    def placed():
+        return {lm.name: lm.point for lm in photo_landmarks.read(bpy.context.scene)}
+
+    def near(a, b):
+        return a.keys() == b.keys() and all(np.allclose(a[n], b[n], atol=1e-3) for n in a)
+    assert near(placed(), truths[0])
+    assert bpy.ops.momo_prt.photo_edit(index=0) == {"FINISHED"}
+    ph = s.fit_photos[0]
+    assert s.fit_image == paths[1][0] and s.fit_landmarks == "" and near(placed(), truths[1])
+    assert ph.image == paths[0][0] and ph.landmarks == ""
+    assert near({n: tuple(p) for n, p, _ in json.loads(ph.points)}, truths[0])
+    # the joint fit takes the listed photo's placed points
+    inputs = FitInputs(synthetic_low["face"], paths[1][0], paths[1][1], fit_ops.fit_options_of(s, "fit_"))
+    setup = fit_ops.fit_setup(inputs)
+    (other, other_setup), = fit_ops._other_photos(s, inputs, setup)
+    assert other.image == paths[0][0] and near({lm.name: lm.point[:2] for lm in other.read_landmarks()}, truths[0])
+    # a point moved on this photo survives the swap back
+    moved = [lm if lm.name != "center.nose.tip" else type(lm)(lm.name, (lm.point[0] + 3.0, lm.point[1]), lm.visible)
+             for lm in photo_landmarks.read(bpy.context.scene)]
+    photo_landmarks.replace_all(bpy.context.scene, moved, *_shown(paths[1][0]))
+    assert bpy.ops.momo_prt.photo_edit(index=0) == {"FINISHED"}
+    assert s.fit_image == paths[0][0] and near(placed(), truths[0]) and ph.image == paths[1][0]
+    back = {n: tuple(p) for n, p, _ in json.loads(ph.points)}
+    assert np.isclose(back["center.nose.tip"][0], truths[1]["center.nose.tip"][0] + 3.0, atol=1e-3)
+    ph.landmarks = paths[1][1]          # choosing a TLMS file replaces the placed points
+    assert ph.points == ""
+    s.fit_photos.add()
+    with pytest.raises(RuntimeError, match="photo 3: choose its image first"):          # nothing changes
+        bpy.ops.momo_prt.photo_edit(index=1)
+    assert s.fit_image == paths[0][0] and near(placed(), truths[0])
+
+
+def _shown(path):
+    """(parameters, size) of the photo at ``path`` as the panel shows it."""
+    from momo_prt.operators.landmark_ops import show_photo
+    return show_photo(bpy.context, path)

@@ -102,6 +102,9 @@ def _states(face_path, expression_model):
     s.experiment_report = str(face_path)
     bpy.context.active_object.momo_prt.fit_rps = "{}"
     yield "everything set, a fit result"
+    s.fit_photos.add().image = str(face_path)
+    s.fit_photos.add().points = '[["center.nose.tip", [10.0, 12.0], true]]'
+    yield "more photos, one with its landmarks placed on it"
     st = bpy.context.window_manager.momo_prt
     st.is_running, st.progress, st.status_text = True, 0.4, "fitting"
     yield "a job running"
@@ -127,6 +130,7 @@ def test_every_panel_draws_in_every_state(synthetic_low, scalismo_data):
     assert ("operator", "momo_prt.build_transfer_model") in shadowing
     assert ("progress", "40 %") in seen["MOMO_PRT_PT_fit"] or ("prop", "progress") in seen["MOMO_PRT_PT_fit"]
     assert ("operator", "momo_prt.inspect") in seen["MOMO_PRT_PT_inspect"]
+    assert ("operator", "momo_prt.photo_edit") in seen["MOMO_PRT_PT_fit"]
 
 
 def test_the_checking_layout_catches_a_wrong_name():
