@@ -1,4 +1,4 @@
-"""Long jobs as step generators, and the two helpers that drive and relabel them.
+"""Long jobs as step generators, and the helpers that drive and relabel them.
 
 A job's steps are a generator yielding ``(done, total, text, state)`` and returning the job's
 result (plain data). Blender's modal operators, the CLI and the worker process all step them;
@@ -29,3 +29,14 @@ def with_text(steps, text):
         except StopIteration as stop:
             return stop.value
         yield done, total, text, None
+
+
+def mapped(steps, fn):
+    """Each step of the generator ``steps`` as ``fn(step)``; returns what ``steps`` returns (use
+    ``result = yield from mapped(...)``)."""
+    while True:
+        try:
+            step = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        yield fn(step)

@@ -42,6 +42,7 @@ from .landmark_model import LandmarkModel
 from .mode_finder import ModeFinder, blocks_of
 from .pose_init import FOCAL_LOG_SDEV, focal_log_prior, pose_initialization_steps
 from .setup import FitSetup
+from ..steps import mapped
 
 SHARPEN_RATIO = 0.7      # sharpen while the mode's residual σ̂ is below this × the σ searched with
 SHARPEN_FLOOR = 0.004    # σ̂ at least about one 8-bit step (1/255): residuals below are quantisation
@@ -312,7 +313,7 @@ def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
             except StopIteration as stop:
                 mode, vals = stop.value
                 break
-            _count(stats, key, step.accepted)
+            count_acceptance(stats, key, step.accepted)
             shown = (step.params, step.log_image) if step.log_posterior > best_val else (best, best_image)
             if image_best is not None and image_best[1] >= shown[1]:
                 shown = image_best
@@ -326,7 +327,8 @@ def _mode_search(terms: FitTerms, starts, stats, phase="mode", image_best=None):
     return best, judge
 
 
-def _count(stats, key, accepted):
+def count_acceptance(stats, key, accepted):
+    """Count one tried step of ``key`` in ``stats`` (name → [accepted, tried])."""
     acc, tried = stats.get(key, (0, 0))
     stats[key] = [acc + int(accepted), tried + 1]
 
@@ -365,17 +367,13 @@ def _sharpen(terms: FitTerms, p, stats, key, phase):
         if not s_hat < SHARPEN_RATIO * sharp.pixel_sdev:
             break
         sharp = terms.sharpened(s_hat)
-        steps = ModeFinder(sharp, n).steps(p, blocks_of(terms.setup, p))
-        while True:
-            try:
-                step = next(steps)
-            except StopIteration as stop:
-                p = stop.value[0]
-                break
-            _count(stats, key, step.accepted)
+
+        def fit_step(step, first=stage * n):
+            count_acceptance(stats, key, step.accepted)
             li = terms.log_image(step.params)
-            yield FitStep(phase, stage * n + step.iteration, SHARPEN_STAGES * n, key, step.accepted, li,
-                          step.log_landmarks, step.log_prior, step.params, step.params, li, stats)
+            return FitStep(phase, first + step.iteration, SHARPEN_STAGES * n, key, step.accepted, li,
+                           step.log_landmarks, step.log_prior, step.params, step.params, li, stats)
+        p = (yield from mapped(ModeFinder(sharp, n).steps(p, blocks_of(terms.setup, p)), fit_step))[0]
     return p, sharp
 
 

@@ -35,8 +35,9 @@ import numpy as np
 
 from . import evaluators, proposals
 from .chain import mh_chain
-from .fitter import (SHARPEN_FLOOR, SHARPEN_RATIO, SHARPEN_STAGES, FitStep, FitTerms, landmark_initialisation,
-                     residual_sdev)
+from .fitter import (SHARPEN_FLOOR, SHARPEN_RATIO, SHARPEN_STAGES, FitStep, FitTerms, count_acceptance,
+                     landmark_initialisation, residual_sdev)
+from ..steps import mapped
 from .joint_mode import JointModeFinder
 from .pose_init import FOCAL_LOG_SDEV
 
@@ -296,25 +297,20 @@ def _joint_mode(terms: JointTerms, state, stats, phase="mode", image_best=None):
             if sharper is None:
                 break
             searched = judge = sharper
-        steps = JointModeFinder(searched, n).steps(state)
-        while True:
-            try:
-                step = next(steps)
-            except StopIteration as stop:
-                state = stop.value[0]
-                break
-            acc, tried = stats.get(key, (0, 0))
-            stats[key] = [acc + int(step.accepted), tried + 1]
+
+        def fit_step(step, stage=stage):
+            count_acceptance(stats, key, step.accepted)
             li = step.log_image if stage == 0 else terms.log_image(step.params)
             shown = (step.params, li)
-            if image_best is not None and image_best[1] >= shown[1] and stage == 0:
+            if stage == 0 and image_best is not None and image_best[1] >= shown[1]:
                 shown = image_best
             if stage == 0:
                 count = (phase, step.iteration, n)
             else:       # as the single fit's: "sharpen" before the chain, "polish" after it
                 count = ("sharpen" if phase == "mode" else phase, (stage - 1) * n + step.iteration, SHARPEN_STAGES * n)
-            yield FitStep(count[0], count[1], count[2], key, step.accepted, li, step.log_landmarks, step.log_prior,
-                          step.params, shown[0], shown[1], stats)
+            return FitStep(count[0], count[1], count[2], key, step.accepted, li, step.log_landmarks, step.log_prior,
+                           step.params, shown[0], shown[1], stats)
+        state = (yield from mapped(JointModeFinder(searched, n).steps(state), fit_step))[0]
     return state, judge
 
 
