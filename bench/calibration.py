@@ -42,9 +42,9 @@ def targets(model, count, seed):
 def run(model, target, temperature, samples, seed=1, mode_finder=False):
     import numpy as np
     from momo_prt.core.uncertainty import posterior as un
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.fitting.run import run_fit
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    from momo_prt.core.fitting.running.run import run_fit
     img, lms, truth = target
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=seed,
                    samples=samples, sample_every=20, sample_burn_in=2000, sample_effective_pixels=temperature,
@@ -68,7 +68,7 @@ def main():
     seeds = [int(x) for x in a.fit_seeds.split(",")]
     package()
     import numpy as np
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
     temps = [float(t) for t in a.temperatures.split(",")]
     t0 = time.perf_counter()

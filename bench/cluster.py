@@ -31,7 +31,7 @@ def main():
     package()
     import numpy as np
     from momo_prt.core.prt import transfer as tr
-    from momo_prt.core.model.synthetic import write_synthetic
+    from momo_prt.core.synthetic import write_synthetic
     from momo_prt.core.prt.transfer_model import build, write_transfer_model
     from momo_prt.core.files.model_io import read_model
     d = tempfile.mkdtemp(prefix="bench_cluster_")

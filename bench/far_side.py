@@ -77,13 +77,13 @@ def main():
     package()
     import numpy as np
     from momo_prt.core.uncertainty import posterior as un
-    from momo_prt.core.fitting.evaluators import ImageEvaluator
+    from momo_prt.core.fitting.problem.evaluators import ImageEvaluator
     from momo_prt.core.uncertainty.laplace import laplace_position_std
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.fitting.run import run_fit
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    from momo_prt.core.fitting.running.run import run_fit
     from momo_prt.core.render.renderer import MoMoRenderer
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(
         a.components, 10, 0).neutral()
     renderer = MoMoRenderer(model)

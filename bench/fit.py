@@ -23,13 +23,13 @@ from _common import as_loaded, package  # noqa: E402
 
 package()
 from momo_prt.core.prt import transfer as tr
-from momo_prt.core.fitting.fitter import fit_steps  # noqa: E402
-from momo_prt.core.fitting.options import FitOptions  # noqa: E402
-from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
+from momo_prt.core.fitting.pipeline.fitter import fit_steps  # noqa: E402
+from momo_prt.core.fitting.problem.options import FitOptions  # noqa: E402
+from momo_prt.core.fitting.problem.setup import FitSetup  # noqa: E402
 from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
 
 

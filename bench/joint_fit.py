@@ -32,7 +32,7 @@ YAWS = (-0.6, 0.0, 0.6)
 
 
 def views(model, seed, options, n=12, out_of_model=False):
-    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
     from momo_prt.core.render.renderer import MoMoRenderer
     rng = np.random.default_rng(seed)
@@ -73,11 +73,11 @@ def main():
     args = ap.parse_args()
     package()
     warnings.simplefilter("ignore")
-    from momo_prt.core.fitting.joint import JointSetup
-    from momo_prt.core.fitting.joint_run import run_joint_fit
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.run import run_fit
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.fitting.pipeline.joint import JointSetup
+    from momo_prt.core.fitting.running.joint_run import run_joint_fit
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.running.run import run_fit
+    from momo_prt.core.synthetic import synthesize
     model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.neutral()
     opts = FitOptions(iterations=args.iterations, landmark_iterations=200, n_shape=12, n_color=12, seed=1,
                       mode_finder=True)

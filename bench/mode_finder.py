@@ -35,11 +35,11 @@ CHECK_EVERY = 250
 def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sharpen=True):
     """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals
     (errors against the truth rendered with ``truth_model``, by default ``model``)."""
-    from momo_prt.core.fitting.metrics import avg_image_error, ground_truth_errors
-    from momo_prt.core.fitting.options import FitOptions
+    from momo_prt.core.fitting.problem.metrics import avg_image_error, ground_truth_errors
+    from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.render.renderer import MoMoRenderer
-    from momo_prt.core.fitting.run import FitRun
-    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.fitting.running.run import FitRun
+    from momo_prt.core.fitting.problem.setup import FitSetup
     img, lms, truth = target
     o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=mode_finder,
                    mode_finder_sharpen=sharpen)
@@ -103,7 +103,7 @@ def main():
     a = ap.parse_args()
     package()
     import numpy as np
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     from momo_prt.core.uncertainty.posterior import calibration_targets
     face = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face
     model = face.truncate(10, 10, 0).neutral()

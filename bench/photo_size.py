@@ -39,7 +39,7 @@ def main():
     import fetch_astronaut
     from momo_prt.core.detection import detector
     from momo_prt.core.files import landmarks as lmio
-    from momo_prt.core.fitting.photo_crop import PhotoCrop
+    from momo_prt.core.fitting.problem.photo_crop import PhotoCrop
     d = cache_dir()
     fetch_astronaut.fetch(os.path.join(REPO, ".cache", "data"))
     small = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")

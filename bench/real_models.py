@@ -137,10 +137,10 @@ def bench_photos(a):
     from momo_prt.core.experiments import qualitative
     from momo_prt.core.experiments.report import save_png
     from momo_prt.core.files.model_io import read_model
-    from momo_prt.core.fitting.metrics import avg_image_error, landmark_error
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.run import FitRun
-    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.fitting.problem.metrics import avg_image_error, landmark_error
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.running.run import FitRun
+    from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.render.params import RenderParameter
     from PIL import Image
     models = {"built-in": read_model(os.path.join(a.builtin, "face.h5")), "ICT-FaceKit": read_model(a.ict_model)}
@@ -217,10 +217,10 @@ def recovery_targets(model, count, seed):
 
 
 def recovery_fit(model, target, mode_finder, iterations):
-    from momo_prt.core.fitting.metrics import avg_image_error, ground_truth_errors
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.run import FitRun
-    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.fitting.problem.metrics import avg_image_error, ground_truth_errors
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.running.run import FitRun
+    from momo_prt.core.fitting.problem.setup import FitSetup
     img, lms, truth = target
     setup = FitSetup(model, img, lms, FitOptions(iterations=iterations, n_shape=10, n_color=10, mode_finder=mode_finder))
     run = FitRun(setup)

@@ -31,7 +31,7 @@ from momo_prt.core.render import sh
 from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 
 
 def _ao_free(points, triangles, normals):

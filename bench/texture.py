@@ -34,14 +34,14 @@ def main():
     from momo_prt.core.texture import photo_texture as tx
     from momo_prt.core.prt import transfer as tr
     from momo_prt.core.texture import uv as uvm
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.fitting.run import run_fit
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    from momo_prt.core.fitting.running.run import run_fit
     from momo_prt.core.render.params import SphericalHarmonicsLight
     from momo_prt.core.files.png import write_png
     from momo_prt.core.prt.rays import embree_transfer
     from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
-    from momo_prt.core.model.synthetic import photo_target, synthesize
+    from momo_prt.core.synthetic import photo_target, synthesize
     from momo_prt.core.prt.transfer_model import build
     from momo_prt.core.render import shading_modes as inspect
 

@@ -31,7 +31,7 @@ from momo_prt.core.files.landmarks import write_tlms
 from momo_prt.core.files.model_io import read_model
 from momo_prt.core.files.params_io import from_json, read_rps
 from momo_prt.core.files.png import write_png
-from momo_prt.core.model.synthetic import photo_target
+from momo_prt.core.synthetic import photo_target
 
 
 def blender_run(blender, args, env=None, timeout=900):

@@ -7,7 +7,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from . import faces, photo_landmarks, textures
-from ..core.fitting.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
+from ..core.fitting.problem.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
 from ..core.render.shading_modes import INSPECT_MODES
 
 

@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-from ..core.fitting import options
+from ..core.fitting.problem import options
 from .common import blender_images, deferred_interrupt, fail, progress_printer
 
 
@@ -87,9 +87,9 @@ def _resolve_photos(args, images):
 def run(args):
     from ..core.files import params_io
     from ..core.files.output_set import OutputSet
-    from ..core.fitting import chains, outputs as fit_outputs, run as fit_run
-    from ..core.fitting.inputs import FitInputs
-    from ..core.fitting.setup import FitSetup
+    from ..core.fitting.running import outputs as fit_outputs, parallel_chains as chains, run as fit_run
+    from ..core.fitting.problem.inputs import FitInputs
+    from ..core.fitting.problem.setup import FitSetup
     images = blender_images("fit")
     args.image, args.landmarks = _resolve_photos(args, images)
     if args.opt_mode_finder is None:
@@ -143,10 +143,10 @@ def run(args):
 def _joint(args, images):
     """Several photos fitted jointly (core/fitting/joint.py); the folder as one set."""
     from ..core.files.output_set import OutputSet
-    from ..core.fitting import joint_run, run as fit_run
-    from ..core.fitting.inputs import FitInputs
-    from ..core.fitting.joint import JointSetup
-    from ..core.fitting.setup import FitSetup
+    from ..core.fitting.running import joint_run, run as fit_run
+    from ..core.fitting.problem.inputs import FitInputs
+    from ..core.fitting.pipeline.joint import JointSetup
+    from ..core.fitting.problem.setup import FitSetup
     for flag, given in (("--chains", args.chains > 1), ("--init", args.init), ("--ground-truth", args.ground_truth)):
         if given:
             fail(f"{flag} is not available for several photos yet (fit them one by one for it)")

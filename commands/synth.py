@@ -17,7 +17,7 @@ def add_parser(sub):
 
 def run(args):
     from ..blender import baking, raycast
-    from ..core.model import synthetic
+    from ..core import synthetic
     baking.require_ray_casting()
     t0 = time.perf_counter()
     paths = synthetic.write_synthetic(args.out, args.level, args.seed, raycast.ambient_occlusion)

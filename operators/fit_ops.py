@@ -14,11 +14,11 @@ from ..blender import faces, photo_landmarks, view
 from ..blender.images import read_image
 from ..blender.props import fit_option_properties, fit_options_of
 from ..core.errors import MomoError
-from ..core.fitting.metrics import avg_image_error, landmark_error
+from ..core.fitting.problem.metrics import avg_image_error, landmark_error
 from ..core.files.params_io import dumps, from_json
-from ..core.fitting.inputs import FitInputs
-from ..core.fitting.progress import fit_progress
-from ..core.fitting.setup import FitSetup
+from ..core.fitting.problem.inputs import FitInputs
+from ..core.fitting.running.progress import fit_progress
+from ..core.fitting.problem.setup import FitSetup
 from ..core.model.mesh import vertex_normals
 from ..core.render import projection, sh
 from ..core.uncertainty import posterior
@@ -91,8 +91,8 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
 
     def _joint_job(self, context, setup, inputs, others):
         """The Fit panel's photo and the More Photos, fitted jointly (core/fitting/joint.py)."""
-        from ..core.fitting.joint import JointSetup
-        from ..core.fitting.progress import joint_fit_progress
+        from ..core.fitting.pipeline.joint import JointSetup
+        from ..core.fitting.running.progress import joint_fit_progress
         joint = JointSetup([setup] + [st for _, st in others])
         all_inputs = [inputs] + [inp for inp, _ in others]
         self._ctx.update(joint=joint, images=[i.image for i in all_inputs], shown=None)

@@ -17,10 +17,10 @@ from ..core.errors import MomoError
 from ..core.render.shading_modes import INSPECT_MODES
 from ..core.files.landmarks import read_tlms
 from ..core.files.params_io import from_json, write_rps
-from ..core.fitting.inputs import FitInputs
-from ..core.fitting.outputs import estimated_bytes, write_fit_outputs
+from ..core.fitting.problem.inputs import FitInputs
+from ..core.fitting.running.outputs import estimated_bytes, write_fit_outputs
 from ..core.files.output_set import OutputSet
-from ..core.fitting.options import as_dict
+from ..core.fitting.problem.options import as_dict
 from ..core.render.renderer import MoMoRenderer
 from ..core.prt.transfer_model import read_transfer_model
 from .fit_ops import fit_landmarks, fit_setup

@@ -16,7 +16,7 @@ from ..core.texture.uv import layout_for
 from ..core.errors import MomoError
 from ..core.files.params_io import from_json
 from ..core.files.output_set import OutputSet
-from ..core.fitting.inputs import FitInputs
+from ..core.fitting.problem.inputs import FitInputs
 from ..core.prt.transfer_model import read_transfer_model
 from .common import active_face, poll_active_face
 

@@ -8,7 +8,7 @@ import bpy
 from ..blender import faces, photo_landmarks, textures
 from ..blender.props import option_key
 from ..core.detection import models
-from ..core.fitting.options import OPTION_SPECS
+from ..core.fitting.problem.options import OPTION_SPECS
 from ..core.render.shading_modes import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
 from ..operators.common import active_face
 from ..operators.landmark_ops import model_names

@@ -111,7 +111,7 @@ def main(argv=None):
     addon = load_addon()
     from momo_prt.blender.raycast import ambient_occlusion
     from momo_prt.core.files.model_io import read_model
-    from momo_prt.core.model.synthetic import write_synthetic
+    from momo_prt.core.synthetic import write_synthetic
 
     t0 = time.perf_counter()
     log(f"building the synthetic face (level {args.level}, seed {args.seed}) with ray-cast ambient occlusion …")

@@ -18,12 +18,12 @@ import numpy as np
 from ..detection import detector
 from ..files.atomic import atomic_write_text
 from ..files.params_io import read_rps, to_json
-from ..fitting.options import FitOptions
-from ..fitting.run import FitRun
-from ..fitting.setup import FitSetup
+from ..fitting.problem.options import FitOptions
+from ..fitting.running.run import FitRun
+from ..fitting.problem.setup import FitSetup
 from ..render.params import ColorTransform, RenderParameter
 from ..render.renderer import MoMoRenderer
-from ..fitting.metrics import avg_image_error, landmark_error
+from ..fitting.problem.metrics import avg_image_error, landmark_error
 from .report import html_page, save_png
 
 

@@ -36,16 +36,16 @@ from ..files.atomic import atomic_write_text
 from ..files.model_io import read_model
 from ..files.params_io import from_json, to_json
 from ..files.png import write_png
-from ..fitting.options import FitOptions
-from ..fitting.run import FitRun, run_fit
-from ..fitting.setup import FitSetup
+from ..fitting.problem.options import FitOptions
+from ..fitting.running.run import FitRun, run_fit
+from ..fitting.problem.setup import FitSetup
 from ..prt.transfer_model import read_transfer_model
 from ..render.params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
 from ..render.renderer import MoMoRenderer, PRTRenderer
 from ..uncertainty import posterior
 from ..worker import cluster
 from ..worker.cluster import local_copy
-from ..fitting.metrics import ground_truth_errors
+from ..fitting.problem.metrics import ground_truth_errors
 
 METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
 EXPRESSION_METRIC = "avgExpressionError"     # with expression components: the expression part's vertex error (mm)

@@ -15,13 +15,7 @@ import numpy as np
 
 from ..errors import LandmarkFileError
 from .atomic import atomic_write_text
-
-
-@dataclass(frozen=True)
-class TLMSLandmark:
-    name: str
-    point: tuple  # (x, y) or (x, y, z)
-    visible: bool = True
+from ..render.landmarks import TLMSLandmark
 
 
 def parse_tlms(text: str, dim: int, source: str = "<text>") -> list[TLMSLandmark]:

@@ -20,7 +20,7 @@ from functools import cached_property
 import numpy as np
 
 from . import projection, sh
-from ..files.landmarks import TLMSLandmark
+from .landmarks import TLMSLandmark
 from ..model.mesh import face_normals_and_corners, incidence_matrix, vertex_normals
 from .params import ColorTransform, RenderParameter
 from .raster import VisibilityBuffer, backface_keep_affine, perspective_inv_depth, rasterize

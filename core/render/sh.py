@@ -174,3 +174,18 @@ def rotate(coefficients, R) -> np.ndarray:
     if len(L) == 0:
         return L
     return rotation_matrix(R, bands_for(len(L))) @ L
+
+
+def basis_gradient_rows(nh: np.ndarray, n: int) -> np.ndarray:
+    """∂Yᵢ/∂(x, y, z) of the polynomial SH basis (first n ≤ 9 coefficients, as
+    ``basis_rows``) at unit directions rows (3, K) → (n, 3, K)."""
+    x, y, z = nh
+    g = np.zeros((9, 3, x.size))
+    n1, a, b, c = N1, _N2_1, _N2_0, _N2_2
+    g[1, 1] = g[2, 2] = g[3, 0] = n1
+    g[4, 0], g[4, 1] = a * y, a * x
+    g[5, 1], g[5, 2] = a * z, a * y
+    g[6, 2] = 6 * b * z
+    g[7, 0], g[7, 2] = a * z, a * x
+    g[8, 0], g[8, 1] = 2 * c * x, -2 * c * y
+    return g[:n]

@@ -14,7 +14,7 @@ import numpy as np
 from . import projection, sh
 from ..errors import MomoError
 from ..model.mesh import vertex_normals
-from ..uncertainty.posterior import colormap, nice_scale
+from .colormap import colormap, nice_scale
 from .renderer import PRTRenderer
 
 INSPECT_MODES = [

@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..fitting.pose_init import FOCAL_LOG_SDEV
+from ..model.priors import FOCAL_LOG_SDEV
 from ..render import projection
 
 

@@ -40,6 +40,7 @@ from ..errors import MomoError
 from ..files.atomic import atomic_path
 from ..files.params_io import from_json, to_json
 from ..render import projection
+from ..render.colormap import colormap, nice_scale
 from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from ..render.renderer import MoMoRenderer
 
@@ -374,26 +375,6 @@ def _text(img, x, y, text, scale=2, color=(1.0, 1.0, 1.0)):
         x += (3 + 1) * scale
 
 
-def colormap(t) -> np.ndarray:
-    """Values in [0, 1] → RGB (…, 3): dark blue → teal → yellow (a viridis-like ramp)."""
-    stops = np.array([[0.27, 0.00, 0.33], [0.23, 0.32, 0.55], [0.13, 0.57, 0.55], [0.37, 0.79, 0.38],
-                      [0.99, 0.91, 0.14]])
-    t = np.clip(np.asarray(t, np.float64), 0.0, 1.0) * (len(stops) - 1)
-    i = np.minimum(t.astype(int), len(stops) - 2)
-    f = (t - i)[..., None]
-    return stops[i] * (1 - f) + stops[i + 1] * f
-
-
-def nice_scale(v):
-    if v <= 0:
-        return 1.0
-    e = 10 ** np.floor(np.log10(v))
-    for m in (1, 2, 2.5, 5, 10):
-        if v <= m * e:
-            return float(m * e)
-    return float(10 * e)
-
-
 def heat_maps(renderer, params, maps) -> np.ndarray:
     """uncertainty.png: one panel per (label unit, per-vertex values) in ``maps`` — the fitted face
     at the fit's pose coloured by the value (0 → the ramp's start, the panel's scale maximum →
@@ -425,4 +406,4 @@ def heat_maps(renderer, params, maps) -> np.ndarray:
 
 
 __all__ = ["SAMPLES_VERSION", "RHAT_WARNING", "RHAT_PARAMETERS", "UncertaintyError", "write_samples",
-           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "far_side_target", "other_side", "colormap", "nice_scale", "heat_maps"]
+           "read_samples", "Summary", "placed_points", "summarise", "split_rhat", "effective_sample_size", "calibration", "calibration_targets", "far_side_target", "other_side", "heat_maps"]

@@ -28,6 +28,6 @@ def factory_reset():
 def synthetic_low(tmp_path_factory):
     """face.h5 / face_deluminated.h5 of the low level, with real BVH ambient occlusion."""
     from momo_prt.blender.raycast import ambient_occlusion
-    from momo_prt.core.model.synthetic import write_synthetic
+    from momo_prt.core.synthetic import write_synthetic
     out = tmp_path_factory.mktemp("synth_low")
     return write_synthetic(out, "low", 0, ambient_occlusion)

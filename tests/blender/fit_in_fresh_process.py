@@ -17,10 +17,10 @@ import bpy  # noqa: E402
 
 from momo_prt.blender.images import read_image, write_png  # noqa: E402
 from momo_prt.blender.props import option_key  # noqa: E402
-from momo_prt.core.fitting.options import OPTION_SPECS, FitOptions  # noqa: E402
-from momo_prt.core.fitting.outputs import write_fit_outputs  # noqa: E402
-from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
-from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.fitting.problem.options import OPTION_SPECS, FitOptions  # noqa: E402
+from momo_prt.core.fitting.running.outputs import write_fit_outputs  # noqa: E402
+from momo_prt.core.fitting.problem.setup import FitSetup  # noqa: E402
+from momo_prt.core.fitting.running.run import run_fit
 from momo_prt.core.files.landmarks import read_tlms
 from momo_prt.core.files.model_io import read_model
 

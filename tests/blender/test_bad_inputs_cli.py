@@ -17,7 +17,7 @@ def photo_inputs(synthetic_low, tmp_path_factory):
     from momo_prt.core.files.landmarks import write_tlms
     from momo_prt.core.files.model_io import read_model
     from momo_prt.core.files.params_io import to_json, write_rps
-    from momo_prt.core.model.synthetic import photo_target
+    from momo_prt.core.synthetic import photo_target
     from PIL import Image
     d = tmp_path_factory.mktemp("bad_inputs")
     img, lms, truth = photo_target(read_model(synthetic_low["face"]), 96, 5)

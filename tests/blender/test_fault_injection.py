@@ -30,7 +30,7 @@ def inputs(tmp_path_factory, repo):
     from momo_prt.blender.raycast import ambient_occlusion
     from momo_prt.core.files.model_io import read_model
     from momo_prt.core.files.params_io import write_rps
-    from momo_prt.core.model.synthetic import photo_target, write_synthetic
+    from momo_prt.core.synthetic import photo_target, write_synthetic
     d = tmp_path_factory.mktemp("faults")
     paths = write_synthetic(d / "m", "low", 0, ambient_occlusion)
     img, lms, truth = photo_target(read_model(paths["face"]), 96, 5)

@@ -7,7 +7,7 @@ import pytest
 
 from momo_prt.blender.images import read_image, write_png
 from momo_prt.core.files.landmarks import write_tlms
-from momo_prt.core.fitting.metrics import ground_truth_errors
+from momo_prt.core.fitting.problem.metrics import ground_truth_errors
 from momo_prt.core.files.model_io import read_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.files.params_io import read_rps, write_rps
@@ -74,9 +74,9 @@ def test_cli_fit_bad_input(cli, synthetic_low, tmp_path):
 
 @pytest.mark.slow
 def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_low, tmp_path):
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.run import run_fit
-    from momo_prt.core.fitting.setup import FitSetup
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.running.run import run_fit
+    from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.prt.transfer_model import read_transfer_model
     r = cli("transfer-model", synthetic_low["deluminated"], "--out", tmp_path / "tm.h5", "--components", "4",
             "--shapes", "8", "--expression-components", "0", "--samples", "256")

@@ -164,7 +164,7 @@ def test_edit_on_photo_swaps_a_listed_photo_with_the_panels_and_keeps_both_landm
     the panel's photo and its placed landmarks take its place in the list (kept as placed, used by
     the joint fit); a point moved there survives the swap back."""
     from momo_prt.blender import photo_landmarks
-    from momo_prt.core.fitting.inputs import FitInputs
+    from momo_prt.core.fitting.problem.inputs import FitInputs
     from momo_prt.operators import fit_ops
     model = read_model(synthetic_low["face"])
     r = MoMoRenderer(model.truncate(8, 8))

@@ -10,7 +10,7 @@ import pytest
 
 from momo_prt.blender import faces
 from momo_prt.blender.images import write_png
-from momo_prt.core.fitting.options import OPTION_SPECS, FitOptions, as_dict
+from momo_prt.core.fitting.problem.options import OPTION_SPECS, FitOptions, as_dict
 from momo_prt.core.files.landmarks import write_tlms
 from momo_prt.core.files.model_io import read_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight

@@ -6,7 +6,7 @@ import pytest
 
 from momo_prt.blender.images import read_image, write_png
 from momo_prt.core.uncertainty import posterior as un
-from momo_prt.core.fitting.options import SAMPLE_EFFECTIVE_PIXELS
+from momo_prt.core.fitting.problem.options import SAMPLE_EFFECTIVE_PIXELS
 from momo_prt.core.files.landmarks import write_tlms
 from momo_prt.core.files.model_io import read_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight

@@ -17,15 +17,15 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 runpy.run_path(os.path.join(REPO, "cli.py"))["load_package"]()     # the checkout as momo_prt
 
 from momo_prt.core.prt import transfer
-from momo_prt.core.fitting.fitter import fit_steps  # noqa: E402
-from momo_prt.core.fitting.options import FitOptions  # noqa: E402
-from momo_prt.core.fitting.setup import FitSetup  # noqa: E402
+from momo_prt.core.fitting.pipeline.fitter import fit_steps  # noqa: E402
+from momo_prt.core.fitting.problem.options import FitOptions  # noqa: E402
+from momo_prt.core.fitting.problem.setup import FitSetup  # noqa: E402
 from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.files.model_io import read_model, write_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.files.params_io import to_json
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.prt.transfer_model import LinearTransferModel
 
 

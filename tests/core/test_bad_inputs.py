@@ -12,7 +12,7 @@ def test_non_finite_numbers_are_refused_with_their_name():
     import argparse
     from momo_prt.commands.common import floats
     from momo_prt.core.errors import MomoError
-    from momo_prt.core.fitting.options import from_values
+    from momo_prt.core.fitting.problem.options import from_values
     with pytest.raises(MomoError, match="fit option pixel_sdev = nan is not a finite number"):
         from_values({"pixel_sdev": float("nan")})
     with pytest.raises(MomoError, match="lm_sdev = inf is not a finite number"):
@@ -45,9 +45,9 @@ def test_landmarks_duplicates_and_an_outlier_outside_the_photo(fake_ao):
     import numpy as np
     from momo_prt.core.errors import LandmarkFileError, MomoError
     from momo_prt.core.files.landmarks import TLMSLandmark, parse_tlms
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.model.synthetic import photo_target, synthesize
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    from momo_prt.core.synthetic import photo_target, synthesize
     with pytest.raises(LandmarkFileError, match=r"a.tlms:3: landmark 'x' is given twice \(first on line 1\)"):
         parse_tlms("x 1 1 2\ny 1 3 4\nx 1 5 6\n", 2, "a.tlms")
     model = synthesize("low", 0, fake_ao).face
@@ -117,7 +117,7 @@ def test_a_model_named_with_a_hash_is_that_file_and_a_symlinked_output_stays_a_l
     from momo_prt.core.errors import ModelFileError
     from momo_prt.core.files.atomic import atomic_write_text
     from momo_prt.core.files.model_io import read_model, split_uri, write_model
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     weird = tmp_path / "we#ird.h5"
     write_model(synthesize("low", 0, fake_ao).face, weird)
     assert read_model(weird).n_vertices > 0 and split_uri(str(weird)) == (str(weird), "/")
@@ -136,10 +136,10 @@ def test_a_landmark_no_pose_explains_is_dropped_with_a_note_naming_it(fake_ao):
     faces far from the mean (2σ shapes, 2σ expressions, yaw up to ±0.8) are all kept."""
     import numpy as np
     from momo_prt.core.files.landmarks import TLMSLandmark
-    from momo_prt.core.fitting.landmark_outliers import drop_inconsistent
-    from momo_prt.core.fitting.options import FitOptions
-    from momo_prt.core.fitting.setup import FitSetup
-    from momo_prt.core.model.synthetic import photo_target, synthesize
+    from momo_prt.core.fitting.problem.landmark_outliers import drop_inconsistent
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    from momo_prt.core.synthetic import photo_target, synthesize
     from momo_prt.core.render.renderer import MoMoRenderer
     model = synthesize("low", 0, fake_ao).face
     img, lms, truth = photo_target(model, 160, 5)

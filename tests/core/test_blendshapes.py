@@ -8,15 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting import evaluators
-from momo_prt.core.fitting.fitter import FitTerms
-from momo_prt.core.fitting.mode_finder import ModeFinder, blocks_of
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.proposals import reflect_into_unit
-from momo_prt.core.fitting.run import run_fit
-from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.fitting.problem import evaluators
+from momo_prt.core.fitting.pipeline.fitter import FitTerms
+from momo_prt.core.fitting.mode.mode_finder import ModeFinder, blocks_of
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.mcmc.proposals import reflect_into_unit
+from momo_prt.core.fitting.running.run import run_fit
+from momo_prt.core.fitting.problem.setup import FitSetup
 from momo_prt.core.model.morphable import PCAModel
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.render.params import MoMoInstance
 from momo_prt.core.uncertainty.posterior import calibration_targets
 

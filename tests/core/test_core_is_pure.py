@@ -25,4 +25,4 @@ def test_core_imports_without_bpy(repo):
     names = r.stdout.split()
     assert len(names) >= 20, names
     # every sub-package is walked, not only core's top level
-    assert "momo_prt.core.fitting.fitter" in names and "momo_prt.core.experiments.quantitative" in names
+    assert "momo_prt.core.fitting.pipeline.fitter" in names and "momo_prt.core.experiments.quantitative" in names

@@ -220,7 +220,7 @@ def test_a_small_face_in_a_large_photo_is_found(face_models, astronaut):
 @pytest.fixture(scope="module")
 def built_in(fake_ao):
     from momo_prt.core.render.renderer import MoMoRenderer
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     return MoMoRenderer(synthesize("medium", 0, fake_ao).face)
 
 

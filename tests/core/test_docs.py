@@ -3,7 +3,7 @@ list of core/fitting/options.py (flags, Blender names, defaults), and the README
 to files that exist."""
 import re
 
-from momo_prt.core.fitting.options import CLI_NAMES, OPTION_SPECS
+from momo_prt.core.fitting.problem.options import CLI_NAMES, OPTION_SPECS
 
 
 def _default_text(spec):

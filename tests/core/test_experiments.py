@@ -9,10 +9,10 @@ import pytest
 from momo_prt.core.prt import transfer as tr
 from momo_prt.core.experiments import quantitative as q
 from momo_prt.core.experiments.report import write_report
-from momo_prt.core.fitting.metrics import avg_image_error, ground_truth_errors, illumination_error
+from momo_prt.core.fitting.problem.metrics import avg_image_error, ground_truth_errors, illumination_error
 from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.prt.transfer_model import build
 
 
@@ -192,7 +192,7 @@ def test_core_png_writer_round_trips_through_pillow(tmp_path):
 def test_quantitative_with_expressions_reports_the_expression_error(fake_ao, tmp_path):
     """Targets sampled with 2 expression components, fitted with them: every target has the
     expression error, the summary and the report list it."""
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     from momo_prt.core.prt.transfer_model import build
     from dataclasses import asdict
     from momo_prt.core.files.params_io import from_json

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.run import run_fit
-from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.fitting.options import FitOptions
+from momo_prt.core.fitting.running.run import run_fit
+from momo_prt.core.fitting.problem.setup import FitSetup
+from momo_prt.core.fitting.problem.options import FitOptions
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import EXPRESSION_NAMES, synthesize
+from momo_prt.core.synthetic import EXPRESSION_NAMES, synthesize
 
 N = 10
 TRUE_EXPRESSION = (2.0, 0.0, 1.5, 0.0, 1.0)        # smile, lip corners down, jaw drop, pucker, brow raise

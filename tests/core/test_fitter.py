@@ -5,17 +5,17 @@ import warnings
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting import proposals as pr
-from momo_prt.core.fitting.fitter import fit_steps
-from momo_prt.core.fitting.landmark_model import LandmarkModel
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.run import run_fit
-from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.fitting.mcmc import proposals as pr
+from momo_prt.core.fitting.pipeline.fitter import fit_steps
+from momo_prt.core.fitting.problem.landmark_model import LandmarkModel
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.running.run import run_fit
+from momo_prt.core.fitting.problem.setup import FitSetup
 from momo_prt.core.files.landmarks import TLMSLandmark
-from momo_prt.core.fitting.metrics import ground_truth_errors
+from momo_prt.core.fitting.problem.metrics import ground_truth_errors
 from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 
 N = 10
 
@@ -195,8 +195,8 @@ def test_reference_bug_flags():
 
 @pytest.mark.parametrize("yaw", [-1.05, -0.5, 0.0, 0.5, 1.05])
 def test_pose_initialisation_finds_faces_at_any_position_scale_and_yaw(face, yaw):
-    from momo_prt.core.fitting.landmark_model import prepare_landmarks
-    from momo_prt.core.fitting.pose_init import pose_initialization
+    from momo_prt.core.fitting.problem.landmark_model import prepare_landmarks
+    from momo_prt.core.fitting.pipeline.pose_init import pose_initialization
     rng = np.random.default_rng(int(10 * yaw) + 20)
     work = face.truncate(N, N)
     truth = RenderParameter.default_square().with_image_size(ImageSize(200, 160)).with_pose(

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from momo_prt.core.render import sh
-from momo_prt.core.fitting import evaluators as ev
-from momo_prt.core.fitting.light_solver import inverse_color_transform, solve_light
-from momo_prt.core.fitting.mh import Mixture, accept
+from momo_prt.core.fitting.problem import evaluators as ev
+from momo_prt.core.fitting.problem.light_solver import inverse_color_transform, solve_light
+from momo_prt.core.fitting.mcmc.mh import Mixture, accept
 from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer, apply_color_transform
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
 
 

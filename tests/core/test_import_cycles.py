@@ -92,7 +92,7 @@ def describe(graph, component):
 
 def test_the_add_on_has_no_import_cycle():
     graph = import_graph(REPO)
-    assert "core.fitting.fitter" in graph and "operators.fit_ops" in graph
+    assert "core.fitting.pipeline.fitter" in graph and "operators.fit_ops" in graph
     found = cycles(graph)
     assert not found, "import cycles:\n" + "\n".join(describe(graph, c) for c in found)
 

@@ -8,11 +8,11 @@ import warnings
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.joint import JointProposal, JointSetup, JointTerms, inconsistent_photos
-from momo_prt.core.fitting.joint_run import run_joint_fit
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.run import run_fit
-from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.fitting.pipeline.joint import JointProposal, JointSetup, JointTerms, inconsistent_photos
+from momo_prt.core.fitting.running.joint_run import run_joint_fit
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.running.run import run_fit
+from momo_prt.core.fitting.problem.setup import FitSetup
 from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 
@@ -21,7 +21,7 @@ YAWS = (-0.6, 0.0, 0.6)
 
 @pytest.fixture(scope="module")
 def face(fake_ao):
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     return synthesize("low", 0, fake_ao).face.neutral()
 
 
@@ -88,7 +88,7 @@ def test_identity_moves_reach_every_photo_and_a_photos_move_costs_one_render(fac
     terms.log_image(moved)
     assert sorted(calls) == [1, 1, 2]           # the other photos' values came from the cache
     # the prior counts the identity once
-    from momo_prt.core.fitting.evaluators import prior_log_value
+    from momo_prt.core.fitting.problem.evaluators import prior_log_value
     assert terms.log_prior(state) == pytest.approx(prior_log_value(state[0].momo.shape, state[0].momo.color))
     with pytest.raises(ValueError, match="at least two photos"):
         JointSetup(setups[:1])
@@ -153,7 +153,7 @@ def test_a_photo_explained_closely_is_sharpened_one_with_noise_is_not(face):
     """JointTerms.sharpened, per photo as the single fit's sharpening: at the truth the noise-free
     photos get their residual σ̂ (≥ the floor), a photo with σ 0.05 sensor noise keeps the fit's σ;
     with none explained closely there is nothing to sharpen."""
-    from momo_prt.core.fitting.fitter import SHARPEN_FLOOR
+    from momo_prt.core.fitting.pipeline.fitter import SHARPEN_FLOOR
     opts = FitOptions(n_shape=8, n_color=8)
     setups, _, truths = views(face, 1, opts, n=8)
     noisy = setups[2].target.copy()

@@ -1,19 +1,19 @@
 """The mode finder: its Jacobians against finite differences, block by block (local and PRT,
 perspective and orthographic, with expressions, turned heads with silhouette pixels), and the
-search itself (never lowers the posterior; with it off the fit is the reference's chain)."""
+search itself (never lowers the posterior; with it off the fit is the reference's chain: test_fit_digest.py)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.fitter import FitTerms
-from momo_prt.core.fitting.mode_finder import ModeFinder, blocks_of
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.run import FitRun
-from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.fitting.pipeline.fitter import FitTerms
+from momo_prt.core.fitting.mode.mode_finder import ModeFinder, blocks_of
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.running.run import FitRun
+from momo_prt.core.fitting.problem.setup import FitSetup
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
-from momo_prt.core.render import jacobian as jac
+from momo_prt.core.fitting.mode import jacobian as jac
 from momo_prt.core.render.params import (ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter,
                                          SphericalHarmonicsLight)
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
@@ -76,7 +76,7 @@ def test_pixel_jacobian_matches_finite_differences_for_every_block(face, kind, o
 
 
 def test_landmark_jacobian_matches_finite_differences(face):
-    from momo_prt.core.fitting.landmark_model import LandmarkModel
+    from momo_prt.core.fitting.problem.landmark_model import LandmarkModel
     rng = np.random.default_rng(3)
     r = MoMoRenderer(face)
     p = _params(rng, 0.4, False)
@@ -125,63 +125,9 @@ def test_mode_finder_never_lowers_the_posterior(model, targets):
     assert previous > sum(finder.values(start)) + 100
 
 
-REFERENCE_COMMIT = "f6b3d62"      # the last commit before the mode finder
-
-# The same short fit in a checkout given as argv[1] (its own cli.py bootstrap, synthetic face and
-# targets); argv[2] "off": with mode_finder=False (an option the reference commit does not have).
-DIGEST_SCRIPT = """
-import hashlib, json, runpy, sys
-runpy.run_path(sys.argv[1] + "/cli.py")["load_package"]()
-import numpy as np
-from momo_prt.core.model.synthetic import synthesize
-from momo_prt.core.uncertainty.posterior import calibration_targets
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.fitting.run import FitRun
-from momo_prt.core.files.params_io import to_json
-model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
-img, lms, truth = calibration_targets(model, 2, 7)[0]
-img = np.round(img * 255) / 255
-extra = {"mode_finder": False} if sys.argv[2] == "off" else {}
-o = FitOptions(iterations=300, landmark_iterations=100, n_shape=10, n_color=10, n_expression=0, **extra)
-run = FitRun(FitSetup(model, img, lms, o), trace=True)
-run.run()
-doc = json.dumps(to_json(run.best), sort_keys=True) + json.dumps(run.rows, sort_keys=True, default=repr)
-print(hashlib.sha256(doc.encode()).hexdigest())
-"""
-
-
-def test_without_the_mode_finder_the_fit_is_the_reference_chain(repo, tmp_path):
-    """fit.rps and the trace of a short fit with the mode finder off are, bit for bit, those of the
-    code before the mode finder existed (its tree from git, run by this interpreter: the same numpy,
-    the same BLAS threads)."""
-    import io
-    import subprocess
-    import sys
-    import tarfile
-    archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", REFERENCE_COMMIT],
-                             capture_output=True)
-    if archive.returncode != 0:     # a shallow clone or an unpacked zip: named in the run's summary
-        pytest.skip(f"needs the checkout's git history (commit {REFERENCE_COMMIT}): "
-                    + archive.stderr.decode(errors="replace").strip())
-    old = tmp_path / "reference"
-    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
-        tar.extractall(old, filter="data") if hasattr(tarfile, "data_filter") else tar.extractall(old)
-    script = tmp_path / "digest.py"
-    script.write_text(DIGEST_SCRIPT)
-
-    def digest(tree, flag):
-        r = subprocess.run([sys.executable, str(script), str(tree), flag], capture_output=True, text=True,
-                           timeout=600)
-        assert r.returncode == 0, r.stderr
-        return r.stdout.strip()
-    reference, ours = digest(old, "reference"), digest(repo, "off")
-    assert len(reference) == 64 and ours == reference
-
-
 def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
     """Started at the truth (8-bit target: the truth is not exactly the mode) the search stays."""
-    from momo_prt.core.fitting.metrics import ground_truth_errors
+    from momo_prt.core.fitting.problem.metrics import ground_truth_errors
     for img, lms, truth in targets:
         setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
         finder = ModeFinder(FitTerms(setup), 20)
@@ -201,8 +147,8 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
     1.2× the truth's (8-bit rounding) and shape error within the issue's aim, 0.35 mm — which the
     sharpening gives (without it these fits end 0.7–0.9 mm off along the flat posterior); the
     reference chain alone (10,000 iterations) stays at about 2× the truth's (docs/results.md)."""
-    from momo_prt.core.fitting.metrics import ground_truth_errors
-    from momo_prt.core.fitting.progress import step_text
+    from momo_prt.core.fitting.problem.metrics import ground_truth_errors
+    from momo_prt.core.fitting.running.progress import step_text
     unsharpened = []
     for img, lms, truth in targets:
         errors = {}
@@ -228,7 +174,7 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
 def test_sharpening_leaves_a_fit_the_model_does_not_explain_closely_alone(model, targets):
     """A target with sensor noise (σ 0.05 per channel) leaves the mode's residual σ̂ near the pixel σ:
     no sharpened search, the same steps and result as with sharpening off."""
-    from momo_prt.core.fitting.fitter import FitTerms, residual_sdev
+    from momo_prt.core.fitting.pipeline.fitter import FitTerms, residual_sdev
     img, lms, truth = targets[0]
     noisy = img.copy()
     noisy[..., :3] = np.clip(img[..., :3] + np.random.default_rng(3).normal(0, 0.05, img[..., :3].shape), 0, 1)
@@ -243,7 +189,7 @@ def test_sharpening_leaves_a_fit_the_model_does_not_explain_closely_alone(model,
 
 
 def test_the_residual_sdev_of_the_truth_is_the_targets_rounding(model, targets):
-    from momo_prt.core.fitting.fitter import FitTerms, residual_sdev
+    from momo_prt.core.fitting.pipeline.fitter import FitTerms, residual_sdev
     img, lms, truth = targets[0]
     terms = FitTerms(FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0)))
     assert 0.0005 < residual_sdev(terms, truth) < 1 / 255          # 8 bits: uniform ±½/255 → 0.0011

@@ -133,7 +133,7 @@ def test_a_symlinked_out_stays_a_symlink(tmp_path):
 
 
 def test_a_fit_of_another_model_of_the_same_ranks_is_refused(fake_ao, tmp_path):
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     a = synthesize("low", 0, fake_ao).face.truncate(5, 5, 0)
     b = synthesize("low", 1, fake_ao).face.truncate(5, 5, 0)          # same ranks, other modes
     assert model_fingerprint(a) != model_fingerprint(b)

@@ -4,14 +4,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.problem.setup import FitSetup
+from momo_prt.core.fitting.running.run import run_fit
 from momo_prt.core.files.landmarks import TLMSLandmark
 from momo_prt.core.render.params import Pose, RenderParameter
-from momo_prt.core.fitting.photo_crop import PhotoCrop
+from momo_prt.core.fitting.problem.photo_crop import PhotoCrop
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 
 
 @pytest.fixture(scope="module")

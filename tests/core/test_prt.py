@@ -8,7 +8,7 @@ from momo_prt.core.render import projection as pj
 from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.prt.transfer_model import LinearTransferModel, TransferModelError, build, fit_linear, model_fingerprint, read_transfer_model, write_transfer_model
 
 
@@ -143,7 +143,7 @@ def test_delumination_inverts_a_known_occlusion(face):
     """Colours darkened by a shape-independent AO are recovered exactly in expectation."""
     from dataclasses import replace
     from momo_prt.core.prt.delumination import deluminate, principal_angles
-    from momo_prt.core.model.synthetic import occluded_color_model
+    from momo_prt.core.synthetic import occluded_color_model
     rng = np.random.default_rng(8)
     ao = rng.uniform(0.5, 1.0, face.n_vertices)
     t0 = ao * np.pi * sh.Y00                              # constant transfer whose AO is `ao`

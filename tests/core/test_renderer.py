@@ -8,7 +8,7 @@ from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.render.params import ColorTransform, DirectionalLight, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.raster import backface_keep, perspective_inv_depth
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 
 
 @pytest.fixture(scope="module")

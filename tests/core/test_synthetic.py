@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from momo_prt.core.model import synthetic
+from momo_prt.core import synthetic
 from momo_prt.core.model.mesh import face_normals, vertex_normals
 from momo_prt.core.files.model_io import read_model
 

@@ -13,7 +13,7 @@ from momo_prt.core.texture import photo_texture as tx
 from momo_prt.core.texture import uv as uvm
 from momo_prt.core.render.params import ColorTransform, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
-from momo_prt.core.model.synthetic import photo_target, synthesize
+from momo_prt.core.synthetic import photo_target, synthesize
 
 SIZE = 256
 

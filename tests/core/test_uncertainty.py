@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 
 from momo_prt.core.uncertainty import posterior as un
-from momo_prt.core.fitting import evaluators as ev
-from momo_prt.core.fitting import proposals as pr
-from momo_prt.core.fitting.landmark_model import LandmarkModel
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.chain import mh_chain
-from momo_prt.core.fitting.setup import FitSetup
-from momo_prt.core.fitting.fitter import fit_steps
-from momo_prt.core.fitting.run import run_fit
+from momo_prt.core.fitting.problem import evaluators as ev
+from momo_prt.core.fitting.mcmc import proposals as pr
+from momo_prt.core.fitting.problem.landmark_model import LandmarkModel
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.mcmc.chain import mh_chain
+from momo_prt.core.fitting.problem.setup import FitSetup
+from momo_prt.core.fitting.pipeline.fitter import fit_steps
+from momo_prt.core.fitting.running.run import run_fit
 from momo_prt.core.render.params import Camera, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def test_the_conditional_shape_move_is_exact_where_the_landmarks_are_linear(face
     """Orthographic camera: the landmark-conditional Gaussian equals the closed-form posterior, so
     the pCN move leaves it invariant with every proposal accepted, and its samples have the
     closed form's mean and covariance."""
-    from momo_prt.core.fitting.adaptive import ConditionalCoefficients, landmark_conditional
+    from momo_prt.core.fitting.mcmc.adaptive import ConditionalCoefficients, landmark_conditional
     sigma = 4.0
     model, lm, base, window, A, x0, target, mu, cov = _orthographic_landmark_case(face, sigma=sigma)
     start = base.with_momo(MoMoInstance((0.0,) * 3, (0.0,)))
@@ -119,7 +119,7 @@ def test_the_conditional_shape_move_is_exact_where_the_landmarks_are_linear(face
 def test_the_carried_shape_returns_with_the_reverse_pose_move_and_its_jacobian_is_right(face):
     """Perspective camera, a deterministic yaw step: the carry map is undone by the opposite step,
     and its log-Jacobian equals log|det ∂α'/∂α| by finite differences."""
-    from momo_prt.core.fitting.adaptive import CarryCoefficients, ConditionalCoefficients, landmark_conditional
+    from momo_prt.core.fitting.mcmc.adaptive import CarryCoefficients, ConditionalCoefficients, landmark_conditional
     model = face.truncate(6, 1, 0)
     img, lms, truth = _target(face, size=128)
     names = [lm_.name for lm_ in lms if lm_.name in model.landmarks]
@@ -314,14 +314,14 @@ def test_the_second_view_turns_to_the_side_the_camera_saw_least(face):
 
 
 def test_options_chains_seeds():
-    from momo_prt.core.fitting.chains import chain_seeds
+    from momo_prt.core.fitting.running.parallel_chains import chain_seeds
     assert chain_seeds(5, 3) == [5, 6, 7]
     o = dataclasses.replace(_options(), seed=6)
     assert o.seed == 6
 
 
 def test_block_vectors_round_trip_and_invalid_blocks_are_rejected(face):
-    from momo_prt.core.fitting.adaptive import BlockProposal, block_units, block_vector, with_block
+    from momo_prt.core.fitting.mcmc.adaptive import BlockProposal, block_units, block_vector, with_block
     _, _, truth = _target(face)
     for block in ("geometry", "appearance"):
         x = block_vector(block, truth)
@@ -438,8 +438,8 @@ def test_distance_and_dolly_moves_sample_a_known_density_over_distance_and_focal
     over (distance, focal length): here d ~ N(1000, 250²) mm, ln f ~ N(ln 7.5, 0.3²). Without the
     distance move's Jacobian (scalismo-faces, ``reference_bugs``) the chain samples the density
     times 1/d: the mean distance comes out short (≈ σ²/d = 62 mm with that move alone), which the check sees."""
-    from momo_prt.core.fitting.adaptive import LogDolly
-    from momo_prt.core.fitting.mh import Mixture, accept
+    from momo_prt.core.fitting.mcmc.adaptive import LogDolly
+    from momo_prt.core.fitting.mcmc.mh import Mixture, accept
 
     def log_density(p):
         d = p.view.translation[2] - p.pose.translation[2]
@@ -472,7 +472,7 @@ def test_the_focal_prior_is_the_log_normal_density_per_unit_focal_length():
     """The sampling phase's focal prior: ln f ~ N(ln f₀, 0.5²) as a density over f (what the
     moves' transition ratios are written for), i.e. scipy's log-normal up to a constant."""
     from scipy import stats
-    from momo_prt.core.fitting.pose_init import FOCAL_LOG_SDEV, focal_log_prior
+    from momo_prt.core.model.priors import FOCAL_LOG_SDEV, focal_log_prior
     f = np.array([2.0, 5.0, 7.5, 12.0, 40.0])
     ours = np.array([focal_log_prior(x, 7.5) for x in f])
     ref = stats.lognorm(s=FOCAL_LOG_SDEV, scale=7.5).logpdf(f)

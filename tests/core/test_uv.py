@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from momo_prt.core.model.synthetic import synthesize
+from momo_prt.core.synthetic import synthesize
 from momo_prt.core.texture.uv import UVLayoutError, boundary_loops, layout_statistics, unwrap
 
 

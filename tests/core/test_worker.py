@@ -11,10 +11,10 @@ import time
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.inputs import FitInputs
-from momo_prt.core.fitting.options import FitOptions
-from momo_prt.core.fitting.progress import fit_progress
-from momo_prt.core.fitting.setup import FitSetup
+from momo_prt.core.fitting.problem.inputs import FitInputs
+from momo_prt.core.fitting.problem.options import FitOptions
+from momo_prt.core.fitting.running.progress import fit_progress
+from momo_prt.core.fitting.problem.setup import FitSetup
 from momo_prt.core.files.model_io import read_model, write_model
 from momo_prt.core.files.params_io import from_json
 from momo_prt.core.worker import client
@@ -168,7 +168,7 @@ def test_no_worker_outlives_a_killed_parent(repo):
 def fit_inputs(tmp_path_factory, fake_ao):
     from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
     from momo_prt.core.render.renderer import MoMoRenderer
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     path = str(tmp_path_factory.mktemp("worker") / "face.h5")
     write_model(synthesize("low", 0, fake_ao).face, path)
     model = read_model(path)
@@ -211,7 +211,7 @@ def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(
     from momo_prt.core.prt import transfer as tr
     from momo_prt.core.experiments import quantitative as q
     from momo_prt.core.experiments.tasks import quantitative_steps
-    from momo_prt.core.model.synthetic import synthesize
+    from momo_prt.core.synthetic import synthesize
     from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
     syn = synthesize("low", 0, fake_ao)
     paths = {"model": str(tmp_path / "face.h5"), "deluminated": str(tmp_path / "delum.h5"),
@@ -283,8 +283,8 @@ def test_a_dead_worker_cannot_end_a_parent_that_dies_of_sigpipe(tmp_path, repo):
 def test_a_joint_fit_in_a_worker_equals_the_joint_fit_in_this_process(fit_inputs):
     """The joint fit's worker task (two photos: the target and a copy shifted by 6 px) gives the
     state the same steps give here."""
-    from momo_prt.core.fitting.joint import JointSetup
-    from momo_prt.core.fitting.progress import joint_fit_progress
+    from momo_prt.core.fitting.pipeline.joint import JointSetup
+    from momo_prt.core.fitting.running.progress import joint_fit_progress
     path, model, target, lms, options = fit_inputs
     options = dataclasses.replace(options, iterations=40, mode_finder_iterations=3)
     mirrored = np.roll(target, 6, axis=1)

@@ -145,7 +145,7 @@ def _make_target():
     from momo_prt.blender.images import write_png
     from momo_prt.core.files.landmarks import write_tlms
     from momo_prt.core.files.model_io import read_model
-    from momo_prt.core.model.synthetic import photo_target
+    from momo_prt.core.synthetic import photo_target
     img, landmarks, _ = photo_target(read_model(MODEL))
     write_png(os.path.join(OUT, "ui_target.png"), img)
     write_tlms(os.path.join(OUT, "ui_target.tlms"), landmarks)

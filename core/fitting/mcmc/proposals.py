@@ -19,8 +19,8 @@ import math
 
 import numpy as np
 
-from ..render import projection
-from ..render.params import ColorTransform, Pose, RenderParameter, SphericalHarmonicsLight
+from ...render import projection
+from ...render.params import ColorTransform, Pose, RenderParameter, SphericalHarmonicsLight
 from .mh import Mixture
 
 AXES = {"yaw": projection.rot_y, "pitch": projection.rot_x, "roll": projection.rot_z}

@@ -18,12 +18,12 @@ import os
 
 import numpy as np
 
-from .metrics import avg_image_error, ground_truth_errors, landmark_error
-from ..files.atomic import atomic_path, atomic_write_text
-from ..files.params_io import write_rps
-from ..uncertainty import posterior
-from .fitter import sample_temperature
-from .options import as_dict
+from ..problem.metrics import avg_image_error, ground_truth_errors, landmark_error
+from ...files.atomic import atomic_path, atomic_write_text
+from ...files.params_io import write_rps
+from ...uncertainty import posterior
+from ..pipeline.fitter import sample_temperature
+from ..problem.options import as_dict
 
 TRACE_COLUMNS = ["phase", "iteration", "proposal", "accepted", "log_image", "log_landmarks", "log_prior",
                  "best_log_image"]

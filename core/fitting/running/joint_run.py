@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from ..files.atomic import atomic_path, atomic_write_text
-from .joint import joint_fit_steps
+from ...files.atomic import atomic_path, atomic_write_text
+from ..pipeline.joint import joint_fit_steps
 from .outputs import TRACE_COLUMNS, compare_image, trace_row, write_fit_outputs
 from .run import FitRun
 
@@ -46,7 +46,7 @@ class JointRun(FitRun):
 
     def write(self, out_dir, write_png, *, model_uri="", images=()) -> dict:
         """The joint fit's folder (module docstring); returns the summary written."""
-        from .joint import inconsistent_photos
+        from ..pipeline.joint import inconsistent_photos
         best = self.best
         photos = []
         rows = []
@@ -74,7 +74,7 @@ class JointRun(FitRun):
                     w.writerows(self.rows)
         uncertainty = None
         if self.joint.options.samples and self.result is not None and self.result.samples:
-            from .fitter import Sample
+            from ..pipeline.fitter import Sample
             from .outputs import write_uncertainty_outputs
             first = [Sample(s.params[0], s.log_image, s.log_landmarks, s.log_prior, s.iteration)
                      for s in self.result.samples]          # the identity, in photo 1's frame

@@ -13,8 +13,8 @@ import contextlib
 import signal
 import time
 
-from .metrics import ground_truth_errors
-from .fitter import fit_steps
+from ..problem.metrics import ground_truth_errors
+from ..pipeline.fitter import fit_steps
 from .outputs import trace_row, write_fit_outputs, write_uncertainty_outputs
 
 TRUTH_EVERY = 100         # image iterations between the ground-truth error rows of the trace

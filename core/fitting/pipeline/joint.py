@@ -33,13 +33,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import evaluators, proposals
-from .chain import mh_chain
+from ..problem import evaluators
+from ..mcmc import proposals
+from ..mcmc.chain import mh_chain
 from .fitter import (SHARPEN_FLOOR, SHARPEN_RATIO, SHARPEN_STAGES, FitStep, FitTerms, count_acceptance,
                      landmark_initialisation, residual_sdev)
-from ..steps import mapped
-from .joint_mode import JointModeFinder
-from .pose_init import FOCAL_LOG_SDEV
+from ...steps import mapped
+from ..mode.joint_mode import JointModeFinder
+from ...model.priors import FOCAL_LOG_SDEV
 
 # a photo whose landmark error after the fit is this many times the others' median (and more
 # than INCONSISTENT_MIN_PX) is named: its landmarks cannot be explained with the others' identity
@@ -242,7 +243,7 @@ def _joint_sampling(terms: JointTerms, state, cur, inits, best, best_img, rng):
     ``sample_every``-th state kept as a fitter Sample whose ``params`` is the state tuple. The
     proposals are the photos' own without the light solver (a deterministic jump)."""
     from .fitter import Sample, sample_temperature
-    from .pose_init import focal_log_prior
+    from ...model.priors import focal_log_prior
     o = terms.joint.options
     temperatures = [sample_temperature(o, s.target) for s in terms.joint.setups]
     focal0 = [q.camera.focal_length for q in inits]
@@ -321,8 +322,8 @@ def joint_landmark_fit(joint: JointSetup, terms: JointTerms, states):
     and the mean of their shape estimates. This is where several views pin the shape down: one
     photo's landmarks leave its depth to the prior, several from other sides do not."""
     from scipy.optimize import least_squares
-    from ..render import projection
-    from ..render.params import Pose
+    from ...render import projection
+    from ...render.params import Pose
     o = joint.options
     nf = 1 if o.with_focal_length else 0
     n = 6 + nf
@@ -365,7 +366,7 @@ def joint_landmark_fit(joint: JointSetup, terms: JointTerms, states):
 def inconsistent_photos(joint: JointSetup, best) -> list:
     """Indices (from 0) of the photos whose landmark error (px, fitting image) is far above the
     others' median: landmarks the shared identity cannot explain — e.g. another person's photo."""
-    from .metrics import landmark_error
+    from ..problem.metrics import landmark_error
     errors = [landmark_error(s.renderer, q, s.landmarks) for s, q in zip(joint.setups, best)]
     out = []
     for k, e in enumerate(errors):

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from ..model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
+from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
 
 LOG_2PI = math.log(2 * math.pi)
 HISTOGRAM_BINS = 25

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..render import projection, sh
-from ..render.params import ColorTransform, SphericalHarmonicsLight
+from ...render import projection, sh
+from ...render.params import ColorTransform, SphericalHarmonicsLight
 
 
 def inverse_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndarray:

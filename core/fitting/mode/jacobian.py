@@ -31,8 +31,8 @@ from functools import lru_cache
 import numpy as np
 import scipy.sparse
 
-from . import projection, sh
-from .params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from ...render import projection, sh
+from ...render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 
 
 @dataclass(frozen=True)
@@ -149,21 +149,6 @@ def model_light_derivatives(pose: Pose, n: int):
     G = _sh_generators(bands)
     D = Dx @ Dy @ Dz
     return D, np.stack([-Dx @ G["y"] @ Dy @ Dz, -G["x"] @ D, -D @ G["z"]])
-
-
-def sh_gradient_rows(nh: np.ndarray, n: int) -> np.ndarray:
-    """∂Yᵢ/∂(x, y, z) of the polynomial SH basis (first n ≤ 9 coefficients, as
-    ``sh.basis_rows``) at unit directions rows (3, K) → (n, 3, K)."""
-    x, y, z = nh
-    g = np.zeros((9, 3, x.size))
-    n1, a, b, c = sh.N1, sh._N2_1, sh._N2_0, sh._N2_2
-    g[1, 1] = g[2, 2] = g[3, 0] = n1
-    g[4, 0], g[4, 1] = a * y, a * x
-    g[5, 1], g[5, 2] = a * z, a * y
-    g[6, 2] = 6 * b * z
-    g[7, 0], g[7, 2] = a * z, a * x
-    g[8, 0], g[8, 1] = 2 * c * x, -2 * c * y
-    return g[:n]
 
 
 def color_transform_matrix(ct) -> tuple:
@@ -439,7 +424,7 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     dR = pose_rotation_derivatives(p.pose) * sign
     dn[:, :, 0:3] += np.einsum("rij,kj->kir", dR, m)
     dnh = (dn - nh[:, :, None] * np.einsum("ki,kig->kg", nh, dn)[:, None, :]) / safe[:, None, None]
-    grad = sh_gradient_rows(nh.T, nl)                                        # (nl, 3, K)
+    grad = sh.basis_gradient_rows(nh.T, nl)                                        # (nl, 3, K)
     d_shading = np.einsum("cxk,kxg->kcg", np.einsum("lc,lxk->cxk", Lk, grad), dnh)   # two steps: far fewer products
     return shading, d_shading, light_cols
 

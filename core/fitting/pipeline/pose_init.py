@@ -12,27 +12,15 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..render import projection
-from ..render.params import Pose, RenderParameter
+from ...model.priors import FOCAL_LOG_SDEV
+from ...render import projection
+from ...render.params import Pose, RenderParameter
 
 YAW_STARTS = (0.0, -0.6, 0.6, -1.1, 1.1)     # radians: the pose initialisation's starts
 # Landmarks alone hardly tell focal length from distance (a longer lens further away gives
 # nearly the same points): without a prior the least squares creeps along that valley for
 # hundreds of steps towards a telephoto lens metres away. σ = 0.5 in log focal length (a
 # factor 1.65 either way of the init's) keeps the lens plausible; the image chain refines it.
-FOCAL_LOG_SDEV = 0.5
-
-
-def focal_log_prior(focal_length: float, reference: float) -> float:
-    """Log density (natural log, up to a constant, per unit of focal length) of the sampling
-    phase's log-normal prior on the focal length: ln f ~ N(ln f₀, FOCAL_LOG_SDEV²) around the
-    init's f₀. Without it the posterior is improper along the ridge where a longer lens further
-    away gives the same image (the likelihood tends to the orthographic fit's, not to zero),
-    and a tempered chain drifts metres away along it, dragging the shape with it."""
-    z = math.log(focal_length / reference) / FOCAL_LOG_SDEV
-    return -0.5 * z * z - math.log(focal_length)
-
-
 def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
                         adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
     """Deterministic landmark fit: rotation, translation (z only with ``adapt_distance``),

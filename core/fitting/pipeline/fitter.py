@@ -32,17 +32,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import evaluators, proposals
-from .adaptive import (BlockProposal, CarryCoefficients, ConditionalCoefficients, LogDolly, landmark_conditional,
+from ..problem import evaluators
+from ..mcmc import proposals
+from ..mcmc.adaptive import (BlockProposal, CarryCoefficients, ConditionalCoefficients, LogDolly, landmark_conditional,
                        prior_gaussian)
-from .light_solver import solve_light
-from ..render.params import RenderParameter
-from .chain import mh_chain
-from .landmark_model import LandmarkModel
-from .mode_finder import ModeFinder, blocks_of
-from .pose_init import FOCAL_LOG_SDEV, focal_log_prior, pose_initialization_steps
-from .setup import FitSetup
-from ..steps import mapped
+from ..problem.light_solver import solve_light
+from ...render.params import RenderParameter
+from ..mcmc.chain import mh_chain
+from ..problem.landmark_model import LandmarkModel
+from ..mode.mode_finder import ModeFinder, blocks_of
+from ...model.priors import FOCAL_LOG_SDEV, focal_log_prior
+from .pose_init import pose_initialization_steps
+from ..problem.setup import FitSetup
+from ...steps import mapped
 
 SHARPEN_RATIO = 0.7      # sharpen while the mode's residual σ̂ is below this × the σ searched with
 SHARPEN_FLOOR = 0.004    # σ̂ at least about one 8-bit step (1/255): residuals below are quantisation

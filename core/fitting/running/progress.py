@@ -12,12 +12,12 @@ from __future__ import annotations
 import math
 import time
 
-from .metrics import avg_image_error
-from ..files.params_io import to_json
-from ..steps import run_steps
-from .inputs import FitInputs
+from ..problem.metrics import avg_image_error
+from ...files.params_io import to_json
+from ...steps import run_steps
+from ..problem.inputs import FitInputs
 from .run import FitRun
-from .setup import FitSetup
+from ..problem.setup import FitSetup
 
 PHASE_LABELS = {"pose": "pose initialisation", "landmarks": "landmark chain", "mode": "mode finder",
                 "sharpen": "mode finder (sharpened)", "polish": "mode finder (polish)", "init": "fitting", "image": "fitting",
@@ -97,7 +97,7 @@ def joint_fit_progress(joint, error_seconds: float = 0.5):
     """A joint fit (:mod:`.joint`) as job steps, as :func:`fit_progress`: the state's ``best`` is a
     list of V4 RPS documents, one per photo (of its fitting image), ``image_error`` the photos'
     mean; the final state adds ``inconsistent`` (photos, from 0, the identity cannot explain)."""
-    from .joint import joint_fit_steps
+    from ..pipeline.joint import joint_fit_steps
     errors = [_ImageError(s, error_seconds) for s in joint.setups]
 
     def state(step, best, force=False):
@@ -125,9 +125,9 @@ def joint_fit_progress(joint, error_seconds: float = 0.5):
 def joint_fit_task(args, report):
     """Worker task: ``args`` = {"photos": [{"inputs": FitInputs.as_dict(), "target": array}, …]}
     (each photo's fitting image and landmarks); returns the final state."""
-    from ..files.model_io import read_model
-    from ..prt.transfer_model import read_transfer_model
-    from .joint import JointSetup
+    from ...files.model_io import read_model
+    from ...prt.transfer_model import read_transfer_model
+    from ..pipeline.joint import JointSetup
     first = FitInputs.from_dict(args["photos"][0]["inputs"])
     model = read_model(first.model)
     tm = read_transfer_model(first.transfer_model) if first.transfer_model else None

@@ -17,10 +17,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..detection.crops import warp
-from ..errors import MomoError
-from ..files.landmarks import TLMSLandmark
-from ..render.params import ImageSize, RenderParameter
+from ...detection.crops import warp
+from ...errors import MomoError
+from ...files.landmarks import TLMSLandmark
+from ...render.params import ImageSize, RenderParameter
 
 CROP_SIDE = 2.2       # the crop's side in units of the landmarks' larger extent
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import MomoError
-from ..render import projection
+from ...errors import MomoError
+from ...render import projection
 
 
 class LandmarkModel:

@@ -38,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..render.jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of,
+from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of,
                                landmark_linearisation, linearise_pixels)
-from ..render.params import ParameterError, RenderParameter
-from ..model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
+from ...render.params import ParameterError, RenderParameter
+from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
 
 TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
 MAX_TRIES = 12             # damped steps tried per iteration before giving up

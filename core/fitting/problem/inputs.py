@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, replace
 
-from ..files.landmarks import TLMSLandmark, read_tlms
+from ...files.landmarks import TLMSLandmark, read_tlms
 from .options import FitOptions, as_dict, from_values
 
 

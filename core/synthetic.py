@@ -43,12 +43,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..errors import MomoError
-from ..files.model_io import write_model
-from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
-from ..render.renderer import MoMoRenderer
-from .mesh import vertex_normals
-from .morphable import Landmark, MorphableModel, PCAModel
+from .errors import MomoError
+from .files.model_io import write_model
+from .render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+from .render.renderer import MoMoRenderer
+from .model.mesh import vertex_normals
+from .model.morphable import Landmark, MorphableModel, PCAModel
 
 LEVELS = {"low": (40, 38), "medium": (80, 76), "high": (160, 152)}
 THETA_MAX = 1.62          # ±93° of azimuth

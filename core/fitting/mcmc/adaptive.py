@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
-from ..render import projection
-from ..render.params import ColorTransform, Pose, SphericalHarmonicsLight
+from ...render import projection
+from ...render.params import ColorTransform, Pose, SphericalHarmonicsLight
 
 TARGET_ACCEPTANCE = 0.25
 # steps of the first, diagonal covariance (before the chain has states of its own), per unit

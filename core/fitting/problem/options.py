@@ -12,7 +12,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from ..errors import MomoError
+from ...errors import MomoError
 
 
 def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, unit="", optional=False):
