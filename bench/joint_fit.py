@@ -73,8 +73,6 @@ def main():
     args = ap.parse_args()
     package()
     warnings.simplefilter("ignore")
-    from momo_prt.core.fitting.pipeline.joint import JointSetup
-    from momo_prt.core.fitting.running.joint_run import run_joint_fit
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.running.run import run_fit
     from momo_prt.core.synthetic import synthesize
@@ -87,7 +85,7 @@ def main():
         t0 = time.perf_counter()
         singles = [errors(model, run_fit(s).best.momo.shape, truth, [seen[v]]) for v, s in enumerate(setups)]
         t1 = time.perf_counter()
-        joint = errors(model, run_joint_fit(JointSetup(setups)).best[0].momo.shape, truth, seen)
+        joint = errors(model, run_fit(setups).best[0].momo.shape, truth, seen)
         t2 = time.perf_counter()
         row = {"seed": args.seed + k, "single": [e for e, _ in singles], "single_far": [f[0] for _, f in singles],
                "joint": joint[0], "joint_far": joint[1], "single_seconds": round(t1 - t0, 1),
@@ -108,7 +106,7 @@ def main():
                       with_pose_initialization=False)
     setups, _, _ = views(model, args.seed, fast)
     speed = {}
-    for name, run in (("one photo", lambda: run_fit(setups[1])), ("three photos", lambda: run_joint_fit(JointSetup(setups)))):
+    for name, run in (("one photo", lambda: run_fit(setups[1])), ("three photos", lambda: run_fit(setups))):
         times = []
         for _ in range(3):
             t = time.perf_counter()

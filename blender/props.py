@@ -178,7 +178,7 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
 
 
 def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
-    """Blender properties for the fit options, derived from ``core.fitting.options`` (defaults,
+    """Blender properties for the fit options, derived from ``core.fitting.problem.options`` (defaults,
     ranges, units and tooltips): ``{prefix + CLI name: property}``, e.g. ``fit_pose_init``.
     An optional option (robust light, fitting size, iterations) is one whose ``none_value`` (0,
     or −1 for the iterations, whose 0 is a count) means none."""
@@ -187,6 +187,10 @@ def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
         kw = {"name": spec.label, "description": spec.help[0].upper() + spec.help[1:]}
         if skip_save:
             kw["options"] = {"SKIP_SAVE"}
+        if spec.type is bool and spec.optional:      # auto, on or off
+            props[prefix + option_key(spec)] = EnumProperty(items=SWITCH_ITEMS, default=switch_value(spec.default),
+                                                            **kw)
+            continue
         if spec.type is bool:
             props[prefix + option_key(spec)] = BoolProperty(default=spec.default, **kw)
             continue
@@ -207,6 +211,14 @@ def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
     return props
 
 
+SWITCH_ITEMS = [("AUTO", "Auto", "As the fit decides for the number of photos"), ("ON", "On", ""), ("OFF", "Off", "")]
+
+
+def switch_value(v) -> str:
+    """An optional switch's value (None, True, False) as its Blender enum item."""
+    return "AUTO" if v is None else "ON" if v else "OFF"
+
+
 def option_key(spec) -> str:
     """The property / CLI name of a fit option (``n_shape`` → ``shape_components``)."""
     return CLI_NAMES.get(spec.name, spec.name)
@@ -222,6 +234,8 @@ def fit_options_of(owner, prefix: str = "", override=None) -> FitOptions:
             v = getattr(override, key)
         else:
             v = getattr(owner, prefix + key)
+        if spec.type is bool and spec.optional:
+            v = {"AUTO": None, "ON": True, "OFF": False}[v] if isinstance(v, str) else v
         if spec.type is float:
             # FloatProperty holds float32: 0.043 reads back as 0.0430000014…; the shortest decimal
             # of that float32 is what the user typed, and what the CLI gets

@@ -24,6 +24,7 @@ import numpy as np
 from ..core.errors import MomoError
 from ..core.prt import embree, rays, transfer
 from ..core.prt.embree import EmbreeRayCaster
+from ..core.steps import drive
 
 
 class Cancelled(MomoError):
@@ -117,16 +118,10 @@ def _visibility_batched(points, triangles, normals, directions, offset, vertices
 
 def drain(steps, progress=None, cancel=None):
     """Run a step generator to its return value, reporting progress; ``cancel()`` → Cancelled."""
-    while True:
+    def check():
         if cancel is not None and cancel():
-            steps.close()
             raise Cancelled("cancelled")
-        try:
-            done, total = next(steps)[:2]
-        except StopIteration as stop:
-            return stop.value
-        if progress is not None:
-            progress(done, total)
+    return drive(steps, lambda step: progress(*step[:2]) if progress is not None else None, check)
 
 
 def visibility(points, triangles, normals, directions, offset: float = 1e-3, vertices=None, progress=None,

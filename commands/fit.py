@@ -29,7 +29,6 @@ def add_parser(sub):
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--transfer-model", help="fit with self-shadowing (PRT); use the deluminated model")
     options.add_arguments(s)
-    s.set_defaults(opt_mode_finder=None)        # on for several photos, off for one (the reference's chain)
     s.add_argument("--init", help="initial render parameters (.rps; default: the default square, fitted to the image)")
     s.add_argument("--ground-truth", help="true render parameters (.rps): errors in trace.csv and summary.json")
     s.add_argument("--chains", type=int, default=1,
@@ -85,107 +84,73 @@ def _resolve_photos(args, images):
 
 
 def run(args):
+    """One photo or several of one person: the same fit (core/fitting/pipeline/fitter.py), its folder as one set."""
     from ..core.files import params_io
+    from ..core.files.model_io import read_model
     from ..core.files.output_set import OutputSet
-    from ..core.fitting.running import outputs as fit_outputs, parallel_chains as chains, run as fit_run
     from ..core.fitting.problem.inputs import FitInputs
+    from ..core.fitting.problem.photos import problem_of
     from ..core.fitting.problem.setup import FitSetup
+    from ..core.fitting.running import outputs as fit_outputs, parallel_chains as chains, run as fit_run
+    from ..core.prt.transfer_model import read_transfer_model
     images = blender_images("fit")
-    args.image, args.landmarks = _resolve_photos(args, images)
-    if args.opt_mode_finder is None:
-        args.opt_mode_finder = len(args.image) > 1
-    if len(args.image) > 1:
-        return _joint(args, images)
-    args.image, args.landmarks = args.image[0], args.landmarks[0]
-    inputs = FitInputs(args.model, args.image, args.landmarks, options.from_arguments(args), args.transfer_model,
-                       args.init)
+    paths, marks = _resolve_photos(args, images)
+    several = len(paths) > 1
+    for flag, given in (("--init", args.init), ("--ground-truth", args.ground_truth), ("--chains", args.chains > 1)):
+        if several and given:
+            fail(f"{flag} is not available for several photos yet (fit them one by one for it)")
     if args.chains < 1:
         fail(f"--chains must be at least 1, got {args.chains}")
-    if args.chains > 1 and inputs.options.samples == 0:
+    opts = options.from_arguments(args)
+    if args.chains > 1 and opts.samples == 0:
         fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
-    target = images.read_image(args.image)
-    setup = FitSetup.from_inputs(inputs, target=target)
+    inputs = [FitInputs(args.model, image, lms, opts, args.transfer_model, args.init) for image, lms in zip(paths, marks)]
+    model = read_model(args.model)                   # one model (and transfer model) for every photo
+    tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
+    targets = [images.read_image(image) for image in paths]
+    setups = [FitSetup.from_inputs(i, target=t, read_model=lambda path: model, read_transfer_model=lambda path: tm)
+              for i, t in zip(inputs, targets)]
+    problem = problem_of(setups)
     truth = params_io.read_rps(args.ground_truth) if args.ground_truth else None
-    fit = fit_run.FitRun(setup, trace=True, truth=truth)
+    fit = fit_run.FitRun(problem, trace=True, truth=truth)
 
     def chain_setup(seed):          # chains 1…C−1 (run beside this one): the same inputs, their own seeds
-        return FitSetup.from_inputs(inputs.with_options(dataclasses.replace(inputs.options, seed=seed)),
-                                    target=target, read_model=lambda path: setup.model)
-    seeds = chains.chain_seeds(inputs.options.seed, args.chains)
+        return FitSetup.from_inputs(inputs[0].with_options(dataclasses.replace(opts, seed=seed)),
+                                    target=targets[0], read_model=lambda path: model,
+                                    read_transfer_model=lambda path: tm)
+    seeds = chains.chain_seeds(opts.seed, args.chains)
     others = chains.ChainPool(chain_setup, seeds[1:], args.chains - 1)
-    with OutputSet(args.out, "fit", options.as_dict(inputs.options), model=setup.model,
-                   inputs={"model": os.path.abspath(args.model), "image": os.path.abspath(args.image)},
-                   need_bytes=fit_outputs.estimated_bytes(setup, args.chains)) as outputs:
+    absolute = [os.path.abspath(i) for i in paths]
+    with OutputSet(args.out, "fit", options.as_dict(problem.options), model=model,
+                   inputs={"model": os.path.abspath(args.model), **({"images": absolute} if several
+                                                                    else {"image": absolute[0]})},
+                   need_bytes=fit_outputs.estimated_bytes(problem, args.chains)) as outputs:
         with fit_run.stop_on_interrupt(fit):
-            result = fit.run(_progress(inputs.options.chain_iterations))
+            result = fit.run(_progress(problem.options.chain_iterations * len(problem)))
         if fit.last is None:
             others.cancel()
             fail("the fit produced no state")
-        if inputs.options.samples and result is not None:
+        if opts.samples and result is not None:
             other_chains = others.results()
         else:
             other_chains = []
             others.cancel()
         with deferred_interrupt() as interrupted:       # the set is written whole or not at all
             summary, uncertainty = fit.write(outputs.folder, images.write_png, model_uri=os.path.abspath(args.model),
-                                             extra={"image": os.path.abspath(args.image)}, other_chains=other_chains,
-                                             seeds=seeds)
+                                             images=absolute, extra=None if several else {"image": absolute[0]},
+                                             other_chains=other_chains, seeds=seeds)
             where, note = outputs.commit(interrupted=fit.stopped or interrupted())
     if note:
         print(f"note: {note}", file=sys.stderr)
     if uncertainty and uncertainty["rhat_warning"]:
         print(f"note: the chains have not mixed (split-R̂ > 1.1 for {', '.join(uncertainty['rhat_warning'])}): "
               "run longer (--samples, --sample-every) or more chains", file=sys.stderr)
-    print(json.dumps(_printed(where, summary, fit.stopped, uncertainty)))
-    return 130 if fit.stopped or interrupted() else 0
-
-
-def _joint(args, images):
-    """Several photos fitted jointly (core/fitting/joint.py); the folder as one set."""
-    from ..core.files.output_set import OutputSet
-    from ..core.fitting.running import joint_run, run as fit_run
-    from ..core.fitting.problem.inputs import FitInputs
-    from ..core.fitting.pipeline.joint import JointSetup
-    from ..core.fitting.problem.setup import FitSetup
-    for flag, given in (("--chains", args.chains > 1), ("--init", args.init), ("--ground-truth", args.ground_truth)):
-        if given:
-            fail(f"{flag} is not available for several photos yet (fit them one by one for it)")
-    from ..core.files.model_io import read_model
-    from ..core.prt.transfer_model import read_transfer_model
-    opts = options.from_arguments(args)
-    model = read_model(args.model)                   # one model (and transfer model) for every photo
-    tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
-    setups = [FitSetup.from_inputs(FitInputs(args.model, image, lms, opts, args.transfer_model),
-                                   target=images.read_image(image), read_model=lambda path: model,
-                                   read_transfer_model=lambda path: tm)
-              for image, lms in zip(args.image, args.landmarks)]
-    joint = JointSetup(setups)
-    run = joint_run.JointRun(joint, trace=True)
-    paths = [os.path.abspath(i) for i in args.image]
-    with OutputSet(args.out, "fit", options.as_dict(opts), model=model,
-                   inputs={"model": os.path.abspath(args.model), "images": paths},
-                   need_bytes=joint_run.estimated_bytes(joint)) as outputs:
-        report = progress_printer("fit")
-        with fit_run.stop_on_interrupt(run):
-            run.run(lambda step: report(step.iteration, step.total) if step.phase == "image" else None)
-        if run.best is None:
-            fail("the fit produced no state")
-        with deferred_interrupt() as interrupted:
-            summary = run.write(outputs.folder, images.write_png, model_uri=os.path.abspath(args.model),
-                                images=paths)
-            where, note = outputs.commit(interrupted=run.stopped or interrupted())
-    if note:
-        print(f"note: {note}", file=sys.stderr)
-    for k in summary["inconsistent_photos"]:
-        print(f"note: photo {k} ({args.image[k - 1]}): its landmarks are far from what the other photos' face "
+    for k in summary.get("inconsistent_photos", ()):
+        print(f"note: photo {k} ({paths[k - 1]}): its landmarks are far from what the other photos' face "
               f"explains (landmark error {summary['photos'][k - 1]['landmark_error_px']:.1f} px) — another person, "
               "or wrong landmarks?", file=sys.stderr)
-    print(json.dumps({"out": os.path.abspath(where), "photos": len(setups), "seconds": summary["seconds"],
-                      "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
-                      "per_photo": [{k: p[k] for k in ("folder", "landmark_error_px", "avgImageError")}
-                                    for p in summary["photos"]],
-                      "interrupted": run.stopped}))
-    return 130 if run.stopped or interrupted() else 0
+    print(json.dumps(_printed(where, summary, fit.stopped, uncertainty)))
+    return 130 if fit.stopped or interrupted() else 0
 
 
 def _progress(iterations):
@@ -200,10 +165,15 @@ def _progress(iterations):
 
 
 def _printed(out, summary, interrupted, uncertainty) -> dict:
-    """The JSON line on stdout: where the files are and the fit's main numbers."""
+    """The JSON line on stdout: where the files are and the fit's main numbers (several photos:
+    also their count and each photo's)."""
     printed = {"out": os.path.abspath(out), "seconds": summary["seconds"],
                "landmark_error_px": summary["landmark_error_px"], "avgImageError": summary["avgImageError"],
                "interrupted": interrupted}
+    if "photos" in summary:
+        printed.update(photos=len(summary["photos"]),
+                       per_photo=[{k: p[k] for k in ("folder", "landmark_error_px", "avgImageError")}
+                                  for p in summary["photos"]])
     if uncertainty:
         printed["uncertainty"] = {k: uncertainty[k] for k in ("samples", "position_std", "rhat_warning")}
     if "crop" in summary:

@@ -15,8 +15,8 @@ def load() -> dict:
     reports ready, so a missing dependency is reported as "cannot import its task".
     """
     from .experiments.tasks import qualitative_task, quantitative_task
-    from .fitting.running.progress import fit_task, joint_fit_task
+    from .fitting.running.progress import fit_task
     from .prt.transfer_model import build_task
     from .worker.selftest import selftest_task
-    return {"fit": fit_task, "joint_fit": joint_fit_task, "quantitative": quantitative_task, "qualitative": qualitative_task,
+    return {"fit": fit_task, "quantitative": quantitative_task, "qualitative": qualitative_task,
             "transfer_model": build_task, "selftest": selftest_task}

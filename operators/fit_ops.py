@@ -17,6 +17,7 @@ from ..core.errors import MomoError
 from ..core.fitting.problem.metrics import avg_image_error, landmark_error
 from ..core.files.params_io import dumps, from_json
 from ..core.fitting.problem.inputs import FitInputs
+from ..core.fitting.problem.photos import problem_of
 from ..core.fitting.running.progress import fit_progress
 from ..core.fitting.problem.setup import FitSetup
 from ..core.model.mesh import vertex_normals
@@ -38,7 +39,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     image: StringProperty(name="Image", subtype="FILE_PATH", description="Target photo (default: the panel's)")
     landmarks: StringProperty(name="Landmarks", subtype="FILE_PATH",
                               description="Target landmarks, TLMS 2D (default: the panel's)")
-    # plus one property per fit option (derived from core.fitting.options, added below): those
+    # plus one property per fit option (derived from core.fitting.problem.options, added below): those
     # given to bpy.ops.momo_prt.fit(...) override the panel's settings
     use_prt: BoolProperty(name="PRT", default=False, description="Fit with self-shadowing (PRT)")
     use_panel_prt: BoolProperty(default=True, options={"HIDDEN", "SKIP_SAVE"})
@@ -81,24 +82,16 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             self.report({"WARNING"}, note)
         self._snapshot = (obj.name, faces.read_points(obj.data).copy(), faces.read_colors(obj.data).copy(),
                           [list(r) for r in obj.matrix_world])
-        self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "setup": setup, "inputs": inputs}
-        if others:
-            return self._joint_job(context, setup, inputs, others)
+        setups = [setup] + [st for _, st in others]
+        photos = [inputs] + [inp for inp, _ in others]
+        problem = problem_of(setups)
+        self._ctx = {"face": obj.name, "pointer": obj.as_pointer(), "problem": problem, "inputs": inputs,
+                     "images": [i.image for i in photos], "shown": 0}
         view.set_camera_background(context, image, BACKGROUND_IMAGE)
-        # the worker gets the fitting image (a large photo's crop) and its landmarks, not the photo
-        args = {"inputs": inputs.with_landmarks(setup.landmarks).as_dict(), "target": setup.target}
-        return RemoteJob("fit", args, lambda: fit_progress(setup))
-
-    def _joint_job(self, context, setup, inputs, others):
-        """The Fit panel's photo and the More Photos, fitted jointly (core/fitting/joint.py)."""
-        from ..core.fitting.pipeline.joint import JointSetup
-        from ..core.fitting.running.progress import joint_fit_progress
-        joint = JointSetup([setup] + [st for _, st in others])
-        all_inputs = [inputs] + [inp for inp, _ in others]
-        self._ctx.update(joint=joint, images=[i.image for i in all_inputs], shown=None)
+        # the worker gets each fitting image (a large photo's crop) and its landmarks, not the photo
         args = {"photos": [{"inputs": i.with_landmarks(st.landmarks).as_dict(), "target": st.target}
-                           for i, st in zip(all_inputs, joint.setups)]}
-        return RemoteJob("joint_fit", args, lambda: joint_fit_progress(joint))
+                           for i, st in zip(photos, setups)]}
+        return RemoteJob("fit", args, lambda: fit_progress(problem))
 
     # -- writing results ----------------------------------------------------------------
     def failed(self, context):
@@ -136,22 +129,19 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         return {"FINISHED"}
 
     def _show(self, context, state, final):
-        """Write a fit state (``core.fitting.progress.step_state``) to the scene: mesh, colours,
+        """Write a fit state (``core.fitting.running.progress.step_state``) to the scene: mesh, colours,
         face placement, camera, SH world; when ``final``, also the coefficients and fit results."""
         c = self._ctx
         obj = bpy.data.objects.get(c["face"])
         if obj is None:
             raise MomoError("the face object was deleted during the fit")
-        setup = c["setup"]
-        joint = c.get("joint")
-        if joint is not None:           # the photo the panel asks to see (it may change during the fit)
-            k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(joint)) - 1
-            setup, params = joint.setups[k], from_json(state["best"][k])
-            if c["shown"] != k:
-                view.set_camera_background(context, c["images"][k], BACKGROUND_IMAGE)
-                c["shown"] = k
-        else:
-            params = from_json(state["best"])
+        problem = c["problem"]
+        several = len(problem) > 1
+        k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(problem)) - 1 if several else 0
+        setup, params = problem.setups[k], from_json(state["best"][k])   # the photo the panel asks to see
+        if c["shown"] != k:                                              # (it may change during the fit)
+            view.set_camera_background(context, c["images"][k], BACKGROUND_IMAGE)
+            c["shown"] = k
         work, renderer = setup.work, setup.view_renderer      # never the fit's own (its caches)
         points = work.shape_points(params.momo.shape, params.momo.expression or None)
         faces.write_points(obj.data, points)
@@ -183,12 +173,13 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                 faces.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
                                             fitted=params.momo.expression)
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
-            p.fit_photos = _joint_photos(context, joint, state, c.get("images"), obj) if joint is not None else ""
+            p.fit_photos = _photo_cameras(context, problem, state, c["images"], obj) if several else ""
             p.fit_inputs = c["inputs"].to_json()
             p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
-                                setup.options.chain_iterations if state["phase"] in ("polish", "sample") else 0)
+                                problem.options.chain_iterations * len(problem)
+                                if state["phase"] in ("polish", "sample") else 0)
             samples = state.get("samples")
-            if joint is not None and samples:          # the joint posterior, seen from the shown photo
+            if samples:          # the posterior, seen from the shown photo
                 samples = [s[k] for s in samples]
             self._write_uncertainty(obj, setup, params, samples)
             p.fit_log_likelihood = (state["best_log_image"] if state["phase"] in ("mode", "sharpen", "init", "image", "polish")
@@ -237,12 +228,12 @@ def _other_photos(s, inputs, setup):
     return out
 
 
-def _joint_photos(context, joint, state, images, obj) -> str:
-    """After a joint fit: a camera per photo (its photo behind it), placed so that it sees the face
-    as its photo does — the face stays where the shown photo's pose puts it — and the photos'
-    parameters as JSON for Show Photo."""
-    k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(joint)) - 1
-    photos = [joint.setups[j].to_photo(from_json(state["best"][j])) for j in range(len(joint))]
+def _photo_cameras(context, problem, state, images, obj) -> str:
+    """After a fit of several photos: a camera per photo (its photo behind it), placed so that it
+    sees the face as its photo does — the face stays where the shown photo's pose puts it — and
+    the photos' parameters as JSON for Show Photo."""
+    k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(problem)) - 1
+    photos = [s.to_photo(from_json(best)) for s, best in zip(problem.setups, state["best"])]
     for j, params in enumerate(photos):
         view.photo_camera(context.scene, params, photos[k], images[j], f"{view.CAMERA_NAME} · photo {j + 1}")
     view.setup_camera(context.scene, photos[k])           # the scene's camera and render size: the shown photo's

@@ -31,6 +31,7 @@ import bpy
 from ..blender import view
 from ..core.errors import MomoError
 from ..core.worker import client
+from ..core.steps import drive, drive_until
 
 TICK_SECONDS = 0.03         # in-process slices: compute this long per timer event
 LOCAL_TIMER = 0.05
@@ -197,15 +198,12 @@ class JobOperator:
         try:
             job = self.job(context)
             gen = job.local() if isinstance(job, RemoteJob) else job
-            while True:
-                try:
-                    item = next(gen)
-                except StopIteration as stop:
-                    result = stop.value
-                    break
+
+            def on_step(item):
                 self._keep(item)
                 if not bpy.app.background or item[0] == item[1]:
                     self._refresh(context)
+            result = drive(gen, on_step)
         except Exception as e:  # noqa: BLE001  (reported, the job ends cleanly)
             return self._fail(context, e)
         return self._done(context, result)
@@ -267,14 +265,10 @@ class JobOperator:
             return self._fail(context, e)
 
     def _step_locally(self, context):
-        deadline = time.perf_counter() + TICK_SECONDS
-        while time.perf_counter() < deadline:
-            try:
-                item = next(self._gen)
-            except StopIteration as stop:
-                self._gen = None
-                return self._done(context, stop.value)
-            self._keep(item)
+        ended, result = drive_until(self._gen, TICK_SECONDS, self._keep)
+        if ended:
+            self._gen = None
+            return self._done(context, result)
         self._refresh(context)
         return {"RUNNING_MODAL"}
 

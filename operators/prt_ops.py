@@ -19,6 +19,7 @@ from ..core.prt.delumination import deluminate
 from ..core.prt.transfer_model import build_file_steps, default_expression_components, read_transfer_model
 from .common import active_face, poll_active_face
 from .jobs import JobOperator, RemoteJob
+from ..core.steps import with_text
 
 
 
@@ -79,12 +80,7 @@ class MOMO_PRT_OT_bake_transfer(_FaceJob, bpy.types.Operator):
         model = faces.load_model(obj.momo_prt.model_path)
         points = faces.read_points(obj.data).astype(np.float64)
         steps = bake_steps(s, points, model.triangles, vertex_normals(points, model.triangles))
-        while True:
-            try:
-                done, total = next(steps)
-            except StopIteration as stop:
-                return obj.name, stop.value
-            yield done, total, "baking transfer"
+        return obj.name, (yield from with_text(steps, "baking transfer"))
 
     def finish(self, context, result):
         name, t = result

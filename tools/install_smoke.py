@@ -76,10 +76,10 @@ if out["enabled"]:
     # the same fit in a worker process, as the modal Fit runs it: the installed package's core
     # with the extension's own wheels (h5py, scipy) on the worker's path
     client = importlib.import_module(MODULE + ".core.worker.client")
-    inputs = importlib.import_module(MODULE + ".core.fitting.inputs").FitInputs.from_json(p.fit_inputs)
+    inputs = importlib.import_module(MODULE + ".core.fitting.problem.inputs").FitInputs.from_json(p.fit_inputs)
     target = images.read_image(inputs.image)
-    worker = client.Worker("fit", {"inputs": inputs.with_landmarks(inputs.read_landmarks()).as_dict(),
-                                   "target": target})
+    worker = client.Worker("fit", {"photos": [{"inputs": inputs.with_landmarks(inputs.read_landmarks()).as_dict(),
+                                               "target": target}]})
     import time
     messages, deadline = [], time.monotonic() + 120
     while not worker.ended and time.monotonic() < deadline:
@@ -89,8 +89,8 @@ if out["enabled"]:
     out["worker_last"] = messages[-1][0] if messages else None
     if messages and messages[-1][0] == "result":
         fitted = json.loads(p.fit_rps)
-        out["worker_same_fit"] = (messages[-1][1]["best"]["pose"] == fitted["pose"]
-                                  and messages[-1][1]["best"]["momo"]["shape"] == fitted["momo"]["shape"])
+        out["worker_same_fit"] = (messages[-1][1]["best"][0]["pose"] == fitted["pose"]
+                                  and messages[-1][1]["best"][0]["momo"]["shape"] == fitted["momo"]["shape"])
     else:
         out["worker_error"] = messages[-1] if messages else "no message"
     # the landmark detector of the installed package (its model files inside the zip), through

@@ -46,6 +46,7 @@ from ..uncertainty import posterior
 from ..worker import cluster
 from ..worker.cluster import local_copy
 from ..fitting.problem.metrics import ground_truth_errors
+from ..steps import drive
 
 METRICS = ("IlluminationError", "avgShapeError", "avgTextureError", "avgImageError", "PositionError")
 EXPRESSION_METRIC = "avgExpressionError"     # with expression components: the expression part's vertex error (mm)
@@ -337,14 +338,8 @@ def run_on_cluster_steps(client, paths: dict, settings: QuantitativeSettings, ou
 
 def run_on_cluster(client, paths: dict, settings: QuantitativeSettings, out_dir, progress=None):
     """:func:`run_on_cluster_steps` to the end; ``progress(done, total, per_worker)``."""
-    gen = run_on_cluster_steps(client, paths, settings, out_dir)
-    while True:
-        try:
-            done, total, per_worker = next(gen)
-        except StopIteration as stop:
-            return stop.value
-        if progress and per_worker:
-            progress(done, total, per_worker)
+    return drive(run_on_cluster_steps(client, paths, settings, out_dir),
+                 lambda step: progress(*step) if progress and step[2] else None)
 
 
 def _cached(settings, out_dir, key):

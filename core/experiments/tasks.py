@@ -11,7 +11,7 @@ from ..files.landmarks import TLMSLandmark
 from ..files.output_set import OutputSet
 from ..files.model_io import read_model
 from ..prt.transfer_model import read_transfer_model
-from ..steps import run_steps, with_text
+from ..steps import mapped, run_steps, with_text
 from ..worker import cluster
 from .report import write_report
 
@@ -48,14 +48,11 @@ def quantitative_steps(model, deluminated, transfer_model, settings, out_dir, sc
 def _on_cluster(scheduler, paths, settings, out_dir):
     client = cluster.connect(scheduler=scheduler)
     try:
-        gen = quantitative.run_on_cluster_steps(client, paths, settings, out_dir)
-        while True:
-            try:
-                done, total, per_worker = next(gen)
-            except StopIteration as stop:
-                return stop.value[0]
+        def job_step(step):
+            done, total, per_worker = step
             workers = f" · per worker {cluster.per_worker_text(per_worker)}" if per_worker else ""
-            yield done, total, f"experiment targets on {scheduler}{workers} ·", None
+            return done, total, f"experiment targets on {scheduler}{workers} ·", None
+        return (yield from mapped(quantitative.run_on_cluster_steps(client, paths, settings, out_dir), job_step))[0]
     finally:
         client.close()
 

@@ -9,8 +9,6 @@ sampled at coordinate i. 3D coordinates are model units (mm).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..errors import LandmarkFileError

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import math
 
+# Landmarks alone hardly tell focal length from distance (a longer lens further away gives
+# nearly the same points): without a prior the least squares creeps along that valley for
+# hundreds of steps towards a telephoto lens metres away. σ = 0.5 in log focal length (a
+# factor 1.65 either way of the init's) keeps the lens plausible; the image chain refines it.
 FOCAL_LOG_SDEV = 0.5
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from . import transfer
 from .embree import EmbreeRayCaster
+from ..steps import drive
 
 BATCH_RAYS = 1 << 20   # rays per batch (progress / cancel granularity)
 
@@ -60,9 +61,5 @@ def embree_transfer(points, triangles, normals, samples: int = transfer.DEFAULT_
     transfer.check_bands(bands)
     transfer.check_samples(samples)
     dirs = transfer.sphere_directions(samples)
-    gen = visibility_batched_steps(points, triangles, normals, dirs, offset, None, EmbreeRayCaster)
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            return transfer.transfer_from_visibility(normals, dirs, stop.value, bands)
+    visible = drive(visibility_batched_steps(points, triangles, normals, dirs, offset, None, EmbreeRayCaster))
+    return transfer.transfer_from_visibility(normals, dirs, visible, bands)

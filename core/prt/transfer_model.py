@@ -37,7 +37,7 @@ from ..files.atomic import atomic_path, remove_orphans
 from ..files.model_io import read_model
 from ..files.output_set import OutputFile
 from ..model.mesh import vertex_normals
-from ..steps import run_steps, with_text
+from ..steps import drive, run_steps, with_text
 from ..worker import cluster
 from ..worker.cluster import local_copy
 from .rays import embree_transfer
@@ -268,16 +268,10 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = transfer.D
                                model_file, efp)
     steps = build_steps(model, n_components, n_shapes, bake, bands, samples, backend, seed, ridge, n_held_out,
                         cache_dir, model_file, n_expression)
-    while True:
+    def check():
         if cancel is not None and cancel():
-            steps.close()
             raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
-        try:
-            done, total_ = next(steps)
-        except StopIteration as stop:
-            return stop.value
-        if progress:
-            progress(done, total_)
+    return drive(steps, lambda step: progress(*step[:2]) if progress else None, check)
 
 
 def build_steps(model, n_components, n_shapes, bake, bands=transfer.DEFAULT_BANDS, samples=transfer.DEFAULT_SAMPLES,

@@ -16,7 +16,7 @@ mode, model, image, lms, out, values = sys.argv[1], *sys.argv[2:6], json.loads(s
 import bpy  # noqa: E402
 
 from momo_prt.blender.images import read_image, write_png  # noqa: E402
-from momo_prt.blender.props import option_key  # noqa: E402
+from momo_prt.blender.props import option_key, switch_value  # noqa: E402
 from momo_prt.core.fitting.problem.options import OPTION_SPECS, FitOptions  # noqa: E402
 from momo_prt.core.fitting.running.outputs import write_fit_outputs  # noqa: E402
 from momo_prt.core.fitting.problem.setup import FitSetup  # noqa: E402
@@ -32,7 +32,8 @@ if mode == "operator":
     specs = {s.name: s for s in OPTION_SPECS}
     bpy.ops.momo_prt.import_model(filepath=model)
     assert bpy.ops.momo_prt.fit(image=image, landmarks=lms,
-                                **{option_key(specs[n]): v for n, v in values.items()}) == {"FINISHED"}
+                                **{option_key(specs[n]): switch_value(v) if specs[n].type is bool and specs[n].optional
+                                   else v for n, v in values.items()}) == {"FINISHED"}
     assert bpy.ops.momo_prt.export_fit(directory=out) == {"FINISHED"}
     obj = bpy.context.active_object
     print("RESULT " + json.dumps({"inputs": json.loads(obj.momo_prt.fit_inputs)}))

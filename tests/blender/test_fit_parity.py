@@ -79,7 +79,7 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
         assert (tmp_path / "operator" / f).exists(), f
     s_cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
     s_op = json.loads((tmp_path / "operator" / "summary.json").read_text())
-    assert s_cli["options"] == s_op["options"] == as_dict(FitOptions(**values))
+    assert s_cli["options"] == s_op["options"] == as_dict(FitOptions(**values).resolved(1))
     assert s_cli["landmark_error_px"] == pytest.approx(s_op["landmark_error_px"], abs=1e-9)
 
 

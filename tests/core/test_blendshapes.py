@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from momo_prt.core.fitting.problem import evaluators
-from momo_prt.core.fitting.pipeline.fitter import FitTerms
-from momo_prt.core.fitting.mode.mode_finder import ModeFinder, blocks_of
+from momo_prt.core.fitting.problem.terms import PhotoTerms
+from momo_prt.core.fitting.mode.levenberg_marquardt import LevenbergMarquardt
+from momo_prt.core.fitting.mode.photo_system import PhotoSystem
 from momo_prt.core.fitting.problem.options import FitOptions
 from momo_prt.core.fitting.mcmc.proposals import reflect_into_unit
 from momo_prt.core.fitting.running.run import run_fit
@@ -84,11 +85,11 @@ def test_a_fit_recovers_a_blendshape_expression_within_bounds(blend_model):
 def test_the_mode_finder_keeps_weights_in_bounds_and_raises_the_posterior(blend_model):
     img, lms, truth = _target(blend_model, [0, 0, 0.9, 0, 0, 0.5, 0, 0])
     setup = FitSetup(blend_model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10))
-    terms = FitTerms(setup)
-    finder = ModeFinder(terms, 12)
+    terms = PhotoTerms(setup)
+    finder = LevenbergMarquardt(PhotoSystem(terms), 12)
     start = setup.initial_parameters
-    steps = finder.steps(start, blocks_of(setup, start))
-    previous = sum(finder.values(start))
+    steps = finder.steps(start)
+    previous = sum(finder.system.values(start))
     while True:
         try:
             step = next(steps)
@@ -99,7 +100,7 @@ def test_the_mode_finder_keeps_weights_in_bounds_and_raises_the_posterior(blend_
         assert w.min() >= 0 and w.max() <= 1
         assert step.log_posterior >= previous
         previous = step.log_posterior
-    assert math.isfinite(sum(values)) and sum(values) > sum(finder.values(start)) + 50
+    assert math.isfinite(sum(values)) and sum(values) > sum(finder.system.values(start)) + 50
 
 
 def test_the_transfer_model_of_a_blendshape_model_is_trained_on_weights_in_the_unit_interval(blend_model):

@@ -8,7 +8,7 @@ from momo_prt.core.fitting.problem.options import CLI_NAMES, OPTION_SPECS
 
 def _default_text(spec):
     if spec.type is bool:
-        return "on" if spec.default else "off"
+        return ("auto (Blender: Auto)" if spec.default is None else "on" if spec.default else "off")
     text = "none" if spec.default is None else str(spec.default)
     return text + (" " + spec.unit if spec.unit else "") + (f" (Blender: {spec.none_value} = none)" if spec.optional else "")
 

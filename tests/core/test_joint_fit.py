@@ -1,6 +1,6 @@
-"""Several photos of one person fitted jointly (core/fitting/joint.py, joint_mode.py): one
-identity, per-photo views; moves of the identity on every photo, per-photo moves on one; the
-joint mode finder; the joint fit against single-view fits of the same face."""
+"""Several photos of one person fitted jointly (core/fitting/problem/photos.py, mode/photos_system.py):
+one identity, per-photo views; moves of the identity on every photo, per-photo moves on one; the
+mode finder over several photos; the joint fit against single-view fits of the same face."""
 from __future__ import annotations
 
 import warnings
@@ -8,8 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.pipeline.joint import JointProposal, JointSetup, JointTerms, inconsistent_photos
-from momo_prt.core.fitting.running.joint_run import run_joint_fit
+from momo_prt.core.fitting.problem.photos import PhotosProposal, SeveralPhotos
 from momo_prt.core.fitting.problem.options import FitOptions
 from momo_prt.core.fitting.running.run import run_fit
 from momo_prt.core.fitting.problem.setup import FitSetup
@@ -57,8 +56,7 @@ def shape_error(model, fitted, truth):
 def test_identity_moves_reach_every_photo_and_a_photos_move_costs_one_render(face):
     opts = FitOptions(iterations=10, landmark_iterations=10, n_shape=8, n_color=8)
     setups, _, truths = views(face, 0, opts)
-    joint = JointSetup(setups)
-    terms = JointTerms(joint)
+    terms = SeveralPhotos(setups)
     state = tuple(s.initial_parameters for s in setups)
     calls = [0] * 3
     for k, s in enumerate(setups):
@@ -77,11 +75,11 @@ def test_identity_moves_reach_every_photo_and_a_photos_move_costs_one_render(fac
 
         def propose(self, q, rng):
             return self.move(q), 0.0, "only"
-    shape_move = JointProposal([Only(lambda q: q.with_momo(q.momo.copy_with(shape=(0.5,) * 8)))] * 3)
+    shape_move = PhotosProposal([Only(lambda q: q.with_momo(q.momo.copy_with(shape=(0.5,) * 8)))] * 3)
     moved, _, name = shape_move.propose(state, np.random.default_rng(0))
     assert name == "identity:only" and all(q.momo.shape == (0.5,) * 8 for q in moved)
     assert all(q.pose == p.pose for q, p in zip(moved, state))
-    pose_move = JointProposal([Only(lambda q: q.with_pose(q.pose.with_rotation(yaw=0.3)))] * 3)
+    pose_move = PhotosProposal([Only(lambda q: q.with_pose(q.pose.with_rotation(yaw=0.3)))] * 3)
     moved, _, name = pose_move.propose(state, np.random.default_rng(1))
     changed = [k for k in range(3) if moved[k] is not state[k]]
     assert name == "only" and len(changed) == 1 and moved[changed[0]].pose.yaw == 0.3
@@ -90,21 +88,21 @@ def test_identity_moves_reach_every_photo_and_a_photos_move_costs_one_render(fac
     # the prior counts the identity once
     from momo_prt.core.fitting.problem.evaluators import prior_log_value
     assert terms.log_prior(state) == pytest.approx(prior_log_value(state[0].momo.shape, state[0].momo.color))
-    with pytest.raises(ValueError, match="at least two photos"):
-        JointSetup(setups[:1])
+    with pytest.raises(ValueError, match="at least two"):
+        SeveralPhotos(setups[:1])
     with pytest.raises(ValueError, match="one set of fit options"):
-        JointSetup([setups[0], FitSetup(face, setups[1].target, setups[1].landmarks, FitOptions(seed=3))])
+        SeveralPhotos([setups[0], FitSetup(face, setups[1].target, setups[1].landmarks, FitOptions(seed=3))])
 
 
 def test_a_photo_the_identity_cannot_explain_is_named(face):
     opts = FitOptions(n_shape=8, n_color=8)
     setups, _, truths = views(face, 1, opts, n=8)
-    joint = JointSetup(setups)
+    joint = SeveralPhotos(setups)
     best = tuple(s.to_fitting_image(t) for s, t in zip(setups, truths))
-    assert inconsistent_photos(joint, best) == []
+    assert joint.inconsistent(best) == []
     off = list(best)
     off[2] = off[2].with_pose(off[2].pose.with_translation((40.0, 0.0, -1000.0)))      # ~ 10 px off
-    assert inconsistent_photos(joint, tuple(off)) == [2]
+    assert joint.inconsistent(tuple(off)) == [2]
 
 
 @pytest.mark.slow
@@ -119,7 +117,7 @@ def test_three_views_jointly_beat_the_best_single_view(face):
         setups, truth, _ = views(face, seed, opts)
         singles = [shape_error(face, run_fit(s).best.momo.shape, truth) for s in setups]
         single_errors.append(min(singles))
-        result = run_joint_fit(JointSetup(setups))
+        result = run_fit(setups)
         assert len({q.momo.shape for q in result.best}) == 1                 # one identity
         joint_errors.append(shape_error(face, result.best[0].momo.shape, truth))
     print("single (best view)", single_errors, "\njoint", joint_errors)
@@ -138,7 +136,7 @@ def test_the_joint_posterior_pins_the_shape_down_more_than_one_photo(face):
     warnings.simplefilter("ignore")
     setups, truth, _ = views(face, 100, opts)
     single = run_fit(setups[1])
-    joint = run_joint_fit(JointSetup(setups))
+    joint = run_fit(setups)
     assert len(joint.samples) == 40 and len({s.params[0].momo.shape for s in joint.samples}) > 5
     one = posterior.summarise(face, single.best, [single.samples])
     both = posterior.summarise(face, joint.best[1], [[s.params[1] for s in joint.samples]])
@@ -150,21 +148,20 @@ def test_the_joint_posterior_pins_the_shape_down_more_than_one_photo(face):
 
 
 def test_a_photo_explained_closely_is_sharpened_one_with_noise_is_not(face):
-    """JointTerms.sharpened, per photo as the single fit's sharpening: at the truth the noise-free
+    """SeveralPhotos.sharpened, per photo as one photo's sharpening: at the truth the noise-free
     photos get their residual σ̂ (≥ the floor), a photo with σ 0.05 sensor noise keeps the fit's σ;
     with none explained closely there is nothing to sharpen."""
-    from momo_prt.core.fitting.pipeline.fitter import SHARPEN_FLOOR
+    from momo_prt.core.fitting.problem.terms import SHARPEN_FLOOR
     opts = FitOptions(n_shape=8, n_color=8)
     setups, _, truths = views(face, 1, opts, n=8)
     noisy = setups[2].target.copy()
     noisy[..., :3] = np.clip(noisy[..., :3] + np.random.default_rng(0).normal(0, 0.05, noisy[..., :3].shape), 0, 1)
     setups[2] = FitSetup(face, noisy, setups[2].landmarks, opts)
-    joint = JointSetup(setups)
-    terms = JointTerms(joint)
+    terms = SeveralPhotos(setups)
     truth = tuple(s.to_fitting_image(t) for s, t in zip(setups, truths))
     sharp = terms.sharpened(truth)
     sigmas = [t.pixel_sdev for t in sharp.photos]
     assert sigmas[0] == sigmas[1] == SHARPEN_FLOOR and sigmas[2] == opts.pixel_sdev
     assert sharp.photos[2] is terms.photos[2]
     assert sharp.log_image(truth) > terms.log_image(truth)
-    assert JointTerms(JointSetup([setups[2], setups[2]])).sharpened((truth[2], truth[2])) is None
+    assert SeveralPhotos([setups[2], setups[2]]).sharpened((truth[2], truth[2])) is None

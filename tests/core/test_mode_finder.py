@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momo_prt.core.fitting.pipeline.fitter import FitTerms
-from momo_prt.core.fitting.mode.mode_finder import ModeFinder, blocks_of
+from momo_prt.core.fitting.problem.terms import PhotoTerms
+from momo_prt.core.fitting.mode.levenberg_marquardt import LevenbergMarquardt
+from momo_prt.core.fitting.mode.photo_system import PhotoSystem
 from momo_prt.core.fitting.problem.options import FitOptions
 from momo_prt.core.fitting.running.run import FitRun
 from momo_prt.core.fitting.problem.setup import FitSetup
@@ -105,11 +106,11 @@ def targets(model):
 def test_mode_finder_never_lowers_the_posterior(model, targets):
     img, lms, truth = targets[1]
     setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
-    terms = FitTerms(setup)
-    finder = ModeFinder(terms, 15)
+    terms = PhotoTerms(setup)
+    finder = LevenbergMarquardt(PhotoSystem(terms), 15)
     start = setup.initial_parameters
-    previous = sum(finder.values(start))
-    steps = finder.steps(start, blocks_of(setup, start))
+    previous = sum(finder.system.values(start))
+    steps = finder.steps(start)
     accepted = 0
     while True:
         try:
@@ -122,7 +123,7 @@ def test_mode_finder_never_lowers_the_posterior(model, targets):
         previous = step.log_posterior
     assert accepted >= 3
     assert sum(values) == pytest.approx(previous, abs=1e-9)
-    assert previous > sum(finder.values(start)) + 100
+    assert previous > sum(finder.system.values(start)) + 100
 
 
 def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
@@ -130,15 +131,15 @@ def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
     from momo_prt.core.fitting.problem.metrics import ground_truth_errors
     for img, lms, truth in targets:
         setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
-        finder = ModeFinder(FitTerms(setup), 20)
-        steps = finder.steps(truth, blocks_of(setup, truth))
+        finder = LevenbergMarquardt(PhotoSystem(PhotoTerms(setup)), 20)
+        steps = finder.steps(truth)
         while True:
             try:
                 next(steps)
             except StopIteration as stop:
                 mode, values = stop.value
                 break
-        assert 0 <= sum(values) - sum(finder.values(truth)) < 2.0
+        assert 0 <= sum(values) - sum(finder.system.values(truth)) < 2.0
         assert ground_truth_errors(setup.renderer, mode, truth, img)["avgShapeError"] < 0.1
 
 
@@ -174,7 +175,7 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
 def test_sharpening_leaves_a_fit_the_model_does_not_explain_closely_alone(model, targets):
     """A target with sensor noise (σ 0.05 per channel) leaves the mode's residual σ̂ near the pixel σ:
     no sharpened search, the same steps and result as with sharpening off."""
-    from momo_prt.core.fitting.pipeline.fitter import FitTerms, residual_sdev
+    from momo_prt.core.fitting.problem.terms import PhotoTerms, residual_sdev
     img, lms, truth = targets[0]
     noisy = img.copy()
     noisy[..., :3] = np.clip(img[..., :3] + np.random.default_rng(3).normal(0, 0.05, img[..., :3].shape), 0, 1)
@@ -185,13 +186,13 @@ def test_sharpening_leaves_a_fit_the_model_does_not_explain_closely_alone(model,
         run = FitRun(setup)
         results[sharpen] = ([(s.iteration, s.log_image) for s in run.steps()], run.result.best)
     assert results[True] == results[False]
-    assert residual_sdev(FitTerms(setup), results[True][1]) >= 0.7 * 0.043
+    assert residual_sdev(PhotoTerms(setup), results[True][1]) >= 0.7 * 0.043
 
 
 def test_the_residual_sdev_of_the_truth_is_the_targets_rounding(model, targets):
-    from momo_prt.core.fitting.pipeline.fitter import FitTerms, residual_sdev
+    from momo_prt.core.fitting.problem.terms import PhotoTerms, residual_sdev
     img, lms, truth = targets[0]
-    terms = FitTerms(FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0)))
+    terms = PhotoTerms(FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0)))
     assert 0.0005 < residual_sdev(terms, truth) < 1 / 255          # 8 bits: uniform ±½/255 → 0.0011
     assert terms.sharpened(0.01).image_evaluator.sigma == 0.01
     assert terms.sharpened(0.01).log_image(truth) > terms.log_image(truth)
@@ -203,7 +204,7 @@ def test_a_state_that_renders_nothing_ends_the_search_without_an_error(model, ta
     start = setup.initial_parameters
     away = start.with_pose(start.pose.with_translation((5000.0, 0.0, -1000.0)))      # beside the image
     assert setup.renderer.visibility(away).count == 0
-    steps = ModeFinder(FitTerms(setup), 5).steps(away, blocks_of(setup, away))
+    steps = LevenbergMarquardt(PhotoSystem(PhotoTerms(setup)), 5).steps(away)
     with pytest.raises(StopIteration) as stop:
         next(steps)
     mode, values = stop.value.value

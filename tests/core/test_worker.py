@@ -194,7 +194,7 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     assert phases[0] == "pose initialisation" and "landmark chain" in phases and "mode finder" in phases
     assert "fitting" in phases and phases[-1] == "mode finder (polish)"
     inputs = FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in lms], options)
-    args = {"inputs": inputs.as_dict(), "target": target}
+    args = {"photos": [{"inputs": inputs.as_dict(), "target": target}]}
     w = Worker("fit", args, interval=0.02)
     msgs = drain(w, timeout=120)
     assert msgs[-1][0] == "result", msgs[-1]
@@ -203,7 +203,7 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     seen = [m[4]["phase"] for m in msgs if m[0] == "progress"]
     assert seen[0] == "pose" and "landmarks" in seen and "mode" in seen and seen[-1] == "polish"
     assert here["phase"] == "polish" and here["image_error"] > 0
-    assert from_json(there["best"]).momo.shape != (0.0,) * 5
+    assert len(there["best"]) == 1 and from_json(there["best"][0]).momo.shape != (0.0,) * 5
 
 
 def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(tmp_path, fake_ao):
@@ -281,19 +281,17 @@ def test_a_dead_worker_cannot_end_a_parent_that_dies_of_sigpipe(tmp_path, repo):
 
 
 def test_a_joint_fit_in_a_worker_equals_the_joint_fit_in_this_process(fit_inputs):
-    """The joint fit's worker task (two photos: the target and a copy shifted by 6 px) gives the
+    """The fit's worker task with two photos (the target and a copy shifted by 6 px) gives the
     state the same steps give here."""
-    from momo_prt.core.fitting.pipeline.joint import JointSetup
-    from momo_prt.core.fitting.running.progress import joint_fit_progress
     path, model, target, lms, options = fit_inputs
     options = dataclasses.replace(options, iterations=40, mode_finder_iterations=3)
     mirrored = np.roll(target, 6, axis=1)
     lms2 = [type(lm)(lm.name, (lm.point[0] + 6, lm.point[1]), lm.visible) for lm in lms]
     setups = [FitSetup(model, target, lms, options), FitSetup(model, mirrored, lms2, options)]
-    here = run_steps(joint_fit_progress(JointSetup(setups)))
+    here = run_steps(fit_progress(setups))
     photos = [{"inputs": FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in ls], options).as_dict(),
                "target": t} for ls, t in ((lms, target), (lms2, mirrored))]
-    msgs = drain(Worker("joint_fit", {"photos": photos}, interval=0.02), timeout=120)
+    msgs = drain(Worker("fit", {"photos": photos}, interval=0.02), timeout=120)
     assert msgs[-1][0] == "result", msgs[-1]
     there = msgs[-1][1]
     assert there == here and len(there["best"]) == 2 and "inconsistent" in there

@@ -15,25 +15,19 @@ from scipy.optimize import least_squares
 from ...model.priors import FOCAL_LOG_SDEV
 from ...render import projection
 from ...render.params import Pose, RenderParameter
+from ...steps import drive
 
 YAW_STARTS = (0.0, -0.6, 0.6, -1.1, 1.1)     # radians: the pose initialisation's starts
-# Landmarks alone hardly tell focal length from distance (a longer lens further away gives
-# nearly the same points): without a prior the least squares creeps along that valley for
-# hundreds of steps towards a telephoto lens metres away. σ = 0.5 in log focal length (a
-# factor 1.65 either way of the init's) keeps the lens plausible; the image chain refines it.
+
+
 def pose_initialization(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,
                         adapt_distance: bool = True, lm_sdev: float = 2.0, with_shape: bool = True):
     """Deterministic landmark fit: rotation, translation (z only with ``adapt_distance``),
     focal length (optional; with a weak log-normal prior, ``FOCAL_LOG_SDEV``) and — regularised by the N(0, 1) prior — the shape
     coefficients, by least squares on the landmark reprojection error (σ = ``lm_sdev`` px),
     from several yaw starts. Returns the initialised parameters."""
-    gen = pose_initialization_steps(lm_model, target_xy, init, with_focal_length, adapt_distance, lm_sdev,
-                                    with_shape)
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            return stop.value
+    return drive(pose_initialization_steps(lm_model, target_xy, init, with_focal_length, adapt_distance, lm_sdev,
+                                   with_shape))
 
 
 def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_focal_length: bool,

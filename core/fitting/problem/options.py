@@ -69,10 +69,11 @@ class FitOptions:
                                 "photos larger than this (longer side) are fitted on a square crop around the "
                                 "landmarks, scaled to this size; results are for the whole photo; none: the "
                                 "photo as it is", minimum=16, maximum=4096, unit="px", optional=True)
-    mode_finder: bool = _opt(False, "Mode finder",
-                             "before the image chain, search the posterior's mode by Levenberg–Marquardt on the fit's own "
-                             "objective (analytic Jacobians), and polish the chain's best after it; off: the "
-                             "reference's chain alone")
+    mode_finder: bool | None = _opt(None, "Mode finder",
+                                    "before the image chain, search the posterior's mode by Levenberg–Marquardt on "
+                                    "the fit's own objective (analytic Jacobians), and polish the chain's best after "
+                                    "it; off: the reference's chain alone; none (auto): on for several photos, off "
+                                    "for one", optional=True)
     mode_finder_iterations: int = _opt(40, "Mode-finder iterations",
                                        "at most this many Levenberg–Marquardt iterations per start", minimum=1,
                                        maximum=1000)
@@ -113,11 +114,20 @@ class FitOptions:
 
     @property
     def chain_iterations(self) -> int:
-        """The image chain's iterations: ``iterations``, or by default 10,000 (2,000 after the
-        mode finder)."""
+        """The image chain's iterations (per photo): ``iterations``, or by default 10,000 (2,000
+        after the mode finder). Of resolved options (:meth:`resolved`); auto counts as off."""
         if self.iterations is not None:
             return self.iterations
         return ITERATIONS_AFTER_MODE if self.mode_finder else ITERATIONS_ALONE
+
+    def resolved(self, photos: int) -> "FitOptions":
+        """The options a fit of ``photos`` photos runs with — the one place where what "auto"
+        means is decided: the mode finder (``mode_finder`` None) on for several photos, off for
+        one (the reference's chain; on real photos today's mode finder does not help one photo:
+        docs/results.md)."""
+        if self.mode_finder is not None:
+            return self
+        return dataclasses.replace(self, mode_finder=photos > 1)
 
 
 @dataclass(frozen=True)
@@ -136,7 +146,9 @@ class OptionSpec:
     @property
     def none_value(self):
         """What stands for none where a number must be given (Blender): 0, or −1 for an optional
-        count whose 0 means something (iterations)."""
+        count whose 0 means something (iterations); a switch's none is None (Blender: "AUTO")."""
+        if self.type is bool:
+            return None
         return -1 if self.type is int and self.minimum == 0 else 0
 
     @property
@@ -151,7 +163,8 @@ CLI_NAMES = {"with_pose_initialization": "pose_init", "with_shl_optimizer": "shl
 
 
 def _spec(f) -> OptionSpec:
-    kind = {"int": int, "bool": bool, "float": float, "float | None": float, "int | None": int}[str(f.type)]
+    kind = {"int": int, "bool": bool, "float": float, "float | None": float, "int | None": int,
+            "bool | None": bool}[str(f.type)]
     m = f.metadata
     return OptionSpec(f.name, kind, f.default, m["label"], m["help"], m["min"], m["max"], m["soft_max"],
                       m["unit"], m["optional"])
@@ -163,7 +176,7 @@ OPTION_SPECS = tuple(_spec(f) for f in dataclasses.fields(FitOptions))
 def _help(spec: OptionSpec) -> str:
     unit = f" {spec.unit}" if spec.unit else ""
     if spec.type is bool:
-        return f"{spec.help} (default: {'on' if spec.default else 'off'})"
+        return f"{spec.help} (default: {'auto' if spec.default is None else 'on' if spec.default else 'off'})"
     return f"{spec.help} (default {spec.default if spec.default is not None else 'none'}{unit})"
 
 
@@ -173,7 +186,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         dest = "opt_" + spec.name
         if spec.type is bool:
             parser.add_argument(spec.flag, dest=dest, action=argparse.BooleanOptionalAction, default=spec.default,
-                                help=_help(spec))
+                                help=_help(spec))   # an optional switch: neither flag given is none (auto)
         else:
             parser.add_argument(spec.flag, dest=dest, type=spec.type, default=spec.default, help=_help(spec),
                                 metavar="PX" if spec.unit == "px" else spec.type.__name__.upper())

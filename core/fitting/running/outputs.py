@@ -1,5 +1,5 @@
 """The files a fit leaves behind, written by one function for the CLI, the experiments and the
-"Export Fit Results" operator.
+"Export Fit Results" operator (several photos: :func:`write_photos_outputs`).
 
 In ``out_dir``: ``fit.rps`` (the best parameters, scalismo-faces V4 JSON, ``modelURI`` = the
 model file; for the whole photo, also when a large photo was fitted on a crop — then
@@ -18,12 +18,13 @@ import os
 
 import numpy as np
 
-from ..problem.metrics import avg_image_error, ground_truth_errors, landmark_error
 from ...files.atomic import atomic_path, atomic_write_text
 from ...files.params_io import write_rps
 from ...uncertainty import posterior
-from ..pipeline.fitter import sample_temperature
+from ..pipeline.results import Sample
+from ..problem.metrics import avg_image_error, ground_truth_errors, landmark_error
 from ..problem.options import as_dict
+from ..problem.sampling import sample_temperature
 
 TRACE_COLUMNS = ["phase", "iteration", "proposal", "accepted", "log_image", "log_landmarks", "log_prior",
                  "best_log_image"]
@@ -46,8 +47,10 @@ def compare_image(target, fit_img):
     return np.concatenate([target, np.where(m[..., None], fit_img, target * [0.3, 0.3, 0.3, 1]), diff], axis=1)
 
 
-def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=None, truth=None, extra=None) -> dict:
-    """Write the fit's files (see the module docstring); returns the summary written."""
+def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=None, truth=None, extra=None,
+                      options=None) -> dict:
+    """Write the fit's files (see the module docstring); returns the summary written. ``options``:
+    the options the fit ran with (default the setup's, resolved for one photo)."""
     os.makedirs(out_dir, exist_ok=True)
     best = best.with_momo(best.momo.copy_with(model_uri=model_uri or best.momo.model_uri))
     target = setup.target
@@ -59,15 +62,10 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     write_png(os.path.join(out_dir, "albedo.png"), setup.local_renderer.render(best.albedo_view()))
     write_png(os.path.join(out_dir, "compare.png"), compare_image(target, fit_img))
     if trace is not None:
-        with atomic_path(os.path.join(out_dir, "trace.csv")) as tmp:
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=TRACE_COLUMNS + (TRUTH_COLUMNS if truth is not None else []),
-                                   extrasaction="ignore")
-                w.writeheader()
-                w.writerows(trace)
+        write_trace(os.path.join(out_dir, "trace.csv"), trace, TRACE_COLUMNS + (TRUTH_COLUMNS if truth is not None else []))
     summary = {"model": model_uri or None, "prt": setup.uses_prt,
                "transfer_model": getattr(setup.transfer_model, "source", None) or None,
-               "options": as_dict(setup.options),
+               "options": as_dict(options or setup.options.resolved(1)),
                "landmark_error_px": landmark_error(setup.renderer, best, setup.landmarks),
                "avgImageError": avg_image_error(fit_img, target)}
     if setup.crop is not None:
@@ -82,7 +80,27 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     return summary
 
 
-def estimated_bytes(setup, chains: int = 1) -> int:
+def write_trace(path, rows, columns):
+    """trace.csv: one row per step (:func:`trace_row`), the ``columns`` given."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+
+
+def estimated_bytes(problem, chains: int = 1) -> int:
+    """A generous bound on what the fit of ``problem`` (a setup, or a problem of several photos)
+    writes (bytes): :func:`estimated_setup_bytes` per photo, and for several photos each photo's
+    compare row again and the joint trace."""
+    setups = problem.setups if hasattr(problem, "setups") else (problem,)
+    if len(setups) == 1:
+        return estimated_setup_bytes(setups[0], chains)
+    return int(sum(estimated_setup_bytes(s) + 4 * 3 * s.size[0] * s.size[1] for s in setups)
+               + 400 * setups[0].options.chain_iterations * len(setups))
+
+
+def estimated_setup_bytes(setup, chains: int = 1) -> int:
     """A generous bound on what :func:`write_fit_outputs` and, with samples,
     :func:`write_uncertainty_outputs` write for ``setup`` (bytes): every image as uncompressed
     RGBA at the fitting size, 400 bytes of trace per iteration, 8 bytes per sampled value."""
@@ -128,3 +146,49 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
         out["calibration"] = posterior.calibration(setup.model, summary, setup.to_fitting_image(truth))
     atomic_write_text(os.path.join(out_dir, "uncertainty.json"), json.dumps(out, indent=2) + "\n")
     return out
+
+
+def write_photos_outputs(out_dir, problem, best, write_png, *, model_uri="", images=(), trace=None, samples=(),
+                         inconsistent=None, extra=None):
+    """The folder of a fit of several photos (``best``: one state per photo): ``photo_01/ …
+    photo_NN/`` — each photo's files as :func:`write_fit_outputs` writes them (``fit.rps`` for that
+    photo, a valid scalismo-faces file for its image) — and ``identity.json`` (the shared shape and
+    colour coefficients and the model), ``compare.png`` (one row per photo: target | fit | 4 ×
+    difference), ``trace.csv`` (given ``trace``) and ``summary.json`` (per photo and in total:
+    landmark and image errors; the photos whose landmarks the shared identity cannot explain;
+    ``extra``: what the run records — iterations, times, acceptance); with ``samples`` of the joint
+    posterior also the uncertainty files (:func:`write_uncertainty_outputs`) of the identity in
+    photo 1's frame. Returns (the summary, the uncertainty summary or None)."""
+    photos, rows = [], []
+    for k, (setup, q) in enumerate(zip(problem.setups, best)):
+        folder = f"photo_{k + 1:02d}"
+        s = write_fit_outputs(os.path.join(out_dir, folder), setup, q, write_png, model_uri=model_uri,
+                              extra={"image": images[k] if k < len(images) else None, "photo": k + 1, "joint": True},
+                              options=problem.options)
+        photos.append({"photo": k + 1, "folder": folder, "image": s.get("image"),
+                       "landmark_error_px": s["landmark_error_px"], "avgImageError": s["avgImageError"],
+                       **({"landmark_error_photo_px": s["landmark_error_photo_px"]}
+                          if "landmark_error_photo_px" in s else {})})
+        rows.append(compare_image(setup.target, setup.renderer.render(q)))
+    width = max(r.shape[1] for r in rows)
+    padded = [np.concatenate([r, np.zeros((r.shape[0], width - r.shape[1], 4))], axis=1) for r in rows]
+    write_png(os.path.join(out_dir, "compare.png"), np.concatenate(padded, axis=0))
+    identity = {"modelURI": model_uri, "shape": list(best[0].momo.shape), "color": list(best[0].momo.color),
+                "photos": len(best)}
+    atomic_write_text(os.path.join(out_dir, "identity.json"), json.dumps(identity, indent=1) + "\n")
+    if trace is not None:
+        write_trace(os.path.join(out_dir, "trace.csv"), trace, TRACE_COLUMNS)
+    uncertainty = None
+    if problem.options.samples and samples:
+        first = [Sample(s.params[0], s.log_image, s.log_landmarks, s.log_prior, s.iteration) for s in samples]
+        uncertainty = write_uncertainty_outputs(out_dir, problem.setups[0], best[0], [first], write_png,
+                                                (problem.options.seed,))
+    inconsistent = problem.inconsistent(best) if inconsistent is None else inconsistent
+    errors = [p["landmark_error_px"] for p in photos if p["landmark_error_px"] is not None]
+    summary = {"model": model_uri or None, "photos": photos,
+               "landmark_error_px": float(np.mean(errors)) if errors else None,
+               "avgImageError": float(np.mean([p["avgImageError"] for p in photos])),
+               "inconsistent_photos": [k + 1 for k in inconsistent],
+               "samples": uncertainty["samples"] if uncertainty else 0, **(extra or {})}
+    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    return summary, uncertainty

@@ -1,11 +1,13 @@
-"""Running a fit: the one loop over the fit engine (:func:`.fitter.fit_steps`), for every way in.
+"""Running a fit: the one loop over the fit engine (:func:`core.fitting.pipeline.fitter.fit_steps`),
+for every way in and for one photo or several.
 
-:class:`FitRun` steps the engine for a :class:`~.setup.FitSetup`, keeps the last step, the
-trace rows (``trace.csv``; with a ground truth, the tutorial's errors every 100 image
+:class:`FitRun` steps the engine for a problem (:mod:`core.fitting.problem.photos`: a
+:class:`~core.fitting.problem.setup.FitSetup`, or several of one person), keeps the last step,
+the trace rows (``trace.csv``; with a ground truth, the tutorial's errors every 100 image
 iterations), the wall times, and can be asked to stop — the best state so far is kept. The CLI
 (Ctrl-C: :func:`stop_on_interrupt`), the Fit operator and the worker (through
 :func:`.progress.fit_progress`, which steps :meth:`FitRun.steps`) and both experiments use it;
-:meth:`FitRun.write` writes the fit's files; :func:`run_fit` is the plain loop.
+:meth:`FitRun.write` writes the fit's files (:mod:`.outputs`); :func:`run_fit` is the plain loop.
 """
 from __future__ import annotations
 
@@ -13,21 +15,27 @@ import contextlib
 import signal
 import time
 
-from ..problem.metrics import ground_truth_errors
+from ...steps import drive, mapped, until_stopped
 from ..pipeline.fitter import fit_steps
-from .outputs import trace_row, write_fit_outputs, write_uncertainty_outputs
+from ..problem.metrics import ground_truth_errors
+from ..problem.photos import problem_of
+from .outputs import trace_row, write_fit_outputs, write_photos_outputs, write_uncertainty_outputs
 
 TRUTH_EVERY = 100         # image iterations between the ground-truth error rows of the trace
 
 
 class FitRun:
-    """One run of the fit of ``setup``. ``trace``: keep the trace rows; ``truth``: ground-truth
-    render parameters (of the whole photo) whose errors the trace records."""
+    """One run of the fit of ``setup`` (a FitSetup, several of one person, or a problem).
+    ``trace``: keep the trace rows; ``truth``: ground-truth render parameters (of the whole
+    photo; one photo only) whose errors the trace records."""
 
     def __init__(self, setup, trace: bool = False, truth=None):
-        self.setup, self.trace = setup, trace
+        self.problem = problem_of(setup)
+        self.setup, self.trace = self.problem.setups[0], trace
+        if truth is not None and len(self.problem) > 1:
+            raise ValueError("a ground truth is for the fit of one photo")
         self.truth_photo = truth
-        self.truth = setup.to_fitting_image(truth) if truth is not None else None
+        self.truth = self.setup.to_fitting_image(truth) if truth is not None else None
         self.rows, self.last, self.result = [], None, None
         self.stopped = False
         self._stop = False
@@ -41,50 +49,34 @@ class FitRun:
     def steps(self):
         """The engine's FitSteps, recorded; returns the FitResult, or None when stopped."""
         self.started = self.image_chain_started = time.perf_counter()
-        gen = self._engine()
         try:
-            while True:
-                if self._stop:
-                    gen.close()
-                    self.stopped = True
-                    return None
-                try:
-                    step = next(gen)
-                except StopIteration as stop:
-                    self.result = stop.value
-                    return self.result
-                self._record(step)
-                yield step
+            self.stopped, self.result = yield from until_stopped(mapped(self._engine(), self._record),
+                                                                 lambda: self._stop)
+            return self.result
         finally:
             self.ended = time.perf_counter()
 
     def _engine(self):
         """The generator of steps this run drives (the fit engine)."""
-        return fit_steps(self.setup)
+        return fit_steps(self.problem)
 
     def run(self, on_step=None):
         """Run to the end, or until :meth:`stop` (``on_step(step)`` on every step); the
         FitResult, or None when stopped."""
-        gen = self.steps()
-        while True:
-            try:
-                step = next(gen)
-            except StopIteration as stop:
-                return stop.value
-            if on_step is not None:
-                on_step(step)
+        return drive(self.steps(), on_step)
 
     def _record(self, step):
+        """Keep ``step`` (the last, the trace row); returns it."""
         self.last = step
         if step.phase == "init":
             self.image_chain_started = time.perf_counter()
-        if not self.trace or step.phase == "pose":           # not an MH step: no trace row
-            return
-        row = trace_row(step)
-        if self.truth is not None and step.phase == "image" and (step.iteration % TRUTH_EVERY == 0
-                                                                   or step.iteration == step.total):
-            row.update(ground_truth_errors(self.setup.view_renderer, step.current, self.truth, self.setup.target))
-        self.rows.append(row)
+        if self.trace and step.phase != "pose":           # a pose step is not an MH step: no trace row
+            row = trace_row(step)
+            if self.truth is not None and step.phase == "image" and (step.iteration % TRUTH_EVERY == 0
+                                                                       or step.iteration == step.total):
+                row.update(ground_truth_errors(self.setup.view_renderer, step.current, self.truth, self.setup.target))
+            self.rows.append(row)
+        return step
 
     @property
     def best(self):
@@ -95,24 +87,34 @@ class FitRun:
 
     @property
     def image_iterations_done(self) -> int:
+        """Image-chain iterations done (over all photos)."""
         o, last = self.setup.options, self.last
         if last is None:
             return 0
         if last.phase == "image":
             return last.iteration
-        return o.chain_iterations if last.phase in ("polish", "sample") else 0
+        return o.chain_iterations * len(self.problem) if last.phase in ("polish", "sample") else 0
 
-    def write(self, out_dir, write_png, *, model_uri="", extra=None, other_chains=(), seeds=()):
+    def write(self, out_dir, write_png, *, model_uri="", images=(), extra=None, other_chains=(), seeds=()):
         """The fit's files in ``out_dir`` (:mod:`.outputs`): with posterior samples (and the run not
         stopped) the uncertainty files of this chain and ``other_chains`` (lists of samples, seeds
         ``seeds``); then fit.rps, the images, the trace (if kept) and summary.json with what
-        :meth:`summary` records. Returns (the summary, the uncertainty summary or None)."""
+        :meth:`summary` records — several photos: each photo's files in ``photo_NN/`` and the
+        joint ones (:func:`.outputs.write_photos_outputs`; ``images``: the photos' paths).
+        Returns (the summary, the uncertainty summary or None)."""
+        if len(self.problem) > 1:
+            return write_photos_outputs(out_dir, self.problem, self.best, write_png, model_uri=model_uri,
+                                        images=images, trace=self.rows if self.trace else None,
+                                        samples=self.result.samples if self.result is not None else (),
+                                        inconsistent=self.result.inconsistent if self.result is not None else None,
+                                        extra={**self.summary(), **(extra or {})})
         uncertainty = None
         if self.setup.options.samples and self.result is not None:
             uncertainty = write_uncertainty_outputs(out_dir, self.setup, self.best,
                                                     [self.result.samples, *other_chains], write_png, seeds,
                                                     self.truth_photo)
         summary = write_fit_outputs(out_dir, self.setup, self.best, write_png, model_uri=model_uri,
+                                    options=self.problem.options,
                                     trace=self.rows if self.trace else None, truth=self.truth_photo,
                                     extra={**self.summary(), "samples": uncertainty["samples"] if uncertainty else 0,
                                            **(extra or {})})
@@ -144,5 +146,6 @@ def stop_on_interrupt(run: FitRun):
 
 
 def run_fit(setup, on_step=None):
-    """The fit of ``setup`` run to the end (``on_step(step)`` on every step); the FitResult."""
+    """The fit of ``setup`` (one or several) run to the end (``on_step(step)`` on every step);
+    the FitResult."""
     return FitRun(setup).run(on_step)

@@ -1,73 +1,40 @@
-"""The mode finder: Levenberg–Marquardt on the fit's own log posterior, before the chain.
+"""One photo's least-squares system for the mode finder (:mod:`.levenberg_marquardt`).
 
-Objective: the fit's natural-log posterior, log image + log landmarks + log prior
-(:class:`.fitter.FitTerms`, the pixel likelihood with the histogram background over the
-rendered face, landmark σ in pixels, N(0, 1) coefficients). For a fixed visibility (the face
-pixels and their triangles) the image term is −½ Σ |c − t|²/σ² + constants, so with the
-landmarks (residuals /σ_lm) and the prior (the coefficients) the objective is a least-squares
-problem over all blocks of :class:`core.render.jacobian.ParameterBlocks`: pose, translation
-(with the distance where it is fitted), log focal length (where fitted), shape, expression,
-colour and SH light. Each iteration:
+Objective: the fit's natural-log posterior of one photo (:class:`core.fitting.problem.terms.PhotoTerms`,
+the pixel likelihood with the histogram background over the rendered face, landmark σ in
+pixels, N(0, 1) coefficients) over all blocks of :class:`.jacobian.ParameterBlocks`: pose,
+translation (with the distance where it is fitted), log focal length (where fitted), shape,
+expression, colour and SH light. At a state:
 
-1. re-rasterise at the current state (silhouettes and occlusions move between iterations);
-   linearise the pixel colours with the visibility held fixed (analytic Jacobians,
-   :func:`core.render.jacobian.linearise_pixels`), the landmarks and the prior, and add the
-   silhouette's part of the image term, which a fixed visibility cannot see, as quadratic
-   wells on the silhouette's displacement (:meth:`ModeFinder.silhouette_rows`): without them
-   the steps trade a few nats inside the face for pixels flipped at its outline, worth about ten
-   nats each at 128²;
-2. solve the damped normal equations (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr (Marquardt scaling);
-3. at the moved state, solve the SH light and then the colour coefficients in closed form
-   (both enter the rendering linearly: one exact least-squares solve each, the colour with its
-   prior), which can only raise the objective for the state's own visibility;
-4. keep every coefficient within ±3 standard deviations (:func:`project`) and accept the
-   state only if the *true* log posterior (re-rendered, new visibility) is higher.
-   Otherwise: if the step flipped outline pixels for the worse (more than ``FLIP_COST`` nats
-   each), pin those pixels' outline (a stiff well, ``BARRIER`` × the cost) and solve again;
-   else raise λ and retry — so every accepted step raises the posterior.
-
-It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
-``STALL_ITERATIONS`` accepted steps in a row that gain less than ``tolerance`` nats each.
-Deterministic: the same inputs give the same steps (sums by einsum in one fixed order and a
-plain-numpy Cholesky, whatever the BLAS thread count). It draws no random numbers.
+* the pixel colours are linearised with the visibility held fixed (analytic Jacobians,
+  :func:`.jacobian.linearise_pixels`; each pixel weighed by the σ its residual selects, IRLS),
+  the landmarks and the prior too; the silhouette's part of the image term, which a fixed
+  visibility cannot see, enters as quadratic wells on the silhouette's displacement
+  (:meth:`PhotoSystem.silhouette_rows`): without them the steps trade a few nats inside the face
+  for pixels flipped at its outline, worth about ten nats each at 128²;
+* coefficients on the box and pushed outwards are held (:func:`held_at_bounds`);
+* a moved state gets the SH light and then the colour coefficients solved in closed form
+  (both enter the rendering linearly: one exact least-squares solve each, the colour with its
+  prior), which can only raise the objective for the state's own visibility, and every
+  coefficient is kept within ±3 standard deviations (:func:`project`);
+* a step that flipped outline pixels for the worse (more than ``FLIP_COST`` nats each) pins
+  those pixels' outline (a stiff well, ``BARRIER`` × the cost).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of,
-                               landmark_linearisation, linearise_pixels)
-from ...render.params import ParameterError, RenderParameter
 from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
+from ...render.params import ParameterError, RenderParameter
+from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of, landmark_linearisation,
+                       linearise_pixels)
+from .levenberg_marquardt import solve_spd
 
-TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
-MAX_TRIES = 12             # damped steps tried per iteration before giving up
-INITIAL_DAMPING = 1e-3
 FLIP_COST = 1.0            # nats: a flipped outline pixel costing more gets a barrier
 BARRIER = 8.0              # stiffness of a barrier per nat of the flip it prevents
 COEFFICIENT_BOX = 3.0      # standard deviations: the coefficients' range (:func:`project`)
-STALL_ITERATIONS = 3       # iterations in a row gaining less than the tolerance end the search
-
-
-@dataclass(frozen=True)
-class ModeStep:
-    """One iteration of the mode finder: ``iteration`` (from 1) of at most ``total``; the state
-    after it and its log values (natural logs); whether its step was accepted; the damping λ."""
-    iteration: int
-    total: int
-    accepted: bool
-    params: RenderParameter
-    log_image: float
-    log_landmarks: float
-    log_prior: float
-    damping: float
-
-    @property
-    def log_posterior(self) -> float:
-        return self.log_image + self.log_landmarks + self.log_prior
 
 
 def blocks_of(setup, p: RenderParameter) -> ParameterBlocks:
@@ -76,11 +43,24 @@ def blocks_of(setup, p: RenderParameter) -> ParameterBlocks:
     return blocks_for(setup.renderer, p, setup.options.adapt_distance, setup.options.with_focal_length)
 
 
-class ModeFinder:
-    """Levenberg–Marquardt over one fit's terms (:class:`.fitter.FitTerms`)."""
+@dataclass(frozen=True)
+class Linearisation:
+    """A photo's system linearised at ``state``: its blocks, the pixels' linearisation and the
+    normal equations (H, g) of its pixels, landmarks and prior."""
+    state: RenderParameter
+    blocks: ParameterBlocks
+    pixels: object
+    H: np.ndarray
+    g: np.ndarray
 
-    def __init__(self, terms, max_iterations: int, tolerance: float = TOLERANCE):
-        self.terms, self.max_iterations, self.tolerance = terms, int(max_iterations), float(tolerance)
+
+class PhotoSystem:
+    """One photo's least-squares system over its terms (:class:`core.fitting.problem.terms.PhotoTerms`):
+    the interface :class:`.levenberg_marquardt.LevenbergMarquardt` drives (its module docstring),
+    and the parts a system of several photos is built of."""
+
+    def __init__(self, terms):
+        self.terms = terms
         setup = terms.setup
         self.renderer = setup.renderer
         self.target = np.asarray(setup.target, np.float64)[..., :3].reshape(-1, 3)
@@ -247,47 +227,43 @@ class ModeFinder:
             step[s["color"]] = d
         return blocks.apply(p, step)
 
-    # -- search ------------------------------------------------------------------------------
-    def steps(self, p, blocks: ParameterBlocks):
-        """Generator of :class:`ModeStep` from ``p``; returns (the mode, its log values)."""
-        vals = self.values(p)
-        q = self.candidate(lambda: self.project(self.solve_appearance(p, blocks)))
-        if q is not None:
-            qv = self.values(q)
-            if sum(qv) > sum(vals):
-                p, vals = q, qv
-        damping, small = INITIAL_DAMPING, 0
-        for it in range(1, self.max_iterations + 1):
-            if self.renderer.visibility(p).count == 0:      # the face is not in the image
-                break
-            lin, parts = self.parts(p, blocks)
-            H0, g0 = self.normal_equations(parts)
-            before = self.pixel_values(p)
-            barriers = {}
-            accepted, gain = False, 0.0
-            for _ in range(MAX_TRIES):
-                H, g = self.normal_equations([self.silhouette_rows(lin, blocks, barriers)])
-                H, g = _hold_at_bounds(H + H0, g + g0, blocks, p, self.blendshapes)
-                scale = np.diag(H).copy()
-                scale[scale <= 0] = 1.0
-                delta = -solve_spd(H + damping * np.diag(scale), g)
-                q = self.candidate(lambda: self.project(self.solve_appearance(self.project(blocks.apply(p, delta)),
-                                                                               blocks)))
-                qv = self.values(q) if q is not None else None
-                if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
-                    gain = sum(qv) - sum(vals)
-                    p, vals, accepted = q, qv, True
-                    damping = max(damping / 3.0, 1e-9)
-                    break
-                # a step that flipped outline pixels for the worse is tried again with those pinned;
-                # otherwise with more damping
-                if q is None or not self.bad_flips(before, self.pixel_values(q), barriers):
-                    damping *= 4.0
-            yield ModeStep(it, self.max_iterations, accepted, p, vals[2], vals[0], vals[1], damping)
-            small = small + 1 if gain < self.tolerance else 0
-            if not accepted or small == STALL_ITERATIONS:
-                break
-        return p, vals
+    # -- the driver's interface ------------------------------------------------------------
+    def blocks(self, p) -> ParameterBlocks:
+        return blocks_of(self.terms.setup, p)
+
+    def with_appearance(self, p):
+        return self.candidate(lambda: self.project(self.solve_appearance(p, self.blocks(p))))
+
+    def visible(self, p) -> bool:
+        return self.renderer.visibility(p).count > 0
+
+    def linearise(self, p) -> Linearisation:
+        blocks = self.blocks(p)
+        lin, parts = self.parts(p, blocks)
+        return Linearisation(p, blocks, lin, *self.normal_equations(parts))
+
+    @staticmethod
+    def barriers() -> dict:
+        return {}
+
+    def equations(self, lin: Linearisation, barriers):
+        H, g = self.normal_equations([self.silhouette_rows(lin.pixels, lin.blocks, barriers)])
+        return held_at_bounds(H + lin.H, g + lin.g, *self.box(lin.blocks, lin.state))
+
+    def box(self, blocks, p):
+        """(indices, values, lower, upper) of the prior coefficients at ``p`` in layout order."""
+        return (blocks.coefficients, blocks.coefficient_values(p)) + coefficient_bounds(blocks, self.blendshapes)
+
+    def moved(self, lin: Linearisation, delta):
+        blocks = lin.blocks
+        return self.candidate(lambda: self.project(self.solve_appearance(self.project(blocks.apply(lin.state, delta)),
+                                                                          blocks)))
+
+    def outline(self, p):
+        return self.pixel_values(p)
+
+    def pin_flips(self, before, q, barriers) -> bool:
+        return self.bad_flips(before, self.pixel_values(q), barriers)
 
     def project(self, p):
         return project(p, self.blendshapes)
@@ -330,12 +306,10 @@ def coefficient_bounds(blocks, blendshapes: bool):
     return lower, upper
 
 
-def _hold_at_bounds(H, g, blocks, p, blendshapes=False):
-    """The normal equations with the coefficients that sit on the box and are pushed outwards
-    held (their step 0): their rows and columns replaced by the identity, their gradient by 0."""
-    idx = blocks.coefficients
-    values = blocks.coefficient_values(p)
-    lower, upper = coefficient_bounds(blocks, blendshapes)
+def held_at_bounds(H, g, idx, values, lower, upper):
+    """The normal equations (H, g) with the coefficients (columns ``idx``, at ``values``) that sit
+    on their bound (``lower``, ``upper``) and are pushed outwards held (their step 0): their rows
+    and columns replaced by the identity, their gradient by 0."""
     pushed = ((values >= upper - 1e-9) & (-g[idx] > 0)) | ((values <= lower + 1e-9) & (-g[idx] < 0))
     if not pushed.any():
         return H, g
@@ -363,24 +337,5 @@ def project(p: RenderParameter, blendshapes: bool = False) -> RenderParameter:
     return p.with_momo(m.copy_with(shape=clip(m.shape), color=clip(m.color), expression=expression))
 
 
-def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x with A x = b for a symmetric positive semi-definite A (normal equations), by Cholesky in
-    plain numpy — LAPACK's blocked factorisations round differently with the BLAS thread count.
-    A relative ridge of 1e-12 of the largest diagonal keeps a semi-definite A (a direction the
-    data does not see, e.g. the depth under an orthographic camera) solvable: with b in the range
-    of A (normal equations) x is 0 there."""
-    A = np.array(A, np.float64)
-    n = len(A)
-    A[np.diag_indices(n)] += 1e-12 * max(float(np.abs(np.diag(A)).max(initial=0.0)), 1e-300)
-    L = np.zeros_like(A)
-    for j in range(n):
-        d = A[j, j] - np.einsum("i,i->", L[j, :j], L[j, :j])
-        L[j, j] = math.sqrt(d) if d > 0 else math.inf
-        L[j + 1:, j] = (A[j + 1:, j] - np.einsum("ki,i->k", L[j + 1:, :j], L[j, :j])) / L[j, j]
-    y = np.zeros(n)
-    for j in range(n):
-        y[j] = (b[j] - np.einsum("i,i->", L[j, :j], y[:j])) / L[j, j]
-    x = np.zeros(n)
-    for j in range(n - 1, -1, -1):
-        x[j] = (y[j] - np.einsum("i,i->", L[j + 1:, j], x[j + 1:])) / L[j, j]
-    return x
+__all__ = ["BARRIER", "COEFFICIENT_BOX", "FLIP_COST", "Linearisation", "PhotoSystem", "blocks_of", "coefficient_bounds",
+           "held_at_bounds", "prior_scale", "project"]

@@ -1,0 +1,134 @@
+"""The mode finder's one Levenberg–Marquardt driver, over a least-squares system of one photo
+(:class:`.photo_system.PhotoSystem`) or of several (:class:`.photos_system.PhotosSystem`).
+
+Objective: the fit's natural-log posterior, log image + log landmarks + log prior. For a fixed
+visibility (the face pixels and their triangles) the image term is −½ Σ |c − t|²/σ² + constants,
+so with the landmarks (residuals /σ_lm) and the prior (the coefficients) it is a least-squares
+problem; the system linearises it. The search:
+
+0. the state's appearance first solved in closed form (the SH light, and where a photo owns it
+   the colour), kept if the posterior rises;
+1. each iteration re-rasterises at the current state (silhouettes and occlusions move),
+   linearises (the system's Jacobians, the silhouette's wells, coefficients held at the box);
+2. solves the damped normal equations (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr (Marquardt scaling);
+3. lets the system move the state by δ (appearance re-solved in closed form, coefficients in
+   the box) and accepts it only if the *true* log posterior (re-rendered) is higher. Otherwise:
+   if the step flipped outline pixels for the worse, the system pins them (a stiff well) and
+   the step is solved again; else λ grows and it is tried again — so every accepted step raises
+   the posterior.
+
+It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
+``STALL_ITERATIONS`` accepted steps in a row that gain less than ``tolerance`` nats each.
+Deterministic: the same inputs give the same steps (sums by einsum in one fixed order and a
+plain-numpy Cholesky, whatever the BLAS thread count). It draws no random numbers.
+
+A system has: ``values(state)`` → (log landmarks, log prior, log image); ``with_appearance(state)``
+→ the state with its appearance solved, or None; ``visible(state)``; ``linearise(state)`` → a
+linearisation; ``barriers()`` → an empty set of pinned outline pixels; ``equations(lin, barriers)``
+→ (H, g); ``moved(lin, delta)`` → the moved state, or None where it is not valid;
+``outline(state)`` → its per-pixel image terms; ``pin_flips(before, state, barriers)`` → whether
+the step to ``state`` flipped pixels for the worse that were not pinned yet (and pins them).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
+MAX_TRIES = 12             # damped steps tried per iteration before giving up
+INITIAL_DAMPING = 1e-3
+STALL_ITERATIONS = 3       # iterations in a row gaining less than the tolerance end the search
+
+
+@dataclass(frozen=True)
+class ModeStep:
+    """One iteration of the mode finder: ``iteration`` (from 1) of at most ``total``; the state
+    after it (a render parameter, or one per photo) and its log values (natural logs); whether its
+    step was accepted; the damping λ."""
+    iteration: int
+    total: int
+    accepted: bool
+    params: object
+    log_image: float
+    log_landmarks: float
+    log_prior: float
+    damping: float
+
+    @property
+    def log_posterior(self) -> float:
+        return self.log_image + self.log_landmarks + self.log_prior
+
+
+class LevenbergMarquardt:
+    """The search (module docstring) over ``system``."""
+
+    def __init__(self, system, max_iterations: int, tolerance: float = TOLERANCE):
+        self.system, self.max_iterations, self.tolerance = system, int(max_iterations), float(tolerance)
+
+    def steps(self, state):
+        """Generator of :class:`ModeStep` from ``state``; returns (the mode, its log values)."""
+        system = self.system
+        vals = system.values(state)
+        q = system.with_appearance(state)
+        if q is not None:
+            qv = system.values(q)
+            if sum(qv) > sum(vals):
+                state, vals = q, qv
+        damping, small = INITIAL_DAMPING, 0
+        for it in range(1, self.max_iterations + 1):
+            if not system.visible(state):      # the face is not in the image
+                break
+            lin = system.linearise(state)
+            before = system.outline(state)
+            barriers = system.barriers()
+            accepted, gain = False, 0.0
+            for _ in range(MAX_TRIES):
+                H, g = system.equations(lin, barriers)
+                scale = np.diag(H).copy()
+                scale[scale <= 0] = 1.0
+                delta = -solve_spd(H + damping * np.diag(scale), g)
+                q = system.moved(lin, delta)
+                qv = system.values(q) if q is not None else None
+                if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
+                    gain = sum(qv) - sum(vals)
+                    state, vals, accepted = q, qv, True
+                    damping = max(damping / 3.0, 1e-9)
+                    break
+                # a step that flipped outline pixels for the worse is tried again with those pinned;
+                # otherwise with more damping
+                if q is None or not system.pin_flips(before, q, barriers):
+                    damping *= 4.0
+            yield ModeStep(it, self.max_iterations, accepted, state, vals[2], vals[0], vals[1], damping)
+            small = small + 1 if gain < self.tolerance else 0
+            if not accepted or small == STALL_ITERATIONS:
+                break
+        return state, vals
+
+
+def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b for a symmetric positive semi-definite A (normal equations), by Cholesky in
+    plain numpy — LAPACK's blocked factorisations round differently with the BLAS thread count.
+    A relative ridge of 1e-12 of the largest diagonal keeps a semi-definite A (a direction the
+    data does not see, e.g. the depth under an orthographic camera) solvable: with b in the range
+    of A (normal equations) x is 0 there."""
+    A = np.array(A, np.float64)
+    n = len(A)
+    A[np.diag_indices(n)] += 1e-12 * max(float(np.abs(np.diag(A)).max(initial=0.0)), 1e-300)
+    L = np.zeros_like(A)
+    for j in range(n):
+        d = A[j, j] - np.einsum("i,i->", L[j, :j], L[j, :j])
+        L[j, j] = math.sqrt(d) if d > 0 else math.inf
+        L[j + 1:, j] = (A[j + 1:, j] - np.einsum("ki,i->k", L[j + 1:, :j], L[j, :j])) / L[j, j]
+    y = np.zeros(n)
+    for j in range(n):
+        y[j] = (b[j] - np.einsum("i,i->", L[j, :j], y[:j])) / L[j, j]
+    x = np.zeros(n)
+    for j in range(n - 1, -1, -1):
+        x[j] = (y[j] - np.einsum("i,i->", L[j + 1:, j], x[j + 1:])) / L[j, j]
+    return x
+
+
+__all__ = ["INITIAL_DAMPING", "MAX_TRIES", "STALL_ITERATIONS", "TOLERANCE", "LevenbergMarquardt", "ModeStep",
+           "solve_spd"]

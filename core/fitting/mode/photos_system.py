@@ -1,0 +1,135 @@
+"""Several photos' least-squares system for the mode finder (:mod:`.levenberg_marquardt`): one
+system over all photos of one person.
+
+Each photo contributes its own system's residuals (:class:`.photo_system.PhotoSystem`: its
+pixels with the visibility held, its landmarks and its silhouette wells) over its own layout
+(:class:`.jacobian.ParameterBlocks`); the joint layout has the identity's columns (shape,
+colour) once and each photo's own (rotation, translation, focal length, expression, SH light).
+The photos' normal equations are added into it (the identity's columns summed over the photos),
+the prior enters once (identity) and per photo (expressions), coefficients on the box and pushed
+outwards are held. A moved state has every photo moved, each photo's SH light re-solved in
+closed form (the colour is shared: it stays in the joint step) and the coefficients kept in the
+box; the first closed-form appearance solve is each photo's light.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .photo_system import PhotoSystem, held_at_bounds, prior_scale, project
+
+
+@dataclass(frozen=True)
+class PhotosLinearisation:
+    """The system linearised at ``state`` (a tuple, one render parameter per photo): per photo its
+    blocks, the joint column of each of its columns and its pixels' and landmarks' linearisation
+    with their normal equations (its prior is added once, jointly); the joint size and the
+    identity's columns (shape, colour)."""
+    state: tuple
+    blocks: list
+    columns: list
+    size: int
+    shared: dict
+    photos: list            # per photo: (pixels' linearisation, H, g)
+
+
+class PhotosSystem:
+    """The least-squares system of several photos (module docstring) over the problem's terms
+    (``values`` from :class:`core.fitting.problem.photos.SeveralPhotos`)."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.systems = [PhotoSystem(photo.terms) for photo in problem.photos]
+
+    def values(self, state):
+        p = self.problem
+        return p.log_lm(state), p.log_prior(state), p.log_image(state)
+
+    def with_appearance(self, state):
+        return self._each(state, lambda f, q, b: f.project(q), [f.blocks(q) for f, q in zip(self.systems, state)])
+
+    def visible(self, state) -> bool:
+        return all(f.visible(q) for f, q in zip(self.systems, state))
+
+    def linearise(self, state) -> PhotosLinearisation:
+        blocks = [f.blocks(q) for f, q in zip(self.systems, state)]
+        b0 = blocks[0]
+        shared = {"shape": np.arange(b0.n_shape), "color": b0.n_shape + np.arange(b0.n_color)}
+        size = b0.n_shape + b0.n_color
+        columns = []
+        for b in blocks:
+            c = np.empty(b.size, np.int64)
+            for name, sl in b.slices.items():
+                n = sl.stop - sl.start
+                if name in shared:
+                    c[sl] = shared[name]
+                else:
+                    c[sl] = size + np.arange(n)
+                    size += n
+            columns.append(c)
+        photos = []
+        for f, q, b in zip(self.systems, state, blocks):
+            lin, parts = f.parts(q, b)
+            photos.append((lin, *f.normal_equations(parts[:-1])))
+        return PhotosLinearisation(tuple(state), blocks, columns, size, shared, photos)
+
+    def barriers(self) -> list:
+        return [{} for _ in self.systems]
+
+    def equations(self, lin: PhotosLinearisation, barriers):
+        """The joint normal equations (H, g): each photo's pixels, landmarks and silhouette wells
+        (with its ``barriers``), the expressions' and the identity's priors; coefficients held at
+        the box."""
+        H, g = np.zeros((lin.size, lin.size)), np.zeros(lin.size)
+        boxes = []
+        for f, q, b, c, (pixels, Hp, gp), bar in zip(self.systems, lin.state, lin.blocks, lin.columns, lin.photos,
+                                                     barriers):
+            Hs, gs = f.normal_equations([f.silhouette_rows(pixels, b, bar)])
+            H[np.ix_(c, c)] += Hp + Hs
+            g[c] += gp + gs
+            e = b.slices["expression"]
+            if e.stop > e.start:                                     # each photo's expression prior
+                scale = prior_scale(b, f.blendshapes)[b.n_shape:b.n_shape + b.n_expression]
+                v = np.asarray(q.momo.expression, np.float64)[:b.n_expression]
+                idx = c[e]
+                H[idx, idx] += scale * scale
+                g[idx] += v * scale * scale
+            idx, values, lower, upper = f.box(b, q)
+            boxes.append((c[idx], values, lower, upper))
+        identity = np.concatenate([lin.shared["shape"], lin.shared["color"]])
+        v = np.concatenate([np.asarray(lin.state[0].momo.shape, np.float64)[:len(lin.shared["shape"])],
+                            np.asarray(lin.state[0].momo.color, np.float64)[:len(lin.shared["color"])]])
+        H[identity, identity] += 1.0
+        g[identity] += v
+        idx, values, lower, upper = (np.concatenate(parts) for parts in zip(*boxes))
+        idx, first = np.unique(idx, return_index=True)          # the identity's columns: once
+        return held_at_bounds(H, g, idx, values[first], lower[first], upper[first])
+
+    def moved(self, lin: PhotosLinearisation, delta):
+        return self._each(lin.state, lambda f, q, b, c: project(b.apply(q, delta[c]), f.blendshapes), lin.blocks,
+                          lin.columns)
+
+    def _each(self, state, move, blocks, columns=None):
+        """Every photo moved by ``move``, its light re-solved; the identity taken from photo 1
+        (equal in all: shared columns); None if a photo's state is not valid."""
+        out = []
+        for k, (f, q, b) in enumerate(zip(self.systems, state, blocks)):
+            light_only = dataclasses.replace(b, n_color=0)      # the colour is the identity's: in the joint step
+            args = (f, q, b) if columns is None else (f, q, b, columns[k])
+            moved = f.candidate(lambda: f.project(f.solve_appearance(move(*args), light_only)))
+            if moved is None:
+                return None
+            out.append(moved)
+        shape, color = out[0].momo.shape, out[0].momo.color
+        return tuple(q.with_momo(q.momo.copy_with(shape=shape, color=color)) for q in out)
+
+    def outline(self, state):
+        return [f.outline(q) for f, q in zip(self.systems, state)]
+
+    def pin_flips(self, before, state, barriers) -> bool:
+        return any([f.pin_flips(b0, q, bar) for f, b0, q, bar in zip(self.systems, before, state, barriers)])
+
+
+__all__ = ["PhotosLinearisation", "PhotosSystem"]

@@ -1,0 +1,80 @@
+"""The mode-finder stages: Levenberg–Marquardt (:mod:`core.fitting.mode.levenberg_marquardt`)
+on the problem's least-squares system from its starts, then sharpened.
+
+Sharpening (``options.mode_finder_sharpen``): the search again from the mode with the image
+likelihood's σ set to the mode's own residual σ̂ (:meth:`core.fitting.problem.terms.PhotoTerms.sharpened_at`,
+per photo), repeated while σ̂ is below ``SHARPEN_RATIO`` × the σ searched with (at most
+``SHARPEN_STAGES`` times). Why: at the fit's σ (0.043 by default) a pixel's face-against-background
+term is worth about a nat, so where the photo is explained to a few hundredths the posterior is
+nearly flat along shape, distance and focal length together, and its staircase of outline
+pixels stops the search millimetres from the shape that explains the photo best
+(bench/mode_finder.py). A σ that matches how well the photo is explained makes those
+differences count. Where it is not explained that well (a real photo: σ̂ of 0.05–0.2) nothing
+changes. The chain and the samples keep the fit's σ; the fit's result is then the state the
+sharpened likelihood prefers (:mod:`.fitter`). The steps' log values are the fit's own (at its σ).
+"""
+from __future__ import annotations
+
+import math
+
+from ..mode.levenberg_marquardt import LevenbergMarquardt
+from ...steps import mapped
+from .results import FitStep, count_acceptance
+
+SHARPEN_STAGES = 4       # at most this many sharpened searches
+
+
+def mode_search(problem, starts, stats, phase="mode", image_best=None):
+    """The mode finder from each start; returns (the mode of the highest log posterior, the
+    problem it was last searched with: ``problem``, or its sharpened form). Its steps are
+    FitSteps of phase ``phase`` ("mode" before the image chain, "polish" from the chain's best
+    after it), counted over all starts. Their ``best``: the best mode so far by posterior — or,
+    given ``image_best`` (state, log image), the better of the two by image likelihood (the fit's
+    best as the chain counts it)."""
+    o = problem.options
+    n = o.mode_finder_iterations
+    finder = LevenbergMarquardt(problem.least_squares(), n)
+    best, best_val, best_image = None, -math.inf, -math.inf
+    key = f"mode:{phase}"
+
+    def fit_step(step, first):
+        count_acceptance(stats, key, step.accepted)
+        shown = (step.params, step.log_image) if step.log_posterior > best_val else (best, best_image)
+        if image_best is not None and image_best[1] >= shown[1]:
+            shown = image_best
+        return FitStep(phase, first + step.iteration, len(starts) * n, key, step.accepted, step.log_image,
+                       step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
+    for k, start in enumerate(starts):
+        mode, vals = yield from mapped(finder.steps(start), lambda step, first=k * n: fit_step(step, first))
+        if sum(vals) > best_val:
+            best, best_val, best_image = mode, sum(vals), vals[2]
+    if o.mode_finder_sharpen and best is not None:
+        return (yield from sharpen(problem, best, stats, key, phase))
+    return best, problem
+
+
+def sharpen(problem, p, stats, key, phase):
+    """The sharpened searches from the mode ``p`` (module docstring); returns the last mode and
+    the problem it was searched with (``problem`` when none was sharper). Its steps: phase
+    "sharpen" after the search before the chain, "polish" after the polish's, counted over the
+    stages."""
+    n = problem.options.mode_finder_iterations
+    phase = "sharpen" if phase == "mode" else phase      # the polish's sharpening stays "polish"
+    searched = problem
+
+    def fit_step(step, first):
+        count_acceptance(stats, key, step.accepted)
+        li = problem.log_image(step.params)
+        return FitStep(phase, first + step.iteration, SHARPEN_STAGES * n, key, step.accepted, li,
+                       step.log_landmarks, step.log_prior, step.params, step.params, li, stats)
+    for stage in range(SHARPEN_STAGES):
+        sharper = searched.sharpened(p)
+        if sharper is None:
+            break
+        searched = sharper
+        finder = LevenbergMarquardt(searched.least_squares(), n)
+        p = (yield from mapped(finder.steps(p), lambda step, first=stage * n: fit_step(step, first)))[0]
+    return p, searched
+
+
+__all__ = ["SHARPEN_STAGES", "mode_search", "sharpen"]

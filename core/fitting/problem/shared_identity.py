@@ -1,0 +1,64 @@
+"""Several photos' landmarks explained by one shape: the identity's start in a fit of several photos."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ...model.priors import FOCAL_LOG_SDEV
+from ...render import projection
+from ...render.params import Pose
+
+
+def shared_identity_landmark_fit(problem, states):
+    """Every photo's pose and the one shape, by least squares on all photos' landmark
+    reprojection errors (σ = ``lm_sdev`` px; focal lengths with the pose initialisation's weak
+    log-normal prior, the shape with its N(0, 1) prior once), from the photos' own landmark fits
+    and the mean of their shape estimates. This is where several views pin the shape down: one
+    photo's landmarks leave its depth to the prior, several from other sides do not."""
+    o = problem.options
+    nf = 1 if o.with_focal_length else 0
+    n = 6 + nf
+    K = len(states[0].momo.shape)
+    f0 = [q.camera.focal_length for q in states]
+
+    def make(x, k):
+        q = states[k]
+        yaw, pitch, roll, tx, ty, tz = x[n * k:n * k + 6]
+        q = q.with_pose(Pose(q.pose.scaling, (tx, ty, tz), roll, yaw, pitch))
+        if nf:
+            q = q.with_camera(q.camera.copy_with(focal_length=f0[k] * math.exp(x[n * k + 6])))
+        return with_identity(q, x[n * len(states):], q.momo.color)
+
+    def residual(x):
+        shape = x[n * len(states):]
+        parts = []
+        for k, t in enumerate(ph.terms for ph in problem.photos):
+            q = make(x, k)
+            pts = t.lm_model.points(shape, q.momo.expression)
+            parts.append((projection.project(q, pts)[:, :2] - t.target_xy).ravel() / o.lm_sdev)
+            if nf:
+                parts.append(x[n * k + 6:n * k + 7] / FOCAL_LOG_SDEV)
+        parts.append(shape)
+        return np.concatenate(parts)
+
+    x0, lower, upper = [], [], []
+    for q in states:
+        x0 += [q.pose.yaw, q.pose.pitch, q.pose.roll, *q.pose.translation] + [0.0] * nf
+        z = q.pose.translation[2]
+        z_lo, z_hi = (-np.inf, -1.0) if o.adapt_distance else (z - 1e-9, z + 1e-9)
+        lower += [-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-3.0] * nf
+        upper += [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [3.0] * nf
+    shape0 = np.mean([np.asarray(q.momo.shape, np.float64) for q in states], axis=0)
+    x0 = np.concatenate([np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9), np.clip(shape0, -4.9, 4.9)])
+    sol = least_squares(residual, x0, bounds=(lower + [-5.0] * K, upper + [5.0] * K), x_scale="jac")
+    return [make(sol.x, k) for k in range(len(states))]
+
+
+def with_identity(q, shape, color):
+    """``q`` with the identity's shape and colour coefficients."""
+    return q.with_momo(q.momo.copy_with(shape=tuple(shape), color=tuple(color)))
+
+
+__all__ = ["shared_identity_landmark_fit", "with_identity"]

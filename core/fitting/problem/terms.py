@@ -1,0 +1,94 @@
+"""One photo's log terms: what the fit's posterior says about a state of one photo.
+
+:class:`PhotoTerms` over a :class:`.setup.FitSetup`: the landmarks (σ = ``lm_sdev`` px, the
+target landmarks the model knows), the N(0, 1) coefficient prior (blendshape weights with their
+own), the image likelihood (:class:`.evaluators.ImageEvaluator`, σ = ``pixel_sdev`` colour
+values in [0, 1]) and the SH light solver. Natural logs throughout. Its sharpened form
+(:meth:`PhotoTerms.sharpened`) is the mode finder's: the image term's σ set to how well a
+state explains the photo (:func:`residual_sdev`).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import evaluators
+from .landmark_model import LandmarkModel
+from .light_solver import solve_light
+from .setup import FitSetup
+
+SHARPEN_RATIO = 0.7      # sharpened while a state's residual σ̂ is below this × the σ of the terms
+SHARPEN_FLOOR = 0.004    # σ̂ at least about one 8-bit step (1/255): residuals below are quantisation
+
+
+class PhotoTerms:
+    """One photo's log terms (natural logs) and landmark windows over one setup: landmarks
+    (σ = ``lm_sdev`` px), the N(0, 1) coefficient prior, the image likelihood, the SH light solver."""
+
+    def __init__(self, setup: FitSetup, pixel_sdev: float | None = None, broad_sdev: float | None = None):
+        o = setup.options
+        self.setup, self.options = setup, o
+        self.names, self.target_xy, self.notes = setup.landmark_data
+        self.lm_model = setup.landmark_model
+        self.pixel_sdev = float(pixel_sdev or o.pixel_sdev)
+        self._image = evaluators.ImageEvaluator(setup.target, self.pixel_sdev, o.reference_bugs, broad_sdev)
+
+    def sharpened(self, pixel_sdev: float) -> "PhotoTerms":
+        """The same terms with the image likelihood's σ ``pixel_sdev`` for the pixels explained to
+        about that, the fit's σ for the rest (:class:`.evaluators.ImageEvaluator` ``broad_sigma``;
+        the mode finder's sharpening)."""
+        return PhotoTerms(self.setup, pixel_sdev, self.options.pixel_sdev)
+
+    def sharpened_at(self, p) -> "PhotoTerms | None":
+        """The terms sharpened to ``p``'s residual σ̂ (:func:`residual_sdev`, at least
+        ``SHARPEN_FLOOR``) where σ̂ is below ``SHARPEN_RATIO`` × this σ; else None."""
+        s_hat = max(residual_sdev(self, p), SHARPEN_FLOOR)
+        return self.sharpened(s_hat) if s_hat < SHARPEN_RATIO * self.pixel_sdev else None
+
+    @property
+    def image_evaluator(self) -> evaluators.ImageEvaluator:
+        """The image likelihood's evaluator (per-pixel background, Gaussian normaliser, σ)."""
+        return self._image
+
+    def log_lm(self, q):
+        return evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.options.lm_sdev)
+
+    def log_prior(self, q):
+        e = self.setup.work.expression
+        return evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression,
+                                          e is not None and e.is_blendshapes)
+
+    def log_expression_prior(self, q):
+        """The expression's part of :meth:`log_prior` alone (a photo's own when several share an
+        identity)."""
+        e = self.setup.work.expression
+        return evaluators.prior_log_value((), (), q.momo.expression, e is not None and e.is_blendshapes)
+
+    def log_image(self, q):
+        pixels, rgb = self.setup.renderer.face_pixels(q)
+        return self._image.log_value_fragments(pixels, rgb)
+
+    def solve_light(self, q, n, rng):
+        return solve_light(self.setup.renderer, q, self.setup.target, n, rng, robust=self.options.robust_light)
+
+    def window_of(self, name):
+        """q → the window position of landmark ``name`` (a target landmark's, or any the model has)."""
+        if name in self.names:
+            i = self.names.index(name)
+            return lambda q: self.lm_model.window(q)[i]
+        full = LandmarkModel(self.setup.work, [name])
+        return lambda q: full.window(q)[0]
+
+
+def residual_sdev(terms: PhotoTerms, p) -> float:
+    """The RMS colour residual of ``p``'s rendering against the target over its face pixels, per
+    channel (colour values in [0, 1]); inf when nothing is rendered."""
+    pixels, rgb = terms.setup.renderer.face_pixels(p)
+    if pixels.size == 0:
+        return math.inf
+    d = rgb - terms.image_evaluator.target[pixels].T
+    return float(np.sqrt(np.mean(d * d)))
+
+
+__all__ = ["SHARPEN_FLOOR", "SHARPEN_RATIO", "PhotoTerms", "residual_sdev"]
