@@ -32,7 +32,8 @@ def main():
     import numpy as np
     from momo_prt.core.prt import transfer as tr
     from momo_prt.core.synthetic import write_synthetic
-    from momo_prt.core.prt.transfer_model import build, write_transfer_model
+    from momo_prt.core.files.transfer_model_io import write_transfer_model
+    from momo_prt.core.prt.transfer_model import build
     from momo_prt.core.files.model_io import read_model
     d = tempfile.mkdtemp(prefix="bench_cluster_")
     paths = write_synthetic(d, "low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2]))

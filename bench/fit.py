@@ -30,7 +30,7 @@ from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 from momo_prt.core.synthetic import synthesize
-from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
+from momo_prt.core.model.transfer_model import LinearTransferModel, model_fingerprint
 
 
 def main():

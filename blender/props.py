@@ -6,7 +6,7 @@ import numpy as np
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from . import faces, photo_landmarks, textures
+from . import coefficients, photo_landmarks, textures
 from ..core.fitting.problem.options import CLI_NAMES, OPTION_SPECS, FitOptions, from_values
 from ..core.render.shading_modes import INSPECT_MODES
 
@@ -23,7 +23,7 @@ class MOMO_PRT_PG_coefficient(bpy.types.PropertyGroup):
     value: FloatProperty(
         name="Coefficient", description="Standardised model coefficient (standard deviations; prior N(0, 1))",
         default=0.0, soft_min=-3.0, soft_max=3.0, min=-10.0, max=10.0, step=10, precision=2,
-        update=faces.on_coefficient_changed)
+        update=coefficients.on_coefficient_changed)
     # the same number as a blendshape weight (0 … 1), for the named sliders of a blendshape model
     weight: FloatProperty(
         name="Weight", description="Blendshape weight: 0 neutral, 1 the full shape (prior: half-normal, σ 0.5)",

@@ -18,7 +18,7 @@ import numpy as np
 from ..core.files.image_header import check_image_file
 from ..core.render import sh
 from ..core.render.params import RenderParameter
-from . import faces, photo_landmarks
+from . import coefficients, faces, photo_landmarks
 from .compat import node_tree
 from .frames import WORLD_ROTATION, camera_matrix, camera_shift, face_matrix
 
@@ -179,7 +179,7 @@ def setup_view(context, params: RenderParameter, face=None):
     if face is not None:
         place_face(face, params)
         p = face.momo_prt
-        faces.set_coefficients(face, _fit(params.momo.shape, len(p.shape)), _fit(params.momo.color, len(p.color)),
+        coefficients.set_coefficients(face, _fit(params.momo.shape, len(p.shape)), _fit(params.momo.color, len(p.color)),
                                _fit(params.momo.expression, len(p.expression)))
     return cam
 

@@ -28,7 +28,9 @@ def _bake(args):
     import numpy as np
     from ..core.files import model_io
     from ..core.model import mesh
-    from ..core.prt import transfer, transfer_model
+    from ..core.files import transfer_model_io
+    from ..core.model import transfer_model
+    from ..core.prt import transfer
     transfer.check_bands(args.bands)
     transfer.check_samples(args.samples)
     if args.backend == "bvh" and args.ray_method != "loop" and args.jobs > 1:
@@ -44,7 +46,7 @@ def _bake(args):
         t.astype(np.float32), np.zeros((0,) + t.shape, np.float32), args.bands,
         transfer_model.model_fingerprint(model, 0), args.bounces, args.samples, args.backend, 1, 0, 0.0,
         os.path.abspath(args.model))
-    transfer_model.write_transfer_model(tm, args.out)
+    transfer_model_io.write_transfer_model(tm, args.out)
     ao = transfer.ambient_occlusion(t)
     print(json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices, "coefficients": t.shape[1],
                       "ambient_occlusion": {"min": float(ao.min()), "mean": float(ao.mean())}}))

@@ -24,9 +24,10 @@ def add_parser(sub):
 def run(args):
     from ..core.files import model_io
     from ..core.files.output_set import OutputFile
-    from ..core.prt import delumination, transfer_model
+    from ..core.files import transfer_model_io
+    from ..core.prt import delumination
     model = model_io.read_model(args.model)
-    tm = transfer_model.read_transfer_model(args.transfer_model)
+    tm = transfer_model_io.read_transfer_model(args.transfer_model)
     with OutputFile(args.out):
         out = delumination.deluminate(model, tm, args.samples, args.seed, args.floor,
                                       progress=progress_printer("deluminate"), method=args.method)

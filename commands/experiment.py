@@ -50,10 +50,10 @@ def add_parser(sub):
 
 def run(args):
     from ..core.files import model_io
-    from ..core.prt import transfer_model
+    from ..core.files import transfer_model_io
     model = model_io.read_model(args.model)
     delum = model_io.read_model(args.deluminated)
-    tm = transfer_model.read_transfer_model(args.transfer_model)
+    tm = transfer_model_io.read_transfer_model(args.transfer_model)
     tm.check_model(delum)
     if args.kind == "quantitative":
         return _quantitative(args, model, delum, tm)
@@ -62,7 +62,7 @@ def run(args):
 
 def _quantitative(args, model, delum, tm):
     from ..core.experiments import quantitative, report
-    from ..core.experiments.tasks import experiment_set
+    from ..core.experiments.experiment_jobs import experiment_set
     t0 = time.perf_counter()
     settings = quantitative.QuantitativeSettings(targets=args.targets, candidates=args.candidates,
                                                  iterations=args.iterations, seed=args.seed,
@@ -115,7 +115,7 @@ def _compare_set(args):
         fail("--compare-model needs --compare-transfer-model (the transfer model of its deluminated model)")
     from ..core.experiments.qualitative import ModelSet
     from ..core.files import model_io
-    from ..core.prt.transfer_model import read_transfer_model
+    from ..core.files.transfer_model_io import read_transfer_model
     m = model_io.read_model(args.compare_model)
     d = model_io.read_model(args.compare_deluminated) if args.compare_deluminated else m
     tm = read_transfer_model(args.compare_transfer_model)
@@ -136,7 +136,7 @@ def _qualitative(args, model, delum, tm):
            else qualitative.detected_landmarks(target, delum, args.image))
     compare = _compare_set(args)
     progress = progress_printer("fit")
-    from ..core.experiments.tasks import experiment_set
+    from ..core.experiments.experiment_jobs import experiment_set
     with experiment_set("qualitative", args.out, {"iterations": args.iterations, "seed": args.seed,
                                                   "samples": args.samples, "mode_finder": args.mode_finder,
                                                   "robust_light": args.robust_light,

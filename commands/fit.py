@@ -92,7 +92,7 @@ def run(args):
     from ..core.fitting.problem.photos import problem_of
     from ..core.fitting.problem.setup import FitSetup
     from ..core.fitting.running import outputs as fit_outputs, parallel_chains as chains, run as fit_run
-    from ..core.prt.transfer_model import read_transfer_model
+    from ..core.files.transfer_model_io import read_transfer_model
     images = blender_images("fit")
     paths, marks = _resolve_photos(args, images)
     several = len(paths) > 1

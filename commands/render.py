@@ -25,7 +25,7 @@ def add_parser(sub):
 
 def run(args):
     from ..core.files import landmarks, model_io, params_io
-    from ..core.prt import transfer_model
+    from ..core.files import transfer_model_io
     from ..core.render.renderer import MoMoRenderer, PRTRenderer
     images = blender_images("render")
     from ..core.files.output_set import check_fit_model
@@ -48,7 +48,7 @@ def run(args):
     if args.size:
         params = params.fit_to_image_size(*args.size)
     if args.transfer_model:
-        renderer = PRTRenderer(model, transfer_model.read_transfer_model(args.transfer_model))
+        renderer = PRTRenderer(model, transfer_model_io.read_transfer_model(args.transfer_model))
     else:
         renderer = MoMoRenderer(model)
     image = renderer.render(params)

@@ -30,7 +30,7 @@ def run(args):
     in the model's UV layout, and the textured face as OBJ + MTL and glTF."""
     from ..core.files import model_io, params_io
     from ..core.files.output_set import OutputSet, check_fit_model
-    from ..core.prt import transfer_model
+    from ..core.files import transfer_model_io
     from ..core.texture import asset_export, photo_texture
     from ..core.texture.uv import layout_for
     images = blender_images("texture")
@@ -48,7 +48,7 @@ def run(args):
     photos = [images.read_image(i) for i in args.image]
     tm = None
     if args.transfer_model:
-        tm = transfer_model.read_transfer_model(args.transfer_model)
+        tm = transfer_model_io.read_transfer_model(args.transfer_model)
     one = len(fits) == 1
     with OutputSet(args.out, "texture", {"size": args.size}, model=model,
                    inputs={"model": os.path.abspath(args.model),

@@ -38,6 +38,7 @@ def run(args):
 
 
 def _build(args, model):
+    from ..core.files import transfer_model_io
     from ..core.prt import transfer, transfer_model
     transfer.check_bands(args.bands)
     transfer.check_samples(args.samples)
@@ -73,7 +74,7 @@ def _build(args, model):
         tm = transfer_model.build(model, K, M, bake, args.bands, args.samples, args.backend, args.seed, args.ridge,
                         cache_dir=cache, progress=progress_printer("bakes"), jobs=args.jobs,
                         model_file=os.path.abspath(args.model), n_expression=J)
-    transfer_model.write_transfer_model(tm, args.out)
+    transfer_model_io.write_transfer_model(tm, args.out)
     print(json.dumps({"out": os.path.abspath(args.out), "components": K, "expression_components": J, "shapes": M,
                       "held_out": tm.held_out,
                       "seconds": round(time.perf_counter() - t0, 2), "cache": cache, **extra}))

@@ -10,9 +10,9 @@ from bpy.props import EnumProperty
 from ..blender import faces
 from ..blender.images import read_image
 from ..core.errors import MomoError
-from ..core.experiments import quantitative, tasks
+from ..core.experiments import experiment_jobs, quantitative
 from ..core.files.landmarks import TLMSLandmark, read_tlms
-from ..core.prt.transfer_model import read_transfer_model
+from ..core.files.transfer_model_io import read_transfer_model
 from .common import poll_active_face
 from .fit_ops import fit_landmarks
 from .jobs import JobOperator, RemoteJob
@@ -52,7 +52,7 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
                                                          n_expression=s.experiment_expression_components)
             scheduler = s.experiment_scheduler.strip()
             return RemoteJob("quantitative", {**paths, "settings": asdict(settings), "out": out, "scheduler": scheduler},
-                             lambda: tasks.quantitative_steps(model, delum, tm, settings, out, scheduler, paths))
+                             lambda: experiment_jobs.quantitative_steps(model, delum, tm, settings, out, scheduler, paths))
         src = fit_landmarks(context)
         if not (s.fit_image and src):
             raise MomoError("the qualitative experiment fits the Fit panel's photo: choose it and detect or "
@@ -63,7 +63,7 @@ class MOMO_PRT_OT_run_experiment(JobOperator, bpy.types.Operator):
                      else [TLMSLandmark(n, tuple(p), bool(v)) for n, p, v in src])
         args = {**paths, "target": target, "out": out, "iterations": s.experiment_iterations, "seed": s.fit_seed,
                 "landmarks": [(lm.name, tuple(lm.point), lm.visible) for lm in landmarks]}
-        return RemoteJob("qualitative", args, lambda: tasks.qualitative_steps(
+        return RemoteJob("qualitative", args, lambda: experiment_jobs.qualitative_steps(
             model, delum, tm, target, landmarks, out, s.experiment_iterations, s.fit_seed))
 
     def finish(self, context, report):

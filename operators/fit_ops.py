@@ -10,7 +10,7 @@ from mathutils import Matrix
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
-from ..blender import faces, photo_landmarks, view
+from ..blender import coefficients, faces, photo_landmarks, shape_keys, view
 from ..blender.images import read_image
 from ..blender.props import fit_option_properties, fit_options_of
 from ..core.errors import MomoError
@@ -170,7 +170,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
                     for i, item in enumerate(coll):
                         item.value = float(values[i]) if i < len(values) else 0.0
             if setup.n_expression:       # the fitted expression, also as shape keys (the mesh: the identity)
-                faces.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
+                shape_keys.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
                                             fitted=params.momo.expression)
             p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
             p.fit_photos = _photo_cameras(context, problem, state, c["images"], obj) if several else ""
@@ -267,7 +267,7 @@ class MOMO_PRT_OT_show_photo(bpy.types.Operator):
         context.scene.momo_prt.fit_show_photo = self.photo
         view.set_camera_background(context, ph["image"], BACKGROUND_IMAGE)
         view.place_face(obj, params)
-        faces.set_coefficients(obj, list(params.momo.shape), list(params.momo.color), list(params.momo.expression))
+        coefficients.set_coefficients(obj, list(params.momo.shape), list(params.momo.color), list(params.momo.expression))
         view.setup_camera(context.scene, params)
         view.setup_world(context.scene, params.environment_map)
         obj.momo_prt.fit_rps = ph["rps"]

@@ -9,7 +9,7 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..blender import faces, view
+from ..blender import faces, shape_keys, view
 from ..blender.images import read_image, write_png
 from ..blender.compat import node_tree
 from ..core.render import projection, shading_modes
@@ -22,7 +22,7 @@ from ..core.fitting.running.outputs import estimated_bytes, write_fit_outputs
 from ..core.files.output_set import OutputSet
 from ..core.fitting.problem.options import as_dict
 from ..core.render.renderer import MoMoRenderer
-from ..core.prt.transfer_model import read_transfer_model
+from ..core.files.transfer_model_io import read_transfer_model
 from .fit_ops import fit_landmarks, fit_setup
 from .common import (BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, active_face,
                      poll_active_face)
@@ -142,7 +142,7 @@ class MOMO_PRT_OT_sample_faces(bpy.types.Operator):
             return {"CANCELLED"}
         pick = np.unique(np.linspace(0, len(samples) - 1, min(self.count, len(samples))).round().astype(int))
         model = faces.load_model(obj.momo_prt.model_path)
-        names = faces.write_sample_keys(obj, model, [samples[i] for i in pick], _fit_params(obj))
+        names = shape_keys.write_sample_keys(obj, model, [samples[i] for i in pick], _fit_params(obj))
         obj.data.update()
         self.report({"INFO"}, f"{len(names)} posterior samples as shape keys ({names[0]} … {names[-1]})")
         return {"FINISHED"}

@@ -21,7 +21,6 @@ time (``WindowManager.momo_prt.is_running``).
 from __future__ import annotations
 
 import sys
-import time
 import traceback
 from dataclasses import dataclass
 from typing import Callable
@@ -31,23 +30,19 @@ import bpy
 from ..blender import view
 from ..core.errors import MomoError
 from ..core.worker import client
+from ..core import pacing
 from ..core.steps import drive, drive_until
 
 TICK_SECONDS = 0.03         # in-process slices: compute this long per timer event
 LOCAL_TIMER = 0.05
 REMOTE_TIMER = 0.05         # polling a worker costs nothing; showing a state does (LIVE_SECONDS)
-LIVE_SECONDS = 0.4          # the newest state (mesh, colours, camera, world) at most 2.5 times a second (a
-                            # draw with software OpenGL takes CPU from the lower-priority worker: 4 Hz ran the
-                            # fit at 0.79x the CLI's speed in 4.3.2, where 2 Hz is the aim) …
-LIVE_SECONDS_MAX = 3.0      # … and at least every 3 s, however slow the viewport draws
-LIVE_SHARE = 0.4           # the share of the UI loop's time that showing states may cost (measured: 0.25 gave
-                            # 0.6–1.4 Hz, 0.4 gives 0.9–2 Hz at 0.90–1.02× the CLI's speed under software OpenGL)
+LIVE_SECONDS = pacing.LIVE_SECONDS      # the live view's shortest wait (core/pacing.py)
 STOP_SECONDS = 0.15         # ESC: how long the worker may take to hand over its newest state
 
 
 @dataclass
 class RemoteJob:
-    """A job for a worker process: ``task``/``args`` (see ``core.worker.tasks``), and ``local``
+    """A job for a worker process: ``task``/``args`` (see ``core.worker.task_lookup``), and ``local``
     — a function returning the same job as a generator, for ``execute()`` and the fallback."""
     task: str
     args: dict
@@ -66,12 +61,8 @@ class JobOperator:
     _timer = None
     _payload = None
     _item = None
-    _live_at = 0.0
     _shown = None
-    _tick_at = None
-    _busy_since_live = 0.0
-    _cost = None
-    _live_seconds = LIVE_SECONDS
+    _pacing = None
 
     def live(self, context, state):
         pass
@@ -157,16 +148,16 @@ class JobOperator:
             self._payload = item[3]
 
     def _refresh(self, context):
-        """Show the newest step (progress; state through ``live``) if it is new and the last
-        showing was long enough ago (see ``_next_live_interval``); redraw only then."""
+        """Show the newest step (progress; state through ``live``) if it is new and the live
+        view's pacing (core/pacing.py) says it is due; redraw only then."""
         if self._item is None or self._item is self._shown:
             return
-        now = time.perf_counter()
-        if now - self._live_at < self._live_seconds:
+        if self._pacing is None:
+            self._pacing = pacing.LivePacing(REMOTE_TIMER, minimum=LIVE_SECONDS)
+        if not self._pacing.due():
             return
-        if self._worker is not None and self._shown is not None:
-            self._next_live_interval()
-        self._live_at, self._shown = now, self._item
+        self._pacing.shown(adapt=self._worker is not None)
+        self._shown = self._item
         if self._payload is not None:
             self._payload = _resolve(self._payload)
             self.live(context, self._payload)
@@ -272,25 +263,10 @@ class JobOperator:
         self._refresh(context)
         return {"RUNNING_MODAL"}
 
-    def _pace(self):
-        """Count the UI loop's busy time: timer gaps beyond the timer's interval (drawing,
-        mostly — a few ms per viewport redraw on a GPU, 0.1–0.4 s under software OpenGL, once
-        per anti-aliasing sample)."""
-        now = time.perf_counter()
-        if self._tick_at is not None:
-            self._busy_since_live += max(now - self._tick_at - REMOTE_TIMER, 0.0)
-        self._tick_at = now
-
-    def _next_live_interval(self):
-        """After showing a state: the wait before the next one, so that what showing costs (the
-        busy time since the last one) stays near LIVE_SHARE of the time — that time is taken
-        from input handling and from the worker's CPU. Between LIVE_SECONDS and LIVE_SECONDS_MAX."""
-        cost, self._busy_since_live = self._busy_since_live, 0.0
-        self._cost = cost if self._cost is None else 0.5 * self._cost + 0.5 * cost
-        self._live_seconds = min(max(self._cost / LIVE_SHARE, LIVE_SECONDS), LIVE_SECONDS_MAX)
-
     def _poll_worker(self, context):
-        self._pace()
+        if self._pacing is None:
+            self._pacing = pacing.LivePacing(REMOTE_TIMER, minimum=LIVE_SECONDS)
+        self._pacing.tick()
         w = self._worker
         for message in w.poll():
             outcome = self._handle(context, message)

@@ -9,7 +9,7 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from ..blender import faces
+from ..blender import coefficients, faces, shape_keys
 from ..core import convert
 from ..core.errors import MomoError
 from .common import active_face, poll_active_face
@@ -100,7 +100,7 @@ class MOMO_PRT_OT_random_face(FaceEditOperator, bpy.types.Operator):
         try:
             model = faces.load_model(obj.momo_prt.model_path)
             coeffs = model.sample(np.random.default_rng(seed))
-            faces.set_coefficients(obj, coeffs.shape, coeffs.color, coeffs.expression)
+            coefficients.set_coefficients(obj, coeffs.shape, coeffs.color, coeffs.expression)
         except MomoError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
@@ -119,7 +119,7 @@ class MOMO_PRT_OT_reset_face(FaceEditOperator, bpy.types.Operator):
         obj = active_face(context)
         p = obj.momo_prt
         try:
-            faces.set_coefficients(obj, np.zeros(len(p.shape)), np.zeros(len(p.color)),
+            coefficients.set_coefficients(obj, np.zeros(len(p.shape)), np.zeros(len(p.color)),
                                    np.zeros(len(p.expression)))
         except MomoError as e:
             self.report({"ERROR"}, str(e))
@@ -143,12 +143,12 @@ class MOMO_PRT_OT_neutralise_expression(FaceEditOperator, bpy.types.Operator):
             return {"CANCELLED"}
         shape, color, _ = faces.coefficients_of(obj)
         try:
-            faces.set_coefficients(obj, shape, color, np.zeros(len(p.expression)))
+            coefficients.set_coefficients(obj, shape, color, np.zeros(len(p.expression)))
         except MomoError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        if faces.has_expression_keys(obj):
-            obj.data.shape_keys.key_blocks[faces.EXPRESSION_MIX_KEY].value = 0.0
+        if shape_keys.has_expression_keys(obj):
+            obj.data.shape_keys.key_blocks[shape_keys.EXPRESSION_MIX_KEY].value = 0.0
         return {"FINISHED"}
 
 

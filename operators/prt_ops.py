@@ -16,7 +16,8 @@ from ..core.files.output_set import OutputFile
 from ..core.model.mesh import vertex_normals
 from ..core.prt import transfer
 from ..core.prt.delumination import deluminate
-from ..core.prt.transfer_model import build_file_steps, default_expression_components, read_transfer_model
+from ..core.files.transfer_model_io import read_transfer_model
+from ..core.prt.transfer_model import build_file_steps, default_expression_components
 from .common import active_face, poll_active_face
 from .jobs import JobOperator, RemoteJob
 from ..core.steps import with_text

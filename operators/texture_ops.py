@@ -17,7 +17,7 @@ from ..core.errors import MomoError
 from ..core.files.params_io import from_json
 from ..core.files.output_set import OutputSet
 from ..core.fitting.problem.inputs import FitInputs
-from ..core.prt.transfer_model import read_transfer_model
+from ..core.files.transfer_model_io import read_transfer_model
 from .common import active_face, poll_active_face
 
 

@@ -5,7 +5,7 @@ import os
 
 import bpy
 
-from ..blender import faces
+from ..blender import faces, shape_keys
 from .common import SidebarPanel
 
 class MOMO_PRT_PT_model(SidebarPanel, bpy.types.Panel):
@@ -83,7 +83,7 @@ class MOMO_PRT_PT_expression(_CoefficientPanel, bpy.types.Panel):
         _CoefficientPanel.draw(self, context)
         obj = context.active_object
         self.layout.operator("momo_prt.neutralise_expression", icon="LOOP_BACK")
-        if faces.has_expression_keys(obj):
+        if shape_keys.has_expression_keys(obj):
             self.layout.label(text="Also as shape keys (Object Data > Shape Keys)", icon="SHAPEKEY_DATA")
 
 

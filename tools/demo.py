@@ -163,7 +163,8 @@ def pipeline(args, out, paths):
     from momo_prt.core.experiments.report import write_report
     from momo_prt.core.files.landmarks import read_tlms
     from momo_prt.core.files.model_io import read_model, write_model
-    from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model, write_transfer_model
+    from momo_prt.core.prt.transfer_model import build
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     import fetch_astronaut
     face, truth = read_model(paths["face"]), read_model(paths["deluminated"])
@@ -230,7 +231,8 @@ def with_ict(args, out, face, truth, tm, photo, qual):
     from momo_prt.core.convert import convert
     from momo_prt.core.experiments import qualitative
     from momo_prt.core.files.model_io import read_model, write_model
-    from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model, write_transfer_model
+    from momo_prt.core.prt.transfer_model import build
     path, tm_path = os.path.join(out, "ict_face.h5"), os.path.join(out, "ict_transfer_model.h5")
     if not os.path.exists(path):
         log(f"converting ICT-FaceKit from {args.ict} …")

@@ -28,7 +28,7 @@ import fetch_astronaut  # noqa: E402
 from momo_prt.core.experiments.qualitative import shading_only  # noqa: E402
 from momo_prt.core.files.model_io import read_model  # noqa: E402
 from momo_prt.core.files.params_io import read_rps  # noqa: E402
-from momo_prt.core.prt.transfer_model import read_transfer_model  # noqa: E402
+from momo_prt.core.files.transfer_model_io import read_transfer_model  # noqa: E402
 from momo_prt.core.render.params import SphericalHarmonicsLight  # noqa: E402
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer  # noqa: E402
 

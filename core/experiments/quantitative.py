@@ -39,7 +39,7 @@ from ..files.png import write_png
 from ..fitting.problem.options import FitOptions
 from ..fitting.running.run import FitRun, run_fit
 from ..fitting.problem.setup import FitSetup
-from ..prt.transfer_model import read_transfer_model
+from ..files.transfer_model_io import read_transfer_model
 from ..render.params import ImageSize, MoMoInstance, RenderParameter, SphericalHarmonicsLight
 from ..render.renderer import MoMoRenderer, PRTRenderer
 from ..uncertainty import posterior

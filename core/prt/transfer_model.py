@@ -8,145 +8,33 @@ shape components and β ~ N(0, I) of the first J expression components (blendsha
 uniform in [0, 1]; J = 0: identity only, as before), each baked by a ray caster. One shared design matrix [1, α, β] serves every
 vertex, so the fit is a single (K+J+1)-column solve.
 
-HDF5 schema (written atomically; see README):
-
-    /transfer/T0                 float32 (N, n)      n = bands²
-    /transfer/T                  float32 (K, N, n)
-    /transfer/E                  float32 (J, N, n)   (absent in version-1 files: J = 0)
-    /transfer/version            int32 scalar (2; version-1 files still read)
-    /metadata  attributes: modelFingerprint (mesh, shape mean, K modes), expressionFingerprint
-               (expression mean and J modes; "" for J = 0), modelFile, components (K), expressionComponents (J),
-               bands, bounces, raySamples, backend, shapeSamples (M), seed, ridge, vertices (N)
-    /metadata/heldOut attributes: samples, transferRelRMS, shadingRelRMS
+Built here: the sampled faces' bakes (cached, in this process, in forked processes or on a Dask
+cluster), the least-squares fit and its held-out errors. The model is
+:class:`core.model.transfer_model.LinearTransferModel`; its file :mod:`core.files.transfer_model_io`.
 """
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import h5py
 import numpy as np
 
 from . import transfer
-from ..errors import MomoError
 from ..files.atomic import atomic_path, remove_orphans
 from ..files.model_io import read_model
 from ..files.output_set import OutputFile
+from ..files.transfer_model_io import write_transfer_model
+from ..model.transfer_model import LinearTransferModel, TransferModelError, expression_fingerprint, model_fingerprint
 from ..model.mesh import vertex_normals
 from ..steps import drive, run_steps, with_text
 from ..worker import cluster
 from ..worker.cluster import local_copy
 from .rays import embree_transfer
 
-SCHEMA_VERSION = 2
 EXPRESSION_SEED_OFFSET = 1_000_003     # the expression draws' own stream (the shape draws stay as in version 1)
-
-
-class TransferModelError(MomoError):
-    pass
-
-
-def model_fingerprint(model, n_components: int) -> str:
-    """SHA-256 over the mesh, the shape mean and the first K shape modes (float32 bytes).
-
-    Truncating a model to more components keeps the fingerprint; another model, mesh or
-    component set changes it.
-    """
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(model.triangles, np.int32).tobytes())
-    h.update(np.ascontiguousarray(model.shape.mean, np.float32).tobytes())
-    h.update(np.ascontiguousarray(np.asarray(model.shape.basis)[:, :n_components], np.float32).tobytes())
-    h.update(np.ascontiguousarray(model.shape.variance[:n_components], np.float32).tobytes())
-    return h.hexdigest()
-
-
-def expression_fingerprint(model, n_expression: int) -> str:
-    """SHA-256 over the expression mean and the first J expression modes ("" for J = 0)."""
-    if not n_expression:
-        return ""
-    e = model.expression
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(e.mean, np.float32).tobytes())
-    h.update(np.ascontiguousarray(np.asarray(e.basis)[:, :n_expression], np.float32).tobytes())
-    h.update(np.ascontiguousarray(e.variance[:n_expression], np.float32).tobytes())
-    return h.hexdigest()
-
-
-@dataclass(frozen=True, eq=False)
-class LinearTransferModel:
-    T0: np.ndarray                     # (N, n)
-    T: np.ndarray                      # (K, N, n)
-    bands: int
-    fingerprint: str = ""
-    bounces: int = 0
-    ray_samples: int = transfer.DEFAULT_SAMPLES
-    backend: str = ""
-    shape_samples: int = 0
-    seed: int = 0
-    ridge: float = 0.0
-    model_file: str = ""
-    held_out: dict = field(default_factory=dict)
-    source: str = ""                   # the transfer-model file it was read from
-    E: np.ndarray | None = None        # (J, N, n) expression slopes; None: J = 0
-    expression_fingerprint: str = ""
-
-    def __post_init__(self):
-        if self.E is None:
-            object.__setattr__(self, "E", np.zeros((0,) + tuple(self.T0.shape), np.float32))
-
-    @property
-    def n_expression_components(self) -> int:
-        return int(self.E.shape[0])
-
-    @property
-    def n_components(self) -> int:
-        return int(self.T.shape[0])
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.T0.shape[0])
-
-    @property
-    def n_coefficients(self) -> int:
-        return int(self.T0.shape[1])
-
-    def predict(self, shape_coefficients, expression_coefficients=()) -> np.ndarray:
-        """Transfer (N, n) for standardised shape (and expression) coefficients (only the first
-        K and J are used)."""
-        out = np.asarray(self.T0, np.float64)
-        for slopes, coefficients in ((self.T, shape_coefficients), (self.E, expression_coefficients)):
-            a = np.zeros(slopes.shape[0])
-            c = np.asarray(coefficients, np.float64).reshape(-1)[:a.size]
-            a[:c.size] = c
-            nz = np.flatnonzero(a)
-            if nz.size:
-                k = int(nz[-1]) + 1
-                flat = slopes[:k].reshape(k, -1)
-                out = out + (a[:k].astype(flat.dtype) @ flat).reshape(self.T0.shape)
-        return out
-
-    def check_model(self, model) -> None:
-        """Raise if this transfer model was not built for ``model`` (mesh and shape modes)."""
-        if model.n_vertices != self.n_vertices:
-            raise TransferModelError(f"transfer model ({self.source or 'in memory'}) has {self.n_vertices} "
-                                     f"vertices, the model has {model.n_vertices}")
-        if model.shape.rank < self.n_components:
-            raise TransferModelError(f"transfer model uses {self.n_components} shape components, the model has "
-                                     f"{model.shape.rank}")
-        J = self.n_expression_components
-        # a model without expressions (the neutral face) uses the transfer at β = 0; one truncated
-        # below J only uses its first coefficients: the expression modes are checked when all are there
-        if J and model.expression is not None and model.expression.rank >= J and self.expression_fingerprint \
-                and self.expression_fingerprint != expression_fingerprint(model, J):
-            raise TransferModelError(f"transfer model ({self.source or 'in memory'}) was built for other "
-                                     "expression modes: expression fingerprint mismatch")
-        if self.fingerprint and self.fingerprint != model_fingerprint(model, self.n_components):
-            raise TransferModelError(f"transfer model ({self.source or 'in memory'}) was built for another "
-                                     "model: fingerprint mismatch (mesh or shape modes differ)")
 
 
 def fit_linear(alphas: np.ndarray, transfers: np.ndarray, ridge: float = 0.0):
@@ -223,9 +111,94 @@ def _blendshapes(model) -> bool:
     return model.expression is not None and model.expression.is_blendshapes
 
 
-def _cache_key(fp, efp, K, J, bands, samples, backend, seed):
-    return (f"{fp[:16]}-K{K}" + (f"-J{J}-{efp[:8]}" if J else "")
-            + f"-b{bands}-s{samples}-{backend or 'custom'}-seed{seed}")
+@dataclass(frozen=True)
+class BuildPlan:
+    """What a build bakes and how it fits them, made once for every way a build runs (here, in
+    forked processes, on a Dask cluster): the checked settings, the sampled faces' coefficients
+    (``alphas`` (M', K) ~ N(0, I); ``betas`` (M', J): N(0, I), blendshape weights uniform in
+    [0, 1]), the model's fingerprints and the bake cache's file names. The first ``n_shapes``
+    faces are fitted, the rest (``n_held_out``) measure the fit."""
+    model: object
+    n_components: int
+    n_shapes: int
+    n_held_out: int
+    n_expression: int
+    bands: int
+    samples: int
+    backend: str
+    seed: int
+    ridge: float
+    model_file: str
+    alphas: np.ndarray
+    betas: np.ndarray
+    fingerprint: str
+    expression_fingerprint: str
+
+    @classmethod
+    def of(cls, model, n_components: int, n_shapes: int, *, bands: int = transfer.DEFAULT_BANDS,
+           samples: int = transfer.DEFAULT_SAMPLES, backend: str = "", seed: int = 0, ridge: float = 0.0,
+           n_held_out: int | None = None, n_expression: int = 0, model_file: str = "") -> "BuildPlan":
+        """The plan of a build; one-line errors for settings the model cannot take."""
+        _validate(model, n_components, n_shapes, bands, samples, n_expression)
+        n_held = max(2, n_shapes // 10) if n_held_out is None else n_held_out
+        total = n_shapes + n_held
+        return cls(model, n_components, n_shapes, n_held, n_expression, bands, samples, backend, seed, ridge,
+                   model_file, sample_alphas(n_components, total, seed),
+                   sample_betas(n_expression, total, seed, _blendshapes(model)),
+                   model_fingerprint(model, n_components), expression_fingerprint(model, n_expression))
+
+    @property
+    def total(self) -> int:
+        """Faces baked: fitted and held out."""
+        return self.n_shapes + self.n_held_out
+
+    @property
+    def cache_key(self) -> str:
+        K, J = self.n_components, self.n_expression
+        return (f"{self.fingerprint[:16]}-K{K}" + (f"-J{J}-{self.expression_fingerprint[:8]}" if J else "")
+                + f"-b{self.bands}-s{self.samples}-{self.backend or 'custom'}-seed{self.seed}")
+
+    def cache_path(self, cache_dir, i: int) -> str:
+        """The cached bake of face ``i`` in ``cache_dir`` (one .npy each, written atomically)."""
+        return os.path.join(cache_dir, f"{self.cache_key}-{i:05d}.npy")
+
+    def open_cache(self, cache_dir) -> None:
+        """Make ``cache_dir`` and drop half-written bakes of killed builds."""
+        os.makedirs(cache_dir, exist_ok=True)
+        remove_orphans(cache_dir)
+
+    def store(self, cache_dir, i: int, t) -> np.ndarray:
+        """A fresh bake of face ``i``, checked (:func:`check_bake`) and cached if ``cache_dir``."""
+        t = check_bake(t, i)
+        if cache_dir:
+            with atomic_path(self.cache_path(cache_dir, i)) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, t)
+        return t
+
+    def baker(self, bake, cache_dir):
+        """i → face ``i``'s transfer: cached, or baked by ``bake(points, triangles, normals)``."""
+        model = self.model
+        if cache_dir:
+            self.open_cache(cache_dir)
+
+        def one(i):
+            cached = read_cached_bake(self.cache_path(cache_dir, i), model.n_vertices) if cache_dir else None
+            if cached is not None:
+                return cached
+            pts = model.shape_points(self.alphas[i], self.betas[i] if self.betas.shape[1] else None)
+            return self.store(cache_dir, i, bake(pts, model.triangles, vertex_normals(pts, model.triangles)))
+        return one
+
+    def fit(self, transfers) -> LinearTransferModel:
+        """The model fitted to the first ``n_shapes`` transfers, with the held-out ones' errors."""
+        n, K = self.n_shapes, self.n_components
+        T0, TE = fit_linear(np.hstack([self.alphas, self.betas])[:n], np.stack(transfers[:n]), self.ridge)
+        T, E = TE[:K].astype(np.float32), TE[K:].astype(np.float32)
+        meta = (self.bands, self.fingerprint, 0, self.samples, self.backend, n, self.seed, self.ridge, self.model_file)
+        tm = LinearTransferModel(T0.astype(np.float32), T, *meta, E=E, expression_fingerprint=self.expression_fingerprint)
+        held = (held_out_errors(tm, self.alphas[n:], transfers[n:], betas=self.betas[n:]) if len(transfers) > n else {})
+        return LinearTransferModel(tm.T0, tm.T, *meta, held, E=E, expression_fingerprint=self.expression_fingerprint)
 
 
 def build(model, n_components: int, n_shapes: int, bake, bands: int = transfer.DEFAULT_BANDS,
@@ -239,61 +212,55 @@ def build(model, n_components: int, n_shapes: int, bake, bands: int = transfer.D
     are cached in ``cache_dir`` (one .npy each, written atomically) so an interrupted build
     resumes. ``jobs`` > 1 bakes in that many forked processes.
     """
-    n_held = max(2, n_shapes // 10) if n_held_out is None else n_held_out
-    if jobs > 1:
-        _validate(model, n_components, n_shapes, bands, samples, n_expression)
-        total = n_shapes + n_held
-        alphas = sample_alphas(n_components, total, seed)
-        betas = sample_betas(n_expression, total, seed, _blendshapes(model))
-        fp = model_fingerprint(model, n_components)
-        efp = expression_fingerprint(model, n_expression)
-        one = _shape_baker(model, alphas, betas, bake, cache_dir,
-                           _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed))
-        # imported only here: in Debian's Blender 3.4 merely importing concurrent.futures' process
-        # pool makes Blender crash at exit (addon_utils.disable_all)
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-        global _JOB
-        _JOB = one
-        transfers = []
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
-            for done, t in enumerate(pool.map(_run_job, range(total))):
-                transfers.append(t)
-                if cancel is not None and cancel():
-                    pool.shutdown(cancel_futures=True)
-                    raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
-                if progress:
-                    progress(done + 1, total)
-        return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed,
-                               model_file, efp)
-    steps = build_steps(model, n_components, n_shapes, bake, bands, samples, backend, seed, ridge, n_held_out,
-                        cache_dir, model_file, n_expression)
+    plan = BuildPlan.of(model, n_components, n_shapes, bands=bands, samples=samples, backend=backend, seed=seed,
+                        ridge=ridge, n_held_out=n_held_out, n_expression=n_expression, model_file=model_file)
+
     def check():
         if cancel is not None and cancel():
             raise TransferModelError("transfer model build cancelled (finished bakes are cached)")
+    steps = forked_bake_steps(plan, bake, cache_dir, jobs) if jobs > 1 else bake_steps(plan, bake, cache_dir)
     return drive(steps, lambda step: progress(*step[:2]) if progress else None, check)
+
+
+def bake_steps(plan: BuildPlan, bake, cache_dir=None):
+    """The build of ``plan`` in this process: bakes one face per step, yielding (done, total);
+    returns the fitted model. Closing it stops cleanly; finished bakes stay cached."""
+    one = plan.baker(bake, cache_dir)
+    transfers = []
+    for i in range(plan.total):
+        transfers.append(one(i))
+        yield i + 1, plan.total
+    return plan.fit(transfers)
+
+
+def forked_bake_steps(plan: BuildPlan, bake, cache_dir, jobs: int):
+    """:func:`bake_steps` with the bakes in ``jobs`` forked processes (the children inherit the
+    model and the ray caster)."""
+    # imported only here: in Debian's Blender 3.4 merely importing concurrent.futures' process
+    # pool makes Blender crash at exit (addon_utils.disable_all)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    global _JOB
+    _JOB = plan.baker(bake, cache_dir)
+    transfers = []
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
+        try:
+            for t in pool.map(_run_job, range(plan.total)):
+                transfers.append(t)
+                yield len(transfers), plan.total
+        except GeneratorExit:
+            pool.shutdown(cancel_futures=True)
+            raise
+    return plan.fit(transfers)
 
 
 def build_steps(model, n_components, n_shapes, bake, bands=transfer.DEFAULT_BANDS, samples=transfer.DEFAULT_SAMPLES,
                 backend="", seed=0, ridge=0.0, n_held_out=None, cache_dir=None, model_file="", n_expression=0):
-    """Generator form of :func:`build`: bakes one shape per step, yielding (done, total);
-    its return value (``StopIteration.value``) is the fitted model. Closing it stops
-    cleanly; finished bakes stay cached."""
-    _validate(model, n_components, n_shapes, bands, samples, n_expression)
-    n_held_out = max(2, n_shapes // 10) if n_held_out is None else n_held_out
-    total = n_shapes + n_held_out
-    alphas = sample_alphas(n_components, total, seed)
-    betas = sample_betas(n_expression, total, seed, _blendshapes(model))
-    fp = model_fingerprint(model, n_components)
-    efp = expression_fingerprint(model, n_expression)
-    one = _shape_baker(model, alphas, betas, bake, cache_dir,
-                       _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed))
-    transfers = []
-    for i in range(total):
-        transfers.append(one(i))
-        yield i + 1, total
-    return _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file,
-                           efp)
+    """Generator form of :func:`build` (in this process): yields (done, total) per baked face;
+    returns the fitted model."""
+    return bake_steps(BuildPlan.of(model, n_components, n_shapes, bands=bands, samples=samples, backend=backend,
+                                   seed=seed, ridge=ridge, n_held_out=n_held_out, n_expression=n_expression,
+                                   model_file=model_file), bake, cache_dir)
 
 
 def _validate(model, n_components, n_shapes, bands, samples, n_expression=0):
@@ -309,26 +276,6 @@ def _validate(model, n_components, n_shapes, bands, samples, n_expression=0):
         raise TransferModelError(f"need at least K+J+1 = {n_components + n_expression + 1} shape samples for "
                                  f"K = {n_components}, J = {n_expression} components, got {n_shapes} "
                                  f"(default 2(K+J))")
-
-
-def _shape_baker(model, alphas, betas, bake, cache_dir, key):
-    if cache_dir:
-        os.makedirs(cache_dir, exist_ok=True)
-        remove_orphans(cache_dir)               # half-written bakes of killed builds
-
-    def one(i):
-        path = os.path.join(cache_dir, f"{key}-{i:05d}.npy") if cache_dir else None
-        cached = read_cached_bake(path, model.n_vertices) if path else None
-        if cached is not None:
-            return cached
-        pts = model.shape_points(alphas[i], betas[i] if betas.shape[1] else None)
-        t = check_bake(bake(pts, model.triangles, vertex_normals(pts, model.triangles)), i)
-        if path:
-            with atomic_path(path) as tmp:
-                with open(tmp, "wb") as f:
-                    np.save(f, t)
-        return t
-    return one
 
 
 # no vertex receives more than the whole sphere's light: |t| ≤ 4π bounds every SH coefficient of
@@ -369,18 +316,6 @@ def read_cached_bake(path, n_vertices):
     return None
 
 
-def _fit_and_report(transfers, alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file, efp=""):
-    K = alphas.shape[1]
-    T0, TE = fit_linear(np.hstack([alphas, betas])[:n_shapes], np.stack(transfers[:n_shapes]), ridge)
-    T, E = TE[:K].astype(np.float32), TE[K:].astype(np.float32)
-    tm = LinearTransferModel(T0.astype(np.float32), T, bands, fp, 0, samples, backend, n_shapes, seed, ridge,
-                             model_file, E=E, expression_fingerprint=efp)
-    held = (held_out_errors(tm, alphas[n_shapes:], transfers[n_shapes:], betas=betas[n_shapes:])
-            if len(transfers) > n_shapes else {})
-    return LinearTransferModel(tm.T0, tm.T, bands, fp, 0, samples, backend, n_shapes, seed, ridge, model_file, held,
-                               E=E, expression_fingerprint=efp)
-
-
 _JOB = None
 
 
@@ -414,92 +349,22 @@ def build_on_cluster(client, model, model_path, n_components, n_shapes, bands=tr
     """:func:`build` with one Embree bake per Dask task (the same faces, cache files and fit as a
     local build with the Embree ray caster): returns (the model, number of tasks sent). Bakes whose
     cache file exists are not sent; each arriving bake is cached at once."""
-    _validate(model, n_components, n_shapes, bands, samples, n_expression)
-    n_held = max(2, n_shapes // 10)
-    total = n_shapes + n_held
-    alphas, betas = sample_alphas(n_components, total, seed), sample_betas(n_expression, total, seed, _blendshapes(model))
-    fp, efp = model_fingerprint(model, n_components), expression_fingerprint(model, n_expression)
-    key = _cache_key(fp, efp, n_components, n_expression, bands, samples, backend, seed)
-    os.makedirs(cache_dir, exist_ok=True)
-    remove_orphans(cache_dir)
-    path = lambda i: os.path.join(cache_dir, f"{key}-{i:05d}.npy")     # noqa: E731  (as _shape_baker's)
-    transfers = {i: read_cached_bake(path(i), model.n_vertices) for i in range(total)}
+    plan = BuildPlan.of(model, n_components, n_shapes, bands=bands, samples=samples, backend=backend, seed=seed,
+                        ridge=ridge, n_expression=n_expression, model_file=model_file)
+    plan.open_cache(cache_dir)
+    transfers = {i: read_cached_bake(plan.cache_path(cache_dir, i), model.n_vertices) for i in range(plan.total)}
     todo = [i for i, t in transfers.items() if t is None]
     if todo:
         shared = cluster.SharedFile(client, model_path)
-        futures = {i: cluster.submit(client, remote_bake, shared.ref(), alphas[i].tolist(),
-                                     betas[i].tolist(), samples, bands) for i in todo}
+        futures = {i: cluster.submit(client, remote_bake, shared.ref(), plan.alphas[i].tolist(),
+                                     plan.betas[i].tolist(), samples, bands) for i in todo}
 
         def store(i, t):
-            transfers[i] = t = check_bake(t, i)
-            with atomic_path(path(i)) as tmp:
-                with open(tmp, "wb") as f:
-                    np.save(f, t)
-        base = total - len(todo)
+            transfers[i] = plan.store(cache_dir, i, t)
+        base = plan.total - len(todo)
         cluster.run_all(client, futures, store,
-                        (lambda d, n, w: progress(base + d, total, w)) if progress else None)
-    return _fit_and_report([transfers[i] for i in range(total)], alphas, betas, n_shapes, ridge, bands, fp, samples, backend, seed, model_file,
-                           efp), len(todo)
-
-
-def write_transfer_model(tm: LinearTransferModel, path) -> None:
-    """Write ``tm`` atomically; refused (nothing written) if any array holds NaN or Inf."""
-    for name, a in (("T0", tm.T0), ("T", tm.T), ("E", tm.E)):
-        if not np.isfinite(a).all():
-            raise TransferModelError(f"{path}: transfer/{name}: NaN or Inf in the model to be written (not written)")
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            g = f.create_group("transfer")
-            g.create_dataset("version", data=np.int32(SCHEMA_VERSION))
-            g.create_dataset("T0", data=np.asarray(tm.T0, np.float32))
-            g.create_dataset("T", data=np.asarray(tm.T, np.float32))
-            g.create_dataset("E", data=np.asarray(tm.E, np.float32))
-            m = f.create_group("metadata")
-            attrs = {"modelFingerprint": tm.fingerprint, "modelFile": tm.model_file, "components": tm.n_components,
-                     "expressionComponents": tm.n_expression_components,
-                     "expressionFingerprint": tm.expression_fingerprint,
-                     "bands": tm.bands, "bounces": tm.bounces, "raySamples": tm.ray_samples, "backend": tm.backend,
-                     "shapeSamples": tm.shape_samples, "seed": tm.seed, "ridge": tm.ridge, "vertices": tm.n_vertices}
-            for k, v in attrs.items():
-                m.attrs[k] = v
-            h = m.create_group("heldOut")
-            for k, v in tm.held_out.items():
-                h.attrs[k] = v
-
-
-def read_transfer_model(path) -> LinearTransferModel:
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise TransferModelError(f"{path}: transfer model file not found")
-    try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise TransferModelError(f"{path}: not an HDF5 file") from None
-    with f:
-        for key in ("transfer/T0", "transfer/T", "metadata"):
-            if key not in f:
-                raise TransferModelError(f"{path}: {key}: missing (is this a momo_prt transfer model?)")
-        T0, T = f["transfer/T0"][()], f["transfer/T"][()]
-        E = f["transfer/E"][()] if "transfer/E" in f else None      # version 1: no expression inputs
-        a = dict(f["metadata"].attrs)
-        held = dict(f["metadata/heldOut"].attrs) if "metadata/heldOut" in f else {}
-    if T0.ndim != 2 or T.ndim != 3 or T.shape[1:] != T0.shape:
-        raise TransferModelError(f"{path}: transfer/T: shape {T.shape} does not match T0 {T0.shape}")
-    if E is not None and (E.ndim != 3 or E.shape[1:] != T0.shape):
-        raise TransferModelError(f"{path}: transfer/E: shape {E.shape} does not match T0 {T0.shape}")
-    if not (np.isfinite(T0).all() and np.isfinite(T).all() and (E is None or np.isfinite(E).all())):
-        raise TransferModelError(f"{path}: transfer: contains NaN or Inf")
-    bands = int(a.get("bands", round(math.sqrt(T0.shape[1]))))
-    if bands * bands != T0.shape[1]:
-        raise TransferModelError(f"{path}: metadata.bands = {bands} does not match {T0.shape[1]} coefficients")
-
-    def s(v):
-        return v.decode() if isinstance(v, bytes) else str(v)
-    return LinearTransferModel(T0, T, bands, s(a.get("modelFingerprint", "")), int(a.get("bounces", 0)),
-                               int(a.get("raySamples", 0)), s(a.get("backend", "")), int(a.get("shapeSamples", 0)),
-                               int(a.get("seed", 0)), float(a.get("ridge", 0.0)), s(a.get("modelFile", "")),
-                               {k: (float(v) if k != "samples" else int(v)) for k, v in held.items()},
-                               os.path.abspath(path), E, s(a.get("expressionFingerprint", "")))
+                        (lambda d, n, w: progress(base + d, plan.total, w)) if progress else None)
+    return plan.fit([transfers[i] for i in range(plan.total)]), len(todo)
 
 
 def build_file_steps(model, n_components, n_shapes, bake, path, bands=transfer.DEFAULT_BANDS,

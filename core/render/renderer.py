@@ -256,7 +256,7 @@ def light_in_model_frame(params: RenderParameter, n_coeffs: int) -> np.ndarray:
 class PRTRenderer(MoMoRenderer):
     """MoMoRenderer with self-shadowing: vertex radiance = albedo ⊙ (T(α)ᵀ L_model).
 
-    T(α) comes from a :class:`~momo_prt.core.prt.transfer_model.LinearTransferModel` of the
+    T(α) comes from a :class:`~momo_prt.core.model.transfer_model.LinearTransferModel` of the
     model's first K shape components; the environment map (world frame, as in ``.rps``)
     is rotated into the model frame by the inverse pose rotation. All SH bands of the
     transfer are used (the local renderer uses 9 coefficients at most). Same interface,

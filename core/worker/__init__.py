@@ -13,6 +13,6 @@ task's small plain-data snapshot, or None); then exactly one of ``("result", val
 ``("error", one_line_message)``. The worker ends with its task, when asked to stop, and at
 once when the parent's end of the pipe closes (the parent quit or was killed).
 
-Tasks are registered by name in :mod:`core.jobs`, above this package; each is ``task(args, report)`` where
+Tasks are registered by name in :mod:`core.task_registry`, above this package; each is ``task(args, report)`` where
 ``report(done, total, text, state=None, urgent=False)`` may raise :class:`Stopped`.
 """

@@ -41,9 +41,9 @@ _BOOT = (
     "m = importlib.util.module_from_spec(s)\n"
     "sys.modules[s.name] = m\n"
     "s.loader.exec_module(m)\n"
-    "from momo_prt_worker_core import jobs\n"
+    "from momo_prt_worker_core import task_registry\n"
     "from momo_prt_worker_core.worker import serve\n"
-    "sys.exit(serve.main(jobs.load))\n")
+    "sys.exit(serve.main(task_registry.load))\n")
 
 _LIVE: "weakref.WeakSet[Worker]" = weakref.WeakSet()
 

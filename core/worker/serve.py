@@ -2,7 +2,7 @@
 
 Started by :class:`.client.Worker` as ``python -c BOOT CORE_DIR``; ``BOOT`` imports this
 ``core`` package under the name ``momo_prt_worker_core`` and calls :func:`main` with the
-task registry :func:`core.jobs.load`.
+task registry :func:`core.task_registry.load`.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import traceback
 
 from ..errors import MomoError
 from . import framing
-from .tasks import Stopped, resolve
+from .task_lookup import Stopped, resolve
 
 
 def _resolve(state):
@@ -58,7 +58,7 @@ def _watch_parent(stdin, stop: threading.Event):
 
 
 def main(load_tasks) -> int:
-    """Run one job, its task looked up in ``load_tasks()`` (the registry, :func:`core.jobs.load`);
+    """Run one job, its task looked up in ``load_tasks()`` (the registry, :func:`core.task_registry.load`);
     ends the process (``os._exit``: the stdin watcher thread must not hold up
     the interpreter's shutdown)."""
     code = _serve(load_tasks)

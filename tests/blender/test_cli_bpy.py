@@ -68,7 +68,7 @@ def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     from momo_prt.blender.images import read_image
     from momo_prt.core.render.params import ImageSize, RenderParameter, SphericalHarmonicsLight
     from momo_prt.core.files.params_io import write_rps
-    from momo_prt.core.prt.transfer_model import read_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model
     delum = synthetic_low["deluminated"]
     r = cli("bake", delum, "--out", tmp_path / "t.h5", "--samples", "128")
     assert r.returncode == 0, r.stderr
@@ -128,7 +128,7 @@ def test_deluminating_face_h5_recovers_the_albedo_model(cli, synthetic_low, tmp_
 
 
 def test_bake_with_cycles_backend(cli, synthetic_low, tmp_path):
-    from momo_prt.core.prt.transfer_model import read_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model
     r = cli("bake", synthetic_low["deluminated"], "--out", tmp_path / "t.h5", "--samples", "32", "--backend", "cycles")
     assert r.returncode == 0, r.stderr
     t = read_transfer_model(tmp_path / "t.h5")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from momo_prt.core.prt.transfer_model import read_transfer_model
+from momo_prt.core.files.transfer_model_io import read_transfer_model
 
 pytestmark = pytest.mark.cluster
 

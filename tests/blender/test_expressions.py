@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 import pytest
 
-from momo_prt.blender import faces
+from momo_prt.blender import faces, shape_keys
 from momo_prt.blender.images import write_png
 from momo_prt.core.files.landmarks import write_tlms
 from momo_prt.core.files.model_io import read_model
@@ -56,9 +56,9 @@ def test_the_fit_leaves_its_expression_as_shape_keys(fitted):
     assert len(params.momo.expression) == 3 and np.abs(params.momo.expression).max() > 0.1
     assert [round(c.value, 6) for c in p.expression][:3] == pytest.approx(list(params.momo.expression), abs=1e-6)
     names = [k.name for k in obj.data.shape_keys.key_blocks]
-    assert names == ["Basis", "expression 01", "expression 02", "expression 03", faces.EXPRESSION_MIX_KEY,
-                     faces.NEUTRAL_IDENTITY_KEY]
-    np.testing.assert_allclose(np.array([v.co for v in obj.data.shape_keys.key_blocks[faces.NEUTRAL_IDENTITY_KEY].data]),
+    assert names == ["Basis", "expression 01", "expression 02", "expression 03", shape_keys.EXPRESSION_MIX_KEY,
+                     shape_keys.NEUTRAL_IDENTITY_KEY]
+    np.testing.assert_allclose(np.array([v.co for v in obj.data.shape_keys.key_blocks[shape_keys.NEUTRAL_IDENTITY_KEY].data]),
                                model.shape_points(None, np.zeros(model.expression.rank)), atol=1e-3)
     want = model.shape_points(params.momo.shape, params.momo.expression)
     np.testing.assert_allclose(_evaluated_points(obj), want, atol=1e-3)      # Basis + Σ βₖ·(key − Basis)
@@ -79,7 +79,7 @@ def test_sliders_drive_the_keys_and_neutralise_shows_the_identity(fitted):
     assert all(c.value == 0.0 for c in obj.momo_prt.expression)
     identity = model.shape_points(params.momo.shape, np.zeros(model.expression.rank))
     np.testing.assert_allclose(_evaluated_points(obj), identity, atol=1e-3)
-    keys[faces.EXPRESSION_MIX_KEY].value = 1.0                      # the fitted mix brought back by hand
+    keys[shape_keys.EXPRESSION_MIX_KEY].value = 1.0                      # the fitted mix brought back by hand
     np.testing.assert_allclose(_evaluated_points(obj), model.shape_points(params.momo.shape, params.momo.expression),
                                atol=1e-3)
 

@@ -169,7 +169,7 @@ def test_texture_killed_at_each_rename_and_at_random_keeps_a_whole_set(repo, inp
 def test_transfer_model_and_deluminate_killed_at_each_rename_leave_the_old_file_or_a_whole_new_one(
         repo, inputs, tmp_path):
     from momo_prt.core.files.model_io import read_model
-    from momo_prt.core.prt.transfer_model import read_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model
     ref_tm = read_transfer_model(inputs["tm"])
     ref_delum = read_model(inputs["delum"])
     out = tmp_path / "tm.h5"

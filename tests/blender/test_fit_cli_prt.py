@@ -77,7 +77,7 @@ def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_lo
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.running.run import run_fit
     from momo_prt.core.fitting.problem.setup import FitSetup
-    from momo_prt.core.prt.transfer_model import read_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model
     r = cli("transfer-model", synthetic_low["deluminated"], "--out", tmp_path / "tm.h5", "--components", "4",
             "--shapes", "8", "--expression-components", "0", "--samples", "256")
     assert r.returncode == 0, r.stderr

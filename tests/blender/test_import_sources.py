@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 import pytest
 
-from momo_prt.blender import faces
+from momo_prt.blender import faces, shape_keys
 from momo_prt.blender.images import write_png
 from momo_prt.core.files.landmarks import write_tlms
 from momo_prt.core.files.model_io import read_model
@@ -73,7 +73,7 @@ def test_a_fit_leaves_named_blendshape_keys_with_their_weights(sfm_copy, tmp_pat
     assert w.size == 6 and w.min() >= 0 and w.max() <= 1
     keys = obj.data.shape_keys.key_blocks
     assert [k.name for k in keys] == ["Basis", "anger", "disgust", "fear", "happiness", "sadness", "surprise",
-                                      faces.EXPRESSION_MIX_KEY, faces.NEUTRAL_IDENTITY_KEY]
+                                      shape_keys.EXPRESSION_MIX_KEY, shape_keys.NEUTRAL_IDENTITY_KEY]
     for name, value in zip(model.expression.names, w):
         assert keys[name].value == pytest.approx(value, abs=1e-6)
         assert (keys[name].slider_min, keys[name].slider_max) == (0.0, 1.0)

@@ -7,7 +7,7 @@ from momo_prt.blender import raycast
 from momo_prt.core.prt import transfer as tr
 from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.files.model_io import read_model
-from momo_prt.core.prt.transfer_model import read_transfer_model
+from momo_prt.core.files.transfer_model_io import read_transfer_model
 from momo_prt.blender.faces import AO_ATTRIBUTE, read_transfer_attributes
 
 

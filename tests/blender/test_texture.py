@@ -34,7 +34,7 @@ def fitted(synthetic_low, tmp_path_factory, cli):
     r = cli("transfer-model", synthetic_low["deluminated"], "--out", d / "tm.h5", "--components", "4",
             "--shapes", "8", "--expression-components", "0", "--samples", "256")
     assert r.returncode == 0, r.stderr
-    from momo_prt.core.prt.transfer_model import read_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model
     tm = read_transfer_model(d / "tm.h5")
     delum = read_model(synthetic_low["deluminated"]).truncate(8, 8).neutral()
     truth = _truth()

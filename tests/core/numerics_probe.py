@@ -26,7 +26,7 @@ from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderPar
 from momo_prt.core.files.params_io import to_json
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
 from momo_prt.core.synthetic import synthesize
-from momo_prt.core.prt.transfer_model import LinearTransferModel
+from momo_prt.core.model.transfer_model import LinearTransferModel
 
 
 def fake_ao(points, triangles, normals):

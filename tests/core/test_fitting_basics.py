@@ -11,7 +11,7 @@ from momo_prt.core.fitting.mcmc.mh import Mixture, accept
 from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer, apply_color_transform
 from momo_prt.core.synthetic import synthesize
-from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
+from momo_prt.core.model.transfer_model import LinearTransferModel, model_fingerprint
 
 
 @pytest.fixture(scope="module")

@@ -94,3 +94,65 @@ def test_the_check_sees_a_violation(tmp_path):
     bad.write_text("from ..panels import fit_panel\n")
     assert _problems(bad, ("operators", "probe")) == ["line 1: operators imports panels"]
     assert _problems(bad, ("addon",)) == []
+
+
+# Inside core/: packages (and top-level modules) by rank, lowest first; a module imports only its
+# own package and packages of a lower rank (packages of one rank are siblings: none imports another).
+CORE_RANKS = [{"errors", "steps", "pacing"}, {"model"}, {"render"}, {"files"},
+              {"worker", "detection", "convert", "texture", "uncertainty", "synthetic"}, {"prt"}, {"fitting"},
+              {"experiments"}, {"task_registry"}]
+# inside core/fitting/: the MCMC chain and the mode finder (neither knows what is fitted), the
+# problem's definition, the pipeline of stages, running and outputs
+FITTING_RANKS = [{"mcmc", "mode"}, {"problem"}, {"pipeline"}, {"running"}]
+
+
+def _group(parts):
+    """('core', 'fitting', 'mode', 'x') → ('fitting', 'mode'); ('core', 'render', 'sh') → ('render',)."""
+    parts = [p.removesuffix(".py") for p in parts[1:]]
+    if parts and parts[0] == "fitting" and len(parts) > 2:
+        return ("fitting", parts[1])
+    return tuple(parts[:1])
+
+
+def _rank(group):
+    if group[0] == "fitting" and len(group) == 2:
+        return (next(k for k, r in enumerate(CORE_RANKS) if "fitting" in r),
+                next(k for k, r in enumerate(FITTING_RANKS) if group[1] in r))
+    return (next(k for k, r in enumerate(CORE_RANKS) if group[0] in r), -1)
+
+
+def _core_problems(path, rel):
+    problems = []
+    here = _group(rel)
+    if not here or rel[-1] == "__init__":
+        return problems
+    for node, target, names in _imports(path, rel):
+        if not target or target[0] != "core" or len(target) < 2:
+            continue
+        there = _group(target + (("x",) if len(target) == 3 and target[1] == "fitting" else ()))
+        if there == here or there == ("fitting",) or here == ("fitting",):
+            continue
+        a, b = _rank(here), _rank(there)
+        if not (b[0] < a[0] or (a[0] == b[0] and a[1] > b[1] >= 0)):
+            problems.append(f"line {node.lineno}: core/{'/'.join(here)} imports core/{'/'.join(there)} "
+                            f"({'.'.join(target)}), not below it")
+    return problems
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "core").rglob("*.py")), ids=lambda p: str(p.relative_to(REPO)))
+def test_core_packages_import_only_what_is_below_them(path):
+    problems = _core_problems(path, path.relative_to(REPO).with_suffix("").parts)
+    assert not problems, "\n".join(problems)
+
+
+def test_the_core_order_check_sees_a_violation(tmp_path):
+    """Upward and sideways imports are named; downward ones are not; every package of core/ has a rank."""
+    bad = tmp_path / "probe.py"
+    bad.write_text("from ..uncertainty import posterior\nfrom ..fitting.running import run\nfrom .sh import rotate\n")
+    assert [p.split(":")[0] for p in _core_problems(bad, ("core", "render", "probe"))] == ["line 1", "line 2"]
+    bad.write_text("from ..problem import options\nfrom ..mcmc import chain\nfrom ...render import params\n")
+    assert [p.split(":")[0] for p in _core_problems(bad, ("core", "fitting", "mode", "probe"))] == ["line 1", "line 2"]
+    assert _core_problems(bad, ("core", "fitting", "running", "probe")) == []
+    assert all(k in {g for r in CORE_RANKS for g in r} for k in
+               {p.name.removesuffix(".py") for p in (REPO / "core").iterdir()
+                if p.name != "__init__.py" and (p.suffix == ".py" or (p / "__init__.py").exists())})

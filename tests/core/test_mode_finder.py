@@ -13,7 +13,7 @@ from momo_prt.core.fitting.problem.options import FitOptions
 from momo_prt.core.fitting.running.run import FitRun
 from momo_prt.core.fitting.problem.setup import FitSetup
 from momo_prt.core.synthetic import synthesize
-from momo_prt.core.prt.transfer_model import LinearTransferModel, model_fingerprint
+from momo_prt.core.model.transfer_model import LinearTransferModel, model_fingerprint
 from momo_prt.core.fitting.mode import jacobian as jac
 from momo_prt.core.render.params import (ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter,
                                          SphericalHarmonicsLight)

@@ -9,7 +9,9 @@ from momo_prt.core.model.mesh import vertex_normals
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
 from momo_prt.core.synthetic import synthesize
-from momo_prt.core.prt.transfer_model import LinearTransferModel, TransferModelError, build, fit_linear, model_fingerprint, read_transfer_model, write_transfer_model
+from momo_prt.core.files.transfer_model_io import read_transfer_model, write_transfer_model
+from momo_prt.core.model.transfer_model import LinearTransferModel, TransferModelError, model_fingerprint
+from momo_prt.core.prt.transfer_model import build, fit_linear
 
 
 @pytest.fixture(scope="module")

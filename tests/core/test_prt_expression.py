@@ -10,7 +10,9 @@ from momo_prt.core.prt import transfer as tr
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
 from momo_prt.core.synthetic import synthesize
-from momo_prt.core.prt.transfer_model import TransferModelError, build, read_transfer_model, sample_alphas, sample_betas, write_transfer_model
+from momo_prt.core.files.transfer_model_io import read_transfer_model, write_transfer_model
+from momo_prt.core.model.transfer_model import TransferModelError
+from momo_prt.core.prt.transfer_model import build, sample_alphas, sample_betas
 
 
 @pytest.fixture(scope="module")

@@ -210,9 +210,10 @@ def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(
     from dataclasses import asdict
     from momo_prt.core.prt import transfer as tr
     from momo_prt.core.experiments import quantitative as q
-    from momo_prt.core.experiments.tasks import quantitative_steps
+    from momo_prt.core.experiments.experiment_jobs import quantitative_steps
     from momo_prt.core.synthetic import synthesize
-    from momo_prt.core.prt.transfer_model import build, read_transfer_model, write_transfer_model
+    from momo_prt.core.files.transfer_model_io import read_transfer_model, write_transfer_model
+    from momo_prt.core.prt.transfer_model import build
     syn = synthesize("low", 0, fake_ao)
     paths = {"model": str(tmp_path / "face.h5"), "deluminated": str(tmp_path / "delum.h5"),
              "transfer_model": str(tmp_path / "tm.h5")}

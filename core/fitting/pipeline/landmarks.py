@@ -18,18 +18,18 @@ CENTRE_LANDMARKS = ("right.eye.corner_outer", "left.eye.corner_outer", "right.li
 
 
 def landmark_stages(problem, states, rng, stats):
-    """Every photo's landmark stage (:func:`landmark_initialisation`), photo by photo, each with
+    """Every photo's landmark stage (:func:`photo_landmark_stage`), photo by photo, each with
     the problem's stream for it; its steps relabelled by the problem as steps of the whole state.
     Returns (the photos' states after it, their pose initialisations' states)."""
     states, poses = list(states), []
     for k, photo in enumerate(problem.photos):
-        steps = landmark_initialisation(photo.terms, states[k], problem.landmark_rng(k, rng), stats)
+        steps = photo_landmark_stage(photo.terms, states[k], problem.landmark_rng(k, rng), stats)
         states[k], pose = yield from mapped(steps, lambda step, k=k: problem.photo_step(k, step, states))
         poses.append(pose)
     return states, poses
 
 
-def landmark_initialisation(terms, p, rng, stats):
+def photo_landmark_stage(terms, p, rng, stats):
     """One photo's pose initialisation from the landmarks, then its landmark chain; returns (the
     best state by landmark likelihood, the pose initialisation's state)."""
     o = terms.options
@@ -55,4 +55,4 @@ def landmark_initialisation(terms, p, rng, stats):
     return best_lm_p, pose_p
 
 
-__all__ = ["CENTRE_LANDMARKS", "landmark_initialisation", "landmark_stages"]
+__all__ = ["CENTRE_LANDMARKS", "photo_landmark_stage", "landmark_stages"]

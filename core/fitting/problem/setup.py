@@ -23,7 +23,7 @@ from ...render.params import MoMoInstance, RenderParameter, SphericalHarmonicsLi
 from ...render.renderer import MoMoRenderer, PRTRenderer
 from ...files.model_io import read_model
 from ...files.params_io import read_rps
-from ...prt.transfer_model import read_transfer_model
+from ...files.transfer_model_io import read_transfer_model
 from .inputs import FitInputs
 from .landmark_model import LandmarkModel, prepare_landmarks
 from .landmark_outliers import drop_inconsistent

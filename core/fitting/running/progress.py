@@ -108,7 +108,7 @@ def fit_task(args, report):
     the target's pixels), "target": (H, W, 3|4) float array, the fitting image}, …]} — one photo,
     or several of one person (one model and transfer model, read once); returns the final state."""
     from ...files.model_io import read_model
-    from ...prt.transfer_model import read_transfer_model
+    from ...files.transfer_model_io import read_transfer_model
     photos = [FitInputs.from_dict(p["inputs"]) for p in args["photos"]]
     model = read_model(photos[0].model)
     tm = read_transfer_model(photos[0].transfer_model) if photos[0].transfer_model else None

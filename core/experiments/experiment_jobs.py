@@ -10,7 +10,7 @@ from . import qualitative, quantitative
 from ..files.landmarks import TLMSLandmark
 from ..files.output_set import OutputSet
 from ..files.model_io import read_model
-from ..prt.transfer_model import read_transfer_model
+from ..files.transfer_model_io import read_transfer_model
 from ..steps import mapped, run_steps, with_text
 from ..worker import cluster
 from .report import write_report

@@ -1,7 +1,7 @@
 """Looking up a worker's task by name in the registry the worker was started with.
 
 The registry ({name: ``task(args, report) -> result``}) is made above this package
-(:mod:`core.jobs`), so the worker names none of the modules whose functions it runs.
+(:mod:`core.task_registry`), so the worker names none of the modules whose functions it runs.
 """
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ def load() -> dict:
     ``sys.path`` (Blender's site-packages, with numpy, scipy and h5py) in place, and before it
     reports ready, so a missing dependency is reported as "cannot import its task".
     """
-    from .experiments.tasks import qualitative_task, quantitative_task
+    from .experiments.experiment_jobs import qualitative_task, quantitative_task
     from .fitting.running.progress import fit_task
     from .prt.transfer_model import build_task
     from .worker.selftest import selftest_task
