@@ -212,10 +212,9 @@ def suspend_viewport_antialiasing(context):
     return restore
 
 
-# 3D-view overlays a live fit does not need, and what each costs per redraw under software OpenGL
-# (Mesa llvmpipe, 1600×1000, measured with wm.redraw_timer: 341 ms with, 225 ms without both)
-LIVE_VIEW_OVERLAYS = ("show_outline_selected",    # the selected face's outline: a full-view pass, ≈ 75 ms
-                      "show_text")                # the text info in the view's corner, ≈ 40 ms
+# 3D-view overlays a live fit does not need (what each costs per redraw: docs/results.md)
+LIVE_VIEW_OVERLAYS = ("show_outline_selected",    # the selected face's outline: a full-view pass
+                      "show_text")                # the text info in the view's corner
 
 
 def suspend_live_view_overlays(context):

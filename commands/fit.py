@@ -86,30 +86,14 @@ def _resolve_photos(args, images):
 def run(args):
     """One photo or several of one person: the same fit (core/fitting/pipeline/fitter.py), its folder as one set."""
     from ..core.files import params_io
-    from ..core.files.model_io import read_model
     from ..core.files.output_set import OutputSet
-    from ..core.fitting.problem.inputs import FitInputs
     from ..core.fitting.problem.photos import problem_of
     from ..core.fitting.problem.setup import FitSetup
     from ..core.fitting.running import outputs as fit_outputs, parallel_chains as chains, run as fit_run
-    from ..core.files.transfer_model_io import read_transfer_model
     images = blender_images("fit")
-    paths, marks = _resolve_photos(args, images)
-    several = len(paths) > 1
-    for flag, given in (("--init", args.init), ("--ground-truth", args.ground_truth), ("--chains", args.chains > 1)):
-        if several and given:
-            fail(f"{flag} is not available for several photos yet (fit them one by one for it)")
-    if args.chains < 1:
-        fail(f"--chains must be at least 1, got {args.chains}")
-    opts = options.from_arguments(args)
-    if args.chains > 1 and opts.samples == 0:
-        fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
-    inputs = [FitInputs(args.model, image, lms, opts, args.transfer_model, args.init) for image, lms in zip(paths, marks)]
-    model = read_model(args.model)                   # one model (and transfer model) for every photo
-    tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
-    targets = [images.read_image(image) for image in paths]
-    setups = [FitSetup.from_inputs(i, target=t, read_model=lambda path: model, read_transfer_model=lambda path: tm)
-              for i, t in zip(inputs, targets)]
+    paths, inputs, targets, setups = _photos(args, images)
+    several, opts = len(paths) > 1, inputs[0].options
+    model, tm = setups[0].model, setups[0].transfer_model
     problem = problem_of(setups)
     truth = params_io.read_rps(args.ground_truth) if args.ground_truth else None
     fit = fit_run.FitRun(problem, trace=True, truth=truth)
@@ -151,6 +135,31 @@ def run(args):
               "or wrong landmarks?", file=sys.stderr)
     print(json.dumps(_printed(where, summary, fit.stopped, uncertainty)))
     return 130 if fit.stopped or interrupted() else 0
+
+
+def _photos(args, images):
+    """The photos' paths, FitInputs, target images and FitSetups (one model and transfer model,
+    read once); the options checked against what several photos cannot do yet."""
+    from ..core.files.model_io import read_model
+    from ..core.files.transfer_model_io import read_transfer_model
+    from ..core.fitting.problem.inputs import FitInputs
+    from ..core.fitting.problem.setup import FitSetup
+    paths, marks = _resolve_photos(args, images)
+    for flag, given in (("--init", args.init), ("--ground-truth", args.ground_truth), ("--chains", args.chains > 1)):
+        if len(paths) > 1 and given:
+            fail(f"{flag} is not available for several photos yet (fit them one by one for it)")
+    if args.chains < 1:
+        fail(f"--chains must be at least 1, got {args.chains}")
+    opts = options.from_arguments(args)
+    if args.chains > 1 and opts.samples == 0:
+        fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
+    inputs = [FitInputs(args.model, image, lms, opts, args.transfer_model, args.init) for image, lms in zip(paths, marks)]
+    model = read_model(args.model)
+    tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
+    targets = [images.read_image(image) for image in paths]
+    setups = [FitSetup.from_inputs(i, target=t, read_model=lambda path: model, read_transfer_model=lambda path: tm)
+              for i, t in zip(inputs, targets)]
+    return paths, inputs, targets, setups
 
 
 def _progress(iterations):

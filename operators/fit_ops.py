@@ -136,8 +136,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         if obj is None:
             raise MomoError("the face object was deleted during the fit")
         problem = c["problem"]
-        several = len(problem) > 1
-        k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(problem)) - 1 if several else 0
+        k = min(max(context.scene.momo_prt.fit_show_photo, 1), len(problem)) - 1
         setup, params = problem.setups[k], from_json(state["best"][k])   # the photo the panel asks to see
         if c["shown"] != k:                                              # (it may change during the fit)
             view.set_camera_background(context, c["images"][k], BACKGROUND_IMAGE)
@@ -163,33 +162,39 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
             self._world_at = time.perf_counter()
             view.setup_world(context.scene, params.environment_map, pack=final)
         if final:
-            p = obj.momo_prt
-            with faces.suspended_updates():
-                for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color),
-                                     (p.expression, params.momo.expression)):
-                    for i, item in enumerate(coll):
-                        item.value = float(values[i]) if i < len(values) else 0.0
-            if setup.n_expression:       # the fitted expression, also as shape keys (the mesh: the identity)
-                shape_keys.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
-                                            fitted=params.momo.expression)
-            p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
-            p.fit_photos = _photo_cameras(context, problem, state, c["images"], obj) if several else ""
-            p.fit_inputs = c["inputs"].to_json()
-            p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
-                                problem.options.chain_iterations * len(problem)
-                                if state["phase"] in ("polish", "sample") else 0)
-            samples = state.get("samples")
-            if samples:          # the posterior, seen from the shown photo
-                samples = [s[k] for s in samples]
-            self._write_uncertainty(obj, setup, params, samples)
-            p.fit_log_likelihood = (state["best_log_image"] if state["phase"] in ("mode", "sharpen", "init", "image", "polish")
-                                    else 0.0)
-            p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
-            p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
+            self._write_result(context, obj, k, setup, params, photo_params, state)
             # the face's colours keep the albedo (the material shows it; the world relights it)
             faces.write_colors(obj.data, albedo)
             obj.data.update()
 
+    def _write_result(self, context, obj, k, setup, params, photo_params, state):
+        """The fit's result on the face: its coefficients (and expression keys), fit.rps of the
+        shown photo (k), the photos' cameras, the inputs, iterations, uncertainty and errors."""
+        c, problem = self._ctx, self._ctx["problem"]
+        p = obj.momo_prt
+        with faces.suspended_updates():
+            for coll, values in ((p.shape, params.momo.shape), (p.color, params.momo.color),
+                                 (p.expression, params.momo.expression)):
+                for i, item in enumerate(coll):
+                    item.value = float(values[i]) if i < len(values) else 0.0
+        if setup.n_expression:       # the fitted expression, also as shape keys (the mesh: the identity)
+            shape_keys.write_expression_keys(obj, setup.model, params.momo.shape, params.momo.expression,
+                                             fitted=params.momo.expression)
+        p.fit_rps = dumps(photo_params.with_momo(photo_params.momo.copy_with(model_uri=setup.model.source)))
+        p.fit_photos = _photo_cameras(context, problem, state, c["images"], obj) if len(problem) > 1 else ""
+        p.fit_inputs = c["inputs"].to_json()
+        p.fit_iterations = (state["iteration"] if state["phase"] == "image" else
+                            problem.options.chain_iterations * len(problem)
+                            if state["phase"] in ("polish", "sample") else 0)
+        samples = state.get("samples")
+        if samples:          # the posterior, seen from the shown photo
+            samples = [s[k] for s in samples]
+        self._write_uncertainty(obj, setup, params, samples)
+        p.fit_log_likelihood = (state["best_log_image"]
+                                if state["phase"] in ("mode", "sharpen", "init", "image", "polish") else 0.0)
+        renderer = setup.view_renderer
+        p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
+        p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
 
     @staticmethod
     def _write_uncertainty(obj, setup, best, samples):

@@ -106,6 +106,11 @@ def _parts(mesh, D_full, V, E_full, names):
 
 def convert(source, region: str = "face", n_shape: int | None = None, n_expression: int | None = None,
             n_color: int = 40, parts: bool = True) -> Conversion:
+    """ICT-FaceKit's folder (``source``: it or a file in it) as a Conversion: the ``region``'s
+    neutral mesh, ``n_shape`` identity modes (default all), ``n_expression`` of its ARKit
+    blendshapes (default all), a colour model of ``n_color`` modes, its landmarks and (``parts``)
+    the eyeballs, teeth and the rest as parts. One function, read top to bottom as the folder's
+    files are: each step checks one file and names it in its error."""
     folder = find_folder(source)
     if folder is None:
         raise ModelFileError(source, "", f"not an ICT-FaceKit folder (no {NEUTRAL} and {INDICES})")

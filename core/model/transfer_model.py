@@ -5,7 +5,7 @@ PRT transfer.
 
 fitted by least squares (optional ridge) over M sampled faces α ~ N(0, I) of the first K
 shape components and β ~ N(0, I) of the first J expression components (blendshape weights:
-uniform in [0, 1]; J = 0: identity only, as before), each baked by a ray caster. One shared design matrix [1, α, β] serves every
+uniform in [0, 1]; J = 0: identity only), each baked by a ray caster. One shared design matrix [1, α, β] serves every
 vertex, so the fit is a single (K+J+1)-column solve.
 
 This module holds the model and its fingerprints; its file is read and written by

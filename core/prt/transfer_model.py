@@ -1,16 +1,10 @@
-"""Linear transfer model: per-vertex affine map from shape (and expression) coefficients to
-PRT transfer.
-
-    t(α, β) = T₀ + Σ_{k<K} α_k T_k + Σ_{j<J} β_j E_j      (per vertex, per SH coefficient)
-
-fitted by least squares (optional ridge) over M sampled faces α ~ N(0, I) of the first K
-shape components and β ~ N(0, I) of the first J expression components (blendshape weights:
-uniform in [0, 1]; J = 0: identity only, as before), each baked by a ray caster. One shared design matrix [1, α, β] serves every
-vertex, so the fit is a single (K+J+1)-column solve.
-
-Built here: the sampled faces' bakes (cached, in this process, in forked processes or on a Dask
-cluster), the least-squares fit and its held-out errors. The model is
-:class:`core.model.transfer_model.LinearTransferModel`; its file :mod:`core.files.transfer_model_io`.
+"""Building the linear transfer model (:class:`core.model.transfer_model.LinearTransferModel`,
+t(α, β) = T₀ + Σ α_k T_k + Σ β_j E_j per vertex and SH coefficient): M sampled faces α ~ N(0, I)
+of the first K shape components and β of the first J expression components (blendshape weights:
+uniform in [0, 1]; J = 0: identity only) each baked by a ray caster — cached, in this process, in
+forked processes or on a Dask cluster, all from one :class:`BuildPlan` — then one least-squares
+solve over the shared design matrix [1, α, β] (optional ridge) and the held-out faces' errors.
+Its file: :mod:`core.files.transfer_model_io`.
 """
 from __future__ import annotations
 

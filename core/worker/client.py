@@ -26,11 +26,8 @@ TERMINAL = ("result", "stopped", "error", "eof")
 BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 # How much lower than Blender's the worker's priority is (POSIX niceness; Windows: "below
 # normal" for any value > 0); MOMO_PRT_WORKER_NICE sets it. Default 10: the UI goes first when
-# both want a core. With software OpenGL on 2 cores (1600×1000, Fast Live View) it takes the
-# live view from 1.1 to 1.7 Hz in Blender 3.4.1 and from 2.4 to 3.1 Hz in 4.3.2, at 0.86× /
-# 0.82× the CLI's speed instead of 0.98× / 0.96× (measured with ./run bench ui_fit). It also
-# yields to any other busy program; MOMO_PRT_WORKER_NICE=0 on a busy machine. With a GPU it
-# changes nothing.
+# both want a core (what it costs and gains: docs/results.md, The live fit in Blender's UI). It
+# also yields to any other busy program; MOMO_PRT_WORKER_NICE=0 on a busy machine.
 WORKER_NICENESS = 10
 
 _BOOT = (
@@ -130,8 +127,8 @@ class Worker:
         if not exe:
             raise WorkerStartError("no Python interpreter found for a worker process")
         core_dir = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        # one BLAS thread: the fit's small products are fastest so (measured: 658 against 639 it/s,
-        # and half the CPU time), and the second core stays with Blender's UI and drawing
+        # one BLAS thread: the fit's small products are fastest so (docs/results.md), and the
+        # second core stays with Blender's UI and drawing
         env = dict(os.environ)
         for name in BLAS_THREAD_VARIABLES:
             env.setdefault(name, "1")

@@ -80,8 +80,8 @@ def connect(scheduler: str | None = None, cluster: str | None = None):
         else:
             import dask
             n = parse_cluster(cluster or "local")
-            # the workers' statistical profiler samples every thread's stack 100× a second: it costs
-            # the GIL-bound fits ~25 % (measured); the local workers run without it
+            # the workers' statistical profiler samples every thread's stack 100× a second, which
+            # slows the GIL-bound fits (docs/results.md, Dask); the local workers run without it
             with dask.config.set({"distributed.worker.profile.enabled": False}):
                 client = Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                              dashboard_address=None, silence_logs=logging.ERROR))

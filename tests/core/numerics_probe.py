@@ -27,6 +27,7 @@ from momo_prt.core.files.params_io import to_json
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
 from momo_prt.core.synthetic import synthesize
 from momo_prt.core.model.transfer_model import LinearTransferModel
+from momo_prt.core.steps import drive  # noqa: E402
 
 
 def fake_ao(points, triangles, normals):
@@ -59,15 +60,9 @@ def main(out):
     target[..., 3] = 1.0
     lms = local.render_landmarks(truth)
     opts = FitOptions(iterations=300, landmark_iterations=150, n_shape=8, n_color=8, seed=3)
-    gen = fit_steps(FitSetup(face, target, lms, opts, None, RenderParameter.default_square()))
     trace = []
-    while True:
-        try:
-            s = next(gen)
-        except StopIteration as stop:
-            result = stop.value
-            break
-        trace.append((s.phase, s.proposal, bool(s.accepted), float(s.log_image)))
+    result = drive(fit_steps(FitSetup(face, target, lms, opts, None, RenderParameter.default_square())),
+                   lambda s: trace.append((s.phase, s.proposal, bool(s.accepted), float(s.log_image))))
     np.savez(out, local=img, prt=prt, trace=json.dumps(trace), best=json.dumps(to_json(result.best)),
              best_log_image=result.best_log_image, numpy=np.__version__)
 

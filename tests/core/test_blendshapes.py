@@ -20,6 +20,7 @@ from momo_prt.core.model.morphable import PCAModel
 from momo_prt.core.synthetic import synthesize
 from momo_prt.core.render.params import MoMoInstance
 from momo_prt.core.uncertainty.posterior import calibration_targets
+from momo_prt.core.steps import drive
 
 
 def test_blendshape_prior_is_a_normalised_density_on_the_unit_interval():
@@ -88,18 +89,14 @@ def test_the_mode_finder_keeps_weights_in_bounds_and_raises_the_posterior(blend_
     terms = PhotoTerms(setup)
     finder = LevenbergMarquardt(PhotoSystem(terms), 12)
     start = setup.initial_parameters
-    steps = finder.steps(start)
-    previous = sum(finder.system.values(start))
-    while True:
-        try:
-            step = next(steps)
-        except StopIteration as stop:
-            mode, values = stop.value
-            break
+    previous = [sum(finder.system.values(start))]
+
+    def check(step):
         w = np.asarray(step.params.momo.expression)
         assert w.min() >= 0 and w.max() <= 1
-        assert step.log_posterior >= previous
-        previous = step.log_posterior
+        assert step.log_posterior >= previous[-1]
+        previous.append(step.log_posterior)
+    mode, values = drive(finder.steps(start), check)
     assert math.isfinite(sum(values)) and sum(values) > sum(finder.system.values(start)) + 50
 
 

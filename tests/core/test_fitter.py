@@ -16,6 +16,7 @@ from momo_prt.core.fitting.problem.metrics import ground_truth_errors
 from momo_prt.core.render.params import ColorTransform, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 from momo_prt.core.synthetic import synthesize
+from momo_prt.core.steps import drive
 
 N = 10
 
@@ -120,13 +121,9 @@ def test_same_seed_same_trace_and_zero_iterations(face):
 
 
 def _steps(face, target, lms, init, opts):
-    gen = fit_steps(FitSetup(face, target, lms, opts, None, init))
     out = []
-    while True:
-        try:
-            out.append(next(gen))
-        except StopIteration:
-            return out
+    drive(fit_steps(FitSetup(face, target, lms, opts, None, init)), out.append)
+    return out
 
 
 def test_closing_the_generator_keeps_the_best_so_far(face):

@@ -19,6 +19,7 @@ from momo_prt.core.render.params import (ColorTransform, ImageSize, MoMoInstance
                                          SphericalHarmonicsLight)
 from momo_prt.core.render.renderer import MoMoRenderer, PRTRenderer
 from momo_prt.core.uncertainty.posterior import calibration_targets
+from momo_prt.core.steps import drive
 
 
 @pytest.fixture(scope="module")
@@ -110,17 +111,13 @@ def test_mode_finder_never_lowers_the_posterior(model, targets):
     finder = LevenbergMarquardt(PhotoSystem(terms), 15)
     start = setup.initial_parameters
     previous = sum(finder.system.values(start))
-    steps = finder.steps(start)
-    accepted = 0
-    while True:
-        try:
-            step = next(steps)
-        except StopIteration as stop:
-            mode, values = stop.value
-            break
-        assert step.log_posterior >= previous
-        accepted += step.accepted
-        previous = step.log_posterior
+    seen = []
+
+    def check(step):
+        assert step.log_posterior >= (seen[-1].log_posterior if seen else previous)
+        seen.append(step)
+    mode, values = drive(finder.steps(start), check)
+    accepted, previous = sum(s.accepted for s in seen), seen[-1].log_posterior
     assert accepted >= 3
     assert sum(values) == pytest.approx(previous, abs=1e-9)
     assert previous > sum(finder.system.values(start)) + 100
@@ -132,13 +129,7 @@ def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
     for img, lms, truth in targets:
         setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0))
         finder = LevenbergMarquardt(PhotoSystem(PhotoTerms(setup)), 20)
-        steps = finder.steps(truth)
-        while True:
-            try:
-                next(steps)
-            except StopIteration as stop:
-                mode, values = stop.value
-                break
+        mode, values = drive(finder.steps(truth))
         assert 0 <= sum(values) - sum(finder.system.values(truth)) < 2.0
         assert ground_truth_errors(setup.renderer, mode, truth, img)["avgShapeError"] < 0.1
 

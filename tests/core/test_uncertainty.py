@@ -20,6 +20,7 @@ from momo_prt.core.fitting.running.run import run_fit
 from momo_prt.core.render.params import Camera, ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
 from momo_prt.core.synthetic import synthesize
+from momo_prt.core.steps import drive
 
 
 @pytest.fixture(scope="module")
@@ -185,16 +186,12 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
 
     def run(o, keep_all=False, at=(1000, 4000)):
         marks, kept = {}, []
-        gen = fit_steps(FitSetup(face, img, lms, o))
-        while True:
-            try:
-                step = next(gen)
-            except StopIteration as stop:
-                return stop.value, marks
+        def look(step):
             if keep_all:
                 kept.append(step.current)                 # what an unbounded sampler would hold
             if step.phase == "sample" and step.iteration in at:
                 marks[step.iteration] = _live_parameters()
+        return drive(fit_steps(FitSetup(face, img, lms, o)), look), marks
     o = _options(samples=20, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
     result, marks = run(o)
     assert len(result.samples) == 20

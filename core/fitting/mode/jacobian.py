@@ -318,7 +318,11 @@ def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visi
                      geometry: bool = True) -> PixelLinearisation:
     """The colours of the face pixels of ``visibility`` (default: ``p``'s own) at ``p`` with the
     visibility held fixed, and their derivatives; ``geometry=False`` leaves the geometry blocks'
-    columns zero (the appearance blocks only: cheaper)."""
+    columns zero (the appearance blocks only: cheaper).
+
+    One function on purpose: the chain rule from the blocks through the vertices, normals,
+    projection and shading to the pixels shares its per-vertex and per-pixel arrays at every
+    link; split, each part would take and return a dozen of them."""
     model = renderer.model
     vis = renderer.visibility(p) if visibility is None else visibility
     K, P = vis.count, blocks.size

@@ -156,7 +156,7 @@ class OptionSpec:
         return "--" + CLI_NAMES.get(self.name, self.name).replace("_", "-")
 
 
-# CLI flag names that differ from the field names (kept from earlier releases)
+# CLI flag names that differ from the field names (the flags users know)
 CLI_NAMES = {"with_pose_initialization": "pose_init", "with_shl_optimizer": "shl_optimizer",
              "with_focal_length": "focal_length", "n_shape": "shape_components", "n_color": "color_components",
              "n_expression": "expression_components"}
