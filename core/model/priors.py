@@ -1,8 +1,11 @@
-"""The focal length's weak log-normal prior, shared by the fit (pose initialisation, joint landmark
-fit, sampling) and the Laplace check of its uncertainty."""
+"""The focal length's weak log-normal prior, shared by the fit (pose initialisation, the shared
+identity's landmark fit, sampling) and the Laplace check of its uncertainty; and the box both
+landmark least squares keep the pose, focal factor and shape in."""
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 # Landmarks alone hardly tell focal length from distance (a longer lens further away gives
 # nearly the same points): without a prior the least squares creeps along that valley for
@@ -19,3 +22,17 @@ def focal_log_prior(focal_length: float, reference: float) -> float:
     and a tempered chain drifts metres away along it, dragging the shape with it."""
     z = math.log(focal_length / reference) / FOCAL_LOG_SDEV
     return -0.5 * z * z - math.log(focal_length)
+
+
+SHAPE_BOUND = 5.0       # standard deviations: the landmark least squares' shape box
+FOCAL_FACTOR_BOUND = 3.0  # the log focal factor's box (a factor e³ either way of the init's)
+
+
+def pose_bounds(z: float, adapt_distance: bool, with_focal_length: bool):
+    """(lower, upper) of a landmark least squares' pose parameters (yaw, pitch, roll in radians,
+    translation x, y, z in mm, [log focal factor]): z below −1 mm (in front of the camera) where
+    the distance is fitted, else held at ``z``."""
+    z_lo, z_hi = (-np.inf, -1.0) if adapt_distance else (z - 1e-9, z + 1e-9)
+    nf = 1 if with_focal_length else 0
+    return ([-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-FOCAL_FACTOR_BOUND] * nf,
+            [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [FOCAL_FACTOR_BOUND] * nf)

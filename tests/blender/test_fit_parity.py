@@ -22,18 +22,18 @@ HERE = pathlib.Path(__file__).parent
 
 
 
-def _target(model_path, folder):
+def _target(model_path, folder, yaw=0.25, name="t"):
     L = np.zeros((9, 3))
     L[0], L[1] = [1.0, 0.9, 0.8], [0.3, 0.25, 0.2]
     truth = RenderParameter.default_square().with_image_size(ImageSize(96, 96)).with_pose(
-        Pose(1.0, (12, -6, -1000), yaw=0.25)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        Pose(1.0, (12, -6, -1000), yaw=yaw)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
         MoMoInstance(tuple(np.random.default_rng(4).normal(0, 1, 6)), tuple(np.random.default_rng(5).normal(0, 1, 6))))
     r = MoMoRenderer(read_model(model_path).truncate(6, 6))
     img = r.render(truth)
     img[..., 3] = 1.0
-    write_png(folder / "t.png", img)
-    write_tlms(folder / "t.tlms", r.render_landmarks(truth))
-    return folder / "t.png", folder / "t.tlms"
+    write_png(folder / f"{name}.png", img)
+    write_tlms(folder / f"{name}.tlms", r.render_landmarks(truth))
+    return folder / f"{name}.png", folder / f"{name}.tlms"
 
 
 CASES = {
@@ -81,6 +81,35 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
     s_op = json.loads((tmp_path / "operator" / "summary.json").read_text())
     assert s_cli["options"] == s_op["options"] == as_dict(FitOptions(**values).resolved(1))
     assert s_cli["landmark_error_px"] == pytest.approx(s_op["landmark_error_px"], abs=1e-9)
+
+
+def test_several_photos_the_cli_the_operator_and_core_run_the_same_fit(cli, synthetic_low, tmp_path, numbers_of):
+    """Two photos of one face, only the run lengths and seed given: the command line, the Fit
+    button with a More Photos entry and the core's problem of two setups run the same fit (the
+    mode finder's auto: on for several photos, everywhere), each photo's fit.rps alike."""
+    import subprocess
+    import sys
+    values = {"iterations": 40, "landmark_iterations": 30, "seed": 2, "mode_finder_iterations": 4}
+    photos = [_target(synthetic_low["face"], tmp_path, yaw, f"p{k}") for k, yaw in enumerate((0.3, -0.35))]
+    specs = {s.name: s for s in OPTION_SPECS}
+    flags = [x for name, v in values.items() for x in (specs[name].flag, str(v))]
+    args = [x for image, lms in photos for x in ("--image", image, "--landmarks", lms)]
+    r = cli("fit", synthetic_low["face"], *args, "--out", tmp_path / "cli", *flags)
+    assert r.returncode == 0, r.stderr
+    trace = (tmp_path / "cli" / "trace.csv").read_text()
+    assert ",mode," in trace.replace("\n", ",") and "polish" in trace          # auto: the mode finder ran
+    fits = {"cli": [numbers_of(to_json(read_rps(tmp_path / "cli" / f"photo_0{k}" / "fit.rps"))) for k in (1, 2)]}
+    for side in ("operator", "core"):
+        r = subprocess.run([sys.executable, str(HERE / "fit_in_fresh_process.py"), side, synthetic_low["face"],
+                            "|".join(str(i) for i, _ in photos), "|".join(str(t) for _, t in photos),
+                            str(tmp_path / side), json.dumps(values)], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+        result = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("RESULT "))[7:])
+        fits[side] = [numbers_of(d) for d in result["photos"]]
+    for k in range(2):
+        assert len(fits["cli"][k]) > 20
+        np.testing.assert_allclose(fits["operator"][k], fits["cli"][k], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(fits["core"][k], fits["cli"][k], rtol=0, atol=1e-9)
 
 
 def test_the_operator_shows_the_fit_on_the_face(synthetic_low, tmp_path):

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from ...model.priors import FOCAL_LOG_SDEV
+from ...model.priors import FOCAL_LOG_SDEV, SHAPE_BOUND, pose_bounds
 from ...render import projection
 from ...render.params import Pose, RenderParameter
 from ...steps import drive
@@ -91,9 +91,8 @@ def pose_initialization_steps(lm_model, target_xy, init: RenderParameter, with_f
 
     # start with the landmarks' centre on the ray through the target landmarks' centre
     tx, ty = projection.window_to_eye(init, target_xy.mean(0), z0)[0, :2] - c[:2]
-    z_lo, z_hi = (-np.inf, -1.0) if adapt_distance else (z0 - 1e-9, z0 + 1e-9)
-    lower = [-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-3.0] * nf + [-5.0] * K
-    upper = [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [3.0] * nf + [5.0] * K
+    lower, upper = pose_bounds(z0, adapt_distance, with_focal_length)
+    lower, upper = lower + [-SHAPE_BOUND] * K, upper + [SHAPE_BOUND] * K
     best = None
     for k, yaw0 in enumerate(YAW_STARTS):
         x0 = np.array([yaw0, 0.0, 0.0, tx, ty, z0] + [0.0] * nf + [0.0] * K)

@@ -62,7 +62,8 @@ class OnePhoto:
 
     @property
     def options(self):
-        return self.setup.options
+        """The options this fit runs with: the setup's, resolved for one photo."""
+        return self.setup.options.resolved(1)
 
     @property
     def setups(self) -> tuple:
@@ -232,7 +233,8 @@ class SeveralPhotos:
 
     @property
     def options(self):
-        return self._setups[0].options
+        """The options this fit runs with: the photos' (one set), resolved for several."""
+        return self._setups[0].options.resolved(len(self._setups))
 
     @property
     def setups(self) -> tuple:

@@ -6,7 +6,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from ...model.priors import FOCAL_LOG_SDEV
+from ...model.priors import FOCAL_LOG_SDEV, SHAPE_BOUND, pose_bounds
 from ...render import projection
 from ...render.params import Pose
 
@@ -47,12 +47,11 @@ def shared_identity_landmark_fit(problem, states):
     for q in states:
         x0 += [q.pose.yaw, q.pose.pitch, q.pose.roll, *q.pose.translation] + [0.0] * nf
         z = q.pose.translation[2]
-        z_lo, z_hi = (-np.inf, -1.0) if o.adapt_distance else (z - 1e-9, z + 1e-9)
-        lower += [-math.pi, -math.pi / 2, -math.pi, -np.inf, -np.inf, z_lo] + [-3.0] * nf
-        upper += [math.pi, math.pi / 2, math.pi, np.inf, np.inf, z_hi] + [3.0] * nf
+        lo, hi = pose_bounds(z, o.adapt_distance, o.with_focal_length)
+        lower, upper = lower + lo, upper + hi
     shape0 = np.mean([np.asarray(q.momo.shape, np.float64) for q in states], axis=0)
-    x0 = np.concatenate([np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9), np.clip(shape0, -4.9, 4.9)])
-    sol = least_squares(residual, x0, bounds=(lower + [-5.0] * K, upper + [5.0] * K), x_scale="jac")
+    x0 = np.concatenate([np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9), np.clip(shape0, -SHAPE_BOUND + 0.1, SHAPE_BOUND - 0.1)])
+    sol = least_squares(residual, x0, bounds=(lower + [-SHAPE_BOUND] * K, upper + [SHAPE_BOUND] * K), x_scale="jac")
     return [make(sol.x, k) for k in range(len(states))]
 
 

@@ -97,7 +97,7 @@ def estimated_bytes(problem, chains: int = 1) -> int:
     if len(setups) == 1:
         return estimated_setup_bytes(setups[0], chains)
     return int(sum(estimated_setup_bytes(s) + 4 * 3 * s.size[0] * s.size[1] for s in setups)
-               + 400 * setups[0].options.chain_iterations * len(setups))
+               + 400 * setups[0].options.resolved(len(setups)).chain_iterations * len(setups))
 
 
 def estimated_setup_bytes(setup, chains: int = 1) -> int:

@@ -88,7 +88,7 @@ class FitRun:
     @property
     def image_iterations_done(self) -> int:
         """Image-chain iterations done (over all photos)."""
-        o, last = self.setup.options, self.last
+        o, last = self.problem.options, self.last
         if last is None:
             return 0
         if last.phase == "image":
