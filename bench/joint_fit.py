@@ -102,7 +102,7 @@ def main():
                "median_single_far_mm": float(np.median([e for r in rows for e in r["single_far"]])),
                "median_joint_far_mm": float(np.median([e for r in rows for e in r["joint_far"]]))}
     # speed: the chain alone
-    fast = FitOptions(iterations=2000, landmark_iterations=0, n_shape=12, n_color=12, seed=1,
+    fast = FitOptions(iterations=2000, landmark_iterations=0, n_shape=12, n_color=12, seed=1, mode_finder=False,
                       with_pose_initialization=False)
     setups, _, _ = views(model, args.seed, fast)
     speed = {}
