@@ -41,16 +41,25 @@ def add_parser(sub):
 
 
 def run(args):
+    """The conversion under the output's lock (a second writer of ``--out`` stops at its start; an
+    unwritable ``--out`` fails before the work); the model is written to a temporary file, read
+    back and only then put in place of ``--out``: a failed conversion leaves an earlier one intact."""
+    import os
     from ..core import convert
     from ..core.files import model_io
     from ..core.files.output_set import OutputFile
+    from .common import fail
     t0 = time.perf_counter()
-    result = convert.convert(args.source, args.format, region=args.region, n_shape=args.shape_components,
-                             n_color=args.color_components, n_expression=args.expression_components,
-                             landmark_mapping=args.landmark_mapping, parts=args.parts)
-    for note in result.notes:
-        print(f"note: {note}", file=sys.stderr)
+    out, source = os.path.realpath(args.out), os.path.realpath(args.source)
+    if out == source or out.startswith(source.rstrip(os.sep) + os.sep):
+        fail(f"{args.out}: is the source (or inside it) — the conversion would overwrite what it reads; "
+             "choose another --out")
     with OutputFile(args.out):
+        result = convert.convert(args.source, args.format, region=args.region, n_shape=args.shape_components,
+                                 n_color=args.color_components, n_expression=args.expression_components,
+                                 landmark_mapping=args.landmark_mapping, parts=args.parts)
+        for note in result.notes:
+            print(f"note: {note}", file=sys.stderr)
         model_io.write_model(result.model, args.out)
     info = model_io.model_info(model_io.read_model(args.out))
     info.pop("provenance", None)

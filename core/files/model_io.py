@@ -380,13 +380,20 @@ def _write_sub(f, sub, model: PCAModel, points32, cells32, build_time):
 
 def write_model(model: MorphableModel, path) -> None:
     """Write ``model`` to ``path`` atomically in the scalismo-faces writer layout; refused
-    (nothing written) if the mesh or a mean, basis or variance holds NaN or Inf."""
+    (nothing written, an earlier ``path`` left as it was) if the mesh or a mean, basis or variance
+    holds NaN or Inf as the float32 the file stores, or if the file written does not read back
+    (:func:`read_model`: every check a reader makes) — the check runs on the temporary file,
+    before it replaces ``path``."""
     for name, a in [("shape/representer/points", model.points)] + [
             (f"{sub}/model/{dataset}", getattr(getattr(model, sub), part))
             for sub in ("shape", "color", "expression") if getattr(model, sub) is not None
-            for part, dataset in (("mean", "mean"), ("basis", "pcaBasis"), ("variance", "pcaVariance"))]:
-        if not np.isfinite(a).all():
-            raise ModelFileError(path, name, "NaN or Inf in the model to be written (not written)")
+            for part, dataset in (("mean", "mean"), ("basis", "pcaBasis"), ("variance", "pcaVariance"))] + [
+            (f"metadata/parts/{p.name}/{k}", getattr(p, k)) for p in model.parts for k in ("points", "shape", "expression")
+            ] + ([("metadata/uv/coordinates", model.uv[0])] if model.uv is not None else []):
+        with np.errstate(over="ignore", invalid="ignore"):
+            stored = np.asarray(a, np.float32)
+        if not np.isfinite(stored).all():
+            raise ModelFileError(path, name, "NaN or Inf in the model to be written, as float32 (not written)")
     points32 = np.ascontiguousarray(model.points.T, np.float32)
     cells = model.triangles
     if cells.size and cells.max() > np.iinfo(np.int32).max:
@@ -438,6 +445,10 @@ def write_model(model: MorphableModel, path) -> None:
                 g = meta.create_group("uv")
                 g.create_dataset("coordinates", data=np.asarray(model.uv[0], np.float32))
                 g.create_dataset("triangles", data=np.asarray(model.uv[1], np.int32))
+        try:
+            read_model(tmp)
+        except ModelFileError as e:      # named as the file it was to become; that file is untouched
+            raise ModelFileError(path, e.dataset, f"{e.message} (in the model to be written: not written)") from None
 
 
 def model_info(model: MorphableModel) -> dict:

@@ -399,3 +399,60 @@ def test_flame_landmark_embeddings_name_the_ibug_points(tmp_path):
     m = convert(path, landmark_mapping=deca).model
     assert len(m.landmarks) == 68
     assert m.landmarks["center.chin.tip"].vertex == T[full_faces[0, 8], np.argmax(full_bary[0, 8])]
+
+
+def _bfm2009_mat(path, P, T, shape_mean_scale=1.0):
+    from scipy.io import savemat
+    rng = np.random.default_rng(1)
+    U, _ = np.linalg.qr(rng.normal(size=(P.size, 4)))
+    Ut, _ = np.linalg.qr(rng.normal(size=(P.size, 3)))
+    mu = P.reshape(-1, 1) * 1000.0
+    mu[0] *= shape_mean_scale
+    savemat(path, {"shapeMU": mu, "shapePC": U, "shapeEV": np.array([[4000.0], [2000.0], [1000.0], [500.0]]),
+                   "texMU": rng.uniform(80, 200, (P.size, 1)), "texPC": Ut, "texEV": np.array([[20.0], [10.0], [5.0]]),
+                   "tl": (T[:, [0, 2, 1]] + 1).astype(np.float64)})
+
+
+def test_a_failed_convert_leaves_the_earlier_model_and_never_overwrites_its_source(tmp_path, capsys):
+    """A good conversion into keep.h5, then one whose vertex is finite in float64 but not in the
+    file's float32: exit 1 with one line naming the file and dataset, keep.h5 byte for byte as it
+    was; `--out` the source itself is refused before any work, the source untouched."""
+    from momo_prt.commands import main
+    P, T = small_mesh()
+    good, bad = tmp_path / "good.mat", tmp_path / "bad.mat"
+    _bfm2009_mat(good, P, T)
+    _bfm2009_mat(bad, P, T, shape_mean_scale=1e60)
+    out = tmp_path / "keep.h5"
+    assert main(["convert", str(good), "--out", str(out)]) == 0
+    capsys.readouterr()
+    before = out.read_bytes()
+    assert main(["convert", str(bad), "--out", str(out)]) == 1
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("note: ")]
+    assert len(err) == 1 and err[0].startswith(f"error: {out}: shape/representer/points: NaN or Inf"), err
+    assert out.read_bytes() == before and read_model(out).n_vertices == len(P)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mat", "good.mat", "keep.h5"]
+    source = good.read_bytes()
+    assert main(["convert", str(good), "--out", str(good)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is the source" in err[0] and good.read_bytes() == source
+
+
+def test_a_second_convert_into_the_same_out_stops_before_its_work(tmp_path, capsys, monkeypatch):
+    """The output's lock is taken before the conversion: with another live run holding it, convert
+    stops at once with one line (the conversion itself is never started), the earlier file intact."""
+    from momo_prt.commands import main
+    from momo_prt.core import convert as conversions
+    P, T = small_mesh()
+    good = tmp_path / "good.mat"
+    _bfm2009_mat(good, P, T)
+    out = tmp_path / "keep.h5"
+    assert main(["convert", str(good), "--out", str(out)]) == 0
+    before = out.read_bytes()
+    (tmp_path / "keep.h5.lock").write_text(f"{os.getppid()}\n")         # a live process holds it
+    started = []
+    monkeypatch.setattr(conversions, "convert", lambda *a, **k: started.append(a))
+    capsys.readouterr()
+    assert main(["convert", str(good), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "another run" in err[0] and str(os.getppid()) in err[0], err
+    assert started == [] and out.read_bytes() == before

@@ -179,6 +179,45 @@ def test_writes_are_atomic(momo, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["keep.h5"]
 
 
+@pytest.mark.parametrize("edit, field", [
+    (lambda m: m.points.__setitem__((0, 0), 1e60), "shape/representer/points"),            # finite float64, inf float32
+    (lambda m: m.color.mean.__setitem__(0, 1e100), "color/model/mean"),
+    (lambda m: m.shape.variance.__setitem__(0, np.nan), "shape/model/pcaVariance"),
+], ids=["vertex-1e60", "mean-1e100", "variance-nan"])
+def test_a_model_that_cannot_be_stored_leaves_the_earlier_file_intact(momo, tmp_path, edit, field):
+    """Values finite in float64 but not in the float32 the file holds are refused before anything
+    is written, naming the dataset; the earlier file stays byte for byte, no temporary file left."""
+    import copy
+    out = tmp_path / "keep.h5"
+    write_model(momo, out)
+    before = out.read_bytes()
+    bad = copy.deepcopy(momo)
+    edit(bad)
+    with pytest.raises(ModelFileError, match=field) as err:
+        write_model(bad, out)
+    assert str(out) in str(err.value)
+    assert out.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["keep.h5"]
+
+
+def test_a_written_model_that_does_not_read_back_does_not_replace_the_earlier_file(momo, tmp_path, monkeypatch):
+    """The file written is read back (every reader's check) before it replaces the earlier one: a
+    failing read names the file it was to become, and that file is untouched."""
+    import momo_prt.core.files.model_io as mio
+    out = tmp_path / "keep.h5"
+    write_model(momo, out)
+    before = out.read_bytes()
+    real = mio.read_model
+
+    def reads_back_wrong(path):
+        if str(path).endswith(".tmp"):
+            raise ModelFileError(path, "shape/model/pcaBasis", "not orthonormal")
+        return real(path)
+    monkeypatch.setattr(mio, "read_model", reads_back_wrong)
+    with pytest.raises(ModelFileError, match=r"keep\.h5: shape/model/pcaBasis: not orthonormal \(in the model to be written"):
+        write_model(momo, out)
+    assert out.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["keep.h5"]
+
+
 def _rewrite(src, dst, edit):
     shutil.copy(src, dst)
     with h5py.File(dst, "r+") as f:
