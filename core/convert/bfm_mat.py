@@ -18,11 +18,13 @@ Triangles are made counter-clockwise seen from outside (``mesh_checks.outward``)
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 import h5py
 import numpy as np
 
 from ..errors import ModelFileError
+from ..files.limits import check_array
 from ..model.morphable import MorphableModel, PCAModel
 from .common import Conversion, landmarks_at, provenance
 from .ibug68 import named_vertices
@@ -35,19 +37,58 @@ BASEL_LICENCE = ("Basel Face Model: obtained from the University of Basel under 
                  "(faces.dmi.unibas.ch); not redistributable. See the licence you accepted.")
 
 
-def read_mat(path) -> dict:
-    """{name: array} of a MATLAB file (v5/v7 via scipy.io, v7.3 via h5py, arrays as MATLAB shows them)."""
+class MatFile(Mapping):
+    """A MATLAB file's variables, read when asked for (v5/v7 via scipy.io, v7.3 via h5py,
+    transposed to show as MATLAB shows them): a variable is read only when used, and only after
+    its declared size is checked (:func:`core.files.limits.check_array`, as float64: what the
+    converter makes of it)."""
+
+    def __init__(self, path):
+        self.path = path
+        self._cache = {}
+        if h5py.is_hdf5(path):
+            with h5py.File(path, "r") as f:
+                self._shapes = {k: f[k].shape for k in f if isinstance(f[k], h5py.Dataset)}
+            self._h5 = True
+        else:
+            from scipy.io import whosmat
+            try:
+                self._shapes = {name: shape for name, shape, _ in whosmat(path)}
+            except Exception as e:  # noqa: BLE001  (scipy raises several kinds for a broken file)
+                raise ModelFileError(path, "", f"not a readable MATLAB file ({e})") from None
+            self._h5 = False
+
+    def __contains__(self, name):           # without reading it
+        return name in self._shapes
+
+    def __iter__(self):
+        return iter(self._shapes)
+
+    def __len__(self):
+        return len(self._shapes)
+
+    def __getitem__(self, name):
+        if name not in self._cache:
+            check_array(self.path, name, self._shapes[name], np.float64)
+            self._cache[name] = self._read(name)
+        return self._cache[name]
+
+    def _read(self, name):
+        if self._h5:
+            with h5py.File(self.path, "r") as f:
+                return np.asarray(f[name][()]).T
+        from scipy.io import loadmat
+        try:
+            return loadmat(self.path, variable_names=[name])[name]
+        except Exception as e:  # noqa: BLE001
+            raise ModelFileError(self.path, name, f"cannot be read ({e})") from None
+
+
+def read_mat(path) -> MatFile:
+    """The variables of a MATLAB file, each read when used (:class:`MatFile`)."""
     if not os.path.isfile(path):
         raise ModelFileError(path, "", "file not found")
-    if h5py.is_hdf5(path):
-        with h5py.File(path, "r") as f:
-            return {k: np.asarray(f[k][()]).T for k in f if isinstance(f[k], h5py.Dataset)}
-    from scipy.io import loadmat
-    try:
-        data = loadmat(path)
-    except Exception as e:  # noqa: BLE001  (scipy raises several kinds for a broken file)
-        raise ModelFileError(path, "", f"not a readable MATLAB file ({e})") from None
-    return {k: v for k, v in data.items() if not k.startswith("__")}
+    return MatFile(path)
 
 
 def detect(data: dict) -> str | None:

@@ -456,3 +456,79 @@ def test_a_second_convert_into_the_same_out_stops_before_its_work(tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "another run" in err[0] and str(os.getppid()) in err[0], err
     assert started == [] and out.read_bytes() == before
+
+
+HOSTILE_PICKLE_CHILD = r"""
+import pickle, runpy, sys, types
+runpy.run_path(sys.argv[1] + "/cli.py")["load_package"]()
+import numpy as np
+from momo_prt.core.convert import safe_pickle
+
+def sparse(shape, indices, indptr, data):
+    mod = types.ModuleType("scipy.sparse._hostile")
+    cls = type("csr_matrix", (), {"__module__": "scipy.sparse._hostile"})
+    mod.csr_matrix = cls
+    sys.modules[mod.__name__] = mod
+    obj = cls()
+    obj.__dict__.update({"_shape": shape, "indices": np.asarray(indices, np.int32),
+                         "indptr": np.asarray(indptr, np.int32), "data": np.asarray(data, np.float64)})
+    return pickle.dumps({"v_template": obj}, protocol=2)
+
+cases = {
+    "sparse-index-past-the-end": sparse((1, 4), [50_000_000], [0, 1], [1.0]),
+    "sparse-26-GiB": sparse((60000, 60000), [0], [0] + [1] * 60000, [1.0]),
+    "ndarray-8-TiB": b"cnumpy\nndarray\n((I1099511627776\ntp0\ntp1\nR.",
+    "empty-array-protocol-2": pickle.dumps({"x": np.zeros(0)}, protocol=2),
+}
+for name, data in cases.items():
+    try:
+        d = safe_pickle.load(data)
+        v = d["v_template"].array() if "v_template" in d else d["x"]
+        print(name, "loaded", np.asarray(v).shape)
+    except safe_pickle.UnsafePickle as e:
+        print(name, "refused", str(e).splitlines()[0])
+"""
+
+
+def test_hostile_pickles_are_refused_before_memory_is_touched(repo, tmp_path):
+    """In a child process (a regression would crash it, not the suite): a sparse stand-in whose
+    index lies past its columns, one whose shape asks for 26.8 GiB, a pickled ``numpy.ndarray((2**40,))``
+    — each refused with one line naming what it asks for; an empty array written by Python 3 at
+    protocol 2 (its data ``bytes()``) loads."""
+    import subprocess
+    import sys
+    script = tmp_path / "child.py"
+    script.write_text(HOSTILE_PICKLE_CHILD)
+    r = subprocess.run([sys.executable, str(script), str(repo)], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "MOMO_PRT_MAX_ARRAY_BYTES": str(1 << 30)})
+    assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
+    out = dict(line.split(" ", 1) for line in r.stdout.strip().splitlines())
+    assert out["sparse-index-past-the-end"].startswith("refused") and "outside its 4 columns" in out["sparse-index-past-the-end"]
+    assert out["sparse-26-GiB"].startswith("refused") and "26.8 GiB" in out["sparse-26-GiB"]
+    assert out["ndarray-8-TiB"].startswith("refused") and "8.19e+03 GiB" in out["ndarray-8-TiB"]
+    assert out["empty-array-protocol-2"] == "loaded (0,)"
+
+
+def test_a_mat_file_reads_only_the_variables_it_uses_each_within_the_limit(tmp_path):
+    """A v7.3 BFM 2009 file with an extra 10⁵ × 10⁵ dataset it never uses converts (the dataset is
+    never read: h5py allocates nothing for it); the same size in a field it uses is refused with one
+    line naming the field and the limit, before any memory is touched."""
+    P, T = small_mesh()
+    rng = np.random.default_rng(1)
+    U, _ = np.linalg.qr(rng.normal(size=(P.size, 4)))
+    Ut, _ = np.linalg.qr(rng.normal(size=(P.size, 3)))
+    fields = {"shapeMU": P.reshape(-1, 1) * 1000.0, "shapePC": U, "shapeEV": np.array([[4000.0], [2000.0], [1000.0], [500.0]]),
+              "texMU": rng.uniform(80, 200, (P.size, 1)), "texPC": Ut, "texEV": np.array([[20.0], [10.0], [5.0]]),
+              "tl": (T[:, [0, 2, 1]] + 1).astype(np.float64)}
+    path = tmp_path / "v73.mat"
+    with h5py.File(path, "w") as f:
+        for k, v in fields.items():
+            f[k] = np.asarray(v).T
+        f.create_dataset("unused", shape=(100_000, 100_000), dtype="f8")          # 74.5 GiB declared, no data
+    assert path.stat().st_size < 100_000
+    assert convert(path).model.n_vertices == len(P)
+    with h5py.File(path, "a") as f:
+        del f["texEV"]
+        f.create_dataset("texEV", shape=(100_000, 100_000), dtype="f8")
+    with pytest.raises(ModelFileError, match=r"v73.mat: texEV: declares an array of 74.5 GiB .*MOMO_PRT_MAX_ARRAY_BYTES"):
+        convert(path)
