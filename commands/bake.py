@@ -1,11 +1,11 @@
 """`cli.py bake`: bake the SH occlusion transfer of one shape, stored as a transfer model with K = 0."""
 from __future__ import annotations
 
-import json
 import os
 import sys
 
 from .common import bake_arguments, baker, fail, floats, progress_printer
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -48,6 +48,6 @@ def _bake(args):
         os.path.abspath(args.model))
     transfer_model_io.write_transfer_model(tm, args.out)
     ao = transfer.ambient_occlusion(t)
-    print(json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices, "coefficients": t.shape[1],
-                      "ambient_occlusion": {"min": float(ao.min()), "mean": float(ao.mean())}}))
+    print(strict_json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices, "coefficients": t.shape[1],
+                      "ambient_occlusion": {"min": float(ao.min()), "mean": float(ao.mean())}}, "the result"))
     return 0

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
+from ..core.files import strict_json
 
 REGIONS = ("face", "narrow", "head")
 FORMATS = ("ict", "sfm", "bfm2009", "deep3d", "flame")
@@ -64,5 +64,5 @@ def run(args):
     info = model_io.model_info(model_io.read_model(args.out))
     info.pop("provenance", None)
     info["seconds"] = round(time.perf_counter() - t0, 2)
-    print(json.dumps(info))
+    print(strict_json.dumps(info, "the result"))
     return 0

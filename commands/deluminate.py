@@ -1,10 +1,10 @@
 """`cli.py deluminate`: the shadow-free (deluminated) colour model of a model and its transfer model."""
 from __future__ import annotations
 
-import json
 import os
 
 from .common import progress_printer
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -32,6 +32,6 @@ def run(args):
         out = delumination.deluminate(model, tm, args.samples, args.seed, args.floor,
                                       progress=progress_printer("deluminate"), method=args.method)
         model_io.write_model(out, args.out)
-    print(json.dumps({"out": os.path.abspath(args.out), "color_components": out.color.rank,
-                      "mean_albedo_change": float((out.color.mean / model.color.mean - 1).mean())}))
+    print(strict_json.dumps({"out": os.path.abspath(args.out), "color_components": out.color.rank,
+                      "mean_albedo_change": float((out.color.mean / model.color.mean - 1).mean())}, "the result"))
     return 0

@@ -3,12 +3,12 @@ targets) and qualitative (one photo)."""
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from dataclasses import asdict
 
+from ..core.files import strict_json
 from .common import (blender_images, close_client, cluster_arguments, cluster_client, cluster_progress,
                      deferred_interrupt, end_progress_line, fail, progress_printer)
 
@@ -100,8 +100,8 @@ def _quantitative(args, model, delum, tm):
     if note:
         print(f"note: {note}", file=sys.stderr)
     print(quantitative.tutorial_printout(summary), file=sys.stderr)
-    print(json.dumps({"report": os.path.join(where, "report.md"), "seconds": round(time.perf_counter() - t0, 1),
-                      **extra}))
+    print(strict_json.dumps({"report": os.path.join(where, "report.md"), "seconds": round(time.perf_counter() - t0, 1),
+                      **extra}, "the result"))
     return 130 if interrupted() else 0
 
 
@@ -151,6 +151,6 @@ def _qualitative(args, model, delum, tm):
             where, note = outputs.commit()
     if note:
         print(f"note: {note}", file=sys.stderr)
-    print(json.dumps({"report": os.path.join(where, "report.md"),
-                      "seconds": round(time.perf_counter() - t0, 1)}))
+    print(strict_json.dumps({"report": os.path.join(where, "report.md"),
+                      "seconds": round(time.perf_counter() - t0, 1)}, "the result"))
     return 130 if interrupted() else 0

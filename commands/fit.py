@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 
 from ..core.fitting.problem import options
 from .common import blender_images, deferred_interrupt, fail, progress_printer
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -133,7 +133,7 @@ def run(args):
         print(f"note: photo {k} ({paths[k - 1]}): its landmarks are far from what the other photos' face "
               f"explains (landmark error {summary['photos'][k - 1]['landmark_error_px']:.1f} px) — another person, "
               "or wrong landmarks?", file=sys.stderr)
-    print(json.dumps(_printed(where, summary, fit.stopped, uncertainty)))
+    print(strict_json.dumps(_printed(where, summary, fit.stopped, uncertainty), "the result"))
     return 130 if fit.stopped or interrupted() else 0
 
 

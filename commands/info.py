@@ -1,7 +1,7 @@
 """`cli.py info`: a Morphable Model file's summary as JSON."""
 from __future__ import annotations
 
-import json
+from ..core.files import strict_json
 
 
 
@@ -14,5 +14,5 @@ def add_parser(sub):
 def run(args):
     from ..core.files import model_io
     model = model_io.read_model(args.model)
-    print(json.dumps(model_io.model_info(model)))
+    print(strict_json.dumps(model_io.model_info(model), "the result"))
     return 0

@@ -1,10 +1,10 @@
 """`cli.py instance`: a model instance as a binary PLY with vertex colours."""
 from __future__ import annotations
 
-import json
 import os
 
 from .common import fail, floats
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -25,6 +25,6 @@ def run(args):
         fail(f"{args.model}: the model has no expression model (--expression given)")
     inst = model.instance(args.shape or None, args.color or None, expression or None)
     ply.write_ply(args.out, inst.points, inst.triangles, inst.colors)
-    print(json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices,
-                      "triangles": model.n_triangles}))
+    print(strict_json.dumps({"out": os.path.abspath(args.out), "vertices": model.n_vertices,
+                      "triangles": model.n_triangles}, "the result"))
     return 0

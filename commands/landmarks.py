@@ -1,11 +1,11 @@
 """`cli.py landmarks`: landmarks of a photo (``landmarks detect``), named as the model names them."""
 from __future__ import annotations
 
-import json
 import os
 import time
 
 from .common import blender_images, fail
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -53,5 +53,5 @@ def run(args):
         out["model_names_not_detectable"] = sorted(n for n in missing if not n.startswith("ibug68."))
         if any(n.startswith("ibug68.") for n in missing):
             out["model_ibug68_points_not_detectable"] = sum(n.startswith("ibug68.") for n in missing)
-    print(json.dumps(out))
+    print(strict_json.dumps(out, "the result"))
     return 0

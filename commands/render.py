@@ -1,10 +1,10 @@
 """`cli.py render`: render a model with render parameters, locally or with self-shadowing (PRT)."""
 from __future__ import annotations
 
-import json
 import os
 
 from .common import blender_images, fail, floats, size
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -58,5 +58,5 @@ def run(args):
     if args.landmarks_out:
         landmarks.write_tlms(args.landmarks_out, renderer.render_landmarks(params, occlusion=args.landmark_visibility))
         out["landmarks"] = os.path.abspath(args.landmarks_out)
-    print(json.dumps(out))
+    print(strict_json.dumps(out, "the result"))
     return 0

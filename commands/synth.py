@@ -1,8 +1,8 @@
 """`cli.py synth`: write the built-in synthetic face (face.h5 and face_deluminated.h5)."""
 from __future__ import annotations
 
-import json
 import time
+from ..core.files import strict_json
 
 
 
@@ -21,6 +21,6 @@ def run(args):
     baking.require_ray_casting()
     t0 = time.perf_counter()
     paths = synthetic.write_synthetic(args.out, args.level, args.seed, raycast.ambient_occlusion)
-    print(json.dumps({**paths, "level": args.level, "seed": args.seed,
-                      "seconds": round(time.perf_counter() - t0, 3)}))
+    print(strict_json.dumps({**paths, "level": args.level, "seed": args.seed,
+                      "seconds": round(time.perf_counter() - t0, 3)}, "the result"))
     return 0

@@ -1,12 +1,12 @@
 """`cli.py texture`: the photo and de-lit albedo textures of a fit, and the textured face as OBJ + MTL and glTF."""
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 
 from .common import blender_images, deferred_interrupt, fail
+from ..core.files import strict_json
 
 
 def add_parser(sub):
@@ -63,6 +63,6 @@ def run(args):
     paths = {k: os.path.join(out, os.path.relpath(v, outputs.folder)) for k, v in paths.items()}
     if note:
         print(f"note: {note}", file=sys.stderr)
-    print(json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
-                      **result.stats, "seconds": round(time.perf_counter() - t0, 3)}))
+    print(strict_json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
+                      **result.stats, "seconds": round(time.perf_counter() - t0, 3)}, "the result"))
     return 130 if interrupted() else 0

@@ -1,11 +1,11 @@
 """`cli.py transfer-model`: learn the linear transfer model (shape and expression coefficients → transfer)."""
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 
+from ..core.files import strict_json
 from .common import (bake_arguments, baker, close_client, cluster_arguments, cluster_client, cluster_progress, fail,
                      progress_printer)
 
@@ -75,7 +75,7 @@ def _build(args, model):
                         cache_dir=cache, progress=progress_printer("bakes"), jobs=args.jobs,
                         model_file=os.path.abspath(args.model), n_expression=J)
     transfer_model_io.write_transfer_model(tm, args.out)
-    print(json.dumps({"out": os.path.abspath(args.out), "components": K, "expression_components": J, "shapes": M,
+    print(strict_json.dumps({"out": os.path.abspath(args.out), "components": K, "expression_components": J, "shapes": M,
                       "held_out": tm.held_out,
-                      "seconds": round(time.perf_counter() - t0, 2), "cache": cache, **extra}))
+                      "seconds": round(time.perf_counter() - t0, 2), "cache": cache, **extra}, "the result"))
     return 0

@@ -8,7 +8,6 @@ optimiser.
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..detection import detector
+from ..files import strict_json
 from ..files.atomic import atomic_write_text
 from ..files.params_io import read_rps, to_json
 from ..fitting.problem.options import FitOptions
@@ -85,7 +85,7 @@ def run(model, deluminated, transfer_model, target, landmarks, out_dir, iteratio
                                                           "albedo_std", "rhat_warning")}
                                   for name, u in uncertainty.items()}
     summary["wall_seconds"] = time.perf_counter() - t0
-    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    strict_json.write(os.path.join(out_dir, "summary.json"), summary, indent=2)
     text = _report_text(summary, uncertainty, len(fits["prt"][0].landmarks))
     if compare is not None:
         text += _compare_text(summary, getattr(deluminated, "source", "") or "the first model")
@@ -257,7 +257,7 @@ def compare_landmark_sets(model, deluminated, transfer_model, target, sets: dict
             row[f"{fit}_landmark_error_photo_px"] = {ref: landmark_error(r, params, ref_lms)
                                                      for ref, ref_lms in sets.items()}
         table[name] = row
-    atomic_write_text(os.path.join(out_dir, "landmark_sets.json"), json.dumps(table, indent=2) + "\n")
+    strict_json.write(os.path.join(out_dir, "landmark_sets.json"), table, indent=2)
     names = list(sets)
     md = ["# The astronaut fit with detected vs hand-placed landmarks", "",
           f"{iterations} iterations per fit, seed {seed}. Landmark errors in photo pixels (mean distance of the fitted "

@@ -5,11 +5,11 @@ from __future__ import annotations
 import csv
 import html
 import io
-import json
 import os
 
 import numpy as np
 
+from ..files import strict_json
 from ..files.atomic import atomic_path, atomic_write_text
 from ..files.params_io import from_json
 from ..files.png import write_png
@@ -123,7 +123,7 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     doc = {"settings": settings, "wall_seconds": wall_seconds, "summary": summary,
            "targets": [{"index": r["index"], "difference_face": r["difference_face"],
                         "difference_light": r["difference_light"], "seconds": r["seconds"]} for r in results]}
-    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
+    strict_json.write(os.path.join(out_dir, "summary.json"), doc, indent=2)
     images = [target_images(setup, r, out_dir) for r in results]
     plots = box_plots(results, out_dir)
     calibration = summarize_calibration(results)
@@ -131,7 +131,7 @@ def write_report(setup, results, summary, settings, wall_seconds, out_dir, title
     if calibration:
         doc["calibration"] = calibration
         doc["calibration_per_target"] = [{"index": r["index"], **r["calibration"]} for r in results]
-        atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(doc, indent=2) + "\n")
+        strict_json.write(os.path.join(out_dir, "summary.json"), doc, indent=2)
         _write_calibration_csv(results, out_dir)
         cal_plot = calibration_plot(results, out_dir)
     md = [f"# {title}", "", f"{len(results)} targets, {settings['iterations']} iterations, "

@@ -31,6 +31,9 @@ from .options import PCA_EXPRESSIONS, FitOptions
 from .photo_crop import PhotoCrop
 
 
+MIN_TARGET_SIDE = 16      # pixels: a smaller image holds no face to fit (and no image error to report)
+
+
 @dataclass(frozen=True, eq=False)
 class FitSetup:
     model: object                       # MorphableModel (the deluminated one for a PRT fit)
@@ -49,6 +52,9 @@ class FitSetup:
         ``read_transfer_model`` (e.g. Blender's cache, or the models an experiment holds)."""
         if target is None:
             target = read_image(inputs.image)
+        if np.ndim(target) == 3 and min(np.shape(target)[:2]) < MIN_TARGET_SIDE:
+            raise MomoError(f"{inputs.image or 'the target image'}: {np.shape(target)[1]}×{np.shape(target)[0]} "
+                            f"pixels; a fit needs at least {MIN_TARGET_SIDE}×{MIN_TARGET_SIDE}")
         tm = read_transfer_model(inputs.transfer_model) if inputs.transfer_model else None
         init = read_rps(inputs.init) if inputs.init else None
         return cls(read_model(inputs.model), target, inputs.read_landmarks(), inputs.options, tm, init)
@@ -57,6 +63,9 @@ class FitSetup:
         t = np.asarray(self.target, np.float64)
         if t.ndim != 3 or t.shape[2] not in (3, 4):
             raise MomoError(f"target image must be (H, W, 3|4), got {t.shape}")
+        if min(t.shape[:2]) < MIN_TARGET_SIDE:
+            raise MomoError(f"target image is {t.shape[1]}×{t.shape[0]} pixels; a fit needs at least "
+                            f"{MIN_TARGET_SIDE}×{MIN_TARGET_SIDE}")
         if t.shape[2] == 3:
             t = np.concatenate([t, np.ones(t.shape[:2] + (1,))], 2)
         # a landmark no pose explains is dropped before it can stretch the crop or drag the pose

@@ -13,12 +13,12 @@ through the caller's PNG writer (Blender's image API, or Pillow in the experimen
 from __future__ import annotations
 
 import csv
-import json
 import os
 
 import numpy as np
 
-from ...files.atomic import atomic_path, atomic_write_text
+from ...files import strict_json
+from ...files.atomic import atomic_path
 from ...files.params_io import write_rps
 from ...uncertainty import posterior
 from ..pipeline.results import Sample
@@ -76,7 +76,7 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     if truth is not None:
         summary["ground_truth_errors"] = ground_truth_errors(setup.renderer, best, setup.to_fitting_image(truth),
                                                              target)
-    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    strict_json.write(os.path.join(out_dir, "summary.json"), summary, indent=2)
     return summary
 
 
@@ -144,7 +144,7 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
            **summary.as_dict()}
     if truth is not None:
         out["calibration"] = posterior.calibration(setup.model, summary, setup.to_fitting_image(truth))
-    atomic_write_text(os.path.join(out_dir, "uncertainty.json"), json.dumps(out, indent=2) + "\n")
+    strict_json.write(os.path.join(out_dir, "uncertainty.json"), out, indent=2)
     return out
 
 
@@ -175,7 +175,7 @@ def write_photos_outputs(out_dir, problem, best, write_png, *, model_uri="", ima
     write_png(os.path.join(out_dir, "compare.png"), np.concatenate(padded, axis=0))
     identity = {"modelURI": model_uri, "shape": list(best[0].momo.shape), "color": list(best[0].momo.color),
                 "photos": len(best)}
-    atomic_write_text(os.path.join(out_dir, "identity.json"), json.dumps(identity, indent=1) + "\n")
+    strict_json.write(os.path.join(out_dir, "identity.json"), identity, indent=1)
     if trace is not None:
         write_trace(os.path.join(out_dir, "trace.csv"), trace, TRACE_COLUMNS)
     uncertainty = None
@@ -190,5 +190,5 @@ def write_photos_outputs(out_dir, problem, best, write_png, *, model_uri="", ima
                "avgImageError": float(np.mean([p["avgImageError"] for p in photos])),
                "inconsistent_photos": [k + 1 for k in inconsistent],
                "samples": uncertainty["samples"] if uncertainty else 0, **(extra or {})}
-    atomic_write_text(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    strict_json.write(os.path.join(out_dir, "summary.json"), summary, indent=2)
     return summary, uncertainty
