@@ -107,7 +107,9 @@ def run(args):
     absolute = [os.path.abspath(i) for i in paths]
     with OutputSet(args.out, "fit", options.as_dict(problem.options), model=model,
                    inputs={"model": os.path.abspath(args.model), **({"images": absolute} if several
-                                                                    else {"image": absolute[0]})},
+                                                                    else {"image": absolute[0]}),
+                           **{k: os.path.abspath(v) for k, v in (("init", args.init),
+                                                                 ("ground_truth", args.ground_truth)) if v}},
                    need_bytes=fit_outputs.estimated_bytes(problem, args.chains)) as outputs:
         with fit_run.stop_on_interrupt(fit):
             result = fit.run(_progress(problem.options.chain_iterations * len(problem)))

@@ -113,6 +113,33 @@ def is_ours(folder) -> bool:
     return all(n in KNOWN_FILES or (n.startswith(".") and n.endswith(".tmp")) for n in names)
 
 
+def neighbours(out) -> tuple:
+    """The paths beside ``out`` a commit may replace: ``<out>.previous`` and ``<out>.interrupted``."""
+    return out + ".previous", out + ".interrupted"
+
+
+def check_neighbour(path) -> None:
+    """Refuse (one line) where ``path`` — a neighbour a commit would remove or replace — exists and
+    is not a set folder of this project: a file, a symlink, or a folder holding anything else."""
+    if not os.path.lexists(path):
+        return
+    if os.path.islink(path) or not os.path.isdir(path) or not is_ours(path):
+        kind = ("a symlink" if os.path.islink(path) else "a folder holding files this project did not write"
+                if os.path.isdir(path) else "a file")
+        raise OutputSetError(f"{path}: is {kind}; the set beside it would replace it — move it away or choose "
+                             "another --out")
+
+
+def _within(path, folders) -> str | None:
+    """The one of ``folders`` that ``path`` lies in (after resolving links), or None."""
+    real = os.path.realpath(path)
+    for folder in folders:
+        top = os.path.realpath(folder)
+        if real == top or real.startswith(top.rstrip(os.sep) + os.sep):
+            return folder
+    return None
+
+
 def _target(out) -> str:
     out = os.path.abspath(os.fspath(out))
     return os.path.realpath(out) if os.path.islink(out) else out
@@ -146,6 +173,7 @@ def recover(out) -> None:
             shutil.rmtree(staging, ignore_errors=True)
         elif m.get("pid") != spid and placed and placed.get("pid") == spid:
             previous = out + ".previous"            # the displaced old set
+            check_neighbour(previous)
             shutil.rmtree(previous, ignore_errors=True)
             replace(staging, previous)
         else:
@@ -156,6 +184,8 @@ def _place(staging, out, shown):
     """Put the complete set ``staging`` in place at ``out`` (the module docstring's rules); returns
     (where it went, a note or None). ``shown``: ``out`` as the user named it."""
     m = read_manifest(staging) or {}
+    for neighbour in neighbours(out):               # every path it may replace checked before any is
+        check_neighbour(neighbour)
     if m.get("interrupted") and os.path.isdir(out) and is_complete(out):
         target = out + ".interrupted"
         shutil.rmtree(target, ignore_errors=True)
@@ -273,6 +303,13 @@ class OutputSet:
         if os.path.isdir(self.out) and not is_ours(self.out):
             raise OutputSetError(f"{self.requested}: holds files this command did not write; its results go into "
                                  "a folder of their own — give a new or empty folder as --out")
+        for neighbour in neighbours(self.out):
+            check_neighbour(neighbour)
+        for path in self._input_paths():
+            folder = _within(path, neighbours(self.out))
+            if folder is not None:
+                raise OutputSetError(f"{path}: lies in {folder}, which this run's result would replace; copy it "
+                                     "elsewhere first or choose another --out")
         try:
             os.makedirs(parent, exist_ok=True)
             recover(self.out)
@@ -293,6 +330,12 @@ class OutputSet:
             self._release()
             raise OutputSetError(f"{self.folder}: cannot create the staging folder ({e.strerror or e})") from None
         return self
+
+    def _input_paths(self):
+        for value in self.inputs.values():
+            for path in (value if isinstance(value, (list, tuple)) else [value]):
+                if isinstance(path, str) and path:
+                    yield path
 
     def _start_partial(self):
         """The resumable run's folder: kept from an earlier run, else new — seeded with a copy of

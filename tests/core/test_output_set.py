@@ -286,3 +286,66 @@ def test_a_set_is_checked_before_it_is_put_in_place_and_space_before_the_work(tm
     with pytest.raises(OutputSetError, match=r": 5.0 MB free, this run writes about 12.0 MB"):
         OutputSet(tmp_path / "G", "fit", need_bytes=12_000_000).__enter__()
     assert sorted(os.listdir(tmp_path)) == ["F"]                  # no lock left behind
+
+
+@pytest.mark.parametrize("kind", ["file", "symlink", "user-folder"])
+@pytest.mark.parametrize("neighbour", ["previous", "interrupted"])
+def test_a_neighbour_that_is_not_ours_is_refused_at_the_start_and_never_removed(tmp_path, kind, neighbour):
+    """``<out>.previous`` / ``<out>.interrupted`` as an ordinary file, a symlink or a folder of the
+    user's own files: the run is refused before it writes anything, naming the path; the neighbour
+    and the earlier set stay as they were."""
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"trace.csv": "complete"})
+        s.commit()
+    path = tmp_path / f"F.{neighbour}"
+    if kind == "file":
+        path.write_text("mine")
+    elif kind == "symlink":
+        (tmp_path / "elsewhere").mkdir()
+        path.symlink_to(tmp_path / "elsewhere")
+    else:
+        path.mkdir()
+        (path / "thesis.tex").write_text("mine")
+    with pytest.raises(OutputSetError, match=rf"F\.{neighbour}: is a"):
+        with OutputSet(out, "fit"):
+            pass
+    assert (out / "trace.csv").read_text() == "complete"
+    assert (path / "thesis.tex").read_text() == "mine" if kind == "user-folder" else os.path.lexists(path)
+    assert not [p for p in os.listdir(tmp_path) if ".staging-" in p or p.endswith(".lock")]
+
+
+def test_a_neighbour_changed_during_the_run_stops_the_commit_before_anything_moves(tmp_path):
+    """A file put at ``<out>.previous`` while the run writes: the commit refuses before the swap —
+    never a failure reported after the new set is in place — and the earlier set stays."""
+    out = tmp_path / "F"
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"trace.csv": "old"})
+        s.commit()
+    with OutputSet(out, "fit") as s:
+        _write(s, **{"trace.csv": "new"})
+        (tmp_path / "F.previous").write_text("appeared")
+        with pytest.raises(OutputSetError, match=r"F\.previous: is a file"):
+            s.commit()
+    assert (out / "trace.csv").read_text() == "old" and (tmp_path / "F.previous").read_text() == "appeared"
+
+
+def test_an_input_inside_a_folder_the_commit_would_replace_is_refused(tmp_path):
+    """An input of the run lying in ``<out>.previous`` (which a commit replaces) is refused at the
+    start, naming it; an input inside ``<out>`` itself is allowed (the commit keeps it, as .previous)."""
+    out = tmp_path / "F"
+    for _ in range(2):                                  # F and F.previous, both sets
+        with OutputSet(out, "fit") as s:
+            _write(s, **{"trace.csv": "t"})
+            s.commit()
+    (out / "fit.rps").write_text("{}")                  # stand-ins for a fit's files (never read here)
+    (tmp_path / "F.previous" / "fit.rps").write_text("{}")
+    fit = tmp_path / "F.previous" / "fit.rps"
+    with pytest.raises(OutputSetError, match=r"F\.previous/fit\.rps: lies in .*F\.previous, which this run's result"):
+        with OutputSet(out, "texture", inputs={"fit": [str(out / "fit.rps"), str(fit)]}):
+            pass
+    assert fit.exists()
+    with OutputSet(out, "texture", inputs={"fit": str(out / "fit.rps")}) as s:
+        _write(s, **{"face.obj": "o"})
+        s.commit()
+    assert (tmp_path / "F.previous" / "fit.rps").read_text() == "{}"      # the input, kept with its set
