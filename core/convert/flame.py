@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ModelFileError
 from ..model.morphable import MorphableModel, PCAModel
-from ..model.smooth_color import smooth_color_model
+from ..model.smooth_color import prior_record, smooth_color_model
 from . import safe_pickle
 from .common import Conversion, landmarks_at, provenance
 from .ibug68 import named_vertices
@@ -130,7 +130,7 @@ def convert(source, n_shape=None, n_expression=None, n_color: int = 40, landmark
     options = {"shape_components": shape.rank, "expressions": expression.rank if expression else 0,
                "color_components": color.rank}
     record = provenance("flame", path, [path] + ([landmark_mapping] if landmark_mapping else []), options, "m",
-                        {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none"})
+                        {**prior_record()})
     named, notes = {}, []
     if landmark_mapping:
         ibug, faces, bary = read_embedding(landmark_mapping)

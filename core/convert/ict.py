@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import ModelFileError
 from ..model.morphable import ModelPart, MorphableModel, PCAModel
-from ..model.smooth_color import smooth_color_model
+from ..model.smooth_color import prior_record, smooth_color_model
 from .common import Conversion, landmarks_at, need_file, provenance
 from .ibug68 import named_vertices
 from .obj import read_obj, read_obj_points
@@ -178,7 +178,7 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
                "expressions": len(expression.names) if expression is not None else 0, "color_components": color.rank}
     record = provenance("ict", folder, [os.path.join(folder, NEUTRAL), os.path.join(folder, INDICES)] + files
                         + expr_files, options, "cm",
-                        {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none",
+                        {**prior_record(),
                          "licence_name": "MIT", "copyright": "2020 USC Institute for Creative Technologies"})
     uv = None
     if len(mesh.uvs) and (mesh.triangle_uvs[keep] >= 0).all():

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ModelFileError
 from ..model.morphable import MorphableModel, PCAModel
-from ..model.smooth_color import smooth_color_model
+from ..model.smooth_color import prior_record, smooth_color_model
 from .common import Conversion, landmarks_at, provenance
 from .ibug68 import named_vertices
 
@@ -168,7 +168,7 @@ def convert(source, blendshapes=None, mapping=None, n_shape=None, n_color: int =
     options = {"shape_components": int(ev.size), "expressions": expression.rank if expression else 0,
                "color_components": color.rank}
     record = provenance("sfm", path, files, options, "mm",
-                        {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none",
+                        {**prior_record(),
                          "licence_name": "non-commercial (Surrey Face Model)"})
     model = MorphableModel(points, tris, shape, color, expression, landmarks_at(points, named),
                            versions={"shape": "0.9", "color": "0.9", "expression": "0.9"},

@@ -16,6 +16,11 @@ surface, in the PCA layout every model has:
 The modes are joined and re-diagonalised (an SVD of their displacement columns), so the basis is
 orthonormal in the vertex-interleaved layout and the variances are exact; ``n_components`` keeps
 the largest. The photo texture (``texture``) then supplies detail the prior does not have.
+
+Reproducible: the same mesh gives the same model, bit for bit — the eigensolver starts from a
+fixed vector (ARPACK's default start is random) and every eigenvector and basis column is given
+the sign that makes its largest entry positive (:data:`SOLVER`, recorded in a converted model's
+provenance).
 """
 from __future__ import annotations
 
@@ -30,6 +35,23 @@ SKIN_ALBEDO = np.array([0.66, 0.47, 0.38])
 BRIGHTNESS_SDEV = 0.075          # relative to the mean
 WARMTH = np.array([0.025, 0.0, -0.025])
 NOISE_VARIANCE = 1e-6
+SOLVER = ("scipy.sparse.linalg.eigsh, shift-invert at -1e-8·max|L_ii|, start vector all ones; "
+          "eigenvectors and SVD columns signed so that their largest entry is positive")
+
+
+def canonical_signs(columns: np.ndarray) -> np.ndarray:
+    """``columns`` (n, k) with each column's sign chosen so that its entry of largest magnitude
+    (the first such) is positive: an eigen- or singular vector's sign is arbitrary."""
+    if columns.size == 0:
+        return columns
+    peaks = columns[np.argmax(np.abs(columns), axis=0), np.arange(columns.shape[1])]
+    return columns * np.where(peaks < 0, -1.0, 1.0)
+
+
+def prior_record(length: float = 25.0, sdev: float = 0.04, n_functions: int = 40) -> dict:
+    """What a converted model's provenance records of its colour prior: the model and its solver."""
+    return {"color_model": "smooth albedo prior (core/model/smooth_color.py); the source has none",
+            "color_prior": {"length_mm": length, "sdev": sdev, "functions": n_functions, "solver": SOLVER}}
 
 
 def cotangent_laplacian(points, triangles):
@@ -67,10 +89,10 @@ def surface_eigenfunctions(points, triangles, k: int):
     Lu = L[idx][:, idx]
     M = sparse.diags(areas[idx])
     shift = -1e-8 * float(abs(Lu.diagonal()).max())
-    lam, phi_u = eigsh(Lu, k=k, M=M, sigma=shift, which="LM")
-    order = np.argsort(lam)
+    lam, phi_u = eigsh(Lu, k=k, M=M, sigma=shift, which="LM", v0=np.ones(len(idx)))
+    order = np.argsort(lam, kind="stable")
     phi = np.zeros((len(points), k))
-    phi[idx] = phi_u[:, order]
+    phi[idx] = canonical_signs(phi_u[:, order])
     return np.maximum(lam[order], 0.0), phi, areas
 
 
@@ -91,4 +113,4 @@ def smooth_color_model(points, triangles, n_components: int = 40, length: float 
     D = np.stack(columns, axis=1)
     U, s, _ = np.linalg.svd(D, full_matrices=False)
     keep = min(n_components, int((s > 1e-9 * s[0]).sum()))
-    return PCAModel(np.tile(SKIN_ALBEDO, n), U[:, :keep], s[:keep] ** 2, NOISE_VARIANCE)
+    return PCAModel(np.tile(SKIN_ALBEDO, n), canonical_signs(U[:, :keep]), s[:keep] ** 2, NOISE_VARIANCE)
