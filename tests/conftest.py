@@ -161,7 +161,7 @@ def repo():
     return REPO
 
 
-def run_cli(python, *args, cwd=None, timeout=300):
+def run_cli(python, *args, cwd=None, timeout=1800):     # a safety net against a hang, never what is checked
     """Run ``python cli.py ARGS`` and return the CompletedProcess (text mode)."""
     import subprocess
     return subprocess.run([str(python), str(REPO / "cli.py"), *map(str, args)], capture_output=True,

@@ -164,10 +164,15 @@ def test_a_kill_at_any_moment_leaves_a_complete_set_and_ctrl_c_keeps_the_finishe
     check()
     assert not [f for f in os.listdir(tmp_path) if ".staging-" in f or f.endswith(".lock")]
     finished = (out / "fit.rps").read_bytes()
-    p = subprocess.Popen(cmd + ["--iterations", "1000000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)
+    p = subprocess.Popen(cmd + ["--iterations", "1000000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seen = b""                        # Ctrl-C once the image chain runs (its progress line), however slow the start
+    while b"fit: " not in seen:
+        chunk = p.stderr.read1(4096)
+        assert chunk, seen.decode(errors="replace")
+        seen += chunk
     p.send_signal(signal.SIGINT)
-    stdout, stderr = p.communicate(timeout=120)
+    stdout, rest = p.communicate(timeout=1800)     # a safety net against a hang
+    stdout, stderr = stdout.decode(), (seen + rest).decode()
     assert p.returncode == 130 and "complete result" in stderr
     assert (out / "fit.rps").read_bytes() == finished and is_complete(out)
     assert json.loads(stdout)["out"] == str(out) + ".interrupted"

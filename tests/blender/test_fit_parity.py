@@ -67,7 +67,7 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
     for side in ("operator", "core"):
         r = subprocess.run([sys.executable, str(HERE / "fit_in_fresh_process.py"), side, synthetic_low["face"],
                             str(image), str(lms), str(tmp_path / side), json.dumps(values)],
-                           capture_output=True, text=True, timeout=300)
+                           capture_output=True, text=True, timeout=1800)
         assert r.returncode == 0, r.stdout + r.stderr
         results[side] = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("RESULT "))[7:])
     assert results["operator"]["inputs"]["options"] == as_dict(FitOptions(**values))
@@ -102,7 +102,7 @@ def test_several_photos_the_cli_the_operator_and_core_run_the_same_fit(cli, synt
     for side in ("operator", "core"):
         r = subprocess.run([sys.executable, str(HERE / "fit_in_fresh_process.py"), side, synthetic_low["face"],
                             "|".join(str(i) for i, _ in photos), "|".join(str(t) for _, t in photos),
-                            str(tmp_path / side), json.dumps(values)], capture_output=True, text=True, timeout=300)
+                            str(tmp_path / side), json.dumps(values)], capture_output=True, text=True, timeout=1800)
         assert r.returncode == 0, r.stdout + r.stderr
         result = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("RESULT "))[7:])
         fits[side] = [numbers_of(d) for d in result["photos"]]

@@ -22,7 +22,7 @@ from momo_prt.core.worker.client import Worker, WorkerStartError, python_executa
 from momo_prt.core.steps import run_steps
 
 
-def drain(worker, timeout=60):
+def drain(worker, timeout=600):          # a safety net: a hung worker, never what is checked
     out, deadline = [], time.monotonic() + timeout
     while not worker.ended:
         assert time.monotonic() < deadline, f"no terminal message in {timeout} s: {out[-3:]}"
@@ -92,7 +92,7 @@ def test_the_worker_priority_follows_the_niceness_setting(monkeypatch):
             w.stop(timeout=1.0)
 
 
-def drain_until(w, cond, timeout=30):
+def drain_until(w, cond, timeout=600):
     out, deadline = [], time.monotonic() + timeout
     while not any(cond(m) for m in out):
         assert time.monotonic() < deadline and not w.ended, out
@@ -196,7 +196,7 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     inputs = FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in lms], options)
     args = {"photos": [{"inputs": inputs.as_dict(), "target": target}]}
     w = Worker("fit", args, interval=0.02)
-    msgs = drain(w, timeout=120)
+    msgs = drain(w)
     assert msgs[-1][0] == "result", msgs[-1]
     there = msgs[-1][1]
     assert there == here                 # same seed, same inputs: the same chain to the last bit
@@ -292,7 +292,7 @@ def test_a_joint_fit_in_a_worker_equals_the_joint_fit_in_this_process(fit_inputs
     here = run_steps(fit_progress(setups))
     photos = [{"inputs": FitInputs(path, "", [(lm.name, lm.point, lm.visible) for lm in ls], options).as_dict(),
                "target": t} for ls, t in ((lms, target), (lms2, mirrored))]
-    msgs = drain(Worker("fit", {"photos": photos}, interval=0.02), timeout=120)
+    msgs = drain(Worker("fit", {"photos": photos}, interval=0.02))
     assert msgs[-1][0] == "result", msgs[-1]
     there = msgs[-1][1]
     assert there == here and len(there["best"]) == 2 and "inconsistent" in there
