@@ -54,17 +54,22 @@ def _numbers(path, lines, tag, columns):
     return a
 
 
+def _records(lines, tag: bytes):
+    """The lines of one record type: its tag followed by any white space (spaces or tabs)."""
+    return [l for l in lines if l.startswith(tag) and len(l) > len(tag) and l[len(tag):len(tag) + 1].isspace()]
+
+
 def read_obj_points(path) -> np.ndarray:
     """Only the vertex positions (N, 3) — what a morph target file adds to a shared topology."""
     lines = _read_lines(path)
-    return _numbers(path, [l for l in lines if l.startswith(b"v ")], "v", 3)
+    return _numbers(path, _records(lines, b"v"), "v", 3)
 
 
 def read_obj(path) -> ObjMesh:
     lines = _read_lines(path)
-    points = _numbers(path, [l for l in lines if l.startswith(b"v ")], "v", 3)
-    uvs = _numbers(path, [l for l in lines if l.startswith(b"vt ")], "vt", 2)
-    faces = [l.split()[1:] for l in lines if l.startswith(b"f ")]
+    points = _numbers(path, _records(lines, b"v"), "v", 3)
+    uvs = _numbers(path, _records(lines, b"vt"), "vt", 2)
+    faces = [l.split()[1:] for l in _records(lines, b"f")]
     if not faces:
         raise ModelFileError(path, "'f' records", "the file has no faces")
     n, t = len(points), len(uvs)
@@ -85,9 +90,10 @@ def read_obj(path) -> ObjMesh:
     tv = np.array(tri_v, np.int64)
     tt = np.array(tri_t, np.int64)
     tv = np.where(tv < 0, tv + n, tv - 1)
+    given = tt != 0
     tt = np.where(tt < 0, tt + t, tt - 1)      # 0 (absent) → −1
     if tv.min() < 0 or tv.max() >= n:
         raise ModelFileError(path, "'f' records", f"vertex index out of range 1…{n}")
-    if tt.max() >= t:
-        raise ModelFileError(path, "'f' records", f"texture-coordinate index out of range 1…{t}")
+    if tt.max() >= t or (given & (tt < 0)).any():
+        raise ModelFileError(path, "'f' records", f"texture-coordinate index out of range 1…{t} (or −{t}…−1)")
     return ObjMesh(points, tv, uvs, tt, np.array(poly, np.int64))

@@ -20,6 +20,7 @@ def parse_tlms(text: str, dim: int, source: str = "<text>") -> list[TLMSLandmark
     if dim not in (2, 3):
         raise ValueError("dim must be 2 or 3")
     out, first = [], {}
+    text = text.removeprefix("\ufeff")              # a UTF-8 byte-order mark is not part of the first name
     for lineno, line in enumerate(text.splitlines(), 1):
         fields = line.split()
         if not fields:

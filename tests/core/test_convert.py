@@ -532,3 +532,17 @@ def test_a_mat_file_reads_only_the_variables_it_uses_each_within_the_limit(tmp_p
         f.create_dataset("texEV", shape=(100_000, 100_000), dtype="f8")
     with pytest.raises(ModelFileError, match=r"v73.mat: texEV: declares an array of 74.5 GiB .*MOMO_PRT_MAX_ARRAY_BYTES"):
         convert(path)
+
+
+def test_obj_records_separated_by_tabs_read_and_a_bad_texture_index_is_an_error(tmp_path):
+    """`v\\tx\\ty\\tz` lines are vertices (were read as none); a `vt` index beyond the file's (e.g.
+    −99999) is an error naming the records, not a UV layout silently dropped."""
+    from momo_prt.core.convert.obj import read_obj
+    good = tmp_path / "tabs.obj"
+    good.write_text("v\t0 0 0\nv\t1 0 0\nv 0 1 0\nvt\t0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    mesh = read_obj(good)
+    assert mesh.points.shape == (3, 3) and len(mesh.uvs) == 3 and (mesh.triangle_uvs >= 0).all()
+    bad = tmp_path / "vt.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/-99999 2/1 3/1\n")
+    with pytest.raises(ModelFileError, match=r"vt.obj: 'f' records: texture-coordinate index out of range"):
+        read_obj(bad)

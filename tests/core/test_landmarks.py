@@ -45,3 +45,12 @@ def test_nearest_vertex_matching_with_tolerance():
     query = pts[[3, 77]] + 1e-7
     idx, ok, dist = match_to_vertices(pts, np.vstack([query, [[50.0, 0, 0]]]), 1e-4)
     assert list(idx[:2]) == [3, 77] and list(ok) == [True, True, False]
+
+
+def test_a_byte_order_mark_does_not_take_the_first_landmark(tmp_path):
+    """A TLMS saved by an editor with a UTF-8 byte-order mark keeps its first landmark's name."""
+    from momo_prt.core.files.landmarks import read_tlms
+    path = tmp_path / "bom.tlms"
+    path.write_bytes("\ufeffcenter.nose.tip 1 10 20\nleft.eye.corner_outer 1 30 40\n".encode("utf-8"))
+    names = [lm.name for lm in read_tlms(path, 2)]
+    assert names == ["center.nose.tip", "left.eye.corner_outer"]
