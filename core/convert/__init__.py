@@ -65,6 +65,10 @@ def convert(source, format: str | None = None, *, region: str = "face", n_shape=
         return sfm.convert(source, mapping=landmark_mapping, n_shape=n_shape, **colour)
     if fmt in ("bfm2009", "deep3d"):
         from . import bfm_mat
+        found = bfm_mat.detect(bfm_mat.read_mat(os.fspath(source)))
+        if format is not None and found != fmt:
+            raise ModelFileError(os.fspath(source), "", f"--format {fmt} given, but the file holds "
+                                 + (f"a {found} model" if found else "neither a BFM 2009 nor a Deep3D model"))
         return bfm_mat.convert(source, landmark_mapping, n_shape, n_color, n_expression)
     from . import flame
     return flame.convert(source, n_shape, n_expression, landmark_mapping=landmark_mapping, **colour)

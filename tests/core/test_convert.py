@@ -546,3 +546,14 @@ def test_obj_records_separated_by_tabs_read_and_a_bad_texture_index_is_an_error(
     bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/-99999 2/1 3/1\n")
     with pytest.raises(ModelFileError, match=r"vt.obj: 'f' records: texture-coordinate index out of range"):
         read_obj(bad)
+
+
+def test_a_format_given_that_the_file_does_not_hold_is_refused(tmp_path):
+    """`--format deep3d` on a BFM 2009 file (or the other way round) is refused naming what the file
+    holds, not silently converted as the format it really is."""
+    P, T = small_mesh()
+    path = tmp_path / "bfm.mat"
+    _bfm2009_mat(path, P, T)
+    assert convert(path, "bfm2009").model.n_vertices == len(P)
+    with pytest.raises(ModelFileError, match=r"bfm.mat: --format deep3d given, but the file holds a bfm2009 model"):
+        convert(path, "deep3d")
