@@ -27,7 +27,7 @@ from ..errors import ModelFileError
 from ..files.limits import check_array
 from ..model.morphable import MorphableModel, PCAModel
 from .common import Conversion, landmarks_at, provenance
-from .ibug68 import named_vertices
+from .ibug68 import named_vertices, named_vertices_in
 from .mesh_checks import outward
 from .sfm import read_ibug_mapping
 
@@ -158,7 +158,7 @@ def convert(source, mapping=None, n_shape=None, n_color=None, n_expression=None)
         shape = PCAModel(mean, pc, ev ** 2)
         color = PCAModel(tmu, tpc, tev ** 2)
         tris = _triangles(path, data, "tl", n3 // 3)
-        named = named_vertices(read_ibug_mapping(mapping)) if mapping else {}
+        named = named_vertices_in(read_ibug_mapping(mapping), n3 // 3, mapping, notes) if mapping else {}
         if not mapping:
             notes.append("no landmark mapping given (--landmark-mapping ibug_to_bfm2009.txt): the model has no landmarks")
         units = "µm"

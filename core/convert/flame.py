@@ -27,7 +27,7 @@ from ..model.morphable import MorphableModel, PCAModel
 from ..model.smooth_color import prior_record, smooth_color_model
 from . import safe_pickle
 from .common import Conversion, landmarks_at, provenance
-from .ibug68 import named_vertices
+from .ibug68 import named_vertices_in
 from .mesh_checks import outward
 
 LICENCE = ("FLAME: obtained from flame.is.tue.mpg.de under its licence (non-commercial scientific research "
@@ -137,7 +137,7 @@ def convert(source, n_shape=None, n_expression=None, n_color: int = 40, landmark
         if faces.min() < 0 or faces.max() >= len(f):
             raise ModelFileError(landmark_mapping, "", f"triangle index out of range 0…{len(f) - 1}")
         corner = f[faces, np.argmax(bary, axis=1)]          # the source's f: the orientation does not matter
-        named = named_vertices(dict(zip(ibug.tolist(), corner.tolist())))
+        named = named_vertices_in(dict(zip(ibug.tolist(), corner.tolist())), len(points), landmark_mapping, notes)
     else:
         notes.append("no landmark embedding given (--landmark-mapping flame_static_embedding.pkl or DECA's "
                      "landmark_embedding.npy): the model has no landmarks")

@@ -47,7 +47,21 @@ def ibug68_name(point: int) -> str:
 def named_vertices(vertex_of_point) -> dict:
     """{name: vertex} from a sequence or mapping iBUG point → vertex index (missing points skipped)."""
     items = vertex_of_point.items() if hasattr(vertex_of_point, "items") else enumerate(vertex_of_point)
-    return {ibug68_name(int(k)): int(v) for k, v in items if v is not None}
+    return {ibug68_name(int(k)): int(v) for k, v in items if v is not None and 0 <= int(k) < 68}
 
 
-__all__ = ["IBUG68_TO_BFM", "ibug68_name", "named_vertices"]
+def named_vertices_in(vertex_of_point, n: int, source, notes: list, usable=None) -> dict:
+    """:func:`named_vertices` of the mapping read from ``source``, keeping the vertices of the mesh
+    (0 ≤ v < ``n``, and in ``usable`` where given: the kept region's); the others are left out
+    with a note naming them (never silently)."""
+    named = named_vertices(vertex_of_point)
+    kept = {k: v for k, v in named.items() if 0 <= v < n and (usable is None or v in usable)}
+    dropped = sorted(set(named) - set(kept))
+    if dropped:
+        notes.append(f"{source}: {len(dropped)} landmark{'s' if len(dropped) > 1 else ''} "
+                     f"({', '.join(dropped[:4])}{', …' if len(dropped) > 4 else ''}) map to vertices outside the "
+                     f"mesh (0…{n - 1}){' or its region' if usable is not None else ''}: left out")
+    return kept
+
+
+__all__ = ["IBUG68_TO_BFM", "ibug68_name", "named_vertices", "named_vertices_in"]

@@ -36,7 +36,7 @@ from ..errors import ModelFileError
 from ..model.morphable import ModelPart, MorphableModel, PCAModel
 from ..model.smooth_color import prior_record, smooth_color_model
 from .common import Conversion, landmarks_at, need_file, provenance
-from .ibug68 import named_vertices
+from .ibug68 import named_vertices_in
 from .obj import read_obj, read_obj_points
 
 CM = 10.0                                   # mm per source unit
@@ -169,7 +169,7 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
 
     color = smooth_color_model(points, triangles, n_color)
     used = set(np.unique(triangles).tolist())
-    named = {k: v for k, v in named_vertices(lm).items() if v < n and v in used}
+    named = named_vertices_in(lm, n, os.path.join(folder, INDICES), notes, used)
     licence_path = os.path.join(folder, "LICENSE")
     licence = open(licence_path, encoding="utf-8", errors="replace").read() if os.path.isfile(licence_path) else ""
     if not licence:

@@ -26,7 +26,7 @@ from ..errors import ModelFileError
 from ..model.morphable import MorphableModel, PCAModel
 from ..model.smooth_color import prior_record, smooth_color_model
 from .common import Conversion, landmarks_at, provenance
-from .ibug68 import named_vertices
+from .ibug68 import named_vertices_in
 
 LICENCE = ("The Surrey Face Model (share/sfm_shape_3448.bin of github.com/patrikhuber/eos) is free for use "
            "for non-commercial purposes. For commercial purposes and to obtain other model resolutions, see "
@@ -122,11 +122,15 @@ def read_ibug_mapping(path) -> dict:
     """eos's TOML mapping (``N = vertex`` lines under ``[landmark_mappings]``, N 1-based) →
     {0-based iBUG point: vertex}."""
     out = {}
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            m = re.match(r"\s*(\d+)\s*=\s*(\d+)", line.split("#", 1)[0])
-            if m:
-                out[int(m.group(1)) - 1] = int(m.group(2))
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ModelFileError(path, "", f"not a readable landmark mapping ({e})") from None
+    for line in text.splitlines():
+        m = re.match(r"\s*(\d+)\s*=\s*(\d+)", line.split("#", 1)[0])
+        if m:
+            out[int(m.group(1)) - 1] = int(m.group(2))
     return out
 
 
@@ -160,7 +164,7 @@ def convert(source, blendshapes=None, mapping=None, n_shape=None, n_color: int =
     named = {}
     if mapping:
         lm = read_ibug_mapping(mapping)
-        named = {k: v for k, v in named_vertices(lm).items() if v < n}
+        named = named_vertices_in(lm, n, mapping, notes)
         files.append(mapping)
     else:
         notes.append("no ibug_to_sfm.txt beside the model: it has no landmarks (give --landmark-mapping)")

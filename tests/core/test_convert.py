@@ -557,3 +557,21 @@ def test_a_format_given_that_the_file_does_not_hold_is_refused(tmp_path):
     assert convert(path, "bfm2009").model.n_vertices == len(P)
     with pytest.raises(ModelFileError, match=r"bfm.mat: --format deep3d given, but the file holds a bfm2009 model"):
         convert(path, "deep3d")
+
+
+def test_landmarks_mapped_outside_the_mesh_are_left_out_with_a_note_and_a_binary_mapping_is_an_error(tmp_path):
+    """An iBUG mapping with vertex 99999 on a 64-vertex mesh: that landmark left out, named in a
+    note (was: an IndexError); a mapping file that is not text: one line naming it."""
+    P, T = small_mesh()
+    path = tmp_path / "bfm.mat"
+    _bfm2009_mat(path, P, T)
+    mapping = tmp_path / "map.txt"
+    mapping.write_text("[landmark_mappings]\n31 = 5\n37 = 99999\n")
+    result = convert(path, landmark_mapping=mapping)
+    assert list(result.model.landmarks) == ["center.nose.tip"]
+    assert any("map.txt: 1 landmark (right.eye.corner_outer) map to vertices outside the mesh (0…63)" in n
+               for n in result.notes), result.notes
+    binary = tmp_path / "map.bin"
+    binary.write_bytes(b"\xff\xfe\x00\x80" * 16)
+    with pytest.raises(ModelFileError, match=r"map.bin: not a readable landmark mapping"):
+        convert(path, landmark_mapping=binary)
