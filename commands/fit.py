@@ -142,6 +142,7 @@ def run(args):
 def _photos(args, images):
     """The photos' paths, FitInputs, target images and FitSetups (one model and transfer model,
     read once); the options checked against what several photos cannot do yet."""
+    from ..core.errors import MomoError
     from ..core.files.model_io import read_model
     from ..core.files.transfer_model_io import read_transfer_model
     from ..core.fitting.problem.inputs import FitInputs
@@ -159,8 +160,15 @@ def _photos(args, images):
     model = read_model(args.model)
     tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
     targets = [images.read_image(image) for image in paths]
-    setups = [FitSetup.from_inputs(i, target=t, read_model=lambda path: model, read_transfer_model=lambda path: tm)
-              for i, t in zip(inputs, targets)]
+    setups = []
+    for k, (i, t) in enumerate(zip(inputs, targets), 1):
+        try:
+            setups.append(FitSetup.from_inputs(i, target=t, read_model=lambda path: model,
+                                               read_transfer_model=lambda path: tm))
+        except MomoError as e:
+            if len(inputs) == 1 or str(e).startswith(f"photo {k}"):
+                raise
+            fail(f"photo {k} ({i.image}): {e}")
     return paths, inputs, targets, setups
 
 

@@ -120,6 +120,8 @@ def _vector(path, data, name, size=None):
 
 def _triangles(path, data, name, n):
     t = _field(path, data, name)
+    if t.size == 0:
+        raise ModelFileError(path, name, "holds no triangles")
     if t.shape[1] != 3 and t.shape[0] == 3:
         t = t.T
     if t.shape[1] != 3:

@@ -233,6 +233,8 @@ def read_rps(path) -> RenderParameter:
         raise RenderParameterFileError(f"{path}: cannot read ({e.strerror})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RenderParameterFileError(f"{path}: not valid JSON ({e})") from None
+    except ValueError as e:             # e.g. an integer of thousands of digits (Python's limit)
+        raise RenderParameterFileError(f"{path}: a number cannot be read ({str(e).split(';')[0]})") from None
     except RecursionError:
         raise RenderParameterFileError(f"{path}: JSON nested too deeply to be render parameters") from None
     return from_json(data, str(path))

@@ -68,3 +68,15 @@ def test_bad_inputs_end_in_one_line_naming_the_file_or_field_and_write_nothing(c
         assert message in lines[-1] and (status == 2 or lines[-1].startswith("error: ")), (args, r.stderr)
         assert status == 2 or len(lines) == 1, (args, r.stderr)
         assert not os.path.exists(out) and not [f for f in os.listdir(photo_inputs) if f.startswith(".out")], args
+
+
+def test_several_photos_name_the_photo_whose_input_is_bad(cli, synthetic_low, photo_inputs):
+    """An empty TLMS for the second of two photos: one line naming photo 2, nothing written."""
+    (photo_inputs / "empty.tlms").write_text("")
+    out = photo_inputs / "two"
+    r = cli("fit", synthetic_low["face"], "--image", photo_inputs / "photo.png", "--landmarks",
+            photo_inputs / "photo.tlms", "--image", photo_inputs / "photo.png", "--landmarks",
+            photo_inputs / "empty.tlms", "--out", out, "--iterations", "5")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and lines[-1].startswith("error: photo 2"), r.stderr
+    assert not out.exists()

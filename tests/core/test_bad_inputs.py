@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 
@@ -160,3 +161,27 @@ def test_a_landmark_no_pose_explains_is_dropped_with_a_note_naming_it(fake_ao):
     assert "center.nose.tip" not in names and len(names) == len(lms) - 1
     assert notes[0].startswith("1 target landmark inconsistent with the others under any pose was skipped: "
                                "center.nose.tip (")
+
+
+def test_an_rps_number_of_thousands_of_digits_is_one_line_naming_the_file(tmp_path):
+    from momo_prt.core.errors import MomoError
+    from momo_prt.core.files.params_io import read_rps
+    path = tmp_path / "long.rps"
+    path.write_text('{"version": "V4.0", "pose": {"scaling": ' + "9" * 5000 + "}}")
+    with pytest.raises(MomoError, match=r"long.rps: a number cannot be read \(Exceeds the limit \(4300 digits\)"):
+        read_rps(path)
+
+
+def test_a_mat_file_without_triangles_is_one_line_naming_the_field(tmp_path):
+    from scipy.io import savemat
+    from momo_prt.core.convert import convert
+    from momo_prt.core.errors import MomoError
+    rng = np.random.default_rng(0)
+    n3 = 30
+    path = tmp_path / "notri.mat"
+    savemat(path, {"shapeMU": rng.normal(size=(n3, 1)), "shapePC": np.linalg.qr(rng.normal(size=(n3, 2)))[0],
+                   "shapeEV": np.ones((2, 1)), "texMU": np.full((n3, 1), 100.0),
+                   "texPC": np.linalg.qr(rng.normal(size=(n3, 2)))[0], "texEV": np.ones((2, 1)),
+                   "tl": np.zeros((0, 3))})
+    with pytest.raises(MomoError, match=r"notri.mat: tl: holds no triangles"):
+        convert(path)

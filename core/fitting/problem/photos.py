@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ...errors import MomoError
 from ...model.priors import focal_log_prior
 from ..mcmc import proposals
 from ..mode.photo_system import PhotoSystem
@@ -209,6 +210,14 @@ class _Cached:
         return value
 
 
+def _photo(k, setup) -> OnePhoto:
+    """Photo ``k`` (from 1) of several; its setup's errors (e.g. too few landmarks) name it."""
+    try:
+        return OnePhoto(setup)
+    except MomoError as e:
+        raise MomoError(f"photo {k}: {e}") from None
+
+
 class SeveralPhotos:
     """The fit of several photos of one person (module docstring): one model, one set of options,
     each photo its own target and landmarks. ``photos``: the photos' problems (default each
@@ -225,7 +234,7 @@ class SeveralPhotos:
             if s.options != first.options:
                 raise ValueError("the photos of a fit share one set of fit options")
         self._setups = setups
-        self.photos = tuple(photos) if photos is not None else tuple(OnePhoto(s) for s in setups)
+        self.photos = tuple(photos) if photos is not None else tuple(_photo(k, s) for k, s in enumerate(setups, 1))
         self._lm = [_Cached(ph.log_lm) for ph in self.photos]
         self._image = [_Cached(ph.log_image) for ph in self.photos]
         e = first.work.expression
