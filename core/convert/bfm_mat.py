@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 
 from ..errors import ModelFileError
-from ..files.limits import check_array
+from ..files.limits import check_array, check_magnitude
 from ..model.morphable import MorphableModel, PCAModel
 from .common import Conversion, landmarks_at, provenance
 from .ibug68 import named_vertices, named_vertices_in
@@ -108,6 +108,7 @@ def _field(path, data, name, ndim=2):
     a = a.astype(np.float64)
     if not np.isfinite(a).all():
         raise ModelFileError(path, name, "contains NaN or Inf")
+    check_magnitude(path, name, a)
     return a
 
 

@@ -23,6 +23,7 @@ import os
 import numpy as np
 
 from ..errors import ModelFileError
+from ..files.limits import check_magnitude
 from ..model.morphable import MorphableModel, PCAModel
 from ..model.smooth_color import prior_record, smooth_color_model
 from . import safe_pickle
@@ -39,12 +40,18 @@ def _array(path, d, key):
     if key not in d:
         raise ModelFileError(path, key, "missing field")
     v = d[key]
-    a = v.array() if isinstance(v, safe_pickle.Stand) else np.asarray(v)
+    try:
+        a = v.array() if isinstance(v, safe_pickle.Stand) else np.asarray(v)
+    except safe_pickle.UnsafePickle as e:
+        raise ModelFileError(path, key, str(e)) from None
+    except (ValueError, TypeError, RecursionError) as e:         # ragged or deeply nested lists
+        raise ModelFileError(path, key, f"not an array of numbers ({type(e).__name__})") from None
     if a.dtype.kind not in "fiu":
         raise ModelFileError(path, key, f"has type {a.dtype}, expected numbers")
     a = a.astype(np.float64)
     if not np.isfinite(a).all():
         raise ModelFileError(path, key, "contains NaN or Inf")
+    check_magnitude(path, key, a)
     return a
 
 

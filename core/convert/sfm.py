@@ -93,8 +93,14 @@ def read_eos_model(path):
     if basis.shape != (mean.size, ev.size) or mean.size % 3:
         raise ModelFileError(path, "shape model basis", f"has shape {basis.shape}, the mean {mean.size} and "
                                                         f"eigenvalues {ev.size}")
-    if tris.size and (tris.min() < 0 or tris.max() >= mean.size // 3):
+    if tris.size == 0:
+        raise ModelFileError(path, "shape model triangle list", "holds no triangles")
+    if tris.min() < 0 or tris.max() >= mean.size // 3:
         raise ModelFileError(path, "shape model triangle list", "vertex index out of range")
+    points = mean.reshape(-1, 3)
+    if not (np.linalg.norm(np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]]),
+                           axis=1) > 0).any():
+        raise ModelFileError(path, "shape model triangle list", "every triangle is degenerate (zero area)")
     if (ev < 0).any():
         raise ModelFileError(path, "shape model eigenvalues", "contain negative variances")
     _pca(c, "colour")
@@ -108,6 +114,8 @@ def read_blendshapes(path):
     n = c.u64("blendshape count")
     if n > 10000:
         raise ModelFileError(path, "blendshape count", f"implausible count {n}")
+    if n == 0:
+        raise ModelFileError(path, "blendshape count", "the file holds no blendshapes")
     out = []
     for k in range(n):
         length = c.u64(f"blendshape {k} name")
@@ -174,6 +182,8 @@ def convert(source, blendshapes=None, mapping=None, n_shape=None, n_color: int =
     record = provenance("sfm", path, files, options, "mm",
                         {**prior_record(),
                          "licence_name": "non-commercial (Surrey Face Model)"})
+    if len(uv) and len(uv) != n:
+        notes.append(f"{path}: texture coordinates: {len(uv)} for {n} vertices — the UV layout is left out")
     model = MorphableModel(points, tris, shape, color, expression, landmarks_at(points, named),
                            versions={"shape": "0.9", "color": "0.9", "expression": "0.9"},
                            metadata={"licence": LICENCE, "provenance": record}, uv=(uv, tris) if len(uv) == n else None)

@@ -16,6 +16,17 @@ import numpy as np
 from ..errors import ModelFileError
 
 DEFAULT_MAX_ARRAY_BYTES = 4 << 30       # 4 GiB: BFM 2017's largest basis is 0.6 GB as float64
+# no face model's number comes near this in any unit a source uses (µm, mm, m; colours 0–255):
+# beyond it a value is a broken file, and the maths on it would overflow
+MAX_MAGNITUDE = 1e15
+
+
+def check_magnitude(path, field, a) -> None:
+    """Raise :class:`ModelFileError` naming ``path`` and ``field`` where a number of the finite
+    array ``a`` is beyond :data:`MAX_MAGNITUDE`."""
+    if a.size and float(np.abs(a).max()) > MAX_MAGNITUDE:
+        raise ModelFileError(path, field, f"holds values up to {float(np.abs(a).max()):.3g}, beyond any face "
+                                          f"model's (at most {MAX_MAGNITUDE:.0e})")
 
 
 def max_array_bytes() -> int:
@@ -53,4 +64,5 @@ def check_array(path, field, shape, dtype) -> None:
                                           f"limit of {limit / 2**30:.3g} GiB (MOMO_PRT_MAX_ARRAY_BYTES)")
 
 
-__all__ = ["DEFAULT_MAX_ARRAY_BYTES", "array_bytes", "check_array", "max_array_bytes"]
+__all__ = ["DEFAULT_MAX_ARRAY_BYTES", "MAX_MAGNITUDE", "array_bytes", "check_array", "check_magnitude",
+           "max_array_bytes"]

@@ -575,3 +575,31 @@ def test_landmarks_mapped_outside_the_mesh_are_left_out_with_a_note_and_a_binary
     binary.write_bytes(b"\xff\xfe\x00\x80" * 16)
     with pytest.raises(ModelFileError, match=r"map.bin: not a readable landmark mapping"):
         convert(path, landmark_mapping=binary)
+
+
+@pytest.mark.parametrize("template, message", [
+    ("no-x", r"v_template: chumpy.ch.Ch: no array in the pickled state"),
+    ("huge", r"v_template: holds values up to 1e\+300, beyond any face model's"),
+    ("ragged", r"v_template: not an array of numbers"),
+], ids=["chumpy-without-x", "template-1e300", "ragged-lists"])
+def test_a_broken_flame_template_is_one_line_naming_the_field(tmp_path, monkeypatch, template, message):
+    P, T = small_mesh()
+    fake = _fake_chumpy()
+    for k, v in fake.items():
+        monkeypatch.setitem(sys.modules, k, v)
+    Ch = fake["chumpy.ch"].Ch
+    if template == "no-x":
+        v = Ch(P / 1000.0)
+        del v.x
+    elif template == "huge":
+        v = Ch(np.full_like(P, 1e300))
+    else:
+        v = [[0.0, 1.0, 2.0], [1.0, 2.0]] * 40
+    data = {"v_template": v, "f": T.astype(np.uint32), "shapedirs": Ch(np.zeros((len(P), 3, 4))),
+            "kintree_table": np.zeros((2, 5), np.int64)}
+    path = tmp_path / "generic_model.pkl"
+    path.write_bytes(pickle.dumps(data, protocol=2))
+    for k in fake:
+        monkeypatch.delitem(sys.modules, k)
+    with pytest.raises(ModelFileError, match=rf"generic_model.pkl: {message}"):
+        convert(path, "flame")
