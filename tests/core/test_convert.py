@@ -414,9 +414,10 @@ def _bfm2009_mat(path, P, T, shape_mean_scale=1.0):
 
 
 def test_a_failed_convert_leaves_the_earlier_model_and_never_overwrites_its_source(tmp_path, capsys):
-    """A good conversion into keep.h5, then one whose vertex is finite in float64 but not in the
-    file's float32: exit 1 with one line naming the file and dataset, keep.h5 byte for byte as it
-    was; `--out` the source itself is refused before any work, the source untouched."""
+    """A good conversion into keep.h5, then one whose vertex is 1e60 µm: exit 1 with one line
+    naming the source and field, keep.h5 byte for byte as it was (a value the reader lets through
+    but the file's float32 cannot hold: test_model_io.py); `--out` the source itself is refused
+    before any work, the source untouched."""
     from momo_prt.commands import main
     P, T = small_mesh()
     good, bad = tmp_path / "good.mat", tmp_path / "bad.mat"
@@ -428,7 +429,7 @@ def test_a_failed_convert_leaves_the_earlier_model_and_never_overwrites_its_sour
     before = out.read_bytes()
     assert main(["convert", str(bad), "--out", str(out)]) == 1
     err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("note: ")]
-    assert len(err) == 1 and err[0].startswith(f"error: {out}: shape/representer/points: NaN or Inf"), err
+    assert len(err) == 1 and err[0].startswith(f"error: {bad}: shapeMU: holds values up to 1e+63"), err
     assert out.read_bytes() == before and read_model(out).n_vertices == len(P)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mat", "good.mat", "keep.h5"]
     source = good.read_bytes()
