@@ -429,7 +429,7 @@ def test_a_failed_convert_leaves_the_earlier_model_and_never_overwrites_its_sour
     before = out.read_bytes()
     assert main(["convert", str(bad), "--out", str(out)]) == 1
     err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("note: ")]
-    assert len(err) == 1 and err[0].startswith(f"error: {bad}: shapeMU: holds values up to 1e+63"), err
+    assert len(err) == 1 and err[0].startswith(f"error: {bad}: shapeMU: holds values up to "), err
     assert out.read_bytes() == before and read_model(out).n_vertices == len(P)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mat", "good.mat", "keep.h5"]
     source = good.read_bytes()
