@@ -84,9 +84,12 @@ def main(argv=None) -> int:
 
 
 def one_line(e: Exception) -> str:
-    """The error line of an exception: our own errors as they are, a file error with its file."""
+    """The error line of an exception — one line, whatever a library's message holds: our own
+    errors as they are, a file error with its file."""
     if isinstance(e, (CliError, MomoError)):
-        return str(e)
-    if isinstance(e, OSError) and e.filename:    # e.g. "/proc/nope: No such file or directory"
-        return f"{e.filename}: {e.strerror or e}"
-    return f"{type(e).__name__}: {e}"
+        text = str(e)
+    elif isinstance(e, OSError) and e.filename:    # e.g. "/proc/nope: No such file or directory"
+        text = f"{e.filename}: {e.strerror or e}"
+    else:
+        text = f"{type(e).__name__}: {e}"
+    return " ".join(text.split())

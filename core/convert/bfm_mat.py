@@ -12,7 +12,7 @@
   iBUG vertices, 1-based). → mm (× 100); each scaled basis B becomes the same Gaussian in PCA
   form (B = U S Vᵀ: basis U, variances S²), the expression a PCA expression model.
 
-Both MATLAB layouts are read: v5/v7 files with scipy.io, v7.3 (HDF5) with h5py (transposed).
+Both MATLAB layouts are read: v5/v7 files with the bounded reader of ``mat5.py``, v7.3 (HDF5) with h5py (transposed).
 Triangles are made counter-clockwise seen from outside (``mesh_checks.outward``).
 """
 from __future__ import annotations
@@ -28,6 +28,7 @@ from ..files.limits import check_array, check_magnitude
 from ..model.morphable import MorphableModel, PCAModel
 from .common import Conversion, landmarks_at, provenance
 from .ibug68 import named_vertices, named_vertices_in
+from .mat5 import Mat5
 from .mesh_checks import outward
 from .sfm import read_ibug_mapping
 
@@ -38,24 +39,24 @@ BASEL_LICENCE = ("Basel Face Model: obtained from the University of Basel under 
 
 
 class MatFile(Mapping):
-    """A MATLAB file's variables, read when asked for (v5/v7 via scipy.io, v7.3 via h5py,
-    transposed to show as MATLAB shows them): a variable is read only when used, and only after
-    its declared size is checked (:func:`core.files.limits.check_array`, as float64: what the
-    converter makes of it)."""
+    """A MATLAB file's variables, read when asked for (v5/v7 with the bounded reader of
+    :mod:`.mat5`, v7.3 via h5py, transposed to show as MATLAB shows them): a variable is read
+    only when used, and only after its declared size is checked
+    (:func:`core.files.limits.check_array`, as float64: what the converter makes of it)."""
 
     def __init__(self, path):
         self.path = path
         self._cache = {}
         if h5py.is_hdf5(path):
-            with h5py.File(path, "r") as f:
-                self._shapes = {k: f[k].shape for k in f if isinstance(f[k], h5py.Dataset)}
+            try:
+                with h5py.File(path, "r") as f:
+                    self._shapes = {k: f[k].shape for k in f if isinstance(f[k], h5py.Dataset)}
+            except (OSError, KeyError, ValueError, RuntimeError) as e:      # h5py's kinds for a broken file
+                raise ModelFileError(path, "", f"not a readable MATLAB v7.3 (HDF5) file ({_h5_reason(e)})") from None
             self._h5 = True
         else:
-            from scipy.io import whosmat
-            try:
-                self._shapes = {name: shape for name, shape, _ in whosmat(path)}
-            except Exception as e:  # noqa: BLE001  (scipy raises several kinds for a broken file)
-                raise ModelFileError(path, "", f"not a readable MATLAB file ({e})") from None
+            self._mat5 = Mat5(path)
+            self._shapes = {name: v[0] for name, v in self._mat5.variables.items()}
             self._h5 = False
 
     def __contains__(self, name):           # without reading it
@@ -75,13 +76,17 @@ class MatFile(Mapping):
 
     def _read(self, name):
         if self._h5:
-            with h5py.File(self.path, "r") as f:
-                return np.asarray(f[name][()]).T
-        from scipy.io import loadmat
-        try:
-            return loadmat(self.path, variable_names=[name])[name]
-        except Exception as e:  # noqa: BLE001
-            raise ModelFileError(self.path, name, f"cannot be read ({e})") from None
+            try:
+                with h5py.File(self.path, "r") as f:
+                    return np.asarray(f[name][()]).T
+            except (OSError, KeyError, ValueError, RuntimeError, TypeError) as e:
+                raise ModelFileError(self.path, name, f"cannot be read ({_h5_reason(e)})") from None
+        return self._mat5.read(name)
+
+
+def _h5_reason(e) -> str:
+    """h5py's message without its call stack (the first line, without quotes)."""
+    return (str(e).strip().strip("'\"").splitlines() or [type(e).__name__])[0]
 
 
 def read_mat(path) -> MatFile:

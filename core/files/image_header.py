@@ -90,7 +90,8 @@ def _png(f, path):
         else:
             f.seek(length + 4, 1)           # data and CRC
         if f.tell() > size:
-            raise ImageFileError(f"{path}: PNG file is truncated (its {kind.decode('latin-1')} chunk is cut short)")
+            raise ImageFileError(f"{path}: PNG file is truncated (its {ascii(kind.decode('latin-1'))[1:-1]} chunk is "
+                                 "cut short)")
 
 
 def _jpeg(data: bytes, path):

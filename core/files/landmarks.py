@@ -32,7 +32,8 @@ def parse_tlms(text: str, dim: int, source: str = "<text>") -> list[TLMSLandmark
         name, vis = fields[0], fields[1]
         try:
             visible = int(vis) > 0
-            coords = tuple(float(np.float32(float(v))) for v in fields[2:])
+            with np.errstate(over="ignore"):          # beyond float32: inf, refused below
+                coords = tuple(float(np.float32(float(v))) for v in fields[2:])
         except ValueError as e:
             raise LandmarkFileError(f"{source}:{lineno}: {e}") from None
         if not all(np.isfinite(coords)):

@@ -604,3 +604,25 @@ def test_a_broken_flame_template_is_one_line_naming_the_field(tmp_path, monkeypa
         monkeypatch.delitem(sys.modules, k)
     with pytest.raises(ModelFileError, match=rf"generic_model.pkl: {message}"):
         convert(path, "flame")
+
+
+@pytest.mark.parametrize("compressed", [False, True], ids=["plain", "compressed"])
+def test_the_bounded_mat5_reader_reads_what_scipy_writes(tmp_path, compressed):
+    """Doubles, singles and integers, column vectors and matrices, plain and zlib-compressed:
+    the same arrays as scipy's reader gives; a cell array is listed but refused when read."""
+    from scipy.io import loadmat, savemat
+    from momo_prt.core.convert.mat5 import Mat5
+    rng = np.random.default_rng(0)
+    arrays = {"d": rng.normal(size=(7, 3)), "s": rng.normal(size=(5, 1)).astype(np.float32),
+              "i": rng.integers(-100, 100, (2, 4)).astype(np.int32), "u": np.arange(6, dtype=np.uint8).reshape(3, 2),
+              "e": np.zeros((0, 3)), "x": np.array([[2.5]])}
+    path = tmp_path / "a.mat"
+    savemat(path, {**arrays, "c": np.array([[1.0, "a"]], dtype=object)}, do_compression=compressed)
+    ref = loadmat(path)
+    m = Mat5(path)
+    for name in arrays:
+        got = m.read(name)
+        assert got.dtype == ref[name].dtype and got.shape == ref[name].shape, name
+        np.testing.assert_array_equal(got, ref[name])
+    with pytest.raises(ModelFileError, match=r"a.mat: c: is a cell array"):
+        m.read("c")
