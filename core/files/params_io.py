@@ -20,6 +20,7 @@ import json
 import math
 
 from .atomic import atomic_write_text
+from .limits import MAX_MAGNITUDE
 from ..errors import MomoError
 from ..render.params import Camera, ColorTransform, DirectionalLight, ImageSize, MoMoInstance, ParameterError, Pose, RenderParameter, SphericalHarmonicsLight, ViewParameter
 
@@ -62,6 +63,9 @@ class _Doc:
             raise ParameterError(f"{self._name(key)}: expected a number, got {json.dumps(v)[:40]}")
         if not math.isfinite(v):
             raise ParameterError(f"{self._name(key)}: expected a finite number, got {v}")
+        if abs(v) > MAX_MAGNITUDE:
+            raise ParameterError(f"{self._name(key)}: {v:.3g} is beyond any render parameter (at most "
+                                 f"{MAX_MAGNITUDE:.0e} in size)")
         return float(v)
 
     def vec(self, key, n=None):
@@ -72,6 +76,9 @@ class _Doc:
             raise ParameterError(f"{self._name(key)}: expected {n} numbers, got {len(v)}")
         if not all(math.isfinite(x) for x in v):
             raise ParameterError(f"{self._name(key)}: contains NaN or Infinity")
+        if any(abs(x) > MAX_MAGNITUDE for x in v):
+            raise ParameterError(f"{self._name(key)}: holds a number beyond any render parameter (at most "
+                                 f"{MAX_MAGNITUDE:.0e} in size)")
         return [float(x) for x in v]
 
     def rgb(self, key):

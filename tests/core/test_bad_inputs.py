@@ -105,7 +105,7 @@ def test_a_field_of_view_beyond_any_camera_is_named(tmp_path):
     from momo_prt.core.errors import MomoError
     from momo_prt.core.files.params_io import read_rps, to_json
     from momo_prt.core.render.params import RenderParameter
-    for focal in (1e300, 1e-30):
+    for focal in (1e14, 1e-30):          # (1e300: beyond any render parameter, test below)
         d = to_json(RenderParameter.default_square())
         d["camera"]["focalLength"] = focal
         (tmp_path / "p.rps").write_text(json.dumps(d))
@@ -185,3 +185,24 @@ def test_a_mat_file_without_triangles_is_one_line_naming_the_field(tmp_path):
                    "tl": np.zeros((0, 3))})
     with pytest.raises(MomoError, match=r"notri.mat: tl: holds no triangles"):
         convert(path)
+
+
+@pytest.mark.parametrize("field, where", [("scaling", "pose.scaling"), ("translation", "pose.translation"),
+                                          ("shape", "momo.shape")])
+def test_rps_numbers_beyond_any_render_parameter_are_named(tmp_path, field, where):
+    """1e308 as the pose's scaling, a translation or a shape coefficient: one line naming the field
+    (was: a least-squares error about residuals, or a blank render with numpy's overflow note)."""
+    from momo_prt.core.errors import MomoError
+    from momo_prt.core.files.params_io import read_rps, to_json
+    from momo_prt.core.render.params import MoMoInstance, RenderParameter
+    doc = to_json(RenderParameter.default_square().with_momo(MoMoInstance((0.5, 0.1), (0.0,))))
+    if field == "scaling":
+        doc["pose"]["scaling"] = 1e308
+    elif field == "translation":
+        doc["pose"]["translation"] = [0.0, 1e308, -1000.0]
+    else:
+        doc["momo"]["shape"] = [1e308, 0.0]
+    path = tmp_path / "big.rps"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(MomoError, match=rf"big.rps: {where}.*beyond any render parameter"):
+        read_rps(path)

@@ -48,6 +48,7 @@ def digest(tree, flag):
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 @pytest.mark.parametrize("commit, theirs, ours", [("f6b3d62", "reference", "off"), ("137c83b", "off", "off"),
                                                   ("137c83b", "on", "on")],
                          ids=["before-the-mode-finder", "one-pipeline-mode-finder-off", "one-pipeline-mode-finder-on"])

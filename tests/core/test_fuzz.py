@@ -15,6 +15,7 @@ CASES = 2000
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_mutated_files_read_or_end_in_one_line_errors(repo, tmp_path):
     out = tmp_path / "fuzz.json"
     r = subprocess.run([sys.executable, str(pathlib.Path(__file__).with_name("fuzz_readers.py")), str(repo), str(CASES),
