@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import errno
 import glob
 import hashlib
 import json
@@ -141,8 +142,16 @@ def _within(path, folders) -> str | None:
 
 
 def _target(out) -> str:
+    """Where ``out`` writes: itself, or a symlink's target; a symlink loop is refused."""
     out = os.path.abspath(os.fspath(out))
-    return os.path.realpath(out) if os.path.islink(out) else out
+    if not os.path.islink(out):
+        return out
+    try:
+        os.path.realpath(out, strict=True)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise OutputSetError(f"{out}: is a symlink loop (it leads back to itself); choose another --out") from None
+    return os.path.realpath(out)
 
 
 def recover(out) -> None:

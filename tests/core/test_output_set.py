@@ -349,3 +349,14 @@ def test_an_input_inside_a_folder_the_commit_would_replace_is_refused(tmp_path):
         _write(s, **{"face.obj": "o"})
         s.commit()
     assert (tmp_path / "F.previous" / "fit.rps").read_text() == "{}"      # the input, kept with its set
+
+
+def test_a_symlink_loop_as_out_is_refused_and_left_as_it_is(tmp_path):
+    out = tmp_path / "loop"
+    os.symlink(tmp_path / "loop2", out)
+    os.symlink(out, tmp_path / "loop2")
+    with pytest.raises(OutputSetError, match=r"loop: is a symlink loop"):
+        with OutputSet(out, "fit"):
+            pass
+    assert os.path.islink(out) and os.readlink(out) == str(tmp_path / "loop2")
+    assert sorted(os.listdir(tmp_path)) == ["loop", "loop2"]
