@@ -46,6 +46,12 @@ def run(args):
         photo_texture.check_fit_for_model(model, params, f"{f}")
         check_fit_model(f, model, args.model)
     photos = [images.read_image(i) for i in args.image]
+    for k, (f, i, params, photo) in enumerate(zip(args.fit, args.image, fits, photos), 1):
+        W, H = params.image_size.width, params.image_size.height
+        if (photo.shape[1], photo.shape[0]) != (W, H):
+            fail(f"{f}: the fit of a {W}×{H} image, but its --image {i} is {photo.shape[1]}×{photo.shape[0]}"
+                 + (f" (pair {k}: give each --fit with its own --image, in order)" if len(fits) > 1 else
+                    " (use the fit's whole-photo parameters, fit.rps)"))
     tm = None
     if args.transfer_model:
         tm = transfer_model_io.read_transfer_model(args.transfer_model)

@@ -114,6 +114,16 @@ def test_cli_texture_bad_inputs_are_one_line_errors(fitted, cli, tmp_path, synth
     assert r.returncode == 1 and "this fit is of" in r.stderr and "model fingerprint differs" in r.stderr, r.stderr
     r = cli("render", synthetic_low["face"], "--params", fitted["fit"], "--out", tmp_path / "o.png")
     assert r.returncode == 1 and "this fit is of" in r.stderr and r.stderr.count("\n") == 1
+    # two pairs given swapped: the photo of another size than the fit's image, named with its pair
+    from momo_prt.blender.images import read_image, write_png
+    small = read_image(fitted["image"])[::2, ::2]
+    write_png(tmp_path / "small.png", small)
+    small_fit = other.with_image_size(type(other.image_size)(small.shape[1], small.shape[0]))
+    write_rps(tmp_path / "small.rps", small_fit)
+    r = cli("texture", fitted["model"], "--fit", fitted["fit"], "--image", tmp_path / "small.png", "--fit",
+            tmp_path / "small.rps", "--image", fitted["image"], "--out", tmp_path / "o")
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "(pair 1: give each --fit with its own --image" in r.stderr, \
+        r.stderr
     assert not (tmp_path / "o").exists() and not (tmp_path / "o.png").exists()    # nothing written on errors
 
 
