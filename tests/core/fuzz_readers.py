@@ -8,7 +8,8 @@ numbers) of one valid file. A case passes when the reader returns or raises the 
 one-line error (``MomoError``); anything else — another exception, a case over ``CASE_SECONDS``
 (SIGALRM) — is a finding. The child's address space is limited (RLIMIT_AS, ``MEMORY_BYTES``) and
 the per-array limit lowered (``MOMO_PRT_MAX_ARRAY_BYTES``), so an allocation a file asks for
-shows as a MemoryError finding instead of taking the machine. Writes {reader: {"cases", "ok",
+shows as a MemoryError finding instead of taking the machine; a RuntimeWarning (numpy's overflow
+and invalid-value notes, which would reach the user's terminal) is a finding too. Writes {reader: {"cases", "ok",
 "refused", "findings": [...]}} to OUT.json.
 """
 import json
@@ -21,6 +22,7 @@ import runpy
 import signal
 import sys
 import types
+import warnings
 
 CASE_SECONDS = 10
 MEMORY_BYTES = 6 << 30
@@ -143,6 +145,7 @@ def alarm(signum, frame):
 
 
 signal.signal(signal.SIGALRM, alarm)
+warnings.simplefilter("error", RuntimeWarning)      # numpy's overflow notes would reach the user's terminal
 report = {}
 for name, (data, suffix, read) in seeds().items():
     r = random.Random(f"{seed}-{name}")
