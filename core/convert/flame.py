@@ -133,7 +133,7 @@ def convert(source, n_shape=None, n_expression=None, n_color: int = 40, landmark
         expression = PCAModel(np.zeros(3 * n), Ue, se ** 2)
     points = mean.reshape(-1, 3)
     tris = outward(points, f)
-    color = smooth_color_model(points, tris, n_color)
+    color = smooth_color_model(points, tris, n_color, source=path)
     options = {"shape_components": shape.rank, "expressions": expression.rank if expression else 0,
                "color_components": color.rank}
     record = provenance("flame", path, [path] + ([landmark_mapping] if landmark_mapping else []), options, "m",

@@ -167,7 +167,7 @@ def convert(source, region: str = "face", n_shape: int | None = None, n_expressi
             names = tuple(np.array(expression_names)[moving])
             expression = PCAModel(np.zeros(3 * n), E / norms, norms ** 2, 0.0, "blendshapes", names)
 
-    color = smooth_color_model(points, triangles, n_color)
+    color = smooth_color_model(points, triangles, n_color, source=os.path.join(folder, NEUTRAL))
     used = set(np.unique(triangles).tolist())
     named = named_vertices_in(lm, n, os.path.join(folder, INDICES), notes, used)
     licence_path = os.path.join(folder, "LICENSE")

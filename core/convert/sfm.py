@@ -176,7 +176,7 @@ def convert(source, blendshapes=None, mapping=None, n_shape=None, n_color: int =
         files.append(mapping)
     else:
         notes.append("no ibug_to_sfm.txt beside the model: it has no landmarks (give --landmark-mapping)")
-    color = smooth_color_model(points, tris, n_color)
+    color = smooth_color_model(points, tris, n_color, source=path)
     options = {"shape_components": int(ev.size), "expressions": expression.rank if expression else 0,
                "color_components": color.rank}
     record = provenance("sfm", path, files, options, "mm",

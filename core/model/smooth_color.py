@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse.linalg import eigsh
+from scipy.sparse.linalg import ArpackError, eigsh
 
-from ..errors import MomoError
+from ..errors import ModelFileError, MomoError
 from .morphable import PCAModel
 
 SKIN_ALBEDO = np.array([0.66, 0.47, 0.38])
@@ -89,7 +89,13 @@ def surface_eigenfunctions(points, triangles, k: int):
     Lu = L[idx][:, idx]
     M = sparse.diags(areas[idx])
     shift = -1e-8 * float(abs(Lu.diagonal()).max())
-    lam, phi_u = eigsh(Lu, k=k, M=M, sigma=shift, which="LM", v0=np.ones(len(idx)))
+    try:
+        lam, phi_u = eigsh(Lu, k=k, M=M, sigma=shift, which="LM", v0=np.ones(len(idx)))
+    except (ArpackError, RuntimeError, ValueError, np.linalg.LinAlgError) as e:   # a degenerate mesh
+        raise MomoError(f"the mesh's surface has no smooth eigenfunctions for the colour prior (degenerate "
+                        f"triangles?): {' '.join(str(e).split())[:120]}") from None
+    if not (np.isfinite(lam).all() and np.isfinite(phi_u).all()):
+        raise MomoError("the mesh's surface gives non-finite eigenfunctions for the colour prior (degenerate triangles?)")
     order = np.argsort(lam, kind="stable")
     phi = np.zeros((len(points), k))
     phi[idx] = canonical_signs(phi_u[:, order])
@@ -97,8 +103,18 @@ def surface_eigenfunctions(points, triangles, k: int):
 
 
 def smooth_color_model(points, triangles, n_components: int = 40, length: float = 25.0,
-                       sdev: float = 0.04, n_functions: int = 40) -> PCAModel:
-    """The colour model described above for a mesh in mm (points (N, 3), triangles (M, 3))."""
+                       sdev: float = 0.04, n_functions: int = 40, source: str = "") -> PCAModel:
+    """The colour model described above for a mesh in mm (points (N, 3), triangles (M, 3));
+    ``source``: the file the mesh is from, named in an error."""
+    try:
+        return _smooth_color_model(points, triangles, n_components, length, sdev, n_functions)
+    except MomoError as e:
+        if not source:
+            raise
+        raise ModelFileError(source, "mesh", str(e)) from None
+
+
+def _smooth_color_model(points, triangles, n_components, length, sdev, n_functions) -> PCAModel:
     P = np.asarray(points, np.float64)
     n = len(P)
     lam, phi, areas = surface_eigenfunctions(P, triangles, n_functions)

@@ -2,7 +2,8 @@
 
     python fuzz_readers.py REPO CASES_PER_READER SEED OUT.json
 
-Each reader gets CASES_PER_READER mutations (bit flips, bytes set to 0x00/0xff, truncations,
+Readers: OBJ, TLMS, .rps, PNG and JPEG headers, MATLAB v5 and v7.3, FLAME pickles, eos ``.bin``
+(through ``convert`` where a command reads them so). Each reader gets CASES_PER_READER mutations (bit flips, bytes set to 0x00/0xff, truncations,
 repeated chunks, and for text formats tokens replaced by huge, negative, non-finite or very long
 numbers) of one valid file. A case passes when the reader returns or raises the project's
 one-line error (``MomoError``); anything else — another exception, a case over ``CASE_SECONDS``
@@ -20,6 +21,7 @@ import re
 import resource
 import runpy
 import signal
+import struct
 import sys
 import types
 import warnings
@@ -90,6 +92,17 @@ def seeds() -> dict:
     flame = pickle.dumps({"v_template": template, "f": T.astype(np.uint32), "shapedirs": dirs,
                           "kintree_table": np.zeros((2, 5), np.int64)}, protocol=2)
     del sys.modules["chumpy"], sys.modules["chumpy.ch"]
+
+    def eos_matrix(a):
+        a = np.asarray(a, np.float32)
+        return struct.pack("<II", *a.shape) + np.asfortranarray(a).tobytes(order="F")
+
+    def eos_pca(mean, basis, ev, tris):
+        return (eos_matrix(mean.reshape(-1, 1)) + eos_matrix(basis) + eos_matrix(ev.reshape(-1, 1))
+                + struct.pack("<Q", len(tris)) + np.asarray(tris, "<i4").tobytes())
+    eos = (struct.pack("<I", 1) + eos_pca(P.reshape(-1), U, np.array([4.0, 2.0, 0.9]), T)
+           + eos_pca(np.full(P.size, 0.5), U, np.array([0.1, 0.05, 0.01]), T)
+           + struct.pack("<Q", len(P)) + rng.uniform(0, 1, (len(P), 2)).astype("<f8").tobytes())
     return {
         "obj": (obj.encode(), ".obj", read_obj),
         "tlms": (tlms.encode(), ".tlms", lambda p: read_tlms(p, 2)),
@@ -99,6 +112,7 @@ def seeds() -> dict:
         "mat-v5": (open(os.path.join(work, "seed5.mat"), "rb").read(), ".mat", convert),
         "mat-v7.3": (open(os.path.join(work, "seed73.mat"), "rb").read(), ".mat", convert),
         "flame-pickle": (flame, ".pkl", lambda p: convert(p, "flame")),
+        "eos-bin": (eos, ".bin", lambda p: convert(p, "sfm")),
     }
 
 

@@ -1,5 +1,5 @@
 """Seeded mutations of valid files through every reader a user's file reaches (OBJ, TLMS, .rps,
-PNG and JPEG headers, MATLAB v5 and v7.3, FLAME pickles): 2,000 each, in a child process whose
+PNG and JPEG headers, MATLAB v5 and v7.3, FLAME pickles, eos .bin): 2,000 each, in a child process whose
 memory is bounded (``fuzz_readers.py``). Every case either reads or ends in the project's one-line
 error: no other exception, no crash, no case over 10 s, no allocation past the limits."""
 from __future__ import annotations
@@ -22,7 +22,7 @@ def test_mutated_files_read_or_end_in_one_line_errors(repo, tmp_path):
                         "2026", str(out)], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, f"the fuzzing process ended with {r.returncode}: {r.stderr[-3000:]}"
     report = json.loads(out.read_text())
-    assert set(report) == {"obj", "tlms", "rps", "png", "jpeg", "mat-v5", "mat-v7.3", "flame-pickle"}
+    assert set(report) == {"obj", "tlms", "rps", "png", "jpeg", "mat-v5", "mat-v7.3", "flame-pickle", "eos-bin"}
     findings = {name: s["findings"] for name, s in report.items() if s["findings"]}
     assert not findings, json.dumps(findings, indent=1)[:4000]
     for name, s in report.items():
