@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelFileError
+from ..files.limits import check_magnitude
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ def _numbers(path, lines, tag, columns):
         raise ModelFileError(path, f"'{tag}' records", f"expected {columns} numbers per line")
     if not np.isfinite(a).all():
         raise ModelFileError(path, f"'{tag}' records", "contain NaN or Inf")
+    check_magnitude(path, f"'{tag}' records", a)
     return a
 
 

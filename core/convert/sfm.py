@@ -23,6 +23,7 @@ import struct
 import numpy as np
 
 from ..errors import ModelFileError
+from ..files.limits import check_magnitude
 from ..model.morphable import MorphableModel, PCAModel
 from ..model.smooth_color import prior_record, smooth_color_model
 from .common import Conversion, landmarks_at, provenance
@@ -58,6 +59,7 @@ class _Cursor:
         a = np.frombuffer(self.take(4 * rows * cols, what), "<f4").reshape(cols, rows).T
         if not np.isfinite(a).all():
             raise ModelFileError(self.path, what, "contains NaN or Inf")
+        check_magnitude(self.path, what, a)
         return np.array(a, np.float64)
 
     def vector(self, what, dtype, width, limit=1 << 26):
@@ -65,7 +67,12 @@ class _Cursor:
         if n > limit:
             raise ModelFileError(self.path, what, f"implausible length {n}")
         size = np.dtype(dtype).itemsize * width
-        return np.frombuffer(self.take(size * n, what), dtype).reshape(n, width).copy()
+        a = np.frombuffer(self.take(size * n, what), dtype).reshape(n, width).copy()
+        if a.dtype.kind == "f":
+            if not np.isfinite(a).all():
+                raise ModelFileError(self.path, what, "contains NaN or Inf")
+            check_magnitude(self.path, what, a)
+        return a
 
 
 def _read(path):
