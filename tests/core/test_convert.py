@@ -626,3 +626,31 @@ def test_the_bounded_mat5_reader_reads_what_scipy_writes(tmp_path, compressed):
         np.testing.assert_array_equal(got, ref[name])
     with pytest.raises(ModelFileError, match=r"a.mat: c: is a cell array"):
         m.read("c")
+
+
+@pytest.mark.slow
+def test_ict_hostile_values_name_the_file_and_landmarks_outside_a_note(ict_facekit, tmp_path):
+    """ICT-FaceKit with a neutral vertex of 1e60 (converted, it would not fit the file's float32):
+    one line naming the OBJ and its records; landmark indices −5 and 99999999 in the index file:
+    those landmarks left out, named in a note (were: silently dropped)."""
+    import json as js
+    bad = tmp_path / "FaceXModel"
+    bad.mkdir()
+    for f in os.listdir(ict_facekit):
+        if f not in ("generic_neutral_mesh.obj", "vertex_indices.json"):
+            os.symlink(ict_facekit / f, bad / f)
+    lines = open(ict_facekit / "generic_neutral_mesh.obj").read().splitlines()
+    first = next(i for i, l in enumerate(lines) if l.startswith("v "))
+    (bad / "generic_neutral_mesh.obj").write_text("\n".join(lines[:first] + ["v 1e60 0 0"] + lines[first + 1:]))
+    shutil_copy = (ict_facekit / "vertex_indices.json").read_text()
+    (bad / "vertex_indices.json").write_text(shutil_copy)
+    with pytest.raises(ModelFileError, match=r"generic_neutral_mesh.obj: 'v' records: holds values up to 1e\+60"):
+        ict.convert(bad)
+    (bad / "generic_neutral_mesh.obj").unlink()
+    os.symlink(ict_facekit / "generic_neutral_mesh.obj", bad / "generic_neutral_mesh.obj")
+    indices = js.loads(shutil_copy)
+    indices["idx_to_landmark_verts"][0], indices["idx_to_landmark_verts"][1] = -5, 99999999
+    (bad / "vertex_indices.json").write_text(js.dumps(indices))
+    result = ict.convert(bad)
+    assert len(result.model.landmarks) <= 66
+    assert any("vertex_indices.json: 2 landmarks" in n and "outside the mesh" in n for n in result.notes), result.notes
