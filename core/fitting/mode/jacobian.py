@@ -1,5 +1,5 @@
 """The rendered face pixels and their derivatives with respect to the render parameters, with
-the visibility held fixed (the mode finder's linearisation, :mod:`core.fitting.mode_finder`).
+the visibility held fixed (the mode finder's linearisation: :mod:`.photo_system`).
 
 Fixed visibility: every face pixel keeps its triangle; its barycentrics follow the triangle's
 moving corners (the pixel is sampled at window coordinate (i, j) exactly, as by the

@@ -63,7 +63,7 @@ class ImageEvaluator:
     The background of every target pixel is computed once; a rendering is then scored
     on its face pixels only: Σ α·(fg − bg) with α = 1 on face pixels.
 
-    ``broad_sigma`` (the mode finder's sharpened likelihood, :func:`.fitter._sharpen`): the
+    ``broad_sigma`` (the mode finder's sharpened likelihood, :func:`core.fitting.pipeline.mode_search.sharpen`): the
     foreground is the better of two Gaussians, σ and ``broad_sigma`` — a pixel explained to
     about σ counts at σ, one far off (an outline pixel the rendering covers wrongly) costs what it
     does at ``broad_sigma``, not the (broad/σ)² times more a single small σ would charge.

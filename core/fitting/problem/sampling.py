@@ -27,7 +27,7 @@ def sampling_proposal(window_of, start, lm_model, target_xy, o, with_expression,
     """The sampling phase's proposal and its adaptive parts: the fit's proposals without the light
     solver (a deterministic jump, not a reversible move), the shape's conditional (pCN) moves, pose
     moves that carry the shape along, adaptive-Metropolis blocks and the colour's prior pCN moves
-    (:mod:`.adaptive`); the landmark and prior terms are then accepted as one stage."""
+    (:mod:`core.fitting.mcmc.adaptive`); the landmark and prior terms are then accepted as one stage."""
     frozen = {k for k, fitted in (("depth", o.adapt_distance), ("focal", o.with_focal_length)) if not fitted}
     dolly = LogDolly(prior=(math.log(focal_reference or start.camera.focal_length), FOCAL_LOG_SDEV))
     movable = o.adapt_distance and o.with_focal_length

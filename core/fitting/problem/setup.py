@@ -3,12 +3,12 @@
 :class:`FitSetup` holds the inputs — the model (for PRT: the deluminated model), the target
 image, the target landmarks, the initial parameters, the :class:`FitOptions` and the optional
 transfer model — and builds from them, once, the fitting image (a photo larger than
-``options.fit_size`` is fitted on a crop around its landmarks, :class:`core.fitting.photo_crop.PhotoCrop`;
+``options.fit_size`` is fitted on a crop around its landmarks, :class:`core.fitting.problem.photo_crop.PhotoCrop`;
 ``target``, ``landmarks`` and every state are then the crop's, :meth:`FitSetup.to_photo` gives
 the whole photo's parameters), the working model (neutral, truncated to the
 fitted components), its renderer (PRT when a transfer model is given, else local), the
 landmark model and the initial parameters fitted to the image. The CLI, the Fit operator and
-both experiments start from it; :mod:`.run` runs the fit of a setup.
+both experiments start from it; :mod:`core.fitting.running.run` runs the fit of a setup.
 """
 from __future__ import annotations
 
