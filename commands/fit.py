@@ -156,7 +156,8 @@ def _photos(args, images):
     opts = options.from_arguments(args)
     if args.chains > 1 and opts.samples == 0:
         fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
-    inputs = [FitInputs(args.model, image, lms, opts, args.transfer_model, args.init) for image, lms in zip(paths, marks)]
+    inputs = [FitInputs(args.model, image, lms, opts, args.transfer_model, args.init)
+              for image, lms in zip(paths, marks)]
     model = read_model(args.model)
     tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
     targets = [images.read_image(image) for image in paths]

@@ -69,7 +69,8 @@ def _unpickled(path, data, what):
     except safe_pickle.UnsafePickle as e:
         raise ModelFileError(path, "", str(e)) from None
     except Exception as e:  # noqa: BLE001  (a broken pickle raises many kinds)
-        raise ModelFileError(path, "", f"not a readable {what} ({type(e).__name__}: {' '.join(str(e).split())})") from None
+        reason = " ".join(str(e).split())
+        raise ModelFileError(path, "", f"not a readable {what} ({type(e).__name__}: {reason})") from None
 
 
 def read_flame(path) -> dict:

@@ -104,7 +104,8 @@ def _sparse_dense(name, s) -> np.ndarray:
             indptr[0] != 0 or indptr[-1] != len(indices) or (np.diff(indptr.astype(np.int64)) < 0).any())):
         raise UnsafePickle(f"scipy.sparse.{name}: indptr does not index its {len(indices)} entries")
     if len(indices) and (indices.min() < 0 or indices.max() >= minor):
-        raise UnsafePickle(f"scipy.sparse.{name}: an index lies outside its {minor} {'columns' if 'csr' in name else 'rows'}")
+        axis = "columns" if "csr" in name else "rows"
+        raise UnsafePickle(f"scipy.sparse.{name}: an index lies outside its {minor} {axis}")
     from scipy import sparse
     cls = sparse.csr_matrix if "csr" in name else sparse.csc_matrix
     return cls((data, indices, indptr), shape=(rows, cols)).toarray()

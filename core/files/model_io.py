@@ -388,8 +388,9 @@ def write_model(model: MorphableModel, path) -> None:
             (f"{sub}/model/{dataset}", getattr(getattr(model, sub), part))
             for sub in ("shape", "color", "expression") if getattr(model, sub) is not None
             for part, dataset in (("mean", "mean"), ("basis", "pcaBasis"), ("variance", "pcaVariance"))] + [
-            (f"metadata/parts/{p.name}/{k}", getattr(p, k)) for p in model.parts for k in ("points", "shape", "expression")
-            ] + ([("metadata/uv/coordinates", model.uv[0])] if model.uv is not None else []):
+            (f"metadata/parts/{p.name}/{k}", getattr(p, k))
+            for p in model.parts for k in ("points", "shape", "expression")] + (
+            [("metadata/uv/coordinates", model.uv[0])] if model.uv is not None else []):
         with np.errstate(over="ignore", invalid="ignore"):
             stored = np.asarray(a, np.float32)
         if not np.isfinite(stored).all():

@@ -95,7 +95,8 @@ def surface_eigenfunctions(points, triangles, k: int):
         raise MomoError(f"the mesh's surface has no smooth eigenfunctions for the colour prior (degenerate "
                         f"triangles?): {' '.join(str(e).split())[:120]}") from None
     if not (np.isfinite(lam).all() and np.isfinite(phi_u).all()):
-        raise MomoError("the mesh's surface gives non-finite eigenfunctions for the colour prior (degenerate triangles?)")
+        raise MomoError("the mesh's surface gives non-finite eigenfunctions for the colour prior "
+                        "(degenerate triangles?)")
     order = np.argsort(lam, kind="stable")
     phi = np.zeros((len(points), k))
     phi[idx] = canonical_signs(phi_u[:, order])

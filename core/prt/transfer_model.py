@@ -190,9 +190,10 @@ class BuildPlan:
         T0, TE = fit_linear(np.hstack([self.alphas, self.betas])[:n], np.stack(transfers[:n]), self.ridge)
         T, E = TE[:K].astype(np.float32), TE[K:].astype(np.float32)
         meta = (self.bands, self.fingerprint, 0, self.samples, self.backend, n, self.seed, self.ridge, self.model_file)
-        tm = LinearTransferModel(T0.astype(np.float32), T, *meta, E=E, expression_fingerprint=self.expression_fingerprint)
+        efp = self.expression_fingerprint
+        tm = LinearTransferModel(T0.astype(np.float32), T, *meta, E=E, expression_fingerprint=efp)
         held = (held_out_errors(tm, self.alphas[n:], transfers[n:], betas=self.betas[n:]) if len(transfers) > n else {})
-        return LinearTransferModel(tm.T0, tm.T, *meta, held, E=E, expression_fingerprint=self.expression_fingerprint)
+        return LinearTransferModel(tm.T0, tm.T, *meta, held, E=E, expression_fingerprint=efp)
 
 
 def build(model, n_components: int, n_shapes: int, bake, bands: int = transfer.DEFAULT_BANDS,

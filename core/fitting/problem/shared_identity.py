@@ -50,7 +50,8 @@ def shared_identity_landmark_fit(problem, states):
         lo, hi = pose_bounds(z, o.adapt_distance, o.with_focal_length)
         lower, upper = lower + lo, upper + hi
     shape0 = np.mean([np.asarray(q.momo.shape, np.float64) for q in states], axis=0)
-    x0 = np.concatenate([np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9), np.clip(shape0, -SHAPE_BOUND + 0.1, SHAPE_BOUND - 0.1)])
+    x0 = np.concatenate([np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9),
+                         np.clip(shape0, -SHAPE_BOUND + 0.1, SHAPE_BOUND - 0.1)])
     sol = least_squares(residual, x0, bounds=(lower + [-SHAPE_BOUND] * K, upper + [SHAPE_BOUND] * K), x_scale="jac")
     return [make(sol.x, k) for k in range(len(states))]
 

@@ -62,7 +62,8 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     write_png(os.path.join(out_dir, "albedo.png"), setup.local_renderer.render(best.albedo_view()))
     write_png(os.path.join(out_dir, "compare.png"), compare_image(target, fit_img))
     if trace is not None:
-        write_trace(os.path.join(out_dir, "trace.csv"), trace, TRACE_COLUMNS + (TRUTH_COLUMNS if truth is not None else []))
+        write_trace(os.path.join(out_dir, "trace.csv"), trace,
+                    TRACE_COLUMNS + (TRUTH_COLUMNS if truth is not None else []))
     summary = {"model": model_uri or None, "prt": setup.uses_prt,
                "transfer_model": getattr(setup.transfer_model, "source", None) or None,
                "options": as_dict(options or setup.options.resolved(1)),
