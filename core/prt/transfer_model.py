@@ -235,10 +235,10 @@ def forked_bake_steps(plan: BuildPlan, bake, cache_dir, jobs: int):
     # pool makes Blender crash at exit (addon_utils.disable_all)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
-    global _JOB
-    _JOB = plan.baker(bake, cache_dir)
     transfers = []
-    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
+    # each forked child is handed the baker by the pool's initializer (fork: inherited, never pickled)
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork"), initializer=_take_baker,
+                             initargs=(plan.baker(bake, cache_dir),)) as pool:
         try:
             for t in pool.map(_run_job, range(plan.total)):
                 transfers.append(t)
@@ -311,11 +311,15 @@ def read_cached_bake(path, n_vertices):
     return None
 
 
-_JOB = None
+_CHILD_BAKER = []       # in a forked bake child: the baker its pool's initializer handed it
+
+
+def _take_baker(baker):
+    _CHILD_BAKER[:] = [baker]
 
 
 def _run_job(i):
-    return _JOB(i)
+    return _CHILD_BAKER[0](i)
 
 
 # -- on a Dask cluster (core/worker/cluster.py) ---------------------------------------------------

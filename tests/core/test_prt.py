@@ -226,3 +226,14 @@ def test_a_model_or_transfer_model_of_nan_is_never_written(face, unoccluded_tm, 
     with pytest.raises(ModelFileError, match="m.h5: color/model/pcaBasis: NaN or Inf"):
         write_model(dataclasses.replace(face, color=dataclasses.replace(face.color, basis=basis)), tmp_path / "m.h5")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_build_in_forked_processes_equals_the_build_in_this_one(face, tmp_path):
+    """``jobs=2``: the same faces baked in two forked children (each handed the baker by its pool's
+    initializer), the same cache files, the same model bit for bit."""
+    here = build(face, 4, 12, local_bake, backend="analytic", seed=3, cache_dir=tmp_path / "a")
+    forked = build(face, 4, 12, local_bake, backend="analytic", seed=3, cache_dir=tmp_path / "b", jobs=2)
+    for name in ("T0", "T", "E"):
+        np.testing.assert_array_equal(getattr(forked, name), getattr(here, name))
+    assert forked.held_out == here.held_out
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(p.name for p in (tmp_path / "b").iterdir())
