@@ -142,9 +142,6 @@ def run(args):
 def _photos(args, images):
     """The photos' paths, FitInputs, target images and FitSetups (one model and transfer model,
     read once); the options checked against what several photos cannot do yet."""
-    from ..core.errors import MomoError
-    from ..core.files.model_io import read_model
-    from ..core.files.transfer_model_io import read_transfer_model
     from ..core.fitting.problem.inputs import FitInputs
     from ..core.fitting.problem.setup import FitSetup
     paths, marks = _resolve_photos(args, images)
@@ -158,19 +155,8 @@ def _photos(args, images):
         fail("--chains needs --samples N (the chains' posterior samples are what is merged)")
     inputs = [FitInputs(args.model, image, lms, opts, args.transfer_model, args.init)
               for image, lms in zip(paths, marks)]
-    model = read_model(args.model)
-    tm = read_transfer_model(args.transfer_model) if args.transfer_model else None
     targets = [images.read_image(image) for image in paths]
-    setups = []
-    for k, (i, t) in enumerate(zip(inputs, targets), 1):
-        try:
-            setups.append(FitSetup.from_inputs(i, target=t, read_model=lambda path: model,
-                                               read_transfer_model=lambda path: tm))
-        except MomoError as e:
-            if len(inputs) == 1 or str(e).startswith(f"photo {k}"):
-                raise
-            fail(f"photo {k} ({i.image}): {e}")
-    return paths, inputs, targets, setups
+    return paths, inputs, targets, FitSetup.of_photos(inputs, targets)
 
 
 def _progress(iterations):

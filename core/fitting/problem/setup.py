@@ -59,6 +59,25 @@ class FitSetup:
         init = read_rps(inputs.init) if inputs.init else None
         return cls(read_model(inputs.model), target, inputs.read_landmarks(), inputs.options, tm, init)
 
+    @classmethod
+    def of_photos(cls, inputs, targets, *, read_model=read_model,
+                  read_transfer_model=read_transfer_model) -> list:
+        """The setups of one photo or several of one person (``inputs``, ``targets``: one each per
+        photo): the model and transfer model read once for all; with several, an error names the
+        photo (from 1) it is about."""
+        model = read_model(inputs[0].model)
+        tm = read_transfer_model(inputs[0].transfer_model) if inputs[0].transfer_model else None
+        setups = []
+        for k, (i, t) in enumerate(zip(inputs, targets), 1):
+            try:
+                setups.append(cls.from_inputs(i, target=t, read_model=lambda path: model,
+                                              read_transfer_model=lambda path: tm))
+            except MomoError as e:
+                if len(inputs) == 1:
+                    raise
+                raise MomoError(f"photo {k} ({i.image}): {e}") from None
+        return setups
+
     def __post_init__(self):
         t = np.asarray(self.target, np.float64)
         if t.ndim != 3 or t.shape[2] not in (3, 4):

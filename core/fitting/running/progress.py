@@ -107,12 +107,6 @@ def fit_task(args, report):
     """Worker task: ``args`` = {"photos": [{"inputs": :meth:`FitInputs.as_dict` (its landmarks in
     the target's pixels), "target": (H, W, 3|4) float array, the fitting image}, …]} — one photo,
     or several of one person (one model and transfer model, read once); returns the final state."""
-    from ...files.model_io import read_model
-    from ...files.transfer_model_io import read_transfer_model
-    photos = [FitInputs.from_dict(p["inputs"]) for p in args["photos"]]
-    model = read_model(photos[0].model)
-    tm = read_transfer_model(photos[0].transfer_model) if photos[0].transfer_model else None
-    setups = [FitSetup.from_inputs(inputs, target=p["target"], read_model=lambda path: model,
-                                   read_transfer_model=lambda path: tm)
-              for inputs, p in zip(photos, args["photos"])]
+    setups = FitSetup.of_photos([FitInputs.from_dict(p["inputs"]) for p in args["photos"]],
+                                [p["target"] for p in args["photos"]])
     return run_steps(fit_progress(setups), report, urgent=lambda done, total: done <= 1 or done == total)
