@@ -48,6 +48,9 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     fit_iterations: IntProperty(name="Iterations", description="Image-chain iterations of the last fit")
     fit_log_likelihood: FloatProperty(name="Log-likelihood", description="Best image log-likelihood of the last fit")
     fit_image_error: FloatProperty(name="Image error", description="Mean RGB distance over the face pixels")
+    fit_occluded: FloatProperty(name="Occluded", default=-1.0,
+                                description="Share of the fitted face's pixels the last fit's occlusion segmentation "
+                                            "called non-face (hair, glasses, a hand); −1: fitted without it")
     fit_landmark_error: FloatProperty(name="Landmark error", subtype="PIXEL",
                                       description="Mean distance of fitted to target landmarks (pixels)")
     fit_samples: StringProperty(name="Posterior samples", description="Shape coefficients and pose rotations of the "
@@ -169,6 +172,9 @@ class MOMO_PRT_PG_scene(bpy.types.PropertyGroup):
                               description="What the face's colours show while fitting")
     landmark_names: BoolProperty(name="Names", default=True, update=photo_landmarks.on_names_changed,
                                  description="Show the landmarks' names next to the points on the photo")
+    show_segmentation: BoolProperty(name="Segmentation", default=False,
+                                    description="The last fit's occlusion segmentation is shown behind the camera "
+                                                "instead of the photo")
     show_mesh_points: BoolProperty(name="Mesh Points", default=False, update=photo_landmarks.on_mesh_points_changed,
                                    description="Show the detector's face-mesh points (mediapipe.NNN: hundreds of "
                                                "small points the fit uses beside the named landmarks, for models "

@@ -256,6 +256,17 @@ def suspend_for_live_view(context):
     return restore
 
 
+def show_background_image(context, img) -> None:
+    """``img`` (an image datablock) behind the camera "MoMo camera" instead of the photo (e.g. the
+    fit's segmentation over it); :func:`set_camera_background` puts the photo back."""
+    cam = bpy.data.objects.get(CAMERA_NAME)
+    if cam is None or cam.type != "CAMERA":
+        return
+    cam.data.show_background_images = True
+    bg = cam.data.background_images[0] if len(cam.data.background_images) else cam.data.background_images.new()
+    bg.image = img
+
+
 def set_camera_background(context, image_path, image_name):
     """The photo behind the camera "MoMo camera" (created if missing; the scene's camera); returns
     the image."""

@@ -1,6 +1,8 @@
 """`cli.py texture`: the photo and de-lit albedo textures of a fit, and the textured face as OBJ + MTL and glTF."""
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import sys
 import time
@@ -22,6 +24,10 @@ def add_parser(sub):
     s.add_argument("--size", type=int, default=1024, help="texture size in texels per side (default 1024)")
     s.add_argument("--transfer-model", help="de-light with self-shadowing (PRT): also writes the local de-lit "
                                             "texture and their difference")
+    s.add_argument("--segmentation", action=argparse.BooleanOptionalAction, default=True,
+                   help="where a fit has its occlusion segmentation beside it (DIR/segmentation.png, from "
+                        "fit --segmentation), leave what it calls non-face (hair, glasses, a hand) out of the "
+                        "textures: filled from the fitted model instead (default: on)")
     s.set_defaults(func=run)
 
 
@@ -52,6 +58,7 @@ def run(args):
             fail(f"{f}: the fit of a {W}×{H} image, but its --image {i} is {photo.shape[1]}×{photo.shape[0]}"
                  + (f" (pair {k}: give each --fit with its own --image, in order)" if len(fits) > 1 else
                     " (use the fit's whole-photo parameters, fit.rps)"))
+    masks = [segmentation_beside(f, photo, images) if args.segmentation else None for f, photo in zip(args.fit, photos)]
     tm = None
     if args.transfer_model:
         tm = transfer_model_io.read_transfer_model(args.transfer_model)
@@ -62,7 +69,8 @@ def run(args):
                            "image": os.path.abspath(args.image[0]) if one else [os.path.abspath(i) for i in args.image]},
                    need_bytes=asset_export.estimated_bytes(model, args.size)) as outputs:
         uv = layout_for(model, args.model)
-        result = photo_texture.bake_several(model, fits, photos, uv, tm, options)
+        result = photo_texture.bake_several(model, fits, photos, uv, tm, options,
+                                            masks if any(m is not None for m in masks) else None)
         with deferred_interrupt() as interrupted:
             paths = asset_export.write_textured_face(outputs.folder, model, fits[0], uv, result)
             out, note = outputs.commit()
@@ -70,5 +78,29 @@ def run(args):
     if note:
         print(f"note: {note}", file=sys.stderr)
     print(strict_json.dumps({"out": out, "files": paths, "delighting": "prt" if tm is not None else "local",
+                             "segmentations": sum(m is not None for m in masks),
                       **result.stats, "seconds": round(time.perf_counter() - t0, 3)}, "the result"))
     return 130 if interrupted() else 0
+
+
+def segmentation_beside(fit_path, photo, images):
+    """The occlusion segmentation a fit wrote beside ``fit_path`` (segmentation.png, mapped to the
+    whole photo through summary.json's crop), as P(face) over ``photo``'s pixels; None without one."""
+    from ..core.fitting.problem.segmentation import photo_face_probability
+    folder = os.path.dirname(os.path.abspath(fit_path))
+    path = os.path.join(folder, "segmentation.png")
+    if not os.path.exists(path):
+        return None
+    seg = images.read_image(path)
+    crop = None
+    summary = os.path.join(folder, "summary.json")
+    if os.path.exists(summary):
+        try:
+            with open(summary, encoding="utf-8") as f:
+                crop = json.load(f).get("crop")
+        except (OSError, ValueError, AttributeError) as e:
+            fail(f"{summary}: cannot read the fit's crop for {path} ({e})")
+    try:
+        return photo_face_probability(seg[..., 0], crop, photo.shape[1], photo.shape[0])
+    except (ValueError, KeyError, TypeError) as e:
+        fail(f"{path}: {e}")

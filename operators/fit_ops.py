@@ -10,7 +10,7 @@ from mathutils import Matrix
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
-from ..blender import coefficients, faces, photo_landmarks, shape_keys, view
+from ..blender import coefficients, faces, photo_landmarks, shape_keys, textures, view
 from ..blender.images import read_image
 from ..blender.props import fit_option_properties, fit_options_of
 from ..core.errors import MomoError
@@ -18,12 +18,13 @@ from ..core.fitting.problem.metrics import avg_image_error, landmark_error
 from ..core.files.params_io import dumps, from_json
 from ..core.fitting.problem.inputs import FitInputs
 from ..core.fitting.problem.photos import problem_of
+from ..core.fitting.problem.segmentation import photo_face_probability
 from ..core.fitting.running.progress import fit_progress
 from ..core.fitting.problem.setup import FitSetup
 from ..core.model.mesh import vertex_normals
 from ..core.render import projection, sh
 from ..core.uncertainty import posterior
-from .common import BACKGROUND_IMAGE, active_face, poll_active_face
+from .common import BACKGROUND_IMAGE, SEGMENTATION_IMAGE, active_face, poll_active_face
 from .jobs import MOMO_PRT_OT_cancel_job, JobOperator, RemoteJob
 
 
@@ -192,9 +193,25 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         self._write_uncertainty(obj, setup, params, samples)
         p.fit_log_likelihood = (state["best_log_image"]
                                 if state["phase"] in ("mode", "sharpen", "init", "image", "polish") else 0.0)
+        p.fit_occluded = self._write_segmentation(problem.photos[k], params, c["images"][k])
         renderer = setup.view_renderer
         p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
         p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
+
+    @staticmethod
+    def _write_segmentation(photo, params, image_path) -> float:
+        """With the occlusion segmentation: the shown photo's segmentation at the result (a packed
+        image, :data:`SEGMENTATION_IMAGE`: the photo, what is not face tinted magenta) and its
+        occluded share; −1 without."""
+        if not photo.options.segmentation:
+            return -1.0
+        seg = photo.segmented(params).segmentations[0]
+        setup = photo.setup
+        img = read_image(image_path)[..., :3]
+        H, W = img.shape[:2]
+        P = photo_face_probability(seg.face_probability, setup.crop.as_dict() if setup.crop else None, W, H)[..., None]
+        textures.image_from_array(SEGMENTATION_IMAGE, P * img + (1 - P) * (0.35 * img + 0.65 * np.array([0.85, 0.1, 0.85])))
+        return seg.occluded_fraction
 
     @staticmethod
     def _write_uncertainty(obj, setup, best, samples):

@@ -6,7 +6,7 @@ import json
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..blender import faces, shape_keys, view
@@ -24,8 +24,8 @@ from ..core.fitting.problem.options import as_dict
 from ..core.render.renderer import MoMoRenderer
 from ..core.files.transfer_model_io import read_transfer_model
 from .fit_ops import fit_landmarks, fit_setup
-from .common import (BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, active_face,
-                     poll_active_face)
+from .common import (BACKGROUND_IMAGE, INSPECT_ATTRIBUTE, INSPECT_MATERIAL, LANDMARK_COLLECTION, SEGMENTATION_IMAGE,
+                     active_face, poll_active_face)
 
 
 
@@ -145,6 +145,27 @@ class MOMO_PRT_OT_sample_faces(bpy.types.Operator):
         names = shape_keys.write_sample_keys(obj, model, [samples[i] for i in pick], _fit_params(obj))
         obj.data.update()
         self.report({"INFO"}, f"{len(names)} posterior samples as shape keys ({names[0]} … {names[-1]})")
+        return {"FINISHED"}
+
+
+class MOMO_PRT_OT_show_segmentation(bpy.types.Operator):
+    """Behind the camera: the last fit's occlusion segmentation over the photo (what it called
+    non-face tinted magenta), or the photo again"""
+
+    bl_idname = "momo_prt.show_segmentation"
+    bl_label = "Show Segmentation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    show: BoolProperty(name="Show", default=True, description="On: the segmentation; off: the photo")
+
+    @classmethod
+    def poll(cls, context):
+        return bpy.data.images.get(SEGMENTATION_IMAGE) is not None and bpy.data.images.get(BACKGROUND_IMAGE) is not None
+
+    def execute(self, context):
+        img = bpy.data.images[SEGMENTATION_IMAGE if self.show else BACKGROUND_IMAGE]
+        view.show_background_image(context, img)
+        context.scene.momo_prt.show_segmentation = self.show
         return {"FINISHED"}
 
 
@@ -282,5 +303,5 @@ class MOMO_PRT_OT_export_fit(_FitExport, bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (MOMO_PRT_OT_inspect, MOMO_PRT_OT_sample_faces, MOMO_PRT_OT_show_landmarks, MOMO_PRT_OT_export_rps, MOMO_PRT_OT_export_albedo,
+classes = (MOMO_PRT_OT_inspect, MOMO_PRT_OT_sample_faces, MOMO_PRT_OT_show_segmentation, MOMO_PRT_OT_show_landmarks, MOMO_PRT_OT_export_rps, MOMO_PRT_OT_export_albedo,
            MOMO_PRT_OT_export_fit)

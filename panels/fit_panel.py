@@ -11,7 +11,7 @@ from ..core.detection import models
 from ..core.detection.mesh_names import is_dense
 from ..core.fitting.problem.options import OPTION_SPECS
 from ..core.render.shading_modes import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
-from ..operators.common import active_face
+from ..operators.common import SEGMENTATION_IMAGE, active_face
 from ..operators.landmark_ops import model_names
 from .common import SidebarPanel, draw_job
 
@@ -175,6 +175,11 @@ class MOMO_PRT_PT_inspect(SidebarPanel, bpy.types.Panel):
                 unit = " mm" if current == "SHAPE_UNCERTAINTY" else ""
                 layout.label(text=f"dark blue 0 → teal {uncertainty_scale(values) / 2:g} → yellow "
                                   f"{uncertainty_scale(values):g}{unit} (posterior std)", icon="COLOR")
+        if obj.momo_prt.fit_occluded >= 0 and bpy.data.images.get(SEGMENTATION_IMAGE) is not None:
+            row = layout.row(align=True)
+            shown = context.scene.momo_prt.show_segmentation
+            row.operator("momo_prt.show_segmentation", text="Segmentation", icon="MOD_MASK", depress=shown).show = not shown
+            row.label(text=f"{100 * obj.momo_prt.fit_occluded:.0f} % not face")
         if obj.momo_prt.fit_samples:
             layout.operator("momo_prt.sample_faces", icon="SHAPEKEY_DATA")
         layout.operator("momo_prt.show_landmarks", icon="EMPTY_SINGLE_ARROW")

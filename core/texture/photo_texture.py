@@ -220,11 +220,15 @@ def check_fit_for_model(model, params: RenderParameter, what: str = "the fit") -
 
 
 def bake(model, params: RenderParameter, photo: np.ndarray, uv: np.ndarray, transfer_model=None,
-         options: TextureOptions = TextureOptions()) -> FaceTextures:
+         options: TextureOptions = TextureOptions(), face_probability=None) -> FaceTextures:
     """Photo and de-lit albedo textures of the fit ``params`` (of the whole ``photo``, (H, W, 3|4)),
     in stages: the fitted surface at every texel, where the camera sees it, the photo's weight,
-    the shading, then the de-lighting (local, and PRT with a transfer model)."""
-    return bake_several(model, [params], [photo], uv, transfer_model, options)
+    the shading, then the de-lighting (local, and PRT with a transfer model). ``face_probability``
+    (H, W) or None: the fit's occlusion segmentation over the photo — the photo's weight is
+    multiplied by it, so hair, glasses or a hand in front of the face are filled from the model,
+    not painted into the texture."""
+    return bake_several(model, [params], [photo], uv, transfer_model, options,
+                        None if face_probability is None else [face_probability])
 
 
 # several photos: each texel's photos weighted by their weight to this power, so that the photo
@@ -233,13 +237,14 @@ BLEND_SHARPNESS = 4.0
 
 
 def bake_several(model, params_list, photos, uv, transfer_model=None,
-                 options: TextureOptions = TextureOptions()) -> FaceTextures:
+                 options: TextureOptions = TextureOptions(), face_probabilities=None) -> FaceTextures:
     """The textures of one face seen in several photos (a joint fit: one identity, each photo
     its fit's parameters). Per texel every photo is de-lit with its own light, colour transform
     and expression's surface; the photos are blended with weights (weight × safe shading)^
     :data:`BLEND_SHARPNESS` — the one that sees the texel best dominates — and the model fills in
     by 1 − the largest weight. The photo texture blends the photos' samples alike. One photo:
-    :func:`bake`'s textures exactly."""
+    :func:`bake`'s textures exactly. ``face_probabilities``: per photo its segmentation's P(face)
+    over the photo (H, W) or None (:func:`bake`)."""
     if len(params_list) != len(photos) or not photos:
         raise TextureError(f"{len(params_list)} fits and {len(photos)} photos: give them in pairs")
     first = params_list[0].momo
@@ -247,20 +252,28 @@ def bake_several(model, params_list, photos, uv, transfer_model=None,
         if tuple(p.momo.shape) != tuple(first.shape) or tuple(p.momo.color) != tuple(first.color):
             raise TextureError(f"fit {k} has another face than fit 1 (shape or colour coefficients differ): "
                                "the fits of one texture are of one identity (a joint fit)")
+    masks = list(face_probabilities) if face_probabilities is not None else [None] * len(photos)
+    if len(masks) != len(photos):
+        raise TextureError(f"{len(masks)} segmentations for {len(photos)} photos")
     layers = []
     surf = None
-    for params, photo in zip(params_list, photos):
+    for k, (params, photo, mask) in enumerate(zip(params_list, photos, masks), 1):
         photo, uv = _checked_inputs(model, params, photo, uv, transfer_model)
+        if mask is not None and np.shape(mask) != photo.shape[:2]:
+            raise TextureError(f"segmentation {k} is {np.shape(mask)[1]}×{np.shape(mask)[0]}, its photo "
+                               f"{photo.shape[1]}×{photo.shape[0]}")
         if surf is None:
             surf = texel_surface(uv, model.triangles, options.size)
             if surf.texels.size == 0:
                 raise TextureError("the UV layout covers no texel")
-        layers.append(_photo_layer(model, params, photo, surf, transfer_model, options))
+        layers.append(_photo_layer(model, params, photo, surf, transfer_model, options, mask))
     albedo = layers[0]["albedo"]
     stats = {"size": options.size, "texels": int(surf.texels.size), "photos": len(layers)}
     W = np.max([l["weight"] for l in layers], axis=0)
     stats.update(photo_fraction=round(float(W.mean()), 4),
                  visible_fraction=round(float(np.any([l["visible"] for l in layers], axis=0).mean()), 4))
+    if any(m is not None for m in masks):
+        stats["occluded_fraction"] = round(float(np.mean([l["occluded"] for l in layers], axis=0).mean()), 4)
     photo_rows = _blend([(l["weight"], l["sample"]) for l in layers], W, layers[0]["rendered"])
     albedo_local, dark_local = _blend_delit(layers, "local", albedo, options, stats)
     albedo_prt = dark_prt = None
@@ -279,20 +292,27 @@ def bake_several(model, params_list, photos, uv, transfer_model=None,
         flag(dark_prt) if dark_prt is not None else None, surf.mask(), stats)
 
 
-def _photo_layer(model, params, photo, surf, transfer_model, options) -> dict:
-    """One photo at every texel: its surface (with its expression), visibility, weight, sample,
-    linear colour, shadings and the model's rendering under its light."""
+def _photo_layer(model, params, photo, surf, transfer_model, options, face_probability=None) -> dict:
+    """One photo at every texel: its surface (with its expression), visibility, weight (× the
+    segmentation's P(face) at the texel's pixel, given one), sample, linear colour, shadings and
+    the model's rendering under its light."""
     points, vals, T = _surface_at_texels(model, params, surf, transfer_model)
     p_model, n_model, albedo = vals[0:3], vals[3:6], vals[6:9]
     n_model = n_model / np.maximum(np.sqrt((n_model * n_model).sum(0)), 1e-12)
     eye, cos, x, y, inside = _camera_view(params, p_model, n_model)
     visible = inside & (cos > 0) & _unoccluded(model, params, points, eye, x, y, options.depth_tolerance)
     weight = _photo_weight(surf, cos, visible, options)
+    occluded = np.zeros(weight.shape, bool)
+    if face_probability is not None:
+        m = np.clip(_bilinear(np.asarray(face_probability, np.float64)[..., None].repeat(3, 2), x, y)[0], 0.0, 1.0)
+        occluded = visible & (m < 0.5)
+        weight = weight * m
     sample = _bilinear(photo, x, y)
     shading_local, shading_prt = _shading(params, n_model, T, vals[9:])
     ct = params.color_transform
     rendered = apply_color_transform(ct, albedo * (shading_prt if shading_prt is not None else shading_local))
-    return {"albedo": albedo, "visible": visible, "weight": weight, "sample": sample, "rendered": rendered,
+    return {"albedo": albedo, "visible": visible, "weight": weight, "occluded": occluded, "sample": sample,
+            "rendered": rendered,
             "linear": inverse_color_transform(ct, sample), "shading_local": shading_local,
             "shading_prt": shading_prt}
 

@@ -222,3 +222,34 @@ def _shown(path):
     """(parameters, size) of the photo at ``path`` as the panel shows it."""
     from momo_prt.operators.landmark_ops import show_photo
     return show_photo(bpy.context, path)
+
+
+def test_a_fit_with_the_segmentation_shows_it_behind_the_camera(synthetic_low, target, tmp_path):
+    """Dark glasses on the photo, the fit with Occlusion Segmentation: the face records the share
+    called non-face, the segmentation image (the photo tinted where not face, the photo's size)
+    is packed, and Show Segmentation swaps it with the photo behind the camera and back."""
+    from momo_prt.blender.images import read_image
+    from momo_prt.core.experiments.occluders import dark_glasses
+    from momo_prt.core.files.landmarks import read_tlms
+    img, lms, truth = target
+    photo = read_image(img)
+    painted = dark_glasses(photo, {lm.name: lm.point[:2] for lm in read_tlms(lms, 2)})
+    write_png(tmp_path / "glasses.png", painted)
+    bpy.ops.momo_prt.import_model(filepath=synthetic_low["face"])
+    obj = bpy.context.active_object
+    s = bpy.context.scene.momo_prt
+    s.fit_shape_components, s.fit_color_components = 8, 8
+    assert obj.momo_prt.fit_occluded == -1.0
+    s.fit_segmentation = True
+    assert bpy.ops.momo_prt.fit(image=str(tmp_path / "glasses.png"), landmarks=str(lms), iterations=200) == {"FINISHED"}
+    assert 0.0 < obj.momo_prt.fit_occluded < 0.5
+    seg = bpy.data.images["MoMo segmentation"]
+    assert tuple(seg.size) == (128, 128) and seg.packed_file is not None
+    bg = bpy.context.scene.camera.data.background_images[0]
+    assert bpy.ops.momo_prt.show_segmentation(show=True) == {"FINISHED"}
+    assert bg.image.name == "MoMo segmentation" and s.show_segmentation
+    assert bpy.ops.momo_prt.show_segmentation(show=False) == {"FINISHED"}
+    assert bg.image.name.startswith("MoMo fit target") and not s.show_segmentation
+    s.fit_segmentation = False
+    assert bpy.ops.momo_prt.fit(image=str(img), landmarks=str(lms), iterations=20) == {"FINISHED"}
+    assert obj.momo_prt.fit_occluded == -1.0

@@ -241,3 +241,43 @@ def test_several_photos_give_the_far_cheek_the_photos_albedo(face, layout, truth
     assert np.median(np.abs(three.albedo_local - gt).max(2)[seen]) < 0.01
     with pytest.raises(tx.TextureError, match="fit 2 has another face than fit 1"):
         tx.bake_several(face, [fits[0], fits[1].with_momo(fits[1].momo.copy_with(shape=(1.0,)))], photos[:2], layout)
+
+
+def test_an_occluder_the_segmentation_marks_stays_out_of_the_texture(face, layout, truth):
+    """Dark strands painted over the forehead: without a segmentation the de-lit texture takes
+    them in; with one that marks them (P(face) 0 there) those texels are the model's albedo and
+    the rest of the face is as before."""
+    from momo_prt.core.experiments.occluders import hair_strands
+    target = MoMoRenderer(face).render(truth)
+    lms = {lm.name: lm.point[:2] for lm in MoMoRenderer(face).render_landmarks(truth)}
+    painted = hair_strands(target, lms)
+    covered = np.abs(painted - target)[..., :3].sum(2) > 1e-3
+    options = tx.TextureOptions(size=SIZE)
+    plain = tx.bake(face, truth, painted, layout, options=options)
+    masked = tx.bake(face, truth, painted, layout, options=options, face_probability=np.where(covered, 0.0, 1.0))
+    gt = true_texture(face, layout, truth)
+    hair = plain.covered & (np.abs(plain.albedo_local - gt).max(2) > 0.1) & (plain.weight > 0.5)
+    assert hair.sum() > 50                      # the strands are in the plain texture
+    assert np.abs(masked.albedo_local - gt)[hair].max(1).mean() < 0.25 * np.abs(plain.albedo_local - gt)[hair].max(1).mean()
+    clean = masked.covered & (masked.weight > 0.9)
+    assert np.median(np.abs(masked.albedo_local - gt).max(2)[clean]) < 2e-3
+    assert 0.0 < masked.stats["occluded_fraction"] < 0.2
+    with pytest.raises(tx.TextureError, match="segmentation 1"):
+        tx.bake(face, truth, painted, layout, options=options, face_probability=np.ones((5, 5)))
+
+
+def test_a_segmentation_of_a_crop_is_mapped_onto_the_whole_photo():
+    """A fitting image's P(face) through the crop's map (photo = x0 + j/s): each photo pixel gets
+    the crop's value at its place; outside the crop 1; without a crop the sizes must agree."""
+    from momo_prt.core.fitting.problem.segmentation import photo_face_probability
+    p = np.zeros((10, 10))
+    p[:, 5:] = 1.0
+    crop = {"x0": 20.0, "y0": 30.0, "scale": 0.5}
+    out = photo_face_probability(p, crop, 80, 70)
+    assert out.shape == (70, 80)
+    assert out[0, 0] == 1.0 and out[69, 79] == 1.0          # outside the crop
+    assert out[35, 22] == 0.0 and out[35, 38] == 1.0        # crop columns 1 and 9
+    assert out[35, 29] == pytest.approx(0.5)                # crop column 4.5: halfway
+    np.testing.assert_array_equal(photo_face_probability(p, None, 10, 10), p)
+    with pytest.raises(ValueError, match="without the fit's crop"):
+        photo_face_probability(p, None, 20, 10)

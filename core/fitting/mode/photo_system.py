@@ -83,8 +83,14 @@ class PhotoSystem:
         lin = linearise_pixels(self.renderer, p, blocks, geometry=geometry)
         d = lin.rgb - self.target[lin.pixels].T
         sigma = self.terms.image_evaluator.pixel_sigma((d * d).sum(0))         # IRLS: each pixel's σ
-        r_pix = (d / sigma).reshape(-1)
-        J_pix = (lin.jacobian / sigma[None, :, None]).reshape(-1, blocks.size)
+        w = self.terms.image_evaluator.pixel_weights(lin.pixels)
+        if w is None:
+            r_pix = (d / sigma).reshape(-1)
+            J_pix = (lin.jacobian / sigma[None, :, None]).reshape(-1, blocks.size)
+        else:                               # a segmentation's weight w: the residual × √w
+            scale = np.sqrt(w) / sigma
+            r_pix = (d * scale).reshape(-1)
+            J_pix = (lin.jacobian * scale[None, :, None]).reshape(-1, blocks.size)
         parts = [(r_pix, J_pix)]
         if geometry:
             win, J_lm = landmark_linearisation(self.terms.lm_model, p, blocks)
@@ -128,7 +134,9 @@ class PhotoSystem:
         ev = self.terms.image_evaluator
         pixels, rgb = self.renderer.face_pixels(p)
         d = rgb - self.target[pixels].T
-        return pixels, ev.foreground((d * d).sum(0)) - ev.background[pixels]
+        v = ev.foreground((d * d).sum(0)) - ev.background[pixels]
+        w = ev.pixel_weights(pixels)
+        return pixels, v if w is None else w * v
 
     def bad_flips(self, before, after, barriers):
         """Add to ``barriers`` (flat pixel → cost) the pixels the step from ``before`` to ``after``
@@ -185,7 +193,9 @@ class PhotoSystem:
 
         def delta(target_pixels):
             d = c - self.target[target_pixels].T
-            return ev.foreground((d * d).sum(0)) - ev.background[target_pixels]
+            v = ev.foreground((d * d).sum(0)) - ev.background[target_pixels]
+            w = ev.pixel_weights(target_pixels)
+            return v if w is None else w * v
         d_in, d_out = delta(pi), delta(po)
         out, keep = d_out > 0, d_in >= 0
         e_star = np.where(out & keep, 1.0, np.where(~out & ~keep, -1.0, 0.0))
@@ -220,6 +230,9 @@ class PhotoSystem:
         # the light with its exposure prior; each pixel's σ from its residual before the solve (IRLS)
         d = basis.rgb(basis.albedo, L) - target
         sigma = self.terms.image_evaluator.pixel_sigma((d * d).sum(1))[:, None]
+        w = self.terms.image_evaluator.pixel_weights(basis.pixels)
+        if w is not None:                   # √w · residual / σ, written as one σ per pixel (w > 0)
+            sigma = sigma / np.sqrt(np.maximum(w, 1e-300))[:, None]
         r = (d / sigma).reshape(-1)
         J = (basis.light_jacobian() / sigma[..., None]).reshape(-1, 3 * len(L))
         exposure = self.exposure_rows(p, blocks, 3 * len(L))

@@ -11,6 +11,10 @@ The stages (scalismo-faces' standard fit, the tutorial's ``PRTFitter``), written
 2. Light (with ``options.with_shl_optimizer``): each photo's least-squares SH light; with
    ``options.exposure_prior`` then moved along the albedo–light ridge to where the priors put it
    (:mod:`core.fitting.problem.exposure`: a dark skin is not a pale albedo under a dim light).
+   With ``options.segmentation`` each photo is then segmented into face and what no model
+   explains (:mod:`core.fitting.problem.segmentation`), the light solved again on the face's
+   pixels, and from here on the image term is weighed by the segmentation — re-segmented every
+   ``SEGMENT_EVERY`` chain iterations and once more for the result (``FitResult.segmentations``).
 3. Mode (with ``options.mode_finder``; :mod:`.mode_search`): Levenberg–Marquardt on the log
    posterior from the problem's starts, then sharpened. Deterministic (no random numbers): with
    it off, the chain is exactly the reference's, draw for draw.
@@ -44,6 +48,8 @@ from ..problem.photos import problem_of
 from .landmarks import landmark_stages
 from .mode_search import mode_search
 from .results import FitResult, FitStep, Sample
+
+SEGMENT_EVERY = 1000      # image-chain iterations (per photo) between segmentations (options.segmentation)
 
 
 @dataclass
@@ -83,11 +89,13 @@ def fit_steps(setup):
                                   for photo, q in zip(problem.photos, problem.photo_states(state))])
         if o.exposure_prior:
             state, _ = prior_best_on_ridge(problem, state)
+    if o.segmentation:
+        problem, state = segmented_with_light(problem, state, rng)
     judge = problem
     if o.mode_finder:
         state, judge = yield from mode_search(problem, problem.mode_starts(state, poses), stats)
     mode = state
-    state, values, bests = yield from image_chain(problem, state, rng, stats)
+    state, values, bests, problem = yield from image_chain(problem, state, rng, stats)
     candidates = [mode, bests.image, bests.posterior]
     if o.mode_finder and o.chain_iterations > 0:
         polished, polish_judge = yield from mode_search(problem, [bests.posterior], stats, "polish",
@@ -108,8 +116,20 @@ def fit_steps(setup):
     if o.samples > 0:
         samples, sample_stats = yield from sampling(problem, state, values, start, bests, rng)
         stats = {**stats, **{"sample:" + k: v for k, v in sample_stats.items()}}
+    segmentations = problem.segmented(bests.image).segmentations if o.segmentation else []
     return FitResult(bests.image, bests.posterior, bests.log_image, bests.log_posterior, stats, start,
-                     problem.landmark_names, problem.landmark_notes, samples, problem.inconsistent(bests.image))
+                     problem.landmark_names, problem.landmark_notes, samples, problem.inconsistent(bests.image),
+                     segmentations)
+
+
+def segmented_with_light(problem, state, rng):
+    """The problem segmented at ``state`` (:mod:`core.fitting.problem.segmentation`) and the state
+    with each photo's light solved again on the pixels labelled face."""
+    problem = problem.segmented(state)
+    if problem.options.with_shl_optimizer:
+        state = problem.state_of([q.with_environment_map(photo.terms.solve_light(q, None, rng))
+                                  for photo, q in zip(problem.photos, problem.photo_states(state))])
+    return problem, state
 
 
 def sharpened_bests(problem, judge, candidates) -> Bests:
@@ -123,19 +143,38 @@ def sharpened_bests(problem, judge, candidates) -> Bests:
 
 def image_chain(problem, p, rng, stats):
     """The image chain (landmarks → prior → image), ``options.chain_iterations`` per photo;
-    returns its last state, that state's log values and the chain's bests."""
+    returns its last state, that state's log values, the chain's bests and the problem (with
+    ``options.segmentation`` segmented again every ``SEGMENT_EVERY`` iterations per photo at the
+    chain's best by posterior; the bests are then judged by the new likelihood)."""
     o = problem.options
     total = o.chain_iterations * len(problem)
-    cur = (problem.log_lm(p), problem.log_prior(p), problem.log_image(p))
+    every = SEGMENT_EVERY * len(problem) if o.segmentation else max(total, 1)
+    cur = _values(problem, p)
     bests = Bests(p, cur[2], p, sum(cur))
     yield FitStep("init", 0, total, "init", True, cur[2], cur[0], cur[1], p, p, cur[2], stats)
-    chain = mh_chain(p, cur, [(problem.log_lm, 1.0), (problem.log_prior, 1.0), (problem.log_image, 1.0)],
-                     problem.chain_proposal(), total, 0, rng, stats)
-    for i, name, ok, p, cur in chain:
-        if ok:
+    done = 0
+    while done < total:
+        n = min(every, total - done)
+        chain = mh_chain(p, cur, [(problem.log_lm, 1.0), (problem.log_prior, 1.0), (problem.log_image, 1.0)],
+                         problem.chain_proposal(), n, 0, rng, stats)
+        for i, name, ok, p, cur in chain:
+            if ok:
+                bests.offer(p, cur)
+            yield FitStep("image", done + i, total, name, ok, cur[2], cur[0], cur[1], p, bests.image,
+                          bests.log_image, stats)
+        done += n
+        if done < total:
+            problem = problem.segmented(bests.posterior)
+            cur = _values(problem, p)
+            image, post = bests.image, bests.posterior
+            bests = Bests(image, problem.log_image(image), post, sum(_values(problem, post)))
             bests.offer(p, cur)
-        yield FitStep("image", i, total, name, ok, cur[2], cur[0], cur[1], p, bests.image, bests.log_image, stats)
-    return p, cur, bests
+    return p, cur, bests, problem
+
+
+def _values(problem, q):
+    """(log landmarks, log prior, log image) of ``q``."""
+    return problem.log_lm(q), problem.log_prior(q), problem.log_image(q)
 
 
 def sampling(problem, p, values, start, bests, rng):

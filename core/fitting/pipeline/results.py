@@ -57,7 +57,8 @@ class FitResult:
     by image + landmarks + prior, the acceptance counts, the fitted init, the names of the
     landmarks used (per photo for several), the warnings (e.g. skipped landmarks), the samples
     and, for several photos, the photos (from 0) whose landmarks the shared identity cannot
-    explain."""
+    explain; with ``options.segmentation`` each photo's segmentation at ``best``
+    (:class:`core.fitting.problem.segmentation.Segmentation`)."""
     best: object
     best_posterior: object
     best_log_image: float
@@ -68,6 +69,7 @@ class FitResult:
     warnings: list
     samples: list = field(default_factory=list)     # Sample, when options.samples > 0
     inconsistent: list = field(default_factory=list)
+    segmentations: list = field(default_factory=list)   # per photo, with options.segmentation
 
 
 def count_acceptance(stats, key, accepted):

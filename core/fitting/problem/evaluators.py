@@ -67,10 +67,13 @@ class ImageEvaluator:
     foreground is the better of two Gaussians, σ and ``broad_sigma`` — a pixel explained to
     about σ counts at σ, one far off (an outline pixel the rendering covers wrongly) costs what it
     does at ``broad_sigma``, not the (broad/σ)² times more a single small σ would charge.
+
+    ``weights`` (H·W,) or None: each pixel's weight in the sum (a segmentation's,
+    :mod:`.segmentation`: an occluder's pixels count 0); None: every pixel 1, exactly as without.
     """
 
     def __init__(self, target_rgba: np.ndarray, sigma: float = 0.043, reference_bugs: bool = False,
-                 broad_sigma: float | None = None):
+                 broad_sigma: float | None = None, weights: np.ndarray | None = None):
         t = np.asarray(target_rgba, np.float64)
         self.height, self.width = t.shape[:2]
         self.target = t[..., :3].reshape(-1, 3)
@@ -79,6 +82,13 @@ class ImageEvaluator:
         self.broad = None if broad_sigma is None else (float(broad_sigma),
                                                        gaussian_pixel_norm(broad_sigma, reference_bugs))
         self.background = HistogramBackground(t).log_value(self.target)      # (H·W,)
+        if weights is not None and np.shape(weights) != (self.height * self.width,):
+            raise ValueError(f"pixel weights of shape {np.shape(weights)} for a {self.width}×{self.height} image")
+        self.weights = None if weights is None else np.asarray(weights, np.float64)
+
+    def pixel_weights(self, pixels: np.ndarray):
+        """The weights of ``pixels`` (flat indices), or None when every pixel counts 1."""
+        return None if self.weights is None else self.weights[pixels]
 
     def foreground(self, d2: np.ndarray) -> np.ndarray:
         """Foreground log densities of pixels whose squared RGB differences (summed over the
@@ -102,8 +112,9 @@ class ImageEvaluator:
         if pixels.size == 0:
             return -math.inf
         d = rgb_rows - self.target[pixels].T
-        fg = self.foreground((d * d).sum(0))
-        return float((fg - self.background[pixels]).sum())
+        v = self.foreground((d * d).sum(0)) - self.background[pixels]
+        w = self.pixel_weights(pixels)
+        return float(v.sum() if w is None else (w * v).sum())
 
     def log_value(self, rendering_rgba: np.ndarray) -> float:
         r = np.asarray(rendering_rgba, np.float64).reshape(-1, 4)
@@ -112,6 +123,8 @@ class ImageEvaluator:
             return -math.inf
         d = r[:, :3] - self.target
         fg = self.foreground((d * d).sum(1))
+        if self.weights is not None:
+            alpha = alpha * self.weights
         return float((alpha * (fg - self.background)).sum())
 
 

@@ -29,19 +29,26 @@ def inverse_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndar
 
 
 def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0.0, robust=None,
-                exposure: bool = False, pixel_sdev: float = 0.043):
+                exposure: bool = False, pixel_sdev: float = 0.043, weights=None):
     """Least-squares SH environment map for ``params`` against the target.
 
     ``n_samples``: use that many random face pixels (all when None). ``robust``: None, or
     a trimming fraction (e.g. 0.2) — refit after dropping the pixels with the largest
-    residuals, for photos with hair or background inside the face region.
+    residuals, for photos with hair or background inside the face region. ``weights`` (H·W,) or
+    None: the image term's pixel weights (a segmentation's); the pixels weighing less than ½ are
+    left out (an occluder's colour says nothing about the light).
     """
     frag = renderer.fragments(params)
     vis = frag.visibility
     pix = vis.pixels
     sel = np.arange(pix.size)
-    if n_samples is not None and n_samples < pix.size:
-        sel = (rng or np.random.default_rng()).choice(pix.size, n_samples, replace=False)
+    if weights is not None:
+        sel = np.flatnonzero(np.asarray(weights)[pix] >= 0.5)
+        if sel.size < 9:
+            sel = np.arange(pix.size)
+    pool = sel.size            # the pixels the samples stand for
+    if n_samples is not None and n_samples < sel.size:
+        sel = sel[(rng or np.random.default_rng()).choice(sel.size, n_samples, replace=False)]
     target = np.asarray(target_rgba, np.float64)[..., :3].reshape(-1, 3)[pix[sel]].T       # (3, k)
     radiance = inverse_color_transform(params.color_transform, target)
     albedo = frag.albedo[:, sel]
@@ -54,7 +61,7 @@ def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0
     else:
         n = 9
         basis = sh.LAMBERT_KERNEL[:, None] * sh.basis_rows(frag.normals[:, sel], 9)
-    prior = (pixel_sdev, sample_weight(pix.size, sel.size)) if exposure else None
+    prior = (pixel_sdev, sample_weight(pool, sel.size)) if exposure else None
     L = _solve(basis, albedo, radiance, ridge, prior)
     if robust:
         pred = albedo * (L.T @ basis)

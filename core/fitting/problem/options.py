@@ -57,6 +57,10 @@ class FitOptions:
                               "(ICT-FaceKit's parts, fixed colours; local fits): the eye openings and an open "
                               "mouth are explained, not holes the eyelids and lips are pulled over; off: the face "
                               "region alone")
+    segmentation: bool = _opt(False, "Occlusion segmentation",
+                              "segment each photo into face and what no model explains (hair, glasses, hands, "
+                              "beards; Egger et al. 2018) as the fit goes: those pixels leave the image "
+                              "likelihood and the light; written as segmentation.png")
     with_shl_optimizer: bool = _opt(True, "SH light optimiser",
                                     "least-squares SH light at the start and as a proposal")
     adapt_distance: bool = _opt(True, "Fit distance", "also fit the distance to the camera")

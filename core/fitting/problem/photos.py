@@ -111,6 +111,16 @@ class OnePhoto:
         terms = self.terms.sharpened_at(q)
         return OnePhoto(self.setup, terms) if terms is not None else None
 
+    def segmented(self, q) -> "OnePhoto":
+        """The problem with the image term weighed by the photo's segmentation at ``q``
+        (:mod:`.segmentation`; seeded by the current one)."""
+        return OnePhoto(self.setup, self.terms.with_segmentation(self.terms.segment(q)))
+
+    @property
+    def segmentations(self) -> list:
+        """Per photo: the segmentation its image term is weighed by, or None."""
+        return [self.terms.segmentation]
+
     # -- the stages' parts ----------------------------------------------------------------------
     @staticmethod
     def landmark_rng(k, rng):
@@ -294,6 +304,14 @@ class SeveralPhotos:
         if all(s is None for s in photos):
             return None
         return SeveralPhotos(self._setups, [s if s is not None else ph for s, ph in zip(photos, self.photos)])
+
+    def segmented(self, state) -> "SeveralPhotos":
+        """Each photo segmented at its state (:meth:`OnePhoto.segmented`)."""
+        return SeveralPhotos(self._setups, [ph.segmented(q) for ph, q in zip(self.photos, state)])
+
+    @property
+    def segmentations(self) -> list:
+        return [ph.terms.segmentation for ph in self.photos]
 
     # -- the stages' parts ----------------------------------------------------------------------
     def landmark_rng(self, k, rng):

@@ -3,7 +3,7 @@
 :class:`PhotoTerms` over a :class:`.setup.FitSetup`: the landmarks (σ = ``lm_sdev`` px, the
 target landmarks the model knows), the N(0, 1) coefficient prior (blendshape weights with their
 own) with the light's exposure prior, the image likelihood (:class:`.evaluators.ImageEvaluator`, σ = ``pixel_sdev`` colour
-values in [0, 1]) and the SH light solver. Natural logs throughout. Its sharpened form
+values in [0, 1]; with a segmentation, :mod:`.segmentation`, weighed by it) and the SH light solver. Natural logs throughout. Its sharpened form
 (:meth:`PhotoTerms.sharpened`) is the mode finder's: the image term's σ set to how well a
 state explains the photo (:func:`residual_sdev`).
 """
@@ -19,6 +19,7 @@ from ...detection.mesh_names import is_dense
 from ...render.landmarks import coordinate_sdevs
 from .landmark_model import LandmarkModel
 from .light_solver import solve_light
+from .segmentation import Segmentation, segment
 from .setup import FitSetup
 
 SHARPEN_RATIO = 0.7      # sharpened while a state's residual σ̂ is below this × the σ of the terms
@@ -29,16 +30,20 @@ class PhotoTerms:
     """One photo's log terms (natural logs) and landmark windows over one setup: landmarks
     (σ = ``lm_sdev`` px), the N(0, 1) coefficient prior, the image likelihood, the SH light solver."""
 
-    def __init__(self, setup: FitSetup, pixel_sdev: float | None = None, broad_sdev: float | None = None):
+    def __init__(self, setup: FitSetup, pixel_sdev: float | None = None, broad_sdev: float | None = None,
+                 segmentation: Segmentation | None = None):
         o = setup.options
         self.setup, self.options = setup, o
+        self.segmentation = segmentation
+        self._args = (pixel_sdev, broad_sdev)
         self.names, self.target_xy, self.notes = setup.landmark_data
         self.lm_model = setup.landmark_model
         self.lm_sdevs = setup.landmark_sdevs                    # (k,) px, per target landmark
         self.coordinate_sdevs = coordinate_sdevs(self.lm_sdevs, len(self.names))
         self._ls_view = None
         self.pixel_sdev = float(pixel_sdev or o.pixel_sdev)
-        self._image = evaluators.ImageEvaluator(setup.target, self.pixel_sdev, o.reference_bugs, broad_sdev)
+        self._image = evaluators.ImageEvaluator(setup.target, self.pixel_sdev, o.reference_bugs, broad_sdev,
+                                                None if segmentation is None else segmentation.weights)
 
     @property
     def least_squares_landmarks(self):
@@ -61,7 +66,18 @@ class PhotoTerms:
         """The same terms with the image likelihood's σ ``pixel_sdev`` for the pixels explained to
         about that, the fit's σ for the rest (:class:`.evaluators.ImageEvaluator` ``broad_sigma``;
         the mode finder's sharpening)."""
-        return PhotoTerms(self.setup, pixel_sdev, self.options.pixel_sdev)
+        return PhotoTerms(self.setup, pixel_sdev, self.options.pixel_sdev, self.segmentation)
+
+    def with_segmentation(self, segmentation: Segmentation | None) -> "PhotoTerms":
+        """The same terms with the image likelihood weighed by ``segmentation`` (:mod:`.segmentation`)."""
+        return PhotoTerms(self.setup, *self._args, segmentation)
+
+    def segment(self, q) -> Segmentation:
+        """The photo's segmentation at state ``q`` (:func:`.segmentation.segment`), seeded by this
+        terms' segmentation; at the fit's σ."""
+        pixels, rgb = self.setup.renderer.face_pixels(q)
+        return segment(self.setup.target, pixels, rgb, self.options.pixel_sdev, self.target_xy, self.segmentation,
+                       self.names)
 
     def sharpened_at(self, p) -> "PhotoTerms | None":
         """The terms sharpened to ``p``'s residual σ̂ (:func:`residual_sdev`, at least
@@ -100,7 +116,8 @@ class PhotoTerms:
 
     def solve_light(self, q, n, rng):
         return solve_light(self.setup.renderer, q, self.setup.target, n, rng, robust=self.options.robust_light,
-                           exposure=self.options.exposure_prior, pixel_sdev=self.pixel_sdev)
+                           exposure=self.options.exposure_prior, pixel_sdev=self.pixel_sdev,
+                           weights=self._image.weights)
 
     def window_of(self, name):
         """q → the window position of landmark ``name`` (a target landmark's, or any the model has)."""

@@ -6,7 +6,9 @@ model file; for the whole photo, also when a large photo was fitted on a crop �
 ``fit_crop.rps`` holds the fitting image's parameters and summary.json's ``crop`` the map),
 ``fit.png`` (the fit rendered, at the fitting image's size), ``albedo.png`` (the albedo view: ambient white
 light, neutral colour transform, local renderer — no shading, no self-shadowing),
-``compare.png`` (target | fit over a dimmed target | 4 × |fit − target|), ``trace.csv`` (when
+``compare.png`` (target | fit over a dimmed target | 4 × |fit − target|), with the occlusion
+segmentation ``segmentation.png`` (P(face) as grey at the fitting image's size: white face, black
+what no model explains), ``trace.csv`` (when
 trace rows are given) and ``summary.json``. Every file is written atomically; images go
 through the caller's PNG writer (Blender's image API, or Pillow in the experiments).
 """
@@ -48,9 +50,11 @@ def compare_image(target, fit_img):
 
 
 def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=None, truth=None, extra=None,
-                      options=None) -> dict:
+                      options=None, segmentation=None) -> dict:
     """Write the fit's files (see the module docstring); returns the summary written. ``options``:
-    the options the fit ran with (default the setup's, resolved for one photo)."""
+    the options the fit ran with (default the setup's, resolved for one photo); ``segmentation``
+    (:class:`core.fitting.problem.segmentation.Segmentation`, or None): written as
+    ``segmentation.png``, its occluded share in the summary."""
     os.makedirs(out_dir, exist_ok=True)
     best = best.with_momo(best.momo.copy_with(model_uri=model_uri or best.momo.model_uri))
     target = setup.target
@@ -61,6 +65,8 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
     write_png(os.path.join(out_dir, "fit.png"), fit_img)
     write_png(os.path.join(out_dir, "albedo.png"), setup.local_renderer.render(best.albedo_view()))
     write_png(os.path.join(out_dir, "compare.png"), compare_image(target, fit_img))
+    if segmentation is not None:
+        write_png(os.path.join(out_dir, "segmentation.png"), segmentation.image())
     if trace is not None:
         write_trace(os.path.join(out_dir, "trace.csv"), trace,
                     TRACE_COLUMNS + (TRUTH_COLUMNS if truth is not None else []))
@@ -69,6 +75,8 @@ def write_fit_outputs(out_dir, setup, best, write_png, *, model_uri="", trace=No
                "options": as_dict(options or setup.options.resolved(1)),
                "landmark_error_px": landmark_error(setup.renderer, best, setup.landmarks),
                "avgImageError": avg_image_error(fit_img, target)}
+    if segmentation is not None:
+        summary["occluded_fraction"] = segmentation.occluded_fraction
     if setup.crop is not None:
         summary["crop"] = setup.crop.as_dict()
         err = summary["landmark_error_px"]
@@ -108,7 +116,7 @@ def estimated_setup_bytes(setup, chains: int = 1) -> int:
     W, H = setup.size
     o = setup.options
     image = 4 * W * H
-    total = image * 5 + 400 * (o.chain_iterations + o.landmark_iterations + 1000) + (1 << 20)
+    total = image * (6 if o.segmentation else 5) + 400 * (o.chain_iterations + o.landmark_iterations + 1000) + (1 << 20)
     if o.samples:
         values = setup.work.shape.rank + setup.work.color.rank + setup.n_expression + 64
         total += image * 8 + chains * o.samples * values * 8
@@ -150,7 +158,7 @@ def write_uncertainty_outputs(out_dir, setup, best, chains, write_png, seeds=(),
 
 
 def write_photos_outputs(out_dir, problem, best, write_png, *, model_uri="", images=(), trace=None, samples=(),
-                         inconsistent=None, extra=None):
+                         inconsistent=None, extra=None, segmentations=()):
     """The folder of a fit of several photos (``best``: one state per photo): ``photo_01/ …
     photo_NN/`` — each photo's files as :func:`write_fit_outputs` writes them (``fit.rps`` for that
     photo, a valid scalismo-faces file for its image) — and ``identity.json`` (the shared shape and
@@ -165,7 +173,8 @@ def write_photos_outputs(out_dir, problem, best, write_png, *, model_uri="", ima
         folder = f"photo_{k + 1:02d}"
         s = write_fit_outputs(os.path.join(out_dir, folder), setup, q, write_png, model_uri=model_uri,
                               extra={"image": images[k] if k < len(images) else None, "photo": k + 1, "joint": True},
-                              options=problem.options)
+                              options=problem.options,
+                              segmentation=segmentations[k] if k < len(segmentations) else None)
         photos.append({"photo": k + 1, "folder": folder, "image": s.get("image"),
                        "landmark_error_px": s["landmark_error_px"], "avgImageError": s["avgImageError"],
                        **({"landmark_error_photo_px": s["landmark_error_photo_px"]}

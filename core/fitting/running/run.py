@@ -107,18 +107,29 @@ class FitRun:
                                         images=images, trace=self.rows if self.trace else None,
                                         samples=self.result.samples if self.result is not None else (),
                                         inconsistent=self.result.inconsistent if self.result is not None else None,
-                                        extra={**self.summary(), **(extra or {})})
+                                        extra={**self.summary(), **(extra or {})},
+                                        segmentations=self.segmentations())
         uncertainty = None
         if self.setup.options.samples and self.result is not None:
             uncertainty = write_uncertainty_outputs(out_dir, self.setup, self.best,
                                                     [self.result.samples, *other_chains], write_png, seeds,
                                                     self.truth_photo)
+        segmentation = (self.segmentations() or [None])[0]
         summary = write_fit_outputs(out_dir, self.setup, self.best, write_png, model_uri=model_uri,
-                                    options=self.problem.options,
+                                    options=self.problem.options, segmentation=segmentation,
                                     trace=self.rows if self.trace else None, truth=self.truth_photo,
                                     extra={**self.summary(), "samples": uncertainty["samples"] if uncertainty else 0,
                                            **(extra or {})})
         return summary, uncertainty
+
+    def segmentations(self) -> list:
+        """Per photo, the segmentation at the best (with ``options.segmentation``; a stopped fit's
+        made at its best now), else []."""
+        if not self.problem.options.segmentation or self.best is None:
+            return []
+        if self.result is not None and self.result.segmentations:
+            return self.result.segmentations
+        return self.problem.segmented(self.best).segmentations
 
     def summary(self) -> dict:
         """What summary.json records of the run itself: iterations, stop, wall times (s), the best's
