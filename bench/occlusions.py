@@ -8,7 +8,8 @@ Targets out of model, as ``bench/mode_finder.py --variant out-of-model`` makes t
 face (low mesh) rendered with 20 shape and 20 colour components (10 of each fitted), yaw ±0.6,
 over the astronaut photo's top right corner, sensor noise σ 0.01, 8 bits, 128²; the landmarks
 exact (all 40). Each target is fitted clean and with each occluder of
-:mod:`core.experiments.occluders` painted on it, by the chain alone (``--iterations``), with
+:mod:`core.experiments.occluders` painted on it, by the chain alone (``--iterations``; with
+``--mode-finder`` the mode finder and its 2,000 chain iterations), with
 ``--no-segmentation`` and ``--segmentation``. Reported: the shape error (mean vertex distance to
 the truth, mm) per target and the medians, the ratio occluded / clean, the worst; the figure
 shows one target's occluded images, fits and segmentations.
@@ -25,13 +26,13 @@ from _common import package
 CONDITIONS = ("clean", "glasses", "hair", "hand")
 
 
-def fit(model, truth_model, img, lms, truth, iterations, segmentation, seed=0):
+def fit(model, truth_model, img, lms, truth, iterations, segmentation, seed=0, mode_finder=False):
     from momo_prt.core.fitting.problem.metrics import ground_truth_errors
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.fitting.running.run import FitRun
-    o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=False,
-                   segmentation=segmentation)
+    o = FitOptions(iterations=None if mode_finder else iterations, n_shape=10, n_color=10, n_expression=0, seed=seed,
+                   mode_finder=mode_finder, segmentation=segmentation)
     setup = FitSetup(model, img, lms, o)
     run = FitRun(setup)
     result = run.run()
@@ -48,6 +49,8 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--iterations", type=int, default=3000)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--mode-finder", action="store_true",
+                    help="the mode finder and its default 2,000 chain iterations instead of the chain alone")
     ap.add_argument("--figure", default="")
     ap.add_argument("--json", default="")
     a = ap.parse_args()
@@ -70,7 +73,7 @@ def main():
 
     def work(job):
         k, cond, seg, painted, lms, truth = job
-        return fit(model, truth_model, painted, lms, truth, a.iterations, seg)
+        return fit(model, truth_model, painted, lms, truth, a.iterations, seg, mode_finder=a.mode_finder)
     if a.jobs > 1:
         import sys
         sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))

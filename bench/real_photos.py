@@ -14,6 +14,7 @@ distance in photo pixels of the visible ones: a landmark error the fit did not s
 * ``named``: the 33 named landmarks (the fit before the dense correspondence);
 * ``dense``: the named ones and the dense points not held out;
 * ``dense+mode``: the same with the mode finder;
+* ``dense+seg``, ``dense+seg+mode``: the two with the occlusion segmentation (``--segmentation``);
 * ``before`` (with ``--before CHECKOUT --before-model MODEL``): another checkout's ``cli.py fit``
   of its own model (e.g. the commit before these changes and ICT converted by it) with the named
   landmarks.
@@ -40,7 +41,8 @@ import numpy as np
 from _common import REPO, package
 
 CHEEKS = (205, 425)
-VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"]}
+VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"], "dense+seg": ["--segmentation"],
+            "dense+seg+mode": ["--segmentation", "--mode-finder"]}
 
 
 def photos_default():
@@ -143,11 +145,14 @@ def _plot(figure, out):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(len(figure), 6, figsize=(15, 2.7 * len(figure)))
+    fig, axes = plt.subplots(len(figure), 7, figsize=(17.5, 2.7 * len(figure)))
     axes = np.atleast_2d(axes)
     for ax_row, (title, photo, fit_png, albedo_png, heads, row) in zip(axes, figure):
-        ims = [photo, plt.imread(fit_png), plt.imread(albedo_png), *heads]
-        labels = ["photo", "fit", "albedo", "0°", "45°", "90°"]
+        seg_png = os.path.join(os.path.dirname(fit_png), "segmentation.png")
+        seg = plt.imread(seg_png) if os.path.exists(seg_png) else np.ones((8, 8, 3))
+        ims = [photo, plt.imread(fit_png), plt.imread(albedo_png), seg, *heads]
+        labels = ["photo", "fit", "albedo", "segmentation" if os.path.exists(seg_png) else "(no segmentation)",
+                  "0°", "45°", "90°"]
         for ax, im, lab in zip(ax_row, ims, labels):
             ax.imshow(np.clip(im, 0, 1))
             ax.set_xticks([]), ax.set_yticks([])

@@ -119,12 +119,62 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
                              "--iterations", "1000000", "--landmark-iterations", "50", "--shape-components", "8",
                              "--color-components", "8"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8.0)                     # loading, pose initialisation, then image-chain iterations
+    # Ctrl-C once the image chain has reported progress (loading and the landmark stage first),
+    # however busy the machine is: the progress lines are read as they come
+    seen, lines = [], []
+
+    def read():
+        buf = ""
+        while True:
+            c = proc.stderr.read(1)
+            if not c:
+                return
+            buf += c
+            if c in "\r\n" or buf.endswith(")"):
+                lines.append(buf)
+                if "fit: " in buf and "/1000000" in buf and not seen:
+                    seen.append(time.monotonic())
+                buf = ""
+    import threading
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 600          # a safety net against a hang, not what is checked
+    while not seen and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert seen, "".join(lines)
+    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr
+    proc.wait(timeout=600)
+    reader.join(timeout=60)
+    assert proc.returncode == 130, "".join(lines)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and 0 < summary["iterations_done"] < 1000000
+    assert (out / "fit.rps").exists() and (out / "fit.png").exists()
+
+
+def test_ctrl_c_in_the_landmark_stage_writes_its_best_with_no_image_likelihood(repo, synthetic_low, tmp_path):
+    """Ctrl-C before the image chain (a long landmark stage): the set is written whole — the
+    landmark stage's best, 0 image iterations, best_log_image null (it has none) — and exit 130."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    _write_target(synthetic_low["face"], tmp_path)
+    out = tmp_path / "fit"
+    proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
+                             str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
+                             "--landmark-iterations", "100000000", "--shape-components", "8",
+                             "--color-components", "8"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 600          # a safety net against a hang, not what is checked
+    while not list(tmp_path.glob(".fit.staging-*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)                        # the fit has started once its output set is staged
+    time.sleep(1.5)                            # then well inside the 10⁸-iteration landmark stage
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 130, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["iterations_done"] == 0 and summary["best_log_image"] is None
     assert (out / "fit.rps").exists() and (out / "fit.png").exists()
 
 

@@ -12,6 +12,7 @@ iterations), the wall times, and can be asked to stop — the best state so far 
 from __future__ import annotations
 
 import contextlib
+import math
 import signal
 import time
 
@@ -139,7 +140,8 @@ class FitRun:
         return {"iterations_done": self.image_iterations_done, "interrupted": self.stopped,
                 "seconds": round(end - self.started, 2),
                 "image_chain_seconds": round(end - self.image_chain_started, 3),
-                "best_log_image": last.best_log_image,
+                # none before the image chain (the landmark stage's best has no image likelihood)
+                "best_log_image": last.best_log_image if math.isfinite(last.best_log_image) else None,
                 "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}}
 
 
