@@ -6,6 +6,7 @@ from ..blender import compat, faces
 # data blocks the operators create (looked up by these names)
 BACKGROUND_IMAGE = "MoMo fit target"      # the fit's photo, behind the MoMo camera
 SEGMENTATION_IMAGE = "MoMo segmentation"  # the last fit's occlusion segmentation over its photo
+FACE_MASK_IMAGE = "MoMo face mask"        # the same as P(face) (grey) over the photo: Bake Photo Texture's
 INSPECT_ATTRIBUTE = "inspect"             # colour attribute an inspect mode writes
 INSPECT_MATERIAL = "MoMo inspect"         # unlit material that shows it
 LANDMARK_COLLECTION = "MoMo landmarks"    # target / fitted landmark empties

@@ -24,7 +24,7 @@ from ..core.fitting.problem.setup import FitSetup
 from ..core.model.mesh import vertex_normals
 from ..core.render import projection, sh
 from ..core.uncertainty import posterior
-from .common import BACKGROUND_IMAGE, SEGMENTATION_IMAGE, active_face, poll_active_face
+from .common import BACKGROUND_IMAGE, FACE_MASK_IMAGE, SEGMENTATION_IMAGE, active_face, poll_active_face
 from .jobs import MOMO_PRT_OT_cancel_job, JobOperator, RemoteJob
 
 
@@ -200,9 +200,9 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
 
     @staticmethod
     def _write_segmentation(photo, params, image_path) -> float:
-        """With the occlusion segmentation: the shown photo's segmentation at the result (a packed
-        image, :data:`SEGMENTATION_IMAGE`: the photo, what is not face tinted magenta) and its
-        occluded share; −1 without."""
+        """With the occlusion segmentation: the shown photo's segmentation at the result (packed
+        images over the photo: :data:`SEGMENTATION_IMAGE`, the photo with what is not face tinted
+        magenta, and :data:`FACE_MASK_IMAGE`, P(face) as grey) and its occluded share; −1 without."""
         if not photo.options.segmentation:
             return -1.0
         seg = photo.segmented(params).segmentations[0]
@@ -211,6 +211,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         H, W = img.shape[:2]
         P = photo_face_probability(seg.face_probability, setup.crop.as_dict() if setup.crop else None, W, H)[..., None]
         textures.image_from_array(SEGMENTATION_IMAGE, P * img + (1 - P) * (0.35 * img + 0.65 * np.array([0.85, 0.1, 0.85])))
+        textures.image_from_array(FACE_MASK_IMAGE, np.repeat(P, 3, axis=2))
         return seg.occluded_fraction
 
     @staticmethod

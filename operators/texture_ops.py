@@ -18,7 +18,7 @@ from ..core.files.params_io import from_json
 from ..core.files.output_set import OutputSet
 from ..core.fitting.problem.inputs import FitInputs
 from ..core.files.transfer_model_io import read_transfer_model
-from .common import active_face, poll_active_face
+from .common import FACE_MASK_IMAGE, active_face, poll_active_face
 
 
 def _fit_inputs(obj):
@@ -41,7 +41,12 @@ def bake_textures(obj, size: int, use_prt: bool = True):
     tm = read_transfer_model(tm_path) if (use_prt and tm_path) else None
     uv = layout_for(model, model_path)
     photo = read_image(image_path)
-    return model, params, uv, photo_texture.bake(model, params, photo, uv, tm, photo_texture.TextureOptions(size=size))
+    mask = bpy.data.images.get(FACE_MASK_IMAGE) if obj.momo_prt.fit_occluded >= 0 else None
+    face = None
+    if mask is not None and tuple(mask.size) == (photo.shape[1], photo.shape[0]):
+        face = textures.image_array(mask)[..., 0]      # the fit's segmentation: occluders left out
+    return model, params, uv, photo_texture.bake(model, params, photo, uv, tm, photo_texture.TextureOptions(size=size),
+                                                 face)
 
 
 def _size_property():

@@ -250,6 +250,9 @@ def test_a_fit_with_the_segmentation_shows_it_behind_the_camera(synthetic_low, t
     assert bg.image.name == "MoMo segmentation" and s.show_segmentation
     assert bpy.ops.momo_prt.show_segmentation(show=False) == {"FINISHED"}
     assert bg.image.name.startswith("MoMo fit target") and not s.show_segmentation
+    from momo_prt.operators.texture_ops import bake_textures
+    _, _, _, baked = bake_textures(obj, 128)          # Bake Photo Texture leaves the glasses out
+    assert baked.stats["occluded_fraction"] > 0.0
     s.fit_segmentation = False
     assert bpy.ops.momo_prt.fit(image=str(img), landmarks=str(lms), iterations=20) == {"FINISHED"}
     assert obj.momo_prt.fit_occluded == -1.0
