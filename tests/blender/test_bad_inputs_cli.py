@@ -57,6 +57,7 @@ def _cases(face, d):
     ]
 
 
+@pytest.mark.slow
 def test_bad_inputs_end_in_one_line_naming_the_file_or_field_and_write_nothing(cli, synthetic_low, photo_inputs,
                                                                               png_bomb):
     png_bomb(photo_inputs / "bomb.png", 20000, 20000)

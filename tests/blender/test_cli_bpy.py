@@ -3,6 +3,7 @@ import json
 
 import bpy
 import numpy as np
+import pytest
 
 from momo_prt.core.files.model_io import read_model
 
@@ -67,6 +68,7 @@ def test_render_bad_rps_names_the_field(cli, synthetic_low, tmp_path):
     assert not (tmp_path / "x.png").exists()
 
 
+@pytest.mark.slow
 def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     from momo_prt.blender.images import read_image
     from momo_prt.core.render.params import ImageSize, RenderParameter, SphericalHarmonicsLight
@@ -98,6 +100,7 @@ def test_bake_and_transfer_model_and_prt_render(cli, synthetic_low, tmp_path):
     assert (local[m, :3] - prt[m, :3]).max() > 0.1                 # and visibly so somewhere
 
 
+@pytest.mark.slow
 def test_transfer_model_bad_input(cli, synthetic_low, tmp_path):
     r = cli("transfer-model", synthetic_low["face"], "--out", tmp_path / "tm.h5", "--components", "5",
             "--shapes", "3")

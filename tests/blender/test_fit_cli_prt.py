@@ -244,6 +244,7 @@ def test_a_second_writer_of_the_same_folder_stops_at_its_start(repo, synthetic_l
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_fits_several_photos_of_one_person_jointly(cli, synthetic_low, tmp_path):
     """Two photos of different sizes (--image/--landmarks pairs): one folder with a fit.rps per
     photo (each of its own image, the same identity), identity.json, a compare row per photo, the

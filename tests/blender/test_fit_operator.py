@@ -224,6 +224,7 @@ def _shown(path):
     return show_photo(bpy.context, path)
 
 
+@pytest.mark.slow
 def test_a_fit_with_the_segmentation_shows_it_behind_the_camera(synthetic_low, target, tmp_path):
     """Dark glasses on the photo, the fit with Occlusion Segmentation: the face records the share
     called non-face, the segmentation image (the photo tinted where not face, the photo's size)

@@ -49,7 +49,7 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("case", [c if c == "defaults" else pytest.param(c, marks=pytest.mark.slow) for c in sorted(CASES)])
 def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path, numbers_of):
     """Each way in runs in a fresh process (as users run them)."""
     import subprocess
@@ -83,6 +83,7 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
     assert s_cli["landmark_error_px"] == pytest.approx(s_op["landmark_error_px"], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_several_photos_the_cli_the_operator_and_core_run_the_same_fit(cli, synthetic_low, tmp_path, numbers_of):
     """Two photos of one face, only the run lengths and seed given: the command line, the Fit
     button with a More Photos entry and the core's problem of two setups run the same fit (the

@@ -130,6 +130,7 @@ def test_fit_uses_the_scene_landmarks_and_lists_unknown_names(photo, synthetic_l
     assert not_in_model(bpy.context, [n for n, _, _ in inputs["landmarks"]]) == ["not.a.model.landmark"]
 
 
+@pytest.mark.slow
 def test_a_4000x3000_photo_is_fitted_on_a_crop_and_overlays_the_whole_photo(photo, synthetic_low, tmp_path, cli):
     """The astronaut up-scaled into a 4000×3000 photo: the fit runs at 256², fit.rps is for the
     whole photo, and the fitted landmarks land on the photo's (error × 1/scale)."""
@@ -273,6 +274,7 @@ def test_loading_points_keeps_one_image_of_the_photo(photo, tmp_path):
     assert len(same) == 1, [i.name for i in same]
 
 
+@pytest.mark.slow
 def test_fit_detects_the_landmarks_of_photos_given_without(photo, synthetic_low, cli, tmp_path):
     """--detect-landmarks: each photo without --landmarks gets the detector's; one photo (the
     single fit) and two (the astronaut and her mirror image, jointly); without the flag one line."""

@@ -70,6 +70,7 @@ def _target(model, weights):
     return np.round(img * 255) / 255, r.render_landmarks(truth), truth
 
 
+@pytest.mark.slow
 def test_a_fit_recovers_a_blendshape_expression_within_bounds(blend_model):
     truth_w = [0.8, 0, 0.6, 0, 0, 0, 0, 0]
     img, lms, truth = _target(blend_model, truth_w)

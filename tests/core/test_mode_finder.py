@@ -134,6 +134,7 @@ def test_the_truth_of_a_noise_free_target_is_a_mode(model, targets):
         assert ground_truth_errors(setup.renderer, mode, truth, img)["avgShapeError"] < 0.1
 
 
+@pytest.mark.slow
 def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(model, targets):
     """From the landmarks alone (no chain), on two noise-free in-model targets: image error within
     1.2× the truth's (8-bit rounding) and shape error within the issue's aim, 0.35 mm — which the
@@ -163,6 +164,7 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
     assert max(unsharpened) > 0.35
 
 
+@pytest.mark.slow
 def test_sharpening_leaves_a_fit_the_model_does_not_explain_closely_alone(model, targets):
     """A target with sensor noise (σ 0.05 per channel) leaves the mode's residual σ̂ near the pixel σ:
     no sharpened search, the same steps and result as with sharpening off."""

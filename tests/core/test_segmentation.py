@@ -194,6 +194,7 @@ def fit(face, img, lms, segmentation, iterations=1500, **kw):
     return setup, run
 
 
+@pytest.mark.slow
 def test_a_fit_with_the_segmentation_is_not_pulled_by_dark_glasses(face, target):
     """Dark glasses on the target: the fit with the segmentation ends nearer the true shape than
     the fit without (same seed), labels most of the glasses' pixels non-face, and its result
@@ -214,6 +215,7 @@ def test_a_fit_with_the_segmentation_is_not_pulled_by_dark_glasses(face, target)
     assert errors[True] < errors[False], errors
 
 
+@pytest.mark.slow
 def test_the_segmentation_is_written_with_the_fit(face, target, tmp_path):
     """``segmentation.png`` (P(face) as grey) beside the fit's files and its occluded share in
     summary.json; several photos: one per photo folder."""

@@ -426,6 +426,7 @@ def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nomin
     assert raw < 0.5, raw
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference_bugs", [False, True])
 def test_distance_and_dolly_moves_sample_a_known_density_over_distance_and_focal_length(reference_bugs):
     """The distance move (focal length compensating) and the sampling phase's dolly move are

@@ -73,6 +73,7 @@ def test_stop_returns_the_newest_state_at_once_and_ends_the_process():
     print(f"stop answered in {1000 * took:.1f} ms")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "getpriority"), reason="POSIX priorities")
 def test_the_worker_priority_follows_the_niceness_setting(monkeypatch):
     """MOMO_PRT_WORKER_NICE lowers the worker's priority below its parent's, so that Blender's UI
@@ -148,6 +149,7 @@ PARENT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.name != "posix", reason="SIGKILL of the parent: POSIX")
 def test_no_worker_outlives_a_killed_parent(repo):
     parent = subprocess.Popen([sys.executable, "-c", PARENT, str(repo / "cli.py")], stdout=subprocess.PIPE, text=True)
@@ -186,6 +188,7 @@ def fit_inputs(tmp_path_factory, fake_ao):
     return path, model, target, r.render_landmarks(truth), options
 
 
+@pytest.mark.slow
 def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     path, model, target, lms, options = fit_inputs
     phases = []
@@ -206,6 +209,7 @@ def test_the_fit_in_a_worker_equals_the_fit_in_this_process(fit_inputs):
     assert len(there["best"]) == 1 and from_json(there["best"][0]).momo.shape != (0.0,) * 5
 
 
+@pytest.mark.slow
 def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(tmp_path, fake_ao):
     from dataclasses import asdict
     from momo_prt.core.prt import transfer as tr
@@ -236,6 +240,7 @@ def test_the_quantitative_experiment_in_a_worker_equals_the_one_in_this_process(
     assert (tmp_path / "there" / "metrics.csv").read_text() == (tmp_path / "here" / "metrics.csv").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(signal, "SIGPIPE"), reason="POSIX signals")
 def test_a_dead_worker_cannot_end_a_parent_that_dies_of_sigpipe(tmp_path, repo):
     """Blender keeps SIGPIPE's default action (terminate): the parent here does too. Its worker is
@@ -281,6 +286,7 @@ def test_a_dead_worker_cannot_end_a_parent_that_dies_of_sigpipe(tmp_path, repo):
     assert bare.returncode == -signal.SIGPIPE, (bare.returncode, bare.stderr[-500:])
 
 
+@pytest.mark.slow
 def test_a_joint_fit_in_a_worker_equals_the_joint_fit_in_this_process(fit_inputs):
     """The fit's worker task with two photos (the target and a copy shifted by 6 px) gives the
     state the same steps give here."""
