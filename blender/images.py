@@ -23,20 +23,28 @@ NON_COLOR = "Non-Color"
 
 
 
+# what libjpeg says of a file whose data ends before the image does (it then fills the rest grey)
+JPEG_DATA_ENDS_EARLY = (b"Corrupt JPEG data", b"Premature end of JPEG file")
+
+
 @contextlib.contextmanager
 def _blender_log_held_back():
     """Hold back what Blender's C code prints on stdout/stderr (its image loader logs
     "ERROR IMB_load_image_from_memory: …" for a bad file); shown again unless the caller raises
-    its own one-line error."""
+    its own one-line error. Yields ``held()``: what was held back so far (bytes)."""
     sys.stdout.flush()
     sys.stderr.flush()
     saved = [os.dup(1), os.dup(2)]
     with tempfile.TemporaryFile() as held:
         os.dup2(held.fileno(), 1)
         os.dup2(held.fileno(), 2)
+
+        def so_far() -> bytes:
+            fd = held.fileno()
+            return os.pread(fd, os.fstat(fd).st_size, 0)
         failed = True
         try:
-            yield
+            yield so_far
             failed = False
         finally:
             os.dup2(saved[0], 1)
@@ -56,7 +64,7 @@ def read_image(path) -> np.ndarray:
     limit refused before decoding)."""
     path = os.fspath(path)
     check_image_file(path)          # whole, within the size limit: before Blender decodes it
-    with _blender_log_held_back():
+    with _blender_log_held_back() as held:
         try:
             img = bpy.data.images.load(path, check_existing=False)
         except RuntimeError as e:
@@ -72,6 +80,9 @@ def read_image(path) -> np.ndarray:
             is_float, depth = img.is_float, img.depth
         finally:
             bpy.data.images.remove(img)
+        if any(m in held() for m in JPEG_DATA_ENDS_EARLY):      # decoded by now: libjpeg has spoken
+            raise ImageFileError(f"{path}: the JPEG's image data ends early (a truncated or damaged file; "
+                                 "the decoder would fill the rest grey)")
     scale = 65535.0 if (is_float and depth > 64) or (is_float and _is_16bit_png(path)) else 255.0
     # values came through float32: recover the stored integers exactly (in place, in float32:
     # k/scale·scale is within ½ of k; a 4000×3000 photo is 48 M values)

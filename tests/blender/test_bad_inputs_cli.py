@@ -33,6 +33,7 @@ def photo_inputs(synthetic_low, tmp_path_factory):
     buf = io.BytesIO()
     Image.fromarray(np.random.default_rng(0).integers(0, 255, (96, 96, 3), np.uint8)).save(buf, "JPEG")
     (d / "cut.jpg").write_bytes(buf.getvalue()[:buf.tell() // 2])
+    (d / "cut_eoi.jpg").write_bytes(buf.getvalue()[:buf.tell() // 2] + b"\xff\xd9")    # cut, then an end marker
     write_png(d / "tiny.png", img[40:41, 40:41])
     write_tlms(d / "tiny.tlms", [type(lms[0])(lm.name, (0.5, 0.5), True) for lm in lms[:5]])
     return d
@@ -43,6 +44,7 @@ def _cases(face, d):
     return [
         (fit + ["--image", d / "bomb.png"], 1, "bomb.png: image of 20000×20000 = 400,000,000 pixels is above the limit"),
         (fit + ["--image", d / "cut.jpg"], 1, "cut.jpg: JPEG file is truncated"),
+        (fit + ["--image", d / "cut_eoi.jpg"], 1, "cut_eoi.jpg: the JPEG's image data ends early"),
         (fit + ["--image", d], 1, "is a folder, not an image file"),
         (["fit", face, "--image", d / "tiny.png", "--landmarks", d / "tiny.tlms", "--iterations", "5"], 1,
          "tiny.png: 1×1 pixels; a fit needs at least 16×16"),

@@ -62,3 +62,19 @@ def test_bad_images(tmp_path):
         read_image(tmp_path / "bad.png")
     with pytest.raises(ImageFileError, match="NaN"):
         write_png(tmp_path / "x.png", np.full((2, 2, 4), np.nan))
+
+
+def test_a_jpeg_cut_short_with_an_end_marker_appended_is_refused(tmp_path, capfd):
+    """Half a JPEG's data and then its end marker (FF D9) passes every header check; libjpeg then
+    warns ("Corrupt JPEG data: premature end of data segment") and fills the rest grey. The read
+    fails with one error naming the file instead, and the raw warning is not printed; the whole
+    file reads silently."""
+    rgb = (np.random.default_rng(3).uniform(0, 1, (64, 64, 3)) * 255).astype(np.uint8)
+    Image.fromarray(rgb).save(tmp_path / "whole.jpg", quality=90)
+    data = (tmp_path / "whole.jpg").read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[:len(data) // 2] + b"\xff\xd9")
+    assert read_image(tmp_path / "whole.jpg").shape == (64, 64, 4)
+    with pytest.raises(ImageFileError, match="cut.jpg: the JPEG's image data ends early"):
+        read_image(tmp_path / "cut.jpg")
+    out, err = capfd.readouterr()
+    assert "Corrupt JPEG" not in out + err
