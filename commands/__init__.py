@@ -62,6 +62,10 @@ def main(argv=None) -> int:
         return int(e.code or 0)
     # the core's notes (e.g. landmarks the model does not know) as one line each
     warnings.showwarning = lambda message, *a, **k: print(f"note: {message}", file=sys.stderr)
+    # numpy's floating-point warnings are no notes for users ("overflow encountered in cast"): every
+    # result a command writes is checked finite where it is written, and fails naming the field
+    warnings.filterwarnings("ignore", category=RuntimeWarning,
+                            message=r"(overflow|invalid value|divide by zero|underflow) encountered")
     inherited = signal.getsignal(signal.SIGINT)      # SIG_IGN for a job started in the background
     try:
         if args.command in BLENDER_COMMANDS and not _start_blender():

@@ -30,6 +30,9 @@ def floats(text: str):
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got '{text}'") from None
     if not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected finite numbers, got '{text}'")
+    from ..core.files.limits import MAX_MAGNITUDE
+    if any(abs(v) > MAX_MAGNITUDE for v in values):
+        raise argparse.ArgumentTypeError(f"expected numbers within ±{MAX_MAGNITUDE:.0e}, got '{text}'")
     return values
 
 

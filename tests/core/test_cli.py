@@ -93,3 +93,28 @@ def test_run_script_usage_is_clean(repo):
     lines = r.stderr.strip().splitlines()
     assert lines[0] == "unknown command 'foo'" and any("./run test" in l for l in lines)
     assert not any(l.startswith(("set ", "#")) for l in lines), r.stderr
+
+
+def test_numpy_floating_point_warnings_are_no_notes_but_the_cores_notes_are(monkeypatch, capsys, tmp_path):
+    """A command whose numbers overflow on the way (numpy's "overflow encountered in cast") prints
+    no such line; a note the core issues still reaches the user as one line."""
+    import warnings
+    from momo_prt import commands
+    from momo_prt.commands import info
+
+    def noisy(args):
+        np.float32(np.float64(1e300))                     # RuntimeWarning: overflow encountered in cast
+        np.array([1.0]) / np.array([0.0])                 # RuntimeWarning: divide by zero
+        warnings.warn("the model has no expression model")
+        return 0
+    monkeypatch.setattr(info, "run", noisy)
+    with warnings.catch_warnings():
+        assert commands.main(["info", str(tmp_path / "m.h5")]) == 0
+    err = capsys.readouterr().err
+    assert "encountered" not in err
+    assert "note: the model has no expression model" in err
+
+
+def test_coefficients_beyond_any_face_models_are_refused(cli, tmp_path):
+    r = cli("instance", tmp_path / "m.h5", "--shape", "1e200,1", "--out", tmp_path / "x.ply")
+    assert r.returncode == 2 and "expected numbers within ±1e+15, got '1e200,1'" in r.stderr
