@@ -17,7 +17,6 @@ import json
 import os
 import pickle
 import random
-import re
 import resource
 import runpy
 import signal
@@ -116,38 +115,7 @@ def seeds() -> dict:
     }
 
 
-NUMBERS = [b"1e308", b"-1e308", b"nan", b"inf", b"-99999999999", b"0", b"-0", b"1e-320", b"9" * 5000, b"3e38",
-           b"4294967296", b"-1"]
-TOKEN = re.compile(rb"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
-
-
-def mutate(data: bytes, r: random.Random) -> bytes:
-    b = bytearray(data)
-    kind = r.randrange(6)
-    if kind == 0 or not b:                                      # bit flips
-        for _ in range(r.randint(1, 8)):
-            if b:
-                i = r.randrange(len(b))
-                b[i] ^= 1 << r.randrange(8)
-    elif kind == 1:                                             # bytes set to 0x00 / 0xff
-        for _ in range(r.randint(1, 4)):
-            i = r.randrange(len(b))
-            b[i:i + r.randint(1, 8)] = bytes([r.choice((0, 255))]) * r.randint(1, 8)
-    elif kind == 2:                                             # cut short
-        del b[r.randrange(len(b)):]
-    elif kind == 3:                                             # a chunk repeated
-        i = r.randrange(len(b))
-        j = min(len(b), i + r.randint(1, 64))
-        b[i:i] = b[i:j] * r.randint(1, 4)
-    else:                                                       # a number replaced (text) or planted (binary)
-        tokens = list(TOKEN.finditer(bytes(b)))
-        if tokens:
-            m = r.choice(tokens)
-            b[m.start():m.end()] = r.choice(NUMBERS)
-        else:
-            i = r.randrange(len(b))
-            b[i:i + 8] = r.getrandbits(64).to_bytes(8, "little")
-    return bytes(b)
+from fuzz_mutations import mutate  # noqa: E402  (beside this script)
 
 
 class Timeout(Exception):

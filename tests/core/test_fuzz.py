@@ -28,3 +28,27 @@ def test_mutated_files_read_or_end_in_one_line_errors(repo, tmp_path):
     for name, s in report.items():
         assert s["cases"] == CASES and s["ok"] + s["refused"] == CASES, name
         assert s["ok"] > 0 and s["refused"] > 0, (name, s)           # the mutations reach both outcomes
+
+
+CLI_CASES = 60
+
+
+@pytest.mark.slow
+@pytest.mark.lane_b
+def test_mutated_inputs_through_the_commands_keep_every_earlier_result(repo, tmp_path):
+    """``fit`` (photo, landmarks, --init), ``render``, ``texture`` and ``convert`` on mutated
+    inputs, each into an --out that holds a finished result (``fuzz_cli.py``): exit 0, 1 or 2 with
+    one error line, nothing written outside --out, the earlier result intact after a failure and a
+    complete set after a success."""
+    out = tmp_path / "fuzz_cli.json"
+    r = subprocess.run([sys.executable, str(pathlib.Path(__file__).with_name("fuzz_cli.py")), str(repo),
+                        str(CLI_CASES), "2026", str(out)], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, f"the fuzzing process ended with {r.returncode}: {r.stderr[-3000:]}"
+    report = json.loads(out.read_text())
+    assert set(report) == {"fit-photo", "fit-landmarks", "fit-init", "render-params", "texture-fit", "convert-bfm"}
+    findings = {name: s["findings"] for name, s in report.items() if s["findings"]}
+    assert not findings, json.dumps(findings, indent=1)[:4000]
+    for name, s in report.items():
+        assert s["cases"] == CLI_CASES and s["ok"] + s["refused"] == CLI_CASES, name
+        assert s["refused"] > 0, (name, s)
+    assert sum(s["ok"] for s in report.values()) > 0
