@@ -20,6 +20,11 @@ occluded or outside the photo, and eased in over ``feather`` texels from occlusi
 rest is filled from the model (its rendered colour for the photo texture, its albedo for the
 de-lit one).
 
+Specular highlights (the fit's shading is diffuse) are detected, not modelled: where the photo is
+brighter than the fitted model's rendering by a near-white excess (:func:`highlight_weight`) its
+weight goes to 0, so the model's albedo fills in — a specular term in the fit would add
+parameters one photo hardly pins down and that the diffuse transfer of PRT cannot carry.
+
 De-lighting: photo = C(albedo ⊙ shading) with C the fitted colour transform (affine, inverted
 exactly) and shading the SH irradiance — local: Σₗ kₗYᵢ(n)Lᵢ (the local renderer's 9
 coefficients), PRT: the interpolated transfer T(α, β)·L in the model frame (all bands, as the PRT
@@ -56,13 +61,17 @@ class TextureOptions:
     from 0 to 1; feather: texels over which the weight eases in at occlusion and photo
     boundaries; dark: shading luminance, as a fraction of its median on the visible face, below
     which de-lighting falls back to the model albedo; depth_tolerance: fraction of the camera
-    distance a texel may lie behind the visible surface and still count as visible."""
+    distance a texel may lie behind the visible surface and still count as visible;
+    highlight: how much brighter (luminance, colour values) than the fitted model's rendering a
+    near-white excess must be to count as a specular highlight (:func:`highlight_weight`; None:
+    none detected)."""
 
     size: int = 1024
     grazing: tuple = (0.15, 0.45)
     feather: float | None = None        # default size / 128
     dark: float = 0.15
     depth_tolerance: float = 0.01
+    highlight: float | None = 0.08
 
     def __post_init__(self):
         if not isinstance(self.size, (int, np.integer)) or not 8 <= self.size <= MAX_SIZE:
@@ -274,6 +283,7 @@ def bake_several(model, params_list, photos, uv, transfer_model=None,
                  visible_fraction=round(float(np.any([l["visible"] for l in layers], axis=0).mean()), 4))
     if any(m is not None for m in masks):
         stats["occluded_fraction"] = round(float(np.mean([l["occluded"] for l in layers], axis=0).mean()), 4)
+    stats["highlight_fraction"] = round(float(np.mean([l["highlight"] for l in layers], axis=0).mean()), 4)
     photo_rows = _blend([(l["weight"], l["sample"]) for l in layers], W, layers[0]["rendered"])
     albedo_local, dark_local = _blend_delit(layers, "local", albedo, options, stats)
     albedo_prt = dark_prt = None
@@ -311,7 +321,17 @@ def _photo_layer(model, params, photo, surf, transfer_model, options, face_proba
     shading_local, shading_prt = _shading(params, n_model, T, vals[9:])
     ct = params.color_transform
     rendered = apply_color_transform(ct, albedo * (shading_prt if shading_prt is not None else shading_local))
-    return {"albedo": albedo, "visible": visible, "weight": weight, "occluded": occluded, "sample": sample,
+    highlight = np.zeros(weight.shape, bool)
+    if options.highlight is not None:
+        # against the rendering corrected by the residual's local level: a broad mismatch of the
+        # fitted light (a fair skin's excess is nearly white too) is no highlight, a small sharp
+        # excess is
+        local = rendered + _local_mean(surf, sample - rendered, weight > 0, options.size / HIGHLIGHT_SCALE)
+        w_spec = highlight_weight(sample, local, options.highlight)
+        highlight = visible & (w_spec < 0.5)
+        weight = weight * w_spec
+    return {"albedo": albedo, "visible": visible, "weight": weight, "occluded": occluded, "highlight": highlight,
+            "sample": sample,
             "rendered": rendered,
             "linear": inverse_color_transform(ct, sample), "shading_local": shading_local,
             "shading_prt": shading_prt}
@@ -436,6 +456,45 @@ def _unoccluded(model, params, points, eye, x, y, tolerance):
     yi = np.clip(np.rint(y), 0, H - 1).astype(np.int64)
     d = -eye[:, 2]
     return d <= depth[yi * W + xi] + tolerance * np.abs(d)
+
+
+HIGHLIGHT_SCALE = 24.0     # the residual's local level: a Gaussian of σ = texture size / this (texels)
+
+
+def _local_mean(surf, rows, valid, sigma):
+    """(3, K): the texels' ``rows`` (3, K) averaged over their ``valid`` neighbours in the layout
+    with a Gaussian of ``sigma`` texels (0 where none is near)."""
+    S = surf.size
+    num = np.zeros((3, S * S))
+    den = np.zeros(S * S)
+    num[:, surf.texels] = rows * valid
+    den[surf.texels] = valid
+    num = ndimage.gaussian_filter(num.reshape(3, S, S), (0, sigma, sigma), mode="constant").reshape(3, -1)
+    den = ndimage.gaussian_filter(den.reshape(S, S), sigma, mode="constant").ravel()
+    return num[:, surf.texels] / np.maximum(den[surf.texels], 1e-6) * (den[surf.texels] > 1e-6)
+
+
+def highlight_weight(sample: np.ndarray, rendered: np.ndarray, excess: float) -> np.ndarray:
+    """Per texel, 1 − how surely the photo's colour ``sample`` (3, K) holds a specular highlight
+    the fitted model's diffuse rendering ``rendered`` (3, K) does not: the excess sample −
+    rendered, where it is brighter (luminance) by more than ``excess`` and white — the same amount
+    added to every channel the photo did not clip (smallest at least 0.75 × largest), enough to
+    clip the ones it did (a shading error's excess is the skin's colour, red-heavy: 0.6 for a fair
+    skin, less for darker ones) —, weighs the photo down to 0 over one more ``excess``. A
+    highlight is the light's colour added on the skin's: the diffuse de-lighting would bake it into
+    the albedo as a white streak."""
+    sample, rendered = np.asarray(sample, np.float64), np.asarray(rendered, np.float64)
+    d = sample - rendered
+    lum = np.array([0.3, 0.59, 0.11]) @ d
+    clipped = sample >= 0.995
+    hi = np.where(clipped, -np.inf, d).max(0)
+    lo = np.where(clipped, np.inf, d).min(0)
+    added = np.where(clipped.all(0), d.max(0), hi)              # the white added, from the unclipped channels
+    even = clipped.all(0) | (lo >= 0.75 * np.maximum(hi, 1e-12))
+    reaches = np.where(clipped, rendered + 1.25 * added + 0.02 >= 1.0, True).all(0)
+    white = even & reaches & (added > 0)
+    surety = np.clip((lum - excess) / excess, 0.0, 1.0) * white
+    return 1.0 - surety
 
 
 def _photo_weight(surf, cos, visible, options):

@@ -281,3 +281,28 @@ def test_a_segmentation_of_a_crop_is_mapped_onto_the_whole_photo():
     np.testing.assert_array_equal(photo_face_probability(p, None, 10, 10), p)
     with pytest.raises(ValueError, match="without the fit's crop"):
         photo_face_probability(p, None, 20, 10)
+
+
+def test_a_specular_highlight_stays_out_of_the_delit_texture(face, layout, truth):
+    """A white highlight added on the cheek (up to +0.45 in every channel): with the highlight
+    detection on (the default) its texels are the model's albedo — the truth here — instead of a
+    white streak; detection off, the streak is in the texture; the rest of the face is untouched."""
+    r = MoMoRenderer(face)
+    target = r.render(truth)
+    lms = {lm.name: lm.point[:2] for lm in r.render_landmarks(truth)}
+    cx, cy = (np.asarray(lms["right.eye.corner_outer"]) + np.asarray(lms["right.lips.corner"])) / 2
+    y, x = np.mgrid[0:target.shape[0], 0:target.shape[1]]
+    spot = 0.45 * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 6.0 ** 2))
+    shiny = target.copy()
+    shiny[..., :3] = np.clip(target[..., :3] + spot[..., None] * (target[..., 3:] > 0), 0, 1)
+    gt = true_texture(face, layout, truth)
+    on = tx.bake(face, truth, shiny, layout, options=tx.TextureOptions(size=SIZE))
+    off = tx.bake(face, truth, shiny, layout, options=tx.TextureOptions(size=SIZE, highlight=None))
+    streak = off.covered & (np.abs(off.albedo_local - gt).max(2) > 0.2)
+    assert streak.sum() > 30
+    assert np.abs(on.albedo_local - gt)[streak].max(1).mean() < 0.3 * np.abs(off.albedo_local - gt)[streak].max(1).mean()
+    assert on.stats["highlight_fraction"] > 0 and off.stats["highlight_fraction"] == 0
+    plain = tx.bake(face, truth, target, layout, options=tx.TextureOptions(size=SIZE))
+    assert plain.stats["highlight_fraction"] == 0                  # a diffuse photo has none
+    np.testing.assert_allclose(plain.albedo_local, tx.bake(face, truth, target, layout, options=tx.TextureOptions(
+        size=SIZE, highlight=None)).albedo_local)
