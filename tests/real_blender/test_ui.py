@@ -201,6 +201,9 @@ def test_landmark_editor_in_the_real_ui(photo_session):
     used = {n: p for n, p, v in result["fit_inputs"]["landmarks"]}
     assert np.allclose(used[name], dragged, atol=1e-4) and len(used) == len(result["detected"])
     assert result["fit_landmark_error"] < 8.0
+    # fitted with the occlusion segmentation: Inspect › Segmentation shows it behind the camera
+    assert 0.0 <= result["fit_occluded"] < 0.6 and result["show_segmentation"] == ["FINISHED"]
+    assert result["background_shown"] == "MoMo segmentation" and result["hide_segmentation"] == ["FINISHED"]
     # the modal fit fitted 5 expression components and left them as shape keys on the face
     assert result["shape_keys"] == (["Basis"] + [f"expression {k:02d}" for k in range(1, 6)]
                                     + ["expression (fitted)", "neutral identity (model mean)"])

@@ -160,6 +160,7 @@ def select_only_the_face():
 
 
 def step_fit_start():
+    bpy.context.scene.momo_prt.fit_segmentation = True        # Fit › Options › Occlusion segmentation
     with override():
         select_only_the_face()
         result["fit_invoke"] = sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT", iterations=300))
@@ -176,6 +177,21 @@ def step_fit_wait():
     result["shape_keys"] = [k.name for k in keys.key_blocks] if keys else []
     result["expression_sliders"] = [c.value for c in face.momo_prt.expression]
     return False
+
+
+def step_show_segmentation():
+    """Inspect › Segmentation: the photo behind the camera with what the fit left out tinted."""
+    result["fit_occluded"] = face().momo_prt.fit_occluded
+    with override():
+        select_only_the_face()
+        result["show_segmentation"] = sorted(bpy.ops.momo_prt.show_segmentation("EXEC_DEFAULT", True, show=True))
+    cam = bpy.context.scene.camera
+    result["background_shown"] = cam.data.background_images[0].image.name if cam else None
+
+
+def step_hide_segmentation():
+    with override():
+        result["hide_segmentation"] = sorted(bpy.ops.momo_prt.show_segmentation("EXEC_DEFAULT", True, show=False))
 
 
 def step_show_keys():
@@ -279,13 +295,16 @@ STEPS = [("setup", step_setup, 0), ("detect", step_detect, 0), ("tab", step_tab,
          ("select", step_select, 0), ("move_tool", step_move_tool, 0), ("drag", step_drag, 0),
          ("after_drag", step_after_drag, 0), ("shot_dragged", None, 0), ("undo", step_undo, 0),
          ("after_undo", step_after_undo, 0), ("after_redo", step_after_redo, 0), ("fit_start", step_fit_start, 0),
-         ("fit_wait", step_fit_wait, 1200), ("shot_fit", None, 0), ("show_keys", step_show_keys, 0),
+         ("fit_wait", step_fit_wait, 1200), ("shot_fit", None, 0), ("show_segmentation", step_show_segmentation, 0),
+         ("shot_segmentation", None, 0), ("hide_segmentation", step_hide_segmentation, 0),
+         ("show_keys", step_show_keys, 0),
          ("shot_shape_keys", None, 0), ("bake", step_bake, 0), ("shot_baked", None, 0), ("relight", step_relight, 0),
          ("shot_relit", None, 0), ("render_cycles", step_render_cycles, 0), ("render_eevee", step_render_eevee, 0),
          ("show_photo", step_show_photo_texture, 0), ("shot_photo", None, 0), ("quit", step_quit, 0)]
 
 
 # one tick after the steps that send no X event and are not followed by a screenshot or a drag
-QUICK = ("setup", "after_redo", "fit_start", "shot_detected", "shot_dragged", "shot_fit", "shot_shape_keys",
+QUICK = ("setup", "after_redo", "fit_start", "shot_detected", "shot_dragged", "shot_fit", "shot_segmentation",
+         "hide_segmentation", "shot_shape_keys",
          "shot_baked", "shot_relit", "shot_photo", "render_cycles", "render_eevee")
 run_steps(STEPS, OUT, "ui_photo", result["screenshots"], wait_ticks=5, quick=QUICK)
