@@ -256,15 +256,18 @@ def suspend_for_live_view(context):
     return restore
 
 
-def show_background_image(context, img) -> None:
-    """``img`` (an image datablock) behind the camera "MoMo camera" instead of the photo (e.g. the
-    fit's segmentation over it); :func:`set_camera_background` puts the photo back."""
+def show_background_image(context, img, over: bool = False) -> None:
+    """``img`` (an image datablock) as the camera "MoMo camera"'s background image instead of the
+    photo; ``over``: drawn in front of the scene, half transparent (e.g. the fit's segmentation,
+    seen over the face it fitted), else behind it, opaque, as the photo is."""
     cam = bpy.data.objects.get(CAMERA_NAME)
     if cam is None or cam.type != "CAMERA":
         return
     cam.data.show_background_images = True
     bg = cam.data.background_images[0] if len(cam.data.background_images) else cam.data.background_images.new()
     bg.image = img
+    bg.display_depth = "FRONT" if over else "BACK"
+    bg.alpha = 0.6 if over else 1.0
 
 
 def set_camera_background(context, image_path, image_name):

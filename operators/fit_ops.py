@@ -201,16 +201,20 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
     @staticmethod
     def _write_segmentation(photo, params, image_path) -> float:
         """With the occlusion segmentation: the shown photo's segmentation at the result (packed
-        images over the photo: :data:`SEGMENTATION_IMAGE`, the photo with what is not face tinted
-        magenta, and :data:`FACE_MASK_IMAGE`, P(face) as grey) and its occluded share; −1 without."""
+        images over the photo: :data:`SEGMENTATION_IMAGE`, the photo with what the fit left out — the
+        face region's non-face pixels — tinted magenta, and :data:`FACE_MASK_IMAGE`, P(face) as
+        grey) and its occluded share; −1 without."""
         if not photo.options.segmentation:
             return -1.0
         seg = photo.segmented(params).segmentations[0]
         setup = photo.setup
         img = read_image(image_path)[..., :3]
         H, W = img.shape[:2]
-        P = photo_face_probability(seg.face_probability, setup.crop.as_dict() if setup.crop else None, W, H)[..., None]
-        textures.image_from_array(SEGMENTATION_IMAGE, P * img + (1 - P) * (0.35 * img + 0.65 * np.array([0.85, 0.1, 0.85])))
+        crop = setup.crop.as_dict() if setup.crop else None
+        # what the fit left out: the image term's weights (P(face) inside the rendered face, 1 outside)
+        w = photo_face_probability(seg.weights.reshape(seg.shape), crop, W, H)[..., None]
+        textures.image_from_array(SEGMENTATION_IMAGE, w * img + (1 - w) * (0.35 * img + 0.65 * np.array([0.85, 0.1, 0.85])))
+        P = photo_face_probability(seg.face_probability, crop, W, H)[..., None]
         textures.image_from_array(FACE_MASK_IMAGE, np.repeat(P, 3, axis=2))
         return seg.occluded_fraction
 

@@ -149,8 +149,8 @@ class MOMO_PRT_OT_sample_faces(bpy.types.Operator):
 
 
 class MOMO_PRT_OT_show_segmentation(bpy.types.Operator):
-    """Behind the camera: the last fit's occlusion segmentation over the photo (what it called
-    non-face tinted magenta), or the photo again"""
+    """Over the camera view: the last fit's occlusion segmentation on the photo (what it left out
+    of the face tinted magenta, half transparent over the face), or the photo behind it again"""
 
     bl_idname = "momo_prt.show_segmentation"
     bl_label = "Show Segmentation"
@@ -164,7 +164,7 @@ class MOMO_PRT_OT_show_segmentation(bpy.types.Operator):
 
     def execute(self, context):
         img = bpy.data.images[SEGMENTATION_IMAGE if self.show else BACKGROUND_IMAGE]
-        view.show_background_image(context, img)
+        view.show_background_image(context, img, over=self.show)
         context.scene.momo_prt.show_segmentation = self.show
         return {"FINISHED"}
 

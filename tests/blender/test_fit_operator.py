@@ -248,9 +248,10 @@ def test_a_fit_with_the_segmentation_shows_it_behind_the_camera(synthetic_low, t
     assert tuple(seg.size) == (128, 128) and seg.packed_file is not None
     bg = bpy.context.scene.camera.data.background_images[0]
     assert bpy.ops.momo_prt.show_segmentation(show=True) == {"FINISHED"}
-    assert bg.image.name == "MoMo segmentation" and s.show_segmentation
+    assert bg.image.name == "MoMo segmentation" and s.show_segmentation and bg.display_depth == "FRONT"
     assert bpy.ops.momo_prt.show_segmentation(show=False) == {"FINISHED"}
     assert bg.image.name.startswith("MoMo fit target") and not s.show_segmentation
+    assert bg.display_depth == "BACK" and bg.alpha == 1.0
     from momo_prt.operators.texture_ops import bake_textures
     _, _, _, baked = bake_textures(obj, 128)          # Bake Photo Texture leaves the glasses out
     assert baked.stats["occluded_fraction"] > 0.0
