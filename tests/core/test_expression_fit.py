@@ -60,6 +60,7 @@ def fits(face, in_two_processes):
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md): its fits take ≈ 200 s beside the other lane
 def test_fitted_expressions_follow_the_truth_and_the_shape_error_drops(fits):
     """Medians over three seeds (measured here: correlation 0.94–0.97; mean vertex error of the
     whole geometry 0.15–0.60× and of the identity alone 0.27–1.00× the fit without expressions)."""
