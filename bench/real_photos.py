@@ -15,6 +15,7 @@ distance in photo pixels of the visible ones: a landmark error the fit did not s
 * ``dense``: the named ones and the dense points not held out;
 * ``dense+mode``: the same with the mode finder;
 * ``dense+seg``, ``dense+seg+mode``: the two with the occlusion segmentation (``--segmentation``);
+  ``dense+seg+mode+hold``: the mode finder holding the distance (``--mode-finder-hold-distance``);
 * ``before`` (with ``--before CHECKOUT --before-model MODEL``): another checkout's ``cli.py fit``
   of its own model (e.g. the commit before these changes and ICT converted by it) with the named
   landmarks.
@@ -42,7 +43,8 @@ from _common import REPO, package
 
 CHEEKS = (205, 425)
 VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"], "dense+seg": ["--segmentation"],
-            "dense+seg+mode": ["--segmentation", "--mode-finder"]}
+            "dense+seg+mode": ["--segmentation", "--mode-finder"],
+            "dense+seg+mode+hold": ["--segmentation", "--mode-finder", "--mode-finder-hold-distance"]}
 
 
 def photos_default():

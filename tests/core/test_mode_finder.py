@@ -202,3 +202,31 @@ def test_a_state_that_renders_nothing_ends_the_search_without_an_error(model, ta
         next(steps)
     mode, values = stop.value.value
     assert mode == away and values[2] == -np.inf
+
+
+def test_holding_the_distance_leaves_the_camera_where_the_landmarks_put_it(model, targets):
+    """With ``mode_finder_hold_distance`` the mode search moves neither the distance nor the focal
+    length (they are not among its blocks) but still raises the posterior; without, it moves them."""
+    from momo_prt.core.fitting.mode.photo_system import blocks_of
+    img, lms, truth = targets[0]
+    held = {}
+    for hold in (True, False):
+        o = FitOptions(iterations=0, landmark_iterations=200, n_shape=10, n_color=10, n_expression=0,
+                       mode_finder=True, mode_finder_hold_distance=hold)
+        setup = FitSetup(model, img, lms, o)
+        sl = blocks_of(setup, setup.initial_parameters).slices
+        sizes = (sl["translation"].stop - sl["translation"].start, sl["focal"].stop - sl["focal"].start)
+        assert sizes == ((2, 0) if hold else (3, 1)), sizes          # x, y only; no focal length
+        run = FitRun(setup)
+        after_landmarks = None
+        for step in run.steps():
+            if step.phase == "landmarks":
+                after_landmarks = step.best
+        best = run.result.best
+        held[hold] = (best.camera.focal_length, best.view.translation[2] - best.pose.translation[2])
+        before = (after_landmarks.camera.focal_length,
+                  after_landmarks.view.translation[2] - after_landmarks.pose.translation[2])
+        if hold:
+            assert held[hold] == pytest.approx(before, rel=1e-12)
+        else:
+            assert held[hold] != pytest.approx(before, rel=1e-6)

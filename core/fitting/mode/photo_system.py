@@ -40,8 +40,11 @@ COEFFICIENT_BOX = 3.0      # standard deviations: the coefficients' range (:func
 
 def blocks_of(setup, p: RenderParameter) -> ParameterBlocks:
     """The fitted blocks of a setup's fit at state ``p``: every coefficient the state has, the
-    distance and focal length as the options say."""
-    return blocks_for(setup.renderer, p, setup.options.adapt_distance, setup.options.with_focal_length)
+    distance and focal length as the options say (held, with ``mode_finder_hold_distance``: the
+    chain moves them)."""
+    o = setup.options
+    hold = o.mode_finder_hold_distance
+    return blocks_for(setup.renderer, p, o.adapt_distance and not hold, o.with_focal_length and not hold)
 
 
 @dataclass(frozen=True)

@@ -104,6 +104,11 @@ class FitOptions:
                                    "starts of the mode finder, the highest posterior kept: 1 the landmark chain's "
                                    "best state, 2 also the pose initialisation's, 3 and 4 also the first moved along "
                                    "the distance–focal-length ridge (× 0.8, × 1.25)", minimum=1, maximum=4)
+    mode_finder_hold_distance: bool = _opt(False, "Hold distance in the mode finder",
+                                           "the mode finder holds the camera distance and focal length where the "
+                                           "landmarks put them (the chain still moves them): out of model, a face "
+                                           "larger and further away can explain the photo's pixels better than "
+                                           "the person's size at the right distance (docs/results.md, Occlusions)")
     seed: int = _opt(0, "Seed", "random seed of the fit (same seed and inputs: the same fit)", minimum=0)
     robust_light: float | None = _opt(None, "Robust light",
                                       "fraction of worst-fitting pixels the light solver drops (hair, "
