@@ -71,6 +71,7 @@ def run(args):
         uv = layout_for(model, args.model)
         result = photo_texture.bake_several(model, fits, photos, uv, tm, options,
                                             masks if any(m is not None for m in masks) else None)
+        strict_json.dumps(result.stats, "the result")        # checked before anything is put in place
         with deferred_interrupt() as interrupted:
             paths = asset_export.write_textured_face(outputs.folder, model, fits[0], uv, result)
             out, note = outputs.commit()

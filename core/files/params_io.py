@@ -105,6 +105,10 @@ class _Doc:
                 isinstance(c, list) and len(c) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                            for x in c) for c in v):
             raise ParameterError(f"{self._name(key)}: expected a list of [r, g, b] coefficients")
+        for i, c in enumerate(v):
+            if not all(math.isfinite(x) and abs(x) <= MAX_MAGNITUDE for x in c):
+                raise ParameterError(f"{self._name(key)}[{i}]: expected finite numbers (at most "
+                                     f"{MAX_MAGNITUDE:.0e} in size), got {c}")
         return [[float(x) for x in c] for c in v]
 
 

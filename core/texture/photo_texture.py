@@ -295,6 +295,10 @@ def bake_several(model, params_list, photos, uv, transfer_model=None,
     def flag(m):
         return surf.image(m[None].astype(np.float64), fill_gutter=False)[..., 0] > 0.5
 
+    for label, rows in (("photo", photo_rows), ("de-lit", albedo_local), ("weight", W[None])):
+        if not np.isfinite(rows).all():
+            raise TextureError(f"the fit's parameters give no finite {label} texture (a light, colour transform or "
+                               "camera beyond what can be rendered)")
     return FaceTextures(
         options.size, surf.image(photo_rows), surf.image(albedo_local),
         surf.image(albedo_prt) if albedo_prt is not None else None, surf.image(albedo),
@@ -494,7 +498,7 @@ def highlight_weight(sample: np.ndarray, rendered: np.ndarray, excess: float) ->
     reaches = np.where(clipped, rendered + 1.25 * added + 0.02 >= 1.0, True).all(0)
     white = even & reaches & (added > 0)
     surety = np.clip((lum - excess) / excess, 0.0, 1.0) * white
-    return 1.0 - surety
+    return np.where(np.isfinite(surety), 1.0 - surety, 1.0)
 
 
 def _photo_weight(surf, cos, visible, options):

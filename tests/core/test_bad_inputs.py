@@ -206,3 +206,20 @@ def test_rps_numbers_beyond_any_render_parameter_are_named(tmp_path, field, wher
     path.write_text(json.dumps(doc))
     with pytest.raises(MomoError, match=rf"big.rps: {where}.*beyond any render parameter"):
         read_rps(path)
+
+
+@pytest.mark.parametrize("value", [-1e308, float("nan"), 1e16])
+def test_an_rps_light_coefficient_beyond_any_light_is_refused_naming_it(tmp_path, value):
+    """A light's SH coefficient of 1e308 (the CLI fuzz found it: the texture's weights came out
+    NaN after the earlier result had been moved aside), NaN or 1e16: one error naming the field
+    and the coefficient's index."""
+    import json
+    from momo_prt.core.errors import MomoError
+    from momo_prt.core.files.params_io import read_rps, to_json
+    from momo_prt.core.render.params import RenderParameter
+    doc = to_json(RenderParameter.default_square())
+    doc["environmentMap"]["coefficients"][1][0] = value
+    path = tmp_path / "light.rps"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(MomoError, match=r"light.rps: environmentMap.coefficients\[1\]: expected finite numbers"):
+        read_rps(path)
