@@ -48,7 +48,7 @@ from momo_prt.core.files.output_set import is_complete, read_manifest  # noqa: E
 from momo_prt.core.files.params_io import write_rps  # noqa: E402
 from momo_prt.core.files.png import png_bytes  # noqa: E402
 from momo_prt.core.synthetic import photo_target  # noqa: E402
-from fuzz_mutations import mutate  # noqa: E402  (beside this script)
+from fuzz_mutations import mesh, mutate  # noqa: E402  (beside this script)
 
 resource.setrlimit(resource.RLIMIT_AS, (MEMORY_BYTES, MEMORY_BYTES))
 box = os.path.join(os.path.dirname(out_path), "fuzz-cli")
@@ -97,11 +97,7 @@ fit_out = os.path.join(box, "fit")
 rc, err = run(fit_args + ["--image", photo, "--landmarks", landmarks, "--out", fit_out])
 assert rc == 0, err
 rng = np.random.default_rng(1)
-th, ph = np.meshgrid(np.linspace(-1.2, 1.2, 8), np.linspace(-1.0, 1.0, 8))
-P = np.stack([80 * np.sin(th) * np.cos(ph), 90 * np.sin(ph), 70 * np.cos(th) * np.cos(ph)], -1).reshape(-1, 3)
-i = np.arange(64).reshape(8, 8)
-a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
-T = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+P, T = mesh()
 U, _ = np.linalg.qr(rng.normal(size=(P.size, 3)))
 bfm = os.path.join(box, "bfm.mat")
 savemat(bfm, {"shapeMU": P.reshape(-1, 1) * 1000.0, "shapePC": U, "shapeEV": np.array([[4000.0], [2000.0], [900.0]]),

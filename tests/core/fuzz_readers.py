@@ -43,18 +43,11 @@ from momo_prt.core.files.landmarks import read_tlms  # noqa: E402
 from momo_prt.core.files.params_io import read_rps, to_json  # noqa: E402
 from momo_prt.core.files.png import png_bytes  # noqa: E402
 from momo_prt.core.render.params import RenderParameter  # noqa: E402
+from fuzz_mutations import mesh, mutate  # noqa: E402  (beside this script)
 
 resource.setrlimit(resource.RLIMIT_AS, (MEMORY_BYTES, MEMORY_BYTES))
 work = os.path.join(os.path.dirname(out_path), "fuzz-work")
 os.makedirs(work, exist_ok=True)
-
-
-def mesh(n=8):
-    th, ph = np.meshgrid(np.linspace(-1.2, 1.2, n), np.linspace(-1.0, 1.0, n))
-    P = np.stack([80 * np.sin(th) * np.cos(ph), 90 * np.sin(ph), 70 * np.cos(th) * np.cos(ph)], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
-    return P, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
 
 
 def seeds() -> dict:
@@ -115,7 +108,7 @@ def seeds() -> dict:
     }
 
 
-from fuzz_mutations import mutate  # noqa: E402  (beside this script)
+
 
 
 class Timeout(Exception):
