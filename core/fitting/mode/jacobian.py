@@ -243,9 +243,14 @@ def vertex_derivatives(p: RenderParameter, blocks: ParameterBlocks, points, shap
 def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
     """Unit vertex normals (k, 3) of ``vertices`` (the unweighted sum of the adjacent unit face
     normals, normalised, as ``mesh.vertex_normals``) and their derivatives (k, 3, P), where
-    ``d_points_of(ids)`` gives d point/dθ (len(ids), 3, P) of any vertices."""
-    n_all = len(points)
-    want = np.zeros(n_all, bool)
+    ``d_points_of(ids)`` gives d point/dθ (len(ids), 3, P) of any vertices.
+
+    A face's unnormalised normal c = (b − a) × (c − a) moves as dc = Σ_corners [e]ₓ d(corner) with
+    e = c − b at a, a − c at b, b − a at c; its unit normal by (I − f̂f̂ᵀ)/|c| dc. Summed over each
+    vertex's faces these are 3×3 blocks of one block-sparse matrix (vertex × ring vertex) applied to
+    the ring's point derivatives once: a product over the basis columns instead of per-face arrays
+    of them."""
+    want = np.zeros(len(points), bool)
     want[vertices] = True
     tri = triangles[want[triangles].any(1)]
     if len(tri) == 0:
@@ -253,26 +258,32 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
         return np.zeros((len(vertices), 3)), np.zeros((len(vertices), 3, P))
     ring, inv = np.unique(tri, return_inverse=True)
     corners = inv.reshape(-1, 3)
-    P, dP = points[ring], d_points_of(ring)
-    a, b, c = (P[corners[:, k]] for k in range(3))
-    da, db, dc = (dP[corners[:, k]] for k in range(3))
-    u, v, du, dv = b - a, c - a, db - da, dc - da
-    cr = _cross(u, v)
-    dcr = _cross(du, v[:, :, None]) + _cross(u[:, :, None], dv)              # (m, 3, P)
+    pts = points[ring]
+    a, b, c = (pts[corners[:, k]] for k in range(3))
+    cr = _cross(b - a, c - a)
     length = np.sqrt(np.einsum("mi,mi->m", cr, cr))
     ok = length > 0
     safe = np.where(ok, length, 1.0)
     f = np.where(ok[:, None], cr / safe[:, None], 0.0)
-    df = np.where(ok[:, None, None], (dcr - f[:, :, None] * np.einsum("mi,mik->mk", f, dcr)[:, None, :])
-                  / safe[:, None, None], 0.0)
-    # the sums over each vertex's triangles as one sparse product (sequential: the same bits always)
-    m = len(tri)
-    incidence = scipy.sparse.csr_matrix((np.ones(3 * m), (corners.T.ravel(), np.tile(np.arange(m), 3))),
-                                        shape=(len(ring), m))
-    acc = incidence @ f
-    d_acc = (incidence @ df.reshape(m, -1)).reshape(len(ring), 3, -1)
+    unit = (np.eye(3) - f[:, :, None] * f[:, None, :]) * (ok / safe)[:, None, None]
+    F = np.stack([unit @ _skew(c - b), unit @ _skew(a - c), unit @ _skew(b - a)], 1)    # (m, corner, 3, 3)
     local = np.searchsorted(ring, vertices)
-    S, dS = acc[local], d_acc[local]
+    row_of = np.full(len(ring), -1)
+    row_of[local] = np.arange(len(local))
+    m = len(tri)
+    summed = np.repeat(corners, 3, axis=1).ravel()        # per block: the vertex whose normal it sums into
+    moved = np.tile(corners, (1, 3)).ravel()              # and the corner whose motion it carries
+    keep = np.flatnonzero(row_of[summed] >= 0)
+    order = keep[np.argsort(row_of[summed[keep]], kind="stable")]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(row_of[summed[order]], minlength=len(local)))])
+    blocks = np.broadcast_to(F[:, None], (m, 3, 3, 3, 3)).reshape(m * 9, 3, 3)[order]
+    # as CSR (duplicates kept: summed by the product): its product is 2.4× faster than BSR's here
+    N = scipy.sparse.bsr_matrix((blocks, moved[order], indptr), shape=(3 * len(local), 3 * len(ring))).tocsr()
+    dP = d_points_of(ring)
+    dS = (N @ dP.reshape(3 * len(ring), -1)).reshape(len(local), 3, -1)
+    S = np.zeros((len(ring), 3))
+    np.add.at(S, corners.ravel(), np.repeat(f, 3, axis=0))
+    S = S[local]
     ls = np.linalg.norm(S, axis=1)
     ok = ls > 0
     nrm = np.divide(S, ls[:, None], out=np.zeros_like(S), where=ok[:, None])
@@ -287,22 +298,42 @@ def _cross(u, v):
                      u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)
 
 
+def _skew(e):
+    """The cross-product matrices [e]ₓ (n, 3, 3) of vectors e (n, 3): [e]ₓ v = e × v."""
+    z = np.zeros(len(e))
+    return np.stack([np.stack([z, -e[:, 2], e[:, 1]], 1), np.stack([e[:, 2], z, -e[:, 0]], 1),
+                     np.stack([-e[:, 1], e[:, 0], z], 1)], 1)
+
+
 # -- pixels ------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
 class PixelLinearisation:
-    """Face pixels (K,) of a visibility, their colours rows (3, K), d colour/dδ (3, K, P)
-    (columns of blocks not asked for are zero) and the image motion (K, 2, G) of the surface
-    point under each pixel with respect to the geometry blocks (pixels; G = 0 without them);
-    the screen barycentrics (K, 3) of each pixel in its triangle and their gradients (K, 3, 2)
-    with respect to the sample position (per pixel of window x, y)."""
+    """Face pixels (K,) of a visibility, their colours rows (3, K) and d colour/dδ (3, K, P)
+    (columns of blocks not asked for are zero); the screen barycentrics (K, 3) of each pixel in its
+    triangle and their gradients (K, 3, 2) with respect to the sample position (per pixel of window
+    x, y); for the image motion of the surface point under a pixel (:meth:`motion_of`) the
+    triangles' corners (K, 3) as rows of ``vertex_motion``, the window motion (n, 2, G) of those
+    vertices with respect to the geometry blocks (G = 0 without them)."""
 
     pixels: np.ndarray
     rgb: np.ndarray
     jacobian: np.ndarray
-    motion: np.ndarray
-    screen_barycentrics: np.ndarray = None
-    barycentric_gradients: np.ndarray = None
+    screen_barycentrics: np.ndarray
+    barycentric_gradients: np.ndarray
+    corners: np.ndarray
+    vertex_motion: np.ndarray
+
+    @property
+    def geometry_columns(self) -> int:
+        """G: the geometry blocks' columns the motion has (0 without the geometry)."""
+        return self.vertex_motion.shape[2]
+
+    def motion_of(self, rows) -> np.ndarray:
+        """The image motion (n, 2, G) of the surface point under pixels ``rows`` (pixels): Σⱼ sⱼ dvⱼ."""
+        s = self.screen_barycentrics[rows]
+        c = self.corners[rows]
+        return sum(s[:, j, None, None] * self.vertex_motion[c[:, j]] for j in range(3))
 
     def edge_distance(self, rows, direction) -> np.ndarray:
         """Distance (pixels) from the sample positions of pixels ``rows`` along ``direction``
@@ -314,15 +345,34 @@ class PixelLinearisation:
         return np.clip(t.min(1), 0.0, None)
 
 
+@dataclass(frozen=True)
+class _Shading:
+    """A pixel shading's values and how they move: the factor (K, 3) the albedo is multiplied by,
+    the light basis (K, n_L); with the geometry: ``surface`` (K, 3 channels, 3 corners), the factor's
+    change per unit of a corner's perspective barycentric (the corner's own surface quantity held);
+    ``vertex_rows`` (n, 3, G), the per-vertex quantity's derivatives (local: the unit normal; PRT:
+    the transferred radiance per channel) and ``mixing`` (K, 3 channels, 3), the factor's change per
+    unit of the barycentric sum of that quantity; ``rotation`` (K, 3 channels, 3), its change with
+    yaw, pitch, roll at a fixed surface."""
+    factor: np.ndarray
+    light_cols: np.ndarray
+    surface: np.ndarray = None
+    vertex_rows: np.ndarray = None
+    mixing: np.ndarray = None
+    rotation: np.ndarray = None
+
+
 def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visibility=None,
                      geometry: bool = True) -> PixelLinearisation:
     """The colours of the face pixels of ``visibility`` (default: ``p``'s own) at ``p`` with the
     visibility held fixed, and their derivatives; ``geometry=False`` leaves the geometry blocks'
     columns zero (the appearance blocks only: cheaper).
 
-    One function on purpose: the chain rule from the blocks through the vertices, normals,
-    projection and shading to the pixels shares its per-vertex and per-pixel arrays at every
-    link; split, each part would take and return a dozen of them."""
+    The geometry columns are a sum over each pixel's three corners of small per-pixel coefficient
+    matrices (3 channels × F) times per-vertex derivative rows (F × G) — the window motion (2), the
+    rasterizer's depth q (1, perspective) and the shading's per-vertex quantity (3) —, as the chain
+    rule through the perspective barycentrics and the shading gives them (module docstring):
+    per-pixel arrays are G columns wide once, at the end."""
     model = renderer.model
     vis = renderer.visibility(p) if visibility is None else visibility
     K, P = vis.count, blocks.size
@@ -352,52 +402,76 @@ def linearise_pixels(renderer, p: RenderParameter, blocks: ParameterBlocks, visi
     G[:, 1, 0], G[:, 1, 1] = (cy - ay) / area, (ax - cx) / area
     G[:, 2, 0], G[:, 2, 1] = (ay - by) / area, (bx - ax) / area
     G[:, 0] = -G[:, 1] - G[:, 2]
-    # motion of the pixel's screen point: Σⱼ sⱼ dvⱼ (K, 2, g) → ds (K, 3, g)
-    motion = np.einsum("kj,kjdg->kdg", sbar, d_win[corner])
-    ds = -np.einsum("kid,kdg->kig", G, motion)
+    # perspective barycentrics w and their motion: dwᵢ = Σⱼ [−sⱼ·TGᵢ]·dvⱼ + Σⱼ Bqᵢⱼ·dqⱼ
+    # (ds = −G·Σⱼ sⱼ dvⱼ; u = s/q, w = u/Σu: TG = Σₗ Tᵢₗ Gₗ/qₗ with T = (δ − w)/Σu)
     if proj.ortho:
-        w, dw = sbar, ds
+        w, TG, Bq, dq_v = sbar, G, None, None
     else:
         q, dq_dz = proj.depth(eye)
         qc = q[corner]
-        u = sbar / qc
-        U = u.sum(1, keepdims=True)
-        w = u / U
-        dq = dq_dz[corner][:, :, None] * d_eye[:, 2, :][corner]          # (K, 3, g)
-        du = ds / qc[:, :, None] - (sbar / (qc * qc))[:, :, None] * dq
-        dw = (du - w[:, :, None] * du.sum(1, keepdims=True)) / U[:, :, None]
-    albedo_v = renderer.colors(momo)[used]
-    albedo = np.einsum("kj,kjc->kc", w, albedo_v[corner])                    # (K, 3)
-    J = np.zeros((K, 3, P))
-    d_albedo = np.einsum("kjg,kjc->kcg", dw, albedo_v[corner])               # (K, 3, g)
-    color_rows = _model_rows(model.color, used, blocks.n_color)              # (n, 3, nc)
-    d_albedo_color = np.einsum("kj,kjcn->kcn", w, color_rows[corner])
-    env = p.environment_map.array
+        U = (sbar / qc).sum(1, keepdims=True)
+        w = sbar / qc / U
+        Gq = G / qc[:, :, None]
+        TG = (Gq - w[:, :, None] * Gq.sum(1, keepdims=True)) / U[:, :, None]
+        Bq = -(np.eye(3)[None] - w[:, :, None]) / U[:, :, None] * (sbar / (qc * qc))[:, None, :]
+        dq_v = dq_dz[:, None] * d_eye[:, 2, :]                               # (n, g)
+    albedo_c = renderer.colors(momo)[used][corner]                            # (K, corner, channel)
+    albedo = np.einsum("kj,kjc->kc", w, albedo_c)                            # (K, 3)
     transfer = getattr(renderer, "transfer", None)
-    if transfer is None:
-        shading, d_shading, light_cols = _local_shading(renderer, p, blocks, used, corner, w, dw, geometry)
-    else:
-        shading, d_shading, light_cols = _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry)
-    rgb_pre = albedo * shading
-    J[:, :, :g] = d_albedo * shading[:, :, None] + albedo[:, :, None] * d_shading
-    J[:, :, s["color"]] = d_albedo_color * shading[:, :, None]
-    # light: channel c of coefficient l moves channel c only
-    nl = env.shape[0]
-    for c in range(3):
-        J[:, c, s["light"].start + c:s["light"].stop:3] = albedo[:, c:c + 1] * light_cols[:, :nl]
+    shade = (_local_shading if transfer is None else _prt_shading)(renderer, p, blocks, used, corner, w, geometry)
+    shading = shade.factor
     M, offset = color_transform_matrix(p.color_transform)
-    rgb = np.einsum("kj,ij->ki", rgb_pre, M) + offset
-    J = np.einsum("ij,kjp->ikp", M, J)
-    return PixelLinearisation(vis.pixels, rgb.T, J, motion, sbar, G)
+    rgb = np.einsum("kj,ij->ki", albedo * shading, M) + offset
+    # d rgb = M · d(albedo ⊙ shading): M is folded into each block's per-pixel coefficients
+    J = np.zeros((3, K, P))
+    if g:
+        # colour c = albedo_c · shading_c: its change per unit of barycentric i (corner i's
+        # albedo and surface quantity held)
+        a = shading[:, :, None] * albedo_c.transpose(0, 2, 1) + albedo[:, :, None] * shade.surface  # (K, c, i)
+        features = [(-np.einsum("kci,kid->kcd", a, TG)[:, :, None, :] * sbar[:, None, :, None], d_win)]
+        if Bq is not None:
+            features.append((np.einsum("kci,kij->kcj", a, Bq)[..., None], dq_v[:, None, :]))
+        features.append((albedo[:, :, None, None] * w[:, None, :, None] * shade.mixing[:, :, None, :],
+                         shade.vertex_rows))
+        C = np.einsum("ic,kcjf->kijf", M, np.concatenate([c for c, _ in features], 3))   # (K, out, corner, F)
+        V = np.concatenate([v for _, v in features], 1)                                 # (n, F, g)
+        _corner_sums(C, V, corner, J[:, :, :g])
+        J[:, :, 0:3] += np.einsum("ic,kc,kcr->ikr", M, albedo, shade.rotation)
+    color_rows = _model_rows(model.color, used, blocks.n_color)              # (n, 3, nc)
+    d_color = np.einsum("kj,kjcn->kcn", w, color_rows[corner]) * shading[:, :, None]
+    light = s["light"]
+    nl = p.environment_map.array.shape[0]
+    for i in range(3):
+        J[i, :, s["color"]] = sum(M[i, c] * d_color[:, c, :] for c in range(3) if M[i, c] != 0.0)
+        for c in range(3):          # channel c of coefficient l lights channel c, mixed into i
+            if M[i, c] != 0.0:
+                J[i, :, light.start + c:light.stop:3] = (M[i, c] * albedo[:, c:c + 1]) * shade.light_cols[:, :nl]
+    return PixelLinearisation(vis.pixels, rgb.T, J, sbar, G, corner, d_win)
 
 
-def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
-    """Irradiance (K, 3), its geometry derivative (K, 3, g) and the light basis (K, n)."""
-    g = dw.shape[2]
+def _corner_sums(C, V, corner, out):
+    """out (3, K, g) = Σⱼ C[k, :, j, :] · V[corner[k, j]] for per-pixel coefficients C (K, 3, 3, F)
+    and per-vertex rows V (n, F, g): one sparse (3K × n·F, 3F entries a row) times dense product —
+    faster than any batched per-pixel product here (scipy's CSR kernel streams the rows of V)."""
+    K, F = C.shape[0], C.shape[3]
+    n, g = V.shape[0], V.shape[2]
+    if K == 0 or g == 0:
+        return
+    data = np.ascontiguousarray(C.transpose(1, 0, 2, 3)).reshape(-1)            # rows (out, k), then (j, f)
+    cols = (corner[:, :, None] * F + np.arange(F)).reshape(K, 3 * F)
+    indices = np.broadcast_to(cols, (3, K, 3 * F)).reshape(-1)
+    S = scipy.sparse.csr_matrix((data, indices, np.arange(0, 9 * K * F + 1, 3 * F)), shape=(3 * K, n * F))
+    out[...] = (S @ V.reshape(n * F, g)).reshape(3, K, g)
+
+
+def _local_shading(renderer, p, blocks, used, corner, w, geometry) -> _Shading:
+    """Irradiance Σₗ kₗ Lₗ Yₗ(n̂) of the interpolated unit world normal; its per-vertex quantity is
+    the vertex's unit normal (model frame)."""
     s = blocks.slices
     model = renderer.model
     shape = renderer.shape(p.momo)
-    if geometry and (blocks.n_shape or blocks.n_expression):
+    g = blocks.geometry.stop if geometry else 0
+    if g and (blocks.n_shape or blocks.n_expression):
         def d_points(ids):          # the shape and expression columns only (the rest move no normal)
             return np.concatenate([_model_rows(model.shape, ids, blocks.n_shape),
                                    _model_rows(model.expression, ids, blocks.n_expression)], 2)
@@ -408,7 +482,8 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
         nrm_v, d_nrm_v = shape.normals[used], np.zeros((len(used), 3, g))
     sign = np.sign(p.pose.scaling or 1.0)
     R = projection.pose_rotation(p.pose) * sign
-    m = np.einsum("kj,kjx->kx", w, nrm_v[corner])                           # model-frame normal (K, 3)
+    nrm_c = nrm_v[corner]                                                   # (K, corner, 3)
+    m = np.einsum("kj,kjx->kx", w, nrm_c)                                   # model-frame normal (K, 3)
     n = np.einsum("kj,ij->ki", m, R)
     length = np.linalg.norm(n, axis=1)
     safe = np.where(length > 0, length, 1.0)
@@ -422,21 +497,21 @@ def _local_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     if len(L) > nl:
         light_cols = np.concatenate([light_cols, np.zeros((len(nh), len(L) - nl))], 1)
     if g == 0:
-        return shading, np.zeros(shading.shape + (0,)), light_cols
-    dm = np.einsum("kjg,kjx->kxg", dw, nrm_v[corner]) + np.einsum("kj,kjxg->kxg", w, d_nrm_v[corner])
-    dn = np.einsum("ij,kjg->kig", R, dm)
+        return _Shading(shading, light_cols)
+    grad = sh.basis_gradient_rows(nh.T, nl)                                  # (nl, 3, K)
+    gs = np.einsum("lc,lxk->kcx", Lk, grad)                                  # d shading_c / d n̂ (K, 3, 3)
+    gn = (gs - np.einsum("kcx,kx->kc", gs, nh)[:, :, None] * nh[:, None, :]) / safe[:, None, None]   # d/d n
+    t = np.einsum("kcy,yx->kcx", gn, R)                                      # d shading_c / d m (model frame)
     dR = pose_rotation_derivatives(p.pose) * sign
-    dn[:, :, 0:3] += np.einsum("rij,kj->kir", dR, m)
-    dnh = (dn - nh[:, :, None] * np.einsum("ki,kig->kg", nh, dn)[:, None, :]) / safe[:, None, None]
-    grad = sh.basis_gradient_rows(nh.T, nl)                                        # (nl, 3, K)
-    d_shading = np.einsum("cxk,kxg->kcg", np.einsum("lc,lxk->cxk", Lk, grad), dnh)   # two steps: far fewer products
-    return shading, d_shading, light_cols
+    rotation = np.einsum("kcy,ryx,kx->kcr", gn, dR, m)
+    return _Shading(shading, light_cols, np.einsum("kcx,kix->kci", t, nrm_c), d_nrm_v, t, rotation)
 
 
-def _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry):
-    """PRT radiance factor (K, 3), its geometry derivative (K, 3, g) and the light basis (K, n)."""
-    g = dw.shape[2]
+def _prt_shading(renderer, p, blocks, used, corner, w, geometry) -> _Shading:
+    """PRT radiance factor Σᵢ wᵢ Tᵢᵀ D(Rᵀ) L; its per-vertex quantity is the vertex's transferred
+    radiance per channel, moving with the transfer's linear model (shape, expression)."""
     s = blocks.slices
+    g = blocks.geometry.stop if geometry else 0
     tm = renderer.transfer_model
     T = renderer.transfer(p.momo)[used]                                      # (n_used, nT)
     nT = T.shape[1]
@@ -444,21 +519,22 @@ def _prt_shading(renderer, p, blocks, used, corner, w, dw, geometry):
     L = np.vstack([L, np.zeros((max(0, nT - len(L)), 3))])[:nT]
     D, dD = model_light_derivatives(p.pose, nT)
     Lm = D @ L
-    S_v = np.einsum("vn,nc->vc", T, Lm)                                                            # (n_used, 3)
-    shading = np.einsum("kj,kjc->kc", w, S_v[corner])
+    S_v = np.einsum("vn,nc->vc", T, Lm)                                      # (n_used, 3)
+    S_c = S_v[corner]                                                        # (K, corner, 3)
+    shading = np.einsum("kj,kjc->kc", w, S_c)
     t_pix = np.einsum("kj,kjn->kn", w, T[corner])                            # (K, nT)
-    light_cols = np.einsum("kn,nm->km", t_pix, D)                                                  # (K, nT) world-light basis
+    light_cols = np.einsum("kn,nm->km", t_pix, D)                            # (K, nT) world-light basis
     if g == 0:
-        return shading, np.zeros(shading.shape + (0,)), light_cols
-    d_shading = np.einsum("kjg,kjc->kcg", dw, S_v[corner])
-    d_shading[:, :, 0:3] += np.einsum("kn,rnc->kcr", t_pix, np.einsum("rnm,mc->rnc", dD, L))
+        return _Shading(shading, light_cols)
+    d_S = np.zeros((len(used), 3, g))
     for name, slopes in (("shape", tm.T), ("expression", tm.E)):
         sl = s[name]
         k = min(sl.stop - sl.start, slopes.shape[0])
         if k:
-            slope_v = np.einsum("jnm,mc->njc", np.asarray(slopes[:k][:, used], np.float64), Lm)   # (n_used, k, 3)
-            d_shading[:, :, sl.start:sl.start + k] += np.einsum("kj,kjnc->kcn", w, slope_v[corner])
-    return shading, d_shading, light_cols
+            d_S[:, :, sl.start:sl.start + k] = np.einsum("jnm,mc->ncj", np.asarray(slopes[:k][:, used], np.float64), Lm)
+    rotation = np.einsum("kn,rnc->kcr", t_pix, np.einsum("rnm,mc->rnc", dD, L))
+    mixing = np.broadcast_to(np.eye(3), (len(w), 3, 3))
+    return _Shading(shading, light_cols, S_c.transpose(0, 2, 1), d_S, mixing, rotation)
 
 
 @dataclass(frozen=True, eq=False)
@@ -483,13 +559,15 @@ class AppearanceBasis:
 
     def light_jacobian(self) -> np.ndarray:
         """d rgb / d L (K, 3, n_L·3), coefficient-major with channels inner (the light block's order)."""
-        J = np.einsum("ic,kc,kl->kilc", self.M, self.albedo, self.light_basis)
+        AM = self.albedo[:, None, :] * self.M[None]                               # (K, 3 out, 3 in)
+        J = AM[:, :, None, :] * self.light_basis[:, None, :, None]
         return J.reshape(len(self.pixels), 3, 3 * self.light_basis.shape[1])
 
     def color_jacobian(self, L) -> np.ndarray:
         """d rgb / d colour coefficients (K, 3, n_c) under light L."""
         shading = np.einsum("kl,lc->kc", self.light_basis, L)
-        return np.einsum("ic,kcn,kc->kin", self.M, self.color_basis, shading)
+        shaded = self.color_basis * shading[:, :, None]                           # (K, 3, n_c)
+        return sum(self.M[None, :, c, None] * shaded[:, None, c, :] for c in range(3))
 
 
 def appearance_basis(renderer, p: RenderParameter, color_rows: np.ndarray) -> AppearanceBasis:

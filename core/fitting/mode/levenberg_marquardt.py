@@ -18,9 +18,17 @@ problem; the system linearises it. The search:
    the posterior.
 
 It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
-``STALL_ITERATIONS`` accepted steps in a row that gain less than ``tolerance`` nats each.
-Deterministic: the same inputs give the same steps (sums by einsum in one fixed order and a
-plain-numpy Cholesky, whatever the BLAS thread count). It draws no random numbers.
+``STALL_ITERATIONS`` accepted steps in a row that each gain less than ``tolerance`` nats or needed
+a damping of ``STALL_DAMPING`` or more. Why the damping: where the photo is not the model's (a
+real photo) the silhouette's wells promise gains the outline's pixel staircase does not give, the
+tries fail, λ climbs to 10²–10⁸ and the accepted "steps" move the geometry by 10⁻³–10⁻⁹ σ while the
+closed-form appearance re-solve inside ``moved`` gains a fraction of a nat each time — measured
+on ICT-FaceKit fits of the astronaut: 14 of a start's 40 iterations and 36 of the polish's 40
+(≈ 1 s each) gaining 0.25–1 nat apiece. The chain after the search, and the light–albedo ridge
+move at the end, collect what the appearance has left.
+Deterministic: the same inputs give the same steps (sums in one fixed order —
+:mod:`.products` — and a plain-numpy Cholesky, whatever the BLAS thread count). It draws no
+random numbers.
 
 A system has: ``values(state)`` → (log landmarks, log prior, log image); ``with_appearance(state)``
 → the state with its appearance solved, or None; ``visible(state)``; ``linearise(state)`` → a
@@ -40,6 +48,7 @@ TOLERANCE = 0.05           # nats: an accepted step gaining less ends the search
 MAX_TRIES = 12             # damped steps tried per iteration before giving up
 INITIAL_DAMPING = 1e-3
 STALL_ITERATIONS = 3       # iterations in a row gaining less than the tolerance end the search
+STALL_DAMPING = 100.0      # an accepted step this damped moves nothing that matters (counts as stalled)
 
 
 @dataclass(frozen=True)
@@ -83,7 +92,7 @@ class LevenbergMarquardt:
             lin = system.linearise(state)
             before = system.outline(state)
             barriers = system.barriers()
-            accepted, gain = False, 0.0
+            accepted, gain, used = False, 0.0, damping
             for _ in range(MAX_TRIES):
                 H, g = system.equations(lin, barriers)
                 scale = np.diag(H).copy()
@@ -92,7 +101,7 @@ class LevenbergMarquardt:
                 q = system.moved(lin, delta)
                 qv = system.values(q) if q is not None else None
                 if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
-                    gain = sum(qv) - sum(vals)
+                    gain, used = sum(qv) - sum(vals), damping
                     state, vals, accepted = q, qv, True
                     damping = max(damping / 3.0, 1e-9)
                     break
@@ -101,7 +110,7 @@ class LevenbergMarquardt:
                 if q is None or not system.pin_flips(before, q, barriers):
                     damping *= 4.0
             yield ModeStep(it, self.max_iterations, accepted, state, vals[2], vals[0], vals[1], damping)
-            small = small + 1 if gain < self.tolerance else 0
+            small = small + 1 if gain < self.tolerance or used >= STALL_DAMPING else 0
             if not accepted or small == STALL_ITERATIONS:
                 break
         return state, vals

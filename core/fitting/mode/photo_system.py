@@ -32,6 +32,7 @@ from ...render.params import ParameterError, RenderParameter
 from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of, landmark_linearisation,
                        linearise_pixels)
 from .levenberg_marquardt import solve_spd
+from .products import normal_equations
 
 FLIP_COST = 1.0            # nats: a flipped outline pixel costing more gets a barrier
 BARRIER = 8.0              # stiffness of a barrier per nat of the flip it prevents
@@ -124,13 +125,9 @@ class PhotoSystem:
 
     @staticmethod
     def normal_equations(parts, columns=None):
-        """(JᵀJ, Jᵀr) of residual parts, restricted to ``columns`` if given (einsum: one fixed
-        summation order)."""
-        if columns is not None:
-            parts = [(r, J[:, columns]) for r, J in parts]
-        H = sum(np.einsum("ri,rj->ij", J, J) for _, J in parts)
-        g = sum(np.einsum("ri,r->i", J, r) for r, J in parts)
-        return H, g
+        """(JᵀJ, Jᵀr) of residual parts, restricted to ``columns`` if given
+        (:func:`.products.normal_equations`: the same bits whatever the BLAS thread count)."""
+        return normal_equations(parts, columns)
 
     def pixel_values(self, p):
         """(face pixels, their fg − bg) of ``p``'s rendering: the image term's per-pixel parts."""
@@ -212,8 +209,8 @@ class PhotoSystem:
             e_star = np.where(stiff, 0.0, e_star)
             kappa = np.where(stiff, np.maximum(kappa, BARRIER * hit), kappa)
         J = np.zeros((ki.size, blocks.size))
-        g = lin.motion.shape[2]
-        J[:, :g] = np.einsum("nd,ndg->ng", u, lin.motion[ki])
+        g = lin.geometry_columns
+        J[:, :g] = np.einsum("nd,ndg->ng", u, lin.motion_of(ki))
         w = np.sqrt(kappa)
         return -w * e_star, w[:, None] * J
 

@@ -16,7 +16,9 @@ The stages (scalismo-faces' standard fit, the tutorial's ``PRTFitter``), written
    pixels, and from here on the image term is weighed by the segmentation — re-segmented every
    ``SEGMENT_EVERY`` chain iterations and once more for the result (``FitResult.segmentations``).
 3. Mode (with ``options.mode_finder``; :mod:`.mode_search`): Levenberg–Marquardt on the log
-   posterior from the problem's starts, then sharpened. Deterministic (no random numbers): with
+   posterior from the problem's starts — at half size first, then at full size from the best
+   coarse mode (``options.mode_finder_coarse``; :mod:`core.fitting.problem.coarse`) —, then
+   sharpened. Deterministic (no random numbers): with
    it off, the chain is exactly the reference's, draw for draw.
 4. The image chain: proposals filtered by landmarks → prior → image likelihood (each an MH
    accept/reject; a rejection keeps the current state). Several photos: each iteration moves
@@ -46,7 +48,7 @@ from ..mcmc.chain import mh_chain
 from ..problem.exposure import prior_best_on_ridge
 from ..problem.photos import problem_of
 from .landmarks import landmark_stages
-from .mode_search import mode_search
+from .mode_search import coarse_to_fine, mode_search
 from .results import FitResult, FitStep, Sample
 
 SEGMENT_EVERY = 1000      # image-chain iterations (per photo) between segmentations (options.segmentation)
@@ -93,7 +95,7 @@ def fit_steps(setup):
         problem, state = segmented_with_light(problem, state, rng)
     judge = problem
     if o.mode_finder:
-        state, judge = yield from mode_search(problem, problem.mode_starts(state, poses), stats)
+        state, judge = yield from coarse_to_fine(problem, problem.mode_starts(state, poses), stats)
     mode = state
     state, values, bests, problem = yield from image_chain(problem, state, rng, stats)
     candidates = [mode, bests.image, bests.posterior]

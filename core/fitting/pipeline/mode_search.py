@@ -16,6 +16,7 @@ sharpened likelihood prefers (:mod:`.fitter`). The steps' log values are the fit
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from ..mode.levenberg_marquardt import LevenbergMarquardt
 from ...steps import mapped
@@ -24,7 +25,32 @@ from .results import FitStep, count_acceptance
 SHARPEN_STAGES = 4       # at most this many sharpened searches
 
 
-def mode_search(problem, starts, stats, phase="mode", image_best=None):
+def coarse_to_fine(problem, starts, stats):
+    """:func:`mode_search` from ``starts``, first on the problem at half size where
+    ``options.mode_finder_coarse`` asks for it and the fitting image allows it
+    (:mod:`core.fitting.problem.coarse`): the starts searched there, unsharpened; the full-size
+    search (sharpened as the options say) from the best coarse mode. Its steps are phase "mode"
+    counted over both stages, their states the fitting image's."""
+    stage = problem.coarse() if problem.options.mode_finder_coarse else None
+    if stage is None:
+        return (yield from mode_search(problem, starts, stats))
+    n = problem.options.mode_finder_iterations
+    total = (len(starts) + 1) * n
+
+    def shown(step):
+        return replace(step, total=total, current=stage.up(step.current),
+                       best=None if step.best is None else stage.up(step.best))
+    mode, _ = yield from mapped(mode_search(stage.problem, [stage.down(s) for s in starts], stats, sharpening=False),
+                                shown)
+    if mode is None:
+        return (yield from mode_search(problem, starts, stats))
+
+    def counted(step):
+        return replace(step, iteration=len(starts) * n + step.iteration, total=total) if step.phase == "mode" else step
+    return (yield from mapped(mode_search(problem, [stage.up(mode)], stats), counted))
+
+
+def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpening=None):
     """The mode finder from each start; returns (the mode of the highest log posterior, the
     problem it was last searched with: ``problem``, or its sharpened form). Its steps are
     FitSteps of phase ``phase`` ("mode" before the image chain, "polish" from the chain's best
@@ -48,7 +74,7 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None):
         mode, vals = yield from mapped(finder.steps(start), lambda step, first=k * n: fit_step(step, first))
         if sum(vals) > best_val:
             best, best_val, best_image = mode, sum(vals), vals[2]
-    if o.mode_finder_sharpen and best is not None:
+    if (o.mode_finder_sharpen if sharpening is None else sharpening) and best is not None:
         return (yield from sharpen(problem, best, stats, key, phase))
     return best, problem
 
@@ -77,4 +103,4 @@ def sharpen(problem, p, stats, key, phase):
     return p, searched
 
 
-__all__ = ["SHARPEN_STAGES", "mode_search", "sharpen"]
+__all__ = ["SHARPEN_STAGES", "coarse_to_fine", "mode_search", "sharpen"]

@@ -32,6 +32,7 @@ from ..mcmc import proposals
 from ..mode.photo_system import PhotoSystem
 from ..mode.photos_system import PhotosSystem
 from . import evaluators
+from .coarse import CoarseStage, coarse_terms
 from .metrics import landmark_error
 from .sampling import sample_temperature, sampling_proposal
 from .shared_identity import shared_identity_landmark_fit, with_identity
@@ -120,6 +121,15 @@ class OnePhoto:
     def segmentations(self) -> list:
         """Per photo: the segmentation its image term is weighed by, or None."""
         return [self.terms.segmentation]
+
+    def coarse(self) -> CoarseStage | None:
+        """The mode finder's coarse stage (:mod:`.coarse`): this photo at half size, or None where
+        its fitting image is too small to halve."""
+        made = coarse_terms(self.terms)
+        if made is None:
+            return None
+        terms, crop = made
+        return CoarseStage(OnePhoto(terms.setup, terms), crop.params_to_crop, crop.params_to_photo)
 
     # -- the stages' parts ----------------------------------------------------------------------
     @staticmethod
@@ -296,6 +306,16 @@ class SeveralPhotos:
     def photo_values(self, state) -> list:
         """Per photo: (log landmarks, log image) of ``state``."""
         return [(lm(q), im(q)) for lm, im, q in zip(self._lm, self._image, state)]
+
+    def coarse(self) -> CoarseStage | None:
+        """Every photo at half size (:mod:`.coarse`), or None where one is too small to halve."""
+        made = [coarse_terms(ph.terms) for ph in self.photos]
+        if any(m is None for m in made):
+            return None
+        crops = [crop for _, crop in made]
+        problem = SeveralPhotos([t.setup for t, _ in made], photos=[OnePhoto(t.setup, t) for t, _ in made])
+        return CoarseStage(problem, lambda state: tuple(c.params_to_crop(q) for c, q in zip(crops, state)),
+                           lambda state: tuple(c.params_to_photo(q) for c, q in zip(crops, state)))
 
     def sharpened(self, state) -> "SeveralPhotos | None":
         """Each photo sharpened as one photo's (:meth:`OnePhoto.sharpened`) where its state explains
