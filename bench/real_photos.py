@@ -16,6 +16,8 @@ distance in photo pixels of the visible ones: a landmark error the fit did not s
 * ``dense+mode``: the same with the mode finder;
 * ``dense+seg``, ``dense+seg+mode``: the two with the occlusion segmentation (``--segmentation``);
   ``dense+seg+mode+hold``: the mode finder holding the distance (``--mode-finder-hold-distance``);
+  ``dense+mode+full``, ``dense+seg+mode+full``: the mode finder without its coarse stage
+  (``--no-mode-finder-coarse``);
 * ``before`` (with ``--before CHECKOUT --before-model MODEL``): another checkout's ``cli.py fit``
   of its own model (e.g. the commit before these changes and ICT converted by it) with the named
   landmarks.
@@ -44,7 +46,9 @@ from _common import REPO, package
 CHEEKS = (205, 425)
 VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"], "dense+seg": ["--segmentation"],
             "dense+seg+mode": ["--segmentation", "--mode-finder"],
-            "dense+seg+mode+hold": ["--segmentation", "--mode-finder", "--mode-finder-hold-distance"]}
+            "dense+seg+mode+hold": ["--segmentation", "--mode-finder", "--mode-finder-hold-distance"],
+            "dense+mode+full": ["--mode-finder", "--no-mode-finder-coarse"],
+            "dense+seg+mode+full": ["--segmentation", "--mode-finder", "--no-mode-finder-coarse"]}
 
 
 def photos_default():

@@ -38,6 +38,8 @@ extra = ({"mode_finder": False} if flag == "off" else
          {"mode_finder": True, "mode_finder_iterations": 6, "iterations": 120} if flag == "on" else {})
 if "exposure_prior" in FitOptions.__dataclass_fields__:     # terms added since: off, for the same posterior
     extra["exposure_prior"] = False
+if flag == "on" and "mode_finder_coarse" in FitOptions.__dataclass_fields__:    # the search at full size only
+    extra["mode_finder_coarse"] = False
 o = FitOptions(**{"iterations": 300, "landmark_iterations": 100, "n_shape": 10, "n_color": 10, "n_expression": 0,
                   **extra})
 run = FitRun(FitSetup(model, img, lms, o), trace=True)

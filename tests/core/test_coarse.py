@@ -99,3 +99,16 @@ def test_small_images_and_several_photos(model, target):
     assert stage.problem.log_lm(down) - stage.problem.log_lm(stage.down(moved)) == pytest.approx(
         both.log_lm(state) - both.log_lm(moved), rel=1e-9)
     assert [q.image_size.width for q in stage.up(down)] == [128, 128]
+
+
+@pytest.mark.slow
+def test_a_fit_with_the_coarse_stage_reaches_the_truth_on_a_target_the_model_explains(model, target):
+    """From the landmarks alone (no chain) with the coarse stage: the shape within the mode
+    finder's aim, 0.35 mm (bench/mode_finder.py: the median 0.09 mm either way)."""
+    from momo_prt.core.fitting.problem.metrics import ground_truth_errors
+    img, lms, truth = target
+    setup = FitSetup(model, img, lms, FitOptions(iterations=0, mode_finder=True, mode_finder_coarse=True, **OPTIONS))
+    run = FitRun(setup)
+    steps = list(run.steps())
+    assert any(s.phase == "mode" and s.total == 3 * setup.options.mode_finder_iterations for s in steps)
+    assert ground_truth_errors(setup.renderer, run.result.best, truth, img)["avgShapeError"] < 0.35

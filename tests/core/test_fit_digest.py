@@ -4,8 +4,12 @@ BLAS threads; ``fit_digest.py`` runs the fit in each tree).
 
 * f6b3d62, the last commit before the mode finder: with the mode finder off the fit is the
   reference's chain.
-* 137c83b, the last commit before one pipeline served one photo and several: one photo's fit,
-  with and without the mode finder (and its sharpening), is what it was.
+* 137c83b, the last commit before one pipeline served one photo and several: one photo's fit
+  without the mode finder is what it was.
+* f97e8ef, the mode finder's sums on BLAS (``syrk``), its stall rule and its coarse stage: one
+  photo's fit with the mode finder (and its sharpening) is what it was since. (Before it the sums
+  ran in another order: the same fits to rounding, and where rounding decides a step, another
+  path to the same quality — bench/mode_finder.py, docs/results.md.)
 """
 from __future__ import annotations
 
@@ -50,7 +54,7 @@ def digest(tree, flag):
 @pytest.mark.slow
 @pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 @pytest.mark.parametrize("commit, theirs, ours", [("f6b3d62", "reference", "off"), ("137c83b", "off", "off"),
-                                                  ("137c83b", "on", "on")],
-                         ids=["before-the-mode-finder", "one-pipeline-mode-finder-off", "one-pipeline-mode-finder-on"])
+                                                  ("f97e8ef", "on", "on")],
+                         ids=["before-the-mode-finder", "one-pipeline-mode-finder-off", "mode-finder-on-blas"])
 def test_one_photo_gives_the_same_fit_as_before(repo, trees, commit, theirs, ours):
     assert digest(repo, ours) == digest(trees(commit), theirs)

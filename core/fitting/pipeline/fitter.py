@@ -16,8 +16,8 @@ The stages (scalismo-faces' standard fit, the tutorial's ``PRTFitter``), written
    pixels, and from here on the image term is weighed by the segmentation — re-segmented every
    ``SEGMENT_EVERY`` chain iterations and once more for the result (``FitResult.segmentations``).
 3. Mode (with ``options.mode_finder``; :mod:`.mode_search`): Levenberg–Marquardt on the log
-   posterior from the problem's starts — at half size first, then at full size from the best
-   coarse mode (``options.mode_finder_coarse``; :mod:`core.fitting.problem.coarse`) —, then
+   posterior from the problem's starts (with ``options.mode_finder_coarse``: at half size first,
+   then at full size from the best coarse mode; :mod:`core.fitting.problem.coarse`), then
    sharpened. Deterministic (no random numbers): with
    it off, the chain is exactly the reference's, draw for draw.
 4. The image chain: proposals filtered by landmarks → prior → image likelihood (each an MH

@@ -109,10 +109,11 @@ class FitOptions:
                                            "landmarks put them (the chain still moves them): out of model, a face "
                                            "larger and further away can explain the photo's pixels better than "
                                            "the person's size at the right distance (docs/results.md, Occlusions)")
-    mode_finder_coarse: bool = _opt(True, "Coarse to fine",
+    mode_finder_coarse: bool = _opt(False, "Coarse to fine",
                                     "the mode finder searches from its starts at half the fitting image's size "
                                     "first (each pixel a quarter of the cost), then at full size from the best "
-                                    "(fitting images of 96 px and more)")
+                                    "(fitting images of 96 px and more); faster, but on real photos it can end in "
+                                    "another mode (docs/results.md, Speed on real models)")
     seed: int = _opt(0, "Seed", "random seed of the fit (same seed and inputs: the same fit)", minimum=0)
     robust_light: float | None = _opt(None, "Robust light",
                                       "fraction of worst-fitting pixels the light solver drops (hair, "
