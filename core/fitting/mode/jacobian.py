@@ -557,22 +557,28 @@ class AppearanceBasis:
         pre = albedo * np.einsum("kl,lc->kc", self.light_basis, L)
         return np.einsum("kj,ij->ki", pre, self.M) + self.offset
 
-    def light_jacobian(self) -> np.ndarray:
-        """d rgb / d L (K, 3, n_L·3), coefficient-major with channels inner (the light block's order)."""
-        AM = self.albedo[:, None, :] * self.M[None]                               # (K, 3 out, 3 in)
+    def light_jacobian(self, scale=None) -> np.ndarray:
+        """d rgb / d L (K, 3, n_L·3), coefficient-major with channels inner (the light block's order),
+        each pixel's rows × ``scale`` (K,) if given."""
+        albedo = self.albedo if scale is None else self.albedo * scale[:, None]
+        AM = albedo[:, None, :] * self.M[None]                                    # (K, 3 out, 3 in)
         J = AM[:, :, None, :] * self.light_basis[:, None, :, None]
         return J.reshape(len(self.pixels), 3, 3 * self.light_basis.shape[1])
 
-    def color_jacobian(self, L) -> np.ndarray:
-        """d rgb / d colour coefficients (K, 3, n_c) under light L."""
+    def color_jacobian(self, L, scale=None) -> np.ndarray:
+        """d rgb / d colour coefficients (K, 3, n_c) under light L, each pixel's rows × ``scale``
+        (K,) if given."""
         shading = np.einsum("kl,lc->kc", self.light_basis, L)
-        shaded = self.color_basis * shading[:, :, None]                           # (K, 3, n_c)
-        return sum(self.M[None, :, c, None] * shaded[:, None, c, :] for c in range(3))
+        if scale is not None:
+            shading = shading * scale[:, None]
+        if not (self.M - np.diag(np.diag(self.M))).any():                        # a diagonal M: a scaling
+            return self.color_basis * (shading * np.diag(self.M))[:, :, None]
+        return np.einsum("ic,kcn->kin", self.M, self.color_basis * shading[:, :, None])
 
 
 def appearance_basis(renderer, p: RenderParameter, color_rows: np.ndarray) -> AppearanceBasis:
     """The :class:`AppearanceBasis` of ``p``'s face pixels from the renderer's cached fragments;
-    ``color_rows``: the colour model's scaled basis as per-vertex rows (3·n_c, N), row c·n_c + j."""
+    ``color_rows``: the colour model's scaled modes per vertex (N, 3, n_c) (:func:`color_rows_of`)."""
     frag = renderer.fragments(p)
     vis = frag.visibility
     L = p.environment_map.array
@@ -588,17 +594,21 @@ def appearance_basis(renderer, p: RenderParameter, color_rows: np.ndarray) -> Ap
         light = (sh.LAMBERT_KERNEL[:nl, None] * sh.basis_rows(frag.normals, nl)).T
         if len(L) > nl:
             light = np.concatenate([light, np.zeros((light.shape[0], len(L) - nl))], 1)
-    nc = color_rows.shape[0] // 3
-    basis = vis.interpolate_rows(color_rows, renderer.model.triangles).reshape(3, nc, vis.count).transpose(2, 0, 1)
+    corners = renderer.model.triangles[vis.triangles]                        # (K, 3)
+    b = vis.bcc_rows
+    basis = color_rows[corners[:, 0]] * b[0][:, None, None]
+    for j in (1, 2):
+        basis += color_rows[corners[:, j]] * b[j][:, None, None]
     M, offset = color_transform_matrix(p.color_transform)
     return AppearanceBasis(vis.pixels, np.ascontiguousarray(frag.albedo.T), basis, light, M, offset)
 
 
 def color_rows_of(model, n_color: int) -> np.ndarray:
-    """The colour model's first ``n_color`` scaled modes as per-vertex rows (3·n_color, N)."""
+    """The colour model's first ``n_color`` scaled modes per vertex (N, 3, n_color): each vertex's
+    modes contiguous, as the pixels' corners gather them."""
     N = model.n_vertices
     U = np.asarray(model.color.basis[:, :n_color], np.float64) * model.color.std[:n_color]
-    return np.ascontiguousarray(U.reshape(N, 3, n_color).transpose(1, 2, 0).reshape(3 * n_color, N))
+    return np.ascontiguousarray(U.reshape(N, 3, n_color))
 
 
 def render_fixed(renderer, p: RenderParameter, visibility) -> np.ndarray:

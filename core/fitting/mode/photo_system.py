@@ -218,7 +218,7 @@ class PhotoSystem:
         """``p`` with the SH light, then the colour coefficients, each replaced by its exact
         least-squares solution for ``p``'s visibility (the colour's with its N(0, 1) prior)."""
         s = blocks.slices
-        if self._color_rows is None or self._color_rows.shape[0] != 3 * blocks.n_color:
+        if self._color_rows is None or self._color_rows.shape[2] != blocks.n_color:
             self._color_rows = color_rows_of(self.renderer.model, blocks.n_color)
         basis = appearance_basis(self.renderer, p, self._color_rows)
         if basis.pixels.size == 0:          # nothing rendered: nothing to solve for
@@ -234,7 +234,7 @@ class PhotoSystem:
         if w is not None:                   # √w · residual / σ, written as one σ per pixel (w > 0)
             sigma = sigma / np.sqrt(np.maximum(w, 1e-300))[:, None]
         r = (d / sigma).reshape(-1)
-        J = (basis.light_jacobian() / sigma[..., None]).reshape(-1, 3 * len(L))
+        J = basis.light_jacobian(1.0 / sigma[:, 0]).reshape(-1, 3 * len(L))
         exposure = self.exposure_rows(p, blocks, 3 * len(L))
         d_light = -solve_spd(*self.normal_equations([(r, J)] + ([exposure] if exposure is not None else [])))
         L = L + d_light.reshape(-1, 3)
@@ -243,7 +243,7 @@ class PhotoSystem:
             # then the colour, with its N(0, 1) prior, inside the box: coefficients the solution
             # takes beyond it are held at the bound and the rest solved again
             r = ((basis.rgb(basis.albedo, L) - target) / sigma).reshape(-1)
-            J = (basis.color_jacobian(L) / sigma[..., None]).reshape(-1, blocks.n_color)
+            J = basis.color_jacobian(L, 1.0 / sigma[:, 0]).reshape(-1, blocks.n_color)
             H, g = self.normal_equations([(r, J), (beta, np.eye(blocks.n_color))])
             fixed = np.zeros(blocks.n_color, bool)
             d = np.zeros(blocks.n_color)
