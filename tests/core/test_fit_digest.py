@@ -6,8 +6,9 @@ BLAS threads; ``fit_digest.py`` runs the fit in each tree).
   reference's chain.
 * 137c83b, the last commit before one pipeline served one photo and several: one photo's fit
   without the mode finder is what it was.
-* f97e8ef, the mode finder's sums on BLAS (``syrk``), its stall rule and its coarse stage: one
-  photo's fit with the mode finder (and its sharpening) is what it was since. (Before it the sums
+* 6646984, the mode finder's sums on BLAS (``syrk``), its stall rule, its coarse stage and its
+  faster light and colour solve: one photo's fit with the mode finder (and its sharpening) is
+  what it was since. (Before it the sums
   ran in another order: the same fits to rounding, and where rounding decides a step, another
   path to the same quality — bench/mode_finder.py, docs/results.md.)
 """
@@ -54,7 +55,7 @@ def digest(tree, flag):
 @pytest.mark.slow
 @pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 @pytest.mark.parametrize("commit, theirs, ours", [("f6b3d62", "reference", "off"), ("137c83b", "off", "off"),
-                                                  ("f97e8ef", "on", "on")],
+                                                  ("6646984", "on", "on")],
                          ids=["before-the-mode-finder", "one-pipeline-mode-finder-off", "mode-finder-on-blas"])
 def test_one_photo_gives_the_same_fit_as_before(repo, trees, commit, theirs, ours):
     assert digest(repo, ours) == digest(trees(commit), theirs)
