@@ -43,3 +43,28 @@ def as_loaded(model):
     with tempfile.TemporaryDirectory() as d:
         write_model(model, os.path.join(d, "model.h5"))
         return read_model(os.path.join(d, "model.h5"))
+
+
+SHARED = os.path.join(os.path.dirname(REPO), "shared", "data")
+
+
+def ict_folder():
+    """ICT-FaceKit's test subset (../shared/data, MIT) unpacked into .cache/bench/ict/FaceXModel."""
+    import tarfile
+    out = os.path.join(cache_dir(), "ict")
+    folder = os.path.join(out, "FaceXModel")
+    if not os.path.isdir(folder):
+        with tarfile.open(os.path.join(SHARED, "ict-facekit", "FaceXModel-subset.tar.xz")) as t:
+            t.extractall(out)
+    return folder
+
+
+def ict_model():
+    """That subset converted by ``cli.py convert`` (with its dense correspondence) into
+    .cache/bench/ict.h5, once: the model the real-photo benchmarks fit by default."""
+    import subprocess
+    path = os.path.join(cache_dir(), "ict.h5")
+    if not os.path.exists(path):
+        subprocess.run([sys.executable, os.path.join(REPO, "cli.py"), "convert", ict_folder(), "--out", path],
+                       check=True, stdout=subprocess.DEVNULL)
+    return path

@@ -22,12 +22,12 @@ import json
 import os
 import time
 
-from _common import REPO, median_time, package
+from _common import REPO, ict_model, median_time, package
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("model")
+    ap.add_argument("model", nargs="?", help="a converted model (default: ICT-FaceKit's test subset, converted once)")
     ap.add_argument("--photo", default=os.path.join(REPO, ".cache", "data", "astronaut.png"))
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--segmentation", action="store_true")
@@ -36,6 +36,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json")
     a = ap.parse_args(argv)
+    a.model = a.model or ict_model()
     if a.threads:
         from threadpoolctl import threadpool_limits
         threadpool_limits(a.threads)

@@ -28,24 +28,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import statistics
-import tarfile
 import time
 
-from _common import REPO, cache_dir, package
-
-SHARED = os.path.join(os.path.dirname(REPO), "shared", "data")
-
-
-def ict_folder():
-    out = os.path.join(cache_dir(), "ict")
-    folder = os.path.join(out, "FaceXModel")
-    if not os.path.isdir(folder):
-        with tarfile.open(os.path.join(SHARED, "ict-facekit", "FaceXModel-subset.tar.xz")) as t:
-            t.extractall(out)
-    return folder
-
+from _common import REPO, SHARED, cache_dir, ict_folder, package
 
 def ict_100(folder):
     """A copy of the folder (links) with identity040–099 standing in for the modes the subset lacks."""

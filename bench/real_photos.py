@@ -41,7 +41,7 @@ import time
 
 import numpy as np
 
-from _common import REPO, package
+from _common import REPO, ict_model, package
 
 CHEEKS = (205, 425)
 VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"], "dense+seg": ["--segmentation"],
@@ -58,7 +58,7 @@ def photos_default():
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("model")
+    ap.add_argument("model", nargs="?", help="a converted model (default: ICT-FaceKit's test subset, converted once)")
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--out", default=os.path.join(REPO, "bench-out", "real_photos"))
     ap.add_argument("--photos", default="")
@@ -67,6 +67,7 @@ def main(argv=None):
     ap.add_argument("--before-model", help="the model the --before checkout fits (converted by it)")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
+    a.model = a.model or ict_model()
     package()
     from momo_prt.core.detection import detector
     from momo_prt.core.detection.correspondence import view
