@@ -14,6 +14,12 @@ residual parts, the normal equations, the appearance solve (one candidate), one 
 
 ``--threads N`` limits BLAS to N threads (threadpoolctl) for the whole run; the figures of issue
 "fast on real models" are taken with 1 and 2.
+
+``--curve``: time to quality — the best state's image error (mean RGB distance over the face,
+fitting image) and landmark error (px) at every mode-finder step and every 100 chain iterations,
+against the fit's own seconds (the measuring itself, on a second renderer, not counted), kept in
+the JSON; ``--plot PNG [--compare OTHER.json]`` draws it, beside another run's (e.g. an earlier
+checkout's, this script copied into it).
 """
 from __future__ import annotations
 
@@ -35,6 +41,10 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=0, help="BLAS threads (0: the machine's)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json")
+    ap.add_argument("--curve", action="store_true")
+    ap.add_argument("--plot")
+    ap.add_argument("--compare", help="another run's --json (with --curve), drawn beside this one")
+    ap.add_argument("--label", default="this checkout")
     a = ap.parse_args(argv)
     a.model = a.model or ict_model()
     if a.threads:
@@ -44,7 +54,7 @@ def main(argv=None):
     from momo_prt.blender.images import read_image
     from momo_prt.core.detection import detector
     from momo_prt.core.files.model_io import read_model
-    from momo_prt.core.fitting.problem.metrics import landmark_error
+    from momo_prt.core.fitting.problem.metrics import avg_image_error, landmark_error
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.fitting.running.run import FitRun
@@ -61,13 +71,19 @@ def main(argv=None):
     setup_s = time.perf_counter() - t0
     run = FitRun(setup)
     phases, last, start = {}, time.perf_counter(), time.perf_counter()
-    chain_iterations = 0
+    chain_iterations, curve, measuring = 0, [], 0.0
     for step in run.steps():
         now = time.perf_counter()
         phases[step.phase] = phases.get(step.phase, 0.0) + now - last
         chain_iterations += step.phase == "image"
-        last = now
-    fit_s = time.perf_counter() - start
+        if a.curve and step.best is not None and (step.phase in ("mode", "sharpen", "polish") or
+                                                  (step.phase == "image" and step.iteration % 100 == 0)):
+            shown = setup.view_renderer.render(step.best)
+            curve.append((round(now - start - measuring, 3), step.phase, avg_image_error(shown, setup.target),
+                          landmark_error(setup.view_renderer, step.best, setup.landmarks)))
+            measuring += time.perf_counter() - now
+        last = time.perf_counter()
+    fit_s = time.perf_counter() - start - measuring
     best = run.best
     row = {"model": os.path.basename(a.model), "photo": os.path.basename(a.photo), "threads": a.threads or "all",
            "mode_finder": not a.no_mode_finder, "segmentation": a.segmentation, "detect_s": round(detect_s, 2),
@@ -106,10 +122,34 @@ def main(argv=None):
     row["parts_ms"] = timings
     row["pixels"] = int(renderer.visibility(best).count)
     row["parameters"] = int(blocks.size)
+    row["label"] = a.label
     print(json.dumps(row), flush=True)
+    row["curve"] = curve
     if a.json:
         json.dump(row, open(a.json, "w"), indent=1)
+    if a.plot:
+        _plot([json.load(open(a.compare))] if a.compare else [], row, a.plot)
     return row
+
+
+def _plot(others, row, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for run, style in zip(others + [row], ["--", "-"] if others else ["-"]):
+        t, img, lm = ([c[i] for c in run["curve"]] for i in (0, 2, 3))
+        label = f"{run.get('label', '')}: {run['fit_s']:.0f} s"
+        axes[0].plot(t, img, style, label=label)
+        axes[1].plot(t, lm, style, label=label)
+    axes[0].set_ylabel("image error (mean RGB distance)")
+    axes[1].set_ylabel("landmark error (px)")
+    for ax in axes:
+        ax.set_xlabel("seconds")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{row['model']} on {row['photo']}: the best state along the fit", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
 
 
 if __name__ == "__main__":
