@@ -55,14 +55,11 @@ def coarse_terms(terms):
         return None
     o = setup.options
     options = dataclasses.replace(o, fit_size=None, lm_sdev=o.lm_sdev / 2, dense_lm_sdev=o.dense_lm_sdev / 2)
-    coarse = dataclasses.replace(setup, target=crop.image(setup.target), landmarks=crop.landmarks_to_crop(setup.landmarks),
-                                 options=options, init=None)
-    for shared in ("work", "render_model", "albedo_ridge"):       # the model's, not the image's: made once
-        coarse.__dict__[shared] = getattr(setup, shared)
+    coarse = setup.with_image(crop.image(setup.target), crop.landmarks_to_crop(setup.landmarks), options)
     w = np.ones(W * H) if terms.image_evaluator.weights is None else terms.image_evaluator.weights
     w = w.reshape(H, W)[:2 * crop.height, :2 * crop.width]
     w4 = w.reshape(crop.height, 2, crop.width, 2).sum((1, 3))            # 4 × the mean weight
-    return PhotoTerms(coarse, terms.pixel_sdev, terms._args[1], PixelWeights(w4.reshape(-1))), crop
+    return PhotoTerms(coarse, terms.pixel_sdev, terms.broad_sdev, PixelWeights(w4.reshape(-1))), crop
 
 
 __all__ = ["COARSE_MIN_SIDE", "CoarseStage", "PixelWeights", "coarse_terms", "halving_crop"]

@@ -13,7 +13,7 @@ both experiments start from it; :mod:`core.fitting.running.run` runs the fit of 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -116,6 +116,15 @@ class FitSetup:
             raise MomoError(f"iterations must be ≥ 0, got {self.options.iterations}")
         if self.transfer_model is not None:
             self.transfer_model.check_model(self.model)
+
+    def with_image(self, target, landmarks, options) -> "FitSetup":
+        """The same fit of another fitting image (``target``, its ``landmarks``, ``options``): the
+        model's parts — the working model, what is rendered, the albedo ridge — shared, not made
+        again; the image's (crop, landmarks, renderer) its own."""
+        other = replace(self, target=target, landmarks=landmarks, options=options, init=None)
+        for name in ("work", "render_model", "albedo_ridge"):
+            other.__dict__[name] = getattr(self, name)       # the cached properties, filled in
+        return other
 
     @property
     def size(self):

@@ -68,6 +68,11 @@ class PhotoTerms:
         the mode finder's sharpening)."""
         return PhotoTerms(self.setup, pixel_sdev, self.options.pixel_sdev, self.segmentation)
 
+    @property
+    def broad_sdev(self):
+        """The σ of the pixels a sharpened likelihood does not explain closely (None unsharpened)."""
+        return self._args[1]
+
     def with_segmentation(self, segmentation: Segmentation | None) -> "PhotoTerms":
         """The same terms with the image likelihood weighed by ``segmentation`` (:mod:`.segmentation`)."""
         return PhotoTerms(self.setup, *self._args, segmentation)
