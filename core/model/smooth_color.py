@@ -4,11 +4,10 @@ A shape-only model cannot be fitted to a photo without an albedo, and the fit, t
 texture and the inspection modes need one with a prior. This one is a Gaussian model on the
 surface, in the PCA layout every model has:
 
-* **mean** — the mean of the ten Monk Skin Tone swatches (0.66, 0.58, 0.50 in the photo's
-  sRGB values), the same on every vertex (:mod:`.skin_tones`);
-* **global skin-tone modes** — the swatches' three principal axes on the whole surface (σ 0.60,
-  0.069, 0.015): every human skin tone of the scale, the lightest and the darkest, lies within
-  2σ (at most 1.87σ);
+* **mean** and **global skin-tone modes** — the Monk Skin Tone swatches spread in the hue of
+  measured facial skin (:mod:`.skin_tones`: mean 0.68, 0.57, 0.50 in the photo's sRGB values,
+  σ 0.57, 0.085, 0.043), the same on every vertex: every swatch of the scale, the lightest and
+  the darkest, and every measured facial skin centroid lies within 2σ;
 * **a smooth albedo field** — a Gaussian process on the surface with a Matérn-like spectrum over
   the Laplace–Beltrami eigenfunctions φᵢ of the mesh (cotangent weights, lumped vertex areas;
   eigenvalues λᵢ in 1/mm²): weight wᵢ ∝ (1 + λᵢ ℓ²)⁻², ℓ = ``length`` mm, scaled so that the

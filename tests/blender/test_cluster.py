@@ -154,9 +154,11 @@ def test_a_worker_killed_mid_run_and_an_interrupted_client(cluster, models, tmp_
                                         iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for("targets/target_*.json", tmp_path / ".resumed.partial", 1, proc)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    out, err = proc.communicate(timeout=120)
     cached = len(list((tmp_path / ".resumed.partial").glob("targets/target_*.json")))
-    assert 1 <= cached < 4 and proc.returncode == 130 and "the same command resumes from it" in err, err
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.glob("*resumed*/**/*"))   # what a failure left
+    assert 1 <= cached < 4 and proc.returncode == 130 and "the same command resumes from it" in err, \
+        (proc.returncode, err, out, left)
     assert not (tmp_path / "resumed").exists()
     r = _run(_experiment(models, tmp_path / "resumed", "--scheduler", cluster.address, targets=4, iterations=150))
     assert r.returncode == 0, r.stderr

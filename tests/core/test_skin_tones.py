@@ -14,7 +14,8 @@ from momo_prt.core.fitting.problem.options import FitOptions
 from momo_prt.core.fitting.problem.setup import FitSetup
 from momo_prt.core.fitting.running.run import FitRun
 from momo_prt.core.render.exposure import EXPOSURE_JACOBIAN, exposure, exposure_jacobian, exposure_log_prior, exposure_residuals
-from momo_prt.core.model.skin_tones import mahalanobis, monk_albedos, skin_tone_modes, srgb_to_linear
+from momo_prt.core.model.skin_tones import (FACIAL_SKIN_LAB, facial_skin_albedos, lab_to_srgb, mahalanobis,
+                                            monk_albedos, skin_tone_modes, srgb_to_lab, srgb_to_linear)
 from momo_prt.core.model.smooth_color import smooth_color_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
@@ -56,8 +57,34 @@ def test_every_skin_tone_is_within_two_sigma_of_the_colour_prior(skin_model):
         c, residual = coefficients_of(color, a)
         assert residual < 1e-9, k          # constant fields: in the span exactly
         assert np.linalg.norm(c) <= 2.0, (k, np.linalg.norm(c))
-    assert mahalanobis(monk_albedos()).max() <= 1.88
-    assert mahalanobis(monk_albedos()).max() > 1.85      # the inflation is what it says (2.06 without)
+    for a in facial_skin_albedos():             # measured facial skin, redder than the swatches
+        c, residual = coefficients_of(color, a)
+        assert residual < 1e-9 and np.linalg.norm(c) <= 2.0, (a, np.linalg.norm(c))
+    assert mahalanobis(monk_albedos()).max() <= 1.72
+    assert mahalanobis(facial_skin_albedos()).max() <= 1.74
+
+
+def test_the_hue_of_measured_facial_skin_is_in_the_model_and_brighter_than_white_is_not_cheaper():
+    """The swatches alone are nearly collinear (third σ 0.015): a ruddy face as a photo shows it
+    (Grace Hopper's cheeks, sRGB 0.86, 0.54, 0.39: CIELAB a* 27) lay 6σ away and a white albedo
+    brighter than white (its fit then: 1.37, 1.22, 1.08) only 3σ — the fit took the second under
+    a dim red light. With the measured redness and yellowness spread the ruddy skin lies within
+    2.5σ, no further than the white one plus 0.5σ (which the albedo bound excludes:
+    test_the_albedo_bound_is_zero_inside_and_a_wall_outside); the CIELAB conversions round-trip."""
+    ruddy, white = mahalanobis([(0.86, 0.54, 0.39), (1.37, 1.22, 1.08)])
+    assert ruddy < 2.5 and white < 3.0 and ruddy - white < 0.5, (ruddy, white)
+    # the swatches' own spread: what the model was before the hue
+    a = monk_albedos()
+    w = np.linalg.eigvalsh(np.cov(a.T))
+    z = np.linalg.eigh(np.cov(a.T))[1].T @ (np.array([0.86, 0.54, 0.39]) - a.mean(0)) / np.sqrt(w * 1.21)
+    assert np.linalg.norm(z) > 5.5
+    np.testing.assert_allclose(lab_to_srgb(srgb_to_lab(a)), a, atol=1e-12)
+    np.testing.assert_allclose(srgb_to_lab([1.0, 1.0, 1.0]), [100.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(srgb_to_lab([0.0, 0.0, 0.0]), [0.0, 0.0, 0.0], atol=1e-9)
+    lab = srgb_to_lab(facial_skin_albedos())
+    np.testing.assert_allclose(lab, FACIAL_SKIN_LAB, atol=1e-9)      # in gamut: exact
+    mean, V, var = skin_tone_modes()
+    assert (np.sqrt(var) > [0.5, 0.08, 0.04]).all()
 
 
 def test_the_exposure_is_the_irradiance_facing_the_camera_and_its_prior_the_rows_it_claims():
@@ -144,3 +171,31 @@ def test_a_fit_reaches_light_and_dark_skin_with_the_exposure_prior(skin_model, m
     off, l0_off = out[False]
     assert np.abs(off / true - 1).max() > 0.3          # the test can fail: without the prior it does
     assert np.abs(l0_off - 1.0).max() > 0.3
+
+
+def test_the_albedo_bound_is_zero_inside_and_a_wall_outside(skin_model):
+    """The albedo's physical bound: exactly 0 for albedos in [0, 1] (fits that stay inside are
+    unchanged bit for bit), −½ Σ (excess / 0.01)² outside, in the one-photo posterior's prior and
+    not with ``reference_bugs``."""
+    from momo_prt.core.fitting.problem.evaluators import ALBEDO_BOUND_SDEV, albedo_bound_log_value
+    from momo_prt.core.fitting.problem.photos import OnePhoto
+    assert albedo_bound_log_value(np.full((5, 3), 0.5)) == 0.0
+    assert albedo_bound_log_value(np.array([[0.0, 1.0, 0.3]])) == 0.0
+    a = np.array([[1.05, 0.5, -0.02], [0.2, 1.0, 0.9]])
+    expected = -0.5 * ((0.05 / ALBEDO_BOUND_SDEV) ** 2 + (0.02 / ALBEDO_BOUND_SDEV) ** 2)
+    assert albedo_bound_log_value(a) == pytest.approx(expected, rel=1e-12)
+    img, lms, truth = target(skin_model, monk_albedos()[4])
+    o = FitOptions(iterations=10, landmark_iterations=10, n_shape=10, n_color=21, n_expression=0, mode_finder=False)
+    problem = OnePhoto(FitSetup(skin_model, img, lms, o))
+    inside = problem.log_prior(truth)
+    assert problem.terms.log_albedo_bound(truth) == 0.0
+    r = MoMoRenderer(skin_model)
+    c, _ = coefficients_of(skin_model.color, np.array([1.2, 1.0, 0.9]))        # brighter than white
+    white = truth.with_momo(truth.momo.copy_with(color=tuple(c)))
+    n = skin_model.n_vertices
+    bound = problem.terms.log_albedo_bound(white)
+    assert bound == pytest.approx(-0.5 * n * (0.2 / ALBEDO_BOUND_SDEV) ** 2, rel=1e-6)
+    assert np.abs(r.colors(white.momo).reshape(-1, 3) - [1.2, 1.0, 0.9]).max() < 1e-9
+    assert problem.log_prior(white) < inside - 1e4
+    ref = OnePhoto(FitSetup(skin_model, img, lms, replace(o, reference_bugs=True)))
+    assert ref.terms.log_albedo_bound(white) == 0.0

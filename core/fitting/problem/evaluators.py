@@ -150,6 +150,24 @@ def prior_log_value(shape, color, expression=(), blendshapes: bool = False) -> f
     return float(-0.5 * a.size * LOG_2PI - 0.5 * (a * a).sum())
 
 
+ALBEDO_BOUND_SDEV = 0.01    # colour values: a vertex's albedo 0.05 above white costs 12.5 nats per channel
+
+
+def albedo_bound_log_value(albedo) -> float:
+    """The physical bound on a face's albedo: a surface reflects at most all the light that falls
+    on it and never less than none, so each vertex's albedo (N, 3) lies in [0, 1] (white … black in
+    the photo's values, which the fit compares). A soft wall, −½ Σ (excess / τ)² over the vertices'
+    channels outside [0, 1] (τ = ``ALBEDO_BOUND_SDEV``), exactly 0 within. Along the albedo–light
+    ridge a dim light under an albedo brighter than white renders like a bright light under a
+    skin-coloured one: without the bound the colour prior's broad lightness axis let a strong
+    colour cast end there (a ruddy face fitted white, :mod:`core.model.skin_tones`)."""
+    a = np.asarray(albedo, np.float64)
+    if a.size == 0 or (a.min() >= 0.0 and a.max() <= 1.0):
+        return 0.0
+    excess = np.maximum(a - 1.0, 0.0) + np.maximum(-a, 0.0)
+    return float(-0.5 * np.square(excess / ALBEDO_BOUND_SDEV).sum())
+
+
 def blendshape_log_prior(weights) -> float:
     """Σ log density of the truncated half-normal on [0, 1] (normalised), −inf outside [0, 1]."""
     w = np.asarray(weights, np.float64).ravel()

@@ -300,7 +300,8 @@ class SeveralPhotos:
         return float(sum(f(q) for f, q in zip(self._image, state)))
 
     def log_prior(self, state):
-        identity = evaluators.prior_log_value(state[0].momo.shape, state[0].momo.color)
+        identity = (evaluators.prior_log_value(state[0].momo.shape, state[0].momo.color)
+                    + self.photos[0].terms.log_albedo_bound(state[0]))      # the shared colour's, once
         return identity + sum(ph.terms.log_photo_prior(q) for ph, q in zip(self.photos, state))
 
     def photo_values(self, state) -> list:

@@ -100,8 +100,17 @@ class PhotoTerms:
 
     def log_prior(self, q):
         e = self.setup.work.expression
-        return evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression,
-                                          e is not None and e.is_blendshapes) + self.log_exposure_prior(q)
+        return (evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression,
+                                           e is not None and e.is_blendshapes) + self.log_exposure_prior(q)
+                + self.log_albedo_bound(q))
+
+    def log_albedo_bound(self, q):
+        """The albedo's physical bound (:func:`.evaluators.albedo_bound_log_value`) at ``q``'s
+        colour (the renderer's cached albedo; 0 within [0, 1]); 0 with ``reference_bugs`` (the
+        reference has none)."""
+        if self.options.reference_bugs:
+            return 0.0
+        return evaluators.albedo_bound_log_value(self.setup.renderer.colors(q.momo))
 
     def log_exposure_prior(self, q):
         """The SH light's exposure prior (:mod:`core.render.exposure`), 0 when
