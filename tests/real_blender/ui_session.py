@@ -187,7 +187,7 @@ def _phase(status):
 
 def step_fit_watch():
     """Watch ticks until the image chain's progress has risen over 6 ticks (at most 240 s: the
-    landmark phase of 8,000 iterations takes 8-20 s, longer on a busy machine): every phase shows
+    landmark phase of 3,000 iterations takes 3-8 s, longer on a busy machine): every phase shows
     its progress, the mesh moves already in the landmark phase."""
     st = bpy.context.window_manager.momo_prt
     prog = result["fit_progress"]
@@ -251,6 +251,7 @@ def step_browse_build():
     import shutil
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
+    s.prt_samples = 256      # what is checked is the browser and the modal run, not the model
     s.transfer_model_path = os.path.join(OUT, "ui_transfer_model_browsed.h5")
     if os.path.exists(s.transfer_model_path):
         os.remove(s.transfer_model_path)
@@ -473,7 +474,7 @@ def tick():
         elif name == "target":
             _make_target()
         elif name == "fit_start":
-            step_fit_start(100000, landmark_iterations=8000)     # a landmark phase long enough to watch
+            step_fit_start(100000, landmark_iterations=3000)     # a landmark phase long enough to watch (several ticks)
         elif name == "fit_watch":
             again = step_fit_watch()
         elif name == "camera_view":
