@@ -150,8 +150,11 @@ def test_a_worker_killed_mid_run_and_an_interrupted_client(cluster, models, tmp_
     assert proc.returncode == 0, err + cluster.logs()
     assert (tmp_path / "killed" / "metrics.csv").read_text() == (tmp_path / "local" / "metrics.csv").read_text()
     # the client interrupted after the first target: a second run sends only the missing ones
+    # Ctrl-C as in a terminal's foreground: a suite started in the background (`cmd &`) passes SIGINT
+    # on ignored, and the command rightly keeps ignoring it (it then ran to its end: exit 0)
     proc = subprocess.Popen(_experiment(models, tmp_path / "resumed", "--scheduler", cluster.address, targets=4,
-                                        iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                        iterations=150), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for("targets/target_*.json", tmp_path / ".resumed.partial", 1, proc)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
