@@ -61,13 +61,13 @@ def ict_folder():
 
 def ict_model():
     """That subset converted by ``cli.py convert`` (with its dense correspondence) into
-    .cache/bench/ict-HASH.h5, once per version of the colour prior it is given (HASH: of the
-    files that make it): the model the real-photo benchmarks fit by default."""
+    .cache/bench/ict-HASH.h5, once per version of the colour prior and the correspondence it is given
+    (HASH: of the files that make them): the model the real-photo benchmarks fit by default."""
     import hashlib
     import subprocess
     digest = hashlib.sha256()
-    for name in ("skin_tones.py", "smooth_color.py"):
-        with open(os.path.join(REPO, "core", "model", name), "rb") as f:
+    for name in ("model/skin_tones.py", "model/smooth_color.py", "detection/correspondence.py"):
+        with open(os.path.join(REPO, "core", name), "rb") as f:
             digest.update(f.read())
     path = os.path.join(cache_dir(), f"ict-{digest.hexdigest()[:8]}.h5")
     if not os.path.exists(path):

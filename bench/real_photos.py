@@ -18,10 +18,15 @@ distance in photo pixels of the visible ones: a landmark error the fit did not s
   ``dense+seg+mode+hold``: the mode finder holding the distance (``--mode-finder-hold-distance``);
   ``dense+mode+full``, ``dense+seg+mode+full``: the mode finder without its coarse stage
   (``--no-mode-finder-coarse``);
+* ``dense-outline``, ``dense+seg-outline``: ``dense`` and ``dense+seg`` without the face's outline
+  (``--no-contour``);
 * ``before`` (with ``--before CHECKOUT --before-model MODEL``): another checkout's ``cli.py fit``
   of its own model (e.g. the commit before these changes and ICT converted by it) with the named
   landmarks.
 
+The outline's points (``mesh_names.CONTOUR``) are fitted as sliding points (every fourth held
+out), not counted in the held-out landmark error: ``outline_held_out_px`` is the held-out ones'
+distance from the fitted silhouette along the photo's outline normal, ``outline_px`` all of them'.
 Reported: held-out landmark error (px), the fit's image error (avgImageError), seconds, the
 albedo the fit reaches on the cheeks (mean over the vertices of mesh points 205 and 425) against
 the photo's skin there (9×9 pixels around the detected points: albedo × shading), both in the
@@ -48,7 +53,10 @@ VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"], "dense+se
             "dense+seg+mode": ["--segmentation", "--mode-finder"],
             "dense+seg+mode+hold": ["--segmentation", "--mode-finder", "--mode-finder-hold-distance"],
             "dense+mode+full": ["--mode-finder", "--no-mode-finder-coarse"],
-            "dense+seg+mode+full": ["--segmentation", "--mode-finder", "--no-mode-finder-coarse"]}
+            "dense+seg+mode+full": ["--segmentation", "--mode-finder", "--no-mode-finder-coarse"],
+            "dense-outline": ["--no-contour"], "dense+seg-outline": ["--segmentation", "--no-contour"],
+            "dense+seg+mode-outline": ["--segmentation", "--mode-finder", "--no-contour"]}
+HELD_OUTLINE = 4        # every fourth point of the outline (CONTOUR's order) is held out
 
 
 def photos_default():
@@ -71,7 +79,8 @@ def main(argv=None):
     package()
     from momo_prt.core.detection import detector
     from momo_prt.core.detection.correspondence import view
-    from momo_prt.core.detection.mesh_names import is_dense, mesh_index, mesh_name
+    from momo_prt.core.model.mesh_names import CONTOUR, is_contour, is_dense, mesh_index, mesh_name
+    from momo_prt.core.fitting.problem.contour import ContourTerm
     from momo_prt.blender.images import read_image
     from momo_prt.core.files.landmarks import write_tlms
     from momo_prt.core.files.model_io import read_model
@@ -90,9 +99,12 @@ def main(argv=None):
         image = read_image(path)
         face = detector.detect(image, names=set(model.landmarks), source=path)
         tlms = face.tlms()
-        held = [l for l in tlms if is_dense(l.name) and mesh_index(l.name) % 5 == 0]
+        held_outline_names = {mesh_name(i) for i in CONTOUR[::HELD_OUTLINE]}
+        held = [l for l in tlms if is_dense(l.name) and not is_contour(l.name) and mesh_index(l.name) % 5 == 0]
         named = [l for l in tlms if not is_dense(l.name)]
-        dense = [l for l in tlms if is_dense(l.name) and mesh_index(l.name) % 5 != 0]
+        dense = [l for l in tlms if is_dense(l.name) and mesh_index(l.name) % 5 != 0 and not is_contour(l.name)]
+        outline = [l for l in tlms if is_contour(l.name)]
+        dense += [l for l in outline if l.name not in held_outline_names]
         stem = os.path.splitext(os.path.basename(path))[0]
         srgb = np.asarray(image, np.float64)[..., :3]
         skin = []
@@ -124,9 +136,14 @@ def main(argv=None):
                 color=tuple(best.momo.color[:model.color.rank]))), names)     # same mesh: the held-out points
             target = np.array([l.point for l in held if l.visible])
             held_err = float(np.linalg.norm(win[:, :2] - target, axis=1).mean())
+            on_outline = [l for l in outline if l.visible]
+            outline_res = np.abs(ContourTerm(model, [l.name for l in on_outline],
+                                             [l.point[:2] for l in on_outline], 1.0).residuals(best))
+            outline_held = float(np.mean([r for l, r in zip(on_outline, outline_res) if l.name in held_outline_names]))
             albedo = fit_renderer.colors(best.momo).reshape(-1, 3)[cheek_vertices].mean(0)
             row = {"photo": stem, "variant": variant, "landmarks_fitted": len(lms), "held_out": len(names),
-                   "held_out_error_px": round(held_err, 2), "image_error": round(summary["avgImageError"], 4),
+                   "held_out_error_px": round(held_err, 2), "outline_held_out_px": round(outline_held, 2),
+                   "outline_px": round(float(outline_res.mean()), 2), "image_error": round(summary["avgImageError"], 4),
                    "seconds": round(seconds, 1), "cheek_albedo": [round(v, 3) for v in albedo],
                    "photo_skin": [round(v, 3) for v in skin],
                    "light_dc": [round(v, 3) for v in best.environment_map.array[0]],

@@ -14,7 +14,7 @@ import os
 import bpy
 import numpy as np
 
-from ..core.detection.mesh_names import is_dense
+from ..core.model.mesh_names import is_dense
 from ..core.errors import MomoError
 from ..core.files.model_io import read_model
 from ..core.prt.transfer import ambient_occlusion

@@ -23,7 +23,7 @@ from mathutils import Matrix
 import numpy as np
 
 from ..core.render import projection
-from ..core.detection.mesh_names import is_dense
+from ..core.model.mesh_names import is_dense
 from ..core.files.landmarks import TLMSLandmark
 from ..core.render.params import RenderParameter
 from . import faces

@@ -14,7 +14,7 @@ from ..blender import faces, photo_landmarks, view
 from ..blender.images import read_image
 from ..core.detection import detector, models
 from ..core.detection.bfm_names import MESH_TO_BFM
-from ..core.detection.mesh_names import is_dense
+from ..core.model.mesh_names import is_dense
 from ..core.errors import MomoError
 from ..core.files.landmarks import TLMSLandmark, read_tlms, write_tlms
 from ..core.files.params_io import from_json

@@ -8,7 +8,7 @@ import bpy
 from ..blender import faces, photo_landmarks, textures
 from ..blender.props import option_key
 from ..core.detection import models
-from ..core.detection.mesh_names import is_dense
+from ..core.model.mesh_names import is_dense
 from ..core.fitting.problem.options import OPTION_SPECS
 from ..core.render.shading_modes import INSPECT_MODES, UNCERTAINTY_MODES, uncertainty_scale
 from ..operators.common import SEGMENTATION_IMAGE, active_face

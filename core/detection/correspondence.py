@@ -10,7 +10,10 @@ vertices' 3D points (those within 2 % of the face's height of the most squarely 
 snapped to the nearest vertex. A point whose nearest visible vertex is
 farther than 2 % of the face's height from it in every view (off the model's region) is left
 out, and so are the 36 points of the face's outline (MediaPipe's ``FACE_OVAL``): they lie on
-the silhouette, not on fixed points of the surface.
+the silhouette, not on fixed points of the surface. The outline's lower part (``CONTOUR``, 23
+points from temple to temple over the chin) gets instead the vertex nearest to it in the frontal
+view alone — where the outline lies on the mean face seen from the front — from which the fit lets
+it slide over the model's silhouette (:mod:`core.fitting.problem.contour`).
 
 The correspondences are stored as the model's landmarks named ``mediapipe.NNN`` (the mesh index,
 three digits): ``convert`` and ``synth`` write them into the model file; the detector names the
@@ -27,7 +30,7 @@ from ..errors import MomoError
 from ..render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from ..render import projection
 from ..render.renderer import MoMoRenderer
-from .mesh_names import FACE_OVAL, MESH_POINTS, PREFIX, is_dense, mesh_index, mesh_name
+from ..model.mesh_names import CONTOUR, FACE_OVAL, MESH_POINTS, PREFIX, is_dense, mesh_index, mesh_name
 
 VIEW_YAWS = (0.0, -0.35, 0.35)
 SIZE = 512
@@ -39,11 +42,14 @@ AGREE = 0.02                 # of the face's height: the views' vertices of one 
 @dataclass(frozen=True)
 class Correspondence:
     """Mesh index → model vertex, and how well each was found: ``spread`` (mm) the RMS distance
-    of the views' vertices from their mean, ``views`` how many views saw the point."""
+    of the views' vertices from their mean, ``views`` how many views saw the point. ``contour``:
+    outline index (``CONTOUR``) → the vertex where the frontal view's outline lies (the outline's
+    points are among ``left_out``: they are not fixed points)."""
     vertices: dict
     spread: dict
     views: dict
     left_out: tuple
+    contour: dict = None
 
     def landmark_points(self, points) -> dict:
         """name → 3D point (the model's mean) of every correspondence."""
@@ -61,6 +67,9 @@ def with_dense_landmarks(model, correspondence: Correspondence):
     for i, v in sorted(correspondence.vertices.items()):
         kept[mesh_name(i)] = Landmark(mesh_name(i), tuple(float(x) for x in P[v]), int(v),
                                       f"MediaPipe face mesh point {i}")
+    for i, v in sorted((correspondence.contour or {}).items()):
+        kept[mesh_name(i)] = Landmark(mesh_name(i), tuple(float(x) for x in P[v]), int(v),
+                                      f"MediaPipe face outline point {i} (frontal; slides on the silhouette)")
     return replace(model, landmarks=kept)
 
 
@@ -90,6 +99,7 @@ def build(model, detect) -> Correspondence:
     P = np.asarray(neutral.points, np.float64)
     height = float(np.ptp(P[:, 1]))
     votes = [[] for _ in range(MESH_POINTS)]
+    contour = {}
     seen_any = False
     for yaw in VIEW_YAWS:
         p = view(neutral, yaw)
@@ -107,6 +117,10 @@ def build(model, detect) -> Correspondence:
         for i in range(MESH_POINTS):
             if dist[i] / px_per_unit <= MAX_DISTANCE * height and facing[i] > 0.2:
                 votes[i].append((visible[nearest[i]], float(facing[i])))
+        if yaw == 0.0:
+            for i in CONTOUR:
+                if dist[i] / px_per_unit <= MAX_DISTANCE * height:
+                    contour[i] = int(visible[nearest[i]])
     if not seen_any:
         raise MomoError("the detector found no face in the renderings of the model's mean face")
     tree = cKDTree(P)
@@ -125,7 +139,7 @@ def build(model, detect) -> Correspondence:
         vertices[i] = int(tree.query(mean)[1])
         spread[i] = float(np.sqrt(((P[v] - mean) ** 2).sum(1).mean()))
         views[i] = len(v)
-    return Correspondence(vertices, spread, views, tuple(left))
+    return Correspondence(vertices, spread, views, tuple(left), contour)
 
 
 __all__ = ["PREFIX", "MESH_POINTS", "FACE_OVAL", "Correspondence", "build", "view", "with_dense_landmarks",
@@ -147,4 +161,5 @@ def with_dense_landmarks_if_possible(model):
         return model, f"dense landmarks left out: {e}"
     return with_dense_landmarks(model, c), (f"dense landmarks: {len(c.vertices)} of MediaPipe's {MESH_POINTS} mesh "
                                             f"points on the model ({len(FACE_OVAL)} outline points and "
-                                            f"{len(c.left_out) - len(FACE_OVAL)} off the model left out)")
+                                            f"{len(c.left_out) - len(FACE_OVAL)} off the model left out), "
+                                            f"{len(c.contour)} of the outline's {len(CONTOUR)} sliding on its silhouette")

@@ -20,7 +20,7 @@ from ..errors import MomoError
 from ..files.landmarks import TLMSLandmark
 from . import blazeface, crops, face_mesh, models
 from .bfm_names import MESH_TO_BFM, PUPIL
-from .mesh_names import FACE_OVAL, mesh_name
+from ..model.mesh_names import CONTOUR, FACE_OVAL, mesh_name
 
 MIN_PRESENCE = 0.5          # the face mesh's own face/no-face score, as MediaPipe uses it
 VISIBLE_COSINE = 0.15       # ≈ 81° between surface normal and view direction
@@ -118,21 +118,27 @@ def _named(mesh, pupils, normals, presence, names):
             facing = float(-normals[index, 2])
         out.append(DetectedLandmark(name, float(x) - 0.5, float(y) - 0.5, facing > VISIBLE_COSINE,
                                     float(presence * np.clip(facing, 0.0, 1.0))))
-    oval = set(FACE_OVAL)
+    fixed = set(range(len(mesh))) - set(FACE_OVAL)
+    contour = set(CONTOUR)
     for index in range(len(mesh)):          # the whole mesh, for models with its correspondence
         name = mesh_name(index)
-        if index in oval or names is None or name not in names:      # asked for by name (a model's)
+        if index not in fixed | contour or names is None or name not in names:      # asked for by name (a model's)
             continue
-        facing = float(-normals[index, 2])
+        if index in contour:       # the outline is seen from every side: the silhouette, wherever it lies
+            visible, confidence = True, float(presence)
+        else:
+            facing = float(-normals[index, 2])
+            visible, confidence = facing > VISIBLE_COSINE, float(presence * np.clip(facing, 0.0, 1.0))
         out.append(DetectedLandmark(name, float(mesh[index, 0]) - 0.5, float(mesh[index, 1]) - 0.5,
-                                    facing > VISIBLE_COSINE, float(presence * np.clip(facing, 0.0, 1.0))))
+                                    visible, confidence))
     return tuple(out)
 
 
 def detect_all(image, names=None, source: str = "image") -> list:
     """Every face in ``image`` (any array ``crops.as_rgb`` takes), largest first.
     ``names``: keep only these landmark names (e.g. the model's); the face mesh's points
-    (``mediapipe.NNN``, all but the outline's) only when named there — None: the named landmarks."""
+    (``mediapipe.NNN``: all but the outline's, and the outline's lower part, ``CONTOUR``, always
+    visible) only when named there — None: the named landmarks."""
     rgb = crops.as_rgb(image, source)
     detector, mesh_model, iris_model, edges = _models()
     faces = []

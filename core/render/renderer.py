@@ -21,6 +21,8 @@ import numpy as np
 
 from . import projection, sh
 from .landmarks import TLMSLandmark
+from .outline import silhouette_window
+from ..model.mesh_names import is_contour
 from ..model.mesh import face_normals_and_corners, incidence_matrix, vertex_normals
 from .params import ColorTransform, RenderParameter
 from .raster import VisibilityBuffer, backface_keep_affine, perspective_inv_depth, rasterize
@@ -189,19 +191,25 @@ class MoMoRenderer:
 
     # -- landmarks ---------------------------------------------------------------------------
     def landmark_window(self, params: RenderParameter, names=None):
-        """Window coordinates (k, 3) of model landmarks on the instance."""
+        """Window coordinates (k, 3) of model landmarks on the instance; the outline's sliding
+        points (``mesh_names.CONTOUR``) where the instance's silhouette is (:mod:`.outline`)."""
         names = list(self.model.landmarks) if names is None else list(names)
         pts, _ = self.shape(params.momo)
         idx = [self.model.landmarks[n].vertex for n in names]
-        return names, projection.project(params, pts[idx])
+        win = projection.project(params, pts[idx])
+        outline = [i for i, n in enumerate(names) if is_contour(n)]
+        if outline:
+            win[outline] = silhouette_window(self.model, params, pts, [names[i] for i in outline])
+        return names, win
 
     def render_landmarks(self, params: RenderParameter, names=None, occlusion=False) -> list:
         """TLMS 2D landmarks. ``occlusion=False`` marks all visible, as the reference does;
         True tests each against the depth buffer (hidden by the face or off-image → invisible)."""
         names, win = self.landmark_window(params, names)
         visible = np.ones(len(names), bool)
-        if occlusion:
+        if occlusion:       # (the outline's sliding points lie on the silhouette: always seen)
             visible = self.vertex_visibility(params, [self.model.landmarks[n].vertex for n in names])
+            visible |= np.array([is_contour(n) for n in names], bool)
         return [TLMSLandmark(n, (float(w[0]), float(w[1])), bool(v)) for n, w, v in zip(names, win, visible)]
 
     def vertex_visibility(self, params: RenderParameter, vertices=None) -> np.ndarray:

@@ -299,7 +299,7 @@ def test_the_face_mesh_points_are_placed_small_and_hidden_shown_on_demand_and_fi
     both (as ``cli.py fit --detect-landmarks`` does); the face object gets no vertex group per
     mesh point."""
     from momo_prt.core.detection import correspondence
-    from momo_prt.core.detection.mesh_names import is_dense
+    from momo_prt.core.model.mesh_names import is_dense
     from momo_prt.core.files.model_io import read_model, write_model
     model = read_model(synthetic_low["face"])
     path = tmp_path / "dense.h5"

@@ -346,7 +346,7 @@ def test_cli_convert_writes_a_model_and_bad_input_writes_nothing(eos_sfm, tmp_pa
     model = read_model(out)
     assert model.shape.rank == 20
     from momo_prt.core.detection import models as detector_models
-    from momo_prt.core.detection.mesh_names import is_dense
+    from momo_prt.core.model.mesh_names import is_dense
     dense = [n for n in model.landmarks if is_dense(n)]
     if detector_models.unavailable_reason() is None:      # the detector's files: ./run test fetches them
         assert len(dense) > 350 and "note: dense landmarks: " in captured.err

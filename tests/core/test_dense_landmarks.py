@@ -10,7 +10,7 @@ import pytest
 
 from momo_prt.core.detection import correspondence, detector, models
 from momo_prt.core.detection.bfm_names import MESH_TO_BFM, PUPIL
-from momo_prt.core.detection.mesh_names import FACE_OVAL, is_dense, mesh_index, mesh_name
+from momo_prt.core.model.mesh_names import CONTOUR, FACE_OVAL, is_contour, is_dense, mesh_index, mesh_name
 from momo_prt.core.files.model_io import read_model, write_model
 from momo_prt.core.fitting.mode.photo_system import PhotoSystem
 from momo_prt.core.fitting.mode.jacobian import blocks_for
@@ -66,7 +66,10 @@ def test_a_rendering_is_detected_where_the_correspondence_puts_the_points(dense_
     found = detector.detect(rgb, names=set(face.landmarks))
     dense = [l for l in found.landmarks if is_dense(l.name) and l.visible]
     assert len(dense) >= 350
-    assert not any(mesh_index(l.name) in FACE_OVAL for l in found.landmarks if is_dense(l.name))
+    oval = [mesh_index(l.name) for l in found.landmarks if is_dense(l.name) and mesh_index(l.name) in FACE_OVAL]
+    assert sorted(oval) == sorted(CONTOUR)          # the outline's sliding part only, always visible
+    assert all(l.visible for l in found.landmarks if is_contour(l.name))
+    dense = [l for l in dense if not is_contour(l.name)]
     _, win = r.landmark_window(p, [l.name for l in dense])
     err = np.linalg.norm(win[:, :2] - np.array([[l.x, l.y] for l in dense]), axis=1)
     size = np.ptp(win[:, 1])
@@ -78,7 +81,8 @@ def test_dense_landmarks_are_kept_by_the_model_file(dense_face, tmp_path):
     write_model(face, tmp_path / "m.h5")
     back = read_model(tmp_path / "m.h5")
     dense = {k: v.vertex for k, v in back.landmarks.items() if is_dense(k)}
-    assert dense == {mesh_name(i): v for i, v in c.vertices.items()}
+    assert dense == {mesh_name(i): v for i, v in {**c.vertices, **c.contour}.items()}
+    assert len(c.contour) == len(CONTOUR) and not set(c.contour) & set(c.vertices)
 
 
 def test_the_fit_weighs_dense_points_with_their_own_sigma(dense_face):
@@ -100,12 +104,16 @@ def test_the_fit_weighs_dense_points_with_their_own_sigma(dense_face):
     assert set(sd[[is_dense(n) for n in names]]) == {5.0} and set(sd[[not is_dense(n) for n in names]]) == {2.0}
     terms = PhotoTerms(setup)
     q = truth.with_pose(Pose(1.0, (3, -2, -1000), yaw=0.25)).with_momo(MoMoInstance((0.0,) * 5, (0.0,) * 5))
+    assert not any(is_contour(n) for n in names) and len(terms.contour) == len(CONTOUR)   # the outline slides
     d = terms.lm_model.window(q) - terms.target_xy
     brute = sum(-np.log(2 * np.pi) - 2 * np.log(s) - 0.5 * (e @ e) / s ** 2 for e, s in zip(d, sd))
+    r = terms.contour.residuals(q)
+    brute += sum(-0.5 * np.log(2 * np.pi) - np.log(5.0) - 0.5 * (e / 5.0) ** 2 for e in r)   # 1D, at the dense σ
     assert terms.log_lm(q) == pytest.approx(brute, rel=1e-12)
     system = PhotoSystem(terms)
     _, parts = system.parts(q, blocks_for(setup.renderer, q))
     np.testing.assert_allclose(parts[1][0], (d / sd[:, None]).ravel(), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(parts[2][0], r / 5.0, rtol=1e-9, atol=1e-9)
 
 
 def test_without_dense_points_the_sigma_is_the_one_float(fake_ao):

@@ -100,6 +100,12 @@ class PhotoSystem:
             win, J_lm = landmark_linearisation(self.terms.lm_model, p, blocks)
             parts.append((((win - self.terms.target_xy) / self.lm_sigma).reshape(-1),
                           (J_lm / self.lm_sigma[..., None]).reshape(-1, blocks.size)))
+            contour = self.terms.contour
+            if len(contour):       # the outline's vertices held where the silhouette is at p
+                win, J_c = landmark_linearisation(contour.landmark_model(p), p, blocks)
+                n = contour.normals
+                parts.append((((win - contour.target_xy) * n).sum(1) / contour.sdev,
+                              np.einsum("kc,kcp->kp", n, J_c) / contour.sdev))
         exposure = self.exposure_rows(p, blocks)
         if exposure is not None:
             parts.append(exposure)

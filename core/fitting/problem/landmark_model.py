@@ -15,9 +15,12 @@ from ...render import projection
 class LandmarkModel:
     """Fast landmark positions: only the landmark vertices' rows of the shape model."""
 
-    def __init__(self, model, names):
+    def __init__(self, model, names, vertices=None):
+        """The rows of ``model``'s landmarks ``names`` — or, given ``vertices`` (one per name), of
+        those vertices (e.g. the outline's sliding points at a state)."""
         self.names = list(names)
-        idx = np.array([model.landmarks[n].vertex for n in self.names])
+        idx = np.array([model.landmarks[n].vertex for n in self.names] if vertices is None else vertices,
+                       np.int64).reshape(-1)
         rows = (3 * idx[:, None] + np.arange(3)).ravel()
         self.mean = model.shape.mean[rows].reshape(-1, 3)
         self.basis = np.asarray(model.shape.basis, np.float64)[rows] * model.shape.std      # (3k, K)

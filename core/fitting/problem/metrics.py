@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...model.mesh_names import is_contour
+
 
 def avg_image_error(rendering: np.ndarray, target: np.ndarray) -> float:
     m = rendering[..., 3] == 1.0
@@ -58,9 +60,23 @@ def ground_truth_errors(renderer, params, truth_params, target, truth_model=None
 
 def landmark_error(renderer, params, target_landmarks):
     """Mean distance in pixels between the fitted landmarks (``renderer.render_landmarks``)
-    and the visible target landmarks the model knows; None when there are none."""
+    and the visible target landmarks the model knows, on fixed vertices (the outline's sliding
+    points, whose place along the outline is free, are :func:`outline_error`'s); None when there
+    are none."""
     fitted = {lm.name: lm.point for lm in renderer.render_landmarks(params)}
-    used = [lm for lm in target_landmarks if lm.visible and lm.name in fitted]
+    used = [lm for lm in target_landmarks if lm.visible and lm.name in fitted and not is_contour(lm.name)]
     if not used:
         return None
     return float(np.mean([np.hypot(*np.subtract(fitted[lm.name], lm.point)[:2]) for lm in used]))
+
+
+def outline_error(model, params, target_landmarks):
+    """Mean distance in pixels of the target's outline points (``mesh_names.CONTOUR``, visible,
+    the model has them) from the fitted face's silhouette along the target outline's normals
+    (:class:`.contour.ContourTerm`); None when fewer than 3."""
+    from .contour import ContourTerm
+    used = [lm for lm in target_landmarks if lm.visible and is_contour(lm.name) and lm.name in model.landmarks]
+    if len(used) < 3:
+        return None
+    term = ContourTerm(model, [lm.name for lm in used], [lm.point[:2] for lm in used], 1.0)
+    return float(np.abs(term.residuals(params)).mean())

@@ -83,6 +83,10 @@ class FitOptions:
                                 "(mediapipe.NNN, for models that have their correspondence): hundreds of points "
                                 "whose errors are correlated count less each", minimum=0.01, maximum=100.0,
                                 unit="px")
+    contour: bool = _opt(True, "Sliding outline",
+                         "fit the detector's face outline (mediapipe.NNN of the jaw, chin and cheeks, for "
+                         "models that have it) to the model's silhouette, each point free to slide along it; "
+                         "off: the outline's points are not used")
     fit_size: int | None = _opt(256, "Fitting size",
                                 "photos larger than this (longer side) are fitted on a square crop around the "
                                 "landmarks, scaled to this size; results are for the whole photo; none: the "

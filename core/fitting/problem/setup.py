@@ -24,10 +24,11 @@ from ...render.renderer import MoMoRenderer, PRTRenderer
 from ...files.model_io import read_model
 from ...files.params_io import read_rps
 from ...files.transfer_model_io import read_transfer_model
-from ...detection.mesh_names import is_dense
+from ...model.mesh_names import is_contour, is_dense
 from ...model.rendered_parts import with_rendered_parts
 from ..mcmc.proposals import AlbedoRidge
 from .inputs import FitInputs
+from .contour import ContourTerm
 from .landmark_model import LandmarkModel, prepare_landmarks
 from .landmark_outliers import drop_inconsistent
 from .options import PCA_EXPRESSIONS, FitOptions
@@ -92,8 +93,11 @@ class FitSetup:
             t = np.concatenate([t, np.ones(t.shape[:2] + (1,))], 2)
         # a landmark no pose explains is dropped before it can stretch the crop or drag the pose
         H, W = t.shape[:2]
-        landmarks, outlier_note = drop_inconsistent(self.model, tuple(self.landmarks), (W, H))
-        landmarks = tuple(landmarks)
+        # (the outline's points slide: no fixed vertex to judge them by)
+        outline = tuple(lm for lm in self.landmarks if is_contour(lm.name))
+        landmarks, outlier_note = drop_inconsistent(
+            self.model, tuple(lm for lm in self.landmarks if not is_contour(lm.name)), (W, H))
+        landmarks = tuple(landmarks) + outline
         object.__setattr__(self, "_landmark_notes", (outlier_note,) if outlier_note else ())
         crop = None
         size = self.options.fit_size
@@ -211,8 +215,24 @@ class FitSetup:
 
     @cached_property
     def landmark_data(self):
-        """(names, target positions (k, 2), warnings) of the usable target landmarks."""
-        return prepare_landmarks(self.work, self.landmarks, self.size, notes=self._landmark_notes)
+        """(names, target positions (k, 2), warnings) of the usable target landmarks on fixed
+        vertices (the outline's sliding points are :attr:`contour`'s)."""
+        return prepare_landmarks(self.work, [lm for lm in self.landmarks if not is_contour(lm.name)], self.size,
+                                 notes=self._landmark_notes)
+
+    @cached_property
+    def contour(self) -> ContourTerm:
+        """The sliding outline's term (:mod:`.contour`): the visible target outline points
+        (``mesh_names.CONTOUR``) the model has, inside the image, at σ ``dense_lm_sdev``; empty when
+        the options leave it out or fewer than 3 are usable."""
+        W, H = self.size
+        used = [lm for lm in self.landmarks
+                if self.options.contour and is_contour(lm.name) and lm.visible and lm.name in self.work.landmarks
+                and np.all(np.isfinite(lm.point[:2])) and -1 <= lm.point[0] <= W and -1 <= lm.point[1] <= H]
+        if len(used) < 3:
+            used = []
+        return ContourTerm(self.work, [lm.name for lm in used], [lm.point[:2] for lm in used],
+                           self.options.dense_lm_sdev)
 
     @cached_property
     def landmark_sdevs(self):

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import evaluators
 from ...render.exposure import exposure_log_prior
-from ...detection.mesh_names import is_dense
+from ...model.mesh_names import is_dense
 from ...render.landmarks import coordinate_sdevs
 from .landmark_model import LandmarkModel
 from .light_solver import solve_light
@@ -95,8 +95,15 @@ class PhotoTerms:
         """The image likelihood's evaluator (per-pixel background, Gaussian normaliser, σ)."""
         return self._image
 
+    @property
+    def contour(self):
+        """The sliding outline's term (:class:`.contour.ContourTerm`; empty without outline points)."""
+        return self.setup.contour
+
     def log_lm(self, q):
-        return evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.lm_sdevs)
+        """The landmarks' log density: the fixed points' 2D Gaussians and the sliding outline's."""
+        value = evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.lm_sdevs)
+        return value + self.contour.log_value(q) if len(self.contour) else value
 
     def log_prior(self, q):
         e = self.setup.work.expression
