@@ -16,7 +16,8 @@ the astronaut photo without her face (another per render), N(0, 0.01²) noise, 8
 Landmarks are *detected* on each render, as on a photo. Each render is fitted alone (``cli.py fit``'s
 defaults but for the components: ``--fitted-modes`` identity modes, the colour model's, every
 blendshape). Variants: ``chain`` (the chain alone, the face's outline sliding), ``chain-outline``
-(without the outline, ``contour=False``), ``mode`` (with the mode finder).
+(without the outline, ``contour=False``), ``mode`` (with the mode finder). ``--no-expressions``:
+the renders without blendshapes, fitted without expressions (what the expressions cost the likeness).
 
 Reported per variant: the fraction of renders whose nearest other fit — mean vertex distance of
 the fitted neutral identities (the face's vertices, model units) — is one of the same person's
@@ -41,7 +42,7 @@ COLOR_SDEV = 0.5        # the albedo's coefficients: N(0, 1) in all 40 modes at 
 BACKGROUNDS = ((0, 0, 180, 180), (330, 0, 512, 260), (0, 330, 200, 512), (300, 300, 512, 512))
 
 
-def targets(model, people, seed, background):
+def targets(model, people, seed, background, expressions=True):
     """[(person, render (512, 512, 4), true identity coefficients, TLMS landmarks)]."""
     from momo_prt.core.detection import correspondence, detector
     from momo_prt.core.model.rendered_parts import with_rendered_parts
@@ -56,7 +57,7 @@ def targets(model, people, seed, background):
         color = rng.normal(0, COLOR_SDEV, model.color.rank)
         for view, yaw in enumerate(VIEW_YAWS):
             expr = np.zeros(model.expression.rank)
-            expr[rng.choice(model.expression.rank, 3, replace=False)] = rng.uniform(0, 0.5, 3)
+            expr[rng.choice(model.expression.rank, 3, replace=False)] = rng.uniform(0, 0.5, 3) if expressions else 0.0
             L = np.zeros((9, 3))
             L[0], L[1:4] = 1.0, rng.normal(0, 0.3, (3, 1))
             p = correspondence.view(model, yaw + rng.uniform(-0.1, 0.1))
@@ -91,6 +92,8 @@ def main():
     ap.add_argument("--fitted-modes", type=int, default=20)
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--variants", default="chain,chain-outline,mode")
+    ap.add_argument("--no-expressions", action="store_true",
+                    help="targets without blendshapes, fitted without expressions (what expressions cost)")
     ap.add_argument("--json")
     ap.add_argument("--figure")
     a = ap.parse_args()
@@ -106,7 +109,7 @@ def main():
     photo = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")
     background = [np.asarray(photo.crop(box).resize((768, 768)), np.float64) / 255 for box in BACKGROUNDS]
     t0 = time.perf_counter()
-    renders = targets(model, a.people, a.seed, background)
+    renders = targets(model, a.people, a.seed, background, not a.no_expressions)
     print(f"{len(renders)} renders of {a.people} people in {time.perf_counter() - t0:.0f} s", flush=True)
     who = np.array([r[0] for r in renders])
     n_face = len(model.points)
@@ -114,7 +117,8 @@ def main():
     results = {}
     for variant in a.variants.split(","):
         o = FitOptions(iterations=a.iterations, n_shape=a.fitted_modes, n_color=model.color.rank, seed=1,
-                       mode_finder=variant == "mode", contour=variant != "chain-outline")
+                       mode_finder=variant == "mode", contour=variant != "chain-outline",
+                       n_expression=0 if a.no_expressions else None)
         fits, seconds, errors = [], [], []
         for k, (person, target, shape, lms) in enumerate(renders):
             t = time.perf_counter()
