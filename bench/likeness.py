@@ -21,7 +21,9 @@ the renders without blendshapes, fitted without expressions (what the expression
 
 Reported per variant: the fraction of renders whose nearest other fit — mean vertex distance of
 the fitted neutral identities (the face's vertices, model units) — is one of the same person's
-(chance: 2 in 3·people − 1); the median distance between fits of one person and between fits of
+(chance: 2 in 3·people − 1), and the same after each pair's best similarity (scale, rotation,
+translation: the shape without its size); the fitted faces' size against the truth's (RMS radius
+ratio: 10th, 50th, 90th percentile); the median distance between fits of one person and between fits of
 different people; the median shape error against the truth (mean vertex distance, mm); seconds.
 """
 from __future__ import annotations
@@ -78,6 +80,19 @@ def targets(model, people, seed, background, expressions=True):
     return out
 
 
+def aligned_distance(a, b):
+    """Mean vertex distance of ``b`` from ``a`` (n, 3) after the similarity (scale, rotation,
+    translation) that best maps ``b`` onto ``a``: shape without size."""
+    ca, cb = a - a.mean(0), b - b.mean(0)
+    U, S, Vt = np.linalg.svd(cb.T @ ca)
+    d = np.sign(np.linalg.det(U @ Vt))
+    S[-1] *= d
+    U[:, -1] *= d
+    R = U @ Vt
+    scale = S.sum() / (cb * cb).sum()
+    return float(np.linalg.norm(scale * cb @ R - ca, axis=1).mean())
+
+
 def nearest_same(D, who):
     """Per render, whether its nearest other (distance matrix ``D``) is of the same person."""
     D = D + np.diag(np.full(len(D), np.inf))
@@ -131,6 +146,10 @@ def main():
         F = np.stack(fits)
         D = np.array([[float(np.linalg.norm(F[i] - F[j], axis=1).mean()) for j in range(len(F))] for i in range(len(F))])
         same = nearest_same(D, who)
+        DA = np.array([[aligned_distance(F[i], F[j]) for j in range(len(F))] for i in range(len(F))])
+        same_aligned = nearest_same(DA, who)
+        size = [float(np.sqrt(((f - f.mean(0)) ** 2).sum(1).mean() / ((t - t.mean(0)) ** 2).sum(1).mean()))
+                for f, t in zip(fits, truth)]
         pairs = np.triu_indices(len(F), 1)
         one = who[pairs[0]] == who[pairs[1]]
         results[variant] = {"nearest_is_same_person": f"{int(same.sum())} of {len(same)}",
@@ -138,6 +157,8 @@ def main():
                             "median_distance_same_person": round(float(np.median(D[pairs][one])), 3),
                             "median_distance_other_people": round(float(np.median(D[pairs][~one])), 3),
                             "median_shape_error": round(float(np.median(errors)), 3),
+                            "nearest_is_same_person_without_size": f"{int(same_aligned.sum())} of {len(same)}",
+                            "size_ratio_to_truth": [round(float(np.percentile(size, q)), 3) for q in (10, 50, 90)],
                             "median_seconds": round(float(np.median(seconds)), 1), "distances": D.round(3).tolist()}
         print(json.dumps({k: v for k, v in results[variant].items() if k != "distances"}), flush=True)
     T = np.stack(truth)
