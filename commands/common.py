@@ -136,8 +136,12 @@ def cluster_progress(label):
 def deferred_interrupt():
     """While inside, Ctrl-C (SIGINT) is remembered instead of raised — for the few seconds in
     which an output set is written and put in place, so that it is written whole; yields a
-    function telling whether it came. Main thread only."""
+    function telling whether it came. Main thread only. An ignored SIGINT (a job started in the
+    background) stays ignored."""
     came = []
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        yield lambda: False
+        return
     old = signal.signal(signal.SIGINT, lambda signum, frame: came.append(signum))
     try:
         yield lambda: bool(came)

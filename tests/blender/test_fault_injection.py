@@ -50,11 +50,18 @@ def _transfer_model_args(model, out, shapes=6, samples=64):
             str(samples), "--expression-components", "0"]
 
 
+def _foreground():
+    """A child's SIGINT at its default, as a terminal's foreground command has it (a suite started
+    in the background hands SIGINT on ignored, and an ignored SIGINT stays ignored in the CLI)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run(repo, args, fault=None, **kw):
     """The command as a child process; ``fault``: MOMO_PRT_FAULT_AT_REPLACE (K or K:SIGNAL)."""
     env = {**os.environ, **({"MOMO_PRT_FAULT_AT_REPLACE": str(fault)} if fault else {})}
     return subprocess.run([sys.executable, str(repo / "cli.py"), *map(str, args)], env=env, capture_output=True,
-                          text=True, timeout=300, **kw)
+                          text=True, timeout=300, preexec_fn=_foreground, **kw)
 
 
 def _at_each_rename(repo, args, check, stride):
@@ -186,7 +193,7 @@ def test_transfer_model_and_deluminate_killed_at_each_rename_leave_the_old_file_
     # Ctrl-C while a longer build bakes (other settings: its model would differ): --out untouched
     longer = _transfer_model_args(inputs["deluminated"], out, shapes=40, samples=1024)
     p = subprocess.Popen([sys.executable, str(repo / "cli.py"), *map(str, longer)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
     time.sleep(3.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
@@ -226,7 +233,7 @@ def test_the_experiment_killed_at_each_rename_resumes_and_never_loses_the_comple
     more = [{"2": "3", "10": "300"}.get(a, a) for a in args]
     started = time.time()               # a target this run finished (killed runs may have left some)
     p = subprocess.Popen([sys.executable, str(repo / "cli.py"), *map(str, more)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
     deadline = time.monotonic() + 120                 # the first of three targets finished, then Ctrl-C
     while not _newer((tmp_path / ".Q.partial").glob("targets/target_*.json"), started):
         assert p.poll() is None and time.monotonic() < deadline, p.communicate()

@@ -24,6 +24,13 @@ def _truth(n=8, seed=0, light=None):
         MoMoInstance(tuple(rng.normal(0, 1, n)), tuple(rng.normal(0, 1, n))))
 
 
+def _foreground():
+    """A child's SIGINT at its default, as a terminal's foreground command has it (a suite started
+    in the background hands SIGINT on ignored, and an ignored SIGINT stays ignored in the CLI)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _write_target(model_path, folder):
     """t.png (opaque), t.tlms and gt.rps of a known synthetic truth; returns the truth."""
     truth = _truth()
@@ -118,7 +125,7 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
                              str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
                              "--iterations", "1000000", "--landmark-iterations", "50", "--shape-components", "8",
                              "--color-components", "8"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
     # Ctrl-C once the image chain has reported progress (loading and the landmark stage first),
     # however busy the machine is: the progress lines are read as they come
     seen, lines = [], []
@@ -165,7 +172,7 @@ def test_ctrl_c_in_the_landmark_stage_writes_its_best_with_no_image_likelihood(r
                              str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
                              "--landmark-iterations", "100000000", "--shape-components", "8",
                              "--color-components", "8"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
     deadline = time.monotonic() + 600          # a safety net against a hang, not what is checked
     while not list(tmp_path.glob(".fit.staging-*")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)                        # the fit has started once its output set is staged
@@ -176,6 +183,33 @@ def test_ctrl_c_in_the_landmark_stage_writes_its_best_with_no_image_likelihood(r
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and summary["iterations_done"] == 0 and summary["best_log_image"] is None
     assert (out / "fit.rps").exists() and (out / "fit.png").exists()
+
+
+def test_a_fit_started_with_ctrl_c_ignored_keeps_ignoring_it(repo, synthetic_low, tmp_path):
+    """A job a shell starts in the background inherits SIGINT ignored: Ctrl-C at the terminal is
+    not its. The fit keeps it so (as every other command does), runs to its end and exits 0 — its
+    own Ctrl-C handling does not switch SIGINT back on."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    _write_target(synthetic_low["face"], tmp_path)
+    out = tmp_path / "fit"
+    proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
+                             str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
+                             "--landmark-iterations", "3000", "--iterations", "50", "--shape-components", "8",
+                             "--color-components", "8"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.monotonic() + 600          # a safety net against a hang, not what is checked
+    while not list(tmp_path.glob(".fit.staging-*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)                       # the fit has started once its output set is staged
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["interrupted"] and summary["iterations_done"] == 50
 
 
 @pytest.mark.slow
@@ -214,7 +248,8 @@ def test_a_kill_at_any_moment_leaves_a_complete_set_and_ctrl_c_keeps_the_finishe
     check()
     assert not [f for f in os.listdir(tmp_path) if ".staging-" in f or f.endswith(".lock")]
     finished = (out / "fit.rps").read_bytes()
-    p = subprocess.Popen(cmd + ["--iterations", "1000000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p = subprocess.Popen(cmd + ["--iterations", "1000000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=_foreground)
     seen = b""                        # Ctrl-C once the image chain runs (its progress line), however slow the start
     while b"fit: " not in seen:
         chunk = p.stderr.read1(4096)

@@ -148,7 +148,11 @@ class FitRun:
 @contextlib.contextmanager
 def stop_on_interrupt(run: FitRun):
     """While inside, Ctrl-C (SIGINT) asks ``run`` to stop — it ends after the current step and
-    keeps its best — instead of raising KeyboardInterrupt. Main thread only."""
+    keeps its best — instead of raising KeyboardInterrupt. Main thread only. An ignored SIGINT (a
+    job a shell started in the background) stays ignored, as in every command."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        yield run
+        return
     old = signal.signal(signal.SIGINT, lambda signum, frame: run.stop())
     try:
         yield run
