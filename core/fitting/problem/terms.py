@@ -23,6 +23,7 @@ from .segmentation import Segmentation, segment
 from .setup import FitSetup
 
 SHARPEN_RATIO = 0.7      # sharpened while a state's residual σ̂ is below this × the σ of the terms
+LM_MEMO = 4              # geometries whose landmark term is remembered
 SHARPEN_FLOOR = 0.004    # σ̂ at least about one 8-bit step (1/255): residuals below are quantisation
 
 
@@ -41,6 +42,7 @@ class PhotoTerms:
         self.lm_sdevs = setup.landmark_sdevs                    # (k,) px, per target landmark
         self.coordinate_sdevs = coordinate_sdevs(self.lm_sdevs, len(self.names))
         self._ls_view = None
+        self._lm_memo = []
         self.pixel_sdev = float(pixel_sdev or o.pixel_sdev)
         self._image = evaluators.ImageEvaluator(setup.target, self.pixel_sdev, o.reference_bugs, broad_sdev,
                                                 None if segmentation is None else segmentation.weights)
@@ -101,9 +103,19 @@ class PhotoTerms:
         return self.setup.contour
 
     def log_lm(self, q):
-        """The landmarks' log density: the fixed points' 2D Gaussians and the sliding outline's."""
+        """The landmarks' log density: the fixed points' 2D Gaussians and the sliding outline's.
+        Remembered for the last few geometries (pose, view, camera, image size, shape and
+        expression coefficients — the same objects: states are immutable and a colour or light
+        proposal keeps its state's), which the chain asks about again for every such proposal."""
+        key = (q.pose, q.view, q.camera, q.image_size, q.momo.shape, q.momo.expression)
+        for known, value in self._lm_memo:
+            if all(a is b for a, b in zip(known, key)):
+                return value
         value = evaluators.landmarks_log_value(self.lm_model.window(q), self.target_xy, self.lm_sdevs)
-        return value + self.contour.log_value(q) if len(self.contour) else value
+        if len(self.contour):
+            value += self.contour.log_value(q)
+        self._lm_memo = [(key, value)] + self._lm_memo[:LM_MEMO - 1]
+        return value
 
     def log_prior(self, q):
         e = self.setup.work.expression
