@@ -159,12 +159,12 @@ def test_a_fit_reaches_light_and_dark_skin_with_the_exposure_prior(skin_model, m
     img, lms, truth = target(skin_model, monk_albedos()[mst - 1])
     true = fitted_albedo(skin_model, truth)
     out = {}
-    for exposure in (True, False):
+    for with_prior in (True, False):
         o = FitOptions(iterations=600, landmark_iterations=200, n_shape=10, n_color=21, n_expression=0,
-                       mode_finder=False, exposure_prior=exposure)
+                       mode_finder=False, exposure_prior=with_prior)
         run = FitRun(FitSetup(skin_model, img, lms, o))
         run.run()
-        out[exposure] = (fitted_albedo(skin_model, run.best), run.best.environment_map.array[0])
+        out[with_prior] = (fitted_albedo(skin_model, run.best), run.best.environment_map.array[0])
     albedo, l0 = out[True]
     assert (np.abs(albedo - true) < 0.02 + 0.15 * true).all(), (albedo, true)
     assert np.abs(l0 - 1.0).max() < 0.25
