@@ -134,12 +134,13 @@ def main():
         o = FitOptions(iterations=a.iterations, n_shape=a.fitted_modes, n_color=model.color.rank, seed=1,
                        mode_finder=variant == "mode", contour=variant != "chain-outline",
                        n_expression=0 if a.no_expressions else None)
-        fits, seconds, errors = [], [], []
+        fits, seconds, errors, coefficients = [], [], [], []
         for k, (person, target, shape, lms) in enumerate(renders):
             t = time.perf_counter()
             best = run_fit(FitSetup(model, target, lms, o)).best
             seconds.append(time.perf_counter() - t)
             fits.append(model.instance(best.momo.shape, None).points[:n_face])
+            coefficients.append([round(float(c), 4) for c in best.momo.shape])
             errors.append(float(np.linalg.norm(fits[-1] - truth[k], axis=1).mean()))
             print(json.dumps({"variant": variant, "render": k, "person": int(person), "shape_error": round(errors[-1], 3),
                               "seconds": round(seconds[-1], 1)}), flush=True)
@@ -159,19 +160,23 @@ def main():
                             "median_shape_error": round(float(np.median(errors)), 3),
                             "nearest_is_same_person_without_size": f"{int(same_aligned.sum())} of {len(same)}",
                             "size_ratio_to_truth": [round(float(np.percentile(size, q)), 3) for q in (10, 50, 90)],
-                            "median_seconds": round(float(np.median(seconds)), 1), "distances": D.round(3).tolist()}
-        print(json.dumps({k: v for k, v in results[variant].items() if k != "distances"}), flush=True)
+                            "median_seconds": round(float(np.median(seconds)), 1), "distances": D.round(3).tolist(),
+                            "coefficients": coefficients}
+        print(json.dumps({k: v for k, v in results[variant].items() if k not in ("distances", "coefficients")}),
+              flush=True)
     T = np.stack(truth)
     DT = np.array([[float(np.linalg.norm(T[i] - T[j], axis=1).mean()) for j in range(len(T))] for i in range(len(T))])
     chance = 2 / (len(renders) - 1)
     summary = {"renders": len(renders), "people": a.people, "chance": round(chance, 3),
                "truth_median_distance_other_people": round(float(np.median(DT[np.triu_indices(len(T), 1)][
                    who[np.triu_indices(len(T), 1)[0]] != who[np.triu_indices(len(T), 1)[1]]])), 3),
-               "variants": {k: {m: v for m, v in r.items() if m != "distances"} for k, r in results.items()}}
+               "variants": {k: {m: v for m, v in r.items() if m not in ("distances", "coefficients")}
+                            for k, r in results.items()}}
     print(json.dumps(summary, indent=1))
     if a.json:
-        json.dump({**summary, "who": who.tolist(), "distances": {k: r["distances"] for k, r in results.items()}},
-                  open(a.json, "w"), indent=1)
+        json.dump({**summary, "who": who.tolist(), "truth": [[round(float(c), 4) for c in r[2]] for r in renders],
+                   "distances": {k: r["distances"] for k, r in results.items()},
+                   "coefficients": {k: r["coefficients"] for k, r in results.items()}}, open(a.json, "w"), indent=1)
     if a.figure:
         import matplotlib
         matplotlib.use("Agg")
