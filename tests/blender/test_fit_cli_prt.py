@@ -31,6 +31,27 @@ def _foreground():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _start_fit(repo, face, tmp_path, *args, preexec_fn=None):
+    """``cli.py fit`` of the target written by ``_write_target`` into ``tmp_path/fit`` as a child
+    process (text pipes; SIGINT at its default unless ``preexec_fn`` says otherwise)."""
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", face, "--image", str(tmp_path / "t.png"),
+                             "--landmarks", str(tmp_path / "t.tlms"), "--out", str(tmp_path / "fit"), *args,
+                             "--shape-components", "8", "--color-components", "8"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=preexec_fn or _foreground)
+
+
+def _wait_until_staged(proc, tmp_path, poll=0.1):
+    """Until the fit has started (its output set staged) or ended; a safety net of 600 s against a
+    hang, not what is checked."""
+    import time
+    deadline = time.monotonic() + 600
+    while not list(tmp_path.glob(".fit.staging-*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(poll)
+
+
 def _write_target(model_path, folder):
     """t.png (opaque), t.tlms and gt.rps of a known synthetic truth; returns the truth."""
     truth = _truth()
@@ -116,16 +137,10 @@ def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_lo
 
 def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_path):
     import signal
-    import subprocess
-    import sys
     import time
     _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
-    proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
-                             str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
-                             "--iterations", "1000000", "--landmark-iterations", "50", "--shape-components", "8",
-                             "--color-components", "8"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
+    proc = _start_fit(repo, synthetic_low["face"], tmp_path, "--iterations", "1000000", "--landmark-iterations", "50")
     # Ctrl-C once the image chain has reported progress (loading and the landmark stage first),
     # however busy the machine is: the progress lines are read as they come
     seen, lines = [], []
@@ -163,19 +178,11 @@ def test_ctrl_c_in_the_landmark_stage_writes_its_best_with_no_image_likelihood(r
     """Ctrl-C before the image chain (a long landmark stage): the set is written whole — the
     landmark stage's best, 0 image iterations, best_log_image null (it has none) — and exit 130."""
     import signal
-    import subprocess
-    import sys
     import time
     _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
-    proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
-                             str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
-                             "--landmark-iterations", "100000000", "--shape-components", "8",
-                             "--color-components", "8"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
-    deadline = time.monotonic() + 600          # a safety net against a hang, not what is checked
-    while not list(tmp_path.glob(".fit.staging-*")) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)                        # the fit has started once its output set is staged
+    proc = _start_fit(repo, synthetic_low["face"], tmp_path, "--landmark-iterations", "100000000")
+    _wait_until_staged(proc, tmp_path)
     time.sleep(1.5)                            # then well inside the 10⁸-iteration landmark stage
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=600)
@@ -190,20 +197,11 @@ def test_a_fit_started_with_ctrl_c_ignored_keeps_ignoring_it(repo, synthetic_low
     not its. The fit keeps it so (as every other command does), runs to its end and exits 0 — its
     own Ctrl-C handling does not switch SIGINT back on."""
     import signal
-    import subprocess
-    import sys
-    import time
     _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
-    proc = subprocess.Popen([sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image",
-                             str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out),
-                             "--landmark-iterations", "3000", "--iterations", "50", "--shape-components", "8",
-                             "--color-components", "8"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    deadline = time.monotonic() + 600          # a safety net against a hang, not what is checked
-    while not list(tmp_path.glob(".fit.staging-*")) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)                       # the fit has started once its output set is staged
+    proc = _start_fit(repo, synthetic_low["face"], tmp_path, "--landmark-iterations", "3000", "--iterations", "50",
+                      preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    _wait_until_staged(proc, tmp_path, poll=0.05)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=600)
