@@ -48,10 +48,11 @@ class LandmarkModel:
         return projection.project(params, self.points(params.momo.shape, params.momo.expression))[:, :2]
 
 
-def prepare_landmarks(model, target_landmarks, size=None, notes=()):
+def prepare_landmarks(model, target_landmarks, size=None, notes=(), minimum: int = 4):
     """Visible target landmarks known to the model (and inside the image, if ``size`` =
     (W, H) is given); returns (names, positions (k, 2), warnings). ``notes``: what was said of the
-    landmarks before (e.g. outliers dropped), first among the warnings and in the error."""
+    landmarks before (e.g. outliers dropped), first among the warnings and in the error raised when
+    fewer than ``minimum`` are usable."""
     names, pts, bad, outside = [], [], [], []
     notes = list(notes)
     for lm in target_landmarks:
@@ -73,7 +74,7 @@ def prepare_landmarks(model, target_landmarks, size=None, notes=()):
     if outside:
         notes.append(f"{len(outside)} target landmarks outside the image were skipped: {', '.join(outside[:6])}"
                      + (" …" if len(outside) > 6 else ""))
-    if len(names) < 4:
-        raise MomoError(f"only {len(names)} usable target landmarks (need at least 4 the model knows)"
+    if len(names) < minimum:
+        raise MomoError(f"only {len(names)} usable target landmarks (need at least {minimum} the model knows)"
                         + "".join(f"; {n}" for n in notes))       # what was skipped, in the same line
     return names, np.array(pts, np.float64), notes

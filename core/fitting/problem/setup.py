@@ -225,14 +225,11 @@ class FitSetup:
         """The sliding outline's term (:mod:`.contour`): the visible target outline points
         (``mesh_names.CONTOUR``) the model has, inside the image, at σ ``dense_lm_sdev``; empty when
         the options leave it out or fewer than 3 are usable."""
-        W, H = self.size
-        used = [lm for lm in self.landmarks
-                if self.options.contour and is_contour(lm.name) and lm.visible and lm.name in self.work.landmarks
-                and np.all(np.isfinite(lm.point[:2])) and -1 <= lm.point[0] <= W and -1 <= lm.point[1] <= H]
-        if len(used) < 3:
-            used = []
-        return ContourTerm(self.work, [lm.name for lm in used], [lm.point[:2] for lm in used],
-                           self.options.dense_lm_sdev)
+        outline = [lm for lm in self.landmarks if self.options.contour and is_contour(lm.name)]
+        names, xy, _ = prepare_landmarks(self.work, outline, self.size, minimum=0)
+        if len(names) < 3:
+            names, xy = [], np.zeros((0, 2))
+        return ContourTerm(self.work, names, xy, self.options.dense_lm_sdev)
 
     @cached_property
     def landmark_sdevs(self):
