@@ -12,9 +12,10 @@ pytestmark = pytest.mark.ui
 
 
 def run_ui_session(blender, legacy_scripts, repo, tmp_path, require, script, args, timeout):
-    """Blender's real UI under Xvfb (1600×1000), the legacy add-on from this tree, running
+    """Blender's real UI under Xvfb at 1280×800, the legacy add-on from this tree, running
     ``tests/real_blender/SCRIPT -- ARGS``; returns (exit status, log). Screenshots go to
-    ``screenshots/``."""
+    ``screenshots/``. (The size is the session's cost: under software OpenGL a redraw of the whole
+    window takes ≈ 0.3 s of CPU at 1280×800, 0.5 s at 1600×1000, and most of a session is redraws.)"""
     import subprocess
     xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")
     require(xvfb_run is not None, "xvfb-run is not installed (.ci/run installs xvfb)")
@@ -24,9 +25,12 @@ def run_ui_session(blender, legacy_scripts, repo, tmp_path, require, script, arg
                         f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
                        capture_output=True, text=True, timeout=120)
     assert empty.exists(), r.stdout + r.stderr
-    cmd = [xvfb_run, "-a", "-s", "-screen 0 1600x1000x24", blender, "--factory-startup", str(empty), "-P",
+    cmd = [xvfb_run, "-a", "-s", "-screen 0 1280x800x24", blender, "--factory-startup", str(empty), "-P",
            str(repo / "tests" / "real_blender" / script), "--", *map(str, args)]
-    env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts))
+    # the workers at Blender's own priority: beside another busy lane (CI) a worker 10 lower gets a
+    # sliver of a core while Blender redraws the live view, so every wait for one costs more redraws
+    # (the setting for a busy machine, core/worker/client.py; its effect is tested in test_worker.py)
+    env = dict(os.environ, BLENDER_USER_SCRIPTS=str(legacy_scripts), MOMO_PRT_WORKER_NICE="0")
     # its own session: on a time-out the whole group goes (xvfb-run, Xvfb and Blender), not only xvfb-run
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)

@@ -1,9 +1,22 @@
 """What the real-UI session scripts share (they run inside Blender under Xvfb): the main 3D
 view, real X input with xdotool, window → screen coordinates, screenshots."""
 import os
+import resource
 import subprocess
+import time
 
 import bpy
+
+
+def cheap_viewport_aa():
+    """The 3D view's anti-aliasing at FXAA instead of the default 8 progressive samples: under
+    software OpenGL every change of the view is then one redraw (≈ 0.4–0.7 s of CPU at 1280×800)
+    instead of eight (≈ 2 s), most of a session's cost. The preference is left unmarked (not
+    "unsaved"), as if the user had chosen it, so the fast live view's checks (AA off during a fit,
+    this value after it, nothing marked unsaved) are unchanged."""
+    prefs = bpy.context.preferences
+    prefs.system.viewport_aa = "FXAA"
+    prefs.is_dirty = False
 
 
 def view3d():
@@ -61,6 +74,26 @@ def screenshot(out_dir, name, shots=None):
     return path
 
 
+class StepClock:
+    """Wall and CPU seconds of each step (CPU: Blender's threads — llvmpipe draws in them — and its
+    waited-for workers), kept in the session's result to see where a session's time goes."""
+
+    def __init__(self):
+        self.wall, self.cpu = time.time(), self._cpu()
+
+    @staticmethod
+    def _cpu():
+        own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime, children.ru_utime + children.ru_stime
+
+    def lap(self, name):
+        """[name, wall s, Blender CPU s, workers' CPU s] since the last lap."""
+        wall, (own, children) = time.time(), self._cpu()
+        row = [name, round(wall - self.wall, 2), round(own - self.cpu[0], 2), round(children - self.cpu[1], 2)]
+        self.wall, self.cpu = wall, (own, children)
+        return row
+
+
 def xdotool(*args):
     subprocess.run(["xdotool", *map(str, args)], check=True, timeout=20)
 
@@ -79,9 +112,11 @@ def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",)
     UI gets ``wait_ticks`` ticks of 0.1 s to redraw and handle the X events; one tick after the
     steps named in ``quick`` (no X event sent, no screenshot next), none after ``no_wait``. An
     exception prints a traceback and ends Blender with status 1."""
+    import json
     import sys
     import traceback
     state = {"step": 0, "wait": 0, "tries": 0}
+    clock, laps = StepClock(), []
 
     def tick():
         try:
@@ -89,11 +124,16 @@ def run_steps(steps, out_dir, prefix, shots, wait_ticks=5, no_wait=("fit_wait",)
                 state["wait"] -= 1
                 return 0.1
             name, step, repeat = steps[state["step"]]
+            if name == "quit":            # before the step: quitting may end Python at once
+                with open(os.path.join(out_dir, f"{prefix}_steps.json"), "w") as f:
+                    json.dump(laps, f)
             if step is None:
                 screenshot(out_dir, f"{prefix}_{name[5:]}.png", shots)
                 again = False
             else:
                 again = bool(step()) and state["tries"] < repeat
+            if not again:
+                laps.append(clock.lap(name))
             if name == "quit":
                 return None
             state["tries"] = state["tries"] + 1 if again else 0

@@ -18,13 +18,14 @@ import sys
 import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ui_common import import_face_for_photo, run_steps, screen_xy, view3d, xdotool  # noqa: E402
+from ui_common import cheap_viewport_aa, import_face_for_photo, run_steps, screen_xy, view3d, xdotool  # noqa: E402
 
 args = sys.argv[sys.argv.index("--") + 1:]
 MODEL, PHOTO, OUT = args[0], args[1], args[2]
 os.makedirs(OUT, exist_ok=True)
 bpy.context.preferences.view.show_splash = False
 result = {"version": list(bpy.app.version), "screenshots": []}
+cheap_viewport_aa()
 NAME = "center.nose.tip"
 
 

@@ -27,6 +27,7 @@ os.makedirs(OUT, exist_ok=True)
 # file is opened; it is modal and would swallow the test's input
 bpy.context.preferences.view.show_splash = False
 result = {"version": list(bpy.app.version), "panel_draws": 0, "screenshots": []}
+ui_common.cheap_viewport_aa()
 
 
 def screenshot(name):
@@ -112,9 +113,13 @@ def step_slider():
 
 def step_modal_build():
     """Start the transfer-model build modally, as the panel button does (Embree: in a worker)."""
+    from momo_prt.core.prt import embree
+    result["embree"] = embree.available()     # Embree bakes run in a worker; Blender's BVH in Blender
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
-    s.prt_samples, s.prt_components, s.prt_shapes = 1024, 3, 10     # ≈ 2 s: several progress updates (4 Hz)
+    # several progress updates (4 Hz): ≈ 2 s with Embree in a worker; Blender's BVH, in Blender's own
+    # process, casts ≈ 4× slower — a quarter of the rays
+    s.prt_samples, s.prt_components, s.prt_shapes = 1024 if result["embree"] else 256, 3, 10
     s.prt_cache = os.path.join(OUT, "prt-cache")
     import shutil
     shutil.rmtree(s.prt_cache, ignore_errors=True)     # a fresh build (a cached one finishes at once)
@@ -125,8 +130,6 @@ def step_modal_build():
         result["build_invoke"] = sorted(bpy.ops.momo_prt.build_transfer_model("INVOKE_DEFAULT",
                                                                               filepath=result["build_path"]))
     result["progress_seen"] = []
-    from momo_prt.core.prt import embree
-    result["embree"] = embree.available()     # Embree bakes run in a worker; Blender's BVH in Blender
 
 
 def step_wait_build():
@@ -251,7 +254,7 @@ def step_browse_build():
     import shutil
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
-    s.prt_samples = 256      # what is checked is the browser and the modal run, not the model
+    s.prt_samples = 256 if result["embree"] else 64     # what is checked is the browser and the modal run
     s.transfer_model_path = os.path.join(OUT, "ui_transfer_model_browsed.h5")
     if os.path.exists(s.transfer_model_path):
         os.remove(s.transfer_model_path)
@@ -434,7 +437,7 @@ STEPS = ["import", "tab", "shot_panel", "random", "undo", "slider", "shot_slider
          "camera_view", "inspect_shape_uncertainty", "shot_shape_uncertainty", "sample_faces", "shot_sample_face",
          "quit_fit_start", "quit"]
 EMPTY = bpy.data.filepath
-START = time.time()
+CLOCK = ui_common.StepClock()
 
 
 def tick():
@@ -553,8 +556,7 @@ def tick():
             bpy.ops.wm.quit_blender()
             return None
         if not again:
-            result.setdefault("step_seconds", []).append([name, round(time.time() - state.setdefault("t", START), 2)])
-            state["t"] = time.time()
+            result.setdefault("step_seconds", []).append(CLOCK.lap(name))
             state["step"] += 1
             state["tries"] = 0
         # ticks to wait before the next step: none while polling; three after a real input event
