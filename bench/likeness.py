@@ -2,7 +2,8 @@
 different people?
 
     .venv/bin/python bench/likeness.py [MODEL.h5] [--people 5] [--fitted-modes 20] [--iterations 2000]
-                                       [--variants chain,chain-outline,mode] [--json out.json]
+                                       [--variants chain,chain-outline,mode,landmarks] [--exact-landmarks] [--dense-lm-sdev PX]
+                                       [--json out.json]
                                        [--figure likeness.png]
 
 A test set anyone can make again: ``--people`` identities of the model (default ICT-FaceKit's test
@@ -16,15 +17,20 @@ the astronaut photo without her face (another per render), N(0, 0.01²) noise, 8
 Landmarks are *detected* on each render, as on a photo. Each render is fitted alone (``cli.py fit``'s
 defaults but for the components: ``--fitted-modes`` identity modes, the colour model's, every
 blendshape). Variants: ``chain`` (the chain alone, the face's outline sliding), ``chain-outline``
-(without the outline, ``contour=False``), ``mode`` (with the mode finder). ``--no-expressions``:
-the renders without blendshapes, fitted without expressions (what the expressions cost the likeness).
+(without the outline, ``contour=False``), ``mode`` (with the mode finder), ``landmarks`` (the landmark
+stage alone: no image term). ``--no-expressions``: the renders without blendshapes, fitted without
+expressions (what the expressions cost the likeness). ``--exact-landmarks``: the truth's landmarks
+(the same names as detected, placed by the renderer) instead of the detector's — what the detector
+costs the likeness.
 
 Reported per variant: the fraction of renders whose nearest other fit — mean vertex distance of
 the fitted neutral identities (the face's vertices, model units) — is one of the same person's
 (chance: 2 in 3·people − 1), and the same after each pair's best similarity (scale, rotation,
 translation: the shape without its size); the fitted faces' size against the truth's (RMS radius
 ratio: 10th, 50th, 90th percentile); the median distance between fits of one person and between fits of
-different people; the median shape error against the truth (mean vertex distance, mm); seconds.
+different people; the median shape error against the truth (mean vertex distance, mm); per fitted
+identity mode the slope of the fitted coefficient on the true one (1: recovered, 0: the mean) and
+their correlation across renders (medians); seconds.
 """
 from __future__ import annotations
 
@@ -44,8 +50,10 @@ COLOR_SDEV = 0.5        # the albedo's coefficients: N(0, 1) in all 40 modes at 
 BACKGROUNDS = ((0, 0, 180, 180), (330, 0, 512, 260), (0, 330, 200, 512), (300, 300, 512, 512))
 
 
-def targets(model, people, seed, background, expressions=True):
-    """[(person, render (512, 512, 4), true identity coefficients, TLMS landmarks)]."""
+def targets(model, people, seed, background, expressions=True, exact=False):
+    """[(person, render (512, 512, 4), true identity coefficients, TLMS landmarks)]; the landmarks
+    detected on the render, or with ``exact`` the truth's own (the detector's names, placed by the
+    renderer: the outline on the silhouette, hidden points marked unseen)."""
     from momo_prt.core.detection import correspondence, detector
     from momo_prt.core.model.rendered_parts import with_rendered_parts
     from momo_prt.core.render.params import MoMoInstance, SphericalHarmonicsLight
@@ -76,6 +84,8 @@ def targets(model, people, seed, background, expressions=True):
             except detector.NoFaceFound:
                 print(f"person {person} view {view}: no face detected; left out", flush=True)
                 continue
+            if exact:
+                lms = [l for l in r.render_landmarks(p, [l.name for l in lms], occlusion=True) if l.visible]
             out.append((person, np.concatenate([rgb, np.ones((H, W, 1))], 2), shape, lms))
     return out
 
@@ -109,6 +119,9 @@ def main():
     ap.add_argument("--variants", default="chain,chain-outline,mode")
     ap.add_argument("--no-expressions", action="store_true",
                     help="targets without blendshapes, fitted without expressions (what expressions cost)")
+    ap.add_argument("--exact-landmarks", action="store_true",
+                    help="the truth's landmarks (rendered) instead of the detected ones")
+    ap.add_argument("--dense-lm-sdev", type=float, help="the fit's dense landmark σ (px; default FitOptions')")
     ap.add_argument("--json")
     ap.add_argument("--figure")
     a = ap.parse_args()
@@ -124,16 +137,17 @@ def main():
     photo = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")
     background = [np.asarray(photo.crop(box).resize((768, 768)), np.float64) / 255 for box in BACKGROUNDS]
     t0 = time.perf_counter()
-    renders = targets(model, a.people, a.seed, background, not a.no_expressions)
+    renders = targets(model, a.people, a.seed, background, not a.no_expressions, a.exact_landmarks)
     print(f"{len(renders)} renders of {a.people} people in {time.perf_counter() - t0:.0f} s", flush=True)
     who = np.array([r[0] for r in renders])
     n_face = len(model.points)
     truth = [model.instance(r[2], None).points[:n_face] for r in renders]
     results = {}
     for variant in a.variants.split(","):
-        o = FitOptions(iterations=a.iterations, n_shape=a.fitted_modes, n_color=model.color.rank, seed=1,
+        o = FitOptions(iterations=0 if variant == "landmarks" else a.iterations, n_shape=a.fitted_modes, n_color=model.color.rank, seed=1,
                        mode_finder=variant == "mode", contour=variant != "chain-outline",
-                       n_expression=0 if a.no_expressions else None)
+                       n_expression=0 if a.no_expressions else None,
+                       **({} if a.dense_lm_sdev is None else {"dense_lm_sdev": a.dense_lm_sdev}))
         fits, seconds, errors, coefficients = [], [], [], []
         for k, (person, target, shape, lms) in enumerate(renders):
             t = time.perf_counter()
@@ -151,6 +165,10 @@ def main():
         same_aligned = nearest_same(DA, who)
         size = [float(np.sqrt(((f - f.mean(0)) ** 2).sum(1).mean() / ((t - t.mean(0)) ** 2).sum(1).mean()))
                 for f, t in zip(fits, truth)]
+        C = np.array(coefficients)
+        Tc = np.array([r[2][:C.shape[1]] for r in renders])
+        slope = (C * Tc).sum(0) / (Tc * Tc).sum(0)       # per fitted mode: fitted ≈ slope · true (1: no shrinkage)
+        corr = [float(np.corrcoef(C[:, m], Tc[:, m])[0, 1]) for m in range(C.shape[1])]
         pairs = np.triu_indices(len(F), 1)
         one = who[pairs[0]] == who[pairs[1]]
         results[variant] = {"nearest_is_same_person": f"{int(same.sum())} of {len(same)}",
@@ -159,6 +177,10 @@ def main():
                             "median_distance_other_people": round(float(np.median(D[pairs][~one])), 3),
                             "median_shape_error": round(float(np.median(errors)), 3),
                             "nearest_is_same_person_without_size": f"{int(same_aligned.sum())} of {len(same)}",
+                            "coefficient_slope_modes_1_5_10_20": [round(float(slope[m]), 2) for m in (0, 4, 9, 19)
+                                                                  if m < len(slope)],
+                            "median_coefficient_slope": round(float(np.median(slope)), 2),
+                            "median_coefficient_correlation": round(float(np.median(corr)), 2),
                             "size_ratio_to_truth": [round(float(np.percentile(size, q)), 3) for q in (10, 50, 90)],
                             "median_seconds": round(float(np.median(seconds)), 1), "distances": D.round(3).tolist(),
                             "coefficients": coefficients}
