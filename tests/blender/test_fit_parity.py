@@ -49,7 +49,8 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", [c if c == "defaults" else pytest.param(c, marks=pytest.mark.slow) for c in sorted(CASES)])
+@pytest.mark.parametrize("case", [c if c == "defaults" else pytest.param(c, marks=[pytest.mark.slow] + (
+    [pytest.mark.lane_b] if c == "mode_finder" else [])) for c in sorted(CASES)])    # (lane_b: testing.md)
 def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path, numbers_of):
     """Each way in runs in a fresh process (as users run them)."""
     import subprocess
@@ -84,6 +85,7 @@ def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_several_photos_the_cli_the_operator_and_core_run_the_same_fit(cli, synthetic_low, tmp_path, numbers_of):
     """Two photos of one face, only the run lengths and seed given: the command line, the Fit
     button with a More Photos entry and the core's problem of two setups run the same fit (the

@@ -384,6 +384,7 @@ def test_at_the_truth_the_posterior_leaves_the_far_side_more_open_where_the_face
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_with_the_default_sampling_the_far_side_is_more_uncertain_than_the_near_side(face, in_two_processes):
     """The far-side check: yaw 0.6, the default sampling (8 effective pixels, 100 samples
     every 20th), the landmarks a detector would see. The hidden vertices' median position std
