@@ -106,7 +106,8 @@ def _scaled_texture_error(albedo, truth):
 def test_same_seed_same_trace_and_zero_iterations(face):
     truth, target, lms, _ = make_target(face, seed=3)
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
-    opts = FitOptions(iterations=150, n_shape=N, n_color=N, seed=7, landmark_iterations=50, mode_finder=True)
+    opts = FitOptions(iterations=150, n_shape=N, n_color=N, seed=7, landmark_iterations=50, mode_finder=True,
+                    mode_finder_iterations=8)        # (the trace's shape, not the search's end, is checked)
     trace = lambda: [(s.phase, s.proposal, s.accepted, s.log_image) for s in _steps(face, target, lms, init, opts)]  # noqa
     a, b = trace(), trace()
     phases = [s[0] for s in a]
