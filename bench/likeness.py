@@ -2,8 +2,8 @@
 different people?
 
     .venv/bin/python bench/likeness.py [MODEL.h5] [--people 5] [--fitted-modes 20] [--iterations 2000]
-                                       [--variants chain,chain-outline,mode,landmarks] [--exact-landmarks] [--dense-lm-sdev PX]
-                                       [--json out.json]
+                                       [--variants chain,chain-outline,mode,landmarks] [--exact-landmarks]
+                                       [--dense-lm-sdev PX] [--no-expressions] [--json out.json]
                                        [--figure likeness.png]
 
 A test set anyone can make again: ``--people`` identities of the model (default ICT-FaceKit's test
@@ -144,7 +144,8 @@ def main():
     truth = [model.instance(r[2], None).points[:n_face] for r in renders]
     results = {}
     for variant in a.variants.split(","):
-        o = FitOptions(iterations=0 if variant == "landmarks" else a.iterations, n_shape=a.fitted_modes, n_color=model.color.rank, seed=1,
+        o = FitOptions(iterations=0 if variant == "landmarks" else a.iterations, n_shape=a.fitted_modes,
+                       n_color=model.color.rank, seed=1,
                        mode_finder=variant == "mode", contour=variant != "chain-outline",
                        n_expression=0 if a.no_expressions else None,
                        **({} if a.dense_lm_sdev is None else {"dense_lm_sdev": a.dense_lm_sdev}))
