@@ -17,6 +17,10 @@ def add_parser(sub):
     s.add_argument("--dense-landmarks", action=argparse.BooleanOptionalAction, default=True,
                    help="store where the landmark detector's face-mesh points lie on the face (mediapipe.NNN), "
                         "as convert does (default on)")
+    s.add_argument("--skin-tones", action=argparse.BooleanOptionalAction, default=False,
+                   help="a colour model whose first three modes are human skin tones (the Monk scale in the hue of "
+                        "measured facial skin: every skin within 2σ); off: the colour model whose brightness mode "
+                        "is 7.5 %% (default off; docs/models.md)")
     s.set_defaults(func=run)
 
 
@@ -33,9 +37,9 @@ def run(args):
         notes.append(note)
         return model
     paths = synthetic.write_synthetic(args.out, args.level, args.seed, raycast.ambient_occlusion,
-                                      dense if args.dense_landmarks else None)
+                                      dense if args.dense_landmarks else None, args.skin_tones)
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
-    print(strict_json.dumps({**paths, "level": args.level, "seed": args.seed,
+    print(strict_json.dumps({**paths, "level": args.level, "seed": args.seed, "skin_tones": args.skin_tones,
                       "seconds": round(time.perf_counter() - t0, 3)}, "the result"))
     return 0

@@ -25,8 +25,15 @@ Models
   height/depth, …; central finite differences times a standard deviation) plus
   smooth generic normal displacements; PCA (SVD) of these fields gives orthonormal
   modes with decreasing variances. 60 modes are kept.
-* Colour (true albedo, linear RGB): skin-tone, warmth, redness, brow, lip and iris
-  fields plus smooth random blotches; 40 modes.
+* Colour (true albedo, in the photo's values as the fit compares them), with skin tones: three skin-tone modes
+  first — the Monk-scale skin-tone model of :mod:`core.model.skin_tones` (mean 0.68, 0.57, 0.50;
+  σ 0.57, 0.085, 0.043), every MST swatch within 2σ on the cheeks — times the mean albedo's own
+  pattern, so the mean scaled per channel stays in the first three modes (the chain's
+  albedo–light move is exact); then redness, brow, lip and iris fields and smooth random
+  blotches with their part in the skin tones' span removed, diagonalised; 40 modes.
+  That is ``skin_tones=True`` (``synth --skin-tones``); the default is still the model with a
+  7.5 % brightness mode, warmth and olive around 0.66, 0.47, 0.38, which puts the lightest and
+  darkest skins 9–13σ away (docs/models.md: what keeps the skin tones from being the default).
 * Expression (BFM 2017 layout, same mesh): 8 modes with meanings — smile, lip corners down,
   jaw drop (the lips part), lip pucker, brow raise, frown, eye squint, cheek puff — made
   orthonormal in that order; mean 0 (the shape mean is the neutral face).
@@ -49,6 +56,11 @@ from .render.params import ImageSize, MoMoInstance, Pose, RenderParameter, Spher
 from .render.renderer import MoMoRenderer
 from .model.mesh import vertex_normals
 from .model.morphable import Landmark, MorphableModel, PCAModel
+from .model.albedo_span import principal_modes
+from .model.skin_tones import skin_tone_modes
+
+SKIN_ALBEDO, SKIN_AXES, SKIN_VARIANCES = skin_tone_modes()
+LUMA = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709 luminance weights
 
 LEVELS = {"low": (40, 38), "medium": (80, 76), "high": (160, 152)}
 THETA_MAX = 1.62          # ±93° of azimuth
@@ -266,12 +278,14 @@ def _albedo_masks(X, Y, P):
     return m
 
 
-def mean_albedo(theta, phi) -> np.ndarray:
+def mean_albedo(theta, phi, skin_tones: bool = False) -> np.ndarray:
+    """(N, 3) the mean albedo: a skin colour (the skin-tone model's mean, or with ``skin_tones``
+    off (the default) 0.66, 0.47, 0.38) with redder cheeks, lips, brows, sclera and irises."""
     P = _mean_params()
     p0, _, _ = _base(theta, phi)
     X, Y = p0[:, 0], p0[:, 1]
     m = _albedo_masks(X, Y, P)
-    c = np.tile(np.array([0.66, 0.47, 0.38]), (len(X), 1))
+    c = np.tile(SKIN_ALBEDO if skin_tones else np.array([0.66, 0.47, 0.38]), (len(X), 1))
 
     def blend(c, target, w):
         w = np.clip(w, 0.0, 1.0)[:, None]
@@ -285,28 +299,45 @@ def mean_albedo(theta, phi) -> np.ndarray:
     return c
 
 
-def color_fields(theta, phi, mean, rng) -> np.ndarray:
+def skin_tone_fields(mean) -> list:
+    """The three skin-tone modes (:mod:`core.model.skin_tones`: the Monk scale in the hue of
+    measured facial skin) as fields (3N,): axis × σ times the mean albedo's own pattern per channel
+    (mean / skin colour: 1 on the skin; lips, brows, sclera and irises scale with it). So every
+    albedo scaled per channel stays in the span — the chain's albedo–light move is exact
+    (:class:`core.fitting.mcmc.proposals.AlbedoRidge`)."""
+    pattern = mean / SKIN_ALBEDO
+    return [(pattern * (SKIN_AXES[:, k] * np.sqrt(SKIN_VARIANCES[k]))).ravel() for k in range(3)]
+
+
+def color_fields(theta, phi, mean, rng, skin_tones: bool = False):
+    """Albedo fields (3N, F): the skin tones, redness, brows, lips, irises, smooth blotches. With
+    ``skin_tones`` the skin tones are :func:`skin_tone_fields`, returned apart as the leading
+    (3N, 3): ``(leading, rest)``; off (the default), the brightness, warmth and olive fields."""
     P = _mean_params()
     p0, _, front = _base(theta, phi)
     X, Y = p0[:, 0], p0[:, 1]
     m = _albedo_masks(X, Y, P)
     one = np.ones(len(X))
-    cols = [
-        0.075 * mean,                                             # skin tone (brightness)
-        np.outer(one, [0.025, 0.0, -0.025]),                      # warmth
+    features = [
         np.outer(m["cheeks"] + m["nose"] + m["lips"], [0.04, -0.02, -0.015]),   # redness
         np.outer(m["brows"], [-0.06, -0.045, -0.035]),            # brow darkness
         np.outer(m["lips"], [0.04, -0.02, -0.01]),                # lip colour
         np.outer(m["lips"], [-0.03, -0.03, -0.03]),               # lip darkness
         np.outer(m["iris"], [-0.04, -0.02, 0.02]),                # iris colour
-        np.outer(one, [0.008, 0.016, -0.01]),                     # olive
     ]
-    for _ in range(N_COLOR_MODES - len(cols)):
+    blotches = []
+    for _ in range(N_COLOR_MODES - len(features) - 3):
         cx, cy = rng.uniform(-60, 60), rng.uniform(-80, 80)
         s = rng.uniform(6.0, 25.0)
         # mostly skin-like luminance/red variation, a little hue noise
         direction = 0.016 * rng.standard_normal() * np.array([1.0, 0.75, 0.65]) + 0.005 * rng.standard_normal(3)
-        cols.append(np.outer(_g(X, Y, cx, cy, s, s) * front, direction))
+        blotches.append(np.outer(_g(X, Y, cx, cy, s, s) * front, direction))
+    if skin_tones:
+        return np.stack(skin_tone_fields(mean), 1), np.stack([c.ravel() for c in features + blotches], 1)
+    old_tones = [0.075 * mean,                                    # skin tone (brightness)
+                 np.outer(one, [0.025, 0.0, -0.025]),             # warmth
+                 np.outer(one, [0.008, 0.016, -0.01])]            # olive
+    cols = old_tones[:2] + features + old_tones[2:] + blotches
     return np.stack([c.ravel() for c in cols], 1)
 
 
@@ -357,8 +388,10 @@ def _landmark_vertices(theta, phi):
     return out
 
 
-def synthesize(level: str = "medium", seed: int = 0, ambient_occlusion=None) -> SyntheticFace:
-    """Build the synthetic face pair.
+def synthesize(level: str = "medium", seed: int = 0, ambient_occlusion=None, skin_tones: bool = False) -> SyntheticFace:
+    """Build the synthetic face pair. ``skin_tones``: the colour model whose first three modes are
+    the skin tones (every human skin within 2σ); off (the default, for now), the colour model with
+    a 7.5 % brightness mode around 0.66, 0.47, 0.38, which reaches few real skins.
 
     ``ambient_occlusion(points (N,3), triangles (M,3), normals (N,3)) -> (N,)`` is the
     ray caster that computes the cosine-weighted visibility (1/π)∫V·max(0, n·ω)dω of
@@ -373,8 +406,9 @@ def synthesize(level: str = "medium", seed: int = 0, ambient_occlusion=None) -> 
     U_s, var_s = _pca(shape_fields(theta, phi, rng), N_SHAPE_MODES)
     shape = PCAModel(mean_shape.ravel(), U_s, var_s, SHAPE_NOISE_VARIANCE)
 
-    albedo = mean_albedo(theta, phi)
-    U_c, var_c = _pca(color_fields(theta, phi, albedo, rng), N_COLOR_MODES)
+    albedo = mean_albedo(theta, phi, skin_tones)
+    fields = color_fields(theta, phi, albedo, rng, skin_tones)
+    U_c, var_c = principal_modes(np.concatenate(fields, 1), N_COLOR_MODES, 3) if skin_tones else _pca(fields, N_COLOR_MODES)
     color_true = PCAModel(albedo.ravel(), U_c, var_c, COLOR_NOISE_VARIANCE)
 
     lm_vertices = _landmark_vertices(theta, phi)
@@ -385,7 +419,7 @@ def synthesize(level: str = "medium", seed: int = 0, ambient_occlusion=None) -> 
     ao = np.clip(np.asarray(ambient_occlusion(mean_shape, tris, normals), np.float64).reshape(-1), 0.0, 1.0)
     if ao.shape != (len(mean_shape),):
         raise MomoError(f"ambient occlusion returned {ao.shape}, expected ({len(mean_shape)},)")
-    color_scan = occluded_color_model(color_true, ao)
+    color_scan = occluded_color_model(color_true, ao, 3 if skin_tones else 0)
 
     delum = MorphableModel(mean_shape, tris, shape, color_true, expression_model(theta, phi), landmarks,
                            versions={"shape": "0.9", "color": "0.9", "expression": "0.9"})
@@ -393,22 +427,25 @@ def synthesize(level: str = "medium", seed: int = 0, ambient_occlusion=None) -> 
     return SyntheticFace(face, delum, ao, level, seed)
 
 
-def occluded_color_model(color: PCAModel, ambient: np.ndarray) -> PCAModel:
+def occluded_color_model(color: PCAModel, ambient: np.ndarray, leading: int = 0) -> PCAModel:
     """The colour model of scans that carry ``ambient`` occlusion: colour ⊙ AO, re-PCA'd.
 
     The mean is multiplied by AO, and the modes' covariance A (U Λ Uᵀ) A with
-    A = diag(AO per channel) is re-diagonalised (same number of components).
+    A = diag(AO per channel) is re-diagonalised (same number of components); the first
+    ``leading`` modes (the skin tones) stay a block of their own, as in :func:`synthesize`.
     """
     a = np.repeat(np.asarray(ambient, np.float64), 3)
     scaled = (a[:, None] * np.asarray(color.basis, np.float64)) * color.std
-    U, var = _pca(scaled, color.rank)
+    U, var = principal_modes(scaled, color.rank, leading) if leading else _pca(scaled, color.rank)
     return PCAModel(color.mean * a, U, var, color.noise_variance)
 
 
-def write_synthetic(out_dir, level="medium", seed=0, ambient_occlusion=None, landmarks=None) -> dict:
+def write_synthetic(out_dir, level="medium", seed=0, ambient_occlusion=None, landmarks=None,
+                    skin_tones: bool = False) -> dict:
     """Write ``face.h5`` and ``face_deluminated.h5`` into ``out_dir``; returns the paths.
-    ``landmarks(model) -> model``: landmarks to add (the same to both; e.g. the dense ones)."""
-    synth = synthesize(level, seed, ambient_occlusion)
+    ``landmarks(model) -> model``: landmarks to add (the same to both; e.g. the dense ones);
+    ``skin_tones``: as :func:`synthesize`."""
+    synth = synthesize(level, seed, ambient_occlusion, skin_tones)
     if landmarks is not None:
         with_lms = landmarks(synth.deluminated)
         synth = replace(synth, face=replace(synth.face, landmarks=with_lms.landmarks), deluminated=with_lms)

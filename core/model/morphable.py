@@ -31,6 +31,7 @@ BLENDSHAPE_BOUNDS = (0.0, 1.0)
 # blendshapes are off in a photo, a full-strength one is 2σ (log density −2 relative to 0), so a
 # clear expression costs little but the 53 weights do not drift to explain noise.
 BLENDSHAPE_PRIOR_SDEV = 0.5
+BOUNDED_DRAWS = 100     # draws of a bounded sample before the last one is shrunk into the bounds
 
 
 def _readonly(a):
@@ -163,10 +164,27 @@ class PCAModel:
         return PCAModel(self.mean, self.basis[:, idx], self.variance[idx], self.noise_variance,
                         self.kind, tuple(self.names[i] for i in idx) if self.names else ())
 
-    def sample_coefficients(self, rng: np.random.Generator) -> np.ndarray:
-        """Coefficients from the prior: N(0, 1), or blendshape weights from the truncated half-normal."""
+    def sample_coefficients(self, rng: np.random.Generator, bounds=None) -> np.ndarray:
+        """Coefficients from the prior: N(0, 1), or blendshape weights from the truncated half-normal.
+        ``bounds`` (low, high): the Gaussian restricted to instances whose every entry lies in them
+        (an albedo in [0, 1], as the fit's prior holds it), drawn again until one does; after
+        :data:`BOUNDED_DRAWS` draws the last one shrunk towards the mean until it does (a model whose
+        mean leaves them: the first draw)."""
         if not self.is_blendshapes:
-            return rng.standard_normal(self.rank)
+            a = rng.standard_normal(self.rank)
+            if bounds is None:
+                return a
+            low, high = bounds
+            inside = lambda c: low <= (v := self.instance_vector(c)).min() and v.max() <= high  # noqa: E731
+            first = a
+            for _ in range(BOUNDED_DRAWS - 1):
+                if inside(a):
+                    return a
+                a = rng.standard_normal(self.rank)
+            for shrink in 0.8 ** np.arange(1, 60):
+                if inside(shrink * a):
+                    return shrink * a
+            return first            # the mean itself leaves the bounds: the unrestricted draw
         w = np.abs(rng.standard_normal(self.rank)) * BLENDSHAPE_PRIOR_SDEV
         while (w > 1).any():
             bad = w > 1
@@ -314,9 +332,11 @@ class MorphableModel:
         return self.instance()
 
     def sample(self, rng: np.random.Generator) -> Coefficients:
-        """iid N(0, 1) coefficients for every component (the reference's sampleCoefficients)."""
+        """iid N(0, 1) coefficients for every component (the reference's sampleCoefficients), the
+        colour's restricted to albedos in [0, 1] (the fit's prior; a skin-tone mode's Gaussian
+        reaches past them)."""
         return Coefficients(
-            self.shape.sample_coefficients(rng), self.color.sample_coefficients(rng),
+            self.shape.sample_coefficients(rng), self.color.sample_coefficients(rng, (0.0, 1.0)),
             self.expression.sample_coefficients(rng) if self.expression is not None else np.zeros(0))
 
     def coefficients(self, points, colors) -> Coefficients:

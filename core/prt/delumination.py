@@ -8,7 +8,8 @@ number of colour components too:
 * ``"expected"`` (default): divide by the occlusion of the expected shape. For a linear
   transfer model E_α[AO(α)] = AO(0), the mean shape's. colour(β)/AO is affine in β, so the
   deluminated model is exact: mean μ/AO, and the columns U·√λ/AO re-orthonormalised
-  (an SVD), no sampling.
+  (an SVD; leading modes that hold the mean scaled per channel, as the skin tones of the built-in
+  face, stay a block of their own), no sampling.
 * ``"sampled"``: sample instances (shape α and colour β independently from the prior),
   divide each colour by the occlusion of its own sampled shape, and re-learn the PCA. A PCA
   model no longer knows which shape a colour came with, so this *adds* the occlusion's
@@ -25,6 +26,7 @@ import numpy as np
 
 from . import transfer
 from ..errors import MomoError
+from ..model.albedo_span import principal_modes, scaled_mean_rank
 from ..model.morphable import PCAModel
 
 DEFAULT_FLOOR = 0.05
@@ -76,10 +78,10 @@ def _deluminate_expected(model, transfer_model, floor):
     inverse = np.repeat(1.0 / ao, 3)                     # per colour entry (r, g, b of each vertex)
     c = model.color
     columns = (np.asarray(c.basis, np.float64) * c.std[None, :]) * inverse[:, None]
-    U, s, _ = np.linalg.svd(columns, full_matrices=False)
-    sign = np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(U.shape[1])])
-    sign[sign == 0] = 1.0
-    color = PCAModel(c.mean * inverse, (U * sign).astype(np.float32), s ** 2, c.noise_variance)
+    # the leading modes that hold the mean scaled per channel (the skin tones) stay a block: μ/AO
+    # scaled per channel is then in the de-lit model's first modes too (the chain's albedo–light move)
+    U, var = principal_modes(columns, c.rank, scaled_mean_rank(c.mean, c.basis) or 0)
+    color = PCAModel(c.mean * inverse, U.astype(np.float32), var, c.noise_variance)
     return replace(model, color=color, source="")
 
 

@@ -295,10 +295,11 @@ def _coverage(mean, axis_std, std, truth, k) -> dict:
             "median_std": float(np.median(std))}
 
 
-def calibration_targets(model, count: int, seed: int, size: int = 128):
+def calibration_targets(model, count: int, seed: int, size: int = 128, albedo_bounded: bool = True):
     """``count`` synthetic targets for calibrating the sampling temperature, as (image RGBA,
     landmarks, true RenderParameter): coefficients N(0, 1) for every shape and colour component of
-    ``model``, yaw uniform in ±0.6 rad, pitch ±0.15, translation N(0, 10 mm) at 1 m, an SH light
+    ``model`` (the colour's restricted to albedos in [0, 1] as the fit's prior, unless
+    ``albedo_bounded`` is off), yaw uniform in ±0.6 rad, pitch ±0.15, translation N(0, 10 mm) at 1 m, an SH light
     with a random ambient term and a random first band; rendered with the local renderer at
     size² on a flat grey-blue background, the landmarks projected exactly (all visible)."""
     rng = np.random.default_rng(seed)
@@ -308,7 +309,7 @@ def calibration_targets(model, count: int, seed: int, size: int = 128):
         light = _random_light(rng)
         pose = dict(translation=(rng.normal(0, 10), rng.normal(0, 10), -1000), yaw=rng.uniform(-0.6, 0.6),
                     pitch=rng.uniform(-0.15, 0.15))
-        out.append(_synthetic_target(r, rng, size, light, pose, occlusion=False))
+        out.append(_synthetic_target(r, rng, size, light, pose, occlusion=False, bounded=albedo_bounded))
     return out
 
 
@@ -331,11 +332,11 @@ def _random_light(rng):
     return SphericalHarmonicsLight(L)
 
 
-def _synthetic_target(renderer, rng, size, light, pose: dict, occlusion: bool):
+def _synthetic_target(renderer, rng, size, light, pose: dict, occlusion: bool, bounded: bool = True):
     model = renderer.model
     truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
         Pose(1.0, **pose)).with_environment_map(light).with_momo(
-        MoMoInstance(tuple(rng.normal(0, 1, model.shape.rank)), tuple(rng.normal(0, 1, model.color.rank))))
+        MoMoInstance(tuple(rng.normal(0, 1, model.shape.rank)), tuple(model.color.sample_coefficients(rng, (0.0, 1.0) if bounded else None))))
     img = renderer.render(truth)
     img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
     img[..., 3] = 1.0

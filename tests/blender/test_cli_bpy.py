@@ -21,6 +21,24 @@ def test_synth_writes_both_models(cli, tmp_path):
     assert "note: dense landmarks: " in r.stderr
 
 
+def test_synth_with_skin_tones_writes_the_skin_tone_colour_model(cli, tmp_path):
+    """``synth --skin-tones`` (real ray casting, no dense landmarks: not what this checks): its
+    mean albedo scaled per channel in the first three colour modes of both files, the option in
+    its result; the default's is not."""
+    from momo_prt.core.model.albedo_span import scaled_mean_rank
+    r = cli("synth", "--out", tmp_path, "--level", "low", "--skin-tones", "--no-dense-landmarks")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["skin_tones"] is True
+    for key in ("face", "deluminated"):
+        m = read_model(out[key])
+        assert scaled_mean_rank(m.color.mean, m.color.basis) == 3, key
+        assert m.color.variance[0] > 100 * m.color.variance[3]
+    r = cli("synth", "--out", tmp_path / "default", "--level", "low", "--no-dense-landmarks")
+    m = read_model(json.loads(r.stdout.strip().splitlines()[-1])["face"])
+    assert scaled_mean_rank(m.color.mean, m.color.basis) in (None, 40)
+
+
 def test_instance_ply_imports_into_blender_with_colours(cli, synthetic_low, tmp_path):
     out = tmp_path / "face.ply"
     r = cli("instance", synthetic_low["face"], "--shape", "1.5,-1", "--color", "2", "--out", out)

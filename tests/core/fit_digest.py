@@ -3,7 +3,8 @@ sha256 over fit.rps's document and the trace rows. argv[2]: "reference" (the che
 for commits before the mode finder existed), "off" (mode_finder=False), "on" (the mode finder
 with its sharpening). Written for every layout of the package since the mode finder's commit:
 modules are looked up at their current place first, then at their earlier one; terms added
-since (the exposure prior) are left out."""
+since (the exposure prior) are left out, the built-in face is the earlier one (its colour
+model before the skin tones) and its target's colour drawn as before (not bounded)."""
 import hashlib
 import importlib
 import json
@@ -30,8 +31,11 @@ FitSetup = module("momo_prt.core.fitting.problem.setup", "momo_prt.core.fitting.
 FitRun = module("momo_prt.core.fitting.running.run", "momo_prt.core.fitting.run").FitRun
 to_json = module("momo_prt.core.files.params_io").to_json
 
-model = synthesize("low", 0, lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])).face.truncate(10, 10, 0).neutral()
-img, lms, truth = calibration_targets(model, 2, 7)[0]
+ao = lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])      # noqa: E731
+skin = {"skin_tones": False} if "skin_tones" in synthesize.__code__.co_varnames else {}   # the earlier colour model
+model = synthesize("low", 0, ao, **skin).face.truncate(10, 10, 0).neutral()
+unbounded = {"albedo_bounded": False} if "albedo_bounded" in calibration_targets.__code__.co_varnames else {}
+img, lms, truth = calibration_targets(model, 2, 7, **unbounded)[0]
 img = np.round(img * 255) / 255
 flag = sys.argv[2]
 extra = ({"mode_finder": False} if flag == "off" else

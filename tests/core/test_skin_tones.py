@@ -199,3 +199,133 @@ def test_the_albedo_bound_is_zero_inside_and_a_wall_outside(skin_model):
     assert problem.log_prior(white) < inside - 1e4
     ref = OnePhoto(FitSetup(skin_model, img, lms, replace(o, reference_bugs=True)))
     assert ref.terms.log_albedo_bound(white) == 0.0
+
+
+@pytest.fixture(scope="module")
+def built_in(fake_ao):
+    """The built-in face as ``synth --skin-tones`` writes it (its true albedo), and its cheeks' vertices."""
+    from momo_prt.core import synthetic
+    face = synthesize("low", 0, fake_ao, skin_tones=True).deluminated
+    theta, phi, _, _ = synthetic.grid("low")
+    p0, _, _ = synthetic._base(theta, phi)
+    masks = synthetic._albedo_masks(p0[:, 0], p0[:, 1], synthetic._mean_params())
+    return face, np.flatnonzero(masks["cheeks"] > 0.5)
+
+
+def cheek_coefficients(color, cheeks, albedo):
+    """The standardised coefficients of least norm whose mean albedo on ``cheeks`` is ``albedo``."""
+    B = (np.asarray(color.basis) * np.sqrt(color.variance)).reshape(-1, 3, color.rank)[cheeks].mean(0)
+    mu = np.asarray(color.mean).reshape(-1, 3)[cheeks].mean(0)
+    return np.linalg.lstsq(B, np.asarray(albedo) - mu, rcond=None)[0]
+
+
+def test_the_built_in_face_reaches_every_skin_tone_on_its_cheeks_within_two_sigma(built_in, fake_ao):
+    """The built-in face's colour model holds the skin-tone modes (the same Monk-scale model,
+    on the skin in full, less on darker features, none on the sclera): every MST swatch and every
+    measured facial centroid, as the cheeks' mean albedo, lies within 2σ (coefficients of least
+    norm; measured 1.90σ at most, MST 1). The default model (``skin_tones=False``: a 7.5 %
+    brightness mode) put MST 1 13σ and MST 10 9σ away — the check can fail."""
+    face, cheeks = built_in
+    for name, albedos in (("MST", monk_albedos()), ("facial", facial_skin_albedos())):
+        d = [np.linalg.norm(cheek_coefficients(face.color, cheeks, a)) for a in albedos]
+        assert max(d) <= 2.0, (name, np.round(d, 2))
+    old = synthesize("low", 0, fake_ao, skin_tones=False).deluminated
+    d = [np.linalg.norm(cheek_coefficients(old.color, cheeks, a)) for a in monk_albedos()]
+    assert min(d[:5]) > 5.0 and d[-1] > 5.0, np.round(d, 2)
+    albedo = np.asarray(face.color.mean).reshape(-1, 3)
+    np.testing.assert_allclose(albedo[cheeks].mean(0), [0.714, 0.554, 0.488], atol=2e-3)   # the skin model's mean, redder cheeks
+    assert face.color.variance[0] > 100 * face.color.variance[3]                           # the skin tones lead
+
+
+def fit_cheeks(face, cheeks, albedo, n_color=10):
+    """A default chain's fit (600 iterations) of ``face`` whose cheeks have the mean ``albedo``
+    under a light of DC 1: (the true cheek albedo, the fitted one, the fitted light's DC term)."""
+    model = face.truncate(10, n_color, 0).neutral()
+    c = cheek_coefficients(model.color, cheeks, albedo)
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = 1.0, 0.3, -0.3
+    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
+        Pose(1.0, (0, 0, -950), yaw=0.3)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(np.zeros(10)), tuple(c)))
+    r = MoMoRenderer(model)
+    img = r.render(truth)
+    img = np.where(img[..., 3:] > 0, img, np.array([0.3, 0.35, 0.45, 1.0]))
+    cheek = lambda p: r.colors(p.momo).reshape(-1, 3)[cheeks].mean(0)      # noqa: E731
+    o = FitOptions(iterations=600, landmark_iterations=200, n_shape=10, n_color=n_color, n_expression=0,
+                   mode_finder=False)
+    run = FitRun(FitSetup(model, img, r.render_landmarks(truth), o))
+    run.run()
+    return cheek(truth), cheek(run.best), run.best.environment_map.array[0]
+
+
+@pytest.mark.parametrize("mst", [2, 9])
+def test_the_built_in_face_fits_light_and_dark_skin_under_the_true_light(built_in, fake_ao, mst):
+    """A built-in face of skin tone MST 2 / 9 on its cheeks (true light DC 1), the chain alone (the
+    default for one photo), 30 colour modes, ``synth --skin-tones``: the cheek albedo is the truth's within 0.03 + 15 % per
+    channel and the light's DC term within 0.15 of 1 (measured: MST 9 0.28, 0.21, 0.18 for 0.23,
+    0.19, 0.16, DC 0.87; MST 2 DC 1.04–1.11) — the chain's albedo–light move is exact on it. The
+    default model (no move: its mean's pattern is not in its first modes) fitted MST 9 as 0.57,
+    0.41, 0.35 under a light of DC 0.51–0.54 and MST 2 as 0.67, 0.49, 0.45 under 1.51–1.66 — the
+    check can fail."""
+    face, cheeks = built_in
+    true, fitted, l0 = fit_cheeks(face, cheeks, monk_albedos()[mst - 1], 30)
+    print("MST", mst, "true", true, "fitted", fitted, "light DC", l0)
+    np.testing.assert_allclose(true, monk_albedos()[mst - 1], atol=1e-6)
+    assert (np.abs(fitted - true) < 0.03 + 0.15 * true).all(), (fitted, true)
+    assert np.abs(l0 - 1.0).max() < 0.15, l0
+    old = synthesize("low", 0, fake_ao, skin_tones=False).deluminated
+    true, fitted, l0 = fit_cheeks(old, cheeks, monk_albedos()[mst - 1], 30)
+    assert np.abs(l0 - 1.0).max() > 0.3 and (np.abs(fitted - true) > 0.15 * true).any(), (fitted, true, l0)
+
+
+def test_the_skin_tones_span_survives_occlusion_delumination_and_the_model_file(fake_ao, tmp_path):
+    """The built-in face's first three colour modes hold its mean albedo scaled per channel (the
+    chain's albedo–light move is exact at 3 modes and more), in ``face.h5`` (colours ⊙ AO) and
+    ``face_deluminated.h5`` as written (float32), and in the model ``Deluminate Model`` learns
+    from ``face.h5`` (the "expected" method keeps the block); a plain re-diagonalisation loses
+    it (the check can fail), and the default colour model never had it below all 40 modes."""
+    from momo_prt.core.files.model_io import read_model
+    from momo_prt.core.model.albedo_span import scaled_mean_rank
+    from momo_prt.core.model.transfer_model import LinearTransferModel, model_fingerprint
+    from momo_prt.core.prt.delumination import deluminate
+    from momo_prt.core.render import sh
+    from momo_prt.core.synthetic import occluded_color_model, write_synthetic
+    paths = write_synthetic(tmp_path, "low", 0, fake_ao, skin_tones=True)
+    face, delum = read_model(paths["face"]), read_model(paths["deluminated"])
+    ao = np.random.default_rng(8).uniform(0.5, 1.0, face.n_vertices)
+    T0 = (ao * np.pi * sh.Y00)[:, None]
+    tm = LinearTransferModel(T0, np.zeros((1, face.n_vertices, 1)), 1, model_fingerprint(face, 1))
+    learnt = deluminate(face, tm)
+    for name, m in (("face.h5", face), ("face_deluminated.h5", delum), ("deluminated", learnt)):
+        assert scaled_mean_rank(m.color.mean, m.color.basis) == 3, name
+        assert all(AlbedoRidge(m.truncate(10, k, 0).color).exact for k in (3, 10, 40)), name
+        assert not AlbedoRidge(m.truncate(10, 2, 0).color).exact, name
+    plain = occluded_color_model(delum.color, ao)                 # no leading block: mixed by the SVD
+    assert scaled_mean_rank(plain.mean, plain.basis) != 3
+    old = synthesize("low", 0, fake_ao, skin_tones=False).deluminated
+    assert scaled_mean_rank(old.color.mean, old.color.basis) in (None, 40)
+
+
+def test_the_skin_tone_colour_model_leads_with_its_skin_tones_and_keeps_the_rest_in_range(fake_ao):
+    """Orthonormal modes, variances largest first, the three skin-tone modes leading. Their
+    Gaussian reaches past [0, 1] (the fit's albedo bound holds the albedo there; synthetic targets
+    draw from the prior restricted to it); every later mode stays in [0, 1] at ±3σ, and prior draws
+    (clipped at 3σ) leave it on few vertices (measured 9.6 % on average at the medium level: the
+    sclera and the skin at the scale's light end); a bounded draw never does."""
+    from momo_prt.core.synthetic import synthesize as synth
+    face = synth("low", 0, fake_ao, skin_tones=True).deluminated
+    c = face.color
+    U = np.asarray(c.basis)
+    np.testing.assert_allclose(U.T @ U, np.eye(c.rank), atol=1e-9)
+    assert np.all(np.diff(c.variance) <= 0) and c.variance[2] > 10 * c.variance[3]
+    for k in range(3, c.rank):
+        for sign in (-3.0, 3.0):
+            x = c.mean + sign * c.std[k] * U[:, k]
+            assert 0.0 <= x.min() and x.max() <= 1.0, (k, sign)
+    rng = np.random.default_rng(0)
+    samples = [face.colors(np.clip(rng.standard_normal(c.rank), -3, 3)) for _ in range(20)]
+    outside = np.mean([((s < 0) | (s > 1)).mean() for s in samples])
+    assert 0.0 < outside < 0.15, outside
+    bounded = [face.colors(c.sample_coefficients(rng, (0.0, 1.0))) for _ in range(20)]
+    assert all(0.0 <= b.min() and b.max() <= 1.0 for b in bounded)
+    assert face.sample(rng).color.shape == (c.rank,) and 0.0 <= face.colors(face.sample(rng).color).min()

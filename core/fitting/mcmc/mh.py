@@ -10,8 +10,16 @@ import math
 import numpy as np
 
 
+#: relative to |logP(current)|: a smaller difference is rounding (a tie)
+TIE = 1e-8
+
+
 def accept(log_new: float, log_current: float, log_transition_ratio: float, rng) -> bool:
-    """a = logP(new) − logP(current) − log ratio; accept if a > 0 or u < exp(a)."""
+    """a = logP(new) − logP(current) − log ratio; accept if a > 0 or u < exp(a). A difference within
+    rounding (|a| ≤ :data:`TIE`·|logP(current)|: a move that keeps the rendering, as the
+    albedo–light move, changes a sum over thousands of pixels in its last digits) counts as
+    a = 0 — accepted after its draw, as an exact 0 always was — so the chain takes the same path
+    whichever way the rounding fell (numpy 1 or 2, any BLAS)."""
     if math.isnan(log_transition_ratio):
         raise ValueError("NaN transition ratio")
     if log_new == -math.inf:
@@ -19,6 +27,8 @@ def accept(log_new: float, log_current: float, log_transition_ratio: float, rng)
     if log_current == -math.inf:
         return True
     a = log_new - log_current - log_transition_ratio
+    if abs(a) <= TIE * abs(log_current):
+        a = 0.0
     return a > 0 or rng.random() < math.exp(a)
 
 
