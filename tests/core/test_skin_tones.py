@@ -329,3 +329,32 @@ def test_the_skin_tone_colour_model_leads_with_its_skin_tones_and_keeps_the_rest
     bounded = [face.colors(c.sample_coefficients(rng, (0.0, 1.0))) for _ in range(20)]
     assert all(0.0 <= b.min() and b.max() <= 1.0 for b in bounded)
     assert face.sample(rng).color.shape == (c.rank,) and 0.0 <= face.colors(face.sample(rng).color).min()
+
+
+@pytest.mark.slow
+def test_the_mode_finder_settles_along_the_exact_ridge_and_reaches_the_truth(fake_ao, monkeypatch):
+    """On the skin-tone built-in face the albedo–light ridge is exact, so the image cannot hold
+    the mode finder's light and colour solves anywhere along it; each accepted step is settled
+    where the priors are highest along it. On a noise-free in-model target (calibration_targets
+    seed 7, the first; 8-bit) the search from the landmarks then ends 0.07 mm from the true shape
+    (image error within 1.2× the truth's); without the settling it ended along the perspective
+    ridge 1.0 mm off (56 mm nearer, a shorter lens) — the check can fail."""
+    from momo_prt.core.fitting.mode.photo_system import PhotoSystem
+    from momo_prt.core.fitting.problem.metrics import ground_truth_errors
+    from momo_prt.core.uncertainty.posterior import calibration_targets
+    model = synthesize("low", 0, fake_ao, skin_tones=True).face.truncate(10, 10, 0).neutral()
+    img, lms, truth = calibration_targets(model, 2, 7)[0]
+    img = np.round(img * 255) / 255
+
+    def fitted():
+        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
+                                                     mode_finder=True))
+        run = FitRun(setup)
+        run.run()
+        return ground_truth_errors(setup.renderer, run.result.best, truth, img), \
+            ground_truth_errors(setup.renderer, truth, truth, img)
+    errors, ideal = fitted()
+    assert errors["avgShapeError"] < 0.2 and errors["avgImageError"] <= 1.2 * ideal["avgImageError"], errors
+    monkeypatch.setattr(PhotoSystem, "settled", lambda self, p: None)
+    unsettled, _ = fitted()
+    assert unsettled["avgShapeError"] > 0.5, unsettled

@@ -15,7 +15,13 @@ problem; the system linearises it. The search:
    the box) and accepts it only if the *true* log posterior (re-rendered) is higher. Otherwise:
    if the step flipped outline pixels for the worse, the system pins them (a stiff well) and
    the step is solved again; else λ grows and it is tried again — so every accepted step raises
-   the posterior.
+   the posterior;
+4. where the system has one, an accepted state is then ``settled``: moved along a direction the
+   image cannot see to where the priors are highest (the exact albedo–light ridge: the light and
+   colour solved in turn leave the state anywhere along it, and a search that wanders along a
+   direction only the weak priors hold stops short on the others — measured on the skin-tone
+   built-in face: one in-model target of six 1.0 mm off without it, 0.07 mm with it), kept if the
+   posterior rises.
 
 It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
 ``STALL_ITERATIONS`` accepted steps in a row that each gain less than ``tolerance`` nats or needed
@@ -35,7 +41,8 @@ A system has: ``values(state)`` → (log landmarks, log prior, log image); ``wit
 linearisation; ``barriers()`` → an empty set of pinned outline pixels; ``equations(lin, barriers)``
 → (H, g); ``moved(lin, delta)`` → the moved state, or None where it is not valid;
 ``outline(state)`` → its per-pixel image terms; ``pin_flips(before, state, barriers)`` → whether
-the step to ``state`` flipped pixels for the worse that were not pinned yet (and pins them).
+the step to ``state`` flipped pixels for the worse that were not pinned yet (and pins them);
+optionally ``settled(state)`` → the state moved along what the image cannot see, or None.
 """
 from __future__ import annotations
 
@@ -103,6 +110,7 @@ class LevenbergMarquardt:
                 if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
                     gain, used = sum(qv) - sum(vals), damping
                     state, vals, accepted = q, qv, True
+                    state, vals = settled(system, state, vals)
                     damping = max(damping / 3.0, 1e-9)
                     break
                 # a step that flipped outline pixels for the worse is tried again with those pinned;
@@ -114,6 +122,17 @@ class LevenbergMarquardt:
             if not accepted or small == STALL_ITERATIONS:
                 break
         return state, vals
+
+
+def settled(system, state, vals):
+    """``state`` moved where ``system.settled`` puts it (a move the image cannot see, e.g. along
+    the exact albedo–light ridge to where the priors are highest), kept if the posterior rises."""
+    move = getattr(system, "settled", None)
+    q = move(state) if move is not None else None
+    if q is None:
+        return state, vals
+    qv = system.values(q)
+    return (q, qv) if math.isfinite(sum(qv)) and sum(qv) > sum(vals) else (state, vals)
 
 
 def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:

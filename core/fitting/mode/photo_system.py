@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
+from .ridge import prior_best_factors
 from ...render.exposure import exposure_jacobian, exposure_residuals
 from ...render.params import ParameterError, RenderParameter
 from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of, landmark_linearisation,
@@ -270,6 +271,23 @@ class PhotoSystem:
 
     def with_appearance(self, p):
         return self.candidate(lambda: self.project(self.solve_appearance(p, self.blocks(p))))
+
+    def settled(self, p):
+        """``p`` along the exact albedo–light ridge to where the prior is highest, or None (an inexact
+        ridge or no exposure prior: the move would change the image)."""
+        ridge = self.exact_ridge
+        if ridge is None:
+            return None
+        z = prior_best_factors(self.terms.log_prior, lambda z: ridge.moved(p, z))
+        return ridge.moved(p, z) if z.any() else None
+
+    @property
+    def exact_ridge(self):
+        """The colour model's albedo–light ridge where it is exact and the exposure prior on; else None."""
+        if not hasattr(self, "_exact_ridge"):
+            ridge = self.terms.setup.albedo_ridge if self.terms.options.exposure_prior else None
+            self._exact_ridge = ridge if ridge is not None and ridge.exact else None
+        return self._exact_ridge
 
     def visible(self, p) -> bool:
         return self.renderer.visibility(p).count > 0

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ridge import prior_best_factors
 from .photo_system import PhotoSystem, held_at_bounds, prior_scale, project
 
 
@@ -49,6 +50,18 @@ class PhotosSystem:
 
     def with_appearance(self, state):
         return self._each(state, lambda f, q, b: f.project(q), [f.blocks(q) for f, q in zip(self.systems, state)])
+
+    def settled(self, state):
+        """Every photo along the exact albedo–light ridge alike (one colour) to where the prior is
+        highest, or None (:meth:`.photo_system.PhotoSystem.settled`)."""
+        ridge = self.systems[0].exact_ridge
+        if ridge is None:
+            return None
+
+        def moved(z):
+            return tuple(ridge.moved(q, z) for q in state)
+        z = prior_best_factors(self.problem.log_prior, moved)
+        return moved(z) if z.any() else None
 
     def visible(self, state) -> bool:
         return all(f.visible(q) for f, q in zip(self.systems, state))

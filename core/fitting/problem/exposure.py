@@ -11,10 +11,8 @@ model's scaled albedo leaves its colour span the move changes the rendering a li
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize
 
-#: log factors at most ±3 (≈ 20× either way) per channel
-RIDGE_BOUND = 3.0
+from ..mode.ridge import RIDGE_BOUND, prior_best_factors
 
 
 def moved_along_ridge(problem, state, z):
@@ -27,10 +25,8 @@ def prior_best_on_ridge(problem, state):
     """``state`` moved along the ridge to where the prior is highest (per-channel log factors,
     L-BFGS-B from 1), if that raises the whole posterior (landmarks + prior + image); else
     ``state``. Returns (state, log factors (3,))."""
-    res = minimize(lambda z: -problem.log_prior(moved_along_ridge(problem, state, z)), np.zeros(3),
-                   method="L-BFGS-B", bounds=[(-RIDGE_BOUND, RIDGE_BOUND)] * 3)
-    z = np.asarray(res.x, np.float64)
-    if not np.isfinite(res.fun) or np.abs(z).max() < 1e-6:
+    z = prior_best_factors(problem.log_prior, lambda z: moved_along_ridge(problem, state, z))
+    if not z.any():
         return state, np.zeros(3)
     moved = moved_along_ridge(problem, state, z)
 
@@ -39,4 +35,4 @@ def prior_best_on_ridge(problem, state):
     return (moved, z) if posterior(moved) > posterior(state) else (state, np.zeros(3))
 
 
-__all__ = ["RIDGE_BOUND", "moved_along_ridge", "prior_best_on_ridge"]
+__all__ = ["RIDGE_BOUND", "moved_along_ridge", "prior_best_factors", "prior_best_on_ridge"]

@@ -1,0 +1,24 @@
+"""Where the priors put a state along a direction the image cannot see: the albedo–light ridge (a
+darker albedo under a brighter light renders the same, channel by channel:
+:class:`core.fitting.mcmc.proposals.AlbedoRidge`), searched over its per-channel log factors.
+Used by the mode finder's systems (each accepted step settled there) and, with a check of the
+whole posterior, by the fit's pipeline (:mod:`core.fitting.problem.exposure`)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize
+
+#: log factors at most ±3 (≈ 20× either way) per channel
+RIDGE_BOUND = 3.0
+
+
+def prior_best_factors(log_prior, moved) -> np.ndarray:
+    """The per-channel log factors z (3,) at which ``log_prior(moved(z))`` is highest (L-BFGS-B
+    from 0, within ±:data:`RIDGE_BOUND`); zeros where that is not finite or does not move."""
+    res = minimize(lambda z: -log_prior(moved(z)), np.zeros(3), method="L-BFGS-B",
+                   bounds=[(-RIDGE_BOUND, RIDGE_BOUND)] * 3)
+    z = np.asarray(res.x, np.float64)
+    return z if np.isfinite(res.fun) and np.abs(z).max() >= 1e-6 else np.zeros(3)
+
+
+__all__ = ["RIDGE_BOUND", "prior_best_factors"]
