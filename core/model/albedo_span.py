@@ -37,17 +37,21 @@ def signed(U: np.ndarray) -> np.ndarray:
 
 def principal_modes(columns: np.ndarray, n_keep: int, leading: int = 0):
     """(orthonormal modes (3N, n_keep), variances (n_keep,)) of the covariance Σ fᵢfᵢᵀ of the
-    field ``columns``; with ``leading`` > 0 the first ``leading`` columns' span comes first, whole,
-    and the rest's part in it is removed before they are diagonalised."""
+    field ``columns``; with ``leading`` > 0 the first ``leading`` columns' span comes first, whole
+    (diagonalised with the rest's part in it), then the rest's part outside it: the covariance is
+    Σ fᵢfᵢᵀ but for the rest's cross terms between the two (on the skin-tone built-in face's
+    delumination 8·10⁻⁵ of its largest entry)."""
     F = np.asarray(columns, np.float64)
     if leading <= 0 or leading >= min(n_keep, F.shape[1]):
         U, s, _ = np.linalg.svd(F, full_matrices=False)
         return signed(U[:, :n_keep]), s[:n_keep] ** 2
-    U_l, s_l, _ = np.linalg.svd(F[:, :leading], full_matrices=False)
-    rest = F[:, leading:] - U_l @ (U_l.T @ F[:, leading:])
-    U_r, s_r, _ = np.linalg.svd(rest, full_matrices=False)
+    Q, _ = np.linalg.qr(F[:, :leading])
+    inside = Q @ (Q.T @ F[:, leading:])                  # the rest's part in the leading span
+    U_l, s_l, _ = np.linalg.svd(np.concatenate([F[:, :leading], inside], 1), full_matrices=False)
+    U_r, s_r, _ = np.linalg.svd(F[:, leading:] - inside, full_matrices=False)
     k = n_keep - leading
-    return (np.concatenate([signed(U_l), signed(U_r[:, :k])], 1), np.concatenate([s_l ** 2, s_r[:k] ** 2]))
+    return (np.concatenate([signed(U_l[:, :leading]), signed(U_r[:, :k])], 1),
+            np.concatenate([s_l[:leading] ** 2, s_r[:k] ** 2]))
 
 
 __all__ = ["scaled_mean_rank", "signed", "principal_modes"]

@@ -8,8 +8,10 @@ number of colour components too:
 * ``"expected"`` (default): divide by the occlusion of the expected shape. For a linear
   transfer model E_α[AO(α)] = AO(0), the mean shape's. colour(β)/AO is affine in β, so the
   deluminated model is exact: mean μ/AO, and the columns U·√λ/AO re-orthonormalised
-  (an SVD; leading modes that hold the mean scaled per channel, as the skin tones of the built-in
-  face, stay a block of their own), no sampling.
+  (an SVD), no sampling. Leading modes that hold the mean scaled per channel (the skin tones of
+  ``synth --skin-tones``) stay a block of their own, so that the de-lit model keeps an exact
+  albedo–light move; its covariance then leaves out the other modes' cross terms with that block
+  (8·10⁻⁵ of the largest entry on that face: :func:`core.model.albedo_span.principal_modes`).
 * ``"sampled"``: sample instances (shape α and colour β independently from the prior),
   divide each colour by the occlusion of its own sampled shape, and re-learn the PCA. A PCA
   model no longer knows which shape a colour came with, so this *adds* the occlusion's

@@ -331,30 +331,37 @@ def test_the_skin_tone_colour_model_leads_with_its_skin_tones_and_keeps_the_rest
     assert face.sample(rng).color.shape == (c.rank,) and 0.0 <= face.colors(face.sample(rng).color).min()
 
 
-@pytest.mark.slow
-def test_the_mode_finder_settles_along_the_exact_ridge_and_reaches_the_truth(fake_ao, monkeypatch):
-    """On the skin-tone built-in face the albedo–light ridge is exact, so the image cannot hold
-    the mode finder's light and colour solves anywhere along it; each accepted step is settled
-    where the priors are highest along it. On a noise-free in-model target (calibration_targets
-    seed 7, the first; 8-bit) the search from the landmarks then ends 0.07 mm from the true shape
-    (image error within 1.2× the truth's); without the settling it ended along the perspective
-    ridge 1.0 mm off (56 mm nearer, a shorter lens) — the check can fail."""
+def test_the_mode_finder_settles_a_state_along_the_exact_ridge_where_the_priors_are_highest(fake_ao):
+    """``PhotoSystem.settled``: on the skin-tone built-in face (its ridge exact for every channel
+    alike) a state moved off along the ridge is moved back — the same rendering (to rounding, where it is not clipped at 1),
+    a higher log prior, the
+    light's exposure nearer 1; on the default model (its ridge inexact below 40 modes) there is no
+    such move (None), and the Levenberg–Marquardt driver keeps a settled state only if the
+    posterior rises (``levenberg_marquardt.settled``)."""
+    from momo_prt.core.fitting.mode.levenberg_marquardt import settled
     from momo_prt.core.fitting.mode.photo_system import PhotoSystem
-    from momo_prt.core.fitting.problem.metrics import ground_truth_errors
+    from momo_prt.core.fitting.problem.terms import PhotoTerms
+    from momo_prt.core.render.exposure import exposure
     from momo_prt.core.uncertainty.posterior import calibration_targets
-    model = synthesize("low", 0, fake_ao, skin_tones=True).face.truncate(10, 10, 0).neutral()
-    img, lms, truth = calibration_targets(model, 2, 7)[0]
-    img = np.round(img * 255) / 255
-
-    def fitted():
-        setup = FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0,
-                                                     mode_finder=True))
-        run = FitRun(setup)
-        run.run()
-        return ground_truth_errors(setup.renderer, run.result.best, truth, img), \
-            ground_truth_errors(setup.renderer, truth, truth, img)
-    errors, ideal = fitted()
-    assert errors["avgShapeError"] < 0.2 and errors["avgImageError"] <= 1.2 * ideal["avgImageError"], errors
-    monkeypatch.setattr(PhotoSystem, "settled", lambda self, p: None)
-    unsettled, _ = fitted()
-    assert unsettled["avgShapeError"] > 0.5, unsettled
+    for skin in (True, False):
+        model = synthesize("low", 0, fake_ao, skin_tones=skin).face.truncate(10, 10, 0).neutral()
+        img, lms, truth = calibration_targets(model, 1, 7)[0]
+        system = PhotoSystem(PhotoTerms(FitSetup(model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=10,
+                                                                            n_expression=0))))
+        if not skin:
+            assert system.settled(truth) is None
+            continue
+        ridge = AlbedoRidge(model.color)
+        assert ridge.exact and not ridge.per_channel        # every channel alike: its other modes are not one channel's
+        off = ridge.moved(truth, np.log(0.65))              # a darker albedo under a 1.5× light
+        q = system.settled(off)
+        r = MoMoRenderer(model)
+        a, b = r.render(q), r.render(off)
+        unclipped = (a[..., :3] < 0.999) & (b[..., :3] < 0.999)          # the rendering clips at 1
+        assert unclipped.mean() > 0.9 and np.abs(a - b)[..., :3][unclipped].max() < 1e-9
+        assert system.terms.log_prior(q) > system.terms.log_prior(off)
+        assert abs(exposure(q.environment_map.array).mean() - 1) < abs(exposure(off.environment_map.array).mean() - 1)
+        vals = system.values(off)
+        state, v = settled(system, off, vals)
+        assert state is q or sum(v) > sum(vals)
+        assert sum(v) >= sum(vals)

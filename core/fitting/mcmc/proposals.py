@@ -365,6 +365,11 @@ class AlbedoRidge:
         k = self.K.sum(1)
         residual = mu - np.einsum("ir,r->i", U, self.sdev * k)
         self.exact = bool(np.linalg.norm(residual) <= 1e-6 * max(np.linalg.norm(mu), 1e-12))
+        # channel by channel too where every mode's one channel's part stays in the span (G_c a
+        # projection: trace = squared norm), as in the smooth skin model; the built-in face's
+        # skin-tone modes span every channel's mean, its other modes are not one channel's
+        self.per_channel = self.exact and all(
+            abs(np.trace(g) - (g * g).sum()) <= 1e-6 * max(np.trace(g), 1.0) for g in self.G)
 
     def moved(self, p, z):
         """``p`` moved by the factors s = e^z (a scalar: every channel alike; or (3,) per channel)."""

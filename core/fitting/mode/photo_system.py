@@ -273,12 +273,13 @@ class PhotoSystem:
         return self.candidate(lambda: self.project(self.solve_appearance(p, self.blocks(p))))
 
     def settled(self, p):
-        """``p`` along the exact albedo–light ridge to where the prior is highest, or None (an inexact
-        ridge or no exposure prior: the move would change the image)."""
+        """``p`` along the exact albedo–light ridge to where the prior is highest (channel by channel
+        where that is exact too, else every channel alike), or None (an inexact ridge or no
+        exposure prior: the move would change the image)."""
         ridge = self.exact_ridge
         if ridge is None:
             return None
-        z = prior_best_factors(self.terms.log_prior, lambda z: ridge.moved(p, z))
+        z = prior_best_factors(self.terms.log_prior, lambda z: ridge.moved(p, z), ridge.per_channel)
         return ridge.moved(p, z) if z.any() else None
 
     @property

@@ -60,7 +60,7 @@ class PhotosSystem:
 
         def moved(z):
             return tuple(ridge.moved(q, z) for q in state)
-        z = prior_best_factors(self.problem.log_prior, moved)
+        z = prior_best_factors(self.problem.log_prior, moved, ridge.per_channel)
         return moved(z) if z.any() else None
 
     def visible(self, state) -> bool:

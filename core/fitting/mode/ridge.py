@@ -12,12 +12,14 @@ from scipy.optimize import minimize
 RIDGE_BOUND = 3.0
 
 
-def prior_best_factors(log_prior, moved) -> np.ndarray:
+def prior_best_factors(log_prior, moved, per_channel: bool = True) -> np.ndarray:
     """The per-channel log factors z (3,) at which ``log_prior(moved(z))`` is highest (L-BFGS-B
-    from 0, within ±:data:`RIDGE_BOUND`); zeros where that is not finite or does not move."""
-    res = minimize(lambda z: -log_prior(moved(z)), np.zeros(3), method="L-BFGS-B",
-                   bounds=[(-RIDGE_BOUND, RIDGE_BOUND)] * 3)
-    z = np.asarray(res.x, np.float64)
+    from 0, within ±:data:`RIDGE_BOUND`; with ``per_channel`` off one factor for every channel);
+    zeros where that is not finite or does not move."""
+    n = 3 if per_channel else 1
+    res = minimize(lambda z: -log_prior(moved(np.broadcast_to(z, (3,)))), np.zeros(n), method="L-BFGS-B",
+                   bounds=[(-RIDGE_BOUND, RIDGE_BOUND)] * n)
+    z = np.broadcast_to(np.asarray(res.x, np.float64), (3,)).copy()
     return z if np.isfinite(res.fun) and np.abs(z).max() >= 1e-6 else np.zeros(3)
 
 
