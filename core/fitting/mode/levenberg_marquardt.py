@@ -19,9 +19,9 @@ problem; the system linearises it. The search:
 4. where the system has one, an accepted state is then ``settled``: moved along a direction the
    image cannot see to where the priors are highest (the exact albedo–light ridge: the light and
    colour solved in turn leave the state anywhere along it, and a search that wanders along a
-   direction only the weak priors hold stops short on the others — measured on the skin-tone
-   built-in face: one in-model target of six 1.0 mm off without it, 0.07 mm with it), kept if the
-   posterior rises.
+   direction only the weak priors hold stops short on the others — on twelve in-model targets of
+   the skin-tone built-in face the median shape error 0.094 → 0.072 mm, the worst 6.0 → 1.4 mm),
+   kept if the posterior rises.
 
 It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
 ``STALL_ITERATIONS`` accepted steps in a row that each gain less than ``tolerance`` nats or needed
