@@ -26,40 +26,20 @@ from momo_prt.core.fitting.problem.options import FitOptions  # noqa: E402
 from momo_prt.core.fitting.problem.setup import FitSetup  # noqa: E402
 from momo_prt.core.fitting.running.run import FitRun  # noqa: E402
 from momo_prt.core.model.skin_tones import monk_albedos  # noqa: E402
-from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight  # noqa: E402
 from momo_prt.core.render.renderer import MoMoRenderer  # noqa: E402
-
-
-def cheeks_of(level):
-    theta, phi, _, _ = synthetic.grid(level)
-    p0, _, _ = synthetic._base(theta, phi)
-    return np.flatnonzero(synthetic._albedo_masks(p0[:, 0], p0[:, 1], synthetic._mean_params())["cheeks"] > 0.5)
-
-
-def cheek_coefficients(color, cheeks, albedo):
-    B = (np.asarray(color.basis) * np.sqrt(color.variance)).reshape(-1, 3, color.rank)[cheeks].mean(0)
-    mu = np.asarray(color.mean).reshape(-1, 3)[cheeks].mean(0)
-    return np.linalg.lstsq(B, np.asarray(albedo) - mu, rcond=None)[0]
 
 
 def fit(face, cheeks, albedo, args):
     model = face.truncate(10, args.components, 0).neutral()
-    c = cheek_coefficients(model.color, cheeks, albedo)
-    L = np.zeros((9, 3))
-    L[0], L[1], L[3] = 1.0, 0.3, -0.3
-    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
-        Pose(1.0, (0, 0, -950), yaw=0.3)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-        MoMoInstance(tuple(np.zeros(10)), tuple(c)))
-    r = MoMoRenderer(model)
-    img = r.render(truth)
-    img = np.where(img[..., 3:] > 0, img, np.array([0.3, 0.35, 0.45, 1.0]))
+    img, lms, truth = synthetic.skin_tone_target(model, cheeks, albedo)
     o = FitOptions(iterations=args.iterations, landmark_iterations=200, n_shape=10, n_color=args.components,
                    n_expression=0, mode_finder=args.mode_finder)
     t0 = time.perf_counter()
-    run = FitRun(FitSetup(model, img, r.render_landmarks(truth), o))
+    run = FitRun(FitSetup(model, img, lms, o))
     run.run()
+    r = MoMoRenderer(model)
     cheek = lambda p: r.colors(p.momo).reshape(-1, 3)[cheeks].mean(0)      # noqa: E731
-    return {"sigma": round(float(np.linalg.norm(c)), 2), "true": np.round(cheek(truth), 3).tolist(),
+    return {"sigma": round(float(np.linalg.norm(truth.momo.color)), 2), "true": np.round(cheek(truth), 3).tolist(),
             "fitted": np.round(cheek(run.best), 3).tolist(),
             "light_dc": np.round(run.best.environment_map.array[0], 2).tolist(),
             "seconds": round(time.perf_counter() - t0, 1)}
@@ -75,11 +55,12 @@ def main(argv=None):
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     ao = lambda p, t, n: 0.75 + 0.25 * np.tanh(n[:, 2])      # noqa: E731
-    cheeks = cheeks_of(args.level)
+    cheeks = synthetic.cheek_vertices(args.level)
     out = {}
     for name, skin in (("default", False), ("skin tones", True)):
         face = synthetic.synthesize(args.level, 0, ao, skin_tones=skin).deluminated
-        reach = [round(float(np.linalg.norm(cheek_coefficients(face.color, cheeks, a))), 2) for a in monk_albedos()]
+        reach = [round(float(np.linalg.norm(synthetic.cheek_coefficients(face.color, cheeks, a))), 2)
+                 for a in monk_albedos()]
         print(f"{name}: σ of MST 1–10 on the cheeks", reach)
         out[name] = {"reach_sigma": reach, "fits": {}}
         for k in (int(m) for m in args.mst.split(",")):

@@ -472,3 +472,34 @@ def photo_target(model, size: int = 160, components: int = 10):
     img[img[..., 3] == 0, :3] = [0.35, 0.4, 0.45]
     img[..., 3] = 1.0
     return img, r.render_landmarks(truth), truth
+
+
+def cheek_vertices(level: str = "medium") -> np.ndarray:
+    """The built-in face's cheek vertices at ``level`` (its cheek albedo mask above ½): where the
+    skin-tone checks read a face's skin."""
+    theta, phi, _, _ = grid(level)
+    p0, _, _ = _base(theta, phi)
+    return np.flatnonzero(_albedo_masks(p0[:, 0], p0[:, 1], _mean_params())["cheeks"] > 0.5)
+
+
+def cheek_coefficients(color: PCAModel, cheeks, albedo) -> np.ndarray:
+    """The standardised colour coefficients of least norm whose mean albedo over ``cheeks`` is
+    ``albedo`` (3,) — their norm is how many σ of the prior that skin lies away."""
+    B = (np.asarray(color.basis) * np.sqrt(color.variance)).reshape(-1, 3, color.rank)[cheeks].mean(0)
+    mu = np.asarray(color.mean).reshape(-1, 3)[cheeks].mean(0)
+    return np.linalg.lstsq(B, np.asarray(albedo) - mu, rcond=None)[0]
+
+
+def skin_tone_target(model, cheeks, albedo, size: int = 128):
+    """A synthetic "photo" of ``model`` (its shape at the mean) whose cheeks have the mean
+    ``albedo``, at yaw 0.3 and 950 mm under an SH light of DC 1 and a first band of ±0.3, on a flat
+    blue-grey background: (RGBA image, its landmarks, the true RenderParameter)."""
+    L = np.zeros((9, 3))
+    L[0], L[1], L[3] = 1.0, 0.3, -0.3
+    truth = RenderParameter.default_square().with_image_size(ImageSize(size, size)).with_pose(
+        Pose(1.0, (0, 0, -950), yaw=0.3)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
+        MoMoInstance(tuple(np.zeros(model.shape.rank)), tuple(cheek_coefficients(model.color, cheeks, albedo))))
+    r = MoMoRenderer(model)
+    img = r.render(truth)
+    img = np.where(img[..., 3:] > 0, img, np.array([0.3, 0.35, 0.45, 1.0]))
+    return img, r.render_landmarks(truth), truth

@@ -19,7 +19,7 @@ from momo_prt.core.model.skin_tones import (FACIAL_SKIN_LAB, facial_skin_albedos
 from momo_prt.core.model.smooth_color import smooth_color_model
 from momo_prt.core.render.params import ImageSize, MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
 from momo_prt.core.render.renderer import MoMoRenderer
-from momo_prt.core.synthetic import synthesize
+from momo_prt.core.synthetic import cheek_coefficients, cheek_vertices, skin_tone_target, synthesize
 
 
 @pytest.fixture(scope="module")
@@ -204,24 +204,12 @@ def test_the_albedo_bound_is_zero_inside_and_a_wall_outside(skin_model):
 @pytest.fixture(scope="module")
 def built_in(fake_ao):
     """The built-in face as ``synth --skin-tones`` writes it (its true albedo), and its cheeks' vertices."""
-    from momo_prt.core import synthetic
-    face = synthesize("low", 0, fake_ao, skin_tones=True).deluminated
-    theta, phi, _, _ = synthetic.grid("low")
-    p0, _, _ = synthetic._base(theta, phi)
-    masks = synthetic._albedo_masks(p0[:, 0], p0[:, 1], synthetic._mean_params())
-    return face, np.flatnonzero(masks["cheeks"] > 0.5)
-
-
-def cheek_coefficients(color, cheeks, albedo):
-    """The standardised coefficients of least norm whose mean albedo on ``cheeks`` is ``albedo``."""
-    B = (np.asarray(color.basis) * np.sqrt(color.variance)).reshape(-1, 3, color.rank)[cheeks].mean(0)
-    mu = np.asarray(color.mean).reshape(-1, 3)[cheeks].mean(0)
-    return np.linalg.lstsq(B, np.asarray(albedo) - mu, rcond=None)[0]
+    return synthesize("low", 0, fake_ao, skin_tones=True).deluminated, cheek_vertices("low")
 
 
 def test_the_built_in_face_reaches_every_skin_tone_on_its_cheeks_within_two_sigma(built_in, fake_ao):
     """The built-in face's colour model holds the skin-tone modes (the same Monk-scale model,
-    on the skin in full, less on darker features, none on the sclera): every MST swatch and every
+    times its mean albedo's pattern): every MST swatch and every
     measured facial centroid, as the cheeks' mean albedo, lies within 2σ (coefficients of least
     norm; measured 1.90σ at most, MST 1). The default model (``skin_tones=False``: a 7.5 %
     brightness mode) put MST 1 13σ and MST 10 9σ away — the check can fail."""
@@ -241,19 +229,12 @@ def fit_cheeks(face, cheeks, albedo, n_color=10):
     """A default chain's fit (600 iterations) of ``face`` whose cheeks have the mean ``albedo``
     under a light of DC 1: (the true cheek albedo, the fitted one, the fitted light's DC term)."""
     model = face.truncate(10, n_color, 0).neutral()
-    c = cheek_coefficients(model.color, cheeks, albedo)
-    L = np.zeros((9, 3))
-    L[0], L[1], L[3] = 1.0, 0.3, -0.3
-    truth = RenderParameter.default_square().with_image_size(ImageSize(128, 128)).with_pose(
-        Pose(1.0, (0, 0, -950), yaw=0.3)).with_environment_map(SphericalHarmonicsLight(L)).with_momo(
-        MoMoInstance(tuple(np.zeros(10)), tuple(c)))
+    img, lms, truth = skin_tone_target(model, cheeks, albedo)
     r = MoMoRenderer(model)
-    img = r.render(truth)
-    img = np.where(img[..., 3:] > 0, img, np.array([0.3, 0.35, 0.45, 1.0]))
     cheek = lambda p: r.colors(p.momo).reshape(-1, 3)[cheeks].mean(0)      # noqa: E731
     o = FitOptions(iterations=600, landmark_iterations=200, n_shape=10, n_color=n_color, n_expression=0,
                    mode_finder=False)
-    run = FitRun(FitSetup(model, img, r.render_landmarks(truth), o))
+    run = FitRun(FitSetup(model, img, lms, o))
     run.run()
     return cheek(truth), cheek(run.best), run.best.environment_map.array[0]
 
