@@ -20,6 +20,8 @@ distance in photo pixels of the visible ones: a landmark error the fit did not s
   (``--no-mode-finder-coarse``);
 * ``dense-outline``, ``dense+seg-outline``: ``dense`` and ``dense+seg`` without the face's outline
   (``--no-contour``);
+* ``dense+free-light``, ``dense+seg+free-light``, ``dense+mode+free-light``,
+  ``dense+seg+mode+free-light``: any SH light, physical or not (``--no-physical-light``);
 * ``before`` (with ``--before CHECKOUT --before-model MODEL``): another checkout's ``cli.py fit``
   of its own model (e.g. the commit before these changes and ICT converted by it) with the named
   landmarks.
@@ -55,7 +57,10 @@ VARIANTS = {"named": [], "dense": [], "dense+mode": ["--mode-finder"], "dense+se
             "dense+mode+full": ["--mode-finder", "--no-mode-finder-coarse"],
             "dense+seg+mode+full": ["--segmentation", "--mode-finder", "--no-mode-finder-coarse"],
             "dense-outline": ["--no-contour"], "dense+seg-outline": ["--segmentation", "--no-contour"],
-            "dense+seg+mode-outline": ["--segmentation", "--mode-finder", "--no-contour"]}
+            "dense+seg+mode-outline": ["--segmentation", "--mode-finder", "--no-contour"],
+            "dense+free-light": ["--no-physical-light"], "dense+seg+free-light": ["--segmentation", "--no-physical-light"],
+            "dense+mode+free-light": ["--mode-finder", "--no-physical-light"],
+            "dense+seg+mode+free-light": ["--segmentation", "--mode-finder", "--no-physical-light"]}
 HELD_OUTLINE = 4        # every fourth point of the outline (CONTOUR's order) is held out
 
 

@@ -18,9 +18,10 @@ through a colour model whose ridge is not exact, to cost 0.5 mm of shape) — an
 
 The prior is on the exposure alone, not on the light's shape: a prior on the higher bands'
 magnitude is not neutral along the albedo–light ridge (it prefers dim lights, hence bright
-albedos). The least-squares light of a real photo's face region (hair, shadow and background
-under the mesh's outline) can still be unphysical — a DC term near 0 with strong first and second
-bands; what no model explains is left to segmentation.
+albedos). What keeps the light's shape real is :mod:`.physical_light` (the fit's ``physical_light``
+option): the least-squares light of a real photo's face region (hair, shadow and background under
+the mesh's outline) is otherwise unphysical — a DC term near 0 under first and second bands no
+non-negative radiance has.
 """
 from __future__ import annotations
 

@@ -10,6 +10,7 @@ import pytest
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_the_readme_first_fit_commands_run_and_write_what_it_says(repo, tmp_path):
     sys.path.insert(0, str(repo / "tools"))
     import fetch_astronaut

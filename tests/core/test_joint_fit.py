@@ -110,10 +110,12 @@ def test_a_photo_the_identity_cannot_explain_is_named(face):
 @pytest.mark.slow
 @pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_three_views_jointly_beat_the_best_single_view(face):
-    """Seeds 100–102: the median shape error of the joint fit (mode finder, 300 iterations per
-    photo) is clearly below the median of each face's best single-view fit, on the whole face and
-    on each cheek."""
-    opts = FitOptions(iterations=300, landmark_iterations=200, n_shape=12, n_color=12, seed=1, mode_finder=True)
+    """Seeds 100–102: the median shape error of the joint fit (mode finder, one start, 100
+    iterations per photo) is clearly below the median of each face's best single-view fit, on the
+    whole face and on each cheek. Measured: 0.26, 0.36, 0.31 of it (the same with two starts and
+    300 iterations)."""
+    opts = FitOptions(iterations=100, landmark_iterations=100, n_shape=12, n_color=12, seed=1, mode_finder=True,
+                      mode_finder_starts=1)
     joint_errors, single_errors = [], []
     warnings.simplefilter("ignore")
     for seed in (100, 101, 102):

@@ -12,10 +12,11 @@ pytestmark = pytest.mark.ui
 
 
 def run_ui_session(blender, legacy_scripts, repo, tmp_path, require, script, args, timeout):
-    """Blender's real UI under Xvfb at 1280×800, the legacy add-on from this tree, running
+    """Blender's real UI under Xvfb at 1024×640, the legacy add-on from this tree, running
     ``tests/real_blender/SCRIPT -- ARGS``; returns (exit status, log). Screenshots go to
     ``screenshots/``. (The size is the session's cost: under software OpenGL a redraw of the whole
-    window takes ≈ 0.3 s of CPU at 1280×800, 0.5 s at 1600×1000, and most of a session is redraws.)"""
+    window takes ≈ 0.3 s of CPU at 1280×800, 0.5 s at 1600×1000, and most of a session is redraws:
+    the sidebar session took 118 s of CPU at 1280×800, 83 s at 1024×640.)"""
     import subprocess
     xvfb_run = os.environ.get("MOMO_PRT_XVFB_RUN") or shutil.which("xvfb-run")
     require(xvfb_run is not None, "xvfb-run is not installed (.ci/run installs xvfb)")
@@ -25,7 +26,7 @@ def run_ui_session(blender, legacy_scripts, repo, tmp_path, require, script, arg
                         f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
                        capture_output=True, text=True, timeout=120)
     assert empty.exists(), r.stdout + r.stderr
-    cmd = [xvfb_run, "-a", "-s", "-screen 0 1280x800x24", blender, "--factory-startup", str(empty), "-P",
+    cmd = [xvfb_run, "-a", "-s", "-screen 0 1024x640x24", blender, "--factory-startup", str(empty), "-P",
            str(repo / "tests" / "real_blender" / script), "--", *map(str, args)]
     # the workers at Blender's own priority: beside another busy lane (CI) a worker 10 lower gets a
     # sliver of a core while Blender redraws the live view, so every wait for one costs more redraws

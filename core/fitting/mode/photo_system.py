@@ -29,6 +29,7 @@ import numpy as np
 from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
 from .ridge import prior_best_factors
 from ...render.exposure import exposure_jacobian, exposure_residuals
+from ...render.physical_light import is_physical, physical_minimiser
 from ...render.params import ParameterError, RenderParameter
 from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of, landmark_linearisation,
                        linearise_pixels)
@@ -243,7 +244,11 @@ class PhotoSystem:
         r = (d / sigma).reshape(-1)
         J = basis.light_jacobian(1.0 / sigma[:, 0]).reshape(-1, 3 * len(L))
         exposure = self.exposure_rows(p, blocks, 3 * len(L))
-        d_light = -solve_spd(*self.normal_equations([(r, J)] + ([exposure] if exposure is not None else [])))
+        H, g = self.normal_equations([(r, J)] + ([exposure] if exposure is not None else []))
+        d_light = -solve_spd(H, g)
+        if self.terms.options.physical_light and not is_physical(L + d_light.reshape(-1, 3)):
+            # the least squares over physical lights: ½ xᵀHx + (g − H·L)ᵀx for x = L + step
+            d_light = (physical_minimiser(H, g - H @ L.ravel(), L) - L).ravel()
         L = L + d_light.reshape(-1, 3)
         step[s["light"]] = d_light
         if blocks.n_color:

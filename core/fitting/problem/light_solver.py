@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...render.exposure import light_prior_rows
+from ...render.physical_light import is_physical, physical_minimiser
 from ...render import projection, sh
 from ...render.params import ColorTransform, SphericalHarmonicsLight
 
@@ -29,14 +30,16 @@ def inverse_color_transform(ct: ColorTransform, rgb_rows: np.ndarray) -> np.ndar
 
 
 def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0.0, robust=None,
-                exposure: bool = False, pixel_sdev: float = 0.043, weights=None):
+                exposure: bool = False, pixel_sdev: float = 0.043, weights=None, physical: bool = False):
     """Least-squares SH environment map for ``params`` against the target.
 
     ``n_samples``: use that many random face pixels (all when None). ``robust``: None, or
     a trimming fraction (e.g. 0.2) — refit after dropping the pixels with the largest
     residuals, for photos with hair or background inside the face region. ``weights`` (H·W,) or
     None: the image term's pixel weights (a segmentation's); the pixels weighing less than ½ are
-    left out (an occluder's colour says nothing about the light).
+    left out (an occluder's colour says nothing about the light). ``physical``: the least squares
+    over the lights a non-negative radiance can give (:mod:`core.render.physical_light`; the same
+    solution where the unconstrained one is physical).
     """
     frag = renderer.fragments(params)
     vis = frag.visibility
@@ -62,12 +65,13 @@ def solve_light(renderer, params, target_rgba, n_samples=None, rng=None, ridge=0
         n = 9
         basis = sh.LAMBERT_KERNEL[:, None] * sh.basis_rows(frag.normals[:, sel], 9)
     prior = (pixel_sdev, sample_weight(pool, sel.size)) if exposure else None
-    L = _solve(basis, albedo, radiance, ridge, prior)
+    start = params.environment_map.array
+    L = _solve(basis, albedo, radiance, ridge, prior, physical, start)
     if robust:
         pred = albedo * (L.T @ basis)
         err = ((pred - radiance) ** 2).sum(0)
         keep = err <= np.quantile(err, 1.0 - robust)
-        L = _solve(basis[:, keep], albedo[:, keep], radiance[:, keep], ridge, prior)
+        L = _solve(basis[:, keep], albedo[:, keep], radiance[:, keep], ridge, prior, physical, start)
     return SphericalHarmonicsLight(L)
 
 
@@ -76,9 +80,24 @@ def sample_weight(n_pixels: int, n_samples: int) -> float:
     return n_pixels / max(n_samples, 1)
 
 
-def _solve(basis, albedo, radiance, ridge, prior=None):
+def _solve(basis, albedo, radiance, ridge, prior=None, physical=False, start=None):
+    n = basis.shape[0]
     if prior is not None:
-        return _solve_with_exposure(basis, albedo, radiance, ridge, *prior)
+        L = np.linalg.lstsq(*_normal_equations(basis, albedo, radiance, ridge, prior), rcond=None)[0].reshape(n, 3)
+    else:
+        L = _solve_channels(basis, albedo, radiance, ridge)
+    if physical and not is_physical(L):
+        H, g = _normal_equations(basis, albedo, radiance, ridge, prior)
+        begin = np.zeros((n, 3))
+        if start is not None and len(start):
+            m = min(n, len(start))
+            begin[:m] = np.asarray(start, np.float64)[:m]
+        L = physical_minimiser(H, -g, begin)
+    return L
+
+
+def _solve_channels(basis, albedo, radiance, ridge):
+    """Each channel's own least squares (no prior couples them); (n, 3)."""
     n = basis.shape[0]
     L = np.zeros((n, 3))
     for c in range(3):
@@ -93,9 +112,11 @@ def _solve(basis, albedo, radiance, ridge, prior=None):
     return L
 
 
-def _solve_with_exposure(basis, albedo, radiance, ridge, sdev, weight):
-    """The channels jointly (the prior's tint couples them): pixels at σ = ``sdev``, each standing
-    for ``weight`` pixels, and the exposure prior's rows; (n, 3)."""
+def _normal_equations(basis, albedo, radiance, ridge, prior=None):
+    """(H, g) of the channels jointly, the light raveled row-major as (n, 3) (the exposure prior's
+    tint couples them): with ``prior`` (σ, weight) the pixels at σ, each standing for ``weight``
+    pixels, and the exposure prior's rows; without, the plain least squares of every channel."""
+    sdev, weight = prior if prior is not None else (1.0, 1.0)
     n = basis.shape[0]
     H = np.zeros((3 * n, 3 * n))
     g = np.zeros(3 * n)
@@ -103,7 +124,8 @@ def _solve_with_exposure(basis, albedo, radiance, ridge, sdev, weight):
         A = (basis * albedo[c]).T
         H[c::3, c::3] = np.einsum("ki,kj->ij", A, A) * (weight / sdev ** 2) + ridge * np.eye(n)
         g[c::3] = np.einsum("ki,k->i", A, radiance[c]) * (weight / sdev ** 2)
-    J, b = light_prior_rows(n)                 # the prior's residuals r = J·vec(L) − b
-    H += J.T @ J
-    g += J.T @ b
-    return np.linalg.lstsq(H, g, rcond=None)[0].reshape(n, 3)
+    if prior is not None:
+        J, b = light_prior_rows(n)             # the prior's residuals r = J·vec(L) − b
+        H += J.T @ J
+        g += J.T @ b
+    return H, g

@@ -52,6 +52,12 @@ class FitOptions:
                                 "a prior on the SH light's overall intensity (exposure — the irradiance facing the camera — N(1, 0.3²), its tint N(0, 0.1²)), so "
                                 "that the skin's brightness comes from the photo, not from the colour model's "
                                 "mean; off: no light prior (the reference's)")
+    physical_light: bool = _opt(True, "Physical light",
+                                "keep the SH light to what a real scene can give — a radiance that is nowhere "
+                                "negative (its moment matrix positive semi-definite: e.g. no light falls off "
+                                "across the face faster than a single distant lamp); off: any coefficients (the "
+                                "reference's), under which hair and background in the face region are explained "
+                                "by a light no scene has")
     render_parts: bool = _opt(True, "Eyes and mouth",
                               "render the model's eyeballs, eye sockets, teeth and mouth interior with the face "
                               "(ICT-FaceKit's parts, fixed colours; local fits): the eye openings and an open "

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import evaluators
 from ...render.exposure import exposure_log_prior
+from ...render.physical_light import is_physical
 from ...model.mesh_names import is_dense
 from ...render.landmarks import coordinate_sdevs
 from .landmark_model import LandmarkModel
@@ -43,6 +44,7 @@ class PhotoTerms:
         self.coordinate_sdevs = coordinate_sdevs(self.lm_sdevs, len(self.names))
         self._ls_view = None
         self._lm_memo = []
+        self._light_memo = None
         self.pixel_sdev = float(pixel_sdev or o.pixel_sdev)
         self._image = evaluators.ImageEvaluator(setup.target, self.pixel_sdev, o.reference_bugs, broad_sdev,
                                                 None if segmentation is None else segmentation.weights)
@@ -132,9 +134,20 @@ class PhotoTerms:
         return evaluators.albedo_bound_log_value(self.setup.renderer.colors(q.momo))
 
     def log_exposure_prior(self, q):
-        """The SH light's exposure prior (:mod:`core.render.exposure`), 0 when
-        the options leave it out."""
-        return exposure_log_prior(q.environment_map.array) if self.options.exposure_prior else 0.0
+        """The SH light's priors: its exposure's (:mod:`core.render.exposure`) and, with
+        ``options.physical_light``, −inf for a light no non-negative radiance gives
+        (:mod:`core.render.physical_light`); 0 for what the options leave out."""
+        env = q.environment_map
+        memo = self._light_memo
+        if memo is not None and memo[0] is env:      # states are immutable: most proposals keep the light
+            return memo[1]
+        L = env.array
+        if self.options.physical_light and len(L) and not is_physical(L):
+            value = -math.inf
+        else:
+            value = exposure_log_prior(L) if self.options.exposure_prior else 0.0
+        self._light_memo = (env, value)
+        return value
 
     def log_photo_prior(self, q):
         """The parts of :meth:`log_prior` that are a photo's own when several share an identity:
@@ -150,7 +163,7 @@ class PhotoTerms:
     def solve_light(self, q, n, rng):
         return solve_light(self.setup.renderer, q, self.setup.target, n, rng, robust=self.options.robust_light,
                            exposure=self.options.exposure_prior, pixel_sdev=self.pixel_sdev,
-                           weights=self._image.weights)
+                           weights=self._image.weights, physical=self.options.physical_light)
 
     def window_of(self, name):
         """q → the window position of landmark ``name`` (a target landmark's, or any the model has)."""
