@@ -67,9 +67,18 @@ class VisibilityBuffer:
         """
         return self.interpolate_rows(np.ascontiguousarray(np.asarray(vertex_values).T), triangles).T
 
+    def corners(self, triangles: np.ndarray) -> np.ndarray:
+        """(3, K) the vertex ids of each pixel's triangle's corners (remembered for the last
+        ``triangles`` array: a buffer is interpolated several times over one mesh)."""
+        memo = self.__dict__.get("_corners")
+        if memo is None or memo[0] is not triangles:
+            memo = (triangles, np.take(triangles, self.triangles, axis=0).T)
+            object.__setattr__(self, "_corners", memo)
+        return memo[1]
+
     def interpolate_rows(self, vertex_rows: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         """(C, K) from per-vertex rows (C, N): the fast layout (contiguous 1-D operations)."""
-        c = np.take(triangles, self.triangles, axis=0).T      # (3, K) corner vertex ids
+        c = self.corners(triangles)                            # (3, K) corner vertex ids
         b = self.bcc_rows
         return (np.take(vertex_rows, c[0], axis=1) * b[0] + np.take(vertex_rows, c[1], axis=1) * b[1]
                 + np.take(vertex_rows, c[2], axis=1) * b[2])

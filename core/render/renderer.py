@@ -122,7 +122,7 @@ class MoMoRenderer:
         self.model = model
         self.clear_color = tuple(float(c) for c in clear_color)
         self._shapes, self._colors = _LRU(cache_size), _LRU(cache_size)
-        self._vis, self._frags = _LRU(cache_size), _LRU(cache_size)
+        self._vis, self._frags, self._normals = _LRU(cache_size), _LRU(cache_size), _LRU(cache_size)
         self._incidence = incidence_matrix(model.n_vertices, model.triangles)
 
     # -- model instance ------------------------------------------------------------------
@@ -160,19 +160,26 @@ class MoMoRenderer:
             return rasterize(win, tris, params.image_size.width, params.image_size.height, keep, q)
         return self._vis.get(self._geometry_key(params), make)
 
+    def world_normals(self, params: RenderParameter) -> np.ndarray:
+        """(3, K) unit world normals of the covered pixels (the vertex normals interpolated,
+        rotated by the pose; zero where they cancel) — a geometry's, shared by its colours."""
+        def make():
+            vis = self.visibility(params)
+            _, normals = self.shape(params.momo)
+            R = projection.pose_rotation(params.pose) * np.sign(params.pose.scaling or 1.0)
+            n = R @ vis.interpolate_rows(np.ascontiguousarray(normals.T), self.model.triangles)
+            length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+            return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+        return self._normals.get(self._geometry_key(params), make)
+
     def fragments(self, params: RenderParameter) -> Fragments:
         def make():
             vis = self.visibility(params)
-            pts, normals = self.shape(params.momo)
+            pts, _ = self.shape(params.momo)
             tris = self.model.triangles
-            R = projection.pose_rotation(params.pose) * np.sign(params.pose.scaling or 1.0)
-            # one interpolation for albedo and normal: (6, N) per-vertex rows
-            rows = np.concatenate([self.colors(params.momo).T, normals.T])
-            values = vis.interpolate_rows(rows, tris)
-            n = R @ values[3:6]
-            length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-            n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-            return Fragments(vis, values[0:3], n, pts, tris, projection.model_to_world(params.pose))
+            albedo = vis.interpolate_rows(np.ascontiguousarray(self.colors(params.momo).T), tris)
+            return Fragments(vis, albedo, self.world_normals(params), pts, tris,
+                             projection.model_to_world(params.pose))
         return self._frags.get((self._geometry_key(params), params.momo.color), make)
 
     # -- images ------------------------------------------------------------------------------
@@ -277,7 +284,7 @@ class PRTRenderer(MoMoRenderer):
         transfer_model.check_model(model)
         super().__init__(model, clear_color, cache_size)
         self.transfer_model = transfer_model
-        self._transfers = _LRU(cache_size)
+        self._transfers, self._pixel_transfers = _LRU(cache_size), _LRU(cache_size)
 
     def transfer(self, momo) -> np.ndarray:
         """Per-vertex transfer (N, n) of the instance's shape and expression."""
@@ -288,11 +295,16 @@ class PRTRenderer(MoMoRenderer):
     def fragments(self, params: RenderParameter) -> PRTFragments:
         def make():
             base = MoMoRenderer.fragments(self, params)
-            T = self.transfer(params.momo)
-            rows = base.visibility.interpolate_rows(np.ascontiguousarray(T.T), self.model.triangles)
             return PRTFragments(base.visibility, base.albedo, base.normals, base.model_points, base.triangles,
-                                base.model_to_world, rows)
+                                base.model_to_world, self.pixel_transfer(params))
         return self._frags.get(("prt", self._geometry_key(params), params.momo.color), make)
+
+    def pixel_transfer(self, params: RenderParameter) -> np.ndarray:
+        """(n, K) the transfer interpolated at the covered pixels — a geometry's, shared by its colours."""
+        def make():
+            T = self.transfer(params.momo)
+            return self.visibility(params).interpolate_rows(np.ascontiguousarray(T.T), self.model.triangles)
+        return self._pixel_transfers.get(self._geometry_key(params), make)
 
     def face_pixels(self, params: RenderParameter):
         frag = self.fragments(params)

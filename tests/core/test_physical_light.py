@@ -95,9 +95,9 @@ def quadratic(seed, n=9):
 
 @pytest.mark.filterwarnings("ignore:delta_grad")
 def test_the_constrained_least_squares_matches_an_independent_solver():
-    """Against scipy's trust-constr (the margin as a constraint): the same objective within
-    0.05 nats (of about 10⁴ gained), physical; where the unconstrained minimiser is physical it is
-    returned exactly."""
+    """Against scipy's trust-constr (the margin as a constraint; seconds a solve, hence one): the
+    same objective within 0.05 nats (of about 10⁴ gained), physical; on two more, physical and far
+    better than shrinking; where the unconstrained minimiser is physical it is returned exactly."""
     from scipy.optimize import minimize
     for seed in range(3):
         H, c, truth = quadratic(seed)
@@ -106,13 +106,15 @@ def test_the_constrained_least_squares_matches_an_independent_solver():
             return 0.5 * v @ H @ v + c @ v
         x = pl.physical_minimiser(H, c, truth)
         assert pl.is_physical(x)
+        assert q(x.ravel()) < q(pl.shrunk_to_physical(truth).ravel()) - 1000     # far better than shrinking
+        if seed:
+            continue
         cons = [{"type": "ineq", "fun": lambda v, ch=ch: pl.physical_margin(v.reshape(9, 3)[:, ch:ch + 1])[0]}
                 for ch in range(3)]
         ref = minimize(q, pl.shrunk_to_physical(truth).ravel(), jac=lambda v: H @ v + c, hess=lambda v: H,
                        constraints=cons, method="trust-constr", options={"maxiter": 3000, "gtol": 1e-10})
         assert (pl.physical_margin(ref.x.reshape(9, 3)) > -1e-6).all()
         assert q(x.ravel()) <= q(ref.x) + 0.05, (q(x.ravel()), ref.fun)
-        assert q(x.ravel()) < q(pl.shrunk_to_physical(truth).ravel()) - 1000     # far better than shrinking
     H, _, _ = quadratic(7)
     inside = np.zeros((9, 3))
     inside[0], inside[2] = 1.0, 0.3

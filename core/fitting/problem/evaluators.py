@@ -52,6 +52,9 @@ class HistogramBackground:
         return self.log_density[self.index(rgb)]
 
 
+GATHERED = 3           # pixel arrays whose target and background rows an ImageEvaluator keeps
+
+
 def gaussian_pixel_norm(sigma: float, reference_bugs: bool = False) -> float:
     """Log normaliser of the isotropic 3D Gaussian foreground."""
     return (-LOG_2PI if reference_bugs else -1.5 * LOG_2PI) - 3 * math.log(sigma)
@@ -85,6 +88,18 @@ class ImageEvaluator:
         if weights is not None and np.shape(weights) != (self.height * self.width,):
             raise ValueError(f"pixel weights of shape {np.shape(weights)} for a {self.width}×{self.height} image")
         self.weights = None if weights is None else np.asarray(weights, np.float64)
+        self._gathered = []
+
+    def _at(self, pixels: np.ndarray):
+        """(target rows (3, K), background (K,), weights or None) at ``pixels``, remembered for the
+        last ``GATHERED`` pixel arrays: a colour or light proposal keeps its state's visibility (the
+        same object), between geometry proposals that were not accepted."""
+        for memo in self._gathered:
+            if memo[0] is pixels:
+                return memo[1:]
+        memo = (pixels, self.target[pixels].T, self.background[pixels], self.pixel_weights(pixels))
+        self._gathered = [memo] + self._gathered[:GATHERED - 1]
+        return memo[1:]
 
     def pixel_weights(self, pixels: np.ndarray):
         """The weights of ``pixels`` (flat indices), or None when every pixel counts 1."""
@@ -111,9 +126,9 @@ class ImageEvaluator:
         """Likelihood of a rendering given as face pixels (K,) and their colours (3, K)."""
         if pixels.size == 0:
             return -math.inf
-        d = rgb_rows - self.target[pixels].T
-        v = self.foreground((d * d).sum(0)) - self.background[pixels]
-        w = self.pixel_weights(pixels)
+        target, background, w = self._at(pixels)
+        d = rgb_rows - target
+        v = self.foreground((d * d).sum(0)) - background
         return float(v.sum() if w is None else (w * v).sum())
 
     def log_value(self, rendering_rgba: np.ndarray) -> float:
