@@ -167,6 +167,13 @@ def rasterize(window: np.ndarray, triangles: np.ndarray, width: int, height: int
         y0 = np.maximum(np.ceil(lo_y), 0.0)
         bw = np.where(ok, np.minimum(np.floor(hi_x), width - 1.0) - x0 + 1, 0.0)
         bh = np.where(ok, np.minimum(np.floor(hi_y), height - 1.0) - y0 + 1, 0.0)
+    # only triangles whose box holds a pixel position go on (at fitting sizes most of a dense mesh's
+    # hold none); in index order, so the candidates come in the same order as without
+    some = np.flatnonzero((bw > 0) & (bh > 0))
+    if some.size < bw.size:
+        ax, ay, az, bx, by, bz, cx, cy, cz, abx, aby, area, x0, y0, bw, bh = (
+            np.take(v, some) for v in (ax, ay, az, bx, by, bz, cx, cy, cz, abx, aby, area, x0, y0, bw, bh))
+        t, tri_ids = np.take(t, some, axis=0), np.take(tri_ids, some)
     edges = _Edges(ax, ay, bx, by, cx, cy, abx, aby, area)
     parts = []
     # Boxes of at most 2×2 pixels (nearly every triangle of a face at fitting resolutions):

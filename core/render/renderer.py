@@ -122,6 +122,7 @@ class MoMoRenderer:
         self.model = model
         self.clear_color = tuple(float(c) for c in clear_color)
         self._shapes, self._colors = _LRU(cache_size), _LRU(cache_size)
+        self._identities, self._expressions = _LRU(cache_size), _LRU(cache_size)
         self._vis, self._frags, self._normals = _LRU(cache_size), _LRU(cache_size), _LRU(cache_size)
         self._incidence = incidence_matrix(model.n_vertices, model.triangles)
 
@@ -133,8 +134,16 @@ class MoMoRenderer:
         """The instance's shape: points, model-frame vertex normals (unpacks as
         ``points, normals``) and the face data for culling."""
         def make():
-            expr = momo.expression if self.model.has_expression else None
-            pts = self.model.shape_points(momo.shape or None, expr or None)
+            model = self.model
+            if model.has_expression:        # model.shape_points, its two parts remembered apart: a move
+                # of the identity keeps the expression's vector and the other way round (the same sum)
+                identity = self._identities.get(momo.shape, lambda: model.shape.instance_vector(
+                    momo.shape if momo.shape else np.zeros(model.shape.rank)))
+                expression = self._expressions.get(momo.expression, lambda: model.expression.instance_vector(
+                    momo.expression if momo.expression else np.zeros(model.expression.rank)))
+                pts = (identity + expression).reshape(-1, 3)
+            else:
+                pts = model.shape_points(momo.shape or None)
             fn, a = face_normals_and_corners(pts, self.model.triangles)
             normals = vertex_normals(pts, self.model.triangles, self._incidence, fn)
             return ShapeInstance(pts, normals, fn, fn[0] * a[0] + fn[1] * a[1] + fn[2] * a[2])
