@@ -78,6 +78,7 @@ def recovery(face, in_two_processes):
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_recovery_on_the_synthetic_face(recovery):
     """Thresholds on the medians of three chains (measured here: landmarks 0.16–0.33 px,
     image 1.06–1.12× the noise floor, shape 0.46–0.82×, illumination 0.20–0.34×, position
