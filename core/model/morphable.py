@@ -313,11 +313,19 @@ class MorphableModel:
                 "expression": self.expression.rank if self.expression is not None else 0}
 
     # -- instances -------------------------------------------------------------
+    def identity_vector(self, shape=None) -> np.ndarray:
+        """The identity's part of :meth:`shape_points`, (3N,)."""
+        return self.shape.instance_vector(_or_zeros(shape, self.shape))
+
+    def expression_vector(self, expression=None) -> np.ndarray:
+        """The expression's part of :meth:`shape_points` (incl. its mean), (3N,); needs an expression model."""
+        return self.expression.instance_vector(_or_zeros(expression, self.expression))
+
     def shape_points(self, shape=None, expression=None) -> np.ndarray:
         """Vertex positions (N, 3): shape(α_s) [+ expression(α_e) incl. its mean]."""
-        s = self.shape.instance_vector(_or_zeros(shape, self.shape))
+        s = self.identity_vector(shape)
         if self.expression is not None:
-            s = s + self.expression.instance_vector(_or_zeros(expression, self.expression))
+            s = s + self.expression_vector(expression)
         elif expression is not None and np.size(expression) and np.any(np.asarray(expression) != 0):
             raise MomoError("expression coefficients given for a model without expression model")
         return s.reshape(-1, 3)

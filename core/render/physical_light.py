@@ -23,10 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import sh
-
-_N2_1 = np.sqrt(15 / np.pi) / 2
-_N2_0 = np.sqrt(5 / np.pi) / 4
-_N2_2 = np.sqrt(15 / np.pi) / 4
+from .sh import _N2_0, _N2_1, _N2_2       # band 2's normalisations (sh's basis)
 #: how far inside the set a shrunk light is put (least eigenvalue of P / m₀)
 INSIDE = 1e-6
 
@@ -99,7 +96,7 @@ GROWTH = 50.0           # t's factor from stage to stage
 PULL = 0.05             # the start's bands 1–2 scaled by 1 − PULL towards its DC term
 
 
-def physical_minimiser(H, c, start, gap: float = None):
+def physical_minimiser(H, c, start):
     """argmin ½xᵀHx + cᵀx over physical lights x (the light raveled row-major as (n, 3): x[3i + ch]
     is coefficient i of channel ch; H (3n, 3n) positive definite): the unconstrained minimiser where
     that is physical (then exactly it), else the constrained one from ``start`` ((n, 3), moved inside
@@ -137,7 +134,7 @@ def physical_minimiser(H, c, start, gap: float = None):
     m = 12.0                              # the barrier's degree (3 matrices of 4): the gap is m/t
     gap0 = max(q(x) - q(free), 1e-12)     # at most this much to gain
     t = m / gap0
-    tolerance = (GAP if gap is None else gap) * gap0
+    tolerance = GAP * gap0
     while True:
         last = m / t <= tolerance * (1 + 1e-12)   # the last stage: centred tightly, the others loosely
         fx = t * q(x) + barrier(x)

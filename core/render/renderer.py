@@ -137,10 +137,8 @@ class MoMoRenderer:
             model = self.model
             if model.has_expression:        # model.shape_points, its two parts remembered apart: a move
                 # of the identity keeps the expression's vector and the other way round (the same sum)
-                identity = self._identities.get(momo.shape, lambda: model.shape.instance_vector(
-                    momo.shape if momo.shape else np.zeros(model.shape.rank)))
-                expression = self._expressions.get(momo.expression, lambda: model.expression.instance_vector(
-                    momo.expression if momo.expression else np.zeros(model.expression.rank)))
+                identity = self._identities.get(momo.shape, lambda: model.identity_vector(momo.shape))
+                expression = self._expressions.get(momo.expression, lambda: model.expression_vector(momo.expression))
                 pts = (identity + expression).reshape(-1, 3)
             else:
                 pts = model.shape_points(momo.shape or None)
