@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 
 from . import sh
-from .sh import _N2_0, _N2_1, _N2_2       # band 2's normalisations (sh's basis)
 #: how far inside the set a shrunk light is put (least eigenvalue of P / m₀)
 INSIDE = 1e-6
 
@@ -36,11 +35,11 @@ def moment_matrices(light) -> np.ndarray:
     L[:len(src)] = src
     m0 = L[0] / sh.Y00
     mx, my, mz = L[3] / sh.N1, L[1] / sh.N1, L[2] / sh.N1
-    zz = (L[6] / _N2_0 + m0) / 3.0
-    x2_minus_y2 = L[8] / _N2_2
+    zz = (L[6] / sh.N2_0 + m0) / 3.0
+    x2_minus_y2 = L[8] / sh.N2_2
     xx = 0.5 * (m0 - zz + x2_minus_y2)
     yy = 0.5 * (m0 - zz - x2_minus_y2)
-    xy, yz, zx = L[4] / _N2_1, L[5] / _N2_1, L[7] / _N2_1
+    xy, yz, zx = L[4] / sh.N2_1, L[5] / sh.N2_1, L[7] / sh.N2_1
     P = np.empty((L.shape[1], 4, 4))
     rows = ((m0, mx, my, mz), (mx, xx, xy, zx), (my, xy, yy, yz), (mz, zx, yz, zz))
     for i, row in enumerate(rows):

@@ -24,6 +24,9 @@ _N3_1, _N3_0 = math.sqrt(21 / (2 * math.pi)) / 4, math.sqrt(7 / math.pi) / 4
 _N4_4, _N4_3 = 3 * math.sqrt(35 / math.pi) / 16, 3 * math.sqrt(35 / (2 * math.pi)) / 4
 _N4_2, _N4_1, _N4_0 = 3 * math.sqrt(5 / math.pi) / 8, 3 * math.sqrt(5 / (2 * math.pi)) / 4, 3 * math.sqrt(1 / math.pi) / 16
 
+#: band 2's normalisations: Y₆ = N2_0·(3z² − 1); Y₄, Y₅, Y₇ = N2_1·(xy, yz, zx); Y₈ = N2_2·(x² − y²)
+N2_0, N2_1, N2_2 = _N2_0, _N2_1, _N2_2
+
 #: clamped-cosine convolution constant per band l (∫ max(0, cos θ) P_l(cos θ) dω · 2π/(2l+1)…)
 BAND_KERNEL = np.array([math.pi, 2 * math.pi / 3, math.pi / 4, 0.0, -math.pi / 24])
 #: scalismo's per-coefficient Lambert kernel (first 9 coefficients)
