@@ -3,6 +3,7 @@ different people?
 
     .venv/bin/python bench/likeness.py [MODEL.h5] [--people 5] [--fitted-modes 20] [--iterations 2000]
                                        [--variants chain,chain-outline,mode,landmarks] [--exact-landmarks]
+                                       (a variant ending in -evidence-off: --no-image-evidence)
                                        [--dense-lm-sdev PX] [--no-expressions] [--json out.json]
                                        [--figure likeness.png]
 
@@ -146,7 +147,8 @@ def main():
     for variant in a.variants.split(","):
         o = FitOptions(iterations=0 if variant == "landmarks" else a.iterations, n_shape=a.fitted_modes,
                        n_color=model.color.rank, seed=1,
-                       mode_finder=variant == "mode", contour=variant != "chain-outline",
+                       mode_finder=variant.startswith("mode"), contour=variant != "chain-outline",
+                       image_evidence=not variant.endswith("-evidence-off"),
                        n_expression=0 if a.no_expressions else None,
                        **({} if a.dense_lm_sdev is None else {"dense_lm_sdev": a.dense_lm_sdev}))
         fits, seconds, errors, coefficients = [], [], [], []

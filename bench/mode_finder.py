@@ -32,7 +32,7 @@ from _common import package
 CHECK_EVERY = 250
 
 
-def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sharpen=True):
+def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sharpen=True, image_evidence=True):
     """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals
     (errors against the truth rendered with ``truth_model``, by default ``model``)."""
     from momo_prt.core.fitting.problem.metrics import avg_image_error, ground_truth_errors
@@ -42,7 +42,7 @@ def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sh
     from momo_prt.core.fitting.problem.setup import FitSetup
     img, lms, truth = target
     o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=mode_finder,
-                   mode_finder_sharpen=sharpen)
+                   mode_finder_sharpen=sharpen, image_evidence=image_evidence)
     setup = FitSetup(model, img, lms, o)
     run = FitRun(setup)
     curve, measuring = [], 0.0
@@ -63,7 +63,7 @@ def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sh
     final = ground_truth_errors(setup.view_renderer, run.result.best, truth, img, truth_model)
     return {"curve": curve, "seconds": seconds, "truth_image_error": truth_error,
             "image_error": final["avgImageError"], "shape_error": final["avgShapeError"],
-            "mode_steps": run.result.acceptance.get("mode:steps")}
+            "mode_steps": run.result.acceptance.get("mode:steps"), "image_temperature": run.result.image_temperature}
 
 
 def out_of_model_targets(truth_model, count, seed):
@@ -100,6 +100,9 @@ def main():
     ap.add_argument("--json", default="")
     ap.add_argument("--unsharpened", action="store_true",
                     help="also the mode finder without its sharpening (--no-mode-finder-sharpen)")
+    ap.add_argument("--evidence-off", action="store_true",
+                    help="also the chain alone with every pixel independent evidence (--no-image-evidence)")
+    ap.add_argument("--chain-only", action="store_true", help="the chain alone (no mode-finder fits)")
     a = ap.parse_args()
     package()
     import numpy as np
@@ -116,8 +119,14 @@ def main():
         targets = out_of_model_targets(truth_model, a.targets, a.seed)
 
     def work(k):
-        out = {"off": one_fit(model, targets[k], False, a.iterations, truth_model=truth_model),
-               "on": one_fit(model, targets[k], True, None, truth_model=truth_model)}
+        out = {"off": one_fit(model, targets[k], False, a.iterations, truth_model=truth_model)}
+        if not a.chain_only:
+            out["on"] = one_fit(model, targets[k], True, None, truth_model=truth_model)
+        if a.evidence_off:
+            out["evidence-off"] = one_fit(model, targets[k], False, a.iterations, truth_model=truth_model,
+                                          image_evidence=False)
+        if a.chain_only:
+            return out
         if a.unsharpened:
             out["unsharpened"] = one_fit(model, targets[k], True, None, truth_model=truth_model, sharpen=False)
         return out
@@ -128,7 +137,7 @@ def main():
         rows = in_two_processes_of_one_thread(work, list(range(len(targets))))
     else:
         rows = [work(k) for k in range(len(targets))]
-    arms = [key for key in ("off", "unsharpened", "on") if key in rows[0]]
+    arms = [key for key in ("off", "evidence-off", "unsharpened", "on") if key in rows[0]]
     print("| target | " + " | ".join(f"{key}: image / truth's | {key}: shape mm | {key}: s" for key in arms) + " |")
     print("|---|" + "---|---|---|" * len(arms))
     table = {key: [] for key in arms}
@@ -142,6 +151,7 @@ def main():
     print("| fit | median image / truth's | median shape mm | worst shape mm | failures (> 3 mm) | median s |")
     print("|---|---|---|---|---|---|")
     names = {"off": f"mode finder off, {a.iterations} iterations (the reference's chain)",
+             "evidence-off": f"mode finder off, {a.iterations} iterations, every pixel independent (--no-image-evidence)",
              "unsharpened": "mode finder without sharpening, 2000 iterations and the polish",
              "on": "mode finder on, 2000 iterations and the polish"}
     for key, vals in table.items():

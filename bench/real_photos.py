@@ -22,6 +22,8 @@ distance in photo pixels of the visible ones: a landmark error the fit did not s
   (``--no-contour``);
 * ``dense+free-light``, ``dense+seg+free-light``, ``dense+mode+free-light``,
   ``dense+seg+mode+free-light``: any SH light, physical or not (``--no-physical-light``);
+* ``VARIANT:FLAGS``: a variant with more ``cli.py fit`` flags, e.g. ``dense:--pixel-sdev=0.1``
+  (several: ``dense:--pixel-sdev=0.1 --lm-sdev=3``);
 * ``before`` (with ``--before CHECKOUT --before-model MODEL``): another checkout's ``cli.py fit``
   of its own model (e.g. the commit before these changes and ICT converted by it) with the named
   landmarks.
@@ -123,13 +125,14 @@ def main(argv=None):
             lms = named if variant in ("named", "before") else named + dense
             cli, fitted = ((os.path.join(a.before, "cli.py"), a.before_model) if variant == "before"
                            else (os.path.join(REPO, "cli.py"), a.model))
-            folder = os.path.join(a.out, f"{stem}-{variant}")
-            lm_file = os.path.join(a.out, f"{stem}-{variant}.tlms")
+            folder = os.path.join(a.out, f"{stem}-{variant}".replace(" ", "_"))
+            lm_file = folder + ".tlms"
             write_tlms(lm_file, lms)
             t0 = time.perf_counter()
+            base, _, extra = variant.partition(":")
             r = subprocess.run([sys.executable, cli, "fit", fitted, "--image", path,
                                 "--landmarks", lm_file, "--out", folder, "--iterations", str(a.iterations),
-                                *VARIANTS.get(variant, [])], capture_output=True, text=True)
+                                *VARIANTS.get(base, []), *extra.split()], capture_output=True, text=True)
             seconds = time.perf_counter() - t0
             if r.returncode != 0:
                 sys.exit(f"{path} {variant}: {r.stderr.strip().splitlines()[-1]}")

@@ -25,7 +25,9 @@ ADAPT_EVERY, ADAPT_FACTOR = 100, 1.25
 def mh_chain(state, values, terms, proposal, total: int, burn_in: int, rng, stats=None, adaptive=(),
              stages=None, stat_prefix=""):
     """Generator of (iteration from 1, proposal name, accepted, state, values) over ``total``
-    iterations. ``terms``: [(log_value(state) → float, temperature)], ``values``: the current
+    iterations. ``terms``: [(log_value(state) → float, temperature)] — a temperature is a number
+    or a function of the proposal's name (a move's block: e.g. the image term tempered for the
+    geometry's moves only, :mod:`core.fitting.problem.image_evidence`) —, ``values``: the current
     state's untempered log values (one per term). ``stats`` (name → [accepted, proposed]) is
     updated in place. ``adaptive``: the adaptive proposals inside ``proposal`` (:mod:`.adaptive`).
     ``stages``: term indices accepted together, in order (default: one stage per term) — e.g. the
@@ -58,8 +60,9 @@ def mh_chain(state, values, terms, proposal, total: int, burn_in: int, rng, stat
         new = []
         for i, stage in enumerate(stages):
             nv = [terms[k][0](q) for k in stage]
-            if not accept(sum(v / terms[k][1] for k, v in zip(stage, nv)),
-                          sum(values[k] / terms[k][1] for k in stage), ratio if i == 0 else 0.0, rng):
+            temps = [_temperature(terms[k][1], name) for k in stage]
+            if not accept(sum(v / t for v, t in zip(nv, temps)),
+                          sum(values[k] / t for k, t in zip(stage, temps)), ratio if i == 0 else 0.0, rng):
                 break
             new += nv
         ok = len(new) == len(terms)
@@ -70,6 +73,10 @@ def mh_chain(state, values, terms, proposal, total: int, burn_in: int, rng, stat
             c[0] += int(ok)
             c[1] += 1
         yield j + 1, name, ok, state, values
+
+
+def _temperature(t, name) -> float:
+    return t(name) if callable(t) else t
 
 
 __all__ = ["ADAPT_EVERY", "ADAPT_FACTOR", "mh_chain"]

@@ -407,6 +407,17 @@ def light_mixture(solver=None, reference_bugs=False):
     return NamedMixture([(5 / 6, perturb), (1 / 6, solver)], "light")
 
 
+# The standard proposal's moves that change the appearance alone (albedo, colour transform, light);
+# every other move changes the geometry (pose, camera, shape, expression).
+APPEARANCE_MOVES = frozenset({"color", "color-transform", "light", "light-solver", "albedo-light"})
+
+
+def moves_geometry(name: str) -> bool:
+    """Whether the standard proposal's move ``name`` changes the geometry (a joint fit's moves of
+    the shared identity are named "identity:…", :class:`core.fitting.problem.photos.PhotosProposal`)."""
+    return name.rpartition(":")[2] not in APPEARANCE_MOVES
+
+
 def standard_proposal(landmark_window_for, solver=None, adapt_distance=True, fit_focal_length=True,
                       with_expression=False, reference_bugs=False, albedo_ridge=None):
     """Top level: mixture(pose 1, colour transform 1, 3·model, 2·light); model = mixture(shape

@@ -45,6 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..mcmc.chain import mh_chain
+from ..mcmc.proposals import moves_geometry
+from ..problem.image_evidence import EVIDENCE_EVERY
 from ..problem.exposure import prior_best_on_ridge
 from ..problem.photos import problem_of
 from .landmarks import landmark_stages
@@ -62,12 +64,33 @@ class Bests:
     posterior: object
     log_posterior: float
 
-    def offer(self, q, values):
-        """Keep ``q`` (log values (landmarks, prior, image)) where it is better."""
+    def offer(self, q, values, posterior=None):
+        """Keep ``q`` (log values (landmarks, prior, image); ``posterior`` the objective the chain's
+        best by posterior is chosen by, default their sum) where it is better."""
+        posterior = sum(values) if posterior is None else posterior
         if values[2] > self.log_image:
             self.image, self.log_image = q, values[2]
-        if sum(values) > self.log_posterior:
-            self.posterior, self.log_posterior = q, sum(values)
+        if posterior > self.log_posterior:
+            self.posterior, self.log_posterior = q, posterior
+
+
+@dataclass(frozen=True)
+class Objective:
+    """The image chain's objective at the image term's temperature ``T`` for the geometry
+    (:mod:`core.fitting.problem.image_evidence`): J = landmarks + geometry prior + (image +
+    appearance prior) / T; the log posterior itself where T is 1."""
+    problem: object
+    T: float = 1.0
+
+    def image_temperature(self, name: str) -> float:
+        """The image term's temperature for the move ``name``: T for the geometry's, 1 for the appearance's."""
+        return self.T if moves_geometry(name) else 1.0
+
+    def __call__(self, q, values) -> float:
+        if self.T == 1.0:
+            return sum(values)
+        return (values[0] + values[1] + values[2] / self.T
+                + self.problem.log_appearance_prior(q) * (1.0 / self.T - 1.0))
 
 
 def fit_steps(setup):
@@ -97,7 +120,7 @@ def fit_steps(setup):
     if o.mode_finder:
         state, judge = yield from coarse_to_fine(problem, problem.mode_starts(state, poses), stats)
     mode = state
-    state, values, bests, problem = yield from image_chain(problem, state, rng, stats)
+    state, values, bests, problem, temperature = yield from image_chain(problem, state, rng, stats)
     candidates = [mode, bests.image, bests.posterior]
     if o.mode_finder and o.chain_iterations > 0:
         polished, polish_judge = yield from mode_search(problem, [bests.posterior], stats, "polish",
@@ -121,7 +144,7 @@ def fit_steps(setup):
     segmentations = problem.segmented(bests.image).segmentations if o.segmentation else []
     return FitResult(bests.image, bests.posterior, bests.log_image, bests.log_posterior, stats, start,
                      problem.landmark_names, problem.landmark_notes, samples, problem.inconsistent(bests.image),
-                     segmentations)
+                     segmentations, temperature)
 
 
 def segmented_with_light(problem, state, rng):
@@ -145,33 +168,43 @@ def sharpened_bests(problem, judge, candidates) -> Bests:
 
 def image_chain(problem, p, rng, stats):
     """The image chain (landmarks → prior → image), ``options.chain_iterations`` per photo;
-    returns its last state, that state's log values, the chain's bests and the problem (with
+    returns its last state, that state's log values, the chain's bests, the problem and the image
+    term's last temperature for the geometry (1 without ``options.image_evidence``; with it the
+    bests by posterior are by :class:`Objective`, their ``log_posterior`` the posterior's) (with
     ``options.segmentation`` segmented again every ``SEGMENT_EVERY`` iterations per photo at the
     chain's best by posterior; the bests are then judged by the new likelihood)."""
     o = problem.options
     total = o.chain_iterations * len(problem)
-    every = SEGMENT_EVERY * len(problem) if o.segmentation else max(total, 1)
+    cadence = ([SEGMENT_EVERY] if o.segmentation else []) + ([EVIDENCE_EVERY] if o.image_evidence else [])
+    every = min(cadence) * len(problem) if cadence else max(total, 1)
+    objective = Objective(problem, problem.evidence_temperature(p) if o.image_evidence else 1.0)
     cur = _values(problem, p)
-    bests = Bests(p, cur[2], p, sum(cur))
+    bests = Bests(p, cur[2], p, objective(p, cur))
     yield FitStep("init", 0, total, "init", True, cur[2], cur[0], cur[1], p, p, cur[2], stats)
     done = 0
     while done < total:
         n = min(every, total - done)
-        chain = mh_chain(p, cur, [(problem.log_lm, 1.0), (problem.log_prior, 1.0), (problem.log_image, 1.0)],
+        chain = mh_chain(p, cur, [(problem.log_lm, 1.0), (problem.log_prior, 1.0),
+                                  (problem.log_image, objective.image_temperature if objective.T != 1.0 else 1.0)],
                          problem.chain_proposal(), n, 0, rng, stats)
         for i, name, ok, p, cur in chain:
             if ok:
-                bests.offer(p, cur)
+                bests.offer(p, cur, objective(p, cur))
             yield FitStep("image", done + i, total, name, ok, cur[2], cur[0], cur[1], p, bests.image,
                           bests.log_image, stats)
         done += n
         if done < total:
-            problem = problem.segmented(bests.posterior)
+            if o.segmentation and done % (SEGMENT_EVERY * len(problem)) == 0:
+                problem = problem.segmented(bests.posterior)
+            if o.image_evidence:
+                objective = Objective(problem, problem.evidence_temperature(bests.posterior))
             cur = _values(problem, p)
             image, post = bests.image, bests.posterior
-            bests = Bests(image, problem.log_image(image), post, sum(_values(problem, post)))
-            bests.offer(p, cur)
-    return p, cur, bests, problem
+            bests = Bests(image, problem.log_image(image), post, objective(post, _values(problem, post)))
+            bests.offer(p, cur, objective(p, cur))
+    if objective.T != 1.0:          # the best by J, with its log posterior
+        bests.log_posterior = sum(_values(problem, bests.posterior))
+    return p, cur, bests, problem, objective.T
 
 
 def _values(problem, q):

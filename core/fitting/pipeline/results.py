@@ -70,6 +70,7 @@ class FitResult:
     samples: list = field(default_factory=list)     # Sample, when options.samples > 0
     inconsistent: list = field(default_factory=list)
     segmentations: list = field(default_factory=list)   # per photo, with options.segmentation
+    image_temperature: float = 1.0      # the image term's last temperature for the geometry (options.image_evidence)
 
 
 def count_acceptance(stats, key, accepted):

@@ -67,6 +67,15 @@ class FitOptions:
                               "segment each photo into face and what no model explains (hair, glasses, hands, "
                               "beards; Egger et al. 2018) as the fit goes: those pixels leave the image "
                               "likelihood and the light; written as segmentation.png")
+    image_evidence: bool = _opt(True, "Image evidence",
+                                "count the photo's pixels for the shape, expression, pose and camera at the "
+                                "evidence they hold: the residual beyond the pixel σ (its robust RMS r per "
+                                "channel) errs together over A pixels, so those moves see the image term divided "
+                                "by T = 1 + (r²/σ² − 1)·A, at least 1, estimated at the chain's best every 1,000 "
+                                "iterations; albedo and light see every pixel. On a real photo T is thousands and "
+                                "the landmarks keep the face's shape; where the residual is within σ (a face the "
+                                "model explains) T is 1 and the fit is the reference's. Off: every pixel "
+                                "independent evidence for everything")
     with_shl_optimizer: bool = _opt(True, "SH light optimiser",
                                     "least-squares SH light at the start and as a proposal")
     adapt_distance: bool = _opt(True, "Fit distance", "also fit the distance to the camera")

@@ -33,6 +33,7 @@ from ..mode.photo_system import PhotoSystem
 from ..mode.photos_system import PhotosSystem
 from . import evaluators
 from .coarse import CoarseStage, coarse_terms
+from .image_evidence import pooled_temperature
 from .metrics import landmark_error
 from .sampling import sample_temperature, sampling_proposal
 from .shared_identity import shared_identity_landmark_fit, with_identity
@@ -104,6 +105,13 @@ class OnePhoto:
 
     def log_image(self, q):
         return self.terms.log_image(q)
+
+    def log_appearance_prior(self, q):
+        return self.terms.log_appearance_prior(q)
+
+    def evidence_temperature(self, q) -> float:
+        """The image term's temperature for the geometry's moves at ``q`` (:mod:`.image_evidence`)."""
+        return self.terms.evidence(q)[0]
 
     def sharpened(self, q) -> "OnePhoto | None":
         """The problem with the image term sharpened to ``q``'s residual
@@ -303,6 +311,16 @@ class SeveralPhotos:
         identity = (evaluators.prior_log_value(state[0].momo.shape, state[0].momo.color)
                     + self.photos[0].terms.log_albedo_bound(state[0]))      # the shared colour's, once
         return identity + sum(ph.terms.log_photo_prior(q) for ph, q in zip(self.photos, state))
+
+    def log_appearance_prior(self, state):
+        """The albedo's and the lights' part of :meth:`log_prior`: the shared colour's prior and
+        bound, each photo's light priors."""
+        return (evaluators.prior_log_value((), state[0].momo.color) + self.photos[0].terms.log_albedo_bound(state[0])
+                + sum(ph.terms.log_exposure_prior(q) for ph, q in zip(self.photos, state)))
+
+    def evidence_temperature(self, state) -> float:
+        """One temperature for every photo's image term (:func:`.image_evidence.pooled_temperature`)."""
+        return pooled_temperature([ph.terms.evidence(q) for ph, q in zip(self.photos, state)])
 
     def photo_values(self, state) -> list:
         """Per photo: (log landmarks, log image) of ``state``."""

@@ -18,6 +18,7 @@ from ...render.exposure import exposure_log_prior
 from ...render.physical_light import is_physical
 from ...model.mesh_names import is_dense
 from ...render.landmarks import coordinate_sdevs
+from .image_evidence import evidence_temperature
 from .landmark_model import LandmarkModel
 from .light_solver import solve_light
 from .segmentation import Segmentation, segment
@@ -124,6 +125,21 @@ class PhotoTerms:
         return (evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression,
                                            e is not None and e.is_blendshapes) + self.log_exposure_prior(q)
                 + self.log_albedo_bound(q))
+
+    def log_appearance_prior(self, q):
+        """The parts of :meth:`log_prior` on the albedo and the light: the colour coefficients'
+        prior, the light's priors and the albedo's bound."""
+        return (evaluators.prior_log_value((), q.momo.color) + self.log_exposure_prior(q)
+                + self.log_albedo_bound(q))
+
+    def evidence(self, q):
+        """(T, weight): the image term's temperature for the geometry at ``q``'s residual
+        (:func:`.image_evidence.evidence_temperature`) and its face pixels' total weight."""
+        pixels, rgb = self.setup.renderer.face_pixels(q)
+        ev = self._image
+        w = ev.pixel_weights(pixels)
+        T = evidence_temperature(rgb - ev.target[pixels].T, pixels, ev.height, ev.width, self.pixel_sdev, w)
+        return T, float(pixels.size if w is None else w.sum())
 
     def log_albedo_bound(self, q):
         """The albedo's physical bound (:func:`.evaluators.albedo_bound_log_value`) at ``q``'s

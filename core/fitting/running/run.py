@@ -134,7 +134,7 @@ class FitRun:
 
     def summary(self) -> dict:
         """What summary.json records of the run itself: iterations, stop, wall times (s), the best's
-        image log-likelihood and the acceptance counts."""
+        image log-likelihood, the image term's temperature for the geometry and the acceptance counts."""
         end = self.ended if self.ended is not None else time.perf_counter()
         last = self.last
         return {"iterations_done": self.image_iterations_done, "interrupted": self.stopped,
@@ -142,6 +142,8 @@ class FitRun:
                 "image_chain_seconds": round(end - self.image_chain_started, 3),
                 # none before the image chain (the landmark stage's best has no image likelihood)
                 "best_log_image": last.best_log_image if math.isfinite(last.best_log_image) else None,
+                # the image term's temperature for the geometry at the chain's end (options.image_evidence)
+                "image_temperature": round(self.result.image_temperature, 1) if self.result is not None else None,
                 "acceptance": {k: {"accepted": a, "proposed": n} for k, (a, n) in sorted(last.acceptance.items())}}
 
 
