@@ -2,7 +2,8 @@
 over the forehead, a hand on the cheek — with and without the occlusion segmentation.
 
     .venv/bin/python bench/occlusions.py [--targets 6] [--seed 7] [--iterations 3000] [--jobs 2]
-                                         [--figure docs/images/occlusions.png] [--json out.json]
+                                         [--no-image-evidence] [--figure docs/images/occlusions.png]
+                                         [--json out.json]
 
 Targets out of model, as ``bench/mode_finder.py --variant out-of-model`` makes them: the built-in
 face (low mesh) rendered with 20 shape and 20 colour components (10 of each fitted), yaw ±0.6,
@@ -26,13 +27,13 @@ from _common import package
 CONDITIONS = ("clean", "glasses", "hair", "hand")
 
 
-def fit(model, truth_model, img, lms, truth, iterations, segmentation, seed=0, mode_finder=False):
+def fit(model, truth_model, img, lms, truth, iterations, segmentation, seed=0, mode_finder=False, image_evidence=True):
     from momo_prt.core.fitting.problem.metrics import ground_truth_errors
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.fitting.running.run import FitRun
     o = FitOptions(iterations=None if mode_finder else iterations, n_shape=10, n_color=10, n_expression=0, seed=seed,
-                   mode_finder=mode_finder, segmentation=segmentation)
+                   mode_finder=mode_finder, segmentation=segmentation, image_evidence=image_evidence)
     setup = FitSetup(model, img, lms, o)
     run = FitRun(setup)
     result = run.run()
@@ -51,6 +52,7 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--mode-finder", action="store_true",
                     help="the mode finder and its default 2,000 chain iterations instead of the chain alone")
+    ap.add_argument("--no-image-evidence", action="store_true", help="every pixel independent (--no-image-evidence)")
     ap.add_argument("--figure", default="")
     ap.add_argument("--json", default="")
     a = ap.parse_args()
@@ -73,7 +75,8 @@ def main():
 
     def work(job):
         k, cond, seg, painted, lms, truth = job
-        return fit(model, truth_model, painted, lms, truth, a.iterations, seg, mode_finder=a.mode_finder)
+        return fit(model, truth_model, painted, lms, truth, a.iterations, seg, mode_finder=a.mode_finder,
+                   image_evidence=not a.no_image_evidence)
     if a.jobs > 1:
         import sys
         sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))

@@ -101,7 +101,8 @@ def physical_minimiser(H, c, start):
     that is physical (then exactly it), else the constrained one from ``start`` ((n, 3), moved inside
     by :func:`shrunk_to_physical` and ``PULL`` first), by Newton's method on t·q(x) − Σ_ch log det P_ch(x) for
     growing t, to a duality gap of ``GAP`` × what the start had to gain. Coefficients beyond the
-    ninth are free (the moment conditions do not reach them)."""
+    ninth are free (the moment conditions do not reach them). Its products are einsums (one fixed
+    order of the sums): the same bits whatever the BLAS thread count."""
     H = np.asarray(H, np.float64)
     c = np.asarray(c, np.float64)
     free = np.linalg.lstsq(H, -c, rcond=None)[0]
@@ -125,7 +126,7 @@ def physical_minimiser(H, c, start):
         return -2.0 * float(np.log(np.einsum("cjj->cj", C)).sum())
 
     def q(v):
-        return 0.5 * v @ H @ v + c @ v
+        return 0.5 * np.einsum("i,ij,j->", v, H, v) + np.einsum("i,i->", c, v)
 
     x = shrunk_to_physical(np.asarray(start, np.float64).reshape(n, 3), floor=1e-2)
     x[1:k] *= 1.0 - PULL          # off the boundary (a physical start often lies on it): still physical
@@ -138,14 +139,14 @@ def physical_minimiser(H, c, start):
         last = m / t <= tolerance * (1 + 1e-12)   # the last stage: centred tightly, the others loosely
         fx = t * q(x) + barrier(x)
         for _ in range(NEWTON_STEPS):
-            G = np.matmul(np.linalg.inv(moments(x))[:, None], A[None])      # (3, k, 4, 4): P⁻¹ A_i
-            grad = t * (H @ x + c)
+            G = np.einsum("cjl,ilm->cijm", np.linalg.inv(moments(x)), A)     # (3, k, 4, 4): P⁻¹ A_i
+            grad = t * (np.einsum("ij,j->i", H, x) + c)
             grad[rows.ravel()] -= np.einsum("cijj->ci", G).ravel()
             hess = t * H
             # tr(P⁻¹A_i P⁻¹A_l) = Σ_jk G_i[j, k] G_l[k, j]
-            hess.flat[block] += (G.reshape(3, k, 16) @ G.transpose(0, 1, 3, 2).reshape(3, k, 16).transpose(0, 2, 1)).ravel()
-            step = -np.linalg.solve(hess, grad)
-            decrement = -grad @ step
+            hess.flat[block] += np.einsum("cijk,clkj->cil", G, G).ravel()
+            step = -np.linalg.lstsq(hess, grad, rcond=None)[0]      # LAPACK's gesv at 27² depends on the thread count
+            decrement = -np.einsum("i,i->", grad, step)
             if decrement < (1e-5 if last else 1e-1):
                 break
             s = 1.0

@@ -106,7 +106,13 @@ def evidence_temperature(residual: np.ndarray, pixels: np.ndarray, height: int, 
     mask = np.zeros(height * width)
     mask[pixels] = w
     area = correlation_area(image.reshape(3, height, width), mask.reshape(height, width))
-    return max(1.0, 1.0 + (r2 / (sigma * sigma) - 1.0) * area)
+    return round_temperature(1.0 + (r2 / (sigma * sigma) - 1.0) * area)
+
+
+def round_temperature(T: float) -> float:
+    """``T`` (at least 1) to two significant digits: an estimate of an order of magnitude, and
+    a rendering's last bits (which depend on the BLAS thread count) must not change the chain."""
+    return max(1.0, float(f"{T:.2g}"))
 
 
 def pooled_temperature(parts) -> float:
@@ -116,7 +122,8 @@ def pooled_temperature(parts) -> float:
     if not parts:
         return 1.0
     total = sum(n for _, n in parts)
-    return float(math.exp(sum(n * math.log(t) for t, n in parts) / total))
+    return round_temperature(math.exp(sum(n * math.log(t) for t, n in parts) / total))
 
 
-__all__ = ["EVIDENCE_EVERY", "correlation_area", "evidence_temperature", "pooled_temperature", "robust_variance"]
+__all__ = ["EVIDENCE_EVERY", "correlation_area", "evidence_temperature", "pooled_temperature", "robust_variance",
+           "round_temperature"]
