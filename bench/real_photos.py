@@ -35,7 +35,8 @@ Reported: held-out landmark error (px), the fit's image error (avgImageError), s
 albedo the fit reaches on the cheeks (mean over the vertices of mesh points 205 and 425) against
 the photo's skin there (9×9 pixels around the detected points: albedo × shading), both in the
 photo's sRGB values as the fit compares them, the light's DC term and its exposure
-(:mod:`core.render.exposure`). The figure (``real_photos.png``): per photo and variant, the
+(:mod:`core.render.exposure`), the image term's temperature for the geometry (``summary.json``'s
+``image_temperature``, :mod:`core.fitting.problem.image_evidence`). The figure (``real_photos.png``): per photo and variant, the
 photo, the fit over it, the albedo, and the fitted head (its albedo, a soft frontal light) from
 0°, 45° and 90°.
 """
@@ -155,7 +156,8 @@ def main(argv=None):
                    "seconds": round(seconds, 1), "cheek_albedo": [round(v, 3) for v in albedo],
                    "photo_skin": [round(v, 3) for v in skin],
                    "light_dc": [round(v, 3) for v in best.environment_map.array[0]],
-                   "exposure": [round(v, 3) for v in exposure(best.environment_map.array)]}
+                   "exposure": [round(v, 3) for v in exposure(best.environment_map.array)],
+                   "image_temperature": summary.get("image_temperature")}
             rows.append(row)
             print(json.dumps(row), flush=True)
             L = np.zeros((9, 3))
