@@ -145,7 +145,12 @@ def physical_minimiser(H, c, start):
             hess = t * H
             # tr(P⁻¹A_i P⁻¹A_l) = Σ_jk G_i[j, k] G_l[k, j]
             hess.flat[block] += np.einsum("cijk,clkj->cil", G, G).ravel()
-            step = -np.linalg.lstsq(hess, grad, rcond=None)[0]      # LAPACK's gesv at 27² depends on the thread count
+            if not (np.isfinite(hess).all() and np.isfinite(grad).all()):
+                break                     # P nearly singular at x: x is the best this stage reaches
+            try:                          # (lstsq: LAPACK's gesv at 27² depends on the thread count)
+                step = -np.linalg.lstsq(hess, grad, rcond=None)[0]
+            except np.linalg.LinAlgError:
+                break
             decrement = -np.einsum("i,i->", grad, step)
             if decrement < (1e-5 if last else 1e-1):
                 break
