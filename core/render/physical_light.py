@@ -139,7 +139,11 @@ def physical_minimiser(H, c, start):
         last = m / t <= tolerance * (1 + 1e-12)   # the last stage: centred tightly, the others loosely
         fx = t * q(x) + barrier(x)
         for _ in range(NEWTON_STEPS):
-            G = np.einsum("cjl,ilm->cijm", np.linalg.inv(moments(x)), A)     # (3, k, 4, 4): P⁻¹ A_i
+            try:
+                P_inv = np.linalg.inv(moments(x))
+            except np.linalg.LinAlgError:
+                break                     # x on the boundary to rounding: the best this stage reaches
+            G = np.einsum("cjl,ilm->cijm", P_inv, A)         # (3, k, 4, 4): P⁻¹ A_i
             grad = t * (np.einsum("ij,j->i", H, x) + c)
             grad[rows.ravel()] -= np.einsum("cijj->ci", G).ravel()
             hess = t * H
