@@ -147,7 +147,13 @@ def select_target(setup: Setup, rng, n: int):
 
 
 def fit_options(settings, seed):
+    """The tutorial's fits: its chain (no pose initialisation, distance and focal length fixed)
+    with every pixel independent evidence (``image_evidence`` off): on these targets the residual
+    beyond σ is mostly the transfer model's approximation and the local model's missing shadows,
+    and the image's evidence for the shape is still largely true — tempered by it, the PRT fits'
+    shape error rose from 2.93 to 4.31 mm at the tutorial's size (docs/results.md)."""
     return FitOptions(iterations=settings.iterations, with_shl_optimizer=True, with_pose_initialization=False,
+                      image_evidence=False,
                       adapt_distance=False, with_focal_length=False, n_shape=settings.n_shape,
                       n_color=settings.n_color, pixel_sdev=settings.pixel_sdev, lm_sdev=settings.lm_sdev, seed=seed,
                       landmark_iterations=settings.landmark_iterations, n_expression=settings.n_expression,
