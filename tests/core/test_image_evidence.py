@@ -152,3 +152,54 @@ def test_what_the_model_cannot_render_tempers_the_geometrys_moves_alone(face):
     geometry = ["shape", "rotation-yaw", "rotation-pitch", "distance"]
     assert rate(on, geometry) > 1.4 * rate(off, geometry), (rate(on, geometry), rate(off, geometry))
     assert on.summary()["image_temperature"] == round(on.result.image_temperature, 1)
+
+
+def test_the_mode_finders_system_at_a_temperature_is_the_chains_objective(face):
+    """At T the least squares are J's: the pixels' rows and the colour's prior rows scaled by 1/√T,
+    the landmarks' and the shape's prior rows as they are, and the objective the steps must raise
+    J itself (:class:`core.fitting.pipeline.fitter.Objective`); at T = 1 the log posterior."""
+    from momo_prt.core.fitting.mode.jacobian import blocks_for
+    from momo_prt.core.fitting.pipeline.fitter import Objective
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.photos import problem_of
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    img, lms, truth = _target(face, 21, occluded=True)
+    o = FitOptions(iterations=0, n_shape=10, n_color=10, n_expression=0, mode_finder=True)
+    problem = problem_of(FitSetup(face, img, lms, o))
+    q = truth.with_momo(truth.momo.copy_with(shape=tuple(0.5 * np.asarray(truth.momo.shape)),
+                                             color=tuple(0.5 * np.asarray(truth.momo.color))))
+    T = 37.0
+    cold, hot = problem.least_squares(), problem.least_squares(T)
+    blocks = blocks_for(cold.renderer, q, True, True)
+    (_, parts1), (_, partsT) = cold.parts(q, blocks), hot.parts(q, blocks)
+    assert len(parts1) == len(partsT)
+    np.testing.assert_allclose(partsT[0][0], parts1[0][0] / math.sqrt(T), rtol=1e-12)       # the pixels
+    np.testing.assert_allclose(partsT[0][1], parts1[0][1] / math.sqrt(T), rtol=1e-12)
+    np.testing.assert_array_equal(partsT[1][0], parts1[1][0])                               # the landmarks
+    prior1, priorT = parts1[-1][0], partsT[-1][0]
+    n_shape = blocks.n_shape + blocks.n_expression
+    np.testing.assert_array_equal(priorT[:n_shape], prior1[:n_shape])
+    np.testing.assert_allclose(priorT[n_shape:], prior1[n_shape:] / math.sqrt(T), rtol=1e-12)
+    vals = cold.values(q)
+    assert cold.objective(q, vals) == sum(vals)
+    assert hot.objective(q, vals) == pytest.approx(Objective(problem, T)(q, vals), rel=1e-12)
+    assert hot.objective(q, vals) != pytest.approx(sum(vals), rel=1e-3)
+
+
+def test_the_mode_finder_at_the_image_temperature_keeps_the_shape_the_landmarks_give(face):
+    """Glasses and a highlight painted on: the mode finder on the log posterior bends the shape to
+    explain them; on J (T estimated at its start: 430 on this target) the exact landmarks hold it.
+    Measured (mean |coefficient − truth's| over the 10 shape coefficients, targets 21–25, mode finder
+    and no chain): 2.15 / 1.14, 1.88 / 1.22, 1.94 / 1.05, 2.45 / 1.23, 2.22 / 2.02 (off / on). On a
+    face the model explains T is 1: the mode finder's fit the same step for step."""
+    truth = _target(face, 21, occluded=True)[2]
+    err = lambda run: float(np.abs(np.subtract(run.result.best.momo.shape, truth.momo.shape)).mean())   # noqa: E731
+    target = _target(face, 21, occluded=True)
+    on = _fit(face, target, mode_finder=True, iterations=0, mode_finder_sharpen=False)
+    off = _fit(face, target, mode_finder=True, iterations=0, mode_finder_sharpen=False, image_evidence=False)
+    assert err(on) < 0.7 * err(off), (err(on), err(off))
+    clean = _target(face, 22)
+    on = _fit(face, clean, mode_finder=True, iterations=100)
+    off = _fit(face, clean, mode_finder=True, iterations=100, image_evidence=False)
+    assert on.result.image_temperature == 1.0
+    assert on.rows == off.rows and on.best == off.best

@@ -343,6 +343,7 @@ def test_the_mode_finder_settles_a_state_along_the_exact_ridge_where_the_priors_
         assert system.terms.log_prior(q) > system.terms.log_prior(off)
         assert abs(exposure(q.environment_map.array).mean() - 1) < abs(exposure(off.environment_map.array).mean() - 1)
         vals = system.values(off)
-        state, v = settled(system, off, vals)
+        state, v, value = settled(system, off, vals, sum(vals))
+        assert value == sum(v)
         assert state is q or sum(v) > sum(vals)
         assert sum(v) >= sum(vals)

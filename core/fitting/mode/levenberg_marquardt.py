@@ -23,6 +23,9 @@ problem; the system linearises it. The search:
    the skin-tone built-in face the median shape error 0.094 → 0.072 mm, the worst 6.0 → 1.4 mm),
    kept if the posterior rises.
 
+Where the system has an ``objective(state, vals)`` (J at an image temperature T > 1:
+:mod:`.photo_system`) that is what every step must raise instead of the log posterior.
+
 It stops after ``max_iterations``, when no try of an iteration raises the posterior, or after
 ``STALL_ITERATIONS`` accepted steps in a row that each gain less than ``tolerance`` nats or needed
 a damping of ``STALL_DAMPING`` or more. Why the damping: where the photo is not the model's (a
@@ -86,12 +89,14 @@ class LevenbergMarquardt:
     def steps(self, state):
         """Generator of :class:`ModeStep` from ``state``; returns (the mode, its log values)."""
         system = self.system
+        objective = objective_of(system)
         vals = system.values(state)
+        value = objective(state, vals)
         q = system.with_appearance(state)
         if q is not None:
             qv = system.values(q)
-            if sum(qv) > sum(vals):
-                state, vals = q, qv
+            if objective(q, qv) > value:
+                state, vals, value = q, qv, objective(q, qv)
         damping, small = INITIAL_DAMPING, 0
         for it in range(1, self.max_iterations + 1):
             if not system.visible(state):      # the face is not in the image
@@ -107,10 +112,11 @@ class LevenbergMarquardt:
                 delta = -solve_spd(H + damping * np.diag(scale), g)
                 q = system.moved(lin, delta)
                 qv = system.values(q) if q is not None else None
-                if qv is not None and math.isfinite(sum(qv)) and sum(qv) > sum(vals):
-                    gain, used = sum(qv) - sum(vals), damping
-                    state, vals, accepted = q, qv, True
-                    state, vals = settled(system, state, vals)
+                qj = objective(q, qv) if qv is not None and math.isfinite(sum(qv)) else -math.inf
+                if qj > value:
+                    gain, used = qj - value, damping
+                    state, vals, value, accepted = q, qv, qj, True
+                    state, vals, value = settled(system, state, vals, value)
                     damping = max(damping / 3.0, 1e-9)
                     break
                 # a step that flipped outline pixels for the worse is tried again with those pinned;
@@ -124,15 +130,25 @@ class LevenbergMarquardt:
         return state, vals
 
 
-def settled(system, state, vals):
+def objective_of(system):
+    """What the search raises over ``system``: its ``objective(state, vals)`` where it has one
+    (e.g. J at an image temperature), else the log posterior, the sum of the log values."""
+    return getattr(system, "objective", None) or (lambda state, vals: sum(vals))
+
+
+def settled(system, state, vals, value):
     """``state`` moved where ``system.settled`` puts it (a move the image cannot see, e.g. along
-    the exact albedo–light ridge to where the priors are highest), kept if the posterior rises."""
+    the exact albedo–light ridge to where the priors are highest), kept if the objective (at
+    ``value``) rises; returns (state, vals, value)."""
     move = getattr(system, "settled", None)
     q = move(state) if move is not None else None
     if q is None:
-        return state, vals
+        return state, vals, value
     qv = system.values(q)
-    return (q, qv) if math.isfinite(sum(qv)) and sum(qv) > sum(vals) else (state, vals)
+    if not math.isfinite(sum(qv)):
+        return state, vals, value
+    qj = objective_of(system)(q, qv)
+    return (q, qv, qj) if qj > value else (state, vals, value)
 
 
 def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -159,4 +175,4 @@ def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["INITIAL_DAMPING", "MAX_TRIES", "STALL_ITERATIONS", "TOLERANCE", "LevenbergMarquardt", "ModeStep",
-           "solve_spd"]
+           "objective_of", "solve_spd"]

@@ -19,6 +19,12 @@ expression, colour and SH light. At a state:
   coefficient is kept within ±3 standard deviations (:func:`project`);
 * a step that flipped outline pixels for the worse (more than ``FLIP_COST`` nats each) pins
   those pixels' outline (a stiff well, ``BARRIER`` × the cost).
+
+At an image temperature T > 1 (:mod:`core.fitting.problem.image_evidence`) the objective is the
+image chain's J = landmarks + geometry prior + (image + appearance prior) / T: the pixels' rows,
+the silhouette's wells, the colour coefficients' prior rows and the light's exposure rows are
+scaled by 1/√T (so the flip costs are J's too). The closed-form appearance solves are unchanged:
+every row they see is scaled alike.
 """
 from __future__ import annotations
 
@@ -66,8 +72,9 @@ class PhotoSystem:
     the interface :class:`.levenberg_marquardt.LevenbergMarquardt` drives (its module docstring),
     and the parts a system of several photos is built of."""
 
-    def __init__(self, terms):
+    def __init__(self, terms, temperature: float = 1.0):
         self.terms = terms
+        self.temperature = float(temperature)
         setup = terms.setup
         self.renderer = setup.renderer
         self.target = np.asarray(setup.target, np.float64)[..., :3].reshape(-1, 3)
@@ -83,12 +90,21 @@ class PhotoSystem:
         t = self.terms
         return t.log_lm(p), t.log_prior(p), t.log_image(p)
 
+    def objective(self, p, vals) -> float:
+        """What the search raises: the log posterior at T = 1, else J (module docstring)."""
+        if self.temperature == 1.0:
+            return sum(vals)
+        return vals[0] + vals[1] + vals[2] / self.temperature \
+            + self.terms.log_appearance_prior(p) * (1.0 / self.temperature - 1.0)
+
     def parts(self, p, blocks, geometry=True):
         """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the
         geometry) landmarks, prior."""
         lin = linearise_pixels(self.renderer, p, blocks, geometry=geometry)
         d = lin.rgb - self.target[lin.pixels].T
         sigma = self.terms.image_evaluator.pixel_sigma((d * d).sum(0))         # IRLS: each pixel's σ
+        if self.temperature != 1.0:
+            sigma = sigma * np.sqrt(self.temperature)
         w = self.terms.image_evaluator.pixel_weights(lin.pixels)
         if w is None:
             r_pix = (d / sigma).reshape(-1)
@@ -112,16 +128,16 @@ class PhotoSystem:
         if exposure is not None:
             parts.append(exposure)
         idx = blocks.coefficients          # last: a system of several photos adds it once, jointly
-        scale = prior_scale(blocks, self.blendshapes)
+        scale = prior_scale(blocks, self.blendshapes, self.temperature)
         J_prior = np.zeros((idx.size, blocks.size))
         J_prior[np.arange(idx.size), idx] = scale
         parts.append((blocks.coefficient_values(p) * scale, J_prior))
         return lin, parts
 
-    def exposure_rows(self, p, blocks, columns=None):
+    def exposure_rows(self, p, blocks, columns=None, tempered=True):
         """The light's exposure prior as residual rows (r (4,), J (4, n)) over the blocks' columns
         (or the light's ``columns`` alone), None when the options leave it out
-        (:func:`core.render.exposure.exposure_residuals`)."""
+        (:func:`core.render.exposure.exposure_residuals`); scaled by 1/√T (``tempered``) as J has them."""
         if not self.terms.options.exposure_prior:
             return None
         L = p.environment_map.array
@@ -129,7 +145,10 @@ class PhotoSystem:
         rows = exposure_jacobian(len(L))
         J = np.zeros((len(rows), blocks.size if columns is None else columns))
         J[:, light] = rows
-        return exposure_residuals(L), J
+        r = exposure_residuals(L)
+        if tempered and self.temperature != 1.0:     # an appearance prior: J's / T
+            r, J = r / np.sqrt(self.temperature), J / np.sqrt(self.temperature)
+        return r, J
 
     @staticmethod
     def normal_equations(parts, columns=None):
@@ -144,7 +163,8 @@ class PhotoSystem:
         d = rgb - self.target[pixels].T
         v = ev.foreground((d * d).sum(0)) - ev.background[pixels]
         w = ev.pixel_weights(pixels)
-        return pixels, v if w is None else w * v
+        v = v if w is None else w * v
+        return pixels, v if self.temperature == 1.0 else v / self.temperature
 
     def bad_flips(self, before, after, barriers):
         """Add to ``barriers`` (flat pixel → cost) the pixels the step from ``before`` to ``after``
@@ -203,7 +223,8 @@ class PhotoSystem:
             d = c - self.target[target_pixels].T
             v = ev.foreground((d * d).sum(0)) - ev.background[target_pixels]
             w = ev.pixel_weights(target_pixels)
-            return v if w is None else w * v
+            v = v if w is None else w * v
+            return v if self.temperature == 1.0 else v / self.temperature
         d_in, d_out = delta(pi), delta(po)
         out, keep = d_out > 0, d_in >= 0
         e_star = np.where(out & keep, 1.0, np.where(~out & ~keep, -1.0, 0.0))
@@ -243,7 +264,7 @@ class PhotoSystem:
             sigma = sigma / np.sqrt(np.maximum(w, 1e-300))[:, None]
         r = (d / sigma).reshape(-1)
         J = basis.light_jacobian(1.0 / sigma[:, 0]).reshape(-1, 3 * len(L))
-        exposure = self.exposure_rows(p, blocks, 3 * len(L))
+        exposure = self.exposure_rows(p, blocks, 3 * len(L), tempered=False)   # with the untempered pixels
         H, g = self.normal_equations([(r, J)] + ([exposure] if exposure is not None else []))
         d_light = -solve_spd(H, g)
         if self.terms.options.physical_light and not is_physical(L + d_light.reshape(-1, 3)):
@@ -348,11 +369,14 @@ class PhotoSystem:
         return q
 
 
-def prior_scale(blocks, blendshapes: bool) -> np.ndarray:
-    """1/σ of each prior coefficient in layout order: 1 (N(0, 1)), blendshape weights 1/σ_b."""
+def prior_scale(blocks, blendshapes: bool, temperature: float = 1.0) -> np.ndarray:
+    """1/σ of each prior coefficient in layout order: 1 (N(0, 1)), blendshape weights 1/σ_b; the
+    colour's (an appearance prior) 1/√T at the image temperature T (module docstring)."""
     scale = np.ones(blocks.coefficients.size)
     if blendshapes:
         scale[blocks.n_shape:blocks.n_shape + blocks.n_expression] = 1.0 / BLENDSHAPE_PRIOR_SDEV
+    if temperature != 1.0:
+        scale[blocks.n_shape + blocks.n_expression:] = 1.0 / np.sqrt(temperature)
     return scale
 
 

@@ -9,7 +9,8 @@ The photos' normal equations are added into it (the identity's columns summed ov
 the prior enters once (identity) and per photo (expressions), coefficients on the box and pushed
 outwards are held. A moved state has every photo moved, each photo's SH light re-solved in
 closed form (the colour is shared: it stays in the joint step) and the coefficients kept in the
-box; the first closed-form appearance solve is each photo's light.
+box; the first closed-form appearance solve is each photo's light. At an image temperature T
+the objective is J, as for one photo (:mod:`.photo_system`): one T for every photo.
 """
 from __future__ import annotations
 
@@ -40,13 +41,21 @@ class PhotosSystem:
     """The least-squares system of several photos (module docstring) over the problem's terms
     (``values`` from :class:`core.fitting.problem.photos.SeveralPhotos`)."""
 
-    def __init__(self, problem):
+    def __init__(self, problem, temperature: float = 1.0):
         self.problem = problem
-        self.systems = [PhotoSystem(photo.terms) for photo in problem.photos]
+        self.temperature = float(temperature)
+        self.systems = [PhotoSystem(photo.terms, temperature) for photo in problem.photos]
 
     def values(self, state):
         p = self.problem
         return p.log_lm(state), p.log_prior(state), p.log_image(state)
+
+    def objective(self, state, vals) -> float:
+        """The log posterior at T = 1, else J (:meth:`.photo_system.PhotoSystem.objective`)."""
+        if self.temperature == 1.0:
+            return sum(vals)
+        return vals[0] + vals[1] + vals[2] / self.temperature \
+            + self.problem.log_appearance_prior(state) * (1.0 / self.temperature - 1.0)
 
     def with_appearance(self, state):
         return self._each(state, lambda f, q, b: f.project(q), [f.blocks(q) for f, q in zip(self.systems, state)])
@@ -114,8 +123,10 @@ class PhotosSystem:
         identity = np.concatenate([lin.shared["shape"], lin.shared["color"]])
         v = np.concatenate([np.asarray(lin.state[0].momo.shape, np.float64)[:len(lin.shared["shape"])],
                             np.asarray(lin.state[0].momo.color, np.float64)[:len(lin.shared["color"])]])
-        H[identity, identity] += 1.0
-        g[identity] += v
+        w = np.ones(identity.size)          # the colour's prior an appearance prior: J's / T
+        w[len(lin.shared["shape"]):] = 1.0 / self.temperature
+        H[identity, identity] += w
+        g[identity] += v * w
         idx, values, lower, upper = (np.concatenate(parts) for parts in zip(*boxes))
         idx, first = np.unique(idx, return_index=True)          # the identity's columns: once
         return held_at_bounds(H, g, idx, values[first], lower[first], upper[first])

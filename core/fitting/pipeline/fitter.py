@@ -58,20 +58,30 @@ SEGMENT_EVERY = 1000      # image-chain iterations (per photo) between segmentat
 
 @dataclass
 class Bests:
-    """The image chain's bests: by image likelihood and by posterior, with their values."""
+    """The image chain's bests: by image likelihood and by posterior, with their values; ``score``
+    the objective the best by posterior is chosen by (:class:`Objective`; its log posterior
+    where T is 1)."""
     image: object
     log_image: float
     posterior: object
     log_posterior: float
+    score: float
 
-    def offer(self, q, values, posterior=None):
-        """Keep ``q`` (log values (landmarks, prior, image); ``posterior`` the objective the chain's
-        best by posterior is chosen by, default their sum) where it is better."""
-        posterior = sum(values) if posterior is None else posterior
+    def offer(self, q, values, score=None):
+        """Keep ``q`` (log values (landmarks, prior, image); ``score`` its objective, default
+        their sum) where it is better."""
+        score = sum(values) if score is None else score
         if values[2] > self.log_image:
             self.image, self.log_image = q, values[2]
-        if posterior > self.log_posterior:
-            self.posterior, self.log_posterior = q, posterior
+        if score > self.score:
+            self.posterior, self.log_posterior, self.score = q, sum(values), score
+
+    @staticmethod
+    def of(problem, image, posterior, objective=None) -> "Bests":
+        """The bests ``image`` and ``posterior`` with their values under ``problem`` (and ``objective``)."""
+        v = _values(problem, posterior)
+        return Bests(image, problem.log_image(image), posterior, sum(v),
+                     sum(v) if objective is None else objective(posterior, v))
 
 
 @dataclass(frozen=True)
@@ -120,23 +130,23 @@ def fit_steps(setup):
     if o.mode_finder:
         state, judge = yield from coarse_to_fine(problem, problem.mode_starts(state, poses), stats)
     mode = state
-    state, values, bests, problem, temperature = yield from image_chain(problem, state, rng, stats)
+    state, values, bests, problem, objective = yield from image_chain(problem, state, rng, stats)
     candidates = [mode, bests.image, bests.posterior]
     if o.mode_finder and o.chain_iterations > 0:
         polished, polish_judge = yield from mode_search(problem, [bests.posterior], stats, "polish",
-                                                        (bests.image, bests.log_image))
+                                                        (bests.image, bests.log_image), temperature=objective.T)
         candidates.append(polished)
         if polish_judge.pixel_sdev < judge.pixel_sdev:
             judge = polish_judge
         if judge is problem:
-            bests.offer(polished, (problem.log_lm(polished), problem.log_prior(polished), problem.log_image(polished)))
+            v = _values(problem, polished)
+            bests.offer(polished, v, objective(polished, v))
     if judge is not problem:
         bests = sharpened_bests(problem, judge, candidates)
     if o.exposure_prior and (o.chain_iterations > 0 or o.mode_finder):   # along the albedo–light ridge the
         # image cannot choose: the priors do (after a fit; zero iterations leave the start as it is)
         image, post = (prior_best_on_ridge(problem, q)[0] for q in (bests.image, bests.posterior))
-        bests = Bests(image, problem.log_image(image), post,
-                      problem.log_lm(post) + problem.log_prior(post) + problem.log_image(post))
+        bests = Bests.of(problem, image, post)
     samples = []
     if o.samples > 0:
         samples, sample_stats = yield from sampling(problem, state, values, start, bests, rng)
@@ -144,7 +154,7 @@ def fit_steps(setup):
     segmentations = problem.segmented(bests.image).segmentations if o.segmentation else []
     return FitResult(bests.image, bests.posterior, bests.log_image, bests.log_posterior, stats, start,
                      problem.landmark_names, problem.landmark_notes, samples, problem.inconsistent(bests.image),
-                     segmentations, temperature)
+                     segmentations, objective.T)
 
 
 def segmented_with_light(problem, state, rng):
@@ -162,15 +172,14 @@ def sharpened_bests(problem, judge, candidates) -> Bests:
     (``judge``) prefers by image likelihood and by posterior, with their values at the fit's σ."""
     best = max(candidates, key=judge.log_image)
     best_post = max(candidates, key=lambda q: judge.log_lm(q) + judge.log_prior(q) + judge.log_image(q))
-    return Bests(best, problem.log_image(best), best_post,
-                 problem.log_lm(best_post) + problem.log_prior(best_post) + problem.log_image(best_post))
+    return Bests.of(problem, best, best_post)
 
 
 def image_chain(problem, p, rng, stats):
     """The image chain (landmarks → prior → image), ``options.chain_iterations`` per photo;
-    returns its last state, that state's log values, the chain's bests, the problem and the image
-    term's last temperature for the geometry (1 without ``options.image_evidence``; with it the
-    bests by posterior are by :class:`Objective`, their ``log_posterior`` the posterior's) (with
+    returns its last state, that state's log values, the chain's bests, the problem and the last
+    :class:`Objective` (its T 1 without ``options.image_evidence``; with it the bests by posterior
+    are by the objective, their ``log_posterior`` the posterior's) (with
     ``options.segmentation`` segmented again every ``SEGMENT_EVERY`` iterations per photo at the
     chain's best by posterior; the bests are then judged by the new likelihood)."""
     o = problem.options
@@ -179,7 +188,7 @@ def image_chain(problem, p, rng, stats):
     every = min(cadence) * len(problem) if cadence else max(total, 1)
     objective = Objective(problem, problem.evidence_temperature(p) if o.image_evidence else 1.0)
     cur = _values(problem, p)
-    bests = Bests(p, cur[2], p, objective(p, cur))
+    bests = Bests(p, cur[2], p, sum(cur), objective(p, cur))
     yield FitStep("init", 0, total, "init", True, cur[2], cur[0], cur[1], p, p, cur[2], stats)
     done = 0
     while done < total:
@@ -199,12 +208,9 @@ def image_chain(problem, p, rng, stats):
             if o.image_evidence:
                 objective = Objective(problem, problem.evidence_temperature(bests.posterior))
             cur = _values(problem, p)
-            image, post = bests.image, bests.posterior
-            bests = Bests(image, problem.log_image(image), post, objective(post, _values(problem, post)))
+            bests = Bests.of(problem, bests.image, bests.posterior, objective)
             bests.offer(p, cur, objective(p, cur))
-    if objective.T != 1.0:          # the best by J, with its log posterior
-        bests.log_posterior = sum(_values(problem, bests.posterior))
-    return p, cur, bests, problem, objective.T
+    return p, cur, bests, problem, objective
 
 
 def _values(problem, q):

@@ -50,30 +50,39 @@ def coarse_to_fine(problem, starts, stats):
     return (yield from mapped(mode_search(problem, [stage.up(mode)], stats), counted))
 
 
-def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpening=None):
-    """The mode finder from each start; returns (the mode of the highest log posterior, the
-    problem it was last searched with: ``problem``, or its sharpened form). Its steps are
-    FitSteps of phase ``phase`` ("mode" before the image chain, "polish" from the chain's best
-    after it), counted over all starts. Their ``best``: the best mode so far by posterior — or,
-    given ``image_best`` (state, log image), the better of the two by image likelihood (the fit's
-    best as the chain counts it)."""
+def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpening=None, temperature=None):
+    """The mode finder from each start; returns (the mode of the highest objective, the problem
+    it was last searched with: ``problem``, or its sharpened form). The objective: the log
+    posterior, or with ``options.image_evidence`` the image chain's J at the image temperature
+    ``temperature`` (:class:`core.fitting.pipeline.fitter.Objective`; by default the problem's
+    estimate at the first start, :mod:`core.fitting.problem.image_evidence`) — where it is 1, as
+    on a face the model explains, the two are one. Its steps are FitSteps of phase ``phase``
+    ("mode" before the image chain, "polish" from the chain's best after it), counted over all
+    starts. Their ``best``: the best mode so far by the objective — or, given ``image_best``
+    (state, log image), the better of the two by image likelihood (the fit's best as the chain
+    counts it)."""
     o = problem.options
     n = o.mode_finder_iterations
-    finder = LevenbergMarquardt(problem.least_squares(), n)
+    if temperature is None:
+        temperature = problem.evidence_temperature(starts[0]) if o.image_evidence and starts else 1.0
+    system = problem.least_squares(temperature)
+    finder = LevenbergMarquardt(system, n)
     best, best_val, best_image = None, -math.inf, -math.inf
     key = f"mode:{phase}"
 
     def fit_step(step, first):
         count_acceptance(stats, key, step.accepted)
-        shown = (step.params, step.log_image) if step.log_posterior > best_val else (best, best_image)
+        value = system.objective(step.params, (step.log_landmarks, step.log_prior, step.log_image))
+        shown = (step.params, step.log_image) if value > best_val else (best, best_image)
         if image_best is not None and image_best[1] >= shown[1]:
             shown = image_best
         return FitStep(phase, first + step.iteration, len(starts) * n, key, step.accepted, step.log_image,
                        step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
     for k, start in enumerate(starts):
         mode, vals = yield from mapped(finder.steps(start), lambda step, first=k * n: fit_step(step, first))
-        if sum(vals) > best_val:
-            best, best_val, best_image = mode, sum(vals), vals[2]
+        value = system.objective(mode, vals)
+        if value > best_val:
+            best, best_val, best_image = mode, value, vals[2]
     if (o.mode_finder_sharpen if sharpening is None else sharpening) and best is not None:
         return (yield from sharpen(problem, best, stats, key, phase))
     return best, problem

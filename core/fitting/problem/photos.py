@@ -167,8 +167,9 @@ class OnePhoto:
         out = out[:o.mode_finder_starts]
         return [q for k, q in enumerate(out) if q not in out[:k]]      # the landmark chain may not have moved
 
-    def least_squares(self) -> PhotoSystem:
-        return PhotoSystem(self.terms)
+    def least_squares(self, temperature: float = 1.0) -> PhotoSystem:
+        """The mode finder's system (:mod:`core.fitting.mode.photo_system`), its image term at ``temperature``."""
+        return PhotoSystem(self.terms, temperature)
 
     def chain_proposal(self, with_solver: bool = True):
         """The image chain's proposal (the reference's standard mixture; the light solver with
@@ -375,8 +376,9 @@ class SeveralPhotos:
     def mode_starts(state, pose_states):
         return [state]
 
-    def least_squares(self) -> PhotosSystem:
-        return PhotosSystem(self)
+    def least_squares(self, temperature: float = 1.0) -> PhotosSystem:
+        """The mode finder's system of every photo (:mod:`core.fitting.mode.photos_system`) at ``temperature``."""
+        return PhotosSystem(self, temperature)
 
     def chain_proposal(self, with_solver: bool = True):
         """A photo chosen uniformly and its own proposal drawn on its state; a move of the identity
