@@ -319,7 +319,8 @@ class PRTRenderer(MoMoRenderer):
             rgb = shade(params, frag)
         else:
             L = light_in_model_frame(params, frag.transfer.shape[0])
-            rgb = apply_color_transform(params.color_transform, frag.albedo * (L.T @ frag.transfer))
+            rgb = apply_color_transform(params.color_transform,         # einsum: the same bits whatever
+                                        frag.albedo * np.einsum("kc,kn->cn", L, frag.transfer))   # BLAS's threads
         return frag.visibility.pixels, rgb
 
     def vertex_radiance(self, params: RenderParameter) -> np.ndarray:

@@ -112,12 +112,14 @@ def basis_rows(normal_rows, n_coeffs: int = 9) -> np.ndarray:
 
 
 def lambert_irradiance_rows(normal_rows, coefficients) -> np.ndarray:
-    """Σ_{i<min(n,9)} k_i Y_i(n) L_{i,c} for unit normals (3, K) → (3, K)."""
+    """Σ_{i<min(n,9)} k_i Y_i(n) L_{i,c} for unit normals (3, K) → (3, K). An einsum, not a
+    matrix product: BLAS rounds a (3, 9) × (9, K) product differently with its thread count, and
+    the fit's pixels must be the same bits whatever it is."""
     L = np.asarray(coefficients, np.float64).reshape(-1, 3)
     n = min(len(L), 9)
     if n == 0:
         return np.zeros((3, normal_rows.shape[1]))
-    return (LAMBERT_KERNEL[:n, None] * L[:n]).T @ basis_rows(normal_rows, n)
+    return np.einsum("ic,ik->ck", LAMBERT_KERNEL[:n, None] * L[:n], basis_rows(normal_rows, n))
 
 
 def lambert_shading(normals, albedo, coefficients) -> np.ndarray:

@@ -1,7 +1,8 @@
 """The digest of a short fit, run in the checkout given as argv[1] (its own cli.py bootstrap): a
 sha256 over fit.rps's document and the trace rows. argv[2]: "reference" (the checkout's defaults,
 for commits before the mode finder existed), "off" (mode_finder=False), "on" (the mode finder
-with its sharpening). Written for every layout of the package since the mode finder's commit:
+with its sharpening); argv[3] (optional) "blas-shading": the SH shading summed by BLAS's matrix
+product, as before it was an einsum (the earlier commits' order of the sums). Written for every layout of the package since the mode finder's commit:
 modules are looked up at their current place first, then at their earlier one; terms added
 since (the exposure prior) are left out, the built-in face is the earlier one (its colour
 model before the skin tones) and its target's colour drawn as before (not bounded)."""
@@ -23,6 +24,15 @@ def module(*names):
 
 runpy.run_path(sys.argv[1] + "/cli.py")["load_package"]()
 import numpy as np  # noqa: E402
+
+if sys.argv[3:] == ["blas-shading"]:
+    sh = module("momo_prt.core.render.sh")
+
+    def blas_rows(normal_rows, coefficients):
+        L = np.asarray(coefficients, np.float64).reshape(-1, 3)
+        n = min(len(L), 9)
+        return (sh.LAMBERT_KERNEL[:n, None] * L[:n]).T @ sh.basis_rows(normal_rows, n)
+    sh.lambert_irradiance_rows = blas_rows
 
 synthesize = module("momo_prt.core.synthetic", "momo_prt.core.model.synthetic").synthesize
 calibration_targets = module("momo_prt.core.uncertainty.posterior").calibration_targets

@@ -11,6 +11,9 @@ BLAS threads; ``fit_digest.py`` runs the fit in each tree).
   what it was since. (Before it the sums
   ran in another order: the same fits to rounding, and where rounding decides a step, another
   path to the same quality — bench/mode_finder.py, docs/results.md.)
+
+Since the SH shading is an einsum (BLAS's product rounds with its thread count) this tree is run
+with the shading summed as those commits did (``blas-shading``): everything else the same bits.
 """
 from __future__ import annotations
 
@@ -44,8 +47,9 @@ def trees(repo, tmp_path_factory):
     return tree
 
 
-def digest(tree, flag):
-    r = subprocess.run([sys.executable, str(SCRIPT), str(tree), flag], capture_output=True, text=True, timeout=600)
+def digest(tree, flag, *more):
+    r = subprocess.run([sys.executable, str(SCRIPT), str(tree), flag, *more], capture_output=True, text=True,
+                       timeout=600)
     assert r.returncode == 0, r.stderr
     out = r.stdout.strip()
     assert len(out) == 64, out
@@ -58,4 +62,4 @@ def digest(tree, flag):
                                                   ("6646984", "on", "on")],
                          ids=["before-the-mode-finder", "one-pipeline-mode-finder-off", "mode-finder-on-blas"])
 def test_one_photo_gives_the_same_fit_as_before(repo, trees, commit, theirs, ours):
-    assert digest(repo, ours) == digest(trees(commit), theirs)
+    assert digest(repo, ours, "blas-shading") == digest(trees(commit), theirs)

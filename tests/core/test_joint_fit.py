@@ -174,14 +174,19 @@ def test_a_photo_explained_closely_is_sharpened_one_with_noise_is_not(face):
 
 
 def test_the_mode_finders_auto_is_decided_by_the_options_for_one_photo_and_several(face):
-    """None (auto): on for several photos, off for one — where every way in gets its options
-    (FitOptions.resolved, through the problem); a value given is kept; the chain's default length
-    follows (2,000 after the mode finder, 10,000 without)."""
+    """None (auto): on with the image evidence (the default) and for several photos, off for one
+    photo with every pixel independent — where every way in gets its options (FitOptions.resolved,
+    through the problem); a value given is kept; the chain's default length follows (2,000 after
+    the mode finder, 10,000 without)."""
     from momo_prt.core.fitting.problem.photos import problem_of
     assert FitOptions().mode_finder is None
-    assert FitOptions().resolved(1).mode_finder is False and FitOptions().resolved(2).mode_finder is True
+    assert FitOptions().resolved(1).mode_finder is True and FitOptions().resolved(2).mode_finder is True
+    independent = FitOptions(image_evidence=False)
+    assert independent.resolved(1).mode_finder is False and independent.resolved(2).mode_finder is True
     assert FitOptions(mode_finder=False).resolved(3).mode_finder is False
     assert FitOptions(mode_finder=True).resolved(1).mode_finder is True
     setups, _, _ = views(face, 0, FitOptions(n_shape=8, n_color=8))
     assert problem_of(setups).options.mode_finder is True and problem_of(setups).options.chain_iterations == 2000
+    assert problem_of(setups[0]).options.mode_finder is True and problem_of(setups[:1]).options.chain_iterations == 2000
+    setups, _, _ = views(face, 0, independent)
     assert problem_of(setups[0]).options.mode_finder is False and problem_of(setups[:1]).options.chain_iterations == 10000

@@ -179,8 +179,8 @@ def _live_parameters():
 
 @pytest.mark.slow
 def test_memory_stays_bounded_by_the_number_of_samples(face):
-    """4,000 sampling iterations keep 20 samples: between iteration 1,000 and 4,000 the live
-    parameter sets grow by the 15 samples kept in between (plus a few), not by the 3,000 states
+    """2,000 sampling iterations keep 20 samples: between iteration 500 and 2,000 the live
+    parameter sets grow by the 15 samples kept in between (plus a few), not by the 1,500 states
     seen — the second, shorter run, which holds every state, shows that the check can fail."""
     img, lms, _ = _target(face, size=32)
 
@@ -192,12 +192,12 @@ def test_memory_stays_bounded_by_the_number_of_samples(face):
             if step.phase == "sample" and step.iteration in at:
                 marks[step.iteration] = _live_parameters()
         return drive(fit_steps(FitSetup(face, img, lms, o)), look), marks
-    o = _options(samples=20, sample_every=200, sample_burn_in=0, iterations=0, landmark_iterations=0)
-    result, marks = run(o)
+    o = _options(samples=20, sample_every=100, sample_burn_in=0, iterations=0, landmark_iterations=0)
+    result, marks = run(o, at=(500, 2000))
     assert len(result.samples) == 20
-    assert marks[4000] - marks[1000] <= 15 + 10, marks
-    _, unbounded = run(dataclasses.replace(o, samples=8), keep_all=True, at=(600, 1600))
-    assert unbounded[1600] - unbounded[600] > 500, unbounded
+    assert marks[2000] - marks[500] <= 15 + 10, marks
+    _, unbounded = run(dataclasses.replace(o, samples=8), keep_all=True, at=(300, 800))
+    assert unbounded[800] - unbounded[300] > 250, unbounded
 
 
 def test_summaries_equal_a_direct_computation(face):

@@ -109,8 +109,9 @@ class FitOptions:
     mode_finder: bool | None = _opt(None, "Mode finder",
                                     "before the image chain, search the posterior's mode by Levenberg–Marquardt on "
                                     "the fit's own objective (analytic Jacobians), and polish the chain's best after "
-                                    "it; off: the reference's chain alone; none (auto): on for several photos, off "
-                                    "for one", optional=True)
+                                    "it; off: the reference's chain alone; none (auto): on where the image evidence "
+                                    "is (a photo's pixels then hold the geometry only as far as the model explains "
+                                    "them) and for several photos, off otherwise", optional=True)
     mode_finder_iterations: int = _opt(40, "Mode-finder iterations",
                                        "at most this many Levenberg–Marquardt iterations per start", minimum=1,
                                        maximum=1000)
@@ -169,12 +170,13 @@ class FitOptions:
 
     def resolved(self, photos: int) -> "FitOptions":
         """The options a fit of ``photos`` photos runs with — the one place where what "auto"
-        means is decided: the mode finder (``mode_finder`` None) on for several photos, off for
-        one (the reference's chain; on real photos today's mode finder does not help one photo:
-        docs/results.md)."""
+        means is decided: the mode finder (``mode_finder`` None) on with ``image_evidence`` and
+        for several photos; off for one photo with every pixel independent (the reference's chain:
+        the mode of that likelihood is not the person on a real photo). Measured on real photos,
+        the likeness set and in model: docs/results.md, "The mode finder on the image's evidence"."""
         if self.mode_finder is not None:
             return self
-        return dataclasses.replace(self, mode_finder=photos > 1)
+        return dataclasses.replace(self, mode_finder=photos > 1 or self.image_evidence)
 
 
 @dataclass(frozen=True)
