@@ -129,7 +129,7 @@ def test_a_joint_fit_of_three_photos_gives_one_face_and_a_camera_per_photo(synth
     obj = bpy.context.active_object
     s = bpy.context.scene.momo_prt
     s.fit_shape_components, s.fit_color_components = 8, 8
-    assert s.fit_mode_finder == "AUTO"          # on for several photos (FitOptions.resolved)
+    assert s.fit_mode_finder == "AUTO"          # on with the image evidence and for several photos (FitOptions.resolved)
     s.fit_mode_finder_iterations = 3
     s.fit_samples, s.fit_sample_every, s.fit_sample_burn_in = 4, 2, 10
     for image, lms in paths[1:]:
