@@ -411,9 +411,11 @@ def test_the_default_temperature_covers_held_out_targets_about_as_often_as_nomin
     (0.954), in [0.85, 1.0]. The fits run two at a time. Measured: 0.938 (per fit 0.47–1.0; in the model frame 0.928); started with
     ``OPENBLAS_NUM_THREADS=1`` the chains take other paths: 0.937 (0.77–1.0; model frame
     0.868). A few fits end off along the perspective ridge (docs/results.md). The raw
-    likelihood, same targets, covers far less (0.01–0.02) — the check can fail."""
+    likelihood, same targets, covers far less (0.01–0.02) — the check can fail. The chain alone, as
+    the calibration was chosen (after the mode finder, which reaches these in-model targets' truth
+    to 0.1 mm, even the raw likelihood's samples cover it: 0.97)."""
     o = FitOptions(iterations=1000, landmark_iterations=300, n_shape=10, n_color=10, n_expression=0, seed=1,
-                   samples=100, sample_every=20)
+                   samples=100, sample_every=20, mode_finder=False)
     assert o.sample_effective_pixels == 8.0 and o.sample_burn_in == 2000
     raw_options = dataclasses.replace(o, sample_effective_pixels=None)
     targets = un.calibration_targets(face, 12, 200)
