@@ -48,6 +48,10 @@ class MOMO_PRT_PG_object(bpy.types.PropertyGroup):
     fit_iterations: IntProperty(name="Iterations", description="Image-chain iterations of the last fit")
     fit_log_likelihood: FloatProperty(name="Log-likelihood", description="Best image log-likelihood of the last fit")
     fit_image_error: FloatProperty(name="Image error", description="Mean RGB distance over the face pixels")
+    fit_image_temperature: FloatProperty(name="Image temperature", default=0.0,
+                                         description="How much the last fit tempered the photo's pixels for the "
+                                                     "geometry (1: every pixel counted, the model explains the "
+                                                     "photo; thousands on a real photo); 0: not known (cancelled)")
     fit_occluded: FloatProperty(name="Occluded", default=-1.0,
                                 description="Share of the fitted face's pixels the last fit's occlusion segmentation "
                                             "called non-face (hair, glasses, a hand); −1: fitted without it")
@@ -221,7 +225,7 @@ def fit_option_properties(prefix: str = "", skip_save: bool = False) -> dict:
     return props
 
 
-SWITCH_ITEMS = [("AUTO", "Auto", "As the fit decides for the number of photos"), ("ON", "On", ""), ("OFF", "Off", "")]
+SWITCH_ITEMS = [("AUTO", "Auto", "As the fit decides from the other options and the number of photos"), ("ON", "On", ""), ("OFF", "Off", "")]
 
 
 def switch_value(v) -> str:

@@ -196,6 +196,7 @@ class MOMO_PRT_OT_fit(JobOperator, bpy.types.Operator):
         p.fit_occluded = self._write_segmentation(problem.photos[k], params, c["images"][k])
         renderer = setup.view_renderer
         p.fit_image_error = avg_image_error(renderer.render(params), setup.target)
+        p.fit_image_temperature = float(state.get("image_temperature") or 0.0)    # none in a cancelled fit's state
         p.fit_landmark_error = landmark_error(renderer, params, setup.landmarks) or 0.0
 
     @staticmethod

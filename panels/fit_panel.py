@@ -58,6 +58,9 @@ class MOMO_PRT_PT_fit(SidebarPanel, bpy.types.Panel):
             box.label(text="Last fit", icon="CHECKMARK")
             box.label(text=f"{p.fit_iterations} iterations · log-likelihood {p.fit_log_likelihood:.0f}")
             box.label(text=f"image error {p.fit_image_error:.4f} · landmarks {p.fit_landmark_error:.2f} px")
+            if p.fit_image_temperature > 0:
+                box.label(text=f"image temperature {p.fit_image_temperature:,.0f}"
+                               + (" · every pixel counted" if p.fit_image_temperature == 1 else ""))
             if p.fit_photos:
                 row = box.row(align=True)
                 row.label(text="View")

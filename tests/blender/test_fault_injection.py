@@ -134,7 +134,8 @@ def test_a_fit_killed_or_interrupted_at_each_rename_keeps_the_finished_one(repo,
     interrupted, and put beside the finished fit, which stays."""
     out = tmp_path / "fit"
     args = ["fit", inputs["face"], "--image", inputs["photo"], "--landmarks", inputs["landmarks"], "--out", out,
-            "--iterations", "60", "--landmark-iterations", "20", "--shape-components", "5", "--color-components", "5"]
+            "--iterations", "60", "--landmark-iterations", "20", "--shape-components", "5", "--color-components", "5",
+            "--no-mode-finder"]          # the renames are what is tested: the chain alone, at each kill
     assert _run(repo, args).returncode == 0
     first = _complete_set(out)
     fit = (out / "fit.rps").read_bytes()

@@ -226,7 +226,7 @@ def test_a_kill_at_any_moment_leaves_a_complete_set_and_ctrl_c_keeps_the_finishe
     out = tmp_path / "fit"
     cmd = [sys.executable, str(repo / "cli.py"), "fit", synthetic_low["face"], "--image", str(tmp_path / "t.png"),
            "--landmarks", str(tmp_path / "t.tlms"), "--out", str(out), "--landmark-iterations", "50",
-           "--shape-components", "8", "--color-components", "8"]
+           "--shape-components", "8", "--color-components", "8", "--no-mode-finder"]     # (the kills are tested)
     assert subprocess.run(cmd + ["--iterations", "200"], capture_output=True).returncode == 0
 
     def check():

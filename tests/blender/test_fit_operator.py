@@ -40,6 +40,7 @@ def test_fit_operator_updates_face_camera_world_and_stores_the_result(synthetic_
     p = obj.momo_prt
     fitted = from_json(json.loads(p.fit_rps))
     assert p.fit_iterations == 300 and p.fit_landmark_error < 3.0 and p.fit_image_error < 0.1
+    assert p.fit_image_temperature >= 1.0          # the fit's own (FitResult.image_temperature); 0 only when cancelled
     assert abs(fitted.pose.yaw - truth.pose.yaw) < 0.15
     assert [c.value for c in p.shape][:8] == pytest.approx(list(fitted.momo.shape), abs=1e-6)
     model = read_model(synthetic_low["face"])

@@ -37,20 +37,17 @@ def _target(model_path, folder, yaw=0.25, name="t"):
 
 
 CASES = {
-    # only the run length and seed given: every other option is each side's default
-    "defaults": {"iterations": 150, "landmark_iterations": 60, "seed": 3},
+    # only the run lengths and seed given: every other option is each side's default (the mode
+    # finder's auto: on, as for any photo fitted with the image evidence)
+    "defaults": {"iterations": 150, "landmark_iterations": 60, "seed": 3, "mode_finder_iterations": 10},
     # every kind of option given explicitly, incl. switches turned off and the reference deviations
     "explicit": {"iterations": 120, "landmark_iterations": 40, "seed": 7, "n_shape": 5, "n_color": 4,
                  "pixel_sdev": 0.05, "lm_sdev": 3.0, "adapt_distance": False, "with_focal_length": False,
                  "robust_light": 0.2, "reference_bugs": True},
-    # the mode finder before and after the chain (deterministic: the same fit everywhere too)
-    "mode_finder": {"iterations": 100, "landmark_iterations": 40, "seed": 5, "mode_finder": True,
-                    "mode_finder_iterations": 15},
 }
 
 
-@pytest.mark.parametrize("case", [c if c == "defaults" else pytest.param(c, marks=[pytest.mark.slow] + (
-    [pytest.mark.lane_b] if c == "mode_finder" else [])) for c in sorted(CASES)])    # (lane_b: testing.md)
+@pytest.mark.parametrize("case", [c if c == "defaults" else pytest.param(c, marks=pytest.mark.slow) for c in sorted(CASES)])
 def test_cli_operator_and_core_write_the_same_fit(case, cli, synthetic_low, tmp_path, numbers_of):
     """Each way in runs in a fresh process (as users run them)."""
     import subprocess

@@ -147,7 +147,8 @@ def test_a_4000x3000_photo_is_fitted_on_a_crop_and_overlays_the_whole_photo(phot
     assert r.returncode == 0, r.stderr
     out = tmp_path / "fit"
     r = cli("fit", synthetic_low["face"], "--image", path, "--landmarks", lms, "--out", out, "--iterations", "200",
-            "--landmark-iterations", "500", "--shape-components", "8", "--color-components", "8")
+            "--landmark-iterations", "500", "--shape-components", "8", "--color-components", "8",
+            "--mode-finder-iterations", "5")
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
     crop = summary["crop"]
@@ -185,7 +186,7 @@ def test_in_blender_the_fit_of_a_large_photo_sets_the_full_size_camera(photo, sy
     bpy.ops.momo_prt.detect_landmarks()
     detected = {l.name: l.point for l in photo_landmarks.read(scene)}
     bpy.context.view_layer.objects.active = face
-    assert bpy.ops.momo_prt.fit(iterations=100) == {"FINISHED"}
+    assert bpy.ops.momo_prt.fit(iterations=100, mode_finder_iterations=5) == {"FINISHED"}
     fitted = from_json(json.loads(face.momo_prt.fit_rps))
     assert (fitted.image_size.width, fitted.image_size.height) == (2000, 1500)
     assert (scene.render.resolution_x, scene.render.resolution_y) == (2000, 1500)

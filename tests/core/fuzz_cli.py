@@ -92,7 +92,7 @@ with open(photo, "wb") as f:
 write_tlms(landmarks, lms)
 write_rps(params, truth)
 fit_args = ["fit", model, "--iterations", "3", "--landmark-iterations", "3", "--shape-components", "4",
-            "--color-components", "4"]
+            "--color-components", "4", "--mode-finder-iterations", "2"]
 fit_out = os.path.join(box, "fit")
 rc, err = run(fit_args + ["--image", photo, "--landmarks", landmarks, "--out", fit_out])
 assert rc == 0, err

@@ -152,6 +152,16 @@ def test_what_the_model_cannot_render_tempers_the_geometrys_moves_alone(face):
     geometry = ["shape", "rotation-yaw", "rotation-pitch", "distance"]
     assert rate(on, geometry) > 1.4 * rate(off, geometry), (rate(on, geometry), rate(off, geometry))
     assert on.summary()["image_temperature"] == round(on.result.image_temperature, 1)
+    from momo_prt.core.fitting.problem.options import FitOptions
+    from momo_prt.core.fitting.problem.setup import FitSetup
+    from momo_prt.core.fitting.running.progress import fit_progress
+    steps = fit_progress(FitSetup(face, target[0], target[1], FitOptions(
+        iterations=400, landmark_iterations=100, n_shape=10, n_color=10, n_expression=0, seed=3, mode_finder=False)))
+    try:
+        while True:
+            next(steps)
+    except StopIteration as end:          # what the operator and the worker show (the Fit panel's "Last fit")
+        assert end.value["image_temperature"] == on.result.image_temperature
 
 
 def test_the_mode_finders_system_at_a_temperature_is_the_chains_objective(face):

@@ -94,7 +94,7 @@ def test_a_fit_of_a_large_photo_gives_parameters_for_the_whole_photo(model):
     img[img[..., 3] == 0, :3] = 0.4
     img[..., 3] = 1
     lms = r.render_landmarks(truth)
-    setup = FitSetup(model, img, lms, FitOptions(iterations=200, landmark_iterations=300, seed=1))
+    setup = FitSetup(model, img, lms, FitOptions(iterations=200, landmark_iterations=300, seed=1, mode_finder_iterations=5))
     best = run_fit(setup).best
     photo_best = setup.to_photo(best)
     assert (photo_best.image_size.width, photo_best.image_size.height) == (1600, 1200)

@@ -173,7 +173,8 @@ def test_the_fit_keeps_its_light_physical_and_the_prior_refuses_any_other(vignet
     from momo_prt.core.fitting.running.run import run_fit
     face, r, truth, img = vignetted
     lms = [lm for lm in r.render_landmarks(truth, occlusion=True) if lm.visible]
-    o = FitOptions(iterations=300, landmark_iterations=100, n_shape=8, n_color=8, n_expression=0, seed=1)
+    o = FitOptions(iterations=300, landmark_iterations=100, n_shape=8, n_color=8, n_expression=0, seed=1,
+                   mode_finder=False)
     assert o.physical_light
     for options in (o, dataclasses.replace(o, mode_finder=True, mode_finder_iterations=4, mode_finder_starts=1)):
         res = run_fit(FitSetup(face, img, lms, options))

@@ -164,7 +164,7 @@ def step_fit_start():
     bpy.context.scene.momo_prt.fit_segmentation = True        # Fit › Options › Occlusion segmentation
     with override():
         select_only_the_face()
-        result["fit_invoke"] = sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT", iterations=300))
+        result["fit_invoke"] = sorted(bpy.ops.momo_prt.fit("INVOKE_DEFAULT", iterations=300, mode_finder_iterations=8))
 
 
 def step_fit_wait():

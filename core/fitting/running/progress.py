@@ -78,7 +78,7 @@ class _ImageError:
 def fit_progress(setup, error_seconds: float = 0.5):
     """The fit of ``setup`` (a FitSetup, several, or a problem) as job steps (see the module);
     returns the final state, whose ``best`` is the fit's result (best by image likelihood) with
-    its image error; with samples ``samples`` (per sample a list of V4 RPS documents, one per
+    its image error and ``image_temperature`` (:mod:`core.fitting.problem.image_evidence`); with samples ``samples`` (per sample a list of V4 RPS documents, one per
     photo); for several photos ``inconsistent`` (photos, from 0, the identity cannot explain)."""
     problem = problem_of(setup)
     errors = [_ImageError(s, error_seconds) for s in problem.setups]
@@ -96,6 +96,7 @@ def fit_progress(setup, error_seconds: float = 0.5):
                 lambda: state(step, step.best))
     result = yield from mapped(FitRun(problem).steps(), job_step)
     final = state(last[0], result.best, force=True)
+    final["image_temperature"] = float(result.image_temperature)
     if result.samples:       # posterior samples: small (coefficients, pose, light)
         final["samples"] = [[to_json(q) for q in problem.photo_states(s.params)] for s in result.samples]
     if len(problem) > 1:
