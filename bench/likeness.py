@@ -2,7 +2,7 @@
 different people?
 
     .venv/bin/python bench/likeness.py [MODEL.h5] [--people 5] [--fitted-modes 20] [--iterations 2000]
-                                       [--variants chain,chain-outline,mode,landmarks] [--exact-landmarks]
+                                       [--variants chain,chain-outline,mode,landmarks,joint] [--exact-landmarks]
                                        (a variant ending in -evidence-off: --no-image-evidence)
                                        [--dense-lm-sdev PX] [--no-expressions] [--json out.json]
                                        [--figure likeness.png]
@@ -19,7 +19,9 @@ Landmarks are *detected* on each render, as on a photo. Each render is fitted al
 defaults but for the components: ``--fitted-modes`` identity modes, the colour model's, every
 blendshape). Variants: ``chain`` (the chain alone, the face's outline sliding), ``chain-outline``
 (without the outline, ``contour=False``), ``mode`` (with the mode finder), ``landmarks`` (the landmark
-stage alone: no image term). ``--no-expressions``: the renders without blendshapes, fitted without
+stage alone: no image term), ``joint`` (each person's three renders fitted together, the defaults:
+the mode finder on; reported also: how many photos' landmark error is no worse, within 0.05 px, than
+their single fit's in each other variant run). ``--no-expressions``: the renders without blendshapes, fitted without
 expressions (what the expressions cost the likeness). ``--exact-landmarks``: the truth's landmarks
 (the same names as detected, placed by the renderer) instead of the detector's — what the detector
 costs the likeness.
@@ -134,6 +136,7 @@ def main():
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.fitting.running.run import run_fit
+    from momo_prt.core.fitting.problem.metrics import landmark_error
     model = read_model(a.model)
     photo = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")
     background = [np.asarray(photo.crop(box).resize((768, 768)), np.float64) / 255 for box in BACKGROUNDS]
@@ -151,16 +154,38 @@ def main():
                        image_evidence=not variant.endswith("-evidence-off"),
                        n_expression=0 if a.no_expressions else None,
                        **({} if a.dense_lm_sdev is None else {"dense_lm_sdev": a.dense_lm_sdev}))
-        fits, seconds, errors, coefficients = [], [], [], []
+        fits, seconds, errors, coefficients, lm_errors = [], [], [], [], []
+        if variant == "joint":          # each person's three renders fitted together (the defaults' mode finder)
+            o = FitOptions(iterations=a.iterations, n_shape=a.fitted_modes, n_color=model.color.rank, seed=1,
+                           n_expression=0 if a.no_expressions else None)
+            fitted = {}
+            for person in sorted(set(who.tolist())):
+                ks = [k for k in range(len(renders)) if who[k] == person]
+                setups = [FitSetup(model, renders[k][1], renders[k][3], o) for k in ks]
+                t = time.perf_counter()
+                states = run_fit(setups).best
+                took = (time.perf_counter() - t) / len(ks)
+                for k, st, setup in zip(ks, states, setups):
+                    fitted[k] = (st, setup, took)
+            jobs = [fitted[k] for k in range(len(renders))]
+        else:
+            jobs = None
         for k, (person, target, shape, lms) in enumerate(renders):
             t = time.perf_counter()
-            best = run_fit(FitSetup(model, target, lms, o)).best
-            seconds.append(time.perf_counter() - t)
+            if jobs is None:
+                setup = FitSetup(model, target, lms, o)
+                best = run_fit(setup).best
+                seconds.append(time.perf_counter() - t)
+            else:
+                best, setup, took = jobs[k]
+                seconds.append(took)
             fits.append(model.instance(best.momo.shape, None).points[:n_face])
             coefficients.append([round(float(c), 4) for c in best.momo.shape])
             errors.append(float(np.linalg.norm(fits[-1] - truth[k], axis=1).mean()))
+            lm_errors.append(landmark_error(setup.renderer, best, setup.landmarks))
             print(json.dumps({"variant": variant, "render": k, "person": int(person), "shape_error": round(errors[-1], 3),
-                              "seconds": round(seconds[-1], 1)}), flush=True)
+                              "landmark_error_px": round(lm_errors[-1], 2), "seconds": round(seconds[-1], 1)}),
+                  flush=True)
         F = np.stack(fits)
         D = np.array([[float(np.linalg.norm(F[i] - F[j], axis=1).mean()) for j in range(len(F))] for i in range(len(F))])
         same = nearest_same(D, who)
@@ -185,10 +210,16 @@ def main():
                             "median_coefficient_slope": round(float(np.median(slope)), 2),
                             "median_coefficient_correlation": round(float(np.median(corr)), 2),
                             "size_ratio_to_truth": [round(float(np.percentile(size, q)), 3) for q in (10, 50, 90)],
-                            "median_seconds": round(float(np.median(seconds)), 1), "distances": D.round(3).tolist(),
+                            "median_seconds": round(float(np.median(seconds)), 1),
+                            "median_landmark_error_px": round(float(np.median(lm_errors)), 2),
+                            "landmark_errors_px": [round(e, 2) for e in lm_errors], "distances": D.round(3).tolist(),
                             "coefficients": coefficients}
         print(json.dumps({k: v for k, v in results[variant].items() if k not in ("distances", "coefficients")}),
               flush=True)
+    if "joint" in results:           # each photo's landmark error against its own single fit's
+        for single in (v for v in results if v != "joint"):
+            pairs = zip(results["joint"]["landmark_errors_px"], results[single]["landmark_errors_px"])
+            results["joint"][f"photos_no_worse_than_{single}"] = f"{sum(j <= s + 0.05 for j, s in pairs)} of {len(renders)}"
     T = np.stack(truth)
     DT = np.array([[float(np.linalg.norm(T[i] - T[j], axis=1).mean()) for j in range(len(T))] for i in range(len(T))])
     chance = 2 / (len(renders) - 1)
