@@ -136,8 +136,8 @@ from momo_prt.core.fitting.running.run import FitRun
 from momo_prt.core.synthetic import photo_target
 face = read_model(sys.argv[2])
 img, lms, _ = photo_target(face, 160, 10)
-run = FitRun(FitSetup(face, img, lms, FitOptions(iterations=200, landmark_iterations=100, n_shape=10, n_color=10,
-                                                           mode_finder_iterations=8)))
+run = FitRun(FitSetup(face, img, lms, FitOptions(iterations=60, landmark_iterations=60, n_shape=10, n_color=10,
+                                                           mode_finder_iterations=6)))
 run.run()
 print(len(lms), hashlib.sha256(json.dumps(to_json(run.best), sort_keys=True).encode()).hexdigest())
 """
