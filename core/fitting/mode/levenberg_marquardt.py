@@ -130,6 +130,17 @@ class LevenbergMarquardt:
         return state, vals
 
 
+def tempered_objective(values, log_appearance_prior, T: float) -> float:
+    """J of log values (landmarks, prior, image) at the image temperature ``T``: landmarks +
+    geometry prior + (image + appearance prior) / T, the appearance prior from the callable
+    ``log_appearance_prior`` (asked only where T ≠ 1); the log posterior, their sum, where T is 1.
+    What the image chain's best by posterior and the mode finder's steps are judged by
+    (:mod:`core.fitting.problem.image_evidence`)."""
+    if T == 1.0:
+        return sum(values)
+    return values[0] + values[1] + values[2] / T + log_appearance_prior() * (1.0 / T - 1.0)
+
+
 def objective_of(system):
     """What the search raises over ``system``: its ``objective(state, vals)`` where it has one
     (e.g. J at an image temperature), else the log posterior, the sum of the log values."""
@@ -175,4 +186,4 @@ def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["INITIAL_DAMPING", "MAX_TRIES", "STALL_ITERATIONS", "TOLERANCE", "LevenbergMarquardt", "ModeStep",
-           "objective_of", "solve_spd"]
+           "objective_of", "solve_spd", "tempered_objective"]

@@ -39,7 +39,7 @@ from ...render.physical_light import is_physical, physical_minimiser
 from ...render.params import ParameterError, RenderParameter
 from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of, landmark_linearisation,
                        linearise_pixels)
-from .levenberg_marquardt import solve_spd
+from .levenberg_marquardt import solve_spd, tempered_objective
 from .products import normal_equations
 
 FLIP_COST = 1.0            # nats: a flipped outline pixel costing more gets a barrier
@@ -92,10 +92,7 @@ class PhotoSystem:
 
     def objective(self, p, vals) -> float:
         """What the search raises: the log posterior at T = 1, else J (module docstring)."""
-        if self.temperature == 1.0:
-            return sum(vals)
-        return vals[0] + vals[1] + vals[2] / self.temperature \
-            + self.terms.log_appearance_prior(p) * (1.0 / self.temperature - 1.0)
+        return tempered_objective(vals, lambda: self.terms.log_appearance_prior(p), self.temperature)
 
     def parts(self, p, blocks, geometry=True):
         """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .levenberg_marquardt import tempered_objective
 from .ridge import prior_best_factors
 from .photo_system import PhotoSystem, held_at_bounds, prior_scale, project
 
@@ -52,10 +53,7 @@ class PhotosSystem:
 
     def objective(self, state, vals) -> float:
         """The log posterior at T = 1, else J (:meth:`.photo_system.PhotoSystem.objective`)."""
-        if self.temperature == 1.0:
-            return sum(vals)
-        return vals[0] + vals[1] + vals[2] / self.temperature \
-            + self.problem.log_appearance_prior(state) * (1.0 / self.temperature - 1.0)
+        return tempered_objective(vals, lambda: self.problem.log_appearance_prior(state), self.temperature)
 
     def with_appearance(self, state):
         return self._each(state, lambda f, q, b: f.project(q), [f.blocks(q) for f, q in zip(self.systems, state)])

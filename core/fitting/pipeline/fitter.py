@@ -46,6 +46,7 @@ import numpy as np
 
 from ..mcmc.chain import mh_chain
 from ..mcmc.proposals import moves_geometry
+from ..mode.levenberg_marquardt import tempered_objective
 from ..problem.image_evidence import EVIDENCE_EVERY
 from ..problem.exposure import prior_best_on_ridge
 from ..problem.photos import problem_of
@@ -97,10 +98,7 @@ class Objective:
         return self.T if moves_geometry(name) else 1.0
 
     def __call__(self, q, values) -> float:
-        if self.T == 1.0:
-            return sum(values)
-        return (values[0] + values[1] + values[2] / self.T
-                + self.problem.log_appearance_prior(q) * (1.0 / self.T - 1.0))
+        return tempered_objective(values, lambda: self.problem.log_appearance_prior(q), self.T)
 
 
 def fit_steps(setup):
