@@ -66,6 +66,18 @@ def mapped(steps, fn):
         yield fn(step)
 
 
+def collected(steps):
+    """(every step of the generator ``steps`` in a list, its return value): a job's steps run
+    where they cannot be shown as they come (e.g. in a forked child, :mod:`core.forked`), to be
+    replayed in order after."""
+    out = []
+    while True:
+        try:
+            out.append(next(steps))
+        except StopIteration as stop:
+            return out, stop.value
+
+
 def until_stopped(steps, stopped):
     """The steps of the generator ``steps`` until ``stopped()`` (asked before each step) is true:
     then ``steps`` is closed. Returns (whether it was stopped, its return value or None)."""

@@ -98,7 +98,7 @@ def test_the_check_sees_a_violation(tmp_path):
 
 # Inside core/: packages (and top-level modules) by rank, lowest first; a module imports only its
 # own package and packages of a lower rank (packages of one rank are siblings: none imports another).
-CORE_RANKS = [{"errors", "steps", "pacing"}, {"model"}, {"render"}, {"files"},
+CORE_RANKS = [{"errors", "steps", "pacing", "forked"}, {"model"}, {"render"}, {"files"},
               {"worker", "detection", "convert", "texture", "uncertainty", "synthetic"}, {"prt"}, {"fitting"},
               {"experiments"}, {"task_registry"}]
 # inside core/fitting/: the MCMC chain and the mode finder (neither knows what is fitted), the

@@ -375,10 +375,34 @@ class AlbedoRidge:
         """``p`` moved by the factors s = e^z (a scalar: every channel alike; or (3,) per channel)."""
         s = np.exp(np.broadcast_to(np.asarray(z, np.float64), (3,)))
         c = np.asarray(p.momo.color, np.float64)
+        K = self.K[:c.size]
+        c2 = sum(s[k] * v for k, v in enumerate(self._directions(c))) - K.sum(1)
+        return _with_light(p.with_momo(p.momo.copy_with(color=tuple(c2))), p.environment_map.array / s)
+
+    def _directions(self, c):
+        """The moved coefficients' part per channel factor s_k: K_k + σ⁻¹G_kσc (:meth:`moved`)."""
         n = c.size
         K, G, sd = self.K[:n], self.G[:, :n, :n], self.sdev[:n]
-        c2 = sum(s[k] * (K[:, k] + np.einsum("rs,s->r", G[k], sd * c) / sd) for k in range(3)) - K.sum(1)
-        return _with_light(p.with_momo(p.momo.copy_with(color=tuple(c2))), p.environment_map.array / s)
+        return [K[:, k] + np.einsum("rs,s->r", G[k], sd * c) / sd for k in range(3)]
+
+    def albedo_along(self, p, colors):
+        """z ↦ the albedo (N, 3) of :meth:`moved` (``p``, z) without instancing the colour model
+        for each z: the moved coefficients are affine in the factors s = e^z and the albedo affine in
+        them, so it is B₀ + Σ_k s_k B_k from four instances (``colors``: coefficients → (N, 3), the
+        model's), equal up to rounding — also where the ridge is not exact or some vertices'
+        colours are fixed (rendered parts the colour model does not hold)."""
+        c = np.asarray(p.momo.color, np.float64)
+        if c.size == 0:
+            a = np.asarray(colors(()), np.float64)
+            return lambda z: a
+        mean = np.asarray(colors(tuple(np.zeros(c.size))), np.float64)
+        base = np.asarray(colors(tuple(-self.K[:c.size].sum(1))), np.float64)
+        parts = [np.asarray(colors(tuple(v)), np.float64) - mean for v in self._directions(c)]
+
+        def albedo(z):
+            s = np.exp(np.broadcast_to(np.asarray(z, np.float64), (3,)))
+            return base + s[0] * parts[0] + s[1] * parts[1] + s[2] * parts[2]
+        return albedo
 
 
 class AlbedoLightRidge(Proposal):

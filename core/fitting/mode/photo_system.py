@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
-from .ridge import prior_best_factors
+from .ridge import prior_best_factors, ridge_log_prior
 from ...render.exposure import exposure_jacobian, exposure_residuals
 from ...render.physical_light import is_physical, physical_minimiser
 from ...render.params import ParameterError, RenderParameter
@@ -302,7 +302,8 @@ class PhotoSystem:
         ridge = self.exact_ridge
         if ridge is None:
             return None
-        z = prior_best_factors(self.terms.log_prior, lambda z: ridge.moved(p, z), ridge.per_channel)
+        z = prior_best_factors(ridge_log_prior(self.terms.log_prior, lambda z: ridge.moved(p, z),
+                                               ridge.albedo_along(p, self.renderer.model.colors)), ridge.per_channel)
         return ridge.moved(p, z) if z.any() else None
 
     @property

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .levenberg_marquardt import tempered_objective
-from .ridge import prior_best_factors
+from .ridge import prior_best_factors, ridge_log_prior
 from .photo_system import PhotoSystem, held_at_bounds, prior_scale, project
 
 
@@ -67,7 +67,8 @@ class PhotosSystem:
 
         def moved(z):
             return tuple(ridge.moved(q, z) for q in state)
-        z = prior_best_factors(self.problem.log_prior, moved, ridge.per_channel)
+        z = prior_best_factors(ridge_log_prior(self.problem.log_prior, moved,
+                                               ridge.albedo_along(state[0], self.systems[0].renderer.model.colors)), ridge.per_channel)
         return moved(z) if z.any() else None
 
     def visible(self, state) -> bool:

@@ -19,7 +19,8 @@ import math
 from dataclasses import replace
 
 from ..mode.levenberg_marquardt import LevenbergMarquardt
-from ...steps import mapped
+from ...forked import Ahead, jobs
+from ...steps import collected, mapped
 from .results import FitStep, count_acceptance
 
 SHARPEN_STAGES = 4       # at most this many sharpened searches
@@ -58,7 +59,8 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
     estimate at the first start, :mod:`core.fitting.problem.image_evidence`) — where it is 1, as
     on a face the model explains, the two are one. Its steps are FitSteps of phase ``phase``
     ("mode" before the image chain, "polish" from the chain's best after it), counted over all
-    starts. Their ``best``: the best mode so far by the objective — or, given ``image_best``
+    starts (those after the first searched at the same time in forked processes where the machine
+    has the cores, :func:`core.forked.jobs`: the same steps, replayed in order). Their ``best``: the best mode so far by the objective — or, given ``image_best``
     (state, log image), the better of the two by image likelihood (the fit's best as the chain
     counts it)."""
     o = problem.options
@@ -78,11 +80,23 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
             shown = image_best
         return FitStep(phase, first + step.iteration, len(starts) * n, key, step.accepted, step.log_image,
                        step.log_landmarks, step.log_prior, step.params, shown[0], shown[1], stats)
-    for k, start in enumerate(starts):
-        mode, vals = yield from mapped(finder.steps(start), lambda step, first=k * n: fit_step(step, first))
-        value = system.objective(mode, vals)
-        if value > best_val:
-            best, best_val, best_image = mode, value, vals[2]
+    # the starts after the first searched beside it on the machine's other cores (the same steps
+    # as one after the other: forked copies, :mod:`core.forked`), replayed in order
+    ahead = Ahead([lambda start=start: collected(finder.steps(start)) for start in starts], min(jobs(), len(starts)))
+    try:
+        for k, start in enumerate(starts):
+            ahead.fill(k)
+            if ahead.running(k):
+                steps, (mode, vals) = ahead.take(k)
+                for step in steps:
+                    yield fit_step(step, k * n)
+            else:
+                mode, vals = yield from mapped(finder.steps(start), lambda step, first=k * n: fit_step(step, first))
+            value = system.objective(mode, vals)
+            if value > best_val:
+                best, best_val, best_image = mode, value, vals[2]
+    finally:
+        ahead.close()
     if (o.mode_finder_sharpen if sharpening is None else sharpening) and best is not None:
         return (yield from sharpen(problem, best, stats, key, phase))
     return best, problem

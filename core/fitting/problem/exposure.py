@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..mode.ridge import RIDGE_BOUND, prior_best_factors
+from ..mode.ridge import RIDGE_BOUND, prior_best_factors, ridge_log_prior
 
 
 def moved_along_ridge(problem, state, z):
@@ -25,7 +25,9 @@ def prior_best_on_ridge(problem, state):
     """``state`` moved along the ridge to where the prior is highest (per-channel log factors,
     L-BFGS-B from 1), if that raises the whole posterior (landmarks + prior + image); else
     ``state``. Returns (state, log factors (3,))."""
-    z = prior_best_factors(problem.log_prior, lambda z: moved_along_ridge(problem, state, z))
+    ridge, setup = problem.setups[0].albedo_ridge, problem.setups[0]
+    z = prior_best_factors(ridge_log_prior(problem.log_prior, lambda z: moved_along_ridge(problem, state, z),
+                                           ridge.albedo_along(problem.photo_states(state)[0], setup.renderer.model.colors)))
     if not z.any():
         return state, np.zeros(3)
     moved = moved_along_ridge(problem, state, z)

@@ -100,8 +100,8 @@ class OnePhoto:
     def log_lm(self, q):
         return self.terms.log_lm(q)
 
-    def log_prior(self, q):
-        return self.terms.log_prior(q)
+    def log_prior(self, q, albedo=None):
+        return self.terms.log_prior(q, albedo)
 
     def log_image(self, q):
         return self.terms.log_image(q)
@@ -308,9 +308,9 @@ class SeveralPhotos:
     def log_image(self, state):
         return float(sum(f(q) for f, q in zip(self._image, state)))
 
-    def log_prior(self, state):
+    def log_prior(self, state, albedo=None):
         identity = (evaluators.prior_log_value(state[0].momo.shape, state[0].momo.color)
-                    + self.photos[0].terms.log_albedo_bound(state[0]))      # the shared colour's, once
+                    + self.photos[0].terms.log_albedo_bound(state[0], albedo))      # the shared colour's, once
         return identity + sum(ph.terms.log_photo_prior(q) for ph, q in zip(self.photos, state))
 
     def log_appearance_prior(self, state):

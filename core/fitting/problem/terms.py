@@ -120,11 +120,13 @@ class PhotoTerms:
         self._lm_memo = [(key, value)] + self._lm_memo[:LM_MEMO - 1]
         return value
 
-    def log_prior(self, q):
+    def log_prior(self, q, albedo=None):
+        """The prior's log density at ``q`` (``albedo``: its albedo (N, 3) where the caller has it
+        without instancing the colour model, :func:`.exposure.log_prior_along_ridge`)."""
         e = self.setup.work.expression
         return (evaluators.prior_log_value(q.momo.shape, q.momo.color, q.momo.expression,
                                            e is not None and e.is_blendshapes) + self.log_exposure_prior(q)
-                + self.log_albedo_bound(q))
+                + self.log_albedo_bound(q, albedo))
 
     def log_appearance_prior(self, q):
         """The parts of :meth:`log_prior` on the albedo and the light: the colour coefficients'
@@ -141,13 +143,13 @@ class PhotoTerms:
         T = evidence_temperature(rgb - ev.target[pixels].T, pixels, ev.height, ev.width, self.pixel_sdev, w)
         return T, float(pixels.size if w is None else w.sum())
 
-    def log_albedo_bound(self, q):
+    def log_albedo_bound(self, q, albedo=None):
         """The albedo's physical bound (:func:`.evaluators.albedo_bound_log_value`) at ``q``'s
-        colour (the renderer's cached albedo; 0 within [0, 1]); 0 with ``reference_bugs`` (the
-        reference has none)."""
+        colour (the renderer's cached albedo, or ``albedo`` where given; 0 within [0, 1]); 0 with
+        ``reference_bugs`` (the reference has none)."""
         if self.options.reference_bugs:
             return 0.0
-        return evaluators.albedo_bound_log_value(self.setup.renderer.colors(q.momo))
+        return evaluators.albedo_bound_log_value(self.setup.renderer.colors(q.momo) if albedo is None else albedo)
 
     def log_exposure_prior(self, q):
         """The SH light's priors: its exposure's (:mod:`core.render.exposure`) and, with
