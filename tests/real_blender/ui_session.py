@@ -159,7 +159,7 @@ def _vertex0():
     return tuple(round(c, 4) for c in obj.data.vertices[0].co)
 
 
-def step_fit_start(iterations, seed=0, landmark_iterations=200):
+def step_fit_start(iterations, seed=0, landmark_iterations=200, mode_finder_iterations=None):
     win, area, region = view3d()
     s = bpy.context.scene.momo_prt
     s.fit_seed = seed
@@ -168,6 +168,9 @@ def step_fit_start(iterations, seed=0, landmark_iterations=200):
     s.fit_iterations = iterations
     s.fit_landmark_iterations = landmark_iterations
     s.fit_shape_components, s.fit_color_components = 10, 10
+    # fits stopped, killed or not compared search briefly (the search's quality is tests/core's)
+    from momo_prt.core.fitting.problem.options import FitOptions
+    s.fit_mode_finder_iterations = mode_finder_iterations or FitOptions().mode_finder_iterations
     obj = bpy.data.objects["face"]
     bpy.context.view_layer.objects.active = obj
     result.setdefault("fit_vertex0", []).append(_vertex0())
@@ -282,7 +285,7 @@ def step_samples_fit_start():
     """A fit with posterior samples: the spreads go onto the face as attributes."""
     s = bpy.context.scene.momo_prt
     s.fit_samples, s.fit_sample_every, s.fit_sample_burn_in = 20, 5, 100
-    step_fit_start(300, seed=2)
+    step_fit_start(300, seed=2, mode_finder_iterations=5)
 
 
 def step_samples_fit_wait():
@@ -477,7 +480,8 @@ def tick():
         elif name == "target":
             _make_target()
         elif name == "fit_start":
-            step_fit_start(100000, landmark_iterations=3000)     # a landmark phase long enough to watch (several ticks)
+            step_fit_start(100000, landmark_iterations=3000,     # a landmark phase long enough to watch (several ticks)
+                           mode_finder_iterations=5)
         elif name == "fit_watch":
             again = step_fit_watch()
         elif name == "camera_view":
@@ -518,7 +522,7 @@ def tick():
         elif name == "shot_sample_face":
             screenshot("ui_sample_face.png")
         elif name in ("fit3_start", "kill_start", "load_start", "quit_fit_start"):
-            step_fit_start(100000)
+            step_fit_start(100000, mode_finder_iterations=5)
         elif name == "experiment_start":
             step_experiment_start()
         elif name == "experiment_wait":
