@@ -7,16 +7,19 @@ axis and elevation — mapped onto an ellipsoid and displaced along its normal b
 sum of smooth features: brow ridge, eye sockets with eyeballs, a nose with a steep
 underside and nostril wings, philtrum, lips with a mouth line, chin, cheeks. Units
 are mm; the face looks along +z like BFM (nose tip at z ≈ 116), +y is up and +x is
-the subject's left. Triangles are counter-clockwise seen from outside. The three
+the subject's left. Triangles are counter-clockwise seen from outside. The four
 levels share one parametrisation (same topology family):
 
-========  ============  =========
-level     grid (θ × φ)  vertices
-========  ============  =========
-low       40 × 38       1,520
-medium    80 × 76       6,080
-high      160 × 152     24,320
-========  ============  =========
+=========  ============  =========
+level      grid (θ × φ)  vertices
+=========  ============  =========
+low        40 × 38       1,520
+medium     80 × 76       6,080
+high       160 × 152     24,320
+bfm-sized  240 × 222     53,280
+=========  ============  =========
+
+(``bfm-sized``: BFM 2017's vertex count, for speed measurements — bench/mesh_size.py.)
 
 Models
 ------
@@ -62,7 +65,7 @@ from .model.skin_tones import skin_tone_modes
 SKIN_ALBEDO, SKIN_AXES, SKIN_VARIANCES = skin_tone_modes()
 LUMA = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709 luminance weights
 
-LEVELS = {"low": (40, 38), "medium": (80, 76), "high": (160, 152)}
+LEVELS = {"low": (40, 38), "medium": (80, 76), "high": (160, 152), "bfm-sized": (240, 222)}
 THETA_MAX = 1.62          # ±93° of azimuth
 PHI_RANGE = (-1.22, 1.02)  # elevation: under the chin … top of the forehead
 AXES = (76.0, 108.0, 88.0)  # ellipsoid semi-axes (mm)

@@ -146,3 +146,42 @@ def _alive(pid):
             return "State:\tZ" not in f.read()
     except FileNotFoundError:
         return False
+
+
+def test_a_joint_fit_with_its_photos_linearised_side_by_side_is_the_same_fit(fake_ao, monkeypatch):
+    """Several photos: each photo's part of the mode finder's linearisation computed in a child
+    (core/fitting/mode/photos_system.py) gives the fit computed in one process, bit for bit."""
+    from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
+    from momo_prt.core.render.renderer import MoMoRenderer
+    model = synthesize("low", 0, fake_ao).face.truncate(8, 8, 0).neutral()
+    rng = np.random.default_rng(5)
+    shape, color = tuple(rng.normal(0, 1, 8)), tuple(rng.normal(0, 1, 8))
+    r = MoMoRenderer(model)
+    o = FitOptions(iterations=30, landmark_iterations=40, n_shape=8, n_color=8, n_expression=0, mode_finder=True,
+                   mode_finder_iterations=4, mode_finder_starts=1, seed=2)
+    setups = []
+    for yaw in (-0.5, 0.0, 0.5):
+        p = RenderParameter.default_square().fit_to_image_size(96, 96).with_pose(
+            Pose(1.0, (0, 0, -1000), yaw=yaw)).with_environment_map(
+            SphericalHarmonicsLight(np.vstack([np.ones((1, 3)), np.zeros((8, 3))]))).with_momo(MoMoInstance(shape, color))
+        img = r.render(p)
+        img[img[..., 3] == 0, :3] = 0.4
+        img[..., 3] = 1.0
+        setups.append(FitSetup(model, img, [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible], o))
+    forks = []
+    real = forked.Forked.__init__
+
+    def counted(self, call):
+        forks.append(call)
+        real(self, call)
+    monkeypatch.setattr(forked.Forked, "__init__", counted)
+    results = []
+    for jobs in (1, 2):
+        monkeypatch.setenv(forked.JOBS_ENV, str(jobs))
+        forks.clear()
+        run = FitRun(list(setups))
+        steps = [(s.phase, s.iteration, s.accepted, s.log_image, s.log_landmarks, s.log_prior) for s in run.steps()]
+        results.append((steps, run.result.best, run.result.best_posterior, len(forks)))
+    (one, best1, post1, n1), (two, best2, post2, n2) = results
+    assert n1 == 0 and n2 > 0
+    assert one == two and best1 == best2 and post1 == post2

@@ -12,7 +12,8 @@ def medium(fake_ao):
     return synthetic.synthesize("medium", 0, fake_ao)
 
 
-@pytest.mark.parametrize("level,lo,hi", [("low", 1300, 1700), ("medium", 5500, 6500), ("high", 22000, 26000)])
+@pytest.mark.parametrize("level,lo,hi", [("low", 1300, 1700), ("medium", 5500, 6500), ("high", 22000, 26000),
+                                        ("bfm-sized", 52000, 54000)])
 def test_levels_have_the_stated_sizes(level, lo, hi):
     theta, phi, tris, (n_p, n_t) = synthetic.grid(level)
     assert lo <= len(theta) <= hi

@@ -10,7 +10,9 @@ the prior enters once (identity) and per photo (expressions), coefficients on th
 outwards are held. A moved state has every photo moved, each photo's SH light re-solved in
 closed form (the colour is shared: it stays in the joint step) and the coefficients kept in the
 box; the first closed-form appearance solve is each photo's light. At an image temperature T
-the objective is J, as for one photo (:mod:`.photo_system`): one T for every photo.
+the objective is J, as for one photo (:mod:`.photo_system`): one T for every photo. The photos are
+linearised side by side in forked processes where the machine has the cores (:mod:`core.forked`:
+the same sums, the same steps).
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...forked import Ahead, jobs
 from .levenberg_marquardt import tempered_objective
 from .ridge import prior_best_factors, ridge_log_prior
 from .photo_system import PhotoSystem, held_at_bounds, prior_scale, project
@@ -35,7 +38,15 @@ class PhotosLinearisation:
     columns: list
     size: int
     shared: dict
-    photos: list            # per photo: (pixels' linearisation, H, g)
+    photos: list            # per photo: (pixels' linearisation without the Jacobian, H, g)
+
+
+def _photo_equations(system, q, blocks):
+    """One photo's part of the joint linearisation: its pixels' linearisation without the
+    Jacobian (the silhouette's wells need its geometry only) and the normal equations of its
+    pixels and landmarks (its prior is added jointly)."""
+    lin, parts = system.parts(q, blocks)
+    return (dataclasses.replace(lin, jacobian=None), *system.normal_equations(parts[:-1]))
 
 
 class PhotosSystem:
@@ -90,10 +101,15 @@ class PhotosSystem:
                     c[sl] = size + np.arange(n)
                     size += n
             columns.append(c)
-        photos = []
-        for f, q, b in zip(self.systems, state, blocks):
-            lin, parts = f.parts(q, b)
-            photos.append((lin, *f.normal_equations(parts[:-1])))
+        # the photos linearised side by side where the machine has the cores (:mod:`core.forked`)
+        calls = [lambda f=f, q=q, b=b: _photo_equations(f, q, b) for f, q, b in zip(self.systems, state, blocks)]
+        ahead, photos = Ahead(calls, min(jobs(), len(calls))), []
+        try:
+            for k, call in enumerate(calls):
+                ahead.fill(k)
+                photos.append(ahead.take(k) if ahead.running(k) else call())
+        finally:
+            ahead.close()
         return PhotosLinearisation(tuple(state), blocks, columns, size, shared, photos)
 
     def barriers(self) -> list:
