@@ -102,7 +102,8 @@ def fake_ambient_occlusion(points, triangles, normals):
 
 def in_two_processes_of_one_thread(work, items):
     """``[work(item) for item in items]``, the items split over two forked processes that run at
-    once, each limited to one BLAS thread (threadpoolctl, when installed: ./run installs it) —
+    once, each limited to one BLAS thread (threadpoolctl, when installed: ./run installs it) and one
+    process (``MOMO_PRT_JOBS=1``) —
     BLAS threads do not make a fit faster, two of them beside each other only spin. The limit
     changes the speed, not the numbers (measured: the same coverages as in this process; unlike
     ``OPENBLAS_NUM_THREADS=1`` at start-up, whose chains take other paths)."""
@@ -120,6 +121,7 @@ def in_two_processes_of_one_thread(work, items):
     halves = [list(range(len(items)))[k::2] for k in range(2)]
 
     def child(indices, conn):
+        os.environ["MOMO_PRT_JOBS"] = "1"       # the two already fill two cores (core/forked.py)
         try:
             with one_thread():
                 conn.send(("ok", [work(items[i]) for i in indices]))

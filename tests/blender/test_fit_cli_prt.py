@@ -101,6 +101,7 @@ def test_cli_fit_bad_input(cli, synthetic_low, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_prt_fit_of_a_self_shadowed_target_beats_the_local_fit(cli, synthetic_low, tmp_path):
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.running.run import run_fit
@@ -140,7 +141,8 @@ def test_ctrl_c_writes_the_best_so_far_and_exits_130(repo, synthetic_low, tmp_pa
     import time
     _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
-    proc = _start_fit(repo, synthetic_low["face"], tmp_path, "--iterations", "1000000", "--landmark-iterations", "50")
+    proc = _start_fit(repo, synthetic_low["face"], tmp_path, "--iterations", "1000000", "--landmark-iterations", "50",
+                      "--mode-finder-iterations", "5")
     # Ctrl-C once the image chain has reported progress (loading and the landmark stage first),
     # however busy the machine is: the progress lines are read as they come
     seen, lines = [], []
@@ -200,7 +202,7 @@ def test_a_fit_started_with_ctrl_c_ignored_keeps_ignoring_it(repo, synthetic_low
     _write_target(synthetic_low["face"], tmp_path)
     out = tmp_path / "fit"
     proc = _start_fit(repo, synthetic_low["face"], tmp_path, "--landmark-iterations", "3000", "--iterations", "50",
-                      preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+                      "--mode-finder-iterations", "5", preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     _wait_until_staged(proc, tmp_path, poll=0.05)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
@@ -211,6 +213,7 @@ def test_a_fit_started_with_ctrl_c_ignored_keeps_ignoring_it(repo, synthetic_low
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_a_kill_at_any_moment_leaves_a_complete_set_and_ctrl_c_keeps_the_finished_one(repo, synthetic_low, tmp_path):
     """SIGKILL at random moments of re-fits into a folder holding a finished fit (loading, fitting,
     writing, the renames): afterwards the folder is always a complete set, the old or a new one,

@@ -14,7 +14,8 @@ from momo_prt.core.files.params_io import read_rps, write_rps
 from momo_prt.core.render.renderer import MoMoRenderer
 
 SMALL = ["--iterations", "150", "--landmark-iterations", "50", "--shape-components", "6", "--color-components", "6",
-         "--expression-components", "0", "--samples", "12", "--sample-every", "5", "--sample-burn-in", "40"]
+         "--expression-components", "0", "--samples", "12", "--sample-every", "5", "--sample-burn-in", "40",
+         "--mode-finder-iterations", "8"]         # the samples are tested here, not the search
 
 
 @pytest.fixture(scope="module")
