@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import pickle
 import signal
+import warnings
 
 JOBS_ENV = "MOMO_PRT_JOBS"
 
@@ -56,7 +57,14 @@ class Forked:
     def __init__(self, call):
         read, write = os.pipe()
         parent = os.getpid()
-        pid = os.fork()
+        with warnings.catch_warnings():
+            # Python ≥ 3.12 warns when a process with threads forks (a child could inherit a lock
+            # another thread holds); the child here runs numpy code, pickles and writes to its own
+            # pipe, then ends — it takes none of the locks of the threads it leaves behind (the
+            # worker's stdin watcher, a pytest or Blender thread)
+            warnings.filterwarnings("ignore", message=".*use of fork\\(\\) may lead to deadlocks",
+                                    category=DeprecationWarning)
+            pid = os.fork()
         if pid == 0:                     # the child: compute, send, end
             os.close(read)
             _end_with(parent)

@@ -302,8 +302,9 @@ class PhotoSystem:
         ridge = self.exact_ridge
         if ridge is None:
             return None
-        z = prior_best_factors(ridge_log_prior(self.terms.log_prior, lambda z: ridge.moved(p, z),
-                                               ridge.albedo_along(p, self.renderer.model.colors)), ridge.per_channel)
+        albedo_at = ridge.albedo_along(p, self.renderer.model.colors)
+        z = prior_best_factors(ridge_log_prior(self.terms.log_prior, lambda z: ridge.moved(p, z), albedo_at),
+                               ridge.per_channel)
         return ridge.moved(p, z) if z.any() else None
 
     @property

@@ -78,8 +78,8 @@ class PhotosSystem:
 
         def moved(z):
             return tuple(ridge.moved(q, z) for q in state)
-        z = prior_best_factors(ridge_log_prior(self.problem.log_prior, moved,
-                                               ridge.albedo_along(state[0], self.systems[0].renderer.model.colors)), ridge.per_channel)
+        albedo_at = ridge.albedo_along(state[0], self.systems[0].renderer.model.colors)
+        z = prior_best_factors(ridge_log_prior(self.problem.log_prior, moved, albedo_at), ridge.per_channel)
         return moved(z) if z.any() else None
 
     def visible(self, state) -> bool:

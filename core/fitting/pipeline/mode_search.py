@@ -60,9 +60,9 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
     on a face the model explains, the two are one. Its steps are FitSteps of phase ``phase``
     ("mode" before the image chain, "polish" from the chain's best after it), counted over all
     starts (those after the first searched at the same time in forked processes where the machine
-    has the cores, :func:`core.forked.jobs`: the same steps, replayed in order). Their ``best``: the best mode so far by the objective — or, given ``image_best``
-    (state, log image), the better of the two by image likelihood (the fit's best as the chain
-    counts it)."""
+    has the cores, :func:`core.forked.jobs`: the same steps, replayed in order). Their ``best``:
+    the best mode so far by the objective — or, given ``image_best`` (state, log image), the better
+    of the two by image likelihood (the fit's best as the chain counts it)."""
     o = problem.options
     n = o.mode_finder_iterations
     if temperature is None:
