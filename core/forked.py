@@ -8,14 +8,17 @@ exception, raised again in the caller. The pure-numpy work of a fit holds Python
 its time, so threads would not run it side by side; processes do.
 
 How many: :func:`jobs` — the environment's ``MOMO_PRT_JOBS`` (1: everything in the caller's
-process), else the CPUs this process may run on; 1 where there is no ``fork`` (Windows). A
-child inherits the caller's niceness (the Blender UI's worker runs niced: so do its children).
+process), else the CPUs this process may run on; 1 where there is no ``fork`` (Windows) and on
+macOS unless asked for (numpy's BLAS there, Accelerate, runs on libdispatch, which a forked child
+cannot use). A child inherits the caller's niceness (the Blender UI's worker runs niced: so do
+its children).
 """
 from __future__ import annotations
 
 import os
 import pickle
 import signal
+import sys
 import warnings
 
 JOBS_ENV = "MOMO_PRT_JOBS"
@@ -31,6 +34,8 @@ def jobs() -> int:
             return max(1, int(given))
         except ValueError:
             return 1
+    if sys.platform == "darwin":     # Apple's BLAS (Accelerate) and libdispatch are not safe after fork
+        return 1
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):

@@ -185,3 +185,12 @@ def test_a_joint_fit_with_its_photos_linearised_side_by_side_is_the_same_fit(fak
     (one, best1, post1, n1), (two, best2, post2, n2) = results
     assert n1 == 0 and n2 > 0
     assert one == two and best1 == best2 and post1 == post2
+
+
+def test_macos_forks_only_when_asked(monkeypatch):
+    """Apple's Accelerate BLAS is not safe in a forked child: one process there unless MOMO_PRT_JOBS says."""
+    monkeypatch.delenv(forked.JOBS_ENV, raising=False)
+    monkeypatch.setattr(forked.sys, "platform", "darwin")
+    assert forked.jobs() == 1
+    monkeypatch.setenv(forked.JOBS_ENV, "2")
+    assert forked.jobs() == 2
