@@ -55,6 +55,20 @@ def _end_with(parent: int) -> None:
         os._exit(1)
 
 
+def _send(write: int, call) -> None:
+    """In a child: ``call()``'s value, or its exception, pickled into the pipe ``write``."""
+    try:
+        payload = ("value", call())
+    except BaseException as e:   # noqa: BLE001 — every failure is the caller's to raise
+        payload = ("error", e)
+    try:
+        data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as e:       # noqa: BLE001 — an unpicklable value or exception
+        data = pickle.dumps(("error", RuntimeError(f"a forked computation's result could not be sent: {e}")))
+    with os.fdopen(write, "wb") as out:
+        out.write(data)
+
+
 class Forked:
     """``call()`` computed in a forked child from now on; :meth:`result` waits for its value (or
     raises its exception); :meth:`cancel` ends the child where its value is not wanted."""
@@ -70,20 +84,13 @@ class Forked:
             warnings.filterwarnings("ignore", message=".*use of fork\\(\\) may lead to deadlocks",
                                     category=DeprecationWarning)
             pid = os.fork()
-        if pid == 0:                     # the child: compute, send, end
-            os.close(read)
-            _end_with(parent)
+        if pid == 0:                     # the child: compute, send, end — never back into the caller's code
             try:
-                payload = ("value", call())
-            except BaseException as e:   # noqa: BLE001 — every failure is the caller's to raise
-                payload = ("error", e)
-            try:
-                data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
-            except Exception as e:       # noqa: BLE001 — an unpicklable value or exception
-                data = pickle.dumps(("error", RuntimeError(f"a forked computation's result could not be sent: {e}")))
-            with os.fdopen(write, "wb") as out:
-                out.write(data)
-            os._exit(0)
+                os.close(read)
+                _end_with(parent)
+                _send(write, call)
+            finally:
+                os._exit(0)
         os.close(write)
         self._pid, self._read, self._done = pid, read, False
 
@@ -91,7 +98,8 @@ class Forked:
         """The call's value (waits for the child); its exception raised here."""
         if self._done:
             raise RuntimeError("a forked computation's result was already taken")
-        with os.fdopen(self._read, "rb") as got:
+        read, self._read = self._read, None
+        with os.fdopen(read, "rb") as got:       # closed however the read ends (Ctrl-C: cancel() reaps)
             data = got.read()
         self._done = True
         _, status = os.waitpid(self._pid, 0)
@@ -112,7 +120,9 @@ class Forked:
         except ProcessLookupError:
             pass
         os.waitpid(self._pid, 0)
-        os.close(self._read)
+        if self._read is not None:
+            os.close(self._read)
+            self._read = None
 
 
 class Ahead:

@@ -194,3 +194,23 @@ def test_macos_forks_only_when_asked(monkeypatch):
     assert forked.jobs() == 1
     monkeypatch.setenv(forked.JOBS_ENV, "2")
     assert forked.jobs() == 2
+
+
+def test_a_child_never_returns_into_the_callers_code(tmp_path):
+    """Whatever fails in the child — here its pipe is gone before it writes (BrokenPipeError: Python
+    ignores SIGPIPE) — it ends there: the caller's code after the fork runs in the caller only."""
+    marker = tmp_path / "after_fork"
+    f = forked.Forked(lambda: time.sleep(0.3) or b"x" * (1 << 20))
+    with open(marker, "a") as out:                  # a child that came back would write here too
+        out.write(f"{os.getpid()}\n")
+    os.close(f._read)
+    f._read, f._done = None, True
+    deadline = time.time() + 20
+    while time.time() < deadline and os.waitpid(f._pid, os.WNOHANG) == (0, 0):
+        time.sleep(0.05)
+    else:
+        if time.time() >= deadline:
+            os.kill(f._pid, 9)
+            os.waitpid(f._pid, 0)
+            pytest.fail("the child went on running the caller's code")
+    assert marker.read_text().split() == [str(os.getpid())]
