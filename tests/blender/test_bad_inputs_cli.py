@@ -60,6 +60,7 @@ def _cases(face, d):
 
 
 @pytest.mark.slow
+@pytest.mark.lane_b      # CI's lanes evened out (testing.md)
 def test_bad_inputs_end_in_one_line_naming_the_file_or_field_and_write_nothing(cli, synthetic_low, photo_inputs,
                                                                               png_bomb):
     png_bomb(photo_inputs / "bomb.png", 20000, 20000)

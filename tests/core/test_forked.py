@@ -168,6 +168,7 @@ def test_a_joint_fit_with_its_photos_linearised_side_by_side_is_the_same_fit(fak
         img[img[..., 3] == 0, :3] = 0.4
         img[..., 3] = 1.0
         setups.append(FitSetup(model, img, [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible], o))
+    from momo_prt.core.fitting.mode import photos_system
     forks = []
     real = forked.Forked.__init__
 
@@ -176,15 +177,17 @@ def test_a_joint_fit_with_its_photos_linearised_side_by_side_is_the_same_fit(fak
         real(self, call)
     monkeypatch.setattr(forked.Forked, "__init__", counted)
     results = []
-    for jobs in (1, 2):
+    for jobs, work in ((1, 0), (2, 0), (2, photos_system.FORK_WORK)):
         monkeypatch.setenv(forked.JOBS_ENV, str(jobs))
+        monkeypatch.setattr(photos_system, "FORK_WORK", work)    # 0: these small photos forked too
         forks.clear()
         run = FitRun(list(setups))
         steps = [(s.phase, s.iteration, s.accepted, s.log_image, s.log_landmarks, s.log_prior) for s in run.steps()]
         results.append((steps, run.result.best, run.result.best_posterior, len(forks)))
-    (one, best1, post1, n1), (two, best2, post2, n2) = results
+    (one, best1, post1, n1), (two, best2, post2, n2), (small, best3, _, n3) = results
     assert n1 == 0 and n2 > 0
-    assert one == two and best1 == best2 and post1 == post2
+    assert n3 == 0                  # photos this small are not worth a fork: linearised in turn
+    assert one == two == small and best1 == best2 == best3 and post1 == post2
 
 
 def test_macos_forks_only_when_asked(monkeypatch):

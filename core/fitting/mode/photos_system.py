@@ -27,6 +27,12 @@ from .ridge import prior_best_factors, ridge_log_prior
 from .photo_system import PhotoSystem, held_at_bounds, prior_scale, project
 
 
+#: face pixels × parameters of the smallest photo from which the photos' linearisations are forked:
+#: ICT-FaceKit's photos have 2–5 million (a linearisation ≈ 0.35 s), the built-in low face at
+#: 128² ≈ 0.2 million (≈ 15 ms: less than a fork and its pickled result)
+FORK_WORK = 1_000_000
+
+
 @dataclass(frozen=True)
 class PhotosLinearisation:
     """The system linearised at ``state`` (a tuple, one render parameter per photo): per photo its
@@ -101,9 +107,11 @@ class PhotosSystem:
                     c[sl] = size + np.arange(n)
                     size += n
             columns.append(c)
-        # the photos linearised side by side where the machine has the cores (:mod:`core.forked`)
+        # the photos linearised side by side where the machine has the cores and a photo's part is
+        # worth a fork (:mod:`core.forked`; a fork and the pickled part cost ≈ 5–60 ms)
         calls = [lambda f=f, q=q, b=b: _photo_equations(f, q, b) for f, q, b in zip(self.systems, state, blocks)]
-        ahead, photos = Ahead(calls, min(jobs(), len(calls))), []
+        work = min(f.renderer.visibility(q).count * b.size for f, q, b in zip(self.systems, state, blocks))
+        ahead, photos = Ahead(calls, min(jobs(), len(calls)) if work >= FORK_WORK else 1), []
         try:
             for k, call in enumerate(calls):
                 ahead.fill(k)
@@ -171,4 +179,4 @@ class PhotosSystem:
         return any([f.pin_flips(b0, q, bar) for f, b0, q, bar in zip(self.systems, before, state, barriers)])
 
 
-__all__ = ["PhotosLinearisation", "PhotosSystem"]
+__all__ = ["FORK_WORK", "PhotosLinearisation", "PhotosSystem"]
