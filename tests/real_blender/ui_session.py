@@ -168,7 +168,7 @@ def step_fit_start(iterations, seed=0, landmark_iterations=200, mode_finder_iter
     s.fit_iterations = iterations
     s.fit_landmark_iterations = landmark_iterations
     s.fit_shape_components, s.fit_color_components = 10, 10
-    # fits stopped, killed or not compared search briefly (the search's quality is tests/core's)
+    # the fits here search briefly (the search's quality is tests/core's)
     from momo_prt.core.fitting.problem.options import FitOptions
     s.fit_mode_finder_iterations = mode_finder_iterations or FitOptions().mode_finder_iterations
     obj = bpy.data.objects["face"]
@@ -369,7 +369,7 @@ def step_fallback_start():
     """No worker can start: the fit runs in Blender's process after a one-line warning."""
     os.environ["MOMO_PRT_WORKER_PYTHON"] = "/nonexistent/python3"
     try:
-        step_fit_start(300, seed=1)
+        step_fit_start(300, seed=1, mode_finder_iterations=8)      # fit2's options: the same fit
     finally:
         del os.environ["MOMO_PRT_WORKER_PYTHON"]
     result["fallback_pids"] = _worker_pids()
@@ -497,7 +497,7 @@ def tick():
             result["aa_before_fast_fit"] = bpy.context.preferences.system.viewport_aa
             result["prefs_dirty_before_fast_fit"] = bpy.context.preferences.is_dirty
             result["overlays_before_fast_fit"] = _live_view_overlays()
-            step_fit_start(300, seed=1)
+            step_fit_start(300, seed=1, mode_finder_iterations=8)
             result["aa_during_fast_fit"] = bpy.context.preferences.system.viewport_aa
             result["overlays_during_fast_fit"] = _live_view_overlays()
             result["fit2_started"] = True
