@@ -4,7 +4,7 @@ different people?
     .venv/bin/python bench/likeness.py [MODEL.h5] [--people 5] [--fitted-modes 20] [--iterations 2000]
                                        [--variants chain,chain-outline,mode,landmarks,joint] [--exact-landmarks]
                                        (a variant ending in -evidence-off: --no-image-evidence)
-                                       [--dense-lm-sdev PX] [--no-expressions] [--chain-in-turn] [--json out.json]
+                                       [--dense-lm-sdev PX] [--no-expressions] [--json out.json]
                                        [--figure likeness.png]
 
 A test set anyone can make again: ``--people`` identities of the model (default ICT-FaceKit's test
@@ -21,8 +21,7 @@ blendshape). Variants: ``chain`` (the chain alone, the face's outline sliding), 
 (without the outline, ``contour=False``), ``mode`` (with the mode finder), ``landmarks`` (the landmark
 stage alone: no image term), ``joint`` (each person's three renders fitted together, the defaults:
 the mode finder on; reported also: how many photos' landmark error is no worse, within 0.05 px, than
-their single fit's in each other variant run; ``--chain-in-turn``: its chain renders every photo in
-the fit's own process, as on one core — the same fit). ``--no-expressions``: the renders without blendshapes, fitted without
+their single fit's in each other variant run). ``--no-expressions``: the renders without blendshapes, fitted without
 expressions (what the expressions cost the likeness). ``--exact-landmarks``: the truth's landmarks
 (the same names as detected, placed by the renderer) instead of the detector's — what the detector
 costs the likeness.
@@ -121,8 +120,6 @@ def main():
     ap.add_argument("--fitted-modes", type=int, default=20)
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--variants", default="chain,chain-outline,mode")
-    ap.add_argument("--chain-in-turn", action="store_true",
-                    help="the joint chain's photos rendered in turn in one process (photos.ASIDE_PIXELS out of reach)")
     ap.add_argument("--no-expressions", action="store_true",
                     help="targets without blendshapes, fitted without expressions (what expressions cost)")
     ap.add_argument("--exact-landmarks", action="store_true",
@@ -141,9 +138,6 @@ def main():
     from momo_prt.core.fitting.running.run import run_fit
     from momo_prt.core.fitting.problem.metrics import landmark_error
     model = read_model(a.model)
-    if a.chain_in_turn:
-        from momo_prt.core.fitting.problem import photos
-        photos.ASIDE_PIXELS = float("inf")
     photo = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")
     background = [np.asarray(photo.crop(box).resize((768, 768)), np.float64) / 255 for box in BACKGROUNDS]
     t0 = time.perf_counter()
