@@ -125,93 +125,6 @@ class Forked:
             self._read = None
 
 
-class Server:
-    """A forked child that answers requests in turn: ``serve(request)``'s value (or exception) for
-    each :meth:`send`, taken with :meth:`receive` — one request at a time, so the caller computes
-    its own share between the two. Requests and answers are pickled (their objects arrive as
-    copies: the child's caches that key on values, not on identity, keep working). The child
-    ignores Ctrl-C (its caller decides: :meth:`close`, which ends it, also where a request is
-    unanswered) and ends with its parent."""
-
-    def __init__(self, serve):
-        to_child, from_parent = os.pipe()
-        to_parent, from_child = os.pipe()
-        parent = os.getpid()
-        with warnings.catch_warnings():      # as in Forked: the child takes none of the threads' locks
-            warnings.filterwarnings("ignore", message=".*use of fork\\(\\) may lead to deadlocks",
-                                    category=DeprecationWarning)
-            pid = os.fork()
-        if pid == 0:                         # the child: answer until the requests end, never return
-            try:
-                os.close(from_parent)
-                os.close(to_parent)
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
-                _end_with(parent)
-                _answer(to_child, from_child, serve)
-            finally:
-                os._exit(0)
-        os.close(to_child)
-        os.close(from_child)
-        self._pid = pid
-        self._out, self._in = os.fdopen(from_parent, "wb"), os.fdopen(to_parent, "rb")
-        self._waiting = False
-
-    def send(self, request) -> None:
-        if self._waiting:
-            raise RuntimeError("a forked server's answer was not taken before the next request")
-        pickle.dump(request, self._out, protocol=pickle.HIGHEST_PROTOCOL)
-        self._out.flush()
-        self._waiting = True
-
-    def receive(self):
-        """The answer to the last request (waits for it); the child's exception raised here."""
-        try:
-            kind, value = pickle.load(self._in)
-        except EOFError:
-            _, status = os.waitpid(self._pid, 0)
-            self._pid = None
-            raise RuntimeError(f"a forked server ended without an answer (wait status {status})") from None
-        self._waiting = False
-        if kind == "error":
-            raise value
-        return value
-
-    def close(self) -> None:
-        """End the child (an unanswered request included) and reap it."""
-        if self._pid is not None:
-            try:
-                os.kill(self._pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            os.waitpid(self._pid, 0)
-            self._pid = None
-        for f in (self._out, self._in):
-            try:
-                f.close()
-            except OSError:          # the child ended with its pipe full: nothing left to write
-                pass
-
-
-def _answer(read: int, write: int, serve) -> None:
-    """In a :class:`Server`'s child: each request's answer, until the requests end."""
-    with os.fdopen(read, "rb") as requests, os.fdopen(write, "wb") as answers:
-        while True:
-            try:
-                request = pickle.load(requests)
-            except EOFError:
-                return
-            try:
-                payload = ("value", serve(request))
-            except Exception as e:   # noqa: BLE001 — every failure is the caller's to raise
-                payload = ("error", e)
-            try:
-                data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
-            except Exception as e:   # noqa: BLE001 — an unpicklable value or exception
-                data = pickle.dumps(("error", RuntimeError(f"a forked server's answer could not be sent: {e}")))
-            answers.write(data)
-            answers.flush()
-
-
 class Ahead:
     """A sequence of calls (zero-argument callables), each taken in turn, the later ones computed
     ahead of their turn in up to ``workers − 1`` children: at item k's turn :meth:`fill` starts
@@ -242,4 +155,4 @@ class Ahead:
         self._running.clear()
 
 
-__all__ = ["JOBS_ENV", "Ahead", "Forked", "Server", "jobs"]
+__all__ = ["JOBS_ENV", "Ahead", "Forked", "jobs"]

@@ -47,46 +47,6 @@ def test_a_cancelled_child_is_ended_and_reaped():
         os.waitpid(pid, os.WNOHANG)
 
 
-def test_a_server_answers_each_request_in_its_process_and_raises_its_exceptions():
-    state = {"seen": 0}
-
-    def serve(request):
-        if isinstance(request, str) and request == "fail":
-            raise KeyError("photo 3")
-        state["seen"] += 1            # the child's own copy: its state lives on between requests
-        return os.getpid(), state["seen"], request
-    server = forked.Server(serve)
-    try:
-        answers = []
-        for k in range(3):
-            server.send(np.arange(k + 1.0))
-            answers.append(server.receive())
-        assert {pid for pid, _, _ in answers} == {server._pid} != {os.getpid()}
-        assert [seen for _, seen, _ in answers] == [1, 2, 3] and state["seen"] == 0
-        assert np.array_equal(answers[2][2], [0.0, 1.0, 2.0])
-        server.send("fail")
-        with pytest.raises(KeyError, match="photo 3"):
-            server.receive()
-        server.send("again")                       # an exception does not end the child
-        assert server.receive()[1] == 4
-        with pytest.raises(RuntimeError, match="not taken"):
-            server.send(1)
-            server.send(2)
-    finally:
-        pid = server._pid
-        server.close()
-    with pytest.raises(ChildProcessError):          # ended and reaped, a request unanswered
-        os.waitpid(pid, os.WNOHANG)
-
-
-def test_a_server_that_dies_is_an_error_not_a_hang():
-    server = forked.Server(lambda request: os._exit(3))
-    server.send(1)
-    with pytest.raises(RuntimeError, match="ended without an answer"):
-        server.receive()
-    server.close()
-
-
 @pytest.mark.parametrize("workers", [1, 2, 3])
 def test_ahead_gives_every_value_in_order_and_the_first_is_the_callers(workers):
     calls = [lambda k=k: (k, os.getpid()) for k in range(5)]
@@ -188,14 +148,17 @@ def _alive(pid):
         return False
 
 
-def _three_views(fake_ao, o):
-    """A small face's three views (yaw −0.5, 0, 0.5) as setups of a joint fit with options ``o``."""
+def test_a_joint_fit_with_its_photos_linearised_side_by_side_is_the_same_fit(fake_ao, monkeypatch):
+    """Several photos: each photo's part of the mode finder's linearisation computed in a child
+    (core/fitting/mode/photos_system.py) gives the fit computed in one process, bit for bit."""
     from momo_prt.core.render.params import MoMoInstance, Pose, RenderParameter, SphericalHarmonicsLight
     from momo_prt.core.render.renderer import MoMoRenderer
     model = synthesize("low", 0, fake_ao).face.truncate(8, 8, 0).neutral()
     rng = np.random.default_rng(5)
     shape, color = tuple(rng.normal(0, 1, 8)), tuple(rng.normal(0, 1, 8))
     r = MoMoRenderer(model)
+    o = FitOptions(iterations=30, landmark_iterations=40, n_shape=8, n_color=8, n_expression=0, mode_finder=True,
+                   mode_finder_iterations=4, mode_finder_starts=1, seed=2)
     setups = []
     for yaw in (-0.5, 0.0, 0.5):
         p = RenderParameter.default_square().fit_to_image_size(96, 96).with_pose(
@@ -205,68 +168,25 @@ def _three_views(fake_ao, o):
         img[img[..., 3] == 0, :3] = 0.4
         img[..., 3] = 1.0
         setups.append(FitSetup(model, img, [lm for lm in r.render_landmarks(p, occlusion=True) if lm.visible], o))
-    return setups
-
-
-def _counted(monkeypatch, cls):
-    """The instances of ``cls`` made from now on (a list that fills as they are)."""
-    made = []
-    real = cls.__init__
-
-    def counted(self, *args):
-        made.append(args)
-        real(self, *args)
-    monkeypatch.setattr(cls, "__init__", counted)
-    return made
-
-
-def _joint_run(setups):
-    run = FitRun(list(setups))
-    steps = [(s.phase, s.iteration, s.proposal, s.accepted, s.log_image, s.log_landmarks, s.log_prior)
-             for s in run.steps()]
-    return steps, run.result.best, run.result.best_posterior
-
-
-def test_a_joint_fit_with_its_photos_linearised_side_by_side_is_the_same_fit(fake_ao, monkeypatch):
-    """Several photos: each photo's part of the mode finder's linearisation computed in a child
-    (core/fitting/mode/photos_system.py) gives the fit computed in one process, bit for bit."""
-    o = FitOptions(iterations=30, landmark_iterations=40, n_shape=8, n_color=8, n_expression=0, mode_finder=True,
-                   mode_finder_iterations=4, mode_finder_starts=1, seed=2)
-    setups = _three_views(fake_ao, o)
     from momo_prt.core.fitting.mode import photos_system
-    forks = _counted(monkeypatch, forked.Forked)
+    forks = []
+    real = forked.Forked.__init__
+
+    def counted(self, call):
+        forks.append(call)
+        real(self, call)
+    monkeypatch.setattr(forked.Forked, "__init__", counted)
     results = []
     for jobs, work in ((1, 0), (2, 0), (2, photos_system.FORK_WORK)):
         monkeypatch.setenv(forked.JOBS_ENV, str(jobs))
         monkeypatch.setattr(photos_system, "FORK_WORK", work)    # 0: these small photos forked too
         forks.clear()
-        results.append(_joint_run(setups) + (len(forks),))
+        run = FitRun(list(setups))
+        steps = [(s.phase, s.iteration, s.accepted, s.log_image, s.log_landmarks, s.log_prior) for s in run.steps()]
+        results.append((steps, run.result.best, run.result.best_posterior, len(forks)))
     (one, best1, post1, n1), (two, best2, post2, n2), (small, best3, _, n3) = results
     assert n1 == 0 and n2 > 0
     assert n3 == 0                  # photos this small are not worth a fork: linearised in turn
-    assert one == two == small and best1 == best2 == best3 and post1 == post2
-
-
-def test_a_joint_chain_with_its_photos_rendered_side_by_side_is_the_same_chain(fake_ao, monkeypatch):
-    """Several photos: the chain's image terms of the later photos computed in a child
-    (SeveralPhotos.image_side_by_side) give the chain computed in one process, bit for bit —
-    every step, its proposal and values — with moves of the identity (every photo rendered)
-    and of one photo (its owner's only)."""
-    o = FitOptions(iterations=150, landmark_iterations=40, n_shape=8, n_color=8, n_expression=0, mode_finder=False,
-                   seed=3)
-    setups = _three_views(fake_ao, o)
-    from momo_prt.core.fitting.problem import photos
-    servers = _counted(monkeypatch, forked.Server)
-    results = []
-    for jobs, pixels in ((1, 0), (2, 0), (2, photos.ASIDE_PIXELS)):
-        monkeypatch.setenv(forked.JOBS_ENV, str(jobs))
-        monkeypatch.setattr(photos, "ASIDE_PIXELS", pixels)      # 0: these small photos side by side too
-        servers.clear()
-        results.append(_joint_run(setups) + (len(servers),))
-    (one, best1, post1, n1), (two, best2, post2, n2), (small, best3, _, n3) = results
-    assert n1 == 0 and n2 > 0 and n3 == 0
-    moves = [name for phase, _, name, *_ in one if phase == "image"]
-    assert any(m.startswith("identity:") for m in moves) and any(not m.startswith("identity:") for m in moves[1:])
     assert one == two == small and best1 == best2 == best3 and post1 == post2
 
 

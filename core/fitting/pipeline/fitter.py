@@ -191,15 +191,14 @@ def image_chain(problem, p, rng, stats):
     done = 0
     while done < total:
         n = min(every, total - done)
-        with problem.image_side_by_side(p) as log_image:     # several photos: on two cores
-            chain = mh_chain(p, cur, [(problem.log_lm, 1.0), (problem.log_prior, 1.0),
-                                      (log_image, objective.image_temperature if objective.T != 1.0 else 1.0)],
-                             problem.chain_proposal(), n, 0, rng, stats)
-            for i, name, ok, p, cur in chain:
-                if ok:
-                    bests.offer(p, cur, objective(p, cur))
-                yield FitStep("image", done + i, total, name, ok, cur[2], cur[0], cur[1], p, bests.image,
-                              bests.log_image, stats)
+        chain = mh_chain(p, cur, [(problem.log_lm, 1.0), (problem.log_prior, 1.0),
+                                  (problem.log_image, objective.image_temperature if objective.T != 1.0 else 1.0)],
+                         problem.chain_proposal(), n, 0, rng, stats)
+        for i, name, ok, p, cur in chain:
+            if ok:
+                bests.offer(p, cur, objective(p, cur))
+            yield FitStep("image", done + i, total, name, ok, cur[2], cur[0], cur[1], p, bests.image,
+                          bests.log_image, stats)
         done += n
         if done < total:
             if o.segmentation and done % (SEGMENT_EVERY * len(problem)) == 0:

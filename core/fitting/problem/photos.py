@@ -22,13 +22,11 @@ sampling phase (``sampling_plan``), the notes and the photos the result cannot e
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ...errors import MomoError
-from ...forked import Server, jobs
 from ...model.priors import focal_log_prior
 from ..mcmc import proposals
 from ..mode.photo_system import PhotoSystem
@@ -40,10 +38,6 @@ from .metrics import landmark_error
 from .sampling import sample_temperature, sampling_proposal
 from .shared_identity import shared_identity_landmark_fit, with_identity
 from .terms import PhotoTerms
-
-# a chain's photos are computed side by side where the photos set aside cover this many face pixels
-# each (a round trip to the child costs ≈ 0.2 ms; a photo of that size ≈ 1–2 ms to render)
-ASIDE_PIXELS = 8_000
 
 # a photo whose landmark error after the fit is this many times the others' median (and more
 # than INCONSISTENT_MIN_PX) is named: its landmarks cannot be explained with the others' identity
@@ -114,11 +108,6 @@ class OnePhoto:
 
     def log_appearance_prior(self, q):
         return self.terms.log_appearance_prior(q)
-
-    @contextmanager
-    def image_side_by_side(self, state):
-        """:meth:`log_image` (one photo: nothing to compute beside it)."""
-        yield self.log_image
 
     def evidence_temperature(self, q) -> float:
         """The image term's temperature for the geometry's moves at ``q`` (:mod:`.image_evidence`)."""
@@ -244,22 +233,12 @@ class _Cached:
         self.fn, self.keep, self.memo = fn, keep, []
 
     def __call__(self, q):
-        found = self.lookup(q)
-        if found is not None:
-            return found[0]
-        value = self.fn(q)
-        self.store(q, value)
-        return value
-
-    def lookup(self, q):
-        """(value,) remembered for ``q``, or None."""
         for obj, value in self.memo:
             if obj is q:
-                return (value,)
-        return None
-
-    def store(self, q, value) -> None:
+                return value
+        value = self.fn(q)
         self.memo = [(q, value)] + self.memo[:self.keep - 1]
+        return value
 
 
 def _photo(k, setup) -> OnePhoto:
@@ -333,50 +312,6 @@ class SeveralPhotos:
         identity = (evaluators.prior_log_value(state[0].momo.shape, state[0].momo.color)
                     + self.photos[0].terms.log_albedo_bound(state[0], albedo))      # the shared colour's, once
         return identity + sum(ph.terms.log_photo_prior(q) for ph, q in zip(self.photos, state))
-
-    @contextmanager
-    def image_side_by_side(self, state):
-        """:meth:`log_image` computed on two cores: the later half of the photos' terms in a forked
-        child (:class:`core.forked.Server`: their states sent, their values back) while the caller
-        computes the first half — a move of the identity, which renders every photo, takes the
-        time of half of them. The same values bit for bit (the same code on the same data; each
-        photo always computed by the same process, so its render caches see the same states in
-        the same order); the sum in photo order as :meth:`log_image`'s. In one process where the
-        machine has one core or the photos set aside are small (:data:`ASIDE_PIXELS` face pixels
-        at ``state``). For a chain from ``state`` over one problem: the child is this problem's."""
-        n = len(self.photos)
-        aside = list(range((n + 1) // 2, n))
-        small = min(ph.setup.renderer.visibility(q).count for ph, q in zip(self.photos[n // 2:], state[n // 2:]))
-        if jobs() < 2 or not aside or small < ASIDE_PIXELS:
-            yield self.log_image
-            return
-        photos = self.photos
-        server = Server(lambda request: [photos[k].log_image(q) for k, q in request])
-        remembered = {k: _Cached(None) for k in aside}
-
-        def log_image(st):
-            values = [None] * n
-            request = []
-            for k in aside:
-                found = remembered[k].lookup(st[k])
-                if found is None:
-                    request.append((k, st[k]))
-                else:
-                    values[k] = found[0]
-            if request:
-                server.send(request)
-            for k in range(n):
-                if k not in remembered:
-                    values[k] = self._image[k](st[k])
-            if request:
-                for (k, q), v in zip(request, server.receive()):
-                    remembered[k].store(q, v)
-                    values[k] = v
-            return float(sum(values))
-        try:
-            yield log_image
-        finally:
-            server.close()
 
     def log_appearance_prior(self, state):
         """The albedo's and the lights' part of :meth:`log_prior`: the shared colour's prior and
