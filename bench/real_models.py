@@ -185,12 +185,13 @@ def bench_photos(a):
 
 def recovery_targets(model, count, seed):
     import numpy as np
+    from momo_prt.core.model.rendered_parts import with_rendered_parts
     from momo_prt.core.render.params import MoMoInstance
     from momo_prt.core.render.renderer import MoMoRenderer
     from momo_prt.core.uncertainty.posterior import calibration_targets
     rng = np.random.default_rng(seed + 99)
     out = []
-    r = MoMoRenderer(model)
+    r = MoMoRenderer(with_rendered_parts(model))      # its eyes and mouth, as the fit renders them
     for img, lms, truth in calibration_targets(model.neutral(), count, seed):
         w = np.zeros(model.expression.rank)
         w[rng.choice(w.size, 4, replace=False)] = rng.uniform(0.2, 0.8, 4)

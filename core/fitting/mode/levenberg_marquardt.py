@@ -16,6 +16,10 @@ problem; the system linearises it. The search:
    if the step flipped outline pixels for the worse, the system pins them (a stiff well) and
    the step is solved again; else λ grows and it is tried again — so every accepted step raises
    the posterior;
+   Where every damped try of an iteration fails and the system names parameters to hold
+   (``fallback_holds(lin)``: the expression's, whose blinks and lips change what covers what —
+   beyond a fixed visibility's linearisation), the iteration's tries are made again with those
+   held;
 4. where the system has one, an accepted state is then ``settled``: moved along a direction the
    image cannot see to where the priors are highest (the exact albedo–light ridge: the light and
    colour solved in turn leave the state anywhere along it, and a search that wanders along a
@@ -45,7 +49,8 @@ linearisation; ``barriers()`` → an empty set of pinned outline pixels; ``equat
 → (H, g); ``moved(lin, delta)`` → the moved state, or None where it is not valid;
 ``outline(state)`` → its per-pixel image terms; ``pin_flips(before, state, barriers)`` → whether
 the step to ``state`` flipped pixels for the worse that were not pinned yet (and pins them);
-optionally ``settled(state)`` → the state moved along what the image cannot see, or None.
+optionally ``settled(state)`` → the state moved along what the image cannot see, or None, and
+``fallback_holds(lin)`` → index arrays of parameters to hold where every step of an iteration failed.
 """
 from __future__ import annotations
 
@@ -103,31 +108,54 @@ class LevenbergMarquardt:
                 break
             lin = system.linearise(state)
             before = system.outline(state)
-            barriers = system.barriers()
-            accepted, gain, used = False, 0.0, damping
-            for _ in range(MAX_TRIES):
-                H, g = system.equations(lin, barriers)
-                scale = np.diag(H).copy()
-                scale[scale <= 0] = 1.0
-                delta = -solve_spd(H + damping * np.diag(scale), g)
-                q = system.moved(lin, delta)
-                qv = system.values(q) if q is not None else None
-                qj = objective(q, qv) if qv is not None and math.isfinite(sum(qv)) else -math.inf
-                if qj > value:
-                    gain, used = qj - value, damping
-                    state, vals, value, accepted = q, qv, qj, True
-                    state, vals, value = settled(system, state, vals, value)
-                    damping = max(damping / 3.0, 1e-9)
+            start = damping
+            found, damping = self._tries(lin, before, value, damping, ())
+            holds = getattr(system, "fallback_holds", None)
+            for held in (holds(lin) if holds is not None and found is None else ()):
+                found, _ = self._tries(lin, before, value, start, held)
+                if found is not None:
                     break
-                # a step that flipped outline pixels for the worse is tried again with those pinned;
-                # otherwise with more damping
-                if q is None or not system.pin_flips(before, q, barriers):
-                    damping *= 4.0
+            accepted, gain, used = found is not None, 0.0, damping
+            if accepted:
+                q, qv, qj, used = found
+                gain = qj - value
+                state, vals, value = settled(system, q, qv, qj)
+                damping = max(used / 3.0, 1e-9)
             yield ModeStep(it, self.max_iterations, accepted, state, vals[2], vals[0], vals[1], damping)
             small = small + 1 if gain < self.tolerance or used >= STALL_DAMPING else 0
             if not accepted or small == STALL_ITERATIONS:
                 break
         return state, vals
+
+
+    def _tries(self, lin, before, value, damping, held):
+        """Up to ``MAX_TRIES`` damped steps from ``lin`` (the parameters ``held`` kept where they
+        are): the first whose objective beats ``value`` as (state, values, objective, damping),
+        or None; and the damping reached."""
+        system = self.system
+        objective = objective_of(system)
+        barriers = system.barriers()
+        for _ in range(MAX_TRIES):
+            H, g = system.equations(lin, barriers)
+            if len(held):
+                H, g = H.copy(), g.copy()
+                H[held, :] = 0.0
+                H[:, held] = 0.0
+                H[held, held] = 1.0
+                g[held] = 0.0
+            scale = np.diag(H).copy()
+            scale[scale <= 0] = 1.0
+            delta = -solve_spd(H + damping * np.diag(scale), g)
+            q = system.moved(lin, delta)
+            qv = system.values(q) if q is not None else None
+            qj = objective(q, qv) if qv is not None and math.isfinite(sum(qv)) else -math.inf
+            if qj > value:
+                return (q, qv, qj, damping), damping
+            # a step that flipped outline pixels for the worse is tried again with those pinned;
+            # otherwise with more damping
+            if q is None or not system.pin_flips(before, q, barriers):
+                damping *= 4.0
+        return None, damping
 
 
 def tempered_objective(values, log_appearance_prior, T: float) -> float:

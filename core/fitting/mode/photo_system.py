@@ -335,6 +335,18 @@ class PhotoSystem:
         """(indices, values, lower, upper) of the prior coefficients at ``p`` in layout order."""
         return (blocks.coefficients, blocks.coefficient_values(p)) + coefficient_bounds(blocks, self.blendshapes)
 
+    def fallback_holds(self, lin: Linearisation) -> list:
+        """What an iteration whose every damped step failed tries again without: the expression's
+        coefficients. A blendshape moves what the linearisation, at a fixed visibility, cannot
+        see — a lid over the eyeball, the lips over the teeth (on an in-model ICT face a blink's
+        step predicted +107 nats and cost 1,822) — and such a step can spoil every damped step
+        of an iteration while the others would gain. Only at T = 1 (the model explains the photo:
+        a failed iteration is the linearisation's failure); at T > 1 the search has reached what
+        the tempered evidence supports (on the astronaut with ICT, going on closed her smile and
+        narrowed her eyes: held-out landmarks 1.35 → 1.62 px)."""
+        e = lin.blocks.slices["expression"]
+        return [np.arange(e.start, e.stop)] if e.stop > e.start and self.temperature == 1.0 else []
+
     def moved(self, lin: Linearisation, delta):
         blocks = lin.blocks
         return self.candidate(lambda: self.project(self.solve_appearance(self.project(blocks.apply(lin.state, delta)),

@@ -123,6 +123,14 @@ class PhotosSystem:
     def barriers(self) -> list:
         return [{} for _ in self.systems]
 
+    def fallback_holds(self, lin: PhotosLinearisation) -> list:
+        """Every photo's expression coefficients, at T = 1 (:meth:`.photo_system.PhotoSystem.fallback_holds`)."""
+        if self.temperature != 1.0:
+            return []
+        held = [c[b.slices["expression"]] for b, c in zip(lin.blocks, lin.columns)]
+        held = np.concatenate(held) if held else np.zeros(0, np.int64)
+        return [held] if held.size else []
+
     def equations(self, lin: PhotosLinearisation, barriers):
         """The joint normal equations (H, g): each photo's pixels, landmarks and silhouette wells
         (with its ``barriers``), the expressions' and the identity's priors; coefficients held at
