@@ -127,7 +127,6 @@ class LevenbergMarquardt:
                 break
         return state, vals
 
-
     def _tries(self, lin, before, value, damping, held):
         """Up to ``MAX_TRIES`` damped steps from ``lin`` (the parameters ``held`` kept where they
         are): the first whose objective beats ``value`` as (state, values, objective, damping),
@@ -136,13 +135,7 @@ class LevenbergMarquardt:
         objective = objective_of(system)
         barriers = system.barriers()
         for _ in range(MAX_TRIES):
-            H, g = system.equations(lin, barriers)
-            if len(held):
-                H, g = H.copy(), g.copy()
-                H[held, :] = 0.0
-                H[:, held] = 0.0
-                H[held, held] = 1.0
-                g[held] = 0.0
+            H, g = held_still(*system.equations(lin, barriers), held)
             scale = np.diag(H).copy()
             scale[scale <= 0] = 1.0
             delta = -solve_spd(H + damping * np.diag(scale), g)
@@ -156,6 +149,19 @@ class LevenbergMarquardt:
             if q is None or not system.pin_flips(before, q, barriers):
                 damping *= 4.0
         return None, damping
+
+
+def held_still(H, g, held):
+    """The normal equations (H, g) with the parameters ``held`` (indices) kept where they are
+    (their step 0): their rows and columns replaced by the identity's, their gradient by 0."""
+    if not len(held):
+        return H, g
+    H, g = H.copy(), g.copy()
+    H[held, :] = 0.0
+    H[:, held] = 0.0
+    H[held, held] = 1.0
+    g[held] = 0.0
+    return H, g
 
 
 def tempered_objective(values, log_appearance_prior, T: float) -> float:
@@ -213,5 +219,5 @@ def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
-__all__ = ["INITIAL_DAMPING", "MAX_TRIES", "STALL_ITERATIONS", "TOLERANCE", "LevenbergMarquardt", "ModeStep",
+__all__ = ["INITIAL_DAMPING", "MAX_TRIES", "STALL_ITERATIONS", "TOLERANCE", "LevenbergMarquardt", "ModeStep", "held_still",
            "objective_of", "solve_spd", "tempered_objective"]

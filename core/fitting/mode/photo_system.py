@@ -39,7 +39,7 @@ from ...render.physical_light import is_physical, physical_minimiser
 from ...render.params import ParameterError, RenderParameter
 from .jacobian import (ParameterBlocks, appearance_basis, blocks_for, color_rows_of, landmark_linearisation,
                        linearise_pixels)
-from .levenberg_marquardt import solve_spd, tempered_objective
+from .levenberg_marquardt import held_still, solve_spd, tempered_objective
 from .products import normal_equations
 
 FLIP_COST = 1.0            # nats: a flipped outline pixel costing more gets a barrier
@@ -407,15 +407,7 @@ def held_at_bounds(H, g, idx, values, lower, upper):
     on their bound (``lower``, ``upper``) and are pushed outwards held (their step 0): their rows
     and columns replaced by the identity, their gradient by 0."""
     pushed = ((values >= upper - 1e-9) & (-g[idx] > 0)) | ((values <= lower + 1e-9) & (-g[idx] < 0))
-    if not pushed.any():
-        return H, g
-    held = idx[pushed]
-    H, g = H.copy(), g.copy()
-    H[held, :] = 0.0
-    H[:, held] = 0.0
-    H[held, held] = 1.0
-    g[held] = 0.0
-    return H, g
+    return held_still(H, g, idx[pushed])
 
 
 def project(p: RenderParameter, blendshapes: bool = False) -> RenderParameter:
