@@ -1,11 +1,13 @@
 """Fit benchmark: iterations per second and cost per proposal type.
 
-    ./run bench fit [--iterations 10000] [--level medium]
+    ./run bench fit [--iterations 10000] [--level medium] [--repeats 1] [--chain-only] [--arms local0,…]
 
 Fits a synthetic 128×128 target of the medium (6k) face with the local renderer and with
 the PRT renderer (a transfer model of K = 50 shape and J = 5 expression components with random
 slopes — the cost does not depend on what the transfer encodes), on one core; each without
-and with 5 expression components (the ratio is printed).
+and with 5 expression components (the ratio is printed). Iterations per second are the image
+chain's own (its steps' time); the other stages of the default fit (pose, landmark chain, mode
+finder, its sharpening and polish) are printed beside it.
 """
 from __future__ import annotations
 
@@ -37,6 +39,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--iterations", type=int, default=10000)
     ap.add_argument("--level", default="medium")
+    ap.add_argument("--repeats", type=int, default=1, help="fits per arm, the arms alternated; medians reported")
+    ap.add_argument("--chain-only", action="store_true", help="the image chain alone (no mode finder before it)")
+    ap.add_argument("--arms", default="local0,local5,PRT0,PRT5", help="of local0, local5, PRT0, PRT5")
     args = ap.parse_args()
     face = as_loaded(synthesize(args.level, 0, lambda p, t, n: np.ones(len(p))).face)
     rng = np.random.default_rng(0)
@@ -56,31 +61,47 @@ def main():
     tm_e = LinearTransferModel(T0, T, 3, model_fingerprint(face, 50),
                                E=rng.normal(0, 0.01, (5, face.n_vertices, 9)).astype(np.float32))
     init = RenderParameter.default_square().with_image_size(ImageSize(128, 128))
-    rates = {}
-    for name, transfer, n_expr in (("local", None, 0), ("local", None, 5), ("PRT", tm, 0), ("PRT", tm_e, 5)):
-        opts = FitOptions(iterations=args.iterations, seed=1, landmark_iterations=1000, n_expression=n_expr)
-        gen = fit_steps(FitSetup(face, target, lms, opts, transfer, init))
-        per = defaultdict(list)
-        t_start = time.perf_counter()
-        t_prev = t_start
-        t_image = None
-        for step in gen:
-            now = time.perf_counter()
-            if step.phase == "image":
-                per[step.proposal].append(now - t_prev)
-            elif step.phase == "init":
-                t_image = now
-            t_prev = now
-        total = time.perf_counter() - t_image
-        rates[name, n_expr] = args.iterations / total
-        print(f"{name:5s}, {n_expr} expression components: {args.iterations} image-chain iterations in {total:.1f} s = "
-              f"{args.iterations / total:.0f} it/s (whole fit incl. initialisation {time.perf_counter() - t_start:.1f} s)")
-        for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1])):
-            print(f"        {k:16s} {len(v):6d} proposals, median {1000 * np.median(v):6.2f} ms, "
-                  f"total {sum(v):6.1f} s")
-
+    rates, cpu_rates = defaultdict(list), defaultdict(list)
+    arms = {"local0": ("local", None, 0), "local5": ("local", None, 5), "PRT0": ("PRT", tm, 0), "PRT5": ("PRT", tm_e, 5)}
+    for repeat in range(args.repeats):
+        for arm in args.arms.split(","):
+            name, transfer, n_expr = arms[arm]
+            opts = FitOptions(iterations=args.iterations, seed=1, landmark_iterations=1000, n_expression=n_expr,
+                              mode_finder=not args.chain_only)
+            gen = fit_steps(FitSetup(face, target, lms, opts, transfer, init))
+            per = defaultdict(list)
+            phases = defaultdict(float)
+            cpu = 0.0
+            t_start = time.perf_counter()
+            t_prev, c_prev = t_start, time.process_time()
+            for step in gen:
+                now, c_now = time.perf_counter(), time.process_time()
+                phases[step.phase] += now - t_prev
+                if step.phase == "image":
+                    cpu += c_now - c_prev
+                c_prev = c_now
+                if step.phase == "image":
+                    per[step.proposal].append(now - t_prev)
+                t_prev = now
+            total = phases["image"]
+            rates[name, n_expr].append(args.iterations / total)
+            cpu_rates[name, n_expr].append(args.iterations / cpu)
+            others = ", ".join(f"{k} {v:.1f} s" for k, v in phases.items() if k != "image")
+            print(f"{name:5s}, {n_expr} expression components: {args.iterations} image-chain iterations in {total:.1f} s = "
+                  f"{args.iterations / total:.0f} it/s ({args.iterations / cpu:.0f} per CPU second; whole fit {time.perf_counter() - t_start:.1f} s: {others})")
+            if repeat == args.repeats - 1:
+                for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1])):
+                    print(f"        {k:16s} {len(v):6d} proposals, median {1000 * np.median(v):6.2f} ms, "
+                          f"total {sum(v):6.1f} s")
+    if args.repeats > 1:
+        for key, v in rates.items():
+            print(f"{key[0]:5s}, {key[1]} expression components: median {np.median(v):.0f} it/s over {len(v)} "
+                  f"(range {min(v):.0f}–{max(v):.0f}); per CPU second {np.median(cpu_rates[key]):.0f}")
+    rates = {k: float(np.median(v)) for k, v in rates.items()}
 
     for name in ("local", "PRT"):
+        if (name, 5) not in rates or (name, 0) not in rates:
+            continue
         print(f"{name}: with 5 expression components {rates[name, 5] / rates[name, 0]:.2f}× the iterations/s "
               "without")
 
