@@ -152,6 +152,9 @@ def test_the_fit_with_the_mode_finder_reaches_the_truths_image_error_and_shape(m
             steps = list(run.steps())
             phases = [step.phase for step in steps]
             assert "mode" in phases and "polish" not in phases and ("sharpen" in phases) == sharpen
+            seconds = run.summary()["phase_seconds"]       # each stage's wall time, no other
+            assert set(seconds) == set(phases) and all(t >= 0 for t in seconds.values())
+            assert sum(seconds.values()) <= run.summary()["seconds"] + 0.01
             if sharpen:         # after the search; its own label and count in the status line
                 first = phases.index("sharpen")
                 assert "mode" not in phases[first:] and steps[first].iteration == 1

@@ -42,6 +42,7 @@ class FitRun:
         self._stop = False
         self.started = self.image_chain_started = None
         self.ended = None
+        self.phase_seconds, self._stamp = {}, None
 
     def stop(self):
         """Ask the run to end before its next step (safe from a signal handler)."""
@@ -49,7 +50,7 @@ class FitRun:
 
     def steps(self):
         """The engine's FitSteps, recorded; returns the FitResult, or None when stopped."""
-        self.started = self.image_chain_started = time.perf_counter()
+        self.started = self.image_chain_started = self._stamp = time.perf_counter()
         try:
             self.stopped, self.result = yield from until_stopped(mapped(self._engine(), self._record),
                                                                  lambda: self._stop)
@@ -69,6 +70,10 @@ class FitRun:
     def _record(self, step):
         """Keep ``step`` (the last, the trace row); returns it."""
         self.last = step
+        now = time.perf_counter()
+        if self._stamp is not None:       # the wall time up to a step is its phase's
+            self.phase_seconds[step.phase] = self.phase_seconds.get(step.phase, 0.0) + now - self._stamp
+        self._stamp = now
         if step.phase == "init":
             self.image_chain_started = time.perf_counter()
         if self.trace and step.phase != "pose":           # a pose step is not an MH step: no trace row
@@ -134,12 +139,16 @@ class FitRun:
 
     def summary(self) -> dict:
         """What summary.json records of the run itself: iterations, stop, wall times (s), the best's
-        image log-likelihood, the image term's temperature for the geometry and the acceptance counts."""
+        image log-likelihood, the image term's temperature for the geometry and the acceptance counts;
+        ``phase_seconds``: the wall time of each stage (pose, landmarks, mode, sharpen, image,
+        polish, sample: the time up to each of its steps, so the landmark stage's includes the
+        setup before its first step)."""
         end = self.ended if self.ended is not None else time.perf_counter()
         last = self.last
         return {"iterations_done": self.image_iterations_done, "interrupted": self.stopped,
                 "seconds": round(end - self.started, 2),
                 "image_chain_seconds": round(end - self.image_chain_started, 3),
+                "phase_seconds": {k: round(v, 2) for k, v in self.phase_seconds.items()},
                 # none before the image chain (the landmark stage's best has no image likelihood)
                 "best_log_image": last.best_log_image if math.isfinite(last.best_log_image) else None,
                 # the image term's temperature for the geometry at the chain's end (options.image_evidence)
