@@ -129,6 +129,12 @@ class FitOptions:
                                            "landmarks put them (the chain still moves them): out of model, a face "
                                            "larger and further away can explain the photo's pixels better than "
                                            "the person's size at the right distance (docs/results.md, Occlusions)")
+    mode_finder_hold_focal: bool = _opt(False, "Hold focal length in the mode finder",
+                                        "where the model does not explain the photo (image temperature above 1) "
+                                        "the mode finder holds the focal length where the landmark stage put it "
+                                        "(the chain still moves it): on real photos the pixels it cannot explain "
+                                        "(hair, background beside the face) otherwise walk it to a fisheye camera "
+                                        "and a long, narrow head (docs/results.md)")
     mode_finder_coarse: bool = _opt(False, "Coarse to fine",
                                     "the mode finder searches from its starts at half the fitting image's size "
                                     "first (each pixel a quarter of the cost), then at full size from the best "
