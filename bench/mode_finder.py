@@ -8,7 +8,7 @@ Targets: ``core.uncertainty.posterior.calibration_targets`` (the built-in face, 
 10 colour components, no expression; coefficients N(0, 1), yaw ±0.6, pitch ±0.15, random SH
 light, 128²), rounded to 8 bits as a PNG would be; landmarks exact. Per target two fits with the
 same seed: the mode finder off with ``--iterations`` image iterations (the reference's chain,
-today's default before the mode finder) and the default (the mode finder, 2,000 iterations, the
+today's default before the mode finder) and the default (the mode finder, the default chain length, the
 polish; with ``--unsharpened`` also the mode finder without its sharpening). Along each fit the best state's image error (mean RGB distance
 over the face) and shape error (mean vertex distance, mm) are taken at every mode-finder step and
 every 250 image iterations, against the fit's own wall time (the measuring itself not counted).
@@ -150,10 +150,12 @@ def main():
     print()
     print("| fit | median image / truth's | median shape mm | worst shape mm | failures (> 3 mm) | median s |")
     print("|---|---|---|---|---|---|")
+    from momo_prt.core.fitting.problem.options import FitOptions
+    after = f"{FitOptions(mode_finder=True).resolved(1).chain_iterations:,}"
     names = {"off": f"mode finder off, {a.iterations} iterations (the reference's chain)",
              "evidence-off": f"mode finder off, {a.iterations} iterations, every pixel independent (--no-image-evidence)",
-             "unsharpened": "mode finder without sharpening, 2000 iterations and the polish",
-             "on": "mode finder on, 2000 iterations and the polish"}
+             "unsharpened": f"mode finder without sharpening, {after} iterations and the polish",
+             "on": f"mode finder on, {after} iterations and the polish"}
     for key, vals in table.items():
         v = np.array(vals)
         print(f"| {names[key]} | {np.median(v[:, 0]):.2f} | {np.median(v[:, 1]):.3f} | {v[:, 1].max():.3f} | "

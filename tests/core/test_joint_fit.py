@@ -176,8 +176,9 @@ def test_a_photo_explained_closely_is_sharpened_one_with_noise_is_not(face):
 def test_the_mode_finders_auto_is_decided_by_the_options_for_one_photo_and_several(face):
     """None (auto): on with the image evidence (the default) and for several photos, off for one
     photo with every pixel independent — where every way in gets its options (FitOptions.resolved,
-    through the problem); a value given is kept; the chain's default length follows (2,000 after
-    the mode finder, 10,000 without)."""
+    through the problem); a value given is kept; the chain's default length follows (after the
+    mode finder 500 for one photo and 2,000 a photo for several, 10,000 without; a length given is
+    kept)."""
     from momo_prt.core.fitting.problem.photos import problem_of
     assert FitOptions().mode_finder is None
     assert FitOptions().resolved(1).mode_finder is True and FitOptions().resolved(2).mode_finder is True
@@ -187,6 +188,7 @@ def test_the_mode_finders_auto_is_decided_by_the_options_for_one_photo_and_sever
     assert FitOptions(mode_finder=True).resolved(1).mode_finder is True
     setups, _, _ = views(face, 0, FitOptions(n_shape=8, n_color=8))
     assert problem_of(setups).options.mode_finder is True and problem_of(setups).options.chain_iterations == 2000
-    assert problem_of(setups[0]).options.mode_finder is True and problem_of(setups[:1]).options.chain_iterations == 2000
+    assert problem_of(setups[0]).options.mode_finder is True and problem_of(setups[:1]).options.chain_iterations == 500
+    assert FitOptions(iterations=2000).resolved(1).chain_iterations == 2000
     setups, _, _ = views(face, 0, independent)
     assert problem_of(setups[0]).options.mode_finder is False and problem_of(setups[:1]).options.chain_iterations == 10000

@@ -26,9 +26,12 @@ def _opt(default, label, help, *, minimum=None, maximum=None, soft_max=None, uni
 SAMPLE_EFFECTIVE_PIXELS = 8.0
 
 # The image chain's default length: the reference's 10,000 iterations alone; after the mode
-# finder 2,000 reach the same image error as 10,000 (bench/mode_finder.py, docs/results.md).
+# finder 2,000 reach the same image error as 10,000 (bench/mode_finder.py, docs/results.md), and
+# for one photo 500 as good as 2,000 (real photos, the likeness set; docs/results.md, "The camera
+# on real photos") — a joint fit's photos with 500 each were not (one person 0.65 mm worse).
 ITERATIONS_ALONE = 10000
 ITERATIONS_AFTER_MODE = 2000
+ITERATIONS_AFTER_MODE_ONE_PHOTO = 500
 # Expression components fitted by default of a PCA expression model (BFM 2017's are ordered by
 # variance; a blendshape model's are not ordered, so all of them are fitted)
 PCA_EXPRESSIONS = 5
@@ -39,8 +42,9 @@ class FitOptions:
     """Options of one fit (scalismo-faces' standard fit, the tutorial's settings by default)."""
 
     iterations: int | None = _opt(None, "Iterations",
-                                  f"image-chain Metropolis-Hastings iterations; none: {ITERATIONS_ALONE:,}, or "
-                                  f"{ITERATIONS_AFTER_MODE:,} after the mode finder", minimum=0, soft_max=50000,
+                                  f"image-chain Metropolis-Hastings iterations (per photo); none: {ITERATIONS_ALONE:,}, "
+                                  f"or after the mode finder {ITERATIONS_AFTER_MODE_ONE_PHOTO:,} for one photo and "
+                                  f"{ITERATIONS_AFTER_MODE:,} a photo for several", minimum=0, soft_max=50000,
                                   optional=True)
     landmark_iterations: int = _opt(1000, "Landmark iterations",
                                     "landmark-only chain after the pose initialisation (pose proposals)",
@@ -179,10 +183,14 @@ class FitOptions:
         means is decided: the mode finder (``mode_finder`` None) on with ``image_evidence`` and
         for several photos; off for one photo with every pixel independent (the reference's chain:
         the mode of that likelihood is not the person on a real photo). Measured on real photos,
-        the likeness set and in model: docs/results.md, "The mode finder on the image's evidence"."""
-        if self.mode_finder is not None:
-            return self
-        return dataclasses.replace(self, mode_finder=photos > 1 or self.image_evidence)
+        the likeness set and in model: docs/results.md, "The mode finder on the image's evidence".
+        And the image chain's length where ``iterations`` is none: after the mode finder
+        ``ITERATIONS_AFTER_MODE_ONE_PHOTO`` for one photo (:attr:`chain_iterations` otherwise)."""
+        o = self if self.mode_finder is not None else dataclasses.replace(
+            self, mode_finder=photos > 1 or self.image_evidence)
+        if o.iterations is None and o.mode_finder and photos == 1:
+            o = dataclasses.replace(o, iterations=ITERATIONS_AFTER_MODE_ONE_PHOTO)
+        return o
 
 
 @dataclass(frozen=True)
