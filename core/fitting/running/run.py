@@ -141,8 +141,8 @@ class FitRun:
         """What summary.json records of the run itself: iterations, stop, wall times (s), the best's
         image log-likelihood, the image term's temperature for the geometry and the acceptance counts;
         ``phase_seconds``: the wall time of each stage (pose, landmarks, mode, sharpen, image,
-        polish, sample: the time up to each of its steps, so the landmark stage's includes the
-        setup before its first step)."""
+        polish, sample: the time up to each of its steps, so the first stage's includes what the
+        engine does before its first step)."""
         end = self.ended if self.ended is not None else time.perf_counter()
         last = self.last
         return {"iterations_done": self.image_iterations_done, "interrupted": self.stopped,
