@@ -22,6 +22,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 from _common import REPO, ict_model, package  # noqa: E402
 
+if len(sys.argv) < 3:
+    sys.exit(__doc__)
 package()
 warnings.simplefilter("ignore")
 from PIL import Image
