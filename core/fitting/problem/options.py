@@ -173,7 +173,8 @@ class FitOptions:
     @property
     def chain_iterations(self) -> int:
         """The image chain's iterations (per photo): ``iterations``, or by default 10,000 (2,000
-        after the mode finder). Of resolved options (:meth:`resolved`); auto counts as off."""
+        after the mode finder; :meth:`resolved` sets one photo's 500). Of resolved options; auto
+        counts as off."""
         if self.iterations is not None:
             return self.iterations
         return ITERATIONS_AFTER_MODE if self.mode_finder else ITERATIONS_ALONE
