@@ -3,6 +3,7 @@
     .venv/bin/python bench/mode_finder.py [--targets 12] [--seed 7] [--iterations 10000] [--jobs 2]
                                           [--variant in-model|out-of-model]
                                           [--plot docs/images/time_to_quality.png] [--json out.json]
+                                          [--options JSON]
 
 Targets: ``core.uncertainty.posterior.calibration_targets`` (the built-in face, low mesh, 10 shape /
 10 colour components, no expression; coefficients N(0, 1), yaw ±0.6, pitch ±0.15, random SH
@@ -32,7 +33,8 @@ from _common import package
 CHECK_EVERY = 250
 
 
-def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sharpen=True, image_evidence=True):
+def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sharpen=True, image_evidence=True,
+            extra=None):
     """A fit of one target; returns its curve [(seconds, image error, shape error)] and totals
     (errors against the truth rendered with ``truth_model``, by default ``model``)."""
     from momo_prt.core.fitting.problem.metrics import avg_image_error, ground_truth_errors
@@ -42,7 +44,7 @@ def one_fit(model, target, mode_finder, iterations, seed=0, truth_model=None, sh
     from momo_prt.core.fitting.problem.setup import FitSetup
     img, lms, truth = target
     o = FitOptions(iterations=iterations, n_shape=10, n_color=10, n_expression=0, seed=seed, mode_finder=mode_finder,
-                   mode_finder_sharpen=sharpen, image_evidence=image_evidence)
+                   mode_finder_sharpen=sharpen, image_evidence=image_evidence, **(extra or {}))
     setup = FitSetup(model, img, lms, o)
     run = FitRun(setup)
     curve, measuring = [], 0.0
@@ -103,7 +105,10 @@ def main():
     ap.add_argument("--evidence-off", action="store_true",
                     help="also the chain alone with every pixel independent evidence (--no-image-evidence)")
     ap.add_argument("--chain-only", action="store_true", help="the chain alone (no mode-finder fits)")
+    ap.add_argument("--options", default="{}", help="more FitOptions of the mode-finder fits, as JSON "
+                    "(e.g. '{\"mode_finder_focal_sdev\": 0.25}')")
     a = ap.parse_args()
+    extra = __import__("json").loads(a.options)
     package()
     import numpy as np
     from momo_prt.core.synthetic import synthesize
@@ -121,14 +126,15 @@ def main():
     def work(k):
         out = {"off": one_fit(model, targets[k], False, a.iterations, truth_model=truth_model)}
         if not a.chain_only:
-            out["on"] = one_fit(model, targets[k], True, None, truth_model=truth_model)
+            out["on"] = one_fit(model, targets[k], True, None, truth_model=truth_model, extra=extra)
         if a.evidence_off:
             out["evidence-off"] = one_fit(model, targets[k], False, a.iterations, truth_model=truth_model,
                                           image_evidence=False)
         if a.chain_only:
             return out
         if a.unsharpened:
-            out["unsharpened"] = one_fit(model, targets[k], True, None, truth_model=truth_model, sharpen=False)
+            out["unsharpened"] = one_fit(model, targets[k], True, None, truth_model=truth_model, sharpen=False,
+                                         extra=extra)
         return out
     if a.jobs > 1:
         import sys

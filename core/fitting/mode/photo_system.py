@@ -28,6 +28,7 @@ every row they see is scaled alike.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,9 +73,13 @@ class PhotoSystem:
     the interface :class:`.levenberg_marquardt.LevenbergMarquardt` drives (its module docstring),
     and the parts a system of several photos is built of."""
 
-    def __init__(self, terms, temperature: float = 1.0):
+    def __init__(self, terms, temperature: float = 1.0, reference=None):
         self.terms = terms
         self.temperature = float(temperature)
+        sdev = terms.options.mode_finder_focal_sdev
+        # the focal length's prior: ln f ~ N(ln f_ref, sdev²), f_ref the reference state's (the landmark stage's)
+        self.focal_prior = None if sdev is None or reference is None else \
+            (math.log(reference.camera.focal_length), float(sdev))
         setup = terms.setup
         self.renderer = setup.renderer
         self.target = np.asarray(setup.target, np.float64)[..., :3].reshape(-1, 3)
@@ -91,8 +96,29 @@ class PhotoSystem:
         return t.log_lm(p), t.log_prior(p), t.log_image(p)
 
     def objective(self, p, vals) -> float:
-        """What the search raises: the log posterior at T = 1, else J (module docstring)."""
-        return tempered_objective(vals, lambda: self.terms.log_appearance_prior(p), self.temperature)
+        """What the search raises: the log posterior at T = 1, else J (module docstring), with
+        the focal length's prior where the options ask for one."""
+        return tempered_objective(vals, lambda: self.terms.log_appearance_prior(p), self.temperature) + \
+            self.log_focal_prior(p)
+
+    def log_focal_prior(self, p) -> float:
+        """The search's log-normal prior on ``p``'s focal length (in log focal length: up to a
+        constant, −½ z²), 0 without one."""
+        if self.focal_prior is None:
+            return 0.0
+        centre, sdev = self.focal_prior
+        z = (math.log(p.camera.focal_length) - centre) / sdev
+        return -0.5 * z * z
+
+    def focal_rows(self, p, blocks):
+        """The focal prior as a residual row (r (1,), J (1, n)), None without one or where the
+        focal length is not fitted."""
+        if self.focal_prior is None or not blocks.fit_focal:
+            return None
+        centre, sdev = self.focal_prior
+        J = np.zeros((1, blocks.size))
+        J[0, blocks.slices["focal"].start] = 1.0 / sdev
+        return np.array([(math.log(p.camera.focal_length) - centre) / sdev]), J
 
     def parts(self, p, blocks, geometry=True):
         """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the
@@ -124,6 +150,9 @@ class PhotoSystem:
         exposure = self.exposure_rows(p, blocks)
         if exposure is not None:
             parts.append(exposure)
+        focal = self.focal_rows(p, blocks)
+        if focal is not None:
+            parts.append(focal)
         idx = blocks.coefficients          # last: a system of several photos adds it once, jointly
         scale = prior_scale(blocks, self.blendshapes, self.temperature)
         J_prior = np.zeros((idx.size, blocks.size))

@@ -59,10 +59,11 @@ class PhotosSystem:
     """The least-squares system of several photos (module docstring) over the problem's terms
     (``values`` from :class:`core.fitting.problem.photos.SeveralPhotos`)."""
 
-    def __init__(self, problem, temperature: float = 1.0):
+    def __init__(self, problem, temperature: float = 1.0, reference=None):
         self.problem = problem
         self.temperature = float(temperature)
-        self.systems = [PhotoSystem(photo.terms, temperature) for photo in problem.photos]
+        refs = [None] * len(problem.photos) if reference is None else list(reference)
+        self.systems = [PhotoSystem(photo.terms, temperature, ref) for photo, ref in zip(problem.photos, refs)]
 
     def values(self, state):
         p = self.problem
@@ -70,7 +71,8 @@ class PhotosSystem:
 
     def objective(self, state, vals) -> float:
         """The log posterior at T = 1, else J (:meth:`.photo_system.PhotoSystem.objective`)."""
-        return tempered_objective(vals, lambda: self.problem.log_appearance_prior(state), self.temperature)
+        return tempered_objective(vals, lambda: self.problem.log_appearance_prior(state), self.temperature) + \
+            sum(f.log_focal_prior(q) for f, q in zip(self.systems, state))
 
     def with_appearance(self, state):
         return self._each(state, lambda f, q, b: f.project(q), [f.blocks(q) for f, q in zip(self.systems, state)])

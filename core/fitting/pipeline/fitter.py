@@ -125,14 +125,16 @@ def fit_steps(setup):
     if o.segmentation:
         problem, state = segmented_with_light(problem, state, rng)
     judge = problem
+    reference = state           # the landmark stage's camera: the mode finder's focal prior is centred there
     if o.mode_finder:
-        state, judge = yield from coarse_to_fine(problem, problem.mode_starts(state, poses), stats)
+        state, judge = yield from coarse_to_fine(problem, problem.mode_starts(state, poses), stats, reference)
     mode = state
     state, values, bests, problem, objective = yield from image_chain(problem, state, rng, stats)
     candidates = [mode, bests.image, bests.posterior]
     if o.mode_finder and o.chain_iterations > 0:
         polished, polish_judge = yield from mode_search(problem, [bests.posterior], stats, "polish",
-                                                        (bests.image, bests.log_image), temperature=objective.T)
+                                                        (bests.image, bests.log_image), temperature=objective.T,
+                                                        reference=reference)
         candidates.append(polished)
         if polish_judge.pixel_sdev < judge.pixel_sdev:
             judge = polish_judge

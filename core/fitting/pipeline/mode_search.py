@@ -26,32 +26,35 @@ from .results import FitStep, count_acceptance
 SHARPEN_STAGES = 4       # at most this many sharpened searches
 
 
-def coarse_to_fine(problem, starts, stats):
+def coarse_to_fine(problem, starts, stats, reference=None):
     """:func:`mode_search` from ``starts``, first on the problem at half size where
     ``options.mode_finder_coarse`` asks for it and the fitting image allows it
     (:mod:`core.fitting.problem.coarse`): the starts searched there, unsharpened; the full-size
     search (sharpened as the options say) from the best coarse mode. Its steps are phase "mode"
-    counted over both stages, their states the fitting image's."""
+    counted over both stages, their states the fitting image's. ``reference``: the state whose
+    focal length the search's focal prior is centred on (``options.mode_finder_focal_sdev``)."""
     stage = problem.coarse() if problem.options.mode_finder_coarse else None
     if stage is None:
-        return (yield from mode_search(problem, starts, stats))
+        return (yield from mode_search(problem, starts, stats, reference=reference))
     n = problem.options.mode_finder_iterations
     total = (len(starts) + 1) * n
 
     def shown(step):
         return replace(step, total=total, current=stage.up(step.current),
                        best=None if step.best is None else stage.up(step.best))
-    mode, _ = yield from mapped(mode_search(stage.problem, [stage.down(s) for s in starts], stats, sharpening=False),
-                                shown)
+    down = None if reference is None else stage.down(reference)
+    mode, _ = yield from mapped(mode_search(stage.problem, [stage.down(s) for s in starts], stats, sharpening=False,
+                                            reference=down), shown)
     if mode is None:
-        return (yield from mode_search(problem, starts, stats))
+        return (yield from mode_search(problem, starts, stats, reference=reference))
 
     def counted(step):
         return replace(step, iteration=len(starts) * n + step.iteration, total=total) if step.phase == "mode" else step
-    return (yield from mapped(mode_search(problem, [stage.up(mode)], stats), counted))
+    return (yield from mapped(mode_search(problem, [stage.up(mode)], stats, reference=reference), counted))
 
 
-def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpening=None, temperature=None):
+def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpening=None, temperature=None,
+                reference=None):
     """The mode finder from each start; returns (the mode of the highest objective, the problem
     it was last searched with: ``problem``, or its sharpened form). The objective: the log
     posterior, or with ``options.image_evidence`` the image chain's J at the image temperature
@@ -62,12 +65,13 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
     starts (those after the first searched at the same time in forked processes where the machine
     has the cores, :func:`core.forked.jobs`: the same steps, replayed in order). Their ``best``:
     the best mode so far by the objective — or, given ``image_best`` (state, log image), the better
-    of the two by image likelihood (the fit's best as the chain counts it)."""
+    of the two by image likelihood (the fit's best as the chain counts it). ``reference``: the state
+    the focal prior is centred on (:func:`coarse_to_fine`)."""
     o = problem.options
     n = o.mode_finder_iterations
     if temperature is None:
         temperature = problem.evidence_temperature(starts[0]) if o.image_evidence and starts else 1.0
-    system = problem.least_squares(temperature)
+    system = problem.least_squares(temperature, reference)
     finder = LevenbergMarquardt(system, n)
     best, best_val, best_image = None, -math.inf, -math.inf
     key = f"mode:{phase}"
@@ -98,11 +102,11 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
     finally:
         ahead.close()
     if (o.mode_finder_sharpen if sharpening is None else sharpening) and best is not None:
-        return (yield from sharpen(problem, best, stats, key, phase))
+        return (yield from sharpen(problem, best, stats, key, phase, reference))
     return best, problem
 
 
-def sharpen(problem, p, stats, key, phase):
+def sharpen(problem, p, stats, key, phase, reference=None):
     """The sharpened searches from the mode ``p`` (module docstring); returns the last mode and
     the problem it was searched with (``problem`` when none was sharper). Its steps: phase
     "sharpen" after the search before the chain, "polish" after the polish's, counted over the
@@ -121,7 +125,7 @@ def sharpen(problem, p, stats, key, phase):
         if sharper is None:
             break
         searched = sharper
-        finder = LevenbergMarquardt(searched.least_squares(), n)
+        finder = LevenbergMarquardt(searched.least_squares(reference=reference), n)
         p = (yield from mapped(finder.steps(p), lambda step, first=stage * n: fit_step(step, first)))[0]
     return p, searched
 

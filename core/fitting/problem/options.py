@@ -139,6 +139,12 @@ class FitOptions:
                                         "(the chain still moves it): on real photos the pixels it cannot explain "
                                         "(hair, background beside the face) otherwise walk it to a fisheye camera "
                                         "and a long, narrow head (docs/results.md)")
+    mode_finder_focal_sdev: float | None = _opt(None, "Mode-finder focal σ",
+                                                "the mode finder's prior on the focal length: log-normal around where the "
+                                                "landmark stage put it, of this σ in log focal length (0.1: ±10 %); none: "
+                                                "no prior (a photo hardly tells a longer lens from a further camera, and "
+                                                "what the model cannot explain beside the face walks the search along "
+                                                "that ridge)", minimum=0.001, maximum=10.0, optional=True)
     mode_finder_coarse: bool = _opt(False, "Coarse to fine",
                                     "the mode finder searches from its starts at half the fitting image's size "
                                     "first (each pixel a quarter of the cost), then at full size from the best "

@@ -167,9 +167,10 @@ class OnePhoto:
         out = out[:o.mode_finder_starts]
         return [q for k, q in enumerate(out) if q not in out[:k]]      # the landmark chain may not have moved
 
-    def least_squares(self, temperature: float = 1.0) -> PhotoSystem:
-        """The mode finder's system (:mod:`core.fitting.mode.photo_system`), its image term at ``temperature``."""
-        return PhotoSystem(self.terms, temperature)
+    def least_squares(self, temperature: float = 1.0, reference=None) -> PhotoSystem:
+        """The mode finder's system (:mod:`core.fitting.mode.photo_system`), its image term at
+        ``temperature``, its focal prior (``options.mode_finder_focal_sdev``) around ``reference``'s."""
+        return PhotoSystem(self.terms, temperature, reference)
 
     def chain_proposal(self, with_solver: bool = True):
         """The image chain's proposal (the reference's standard mixture; the light solver with
@@ -376,9 +377,10 @@ class SeveralPhotos:
     def mode_starts(state, pose_states):
         return [state]
 
-    def least_squares(self, temperature: float = 1.0) -> PhotosSystem:
-        """The mode finder's system of every photo (:mod:`core.fitting.mode.photos_system`) at ``temperature``."""
-        return PhotosSystem(self, temperature)
+    def least_squares(self, temperature: float = 1.0, reference=None) -> PhotosSystem:
+        """The mode finder's system of every photo (:mod:`core.fitting.mode.photos_system`) at
+        ``temperature``, each photo's focal prior around ``reference``'s (a state) where the options ask."""
+        return PhotosSystem(self, temperature, reference)
 
     def chain_proposal(self, with_solver: bool = True):
         """A photo chosen uniformly and its own proposal drawn on its state; a move of the identity
