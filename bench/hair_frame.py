@@ -76,7 +76,7 @@ detail = photo_detail(skin_fit) if skin_fit else None
 bg = np.asarray(photo.crop((0, 0, 180, 180)).resize((768, 768)), np.float64) / 255
 r = MoMoRenderer(with_rendered_parts(model)); n_face = len(model.points)
 rows = []
-for person in range(people):
+for person in range(int(os.environ.get("HAIR_FRAME_FIRST", "0")), people):    # HAIR_FRAME_FIRST: skip the first
     rng = np.random.default_rng(500 + person)
     shape = rng.normal(0, 1, model.shape.rank); color = rng.normal(0, 0.5, model.color.rank)
     truth_pts = model.instance(shape, None).points[:n_face]

@@ -4,8 +4,7 @@ different people?
     .venv/bin/python bench/likeness.py [MODEL.h5] [--people 5] [--fitted-modes 20] [--iterations 2000]
                                        [--variants chain,chain-outline,mode,landmarks,joint] [--exact-landmarks]
                                        (a variant ending in -evidence-off: --no-image-evidence;
-                                       with +hold-focal in it: --mode-finder-hold-focal;
-                                       with +focal=S: --mode-finder-focal-sdev S)
+                                       with +focal=S in it: --mode-finder-focal-sdev S)
                                        [--dense-lm-sdev PX] [--no-expressions] [--json out.json]
                                        [--figure likeness.png]
 
@@ -154,7 +153,6 @@ def main():
                        n_color=model.color.rank, seed=1,
                        mode_finder=variant.startswith("mode"), contour=variant != "chain-outline",
                        image_evidence=not variant.endswith("-evidence-off"),
-                       mode_finder_hold_focal="+hold-focal" in variant,
                        mode_finder_focal_sdev=next((float(x[6:]) for x in variant.split("+") if x.startswith("focal=")),
                                                    FitOptions().mode_finder_focal_sdev),
                        n_expression=0 if a.no_expressions else None,

@@ -27,13 +27,15 @@ def _problem(sdev):
 
 
 def test_the_focal_prior_is_a_log_normal_row_of_the_search_and_part_of_its_objective():
-    """With σ the system's objective is the prior-free one − ½ (ln(f / f_ref) / σ)², and its
-    residual rows hold that as one row whose Jacobian is 1/σ in the log-focal column (the step's
-    unit); without a reference or without σ nothing changes."""
+    """Where the model does not explain the photo (T > 1), with σ the system's objective is the
+    prior-free one − ½ (ln(f / f_ref) / σ)², and its residual rows hold that as one row whose
+    Jacobian is 1/σ in the log-focal column (the step's unit); at T = 1, without a reference or
+    without σ nothing changes."""
     sdev = 0.1
     problem, p = _problem(sdev)
     reference = p.with_camera(p.camera.copy_with(focal_length=p.camera.focal_length * 1.3))
-    plain, held = problem.least_squares(1.0), problem.least_squares(1.0, reference)
+    T = 50.0
+    plain, held = problem.least_squares(T), problem.least_squares(T, reference)
     vals = plain.values(p)
     expected = -0.5 * (math.log(1 / 1.3) / sdev) ** 2
     assert abs(held.objective(p, vals) - plain.objective(p, vals) - expected) < 1e-9
@@ -50,11 +52,12 @@ def test_the_focal_prior_is_a_log_normal_row_of_the_search_and_part_of_its_objec
     assert len(held.parts(p, blocks)[1]) == len(plain.parts(p, blocks)[1]) + 1
     assert plain.focal_rows(p, blocks) is None and plain.log_focal_prior(p) == 0.0
     unset, _ = _problem(None)
-    assert unset.least_squares(1.0, reference).log_focal_prior(p) == 0.0
+    assert unset.least_squares(T, reference).log_focal_prior(p) == 0.0
+    assert problem.least_squares(1.0, reference).log_focal_prior(p) == 0.0     # the model explains it
 
 
 def test_the_focal_prior_holds_the_search_near_the_reference():
-    """From a start whose lens is 1.5× the truth's (the camera as much further: the face the same
+    """At T = 2, from a start whose lens is 1.5× the truth's (the camera as much further: the face the same
     size), the search without a prior moves the focal length towards the truth's (along the ridge
     where a longer lens further away renders nearly the same face: slowly); a tight prior around
     the start moves it a tenth as far or less."""
@@ -64,8 +67,8 @@ def test_the_focal_prior_holds_the_search_near_the_reference():
     t = p.pose.translation
     start = p.with_camera(p.camera.copy_with(focal_length=p.camera.focal_length * 1.5)).with_pose(
         p.pose.with_translation((t[0], t[1], t[2] * 1.5)))
-    free = drive(LevenbergMarquardt(problem.least_squares(1.0), 15).steps(start))[0]
-    held = drive(LevenbergMarquardt(problem.least_squares(1.0, start), 15).steps(start))[0]
+    free = drive(LevenbergMarquardt(problem.least_squares(2.0), 15).steps(start))[0]
+    held = drive(LevenbergMarquardt(problem.least_squares(2.0, start), 15).steps(start))[0]
     f0, f_true = start.camera.focal_length, p.camera.focal_length
     moved_free = math.log(f0 / free.camera.focal_length)
     moved_held = abs(math.log(f0 / held.camera.focal_length))

@@ -48,13 +48,13 @@ BARRIER = 8.0              # stiffness of a barrier per nat of the flip it preve
 COEFFICIENT_BOX = 3.0      # standard deviations: the coefficients' range (:func:`project`)
 
 
-def blocks_of(setup, p: RenderParameter, hold_focal: bool = False) -> ParameterBlocks:
+def blocks_of(setup, p: RenderParameter) -> ParameterBlocks:
     """The fitted blocks of a setup's fit at state ``p``: every coefficient the state has, the
     distance and focal length as the options say (held, with ``mode_finder_hold_distance``: the
-    chain moves them); the focal length also held with ``hold_focal``."""
+    chain moves them)."""
     o = setup.options
     hold = o.mode_finder_hold_distance
-    return blocks_for(setup.renderer, p, o.adapt_distance and not hold, o.with_focal_length and not hold and not hold_focal)
+    return blocks_for(setup.renderer, p, o.adapt_distance and not hold, o.with_focal_length and not hold)
 
 
 @dataclass(frozen=True)
@@ -77,8 +77,9 @@ class PhotoSystem:
         self.terms = terms
         self.temperature = float(temperature)
         sdev = terms.options.mode_finder_focal_sdev
-        # the focal length's prior: ln f ~ N(ln f_ref, sdev²), f_ref the reference state's (the landmark stage's)
-        self.focal_prior = None if sdev is None or reference is None else \
+        # where the model does not explain the photo (T > 1), the focal length's prior
+        # ln f ~ N(ln f_ref, sdev²), f_ref the reference state's (the landmark stage's): :meth:`blocks`
+        self.focal_prior = None if sdev is None or reference is None or self.temperature == 1.0 else \
             (math.log(reference.camera.focal_length), float(sdev))
         setup = terms.setup
         self.renderer = setup.renderer
@@ -319,14 +320,8 @@ class PhotoSystem:
 
     # -- the driver's interface ------------------------------------------------------------
     def blocks(self, p) -> ParameterBlocks:
-        """The layout of the steps at ``p``; with ``mode_finder_hold_focal``, where the model does not
-        explain the photo (T > 1), the focal length held where the landmark stage put it (the chain
-        still samples it): a single photo hardly tells a longer lens from a further camera, and its
-        unexplained pixels — hair and background beside the face — walk the search along that ridge
-        to a fisheye camera that narrows the face's outline (the astronaut with ICT-FaceKit: 9.6 →
-        1.1 mm, 1.6 m → 0.3 m, the head long and narrow from the side; docs/results.md)."""
-        hold = self.temperature != 1.0 and self.terms.options.mode_finder_hold_focal
-        return blocks_of(self.terms.setup, p, hold_focal=hold)
+        """The layout of the steps at ``p``."""
+        return blocks_of(self.terms.setup, p)
 
     def with_appearance(self, p):
         return self.candidate(lambda: self.project(self.solve_appearance(p, self.blocks(p))))

@@ -133,18 +133,14 @@ class FitOptions:
                                            "landmarks put them (the chain still moves them): out of model, a face "
                                            "larger and further away can explain the photo's pixels better than "
                                            "the person's size at the right distance (docs/results.md, Occlusions)")
-    mode_finder_hold_focal: bool = _opt(False, "Hold focal length in the mode finder",
-                                        "where the model does not explain the photo (image temperature above 1) "
-                                        "the mode finder holds the focal length where the landmark stage put it "
-                                        "(the chain still moves it): on real photos the pixels it cannot explain "
-                                        "(hair, background beside the face) otherwise walk it to a fisheye camera "
-                                        "and a long, narrow head (docs/results.md)")
-    mode_finder_focal_sdev: float | None = _opt(None, "Mode-finder focal σ",
+    mode_finder_focal_sdev: float | None = _opt(0.25, "Mode-finder focal σ",
+                                                "where the model does not explain the photo (image temperature above 1), "
                                                 "the mode finder's prior on the focal length: log-normal around where the "
-                                                "landmark stage put it, of this σ in log focal length (0.1: ±10 %); none: "
-                                                "no prior (a photo hardly tells a longer lens from a further camera, and "
-                                                "what the model cannot explain beside the face walks the search along "
-                                                "that ridge)", minimum=0.001, maximum=10.0, optional=True)
+                                                "landmark stage put it, of this σ in log focal length (0.25: a factor 1.28 "
+                                                "either way); none: no prior (a photo hardly tells a longer lens from a "
+                                                "further camera, and the pixels the model cannot explain beside the face "
+                                                "otherwise walk the search to a fisheye camera and a long, narrow head)",
+                                                minimum=0.001, maximum=10.0, optional=True)
     mode_finder_coarse: bool = _opt(False, "Coarse to fine",
                                     "the mode finder searches from its starts at half the fitting image's size "
                                     "first (each pixel a quarter of the cost), then at full size from the best "
