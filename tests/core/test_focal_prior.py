@@ -74,3 +74,25 @@ def test_the_focal_prior_holds_the_search_near_the_reference():
     moved_held = abs(math.log(f0 / held.camera.focal_length))
     assert 0.03 < moved_free < math.log(f0 / f_true) + 0.05, moved_free      # towards the truth
     assert moved_held < 0.1 * moved_free, (moved_held, moved_free)
+
+
+def test_where_the_model_does_not_explain_the_photo_the_search_ends_on_gains_below_a_nat(monkeypatch):
+    """At T > 1 the search's stall tolerance is ``TEMPERED_TOLERANCE`` (nats of J), at T = 1 the
+    driver's own: a tolerance no step reaches ends the tempered search after the stall's three
+    accepted steps and leaves the untempered one as it was."""
+    from momo_prt.core.fitting.mode.levenberg_marquardt import STALL_ITERATIONS
+    from momo_prt.core.fitting.pipeline import mode_search as ms
+    from momo_prt.core.steps import drive
+    problem, p = _problem(None)
+    t = p.pose.translation
+    start = p.with_pose(p.pose.with_translation((t[0] + 30.0, t[1] - 20.0, t[2]))).with_momo(
+        p.momo.copy_with(shape=(0.8, -0.5, 0.3)))
+
+    def steps(T):
+        collected = []
+        drive(ms.mode_search(problem, [start], {}, temperature=T, sharpening=False), collected.append)
+        return len(collected)
+    tempered, untempered = steps(50.0), steps(1.0)
+    monkeypatch.setattr(ms, "TEMPERED_TOLERANCE", 1e9)
+    assert steps(50.0) == STALL_ITERATIONS < tempered
+    assert steps(1.0) == untempered

@@ -18,12 +18,20 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from ..mode.levenberg_marquardt import LevenbergMarquardt
+from ..mode.levenberg_marquardt import TOLERANCE, LevenbergMarquardt
 from ...forked import Ahead, jobs
 from ...steps import collected, mapped
 from .results import FitStep, count_acceptance
 
 SHARPEN_STAGES = 4       # at most this many sharpened searches
+# Where the model does not explain the photo (T > 1) a search ends after steps gaining less than
+# this (nats of J, three in a row) instead of TOLERANCE: there J counts the image at what it holds,
+# and a step that gains less than a nat moves the state within the posterior's spread, which the
+# chain after the search samples anyway (the search's last iterations on real photos each gain
+# 0.2–1 nat: the polish of the astronaut with ICT-FaceKit 21 iterations, 8 s). Measured on the
+# astronaut and Grace Hopper: 16.0 → 12.0 s and 26.7 → 17.5 s, held-out landmarks 1.64 → 1.52 px
+# and 2.13 px both, image error +0.001 and +0.005 (docs/results.md).
+TEMPERED_TOLERANCE = 1.0
 
 
 def coarse_to_fine(problem, starts, stats, reference=None):
@@ -72,7 +80,7 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
     if temperature is None:
         temperature = problem.evidence_temperature(starts[0]) if o.image_evidence and starts else 1.0
     system = problem.least_squares(temperature, reference)
-    finder = LevenbergMarquardt(system, n)
+    finder = LevenbergMarquardt(system, n, TOLERANCE if temperature == 1.0 else TEMPERED_TOLERANCE)
     best, best_val, best_image = None, -math.inf, -math.inf
     key = f"mode:{phase}"
 
@@ -130,4 +138,4 @@ def sharpen(problem, p, stats, key, phase, reference=None):
     return p, searched
 
 
-__all__ = ["SHARPEN_STAGES", "coarse_to_fine", "mode_search", "sharpen"]
+__all__ = ["SHARPEN_STAGES", "TEMPERED_TOLERANCE", "coarse_to_fine", "mode_search", "sharpen"]
