@@ -1,5 +1,6 @@
 """The focal length's weak log-normal prior, shared by the fit (pose initialisation, the shared
-identity's landmark fit, sampling) and the Laplace check of its uncertainty; and the box both
+identity's landmark fit, sampling) and the Laplace check of its uncertainty (the mode finder's,
+around the landmark stage's, standardises the same way: :func:`focal_z`); and the box both
 landmark least squares keep the pose, focal factor and shape in. (The SH light's exposure prior
 is :mod:`core.render.exposure`.)"""
 from __future__ import annotations
@@ -15,13 +16,18 @@ import numpy as np
 FOCAL_LOG_SDEV = 0.5
 
 
+def focal_z(focal_length: float, reference: float, sdev: float = FOCAL_LOG_SDEV) -> float:
+    """The focal length's standardised log ratio to ``reference``: ln(f / f₀) / σ."""
+    return math.log(focal_length / reference) / sdev
+
+
 def focal_log_prior(focal_length: float, reference: float) -> float:
     """Log density (natural log, up to a constant, per unit of focal length) of the sampling
     phase's log-normal prior on the focal length: ln f ~ N(ln f₀, FOCAL_LOG_SDEV²) around the
     init's f₀. Without it the posterior is improper along the ridge where a longer lens further
     away gives the same image (the likelihood tends to the orthographic fit's, not to zero),
     and a tempered chain drifts metres away along it, dragging the shape with it."""
-    z = math.log(focal_length / reference) / FOCAL_LOG_SDEV
+    z = focal_z(focal_length, reference)
     return -0.5 * z * z - math.log(focal_length)
 
 

@@ -20,20 +20,23 @@ expression, colour and SH light. At a state:
 * a step that flipped outline pixels for the worse (more than ``FLIP_COST`` nats each) pins
   those pixels' outline (a stiff well, ``BARRIER`` × the cost).
 
-At an image temperature T > 1 (:mod:`core.fitting.problem.image_evidence`) the objective is the
-image chain's J = landmarks + geometry prior + (image + appearance prior) / T: the pixels' rows,
-the silhouette's wells, the colour coefficients' prior rows and the light's exposure rows are
+At an image temperature T > 1 (:mod:`core.fitting.problem.image_evidence`) the objective also has
+the focal length's log-normal prior around the reference state's (the landmark stage's; σ
+``mode_finder_focal_sdev`` in log focal length, a residual row like the others): a photo hardly
+tells a longer lens from a further camera, and the pixels the model cannot explain beside the face
+walk an unheld search along that ridge to a fisheye. And the objective is the image chain's
+J = landmarks + geometry prior + (image + appearance prior) / T: the pixels' rows, the silhouette's wells, the colour coefficients' prior rows and the light's exposure rows are
 scaled by 1/√T (so the flip costs are J's too). The closed-form appearance solves are unchanged:
 every row they see is scaled alike.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ...model.morphable import BLENDSHAPE_BOUNDS, BLENDSHAPE_PRIOR_SDEV
+from ...model.priors import focal_z
 from .ridge import prior_best_factors, ridge_log_prior
 from ...render.exposure import exposure_jacobian, exposure_residuals
 from ...render.physical_light import is_physical, physical_minimiser
@@ -77,10 +80,9 @@ class PhotoSystem:
         self.terms = terms
         self.temperature = float(temperature)
         sdev = terms.options.mode_finder_focal_sdev
-        # where the model does not explain the photo (T > 1), the focal length's prior
-        # ln f ~ N(ln f_ref, sdev²), f_ref the reference state's (the landmark stage's): :meth:`blocks`
+        # (reference focal length, σ) of the focal prior where T > 1 (module docstring), else None
         self.focal_prior = None if sdev is None or reference is None or self.temperature == 1.0 else \
-            (math.log(reference.camera.focal_length), float(sdev))
+            (reference.camera.focal_length, float(sdev))
         setup = terms.setup
         self.renderer = setup.renderer
         self.target = np.asarray(setup.target, np.float64)[..., :3].reshape(-1, 3)
@@ -107,8 +109,7 @@ class PhotoSystem:
         constant, −½ z²), 0 without one."""
         if self.focal_prior is None:
             return 0.0
-        centre, sdev = self.focal_prior
-        z = (math.log(p.camera.focal_length) - centre) / sdev
+        z = focal_z(p.camera.focal_length, *self.focal_prior)
         return -0.5 * z * z
 
     def focal_rows(self, p, blocks):
@@ -116,10 +117,9 @@ class PhotoSystem:
         focal length is not fitted."""
         if self.focal_prior is None or not blocks.fit_focal:
             return None
-        centre, sdev = self.focal_prior
         J = np.zeros((1, blocks.size))
-        J[0, blocks.slices["focal"].start] = 1.0 / sdev
-        return np.array([(math.log(p.camera.focal_length) - centre) / sdev]), J
+        J[0, blocks.slices["focal"].start] = 1.0 / self.focal_prior[1]       # the step is in log f
+        return np.array([focal_z(p.camera.focal_length, *self.focal_prior)]), J
 
     def parts(self, p, blocks, geometry=True):
         """The linearisation at ``p`` and the stacked residual parts [(r, J)]: pixels, (with the
