@@ -347,3 +347,35 @@ def test_the_mode_finder_settles_a_state_along_the_exact_ridge_where_the_priors_
         assert value == sum(v)
         assert state is q or sum(v) > sum(vals)
         assert sum(v) >= sum(vals)
+
+
+def test_the_tint_step_gives_the_light_its_colour_back_and_keeps_the_rendering(skin_model):
+    """``tint_best_on_ridge``: a state whose albedo took a tint its light gives back (per-channel
+    factors 1.35, 0.9, 0.82 — brightness kept) renders as the truth does, so only the priors can
+    tell them apart: the step moves it back to a nearly white light (each tint residual within 1σ
+    from 3.0, −1.1, −2.0) at the same rendering and brightness, the posterior higher."""
+    from momo_prt.core.fitting.problem.exposure import TINT_BASIS, tint_best_on_ridge
+    from momo_prt.core.fitting.problem.photos import problem_of
+    img, lms, truth = target(skin_model, monk_albedos()[5])
+    ridge = AlbedoRidge(skin_model.color)
+    z = np.log([1.35, 0.9, 0.82])
+    z -= z.mean()
+    np.testing.assert_allclose(TINT_BASIS.T @ TINT_BASIS, np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(TINT_BASIS.sum(0), 0.0, atol=1e-12)
+    off = ridge.moved(truth, z)
+    problem = problem_of(FitSetup(skin_model, img, lms, FitOptions(iterations=0, n_shape=10, n_color=21, n_expression=0)))
+    start = problem.state_of([off])
+    moved, dz = tint_best_on_ridge(problem, start)
+    q = problem.photo_states(moved)[0]
+    assert abs(dz.sum()) < 1e-12
+    r = MoMoRenderer(skin_model)
+    face = r.render(off)[..., 3] > 0
+    assert np.abs(r.render(q) - r.render(off))[face].max() < 1e-9
+    before, after = exposure_residuals(off.environment_map.array), exposure_residuals(q.environment_map.array)
+    assert np.abs(before[1:]).max() > 1.9 and np.abs(after[1:]).max() < 1.0, (before, after)
+    np.testing.assert_allclose(np.log(exposure(q.environment_map.array)).mean(),
+                               np.log(exposure(off.environment_map.array)).mean(), atol=1e-9)
+    post = lambda s: problem.log_prior(s) + problem.log_image(s)      # noqa: E731
+    assert post(moved) > post(start)
+    again, dz2 = tint_best_on_ridge(problem, moved)     # at the best already: no move
+    assert np.abs(dz2).max() < 0.05

@@ -48,7 +48,7 @@ from ..mcmc.chain import mh_chain
 from ..mcmc.proposals import moves_geometry
 from ..mode.levenberg_marquardt import tempered_objective
 from ..problem.image_evidence import EVIDENCE_EVERY
-from ..problem.exposure import prior_best_on_ridge
+from ..problem.exposure import prior_best_on_ridge, tint_best_on_ridge
 from ..problem.photos import problem_of
 from .landmarks import landmark_stages
 from .mode_search import coarse_to_fine, mode_search
@@ -121,7 +121,7 @@ def fit_steps(setup):
         state = problem.state_of([q.with_environment_map(photo.terms.solve_light(q, None, rng))
                                   for photo, q in zip(problem.photos, problem.photo_states(state))])
         if o.exposure_prior:
-            state, _ = prior_best_on_ridge(problem, state)
+            state = on_ridge(problem, state)
     if o.segmentation:
         problem, state = segmented_with_light(problem, state, rng)
     judge = problem
@@ -145,7 +145,7 @@ def fit_steps(setup):
         bests = sharpened_bests(problem, judge, candidates)
     if o.exposure_prior and (o.chain_iterations > 0 or o.mode_finder):   # along the albedo–light ridge the
         # image cannot choose: the priors do (after a fit; zero iterations leave the start as it is)
-        image, post = (prior_best_on_ridge(problem, q)[0] for q in (bests.image, bests.posterior))
+        image, post = (on_ridge(problem, q) for q in (bests.image, bests.posterior))
         bests = Bests.of(problem, image, post)
     samples = []
     if o.samples > 0:
@@ -155,6 +155,12 @@ def fit_steps(setup):
     return FitResult(bests.image, bests.posterior, bests.log_image, bests.log_posterior, stats, start,
                      problem.landmark_names, problem.landmark_notes, samples, problem.inconsistent(bests.image),
                      segmentations, objective.T)
+
+
+def on_ridge(problem, state):
+    """``state`` moved along the albedo–light ridge to where the priors put it, then its tint to
+    where the posterior does (:mod:`core.fitting.problem.exposure`)."""
+    return tint_best_on_ridge(problem, prior_best_on_ridge(problem, state)[0])[0]
 
 
 def segmented_with_light(problem, state, rng):

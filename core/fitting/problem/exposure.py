@@ -1,4 +1,4 @@
-"""Where along the albedo–light ridge a state sits: the priors' choice.
+"""Where along the albedo–light ridge a state sits: the priors' choice, and the tint's.
 
 A darker albedo under a brighter light renders the same, channel by channel
 (:class:`core.fitting.mcmc.proposals.AlbedoRidge`): the photo cannot tell them apart, the
@@ -7,10 +7,23 @@ can. After the first light solve — made with the colour model's mean albedo, s
 starts as a pale albedo under a dim, tinted light — and at the end, the state is moved to the
 per-channel factors the priors prefer, and kept there if its whole posterior is higher (where a
 model's scaled albedo leaves its colour span the move changes the rendering a little).
+
+The ridge's *tint* — the light's colour against the albedo's, the factors' brightness kept
+(log factors summing to zero) — is then chosen by the whole posterior (:func:`tint_best_on_ridge`).
+Nothing else moves it: the chain's ridge move scales every channel alike, the mode finder counts
+the image at 1/T on a real photo (where a tint that gains a few thousand nats of image is a
+few nats of its objective), and the priors' best factors are rejected whole where the ridge is not
+exact for the image (the fixed colours of rendered eyes and teeth change with the light). Left
+there, a photo's skin tone is split into a grey-green albedo under a red light (Grace Hopper with
+ICT-FaceKit: albedo 0.59, 0.57, 0.50 on the cheeks under an exposure of 1.77, 1.13, 1.02; the tint's
+best 0.78, 0.55, 0.39 under 1.33, 1.17, 1.32 — her photo's skin 0.86, 0.54, 0.39 —, image +4,885 and
+prior +14 nats). The brightness stays where the fit and the priors put it: there the eyes' and
+teeth's fixed albedos would decide the skin's lightness alone.
 """
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import minimize
 
 from ..mode.ridge import RIDGE_BOUND, prior_best_factors, ridge_log_prior
 
@@ -37,4 +50,30 @@ def prior_best_on_ridge(problem, state):
     return (moved, z) if posterior(moved) > posterior(state) else (state, np.zeros(3))
 
 
-__all__ = ["RIDGE_BOUND", "moved_along_ridge", "prior_best_factors", "prior_best_on_ridge"]
+#: an orthonormal basis (3, 2) of the log factors that sum to zero: the ridge's tint, brightness kept
+TINT_BASIS = np.array([[1.0, -1.0, 0.0], [1.0, 1.0, -2.0]]).T / np.array([np.sqrt(2.0), np.sqrt(6.0)])
+
+
+def tint_best_on_ridge(problem, state):
+    """``state`` moved along the ridge's tint (log factors z, Σz = 0, within ±:data:`RIDGE_BOUND`) to
+    where the log posterior (prior + image; the landmarks do not change) is highest: L-BFGS-B from
+    no move over :data:`TINT_BASIS`' two coordinates; ``state`` where no move raises it. The image
+    is counted in full, as every appearance move of the chain counts it. Returns (state, z (3,))."""
+    def posterior(s):
+        return problem.log_prior(s) + problem.log_image(s)
+    base = posterior(state)
+    if not np.isfinite(base):
+        return state, np.zeros(3)
+
+    def loss(u):
+        v = posterior(moved_along_ridge(problem, state, TINT_BASIS @ u)) - base
+        return -v if np.isfinite(v) else 1e30
+    res = minimize(loss, np.zeros(2), method="L-BFGS-B", bounds=[(-RIDGE_BOUND, RIDGE_BOUND)] * 2)
+    z = TINT_BASIS @ res.x
+    if not (np.isfinite(res.fun) and res.fun < 0.0 and np.abs(z).max() >= 1e-6):
+        return state, np.zeros(3)
+    return moved_along_ridge(problem, state, z), z
+
+
+__all__ = ["RIDGE_BOUND", "TINT_BASIS", "moved_along_ridge", "prior_best_factors", "prior_best_on_ridge",
+           "tint_best_on_ridge"]
