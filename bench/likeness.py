@@ -34,7 +34,9 @@ translation: the shape without its size); the fitted faces' size against the tru
 ratio: 10th, 50th, 90th percentile); the median distance between fits of one person and between fits of
 different people; the median shape error against the truth (mean vertex distance, mm); per fitted
 identity mode the slope of the fitted coefficient on the true one (1: recovered, 0: the mean) and
-their correlation across renders (medians); seconds.
+their correlation across renders (medians); the albedo error (mean RGB distance of the fitted
+albedo from the true one over the face's vertices, in the photo's values: the light's and the
+albedo's split), median; seconds.
 """
 from __future__ import annotations
 
@@ -55,7 +57,8 @@ BACKGROUNDS = ((0, 0, 180, 180), (330, 0, 512, 260), (0, 330, 200, 512), (300, 3
 
 
 def targets(model, people, seed, background, expressions=True, exact=False):
-    """[(person, render (512, 512, 4), true identity coefficients, TLMS landmarks)]; the landmarks
+    """[(person, render (512, 512, 4), true identity coefficients, TLMS landmarks, true colour
+    coefficients)]; the landmarks
     detected on the render, or with ``exact`` the truth's own (the detector's names, placed by the
     renderer: the outline on the silhouette, hidden points marked unseen)."""
     from momo_prt.core.detection import correspondence, detector
@@ -90,7 +93,7 @@ def targets(model, people, seed, background, expressions=True, exact=False):
                 continue
             if exact:
                 lms = [l for l in r.render_landmarks(p, [l.name for l in lms], occlusion=True) if l.visible]
-            out.append((person, np.concatenate([rgb, np.ones((H, W, 1))], 2), shape, lms))
+            out.append((person, np.concatenate([rgb, np.ones((H, W, 1))], 2), shape, lms, color))
     return out
 
 
@@ -137,6 +140,8 @@ def main():
     from momo_prt.core.fitting.problem.options import FitOptions
     from momo_prt.core.fitting.problem.setup import FitSetup
     from momo_prt.core.fitting.running.run import run_fit
+    from momo_prt.core.render.params import MoMoInstance
+    from momo_prt.core.render.renderer import MoMoRenderer
     from momo_prt.core.fitting.problem.metrics import landmark_error
     model = read_model(a.model)
     photo = Image.open(os.path.join(REPO, ".cache", "data", "astronaut.png")).convert("RGB")
@@ -147,6 +152,11 @@ def main():
     who = np.array([r[0] for r in renders])
     n_face = len(model.points)
     truth = [model.instance(r[2], None).points[:n_face] for r in renders]
+    colour_renderer = MoMoRenderer(model)
+
+    def albedo_of(color):
+        """The face's albedo (n_face, 3) of colour coefficients ``color``."""
+        return np.asarray(colour_renderer.colors(MoMoInstance((), tuple(color))), np.float64).reshape(-1, 3)[:n_face]
     results = {}
     for variant in a.variants.split(","):
         o = FitOptions(iterations=0 if variant == "landmarks" else a.iterations, n_shape=a.fitted_modes,
@@ -173,7 +183,8 @@ def main():
             jobs = [fitted[k] for k in range(len(renders))]
         else:
             jobs = None
-        for k, (person, target, shape, lms) in enumerate(renders):
+        albedo_errors = []
+        for k, (person, target, shape, lms, color) in enumerate(renders):
             t = time.perf_counter()
             if jobs is None:
                 setup = FitSetup(model, target, lms, o)
@@ -186,8 +197,11 @@ def main():
             coefficients.append([round(float(c), 4) for c in best.momo.shape])
             errors.append(float(np.linalg.norm(fits[-1] - truth[k], axis=1).mean()))
             lm_errors.append(landmark_error(setup.renderer, best, setup.landmarks))
+            fitted_albedo = albedo_of(best.momo.color)
+            albedo_errors.append(float(np.linalg.norm(fitted_albedo - albedo_of(color), axis=1).mean()))
             print(json.dumps({"variant": variant, "render": k, "person": int(person), "shape_error": round(errors[-1], 3),
-                              "landmark_error_px": round(lm_errors[-1], 2), "seconds": round(seconds[-1], 1)}),
+                              "landmark_error_px": round(lm_errors[-1], 2),
+                              "albedo_error": round(albedo_errors[-1], 3), "seconds": round(seconds[-1], 1)}),
                   flush=True)
         F = np.stack(fits)
         D = np.array([[float(np.linalg.norm(F[i] - F[j], axis=1).mean()) for j in range(len(F))] for i in range(len(F))])
@@ -207,6 +221,7 @@ def main():
                             "median_distance_same_person": round(float(np.median(D[pairs][one])), 3),
                             "median_distance_other_people": round(float(np.median(D[pairs][~one])), 3),
                             "median_shape_error": round(float(np.median(errors)), 3),
+                            "median_albedo_error": round(float(np.median(albedo_errors)), 3),
                             "nearest_is_same_person_without_size": f"{int(same_aligned.sum())} of {len(same)}",
                             "coefficient_slope_modes_1_5_10_20": [round(float(slope[m]), 2) for m in (0, 4, 9, 19)
                                                                   if m < len(slope)],

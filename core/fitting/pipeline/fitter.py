@@ -28,7 +28,8 @@ The stages (scalismo-faces' standard fit, the tutorial's ``PRTFitter``), written
    states and the polish; where the search was sharpened, the states the sharpened likelihood
    prefers among the mode, the chain's bests and the polish (at the fit's σ the chain can drift
    along the flat posterior). With the exposure prior each best is moved along the albedo–light
-   ridge as in 2 (the image cannot choose there; the chain's bests drift along it).
+   ridge as in 2 (the image cannot choose there; the chain's bests drift along it), then its tint
+   (the light's colour against the albedo's) to where the posterior is highest.
 7. Samples (with ``options.samples``): the chain run on with the image log-likelihood tempered
    (:meth:`~core.fitting.problem.photos.OnePhoto.sampling_plan`); after a burn-in (the step
    sizes adapt) every k-th state is kept (the fit's best is unchanged).
@@ -121,7 +122,7 @@ def fit_steps(setup):
         state = problem.state_of([q.with_environment_map(photo.terms.solve_light(q, None, rng))
                                   for photo, q in zip(problem.photos, problem.photo_states(state))])
         if o.exposure_prior:
-            state = on_ridge(problem, state)
+            state, _ = prior_best_on_ridge(problem, state)
     if o.segmentation:
         problem, state = segmented_with_light(problem, state, rng)
     judge = problem
@@ -159,7 +160,9 @@ def fit_steps(setup):
 
 def on_ridge(problem, state):
     """``state`` moved along the albedo–light ridge to where the priors put it, then its tint to
-    where the posterior does (:mod:`core.fitting.problem.exposure`)."""
+    where the posterior does (:mod:`core.fitting.problem.exposure`): for the result (the geometry
+    fitted, only the colours' split changes; at the start the tint's move changed the search's path
+    — on the likeness set one render 2.17 → 7.73 mm)."""
     return tint_best_on_ridge(problem, prior_best_on_ridge(problem, state)[0])[0]
 
 

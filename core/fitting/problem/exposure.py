@@ -15,9 +15,9 @@ the image at 1/T on a real photo (where a tint that gains a few thousand nats of
 few nats of its objective), and the priors' best factors are rejected whole where the ridge is not
 exact for the image (the fixed colours of rendered eyes and teeth change with the light). Left
 there, a photo's skin tone is split into a grey-green albedo under a red light (Grace Hopper with
-ICT-FaceKit: albedo 0.59, 0.57, 0.50 on the cheeks under an exposure of 1.77, 1.13, 1.02; the tint's
-best 0.78, 0.55, 0.39 under 1.33, 1.17, 1.32 — her photo's skin 0.86, 0.54, 0.39 —, image +4,885 and
-prior +14 nats). The brightness stays where the fit and the priors put it: there the eyes' and
+ICT-FaceKit, the defaults: albedo 0.69, 0.71, 0.62 on the cheeks under an exposure of 1.47, 0.90,
+0.83; with the tint's step 0.89, 0.68, 0.49 under 1.13, 0.94, 1.03 — her photo's skin 0.86, 0.54,
+0.39 —, the geometry the same). The brightness stays where the fit and the priors put it: there the eyes' and
 teeth's fixed albedos would decide the skin's lightness alone.
 """
 from __future__ import annotations
