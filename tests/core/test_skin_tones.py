@@ -379,3 +379,35 @@ def test_the_tint_step_gives_the_light_its_colour_back_and_keeps_the_rendering(s
     assert post(moved) > post(start)
     again, dz2 = tint_best_on_ridge(problem, moved)     # at the best already: no move
     assert np.abs(dz2).max() < 0.05
+
+
+@pytest.mark.parametrize("skin", [True, False])
+def test_a_fit_result_has_its_tint_chosen_by_the_posterior(fake_ao, skin):
+    """The fit engine makes the tint's step on its result: from a start under a tinted light (the
+    light solve and the landmark stage off, two chain iterations: nothing else moves it far), the
+    result sits where the posterior's tint is highest — a further step gains next to nothing — on
+    the skin-tone face (an exact ridge: the priors alone decide, and bring the light back to nearly
+    white) and on the default face (its PCA colour model's ridge inexact: the image takes part; with
+    the priors' move alone a further step gained 47 nats, z up to 0.17; the moves compose only
+    nearly there, hence a few nats left)."""
+    from momo_prt.core.fitting.problem.exposure import tint_best_on_ridge
+    from momo_prt.core.fitting.problem.photos import problem_of
+    from momo_prt.core.uncertainty.posterior import calibration_targets
+    model = synthesize("low", 0, fake_ao, skin_tones=skin).face.truncate(10, 10, 0).neutral()
+    img, lms, truth = calibration_targets(model, 1, 7)[0]
+    z = np.log([1.35, 0.9, 0.82] if skin else [1.12, 0.97, 0.93])     # the PCA model's colour inside its box
+    off = AlbedoRidge(model.color).moved(truth, z - z.mean())
+    o = FitOptions(iterations=2, n_shape=10, n_color=10, n_expression=0, with_pose_initialization=False,
+                   with_shl_optimizer=False, image_evidence=False, mode_finder=False, seed=3)
+    setup = FitSetup(model, img, lms, o, None, off)
+    result = FitRun(setup).run()
+    problem = problem_of(setup)
+    post = lambda s: problem.log_prior(s) + problem.log_image(s)      # noqa: E731
+    for best in (result.best, result.best_posterior):
+        state = problem.state_of([setup.to_fitting_image(best)])
+        again, dz = tint_best_on_ridge(problem, state)
+        gain, tol = (0.5, 0.02) if skin else (5.0, 0.06)
+        assert post(again) - post(state) < gain and np.abs(dz).max() < tol, (skin, dz)
+        if skin:
+            assert np.abs(exposure_residuals(best.environment_map.array)[1:]).max() < 1.5
+    assert np.abs(exposure_residuals(off.environment_map.array)[1:]).max() > (1.9 if skin else 1.2)
