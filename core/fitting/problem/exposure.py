@@ -50,6 +50,8 @@ def prior_best_on_ridge(problem, state):
     return (moved, z) if posterior(moved) > posterior(state) else (state, np.zeros(3))
 
 
+#: the tint's grid (log factor units: 0.1 %, far below a colour difference anyone sees)
+TINT_STEP = 1e-3
 #: an orthonormal basis (3, 2) of the log factors that sum to zero: the ridge's tint, brightness kept
 TINT_BASIS = np.array([[1.0, -1.0, 0.0], [1.0, 1.0, -2.0]]).T / np.array([np.sqrt(2.0), np.sqrt(6.0)])
 
@@ -57,7 +59,8 @@ TINT_BASIS = np.array([[1.0, -1.0, 0.0], [1.0, 1.0, -2.0]]).T / np.array([np.sqr
 def tint_best_on_ridge(problem, state):
     """``state`` moved along the ridge's tint (log factors z, Σz = 0, within ±:data:`RIDGE_BOUND`) to
     where the log posterior (prior + image; the landmarks do not change) is highest: L-BFGS-B from
-    no move over :data:`TINT_BASIS`' two coordinates; ``state`` where no move raises it. The image
+    no move over :data:`TINT_BASIS`' two coordinates, rounded to :data:`TINT_STEP`; ``state`` where
+    no move raises it. The image
     is counted in full, as every appearance move of the chain counts it. Returns (state, z (3,))."""
     def posterior(s):
         return problem.log_prior(s) + problem.log_image(s)
@@ -69,11 +72,14 @@ def tint_best_on_ridge(problem, state):
         v = posterior(moved_along_ridge(problem, state, TINT_BASIS @ u)) - base
         return -v if np.isfinite(v) else 1e30
     res = minimize(loss, np.zeros(2), method="L-BFGS-B", bounds=[(-RIDGE_BOUND, RIDGE_BOUND)] * 2)
-    z = TINT_BASIS @ res.x
-    if not (np.isfinite(res.fun) and res.fun < 0.0 and np.abs(z).max() >= 1e-6):
+    # to TINT_STEP in the coordinates: the optimiser's finite differences end a rounding's width
+    # apart on different machines (numpy 1 and 2), the grid makes them the same move
+    u = np.round(res.x / TINT_STEP) * TINT_STEP
+    z = TINT_BASIS @ u
+    if not (np.isfinite(res.fun) and res.fun < 0.0 and np.abs(u).max() > 0.0) or loss(u) >= 0.0:
         return state, np.zeros(3)
     return moved_along_ridge(problem, state, z), z
 
 
-__all__ = ["RIDGE_BOUND", "TINT_BASIS", "moved_along_ridge", "prior_best_factors", "prior_best_on_ridge",
+__all__ = ["RIDGE_BOUND", "TINT_BASIS", "TINT_STEP", "moved_along_ridge", "prior_best_factors", "prior_best_on_ridge",
            "tint_best_on_ridge"]
