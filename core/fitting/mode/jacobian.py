@@ -287,9 +287,12 @@ def vertex_normal_derivatives(points, triangles, vertices, d_points_of):
     ls = np.linalg.norm(S, axis=1)
     ok = ls > 0
     nrm = np.divide(S, ls[:, None], out=np.zeros_like(S), where=ok[:, None])
-    d_nrm = np.where(ok[:, None, None], (dS - nrm[:, :, None] * np.einsum("ni,nik->nk", nrm, dS)[:, None, :])
-                     / np.where(ok, ls, 1.0)[:, None, None], 0.0)
-    return nrm, d_nrm
+    # d n̂ = (I − n̂n̂ᵀ) dS / |S|, in place (a vertex without a normal: 0)
+    along = np.einsum("ni,nik->nk", nrm, dS)
+    dS -= nrm[:, :, None] * along[:, None, :]
+    dS[ok] /= ls[ok, None, None]
+    dS[~ok] = 0.0
+    return nrm, dS
 
 
 def _cross(u, v):
