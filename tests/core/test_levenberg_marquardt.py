@@ -100,3 +100,30 @@ def test_a_photos_fallback_holds_its_expression_and_a_joint_fits_every_photos(fa
     assert sorted(held) == sorted(int(k) for b, cols in zip(lin.blocks, lin.columns) for k in cols[b.slices["expression"]])
     assert held.size == 8 and len(set(held.tolist())) == 8          # each photo's own four
     assert problem.least_squares(50.0).fallback_holds(lin) == []
+
+
+class Plain(MisledWithFallback):
+    """The same quadratic, linearised right in both coordinates; x₁ is what its fallback holds."""
+
+    def equations(self, lin, barriers):
+        return np.eye(2), lin - OPTIMUM
+
+
+def test_expression_first_holds_its_block_until_the_rest_has_settled():
+    """``expression_first``: the first iterations hold what ``fallback_holds`` names (x₁, the
+    expression) while x₀ gains; once a held step gains less than the tolerance the block is free,
+    and the search ends at the optimum of both. Without it x₁ moves in the first step."""
+    start = np.array([1.5, 0.0])
+    steps = LevenbergMarquardt(Plain(), 20, expression_first=5).steps(start)
+    seen = []
+    try:
+        while True:
+            seen.append(next(steps))
+    except StopIteration as end:
+        final = end.value[0]
+    moved = [k for k, s in enumerate(seen) if s.params[1] != start[1]]
+    assert moved and moved[0] >= 1                     # held in the first step
+    assert abs(seen[moved[0] - 1].params[0] - OPTIMUM[0]) < 1e-2    # x₀ settled before x₁ was freed
+    np.testing.assert_allclose(final, OPTIMUM, atol=1e-3)
+    free, _ = _search(Plain(), start)
+    assert free[0].params[1] != start[1]

@@ -19,7 +19,13 @@ problem; the system linearises it. The search:
    Where every damped try of an iteration fails and the system names parameters to hold
    (``fallback_holds(lin)``: the expression's, whose blinks and lips change what covers what —
    beyond a fixed visibility's linearisation), the iteration's tries are made again with those
-   held;
+   held. With ``expression_first`` = n (the search from the landmark stage's state) the first n
+   iterations are tried with them held from the start — until a held step gains less than the
+   tolerance or none is found (then tried free): from the landmark stage's state, where the
+   albedo and the light are still the colour model's mean and its light's solve, a full-weight
+   image's first steps otherwise spend the expression on what the appearance will explain (on
+   the likeness set's renders a dark skin's eyes closed in the first step — eyeBlink 0.7–1.0,
+   browDown 1.0 — against an open-eyed truth, and stayed closed);
 4. where the system has one, an accepted state is then ``settled``: moved along a direction the
    image cannot see to where the priors are highest (the exact albedo–light ridge: the light and
    colour solved in turn leave the state anywhere along it, and a search that wanders along a
@@ -88,8 +94,9 @@ class ModeStep:
 class LevenbergMarquardt:
     """The search (module docstring) over ``system``."""
 
-    def __init__(self, system, max_iterations: int, tolerance: float = TOLERANCE):
+    def __init__(self, system, max_iterations: int, tolerance: float = TOLERANCE, expression_first: int = 0):
         self.system, self.max_iterations, self.tolerance = system, int(max_iterations), float(tolerance)
+        self.expression_first = int(expression_first)
 
     def steps(self, state):
         """Generator of :class:`ModeStep` from ``state``; returns (the mode, its log values)."""
@@ -102,19 +109,27 @@ class LevenbergMarquardt:
             qv = system.values(q)
             if objective(q, qv) > value:
                 state, vals, value = q, qv, objective(q, qv)
-        damping, small = INITIAL_DAMPING, 0
+        damping, small, held_until = INITIAL_DAMPING, 0, self.expression_first
         for it in range(1, self.max_iterations + 1):
             if not system.visible(state):      # the face is not in the image
                 break
             lin = system.linearise(state)
             before = system.outline(state)
             start = damping
-            found, damping = self._tries(lin, before, value, damping, ())
             holds = getattr(system, "fallback_holds", None)
-            for held in (holds(lin) if holds is not None and found is None else ()):
-                found, _ = self._tries(lin, before, value, start, held)
-                if found is not None:
-                    break
+            first = holds(lin) if holds is not None and it <= held_until else []
+            if first:                   # the expression held while the rest settles
+                found, damping = self._tries(lin, before, value, damping, first[0])
+                if found is None or found[2] - value < self.tolerance:
+                    held_until = 0      # settled: the expression free from here on
+                    if found is None:
+                        found, damping = self._tries(lin, before, value, start, ())
+            else:
+                found, damping = self._tries(lin, before, value, damping, ())
+                for held in (holds(lin) if holds is not None and found is None else ()):
+                    found, _ = self._tries(lin, before, value, start, held)
+                    if found is not None:
+                        break
             accepted, gain, used = found is not None, 0.0, damping
             if accepted:
                 q, qv, qj, used = found

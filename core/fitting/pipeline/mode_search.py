@@ -32,6 +32,12 @@ SHARPEN_STAGES = 4       # at most this many sharpened searches
 # astronaut and Grace Hopper: 16.0 → 12.0 s and 26.7 → 17.5 s, held-out landmarks 1.64 → 1.52 px
 # and 2.13 px both, image error +0.001 and +0.005 (docs/results.md).
 TEMPERED_TOLERANCE = 1.0
+# The search from the starts (phase "mode") holds the expression for its first iterations where
+# the model explains the photo (T = 1: ``fallback_holds``; :mod:`core.fitting.mode.levenberg_marquardt`)
+# — its pose, shape and appearance settle first. On the likeness set's fifteen renders (13 at
+# T = 1) the fitted landmarks' error 2.33 → 2.00 px (median; 11 of 13 closer), the shape error
+# 4.25 → 3.32 mm, two albedo errors of 0.54 and 0.62 → 0.08 and 0.17 (docs/results.md).
+EXPRESSION_FIRST = 6
 
 
 def coarse_to_fine(problem, starts, stats, reference=None):
@@ -80,7 +86,8 @@ def mode_search(problem, starts, stats, phase="mode", image_best=None, sharpenin
     if temperature is None:
         temperature = problem.evidence_temperature(starts[0]) if o.image_evidence and starts else 1.0
     system = problem.least_squares(temperature, reference)
-    finder = LevenbergMarquardt(system, n, TOLERANCE if temperature == 1.0 else TEMPERED_TOLERANCE)
+    finder = LevenbergMarquardt(system, n, TOLERANCE if temperature == 1.0 else TEMPERED_TOLERANCE,
+                                EXPRESSION_FIRST if phase == "mode" else 0)
     best, best_val, best_image = None, -math.inf, -math.inf
     key = f"mode:{phase}"
 
