@@ -35,8 +35,9 @@ TEMPERED_TOLERANCE = 1.0
 # The search from the starts (phase "mode") holds the expression for its first iterations where
 # the model explains the photo (T = 1: ``fallback_holds``; :mod:`core.fitting.mode.levenberg_marquardt`)
 # — its pose, shape and appearance settle first. On the likeness set's fifteen renders (13 at
-# T = 1) the fitted landmarks' error 2.33 → 2.00 px (median; 11 of 13 closer), the shape error
-# 4.25 → 3.32 mm, two albedo errors of 0.54 and 0.62 → 0.08 and 0.17 (docs/results.md).
+# T = 1) the fitted landmarks' error 2.33 → 2.08 px and the shape error 4.01 → 3.15 mm (medians;
+# 10 of 15 closer each), two albedo errors of 0.54 and 0.62 → 0.12 and 0.21; on synthetic ICT
+# targets 0.52 → 0.04 mm (held 3 or 12 iterations: 0.79 / 0.50; docs/results.md, docs/models.md).
 EXPRESSION_FIRST = 6
 
 
