@@ -60,8 +60,8 @@ def tint_best_on_ridge(problem, state):
     """``state`` moved along the ridge's tint (log factors z, Σz = 0, within ±:data:`RIDGE_BOUND`) to
     where the log posterior (prior + image; the landmarks do not change) is highest: L-BFGS-B from
     no move over :data:`TINT_BASIS`' two coordinates, rounded to :data:`TINT_STEP`; ``state`` where
-    no move raises it. The image
-    is counted in full, as every appearance move of the chain counts it. Returns (state, z (3,))."""
+    no move raises it. The image is counted in full, as every appearance move of the chain counts
+    it. Returns (state, z (3,))."""
     def posterior(s):
         return problem.log_prior(s) + problem.log_image(s)
     base = posterior(state)
@@ -76,7 +76,7 @@ def tint_best_on_ridge(problem, state):
     # apart on different machines (numpy 1 and 2), the grid makes them the same move
     u = np.round(res.x / TINT_STEP) * TINT_STEP
     z = TINT_BASIS @ u
-    if not (np.isfinite(res.fun) and res.fun < 0.0 and np.abs(u).max() > 0.0) or loss(u) >= 0.0:
+    if not u.any() or loss(u) >= 0.0:
         return state, np.zeros(3)
     return moved_along_ridge(problem, state, z), z
 
